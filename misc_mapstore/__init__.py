@@ -1,0 +1,1 @@
+"""misc_mapstore."""
