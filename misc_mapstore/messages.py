@@ -163,8 +163,15 @@ class SyncRequest:
 
 @dataclass(frozen=True, slots=True)
 class SyncReply:
+    """The store's answer: a snapshot (when asked for, or when it lacks the history) and/or deltas.
+
+    ``versions`` is the store's version vector when it answered (what it holds durably), so a replica
+    knows which of its own deltas the store lacks and pushes them again.
+    """
+
     snapshot: Snapshot | None
     deltas: tuple[Delta, ...] = ()
+    versions: dict[str, int] = field(default_factory=dict)
 
 
 @dataclass(frozen=True, slots=True)

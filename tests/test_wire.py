@@ -1,0 +1,365 @@
+"""The wire format: round trips for every message type, and a decoder that never accepts garbage."""
+
+from __future__ import annotations
+
+import math
+import time
+
+import msgpack
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from misc_mapstore import wire
+from misc_mapstore.lattice import Delta, Snapshot
+from misc_mapstore.messages import (
+    SIDES,
+    Action,
+    ActionMsg,
+    Announce,
+    Control,
+    Observation,
+    Progress,
+    SpawnReply,
+    SpawnRequest,
+    SyncReply,
+    SyncRequest,
+    Tick,
+    TickRobot,
+)
+from misc_mapstore.wire import Gates, WireError, decode, decode_any, encode
+
+ROWS, COLS = 12, 9
+
+ids = st.from_regex(r"\A[A-Za-z0-9][A-Za-z0-9_.-]{0,8}\Z")
+cells = st.tuples(st.integers(0, ROWS - 1), st.integers(0, COLS - 1))
+opt_cells = st.none() | cells
+counts = st.integers(0, 2**40)
+finite = st.floats(min_value=0, max_value=1e9, allow_nan=False, allow_infinity=False)
+versions = st.dictionaries(ids, counts, max_size=5)
+
+deltas = st.builds(
+    Delta,
+    writer=ids,
+    seq=st.integers(1, 2**40),
+    cells=st.lists(st.tuples(st.integers(0, ROWS - 1), st.integers(0, COLS - 1), st.integers(0, 3)), max_size=20).map(
+        tuple
+    ),
+)
+snapshots = st.builds(
+    lambda data, v: Snapshot(ROWS, COLS, bytes(data), v),
+    st.lists(st.integers(0, 3), min_size=ROWS * COLS, max_size=ROWS * COLS),
+    versions,
+)
+
+
+def announce_of(robot: str):
+    return st.builds(
+        Announce,
+        robot=st.just(robot),
+        start=cells,
+        cell=cells,
+        target=opt_cells,
+        heading=st.integers(0, 3),
+        phase=st.sampled_from(["boundary", "online", "to-gate", ""]),
+    )
+
+
+announces = ids.flatmap(announce_of)
+observations = st.builds(
+    Observation,
+    robot=ids,
+    tick=counts,
+    cell=cells,
+    heading=st.integers(0, 3),
+    contacts=st.frozensets(st.sampled_from(SIDES)),
+    bumped=st.booleans(),
+)
+actions = ids.flatmap(
+    lambda r: st.builds(
+        ActionMsg,
+        robot=st.just(r),
+        tick=counts,
+        action=st.sampled_from([a.value for a in Action]),
+        delta_seq=counts,
+        announce=announce_of(r),
+    )
+)
+tick_robots = st.dictionaries(ids, st.just(None), max_size=4).flatmap(
+    lambda d: st.fixed_dictionaries(
+        {r: st.builds(TickRobot, delta_seq=counts, announce=st.none() | announce_of(r)) for r in d}
+    )
+)
+ticks = st.builds(
+    Tick,
+    tick=counts,
+    sim_time=finite,
+    robots=tick_robots,
+    live=st.lists(ids, unique=True, max_size=4).map(tuple),
+    failed=st.lists(ids, unique=True, max_size=4).map(tuple),
+    done=st.booleans(),
+)
+spawns = st.builds(SpawnRequest, robot=ids, start=opt_cells, nonce=st.text(max_size=10))
+spawn_replies = st.builds(
+    SpawnReply,
+    robot=ids,
+    ok=st.booleans(),
+    cell=opt_cells,
+    heading=st.integers(0, 3),
+    reason=st.text(max_size=20),
+    tick=counts,
+    rows=st.integers(0, 100),
+    cols=st.integers(0, 100),
+    cell_size=finite,
+    run=st.sampled_from(["", "misc", "run-1"]),
+)
+progresses = st.builds(
+    Progress,
+    tick=counts,
+    sim_time=finite,
+    covered=counts,
+    coverable=counts,
+    live=st.lists(ids, unique=True, max_size=4).map(tuple),
+    failed=st.lists(ids, unique=True, max_size=4).map(tuple),
+    total_moves=counts,
+    finished=st.booleans(),
+)
+sync_requests = st.builds(SyncRequest, versions=versions, want_snapshot=st.booleans())
+sync_replies = st.builds(
+    SyncReply, snapshot=st.none() | snapshots, deltas=st.lists(deltas, max_size=4).map(tuple), versions=versions
+)
+controls = st.builds(
+    Control, command=st.sampled_from(["status", "kill", "add"]), robot=st.just("") | ids, cell=opt_cells
+)
+gates = st.builds(Gates, robot=ids, cells=st.lists(cells, max_size=10).map(tuple))
+
+STRATEGIES = {
+    Delta: deltas,
+    Snapshot: snapshots,
+    Announce: announces,
+    Observation: observations,
+    ActionMsg: actions,
+    Tick: ticks,
+    SpawnRequest: spawns,
+    SpawnReply: spawn_replies,
+    Progress: progresses,
+    SyncRequest: sync_requests,
+    SyncReply: sync_replies,
+    Control: controls,
+    Gates: gates,
+}
+TYPES = list(STRATEGIES)
+any_message = st.one_of(*STRATEGIES.values())
+
+
+def test_every_message_type_has_a_strategy():
+    assert set(TYPES) == set(wire.MESSAGE_TYPES)
+
+
+@pytest.mark.parametrize("typ", TYPES, ids=lambda t: t.__name__)
+@settings(max_examples=60, deadline=None)
+@given(data=st.data())
+def test_round_trip(typ, data):
+    msg = data.draw(STRATEGIES[typ])
+    raw = encode(msg)
+    back = decode(raw, typ, rows=ROWS, cols=COLS)
+    assert back == msg
+    assert type(back) is typ
+    d = msgpack.unpackb(raw)
+    assert d["schema"] == wire.schema_of(typ) and d["v"] == 1
+    assert decode_any(raw) == msg
+
+
+@settings(max_examples=100, deadline=None)
+@given(msg=any_message)
+def test_wrong_expected_type_is_rejected(msg):
+    raw = encode(msg)
+    for typ in TYPES:
+        if typ is not type(msg):
+            with pytest.raises(WireError):
+                decode(raw, typ)
+
+
+def _valid(obj, typ) -> bool:
+    """A decoded value is valid when it is of the type and re-encodes to itself."""
+    return type(obj) is typ and decode(encode(obj), typ, rows=ROWS, cols=COLS) == obj
+
+
+@settings(max_examples=300, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(blob=st.binary(max_size=200))
+def test_fuzz_random_bytes(blob):
+    for typ in TYPES:
+        try:
+            obj = decode(blob, typ, rows=ROWS, cols=COLS)
+        except WireError:
+            continue
+        assert _valid(obj, typ)
+
+
+scalars = (
+    st.none()
+    | st.booleans()
+    | st.integers(-(2**64), 2**64 - 1)
+    | st.floats()
+    | st.text(max_size=12)
+    | st.binary(max_size=12)
+    | st.sampled_from(["misc-delta", "schema", "v", "writer", "seq", "cells", 1, 0, 3, True])
+)
+values = st.recursive(
+    scalars, lambda inner: st.lists(inner, max_size=5) | st.dictionaries(st.text(max_size=8), inner, max_size=5),
+    max_leaves=25,
+)
+
+
+def _pack(v) -> bytes:
+    try:
+        return msgpack.packb(v, use_bin_type=True)
+    except (OverflowError, ValueError):
+        return b"\xc1"
+
+
+@settings(max_examples=300, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(v=values)
+def test_fuzz_random_msgpack_values(v):
+    blob = _pack(v)
+    for typ in TYPES:
+        try:
+            obj = decode(blob, typ, rows=ROWS, cols=COLS)
+        except WireError:
+            continue
+        assert _valid(obj, typ)
+
+
+def _paths(v, prefix=()):
+    """Every (path, value) inside a decoded msgpack tree."""
+    yield prefix, v
+    if isinstance(v, dict):
+        for k, x in v.items():
+            yield from _paths(x, (*prefix, k))
+    elif isinstance(v, list):
+        for i, x in enumerate(v):
+            yield from _paths(x, (*prefix, i))
+
+
+def _replace(tree, path, new):
+    if not path:
+        return new
+    head, rest = path[0], path[1:]
+    if isinstance(tree, dict):
+        out = dict(tree)
+    else:
+        out = list(tree)
+    out[head] = _replace(tree[head], rest, new)
+    return out
+
+
+@settings(max_examples=300, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(msg=any_message, data=st.data())
+def test_fuzz_mutated_valid_messages(msg, data):
+    """Replace one node of a valid message with a random value: valid result or WireError."""
+    tree = msgpack.unpackb(encode(msg))
+    paths = list(_paths(tree))
+    path, _ = data.draw(st.sampled_from(paths))
+    mutated = _replace(tree, path, data.draw(values))
+    blob = _pack(mutated)
+    typ = type(msg)
+    try:
+        obj = decode(blob, typ, rows=ROWS, cols=COLS)
+    except WireError:
+        return
+    assert _valid(obj, typ)
+
+
+def _delta_map(**over):
+    d = {"schema": "misc-delta", "v": 1, "writer": "1", "seq": 1, "cells": [[0, 0, 3]]}
+    d.update(over)
+    return msgpack.packb(d)
+
+
+@pytest.mark.parametrize(
+    "blob,needle",
+    [
+        (b"", "not msgpack"),
+        (b"\xc1", "not msgpack"),
+        (msgpack.packb([1, 2]), "map"),
+        (_delta_map() + b"\x00", "not msgpack"),
+        (_delta_map(schema="misc-snapshot"), "schema"),
+        (_delta_map(v=2), "version"),
+        (_delta_map(v=True), "version"),
+        (_delta_map(writer="a/b"), "writer"),
+        (_delta_map(writer="x" * 40), "writer"),
+        (_delta_map(writer=7), "writer"),
+        (_delta_map(seq=0), "seq"),
+        (_delta_map(seq=True), "seq"),
+        (_delta_map(seq=1.0), "seq"),
+        (_delta_map(cells=[[0, 0, 4]]), "state"),
+        (_delta_map(cells=[[0, 0, -1]]), "state"),
+        (_delta_map(cells=[[0, 0, True]]), "integers"),
+        (_delta_map(cells=[[-1, 0, 1]]), "outside"),
+        (_delta_map(cells=[[ROWS, 0, 1]]), "outside"),
+        (_delta_map(cells=[[0, COLS, 1]]), "outside"),
+        (_delta_map(cells=[[0, 0]]), "[row, col, state]"),
+        (_delta_map(cells=[(0, 0, 1, 1)]), "[row, col, state]"),
+        (_delta_map(cells={"a": 1}), "list"),
+        (_delta_map(extra=1), "unexpected"),
+        (msgpack.packb({"schema": "misc-delta", "v": 1, "writer": "1", "seq": 1}), "missing"),
+        (_delta_map(cells=[[0, 0, 1]] * (wire.MAX_DELTA_CELLS + 1)), "more than"),
+    ],
+)
+def test_delta_rejections(blob, needle):
+    with pytest.raises(WireError) as e:
+        decode(blob, Delta, rows=ROWS, cols=COLS)
+    assert needle in e.value.reason
+    assert isinstance(e.value, ValueError)
+
+
+def test_size_limit_and_other_rejections():
+    big = encode(Delta("1", 1, ((0, 0, 1),) * 1000))
+    with pytest.raises(WireError, match="exceeds"):
+        decode(big, Delta, max_bytes=100)
+    with pytest.raises(WireError, match="bytes"):
+        decode("text", Delta)  # type: ignore[arg-type]
+    obs = msgpack.unpackb(encode(Observation("1", 0, (0, 0), 0, frozenset({"front"}))))
+    for field, value, needle in [
+        ("contacts", ["up"], "side"),
+        ("contacts", ["front", "front"], "duplicate"),
+        ("heading", 4, "heading"),
+        ("bumped", 1, "boolean"),
+        ("tick", -1, "tick"),
+    ]:
+        with pytest.raises(WireError, match=needle):
+            decode(msgpack.packb({**obs, field: value}), Observation)
+    tick = msgpack.unpackb(encode(Tick(1, 0.5, {}, ("1",), ())))
+    for value in (math.nan, math.inf, -1.0, "1"):
+        with pytest.raises(WireError, match="sim_time"):
+            decode(msgpack.packb({**tick, "sim_time": value}), Tick)
+    act = msgpack.unpackb(encode(ActionMsg("1", 0, "forward", 0, Announce("1", (0, 0), (0, 0), None, 0, "x"))))
+    with pytest.raises(WireError, match="bad action"):
+        decode(msgpack.packb({**act, "action": "jump"}), ActionMsg)
+    with pytest.raises(WireError, match="announce of robot"):
+        decode(msgpack.packb({**act, "robot": "2"}), ActionMsg)
+    snap = msgpack.unpackb(encode(Snapshot(2, 2, bytes(4))))
+    with pytest.raises(WireError, match="above"):
+        decode(msgpack.packb({**snap, "cells": b"\x00\x00\x00\x04"}), Snapshot)
+    with pytest.raises(WireError, match="expected 4"):
+        decode(msgpack.packb({**snap, "cells": b"\x00"}), Snapshot)
+    with pytest.raises(WireError, match="does not match"):
+        decode(encode(Snapshot(2, 2, bytes(4))), Snapshot, rows=3, cols=2)
+    with pytest.raises(WireError, match="no wire format"):
+        encode(object())
+
+
+def test_decode_accepts_zbytes():
+    zenoh = pytest.importorskip("zenoh")
+    d = Delta("r1", 3, ((1, 2, 3),))
+    assert decode(zenoh.ZBytes(encode(d)), Delta) == d
+
+
+def test_delta_decode_is_fast():
+    raw = encode(Delta("robot-1", 12345, ((3, 4, 3), (3, 5, 1), (2, 4, 1))))
+    n = 20000
+    t0 = time.perf_counter()
+    for _ in range(n):
+        decode(raw, Delta, rows=100, cols=100)
+    per = (time.perf_counter() - t0) / n
+    assert per < 50e-6, f"{per * 1e6:.1f} us per small delta"
