@@ -1,0 +1,135 @@
+"""How every process of a run builds its Zenoh configuration.
+
+Rules (see ARCHITECTURE.md): explicit ``listen``/``connect`` endpoints, multicast scouting off, gossip
+off unless asked for.  A json5 config file (TLS, access control, ... from ``deploy/``) is loaded first
+and the explicit settings are applied over it.  Robots use a short transport lease
+(``transport/link/tx/lease``, milliseconds) so a frozen robot is noticed within about a second.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from collections.abc import Mapping, Sequence
+from typing import Any
+
+import zenoh
+
+MODES = ("peer", "client", "router")
+LEASE_KEY = "transport/link/tx/lease"  # ms; the peer side expires our link after this much silence
+KEEP_ALIVE_KEY = "transport/link/tx/keep_alive"  # keep-alive messages per lease period
+ROBOT_LEASE_MS = 1000
+
+
+def _insert(cfg: zenoh.Config, key: str, value: Any) -> None:
+    cfg.insert_json5(key, json.dumps(value))
+
+
+def session_config(
+    mode: str = "peer",
+    listen: Sequence[str] = (),
+    connect: Sequence[str] = (),
+    lease_ms: int | None = None,
+    extra_json5: str | Mapping[str, Any] | None = None,
+    config_file: str | None = None,
+    *,
+    gossip: bool = False,
+) -> zenoh.Config:
+    """A ``zenoh.Config`` for one session.
+
+    ``extra_json5`` sets further config paths over everything else: a mapping ``{"path/to/key": value}``
+    or a JSON/json5 text of such an object (e.g. ``'{"transport/link/tx/keep_alive": 4}'``).
+    Listen endpoints a config file does not name default to none (Zenoh's own default listens on every
+    interface).
+    """
+    if mode not in MODES:
+        raise ValueError(f"zenoh mode must be one of {', '.join(MODES)}, got {mode!r}")
+    if config_file:
+        try:
+            cfg = zenoh.Config.from_file(config_file)
+        except Exception as e:  # noqa: BLE001 - zenoh raises its own error types
+            raise ValueError(f"cannot load zenoh config {config_file}: {e}") from None
+    else:
+        cfg = zenoh.Config()
+    default_listen = zenoh.Config().get_json("listen/endpoints")
+    _insert(cfg, "mode", mode)
+    _insert(cfg, "scouting/multicast/enabled", False)
+    _insert(cfg, "scouting/gossip/enabled", bool(gossip))
+    if listen or cfg.get_json("listen/endpoints") == default_listen:
+        _insert(cfg, "listen/endpoints", list(listen))
+    if connect:
+        _insert(cfg, "connect/endpoints", list(connect))
+    if lease_ms is not None:
+        if lease_ms <= 0:
+            raise ValueError(f"lease must be positive, got {lease_ms} ms")
+        _insert(cfg, LEASE_KEY, int(lease_ms))
+    if extra_json5:
+        extra = _parse_extra(extra_json5)
+        for key, value in extra.items():
+            _insert(cfg, key, value)
+    return cfg
+
+
+def _parse_extra(extra: str | Mapping[str, Any]) -> Mapping[str, Any]:
+    if isinstance(extra, Mapping):
+        return extra
+    try:
+        parsed = json.loads(extra)
+    except json.JSONDecodeError as e:
+        raise ValueError(f"extra zenoh settings must be a JSON object of path: value, got {extra!r}: {e}") from None
+    if not isinstance(parsed, dict):
+        raise ValueError("extra zenoh settings must be a JSON object of path: value")
+    return parsed
+
+
+def open_session(
+    mode: str = "peer",
+    listen: Sequence[str] = (),
+    connect: Sequence[str] = (),
+    lease_ms: int | None = None,
+    extra_json5: str | Mapping[str, Any] | None = None,
+    config_file: str | None = None,
+    *,
+    gossip: bool = False,
+) -> zenoh.Session:
+    """``zenoh.open(session_config(...))``; the caller closes the session."""
+    return zenoh.open(session_config(mode, listen, connect, lease_ms, extra_json5, config_file, gossip=gossip))
+
+
+def add_zenoh_args(parser: argparse.ArgumentParser, *, default_mode: str | None = None) -> None:
+    """Add ``--connect``, ``--listen`` (both repeatable), ``--zenoh-config FILE`` and ``--mode``."""
+    g = parser.add_argument_group("zenoh")
+    g.add_argument(
+        "--connect", action="append", default=[], metavar="ENDPOINT",
+        help="zenoh endpoint to connect to, e.g. tcp/127.0.0.1:7447 (repeatable)",
+    )
+    g.add_argument(
+        "--listen", action="append", default=[], metavar="ENDPOINT",
+        help="zenoh endpoint to listen on, e.g. tcp/127.0.0.1:0 (repeatable)",
+    )
+    g.add_argument("--zenoh-config", metavar="FILE", default=None, help="json5 zenoh config loaded first")
+    g.add_argument(
+        "--mode", choices=MODES, default=default_mode,
+        help="zenoh session mode" + (f" (default {default_mode})" if default_mode else ""),
+    )
+
+
+def config_from_args(
+    args: argparse.Namespace,
+    default_mode: str = "peer",
+    *,
+    default_listen: Sequence[str] = (),
+    lease_ms: int | None = None,
+    extra_json5: str | Mapping[str, Any] | None = None,
+) -> zenoh.Config:
+    """The session config the parsed ``add_zenoh_args`` options describe."""
+    mode = getattr(args, "mode", None) or default_mode
+    listen = list(getattr(args, "listen", None) or default_listen)
+    return session_config(
+        mode,
+        listen=listen,
+        connect=list(getattr(args, "connect", None) or ()),
+        lease_ms=lease_ms,
+        extra_json5=extra_json5,
+        config_file=getattr(args, "zenoh_config", None),
+    )

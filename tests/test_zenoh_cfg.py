@@ -1,0 +1,77 @@
+"""Zenoh session configuration: explicit endpoints, no multicast scouting, short lease, files."""
+
+from __future__ import annotations
+
+import argparse
+import queue
+import socket
+
+import pytest
+
+from misc_mapstore.zenoh_cfg import LEASE_KEY, add_zenoh_args, config_from_args, open_session, session_config
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def test_config_keys(tmp_path):
+    c = session_config("router", ["tcp/127.0.0.1:7448"], lease_ms=1000, extra_json5={"transport/link/tx/keep_alive": 5})
+    assert c.get_json("mode") == '"router"'
+    assert c.get_json("listen/endpoints") == '["tcp/127.0.0.1:7448"]'
+    assert c.get_json("scouting/multicast/enabled") == "false"
+    assert c.get_json("scouting/gossip/enabled") == "false"
+    assert c.get_json(LEASE_KEY) == "1000"
+    assert c.get_json("transport/link/tx/keep_alive") == "5"
+    assert session_config("peer").get_json("listen/endpoints") == "[]"  # never zenoh's all-interfaces default
+    assert session_config("peer", gossip=True).get_json("scouting/gossip/enabled") == "true"
+    f = tmp_path / "z.json5"
+    f.write_text('{ // a deploy config\n listen: { endpoints: ["tcp/127.0.0.1:0"] },\n'
+                 ' scouting: { multicast: { enabled: true } } }')
+    c = session_config("client", connect=["tcp/127.0.0.1:7448"], config_file=str(f))
+    assert c.get_json("listen/endpoints") == '["tcp/127.0.0.1:0"]'  # the file's endpoints survive
+    assert c.get_json("scouting/multicast/enabled") == "false"  # but multicast is always off
+    assert c.get_json("connect/endpoints") == '["tcp/127.0.0.1:7448"]'
+    with pytest.raises(ValueError):
+        session_config("bogus")
+    with pytest.raises(ValueError):
+        session_config(config_file=str(tmp_path / "missing.json5"))
+    with pytest.raises(ValueError):
+        session_config(extra_json5="[1, 2]")
+
+
+def test_args():
+    p = argparse.ArgumentParser()
+    add_zenoh_args(p)
+    a = p.parse_args(["--connect", "tcp/127.0.0.1:1", "--connect", "tcp/127.0.0.1:2", "--mode", "client"])
+    c = config_from_args(a, "peer", lease_ms=900)
+    assert c.get_json("connect/endpoints") == '["tcp/127.0.0.1:1", "tcp/127.0.0.1:2"]'.replace(", ", ",")
+    assert c.get_json("mode") == '"client"' and c.get_json(LEASE_KEY) == "900"
+    c = config_from_args(p.parse_args([]), "router", default_listen=["tcp/127.0.0.1:7447"])
+    assert c.get_json("mode") == '"router"' and c.get_json("listen/endpoints") == '["tcp/127.0.0.1:7447"]'
+
+
+def test_two_sessions_talk():
+    ep = f"tcp/127.0.0.1:{free_port()}"
+    router = open_session("router", [ep])
+    try:
+        peer = open_session("client", connect=[ep], lease_ms=1000)
+        try:
+            got: queue.Queue = queue.Queue()
+            sub = router.declare_subscriber("t/**", lambda s: got.put(bytes(s.payload)))
+            for _ in range(50):
+                peer.put("t/x", b"hello")
+                try:
+                    assert got.get(timeout=0.1) == b"hello"
+                    break
+                except queue.Empty:
+                    continue
+            else:
+                raise AssertionError("no message arrived")
+            sub.undeclare()
+        finally:
+            peer.close()
+    finally:
+        router.close()
