@@ -1,16 +1,56 @@
 """The MISC planner: a pure, deterministic state machine (no I/O).
 
 ``Planner.step(observation, grid, others, failed) -> Decision``: one action and the map writes it
-implies.  The same object runs inside the in-process grid engine and inside the misc-agent process.
+implies.  The same object runs inside the in-process grid engine and inside the misc-agent process;
+there is only one planner.
+
+How it reads the paper (sections 2-4) on the shared lattice UNKNOWN < PLANNED < OBSTACLE < COVERED:
+
+- Sensing.  The robot's own cell is COVERED; a bumper pressed at rest (or a front bump that aborted
+  a move) marks that neighbour OBSTACLE unless another robot is, or is about to be, there (a robot
+  contact is never written as a wall).  Free neighbours still UNKNOWN are PLANNED: the left one as in
+  the paper ("the next ring"), and also the right and front ones, so that no pocket on the right of
+  a path is left unplanned (ALGORITHM-NOTES: this removed the unplanned pockets at no cost).
+- Boundary exploration and online coverage are one rule: keep what is done (COVERED, OBSTACLE, a
+  failed robot) on the right and walk the edge of what is not.  Candidates are tried right, front,
+  left, back.  On the first ring the right is the wall (boundary exploration); when the robot reaches
+  a cell a robot has covered (the initial position of the robot ahead, or its own start) the front
+  is COVERED and the front-left ring planned by the robot ahead takes over: the hand-over.  From then
+  on the right is the ring covered by the robot ahead, and the robot plans the next ring on its left
+  for the robot behind.  Round an unknown obstacle the same rule is the right-hand detour: the bumped
+  cell becomes OBSTACLE and the robot walks round it until a PLANNED cell is in front again.
+- GATE cells (Definition 1, as it works on real maps): a cell about to be entered whose uncovered
+  neighbourhood falls apart into two or more pieces when it is covered is a pinch, a one-cell-wide
+  planned strip at an entrance.  The robot pushes it on its own GATE stack, finishes the side it is
+  on, then returns to its GATEs in reverse order.  ``policy="paper"`` stops a robot that finds no
+  planned cell at its GATE (the paper's rule); ``policy="rejoin"`` sends it to the nearest work.
+- T-shaped dead ends: with no candidate around it the robot goes to the nearest PLANNED cell of the
+  shared map by a shortest path over known free cells.  Two robots meeting head-on settle it by id:
+  the lower id keeps the cell, the other yields and looks for other work.
+- Completeness beyond the paper: a robot ends only when no PLANNED cell and no frontier (an UNKNOWN
+  cell next to a COVERED one, not known to be blocked) is reachable in its map.  Moves made to reach
+  a frontier, or to rejoin work where the paper would have stopped, are flagged ``fallback``.
+- Robots ahead: a robot never races another for the same work.  A target that another robot is
+  nearer to (or, at equal distance, has the lower id) is left to it; with no work of its own a robot
+  waits rather than crowd in behind another (it resumes as soon as work falls to it, e.g. when the
+  other fails).
 """
 
 from __future__ import annotations
 
+from collections import deque
 from collections.abc import Mapping
 from dataclasses import dataclass
 
-from misc_mapstore.lattice import Cell, CellWrite, Grid
-from misc_mapstore.messages import Action, Announce, Observation
+from misc_mapstore.lattice import COVERED, OBSTACLE, PLANNED, UNKNOWN, Cell, CellWrite, Grid
+from misc_mapstore.messages import STEPS, Action, Announce, Observation, Phase
+
+POLICIES = ("rejoin", "paper")
+_SIDE_OFFSET = {"front": 0, "right": 1, "back": 2, "left": 3}
+# candidate order for the right-hand rule, as heading offsets: right, front, left, back
+_ORDER = (1, 0, 3, 2)
+# 8-neighbourhood ring, clockwise from north-west (for the local cut test)
+_RING = ((-1, -1), (-1, 0), (-1, 1), (0, 1), (1, 1), (1, 0), (1, -1), (0, -1))
 
 
 @dataclass(frozen=True, slots=True)
@@ -24,24 +64,506 @@ class Decision:
 
 
 class Planner:
-    """One robot's MISC planner (implementation in progress)."""
+    """One robot's MISC planner."""
 
-    def __init__(self, robot: str, rows: int, cols: int, *, start: Cell, policy: str = "rejoin") -> None:
+    def __init__(
+        self,
+        robot: str,
+        rows: int,
+        cols: int,
+        *,
+        start: Cell,
+        policy: str = "rejoin",
+        plan_right: bool = True,
+        yield_work: bool = True,
+        contact_patience: int = 3,
+    ) -> None:
+        if policy not in POLICIES:
+            raise ValueError(f"unknown policy {policy!r} (one of {', '.join(POLICIES)})")
         self.robot = robot
         self.rows = rows
         self.cols = cols
         self.start = start
         self.policy = policy
+        self.plan_right = plan_right
+        self.yield_work = yield_work
+        self.contact_patience = contact_patience
+        self.phase: str = Phase.BOUNDARY.value
+        self.cell: Cell = start
+        self.heading = 0
+        self.gate_stack: list[Cell] = []
+        self.route: list[Cell] = []  # cells still to enter on a trip, in order
+        self.route_goal: Cell | None = None
+        self.route_kind = ""  # "planned", "gate", "frontier", "rejoin"
+        self.intent: Cell | None = None
+        self.blocked_by_robot = 0  # consecutive ticks the wanted cell held another robot
+        self.ended = False
+        self._yielded: set[Cell] = set()
+
+    # -- public ----------------------------------------------------------------------------------
+
+    @property
+    def gates(self) -> tuple[Cell, ...]:
+        return tuple(self.gate_stack)
+
+    def announce(self, decision: Decision) -> Announce:
+        return Announce(self.robot, self.start, self.cell, decision.target, self.heading, decision.phase)
 
     def step(
         self,
         obs: Observation,
         grid: Grid,
         others: Mapping[str, Announce],
-        failed: frozenset[str] = frozenset(),
+        failed: frozenset[str] | set[str] = frozenset(),
     ) -> Decision:
-        raise NotImplementedError
+        """Plan one tick: sense, write the map, choose one action."""
+        if self.ended:
+            return Decision(Action.STOP, (), None, self.phase)
+        self.cell = cell = obs.cell
+        self.heading = h = obs.heading
+        ctx = _Ctx(self, grid, others, failed)
+        events: list[str] = []
 
-    @property
-    def gates(self) -> tuple[Cell, ...]:
-        return ()
+        # -- sensing: own cell, bumpers, planning the neighbours --------------------------------
+        ctx.write(cell, COVERED)
+        walls = set()
+        for side in obs.contacts:
+            off = _SIDE_OFFSET.get(side)
+            if off is None:
+                continue
+            n = _step(cell, (h + off) % 4)
+            walls.add(n)
+            if ctx.in_bounds(n) and n not in ctx.robot_cells:
+                ctx.write(n, OBSTACLE)
+        if obs.bumped:
+            n = _step(cell, h)
+            walls.add(n)
+            if ctx.in_bounds(n) and n not in ctx.robot_cells and n not in ctx.maybe_cells:
+                ctx.write(n, OBSTACLE)
+        ctx.walls = walls
+        plan_offs = (3, 1, 0) if self.plan_right else (3,)
+        for off in plan_offs:
+            n = _step(cell, (h + off) % 4)
+            if n not in walls and ctx.in_bounds(n) and ctx.val(n) == UNKNOWN:
+                ctx.write(n, PLANNED)
+
+        # -- hand-over: the robot reached a cell some robot started from -------------------------
+        if self.phase == Phase.BOUNDARY.value:
+            front = _step(cell, h)
+            if ctx.in_bounds(front) and ctx.val(front) == COVERED and (
+                front in ctx.starts or front == self.start
+            ):
+                self.phase = Phase.ONLINE.value
+                events.append("hand-over")
+
+        action, target, fallback = self._decide(ctx, events)
+        if action == Action.STOP:
+            self.ended = True
+        return Decision(action, tuple(ctx.writes), target, self.phase, fallback, tuple(events))
+
+    # -- deciding --------------------------------------------------------------------------------
+
+    def _decide(self, ctx: _Ctx, events: list[str]) -> tuple[Action, Cell | None, bool]:
+        cell, h = self.cell, self.heading
+        # a trip in progress (to a PLANNED cell, a GATE, a frontier)
+        if self.route:
+            res = self._follow_route(ctx, events)
+            if res is not None:
+                return res
+        # local rule: keep the done side on the right
+        cand = None
+        held = None
+        for off in _ORDER:
+            n = _step(cell, (h + off) % 4)
+            if not ctx.is_open(n):
+                continue
+            if n in ctx.robot_cells or n in self._yielded:
+                held = held or n
+                continue
+            claim = ctx.claimed_by(n)
+            if claim is not None and _prio(claim) < _prio(self.robot):
+                held = held or n
+                continue
+            cand = n
+            break
+        if cand is not None and held is not None and self.blocked_by_robot < self.contact_patience:
+            # the right-hand choice is held by a robot; wait briefly rather than break the ring
+            first = next(_step(cell, (h + o) % 4) for o in _ORDER if ctx.is_open(_step(cell, (h + o) % 4)))
+            if first == held:
+                self.blocked_by_robot += 1
+                return Action.WAIT, None, False
+        if cand is not None:
+            self.blocked_by_robot = 0
+            self._yielded.clear()
+            if self.phase not in (Phase.BOUNDARY.value, Phase.ONLINE.value, Phase.DETOUR.value):
+                self.phase = Phase.ONLINE.value
+            if self.phase != Phase.BOUNDARY.value:
+                self.phase = (
+                    Phase.DETOUR.value
+                    if ctx.val(cand) == UNKNOWN and self.phase != Phase.BOUNDARY.value
+                    else Phase.ONLINE.value
+                )
+            if self._is_gate(ctx, cand) and cand not in self.gate_stack:
+                self.gate_stack.append(cand)
+                events.append(f"gate-set {cand[0]},{cand[1]}")
+            return self._go(cand, ctx), cand, False
+        if held is not None and self.blocked_by_robot < self.contact_patience * 3:
+            self.blocked_by_robot += 1
+            return Action.WAIT, None, False
+        self.blocked_by_robot = 0
+        # dead end: GATEs first (reverse order), then the nearest work
+        return self._dead_end(ctx, events)
+
+    def _dead_end(self, ctx: _Ctx, events: list[str]) -> tuple[Action, Cell | None, bool]:
+        while self.gate_stack:
+            gate = self.gate_stack[-1]
+            if ctx.has_open_neighbour(gate) or ctx.val(gate) < OBSTACLE:
+                # the other side of this GATE still has work: go back to it
+                path = ctx.path_to({gate} | set(ctx.open_neighbours(gate)), allow_unknown=False)
+                if path is not None:
+                    self.gate_stack.pop()
+                    events.append(f"gate-closed {gate[0]},{gate[1]}")
+                    if not path:
+                        break
+                    self._start_route(path, "gate")
+                    self.phase = Phase.TO_GATE.value
+                    return self._follow_route(ctx, events) or (Action.WAIT, None, False)
+            self.gate_stack.pop()
+            events.append(f"gate-closed {gate[0]},{gate[1]}")
+            if self.policy == "paper":
+                # the paper: no planned cell at the GATE, another robot took that side: stop
+                self.phase = Phase.STOPPED.value
+                events.append("stop")
+                return Action.STOP, None, False
+        goal = ctx.nearest_work(self.yield_work)
+        if goal is None:
+            if ctx.any_work_left_for_others(self.yield_work):
+                self.phase = Phase.WAITING.value
+                return Action.WAIT, None, False
+            self.phase = Phase.DONE.value
+            events.append("done")
+            return Action.STOP, None, False
+        path, kind = goal
+        if not path:
+            return Action.WAIT, None, False
+        self._start_route(path, kind)
+        self.phase = Phase.FALLBACK.value if kind == "frontier" else Phase.TO_PLANNED.value
+        res = self._follow_route(ctx, events)
+        return res or (Action.WAIT, None, False)
+
+    def _start_route(self, path: list[Cell], kind: str) -> None:
+        self.route = path
+        self.route_goal = path[-1]
+        self.route_kind = kind
+
+    def _follow_route(self, ctx: _Ctx, events: list[str]) -> tuple[Action, Cell | None, bool] | None:
+        cell = self.cell
+        while self.route and self.route[0] == cell:
+            self.route.pop(0)
+        goal = self.route_goal
+        if not self.route or goal is None:
+            self.route = []
+            return None
+        # the goal was taken by someone else, or became an obstacle: re-plan
+        gv = ctx.val(goal)
+        if self.route_kind in ("planned", "frontier", "rejoin") and gv >= OBSTACLE:
+            self.route = []
+            return None
+        nxt = self.route[0]
+        if abs(nxt[0] - cell[0]) + abs(nxt[1] - cell[1]) != 1 or nxt in ctx.walls or ctx.val(nxt) == OBSTACLE:
+            self.route = []
+            return None
+        if nxt in ctx.robot_cells or nxt in ctx.permanent:
+            if nxt in ctx.permanent or self.blocked_by_robot >= self.contact_patience:
+                self.blocked_by_robot = 0
+                self._yielded.add(nxt)
+                self.route = []
+                return None
+            self.blocked_by_robot += 1
+            return Action.WAIT, None, False
+        self.blocked_by_robot = 0
+        fallback = self.route_kind in ("frontier", "rejoin")
+        return self._go(nxt, ctx), nxt, fallback
+
+    def _go(self, n: Cell, ctx: _Ctx) -> Action:
+        h = self.heading
+        d = _dir(self.cell, n)
+        if d == h:
+            return Action.FORWARD
+        if d == (h + 1) % 4:
+            return Action.RIGHT
+        if d == (h + 3) % 4:
+            return Action.LEFT
+        # behind: turn towards the side with the wall (either works)
+        return Action.RIGHT
+
+    def _is_gate(self, ctx: _Ctx, n: Cell) -> bool:
+        """Is ``n`` a pinch: covering it splits its uncovered neighbourhood into several pieces?"""
+        if self.phase == Phase.BOUNDARY.value:
+            return False
+        ring = []
+        for dr, dc in _RING:
+            m = (n[0] + dr, n[1] + dc)
+            ring.append(m != self.cell and ctx.in_bounds(m) and ctx.val(m) <= PLANNED and m not in ctx.walls)
+        # count runs of uncovered cells around the ring; corners join only through edge cells
+        runs = 0
+        for i in range(8):
+            if ring[i] and not ring[i - 1]:
+                # a corner cell (even index) is part of the run only when an edge cell touches it
+                runs += 1
+        if all(ring):
+            return False
+        # corners without an uncovered edge neighbour in the ring are not 4-connected to anything
+        return _edge_runs(ring) >= 2
+
+
+def _edge_runs(ring: list[bool]) -> int:
+    """Number of 4-connected pieces among the uncovered edge cells of the 8-ring (corners link)."""
+    edges = [ring[1], ring[3], ring[5], ring[7]]  # N, E, S, W
+    corners = [ring[2], ring[4], ring[6], ring[0]]  # NE, SE, SW, NW: corner i joins edge i and i+1
+    if not any(edges):
+        return 0
+    parent = list(range(4))
+
+    def find(i: int) -> int:
+        while parent[i] != i:
+            i = parent[i]
+        return i
+
+    for i in range(4):
+        j = (i + 1) % 4
+        if edges[i] and edges[j] and corners[i]:
+            parent[find(i)] = find(j)
+    return len({find(i) for i in range(4) if edges[i]})
+
+
+class _Ctx:
+    """One tick's view: the replica grid plus this tick's own writes, and the other robots."""
+
+    __slots__ = ("p", "grid", "data", "cols", "rows", "pending", "writes", "walls", "robot_cells",
+                 "maybe_cells", "permanent", "claims", "starts", "others", "live_pos")
+
+    def __init__(self, p: Planner, grid: Grid, others: Mapping[str, Announce], failed) -> None:
+        self.p = p
+        self.grid = grid
+        self.data = grid.data
+        self.cols = grid.cols
+        self.rows = grid.rows
+        self.pending: dict[int, int] = {}
+        self.writes: list[CellWrite] = []
+        self.walls: set[Cell] = set()
+        self.robot_cells: set[Cell] = set()  # where other robots are (best estimate) now
+        self.maybe_cells: set[Cell] = set()  # where they may still be (a move that could bump)
+        self.permanent: set[Cell] = set()  # failed or ended robots' bodies
+        self.claims: dict[Cell, str] = {}  # cells other robots intend to enter next
+        self.starts: set[Cell] = set()
+        self.others = others
+        self.live_pos: dict[str, Cell] = {}
+        me = p.robot
+        for rid, a in others.items():
+            if rid == me or a is None:
+                continue
+            self.starts.add(tuple(a.start))
+            c = tuple(a.cell)
+            if rid in failed:
+                self.permanent.add(c)
+                self.robot_cells.add(c)
+                continue
+            t = tuple(a.target) if a.target is not None else None
+            moving = t is not None and t == _step(c, a.heading)
+            if moving:
+                self.robot_cells.add(t)
+                self.maybe_cells.add(c)
+                self.live_pos[rid] = t
+                # a robot moving ahead in our own direction leaves its cell free for us
+                if a.heading != p.heading:
+                    self.robot_cells.add(c)
+            else:
+                self.robot_cells.add(c)
+                self.live_pos[rid] = c
+                if t is not None:
+                    self.claims[t] = rid
+
+    def in_bounds(self, n: Cell) -> bool:
+        return 0 <= n[0] < self.rows and 0 <= n[1] < self.cols
+
+    def val(self, n: Cell) -> int:
+        i = n[0] * self.cols + n[1]
+        v = self.data[i]
+        pv = self.pending.get(i)
+        return pv if pv is not None and pv > v else v
+
+    def write(self, n: Cell, state: int) -> None:
+        if self.val(n) < state:
+            self.pending[n[0] * self.cols + n[1]] = state
+            self.writes.append((n[0], n[1], state))
+
+    def is_open(self, n: Cell) -> bool:
+        """Uncovered, not known blocked, not a failed body."""
+        if not (0 <= n[0] < self.rows and 0 <= n[1] < self.cols):
+            return False
+        if n in self.walls or n in self.permanent:
+            return False
+        return self.val(n) <= PLANNED
+
+    def claimed_by(self, n: Cell) -> str | None:
+        return self.claims.get(n)
+
+    def open_neighbours(self, n: Cell) -> list[Cell]:
+        out = []
+        for dr, dc in STEPS:
+            m = (n[0] + dr, n[1] + dc)
+            if self.is_open(m) and self.val(m) == PLANNED:
+                out.append(m)
+        return out
+
+    def has_open_neighbour(self, n: Cell) -> bool:
+        return bool(self.open_neighbours(n))
+
+    # -- search ----------------------------------------------------------------------------------
+
+    def _passable(self, i: int) -> bool:
+        v = self.data[i]
+        pv = self.pending.get(i)
+        if pv is not None and pv > v:
+            v = pv
+        return v == COVERED or v == PLANNED
+
+    def path_to(self, goals: set[Cell], *, allow_unknown: bool) -> list[Cell] | None:
+        """Shortest path (cells after the robot's own) over known free cells to any goal."""
+        start = self.p.cell
+        if start in goals:
+            return []
+        cols, rows = self.cols, self.rows
+        s = start[0] * cols + start[1]
+        goal_idx = {g[0] * cols + g[1] for g in goals}
+        block = {c[0] * cols + c[1] for c in self.permanent} | {c[0] * cols + c[1] for c in self.walls}
+        prev = {s: -1}
+        q = deque([s])
+        while q:
+            i = q.popleft()
+            r, c = divmod(i, cols)
+            for j, ok in ((i - cols, r > 0), (i + 1, c < cols - 1), (i + cols, r < rows - 1), (i - 1, c > 0)):
+                if not ok or j in prev or j in block:
+                    continue
+                if j in goal_idx:
+                    prev[j] = i
+                    return self._unwind(prev, j)
+                if self._passable(j):
+                    prev[j] = i
+                    q.append(j)
+        return None
+
+    def _unwind(self, prev: dict[int, int], j: int) -> list[Cell]:
+        out = []
+        cols = self.cols
+        while prev[j] != -1:
+            out.append(divmod(j, cols))
+            j = prev[j]
+        out.reverse()
+        return out
+
+    def nearest_work(self, yield_work: bool) -> tuple[list[Cell], str] | None:
+        """Breadth-first from the robot over known free cells to the nearest PLANNED cell (or, when
+        there is none, the nearest frontier).  Work nearer to another live robot is left to it."""
+        p = self.p
+        start = p.cell
+        cols, rows = self.cols, self.rows
+        data, pending = self.data, self.pending
+        s = start[0] * cols + start[1]
+        block = {c[0] * cols + c[1] for c in self.permanent} | {c[0] * cols + c[1] for c in self.walls}
+        occupied = {c[0] * cols + c[1] for c in self.robot_cells}
+        rivals = list(self.live_pos.items())
+        me = p.robot
+        prev = {s: -1}
+        dist = {s: 0}
+        q = deque([s])
+        frontier_goal = None
+        while q:
+            i = q.popleft()
+            r, c = divmod(i, cols)
+            d = dist[i] + 1
+            for j, ok in ((i - cols, r > 0), (i + 1, c < cols - 1), (i + cols, r < rows - 1), (i - 1, c > 0)):
+                if not ok or j in prev or j in block:
+                    continue
+                v = data[j]
+                pv = pending.get(j)
+                if pv is not None and pv > v:
+                    v = pv
+                if v == OBSTACLE:
+                    continue
+                prev[j] = i
+                dist[j] = d
+                if v == PLANNED:
+                    if j not in occupied and not (yield_work and _someone_nearer(divmod(j, cols), d, rivals, me)):
+                        return self._unwind(prev, j), "planned"
+                    q.append(j)
+                elif v == UNKNOWN:
+                    if frontier_goal is None and j not in occupied:
+                        frontier_goal = j
+                else:
+                    q.append(j)
+        if frontier_goal is not None:
+            return self._unwind(prev, frontier_goal), "frontier"
+        return None
+
+    def any_work_left_for_others(self, yield_work: bool) -> bool:
+        """Is there work reachable at all (ignoring the yield rule and robots in the way)?"""
+        if not yield_work and not self.robot_cells:
+            return False
+        p = self.p
+        cols, rows = self.cols, self.rows
+        data, pending = self.data, self.pending
+        s = p.cell[0] * cols + p.cell[1]
+        block = {c[0] * cols + c[1] for c in self.permanent} | {c[0] * cols + c[1] for c in self.walls}
+        seen = {s}
+        q = deque([s])
+        while q:
+            i = q.popleft()
+            r, c = divmod(i, cols)
+            for j, ok in ((i - cols, r > 0), (i + 1, c < cols - 1), (i + cols, r < rows - 1), (i - 1, c > 0)):
+                if not ok or j in seen or j in block:
+                    continue
+                seen.add(j)
+                v = data[j]
+                pv = pending.get(j)
+                if pv is not None and pv > v:
+                    v = pv
+                if v == PLANNED or v == UNKNOWN:
+                    if v == PLANNED or self._next_to_covered(j):
+                        return True
+                    continue
+                if v == COVERED:
+                    q.append(j)
+        return False
+
+    def _next_to_covered(self, j: int) -> bool:
+        r, c = divmod(j, self.cols)
+        for dr, dc in STEPS:
+            m = (r + dr, c + dc)
+            if self.in_bounds(m) and self.val(m) == COVERED:
+                return True
+        return False
+
+
+def _someone_nearer(cell: Cell, d: int, rivals: list[tuple[str, Cell]], me: str) -> bool:
+    """Is another live robot nearer (Manhattan, a lower bound of its path) than our path ``d``?"""
+    for rid, pos in rivals:
+        dm = abs(pos[0] - cell[0]) + abs(pos[1] - cell[1])
+        if dm < d or (dm == d and _prio(rid) < _prio(me)):
+            return True
+    return False
+
+
+def _step(cell: Cell, heading: int) -> Cell:
+    dr, dc = STEPS[heading]
+    return (cell[0] + dr, cell[1] + dc)
+
+
+def _dir(a: Cell, b: Cell) -> int:
+    dr, dc = b[0] - a[0], b[1] - a[1]
+    return STEPS.index((dr, dc))
+
+
+def _prio(rid: str):
+    return (0, int(rid), rid) if rid.isdigit() else (1, 0, rid)
