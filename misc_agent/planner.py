@@ -107,7 +107,8 @@ class Planner:
         return tuple(self.gate_stack)
 
     def announce(self, decision: Decision) -> Announce:
-        return Announce(self.robot, self.start, self.cell, decision.target, self.heading, decision.phase)
+        return Announce(self.robot, self.start, self.cell, decision.target, self.heading, decision.phase,
+                        decision.action == Action.FORWARD)
 
     def step(
         self,
@@ -136,9 +137,10 @@ class Planner:
             if ctx.in_bounds(n) and n not in ctx.robot_cells:
                 ctx.write(n, OBSTACLE)
         if obs.bumped:
+            # a front bump: a wall, unless a robot is (or may be) in that cell
             n = _step(cell, h)
-            walls.add(n)
             if ctx.in_bounds(n) and n not in ctx.robot_cells and n not in ctx.maybe_cells:
+                walls.add(n)
                 ctx.write(n, OBSTACLE)
         ctx.walls = walls
         plan_offs = (3, 1, 0) if self.plan_right else (3,)
@@ -191,7 +193,7 @@ class Planner:
             first = next(_step(cell, (h + o) % 4) for o in _ORDER if ctx.is_open(_step(cell, (h + o) % 4)))
             if first == held:
                 self.blocked_by_robot += 1
-                return Action.WAIT, None, False
+                return Action.WAIT, held, False
         if cand is not None:
             self.blocked_by_robot = 0
             self._yielded.clear()
@@ -209,7 +211,7 @@ class Planner:
             return self._go(cand, ctx), cand, False
         if held is not None and self.blocked_by_robot < self.contact_patience * 3:
             self.blocked_by_robot += 1
-            return Action.WAIT, None, False
+            return Action.WAIT, held, False
         self.blocked_by_robot = 0
         # dead end: GATEs first (reverse order), then the nearest work
         return self._dead_end(ctx, events)
@@ -233,7 +235,6 @@ class Planner:
             if self.policy == "paper":
                 # the paper: no planned cell at the GATE, another robot took that side: stop
                 self.phase = Phase.STOPPED.value
-                events.append("stop")
                 return Action.STOP, None, False
         goal = ctx.nearest_work(self.yield_work)
         if goal is None:
@@ -241,7 +242,6 @@ class Planner:
                 self.phase = Phase.WAITING.value
                 return Action.WAIT, None, False
             self.phase = Phase.DONE.value
-            events.append("done")
             return Action.STOP, None, False
         path, kind = goal
         if not path:
@@ -280,7 +280,7 @@ class Planner:
                 self.route = []
                 return None
             self.blocked_by_robot += 1
-            return Action.WAIT, None, False
+            return Action.WAIT, nxt, False
         self.blocked_by_robot = 0
         fallback = self.route_kind in ("frontier", "rejoin")
         return self._go(nxt, ctx), nxt, fallback
@@ -370,7 +370,7 @@ class _Ctx:
                 self.robot_cells.add(c)
                 continue
             t = tuple(a.target) if a.target is not None else None
-            moving = t is not None and t == _step(c, a.heading)
+            moving = a.moving and t is not None
             if moving:
                 self.robot_cells.add(t)
                 self.maybe_cells.add(c)

@@ -67,6 +67,7 @@ class Announce:
     target: Cell | None
     heading: int
     phase: str
+    moving: bool = False  # True when this tick's action drives into ``target``
 
 
 @dataclass(frozen=True, slots=True)

@@ -245,6 +245,7 @@ def _announce_from(d: dict, ctx: _Ctx) -> Announce:
         target=_opt_cell(d["target"], ctx, "announce target"),
         heading=_heading(d["heading"], "announce heading"),
         phase=_str(d["phase"], "announce phase", MAX_NAME),
+        moving=_bool(d["moving"], "announce moving"),
     )
 
 
@@ -256,6 +257,7 @@ def _announce_to(x: Announce) -> dict:
         "target": None if x.target is None else list(x.target),
         "heading": x.heading,
         "phase": str(x.phase),
+        "moving": bool(x.moving),
     }
 
 
@@ -505,7 +507,8 @@ class _Codec:
 DELTA = _Codec(Delta, "misc-delta", ("writer", "seq", "cells"), _delta_to, _delta_from)
 SNAPSHOT = _Codec(Snapshot, "misc-snapshot", ("rows", "cols", "cells", "versions"), _snapshot_to, _snapshot_from)
 ANNOUNCE = _Codec(
-    Announce, "misc-announce", ("robot", "start", "cell", "target", "heading", "phase"), _announce_to, _announce_from
+    Announce, "misc-announce", ("robot", "start", "cell", "target", "heading", "phase", "moving"),
+    _announce_to, _announce_from
 )
 _CODECS: tuple[_Codec, ...] = (
     DELTA,
