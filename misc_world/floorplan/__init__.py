@@ -1,0 +1,50 @@
+"""Floor-plan loaders: ASCII text, ROS map_server YAML + image, geometric JSON, and built-in scenarios.
+
+``load(spec)`` takes a built-in name (see ``builtin_names()``) or a file path (``.txt`` ASCII,
+``.yaml``/``.yml`` ROS map_server, ``.json`` geometric) and returns a ``FloorPlan``.  Every bad
+input raises ``MapError`` with one line ``FILE:ROW:COL: reason`` (1-based row and column, where
+they apply).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from misc_world.floorplan.ascii import load_ascii, parse_ascii, to_ascii
+from misc_world.floorplan.builtin import builtin_description, builtin_names, load_builtin
+from misc_world.floorplan.errors import MapError
+from misc_world.floorplan.geometric import build_plan, load_geometric, parse_json_text
+from misc_world.floorplan.ros import load_ros
+from misc_world.plan import FloorPlan
+
+__all__ = [
+    "MapError", "load", "builtin_names", "builtin_description", "parse_ascii", "parse_json_text",
+    "build_plan", "to_ascii", "load_ascii", "load_ros", "load_geometric",
+]
+
+LOADERS = {".txt": load_ascii, ".yaml": load_ros, ".yml": load_ros, ".json": load_geometric}
+
+
+def load(spec: str, robot_diameter: float | None = None) -> FloorPlan:
+    """Load a built-in scenario by name or a map file by path; raises MapError on bad input."""
+    spec = str(spec)
+    if robot_diameter is not None and not robot_diameter > 0:
+        raise MapError(spec, f"robot diameter must be positive, got {robot_diameter}")
+    if spec in builtin_names():
+        return load_builtin(spec, robot_diameter)
+    path = Path(spec)
+    loader = LOADERS.get(path.suffix.lower())
+    if not path.exists():
+        if loader is None:
+            raise MapError(spec, f"no such map file or built-in map (built-ins: {', '.join(builtin_names())})")
+        raise MapError(spec, "no such map file")
+    if path.is_dir():
+        raise MapError(spec, "is a directory, not a map file")
+    if loader is None:
+        raise MapError(spec, f"unknown map file type {path.suffix!r} (use .txt, .yaml or .json)")
+    try:
+        return loader(path, robot_diameter)
+    except MapError:
+        raise
+    except (OSError, ValueError, MemoryError) as exc:  # defensive: never let a raw exception escape
+        raise MapError(spec, f"cannot load map: {exc.__class__.__name__}: {exc}") from None

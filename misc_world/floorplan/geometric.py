@@ -1,0 +1,249 @@
+"""Geometric floor plans (``.json``): walls and polygons in world units, rasterised to robot-sized cells.
+
+Format (world coordinates: x right, y down, origin top-left, in the same units as the robot diameter)::
+
+    {
+      "size": [900, 700],
+      "walls": [{"from": [0, 300], "to": [400, 300], "thickness": 10}],
+      "obstacles": [[[500, 450], [650, 600], [420, 600]]],
+      "starts": {"1": [10, 690]},
+      "name": "optional", "description": "optional"
+    }
+
+``size`` is the ``[width, height]`` of the floor; everything outside it is blocked, and the grid has
+``floor(width / d)`` columns and ``floor(height / d)`` rows for robot diameter ``d`` (default 20).
+A wall is every point within ``thickness / 2`` of the segment ``from``-``to`` (a capsule, what a
+``pymunk.Segment`` with radius ``thickness / 2`` is); ``thickness`` may be 0 (a thin wall).  An
+obstacle is a simple polygon (3 or more vertices, any winding; the physics may need to split a
+non-convex one).  ``starts`` maps robot ids to world points; a start is the cell containing its point.
+The floor's outer edge is not part of the geometry: the physics bounds the world by
+``[0, width] x [0, height]`` itself.
+
+Rasterising: a cell is blocked where a robot disc (diameter = cell size) centred on the cell centre
+overlaps geometry, touching included (within a tiny epsilon), so a wall lying exactly on a cell
+border blocks the cells on both sides.  ``edge_blocked`` holds the pairs of free 4-adjacent cells
+between which the swept disc (the stadium from one centre to the other) would touch geometry, e.g.
+a short wall stub beside the line between the two centres.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+
+from misc_mapstore.lattice import Cell
+from misc_world.floorplan.errors import MapError
+from misc_world.plan import FloorPlan, Geometry, Point, Wall
+
+DEFAULT_CELL_SIZE = 20.0
+KNOWN_KEYS = {"size", "walls", "obstacles", "starts", "name", "description"}
+
+
+# ---- vectorised geometry -------------------------------------------------------------------------
+
+def point_segment_distance(px, py, ax, ay, bx, by) -> np.ndarray:
+    """Distance from points ``(px, py)`` to segments ``a``-``b`` (numpy broadcasting)."""
+    dx, dy = bx - ax, by - ay
+    den = dx * dx + dy * dy
+    with np.errstate(invalid="ignore", divide="ignore"):
+        t = np.where(den > 0, ((px - ax) * dx + (py - ay) * dy) / np.where(den > 0, den, 1.0), 0.0)
+    t = np.clip(t, 0.0, 1.0)
+    return np.hypot(px - (ax + t * dx), py - (ay + t * dy))
+
+
+def segment_segment_distance(p0x, p0y, p1x, p1y, q0x, q0y, q1x, q1y) -> np.ndarray:
+    """Distance between segments ``p0``-``p1`` and ``q0``-``q1`` (0 where they cross)."""
+    d = np.minimum(
+        np.minimum(point_segment_distance(p0x, p0y, q0x, q0y, q1x, q1y),
+                   point_segment_distance(p1x, p1y, q0x, q0y, q1x, q1y)),
+        np.minimum(point_segment_distance(q0x, q0y, p0x, p0y, p1x, p1y),
+                   point_segment_distance(q1x, q1y, p0x, p0y, p1x, p1y)))
+
+    def cross(ax, ay, bx, by, cx, cy):
+        return (bx - ax) * (cy - ay) - (by - ay) * (cx - ax)
+
+    o1 = cross(p0x, p0y, p1x, p1y, q0x, q0y)
+    o2 = cross(p0x, p0y, p1x, p1y, q1x, q1y)
+    o3 = cross(q0x, q0y, q1x, q1y, p0x, p0y)
+    o4 = cross(q0x, q0y, q1x, q1y, p1x, p1y)
+    crossing = (o1 * o2 < 0) & (o3 * o4 < 0)
+    return np.where(crossing, 0.0, d)
+
+
+def point_in_polygon(px, py, polygon: tuple[Point, ...]) -> np.ndarray:
+    """Even-odd rule: True for points strictly inside (boundary points may go either way)."""
+    inside = np.zeros(np.broadcast(px, py).shape, dtype=bool)
+    n = len(polygon)
+    for i in range(n):
+        (x1, y1), (x2, y2) = polygon[i], polygon[(i + 1) % n]
+        if y1 == y2:
+            continue
+        straddles = (y1 > py) != (y2 > py)
+        x_at = x1 + (py - y1) * (x2 - x1) / (y2 - y1)
+        inside ^= straddles & (px < x_at)
+    return inside
+
+
+def polygon_edges(polygon: tuple[Point, ...]):
+    n = len(polygon)
+    for i in range(n):
+        yield polygon[i], polygon[(i + 1) % n]
+
+
+# ---- rasterising ---------------------------------------------------------------------------------
+
+def grid_shape(geometry: Geometry, cell_size: float) -> tuple[int, int]:
+    rows = int(math.floor(geometry.height / cell_size + 1e-9))
+    cols = int(math.floor(geometry.width / cell_size + 1e-9))
+    return rows, cols
+
+
+def rasterise(geometry: Geometry, cell_size: float) -> tuple[np.ndarray, frozenset[tuple[Cell, Cell]]]:
+    """Blocked cells and edge-blocked pairs of free cells for robot discs of diameter ``cell_size``."""
+    rows, cols = grid_shape(geometry, cell_size)
+    s = float(cell_size)
+    reach = s / 2.0 + 1e-6 * s  # robot radius, touching counts as overlap
+    cy, cx = np.mgrid[0:rows, 0:cols].astype(np.float64)
+    cx = (cx + 0.5) * s
+    cy = (cy + 0.5) * s
+    blocked = np.zeros((rows, cols), dtype=bool)
+    for w in geometry.walls:
+        d = point_segment_distance(cx, cy, w.a[0], w.a[1], w.b[0], w.b[1]) - w.thickness / 2.0
+        blocked |= d <= reach
+    for poly in geometry.polygons:
+        blocked |= point_in_polygon(cx, cy, poly)
+        for (x1, y1), (x2, y2) in polygon_edges(poly):
+            blocked |= point_segment_distance(cx, cy, x1, y1, x2, y2) <= reach
+
+    pairs: list[tuple[Cell, Cell]] = []
+    free = ~blocked
+    for dr, dc in ((0, 1), (1, 0)):
+        both = free[: rows - dr, : cols - dc] & free[dr:, dc:]
+        rr, cc = np.nonzero(both)
+        if rr.size == 0:
+            continue
+        ax, ay = (cc + 0.5) * s, (rr + 0.5) * s
+        bx, by = ax + dc * s, ay + dr * s
+        hit = np.zeros(rr.shape, dtype=bool)
+        for w in geometry.walls:
+            d = segment_segment_distance(ax, ay, bx, by, w.a[0], w.a[1], w.b[0], w.b[1]) - w.thickness / 2.0
+            hit |= d <= reach
+        for poly in geometry.polygons:
+            for (x1, y1), (x2, y2) in polygon_edges(poly):
+                hit |= segment_segment_distance(ax, ay, bx, by, x1, y1, x2, y2) <= reach
+        for r, c in zip(rr[hit].tolist(), cc[hit].tolist(), strict=True):
+            pairs.append(((r, c), (r + dr, c + dc)))
+    return blocked, frozenset(pairs)
+
+
+def build_plan(geometry: Geometry, cell_size: float, starts_world: dict[str, Point] | None = None,
+               name: str = "geometric", source: str = "<geometry>") -> FloorPlan:
+    """Rasterise geometry into a FloorPlan; starts are world points, each in the cell containing it."""
+    if not cell_size > 0:
+        raise MapError(source, f"robot diameter must be positive, got {cell_size}")
+    rows, cols = grid_shape(geometry, cell_size)
+    if rows < 1 or cols < 1:
+        raise MapError(source, f"floor {geometry.width} x {geometry.height} is smaller than one cell of "
+                       f"{cell_size}")
+    blocked, edges = rasterise(geometry, cell_size)
+    if blocked.all():
+        raise MapError(source, "map has no free cell at this robot diameter")
+    starts: dict[str, Cell] = {}
+    for rid, (x, y) in (starts_world or {}).items():
+        cell = (int(math.floor(y / cell_size)), int(math.floor(x / cell_size)))
+        if not (0 <= cell[0] < rows and 0 <= cell[1] < cols):
+            raise MapError(source, f"start {rid} at ({x}, {y}) is outside the {rows} x {cols} grid")
+        if blocked[cell]:
+            raise MapError(source, f"start {rid} at ({x}, {y}) is in blocked cell {list(cell)} (0-based row, col)")
+        if cell in starts.values():
+            other = next(k for k, v in starts.items() if v == cell)
+            raise MapError(source, f"starts {other} and {rid} are in the same cell {list(cell)}")
+        starts[rid] = cell
+    return FloorPlan(name=name, blocked=blocked, cell_size=float(cell_size), starts=dict(sorted(starts.items())),
+                     edge_blocked=edges, geometry=geometry, source=source)
+
+
+# ---- JSON ----------------------------------------------------------------------------------------
+
+def _is_num(x: object) -> bool:
+    return isinstance(x, int | float) and not isinstance(x, bool) and math.isfinite(x)
+
+
+def _point(source: str, what: str, value: object) -> Point:
+    if not (isinstance(value, list) and len(value) == 2 and all(_is_num(v) for v in value)):
+        raise MapError(source, f"{what} must be a point [x, y] of two numbers, got {json.dumps(value)[:60]}")
+    return (float(value[0]), float(value[1]))
+
+
+def parse_geometry(doc: object, source: str) -> tuple[Geometry, dict[str, Point], str | None]:
+    """Validate a decoded JSON document into Geometry, world-coordinate starts and an optional name."""
+    if not isinstance(doc, dict):
+        raise MapError(source, "geometric plan must be a JSON object")
+    unknown = sorted(set(doc) - KNOWN_KEYS)
+    if unknown:
+        raise MapError(source, f"unknown key {unknown[0]!r} (known: {', '.join(sorted(KNOWN_KEYS))})")
+    if "size" not in doc:
+        raise MapError(source, "missing key 'size' ([width, height])")
+    size = doc["size"]
+    if not (isinstance(size, list) and len(size) == 2 and all(_is_num(v) and v > 0 for v in size)):
+        raise MapError(source, f"size must be [width, height] of two positive numbers, got {json.dumps(size)[:60]}")
+    walls: list[Wall] = []
+    raw_walls = doc.get("walls", [])
+    if not isinstance(raw_walls, list):
+        raise MapError(source, "walls must be a list")
+    for i, w in enumerate(raw_walls):
+        if not isinstance(w, dict) or not {"from", "to"} <= set(w) or set(w) - {"from", "to", "thickness"}:
+            raise MapError(source, f"walls[{i}] must be an object with 'from', 'to' and optional 'thickness'")
+        a = _point(source, f"walls[{i}].from", w["from"])
+        b = _point(source, f"walls[{i}].to", w["to"])
+        t = w.get("thickness", 0)
+        if not (_is_num(t) and t >= 0):
+            raise MapError(source, f"walls[{i}].thickness must be a number >= 0, got {json.dumps(t)[:60]}")
+        walls.append(Wall(a, b, float(t)))
+    polygons: list[tuple[Point, ...]] = []
+    raw_obstacles = doc.get("obstacles", [])
+    if not isinstance(raw_obstacles, list):
+        raise MapError(source, "obstacles must be a list of polygons")
+    for i, poly in enumerate(raw_obstacles):
+        if not isinstance(poly, list) or len(poly) < 3:
+            raise MapError(source, f"obstacles[{i}] must be a polygon of at least 3 points [x, y]")
+        polygons.append(tuple(_point(source, f"obstacles[{i}][{j}]", p) for j, p in enumerate(poly)))
+    raw_starts = doc.get("starts", {})
+    if not isinstance(raw_starts, dict):
+        raise MapError(source, "starts must be an object mapping robot ids to points [x, y]")
+    starts: dict[str, Point] = {}
+    for rid, p in raw_starts.items():
+        if not (rid.isdigit() and int(rid) >= 1 and str(int(rid)) == rid):
+            raise MapError(source, f"start id {rid!r} must be a positive integer like \"1\"")
+        starts[rid] = _point(source, f"starts[{rid!r}]", p)
+    name = doc.get("name")
+    if name is not None and not isinstance(name, str):
+        raise MapError(source, "name must be a string")
+    geometry = Geometry(width=float(size[0]), height=float(size[1]), walls=tuple(walls), polygons=tuple(polygons))
+    return geometry, starts, name
+
+
+def parse_json_text(text: str, source: str = "<json>", cell_size: float = DEFAULT_CELL_SIZE,
+                    name: str | None = None) -> FloorPlan:
+    try:
+        doc = json.loads(text)
+    except json.JSONDecodeError as exc:
+        raise MapError(source, f"bad JSON: {exc.msg}", row=exc.lineno, col=exc.colno) from None
+    geometry, starts, doc_name = parse_geometry(doc, source)
+    return build_plan(geometry, cell_size, starts, name=name or doc_name or Path(source).stem, source=source)
+
+
+def load_geometric(path: str | Path, robot_diameter: float | None = None) -> FloorPlan:
+    """Load a geometric JSON plan; cell size is the robot diameter (default 20)."""
+    source = str(path)
+    try:
+        text = Path(path).read_text(encoding="utf-8")
+    except UnicodeDecodeError:
+        raise MapError(source, "not a text JSON file") from None
+    except OSError as exc:
+        raise MapError(source, f"cannot read map file: {exc.strerror or exc}") from None
+    size = DEFAULT_CELL_SIZE if robot_diameter is None else robot_diameter
+    return parse_json_text(text, source, size)
