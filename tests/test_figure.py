@@ -1,0 +1,99 @@
+"""The figure of a finished run: size, cell colours, trajectories, GATE marks, determinism."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from PIL import Image
+
+from misc_mapstore.lattice import COVERED, OBSTACLE, PLANNED, UNKNOWN
+from misc_mapstore.viz import STATE_COLOURS, robot_colour
+from misc_world.figure import MARGIN, PANEL_W, TITLE_H, cell_origin, render_figure, summary_lines
+from misc_world.plan import FloorPlan
+
+ROWS, COLS, S = 8, 10, 20
+
+
+def fake_run():
+    blocked = np.zeros((ROWS, COLS), bool)
+    blocked[3:5, 4:6] = True
+    plan = FloorPlan("tiny", blocked, 20.0, starts={"1": (7, 0), "2": (0, 9)},
+                     edge_blocked=frozenset({((0, 2), (0, 3))}))
+    grid = np.full((ROWS, COLS), COVERED, np.uint8)
+    grid[blocked] = OBSTACLE
+    grid[6, 2] = PLANNED
+    grid[6, 3] = UNKNOWN
+    p1 = [[7, c] for c in range(COLS)] + [[r, 9] for r in range(6, 3, -1)]
+    p2 = [[0, c] for c in range(9, -1, -1)] + [[r, 0] for r in range(1, 5)]
+    report = {"schema": "misc-report/1", "map": "tiny", "coverable_cells": 76, "covered_cells": 74,
+              "walled_off_cells": 0, "complete": False, "total_moves": 26, "repetition_rate": 0.0526,
+              "makespan_ticks": 40, "lower_bound_moves": 37,
+              "robots": {"2": {"start": [0, 9], "moves": len(p2) - 1, "status": "stopped", "path": p2},
+                         "1": {"start": [7, 0], "moves": len(p1) - 1, "status": "done", "path": p1}}}
+    gates = {"2": [(5, 7), (5, 8)]}
+    return plan, grid, report, gates
+
+
+def pixel(img: Image.Image, cell, dx: int, dy: int):
+    x, y = cell_origin(cell, S)
+    return img.getpixel((x + dx, y + dy))
+
+
+def region_count(img: Image.Image, cell, colour) -> int:
+    x, y = cell_origin(cell, S)
+    arr = np.asarray(img.crop((x, y, x + S, y + S)))
+    return int(np.all(arr == np.array(colour, np.uint8), axis=-1).sum())
+
+
+def test_figure_size_cells_and_trajectories(tmp_path):
+    plan, grid, report, gates = fake_run()
+    out = tmp_path / "fig" / "run.png"
+    size = render_figure(out, plan, grid, report, gates=gates, scale=S)
+    assert out.is_file()
+    img = Image.open(out).convert("RGB")
+    assert img.size == size
+    assert size[0] == MARGIN + COLS * S + MARGIN + PANEL_W
+    assert size[1] >= MARGIN + TITLE_H + ROWS * S + MARGIN
+    # covered cells away from the paths show the covered colour (checked off the grid lines)
+    for cell in [(2, 2), (5, 3), (6, 6), (1, 7)]:
+        assert pixel(img, cell, 4, 4) == STATE_COLOURS[COVERED], cell
+        assert region_count(img, cell, STATE_COLOURS[COVERED]) > S * S // 2
+    assert pixel(img, (6, 2), 4, 4) == STATE_COLOURS[PLANNED]
+    assert pixel(img, (6, 3), 4, 4) == STATE_COLOURS[UNKNOWN]
+    assert pixel(img, (3, 4), 6, 6) == STATE_COLOURS[OBSTACLE]
+    # robot 1 (solid) crosses the bottom row through the cell centres (offset by its lane)
+    c1 = robot_colour("1")
+    for col in range(1, 9):
+        assert region_count(img, (7, col), c1) >= S // 2, col
+    # robot 2 (dashed) along the top row: drawn, but with gaps
+    c2 = robot_colour("2")
+    counts = [region_count(img, (0, col), c2) for col in range(1, 9)]
+    assert sum(counts) > 2 * S
+    assert sum(counts) < sum(region_count(img, (7, col), c1) for col in range(1, 9))
+    # GATE cells are marked in their robot's colour; a plain covered cell has no such pixels
+    for cell in gates["2"]:
+        assert region_count(img, cell, c2) > S
+    assert region_count(img, (2, 2), c2) == 0
+    # the legend shows both robots' line samples in the margin
+    margin = np.asarray(img.crop((MARGIN + COLS * S + MARGIN, 0, size[0], size[1])))
+    for colour in (c1, c2):
+        assert np.all(margin == np.array(colour, np.uint8), axis=-1).sum() > 20
+
+
+def test_figure_is_deterministic_and_defaults(tmp_path):
+    plan, grid, report, gates = fake_run()
+    a, b = tmp_path / "a.png", tmp_path / "b.png"
+    render_figure(a, plan, grid, report, gates=gates)
+    render_figure(b, plan, grid, report, gates=gates)
+    assert a.read_bytes() == b.read_bytes()
+    size = render_figure(tmp_path / "c.png", plan, grid, {"robots": {}})  # bare report, no gates
+    assert Image.open(tmp_path / "c.png").size == size
+
+
+def test_summary_numbers_and_bad_grid(tmp_path):
+    plan, grid, report, _ = fake_run()
+    lines = summary_lines(report)
+    assert "repetition rate: 5.26%" in lines and "coverable cells: 76" in lines
+    assert "makespan: 40 ticks" in lines and "covered cells: 74" in lines
+    with pytest.raises(ValueError):
+        render_figure(tmp_path / "x.png", plan, grid[:, :5], report)
