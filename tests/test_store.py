@@ -1,0 +1,285 @@
+"""misc-mapstore as a real process over real Zenoh on 127.0.0.1, and the MapClient replica."""
+
+from __future__ import annotations
+
+import os
+import queue
+import re
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+
+import numpy as np
+import pytest
+import zenoh
+
+from misc_mapstore import wire
+from misc_mapstore.keys import Keys
+from misc_mapstore.lattice import Delta, Replica
+from misc_mapstore.messages import SyncReply, SyncRequest
+from misc_mapstore.zenoh_cfg import open_session
+
+R, C = 20, 30
+RUN = "t"
+KEYS = Keys(RUN)
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+class Proc:
+    """A misc-mapstore process whose output lines are collected by a reader thread."""
+
+    def __init__(self, args: list[str]) -> None:
+        self.p = subprocess.Popen(
+            [sys.executable, "-m", "misc_mapstore.store", *args],
+            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+        )
+        self.lines: list[str] = []
+        self._q: queue.Queue[str] = queue.Queue()
+        threading.Thread(target=self._read, daemon=True).start()
+
+    def _read(self) -> None:
+        for line in self.p.stdout:
+            self.lines.append(line.rstrip("\n"))
+            self._q.put(line)
+
+    def wait_line(self, pattern: str, timeout: float = 10.0) -> re.Match:
+        deadline = time.monotonic() + timeout
+        for line in list(self.lines):
+            if m := re.search(pattern, line):
+                return m
+        while time.monotonic() < deadline:
+            try:
+                line = self._q.get(timeout=max(0.01, deadline - time.monotonic()))
+            except queue.Empty:
+                break
+            if m := re.search(pattern, line):
+                return m
+        raise AssertionError(f"no line matching {pattern!r} in {self.lines}")
+
+    def stop(self, sig=signal.SIGTERM, timeout: float = 10.0) -> int:
+        if self.p.poll() is None:
+            self.p.send_signal(sig)
+        try:
+            return self.p.wait(timeout)
+        except subprocess.TimeoutExpired:
+            self.p.kill()
+            self.p.wait(5)
+            raise AssertionError(f"store did not exit on {sig}: {self.lines}") from None
+
+
+@pytest.fixture
+def procs():
+    started: list[Proc] = []
+
+    def start(*args: str) -> Proc:
+        p = Proc(list(args))
+        started.append(p)
+        p.wait_line("ready")
+        return p
+
+    yield start
+    for p in started:
+        if p.p.poll() is None:
+            os.kill(p.p.pid, signal.SIGKILL)
+            p.p.wait(5)
+
+
+@pytest.fixture
+def sessions():
+    opened: list[zenoh.Session] = []
+
+    def open_(ep: str, mode: str = "client") -> zenoh.Session:
+        s = open_session(mode, connect=[ep])
+        opened.append(s)
+        return s
+
+    yield open_
+    for s in opened:
+        s.close()
+
+
+def sync(session: zenoh.Session, req: SyncRequest | None = None, timeout: float = 2.0) -> SyncReply | None:
+    payload = wire.encode(req or SyncRequest())
+    for reply in session.get(KEYS.sync, payload=payload, timeout=timeout):
+        if reply.ok is not None:
+            return wire.decode(reply.ok.payload.to_bytes(), SyncReply, rows=R, cols=C)
+    return None
+
+
+def wait_versions(session, want: dict[str, int], timeout: float = 10.0) -> SyncReply:
+    deadline = time.monotonic() + timeout
+    last = None
+    while time.monotonic() < deadline:
+        last = sync(session)
+        if last is not None and all(last.versions.get(w, 0) >= s for w, s in want.items()):
+            return last
+        time.sleep(0.05)
+    raise AssertionError(f"store never reached {want}: {last and last.versions}")
+
+
+def stats_of(proc: Proc) -> dict[str, int]:
+    m = proc.wait_line(r"stats (.*)")
+    return {k: int(v) for k, v in re.findall(r"(\w+)=(\d+)", m.group(1))}
+
+
+def publish_until_heard(session, key: str, payloads: list[bytes], check, timeout: float = 10.0) -> None:
+    """Zenoh drops puts made before the routes exist: publish, and publish again until heard."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        for p in payloads:
+            session.put(key, p)
+        t = time.monotonic() + 0.3
+        while time.monotonic() < t:
+            if check():
+                return
+            time.sleep(0.03)
+    raise AssertionError("store never saw the deltas")
+
+
+def random_deltas(rng, writer: str, n: int) -> list[Delta]:
+    return [
+        Delta(writer, i, tuple((int(rng.integers(R)), int(rng.integers(C)), int(rng.integers(4)))
+                               for _ in range(int(rng.integers(1, 4)))))
+        for i in range(1, n + 1)
+    ]
+
+
+def test_two_publishers_snapshot_and_sync(procs, sessions):
+    ep = f"tcp/127.0.0.1:{free_port()}"
+    store = procs("--run", RUN, "--rows", str(R), "--cols", str(C), "--listen", ep)
+    a, b, q = sessions(ep), sessions(ep, "peer"), sessions(ep)
+    rng = np.random.default_rng(1)
+    da, db = random_deltas(rng, "1", 50), random_deltas(rng, "2", 30)
+    ref = Replica(R, C)
+    for d in da + db:
+        ref.apply(d)
+
+    def heard():
+        r = sync(q, timeout=1.0)
+        return r is not None and r.versions == {"1": 50, "2": 30}
+
+    # interleave both publishers
+    for x, y in zip(da, db + [None] * 20, strict=True):
+        a.put(KEYS.delta("1"), wire.encode(x))
+        if y is not None:
+            b.put(KEYS.delta("2"), wire.encode(y))
+    if not heard():  # anything sent before the routes were up is sent again
+        publish_until_heard(a, KEYS.delta("1"), [wire.encode(x) for x in da], lambda: True, 1)
+        publish_until_heard(b, KEYS.delta("2"), [wire.encode(y) for y in db], heard)
+    full = sync(q)
+    assert full.snapshot is not None and full.snapshot.cells == bytes(ref.grid.data)
+    assert full.versions == full.snapshot.versions == {"1": 50, "2": 30}
+    part = sync(q, SyncRequest(versions={"1": 45, "2": 30}, want_snapshot=False))
+    assert part.snapshot is None and [(d.writer, d.seq) for d in part.deltas] == [("1", s) for s in range(46, 51)]
+    assert list(part.deltas) == da[45:]
+    # the liveliness token of the store
+    tokens = [str(r.ok.key_expr) for r in q.liveliness().get(KEYS.store_token, timeout=2.0) if r.ok]
+    assert tokens == [KEYS.store_token]
+    assert store.stop() == 0
+    s = stats_of(store)
+    assert s["rejected"] == 0 and s["applied"] == 80
+
+
+def test_garbage_is_rejected_and_the_map_unchanged(procs, sessions):
+    ep = f"tcp/127.0.0.1:{free_port()}"
+    store = procs("--run", RUN, "--rows", str(R), "--cols", str(C), "--listen", ep)
+    pub, q = sessions(ep), sessions(ep)
+    good = Delta("1", 1, ((2, 3, 3),))
+    publish_until_heard(pub, KEYS.delta("1"), [wire.encode(good)],
+                        lambda: (r := sync(q, timeout=1)) is not None and r.versions == {"1": 1})
+    before = sync(q)
+    rng = np.random.default_rng(7)
+    garbage = [bytes(rng.integers(0, 256, int(rng.integers(0, 64)), dtype=np.uint8)) for _ in range(20)]
+    garbage += [
+        wire.encode(wire.Gates("1", ((0, 0),))),  # wrong schema
+        wire.encode(Delta("1", 2, ((R, 0, 3),))),  # out of range
+        wire.encode(Delta("1", 2, ((0, C + 5, 3),))),
+        wire.encode(Delta("1", 2, ((0, 0, 1),) * (wire.MAX_DELTA_CELLS + 1))),  # too many cells
+        b"\x00" * (wire.MAX_BYTES + 10),  # oversized
+        wire.encode(Delta("2", 1, ((5, 5, 3),))),  # writer claiming another robot's id
+    ]
+    for g in garbage:
+        pub.put(KEYS.delta("1"), g)
+    pub.put(KEYS.root + "/robot/bad id!/delta", wire.encode(Delta("1", 2, ((1, 1, 1),))))
+    n_bad = len(garbage)
+    # a marker delta after the garbage: once it is in, every message before it was seen
+    publish_until_heard(pub, KEYS.delta("3"), [wire.encode(Delta("3", 1, ((0, 0, 1),)))],
+                        lambda: (r := sync(q, timeout=1)) is not None and r.versions.get("3") == 1)
+    after = sync(q)
+    assert store.p.poll() is None  # still running
+    b, a = before.snapshot.array().copy(), after.snapshot.array().copy()
+    assert a[0, 0] == 1 and b[0, 0] == 0
+    a[0, 0] = 0
+    assert (a == b).all(), "garbage changed the map"
+    assert after.versions == {"1": 1, "3": 1}
+    # a bad sync query gets an error reply, the store keeps running
+    errs = [r.err for r in q.get(KEYS.sync, payload=b"\xff\x00", timeout=2.0) if r.err is not None]
+    assert errs and b"bad sync request" in errs[0].payload.to_bytes()
+    assert store.stop() == 0
+    s = stats_of(store)
+    assert s["rejected"] >= n_bad, s
+    assert s["bad_queries"] == 1
+
+
+@pytest.mark.timeout(60)
+def test_sigkill_restart_keeps_acknowledged(procs, sessions, tmp_path):
+    port = free_port()
+    ep = f"tcp/127.0.0.1:{port}"
+    data = str(tmp_path / "store")
+    args = ("--run", RUN, "--rows", str(R), "--cols", str(C), "--listen", ep, "--data-dir", data,
+            "--compact-interval", "0.4")
+    store = procs(*args)
+    pub, q = sessions(ep), sessions(ep)
+    rng = np.random.default_rng(3)
+    deltas = random_deltas(rng, "w", 100000)
+    stop = threading.Event()
+
+    def stream():
+        for d in deltas:
+            if stop.is_set():
+                return
+            pub.put(KEYS.delta("w"), wire.encode(d))
+            if d.seq % 50 == 0:
+                time.sleep(0.005)
+
+    t = threading.Thread(target=stream)
+    t.start()
+    acked = None
+    try:
+        deadline = time.monotonic() + 1.5
+        while time.monotonic() < deadline:
+            r = sync(q, timeout=1.0)
+            if r is not None and r.versions.get("w", 0) > 0:
+                acked = r
+            time.sleep(0.05)
+        assert acked is not None, "the store acknowledged nothing"
+        os.kill(store.p.pid, signal.SIGKILL)
+        store.p.wait(5)
+    finally:
+        stop.set()
+        t.join(10)
+    restarted = procs(*args)
+    m = restarted.wait_line(r"replayed (\d+) deltas")
+    replayed = int(m.group(1))
+    after = wait_versions(q, acked.versions)
+    assert (after.snapshot.array() >= acked.snapshot.array()).all(), "the restarted store lost cells"
+    assert after.versions["w"] >= acked.versions["w"]
+    # the grid after restart equals the deltas 1..n it claims to hold (plus any it holds ahead)
+    ref = Replica(R, C)
+    for d in deltas[: after.versions["w"]]:
+        ref.apply(d)
+    for d in after.deltas:
+        ref.apply(d)
+    assert after.snapshot.cells == bytes(ref.grid.data)
+    assert restarted.stop() == 0
+    s = stats_of(restarted)
+    assert s["replayed"] == replayed
+    print(f"acked {acked.versions['w']} before SIGKILL, replayed {replayed} after")

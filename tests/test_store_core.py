@@ -1,0 +1,114 @@
+"""The store's core without Zenoh: validation, merge, sync answers, the delta log and compaction."""
+
+from __future__ import annotations
+
+import os
+
+import msgpack
+import pytest
+
+from misc_mapstore import wire
+from misc_mapstore.lattice import Delta, Replica
+from misc_mapstore.messages import SyncRequest
+from misc_mapstore.persist import LOG_NAME, SNAPSHOT_NAME, PersistError, read_records, record
+from misc_mapstore.store import MapStore
+
+R, C = 8, 10
+
+
+def enc(d: Delta) -> bytes:
+    return wire.encode(d)
+
+
+def test_receive_validates_and_answers():
+    st = MapStore(R, C)
+    assert st.receive("1", enc(Delta("1", 1, ((0, 0, 3),)))) is not None
+    assert st.receive("1", enc(Delta("1", 3, ((0, 2, 1),)))) is not None  # ahead of a gap
+    assert st.receive("2", enc(Delta("2", 1, ((1, 1, 2),)))) is not None
+    assert st.receive("1", enc(Delta("1", 1, ((0, 0, 3),)))) is None  # duplicate
+    bad = [
+        ("1", b"\x00garbage"),
+        ("1", msgpack.packb({"schema": "misc-snapshot", "v": 1})),
+        ("1", enc(Delta("1", 2, ((R, 0, 1),)))),
+        ("1", enc(Delta("2", 2, ((0, 0, 1),)))),  # writer claims another robot's key
+        (None, enc(Delta("1", 2, ((0, 0, 1),)))),
+        ("1", enc(Delta("1", 2, ((0, 0, 1),) * 100))[:-1]),
+    ]
+    before = st.snapshot()
+    for robot, blob in bad:
+        with pytest.raises(wire.WireError):
+            st.receive(robot, blob)
+    small = MapStore(R, C, max_bytes=64)
+    with pytest.raises(wire.WireError, match="exceeds"):
+        small.receive("1", enc(Delta("1", 1, ((0, 0, 1),) * 100)))
+    assert st.snapshot() == before
+    assert st.stats.rejected == len(bad) and st.stats.duplicates == 1 and st.stats.applied == 3
+    assert st.stats.received == len(bad) + 4
+
+    full = st.answer(SyncRequest())
+    assert full.snapshot is not None and full.versions == {"1": 1, "2": 1}
+    assert full.snapshot.array()[0, 0] == 3 and full.snapshot.array()[0, 2] == 1
+    assert [(d.writer, d.seq) for d in full.deltas] == [("1", 3)]  # the delta ahead of the gap
+    part = st.answer(SyncRequest(versions={"1": 1}, want_snapshot=False))
+    assert part.snapshot is None and [(d.writer, d.seq) for d in part.deltas] == [("1", 3), ("2", 1)]
+    assert st.answer(SyncRequest(versions={"1": 3, "2": 1}, want_snapshot=False)).deltas == ()
+    # answer bytes round trip; an empty query payload means "snapshot"
+    assert wire.decode(st.answer_bytes(b""), type(full)).snapshot == full.snapshot
+    with pytest.raises(wire.WireError):
+        st.answer_bytes(b"\x01\x02")
+    assert st.stats.bad_queries == 1
+
+
+def test_log_replay_torn_tail_and_compaction(tmp_path):
+    d = str(tmp_path / "data")
+    st = MapStore(R, C, d, fsync_interval=0.001, compact_interval=3600)
+    ref = Replica(R, C)
+    for i in range(1, 41):
+        delta = Delta("a", i, ((i % R, i % C, 1 + i % 3),))
+        ref.apply(delta)
+        st.receive("a", enc(delta))
+    assert st.wait_durable(5)
+    assert st.snapshot() == ref.snapshot()
+    # a crash: the process dies with the log as is, and a half-written record at its end
+    with open(os.path.join(d, LOG_NAME), "ab") as f:
+        f.write(record(enc(Delta("a", 41, ((0, 0, 3),))))[:-3])
+    st2 = MapStore(R, C, d)
+    assert st2.stats.replayed == 40 and st2.recovered.torn_bytes > 0
+    assert st2.snapshot() == ref.snapshot()
+    with open(os.path.join(d, LOG_NAME), "rb") as f:
+        recs, end = read_records(f.read())
+    assert len(recs) == 40  # the torn tail was cut off
+    st2.receive("a", enc(Delta("a", 41, ((0, 0, 3),))))
+    ref.apply(Delta("a", 41, ((0, 0, 3),)))
+    st2.receive("b", enc(Delta("b", 2, ((5, 5, 2),))))  # ahead of a gap: kept in the compacted log
+    ref.apply(Delta("b", 2, ((5, 5, 2),)))
+    st2.close()  # clean exit compacts
+    assert os.path.exists(os.path.join(d, SNAPSHOT_NAME))
+    st3 = MapStore(R, C, d)
+    assert st3.stats.replayed == 1  # only b:2, which the snapshot's version vector does not cover
+    assert st3.snapshot() == ref.snapshot()
+    assert st3.answer(SyncRequest(versions={}, want_snapshot=False)).snapshot is not None  # history gone
+    st3.close()
+    with pytest.raises(PersistError, match="not 9 x 9"):
+        MapStore(9, 9, d)
+
+
+def test_periodic_compaction(tmp_path):
+    import time
+
+    d = str(tmp_path / "data")
+    st = MapStore(R, C, d, fsync_interval=0.001, compact_interval=0.1)
+    for i in range(1, 21):
+        st.receive("a", enc(Delta("a", i, ((1, 1, 1),))))
+    assert st.wait_durable(5)
+    deadline = time.monotonic() + 5
+    while st.log.compactions == 0 and time.monotonic() < deadline:
+        time.sleep(0.02)
+    assert st.log.compactions >= 1
+    assert os.path.getsize(os.path.join(d, LOG_NAME)) == 0
+    snap = st.snapshot()
+    # simulate a crash after compaction: a new store over the same directory sees everything
+    st2 = MapStore(R, C, d)
+    assert st2.stats.replayed == 0 and st2.snapshot() == snap
+    st2.close()
+    st.close()
