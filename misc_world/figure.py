@@ -124,7 +124,8 @@ def summary_lines(report: dict) -> list[str]:
         f"complete: {'yes' if report.get('complete') else 'no'}",
         f"total moves: {report.get('total_moves', '-')}",
         f"repetition rate: {_fmt_rate(report.get('repetition_rate'))}",
-        f"makespan: {report.get('makespan_ticks', '-')} ticks",
+        "makespan: " + (f"{report['makespan_ticks']} ticks" if report.get("makespan_ticks") is not None
+                        else "- (not all covered)"),
     ]
     if report.get("lower_bound_moves") is not None:
         lines.append(f"lower bound: {report['lower_bound_moves']} moves")
@@ -198,8 +199,11 @@ def render_figure(path: str | Path, plan: Any, final_grid: np.ndarray, report: d
         for poly in geom.polygons:
             pts = [(x0 + px * k, y0 + py * k) for px, py in poly]
             draw.line([*pts, pts[0]], fill=WALL, width=wall_w)
+    # with a true geometry the rasterised outline is secondary: thin and grey
+    out_colour, out_w = ((80, 80, 80), 1) if geom is not None else (WALL, wall_w)
     for seg in blocked_outline_segments(blocked, s):
-        draw.line([(x0 + seg[0][0], y0 + seg[0][1]), (x0 + seg[1][0], y0 + seg[1][1])], fill=WALL, width=wall_w)
+        draw.line([(x0 + seg[0][0], y0 + seg[0][1]), (x0 + seg[1][0], y0 + seg[1][1])], fill=out_colour,
+                  width=out_w)
     for a, b in sorted(getattr(plan, "edge_blocked", ()) or ()):
         (r0, c0), (r1, c1) = a, b
         if r0 == r1:
@@ -271,3 +275,39 @@ def render_figure(path: str | Path, plan: Any, final_grid: np.ndarray, report: d
 def _robot_key(robot: str) -> tuple[int, int, str]:
     r = str(robot)
     return (0, int(r), r) if r.isdigit() else (1, 0, r)
+
+
+def grid_from_report(plan: Any, report: dict) -> np.ndarray:
+    """An approximate final grid when the store's is not at hand: every cell on a robot's path
+    COVERED, the plan's blocked cells OBSTACLE, the rest UNKNOWN."""
+    grid = np.where(np.asarray(plan.blocked, dtype=bool), OBSTACLE, UNKNOWN).astype(np.uint8)
+    for info in (report.get("robots") or {}).values():
+        for r, c in info.get("path") or ():
+            if 0 <= r < grid.shape[0] and 0 <= c < grid.shape[1]:
+                grid[r, c] = COVERED
+    return grid
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """``python -m misc_world.figure --map paper --report run.json --out run.png``"""
+    import argparse
+    import json
+
+    from misc_world.floorplan import load
+
+    ap = argparse.ArgumentParser(prog="python -m misc_world.figure", description=main.__doc__)
+    ap.add_argument("--map", required=True, help="the run's map (built-in name or file)")
+    ap.add_argument("--report", required=True, help="the run's report (misc-report/1 JSON)")
+    ap.add_argument("--out", required=True, help="PNG file to write")
+    ap.add_argument("--scale", type=int, default=None, help="pixels per cell")
+    args = ap.parse_args(argv)
+    report = json.loads(Path(args.report).read_text())
+    cell = (report.get("grid") or {}).get("cell_size")
+    plan = load(args.map, cell)
+    w, h = render_figure(args.out, plan, grid_from_report(plan, report), report, scale=args.scale)
+    print(f"wrote {args.out} ({w}x{h})")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

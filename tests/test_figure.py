@@ -97,3 +97,26 @@ def test_summary_numbers_and_bad_grid(tmp_path):
     assert "makespan: 40 ticks" in lines and "covered cells: 74" in lines
     with pytest.raises(ValueError):
         render_figure(tmp_path / "x.png", plan, grid[:, :5], report)
+
+
+def test_figure_cli_from_report(tmp_path):
+    import json
+
+    from misc_world.figure import grid_from_report, main
+
+    (tmp_path / "m.txt").write_text("1..#\n....\n...2\n")
+    report = {"map": "m", "grid": {"rows": 3, "cols": 4, "cell_size": 10.0}, "coverable_cells": 11,
+              "robots": {"1": {"path": [[0, 0], [0, 1], [1, 1]], "moves": 2},
+                         "2": {"path": [[2, 3], [2, 2]], "moves": 1}}}
+    (tmp_path / "r.json").write_text(json.dumps(report))
+    out = tmp_path / "f.png"
+    assert main(["--map", str(tmp_path / "m.txt"), "--report", str(tmp_path / "r.json"), "--out", str(out),
+                 "--scale", "20"]) == 0
+    img = Image.open(out).convert("RGB")
+    assert img.size[0] == MARGIN + 4 * 20 + MARGIN + PANEL_W
+    from misc_world.floorplan import load
+
+    g = grid_from_report(load(str(tmp_path / "m.txt")), report)
+    assert g[0, 3] == OBSTACLE and g[1, 1] == COVERED and g[1, 3] == UNKNOWN
+    x, y = cell_origin((1, 0), 20)
+    assert img.getpixel((x + 3, y + 3)) == STATE_COLOURS[UNKNOWN]
