@@ -1,0 +1,195 @@
+"""ROS map_server maps: YAML by hand, PGM P5/P2 by hand, PNG via Pillow, resampling, bad input."""
+
+from __future__ import annotations
+
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+from PIL import Image
+
+from misc_world.floorplan import MapError, load
+from misc_world.floorplan.ros import occupancy_free, parse_yaml, read_pgm, resample
+
+MAPS = Path(__file__).parent / "maps"
+EXPECTED = [[False, True, False, False], [False, False, False, False], [False, False, False, True]]
+TURTLEBOT = Path("/work/shared/maps/ros/turtlebot3_world.yaml")
+
+YAML = ("image: {image}\nresolution: 0.05\norigin: [-0.4, -0.3, 0.0]\nnegate: {negate}\n"
+        "occupied_thresh: 0.65\nfree_thresh: 0.196\n")
+
+
+def write_map(tmp_path: Path, pixels: np.ndarray, image: str = "m.pgm", negate: int = 0,
+              yaml_text: str | None = None) -> Path:
+    if image.endswith(".pgm"):
+        h, w = pixels.shape
+        (tmp_path / image).write_bytes(b"P5\n%d %d\n255\n" % (w, h) + pixels.astype(np.uint8).tobytes())
+    elif image.endswith(".png"):
+        Image.fromarray(pixels.astype(np.uint8), "L").save(tmp_path / image)
+    path = tmp_path / "m.yaml"
+    path.write_text(yaml_text if yaml_text is not None else YAML.format(image=image, negate=negate))
+    return path
+
+
+@pytest.mark.parametrize("name", ["tiny.yaml", "tiny_p2.yaml", "tiny_png.yaml"])
+def test_shipped_maps_resample_to_robot_cells(name):
+    plan = load(str(MAPS / name))
+    assert plan.cell_size == pytest.approx(0.2)
+    assert plan.blocked.tolist() == EXPECTED  # partial right column and bottom row dropped
+    assert plan.geometry is None
+
+
+def test_robot_diameter_sets_block_size():
+    plan = load(str(MAPS / "tiny.yaml"), robot_diameter=0.1)  # 2-pixel blocks
+    assert (plan.rows, plan.cols) == (6, 8)
+    assert plan.cell_size == pytest.approx(0.1)
+    assert plan.blocked[0, 2] and plan.blocked[5, 6] and plan.blocked.sum() == 2
+    plan = load(str(MAPS / "tiny.yaml"), robot_diameter=0.22)  # round(4.4) = 4 pixels
+    assert plan.blocked.tolist() == EXPECTED
+
+
+def test_occupancy_rule_and_negate():
+    v = np.array([[0, 100, 205, 254, 255]])
+    assert occupancy_free(v, False, 0.65, 0.196).tolist() == [[False, False, False, True, True]]
+    assert occupancy_free(v, True, 0.65, 0.196).tolist() == [[True, False, False, False, False]]
+
+
+def test_negate_inverts(tmp_path):
+    px = np.full((8, 8), 0, np.uint8)
+    px[0:4, 0:4] = 254
+    plan = load(str(write_map(tmp_path, px, negate=1)))
+    assert plan.blocked.tolist() == [[True, False], [False, False]]
+
+
+def test_a_cell_is_free_only_if_all_pixels_are():
+    free = np.ones((8, 8), bool)
+    free[7, 7] = False
+    assert resample(free, 4).tolist() == [[False, False], [False, True]]
+
+
+def test_pgm_p5_16_bit_and_p2_comments():
+    data = b"P5\n2 1\n65535\n" + np.array([0, 65535], ">u2").tobytes()
+    assert read_pgm(data, "x").tolist() == [[0, 255]]
+    data = b"P2\n# c\n3 1 # c2\n15\n0 15\n 5\n"
+    assert read_pgm(data, "x").tolist() == [[0, 255, 85]]
+
+
+def test_yaml_parser_comments_quotes_and_lines():
+    meta = parse_yaml("# head\nimage: 'a b.pgm'  # c\n\nresolution: 0.05\n", "y")
+    assert meta["image"] == ("'a b.pgm'", 2)
+    assert meta["resolution"] == ("0.05", 4)
+
+
+def test_image_path_with_spaces_and_quotes(tmp_path):
+    px = np.full((4, 4), 254, np.uint8)
+    write_map(tmp_path, px, image="my map.pgm")
+    (tmp_path / "m.yaml").write_text(YAML.format(image='"my map.pgm"', negate=0))
+    assert load(str(tmp_path / "m.yaml")).blocked.tolist() == [[False]]
+
+
+@pytest.mark.skipif(not TURTLEBOT.exists(), reason="shared ROS map not present")
+def test_turtlebot3_world_is_96_by_96():
+    plan = load(str(TURTLEBOT))
+    assert (plan.rows, plan.cols) == (96, 96)
+    assert 300 < (~plan.blocked).sum() < 1000
+
+
+def _missing_key(key: str) -> str:
+    return "".join(line + "\n" for line in YAML.format(image="m.pgm", negate=0).splitlines()
+                   if not line.startswith(key))
+
+
+@pytest.mark.parametrize(
+    ("yaml_text", "words", "line"),
+    [
+        (_missing_key("resolution"), "missing key 'resolution'", None),
+        (_missing_key("image"), "missing key 'image'", None),
+        (_missing_key("free_thresh"), "missing key 'free_thresh'", None),
+        (_missing_key("negate"), "missing key 'negate'", None),
+        (_missing_key("origin"), "missing key 'origin'", None),
+        (YAML.format(image="m.pgm", negate=0).replace("0.05", "abc"), "resolution must be a number", 2),
+        (YAML.format(image="m.pgm", negate=0).replace("0.05", "-1"), "resolution must be positive", 2),
+        (YAML.format(image="m.pgm", negate=0).replace("[-0.4, -0.3, 0.0]", "oops"), "origin", 3),
+        (YAML.format(image="m.pgm", negate=0).replace("negate: 0", "negate: 7"), "negate", 4),
+        (YAML.format(image="m.pgm", negate=0).replace("0.65", "1.5"), "occupied_thresh", 5),
+        (YAML.format(image="m.pgm", negate=0) + "just words\n", "key: value", 7),
+        (YAML.format(image="m.pgm", negate=0) + "colour: red\n", "unknown key 'colour'", 7),
+        (YAML.format(image="m.pgm", negate=0) + "negate: 1\n", "duplicate key", 7),
+    ],
+)
+def test_bad_yaml(tmp_path, yaml_text, words, line):
+    path = write_map(tmp_path, np.full((8, 8), 254), yaml_text=yaml_text)
+    with pytest.raises(MapError, match=words) as info:
+        load(str(path))
+    prefix = f"{path}:{line}:" if line else f"{path}:"
+    assert str(info.value).startswith(prefix), str(info.value)
+
+
+def test_missing_image(tmp_path):
+    path = tmp_path / "m.yaml"
+    path.write_text(YAML.format(image="nowhere.pgm", negate=0))
+    with pytest.raises(MapError, match="not found"):
+        load(str(path))
+
+
+def test_non_image_files(tmp_path):
+    for image, content in (("m.pgm", b"this is not an image"), ("m.png", b"\x89PNG garbage")):
+        (tmp_path / image).write_bytes(content)
+        path = tmp_path / "m.yaml"
+        path.write_text(YAML.format(image=image, negate=0))
+        with pytest.raises(MapError, match="image|PGM"):
+            load(str(path))
+
+
+@pytest.mark.parametrize(
+    ("data", "words"),
+    [
+        (b"P5\n4 4\n255\n" + b"\x00" * 3, "truncated"),
+        (b"P5\n4 4", "truncated"),
+        (b"P2\n2 2\n255\n1 2 3\n", "truncated"),
+        (b"P2\n2 1\n255\n1 x\n", "bad ASCII PGM"),
+        (b"P2\n2 1\n10\n1 11\n", "above maxval"),
+        (b"P5\n-4 4\n255\n", "bad PGM header"),
+        (b"P5\nfour 4\n255\n", "integers"),
+    ],
+)
+def test_bad_pgm(tmp_path, data, words):
+    (tmp_path / "m.pgm").write_bytes(data)
+    path = tmp_path / "m.yaml"
+    path.write_text(YAML.format(image="m.pgm", negate=0))
+    with pytest.raises(MapError, match=words):
+        load(str(path))
+
+
+def test_unreadable_image_is_a_directory(tmp_path):
+    (tmp_path / "m.pgm").mkdir()
+    path = tmp_path / "m.yaml"
+    path.write_text(YAML.format(image="m.pgm", negate=0))
+    with pytest.raises(MapError):
+        load(str(path))
+
+
+def test_no_free_cell_and_too_small(tmp_path):
+    with pytest.raises(MapError, match="no free cell"):
+        load(str(write_map(tmp_path, np.zeros((8, 8)))))
+    with pytest.raises(MapError, match="smaller than one cell"):
+        load(str(write_map(tmp_path, np.full((3, 3), 254))))
+    with pytest.raises(MapError, match="smaller than one pixel"):
+        load(str(write_map(tmp_path, np.full((8, 8), 254))), robot_diameter=0.01)
+
+
+def test_colour_png_is_averaged(tmp_path):
+    rgb = np.zeros((4, 8, 3), np.uint8)
+    rgb[:, :4] = 254
+    Image.fromarray(rgb, "RGB").save(tmp_path / "c.png")
+    path = tmp_path / "m.yaml"
+    path.write_text(YAML.format(image="c.png", negate=0))
+    assert load(str(path)).blocked.tolist() == [[False, True]]
+
+
+def test_yaml_found_relative_to_its_own_directory(tmp_path, monkeypatch):
+    for f in ("tiny.yaml", "tiny.pgm"):
+        shutil.copy(MAPS / f, tmp_path / f)
+    monkeypatch.chdir("/")
+    assert load(str(tmp_path / "tiny.yaml")).blocked.tolist() == EXPECTED
