@@ -502,7 +502,7 @@ class Viz:
         rec, self._rec = self._rec, None
         if rec is not None:
             try:
-                rec.flush(timeout_sec=10.0)
+                rec.flush(timeout_sec=3.0)
                 rec.disconnect()
             except Exception as exc:  # noqa: BLE001
                 log.warning("rerun close failed: %s", exc)
