@@ -1,0 +1,68 @@
+"""Built-in scenarios: each loads, is one connected region holding its starts; the paper's counts."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from misc_world.floorplan import builtin_names, load
+from misc_world.groundtruth import components, coverable
+from misc_world.starts import resolve_starts
+
+
+def test_names():
+    names = builtin_names()
+    for required in ("paper", "gates", "tee1", "tee2", "tee3", "pillars", "maze", "cave", "spiral", "open"):
+        assert required in names
+
+
+@pytest.mark.parametrize("name", builtin_names())
+def test_builtin_is_one_connected_region_with_its_starts(name):
+    plan = load(name)
+    labels, n = components(plan)
+    assert n == 1, f"{name} has {n} free regions"
+    starts = resolve_starts(plan, max(3, len(plan.starts)))
+    cover = coverable(plan, starts)
+    assert cover.sum() == (~plan.blocked).sum()
+    for cell in plan.starts.values():
+        assert cover[cell]
+
+
+def test_paper_matches_section_5():
+    plan = load("paper")
+    assert (plan.rows, plan.cols) == (35, 45)
+    assert plan.cell_size == 20.0
+    n = int(coverable(plan, plan.starts).sum())
+    assert 1061 <= n <= 1173, n
+    assert set(plan.starts) == {"1", "2", "3"}
+    corners = {(33, 1), (33, 43), (1, 43), (1, 1)}
+    assert set(plan.starts.values()) <= corners
+    g = plan.geometry
+    assert g is not None and (g.width, g.height) == (900.0, 700.0)
+    assert any(len(p) == 3 for p in g.polygons)  # the triangle
+
+
+def test_paper_has_three_rooms_joined_by_narrow_doors():
+    plan = load("paper")
+    # Cut the doors (rows 15-16) and the plan falls apart into three rooms.
+    cut = plan.blocked.copy()
+    cut[15:17, :] = True
+    from misc_world.plan import FloorPlan
+
+    labels, n = components(FloorPlan("cut", cut, 20.0))
+    assert n == 3
+    door_cells = (~plan.blocked[15]).sum()
+    assert 0 < door_cells < 10
+
+
+def test_tees_have_dead_ends_of_width_1_2_3():
+    for w in (1, 2, 3):
+        plan = load(f"tee{w}")
+        assert int((~plan.blocked[1]).sum()) == w
+
+
+def test_builtin_cell_size_follows_robot_diameter():
+    assert load("gates", robot_diameter=0.3).cell_size == 0.3
+    plan = load("paper", robot_diameter=25.0)
+    assert (plan.rows, plan.cols) == (28, 36)
+    assert np.count_nonzero(coverable(plan, plan.starts)) > 500

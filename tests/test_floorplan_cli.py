@@ -1,0 +1,132 @@
+"""``misc-world show``: output, and every bad input exits 2 with one line on stderr."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from misc_world.cli import build_parser, main
+
+MAPS = Path(__file__).parent / "maps"
+YAML = ("image: {image}\nresolution: 0.05\norigin: [0, 0, 0]\nnegate: 0\n"
+        "occupied_thresh: 0.65\nfree_thresh: 0.196\n")
+
+
+def run_cli(capsys, *argv):
+    rc = main(list(argv))
+    out, err = capsys.readouterr()
+    return rc, out, err
+
+
+def test_show_paper(capsys):
+    rc, out, err = run_cli(capsys, "show", "paper")
+    assert rc == 0 and err == ""
+    lines = out.splitlines()
+    grid = lines[:35]
+    assert all(len(line) == 45 and set(line) <= set("#.123") for line in grid)
+    assert "grid:       35 rows x 45 cols" in out
+    coverable = int(next(line for line in lines if line.startswith("coverable:")).split()[1])
+    assert 1061 <= coverable <= 1173
+    assert "".join(grid).count("1") == 1
+
+
+def test_show_with_robots_and_override(capsys):
+    rc, out, _ = run_cli(capsys, "show", str(MAPS / "rooms.txt"), "--robots", "3", "--start", "2=3,3")
+    assert rc == 0
+    assert out.splitlines()[3][3] == "2"
+    assert "starts:     1=1,1, 2=3,3, 3=" in out
+
+
+def test_show_ros_with_robot_diameter(capsys):
+    rc, out, _ = run_cli(capsys, "show", str(MAPS / "tiny.yaml"), "--robot-diameter", "0.1")
+    assert rc == 0 and "6 rows x 8 cols" in out and "cell size:  0.1" in out
+
+
+def test_show_edge_blocked_pairs(capsys):
+    rc, out, _ = run_cli(capsys, "show", str(MAPS / "thin_wall.json"))
+    assert rc == 0 and "edge-blocked pairs: 3" in out
+
+
+def test_maps_lists_builtins(capsys):
+    rc, out, _ = run_cli(capsys, "maps")
+    assert rc == 0 and out.startswith("paper")
+
+
+def _bad_inputs(tmp: Path) -> list[tuple[list[str], str]]:
+    (tmp / "ragged.txt").write_text("...\n..\n")
+    (tmp / "char.txt").write_text("..\n.x\n")
+    (tmp / "empty.txt").write_text("")
+    (tmp / "dup.txt").write_text("1.\n.1\n")
+    (tmp / "full.txt").write_text("##\n##\n")
+    (tmp / "ok.txt").write_text("1.\n.#\n")
+    (tmp / "noimage.yaml").write_text(YAML.format(image="gone.pgm"))
+    (tmp / "text.pgm").write_text("hello")
+    (tmp / "notimage.yaml").write_text(YAML.format(image="text.pgm"))
+    (tmp / "nokey.yaml").write_text(YAML.format(image="text.pgm").replace("resolution: 0.05\n", ""))
+    (tmp / "bad.json").write_text("{")
+    return [
+        (["show", str(tmp / "ragged.txt")], f"{tmp / 'ragged.txt'}:2:3: ragged"),
+        (["show", str(tmp / "char.txt")], f"{tmp / 'char.txt'}:2:2: unknown character"),
+        (["show", str(tmp / "empty.txt")], f"{tmp / 'empty.txt'}: empty"),
+        (["show", str(tmp / "dup.txt")], f"{tmp / 'dup.txt'}:2:2: duplicate start"),
+        (["show", str(tmp / "full.txt")], f"{tmp / 'full.txt'}: map has no free cell"),
+        (["show", str(tmp / "ok.txt"), "--start", "1=1,1"], "is a blocked cell"),
+        (["show", str(tmp / "ok.txt"), "--start", "1=5,5"], "outside"),
+        (["show", str(tmp / "ok.txt"), "--robots", "2", "--start", "2=0,0"], "both start"),
+        (["show", str(tmp / "noimage.yaml")], f"{tmp / 'noimage.yaml'}: image"),
+        (["show", str(tmp / "notimage.yaml")], "not a readable image"),
+        (["show", str(tmp / "nokey.yaml")], "missing key 'resolution'"),
+        (["show", str(tmp / "bad.json")], f"{tmp / 'bad.json'}:1:2: bad JSON"),
+        (["show", str(tmp / "nothere.txt")], "no such map file"),
+        (["show", "not-a-builtin"], "no such map file or built-in map"),
+    ]
+
+
+def test_every_bad_input_exits_2_with_one_line(capsys, tmp_path):
+    for argv, expected in _bad_inputs(tmp_path):
+        rc, out, err = run_cli(capsys, *argv)
+        assert rc == 2, argv
+        assert out == ""
+        assert err.count("\n") == 1 and err.startswith("misc-world: error: "), err
+        assert expected in err, (argv, err)
+        assert "Traceback" not in err
+
+
+def test_bad_start_syntax_is_an_argparse_error(capsys):
+    with pytest.raises(SystemExit) as info:
+        main(["show", "open", "--start", "one=1,2"])
+    assert info.value.code == 2
+    assert "expected ID=ROW,COL" in capsys.readouterr().err
+
+
+def test_run_subcommand_arguments():
+    args = build_parser().parse_args(["run", "--map", "paper", "--connect", "tcp/127.0.0.1:7447",
+                                      "--connect", "tcp/127.0.0.1:7448", "--start", "1=2,3"])
+    assert args.connect == ["tcp/127.0.0.1:7447", "tcp/127.0.0.1:7448"]
+    assert args.listen == [] and args.run == "misc" and args.robots == 0
+    assert (args.clock, args.rtf, args.deadline, args.max_ticks) == ("lockstep", 1.0, 2.0, 100000)
+    assert (args.seed, args.engine, args.report, args.robot_diameter) == (0, "physics", None, None)
+    assert args.start == [("1", (2, 3))]
+    with pytest.raises(SystemExit):
+        build_parser().parse_args(["run"])  # --map is required
+
+
+def test_console_entry_exits_2_without_traceback(tmp_path):
+    (tmp_path / "bad.txt").write_text("..\n.?\n")
+    proc = subprocess.run([sys.executable, "-m", "misc_world.cli", "show", str(tmp_path / "bad.txt")],
+                          capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 2
+    assert proc.stderr.strip() == f"misc-world: error: {tmp_path / 'bad.txt'}:2:2: unknown character '?' " \
+                                  "(expected '#', '.' or 1-9)"
+    assert proc.stdout == ""
+
+
+def test_large_maps_still_print(capsys, tmp_path):
+    (tmp_path / "big.txt").write_text("\n".join(["." * 300] * 200) + "\n")
+    rc, out, _ = run_cli(capsys, "show", str(tmp_path / "big.txt"))
+    assert rc == 0 and len(out.splitlines()[199]) == 300
+    assert np.isclose(float(out.split("coverable:")[1].split()[0]), 60000)

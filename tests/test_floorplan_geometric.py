@@ -1,0 +1,117 @@
+"""Geometric JSON plans: rasterising discs, thin walls, edge-blocked moves, starts and bad input."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from misc_world.floorplan import MapError, build_plan, load, parse_json_text
+from misc_world.floorplan.geometric import point_in_polygon, segment_segment_distance
+from misc_world.plan import Geometry, Wall
+
+MAPS = Path(__file__).parent / "maps"
+
+
+def plan_of(doc: dict, cell: float = 20.0):
+    return parse_json_text(json.dumps(doc), "g.json", cell)
+
+
+def test_empty_floor_is_all_free_and_partial_cells_dropped():
+    plan = plan_of({"size": [105, 59]})
+    assert (plan.rows, plan.cols) == (2, 5)
+    assert not plan.blocked.any()
+    assert plan.geometry == Geometry(105.0, 59.0)
+
+
+def test_wall_on_a_cell_border_blocks_both_sides():
+    plan = plan_of({"size": [100, 60], "walls": [{"from": [40, 0], "to": [40, 60], "thickness": 0}]})
+    assert plan.blocked[:, 1].all() and plan.blocked[:, 2].all()
+    assert not plan.blocked[:, [0, 3, 4]].any()
+
+
+def test_wall_through_cell_centres_blocks_one_column_when_thin():
+    plan = plan_of({"size": [100, 60], "walls": [{"from": [50, 0], "to": [50, 60], "thickness": 10}]})
+    assert plan.blocked[:, 2].all() and plan.blocked.sum() == 3
+    plan = plan_of({"size": [100, 60], "walls": [{"from": [50, 0], "to": [50, 60], "thickness": 20}]})
+    assert plan.blocked[:, 1:4].all() and plan.blocked.sum() == 9  # touching counts as overlap
+
+
+def test_polygon_blocks_cells_within_robot_radius():
+    plan = plan_of({"size": [100, 100], "obstacles": [[[40, 40], [60, 40], [60, 60], [40, 60]]]})
+    # a disc (not a square) round each centre: the diagonal neighbours stay free (14.1 > 10)
+    assert plan.blocked[1:4, 2].all() and plan.blocked[2, 1:4].all() and plan.blocked.sum() == 5
+
+
+def test_thin_wall_stub_edge_blocks_a_move_between_two_free_cells():
+    plan = load(str(MAPS / "thin_wall.json"))
+    a, b = (1, 1), (1, 2)
+    assert plan.is_free(a) and plan.is_free(b)
+    assert not plan.can_move(a, b) and not plan.can_move(b, a)
+    assert (a, b) in plan.edge_blocked
+    assert plan.can_move((1, 0), (1, 1))
+    assert all(p < q for p, q in plan.edge_blocked)
+    assert plan.starts == {"1": (1, 0)}
+    assert plan.geometry is not None and plan.geometry.walls == (Wall((40.0, 33.0), (40.0, 38.0), 0.0),)
+
+
+def test_robot_diameter_changes_the_grid():
+    doc = {"size": [120, 60], "starts": {"1": [5, 5]}}
+    assert plan_of(doc, 10.0).blocked.shape == (6, 12)
+    assert plan_of(doc, 30.0).blocked.shape == (2, 4)
+
+
+def test_geometry_helpers():
+    d = segment_segment_distance(np.array([0.0]), 0.0, 10.0, 0.0, 5.0, -5.0, 5.0, 5.0)
+    assert d.tolist() == [0.0]
+    d = segment_segment_distance(np.array([0.0]), 0.0, 10.0, 0.0, 13.0, 4.0, 20.0, 4.0)
+    assert d[0] == pytest.approx(5.0)
+    tri = ((0.0, 0.0), (10.0, 0.0), (0.0, 10.0))
+    assert point_in_polygon(np.array([1.0, 9.0]), np.array([1.0, 9.0]), tri).tolist() == [True, False]
+
+
+def test_build_plan_starts_in_world_coordinates():
+    g = Geometry(100.0, 60.0)
+    plan = build_plan(g, 20.0, {"2": (99.0, 59.0), "1": (0.0, 0.0)})
+    assert plan.starts == {"1": (0, 0), "2": (2, 4)}
+    assert list(plan.starts) == ["1", "2"]
+
+
+@pytest.mark.parametrize(
+    ("text", "words", "prefix"),
+    [
+        ("{", "bad JSON", "g.json:1:2:"),
+        ('{"size": [100, 60],\n "walls": [}', "bad JSON", "g.json:2:"),
+        ("[]", "JSON object", "g.json:"),
+        ("{}", "missing key 'size'", "g.json:"),
+        ('{"size": [100]}', "size must be", "g.json:"),
+        ('{"size": [100, -5]}', "size must be", "g.json:"),
+        ('{"size": [100, 60], "colour": 1}', "unknown key 'colour'", "g.json:"),
+        ('{"size": [100, 60], "walls": [{"from": [0, 0]}]}', "walls[0]", "g.json:"),
+        ('{"size": [100, 60], "walls": [{"from": [0, 0], "to": [1, "a"]}]}', "walls[0].to", "g.json:"),
+        ('{"size": [100, 60], "walls": [{"from": [0, 0], "to": [1, 1], "thickness": -1}]}', "thickness", "g.json:"),
+        ('{"size": [100, 60], "obstacles": [[[0, 0], [1, 1]]]}', "obstacles[0]", "g.json:"),
+        ('{"size": [100, 60], "starts": {"a": [1, 1]}}', "start id", "g.json:"),
+        ('{"size": [100, 60], "starts": {"1": [500, 1]}}', "outside", "g.json:"),
+        ('{"size": [10, 10]}', "smaller than one cell", "g.json:"),
+        ('{"size": [100, 60], "obstacles": [[[0, 0], [100, 0], [100, 60], [0, 60]]]}', "no free cell", "g.json:"),
+        ('{"size": [100, 60], "obstacles": [[[0, 0], [30, 0], [30, 30], [0, 30]]], "starts": {"1": [5, 5]}}',
+         "blocked cell", "g.json:"),
+        ('{"size": [100, 60], "starts": {"1": [5, 5], "2": [6, 6]}}', "same cell", "g.json:"),
+    ],
+)
+def test_bad_geometric_plans(text, words, prefix):
+    with pytest.raises(MapError, match=words.replace("[", r"\[").replace("]", r"\]")) as info:
+        parse_json_text(text, "g.json", 20.0)
+    assert str(info.value).startswith(prefix), str(info.value)
+    assert "\n" not in str(info.value)
+
+
+def test_bad_json_file(tmp_path):
+    path = tmp_path / "bad.json"
+    path.write_text('{"size": [100, 60],,}')
+    with pytest.raises(MapError, match="bad JSON") as info:
+        load(str(path))
+    assert str(info.value).startswith(f"{path}:1:")
