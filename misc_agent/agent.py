@@ -1,0 +1,376 @@
+"""misc-agent: one robot's process.  The MISC planner (``misc_agent.planner``) behind Zenoh.
+
+``misc-agent --connect ENDPOINT --robot ID [--start ROW,COL] [--run R] [--policy rejoin|paper]``
+
+1. opens a Zenoh session with a short transport lease (about 1 s: a frozen robot is noticed) and
+   declares the liveliness token ``misc/R/robot/ID``;
+2. subscribes to its observations (``misc/R/robot/ID/obs``) and the clock (``misc/R/tick``), then asks
+   the world for a body (``misc/R/robot/ID/spawn``, retried until the world answers, bounded);
+3. embeds a map replica (``misc_mapstore.replica_sync.MapClient``: snapshot sync, then deltas);
+4. per observation of tick ``t``: waits for the Tick ``t``, applies the map deltas up to the Tick's
+   per-robot ``delta_seq`` (so it plans on exactly the map every other robot plans on: reproducible
+   bit for bit), calls ``Planner.step``, publishes the delta (if any writes), then the ``ActionMsg``,
+   and its GATE cells when they change;
+5. after a lost router link it re-syncs both ways (``MapClient.sync``).
+
+Exit status: 0 when the planner ends (done/stopped), the run ends, or on SIGINT/SIGTERM; 3 when the
+world refuses the body or never answers, or the world went silent; 4 when the world failed this
+robot (killed, missed the deadline); 2 on bad arguments.  Every Zenoh entity and the session are
+closed on the way out.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import queue
+import signal
+import sys
+import threading
+import time
+import uuid
+
+import zenoh
+
+from misc_agent.planner import Planner
+from misc_mapstore import wire
+from misc_mapstore.keys import Keys, valid_run_id
+from misc_mapstore.lattice import Cell, valid_writer_id
+from misc_mapstore.messages import Action, ActionMsg, Observation, SpawnReply, SpawnRequest, Tick
+from misc_mapstore.zenoh_cfg import ROBOT_LEASE_MS, add_zenoh_args, config_from_args
+
+log = logging.getLogger("misc.agent")
+
+EXIT_OK, EXIT_BAD_ARGS, EXIT_NO_WORLD, EXIT_FAILED = 0, 2, 3, 4
+APPLY_GIVE_UP_S = 10.0  # ... and after this long plan anyway (logged)
+
+
+class Agent:
+    def __init__(self, session: zenoh.Session, keys: Keys, robot: str, *, start: Cell | None,
+                 policy: str, spawn_timeout: float = 30.0, idle_timeout: float = 120.0) -> None:
+        self.session = session
+        self.keys = keys
+        self.robot = robot
+        self.want_start = start
+        self.policy = policy
+        self.spawn_timeout = spawn_timeout
+        self.idle_timeout = idle_timeout
+        self.stop_event = threading.Event()
+        self.inbox: queue.Queue = queue.Queue()
+        self.rejected = 0
+        self.ticks: dict[int, Tick] = {}
+        self.latest_tick = -1
+        self.obs: Observation | None = None
+        self.last_acted = -1
+        self.last_action: bytes | None = None
+        self.last_gates: tuple = ()
+        self.rows = self.cols = 0
+        self.client = None
+        self.planner: Planner | None = None
+        self._entities: list = []
+        self._token = None
+        self._heard = time.monotonic()
+        self._linked = True
+        self.ended_status: str | None = None
+
+    # -- wiring ------------------------------------------------------------------------------------
+
+    def declare(self) -> None:
+        k, s, me, put = self.keys, self.session, self.robot, self.inbox.put
+        self._entities.append(s.declare_subscriber(k.obs(me), lambda smp: put(("obs", smp.payload.to_bytes()))))
+        self._entities.append(s.declare_subscriber(k.tick, lambda smp: put(("tick", smp.payload.to_bytes()))))
+        self._token = s.liveliness().declare_token(k.robot_token(me))
+
+    def close(self) -> None:
+        if self.client is not None:
+            try:
+                self.client.close()
+            except Exception:  # noqa: BLE001 - closing anyway
+                log.debug("map client close failed", exc_info=True)
+            self.client = None
+        for e in [*self._entities, self._token]:
+            if e is None:
+                continue
+            try:
+                e.undeclare()
+            except Exception:  # noqa: BLE001
+                log.debug("undeclare failed", exc_info=True)
+        self._entities, self._token = [], None
+
+    # -- spawn -------------------------------------------------------------------------------------
+
+    def spawn(self) -> SpawnReply | None:
+        req = wire.encode(SpawnRequest(self.robot, self.want_start, uuid.uuid4().hex[:16]))
+        end = time.monotonic() + self.spawn_timeout
+        while not self.stop_event.is_set() and time.monotonic() < end:
+            try:
+                replies = list(self.session.get(self.keys.spawn(self.robot), payload=req, timeout=2.0))
+            except Exception as e:  # noqa: BLE001 - not connected yet
+                log.debug("spawn query failed: %s", e)
+                replies = []
+            for r in replies:
+                if r.ok is None:
+                    continue
+                try:
+                    rep = wire.decode(r.ok.payload.to_bytes(), SpawnReply)
+                except wire.WireError:
+                    self.rejected += 1
+                    continue
+                if rep.robot == self.robot:
+                    return rep
+            self.stop_event.wait(0.3)
+        return None
+
+    # -- the loop ----------------------------------------------------------------------------------
+
+    def start(self, rep: SpawnReply) -> None:
+        from misc_mapstore.replica_sync import MapClient
+
+        self.rows, self.cols = rep.rows, rep.cols
+        self.client = MapClient(self.session, self.keys, rep.rows, rep.cols, writer=self.robot, ordered=True)
+        self.client.sync()
+        self.planner = Planner(self.robot, rep.rows, rep.cols, start=tuple(rep.cell), policy=self.policy)
+
+    def run(self) -> int:
+        while not self.stop_event.is_set():
+            try:
+                kind, data = self.inbox.get(timeout=0.2)
+            except queue.Empty:
+                kind = None
+            if kind is not None:
+                rc = self.receive(kind, data)
+                if rc is not None:
+                    return rc
+                while True:  # drain: act on the newest state
+                    try:
+                        kind, data = self.inbox.get_nowait()
+                    except queue.Empty:
+                        break
+                    rc = self.receive(kind, data)
+                    if rc is not None:
+                        return rc
+            self._check_link()
+            rc = self.maybe_act()
+            if rc is not None:
+                return rc
+            if time.monotonic() - self._heard > self.idle_timeout:
+                log.error("robot %s: nothing from the world for %.0f s, giving up", self.robot, self.idle_timeout)
+                return EXIT_NO_WORLD
+        return EXIT_OK
+
+    def receive(self, kind: str, data: bytes) -> int | None:
+        if kind == "obs":
+            try:
+                obs = wire.decode(data, Observation, rows=self.rows, cols=self.cols)
+            except wire.WireError:
+                self.rejected += 1
+                return None
+            if obs.robot != self.robot:
+                self.rejected += 1
+                return None
+            self._heard = time.monotonic()
+            if obs.tick > self.last_acted and (self.obs is None or obs.tick >= self.obs.tick):
+                self.obs = obs
+            elif obs.tick == self.last_acted and self.last_action is not None:
+                self._put(self.keys.action(self.robot), self.last_action)  # the world missed it
+            return None
+        try:
+            tick = wire.decode(data, Tick, rows=self.rows, cols=self.cols)
+        except wire.WireError:
+            self.rejected += 1
+            return None
+        self._heard = time.monotonic()
+        if tick.tick >= self.latest_tick:
+            self.latest_tick = tick.tick
+        self.ticks[tick.tick] = tick
+        for t in [t for t in self.ticks if t < self.latest_tick - 4]:
+            del self.ticks[t]
+        if tick.done:
+            log.info("robot %s: run over at tick %d", self.robot, tick.tick)
+            return EXIT_OK
+        if self.robot in tick.failed:
+            log.warning("robot %s: the world failed this robot at tick %d", self.robot, tick.tick)
+            return EXIT_FAILED
+        if self.ended_status is not None and self.robot in tick.robots and self.robot not in tick.live:
+            return EXIT_OK  # our STOP was applied
+        return None
+
+    def _tick_for(self, t: int) -> Tick | None:
+        tick = self.ticks.get(t)
+        if tick is not None:
+            return tick
+        later = [x for x in self.ticks if x >= t]
+        return self.ticks[max(later)] if later else None
+
+    def maybe_act(self) -> int | None:
+        obs = self.obs
+        if obs is None or obs.tick <= self.last_acted or self.ended_status is not None:
+            return None
+        tick = self._tick_for(obs.tick)
+        if tick is None:
+            return None
+        required = {r: tr.delta_seq for r, tr in tick.robots.items() if r != self.robot}
+        if not self._apply(required):
+            return None if not self.stop_event.is_set() else EXIT_OK
+        others = {r: tick.robots[r].announce for r in sorted(tick.robots, key=_key)
+                  if r != self.robot and tick.robots[r].announce is not None}
+        failed = frozenset(set(tick.robots) - set(tick.live) - {self.robot})
+        p = self.planner
+        dec = p.step(obs, self.client.grid, others, failed)
+        seq = self.client.seq
+        if dec.writes:
+            seq = self.client.publish(dec.writes).seq
+        msg = ActionMsg(self.robot, obs.tick, dec.action.value, seq, p.announce(dec))
+        self.last_action = wire.encode(msg)
+        self.last_acted = obs.tick
+        self._put(self.keys.action(self.robot), self.last_action)
+        gates = tuple(p.gates)
+        if gates != self.last_gates:
+            self.last_gates = gates
+            self._put(self.keys.gates(self.robot), wire.encode(wire.Gates(self.robot, gates)), block=False)
+        if dec.action == Action.STOP:
+            self.ended_status = dec.phase
+            log.info("robot %s ends (%s) at tick %d", self.robot, dec.phase, obs.tick)
+            self._linger_after_stop()
+            return EXIT_OK
+        return None
+
+    def _apply(self, required: dict[str, int]) -> bool:
+        """Bring the replica to hold every delta the Tick names, and nothing newer (bounded: the
+        client fetches gaps from the store; after APPLY_GIVE_UP_S it plans anyway, logged)."""
+        t0 = time.monotonic()
+        while not self.stop_event.is_set():
+            if self.client.apply_up_to(required, 0.5):
+                return True
+            waited = time.monotonic() - t0
+            if waited > APPLY_GIVE_UP_S:
+                log.warning("robot %s: planning without deltas %s (have %s)", self.robot, required,
+                            self.client.versions)
+                return True
+            log.info("robot %s: waiting %.1fs for deltas %s", self.robot, waited, required)
+        return False
+
+    def _linger_after_stop(self) -> None:
+        """After STOP, stay (token up) until the world applied it, so it is not taken for a crash."""
+        end = time.monotonic() + 3.0
+        while time.monotonic() < end and not self.stop_event.is_set():
+            try:
+                kind, data = self.inbox.get(timeout=0.1)
+            except queue.Empty:
+                continue
+            if kind == "obs" and self.last_action is not None:
+                try:
+                    obs = wire.decode(data, Observation, rows=self.rows, cols=self.cols)
+                except wire.WireError:
+                    continue
+                if obs.tick == self.last_acted:
+                    self._put(self.keys.action(self.robot), self.last_action)
+                continue
+            if kind == "tick" and self.receive(kind, data) is not None:
+                return
+
+    def _check_link(self) -> None:
+        try:
+            linked = bool(self.session.info.routers_zid()) or bool(self.session.info.peers_zid())
+        except Exception:  # noqa: BLE001
+            return
+        if linked and not self._linked:
+            log.info("robot %s: link back, re-syncing the map both ways", self.robot)
+            try:
+                self.client.sync()
+            except Exception as e:  # noqa: BLE001
+                log.warning("robot %s: re-sync failed: %s", self.robot, e)
+            if self.last_action is not None:
+                self._put(self.keys.action(self.robot), self.last_action)
+        self._linked = linked
+
+    def _put(self, key: str, payload: bytes, block: bool = True) -> None:
+        cc = zenoh.CongestionControl.BLOCK if block else zenoh.CongestionControl.DROP
+        try:
+            self.session.put(key, payload, congestion_control=cc)
+        except Exception as e:  # noqa: BLE001
+            log.warning("put %s failed: %s", key, e)
+
+
+def _key(rid: str):
+    return (0, int(rid), rid) if rid.isdigit() else (1, 0, rid)
+
+
+def _cell(text: str) -> Cell:
+    try:
+        r, c = (int(x) for x in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"bad cell {text!r}: expected ROW,COL") from None
+    if r < 0 or c < 0:
+        raise argparse.ArgumentTypeError(f"bad cell {text!r}: row and column must be >= 0")
+    return (r, c)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="misc-agent", description="One MISC robot: planner + map replica over Zenoh.")
+    p.add_argument("--robot", required=True, help="robot id (letters, digits, '_', '.', '-')")
+    p.add_argument("--start", type=_cell, default=None, metavar="ROW,COL", help="ask for this start cell")
+    p.add_argument("--run", default="misc", help="run id (default misc)")
+    p.add_argument("--policy", choices=("rejoin", "paper"), default="rejoin")
+    p.add_argument("--lease-ms", type=int, default=ROBOT_LEASE_MS, help="transport lease (default %(default)s ms)")
+    p.add_argument("--spawn-timeout", type=float, default=30.0, help="give up asking for a body after this")
+    p.add_argument("--idle-timeout", type=float, default=120.0, help="give up when the world is silent this long")
+    p.add_argument("--log-level", default="INFO")
+    add_zenoh_args(p)
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = build_parser()
+    args = p.parse_args(argv)
+    logging.basicConfig(level=args.log_level.upper(), format=f"%(asctime)s agent {args.robot} %(levelname)s %(message)s")
+    if not valid_writer_id(args.robot):
+        print(f"misc-agent: bad robot id {args.robot!r}", file=sys.stderr)
+        return EXIT_BAD_ARGS
+    if not valid_run_id(args.run):
+        print(f"misc-agent: bad run id {args.run!r}", file=sys.stderr)
+        return EXIT_BAD_ARGS
+    mode = args.mode or ("client" if args.connect else "peer")
+    try:
+        conf = config_from_args(args, mode, lease_ms=args.lease_ms)
+    except ValueError as e:
+        print(f"misc-agent: {e}", file=sys.stderr)
+        return EXIT_BAD_ARGS
+    stop = threading.Event()
+    old = {s: signal.signal(s, lambda *_: stop.set()) for s in (signal.SIGINT, signal.SIGTERM)}
+    session = None
+    end = time.monotonic() + args.spawn_timeout
+    while session is None:
+        try:
+            session = zenoh.open(conf)
+        except Exception as e:  # noqa: BLE001 - the router may not be up yet
+            if time.monotonic() > end or stop.is_set():
+                print(f"misc-agent: cannot open zenoh: {e}", file=sys.stderr)
+                return EXIT_NO_WORLD
+            time.sleep(0.2)
+    agent = Agent(session, Keys(args.run), args.robot, start=args.start, policy=args.policy,
+                  spawn_timeout=args.spawn_timeout, idle_timeout=args.idle_timeout)
+    agent.stop_event = stop
+    try:
+        agent.declare()
+        rep = agent.spawn()
+        if rep is None:
+            if stop.is_set():
+                return EXIT_OK
+            print(f"misc-agent {args.robot}: the world did not answer the spawn request", file=sys.stderr)
+            return EXIT_NO_WORLD
+        if not rep.ok:
+            print(f"misc-agent {args.robot}: spawn refused: {rep.reason}", file=sys.stderr)
+            return EXIT_NO_WORLD
+        log.info("robot %s has a body at %s heading %d (tick %d)", args.robot, list(rep.cell), rep.heading, rep.tick)
+        agent.start(rep)
+        return agent.run()
+    finally:
+        agent.close()
+        session.close()
+        for s, h in old.items():
+            signal.signal(s, h)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,345 @@
+"""misc-sim: a whole MISC system on this machine.
+
+Default (physics engine over Zenoh): picks a free port on 127.0.0.1 (or ``--listen``), starts
+``misc-mapstore`` (its embedded Zenoh router listens there), ``misc-world run`` and one ``misc-agent``
+process per robot, all connecting to that router; waits for the report (bounded by ``--timeout``),
+prints the summary, writes ``--report``, stops every process it started (by pid: SIGTERM, SIGKILL after
+a grace) and exits 0 only on complete coverage (1 incomplete or failed, 2 bad input).
+
+``--kill ID@TICK`` SIGKILLs that agent's process when the world's clock reaches TICK; ``--add
+ID@TICK[=ROW,COL]`` starts a new agent process then (both repeatable).  ``--engine grid`` runs the
+exact in-process engine instead (``misc_world.inprocess``); ``--world-engine grid`` keeps the processes
+but puts the exact grid engine inside the world process.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import os
+import shutil
+import signal
+import socket
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from pathlib import Path
+
+from misc_mapstore.keys import Keys, valid_run_id
+from misc_world.sim_args import parse_args
+
+GRACE_S = 5.0
+
+
+def module_cmd(module: str, *args) -> list[str]:
+    """Run ``module.main()`` with ``args`` as argv in this interpreter (no console script needed)."""
+    code = f"import sys; from {module} import main as _m; sys.exit(_m())"
+    return [sys.executable, "-c", code, *map(str, args)]
+
+
+def free_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _port_of(endpoint: str) -> tuple[str, int] | None:
+    try:
+        proto, rest = endpoint.split("/", 1)
+        host, port = rest.rsplit(":", 1)
+        return host.strip("[]"), int(port.split("#", 1)[0])
+    except ValueError:
+        return None
+
+
+def wait_port(host: str, port: int, timeout: float) -> bool:
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        try:
+            with socket.create_connection((host, port), timeout=0.2):
+                return True
+        except OSError:
+            time.sleep(0.05)
+    return False
+
+
+class Processes:
+    """The processes this run started, stopped by pid."""
+
+    def __init__(self, log_dir: Path) -> None:
+        self.log_dir = log_dir
+        self.procs: dict[str, subprocess.Popen] = {}
+
+    def start(self, name: str, cmd: list[str]) -> subprocess.Popen:
+        with open(self.log_dir / f"{name}.log", "ab") as log:
+            env = dict(os.environ, PYTHONUNBUFFERED="1")
+            p = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
+                                 env=env, start_new_session=True)
+        self.procs[name] = p
+        return p
+
+    def kill(self, name: str, sig: int = signal.SIGKILL) -> bool:
+        p = self.procs.get(name)
+        if p is None or p.poll() is not None:
+            return False
+        try:
+            os.kill(p.pid, sig)
+        except ProcessLookupError:
+            return False
+        return True
+
+    def stop(self, names: list[str], grace: float = GRACE_S) -> None:
+        live = [(n, self.procs[n]) for n in names if n in self.procs and self.procs[n].poll() is None]
+        for _, p in live:
+            for sig in (signal.SIGCONT, signal.SIGTERM):
+                with contextlib.suppress(ProcessLookupError):
+                    os.kill(p.pid, sig)
+        end = time.monotonic() + grace
+        for _, p in live:
+            try:
+                p.wait(timeout=max(0.05, end - time.monotonic()))
+            except subprocess.TimeoutExpired:
+                with contextlib.suppress(ProcessLookupError):
+                    os.kill(p.pid, signal.SIGKILL)
+                p.wait(timeout=5)
+
+    def stop_all(self) -> None:
+        agents = [n for n in self.procs if n.startswith("agent-")]
+        self.stop(agents)
+        self.stop(["world"])
+        self.stop([n for n in self.procs if n not in agents and n != "world"])
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = parse_args(argv)
+    if args.engine == "grid":
+        from misc_world.inprocess import run_from_args
+
+        return run_from_args(args)
+    return run_distributed(args)
+
+
+def run_distributed(args) -> int:
+    from misc_world.floorplan import MapError, load
+    from misc_world.starts import parse_start, resolve_starts
+
+    try:
+        plan = load(args.map, args.robot_diameter)
+        overrides = dict(parse_start(s) for s in (args.start or []))
+        starts = resolve_starts(plan, args.robots, overrides)
+    except (MapError, ValueError) as e:  # ArgumentTypeError is a ValueError... not quite: catch both
+        print(f"misc-sim: {e}", file=sys.stderr)
+        return 2
+    except Exception as e:  # noqa: BLE001 - argparse.ArgumentTypeError from parse_start
+        print(f"misc-sim: {e}", file=sys.stderr)
+        return 2
+    known = set(starts) | {a.robot for a in args.add_events}
+    for k in args.kill_events:
+        if k.robot not in known:
+            print(f"misc-sim: --kill {k.robot}@{k.tick}: no robot {k.robot} in this run", file=sys.stderr)
+            return 2
+    for a in args.add_events:
+        if a.cell is not None and not plan.is_free(a.cell):
+            print(f"misc-sim: --add {a.robot}@{a.tick}: cell {list(a.cell)} is blocked or outside the map",
+                  file=sys.stderr)
+            return 2
+        if a.robot in starts:
+            print(f"misc-sim: --add {a.robot}@{a.tick}: robot {a.robot} is already in the run", file=sys.stderr)
+            return 2
+    run = args.run or f"sim-{os.getpid()}"
+    if not valid_run_id(run):
+        print(f"misc-sim: bad run id {run!r}", file=sys.stderr)
+        return 2
+    endpoint = args.listen or f"tcp/127.0.0.1:{free_port()}"
+    hp = _port_of(endpoint)
+    own_logs = args.log_dir is None
+    log_dir = Path(args.log_dir or tempfile.mkdtemp(prefix="misc-sim-"))
+    log_dir.mkdir(parents=True, exist_ok=True)
+    procs = Processes(log_dir)
+    stop = threading.Event()
+    old = {s: signal.signal(s, lambda *_: stop.set()) for s in (signal.SIGINT, signal.SIGTERM)}
+    session = None
+    report = None
+    try:
+        store_cmd = ["--listen", endpoint, "--run", run, "--map", args.map]
+        if args.robot_diameter is not None:
+            store_cmd += ["--robot-diameter", args.robot_diameter]
+        if args.data_dir:
+            store_cmd += ["--data-dir", args.data_dir]
+        procs.start("mapstore", module_cmd("misc_mapstore.store", *store_cmd))
+        if hp is not None and not wait_port(hp[0], hp[1], 30.0):
+            print(f"misc-sim: the store did not listen on {endpoint} (log {log_dir / 'mapstore.log'})",
+                  file=sys.stderr)
+            return 1
+        session = _client_session(endpoint)
+        watcher = Watcher(session, Keys(run), plan.rows, plan.cols)
+        world_cmd = ["run", "--map", args.map, "--connect", endpoint, "--run", run, "--robots", args.robots,
+                     "--clock", args.clock, "--rtf", args.rtf, "--deadline", args.deadline,
+                     "--max-ticks", args.max_ticks, "--seed", args.seed,
+                     "--engine", args.world_engine or "physics"]
+        for s in args.start or []:
+            world_cmd += ["--start", s]
+        if args.robot_diameter is not None:
+            world_cmd += ["--robot-diameter", args.robot_diameter]
+        procs.start("world", module_cmd("misc_world.cli", *world_cmd))
+
+        def agent_cmd(rid: str, cell=None) -> list[str]:
+            a = ["--connect", endpoint, "--run", run, "--robot", rid, "--policy", args.policy]
+            if cell is not None:
+                a += ["--start", f"{cell[0]},{cell[1]}"]
+            return module_cmd("misc_agent.agent", *a)
+
+        for rid in starts:
+            procs.start(f"agent-{rid}", agent_cmd(rid))
+        kills = sorted(args.kill_events, key=lambda k: k.tick)
+        adds = sorted(args.add_events, key=lambda a: a.tick)
+        t_end = time.monotonic() + args.timeout
+        last_line = 0.0
+        while not stop.is_set():
+            report = watcher.report
+            if report is not None:
+                break
+            now = time.monotonic()
+            if now > t_end:
+                print(f"misc-sim: no report within --timeout {args.timeout:.0f}s (logs in {log_dir})",
+                      file=sys.stderr)
+                break
+            if procs.procs["world"].poll() is not None:
+                report = watcher.fetch_report(2.0)
+                if report is None:
+                    print(f"misc-sim: the world exited ({procs.procs['world'].returncode}) without a report "
+                          f"(log {log_dir / 'world.log'})", file=sys.stderr)
+                break
+            tick = watcher.tick
+            while kills and tick >= kills[0].tick:
+                k = kills.pop(0)
+                ok = procs.kill(f"agent-{k.robot}")
+                print(f"misc-sim: tick {tick}: SIGKILL robot {k.robot}" + ("" if ok else " (not running)"),
+                      flush=True)
+            while adds and tick >= adds[0].tick:
+                a = adds.pop(0)
+                procs.start(f"agent-{a.robot}", agent_cmd(a.robot, a.cell))
+                print(f"misc-sim: tick {tick}: started robot {a.robot}", flush=True)
+            if not args.quiet and now - last_line > 5.0 and watcher.progress is not None:
+                last_line = now
+                pr = watcher.progress
+                print(f"misc-sim: tick {pr.tick}  covered {pr.covered}/{pr.coverable}  live {','.join(pr.live)}",
+                      flush=True)
+            watcher.changed.wait(0.05)
+            watcher.changed.clear()
+    finally:
+        if session is not None:
+            watcher.close()
+            session.close()
+        procs.stop_all()
+        for s, h in old.items():
+            signal.signal(s, h)
+    if report is None:
+        return 1
+    if not args.quiet:
+        from misc_world.inprocess import print_summary
+
+        print_summary(report)
+    if args.report:
+        Path(args.report).parent.mkdir(parents=True, exist_ok=True)
+        Path(args.report).write_text(json.dumps(report, indent=1) + "\n")
+    if report.get("complete"):
+        if own_logs:
+            shutil.rmtree(log_dir, ignore_errors=True)
+        return 0
+    print(f"misc-sim: coverage incomplete (logs in {log_dir})", file=sys.stderr)
+    return 1
+
+
+def _client_session(endpoint: str):
+    import zenoh
+
+    from misc_mapstore.zenoh_cfg import session_config
+
+    conf = session_config("client", connect=[endpoint])
+    end = time.monotonic() + 20.0
+    while True:
+        try:
+            return zenoh.open(conf)
+        except Exception:  # noqa: BLE001
+            if time.monotonic() > end:
+                raise
+            time.sleep(0.2)
+
+
+class Watcher:
+    """Follows the run: the clock (for --kill/--add), progress and the report."""
+
+    def __init__(self, session, keys: Keys, rows: int, cols: int) -> None:
+        from misc_mapstore import wire
+        from misc_mapstore.messages import Progress, Tick
+
+        self.session = session
+        self.keys = keys
+        self.tick = -1
+        self.progress = None
+        self.report: dict | None = None
+        self.changed = threading.Event()
+
+        def on_tick(s):
+            try:
+                t = wire.decode(s.payload.to_bytes(), Tick, rows=rows, cols=cols)
+            except wire.WireError:
+                return
+            self.tick = max(self.tick, t.tick)
+            self.changed.set()
+
+        def on_progress(s):
+            try:
+                self.progress = wire.decode(s.payload.to_bytes(), Progress)
+            except wire.WireError:
+                return
+            self.tick = max(self.tick, self.progress.tick)
+
+        def on_report(s):
+            rep = _report_of(s.payload.to_bytes())
+            if rep is not None:
+                self.report = rep
+                self.changed.set()
+
+        self._subs = [
+            session.declare_subscriber(keys.tick, on_tick),
+            session.declare_subscriber(keys.progress, on_progress),
+            session.declare_subscriber(keys.report, on_report),
+        ]
+
+    def fetch_report(self, timeout: float) -> dict | None:
+        if self.report is not None:
+            return self.report
+        try:
+            for r in self.session.get(self.keys.report, timeout=timeout):
+                if r.ok is not None:
+                    rep = _report_of(r.ok.payload.to_bytes())
+                    if rep is not None:
+                        self.report = rep
+                        return rep
+        except Exception:  # noqa: BLE001
+            return None
+        return self.report
+
+    def close(self) -> None:
+        for s in self._subs:
+            with contextlib.suppress(Exception):
+                s.undeclare()
+        self._subs = []
+
+
+def _report_of(data: bytes) -> dict | None:
+    try:
+        rep = json.loads(data)
+    except (ValueError, UnicodeDecodeError):
+        return None
+    if isinstance(rep, dict) and rep.get("schema") == "misc-report/1":
+        return rep
+    return None
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,734 @@
+"""The Zenoh world process (``misc-world run``): a thin shell around :class:`misc_world.core.WorldCore`.
+
+What it does on the wire (keys from ``misc_mapstore.keys``, run ``R``):
+
+- liveliness token ``misc/R/world``;
+- queryable ``misc/R/robot/*/spawn``: ``SpawnRequest`` -> ``SpawnReply`` (a blocked or occupied cell is
+  refused with the reason; a request without a cell gets the map's/``--start`` cell for that id, or a
+  free cell for a robot added mid-run);
+- liveliness subscriber ``misc/R/robot/*``: a token that goes away fails its robot (its body stays);
+  a token lost together with the world's own router link (the router restarted) is not a failure: the
+  robot is failed only if its token has not come back a few seconds after the link is up again;
+- lockstep clock (default): each tick it publishes every live robot's ``Observation`` on
+  ``misc/R/robot/<id>/obs`` and the ``Tick`` on ``misc/R/tick``, gathers one ``ActionMsg`` per robot
+  (``misc/R/robot/*/action``, matched by tick number), re-sends the observation to a robot that is late
+  (every 0.5 s, lost-message safety) and fails a robot still silent after ``--deadline`` seconds;
+- realtime clock (``--clock realtime --rtf X``): a tick every ``TICK_SECONDS / X`` seconds applies every
+  robot's latest action for its latest observation (a robot that sent nothing waits); a robot gets a
+  new observation after each action applied, so agents act asynchronously;
+- ``Progress`` on ``misc/R/progress`` at least once a second;
+- the report JSON (``misc-report/1``) put on ``misc/R/report`` (a few times) and answered by a queryable
+  on the same key, and written to ``--report FILE``;
+- queryable ``misc/R/ctl`` (``Control``): ``status`` (JSON), ``kill ID`` (fail at once), ``add ID
+  [cell]`` (checks the id and cell and reserves the cell; the robot itself joins when its agent asks
+  to spawn).  Replies are JSON ``{"ok": bool, ...}``.
+
+The run starts when ``--robots K`` robots have joined (K = 0: as soon as the first robot joins) and
+ends when coverage is complete and every robot has ended, at ``--max-ticks``, or when no robot is live.
+Anything malformed or unknown on a world key is dropped and counted (``rejected`` in the status and the
+report), never a crash.  SIGINT/SIGTERM end the run cleanly (report of what happened so far).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import logging
+import queue
+import signal
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import zenoh
+
+from misc_mapstore import wire
+from misc_mapstore.keys import Keys
+from misc_mapstore.lattice import Cell, valid_writer_id
+from misc_mapstore.messages import (
+    Action,
+    ActionMsg,
+    Control,
+    Progress,
+    SpawnReply,
+    SpawnRequest,
+    Status,
+)
+from misc_world.core import TICK_SECONDS, RobotAction, WorldCore
+from misc_world.metrics import RunRecorder
+from misc_world.plan import FloorPlan
+
+log = logging.getLogger("misc.world")
+
+RESEND_S = 0.5  # re-send a late robot's observation this often
+PROGRESS_S = 0.5  # progress at least this often
+LOST_GRACE_S = 0.3  # a token delete is judged this long after it arrived (is our own link down?)
+REJOIN_GRACE_S = 3.0  # after our link came back, a robot whose token did not come back is failed
+REPORT_PUTS = 3
+MAX_MSG_BYTES = 1 << 20
+
+
+@dataclass
+class WorldOptions:
+    run: str = "misc"
+    clock: str = "lockstep"
+    rtf: float = 1.0
+    deadline: float = 2.0
+    max_ticks: int = 20000
+    robots: int = 1
+    report: str | None = None
+    starts: dict[str, Cell] = field(default_factory=dict)
+    seed: int = 0
+    linger: float = 2.0  # seconds the report queryable stays up after the run
+    client_mode: bool = True  # our session reaches the others through a router
+
+
+class WorldNode:
+    """The world's Zenoh shell.  All state is touched by the thread running :meth:`run` only;
+    Zenoh callbacks just queue what arrived."""
+
+    def __init__(self, session: zenoh.Session, plan: FloorPlan, core: WorldCore, opts: WorldOptions,
+                 *, on_tick: Callable[[WorldNode], None] | None = None) -> None:
+        self.session = session
+        self.plan = plan
+        self.core = core
+        self.opts = opts
+        self.keys = Keys(opts.run)
+        self.inbox: queue.Queue = queue.Queue()
+        self.stop_event = threading.Event()
+        self.rejected = 0
+        self.rejected_why: dict[str, int] = {}
+        self.started = False
+        self.finished = False
+        self.report: dict | None = None
+        self.t_start = time.monotonic()
+        self.tokens: set[str] = set()  # robot ids whose liveliness token is up
+        self.reserved: dict[str, Cell | None] = {}  # ctl add: id -> cell
+        self.expect: dict[str, int] = {}  # robot -> tick of the last observation sent to it
+        self.obs_sent_at: dict[str, float] = {}
+        self.last_obs: dict[str, bytes] = {}
+        self.pending: dict[str, ActionMsg] = {}  # robot -> action for expect[robot]
+        self._lost: list[tuple[float, str, tuple]] = []  # (time, robot, routers at delete time)
+        self._suspect: set[str] = set()  # lost while our own link was down
+        self._connected_since: float | None = time.monotonic()
+        self._last_progress = 0.0
+        self._on_tick = on_tick
+        self.grace_ticks = 2 * (plan.rows + plan.cols) + 50
+        self._entities: list = []
+        self._token = None
+
+    # -- wiring --------------------------------------------------------------------------------
+
+    def declare(self) -> None:
+        k = self.keys
+        s = self.session
+        put = self.inbox.put
+        self._token = s.liveliness().declare_token(k.world_token)
+        self._entities = [
+            s.declare_subscriber(k.all_robots("action"), lambda smp: put(("action", smp))),
+            s.liveliness().declare_subscriber(k.robot_tokens, lambda smp: put(("live", smp)), history=True),
+            s.declare_queryable(k.all_robots("spawn"), lambda q: put(("spawn", q))),
+            s.declare_queryable(k.ctl, lambda q: put(("ctl", q))),
+            s.declare_queryable(k.report, lambda q: put(("report", q))),
+        ]
+
+    def close(self) -> None:
+        for e in self._entities:
+            with contextlib.suppress(Exception):
+                e.undeclare()
+        self._entities = []
+        if self._token is not None:
+            with contextlib.suppress(Exception):
+                self._token.undeclare()
+            self._token = None
+        # drain queued queries so none waits for its final reply
+        while True:
+            try:
+                kind, item = self.inbox.get_nowait()
+            except queue.Empty:
+                break
+            if kind in ("spawn", "ctl", "report"):
+                _drop(item)
+
+    # -- helpers -------------------------------------------------------------------------------
+
+    def reject(self, why: str) -> None:
+        self.rejected += 1
+        self.rejected_why[why] = self.rejected_why.get(why, 0) + 1
+        log.debug("rejected: %s", why)
+
+    def connected(self) -> bool:
+        if not self.opts.client_mode:
+            return True
+        try:
+            return bool(self.session.info.routers_zid())
+        except Exception:  # noqa: BLE001
+            return False
+
+    def _routers(self) -> tuple:
+        try:
+            return tuple(str(z) for z in self.session.info.routers_zid())
+        except Exception:  # noqa: BLE001
+            return ()
+
+    def _put(self, key: str, payload: bytes, block: bool = True) -> None:
+        cc = zenoh.CongestionControl.BLOCK if block else zenoh.CongestionControl.DROP
+        try:
+            self.session.put(key, payload, congestion_control=cc)
+        except Exception as e:  # noqa: BLE001 - a closing session must not crash the loop
+            log.warning("put %s failed: %s", key, e)
+
+    def publish_obs(self, robot: str) -> None:
+        obs = self.core.observation(robot)
+        self.expect[robot] = obs.tick
+        self.last_obs[robot] = wire.encode(obs)
+        self.resend_obs(robot)
+
+    def resend_obs(self, robot: str) -> None:
+        self.obs_sent_at[robot] = time.monotonic()
+        self._put(self.keys.obs(robot), self.last_obs[robot])
+
+    def publish_tick(self, done: bool = False) -> None:
+        self._put(self.keys.tick, wire.encode(self.core.tick_message(done=done)))
+
+    def progress(self, force: bool = False) -> None:
+        now = time.monotonic()
+        if not force and now - self._last_progress < PROGRESS_S:
+            return
+        self._last_progress = now
+        rec = self.core.recorder
+        msg = Progress(self.core.tick, self.core.tick * TICK_SECONDS, rec.covered_count, rec.coverable_count,
+                       tuple(self.core.live()), tuple(self.core.failed()), rec.total_moves, self.finished)
+        self._put(self.keys.progress, wire.encode(msg), block=False)
+
+    def status(self) -> dict:
+        rec = self.core.recorder
+        return {
+            "ok": True, "run": self.opts.run, "tick": self.core.tick, "started": self.started,
+            "finished": self.finished, "clock": self.opts.clock,
+            "live": self.core.live(), "failed": self.core.failed(),
+            "robots": {r: s.status for r, s in self.core.slots.items()},
+            "covered": rec.covered_count, "coverable": rec.coverable_count,
+            "coverage": round(rec.coverage_fraction(), 6), "total_moves": rec.total_moves,
+            "rejected": self.rejected, "rejected_why": dict(self.rejected_why),
+        }
+
+    # -- events --------------------------------------------------------------------------------
+
+    def pump(self, timeout: float) -> None:
+        """Handle queued events for up to ``timeout`` seconds (returns early after the first batch)."""
+        try:
+            item = self.inbox.get(timeout=max(0.0, timeout))
+        except queue.Empty:
+            item = None
+        while item is not None:
+            self.handle(*item)
+            try:
+                item = self.inbox.get_nowait()
+            except queue.Empty:
+                item = None
+        self._judge_lost()
+
+    def handle(self, kind: str, item) -> None:
+        try:
+            if kind == "action":
+                self.on_action(item)
+            elif kind == "live":
+                self.on_live(item)
+            elif kind == "spawn":
+                self.on_spawn(item)
+            elif kind == "ctl":
+                self.on_ctl(item)
+            elif kind == "report":
+                self.on_report_query(item)
+        except Exception as e:  # noqa: BLE001 - nothing from the wire may crash the world
+            self.reject(f"{kind}: {type(e).__name__}")
+            log.exception("error handling %s", kind)
+            if kind in ("spawn", "ctl", "report"):
+                _drop(item)
+
+    def on_action(self, sample) -> None:
+        key_robot = self.keys.robot_of(str(sample.key_expr))
+        payload = sample.payload.to_bytes()
+        if len(payload) > MAX_MSG_BYTES:
+            self.reject("action: oversized")
+            return
+        try:
+            msg = wire.decode(payload, ActionMsg, rows=self.plan.rows, cols=self.plan.cols)
+        except wire.WireError:
+            self.reject("action: malformed")
+            return
+        if msg.robot != key_robot or msg.announce.robot != msg.robot:
+            self.reject("action: robot id does not match key")
+            return
+        slot = self.core.slots.get(msg.robot)
+        if slot is None or slot.status != Status.RUNNING.value:
+            self.reject("action: robot not live")
+            return
+        exp = self.expect.get(msg.robot)
+        if exp is None or msg.tick != exp:
+            if exp is None or msg.tick > exp:
+                self.reject("action: wrong tick")
+            return  # a late duplicate of an action already applied: ignore quietly
+        if msg.delta_seq < slot.delta_seq:
+            self.reject("action: delta_seq went back")
+            return
+        self.pending[msg.robot] = msg
+
+    def on_live(self, sample) -> None:
+        rid = self.keys.robot_of(str(sample.key_expr))
+        key = str(sample.key_expr)
+        if rid is None or key != self.keys.robot_token(rid) or not valid_writer_id(rid):
+            return  # a token deeper in the tree: not a robot
+        if sample.kind == zenoh.SampleKind.PUT:
+            self.tokens.add(rid)
+            self._suspect.discard(rid)
+            return
+        self.tokens.discard(rid)
+        self._lost.append((time.monotonic(), rid, self._routers()))
+
+    def _judge_lost(self) -> None:
+        now = time.monotonic()
+        if self._lost:
+            keep = []
+            for t, rid, routers in self._lost:
+                if now - t < LOST_GRACE_S:
+                    keep.append((t, rid, routers))
+                    continue
+                if rid in self.tokens:
+                    continue  # came back already
+                if self.opts.client_mode and (not self.connected() or self._routers() != routers):
+                    self._suspect.add(rid)  # our own link went down with it
+                    continue
+                self._fail_lost(rid, "lost")
+            self._lost = keep
+        conn = self.connected()
+        if not conn:
+            self._connected_since = None
+        elif self._connected_since is None:
+            self._connected_since = now
+            log.info("router link up again; re-sending observations")
+            self.obs_sent_at = {r: 0.0 for r in self.obs_sent_at}
+        if self._suspect and conn and self._connected_since is not None and \
+                now - self._connected_since > REJOIN_GRACE_S:
+            for rid in sorted(self._suspect):
+                if rid not in self.tokens:
+                    self._fail_lost(rid, "lost")
+            self._suspect.clear()
+
+    def _fail_lost(self, rid: str, why: str) -> None:
+        slot = self.core.slots.get(rid)
+        if slot is None:
+            return
+        msg = self.pending.get(rid)
+        if msg is not None and msg.action == Action.STOP.value:
+            return  # it said goodbye and left: the STOP is applied with the tick
+        if self.core.fail(rid, why):
+            log.info("robot %s failed (%s) at tick %d", rid, why, self.core.tick)
+            self.pending.pop(rid, None)
+
+    # -- spawn -----------------------------------------------------------------------------------
+
+    def on_spawn(self, query) -> None:
+        rid = self.keys.robot_of(str(query.key_expr))
+        try:
+            if rid is None or not valid_writer_id(rid) or str(query.key_expr) != self.keys.spawn(rid):
+                self.reject("spawn: bad key")
+                return
+            payload = query.payload.to_bytes() if query.payload is not None else b""
+            if payload:
+                try:
+                    req = wire.decode(payload, SpawnRequest, rows=self.plan.rows, cols=self.plan.cols)
+                except wire.WireError as e:
+                    self.reject("spawn: malformed")
+                    self._reply(query, SpawnReply(rid, False, None, 0, reason=f"malformed spawn request: {e}"))
+                    return
+            else:
+                req = SpawnRequest(rid, None)
+            if req.robot != rid:
+                self.reject("spawn: robot id does not match key")
+                self._reply(query, SpawnReply(rid, False, None, 0, reason="robot id does not match the key"))
+                return
+            self._reply(query, self.spawn(rid, req.start))
+        finally:
+            _drop(query)
+
+    def _reply(self, query, msg) -> None:
+        query.reply(query.key_expr, wire.encode(msg))
+
+    def spawn(self, rid: str, start: Cell | None) -> SpawnReply:
+        core, plan = self.core, self.plan
+        base = dict(rows=plan.rows, cols=plan.cols, cell_size=float(plan.cell_size), run=self.opts.run)
+        slot = core.slots.get(rid)
+        if slot is not None:
+            if slot.status == Status.RUNNING.value:
+                st = core.engine.state(rid)  # a retry of a spawn already granted
+                if start is None or tuple(start) == slot.start or tuple(start) == st.cell:
+                    return SpawnReply(rid, True, st.cell, st.heading, tick=core.tick, **base)
+            return SpawnReply(rid, False, None, 0, reason=f"robot {rid} already joined this run "
+                              f"(status {slot.status})", tick=core.tick, **base)
+        if self.finished:
+            return SpawnReply(rid, False, None, 0, reason="the run is over", tick=core.tick, **base)
+        cell = tuple(start) if start is not None else None
+        if cell is not None:
+            holder = next((r for r, c in self.reserved.items() if c == cell and r != rid), None)
+            if holder is not None:
+                return SpawnReply(rid, False, None, 0, reason=f"cell {list(cell)} is reserved for robot {holder}",
+                                  tick=core.tick, **base)
+        if cell is None:
+            cell = self.reserved.get(rid)
+        if cell is None:
+            try:
+                cell = self.default_cell(rid)
+            except ValueError as e:
+                return SpawnReply(rid, False, None, 0, reason=str(e), tick=core.tick, **base)
+        from misc_world.starts import start_heading
+
+        heading = start_heading(plan, cell)
+        try:
+            st = core.spawn(rid, cell, heading, initial=not self.started)
+        except ValueError as e:
+            return SpawnReply(rid, False, None, 0, reason=str(e), tick=core.tick, **base)
+        self.reserved.pop(rid, None)
+        log.info("robot %s joined at %s heading %d (tick %d)", rid, list(cell), heading, core.tick)
+        if self.started and self.opts.clock == "realtime":
+            self.publish_obs(rid)
+        return SpawnReply(rid, True, st.cell, st.heading, tick=core.tick, **base)
+
+    def occupied_cells(self, robot: str | None = None) -> set[Cell]:
+        """Cells of every body, plus cells reserved (``ctl add``) for robots other than ``robot``."""
+        cells = set(self.core.engine.occupied().values())
+        cells |= {c for r, c in self.reserved.items() if c is not None and r != robot}
+        return cells
+
+    def default_cell(self, rid: str) -> Cell:
+        """The map's (or ``--start``) cell for this id, else a free cell (ValueError if none)."""
+        from misc_world.starts import pick_add_cell
+
+        if rid in self.opts.starts:
+            return self.opts.starts[rid]
+        if not self.started:
+            cell = self.initial_start(rid)
+            if cell is not None:
+                return cell
+        from misc_world.floorplan import MapError
+
+        try:
+            cell = pick_add_cell(self.plan, self.occupied_cells(rid), self.core.recorder.covered)
+        except MapError as e:
+            raise ValueError(str(e)) from None
+        return tuple(cell)
+
+    def initial_start(self, rid: str) -> Cell | None:
+        from misc_world.starts import resolve_starts
+
+        k = max(self.opts.robots, len(self.core.slots) + 1)
+        ids = [str(i) for i in range(1, k + 1)]
+        if rid not in ids:
+            return None
+        from misc_world.floorplan import MapError
+
+        try:
+            starts = resolve_starts(self.plan, k, self.opts.starts)
+        except MapError:
+            return None
+        cell = starts.get(rid)
+        if cell is None or tuple(cell) in set(self.core.engine.occupied().values()):
+            return None
+        return tuple(cell)
+
+    # -- control ---------------------------------------------------------------------------------
+
+    def on_ctl(self, query) -> None:
+        try:
+            payload = query.payload.to_bytes() if query.payload is not None else b""
+            try:
+                ctl = wire.decode(payload, Control, rows=self.plan.rows, cols=self.plan.cols)
+            except wire.WireError as e:
+                self.reject("ctl: malformed")
+                answer = {"ok": False, "reason": f"malformed control message: {e}"}
+            else:
+                answer = self.control(ctl)
+            query.reply(query.key_expr, json.dumps(answer).encode())
+        finally:
+            _drop(query)
+
+    def control(self, ctl: Control) -> dict:
+        core = self.core
+        if ctl.command == "status":
+            return self.status()
+        rid = ctl.robot
+        if not valid_writer_id(rid):
+            return {"ok": False, "reason": f"bad robot id {rid!r}"}
+        if ctl.command == "kill":
+            slot = core.slots.get(rid)
+            if slot is None:
+                return {"ok": False, "reason": f"robot {rid} is not in this run"}
+            if slot.status != Status.RUNNING.value:
+                return {"ok": False, "reason": f"robot {rid} is not running (status {slot.status})"}
+            self.pending.pop(rid, None)
+            core.fail(rid, "kill")
+            log.info("robot %s killed by control at tick %d", rid, core.tick)
+            return {"ok": True, "robot": rid, "tick": core.tick, "cell": list(core.engine.state(rid).cell)}
+        if ctl.command == "add":
+            if self.finished:
+                return {"ok": False, "reason": "the run is over"}
+            if rid in core.slots:
+                return {"ok": False, "reason": f"robot {rid} already joined this run"}
+            if ctl.cell is not None:
+                cell = tuple(ctl.cell)
+                if not self.plan.is_free(cell):
+                    return {"ok": False, "reason": f"cell {list(cell)} is blocked or outside the map"}
+                if cell in self.occupied_cells(rid):
+                    return {"ok": False, "reason": f"cell {list(cell)} is occupied"}
+            else:
+                try:
+                    cell = self.default_cell(rid)
+                except ValueError as e:
+                    return {"ok": False, "reason": str(e)}
+            self.reserved[rid] = cell
+            return {"ok": True, "robot": rid, "cell": list(cell), "tick": core.tick,
+                    "note": "reserved; the robot joins when its agent asks to spawn"}
+        return {"ok": False, "reason": f"unknown command {ctl.command!r}"}
+
+    def on_report_query(self, query) -> None:
+        try:
+            if self.report is not None:
+                query.reply(self.keys.report, json.dumps(self.report).encode())
+        finally:
+            _drop(query)
+
+    # -- the clock -------------------------------------------------------------------------------
+
+    def wait_for_start(self) -> None:
+        while not self.stop_event.is_set():
+            self.pump(0.1)
+            self.progress()
+            n = len(self.core.slots)
+            if (self.opts.robots > 0 and n >= self.opts.robots) or (self.opts.robots <= 0 and n > 0):
+                self.started = True
+                self.t_start = time.monotonic()
+                log.info("run %s starts with %d robots", self.opts.run, n)
+                return
+
+    def run(self) -> dict:
+        self.wait_for_start()
+        if self.started:
+            if self.opts.clock == "realtime":
+                self.run_realtime()
+            else:
+                self.run_lockstep()
+        return self.finish()
+
+    def ended(self) -> bool:
+        """Run over: max ticks, nobody live, or coverage complete and the grace period for the robots
+        to end on their own is over (the in-process runner's rule: 2 * (rows + cols) + 50 ticks)."""
+        core = self.core
+        if core.tick >= self.opts.max_ticks or not core.live():
+            return True
+        mk = core.recorder.makespan
+        return mk is not None and core.tick - mk >= self.grace_ticks
+
+    def _step(self, actions: dict[str, ActionMsg]) -> None:
+        ras = {}
+        for rid, m in actions.items():
+            ann = m.announce
+            ras[rid] = RobotAction(Action(m.action), ann, m.delta_seq, fallback=ann.phase == "fallback")
+        self.core.step(ras)
+        if self._on_tick is not None:
+            self._on_tick(self)
+
+    def run_lockstep(self) -> None:
+        core = self.core
+        while not self.stop_event.is_set() and not self.ended():
+            barrier = set(core.live())
+            self.pending = {}
+            for rid in barrier:
+                self.publish_obs(rid)
+            self.publish_tick()
+            t0 = time.monotonic()
+            paused = 0.0
+            while not self.stop_event.is_set():
+                now = time.monotonic()
+                barrier &= set(core.live())
+                missing = barrier - self.pending.keys()
+                if not missing:
+                    break
+                if not self.connected():  # our router is gone: the clock stops, nobody is blamed
+                    paused = now - t0
+                    self.pump(0.05)
+                    continue
+                late = [r for r in missing if now - self.obs_sent_at.get(r, 0.0) >= RESEND_S]
+                if late:
+                    for r in sorted(late):
+                        self.resend_obs(r)
+                    self.publish_tick()
+                if now - t0 - paused > self.opts.deadline and self._connected_since is not None and \
+                        now - self._connected_since > self.opts.deadline:
+                    for r in sorted(missing):
+                        log.info("robot %s missed the %.1fs deadline at tick %d", r, self.opts.deadline, core.tick)
+                        self._fail_lost(r, "deadline")
+                    continue
+                self.pump(min(RESEND_S, max(0.005, self.opts.deadline - (now - t0 - paused))))
+                self.progress()
+            if self.stop_event.is_set():
+                break
+            acts = {r: m for r, m in self.pending.items() if r in set(core.live())}
+            self.pending = {}
+            self._step(acts)
+            self.progress()
+
+    def run_realtime(self) -> None:
+        core = self.core
+        period = TICK_SECONDS / self.opts.rtf
+        for rid in core.live():
+            self.publish_obs(rid)
+        self.publish_tick()
+        next_t = time.monotonic() + period
+        while not self.stop_event.is_set() and not self.ended():
+            while not self.stop_event.is_set():
+                now = time.monotonic()
+                if now >= next_t:
+                    break
+                self.pump(next_t - now)
+            if self.stop_event.is_set():
+                break
+            live = set(core.live())
+            acts = {r: m for r, m in self.pending.items() if r in live}
+            self.pending = {}
+            self._step(acts)
+            live = set(core.live())
+            now = time.monotonic()
+            for rid in sorted(live):
+                if rid in acts or rid not in self.expect:
+                    self.publish_obs(rid)
+                elif now - self.obs_sent_at.get(rid, 0.0) > 4 * RESEND_S:
+                    self.resend_obs(rid)  # lost-message safety: same observation again
+            self.publish_tick()
+            self.progress()
+            next_t += period
+            if next_t < time.monotonic() - period:
+                next_t = time.monotonic() + period
+
+    def finish(self) -> dict:
+        self.finished = True
+        core = self.core
+        self.publish_tick(done=True)
+        rep = core.recorder.report(time.monotonic() - self.t_start)
+        rep["rejected_messages"] = self.rejected
+        rep["run"] = self.opts.run
+        self.report = rep
+        if self.opts.report:
+            p = Path(self.opts.report)
+            p.parent.mkdir(parents=True, exist_ok=True)
+            p.write_text(json.dumps(rep, indent=1) + "\n")
+        data = json.dumps(rep).encode()
+        self.progress(force=True)
+        end = time.monotonic() + self.opts.linger
+        for i in range(REPORT_PUTS):
+            self._put(self.keys.report, data)
+            self.pump(0.2 if i < REPORT_PUTS - 1 else 0.0)
+        while not self.stop_event.is_set() and time.monotonic() < end:
+            self.pump(0.1)
+        log.info("run %s ended at tick %d: %d/%d cells, complete=%s", self.opts.run, core.tick,
+                 rep["covered_cells"], rep["coverable_cells"], rep["complete"])
+        return rep
+
+
+def _drop(query) -> None:
+    with contextlib.suppress(Exception):
+        query.drop()
+
+
+# ---------------------------------------------------------------------------------------- main
+
+
+def build_engine(plan: FloorPlan, name: str):
+    if name == "grid":
+        from misc_world.gridworld import GridWorld
+
+        return GridWorld(plan)
+    from misc_world.physics import PhysicsWorld
+
+    return PhysicsWorld(plan)
+
+
+def _parse_starts(items) -> dict[str, Cell]:
+    from misc_world.starts import parse_start
+
+    out: dict[str, Cell] = {}
+    for s in items or ():
+        rid, cell = parse_start(s) if isinstance(s, str) else s  # misc-world's parser gives pairs already
+        out[str(rid)] = (int(cell[0]), int(cell[1]))
+    return out
+
+
+def run_main(args) -> int:
+    """``misc-world run``: exit 0 when coverage is complete, 1 otherwise, 2 on bad input."""
+    from misc_mapstore.zenoh_cfg import config_from_args
+    from misc_world.floorplan import MapError, load
+
+    logging.basicConfig(level=getattr(args, "log_level", None) or "INFO",
+                        format="%(asctime)s world %(levelname)s %(message)s")
+    try:
+        plan = load(args.map, getattr(args, "robot_diameter", None))
+        starts = _parse_starts(getattr(args, "start", None))
+        for rid, cell in starts.items():
+            if not plan.is_free(cell):
+                raise ValueError(f"--start {rid}={cell[0]},{cell[1]}: cell is blocked or outside the map")
+        opts = WorldOptions(
+            run=getattr(args, "run", None) or "misc",
+            clock=getattr(args, "clock", None) or "lockstep",
+            rtf=float(getattr(args, "rtf", None) or 1.0),
+            deadline=float(getattr(args, "deadline", None) or 2.0),
+            max_ticks=int(getattr(args, "max_ticks", None) or 20000),
+            robots=int(getattr(args, "robots", 1) if getattr(args, "robots", None) is not None else 1),
+            report=getattr(args, "report", None),
+            starts=starts,
+            seed=int(getattr(args, "seed", 0) or 0),
+            linger=float(getattr(args, "linger", 2.0) or 0.0),
+        )
+        Keys(opts.run)
+        engine_name = getattr(args, "engine", None) or "physics"
+        mode = getattr(args, "mode", None) or ("client" if getattr(args, "connect", None) else "peer")
+        if getattr(args, "listen", None) and not getattr(args, "connect", None) and not getattr(args, "mode", None):
+            mode = "router"
+        opts.client_mode = mode == "client"
+        conf = config_from_args(args, default_mode=mode)
+    except (MapError, ValueError) as e:
+        print(f"misc-world: {e}")
+        return 2
+    engine = build_engine(plan, engine_name)
+    recorder = RunRecorder(plan, map_name=str(args.map), engine=engine_name, clock=opts.clock, seed=opts.seed,
+                           policy=getattr(args, "policy", None) or "rejoin")
+    core = WorldCore(plan, engine, recorder)
+    session = _open_retry(conf, 20.0)
+    node = WorldNode(session, plan, core, opts)
+
+    def _stop(signum, frame):  # noqa: ARG001
+        node.stop_event.set()
+
+    old = {s: signal.signal(s, _stop) for s in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        node.declare()
+        rep = node.run()
+    finally:
+        node.close()
+        session.close()
+        for s, h in old.items():
+            signal.signal(s, h)
+    return 0 if rep.get("complete") else 1
+
+
+def _open_retry(conf, timeout: float) -> zenoh.Session:
+    """Open a session, retrying while the router is not up yet (bounded)."""
+    end = time.monotonic() + timeout
+    while True:
+        try:
+            return zenoh.open(conf)
+        except Exception as e:  # noqa: BLE001 - zenoh raises ZError
+            if time.monotonic() > end:
+                raise RuntimeError(f"cannot open zenoh session: {e}") from None
+            time.sleep(0.2)

@@ -1,0 +1,114 @@
+"""Shared test fixtures: free TCP ports on 127.0.0.1, processes stopped by pid, bounded waits.
+
+- ``free_port()`` / fixture ``port``: a TCP port on 127.0.0.1 that was free a moment ago.
+- fixture ``procs``: a :class:`Procs` that starts subprocesses (own session, output to files) and at
+  teardown stops every one it started by pid (SIGTERM, then SIGKILL after a grace), also on failure.
+- ``wait_until(pred, timeout)``: poll a predicate, bounded.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+def free_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def port_open(port: int, host: str = "127.0.0.1") -> bool:
+    try:
+        with socket.create_connection((host, port), timeout=0.2):
+            return True
+    except OSError:
+        return False
+
+
+def wait_until(pred, timeout: float, interval: float = 0.05, what: str = "condition"):
+    """Call ``pred`` until it returns something truthy (returned) or ``timeout`` seconds pass."""
+    end = time.monotonic() + timeout
+    while True:
+        v = pred()
+        if v:
+            return v
+        if time.monotonic() > end:
+            raise TimeoutError(f"timed out after {timeout:.1f}s waiting for {what}")
+        time.sleep(interval)
+
+
+def module_cmd(module: str, *args: str, func: str = "main") -> list[str]:
+    """A command running ``module.func()`` with ``args`` as its argv, in this interpreter."""
+    code = f"import sys; from {module} import {func} as _m; sys.exit(_m())"
+    return [sys.executable, "-c", code, *map(str, args)]
+
+
+class Procs:
+    """Processes started by a test; all stopped by pid at teardown."""
+
+    def __init__(self, log_dir: Path) -> None:
+        self.log_dir = log_dir
+        self.started: list[tuple[str, subprocess.Popen]] = []
+
+    def start(self, name: str, cmd: list[str], **kw) -> subprocess.Popen:
+        env = dict(os.environ)
+        env.setdefault("PYTHONUNBUFFERED", "1")
+        env.update(kw.pop("env", {}))
+        with open(self.log_dir / f"{name}.log", "ab") as log:
+            p = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
+                                 cwd=kw.pop("cwd", ROOT), env=env, start_new_session=True, **kw)
+        self.started.append((name, p))
+        return p
+
+    def log(self, name: str) -> str:
+        path = self.log_dir / f"{name}.log"
+        return path.read_text(errors="replace") if path.exists() else ""
+
+    def alive(self) -> list[str]:
+        return [n for n, p in self.started if p.poll() is None]
+
+    def stop(self, p: subprocess.Popen, grace: float = 5.0) -> int | None:
+        if p.poll() is None:
+            try:
+                os.kill(p.pid, signal.SIGCONT)  # a stopped process cannot handle SIGTERM
+                os.kill(p.pid, signal.SIGTERM)
+            except ProcessLookupError:
+                pass
+            try:
+                p.wait(timeout=grace)
+            except subprocess.TimeoutExpired:
+                with contextlib.suppress(ProcessLookupError):
+                    os.kill(p.pid, signal.SIGKILL)
+                p.wait(timeout=5)
+        return p.returncode
+
+    def stop_all(self) -> None:
+        for _, p in reversed(self.started):
+            self.stop(p)
+
+
+@pytest.fixture
+def port() -> int:
+    return free_port()
+
+
+@pytest.fixture
+def procs(tmp_path):
+    d = tmp_path / "logs"
+    d.mkdir(exist_ok=True)
+    ps = Procs(d)
+    try:
+        yield ps
+    finally:
+        ps.stop_all()
