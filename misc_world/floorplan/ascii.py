@@ -21,6 +21,8 @@ DEFAULT_CELL_SIZE = 20.0
 def parse_ascii(text: str, source: str = "<text>", cell_size: float = DEFAULT_CELL_SIZE,
                 name: str | None = None) -> FloorPlan:
     """Parse ASCII map text; raises MapError (1-based row and column) on any bad input."""
+    if text.startswith("\ufeff"):  # a UTF-8 byte-order mark some editors write
+        text = text[1:]
     lines = text.replace("\r\n", "\n").replace("\r", "\n").split("\n")
     while lines and lines[-1].strip() == "":
         lines.pop()

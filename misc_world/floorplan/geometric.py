@@ -40,6 +40,7 @@ from misc_world.plan import FloorPlan, Geometry, Point, Wall
 
 DEFAULT_CELL_SIZE = 20.0
 KNOWN_KEYS = {"size", "walls", "obstacles", "starts", "name", "description"}
+MAX_CELLS = 16_000_000  # 4000 x 4000: beyond that the rasteriser's arrays get too large
 
 
 # ---- vectorised geometry -------------------------------------------------------------------------
@@ -148,6 +149,9 @@ def build_plan(geometry: Geometry, cell_size: float, starts_world: dict[str, Poi
     if rows < 1 or cols < 1:
         raise MapError(source, f"floor {geometry.width} x {geometry.height} is smaller than one cell of "
                        f"{cell_size}")
+    if rows * cols > MAX_CELLS:
+        raise MapError(source, f"floor {geometry.width:g} x {geometry.height:g} at cell size {cell_size:g} "
+                       f"is more than {MAX_CELLS} cells; use a larger robot diameter")
     blocked, edges = rasterise(geometry, cell_size)
     if blocked.all():
         raise MapError(source, "map has no free cell at this robot diameter")
