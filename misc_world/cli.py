@@ -127,6 +127,16 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--engine", choices=("physics", "grid"), default="physics")
     run.add_argument("--start", type=parse_start, action="append", default=[], metavar="ID=ROW,COL",
                      help="override a start cell (0-based row and column); repeatable")
+    # Read by misc_world.world.run_main and misc_mapstore.zenoh_cfg.config_from_args (same names as
+    # zenoh_cfg.add_zenoh_args, defined here so `show` does not import zenoh).
+    run.add_argument("--mode", choices=("peer", "client", "router"), default=None,
+                     help="zenoh session mode (default: client with --connect, router with only --listen)")
+    run.add_argument("--zenoh-config", default=None, metavar="FILE", help="json5 zenoh config loaded first")
+    run.add_argument("--policy", choices=("rejoin", "paper"), default="rejoin",
+                     help="what a robot added or stopped does (recorded in the report)")
+    run.add_argument("--linger", type=float, default=2.0, metavar="S",
+                     help="seconds the report stays queryable after the run")
+    run.add_argument("--log-level", default="INFO", metavar="LEVEL")
     run.set_defaults(handler=_cmd_run)
     return parser
 
