@@ -283,3 +283,123 @@ def test_sigkill_restart_keeps_acknowledged(procs, sessions, tmp_path):
     s = stats_of(restarted)
     assert s["replayed"] == replayed
     print(f"acked {acked.versions['w']} before SIGKILL, replayed {replayed} after")
+
+
+# --------------------------------------------------------------------------------- MapClient
+
+
+@pytest.fixture
+def clients():
+    made: list = []
+
+    def make(session, **kw):
+        from misc_mapstore.replica_sync import MapClient
+
+        c = MapClient(session, KEYS, R, C, **kw)
+        made.append(c)
+        return c
+
+    yield make
+    for c in made:
+        c.close()
+
+
+def until(pred, timeout: float = 10.0, what: str = "condition") -> None:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if pred():
+            return
+        time.sleep(0.02)
+    raise AssertionError(f"timed out waiting for {what}")
+
+
+def test_map_client_realtime_and_ordered(procs, sessions, clients):
+    ep = f"tcp/127.0.0.1:{free_port()}"
+    procs("--run", RUN, "--rows", str(R), "--cols", str(C), "--listen", ep)
+    sa, sb, sc = sessions(ep), sessions(ep), sessions(ep)
+    a = clients(sa, writer="a")
+    b = clients(sb, writer="b")
+    seen: list = []
+    c = clients(sc, writer=None, ordered=True, on_change=seen.extend)
+    for x in (a, b, c):
+        assert x.sync(3.0)
+    until(lambda: a.store_seen and b.store_seen, 5, "store token")
+    # the subscriptions need a moment to propagate before the first put counts
+    probe = 0
+    while True:
+        probe += 1
+        a.publish([(0, probe % C, 1)])
+        try:
+            until(lambda: c.wait_for({"a": a.seq}, 0.05) and b.versions.get("a", 0) == a.seq, 0.3)
+            break
+        except AssertionError:
+            assert probe < 30, "no delta ever arrived"
+    base = a.seq
+    da = [a.publish([(1, i, 3), (2, i, 1)]) for i in range(5)]
+    assert [d.seq for d in da] == list(range(base + 1, base + 6))
+    db = b.publish([(5, 5, 2)])
+    assert db.seq == 1 and b.grid.get(5, 5) == 2  # applied locally at once
+    # realtime: everything arrives and is applied as it comes
+    until(lambda: b.versions.get("a") == base + 5 and a.versions.get("b") == 1, 5, "realtime deltas")
+    assert a.grid == b.grid
+    # ordered: only up to what the tick names
+    until(lambda: c.stats.received >= base + 6, 5, "ordered deltas buffered")
+    assert c.grid.get(1, 2) == 0  # buffered, not applied
+    assert c.apply_up_to({"a": base + 2, "b": 0}, 2.0)
+    assert c.versions.get("a") == base + 2 and c.versions.get("b", 0) == 0
+    assert c.grid.get(1, 1) == 3 and c.grid.get(1, 2) == 0 and c.grid.get(5, 5) == 0
+    assert c.apply_up_to({"a": base + 5, "b": 1}, 2.0)
+    assert c.grid == a.grid
+    assert (5, 5, 2) in seen
+    assert not c.apply_up_to({"a": base + 99}, 0.3)  # never published: times out
+    assert c.stats.gap_fetches >= 1
+    # the store acknowledged a's deltas after a sync
+    until(lambda: a.sync(2.0) and a.unacknowledged() == [], 5, "acknowledgement")
+    with pytest.raises(ValueError):
+        a.publish([(R, 0, 1)])
+    assert a.seq == base + 5  # a rejected write takes no sequence number
+
+
+def test_map_client_fetches_gaps_from_the_store(procs, sessions, clients):
+    ep = f"tcp/127.0.0.1:{free_port()}"
+    procs("--run", RUN, "--rows", str(R), "--cols", str(C), "--listen", ep)
+    a = clients(sessions(ep), writer="a")
+    for i in range(4):
+        a.publish([(3, i, 3)])
+    until(lambda: a.sync(1.0) and a.unacknowledged() == [], 5, "store has a's deltas (pushed by sync)")
+    # a late joiner missed them all: an ordered wait fetches them from the store
+    late = clients(sessions(ep), writer=None, ordered=True, auto_resync=False, gap_fetch_after=0.05)
+    assert late.apply_up_to({"a": 3}, 3.0)
+    assert late.versions == {"a": 3} and late.grid.get(3, 2) == 3 and late.grid.get(3, 3) == 0
+    assert late.stats.gap_fetches >= 1
+    assert late.apply_up_to({"a": 4}, 3.0) and late.grid.get(3, 3) == 3
+
+
+@pytest.mark.timeout(60)
+def test_map_client_resyncs_both_ways_after_store_restart(procs, sessions, clients, tmp_path):
+    ep = f"tcp/127.0.0.1:{free_port()}"
+    args = ("--run", RUN, "--rows", str(R), "--cols", str(C), "--listen", ep, "--data-dir", str(tmp_path / "d"))
+    store = procs(*args)
+    a = clients(sessions(ep), writer="a")
+    b = clients(sessions(ep), writer="b")
+    q = sessions(ep)
+    for i in range(3):
+        a.publish([(0, i, 3)])
+    until(lambda: a.sync(1.0) and a.unacknowledged() == [], 5, "store acknowledges a:1..3")
+    os.kill(store.p.pid, signal.SIGKILL)
+    store.p.wait(5)
+    until(lambda: not a.store_seen and not b.store_seen, 5, "clients notice the store is gone")
+    # written while the store is down: nobody hears these
+    a.publish([(1, 0, 3)])
+    a.publish([(1, 1, 3)])
+    b.publish([(2, 0, 2)])
+    restarted = procs(*args)
+    assert int(restarted.wait_line(r"replayed (\d+) deltas").group(1)) >= 0
+    # the clients see the store's token again and re-sync both ways by themselves
+    wait_versions(q, {"a": 5, "b": 1}, 10)
+    until(lambda: a.versions.get("b") == 1 and b.versions.get("a") == 5, 10, "clients pull what they missed")
+    assert a.grid == b.grid
+    snap = sync(q).snapshot.array()
+    assert snap[1, 1] == 3 and snap[2, 0] == 2 and snap[0, 2] == 3
+    until(lambda: a.unacknowledged() == [] or (a.sync(1.0) and a.unacknowledged() == []), 5, "acks")
+    assert a.stats.pushed >= 2 and b.stats.pushed >= 1
