@@ -100,9 +100,19 @@ class GridWorld:
         plan = self.plan
         cells = self._cell
         heads = self._heading
-        # moves blocked by geometry
+        # moves blocked by geometry (the wall is within the bumper margin at rest: no move at all)
         cand = {r: t for r, t in movers.items() if plan.can_move(cells[r], t)}
-        # two or more robots entering one cell: all of them bump
+        started = set(cand)
+        by_cell = {c: r for r, c in cells.items()}
+        # at once (a few hundredths of a cell in, as the physics does it): a move into an occupied
+        # cell whose occupant does not start to leave in the same direction bumps, so such a robot
+        # never competes for a cell with a robot following the occupant
+        for r in list(cand):
+            occ = by_cell.get(cand[r])
+            if occ is not None and occ != r and (occ not in started or heads[occ] != heads[r]):
+                del cand[r]
+        # later (a third to a half of a cell in): two or more robots still driving into one cell
+        # all bump
         entering: dict[Cell, list[str]] = {}
         for r, t in cand.items():
             entering.setdefault(t, []).append(r)
@@ -110,17 +120,14 @@ class GridWorld:
             if len(rs) > 1:
                 for r in rs:
                     del cand[r]
-        by_cell = {c: r for r, c in cells.items()}
-        # a move into an occupied cell succeeds only when the occupant leaves in the same direction
-        # and itself succeeds: resolve chains by fixed-point elimination
+        # a robot following another into the cell it leaves bumps when that robot turns back:
+        # resolve chains by fixed-point elimination
         changed = True
         while changed:
             changed = False
             for r in list(cand):
                 occ = by_cell.get(cand[r])
-                if occ is None or occ == r:
-                    continue
-                if occ not in cand or heads[occ] != heads[r]:
+                if occ is not None and occ != r and occ not in cand:
                     del cand[r]
                     changed = True
         return set(cand)
