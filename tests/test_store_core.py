@@ -112,3 +112,22 @@ def test_periodic_compaction(tmp_path):
     assert st2.stats.replayed == 0 and st2.snapshot() == snap
     st2.close()
     st.close()
+
+
+def test_cli_errors_exit_2(tmp_path, capsys):
+    from misc_mapstore.store import main
+
+    assert main(["--rows", "0", "--cols", "3"]) == 2
+    assert main([]) == 2
+    assert main(["--rows", "3"]) == 2
+    assert main(["--run", "bad/run", "--rows", "3", "--cols", "3"]) == 2
+    assert main(["--map", str(tmp_path / "nope.txt")]) == 2
+    d = str(tmp_path / "d")
+    MapStore(4, 4, d).close()
+    MapStore(4, 4, d).close()  # an empty store compacts nothing; make a snapshot exist:
+    st = MapStore(4, 4, d)
+    st.receive("a", enc(Delta("a", 1, ((0, 0, 1),))))
+    st.close()
+    assert main(["--rows", "5", "--cols", "5", "--data-dir", d]) == 2
+    err = capsys.readouterr().err
+    assert "--rows" in err and "bad run id" in err and "not 5 x 5" in err
