@@ -44,6 +44,7 @@ from misc_world.plan import FloorPlan
 CAT_WALL = 0b001
 CAT_BODY = 0b010
 CAT_SENSOR = 0b100
+SHELL_AHEAD_COS = math.cos(math.radians(75.0))  # the shell bumps on fixed geometry within 75 deg of ahead
 CT_ROBOT = 1  # collision type of robots' bodies
 SWITCH_HALF_ARC_DEG = 50.0  # each of the four switches covers 100 degrees (10 degrees of overlap)
 SOLVER_ITERATIONS = 10
@@ -128,6 +129,7 @@ class PhysicsStats:
     ticks: int = 0
     physics_steps: int = 0
     sim_time: float = 0.0
+    jams: int = 0  # forward moves aborted because they could not finish within the step budget
     unsettled: int = 0  # ticks in which some body did not settle within the step budget
     unsettled_robots: list[str] = field(default_factory=list)
 
@@ -187,6 +189,9 @@ class PhysicsWorld:
         space.sleep_time_threshold = float("inf")
         self._wall_filter = pymunk.ShapeFilter(categories=CAT_WALL, mask=CAT_BODY | CAT_SENSOR)
         self.static_shapes = self._build_static()
+        self._fixed: set[pymunk.Shape] = set(self.static_shapes)  # walls and failed robots' bodies
+        # the sensor disc overlaps a shape this deep when the body itself touches it
+        self._shell_depth = -(self.sensor_radius - self.radius) + 1e-6 * s
         space.add(*self.static_shapes)
         self._robots: dict[str, _Robot] = {}
         self._by_shape: dict[pymunk.Shape, _Robot] = {}
@@ -265,9 +270,12 @@ class PhysicsWorld:
         return frozenset(SIDES[i] for i in range(4) if self._pressed(rob)[i])
 
     def _pressed(self, rob: _Robot) -> list[bool]:
+        """Switches front, right, back, left, and whether the body's own shell presses against
+        fixed geometry ahead (a wall or failed robot it cannot slide past: a bump even off the front
+        switch's arc, e.g. a corner grazing the shoulder)."""
         sensor = rob.sensor
         sensor.cache_bb()
-        out = [False, False, False, False]
+        out = [False, False, False, False, False]
         hits = self.space.shape_query(sensor)
         if not hits:
             return out
@@ -297,6 +305,8 @@ class PhysicsWorld:
                 out[2] = True
             if -r >= cs:
                 out[3] = True
+            if f > SHELL_AHEAD_COS and info.shape in self._fixed and cps.points[0].distance <= self._shell_depth:
+                out[4] = True
         return out
 
     def _contacts(self, rob: _Robot) -> frozenset[str]:
@@ -351,6 +361,7 @@ class PhysicsWorld:
         b.angular_velocity = 0.0
         b.velocity_func = pymunk.Body.update_velocity
         b.body_type = pymunk.Body.STATIC
+        self._fixed.add(rob.shape)
         self.space.reindex_shapes_for_body(b)
 
     # -- the controller --------------------------------------------------------------------------
@@ -445,8 +456,10 @@ class PhysicsWorld:
                 if abs(rob.tx - p.x) <= tol and abs(rob.ty - p.y) <= tol:
                     rob.driving = False
                     rob.moved = True
-                elif self._pressed(rob)[0]:
-                    self._abort(rob)
+                else:
+                    sw = self._pressed(rob)
+                    if sw[0] or sw[4]:
+                        self._abort(rob)
             for name in sorted(jostled):
                 self._wake(robots[name], active)
             jostled.clear()
@@ -462,6 +475,7 @@ class PhysicsWorld:
                 if any(active[n].driving for n in stuck) and budget == self.max_steps:
                     for n in stuck:  # a move that cannot finish is a bump (a jam, not a wall)
                         if active[n].driving:
+                            self.stats.jams += 1
                             self._abort(active[n])
                     budget += self.max_steps
                     continue

@@ -415,3 +415,22 @@ def test_paper_plan_robot_stays_in_rasterised_free_cells() -> None:
     for _ in range(4):
         st = world.step({"1": F})["1"]
         assert plan.is_free(st.cell), st
+
+
+def test_shell_bumps_on_a_corner_off_the_front_switch() -> None:
+    """A corner grazing the shoulder (about 60 degrees off the heading) stops the move at once
+    instead of jamming the robot against it."""
+    from misc_world.floorplan import build_plan
+    from misc_world.plan import Geometry
+
+    s = 20.0
+    corner = (2.3 * s, 1.9 * s)
+    geo = Geometry(width=5 * s, height=3 * s, polygons=((corner, (3 * s, 1.9 * s), (3 * s, 3 * s), (2.3 * s, 3 * s)),))
+    plan = build_plan(geo, s)
+    world = PhysicsWorld(plan)
+    world.add_robot("1", (1, 1), 1)
+    watch = Watch(world)
+    st = world.step({"1": F})["1"]
+    assert st.bumped and st.cell == (1, 1)
+    assert world.stats.jams == 0 and watch.steps < 20
+    assert watch.worst < 0.05
