@@ -46,6 +46,7 @@ from misc_mapstore.lattice import COVERED, OBSTACLE, PLANNED, UNKNOWN, Cell, Cel
 from misc_mapstore.messages import STEPS, Action, Announce, Observation, Phase
 
 POLICIES = ("rejoin", "paper")
+_IDLE_PHASES = frozenset((Phase.WAITING.value, Phase.DONE.value, Phase.STOPPED.value))
 _SIDE_OFFSET = {"front": 0, "right": 1, "back": 2, "left": 3}
 # candidate order for the right-hand rule, as heading offsets: right, front, left, back
 _ORDER = (1, 0, 3, 2)
@@ -95,10 +96,13 @@ class Planner:
         self.route: list[Cell] = []  # cells still to enter on a trip, in order
         self.route_goal: Cell | None = None
         self.route_kind = ""  # "planned", "gate", "frontier", "rejoin"
-        self.intent: Cell | None = None
-        self.blocked_by_robot = 0  # consecutive ticks the wanted cell held another robot
+        self.bodies: dict[str, Cell] = {}  # where failed robots' bodies are, once known
+        self.avoid: dict[Cell, int] = {}  # cells a robot held too long -> tick until which to avoid
+        self.waited = 0  # consecutive ticks the wanted cell was held by another robot
         self.ended = False
-        self._yielded: set[Cell] = set()
+        self.tick = 0
+        self._idle_until = 0
+        self._idle_backoff = 1
 
     # -- public ----------------------------------------------------------------------------------
 
@@ -120,6 +124,7 @@ class Planner:
         """Plan one tick: sense, write the map, choose one action."""
         if self.ended:
             return Decision(Action.STOP, (), None, self.phase)
+        self.tick = obs.tick
         self.cell = cell = obs.cell
         self.heading = h = obs.heading
         ctx = _Ctx(self, grid, others, failed)
@@ -139,6 +144,10 @@ class Planner:
         if obs.bumped:
             # a front bump: a wall, unless a robot is (or may be) in that cell
             n = _step(cell, h)
+            rid = ctx.unsure.get(n)
+            if rid is not None:
+                self.bodies[rid] = n  # it was the failed robot's body
+                ctx.permanent.add(n)
             if ctx.in_bounds(n) and n not in ctx.robot_cells and n not in ctx.maybe_cells:
                 walls.add(n)
                 ctx.write(n, OBSTACLE)
@@ -172,81 +181,106 @@ class Planner:
             res = self._follow_route(ctx, events)
             if res is not None:
                 return res
-        # local rule: keep the done side on the right
-        cand = None
-        held = None
+        # the local rule: keep what is done on the right, walk the edge of what is not
+        first = None
         for off in _ORDER:
             n = _step(cell, (h + off) % 4)
-            if not ctx.is_open(n):
-                continue
-            if n in ctx.robot_cells or n in self._yielded:
-                held = held or n
-                continue
-            claim = ctx.claimed_by(n)
-            if claim is not None and _prio(claim) < _prio(self.robot):
-                held = held or n
-                continue
-            cand = n
-            break
-        if cand is not None and held is not None and self.blocked_by_robot < self.contact_patience:
-            # the right-hand choice is held by a robot; wait briefly rather than break the ring
-            first = next(_step(cell, (h + o) % 4) for o in _ORDER if ctx.is_open(_step(cell, (h + o) % 4)))
-            if first == held:
-                self.blocked_by_robot += 1
-                return Action.WAIT, held, False
-        if cand is not None:
-            self.blocked_by_robot = 0
-            self._yielded.clear()
-            if self.phase not in (Phase.BOUNDARY.value, Phase.ONLINE.value, Phase.DETOUR.value):
-                self.phase = Phase.ONLINE.value
+            if ctx.is_open(n):
+                first = n
+                break
+        if first is not None and ctx.held(first):
+            res = self._contend(ctx, first)
+            if res is not None:
+                return res
+            # patience is over: the cell is the other robot's; walk on as if it were done
+            first = None
+            for off in _ORDER:
+                n = _step(cell, (h + off) % 4)
+                if ctx.is_open(n) and not ctx.held(n):
+                    first = n
+                    break
+        if first is not None:
+            self.waited = 0
             if self.phase != Phase.BOUNDARY.value:
-                self.phase = (
-                    Phase.DETOUR.value
-                    if ctx.val(cand) == UNKNOWN and self.phase != Phase.BOUNDARY.value
-                    else Phase.ONLINE.value
-                )
-            if self._is_gate(ctx, cand) and cand not in self.gate_stack:
-                self.gate_stack.append(cand)
-                events.append(f"gate-set {cand[0]},{cand[1]}")
-            return self._go(cand, ctx), cand, False
-        if held is not None and self.blocked_by_robot < self.contact_patience * 3:
-            self.blocked_by_robot += 1
-            return Action.WAIT, held, False
-        self.blocked_by_robot = 0
+                self.phase = Phase.DETOUR.value if ctx.val(first) == UNKNOWN else Phase.ONLINE.value
+            if self._is_gate(ctx, first) and first not in self.gate_stack:
+                self.gate_stack.append(first)
+                events.append(f"gate-set {first[0]},{first[1]}")
+            return self._go(first), first, False
         # dead end: GATEs first (reverse order), then the nearest work
         return self._dead_end(ctx, events)
 
+    def _contend(self, ctx: _Ctx, n: Cell) -> tuple[Action, Cell | None, bool] | None:
+        """The cell we want is held by another robot: wait a little; the lower-priority robot of a
+        head-on pair steps aside.  None when patience is over (treat the cell as taken)."""
+        if self.waited < self.contact_patience:
+            self.waited += 1
+            return Action.WAIT, n, False
+        holder = ctx.holder(n)
+        if holder is not None and _prio(holder) < _prio(self.robot):
+            a = ctx.others.get(holder)
+            wants_mine = a is not None and a.target is not None and tuple(a.target) == self.cell
+            if wants_mine:
+                # head-on with a robot that has priority: get out of its way
+                for off in _ORDER:
+                    m = _step(self.cell, (self.heading + off) % 4)
+                    if m != n and ctx.can_enter(m) and not ctx.held(m):
+                        self.route = []
+                        self.waited = 0
+                        return self._go(m), m, False
+        if self.waited < 4 * self.contact_patience:
+            self.waited += 1
+            if self.waited > self.contact_patience + 1:
+                self.avoid[n] = self.tick + 4 * self.contact_patience
+                return None
+            return Action.WAIT, n, False
+        self.waited = 0
+        self.avoid[n] = self.tick + 4 * self.contact_patience  # re-plan round it for a while
+        return None
+
     def _dead_end(self, ctx: _Ctx, events: list[str]) -> tuple[Action, Cell | None, bool]:
+        if self.phase == Phase.WAITING.value and self.tick < self._idle_until:
+            return Action.WAIT, None, False
+        rejoin = False
         while self.gate_stack:
-            gate = self.gate_stack[-1]
-            if ctx.has_open_neighbour(gate) or ctx.val(gate) < OBSTACLE:
-                # the other side of this GATE still has work: go back to it
-                path = ctx.path_to({gate} | set(ctx.open_neighbours(gate)), allow_unknown=False)
-                if path is not None:
-                    self.gate_stack.pop()
-                    events.append(f"gate-closed {gate[0]},{gate[1]}")
-                    if not path:
-                        break
+            gate = self.gate_stack.pop()
+            events.append(f"gate-closed {gate[0]},{gate[1]}")
+            goals = set(ctx.open_neighbours(gate))
+            if ctx.is_open(gate):
+                goals.add(gate)
+            if goals:
+                path = ctx.path_to(goals, avoid_robots=self.waited > 0)
+                if path:
                     self._start_route(path, "gate")
                     self.phase = Phase.TO_GATE.value
-                    return self._follow_route(ctx, events) or (Action.WAIT, None, False)
-            self.gate_stack.pop()
-            events.append(f"gate-closed {gate[0]},{gate[1]}")
-            if self.policy == "paper":
-                # the paper: no planned cell at the GATE, another robot took that side: stop
-                self.phase = Phase.STOPPED.value
-                return Action.STOP, None, False
-        goal = ctx.nearest_work(self.yield_work)
+                    res = self._follow_route(ctx, events)
+                    if res is not None:
+                        return res
+                continue
+            if ctx.active_pos:
+                if self.policy == "paper":
+                    # the paper: no planned cell at the GATE, another robot took that side: stop
+                    # (only while another robot is at work: "at least one robot goes on")
+                    self.phase = Phase.STOPPED.value
+                    return Action.STOP, None, False
+                rejoin = True  # where the paper would stop; counted as fallback moves
+        goal = ctx.nearest_work(self.yield_work, avoid_robots=self.waited > 0)
         if goal is None:
-            if ctx.any_work_left_for_others(self.yield_work):
+            if ctx.any_work_left():
+                # work remains, but nearer to others (or behind them): wait, looking again now and
+                # then (less often the longer it waits), and take it if it falls to this robot
+                if self.phase != Phase.WAITING.value:
+                    self._idle_backoff = 1
                 self.phase = Phase.WAITING.value
+                self._idle_until = self.tick + self._idle_backoff
+                self._idle_backoff = min(8, self._idle_backoff * 2)
                 return Action.WAIT, None, False
             self.phase = Phase.DONE.value
             return Action.STOP, None, False
         path, kind = goal
         if not path:
             return Action.WAIT, None, False
-        self._start_route(path, kind)
+        self._start_route(path, "rejoin" if rejoin and kind == "planned" else kind)
         self.phase = Phase.FALLBACK.value if kind == "frontier" else Phase.TO_PLANNED.value
         res = self._follow_route(ctx, events)
         return res or (Action.WAIT, None, False)
@@ -265,55 +299,40 @@ class Planner:
             self.route = []
             return None
         # the goal was taken by someone else, or became an obstacle: re-plan
-        gv = ctx.val(goal)
-        if self.route_kind in ("planned", "frontier", "rejoin") and gv >= OBSTACLE:
+        if self.route_kind != "gate" and ctx.val(goal) >= OBSTACLE:
             self.route = []
             return None
         nxt = self.route[0]
-        if abs(nxt[0] - cell[0]) + abs(nxt[1] - cell[1]) != 1 or nxt in ctx.walls or ctx.val(nxt) == OBSTACLE:
+        if abs(nxt[0] - cell[0]) + abs(nxt[1] - cell[1]) != 1 or not ctx.can_enter(nxt):
             self.route = []
             return None
-        if nxt in ctx.robot_cells or nxt in ctx.permanent:
-            if nxt in ctx.permanent or self.blocked_by_robot >= self.contact_patience:
-                self.blocked_by_robot = 0
-                self._yielded.add(nxt)
-                self.route = []
-                return None
-            self.blocked_by_robot += 1
-            return Action.WAIT, nxt, False
-        self.blocked_by_robot = 0
+        if ctx.held(nxt):
+            res = self._contend(ctx, nxt)
+            if res is not None:
+                return res
+            self.route = []
+            return None
+        self.waited = 0
         fallback = self.route_kind in ("frontier", "rejoin")
-        return self._go(nxt, ctx), nxt, fallback
+        return self._go(nxt), nxt, fallback
 
-    def _go(self, n: Cell, ctx: _Ctx) -> Action:
+    def _go(self, n: Cell) -> Action:
         h = self.heading
         d = _dir(self.cell, n)
         if d == h:
             return Action.FORWARD
-        if d == (h + 1) % 4:
-            return Action.RIGHT
         if d == (h + 3) % 4:
             return Action.LEFT
-        # behind: turn towards the side with the wall (either works)
-        return Action.RIGHT
+        return Action.RIGHT  # right, or the first of two turns to face backwards
 
     def _is_gate(self, ctx: _Ctx, n: Cell) -> bool:
-        """Is ``n`` a pinch: covering it splits its uncovered neighbourhood into several pieces?"""
+        """Is ``n`` a pinch: does covering it split the uncovered cells around it into pieces?"""
         if self.phase == Phase.BOUNDARY.value:
             return False
         ring = []
         for dr, dc in _RING:
             m = (n[0] + dr, n[1] + dc)
             ring.append(m != self.cell and ctx.in_bounds(m) and ctx.val(m) <= PLANNED and m not in ctx.walls)
-        # count runs of uncovered cells around the ring; corners join only through edge cells
-        runs = 0
-        for i in range(8):
-            if ring[i] and not ring[i - 1]:
-                # a corner cell (even index) is part of the run only when an edge cell touches it
-                runs += 1
-        if all(ring):
-            return False
-        # corners without an uncovered edge neighbour in the ring are not 4-connected to anything
         return _edge_runs(ring) >= 2
 
 
@@ -341,7 +360,7 @@ class _Ctx:
     """One tick's view: the replica grid plus this tick's own writes, and the other robots."""
 
     __slots__ = ("p", "grid", "data", "cols", "rows", "pending", "writes", "walls", "robot_cells",
-                 "maybe_cells", "permanent", "claims", "starts", "others", "live_pos")
+                 "maybe_cells", "permanent", "claims", "starts", "others", "active_pos", "unsure")
 
     def __init__(self, p: Planner, grid: Grid, others: Mapping[str, Announce], failed) -> None:
         self.p = p
@@ -358,7 +377,8 @@ class _Ctx:
         self.claims: dict[Cell, str] = {}  # cells other robots intend to enter next
         self.starts: set[Cell] = set()
         self.others = others
-        self.live_pos: dict[str, Cell] = {}
+        self.active_pos: dict[str, Cell] = {}  # robots at work (not waiting), where they are
+        self.unsure: dict[Cell, str] = {}  # cells a failed robot may be in (not yet known which)
         me = p.robot
         for rid, a in others.items():
             if rid == me or a is None:
@@ -366,21 +386,39 @@ class _Ctx:
             self.starts.add(tuple(a.start))
             c = tuple(a.cell)
             if rid in failed:
-                self.permanent.add(c)
-                self.robot_cells.add(c)
+                # a failed robot's body: where it last said it was, or where it was driving to;
+                # the planner learns which (by bumping into it, or by passing the other cell)
+                body = p.bodies.get(rid)
+                if body is None:
+                    if a.moving and a.target is not None and tuple(a.target) != c:
+                        t = tuple(a.target)
+                        if p.cell == c or p.cell == t:
+                            body = t if p.cell == c else c
+                        else:
+                            # not held: driving into it tells (a bump there is the body, not a wall)
+                            self.maybe_cells.add(c)
+                            self.maybe_cells.add(t)
+                            self.unsure[c] = rid
+                            self.unsure[t] = rid
+                            continue
+                    else:
+                        body = c
+                    p.bodies[rid] = body
+                self.permanent.add(body)
+                self.robot_cells.add(body)
                 continue
             t = tuple(a.target) if a.target is not None else None
+            if a.phase not in _IDLE_PHASES:
+                self.active_pos[rid] = t if (a.moving and t is not None) else c
             moving = a.moving and t is not None
             if moving:
                 self.robot_cells.add(t)
                 self.maybe_cells.add(c)
-                self.live_pos[rid] = t
                 # a robot moving ahead in our own direction leaves its cell free for us
                 if a.heading != p.heading:
                     self.robot_cells.add(c)
             else:
                 self.robot_cells.add(c)
-                self.live_pos[rid] = c
                 if t is not None:
                     self.claims[t] = rid
 
@@ -409,6 +447,28 @@ class _Ctx:
     def claimed_by(self, n: Cell) -> str | None:
         return self.claims.get(n)
 
+    def held(self, n: Cell) -> bool:
+        """Another robot is (or is about to be) in ``n``, or claims it with priority over us."""
+        if n in self.robot_cells:
+            return True
+        c = self.claims.get(n)
+        return c is not None and _prio(c) < _prio(self.p.robot)
+
+    def holder(self, n: Cell) -> str | None:
+        for rid, a in self.others.items():
+            if rid == self.p.robot or a is None:
+                continue
+            if tuple(a.cell) == n or (a.target is not None and tuple(a.target) == n):
+                return rid
+        return None
+
+    def can_enter(self, n: Cell) -> bool:
+        """Known free (COVERED or PLANNED), no wall felt, no failed body."""
+        if not self.in_bounds(n) or n in self.walls or n in self.permanent:
+            return False
+        v = self.val(n)
+        return v in (COVERED, PLANNED)
+
     def open_neighbours(self, n: Cell) -> list[Cell]:
         out = []
         for dr, dc in STEPS:
@@ -422,22 +482,35 @@ class _Ctx:
 
     # -- search ----------------------------------------------------------------------------------
 
-    def _passable(self, i: int) -> bool:
+    def _blocked(self, avoid_robots: bool) -> set[int]:
+        cols = self.cols
+        cells = self.permanent | self.walls
+        if avoid_robots:
+            cells = cells | self.robot_cells
+        if self.p.avoid:
+            t = self.p.tick
+            for n, until in list(self.p.avoid.items()):
+                if until < t:
+                    del self.p.avoid[n]
+                elif n != self.p.cell:
+                    cells = cells | {n}
+        return {c[0] * cols + c[1] for c in cells}
+
+    def _state(self, i: int) -> int:
         v = self.data[i]
         pv = self.pending.get(i)
-        if pv is not None and pv > v:
-            v = pv
-        return v == COVERED or v == PLANNED
+        return pv if pv is not None and pv > v else v
 
-    def path_to(self, goals: set[Cell], *, allow_unknown: bool) -> list[Cell] | None:
-        """Shortest path (cells after the robot's own) over known free cells to any goal."""
+    def path_to(self, goals: set[Cell], *, avoid_robots: bool = False) -> list[Cell] | None:
+        """Shortest path (the cells after the robot's own) over known free cells to any goal."""
         start = self.p.cell
         if start in goals:
             return []
         cols, rows = self.cols, self.rows
         s = start[0] * cols + start[1]
         goal_idx = {g[0] * cols + g[1] for g in goals}
-        block = {c[0] * cols + c[1] for c in self.permanent} | {c[0] * cols + c[1] for c in self.walls}
+        block = self._blocked(avoid_robots)
+        state = self._state
         prev = {s: -1}
         q = deque([s])
         while q:
@@ -449,7 +522,8 @@ class _Ctx:
                 if j in goal_idx:
                     prev[j] = i
                     return self._unwind(prev, j)
-                if self._passable(j):
+                v = state(j)
+                if v in (COVERED, PLANNED):
                     prev[j] = i
                     q.append(j)
         return None
@@ -463,39 +537,33 @@ class _Ctx:
         out.reverse()
         return out
 
-    def nearest_work(self, yield_work: bool) -> tuple[list[Cell], str] | None:
+    def nearest_work(self, yield_work: bool, *, avoid_robots: bool = False) -> tuple[list[Cell], str] | None:
         """Breadth-first from the robot over known free cells to the nearest PLANNED cell (or, when
-        there is none, the nearest frontier).  Work nearer to another live robot is left to it."""
+        there is none, the nearest frontier).  Work nearer to another robot at work is left to it."""
         p = self.p
         start = p.cell
         cols, rows = self.cols, self.rows
-        data, pending = self.data, self.pending
         s = start[0] * cols + start[1]
-        block = {c[0] * cols + c[1] for c in self.permanent} | {c[0] * cols + c[1] for c in self.walls}
+        block = self._blocked(avoid_robots)
         occupied = {c[0] * cols + c[1] for c in self.robot_cells}
-        rivals = list(self.live_pos.items())
+        rivals = list(self.active_pos.items()) if yield_work else []
         me = p.robot
+        state = self._state
         prev = {s: -1}
-        dist = {s: 0}
         q = deque([s])
         frontier_goal = None
         while q:
             i = q.popleft()
             r, c = divmod(i, cols)
-            d = dist[i] + 1
             for j, ok in ((i - cols, r > 0), (i + 1, c < cols - 1), (i + cols, r < rows - 1), (i - 1, c > 0)):
                 if not ok or j in prev or j in block:
                     continue
-                v = data[j]
-                pv = pending.get(j)
-                if pv is not None and pv > v:
-                    v = pv
+                v = state(j)
                 if v == OBSTACLE:
                     continue
                 prev[j] = i
-                dist[j] = d
                 if v == PLANNED:
-                    if j not in occupied and not (yield_work and _someone_nearer(divmod(j, cols), d, rivals, me)):
+                    if j not in occupied and not (rivals and _someone_nearer(divmod(j, cols), start, rivals, me)):
                         return self._unwind(prev, j), "planned"
                     q.append(j)
                 elif v == UNKNOWN:
@@ -507,15 +575,13 @@ class _Ctx:
             return self._unwind(prev, frontier_goal), "frontier"
         return None
 
-    def any_work_left_for_others(self, yield_work: bool) -> bool:
-        """Is there work reachable at all (ignoring the yield rule and robots in the way)?"""
-        if not yield_work and not self.robot_cells:
-            return False
+    def any_work_left(self) -> bool:
+        """Is any work reachable at all, whoever is nearer and whatever robots stand in the way?"""
         p = self.p
         cols, rows = self.cols, self.rows
-        data, pending = self.data, self.pending
         s = p.cell[0] * cols + p.cell[1]
-        block = {c[0] * cols + c[1] for c in self.permanent} | {c[0] * cols + c[1] for c in self.walls}
+        block = self._blocked(False)
+        state = self._state
         seen = {s}
         q = deque([s])
         while q:
@@ -525,14 +591,11 @@ class _Ctx:
                 if not ok or j in seen or j in block:
                     continue
                 seen.add(j)
-                v = data[j]
-                pv = pending.get(j)
-                if pv is not None and pv > v:
-                    v = pv
-                if v == PLANNED or v == UNKNOWN:
-                    if v == PLANNED or self._next_to_covered(j):
-                        return True
-                    continue
+                v = state(j)
+                if v == PLANNED:
+                    return True
+                if v == UNKNOWN:
+                    return True  # next to a covered or planned cell: a frontier
                 if v == COVERED:
                     q.append(j)
         return False
@@ -546,11 +609,15 @@ class _Ctx:
         return False
 
 
-def _someone_nearer(cell: Cell, d: int, rivals: list[tuple[str, Cell]], me: str) -> bool:
-    """Is another live robot nearer (Manhattan, a lower bound of its path) than our path ``d``?"""
+def _someone_nearer(cell: Cell, here: Cell, rivals: list[tuple[str, Cell]], me: str) -> bool:
+    """Is a robot at work nearer to ``cell`` than we are (Manhattan both, ties to the lower id)?
+
+    Both robots judge by the same measure on the same announcements, so exactly one of them keeps
+    a contested cell: nobody yields a cell to a robot that yields it back."""
+    mine = abs(here[0] - cell[0]) + abs(here[1] - cell[1])
     for rid, pos in rivals:
         dm = abs(pos[0] - cell[0]) + abs(pos[1] - cell[1])
-        if dm < d or (dm == d and _prio(rid) < _prio(me)):
+        if dm < mine or (dm == mine and _prio(rid) < _prio(me)):
             return True
     return False
 
