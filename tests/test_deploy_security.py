@@ -282,8 +282,12 @@ def deployment(request: pytest.FixtureRequest, sessions: Sessions, certs: Path) 
 
 def test_robot_writes_only_its_own_keys(deployment: Deployment) -> None:
     r1 = deployment.client("robot-1")
+    # A declared publisher sends only while it knows of a matching subscriber: the router must tell
+    # robots about subscribers (egress declare_subscriber), or nothing would arrive.
+    pub = r1.declare_publisher(k("1", "delta"))
     time.sleep(SETTLE)
-    for leaf in ("delta", "action", "gates"):
+    pub.put(b"mine")
+    for leaf in ("action", "gates"):
         r1.put(k("1", leaf), b"mine")
     r1.put(k("2", "delta"), b"forged")
     r1.put(k("2", "action"), b"forged")
@@ -352,6 +356,19 @@ def test_queries_only_to_the_map_and_own_spawn(deployment: Deployment) -> None:
     assert replies(r1, k("1", "spawn")) == [b"body"]
     assert replies(r1, k("2", "spawn")) == []
     assert replies(r1, f"misc/{RUN}/robot/*/spawn") == []
+
+
+def test_robot_spawn_query_reaches_the_world_client(deployment: Deployment) -> None:
+    """The world is a client too: the router must pass the query on (egress) and the reply back."""
+    world = deployment.client("world")
+    world.declare_queryable(f"misc/{RUN}/robot/*/spawn", lambda q: q.reply(q.key_expr, b"world-body"))
+    world.declare_queryable(f"misc/{RUN}/ctl", lambda q: q.reply(q.key_expr, b"status"))
+    r1, ctl = deployment.client("robot-1"), deployment.client("ctl")
+    time.sleep(SETTLE)
+    assert b"world-body" in replies(r1, k("1", "spawn"))
+    assert b"world-body" not in replies(r1, k("2", "spawn"))
+    assert replies(ctl, f"misc/{RUN}/ctl") == [b"status"]
+    assert replies(r1, f"misc/{RUN}/ctl") == []
 
 
 def test_unlisted_identity_gets_nothing(deployment: Deployment) -> None:

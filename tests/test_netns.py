@@ -193,3 +193,22 @@ def test_teardown_on_error_and_stale_cleanup() -> None:
         assert topo.remaining() == []
     finally:
         subprocess.run(["ip", "netns", "del", stale], capture_output=True, timeout=10)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("security", ["none", "mtls", "userpass"])
+def test_real_processes_cover_a_small_map_across_hosts(security: str, tmp_path: Path) -> None:
+    """deploy/multihost.py: misc-mapstore + misc-world in h0, one misc-agent in each of r1..r3."""
+    mh = _load("misc_deploy_multihost", DEPLOY / "multihost.py")
+    if security != "none" and not mh.world_takes_zenoh_config():
+        pytest.skip("misc-world run has no --zenoh-config yet: TLS/ACL runs need it")
+    report = tmp_path / "report.json"
+    p = subprocess.run([sys.executable, str(DEPLOY / "multihost.py"), "--map", "tee1", "--robots", "3",
+                        "--security", security, "--report", str(report), "--logs", str(tmp_path / "logs"),
+                        "--timeout", "120"], capture_output=True, text=True, timeout=200)
+    assert p.returncode == 0, p.stdout + p.stderr
+    import json
+
+    rep = json.loads(report.read_text())
+    assert rep["complete"] is True and rep["covered_cells"] == rep["coverable_cells"]
+    assert "complete=True" in p.stdout
