@@ -139,7 +139,9 @@ class Planner:
                 continue
             n = _step(cell, (h + off) % 4)
             walls.add(n)
-            if ctx.in_bounds(n) and n not in ctx.robot_cells:
+            # a wall felt towards a cell another robot planned from its free side is a thin wall on
+            # the border (the cell is free): keep it to ourselves rather than erase that plan
+            if ctx.in_bounds(n) and n not in ctx.robot_cells and ctx.val(n) != PLANNED:
                 ctx.write(n, OBSTACLE)
         if obs.bumped:
             # a front bump: a wall, unless a robot is (or may be) in that cell

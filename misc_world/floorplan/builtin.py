@@ -239,7 +239,7 @@ def paper_geometry() -> tuple[Geometry, dict[str, Point]]:
         wall((400, 0), (400, 320)),
     )
     polygons: tuple[tuple[Point, ...], ...] = (
-        ((480, 400), (740, 620), (370, 620)),  # the triangle in the lower room
+        ((480, 405), (735, 620), (370, 620)),  # the triangle (vertices off cell borders: no thin-wall pairs)
         ((150, 120), (190, 120), (190, 160), (150, 160)),  # upper-left room
         ((540, 100), (580, 100), (580, 140), (540, 140)),  # upper-right room
         ((690, 140), (730, 140), (730, 180), (690, 180)),
