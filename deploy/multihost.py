@@ -200,9 +200,9 @@ def main(argv: list[str] | None = None) -> int:
                 shutil.copyfile(report, args.report)
         else:
             print(f"multihost: no report; see {logs}", file=sys.stderr)
-    if args.logs is None and status == 0:
-        shutil.rmtree(work, ignore_errors=True)
-    elif args.logs is None:
+    if args.logs is not None or status == 0:
+        shutil.rmtree(work, ignore_errors=True)  # certificates, configs, store data (logs are in --logs)
+    else:
         print(f"multihost: kept {work} for a look", file=sys.stderr)
     return status
 
