@@ -14,7 +14,8 @@
 5. after a lost router link it re-syncs both ways (``MapClient.sync``).
 
 Exit status: 0 when the planner ends (done/stopped), the run ends, or on SIGINT/SIGTERM; 3 when the
-world refuses the body or never answers, or the world went silent; 4 when the world failed this
+world refuses the body or never answers, or the world went away (its token gone 10 s, or nothing from
+it for ``--idle-timeout``); 4 when the world failed this
 robot (killed, missed the deadline); 2 on bad arguments.  Every Zenoh entity and the session are
 closed on the way out.
 """
@@ -42,6 +43,7 @@ from misc_mapstore.zenoh_cfg import ROBOT_LEASE_MS, add_zenoh_args, config_from_
 log = logging.getLogger("misc.agent")
 
 EXIT_OK, EXIT_BAD_ARGS, EXIT_NO_WORLD, EXIT_FAILED = 0, 2, 3, 4
+WORLD_GONE_S = 10.0  # the world's liveliness token gone this long (with our link up): give up
 APPLY_GIVE_UP_S = 10.0  # ... and after this long plan anyway (logged)
 
 
@@ -60,7 +62,7 @@ class Agent:
         self.rejected = 0
         self.ticks: dict[int, Tick] = {}
         self.latest_tick = -1
-        self.obs: Observation | None = None
+        self.obs_by_tick: dict[int, Observation] = {}  # observations not acted on yet
         self.last_acted = -1
         self.last_action: bytes | None = None
         self.last_gates: tuple = ()
@@ -71,6 +73,7 @@ class Agent:
         self._token = None
         self._heard = time.monotonic()
         self._linked = True
+        self._world_gone_at: float | None = None
         self.ended_status: str | None = None
 
     # -- wiring ------------------------------------------------------------------------------------
@@ -79,6 +82,8 @@ class Agent:
         k, s, me, put = self.keys, self.session, self.robot, self.inbox.put
         self._entities.append(s.declare_subscriber(k.obs(me), lambda smp: put(("obs", smp.payload.to_bytes()))))
         self._entities.append(s.declare_subscriber(k.tick, lambda smp: put(("tick", smp.payload.to_bytes()))))
+        self._entities.append(s.liveliness().declare_subscriber(
+            k.world_token, lambda smp: put(("world", smp.kind == zenoh.SampleKind.PUT)), history=True))
         self._token = s.liveliness().declare_token(k.robot_token(me))
 
     def close(self) -> None:
@@ -153,12 +158,19 @@ class Agent:
             rc = self.maybe_act()
             if rc is not None:
                 return rc
+            gone = self._world_gone_at
+            if gone is not None and self._linked and time.monotonic() - gone > WORLD_GONE_S:
+                log.error("robot %s: the world's token is gone, giving up", self.robot)
+                return EXIT_NO_WORLD
             if time.monotonic() - self._heard > self.idle_timeout:
                 log.error("robot %s: nothing from the world for %.0f s, giving up", self.robot, self.idle_timeout)
                 return EXIT_NO_WORLD
         return EXIT_OK
 
-    def receive(self, kind: str, data: bytes) -> int | None:
+    def receive(self, kind: str, data) -> int | None:
+        if kind == "world":
+            self._world_gone_at = None if data else time.monotonic()
+            return None
         if kind == "obs":
             try:
                 obs = wire.decode(data, Observation, rows=self.rows, cols=self.cols)
@@ -169,8 +181,10 @@ class Agent:
                 self.rejected += 1
                 return None
             self._heard = time.monotonic()
-            if obs.tick > self.last_acted and (self.obs is None or obs.tick >= self.obs.tick):
-                self.obs = obs
+            if obs.tick > self.last_acted:
+                self.obs_by_tick[obs.tick] = obs
+                if len(self.obs_by_tick) > 64:  # bounded (forged far-future ticks never match a Tick)
+                    del self.obs_by_tick[max(self.obs_by_tick)]
             elif obs.tick == self.last_acted and self.last_action is not None:
                 self._put(self.keys.action(self.robot), self.last_action)  # the world missed it
             return None
@@ -203,9 +217,14 @@ class Agent:
         return self.ticks[max(later)] if later else None
 
     def maybe_act(self) -> int | None:
-        obs = self.obs
-        if obs is None or obs.tick <= self.last_acted or self.ended_status is not None:
+        """Act on the newest observation whose Tick has arrived (lockstep: the Tick of the same number;
+        realtime: the newest one at or after it)."""
+        if self.ended_status is not None:
             return None
+        ready = [t for t in self.obs_by_tick if self.last_acted < t <= self.latest_tick]
+        if not ready:
+            return None
+        obs = self.obs_by_tick[max(ready)]
         tick = self._tick_for(obs.tick)
         if tick is None:
             return None
@@ -216,6 +235,9 @@ class Agent:
                   if r != self.robot and tick.robots[r].announce is not None}
         failed = frozenset(set(tick.robots) - set(tick.live) - {self.robot})
         p = self.planner
+        if self.last_acted < 0:
+            log.info("robot %s: first plan at tick %d, known cells %d", self.robot, obs.tick,
+                     int((self.client.grid.array > 0).sum()))
         dec = p.step(obs, self.client.grid, others, failed)
         seq = self.client.seq
         if dec.writes:
@@ -223,6 +245,8 @@ class Agent:
         msg = ActionMsg(self.robot, obs.tick, dec.action.value, seq, p.announce(dec))
         self.last_action = wire.encode(msg)
         self.last_acted = obs.tick
+        for t in [t for t in self.obs_by_tick if t <= obs.tick]:
+            del self.obs_by_tick[t]
         self._put(self.keys.action(self.robot), self.last_action)
         gates = tuple(p.gates)
         if gates != self.last_gates:

@@ -8,7 +8,9 @@
 - ``add ID [--at ROW,COL]``: asks the world whether the id and cell are acceptable (without ``--at``
   the world proposes a free cell and reserves it), then starts a ``misc-agent`` process here,
   detached (own session, output to ``--agent-log``, default ``misc-agent-ID.log``), connecting to the
-  same endpoint; it prints the agent's pid.  The robot joins when that agent asks for its body.
+  same endpoint; it prints the agent's pid.  The robot joins when that agent asks for its body;
+  with ``--hold S`` a lockstep world stops its clock until then (at most S seconds), so the robot
+  joins at the tick it was added.
 
 Exit status: 0 ok, 1 refused, 3 no answer from the world, 2 bad arguments.
 """
@@ -45,13 +47,17 @@ def build_parser() -> argparse.ArgumentParser:
     a.add_argument("--policy", choices=("rejoin", "paper"), default="rejoin")
     a.add_argument("--agent-log", default=None, metavar="FILE", help="the agent's output (default misc-agent-ID.log)")
     a.add_argument("--no-agent", action="store_true", help="only reserve; start the agent yourself")
+    a.add_argument("--hold", type=float, default=0.0, metavar="S",
+                   help="lockstep: the world's clock waits up to S seconds for the new robot to join")
     add_zenoh_args(p)
     return p
 
 
-def ask(session: zenoh.Session, keys: Keys, ctl: Control, timeout: float) -> dict | None:
+def ask(session: zenoh.Session, keys: Keys, ctl: Control, timeout: float, *, hold: float = 0.0) -> dict | None:
+    """One control query; ``hold`` (add, lockstep): the world's clock waits up to that long for the robot."""
     payload = wire.encode(ctl)
-    for r in session.get(keys.ctl, payload=payload, timeout=timeout):
+    selector = f"{keys.ctl}?hold={hold:g}" if hold > 0 else keys.ctl
+    for r in session.get(selector, payload=payload, timeout=timeout):
         if r.ok is None:
             continue
         try:
@@ -114,7 +120,8 @@ def main(argv: list[str] | None = None) -> int:
                 return 3
             time.sleep(0.2)
     try:
-        ans = ask(session, keys, Control(args.command, robot or "", cell), args.timeout)
+        ans = ask(session, keys, Control(args.command, robot or "", cell), args.timeout,
+                  hold=getattr(args, "hold", 0.0) or 0.0)
     finally:
         session.close()
     if ans is None:

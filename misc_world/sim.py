@@ -6,8 +6,10 @@ process per robot, all connecting to that router; waits for the report (bounded 
 prints the summary, writes ``--report``, stops every process it started (by pid: SIGTERM, SIGKILL after
 a grace) and exits 0 only on complete coverage (1 incomplete or failed, 2 bad input).
 
-``--kill ID@TICK`` SIGKILLs that agent's process when the world's clock reaches TICK; ``--add
-ID@TICK[=ROW,COL]`` starts a new agent process then (both repeatable).  ``--engine grid`` runs the
+``--kill ID@TICK`` SIGKILLs that agent's process when the world's clock reaches TICK (the lockstep
+world notices through the robot's liveliness token, at once); ``--add ID@TICK[=ROW,COL]`` then asks
+the world (ctl ``add``, with a hold: the lockstep clock waits for the new robot, at most 30 s) and
+starts a new agent process (both repeatable).  ``--engine grid`` runs the
 exact in-process engine instead (``misc_world.inprocess``); ``--world-engine grid`` keeps the processes
 but puts the exact grid engine inside the world process.
 """
@@ -31,6 +33,7 @@ from misc_mapstore.keys import Keys, valid_run_id
 from misc_world.sim_args import parse_args
 
 GRACE_S = 5.0
+ADD_HOLD_S = 30.0  # an added robot: the lockstep clock waits this long at most for its process to join
 
 
 def module_cmd(module: str, *args) -> list[str]:
@@ -220,8 +223,13 @@ def run_distributed(args) -> int:
                       flush=True)
             while adds and tick >= adds[0].tick:
                 a = adds.pop(0)
-                procs.start(f"agent-{a.robot}", agent_cmd(a.robot, a.cell))
-                print(f"misc-sim: tick {tick}: started robot {a.robot}", flush=True)
+                ans = watcher.add(a.robot, a.cell, hold=ADD_HOLD_S)
+                if ans is None or not ans.get("ok"):
+                    why = "no answer from the world" if ans is None else ans.get("reason")
+                    print(f"misc-sim: tick {tick}: cannot add robot {a.robot}: {why}", file=sys.stderr, flush=True)
+                    continue
+                procs.start(f"agent-{a.robot}", agent_cmd(a.robot, tuple(ans["cell"])))
+                print(f"misc-sim: tick {tick}: started robot {a.robot} at {ans['cell']}", flush=True)
             if not args.quiet and now - last_line > 5.0 and watcher.progress is not None:
                 last_line = now
                 pr = watcher.progress
@@ -309,6 +317,15 @@ class Watcher:
             session.declare_subscriber(keys.progress, on_progress),
             session.declare_subscriber(keys.report, on_report),
         ]
+
+    def add(self, robot: str, cell, hold: float) -> dict | None:
+        from misc_mapstore.messages import Control
+        from misc_world.ctl import ask
+
+        try:
+            return ask(self.session, self.keys, Control("add", robot, cell), 5.0, hold=hold)
+        except Exception:  # noqa: BLE001
+            return None
 
     def fetch_report(self, timeout: float) -> dict | None:
         if self.report is not None:

@@ -106,6 +106,7 @@ class WorldNode:
         self.t_start = time.monotonic()
         self.tokens: set[str] = set()  # robot ids whose liveliness token is up
         self.reserved: dict[str, Cell | None] = {}  # ctl add: id -> cell
+        self.holds: dict[str, float] = {}  # ctl add with ?hold=S: the clock waits for that robot until then
         self.expect: dict[str, int] = {}  # robot -> tick of the last observation sent to it
         self.obs_sent_at: dict[str, float] = {}
         self.last_obs: dict[str, bytes] = {}
@@ -392,6 +393,7 @@ class WorldNode:
         except ValueError as e:
             return SpawnReply(rid, False, None, 0, reason=str(e), tick=core.tick, **base)
         self.reserved.pop(rid, None)
+        self.holds.pop(rid, None)
         log.info("robot %s joined at %s heading %d (tick %d)", rid, list(cell), heading, core.tick)
         if self.started and self.opts.clock == "realtime":
             self.publish_obs(rid)
@@ -451,6 +453,11 @@ class WorldNode:
                 answer = {"ok": False, "reason": f"malformed control message: {e}"}
             else:
                 answer = self.control(ctl)
+                if ctl.command == "add" and answer.get("ok"):
+                    hold = _hold_seconds(query)
+                    if hold > 0 and self.opts.clock == "lockstep":
+                        self.holds[ctl.robot] = time.monotonic() + hold
+                        answer["hold_s"] = hold
             query.reply(query.key_expr, json.dumps(answer).encode())
         finally:
             _drop(query)
@@ -540,9 +547,23 @@ class WorldNode:
         if self._on_tick is not None:
             self._on_tick(self)
 
+    def wait_holds(self) -> None:
+        """Lockstep: an ``add`` with ``?hold=S`` stops the clock until that robot joins (at most S s)."""
+        while self.holds and not self.stop_event.is_set():
+            now = time.monotonic()
+            for rid, until in list(self.holds.items()):
+                if rid in self.core.slots or now > until:
+                    if rid not in self.core.slots:
+                        log.info("robot %s did not join within its hold; the clock goes on", rid)
+                    del self.holds[rid]
+            if self.holds:
+                self.pump(0.05)
+                self.progress()
+
     def run_lockstep(self) -> None:
         core = self.core
         while not self.stop_event.is_set() and not self.ended():
+            self.wait_holds()
             barrier = set(core.live())
             self.pending = {}
             for rid in barrier:
@@ -635,6 +656,16 @@ class WorldNode:
         log.info("run %s ended at tick %d: %d/%d cells, complete=%s", self.opts.run, core.tick,
                  rep["covered_cells"], rep["coverable_cells"], rep["complete"])
         return rep
+
+
+def _hold_seconds(query) -> float:
+    """The ``hold`` parameter of a ctl query (``misc/R/ctl?hold=S``), 0 when absent or bad; at most 120."""
+    try:
+        v = query.parameters.get("hold")
+        h = float(v) if v is not None else 0.0
+    except (ValueError, TypeError, AttributeError):
+        return 0.0
+    return min(max(h, 0.0), 120.0) if h == h else 0.0
 
 
 def _drop(query) -> None:

@@ -1,0 +1,548 @@
+"""The distributed system end to end: real processes, real Zenoh on 127.0.0.1, free ports.
+
+Every process is started through the ``procs`` fixture (stopped by pid at teardown, also on failure)
+or by misc-sim (which stops its own); every wait is bounded.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import os
+import random
+import signal
+import subprocess
+import threading
+import time
+from pathlib import Path
+
+import msgpack
+import numpy as np
+import pytest
+import zenoh
+from conftest import ROOT, module_cmd, wait_until
+
+from misc_mapstore import wire
+from misc_mapstore.keys import Keys
+from misc_mapstore.lattice import Delta
+from misc_mapstore.messages import (
+    ActionMsg,
+    Announce,
+    Control,
+    Observation,
+    SpawnReply,
+    SpawnRequest,
+    SyncReply,
+    SyncRequest,
+    Tick,
+)
+from misc_mapstore.zenoh_cfg import session_config
+from misc_world.floorplan import load
+from misc_world.inprocess import RunConfig, run
+from misc_world.starts import resolve_starts
+from misc_world.world import build_engine
+
+PILLARS = "pillars"  # 16 x 26 built-in, ~150 ticks with 3 robots
+ROOMS = str(ROOT / "tests" / "maps" / "rooms.txt")  # 6 x 10, two robots marked
+SMALL = """\
+############
+#1.........#
+#..........#
+#....##....#
+#....##....#
+#..........#
+#2........3#
+############
+"""
+
+
+def _physics_ok() -> bool:
+    """The pymunk world is usable: a robot at rest beside a wall feels it."""
+    try:
+        plan = load(ROOMS)
+        eng = build_engine(plan, "physics")
+        st = eng.add_robot("1", (1, 1), 0)
+        return "front" in st.contacts
+    except Exception:  # noqa: BLE001
+        return False
+
+
+needs_physics = pytest.mark.skipif(not _physics_ok(), reason="misc_world.physics not usable yet")
+
+
+# ------------------------------------------------------------------------------------------ helpers
+
+
+def grid_report(map_spec: str, robots: int, **kw) -> dict:
+    plan = load(map_spec)
+    return run(RunConfig(plan=plan, starts=resolve_starts(plan, robots), map_name=map_spec, **kw)).report
+
+
+def same_run(a: dict, b: dict) -> None:
+    """Two reports describe the same run (paths and metrics), whatever the engine label and timing."""
+    for k in ("coverable_cells", "covered_cells", "complete", "total_moves", "makespan_ticks", "ticks",
+              "walled_off_cells", "uncovered", "grid"):
+        assert a[k] == b[k], k
+    assert a["robots"] == b["robots"]
+
+
+def sim(procs, tmp_path: Path, *args: str, name: str = "sim", timeout: float = 150.0):
+    report = tmp_path / f"{name}.json"
+    cmd = module_cmd("misc_world.sim", *args, "--report", str(report), "--log-dir", str(tmp_path / f"{name}-logs"),
+                     "--timeout", str(timeout - 20))
+    p = procs.start(name, cmd)
+    try:
+        rc = p.wait(timeout=timeout)
+    except subprocess.TimeoutExpired:
+        procs.stop(p)
+        pytest.fail(f"misc-sim did not finish in {timeout}s:\n{procs.log(name)[-3000:]}")
+    rep = json.loads(report.read_text()) if report.exists() else None
+    return rc, rep
+
+
+def processes_with(marker: str) -> list[int]:
+    """Pids of processes whose command line mentions ``marker`` (to check none is left behind)."""
+    out = []
+    for d in Path("/proc").iterdir():
+        if not d.name.isdigit() or int(d.name) == os.getpid():
+            continue
+        try:
+            cmd = (d / "cmdline").read_bytes().replace(b"\0", b" ").decode(errors="replace")
+        except OSError:
+            continue
+        if marker in cmd:
+            out.append(int(d.name))
+    return out
+
+
+class System:
+    """Store, world and agents started one by one (for tests that reach inside the run)."""
+
+    def __init__(self, procs, tmp_path: Path, port: int, map_spec: str, *, run_id: str, robots: int,
+                 engine: str = "grid", data_dir: Path | None = None, world_args: tuple[str, ...] = ()) -> None:
+        self.procs = procs
+        self.tmp = tmp_path
+        self.port = port
+        self.ep = f"tcp/127.0.0.1:{port}"
+        self.map = map_spec
+        self.run = run_id
+        self.keys = Keys(run_id)
+        self.robots = robots
+        self.engine = engine
+        self.data_dir = data_dir
+        self.world_args = world_args
+        self.report_path = tmp_path / f"{run_id}-report.json"
+        self.agents: dict[str, subprocess.Popen] = {}
+        self.plan = load(map_spec)
+        self.session: zenoh.Session | None = None
+        self.tick = -1
+        self.last_tick: Tick | None = None
+        self.report: dict | None = None
+        self._subs: list = []
+        self.store_n = 0
+
+    def start_store(self) -> subprocess.Popen:
+        from conftest import port_open
+
+        args = ["--listen", self.ep, "--run", self.run, "--map", self.map]
+        if self.data_dir is not None:
+            args += ["--data-dir", str(self.data_dir)]
+        self.store_n += 1
+        self.store = self.procs.start(f"store{self.store_n}", module_cmd("misc_mapstore.store", *args))
+        wait_until(lambda: port_open(self.port), 20, what="the store's router")
+        return self.store
+
+    def connect(self) -> None:
+        self.session = zenoh.open(session_config("client", connect=[self.ep]))
+        rows, cols = self.plan.rows, self.plan.cols
+
+        def on_tick(s):
+            try:
+                t = wire.decode(s.payload.to_bytes(), Tick, rows=rows, cols=cols)
+            except wire.WireError:
+                return
+            if t.tick >= self.tick:
+                self.tick, self.last_tick = t.tick, t
+
+        def on_report(s):
+            try:
+                rep = json.loads(s.payload.to_bytes())
+            except ValueError:
+                return
+            if isinstance(rep, dict) and rep.get("schema") == "misc-report/1":
+                self.report = rep
+
+        self._subs = [self.session.declare_subscriber(self.keys.tick, on_tick),
+                      self.session.declare_subscriber(self.keys.report, on_report)]
+
+    def start_world(self) -> subprocess.Popen:
+        args = ["run", "--map", self.map, "--connect", self.ep, "--run", self.run, "--robots", str(self.robots),
+                "--engine", self.engine, "--report", str(self.report_path), *self.world_args]
+        self.world = self.procs.start("world", module_cmd("misc_world.cli", *args))
+        wait_until(lambda: self.alive(self.keys.world_token), 30, what="the world's token")
+        return self.world
+
+    def start_agent(self, rid: str, *extra: str) -> subprocess.Popen:
+        p = self.procs.start(f"agent-{rid}", module_cmd("misc_agent.agent", "--connect", self.ep, "--run", self.run,
+                                                        "--robot", rid, *extra))
+        self.agents[rid] = p
+        return p
+
+    def start_all(self) -> None:
+        self.start_store()
+        self.connect()
+        self.start_world()
+        for i in range(1, self.robots + 1):
+            self.start_agent(str(i))
+
+    def alive(self, key: str) -> bool:
+        return any(r.ok is not None for r in self.session.liveliness().get(key, timeout=1.0))
+
+    def ctl(self, command: str, robot: str = "", cell=None) -> dict:
+        for r in self.session.get(self.keys.ctl, payload=wire.encode(Control(command, robot, cell)), timeout=5.0):
+            if r.ok is not None:
+                return json.loads(r.ok.payload.to_bytes())
+        raise AssertionError("no answer from the world's ctl queryable")
+
+    def snapshot(self) -> np.ndarray:
+        req = wire.encode(SyncRequest(versions={}, want_snapshot=True))
+        for r in self.session.get(self.keys.sync, payload=req, timeout=3.0):
+            if r.ok is not None:
+                rep = wire.decode(r.ok.payload.to_bytes(), SyncReply, rows=self.plan.rows, cols=self.plan.cols)
+                if rep.snapshot is not None:
+                    return rep.snapshot.array().copy()
+        raise AssertionError("no snapshot from the store")
+
+    def wait_tick(self, t: int, timeout: float = 60.0) -> None:
+        wait_until(lambda: self.tick >= t, timeout, interval=0.002, what=f"tick {t}")
+
+    def wait_report(self, timeout: float = 120.0) -> dict:
+        def got():
+            if self.report is not None:
+                return self.report
+            if self.report_path.exists() and self.world.poll() is not None:
+                return json.loads(self.report_path.read_text())
+            return None
+
+        return wait_until(got, timeout, interval=0.1, what="the report")
+
+    def close(self) -> None:
+        for s in self._subs:
+            s.undeclare()
+        self._subs = []
+        if self.session is not None:
+            self.session.close()
+            self.session = None
+
+
+@pytest.fixture
+def system(procs, tmp_path, port, request):
+    made: list[System] = []
+
+    def make(map_spec: str, **kw) -> System:
+        s = System(procs, tmp_path, port, map_spec, run_id=kw.pop("run_id", f"t{port}"), **kw)
+        made.append(s)
+        return s
+
+    try:
+        yield make
+    finally:
+        for s in made:
+            s.close()
+
+
+# -------------------------------------------------------------------------------------------- tests
+
+
+def test_sim_args_parse_kill_add():
+    from misc_world.sim_args import AddAt, KillAt, parse_add, parse_args, parse_kill
+
+    assert parse_kill("2@150") == KillAt("2", 150)
+    assert parse_add("4@100") == AddAt("4", 100, None)
+    assert parse_add(" 4 @ 100 = 3 , 7 ") == AddAt("4", 100, (3, 7))
+    for bad in ("2", "@3", "2@", "2@x", "2@3=1", "2@3=1,2,3", "a b@3"):
+        with pytest.raises(ValueError):
+            parse_add(bad)
+    with pytest.raises(ValueError):
+        parse_kill("2@3=1,1")
+    args = parse_args(["--map", "paper", "--kill", "2@5", "--add", "4@9=1,1", "--engine", "grid"])
+    assert args.kill_events == [KillAt("2", 5)] and args.add_events == [AddAt("4", 9, (1, 1))]
+    assert (args.map, args.robots, args.policy, args.engine, args.start, args.figure) == ("paper", 3, "rejoin",
+                                                                                          "grid", [], None)
+
+
+def test_sim_bad_input_exits_2(procs, tmp_path):
+    p = procs.start("bad", module_cmd("misc_world.sim", "--map", str(tmp_path / "nope.txt"), "--robots", "2"))
+    assert p.wait(timeout=60) == 2
+    p = procs.start("bad2", module_cmd("misc_world.sim", "--map", "paper", "--kill", "2@x"))
+    assert p.wait(timeout=60) == 2
+
+
+def test_distributed_equals_grid_engine(procs, tmp_path):
+    """Same map, same starts: the process-per-robot run (exact grid engine in the world process) gives
+    the in-process engine's report, paths included."""
+    t0 = time.monotonic()
+    rc, rep = sim(procs, tmp_path, "--map", PILLARS, "--robots", "3", "--world-engine", "grid")
+    wall = time.monotonic() - t0
+    assert rc == 0, procs.log("sim")[-3000:]
+    assert rep["complete"] and rep["clock"] == "lockstep"
+    same_run(rep, grid_report(PILLARS, 3))
+    assert wall < 60
+
+
+def test_distributed_equals_grid_engine_small_ascii(procs, tmp_path):
+    m = tmp_path / "small.txt"
+    m.write_text(SMALL)
+    rc, rep = sim(procs, tmp_path, "--map", str(m), "--robots", "3", "--world-engine", "grid", "--run", "small")
+    assert rc == 0, procs.log("sim")[-3000:]
+    same_run(rep, grid_report(str(m), 3))
+    assert not processes_with("--run small")
+
+
+@pytest.mark.parametrize("kills", [("2@30",), ("2@30", "3@40")], ids=["kill-one", "kill-two"])
+def test_kill_agents_mid_run(procs, tmp_path, kills):
+    args = ["--map", PILLARS, "--robots", "3", "--world-engine", "grid", "--run", f"kill{len(kills)}"]
+    for k in kills:
+        args += ["--kill", k]
+    rc, rep = sim(procs, tmp_path, *args)
+    assert rc == 0, procs.log("sim")[-3000:]
+    assert rep["complete"]
+    killed = {k.split("@")[0] for k in kills}
+    for rid in killed:
+        assert rep["robots"][rid]["status"] == "failed"
+        assert any(e["event"] in ("lost", "kill") and e.get("robot") == rid for e in rep["events"])
+    assert any(rep["robots"][r]["status"] == "done" for r in rep["robots"] if r not in killed)
+    assert not processes_with(f"--run kill{len(kills)}")
+
+
+def test_add_robot_mid_run(procs, tmp_path):
+    rc, rep = sim(procs, tmp_path, "--map", PILLARS, "--robots", "3", "--world-engine", "grid", "--add", "4@30",
+                  "--run", "add4")
+    assert rc == 0, procs.log("sim")[-3000:]
+    assert rep["complete"]
+    r4 = rep["robots"]["4"]
+    assert r4["moves"] > 0 and r4["status"] in ("done", "stopped")
+    assert any(e["event"] == "add" and e["robot"] == "4" for e in rep["events"])
+    add_tick = next(e["tick"] for e in rep["events"] if e["event"] == "add")
+    assert 30 <= add_tick < 40  # the clock waited for the new process
+    log = (tmp_path / "sim-logs" / "agent-4.log").read_text() if (tmp_path / "sim-logs" / "agent-4.log").exists() \
+        else ""
+    # it joined with the current map: its replica held other robots' cells before its first plan
+    first = [ln for ln in log.splitlines() if "first plan" in ln]
+    assert first and int(first[0].split("known cells ")[1].split()[0]) > 0, log[-2000:]
+
+
+def test_sigstop_agent_is_noticed(system, procs):
+    s = system(PILLARS, robots=3, world_args=("--deadline", "10"))  # the lease, not the deadline, must see it
+    s.start_all()
+    s.wait_tick(30)
+    os.kill(s.agents["2"].pid, signal.SIGSTOP)
+    t0 = time.monotonic()
+    try:
+        wait_until(lambda: s.last_tick is not None and "2" in s.last_tick.failed, 6.0, interval=0.02,
+                   what="the world to fail the frozen robot")
+        noticed = time.monotonic() - t0
+    finally:
+        os.kill(s.agents["2"].pid, signal.SIGCONT)
+    rep = s.wait_report(120)
+    assert noticed < 2.5, noticed
+    assert rep["complete"]
+    assert rep["robots"]["2"]["status"] == "failed"
+    assert any(e["event"] == "lost" and e["robot"] == "2" for e in rep["events"])
+    print(f"frozen robot noticed after {noticed:.2f}s")
+    # the thawed agent learns it was failed (4), or finds the world gone (3), and exits
+    assert s.agents["2"].wait(timeout=40) in (3, 4)
+
+
+def test_ctl_status_kill_add(system, procs, tmp_path):
+    # the realtime clock (50 ms a tick) leaves time for commands typed while the run goes on
+    s = system(PILLARS, robots=2, world_args=("--clock", "realtime", "--rtf", "10"))
+    s.start_store()
+    s.connect()
+    s.start_world()
+    p = procs.start("ctl-status", module_cmd("misc_world.ctl", "--connect", s.ep, "--run", s.run, "status"))
+    assert p.wait(timeout=30) == 0, procs.log("ctl-status")
+    st = json.loads(procs.log("ctl-status"))
+    assert st["ok"] and not st["started"] and st["live"] == []
+    assert s.ctl("kill", "9")["ok"] is False
+    assert s.ctl("add", "5", (0, 0))["ok"] is False  # a wall
+    s.start_agent("1")
+    s.start_agent("2")
+    s.wait_tick(5)
+    assert s.ctl("add", "1")["ok"] is False  # already in the run
+    assert s.ctl("kill", "2")["ok"]  # fails at once, as a crash would
+    assert "2" in s.ctl("status")["failed"]
+    log = tmp_path / "agent5.log"
+    p = procs.start("ctl-add", module_cmd("misc_world.ctl", "--connect", s.ep, "--run", s.run, "add", "5",
+                                          "--agent-log", str(log)))
+    assert p.wait(timeout=30) == 0, procs.log("ctl-add")
+    out = json.loads(procs.log("ctl-add"))
+    agent_pid = out["agent_pid"]
+    try:
+        rep = s.wait_report(120)
+        assert rep["complete"]
+        assert rep["robots"]["2"]["status"] == "failed" and rep["robots"]["5"]["moves"] > 0
+        add = next(e for e in rep["events"] if e["event"] == "add")
+        assert add["robot"] == "5" and add["cell"] == out["cell"] and add["tick"] >= out["tick"]
+        assert s.agents["2"].wait(timeout=30) == 4  # the agent saw itself failed
+    finally:
+        with contextlib.suppress(ProcessLookupError):
+            os.kill(agent_pid, signal.SIGTERM)
+    wait_until(lambda: not _running(agent_pid), 20, what="the added agent to end")
+
+
+def _running(pid: int) -> bool:
+    try:
+        return "zombie" not in Path(f"/proc/{pid}/status").read_text().lower()
+    except OSError:
+        return False
+
+
+def test_mapstore_killed_and_restarted(system, procs, tmp_path):
+    s = system(PILLARS, robots=3, data_dir=tmp_path / "data")
+    s.start_all()
+    s.wait_tick(40)
+    before = s.snapshot()
+    assert (before > 0).sum() > 0
+    os.kill(s.store.pid, signal.SIGKILL)
+    s.store.wait(timeout=10)
+    time.sleep(0.5)
+    s.start_store()
+    wait_until(lambda: "replayed" in procs.log(f"store{s.store_n}"), 20, what="the store's replay line")
+    after = wait_until(lambda: _try(s.snapshot), 30, interval=0.2, what="a snapshot from the restarted store")[0]
+    assert (after >= before).all(), "the restarted store lost cell states"
+    rep = s.wait_report(120)
+    assert rep["complete"], rep["uncovered"]
+    final = s.snapshot()
+    assert (final >= before).all()
+    assert all(r["status"] != "failed" for r in rep["robots"].values()), rep["events"]  # an outage is no crash
+    print(procs.log("world")[-1500:])
+    assert all(p.poll() in (None, 0) for p in s.agents.values())
+
+
+def _try(f):
+    try:
+        return (f(),)
+    except (AssertionError, zenoh.ZError):
+        return None
+
+
+GARBAGE_LEAVES = ("delta", "action", "obs", "gates", "spawn", "x")
+
+
+def _garbage(keys: Keys, rows: int, cols: int, rnd: random.Random) -> list[tuple[str, bytes]]:
+    ann = Announce("1", (1, 1), (1, 1), None, 0, "boundary")
+    msgs = [
+        rnd.randbytes(rnd.randint(1, 64)),
+        msgpack.packb({"schema": "misc-delta", "v": 1, "writer": "1"}),
+        msgpack.packb({"schema": "misc-nope", "v": 9}),
+        msgpack.packb([1, 2, 3]),
+        msgpack.packb({"schema": "misc-delta", "v": 1, "writer": "1", "seq": 1, "cells": [[rows + 5, 0, 3]]}),
+        msgpack.packb({"schema": "misc-delta", "v": 1, "writer": "1", "seq": 1, "cells": [[0, 0, 9]]}),
+        wire.encode(Delta("2", 1, ((1, 1, 3),))),  # a writer claiming another robot's id (sent on 9's key)
+        b"\x00" * (5 * 1024 * 1024),  # oversized
+        wire.encode(ActionMsg("2", 0, "forward", 0, ann)),  # robot 1's key, robot 2's action
+        wire.encode(Observation("1", 10**6, (0, 0), 0, frozenset())),
+        msgpack.packb({"schema": "misc-tick", "v": 1, "tick": -1}),
+    ]
+    out = []
+    for m in msgs:
+        for rid in ("1", "9"):
+            for leaf in GARBAGE_LEAVES:
+                out.append((keys.robot_key(rid, leaf), m))
+        for k in (keys.tick, keys.progress, keys.report, keys.ctl, keys.sync, keys.world_token, keys.store_token,
+                  f"{keys.root}/zzz", f"{keys.root}/map/x"):
+            out.append((k, m))
+    return out
+
+
+def test_garbage_on_every_key(system, procs):
+    s = system(PILLARS, robots=3)
+    s.start_store()
+    s.connect()
+    s.start_world()
+    rnd = random.Random(7)
+    bad = _garbage(s.keys, s.plan.rows, s.plan.cols, rnd)
+    for key, m in bad:
+        s.session.put(key, m)
+    for _key, m in bad[:: max(1, len(bad) // 60)]:  # queries with garbage on the queryables
+        for q in (s.keys.ctl, s.keys.sync, s.keys.spawn("1"), s.keys.spawn("9"), s.keys.report):
+            list(s.session.get(q, payload=m[:4096], timeout=1.0))
+    time.sleep(0.5)
+    st = s.ctl("status")
+    assert st["rejected"] > 0 and not st["started"]
+    assert (s.snapshot() == 0).all(), "garbage changed the map"
+    assert s.store.poll() is None and s.world.poll() is None
+    # now the run, with garbage flying all the time
+    for i in range(1, 4):
+        s.start_agent(str(i))
+    stop = threading.Event()
+
+    def spray():
+        r = random.Random(11)
+        small = [(k, m) for k, m in bad if len(m) < 100_000]
+        while not stop.is_set():
+            k, m = r.choice(small)
+            s.session.put(k, m)
+            time.sleep(0.002)
+
+    th = threading.Thread(target=spray, daemon=True)
+    th.start()
+    try:
+        rep = s.wait_report(120)
+    finally:
+        stop.set()
+        th.join(5)
+    assert rep["complete"]
+    same_run(rep, grid_report(PILLARS, 3))  # nothing the garbage did changed the run
+    assert rep["rejected_messages"] > 0
+    assert s.store.poll() is None
+    assert all(p.wait(timeout=20) == 0 for p in s.agents.values())
+
+
+def test_realtime_clock_small_map(procs, tmp_path):
+    m = tmp_path / "small.txt"
+    m.write_text(SMALL)
+    rc, rep = sim(procs, tmp_path, "--map", str(m), "--robots", "3", "--world-engine", "grid", "--clock", "realtime",
+                  "--rtf", "10", "--run", "rt")
+    assert rc == 0, procs.log("sim")[-3000:]
+    assert rep["complete"] and rep["clock"] == "realtime"
+    assert not processes_with("--run rt")
+
+
+@needs_physics
+def test_physics_small_map_distributed(procs, tmp_path):
+    rc, rep = sim(procs, tmp_path, "--map", ROOMS, "--robots", "2", "--run", "phys")
+    assert rc == 0, procs.log("sim")[-3000:]
+    assert rep["engine"] == "physics" and rep["complete"]
+    same_run(rep, grid_report(ROOMS, 2))
+
+
+@pytest.mark.slow
+@needs_physics
+def test_paper_plan_three_agents_physics(procs, tmp_path):
+    rc, rep = sim(procs, tmp_path, "--map", "paper", "--robots", "3", "--run", "paper", timeout=280)
+    assert rep is not None, procs.log("sim")[-3000:]
+    assert rep["engine"] == "physics"
+    assert rc == 0 and rep["complete"], rep["uncovered"]
+
+
+def test_agent_exits_cleanly_on_sigterm(system, procs):
+    s = system(ROOMS, robots=3)  # the run never starts: 3 robots expected, 1 joins
+    s.start_store()
+    s.connect()
+    s.start_world()
+    a = s.start_agent("1")
+    wait_until(lambda: "1" in s.ctl("status")["robots"], 30, interval=0.2, what="robot 1 to join")
+    # a spawn request for an occupied or a blocked cell is refused with the reason
+    cell = s.plan.starts["1"]
+    for rid, c, why in (("7", cell, "occupied"), ("8", (0, 0), "blocked")):
+        replies = list(s.session.get(s.keys.spawn(rid), payload=wire.encode(SpawnRequest(rid, c)), timeout=3.0))
+        rep = wire.decode(replies[0].ok.payload.to_bytes(), SpawnReply)
+        assert not rep.ok and why in rep.reason, rep
+    t0 = time.monotonic()
+    a.send_signal(signal.SIGTERM)
+    assert a.wait(timeout=10) == 0
+    assert time.monotonic() - t0 < 5
+    s.world.send_signal(signal.SIGTERM)
+    assert s.world.wait(timeout=15) in (0, 1)
