@@ -1,0 +1,124 @@
+"""misc-bench and the random-bounce baseline: small, fast, real runs (no mocks)."""
+
+from __future__ import annotations
+
+import json
+import random
+
+import pytest
+
+from misc_world.baseline import BounceController, bounce_run
+from misc_world.bench import main
+from misc_world.floorplan import parse_ascii
+from misc_world.mapgen import open_map
+from misc_world.plan import FloorPlan
+
+TINY = """\
+#########
+#.......#
+#.##....#
+#.......#
+#####...#
+#########
+"""
+
+
+def _tiny() -> FloorPlan:
+    return parse_ascii(TINY, name="tiny")
+
+
+@pytest.mark.timeout(30)
+@pytest.mark.parametrize("mode", ["angle", "axis"])
+def test_bounce_reaches_full_coverage_within_cap(mode):
+    plan = _tiny()
+    free = int((~plan.blocked).sum())
+    r = bounce_run(plan, {"1": (1, 1), "2": (4, 7)}, seed=3, mode=mode)
+    assert r.coverable == free
+    assert r.complete and r.covered == free
+    assert r.total_moves <= r.cap_moves == 200 * free
+    m90, m99, m100 = r.moves_to[0.9], r.moves_to[0.99], r.moves_to[1.0]
+    assert m90 is not None and m99 is not None and m100 is not None
+    assert 0 < m90 <= m99 <= m100 == r.total_moves
+    assert not r.tick_capped
+
+
+@pytest.mark.timeout(30)
+def test_bounce_is_deterministic_for_a_seed():
+    plan = open_map(8, 11)
+    starts = {"1": (7, 0), "2": (0, 10), "3": (4, 5)}
+    a = bounce_run(plan, starts, seed=7)
+    b = bounce_run(plan, starts, seed=7)
+    assert a == b
+    runs = {bounce_run(plan, starts, seed=s).total_moves for s in range(6)}
+    assert len(runs) > 1  # the seed matters
+
+
+@pytest.mark.timeout(30)
+def test_bounce_cap_stops_the_run_and_reports_not_reached():
+    plan = open_map(10, 10)
+    r = bounce_run(plan, {"1": (0, 0)}, seed=0, cap_moves=15)
+    assert not r.complete
+    assert r.total_moves == 15
+    assert r.moves_to[1.0] is None
+
+
+def test_bounce_controller_turns_away_from_a_bump():
+    """After a front bump the new line never points into the bumped side."""
+    from misc_mapstore.messages import Action
+    from misc_world.engine import BodyState
+
+    ctl = BounceController(random.Random(1))
+    for _ in range(50):
+        ctl.lines.clear()
+        st = BodyState((2, 2), 1, frozenset({"front"}), bumped=True)  # facing east, bumped
+        act = ctl.decide({"r": st})["r"]
+        line = ctl.lines["r"]
+        assert line.dc < 0  # away from the east wall
+        assert act in (Action.LEFT, Action.RIGHT)
+
+
+@pytest.mark.timeout(30)
+def test_algorithm_table(capsys, tmp_path):
+    out_json = tmp_path / "alg.json"
+    rc = main(["algorithm", "--maps", "open", "--robots", "1,2", "--policies", "rejoin", "--json", str(out_json)])
+    out = capsys.readouterr().out
+    assert rc == 0
+    assert "$ misc-bench algorithm --maps open --robots 1,2 --policies rejoin" in out
+    assert "MISC on the in-process grid engine" in out
+    assert "Random-bounce baseline" in out
+    assert "repetition" in out and "mk / lb" in out and "to 100%" in out
+    data = json.loads(out_json.read_text())
+    assert [(r["map"], r["k"], r["policy"]) for r in data["misc"]] == [("open", 1, "rejoin"), ("open", 2, "rejoin")]
+    for r in data["misc"]:
+        assert r["coverable"] == 240 and "error" not in r
+    assert [(b["map"], b["k"]) for b in data["bounce"]] == [("open", 1), ("open", 2)]
+
+
+@pytest.mark.timeout(30)
+def test_engine_small_big_run(capsys):
+    rc = main(["engine", "--maps", "open", "--big-size", "60", "--big-robots", "4"])
+    out = capsys.readouterr().out
+    assert rc == 0
+    assert "$ misc-bench engine --maps open --big-size 60 --big-robots 4" in out
+    assert "Covering an open 60 x 60 map with 4 robots" in out
+    assert "moves/s" in out
+
+
+@pytest.mark.timeout(30)
+def test_bad_options_exit_2(capsys):
+    assert main(["algorithm", "--maps", "nosuchmap"]) == 2
+    assert main(["algorithm", "--robots", "0"]) == 2
+    assert main(["algorithm", "--policies", "greedy"]) == 2
+    assert main(["nosuchcommand"]) == 2
+    assert main([]) == 2
+    assert "unknown built-in map" in capsys.readouterr().err
+
+
+def test_delegated_subcommands_exit_3_or_delegate(capsys):
+    import importlib.util
+
+    if importlib.util.find_spec("misc_world.bench_distributed") is not None:
+        pytest.skip("misc_world.bench_distributed exists: the delegation is its own benchmark")
+    assert main(["distributed"]) == 3
+    assert main(["viewer"]) == 3
+    assert "not available yet" in capsys.readouterr().out
