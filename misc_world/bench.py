@@ -411,7 +411,7 @@ def cmd_algorithm(rest: Sequence[str], console: Console) -> int:
 
 def _paper_table(console: Console, command: str, runs: list[tuple[str, dict]]) -> None:
     pf = PAPER_FIGURES
-    t = Table(title="The paper's plan, 3 robots at the corner starts, beside the paper's figures")
+    t = Table(title="The paper's plan, 3 robots (corner starts), against the paper", min_width=60)
     t.add_column("figure", justify="left")
     t.add_column("paper", justify="right")
     for p, _ in runs:
@@ -525,8 +525,10 @@ def big_run(size: int, robots: int, timeout_s: float, profile: bool = False,
     """Cover an open ``size`` x ``size`` map with ``robots`` robots on the in-process grid engine.
 
     Bounded by a tick limit (4 x cells / robots + 20 x size + 1000) and by ``timeout_s`` of wall
-    time (checked every tick from the engine's ``on_tick`` hook).  Returns the figures, and the
-    profile when ``profile``.
+    time (checked every tick from the engine's ``on_tick`` hook).  Records the wall time at which
+    coverage reached 99% and 100%, when the last tick ended (the robots' tail after coverage
+    included) and when ``run`` returned (its report built).  Returns the figures, and the profile
+    when ``profile``.
     """
     from misc_world.inprocess import RunConfig, run
     from misc_world.mapgen import open_map
@@ -538,17 +540,24 @@ def big_run(size: int, robots: int, timeout_s: float, profile: bool = False,
     setup = time.perf_counter() - t0
     cells = size * size
     max_ticks = 4 * cells // max(1, robots) + 20 * size + 1000
-    last: dict = {"tick": 0, "moves": 0, "covered": 0}
+    last: dict = {"tick": 0, "moves": 0, "covered": 0, "t_last_tick": None, "t99": None, "t100": None,
+                  "tick99": None, "moves100": None}
     state = {"next_progress": 10.0}
     t_run = time.perf_counter()
 
     def on_tick(tick, core, grid, planners) -> None:
-        el = time.perf_counter() - t_run
+        now = time.perf_counter()
+        el = now - t_run
+        rec = core.recorder
+        last["t_last_tick"] = el
+        if last["t99"] is None and rec.covered_count >= 0.99 * rec.coverable_count:
+            last["t99"], last["tick99"] = el, tick
+        if last["t100"] is None and rec.makespan is not None:
+            last["t100"], last["moves100"] = el, rec.total_moves
         if el >= state["next_progress"] or el > timeout_s:
-            rec = core.recorder
             last.update(tick=tick, moves=rec.total_moves, covered=rec.covered_count)
             if progress is not None:
-                progress(f"  big run: tick {tick:,}, {rec.covered_count / cells:.1%} covered, "
+                progress(f"  big run: tick {tick:,}, {rec.covered_count:,}/{rec.coverable_count:,} cells covered, "
                          f"{rec.total_moves:,} moves, {el:.0f} s")
             state["next_progress"] = el + 10.0
             if el > timeout_s:
@@ -575,10 +584,17 @@ def big_run(size: int, robots: int, timeout_s: float, profile: bool = False,
                     "fallback": sum(r.get("fallback_moves", 0) for r in rep["robots"].values())})
     except _Timeout:
         wall = time.perf_counter() - t_run
-        out.update({"timed_out": True, "wall_s": wall, "complete": False, "ticks": last["tick"],
+        out.update({"timed_out": True, "wall_s": wall, "complete": last["t100"] is not None, "ticks": last["tick"],
                     "moves": last["moves"], "covered": last["covered"], "coverable": cells})
-    out["moves_per_s"] = out["moves"] / out["wall_s"] if out["wall_s"] > 0 else float("inf")
-    out["ticks_per_s"] = out["ticks"] / out["wall_s"] if out["wall_s"] > 0 else float("inf")
+    out.update({"to99_s": last["t99"], "to100_s": last["t100"], "last_tick_s": last["t_last_tick"],
+                "tick99": last["tick99"], "moves100": last["moves100"]})
+    # the cover rate: moves up to full coverage over the time it took (the tail after it apart)
+    if last["t100"]:
+        out["moves_per_s"] = last["moves100"] / last["t100"]
+        out["ticks_per_s"] = (out.get("makespan") or last["tick"]) / last["t100"]
+    else:
+        out["moves_per_s"] = out["moves"] / out["wall_s"] if out["wall_s"] > 0 else float("inf")
+        out["ticks_per_s"] = out["ticks"] / out["wall_s"] if out["wall_s"] > 0 else float("inf")
     stats = pstats.Stats(prof) if prof is not None else None
     return out, stats
 
@@ -628,18 +644,23 @@ def cmd_engine(rest: Sequence[str], console: Console) -> int:
         big, stats = big_run(args.big_size, args.big_robots, args.big_timeout, args.profile, progress)
         bt = Table(title=f"Covering an open {args.big_size} x {args.big_size} map with {args.big_robots} robots "
                    "(in-process grid engine" + (", under cProfile" if args.profile else "") + ")")
-        for c in ("cells", "robots", "complete", "ticks", "makespan", "mk / lb", "moves", "repetition", "wall s",
-                  "moves/s", "ticks/s", "setup s", "< 60 s"):
+        for c in ("cells", "robots", "complete", "makespan", "mk / lb", "moves", "repet.", "to 99% s",
+                  "to 100% s", "moves/s", "ticks/s", "run end s", "report s", "< 60 s"):
             bt.add_column(c, justify="right")
-        done = "yes" if big["complete"] else ("[red]timed out[/red]" if big["timed_out"] else "[red]NO[/red]")
+        done = "yes" if big["complete"] else "[red]NO[/red]"
+        if big["timed_out"]:
+            done += " [red](timed out)[/red]"
         mk, lb = big.get("makespan"), big.get("lower_bound")
-        bt.add_row(f"{big['cells']:,}", str(big["robots"]), done, f"{big['ticks']:,}", _fmt_num(mk),
+        t100, tend = big["to100_s"], big["last_tick_s"]
+        bt.add_row(f"{big['cells']:,}", str(big["robots"]), done, _fmt_num(mk),
                    f"{mk / lb:.2f}" if mk and lb else "-", f"{big['moves']:,}",
-                   _fmt_pct(big.get("repetition")), f"{big['wall_s']:.1f}", f"{big['moves_per_s']:,.0f}",
-                   f"{big['ticks_per_s']:,.1f}", f"{big['setup_s']:.2f}",
-                   ("yes" if big["complete"] and big["wall_s"] < 60 else "no")
-                   + (" (profiled)" if args.profile else ""))
-        _show(console, bt, command)
+                   _fmt_pct(big.get("repetition")), _fmt_num(big["to99_s"], 1), _fmt_num(t100, 1),
+                   f"{big['moves_per_s']:,.0f}", f"{big['ticks_per_s']:,.1f}", f"{big['wall_s']:.1f}",
+                   "-" if tend is None or big["timed_out"] else f"{big['wall_s'] - tend:.1f}",
+                   ("yes" if t100 is not None and t100 < 60 else "no") + (" (profiled)" if args.profile else ""))
+        _show(console, bt, command, "moves/s and ticks/s up to full coverage; 'run end': until every robot "
+              f"ended and the report was built; 'report s': after the last tick; '< 60 s': to 100%; map and "
+              f"starts set up in {big['setup_s']:.2f} s")
         if stats is not None:
             buf = io.StringIO()
             stats.stream = buf
