@@ -35,6 +35,7 @@ from misc_mapstore.lattice import COVERED, OBSTACLE, Cell, Grid
 from misc_world.groundtruth import coverable, reachable
 from misc_world.inprocess import RunConfig, RunResult, run
 from misc_world.plan import FloorPlan
+from misc_world.starts import start_heading
 
 Positions = dict[str, Cell]
 
@@ -51,7 +52,9 @@ class Trace:
     @classmethod
     def start(cls, cfg: RunConfig, *, keep_grids: bool = False) -> Trace:
         grids = [np.zeros((cfg.plan.rows, cfg.plan.cols), dtype=np.uint8)] if keep_grids else None
-        return cls([dict(cfg.starts)], [{}], grids)
+        # the engine gives a joining robot the heading start_heading() picks (misc_world.inprocess)
+        heads = {r: start_heading(cfg.plan, c) for r, c in cfg.starts.items()}
+        return cls([dict(cfg.starts)], [heads], grids)
 
     def hook(self, tick: int, core, grid: Grid, planners) -> None:
         eng = core.engine
