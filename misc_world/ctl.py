@@ -53,10 +53,15 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
-def ask(session: zenoh.Session, keys: Keys, ctl: Control, timeout: float, *, hold: float = 0.0) -> dict | None:
-    """One control query; ``hold`` (add, lockstep): the world's clock waits up to that long for the robot."""
+def ask(session: zenoh.Session, keys: Keys, ctl: Control, timeout: float, *, hold: float = 0.0,
+        at: int | None = None) -> dict | None:
+    """One control query.  ``hold`` (add, lockstep): the world's clock waits up to that long for the
+    robot to join; ``at``: do the kill/add at that tick instead of now."""
     payload = wire.encode(ctl)
-    selector = f"{keys.ctl}?hold={hold:g}" if hold > 0 else keys.ctl
+    params = [f"hold={hold:g}"] if hold > 0 else []
+    if at is not None:
+        params.append(f"at={int(at)}")
+    selector = f"{keys.ctl}?{';'.join(params)}" if params else keys.ctl
     for r in session.get(selector, payload=payload, timeout=timeout):
         if r.ok is None:
             continue

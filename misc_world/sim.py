@@ -6,10 +6,11 @@ process per robot, all connecting to that router; waits for the report (bounded 
 prints the summary, writes ``--report``, stops every process it started (by pid: SIGTERM, SIGKILL after
 a grace) and exits 0 only on complete coverage (1 incomplete or failed, 2 bad input).
 
-``--kill ID@TICK`` SIGKILLs that agent's process when the world's clock reaches TICK (the lockstep
-world notices through the robot's liveliness token, at once); ``--add ID@TICK[=ROW,COL]`` then asks
-the world (ctl ``add``, with a hold: the lockstep clock waits for the new robot, at most 30 s) and
-starts a new agent process (both repeatable).  ``--engine grid`` runs the
+``--kill ID@TICK`` and ``--add ID@TICK[=ROW,COL]`` (repeatable) are scheduled in the world first
+(ctl ``kill``/``add`` with ``?at=TICK``): the robot fails exactly before tick TICK is planned, as in the
+in-process engine, and a lockstep clock stops at TICK until the added robot has joined (at most
+30 s, its cell chosen by the world then unless given), so both engines give the same run.  When the
+clock gets there, misc-sim SIGKILLs the agent's process / starts the new agent process.  ``--engine grid`` runs the
 exact in-process engine instead (``misc_world.inprocess``); ``--world-engine grid`` keeps the processes
 but puts the exact grid engine inside the world process.
 """
@@ -194,6 +195,19 @@ def run_distributed(args) -> int:
                 a += ["--start", f"{cell[0]},{cell[1]}"]
             return module_cmd("misc_agent.agent", *a)
 
+        # kills and adds are scheduled in the world (exact ticks, as in the in-process engine); the
+        # processes are killed / started when the clock gets there
+        if (args.kill_events or args.add_events) and not watcher.wait_world(30.0):
+            print(f"misc-sim: the world did not come up (log {log_dir / 'world.log'})", file=sys.stderr)
+            return 1
+        for k in args.kill_events:
+            ans = watcher.ctl("kill", k.robot, None, at=k.tick)
+            if ans is None or not ans.get("ok"):
+                print(f"misc-sim: cannot schedule --kill {k.robot}@{k.tick}: {ans}", file=sys.stderr)
+        for a in args.add_events:
+            ans = watcher.ctl("add", a.robot, a.cell, at=a.tick, hold=ADD_HOLD_S)
+            if ans is None or not ans.get("ok"):
+                print(f"misc-sim: cannot schedule --add {a.robot}@{a.tick}: {ans}", file=sys.stderr)
         for rid in starts:
             procs.start(f"agent-{rid}", agent_cmd(rid))
         kills = sorted(args.kill_events, key=lambda k: k.tick)
@@ -223,13 +237,8 @@ def run_distributed(args) -> int:
                       flush=True)
             while adds and tick >= adds[0].tick:
                 a = adds.pop(0)
-                ans = watcher.add(a.robot, a.cell, hold=ADD_HOLD_S)
-                if ans is None or not ans.get("ok"):
-                    why = "no answer from the world" if ans is None else ans.get("reason")
-                    print(f"misc-sim: tick {tick}: cannot add robot {a.robot}: {why}", file=sys.stderr, flush=True)
-                    continue
-                procs.start(f"agent-{a.robot}", agent_cmd(a.robot, tuple(ans["cell"])))
-                print(f"misc-sim: tick {tick}: started robot {a.robot} at {ans['cell']}", flush=True)
+                procs.start(f"agent-{a.robot}", agent_cmd(a.robot, a.cell))
+                print(f"misc-sim: tick {tick}: started robot {a.robot}", flush=True)
             if not args.quiet and now - last_line > 5.0 and watcher.progress is not None:
                 last_line = now
                 pr = watcher.progress
@@ -318,14 +327,25 @@ class Watcher:
             session.declare_subscriber(keys.report, on_report),
         ]
 
-    def add(self, robot: str, cell, hold: float) -> dict | None:
+    def ctl(self, command: str, robot: str, cell, *, at: int | None = None, hold: float = 0.0) -> dict | None:
         from misc_mapstore.messages import Control
         from misc_world.ctl import ask
 
         try:
-            return ask(self.session, self.keys, Control("add", robot, cell), 5.0, hold=hold)
+            return ask(self.session, self.keys, Control(command, robot, cell), 5.0, hold=hold, at=at)
         except Exception:  # noqa: BLE001
             return None
+
+    def wait_world(self, timeout: float) -> bool:
+        end = time.monotonic() + timeout
+        while time.monotonic() < end:
+            try:
+                if any(r.ok is not None for r in self.session.liveliness().get(self.keys.world_token, timeout=1.0)):
+                    return True
+            except Exception:  # noqa: BLE001
+                pass
+            time.sleep(0.1)
+        return False
 
     def fetch_report(self, timeout: float) -> dict | None:
         if self.report is not None:

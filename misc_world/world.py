@@ -107,6 +107,8 @@ class WorldNode:
         self.tokens: set[str] = set()  # robot ids whose liveliness token is up
         self.reserved: dict[str, Cell | None] = {}  # ctl add: id -> cell
         self.holds: dict[str, float] = {}  # ctl add with ?hold=S: the clock waits for that robot until then
+        self.kill_at: dict[int, list[str]] = {}  # ctl kill with ?at=T
+        self.add_at: dict[str, tuple[int, float]] = {}  # ctl add with ?at=T: robot -> (T, hold seconds)
         self.expect: dict[str, int] = {}  # robot -> tick of the last observation sent to it
         self.obs_sent_at: dict[str, float] = {}
         self.last_obs: dict[str, bytes] = {}
@@ -452,10 +454,12 @@ class WorldNode:
                 self.reject("ctl: malformed")
                 answer = {"ok": False, "reason": f"malformed control message: {e}"}
             else:
-                answer = self.control(ctl)
-                if ctl.command == "add" and answer.get("ok"):
-                    hold = _hold_seconds(query)
-                    if hold > 0 and self.opts.clock == "lockstep":
+                hold, at = _ctl_params(query)
+                if at is not None and ctl.command in ("kill", "add"):
+                    answer = self.schedule(ctl, at, hold)
+                else:
+                    answer = self.control(ctl)
+                    if ctl.command == "add" and answer.get("ok") and hold > 0 and self.opts.clock == "lockstep":
                         self.holds[ctl.robot] = time.monotonic() + hold
                         answer["hold_s"] = hold
             query.reply(query.key_expr, json.dumps(answer).encode())
@@ -499,6 +503,42 @@ class WorldNode:
             return {"ok": True, "robot": rid, "cell": list(cell), "tick": core.tick,
                     "note": "reserved; the robot joins when its agent asks to spawn"}
         return {"ok": False, "reason": f"unknown command {ctl.command!r}"}
+
+    def schedule(self, ctl: Control, at: int, hold: float) -> dict:
+        """``kill``/``add`` at tick ``at`` (``misc/R/ctl?at=T[;hold=S]``): the kill happens before the
+        robots plan tick T (as in the in-process engine); the add stops the lockstep clock at tick T
+        until that robot joins (at most ``hold`` s, default 30), the world choosing its cell then."""
+        rid = ctl.robot
+        if not valid_writer_id(rid):
+            return {"ok": False, "reason": f"bad robot id {rid!r}"}
+        if self.finished:
+            return {"ok": False, "reason": "the run is over"}
+        if ctl.command == "kill":
+            self.kill_at.setdefault(at, []).append(rid)
+            return {"ok": True, "robot": rid, "scheduled": at}
+        if rid in self.core.slots:
+            return {"ok": False, "reason": f"robot {rid} already joined this run"}
+        if ctl.cell is not None:
+            cell = tuple(ctl.cell)
+            if not self.plan.is_free(cell):
+                return {"ok": False, "reason": f"cell {list(cell)} is blocked or outside the map"}
+            self.reserved[rid] = cell
+        self.add_at[rid] = (at, hold if hold > 0 else 30.0)
+        return {"ok": True, "robot": rid, "scheduled": at, "cell": list(ctl.cell) if ctl.cell else None}
+
+    def run_schedule(self) -> None:
+        """Scheduled kills and adds due at the current tick."""
+        t = self.core.tick
+        for at in sorted(a for a in self.kill_at if a <= t):
+            for rid in self.kill_at.pop(at):
+                self.pending.pop(rid, None)
+                if self.core.fail(rid, "kill"):
+                    log.info("robot %s killed at tick %d (scheduled for %d)", rid, t, at)
+        for rid, (at, hold) in list(self.add_at.items()):
+            if at <= t:
+                del self.add_at[rid]
+                if rid not in self.core.slots and self.opts.clock == "lockstep":
+                    self.holds[rid] = time.monotonic() + hold
 
     def on_report_query(self, query) -> None:
         try:
@@ -562,8 +602,11 @@ class WorldNode:
 
     def run_lockstep(self) -> None:
         core = self.core
-        while not self.stop_event.is_set() and not self.ended():
+        while not self.stop_event.is_set():
+            self.run_schedule()
             self.wait_holds()
+            if self.ended():
+                break
             barrier = set(core.live())
             self.pending = {}
             for rid in barrier:
@@ -616,6 +659,7 @@ class WorldNode:
                 self.pump(next_t - now)
             if self.stop_event.is_set():
                 break
+            self.run_schedule()
             live = set(core.live())
             acts = {r: m for r, m in self.pending.items() if r in live}
             self.pending = {}
@@ -658,14 +702,21 @@ class WorldNode:
         return rep
 
 
-def _hold_seconds(query) -> float:
-    """The ``hold`` parameter of a ctl query (``misc/R/ctl?hold=S``), 0 when absent or bad; at most 120."""
+def _ctl_params(query) -> tuple[float, int | None]:
+    """``hold`` (seconds, 0..120) and ``at`` (tick) parameters of a ctl query; bad values are ignored."""
+    hold, at = 0.0, None
     try:
-        v = query.parameters.get("hold")
-        h = float(v) if v is not None else 0.0
+        params = query.parameters
+        v = params.get("hold")
+        if v is not None:
+            h = float(v)
+            hold = min(max(h, 0.0), 120.0) if h == h else 0.0
+        v = params.get("at")
+        if v is not None and v.isdigit():
+            at = int(v)
     except (ValueError, TypeError, AttributeError):
-        return 0.0
-    return min(max(h, 0.0), 120.0) if h == h else 0.0
+        return 0.0, None
+    return hold, at
 
 
 def _drop(query) -> None:
