@@ -129,6 +129,18 @@ def test_random_maps_with_faults(batch):
     assert not failures, f"{len(failures)} of {SEEDS_PER_BATCH} seeds fail:\n  " + "\n  ".join(failures)
 
 
+# seeds beyond the batches that failed in a wider sweep (seeds 0..999); kept as regression cases
+EXTRA_SEEDS = [454, 512]
+
+
+@pytest.mark.parametrize("seed", EXTRA_SEEDS)
+def test_random_map_regressions(seed):
+    cfg = scenario(seed)
+    res, trace = run_traced(cfg)
+    problems = check_run(cfg, res, trace)
+    assert not problems, f"{describe(cfg)}:\n  " + "\n  ".join(problems[:6])
+
+
 def test_random_scenarios_cover_every_kind_and_fault():
     cfgs = [scenario(s) for s in range(BATCHES * SEEDS_PER_BATCH)]
     assert {c.map_name.split("-")[1] for c in cfgs} == set(KINDS)
