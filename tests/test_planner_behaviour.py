@@ -19,7 +19,7 @@ from misc_mapstore.lattice import COVERED, OBSTACLE, PLANNED
 from misc_mapstore.messages import STEPS
 from misc_world.floorplan import load, parse_ascii
 from misc_world.groundtruth import coverable, reachable
-from misc_world.inprocess import Kill, RunConfig
+from misc_world.inprocess import Add, Kill, RunConfig
 from misc_world.starts import resolve_starts
 
 Cell = tuple[int, int]
@@ -127,6 +127,24 @@ def test_boundary_exploration_keeps_the_wall_on_the_right():
         assert trace.grids[t + 1][right] == OBSTACLE, f"tick {t}: right contact {right} not OBSTACLE"
         if plan.is_free(left):
             assert trace.grids[t + 1][left] >= PLANNED, f"tick {t}: left cell {left} not planned"
+
+
+@pytest.mark.parametrize("case", ["start-in-the-middle", "added-in-the-middle"])
+def test_robot_away_from_any_wall_drives_until_it_bumps(case):
+    """A robot with no wall around it (started or added mid-room, --start / --add ID@T=R,C) drives
+    ahead until it bumps, then explores with the wall on its right; it must not turn on the spot."""
+    plan = load("open")
+    middle = (plan.rows // 2, plan.cols // 2)
+    if case == "start-in-the-middle":
+        cfg = RunConfig(plan=plan, starts={"1": middle}, max_ticks=2000)
+    else:  # the only other robot dies right after the addition
+        cfg = RunConfig(plan=plan, starts={"1": (plan.rows - 1, 0)}, adds=[Add("2", 5, middle)],
+                        kills=[Kill("1", 6)], max_ticks=2000)
+    res, trace = run_traced(cfg)
+    robot = "1" if case == "start-in-the-middle" else "2"
+    r = res.report["robots"][robot]
+    assert r["moves"] > 0, f"robot {robot} at {middle} made {r['turns']} turns and no move"
+    assert_run_ok(cfg, res, trace, label=case)
 
 
 # -- the hand-over ------------------------------------------------------------------------------------
