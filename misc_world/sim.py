@@ -17,6 +17,7 @@ but puts the exact grid engine inside the world process.
 
 from __future__ import annotations
 
+import argparse
 import contextlib
 import json
 import os
@@ -166,6 +167,7 @@ def run_distributed(args) -> int:
     old = {s: signal.signal(s, lambda *_: stop.set()) for s in (signal.SIGINT, signal.SIGTERM)}
     session = None
     report = None
+    viz = None
     try:
         store_cmd = ["--listen", endpoint, "--run", run, "--map", args.map]
         if args.robot_diameter is not None:
@@ -185,6 +187,11 @@ def run_distributed(args) -> int:
                      "--engine", args.world_engine or "physics"]
         for s in args.start or []:
             world_cmd += ["--start", s]
+        viz, viewer_opts = _viewer(args, run)
+        if viewer_opts and _world_takes(viewer_opts):
+            world_cmd += viewer_opts
+        elif viewer_opts:
+            print("misc-sim: this misc-world has no viewer options; no Rerun logging", file=sys.stderr)
         if args.robot_diameter is not None:
             world_cmd += ["--robot-diameter", args.robot_diameter]
         procs.start("world", module_cmd("misc_world.cli", *world_cmd))
@@ -251,6 +258,8 @@ def run_distributed(args) -> int:
             watcher.close()
             session.close()
         procs.stop_all()
+        if viz is not None:
+            viz.close()
         for s, h in old.items():
             signal.signal(s, h)
     if report is None:
@@ -268,6 +277,45 @@ def run_distributed(args) -> int:
         return 0
     print(f"misc-sim: coverage incomplete (logs in {log_dir})", file=sys.stderr)
     return 1
+
+
+def _viewer(args, run: str):
+    """Rerun: misc-sim spawns the viewer / serves the web viewer once (``--viewer``, ``--serve-viewer``)
+    and the world connects to it; ``--connect-viewer``, ``--rrd`` and ``--recording-id`` are passed on.
+    Returns (the sim's own Viz or None, options for the world)."""
+    try:
+        from misc_mapstore.viz import Viz, viewer_argv
+    except ImportError:
+        return None, []
+    opts = viewer_argv(args)
+    viz = None
+    if getattr(args, "viewer", False) or getattr(args, "serve_viewer", None) is not None:
+        ns = argparse.Namespace(viewer=getattr(args, "viewer", False), serve_viewer=getattr(args, "serve_viewer", None),
+                                bind=getattr(args, "bind", None), connect_viewer=None, rrd=None, recording_id=run)
+        viz = Viz.from_args(ns, recording_id=run, process="sim")
+        url = getattr(viz, "connect_url", None)
+        if url and "--connect-viewer" not in opts:
+            opts += ["--connect-viewer", url]
+    if opts and "--recording-id" not in opts:
+        opts += ["--recording-id", run]
+    return viz, opts
+
+
+def _world_takes(opts: list[str]) -> bool:
+    """Whether ``misc-world run`` accepts these options (its parser is misc_world.cli's)."""
+    import contextlib
+    import io
+
+    try:
+        from misc_world.cli import build_parser
+    except ImportError:
+        return False
+    with contextlib.redirect_stderr(io.StringIO()):
+        try:
+            build_parser().parse_args(["run", "--map", "x", *opts])
+        except SystemExit:
+            return False
+    return True
 
 
 def _client_session(endpoint: str):

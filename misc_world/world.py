@@ -724,6 +724,54 @@ def _drop(query) -> None:
         query.drop()
 
 
+class WorldView:
+    """Rerun logging of the world (``misc_mapstore.viz``): the plan, the robots' bodies, the shared map
+    (through a realtime MapClient replica, no writer), events and metrics, throttled to 5 frames/s."""
+
+    def __init__(self, viz, session, keys: Keys, plan: FloorPlan) -> None:
+        from misc_mapstore.replica_sync import MapClient
+        from misc_mapstore.viz import Throttle
+
+        self.viz = viz
+        self.plan = plan
+        self.throttle = Throttle(min_interval_s=0.2)
+        self.map = MapClient(session, keys, plan.rows, plan.cols, writer=None, ordered=False)
+        self.events_seen = 0
+        viz.log_floorplan(plan)
+        viz.send_blueprint()
+
+    def __call__(self, node: WorldNode, force: bool = False) -> None:
+        core = node.core
+        t = core.tick
+        if not self.throttle.should_log(t, force=force):
+            return
+        viz, plan, st = self.viz, self.plan, t * TICK_SECONDS
+        viz.log_map(self.map.grid.array, plan.cell_size, t, st)
+        pose = getattr(core.engine, "pose", None)
+        for rid, slot in core.slots.items():
+            body = core.engine.state(rid)
+            if pose is not None:
+                x, y, _ = pose(rid)
+            else:
+                x, y = plan.centre(body.cell)
+            phase = "failed" if slot.status == Status.FAILED.value else (
+                slot.announce.phase if slot.announce is not None else None)
+            target = slot.announce.target if slot.announce is not None else None
+            viz.log_robot(rid, x, y, body.heading, plan.cell_size * 0.45, phase=phase, target_cell=target,
+                          tick=t, sim_time=st, cell_size=plan.cell_size)
+        rec = core.recorder
+        for e in rec.events[self.events_seen:]:
+            viz.log_event(" ".join(f"{k}={v}" for k, v in e.items()), tick=e.get("tick", t))
+        self.events_seen = len(rec.events)
+        viz.log_scalars(t, sim_time=st, coverage=rec.coverage_fraction(), repetition=rec.repetition_rate(),
+                        moves={r: x.moves for r, x in rec.robots.items()})
+
+    def close(self) -> None:
+        with contextlib.suppress(Exception):
+            self.map.close()
+        self.viz.close()
+
+
 # ---------------------------------------------------------------------------------------- main
 
 
@@ -787,7 +835,16 @@ def run_main(args) -> int:
                            policy=getattr(args, "policy", None) or "rejoin")
     core = WorldCore(plan, engine, recorder)
     session = _open_retry(conf, 20.0)
-    node = WorldNode(session, plan, core, opts)
+    view = None
+    try:
+        from misc_mapstore.viz import Viz
+
+        viz = Viz.from_args(args, recording_id=opts.run, process="world")
+        if viz.enabled:
+            view = WorldView(viz, session, Keys(opts.run), plan)
+    except ImportError:
+        view = None
+    node = WorldNode(session, plan, core, opts, on_tick=view)
 
     def _stop(signum, frame):  # noqa: ARG001
         node.stop_event.set()
@@ -796,8 +853,12 @@ def run_main(args) -> int:
     try:
         node.declare()
         rep = node.run()
+        if view is not None:
+            view(node, force=True)
     finally:
         node.close()
+        if view is not None:
+            view.close()
         session.close()
         for s, h in old.items():
             signal.signal(s, h)

@@ -12,6 +12,7 @@ import os
 import random
 import signal
 import subprocess
+import sys
 import threading
 import time
 from pathlib import Path
@@ -400,8 +401,8 @@ def test_sigstop_agent_is_noticed(system, procs):
 
 
 def test_ctl_status_kill_add(system, procs, tmp_path):
-    # the realtime clock (50 ms a tick) leaves time for commands typed while the run goes on
-    s = system(PILLARS, robots=2, world_args=("--clock", "realtime", "--rtf", "10"))
+    # the realtime clock (25 ms a tick) leaves time for commands typed while the run goes on
+    s = system(PILLARS, robots=2, world_args=("--clock", "realtime", "--rtf", "20"))
     s.start_store()
     s.connect()
     s.start_world()
@@ -603,3 +604,28 @@ def test_agent_exits_cleanly_on_sigterm(system, procs):
     assert time.monotonic() - t0 < 5
     s.world.send_signal(signal.SIGTERM)
     assert s.world.wait(timeout=15) in (0, 1)
+
+
+def test_world_records_rerun(system, procs, tmp_path):
+    """The world logs plan, map, robots, events and metrics to Rerun (here an .rrd file) when asked."""
+    from misc_mapstore.viz import read_rrd
+
+    s = system(ROOMS, robots=2)
+    s.start_store()
+    s.connect()
+    code = (
+        "import argparse, sys; from misc_world.world import run_main; "
+        f"sys.exit(run_main(argparse.Namespace(map={ROOMS!r}, connect=[{s.ep!r}], listen=[], run={s.run!r}, "
+        "robots=2, robot_diameter=None, clock='lockstep', rtf=1.0, deadline=2.0, max_ticks=1000, report=None, "
+        f"seed=0, engine='grid', start=[], rrd={str(tmp_path / '{process}.rrd')!r}, recording_id={s.run!r})))")
+    s.world = procs.start("world", [sys.executable, "-c", code])
+    wait_until(lambda: s.alive(s.keys.world_token), 30, what="the world's token")
+    for rid in ("1", "2"):
+        s.start_agent(rid)
+    rep = s.wait_report(60)
+    assert rep["complete"]
+    assert s.world.wait(timeout=30) == 0
+    rows = read_rrd(tmp_path / "world.rrd")
+    for path in ("world/plan", "world/map", "world/robots/1/disc", "world/robots/2/disc", "events",
+                 "metrics/coverage"):
+        assert rows.get(path), path
