@@ -98,6 +98,7 @@ class Planner:
         self.route_kind = ""  # "planned", "gate", "frontier", "rejoin"
         self.bodies: dict[str, Cell] = {}  # where failed robots' bodies are, once known
         self.avoid: dict[Cell, int] = {}  # cells a robot held too long -> tick until which to avoid
+        self.intent: Cell | None = None  # the cell a turn was for
         self.waited = 0  # consecutive ticks the wanted cell was held by another robot
         self.ended = False
         self.tick = 0
@@ -185,11 +186,18 @@ class Planner:
                 return res
         # the local rule: keep what is done on the right, walk the edge of what is not
         first = None
-        for off in _ORDER:
-            n = _step(cell, (h + off) % 4)
-            if ctx.is_open(n):
-                first = n
-                break
+        intent, self.intent = self.intent, None
+        if intent is not None and abs(intent[0] - cell[0]) + abs(intent[1] - cell[1]) == 1 and (
+            ctx.is_open(intent)
+        ):
+            # finish the move a turn began (never spin in place where nothing is done yet)
+            first = intent
+        else:
+            for off in _ORDER:
+                n = _step(cell, (h + off) % 4)
+                if ctx.is_open(n):
+                    first = n
+                    break
         if first is not None and ctx.held(first):
             res = self._contend(ctx, first)
             if res is not None:
@@ -208,7 +216,10 @@ class Planner:
             if self._is_gate(ctx, first) and first not in self.gate_stack:
                 self.gate_stack.append(first)
                 events.append(f"gate-set {first[0]},{first[1]}")
-            return self._go(first), first, False
+            action = self._go(first)
+            if action != Action.FORWARD:
+                self.intent = first
+            return action, first, False
         # dead end: GATEs first (reverse order), then the nearest work
         return self._dead_end(ctx, events)
 

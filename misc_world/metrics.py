@@ -111,6 +111,8 @@ class RunRecorder:
         self._failed_cells[robot] = cell
         self.event(tick, why, robot)
         self._update_walled()
+        if self.makespan is None and self.coverage_complete():
+            self.makespan = tick  # what was left is walled off now
 
     def end_robot(self, robot: str, tick: int, status: str) -> None:
         rec = self.robots[robot]
