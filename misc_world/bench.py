@@ -494,6 +494,8 @@ def _engine_parser() -> argparse.ArgumentParser:
     ap.add_argument("--profile", action="store_true", help="run the big run under cProfile and print the top "
                     "functions by cumulative time")
     ap.add_argument("--profile-top", type=int, default=15, help="functions to print with --profile (default 15)")
+    ap.add_argument("--profile-sort", default="cumulative", choices=("cumulative", "tottime", "ncalls"),
+                    help="order of the printed functions (default cumulative)")
     ap.add_argument("--profile-out", metavar="FILE", help="with --profile, also dump the pstats file")
     ap.add_argument("--json", metavar="FILE", help="also write every figure as JSON")
     return ap
@@ -664,8 +666,8 @@ def cmd_engine(rest: Sequence[str], console: Console) -> int:
         if stats is not None:
             buf = io.StringIO()
             stats.stream = buf
-            stats.sort_stats("cumulative").print_stats(args.profile_top)
-            console.print(f"top {args.profile_top} functions by cumulative time (cProfile, {command}):")
+            stats.sort_stats(args.profile_sort).print_stats(args.profile_top)
+            console.print(f"top {args.profile_top} functions by {args.profile_sort} (cProfile, {command}):")
             console.print(_trim_pstats(buf.getvalue()), markup=False, highlight=False)
             if args.profile_out:
                 stats.dump_stats(args.profile_out)

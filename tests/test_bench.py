@@ -122,3 +122,21 @@ def test_delegated_subcommands_exit_3_or_delegate(capsys):
     assert main(["distributed"]) == 3
     assert main(["viewer"]) == 3
     assert "not available yet" in capsys.readouterr().out
+
+
+@pytest.mark.timeout(30)
+def test_physics_table(capsys):
+    rc = main(["physics", "--robots", "3", "--ticks", "10"])
+    out = capsys.readouterr().out
+    assert rc == 0
+    assert "$ misc-bench physics --robots 3 --ticks 10" in out
+    assert "Space.step" in out and "ticks/s" in out
+
+
+def test_physics_split_shares_add_up():
+    from misc_world.bench import physics_split
+
+    s = physics_split(3, 10)
+    assert s["ticks"] == 10 and s["ticks_per_s"] > 0
+    assert 0 < s["solver_share"] <= s["world_share"] <= 1
+    assert s["world_share"] + s["rest_share"] == pytest.approx(1)
