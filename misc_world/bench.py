@@ -411,7 +411,7 @@ def cmd_algorithm(rest: Sequence[str], console: Console) -> int:
 
 def _paper_table(console: Console, command: str, runs: list[tuple[str, dict]]) -> None:
     pf = PAPER_FIGURES
-    t = Table(title="The paper's plan, 3 robots (corner starts), against the paper", min_width=60)
+    t = Table(title="The paper's plan, 3 robots (corner starts), against the paper", min_width=72)
     t.add_column("figure", justify="left")
     t.add_column("paper", justify="right")
     for p, _ in runs:
