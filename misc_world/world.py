@@ -21,7 +21,10 @@ What it does on the wire (keys from ``misc_mapstore.keys``, run ``R``):
   on the same key, and written to ``--report FILE``;
 - queryable ``misc/R/ctl`` (``Control``): ``status`` (JSON), ``kill ID`` (fail at once), ``add ID
   [cell]`` (checks the id and cell and reserves the cell; the robot itself joins when its agent asks
-  to spawn).  Replies are JSON ``{"ok": bool, ...}``.
+  to spawn).  Replies are JSON ``{"ok": bool, ...}``.  Selector parameters: ``?at=T`` schedules the
+  kill/add for tick T (the kill happens before tick T is planned, as in the in-process engine);
+  ``?hold=S`` on an add makes a lockstep clock wait (at most S s) for that robot to join, at T or now.
+  misc-sim schedules its ``--kill``/``--add`` this way, so its runs equal the in-process engine's.
 
 The run starts when ``--robots K`` robots have joined (K = 0: as soon as the first robot joins) and
 ends when coverage is complete and every robot has ended, at ``--max-ticks``, or when no robot is live.

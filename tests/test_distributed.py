@@ -451,6 +451,7 @@ def test_mapstore_killed_and_restarted(system, procs, tmp_path):
     before = s.snapshot()
     assert (before > 0).sum() > 0
     os.kill(s.store.pid, signal.SIGKILL)
+    killed_at = s.tick
     s.store.wait(timeout=10)
     time.sleep(0.5)
     s.start_store()
@@ -459,6 +460,7 @@ def test_mapstore_killed_and_restarted(system, procs, tmp_path):
     assert (after >= before).all(), "the restarted store lost cell states"
     rep = s.wait_report(120)
     assert rep["complete"], rep["uncovered"]
+    assert killed_at < rep["ticks"] - 20  # the store really died mid-run
     final = s.snapshot()
     assert (final >= before).all()
     assert all(r["status"] != "failed" for r in rep["robots"].values()), rep["events"]  # an outage is no crash
@@ -568,11 +570,11 @@ def test_realtime_clock_paper_three_agents(procs, tmp_path):
 
 
 @needs_physics
-def test_physics_small_map_distributed(procs, tmp_path):
-    rc, rep = sim(procs, tmp_path, "--map", ROOMS, "--robots", "2", "--run", "phys")
+def test_physics_ascii_map_equals_grid_engine(procs, tmp_path):
+    rc, rep = sim(procs, tmp_path, "--map", PILLARS, "--robots", "3", "--run", "phys")
     assert rc == 0, procs.log("sim")[-3000:]
     assert rep["engine"] == "physics" and rep["complete"]
-    same_run(rep, grid_report(ROOMS, 2))
+    same_run(rep, grid_report(PILLARS, 3))  # pymunk bodies over Zenoh == exact grid in process
 
 
 @pytest.mark.slow
