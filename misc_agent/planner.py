@@ -580,8 +580,13 @@ class _Ctx:
                         return self._unwind(prev, j), "planned"
                     q.append(j)
                 elif v == UNKNOWN:
-                    if frontier_goal is None and j not in occupied:
+                    # a frontier: unknown next to a covered cell (not next to someone's plan), and
+                    # not nearer to another robot at work
+                    if (frontier_goal is None and j not in occupied and state(i) == COVERED
+                            and not (rivals and _someone_nearer(divmod(j, cols), start, rivals, me))):
                         frontier_goal = j
+                    elif j != frontier_goal:
+                        del prev[j]  # may still be reached from a covered cell
                 else:
                     q.append(j)
         if frontier_goal is not None:
