@@ -246,7 +246,8 @@ def run_distributed(args) -> int:
                 a = adds.pop(0)
                 procs.start(f"agent-{a.robot}", agent_cmd(a.robot, a.cell))
                 print(f"misc-sim: tick {tick}: started robot {a.robot}", flush=True)
-            if not args.quiet and now - last_line > 5.0 and watcher.progress is not None:
+            if not args.quiet and now - last_line > 5.0 and watcher.progress is not None and \
+                    watcher.progress.coverable:
                 last_line = now
                 pr = watcher.progress
                 print(f"misc-sim: tick {pr.tick}  covered {pr.covered}/{pr.coverable}  live {','.join(pr.live)}",
@@ -263,6 +264,8 @@ def run_distributed(args) -> int:
         for s, h in old.items():
             signal.signal(s, h)
     if report is None:
+        if stop.is_set():
+            print("misc-sim: interrupted; every process stopped", file=sys.stderr)
         return 1
     if not args.quiet:
         from misc_world.inprocess import print_summary
