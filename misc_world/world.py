@@ -68,6 +68,7 @@ log = logging.getLogger("misc.world")
 RESEND_S = 0.5  # re-send a late robot's observation this often
 PROGRESS_S = 0.5  # progress at least this often
 LOST_GRACE_S = 0.3  # a token delete is judged this long after it arrived (is our own link down?)
+FIRST_TICK_GRACE_S = 5.0  # extra lockstep deadline for a robot's first action (its replica syncs first)
 REJOIN_GRACE_S = 3.0  # after our link came back, a robot whose token did not come back is failed
 REPORT_PUTS = 3
 MAX_MSG_BYTES = 1 << 20
@@ -115,6 +116,7 @@ class WorldNode:
         self.expect: dict[str, int] = {}  # robot -> tick of the last observation sent to it
         self.obs_sent_at: dict[str, float] = {}
         self.last_obs: dict[str, bytes] = {}
+        self.acted: set[str] = set()  # robots that sent at least one action
         self.pending: dict[str, ActionMsg] = {}  # robot -> action for expect[robot]
         self._lost: list[tuple[float, str, tuple]] = []  # (time, robot, routers at delete time)
         self._suspect: set[str] = set()  # lost while our own link was down
@@ -282,6 +284,7 @@ class WorldNode:
             self.reject("action: delta_seq went back")
             return
         self.pending[msg.robot] = msg
+        self.acted.add(msg.robot)
 
     def on_live(self, sample) -> None:
         rid = self.keys.robot_of(str(sample.key_expr))
@@ -632,13 +635,18 @@ class WorldNode:
                     for r in sorted(late):
                         self.resend_obs(r)
                     self.publish_tick()
-                if now - t0 - paused > self.opts.deadline and self._connected_since is not None and \
+                waited = now - t0 - paused
+                if waited > self.opts.deadline and self._connected_since is not None and \
                         now - self._connected_since > self.opts.deadline:
-                    for r in sorted(missing):
+                    # a robot's first tick gets FIRST_TICK_GRACE_S more (its replica is still syncing)
+                    late = [r for r in sorted(missing)
+                            if r in self.acted or waited > self.opts.deadline + FIRST_TICK_GRACE_S]
+                    for r in late:
                         log.info("robot %s missed the %.1fs deadline at tick %d", r, self.opts.deadline, core.tick)
                         self._fail_lost(r, "deadline")
-                    continue
-                self.pump(min(RESEND_S, max(0.005, self.opts.deadline - (now - t0 - paused))))
+                    if late:
+                        continue
+                self.pump(min(RESEND_S, max(0.02, self.opts.deadline - waited)))
                 self.progress()
             if self.stop_event.is_set():
                 break

@@ -631,3 +631,35 @@ def test_world_records_rerun(system, procs, tmp_path):
     for path in ("world/plan", "world/map", "world/robots/1/disc", "world/robots/2/disc", "events",
                  "metrics/coverage"):
         assert rows.get(path), path
+
+
+def test_silent_robot_fails_at_the_deadline(system, procs):
+    """A robot (here the test itself, speaking the protocol) that holds its token but stops acting is
+    failed after --deadline seconds; the run then ends with no live robot."""
+    s = system(ROOMS, robots=1, world_args=("--deadline", "1"))
+    s.start_store()
+    s.connect()
+    s.start_world()
+    rows, cols = s.plan.rows, s.plan.cols
+    obs_seen: list[Observation] = []
+    sub = s.session.declare_subscriber(s.keys.obs("9"), lambda smp: obs_seen.append(
+        wire.decode(smp.payload.to_bytes(), Observation, rows=rows, cols=cols)))
+    token = s.session.liveliness().declare_token(s.keys.robot_token("9"))
+    try:
+        replies = list(s.session.get(s.keys.spawn("9"), payload=wire.encode(SpawnRequest("9", None)), timeout=3.0))
+        rep = wire.decode(replies[0].ok.payload.to_bytes(), SpawnReply)
+        assert rep.ok and (rep.rows, rep.cols) == (rows, cols)
+        wait_until(lambda: any(o.tick == 0 for o in obs_seen), 10, what="the first observation")
+        o = obs_seen[0]
+        ann = Announce("9", rep.cell, o.cell, None, o.heading, "boundary")
+        s.session.put(s.keys.action("9"), wire.encode(ActionMsg("9", 0, "wait", 0, ann)))
+        wait_until(lambda: any(o.tick == 1 for o in obs_seen), 10, what="the observation of tick 1")
+        t1 = time.monotonic()
+        report = s.wait_report(20)  # silent from now on
+        waited = time.monotonic() - t1
+    finally:
+        token.undeclare()
+        sub.undeclare()
+    assert report["robots"]["9"]["status"] == "failed"
+    assert {"tick": 1, "event": "deadline", "robot": "9"} in report["events"]
+    assert 0.9 < waited < 4.0, waited
