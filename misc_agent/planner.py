@@ -42,11 +42,23 @@ from collections import deque
 from collections.abc import Mapping
 from dataclasses import dataclass
 
+import numpy as np
+
 from misc_mapstore.lattice import COVERED, OBSTACLE, PLANNED, UNKNOWN, Cell, CellWrite, Grid
 from misc_mapstore.messages import STEPS, Action, Announce, Observation, Phase
 
 POLICIES = ("rejoin", "paper")
-_IDLE_PHASES = frozenset((Phase.WAITING.value, Phase.DONE.value, Phase.STOPPED.value))
+# phase names as plain strings (an enum's .value is a slow descriptor on the hot path)
+_BOUNDARY = Phase.BOUNDARY.value
+_DETOUR = Phase.DETOUR.value
+_DONE = Phase.DONE.value
+_FALLBACK = Phase.FALLBACK.value
+_ONLINE = Phase.ONLINE.value
+_STOPPED = Phase.STOPPED.value
+_TO_GATE = Phase.TO_GATE.value
+_TO_PLANNED = Phase.TO_PLANNED.value
+_WAITING = Phase.WAITING.value
+_IDLE_PHASES = frozenset((_WAITING, _DONE, _STOPPED))
 _SIDE_OFFSET = {"front": 0, "right": 1, "back": 2, "left": 3}
 # candidate order for the right-hand rule, as heading offsets: right, front, left, back
 _ORDER = (1, 0, 3, 2)
@@ -89,7 +101,7 @@ class Planner:
         self.plan_right = plan_right
         self.yield_work = yield_work
         self.contact_patience = contact_patience
-        self.phase: str = Phase.BOUNDARY.value
+        self.phase: str = _BOUNDARY
         self.cell: Cell = start
         self.heading = 0
         self.gate_stack: list[Cell] = []
@@ -162,12 +174,12 @@ class Planner:
                 ctx.write(n, PLANNED)
 
         # -- hand-over: the robot reached a cell some robot started from -------------------------
-        if self.phase == Phase.BOUNDARY.value:
+        if self.phase == _BOUNDARY:
             front = _step(cell, h)
             if ctx.in_bounds(front) and ctx.val(front) == COVERED and (
                 front in ctx.starts or front == self.start
             ):
-                self.phase = Phase.ONLINE.value
+                self.phase = _ONLINE
                 events.append("hand-over")
 
         action, target, fallback = self._decide(ctx, events)
@@ -211,8 +223,8 @@ class Planner:
                     break
         if first is not None:
             self.waited = 0
-            if self.phase != Phase.BOUNDARY.value:
-                self.phase = Phase.DETOUR.value if ctx.val(first) == UNKNOWN else Phase.ONLINE.value
+            if self.phase != _BOUNDARY:
+                self.phase = _DETOUR if ctx.val(first) == UNKNOWN else _ONLINE
             if self._is_gate(ctx, first) and first not in self.gate_stack:
                 self.gate_stack.append(first)
                 events.append(f"gate-set {first[0]},{first[1]}")
@@ -252,7 +264,7 @@ class Planner:
         return None
 
     def _dead_end(self, ctx: _Ctx, events: list[str]) -> tuple[Action, Cell | None, bool]:
-        if self.phase == Phase.WAITING.value and self.tick < self._idle_until:
+        if self.phase == _WAITING and self.tick < self._idle_until:
             return Action.WAIT, None, False
         rejoin = False
         while self.gate_stack:
@@ -265,7 +277,7 @@ class Planner:
                 path = ctx.path_to(goals, avoid_robots=self.waited > 0)
                 if path:
                     self._start_route(path, "gate")
-                    self.phase = Phase.TO_GATE.value
+                    self.phase = _TO_GATE
                     res = self._follow_route(ctx, events)
                     if res is not None:
                         return res
@@ -274,7 +286,7 @@ class Planner:
                 if self.policy == "paper":
                     # the paper: no planned cell at the GATE, another robot took that side: stop
                     # (only while another robot is at work: "at least one robot goes on")
-                    self.phase = Phase.STOPPED.value
+                    self.phase = _STOPPED
                     return Action.STOP, None, False
                 rejoin = True  # where the paper would stop; counted as fallback moves
         goal = ctx.nearest_work(self.yield_work, avoid_robots=self.waited > 0)
@@ -282,19 +294,19 @@ class Planner:
             if ctx.any_work_left():
                 # work remains, but nearer to others (or behind them): wait, looking again now and
                 # then (less often the longer it waits), and take it if it falls to this robot
-                if self.phase != Phase.WAITING.value:
+                if self.phase != _WAITING:
                     self._idle_backoff = 1
-                self.phase = Phase.WAITING.value
+                self.phase = _WAITING
                 self._idle_until = self.tick + self._idle_backoff
                 self._idle_backoff = min(8, self._idle_backoff * 2)
                 return Action.WAIT, None, False
-            self.phase = Phase.DONE.value
+            self.phase = _DONE
             return Action.STOP, None, False
         path, kind = goal
         if not path:
             return Action.WAIT, None, False
         self._start_route(path, "rejoin" if rejoin and kind == "planned" else kind)
-        self.phase = Phase.FALLBACK.value if kind == "frontier" else Phase.TO_PLANNED.value
+        self.phase = _FALLBACK if kind == "frontier" else _TO_PLANNED
         res = self._follow_route(ctx, events)
         return res or (Action.WAIT, None, False)
 
@@ -340,7 +352,7 @@ class Planner:
 
     def _is_gate(self, ctx: _Ctx, n: Cell) -> bool:
         """Is ``n`` a pinch: does covering it split the uncovered cells around it into pieces?"""
-        if self.phase == Phase.BOUNDARY.value:
+        if self.phase == _BOUNDARY:
             return False
         ring = []
         for dr, dc in _RING:
@@ -373,7 +385,7 @@ class _Ctx:
     """One tick's view: the replica grid plus this tick's own writes, and the other robots."""
 
     __slots__ = ("p", "grid", "data", "cols", "rows", "pending", "writes", "walls", "robot_cells",
-                 "maybe_cells", "permanent", "claims", "starts", "others", "active_pos", "unsure")
+                 "maybe_cells", "permanent", "claims", "starts", "others", "active_pos", "unsure", "_work")
 
     def __init__(self, p: Planner, grid: Grid, others: Mapping[str, Announce], failed) -> None:
         self.p = p
@@ -392,25 +404,30 @@ class _Ctx:
         self.others = others
         self.active_pos: dict[str, Cell] = {}  # robots at work (not waiting), where they are
         self.unsure: dict[Cell, str] = {}  # cells a failed robot may be in (not yet known which)
+        self._work: bool | None = None
         me = p.robot
+        boundary = p.phase == _BOUNDARY
+        heading = p.heading
+        robot_cells, maybe_cells, claims, active = self.robot_cells, self.maybe_cells, self.claims, self.active_pos
         for rid, a in others.items():
             if rid == me or a is None:
                 continue
-            self.starts.add(tuple(a.start))
-            c = tuple(a.cell)
+            if boundary:
+                self.starts.add(a.start)  # (announcements carry cells as tuples)
+            c = a.cell
             if rid in failed:
                 # a failed robot's body: where it last said it was, or where it was driving to;
                 # the planner learns which (by bumping into it, or by passing the other cell)
                 body = p.bodies.get(rid)
                 if body is None:
-                    if a.moving and a.target is not None and tuple(a.target) != c:
-                        t = tuple(a.target)
+                    t = a.target
+                    if a.moving and t is not None and t != c:
                         if p.cell == c or p.cell == t:
                             body = t if p.cell == c else c
                         else:
                             # not held: driving into it tells (a bump there is the body, not a wall)
-                            self.maybe_cells.add(c)
-                            self.maybe_cells.add(t)
+                            maybe_cells.add(c)
+                            maybe_cells.add(t)
                             self.unsure[c] = rid
                             self.unsure[t] = rid
                             continue
@@ -418,22 +435,23 @@ class _Ctx:
                         body = c
                     p.bodies[rid] = body
                 self.permanent.add(body)
-                self.robot_cells.add(body)
+                robot_cells.add(body)
                 continue
-            t = tuple(a.target) if a.target is not None else None
-            if a.phase not in _IDLE_PHASES:
-                self.active_pos[rid] = t if (a.moving and t is not None) else c
-            moving = a.moving and t is not None
-            if moving:
-                self.robot_cells.add(t)
-                self.maybe_cells.add(c)
+            t = a.target
+            if a.moving and t is not None:
+                robot_cells.add(t)
+                maybe_cells.add(c)
                 # a robot moving ahead in our own direction leaves its cell free for us
-                if a.heading != p.heading:
-                    self.robot_cells.add(c)
+                if a.heading != heading:
+                    robot_cells.add(c)
+                if a.phase not in _IDLE_PHASES:
+                    active[rid] = t
             else:
-                self.robot_cells.add(c)
+                robot_cells.add(c)
                 if t is not None:
-                    self.claims[t] = rid
+                    claims[t] = rid
+                if a.phase not in _IDLE_PHASES:
+                    active[rid] = c
 
     def in_bounds(self, n: Cell) -> bool:
         return 0 <= n[0] < self.rows and 0 <= n[1] < self.cols
@@ -550,9 +568,28 @@ class _Ctx:
         out.reverse()
         return out
 
+    # a breadth-first search explores at most this many cells before the far search takes over
+    SEARCH_LIMIT = 4000
+
     def nearest_work(self, yield_work: bool, *, avoid_robots: bool = False) -> tuple[list[Cell], str] | None:
-        """Breadth-first from the robot over known free cells to the nearest PLANNED cell (or, when
-        there is none, the nearest frontier).  Work nearer to another robot at work is left to it."""
+        """The nearest PLANNED cell (or, when there is none, the nearest frontier) by a shortest path
+        over known free cells.  Work nearer to another robot at work is left to it.
+
+        Breadth-first up to ``SEARCH_LIMIT`` cells (exact); beyond that, whole-grid numpy passes pick
+        the candidates by distance and A* finds the way (a large covered map is never walked cell by
+        cell in Python)."""
+        if not self.work_exists():
+            return None
+        found, exhausted = self._bfs_work(yield_work, avoid_robots, self.SEARCH_LIMIT)
+        if found is not None or exhausted:
+            return found
+        far, certain = self._far_work(yield_work, avoid_robots)
+        if far is not None or certain:
+            return far
+        found, _ = self._bfs_work(yield_work, avoid_robots, None)  # A* found no way: search it all
+        return found
+
+    def _bfs_work(self, yield_work: bool, avoid_robots: bool, limit: int | None):
         p = self.p
         start = p.cell
         cols, rows = self.cols, self.rows
@@ -565,7 +602,13 @@ class _Ctx:
         prev = {s: -1}
         q = deque([s])
         frontier_goal = None
+        budget = limit if limit is not None else -1
         while q:
+            if budget == 0:
+                if frontier_goal is not None:
+                    break
+                return None, False
+            budget -= 1
             i = q.popleft()
             r, c = divmod(i, cols)
             for j, ok in ((i - cols, r > 0), (i + 1, c < cols - 1), (i + cols, r < rows - 1), (i - 1, c > 0)):
@@ -577,7 +620,7 @@ class _Ctx:
                 prev[j] = i
                 if v == PLANNED:
                     if j not in occupied and not (rivals and _someone_nearer(divmod(j, cols), start, rivals, me)):
-                        return self._unwind(prev, j), "planned"
+                        return (self._unwind(prev, j), "planned"), True
                     q.append(j)
                 elif v == UNKNOWN:
                     # a frontier: unknown next to a covered cell (not next to someone's plan), and
@@ -590,11 +633,97 @@ class _Ctx:
                 else:
                     q.append(j)
         if frontier_goal is not None:
-            return self._unwind(prev, frontier_goal), "frontier"
+            return (self._unwind(prev, frontier_goal), "frontier"), True
+        return None, True
+
+    def _candidates(self, kind: str, yield_work: bool) -> np.ndarray:
+        """Flat indices of PLANNED cells (or frontier cells) no other robot is nearer to, nearest first."""
+        a = self.grid.array
+        if kind == "planned":
+            mask = a == PLANNED
+        else:
+            cov = a == COVERED
+            near = np.zeros_like(cov)
+            near[1:, :] |= cov[:-1, :]
+            near[:-1, :] |= cov[1:, :]
+            near[:, 1:] |= cov[:, :-1]
+            near[:, :-1] |= cov[:, 1:]
+            mask = (a == UNKNOWN) & near
+        if self.pending:
+            mask = mask.copy()
+            flat_mask = mask.reshape(-1)
+            for i, v in self.pending.items():
+                flat_mask[i] = (v == PLANNED) if kind == "planned" else False
+        for c in self.robot_cells | self.permanent | self.walls:
+            if self.in_bounds(c):
+                mask[c] = False
+        idx = np.flatnonzero(mask)
+        if idx.size == 0:
+            return idx
+        r0, c0 = self.p.cell
+        rr, cc = np.divmod(idx, self.cols)
+        dme = np.abs(rr - r0) + np.abs(cc - c0)
+        if yield_work and self.active_pos:
+            keep = np.ones(idx.size, dtype=bool)
+            mine = _prio(self.p.robot)
+            for rid, (pr, pc) in self.active_pos.items():
+                dr = np.abs(rr - pr) + np.abs(cc - pc)
+                keep &= ~((dr < dme) | ((dr == dme) & (_prio(rid) < mine)))
+            idx, dme = idx[keep], dme[keep]
+        return idx[np.argsort(dme, kind="stable")]
+
+    def _far_work(self, yield_work: bool, avoid_robots: bool):
+        """(goal, certain): ``certain`` is False when candidates exist but A* found no way to them."""
+        for kind in ("planned", "frontier"):
+            cand = self._candidates(kind, yield_work)
+            if cand.size == 0:
+                continue
+            goals = {int(i) for i in cand[:64]}
+            for attempt in range(min(3, cand.size)):
+                path = self._astar(int(cand[attempt]), goals, avoid_robots, kind == "frontier")
+                if path:
+                    return (path, kind), True
+            return None, False
+        return None, True
+
+    def _astar(self, goal: int, goals: set[int], avoid_robots: bool, unknown_goal: bool) -> list[Cell] | None:
+        """A* over known free cells from the robot to ``goal`` (stopping early at any of ``goals``)."""
+        import heapq
+
+        cols, rows = self.cols, self.rows
+        s = self.p.cell[0] * cols + self.p.cell[1]
+        gr, gc = divmod(goal, cols)
+        block = self._blocked(avoid_robots)
+        state = self._state
+        prev = {s: -1}
+        g = {s: 0}
+        sr, sc = divmod(s, cols)
+        heap = [(abs(sr - gr) + abs(sc - gc), 0, s)]
+        while heap:
+            _, gi, i = heapq.heappop(heap)
+            if i in goals and i != s:
+                return self._unwind(prev, i)
+            if gi > g.get(i, gi):
+                continue
+            r, c = divmod(i, cols)
+            for j, ok in ((i - cols, r > 0), (i + 1, c < cols - 1), (i + cols, r < rows - 1), (i - 1, c > 0)):
+                if not ok or j in block:
+                    continue
+                v = state(j)
+                if not (v in (COVERED, PLANNED) or unknown_goal and v == UNKNOWN and j in goals):
+                    continue
+                nj = gi + 1
+                if nj < g.get(j, 1 << 60):
+                    g[j] = nj
+                    prev[j] = i
+                    jr, jc = divmod(j, cols)
+                    heapq.heappush(heap, (nj + abs(jr - gr) + abs(jc - gc), nj, j))
         return None
 
     def any_work_left(self) -> bool:
         """Is any work reachable at all, whoever is nearer and whatever robots stand in the way?"""
+        if not self.work_exists():
+            return False
         p = self.p
         cols, rows = self.cols, self.rows
         s = p.cell[0] * cols + p.cell[1]
@@ -617,6 +746,29 @@ class _Ctx:
                 if v == COVERED:
                     q.append(j)
         return False
+
+    def work_exists(self) -> bool:
+        """Is there any PLANNED cell or frontier in the whole map?  (Whole-grid numpy passes, far
+        cheaper than a search over a large covered map, e.g. once coverage is complete.)"""
+        if self._work is None:
+            if PLANNED in self.pending.values() or self.data.count(PLANNED):
+                self._work = True
+            else:
+                a = self.grid.array
+                unknown = a == UNKNOWN
+                if self.pending:
+                    unknown = unknown.copy()
+                    for i, v in self.pending.items():
+                        if v != UNKNOWN:
+                            unknown.flat[i] = False
+                cov = a == COVERED
+                near = np.zeros_like(cov)
+                near[1:, :] |= cov[:-1, :]
+                near[:-1, :] |= cov[1:, :]
+                near[:, 1:] |= cov[:, :-1]
+                near[:, :-1] |= cov[:, 1:]
+                self._work = bool((unknown & near).any())
+        return self._work
 
     def _next_to_covered(self, j: int) -> bool:
         r, c = divmod(j, self.cols)

@@ -10,11 +10,23 @@ from misc_world.engine import BodyState
 from misc_world.plan import FloorPlan
 
 
+_CONTACTS: dict[tuple[str, ...], frozenset[str]] = {}  # interned contact sets (immutable values)
+
+
 class GridWorld:
     """Bodies on an exact grid, following the move rules of ``misc_world.engine``."""
 
     def __init__(self, plan: FloorPlan) -> None:
         self.plan = plan
+        # free cells as a padded byte grid (a border of blocked cells) for fast contact queries
+        self._pcols = plan.cols + 2
+        pad = bytearray((plan.rows + 2) * self._pcols)
+        free = (~plan.blocked).astype("uint8")
+        for r in range(plan.rows):
+            i = (r + 1) * self._pcols + 1
+            pad[i:i + plan.cols] = free[r].tobytes()
+        self._free = pad
+        self._steps = tuple(dr * self._pcols + dc for dr, dc in STEPS)
         self._cell: dict[str, Cell] = {}
         self._heading: dict[str, int] = {}
         self._failed: set[str] = set()
@@ -30,12 +42,19 @@ class GridWorld:
 
     def contacts(self, cell: Cell, heading: int) -> frozenset[str]:
         plan = self.plan
+        free = self._free
+        base = (cell[0] + 1) * self._pcols + cell[1] + 1
+        edges = plan.edge_blocked
         out = []
         for i, side in enumerate(SIDES):
-            dr, dc = STEPS[(heading + i) % 4]
-            if not plan.can_move(cell, (cell[0] + dr, cell[1] + dc)):
+            h = (heading + i) % 4
+            if not free[base + self._steps[h]]:
                 out.append(side)
-        return frozenset(out)
+            elif edges:
+                dr, dc = STEPS[h]
+                if not plan.can_move(cell, (cell[0] + dr, cell[1] + dc)):
+                    out.append(side)
+        return _CONTACTS.setdefault(tuple(out), frozenset(out))
 
     # -- membership ----------------------------------------------------------------------------
 
