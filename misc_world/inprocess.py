@@ -241,7 +241,17 @@ def run_from_args(args) -> int:
         adds=[Add(a.robot, a.tick, a.cell) for a in getattr(args, "add_events", ())],
         max_ticks=args.max_ticks,
     )
-    res = run(cfg)
+    from misc_world.viz_run import hold_viewer, logger_from_args
+
+    logger = logger_from_args(args, plan, args.map)  # None unless --viewer/--connect-viewer/--serve-viewer/--rrd
+    try:
+        res = run(cfg, on_tick=logger)
+        if logger is not None:
+            logger.finish(res)
+            hold_viewer(logger)
+    finally:
+        if logger is not None:
+            logger.close()
     report = res.report
     if not getattr(args, "quiet", False):
         print_summary(report)
