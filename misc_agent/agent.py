@@ -242,7 +242,7 @@ class Agent:
         seq = self.client.seq
         if dec.writes:
             seq = self.client.publish(dec.writes).seq
-        msg = ActionMsg(self.robot, obs.tick, dec.action.value, seq, p.announce(dec))
+        msg = ActionMsg(self.robot, obs.tick, dec.action.value, seq, p.announce(dec), dec.fallback, dec.events)
         self.last_action = wire.encode(msg)
         self.last_acted = obs.tick
         for t in [t for t in self.obs_by_tick if t <= obs.tick]:

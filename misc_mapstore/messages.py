@@ -96,6 +96,8 @@ class ActionMsg:
     action: str
     delta_seq: int
     announce: Announce
+    fallback: bool = False  # this action is a move beyond the paper's rules (counted in the report)
+    events: tuple[str, ...] = ()  # planner events: "hand-over", "gate-set R,C", "gate-closed R,C"
 
 
 @dataclass(frozen=True, slots=True)

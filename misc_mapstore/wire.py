@@ -308,7 +308,18 @@ def _action_from(d: dict, ctx: _Ctx) -> ActionMsg:
         action=action,
         delta_seq=_int(d["delta_seq"], "action delta_seq"),
         announce=announce,
+        fallback=_bool(d["fallback"], "action fallback"),
+        events=_events(d["events"]),
     )
+
+
+MAX_EVENTS = 16
+
+
+def _events(v: Any) -> tuple[str, ...]:
+    if type(v) is not list or len(v) > MAX_EVENTS:
+        raise WireError(f"action events: expected a list of at most {MAX_EVENTS} strings")
+    return tuple(_str(e, "action event", MAX_NAME) for e in v)
 
 
 def _action_to(x: ActionMsg) -> dict:
@@ -318,6 +329,8 @@ def _action_to(x: ActionMsg) -> dict:
         "action": str(x.action),
         "delta_seq": x.delta_seq,
         "announce": _announce_to(x.announce),
+        "fallback": bool(x.fallback),
+        "events": list(x.events),
     }
 
 
@@ -523,7 +536,8 @@ _CODECS: tuple[_Codec, ...] = (
         _sync_reply_from,
     ),
     _Codec(Observation, "misc-obs", ("robot", "tick", "cell", "heading", "contacts", "bumped"), _obs_to, _obs_from),
-    _Codec(ActionMsg, "misc-action", ("robot", "tick", "action", "delta_seq", "announce"), _action_to, _action_from),
+    _Codec(ActionMsg, "misc-action", ("robot", "tick", "action", "delta_seq", "announce", "fallback", "events"),
+           _action_to, _action_from),
     _Codec(Tick, "misc-tick", ("tick", "sim_time", "robots", "live", "failed", "done"), _tick_to, _tick_from),
     _Codec(SpawnRequest, "misc-spawn", ("robot", "start", "nonce"), _spawn_to, _spawn_from),
     _Codec(

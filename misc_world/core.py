@@ -27,6 +27,7 @@ class RobotAction:
     announce: Announce | None = None
     delta_seq: int = 0
     fallback: bool = False
+    events: tuple[str, ...] = ()  # the planner's events ("hand-over", "gate-set R,C", ...)
 
 
 @dataclass
@@ -86,6 +87,15 @@ class WorldCore:
         robots = {r: TickRobot(s.delta_seq, s.announce) for r, s in self.slots.items()}
         return Tick(self.tick, self.tick * TICK_SECONDS, robots, tuple(self.live()), tuple(self.failed()), done)
 
+    def _planner_event(self, robot: str, ev: str) -> None:
+        """Record a planner event ("hand-over", "gate-set R,C", ...) in the report."""
+        name, _, arg = ev.partition(" ")
+        cell = _parse_cell(arg) if arg else None
+        if cell is not None:
+            self.recorder.event(self.tick, name, robot, cell=cell)
+        else:
+            self.recorder.event(self.tick, name, robot)
+
     # -- one tick ------------------------------------------------------------------------------
 
     def step(self, actions: Mapping[str, RobotAction]) -> dict[str, BodyState]:
@@ -97,6 +107,8 @@ class WorldCore:
             if ra is None:
                 moves[robot] = Action.WAIT
                 continue
+            for ev in ra.events:
+                self._planner_event(robot, ev)
             if ra.announce is not None:
                 slot.announce = ra.announce
             slot.delta_seq = max(slot.delta_seq, ra.delta_seq)
@@ -119,6 +131,14 @@ class WorldCore:
         self.tick += 1
         rec.end_tick(self.tick)
         return states
+
+
+def _parse_cell(text: str) -> list[int] | None:
+    try:
+        a, b = text.split(",")
+        return [int(a), int(b)]
+    except ValueError:
+        return None
 
 
 def _key(rid: str):

@@ -9,7 +9,6 @@ from misc_mapstore.messages import SIDES, STEPS, Action
 from misc_world.engine import BodyState
 from misc_world.plan import FloorPlan
 
-
 _CONTACTS: dict[tuple[str, ...], frozenset[str]] = {}  # interned contact sets (immutable values)
 
 

@@ -128,20 +128,13 @@ def run(cfg: RunConfig, *, engine: Engine | None = None,
                 grid.apply(d.writes)
             a = planners[robot].announce(d)
             announces[robot] = a
-            actions[robot] = RobotAction(d.action, a, 0, d.fallback)
-            for ev in d.events:
-                rec.event(t, ev.split(" ", 1)[0], robot, **({"cell": _cell_of(ev)} if " " in ev else {}))
+            actions[robot] = RobotAction(d.action, a, 0, d.fallback, d.events)
         core.step(actions)
         if on_tick is not None:
             on_tick(core.tick, core, grid, planners)
     report = rec.report(time.perf_counter() - t0)
     return RunResult(report, grid, {r: list(p.gates) for r, p in planners.items()},
                      {r: p.phase for r, p in planners.items()})
-
-
-def _cell_of(ev: str) -> list[int]:
-    a, b = ev.split(" ", 1)[1].split(",")
-    return [int(a), int(b)]
 
 
 def _key(rid: str):

@@ -42,7 +42,7 @@ from misc_world.core import TICK_SECONDS
 log = logging.getLogger(__name__)
 
 DIAMETER_FRAC = 0.9  # a robot's disc in cells when the engine does not say (the physics default)
-_Z_TRAJ, _Z_GATES = 10.0, 1.0  # draw order of trajectories and GATE cells, as misc_mapstore.viz draws them
+_Z_TRAJ = 10.0  # draw order of trajectories, as misc_mapstore.viz draws them
 _WARN_EVENTS = frozenset({"kill", "failure", "lost", "silent", "add-refused"})
 
 
@@ -91,7 +91,6 @@ class RunLogger:
         self._warned = False
         self._gates: dict[str, list] = {}  # each robot's GATE cells as last seen
         self._g_buf: dict[str, list[tuple[int, tuple]]] = {}  # GATE changes not sent yet: (tick, cells)
-        self._g_styled: set[str] = set()
         self._robot_last: dict[str, tuple] = {}
         # scalar rows not sent yet: (tick, coverage, repetition, moves per robot in joining order)
         self._rows: list[tuple[int, float, float, tuple[int, ...]]] = []
@@ -232,17 +231,17 @@ class RunLogger:
         buf, self._g_buf = self._g_buf, {}
         s = self.cell_size
         for rid, changes in sorted(buf.items()):
-            path = f"world/gates/{rr.escape_entity_path_part(rid)}"
-            if rid not in self._g_styled:
-                self._g_styled.add(rid)
-                rec.log(path, rr.Boxes2D.from_fields(colors=[robot_colour(rid)], radii=[max(s * 0.06, 0.5)],
-                                                     show_labels=False, draw_order=_Z_GATES), static=True)
             cells = np.asarray([c for _, g in changes for c in g], dtype=np.float64).reshape(-1, 2)
+            n = len(cells)
             centres = np.stack([(cells[:, 1] + 0.5) * s, (cells[:, 0] + 0.5) * s], axis=1)
             t = np.asarray([tk for tk, _ in changes], dtype=np.int64)
-            cols = rr.Boxes2D.columns(centers=centres, half_sizes=np.full_like(centres, s * 0.45))
-            rec.send_columns(path, indexes=[rr.TimeColumn("tick", sequence=t),
-                                            rr.TimeColumn("sim_time", duration=t * TICK_SECONDS)],
+            # colour and outline per cell in the same columns: no separate style row per robot
+            cols = rr.Boxes2D.columns(centers=centres, half_sizes=np.full_like(centres, s * 0.45),
+                                      colors=np.tile(np.asarray(robot_colour(rid), dtype=np.uint8), (n, 1)),
+                                      radii=np.full(n, max(s * 0.06, 0.5), dtype=np.float32))
+            rec.send_columns(f"world/gates/{rr.escape_entity_path_part(rid)}",
+                             indexes=[rr.TimeColumn("tick", sequence=t),
+                                      rr.TimeColumn("sim_time", duration=t * TICK_SECONDS)],
                              columns=cols.partition([len(g) for _, g in changes]))
 
     def _send_scalars(self) -> None:

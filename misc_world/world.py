@@ -588,7 +588,7 @@ class WorldNode:
         ras = {}
         for rid, m in actions.items():
             ann = m.announce
-            ras[rid] = RobotAction(Action(m.action), ann, m.delta_seq, fallback=ann.phase == "fallback")
+            ras[rid] = RobotAction(Action(m.action), ann, m.delta_seq, fallback=m.fallback, events=m.events)
         self.core.step(ras)
         if self._on_tick is not None:
             self._on_tick(self)
