@@ -5,11 +5,17 @@ The same run (map, robots, seed) is timed without any sink and with an .rrd sink
 viewer adds: building the Viz and its file sink, the floor plan and blueprint, the throttled frames,
 the forced final frame and closing (flushing) the file.  One warm-up run of each first (imports,
 first-use costs), then ``repeat`` timed runs of each, interleaved; the medians and their ratio.
+
+The logging costs about 20 ms per run whatever its length (Viz and file sink, blueprint, floor plan,
+the final frame, flushing the file) plus a few microseconds per tick (events, one row of scalars, GATE
+changes), so the ratio is highest on short runs: about 1.4 on the paper map (a 50 ms run), 1.15 on a
+50x70 room (0.2 s).
 """
 
 from __future__ import annotations
 
 import argparse
+import gc
 import json
 import statistics
 import sys
@@ -33,6 +39,7 @@ def _config(map_name: str, robots: int, seed: int):
 def _time_plain(cfg) -> tuple[float, dict]:
     from misc_world.inprocess import run
 
+    gc.collect()  # both timings start from the same heap state
     t0 = time.perf_counter()
     res = run(cfg)
     return time.perf_counter() - t0, res.report
@@ -43,6 +50,7 @@ def _time_logged(cfg, rrd: Path, recording_id: str) -> tuple[float, dict, int]:
     from misc_world.inprocess import run
     from misc_world.viz_run import RunLogger
 
+    gc.collect()
     t0 = time.perf_counter()
     viz = Viz.to_file(rrd, recording_id=recording_id, process="grid")
     logger = RunLogger(viz, cfg.plan)

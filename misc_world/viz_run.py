@@ -92,8 +92,8 @@ class RunLogger:
         self._gates: dict[str, list] = {}  # each robot's GATE cells as last seen
         self._g_buf: dict[str, list[tuple[int, tuple]]] = {}  # GATE changes not sent yet: (tick, cells)
         self._robot_last: dict[str, tuple] = {}
-        # scalar rows not sent yet: (tick, coverage, repetition, moves per robot in joining order)
-        self._rows: list[tuple[int, float, float, tuple[int, ...]]] = []
+        # scalar rows not sent yet: (tick, covered, coverable, moves per robot in joining order)
+        self._rows: list[tuple[int, int, int, list[int]]] = []
         self._robot_ids: Any = {}
         self._e_buf: list[tuple[int, str, str]] = []  # events not sent yet: (tick, text, level)
         if viz.enabled:
@@ -204,13 +204,12 @@ class RunLogger:
                          columns=rr.TextLog.columns(text=[b[1] for b in buf], level=[b[2] for b in buf]))
 
     def _sample(self, tick: int, core: Any, *, replace: bool = False) -> None:
-        """One row of scalars for this tick: (tick, coverage, repetition, moves of each robot in
-        joining order)."""
+        """One row of raw counts for this tick: (tick, covered, coverable, moves of each robot in
+        joining order); the fractions are computed per frame, vectorised (:meth:`_send_scalars`)."""
         rec, rows = core.recorder, self._rows
         if replace and rows and rows[-1][0] == tick:
             rows.pop()
-        rows.append((int(tick), rec.coverage_fraction(), rec.repetition_rate(),
-                     tuple([r.moves for r in rec.robots.values()])))
+        rows.append((tick, rec.covered_count, rec.coverable_count, [r.moves for r in rec.robots.values()]))
         self._robot_ids = rec.robots
 
     def _gate_changes(self, tick: int, planners: dict[str, Any]) -> None:
@@ -245,24 +244,32 @@ class RunLogger:
                              columns=cols.partition([len(g) for _, g in changes]))
 
     def _send_scalars(self) -> None:
-        """The scalar rows gathered since the last frame, one ``send_columns`` per series."""
+        """The scalar rows gathered since the last frame, one ``send_columns`` per series: coverage =
+        covered / coverable and repetition = (total moves - coverable) / coverable, as
+        ``RunRecorder.coverage_fraction`` and ``repetition_rate`` compute them."""
         rec, rows = self.viz.recording, self._rows
         if rec is None or not rows:
             return
         self._rows = []
-        ticks = np.fromiter((r[0] for r in rows), dtype=np.int64, count=len(rows))
-        series = [("metrics/coverage", ticks, [r[1] for r in rows]),
-                  ("metrics/repetition", ticks, [r[2] for r in rows])]
+        n = len(rows)
+        ticks = np.fromiter((r[0] for r in rows), dtype=np.int64, count=n)
+        covered = np.fromiter((r[1] for r in rows), dtype=np.float64, count=n)
+        coverable = np.fromiter((r[2] for r in rows), dtype=np.float64, count=n)
+        total = np.fromiter((sum(r[3]) for r in rows), dtype=np.float64, count=n)
+        some = coverable > 0
+        safe = np.where(some, coverable, 1.0)
+        series = [("metrics/coverage", ticks, np.where(some, covered / safe, 1.0)),
+                  ("metrics/repetition", ticks, np.where(some, (total - coverable) / safe, 0.0))]
         for i, rid in enumerate(list(self._robot_ids)):
             have = [r for r in rows if len(r[3]) > i]  # a robot added mid-run has no earlier rows
             if have:
                 series.append((f"metrics/moves/{rr.escape_entity_path_part(rid)}",
-                               ticks if len(have) == len(rows) else np.asarray([r[0] for r in have], dtype=np.int64),
-                               [r[3][i] for r in have]))
+                               ticks if len(have) == n else np.asarray([r[0] for r in have], dtype=np.int64),
+                               np.asarray([r[3][i] for r in have], dtype=np.float64)))
         for path, t, values in series:
             rec.send_columns(path, indexes=[rr.TimeColumn("tick", sequence=t),
                                             rr.TimeColumn("sim_time", duration=t * TICK_SECONDS)],
-                             columns=rr.Scalars.columns(scalars=np.asarray(values, dtype=np.float64)))
+                             columns=rr.Scalars.columns(scalars=values))
 
     def _scalars_from_report(self, tick: int, report: dict | None) -> None:
         if not report:
@@ -311,9 +318,9 @@ class RunLogger:
         if rec is None or not path:
             return
         s = self.cell_size
-        pts = np.asarray(path, dtype=np.float64).reshape(-1, 2)[:, ::-1] + 0.5
+        pts = np.asarray(path, dtype=np.float64)[:, ::-1] + 0.5
         pts *= s
-        if not np.allclose(pts[-1], here):
+        if (pts[-1, 0], pts[-1, 1]) != here:
             pts = np.vstack([pts, np.asarray([here])])
         rec.log(f"world/robots/{rr.escape_entity_path_part(rid)}/trajectory",
                 rr.LineStrips2D([pts], colors=[robot_colour(rid)], radii=[max(radius * 0.08, 0.3)],

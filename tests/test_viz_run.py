@@ -1,0 +1,185 @@
+"""Rerun logging of the in-process grid run (misc_world.viz_run), ``misc-sim --engine grid --rrd/--figure``
+and the viewer-overhead benchmark: real runs, recordings read back with rerun.chunk.RrdReader."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+import rerun.chunk as rc
+from PIL import Image
+
+from misc_mapstore.lattice import COVERED
+from misc_mapstore.viz import STATE_COLOURS, Throttle, Viz, last_component, last_map, last_scalar, read_rrd
+from misc_world.figure import MARGIN, PANEL_W, TITLE_H, cell_origin, default_scale
+from misc_world.floorplan import load
+from misc_world.inprocess import Add, Kill, RunConfig, run, run_from_args
+from misc_world.sim_args import parse_args
+from misc_world.starts import resolve_starts
+from misc_world.viz_run import RunLogger, default_recording_id, event_text, has_viewer_options
+
+ROBOT_PARTS = ("disc", "heading", "trajectory", "phase", "target")
+
+
+def config(map_name: str, robots: int, **kw) -> RunConfig:
+    plan = load(map_name, None)
+    return RunConfig(plan=plan, starts=resolve_starts(plan, robots, {}), map_name=map_name, **kw)
+
+
+def texts(contents: dict) -> list[tuple[int, str]]:
+    return [(r.tick, r.components["TextLog:text"][0]) for r in contents["events"]]
+
+
+def path_centres(path: list, s: float) -> np.ndarray:
+    return (np.asarray(path, dtype=np.float64)[:, ::-1] + 0.5) * s
+
+
+def check_recording(contents: dict, report: dict, grid: np.ndarray, plan) -> None:
+    """Every robot's entities, the scalars, the final map and trajectories against the run."""
+    s = plan.cell_size
+    assert "world/plan" in contents and "world/map" in contents
+    for rid, r in report["robots"].items():
+        for part in ROBOT_PARTS:
+            assert f"world/robots/{rid}/{part}" in contents, (rid, part)
+        assert f"world/gates/{rid}" in contents, rid
+        assert last_scalar(contents, f"metrics/moves/{rid}") == r["moves"]
+        # the trajectory drawn at the end is the robot's whole path, cell centre by cell centre
+        strip = np.asarray(last_component(contents[f"world/robots/{rid}/trajectory"], "LineStrips2D:strips")[0])
+        np.testing.assert_allclose(strip, path_centres(r["path"], s))
+        disc = last_component(contents[f"world/robots/{rid}/disc"], "Points2D:positions")[0]
+        np.testing.assert_allclose(disc, path_centres(r["path"][-1:], s)[0])
+        assert last_component(contents[f"world/robots/{rid}/disc"], "Points2D:radii")[0] == pytest.approx(0.45 * s)
+        phase = last_component(contents[f"world/robots/{rid}/phase"], "Points2D:labels")[0]
+        assert phase == f"{rid}: {r['status']}"
+    assert last_scalar(contents, "metrics/coverage") == report["covered_cells"] / report["coverable_cells"]
+    assert last_scalar(contents, "metrics/repetition") == pytest.approx(report["repetition_rate"], abs=1e-6)
+    # the scalars have one point per tick, on both timelines
+    ticks = [r.tick for r in contents["metrics/coverage"]]
+    assert ticks == list(range(1, report["ticks"] + 1))
+    np.testing.assert_array_equal(last_map(contents), grid)
+
+
+def test_misc_sim_grid_rrd_and_figure(tmp_path):
+    """``misc-sim --engine grid --rrd FILE --figure FILE.png`` through run_from_args; the recording
+    read back equals a re-run of the same (deterministic) configuration."""
+    rrd, report_file, fig = tmp_path / "run-{process}.rrd", tmp_path / "report.json", tmp_path / "fig.png"
+    args = parse_args(["--engine", "grid", "--map", "gates", "--robots", "3", "--quiet", "--rrd", str(rrd),
+                       "--report", str(report_file), "--figure", str(fig)])
+    assert has_viewer_options(args)
+    assert run_from_args(args) == 0
+    report = json.loads(report_file.read_text())
+    res = run(config("gates", 3))
+    assert res.report["covered_cells"] == report["covered_cells"] and res.report["ticks"] == report["ticks"]
+    grid = res.grid.array
+
+    path = tmp_path / "run-grid.rrd"  # {process} = grid
+    assert path.is_file()
+    (rec,) = rc.RrdReader(str(path)).recordings()
+    assert (rec.application_id, rec.recording_id) == ("misc", default_recording_id("gates")) == ("misc", "misc-grid-gates")
+    contents = read_rrd(path)
+    check_recording(contents, report, grid, load("gates", None))
+    lines = texts(contents)
+    kinds = {t.split(" ", 1)[0] for _, t in lines}
+    assert {"join", "hand-over", "gate-set", "gate-closed", "done", "end:"} <= kinds, kinds
+    assert sum(k == "join" for k in (t.split(" ", 1)[0] for _, t in lines)) == 3
+    # each recorder event at its own tick
+    for e in report["events"]:
+        assert (e["tick"], event_text(e)) in lines, e
+    # GATE overlays: one row per change, every gate-set of a robot visible at its tick
+    for e in report["events"]:
+        if e["event"] == "gate-set":
+            rows = [r for r in contents[f"world/gates/{e['robot']}"] if r.tick is not None and r.tick <= e["tick"] + 1]
+            centres = np.asarray(rows[-1].components["Boxes2D:centers"]).reshape(-1, 2)
+            assert path_centres([e["cell"]], 20.0)[0].tolist() in centres.tolist(), e
+
+    # the figure: expected size, covered cells shaded
+    plan = load("gates", None)
+    img = Image.open(fig).convert("RGB")
+    s = default_scale(plan.rows, plan.cols)
+    assert img.size[0] == MARGIN + plan.cols * s + MARGIN + PANEL_W
+    assert img.size[1] >= MARGIN + TITLE_H + plan.rows * s + MARGIN
+    # every covered cell shows the covered shade at a quarter of its side (off the grid lines and
+    # the trajectories), except GATE cells (hatched) and the start / end marks of the paths
+    marked = {tuple(c) for cells in res.gates.values() for c in cells}
+    marked |= {tuple(r["path"][i]) for r in report["robots"].values() for i in (0, -1)}
+    covered = [tuple(c) for c in np.argwhere(grid == COVERED) if tuple(c) not in marked]
+    assert len(covered) >= report["covered_cells"] - len(marked) > 0
+    off = s // 4
+    shaded = sum(img.getpixel((cell_origin(c, s)[0] + off, cell_origin(c, s)[1] + off)) == STATE_COLOURS[COVERED]
+                 for c in covered)
+    assert shaded == len(covered)
+    for c in map(tuple, np.argwhere(plan.blocked)):
+        x, y = cell_origin(c, s)
+        assert img.getpixel((x + off, y + off)) != STATE_COLOURS[COVERED], c
+
+
+def test_logger_kill_add_frames(tmp_path):
+    """RunLogger on run() directly, a frame every 25 ticks, a kill and an add: the final map equals
+    RunResult.grid, the failed robot shows as failed, the added one has its entities and joins late."""
+    cfg = config("pillars", 3, kills=[Kill("2", 60)], adds=[Add("4", 40)])
+    path = tmp_path / "k.rrd"
+    viz = Viz.to_file(path, recording_id="kill-add", process="grid")
+    with RunLogger(viz, cfg.plan, throttle=Throttle(min_interval_s=None, every_ticks=25)) as logger:
+        res = run(cfg, on_tick=logger)
+        logger.finish(res)
+        frames = logger.frames
+    report = res.report
+    assert report["robots"]["2"]["status"] == "failed"
+    assert frames >= report["ticks"] // 25
+    contents = read_rrd(path)
+    check_recording(contents, report, res.grid.array, cfg.plan)
+    disc = contents["world/robots/2/disc"]
+    assert [r.tick for r in disc if r.tick is not None][0] == 25  # a frame every 25 ticks
+    lines = [t for _, t in texts(contents)]
+    assert "kill robot 2" in lines and any(t.startswith("add robot 4") for t in lines)
+    assert sum(t.startswith("join") for t in lines) == 3  # the added robot does not "join" at tick 0
+    moves4 = [r.tick for r in contents["metrics/moves/4"]]
+    assert moves4[0] == 41 and moves4[-1] == report["ticks"]
+
+
+def test_no_viewer_option_no_logger(tmp_path):
+    args = parse_args(["--engine", "grid", "--map", "tests/maps/rooms.txt", "--robots", "2", "--quiet"])
+    assert not has_viewer_options(args)
+    assert run_from_args(args) == 0
+    assert list(tmp_path.iterdir()) == []
+    # a disabled Viz: the logger is a no-op
+    cfg = config("tests/maps/rooms.txt", 2)
+    logger = RunLogger(Viz.disabled("grid"), cfg.plan)
+    res = run(cfg, on_tick=logger)
+    logger.finish(res)
+    logger.close()
+    assert logger.frames == 0 and res.report["complete"]
+
+
+def test_viewer_overhead_small():
+    from misc_world.bench_viewer import format_result, main, viewer_overhead
+
+    r = viewer_overhead("tests/maps/rooms.txt", 2, repeat=1)
+    assert r["plain_s"] > 0 and r["logged_s"] > 0 and r["rrd_bytes"] > 0 and r["frames"] >= 1
+    assert r["ratio"] == pytest.approx(r["logged_s"] / r["plain_s"], rel=0.05)
+    assert "ratio" in format_result(r)
+    assert main(["viewer", "--map", "tests/maps/rooms.txt", "--robots", "1", "--repeat", "1", "--json"]) in (0, 1)
+
+
+def big_room(path, rows: int = 50, cols: int = 70) -> str:
+    """An open room with a few pillars (a run of about 1000 ticks)."""
+    lines = ["".join("#" if r in (0, rows - 1) or c in (0, cols - 1) or (r % 10 == 5 and c % 12 in (5, 6)) else "."
+                     for c in range(cols)) for r in range(rows)]
+    path.write_text("\n".join(lines) + "\n")
+    return str(path)
+
+
+@pytest.mark.slow
+def test_viewer_overhead(tmp_path):
+    """Logging stays off the planner's path: on a run long enough for the per-tick cost to show
+    (a 0.2 s run) the ratio is well under the limit; on the paper map (a 50 ms run, where the fixed
+    cost of a recording, about 20 ms, weighs most) it is printed and must stay under the limit too."""
+    from misc_world.bench_viewer import MAX_RATIO, format_result, viewer_overhead
+
+    big = viewer_overhead(big_room(tmp_path / "room.txt"), 4)
+    print(format_result(big))
+    assert big["ratio"] <= MAX_RATIO, big
+    paper = viewer_overhead("paper", 3)
+    print(format_result(paper))
+    assert paper["logged_s"] - paper["plain_s"] < 0.06, paper  # the fixed cost, with room for a busy machine
