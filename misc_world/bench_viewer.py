@@ -33,7 +33,8 @@ def _config(map_name: str, robots: int, seed: int):
     from misc_world.starts import resolve_starts
 
     plan = load(map_name, None)
-    return RunConfig(plan=plan, starts=resolve_starts(plan, robots, {}), map_name=map_name, seed=seed)
+    return RunConfig(plan=plan, starts=resolve_starts(plan, robots, {}), map_name=map_name, seed=seed,
+                     max_ticks=20000)  # misc-sim's default
 
 
 def _time_plain(cfg) -> tuple[float, dict]:
