@@ -92,6 +92,7 @@ class RunLogger:
         self._gates: dict[str, list] = {}  # each robot's GATE cells as last seen
         self._g_buf: dict[str, list[tuple[int, tuple]]] = {}  # GATE changes not sent yet: (tick, cells)
         self._robot_last: dict[str, tuple] = {}
+        self._cells: dict[str, np.ndarray] = {}  # each robot's path as an array, converted once
         # scalar rows not sent yet: (tick, covered, coverable, moves per robot in joining order)
         self._rows: list[tuple[int, int, int, list[int]]] = []
         self._robot_ids: Any = {}
@@ -312,19 +313,45 @@ class RunLogger:
         self._send_events()
 
     def _trajectory(self, rid: str, path: list, here: tuple[float, float], radius: float) -> None:
-        """The whole path (every cell centre it drove through, then where it is now), so a throttled
-        frame never cuts a corner; logged over the adapter's sampled strip at the same time."""
+        """The whole path (through every cell centre it drove, then where it is now), so a throttled
+        frame never cuts a corner; only its corners are sent (a straight run is one segment) and the
+        cells are converted once (the path only grows).  Logged over the adapter's sampled strip at
+        the same time."""
         rec = self.viz.recording
         if rec is None or not path:
             return
-        s = self.cell_size
-        pts = np.asarray(path, dtype=np.float64)[:, ::-1] + 0.5
-        pts *= s
+        cells = self._cells.get(rid)
+        done = 0 if cells is None else len(cells)
+        if done < len(path):
+            new = np.asarray(path[done:], dtype=np.float64).reshape(-1, 2)
+            cells = new if cells is None else np.concatenate([cells, new])
+            self._cells[rid] = cells
+        pts = corners(cells)[:, ::-1] + 0.5
+        pts *= self.cell_size
         if (pts[-1, 0], pts[-1, 1]) != here:
             pts = np.vstack([pts, np.asarray([here])])
         rec.log(f"world/robots/{rr.escape_entity_path_part(rid)}/trajectory",
                 rr.LineStrips2D([pts], colors=[robot_colour(rid)], radii=[max(radius * 0.08, 0.3)],
                                 draw_order=_Z_TRAJ))
+
+
+def corners(points: np.ndarray) -> np.ndarray:
+    """The points of a polyline where its direction changes, with its first and last point: the same
+    line drawn, with each straight run as one segment (a repeated point is dropped)."""
+    pts = np.asarray(points, dtype=np.float64).reshape(-1, 2)
+    if len(pts) < 3:
+        return pts
+    d = np.diff(pts, axis=0)
+    moving = np.any(d != 0, axis=1)
+    if not moving.all():  # drop repeated points (a robot that did not move between two path entries)
+        pts = pts[np.concatenate([[True], moving])]
+        if len(pts) < 3:
+            return pts
+        d = np.diff(pts, axis=0)
+    norm = d / np.linalg.norm(d, axis=1, keepdims=True)
+    turn = np.any(np.abs(norm[1:] - norm[:-1]) > 1e-9, axis=1)
+    keep = np.concatenate([[True], turn, [True]])
+    return pts[keep]
 
 
 def logger_from_args(args: argparse.Namespace, plan: Any, map_name: str,

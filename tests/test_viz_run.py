@@ -17,7 +17,7 @@ from misc_world.floorplan import load
 from misc_world.inprocess import Add, Kill, RunConfig, run, run_from_args, status_of
 from misc_world.sim_args import parse_args
 from misc_world.starts import resolve_starts
-from misc_world.viz_run import RunLogger, default_recording_id, event_text, has_viewer_options
+from misc_world.viz_run import RunLogger, corners, default_recording_id, event_text, has_viewer_options
 
 ROBOT_PARTS = ("disc", "heading", "trajectory", "phase", "target")
 
@@ -35,6 +35,22 @@ def path_centres(path: list, s: float) -> np.ndarray:
     return (np.asarray(path, dtype=np.float64)[:, ::-1] + 0.5) * s
 
 
+def expand(strip: np.ndarray, s: float) -> np.ndarray:
+    """A strip of axis-parallel segments back to the centres of the cells it passes, one per cell."""
+    out = [strip[0]]
+    for a, b in zip(strip[:-1], strip[1:], strict=True):
+        n = int(round(np.abs(b - a).max() / s))
+        out += [a + (b - a) * k / n for k in range(1, n + 1)]
+    return np.asarray(out)
+
+
+def test_corners():
+    pts = np.array([[0, 0], [0, 1], [0, 2], [1, 2], [1, 2], [2, 2], [2, 1], [2, 0], [2, 1]], float)
+    np.testing.assert_array_equal(corners(pts), [[0, 0], [0, 2], [2, 2], [2, 0], [2, 1]])
+    assert len(corners(pts[:2])) == 2 and len(corners(pts[:1])) == 1
+    np.testing.assert_array_equal(expand(corners(pts) * 20, 20.0), np.delete(pts, 4, axis=0) * 20)
+
+
 def check_recording(contents: dict, report: dict, grid: np.ndarray, plan) -> None:
     """Every robot's entities, the scalars, the final map and trajectories against the run."""
     s = plan.cell_size
@@ -46,7 +62,8 @@ def check_recording(contents: dict, report: dict, grid: np.ndarray, plan) -> Non
         assert last_scalar(contents, f"metrics/moves/{rid}") == r["moves"]
         # the trajectory drawn at the end is the robot's whole path, cell centre by cell centre
         strip = np.asarray(last_component(contents[f"world/robots/{rid}/trajectory"], "LineStrips2D:strips")[0])
-        np.testing.assert_allclose(strip, path_centres(r["path"], s))
+        np.testing.assert_allclose(expand(strip, s), path_centres(r["path"], s))
+        assert len(strip) <= len(r["path"])
         disc = last_component(contents[f"world/robots/{rid}/disc"], "Points2D:positions")[0]
         np.testing.assert_allclose(disc, path_centres(r["path"][-1:], s)[0])
         assert last_component(contents[f"world/robots/{rid}/disc"], "Points2D:radii")[0] == pytest.approx(0.45 * s)
