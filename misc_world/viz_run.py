@@ -4,14 +4,16 @@ A :class:`RunLogger` turns the engine's per-tick callback into :class:`misc_maps
 (entity paths and timelines as documented there):
 
 - at the start (construction): the true floor plan and the blueprint;
-- every tick, cheaply: the recorder's new events (join, hand-over, gate-set / gate-closed, kill, add,
-  done, stopped, ...) as text lines, and one sample of the scalars (coverage fraction = covered /
-  coverable, repetition rate, moves per robot) kept in memory;
-- through a :class:`~misc_mapstore.viz.Throttle` (default: at most every 0.2 s of wall time) and
-  once more, forced, at the end (:meth:`RunLogger.finish`): the shared map, each robot (disc of its
-  true size, heading, trajectory through every cell it drove, phase, target cell), each robot's GATE
-  cells, and the scalar samples gathered since the last frame, sent as columns (``send_columns``)
-  so the time series keep one point per tick at the cost of one call per series and frame.
+- every tick, cheaply (a few microseconds, nothing logged yet): the recorder's new events (join,
+  hand-over, gate-set / gate-closed, kill, add, done, stopped, ...), one row of scalars (coverage
+  fraction = covered / coverable, repetition rate, moves per robot) and each robot's GATE cells when
+  they changed, kept in memory;
+- at a frame, chosen by a :class:`~misc_mapstore.viz.Throttle` (default: at most every 0.2 s of
+  wall time, the first one 0.2 s after the start) and once more, forced, at the end
+  (:meth:`RunLogger.finish`): the shared map, each robot (disc of its true size, heading, trajectory
+  through every cell it drove, phase, target cell), and what was gathered since the last frame, sent
+  as columns (``send_columns``) at their own ticks: the events, the GATE overlays and the scalars keep
+  one row per tick (or per change) at the cost of one call per entity and frame.
 
 Everything is on the ``tick`` and ``sim_time`` (= tick * ``TICK_SECONDS``) timelines.  Nothing is
 printed, and a logging failure never reaches the planners (warned once, then silent)::
@@ -70,8 +72,10 @@ def event_text(e: dict) -> str:
 class RunLogger:
     """Consumes ``run(cfg, on_tick=logger)`` and logs the run through ``viz`` (see the module doc).
 
-    ``throttle`` decides when a full frame (map, robots, gates, scalars) is sent; ``radius`` is the
-    robots' disc radius in world units (default: the engine's ``radius``, else 0.45 cell).
+    ``throttle`` decides when a frame is sent (``prime``: not on the first tick but one interval
+    after the start, so a short run costs one frame); ``radius`` is the robots' disc radius in world
+    units (default: the engine's ``radius``, else 0.45 cell, the physics robot's 0.9 cell diameter).
+    The logger keeps references to the run's core, grid and planners between ticks (read only).
     """
 
     def __init__(self, viz: Viz, plan: Any, *, throttle: Throttle | None = None,

@@ -206,3 +206,21 @@ def test_viewer_overhead(tmp_path):
     paper = viewer_overhead("paper", 3)
     print(format_result(paper))
     assert paper["logged_s"] - paper["plain_s"] < 0.06, paper  # the fixed cost, with room for a busy machine
+
+
+def test_logging_failure_never_breaks_the_run(tmp_path, caplog):
+    """A frame that raises is warned about once; the run and its report are those of a plain run."""
+
+    class Broken(RunLogger):
+        def _frame(self, tick):
+            raise RuntimeError("boom")
+
+    cfg = config("tests/maps/rooms.txt", 2, max_ticks=3000)
+    plain = run(cfg).report
+    viz = Viz.to_file(tmp_path / "b.rrd", recording_id="broken", process="grid")
+    with Broken(viz, cfg.plan, throttle=Throttle(min_interval_s=None, every_ticks=2)) as logger:
+        res = run(cfg, on_tick=logger)
+        logger.finish(res)
+    assert {k: v for k, v in res.report.items() if k != "wall_time_s"} == \
+        {k: v for k, v in plain.items() if k != "wall_time_s"}
+    assert sum("rerun logging of the run failed" in r.getMessage() for r in caplog.records) == 1
