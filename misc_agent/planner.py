@@ -90,6 +90,8 @@ class Planner:
         plan_right: bool = True,
         yield_work: bool = True,
         contact_patience: int = 3,
+        reserve_radius: int = 2,
+        trip_factor: float = 0.25,
     ) -> None:
         if policy not in POLICIES:
             raise ValueError(f"unknown policy {policy!r} (one of {', '.join(POLICIES)})")
@@ -101,6 +103,8 @@ class Planner:
         self.plan_right = plan_right
         self.yield_work = yield_work
         self.contact_patience = contact_patience
+        self.reserve_radius = reserve_radius
+        self.trip_factor = trip_factor
         self.phase: str = _BOUNDARY
         self.cell: Cell = start
         self.heading = 0
@@ -109,6 +113,7 @@ class Planner:
         self.route_goal: Cell | None = None
         self.route_kind = ""  # "planned", "gate", "frontier", "rejoin"
         self.bodies: dict[str, Cell] = {}  # where failed robots' bodies are, once known
+        self._failed_at: dict[str, int] = {}  # tick at which a robot was first seen failed
         self.avoid: dict[Cell, int] = {}  # cells a robot held too long -> tick until which to avoid
         self.intent: Cell | None = None  # the cell a turn was for
         self.waited = 0  # consecutive ticks the wanted cell was held by another robot
@@ -124,8 +129,9 @@ class Planner:
         return tuple(self.gate_stack)
 
     def announce(self, decision: Decision) -> Announce:
+        goal = self.route_goal if self.route else None
         return Announce(self.robot, self.start, self.cell, decision.target, self.heading, decision.phase,
-                        decision.action == Action.FORWARD)
+                        decision.action == Action.FORWARD, goal)
 
     def step(
         self,
@@ -140,6 +146,8 @@ class Planner:
         self.tick = obs.tick
         self.cell = cell = obs.cell
         self.heading = h = obs.heading
+        for rid in failed:
+            self._failed_at.setdefault(rid, obs.tick)
         ctx = _Ctx(self, grid, others, failed)
         events: list[str] = []
 
@@ -161,8 +169,16 @@ class Planner:
             n = _step(cell, h)
             rid = ctx.unsure.get(n)
             if rid is not None:
-                self.bodies[rid] = n  # it was the failed robot's body
-                ctx.permanent.add(n)
+                a = others.get(rid)
+                if self._failed_at.get(rid) == obs.tick and a is not None and a.target == n:
+                    # both drove into ``n`` in the robot's last tick alive: both bumped, its body
+                    # stayed in its own cell
+                    body = a.cell
+                else:
+                    body = n  # it was the failed robot's body
+                self.bodies[rid] = body
+                ctx.permanent.add(body)
+                ctx.robot_cells.add(body)
             if ctx.in_bounds(n) and n not in ctx.robot_cells and n not in ctx.maybe_cells:
                 walls.add(n)
                 ctx.write(n, OBSTACLE)
@@ -290,6 +306,13 @@ class Planner:
                     return Action.STOP, None, False
                 rejoin = True  # where the paper would stop; counted as fallback moves
         goal = ctx.nearest_work(self.yield_work, avoid_robots=self.waited > 0)
+        if goal is not None and self.trip_factor > 0 and ctx.active_pos:
+            # a trip that is long against the work left (planned and unknown cells, shared with the
+            # robots at work) costs more moves than it saves time: leave that work to the robots
+            # at work, and take it if they stop or fail
+            left = ctx.data.count(PLANNED) + ctx.data.count(UNKNOWN)
+            if len(goal[0]) * (len(ctx.active_pos) + 1) > self.trip_factor * left:
+                goal = None
         if goal is None:
             if ctx.any_work_left():
                 # work remains, but nearer to others (or behind them): wait, looking again now and
@@ -385,7 +408,8 @@ class _Ctx:
     """One tick's view: the replica grid plus this tick's own writes, and the other robots."""
 
     __slots__ = ("p", "grid", "data", "cols", "rows", "pending", "writes", "walls", "robot_cells",
-                 "maybe_cells", "permanent", "claims", "starts", "others", "active_pos", "unsure", "_work")
+                 "maybe_cells", "permanent", "claims", "starts", "others", "active_pos", "unsure", "_work",
+                 "goals")
 
     def __init__(self, p: Planner, grid: Grid, others: Mapping[str, Announce], failed) -> None:
         self.p = p
@@ -405,6 +429,7 @@ class _Ctx:
         self.active_pos: dict[str, Cell] = {}  # robots at work (not waiting), where they are
         self.unsure: dict[Cell, str] = {}  # cells a failed robot may be in (not yet known which)
         self._work: bool | None = None
+        self.goals: list[Cell] = []  # where other robots' trips end: work they have taken
         me = p.robot
         boundary = p.phase == _BOUNDARY
         heading = p.heading
@@ -446,12 +471,16 @@ class _Ctx:
                     robot_cells.add(c)
                 if a.phase not in _IDLE_PHASES:
                     active[rid] = t
+                    if a.goal is not None:
+                        self.goals.append(a.goal)
             else:
                 robot_cells.add(c)
                 if t is not None:
                     claims[t] = rid
                 if a.phase not in _IDLE_PHASES:
                     active[rid] = c
+                    if a.goal is not None:
+                        self.goals.append(a.goal)
 
     def in_bounds(self, n: Cell) -> bool:
         return 0 <= n[0] < self.rows and 0 <= n[1] < self.cols
@@ -597,6 +626,8 @@ class _Ctx:
         block = self._blocked(avoid_robots)
         occupied = {c[0] * cols + c[1] for c in self.robot_cells}
         rivals = list(self.active_pos.items()) if yield_work else []
+        reserve = p.reserve_radius
+        goals = self.goals if (yield_work and reserve > 0) else []
         me = p.robot
         state = self._state
         prev = {s: -1}
@@ -619,7 +650,8 @@ class _Ctx:
                     continue
                 prev[j] = i
                 if v == PLANNED:
-                    if j not in occupied and not (rivals and _someone_nearer(divmod(j, cols), start, rivals, me)):
+                    if j not in occupied and not (rivals and _someone_nearer(divmod(j, cols), start, rivals, me)) \
+                            and not (goals and _near_any(divmod(j, cols), goals, reserve)):
                         return (self._unwind(prev, j), "planned"), True
                     q.append(j)
                 elif v == UNKNOWN:
@@ -669,6 +701,9 @@ class _Ctx:
             for rid, (pr, pc) in self.active_pos.items():
                 dr = np.abs(rr - pr) + np.abs(cc - pc)
                 keep &= ~((dr < dme) | ((dr == dme) & (_prio(rid) < mine)))
+            if self.p.reserve_radius > 0:
+                for gr, gc in self.goals:
+                    keep &= (np.abs(rr - gr) + np.abs(cc - gc)) > self.p.reserve_radius
             idx, dme = idx[keep], dme[keep]
         return idx[np.argsort(dme, kind="stable")]
 
@@ -790,6 +825,11 @@ def _someone_nearer(cell: Cell, here: Cell, rivals: list[tuple[str, Cell]], me: 
         if dm < mine or (dm == mine and _prio(rid) < _prio(me)):
             return True
     return False
+
+
+def _near_any(cell: Cell, goals: list[Cell], radius: int) -> bool:
+    r, c = cell
+    return any(abs(g[0] - r) + abs(g[1] - c) <= radius for g in goals)
 
 
 def _step(cell: Cell, heading: int) -> Cell:

@@ -68,6 +68,7 @@ class Announce:
     heading: int
     phase: str
     moving: bool = False  # True when this tick's action drives into ``target``
+    goal: Cell | None = None  # where a trip in progress ends (the work it goes to)
 
 
 @dataclass(frozen=True, slots=True)

@@ -246,6 +246,7 @@ def _announce_from(d: dict, ctx: _Ctx) -> Announce:
         heading=_heading(d["heading"], "announce heading"),
         phase=_str(d["phase"], "announce phase", MAX_NAME),
         moving=_bool(d["moving"], "announce moving"),
+        goal=_opt_cell(d["goal"], ctx, "announce goal"),
     )
 
 
@@ -258,6 +259,7 @@ def _announce_to(x: Announce) -> dict:
         "heading": x.heading,
         "phase": str(x.phase),
         "moving": bool(x.moving),
+        "goal": None if x.goal is None else list(x.goal),
     }
 
 
@@ -520,7 +522,7 @@ class _Codec:
 DELTA = _Codec(Delta, "misc-delta", ("writer", "seq", "cells"), _delta_to, _delta_from)
 SNAPSHOT = _Codec(Snapshot, "misc-snapshot", ("rows", "cols", "cells", "versions"), _snapshot_to, _snapshot_from)
 ANNOUNCE = _Codec(
-    Announce, "misc-announce", ("robot", "start", "cell", "target", "heading", "phase", "moving"),
+    Announce, "misc-announce", ("robot", "start", "cell", "target", "heading", "phase", "moving", "goal"),
     _announce_to, _announce_from
 )
 _CODECS: tuple[_Codec, ...] = (

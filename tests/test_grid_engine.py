@@ -132,9 +132,7 @@ def test_random_maps_with_faults(batch):
 # seeds beyond the batches that failed in a wider sweep (seeds 0..999); kept as regression cases
 EXTRA_SEEDS = [
     454,
-    pytest.param(512, marks=pytest.mark.xfail(
-        strict=False, reason="known planner bug (open, issue 3): after a same-cell bump with a robot that is "
-        "killed next tick, (10,1) stays PLANNED and the survivors end done")),
+    512,
 ]
 
 
