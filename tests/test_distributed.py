@@ -72,19 +72,6 @@ def _physics_ok() -> bool:
 needs_physics = pytest.mark.skipif(not _physics_ok(), reason="misc_world.physics not usable yet")
 
 
-def _physics_feels_paper_walls() -> bool:
-    """On the paper's geometric plan, a robot at its start cell (a wall on its right) feels the wall."""
-    try:
-        from misc_world.starts import start_heading
-
-        plan = load("paper")
-        cell = resolve_starts(plan, 1)["1"]
-        st = build_engine(plan, "physics").add_robot("1", cell, start_heading(plan, cell))
-        return bool(st.contacts)
-    except Exception:  # noqa: BLE001
-        return False
-
-
 # ------------------------------------------------------------------------------------------ helpers
 
 
@@ -578,8 +565,6 @@ def test_physics_ascii_map_equals_grid_engine(procs, tmp_path):
 
 
 @pytest.mark.slow
-@pytest.mark.skipif(not _physics_feels_paper_walls(),
-                    reason="PhysicsWorld feels no wall at the paper plan's start cells (in-process too)")
 def test_paper_plan_three_agents_physics(procs, tmp_path):
     rc, rep = sim(procs, tmp_path, "--map", "paper", "--robots", "3", "--run", "paper", timeout=280)
     assert rep is not None, procs.log("sim")[-3000:]
