@@ -11,19 +11,29 @@
    per-robot ``delta_seq`` (so it plans on exactly the map every other robot plans on: reproducible
    bit for bit), calls ``Planner.step``, publishes the delta (if any writes), then the ``ActionMsg``,
    and its GATE cells when they change;
-5. after a lost router link it re-syncs both ways (``MapClient.sync``).
+5. after a lost router link it re-syncs both ways (``MapClient.sync``: pulls the deltas it missed,
+   pushes its own the store lacks);
+6. when a Tick names this robot failed (its link was down longer than the lease, or it was silent
+   past the deadline), it re-syncs both ways and asks the world for its body again (the spawn
+   request): a world with ``--rejoin-grace`` revives it at its body's cell and the agent resumes
+   planning from its planner state; a refusal (killed, grace over, no grace) ends it with status 4;
+7. ``--dump-map FILE``: on the way out, after a last two-way sync with the store and after taking in
+   every delta the store holds (an agent that stopped early first waits for the end of the run),
+   writes its replica as a ``misc-snapshot`` message (msgpack, ``wire.decode(data, Snapshot)``:
+   grid bytes and version vector) to FILE.
 
 Exit status: 0 when the planner ends (done/stopped), the run ends, or on SIGINT/SIGTERM; 3 when the
 world refuses the body or never answers, or the world went away (its token gone 10 s, or nothing from
 it for ``--idle-timeout``); 4 when the world failed this
-robot (killed, missed the deadline); 2 on bad arguments.  Every Zenoh entity and the session are
-closed on the way out.
+robot (killed, missed the deadline, not let back in); 2 on bad arguments.  Every Zenoh entity and the
+session are closed on the way out.
 """
 
 from __future__ import annotations
 
 import argparse
 import logging
+import os
 import queue
 import signal
 import sys
@@ -32,12 +42,22 @@ import time
 import uuid
 
 import zenoh
+from zenoh.handlers import Callback
 
 from misc_agent.planner import Planner
 from misc_mapstore import wire
 from misc_mapstore.keys import Keys, valid_run_id
-from misc_mapstore.lattice import Cell, valid_writer_id
-from misc_mapstore.messages import Action, ActionMsg, Observation, SpawnReply, SpawnRequest, Tick
+from misc_mapstore.lattice import Cell, Snapshot, valid_writer_id
+from misc_mapstore.messages import (
+    Action,
+    ActionMsg,
+    Observation,
+    SpawnReply,
+    SpawnRequest,
+    SyncReply,
+    SyncRequest,
+    Tick,
+)
 from misc_mapstore.zenoh_cfg import ROBOT_LEASE_MS, add_zenoh_args, config_from_args
 
 log = logging.getLogger("misc.agent")
@@ -45,6 +65,7 @@ log = logging.getLogger("misc.agent")
 EXIT_OK, EXIT_BAD_ARGS, EXIT_NO_WORLD, EXIT_FAILED = 0, 2, 3, 4
 WORLD_GONE_S = 10.0  # the world's liveliness token gone this long (with our link up): give up
 APPLY_GIVE_UP_S = 10.0  # ... and after this long plan anyway (logged)
+REJOIN_TIMEOUT_S = 10.0  # asking the world to rejoin: give up (exit 3) when it does not answer this long
 
 
 class Agent:
@@ -75,13 +96,21 @@ class Agent:
         self._linked = True
         self._world_gone_at: float | None = None
         self.ended_status: str | None = None
+        self.run_over = False  # the world said the run is over (Tick done)
+        self.rejoined_tick = -1  # tick of the last rejoin: Ticks before it that name us failed are stale
+        self.rejoins = 0
+        self._failed_before: frozenset[str] = frozenset()
 
     # -- wiring ------------------------------------------------------------------------------------
 
     def declare(self) -> None:
         k, s, me, put = self.keys, self.session, self.robot, self.inbox.put
-        self._entities.append(s.declare_subscriber(k.obs(me), lambda smp: put(("obs", smp.payload.to_bytes()))))
-        self._entities.append(s.declare_subscriber(k.tick, lambda smp: put(("tick", smp.payload.to_bytes()))))
+        # obs and tick, once a tick each: queued from Zenoh's own thread (indirect=False), not through
+        # the extra Python thread zenoh-python runs a plain callable in (one thread hop less per message)
+        self._entities.append(s.declare_subscriber(k.obs(me), Callback(lambda smp: put(("obs", smp.payload.to_bytes())),
+                                                                       indirect=False)))
+        self._entities.append(s.declare_subscriber(k.tick, Callback(lambda smp: put(("tick", smp.payload.to_bytes())),
+                                                                    indirect=False)))
         self._entities.append(s.liveliness().declare_subscriber(
             k.world_token, lambda smp: put(("world", smp.kind == zenoh.SampleKind.PUT)), history=True))
         self._token = s.liveliness().declare_token(k.robot_token(me))
@@ -104,9 +133,10 @@ class Agent:
 
     # -- spawn -------------------------------------------------------------------------------------
 
-    def spawn(self) -> SpawnReply | None:
-        req = wire.encode(SpawnRequest(self.robot, self.want_start, uuid.uuid4().hex[:16]))
-        end = time.monotonic() + self.spawn_timeout
+    def spawn(self, timeout: float | None = None, *, rejoin: bool = False) -> SpawnReply | None:
+        start = None if rejoin else self.want_start  # a rejoin takes the body where it is
+        req = wire.encode(SpawnRequest(self.robot, start, uuid.uuid4().hex[:16]))
+        end = time.monotonic() + (self.spawn_timeout if timeout is None else timeout)
         while not self.stop_event.is_set() and time.monotonic() < end:
             try:
                 replies = list(self.session.get(self.keys.spawn(self.robot), payload=req, timeout=2.0))
@@ -201,12 +231,41 @@ class Agent:
             del self.ticks[t]
         if tick.done:
             log.info("robot %s: run over at tick %d", self.robot, tick.tick)
+            self.run_over = True
             return EXIT_OK
         if self.robot in tick.failed:
-            log.warning("robot %s: the world failed this robot at tick %d", self.robot, tick.tick)
-            return EXIT_FAILED
+            if tick.tick <= self.rejoined_tick:
+                return None  # a Tick from before we rejoined
+            return self.rejoin(tick)
         if self.ended_status is not None and self.robot in tick.robots and self.robot not in tick.live:
             return EXIT_OK  # our STOP was applied
+        return None
+
+    def rejoin(self, tick: Tick) -> int | None:
+        """The world failed this robot (we were out of reach): re-sync the map both ways, ask for the
+        body again; None when the world let us back in (planning goes on from the planner's state)."""
+        log.warning("robot %s: the world failed this robot at tick %d; re-syncing and asking to rejoin",
+                    self.robot, tick.tick)
+        if self.client is not None:
+            try:
+                self.client.sync()
+            except Exception as e:  # noqa: BLE001
+                log.warning("robot %s: re-sync failed: %s", self.robot, e)
+        rep = self.spawn(timeout=REJOIN_TIMEOUT_S, rejoin=True)
+        if rep is None:
+            if self.stop_event.is_set():
+                return EXIT_OK
+            log.error("robot %s: the world did not answer the rejoin request", self.robot)
+            return EXIT_NO_WORLD
+        if not rep.ok:
+            log.warning("robot %s: the world failed this robot: %s", self.robot, rep.reason)
+            return EXIT_FAILED
+        self.rejoined_tick = rep.tick
+        self.rejoins += 1
+        self.obs_by_tick = {t: o for t, o in self.obs_by_tick.items() if t >= rep.tick}
+        self.ticks = {t: x for t, x in self.ticks.items() if t >= rep.tick}
+        log.info("robot %s rejoined at %s heading %d (tick %d); planning goes on", self.robot, list(rep.cell),
+                 rep.heading, rep.tick)
         return None
 
     def _tick_for(self, t: int) -> Tick | None:
@@ -235,6 +294,9 @@ class Agent:
                   if r != self.robot and tick.robots[r].announce is not None}
         failed = frozenset(set(tick.robots) - set(tick.live) - {self.robot})
         p = self.planner
+        for r in self._failed_before - failed:  # it came back: where its body was is no longer known
+            p.bodies.pop(r, None)
+        self._failed_before = failed
         if self.last_acted < 0:
             log.info("robot %s: first plan at tick %d, known cells %d", self.robot, obs.tick,
                      int((self.client.grid.array > 0).sum()))
@@ -293,6 +355,71 @@ class Agent:
             if kind == "tick" and self.receive(kind, data) is not None:
                 return
 
+    # -- the end: the replica against the store ----------------------------------------------------
+
+    def wait_run_end(self, timeout: float) -> None:
+        """After our STOP, stay (the replica keeps taking deltas in) until the world says the run is
+        over, the world's token goes, or ``timeout`` s."""
+        end = time.monotonic() + timeout
+        while not self.run_over and not self.stop_event.is_set() and time.monotonic() < end:
+            try:
+                kind, data = self.inbox.get(timeout=0.2)
+            except queue.Empty:
+                continue
+            if kind == "world" and not data:
+                return
+            if kind == "tick":
+                try:
+                    tick = wire.decode(data, Tick, rows=self.rows, cols=self.cols)
+                except wire.WireError:
+                    continue
+                if tick.done:
+                    self.run_over = True
+
+    def _store_versions(self, timeout: float) -> dict[str, int] | None:
+        """The store's version vector (``map/sync`` with what we hold: no snapshot)."""
+        req = wire.encode(SyncRequest(versions=self.client.versions, want_snapshot=False))
+        try:
+            for reply in self.session.get(self.keys.sync, payload=req, timeout=timeout):
+                if reply.ok is None:
+                    continue
+                try:
+                    return wire.decode(reply.ok.payload.to_bytes(), SyncReply, rows=self.rows,
+                                       cols=self.cols).versions
+                except wire.WireError:
+                    self.rejected += 1
+        except Exception as e:  # noqa: BLE001
+            log.debug("store query failed: %s", e)
+        return None
+
+    def converge(self, timeout: float = 10.0) -> bool:
+        """Make the replica hold every delta the store holds, and the store every delta we wrote (a
+        last two-way sync): True once the store's version vector is the same twice in a row and held."""
+        end = time.monotonic() + timeout
+        last = None
+        while time.monotonic() < end:
+            self.client.sync(timeout=min(2.0, max(0.1, end - time.monotonic())))
+            store = self._store_versions(min(2.0, max(0.1, end - time.monotonic())))
+            if store is None:
+                time.sleep(0.2)
+                continue
+            mine = {w: v for w, v in store.items() if w != self.robot}
+            if not self.client.apply_up_to(mine, max(0.1, min(3.0, end - time.monotonic()))):
+                continue
+            if store == last and store.get(self.robot, 0) >= self.client.seq:
+                return True
+            last = store
+            time.sleep(0.3)
+        return False
+
+    def dump_map(self, path: str) -> None:
+        """Write the replica (grid and version vector) as a ``misc-snapshot`` message to ``path``."""
+        snap = Snapshot(self.rows, self.cols, bytes(self.client.grid.data), self.client.versions)
+        tmp = f"{path}.tmp"
+        with open(tmp, "wb") as f:
+            f.write(wire.encode(snap))
+        os.replace(tmp, path)
+
     def _check_link(self) -> None:
         try:
             linked = bool(self.session.info.routers_zid()) or bool(self.session.info.peers_zid())
@@ -314,6 +441,20 @@ class Agent:
             self.session.put(key, payload, congestion_control=cc)
         except Exception as e:  # noqa: BLE001
             log.warning("put %s failed: %s", key, e)
+
+
+def finish_dump(agent: Agent, path: str, wait: float) -> None:
+    """``--dump-map``: wait for the run's end if we stopped early, converge with the store, write."""
+    if agent.ended_status is not None and not agent.run_over:
+        agent.wait_run_end(wait)
+    ok = agent.converge()
+    try:
+        agent.dump_map(path)
+    except OSError as e:
+        log.error("robot %s: cannot write the replica to %s: %s", agent.robot, path, e)
+        return
+    log.info("robot %s: replica written to %s (%s with the store; versions %s)", agent.robot, path,
+             "converged" if ok else "NOT converged", agent.client.versions)
 
 
 def _key(rid: str):
@@ -339,6 +480,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--lease-ms", type=int, default=ROBOT_LEASE_MS, help="transport lease (default %(default)s ms)")
     p.add_argument("--spawn-timeout", type=float, default=30.0, help="give up asking for a body after this")
     p.add_argument("--idle-timeout", type=float, default=120.0, help="give up when the world is silent this long")
+    p.add_argument("--dump-map", default=None, metavar="FILE",
+                   help="on exit, write the replica (synced with the store) here as a misc-snapshot message")
     p.add_argument("--log-level", default="INFO")
     add_zenoh_args(p)
     return p
@@ -388,7 +531,10 @@ def main(argv: list[str] | None = None) -> int:
             return EXIT_NO_WORLD
         log.info("robot %s has a body at %s heading %d (tick %d)", args.robot, list(rep.cell), rep.heading, rep.tick)
         agent.start(rep)
-        return agent.run()
+        rc = agent.run()
+        if args.dump_map:
+            finish_dump(agent, args.dump_map, args.idle_timeout)
+        return rc
     finally:
         agent.close()
         session.close()

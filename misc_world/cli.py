@@ -136,6 +136,8 @@ def build_parser() -> argparse.ArgumentParser:
                      help="what a robot added or stopped does (recorded in the report)")
     run.add_argument("--linger", type=float, default=2.0, metavar="S",
                      help="seconds the report stays queryable after the run")
+    run.add_argument("--rejoin-grace", type=float, default=0.0, metavar="S",
+                     help="seconds a lost robot's body and slot wait for it to rejoin (default 0: lost is final)")
     run.add_argument("--log-level", default="INFO", metavar="LEVEL")
     run.set_defaults(handler=_cmd_run)
     return parser

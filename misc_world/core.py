@@ -46,6 +46,7 @@ class WorldCore:
         self.recorder = recorder
         self.tick = 0
         self.slots: dict[str, Slot] = {}
+        self.held: set[str] = set()  # suspended robots: failed to the others, body held for a comeback
 
     # -- membership ----------------------------------------------------------------------------
 
@@ -69,6 +70,35 @@ class WorldCore:
         self.engine.fail_robot(robot)
         slot.status = Status.FAILED.value
         self.recorder.fail_robot(robot, self.tick, self.engine.state(robot).cell, why)
+        return True
+
+    def suspend(self, robot: str, why: str = "lost") -> bool:
+        """The robot is out of reach (its link is gone, it is silent): to the others and to the metrics
+        it failed (its body an obstacle where it stopped), but the engine holds its body still (it waits
+        each tick) so it can come back (:meth:`revive`) or be failed for good (:meth:`expire`)."""
+        slot = self.slots.get(robot)
+        if slot is None or slot.status != Status.RUNNING.value:
+            return False
+        slot.status = Status.FAILED.value
+        self.held.add(robot)
+        self.recorder.fail_robot(robot, self.tick, self.engine.state(robot).cell, why)
+        return True
+
+    def revive(self, robot: str) -> bool:
+        """A suspended robot is back: it runs again from where its body is (a ``rejoin`` event)."""
+        if robot not in self.held:
+            return False
+        self.held.discard(robot)
+        self.slots[robot].status = Status.RUNNING.value
+        self.recorder.revive_robot(robot, self.tick, self.engine.state(robot).cell)
+        return True
+
+    def expire(self, robot: str) -> bool:
+        """A suspended robot did not come back: its body turns static for good (it stays failed)."""
+        if robot not in self.held:
+            return False
+        self.held.discard(robot)
+        self.engine.fail_robot(robot)
         return True
 
     def live(self) -> list[str]:
@@ -121,9 +151,13 @@ class WorldCore:
                 self.recorder.end_robot(robot, self.tick, status)
                 continue
             moves[robot] = ra.action
+        recorded = list(moves)
+        for robot in sorted(self.held, key=_key):
+            moves[robot] = Action.WAIT  # a suspended robot's body stands still (not in the metrics)
         states = self.engine.step(moves)
         rec = self.recorder
-        for robot, action in moves.items():
+        for robot in recorded:
+            action = moves[robot]
             st = states[robot]
             ra = actions.get(robot)
             rec.record(robot, action, st.cell, moved=st.moved, bumped=st.bumped,

@@ -114,6 +114,20 @@ class RunRecorder:
         if self.makespan is None and self.coverage_complete():
             self.makespan = tick  # what was left is walled off now
 
+    def revive_robot(self, robot: str, tick: int, cell: Cell) -> None:
+        """A failed robot came back (``rejoin``): it runs again from ``cell``; the cells its body walled
+        off are reachable again, and a makespan set because they were walled off is taken back."""
+        rec = self.robots[robot]
+        if rec.status != Status.FAILED.value:
+            return
+        rec.status = Status.RUNNING.value
+        rec.ended_tick = None
+        self._failed_cells.pop(robot, None)
+        self.event(tick, "rejoin", robot, cell=list(cell))
+        self._update_walled()
+        if self.makespan is not None and not self.coverage_complete():
+            self.makespan = None
+
     def end_robot(self, robot: str, tick: int, status: str) -> None:
         rec = self.robots[robot]
         if rec.status in (Status.RUNNING.value,):

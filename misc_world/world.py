@@ -9,6 +9,13 @@ What it does on the wire (keys from ``misc_mapstore.keys``, run ``R``):
 - liveliness subscriber ``misc/R/robot/*``: a token that goes away fails its robot (its body stays);
   a token lost together with the world's own router link (the router restarted) is not a failure: the
   robot is failed only if its token has not come back a few seconds after the link is up again;
+- rejoin (``--rejoin-grace S`` > 0, for robots on Wi-Fi): a robot lost (token gone, or silent past the
+  deadline) is failed to the others and to the metrics at once (a ``lost``/``deadline`` event; it is
+  out of the lockstep barrier, its body an obstacle held where it stopped), but its slot and body wait S
+  seconds: a spawn request of that id within them revives it at its body's cell (a ``rejoin`` event,
+  the walled-off cells recomputed; the reply is the body's cell and heading) and it is in the barrier
+  again from the next tick.  After S seconds the body turns static for good and the robot stays
+  failed.  A ``kill`` (ctl, ``?at=T``) is always final.  ``--rejoin-grace 0`` (default): lost is final;
 - lockstep clock (default): each tick it publishes every live robot's ``Observation`` on
   ``misc/R/robot/<id>/obs`` and the ``Tick`` on ``misc/R/tick``, gathers one ``ActionMsg`` per robot
   (``misc/R/robot/*/action``, matched by tick number), re-sends the observation to a robot that is late
@@ -37,6 +44,7 @@ from __future__ import annotations
 import contextlib
 import json
 import logging
+import os
 import queue
 import signal
 import threading
@@ -46,6 +54,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import zenoh
+from zenoh.handlers import Callback
 
 from misc_mapstore import wire
 from misc_mapstore.keys import Keys
@@ -69,9 +78,10 @@ RESEND_S = 0.5  # re-send a late robot's observation this often
 PROGRESS_S = 0.5  # progress at least this often
 LOST_GRACE_S = 0.3  # a token delete is judged this long after it arrived (is our own link down?)
 FIRST_TICK_GRACE_S = 5.0  # extra lockstep deadline for a robot's first action (its replica syncs first)
-REJOIN_GRACE_S = 3.0  # after our link came back, a robot whose token did not come back is failed
+LINK_BACK_GRACE_S = 3.0  # after our link came back, a robot whose token did not come back is lost
 REPORT_PUTS = 3
 MAX_MSG_BYTES = 1 << 20
+TICK_TIMES_ENV = "MISC_WORLD_TICK_TIMES"  # benchmarks: lockstep per-tick timings (JSON) written to this file
 
 
 @dataclass
@@ -87,6 +97,7 @@ class WorldOptions:
     seed: int = 0
     linger: float = 2.0  # seconds the report queryable stays up after the run
     client_mode: bool = True  # our session reaches the others through a router
+    rejoin_grace: float = 0.0  # s a lost robot's body and slot wait for it to come back (0: fail at once)
 
 
 class WorldNode:
@@ -121,6 +132,8 @@ class WorldNode:
         self._lost: list[tuple[float, str, tuple]] = []  # (time, robot, routers at delete time)
         self._suspect: set[str] = set()  # lost while our own link was down
         self._connected_since: float | None = time.monotonic()
+        self.lost_at: dict[str, float] = {}  # suspended robot -> when (it may rejoin until + rejoin_grace)
+        self.rejoined: dict[str, int] = {}  # robot -> tick it last rejoined (older actions are stale)
         self._last_progress = 0.0
         self._on_tick = on_tick
         self.grace_ticks = 2 * (plan.rows + plan.cols) + 50
@@ -135,7 +148,9 @@ class WorldNode:
         put = self.inbox.put
         self._token = s.liveliness().declare_token(k.world_token)
         self._entities = [
-            s.declare_subscriber(k.all_robots("action"), lambda smp: put(("action", smp))),
+            # actions (one per robot and tick) are queued from Zenoh's own thread (indirect=False), not
+            # through the extra Python thread zenoh-python runs a plain callable in
+            s.declare_subscriber(k.all_robots("action"), Callback(lambda smp: put(("action", smp)), indirect=False)),
             s.liveliness().declare_subscriber(k.robot_tokens, lambda smp: put(("live", smp)), history=True),
             s.declare_queryable(k.all_robots("spawn"), lambda q: put(("spawn", q))),
             s.declare_queryable(k.ctl, lambda q: put(("ctl", q))),
@@ -217,6 +232,7 @@ class WorldNode:
             "ok": True, "run": self.opts.run, "tick": self.core.tick, "started": self.started,
             "finished": self.finished, "clock": self.opts.clock,
             "live": self.core.live(), "failed": self.core.failed(),
+            "lost": sorted(self.core.held), "rejoin_grace": self.opts.rejoin_grace,
             "robots": {r: s.status for r, s in self.core.slots.items()},
             "covered": rec.covered_count, "coverable": rec.coverable_count,
             "coverage": round(rec.coverage_fraction(), 6), "total_moves": rec.total_moves,
@@ -276,6 +292,8 @@ class WorldNode:
             self.reject("action: robot not live")
             return
         exp = self.expect.get(msg.robot)
+        if msg.tick < self.rejoined.get(msg.robot, -1):
+            return  # from before it was lost (re-sent on reconnection): stale, ignore quietly
         if exp is None or msg.tick != exp:
             if exp is None or msg.tick > exp:
                 self.reject("action: wrong tick")
@@ -321,11 +339,17 @@ class WorldNode:
             log.info("router link up again; re-sending observations")
             self.obs_sent_at = {r: 0.0 for r in self.obs_sent_at}
         if self._suspect and conn and self._connected_since is not None and \
-                now - self._connected_since > REJOIN_GRACE_S:
+                now - self._connected_since > LINK_BACK_GRACE_S:
             for rid in sorted(self._suspect):
                 if rid not in self.tokens:
                     self._fail_lost(rid, "lost")
             self._suspect.clear()
+        for rid, t in list(self.lost_at.items()):
+            if now - t > self.opts.rejoin_grace:
+                del self.lost_at[rid]
+                if self.core.expire(rid):
+                    log.info("robot %s did not come back within %.0f s: failed for good", rid,
+                             self.opts.rejoin_grace)
 
     def _fail_lost(self, rid: str, why: str) -> None:
         slot = self.core.slots.get(rid)
@@ -334,9 +358,34 @@ class WorldNode:
         msg = self.pending.get(rid)
         if msg is not None and msg.action == Action.STOP.value:
             return  # it said goodbye and left: the STOP is applied with the tick
+        if self.opts.rejoin_grace > 0:
+            if self.core.suspend(rid, why):
+                self.lost_at[rid] = time.monotonic()
+                self.pending.pop(rid, None)
+                log.info("robot %s lost (%s) at tick %d; its body and slot wait %.0f s for it to rejoin", rid,
+                         why, self.core.tick, self.opts.rejoin_grace)
+            return
         if self.core.fail(rid, why):
             log.info("robot %s failed (%s) at tick %d", rid, why, self.core.tick)
             self.pending.pop(rid, None)
+
+    def rejoin(self, rid: str) -> bool:
+        """A suspended robot asked for its body again (a spawn request within the grace): it runs
+        again from its body's cell; in lockstep it is in the barrier from the next tick on."""
+        if self.finished or not self.core.revive(rid):
+            return False
+        self.lost_at.pop(rid, None)
+        self._suspect.discard(rid)
+        self._lost = [x for x in self._lost if x[1] != rid]
+        self.pending.pop(rid, None)
+        self.expect.pop(rid, None)
+        self.acted.discard(rid)  # its first action again gets the extra time (its replica re-syncs)
+        self.rejoined[rid] = self.core.tick
+        st = self.core.engine.state(rid)
+        log.info("robot %s rejoined at %s heading %d (tick %d)", rid, list(st.cell), st.heading, self.core.tick)
+        if self.started and self.opts.clock == "realtime":
+            self.publish_obs(rid)
+        return True
 
     # -- spawn -----------------------------------------------------------------------------------
 
@@ -371,13 +420,17 @@ class WorldNode:
         core, plan = self.core, self.plan
         base = dict(rows=plan.rows, cols=plan.cols, cell_size=float(plan.cell_size), run=self.opts.run)
         slot = core.slots.get(rid)
+        if slot is not None and rid in core.held and self.rejoin(rid):
+            st = core.engine.state(rid)  # the body is where it stopped, whatever cell was asked for
+            return SpawnReply(rid, True, st.cell, st.heading, tick=core.tick, **base)
         if slot is not None:
             if slot.status == Status.RUNNING.value:
                 st = core.engine.state(rid)  # a retry of a spawn already granted
                 if start is None or tuple(start) == slot.start or tuple(start) == st.cell:
                     return SpawnReply(rid, True, st.cell, st.heading, tick=core.tick, **base)
+            why = " and cannot rejoin" if slot.status == Status.FAILED.value else ""
             return SpawnReply(rid, False, None, 0, reason=f"robot {rid} already joined this run "
-                              f"(status {slot.status})", tick=core.tick, **base)
+                              f"(status {slot.status}){why}", tick=core.tick, **base)
         if self.finished:
             return SpawnReply(rid, False, None, 0, reason="the run is over", tick=core.tick, **base)
         cell = tuple(start) if start is not None else None
@@ -483,6 +536,10 @@ class WorldNode:
             slot = core.slots.get(rid)
             if slot is None:
                 return {"ok": False, "reason": f"robot {rid} is not in this run"}
+            if core.expire(rid):  # lost and waiting to rejoin: failed for good now
+                self.lost_at.pop(rid, None)
+                log.info("robot %s (lost) killed by control at tick %d", rid, core.tick)
+                return {"ok": True, "robot": rid, "tick": core.tick, "cell": list(core.engine.state(rid).cell)}
             if slot.status != Status.RUNNING.value:
                 return {"ok": False, "reason": f"robot {rid} is not running (status {slot.status})"}
             self.pending.pop(rid, None)
@@ -538,7 +595,8 @@ class WorldNode:
         for at in sorted(a for a in self.kill_at if a <= t):
             for rid in self.kill_at.pop(at):
                 self.pending.pop(rid, None)
-                if self.core.fail(rid, "kill"):
+                self.lost_at.pop(rid, None)
+                if self.core.fail(rid, "kill") or self.core.expire(rid):
                     log.info("robot %s killed at tick %d (scheduled for %d)", rid, t, at)
         for rid, (at, hold) in list(self.add_at.items()):
             if at <= t:
@@ -608,6 +666,7 @@ class WorldNode:
 
     def run_lockstep(self) -> None:
         core = self.core
+        times: list[tuple[int, float, float, float]] = []  # (robots, obs sent, all actions in, stepped)
         while not self.stop_event.is_set():
             self.run_schedule()
             self.wait_holds()
@@ -615,6 +674,7 @@ class WorldNode:
                 break
             barrier = set(core.live())
             self.pending = {}
+            t_pub = time.perf_counter()
             for rid in barrier:
                 self.publish_obs(rid)
             self.publish_tick()
@@ -652,8 +712,11 @@ class WorldNode:
                 break
             acts = {r: m for r, m in self.pending.items() if r in set(core.live())}
             self.pending = {}
+            t_in = time.perf_counter()
             self._step(acts)
             self.progress()
+            times.append((len(barrier), t_pub, t_in, time.perf_counter()))
+        _write_tick_times(times)
 
     def run_realtime(self) -> None:
         core = self.core
@@ -711,6 +774,22 @@ class WorldNode:
         log.info("run %s ended at tick %d: %d/%d cells, complete=%s", self.opts.run, core.tick,
                  rep["covered_cells"], rep["coverable_cells"], rep["complete"])
         return rep
+
+
+def _write_tick_times(times: list[tuple[int, float, float, float]]) -> None:
+    """``MISC_WORLD_TICK_TIMES=FILE``: per lockstep tick the robots waited for, the seconds from the
+    observations sent to the last action in (``wait``) and the step after it (``step``); ``t0``/``t1``
+    the first tick's start and the last one's end (``time.perf_counter``, the system's monotonic clock)."""
+    path = os.environ.get(TICK_TIMES_ENV)
+    if not path:
+        return
+    try:
+        Path(path).write_text(json.dumps({"t0": times[0][1] if times else None, "t1": times[-1][3] if times else None,
+                                          "robots": [t[0] for t in times],
+                                          "wait": [round(t[2] - t[1], 7) for t in times],
+                                          "step": [round(t[3] - t[2], 7) for t in times]}))
+    except OSError as e:
+        log.warning("cannot write tick times to %s: %s", path, e)
 
 
 def _ctl_params(query) -> tuple[float, int | None]:
@@ -830,6 +909,7 @@ def run_main(args) -> int:
             starts=starts,
             seed=int(getattr(args, "seed", 0) or 0),
             linger=float(getattr(args, "linger", 2.0) or 0.0),
+            rejoin_grace=max(0.0, float(getattr(args, "rejoin_grace", 0.0) or 0.0)),
         )
         Keys(opts.run)
         engine_name = getattr(args, "engine", None) or "physics"
