@@ -92,6 +92,7 @@ class Planner:
         contact_patience: int = 3,
         reserve_radius: int = 2,
         trip_factor: float = 0.25,
+        gate_shortcut: bool = True,
     ) -> None:
         if policy not in POLICIES:
             raise ValueError(f"unknown policy {policy!r} (one of {', '.join(POLICIES)})")
@@ -105,6 +106,7 @@ class Planner:
         self.contact_patience = contact_patience
         self.reserve_radius = reserve_radius
         self.trip_factor = trip_factor
+        self.gate_shortcut = gate_shortcut
         self.phase: str = _BOUNDARY
         self.cell: Cell = start
         self.heading = 0
@@ -283,14 +285,22 @@ class Planner:
         if self.phase == _WAITING and self.tick < self._idle_until:
             return Action.WAIT, None, False
         rejoin = False
+        nearest = None
         while self.gate_stack:
-            gate = self.gate_stack.pop()
-            events.append(f"gate-closed {gate[0]},{gate[1]}")
+            gate = self.gate_stack[-1]
             goals = set(ctx.open_neighbours(gate))
             if ctx.is_open(gate):
                 goals.add(gate)
             if goals:
                 path = ctx.path_to(goals, avoid_robots=self.waited > 0)
+                if path and self.policy == "rejoin" and self.gate_shortcut:
+                    # other work much nearer than the GATE: do it first, the GATE stays on the stack
+                    if nearest is None:
+                        nearest = ctx.nearest_work(self.yield_work, avoid_robots=self.waited > 0) or ((), "")
+                    if nearest[0] and len(nearest[0]) < len(path):
+                        break
+                self.gate_stack.pop()
+                events.append(f"gate-closed {gate[0]},{gate[1]}")
                 if path:
                     self._start_route(path, "gate")
                     self.phase = _TO_GATE
@@ -298,6 +308,8 @@ class Planner:
                     if res is not None:
                         return res
                 continue
+            self.gate_stack.pop()
+            events.append(f"gate-closed {gate[0]},{gate[1]}")
             if ctx.active_pos:
                 if self.policy == "paper":
                     # the paper: no planned cell at the GATE, another robot took that side: stop
