@@ -23,17 +23,31 @@ How it reads the paper (sections 2-4) on the shared lattice UNKNOWN < PLANNED < 
   neighbourhood falls apart into two or more pieces when it is covered is a pinch, a one-cell-wide
   planned strip at an entrance.  The robot pushes it on its own GATE stack, finishes the side it is
   on, then returns to its GATEs in reverse order.  ``policy="paper"`` stops a robot that finds no
-  planned cell at its GATE (the paper's rule); ``policy="rejoin"`` sends it to the nearest work.
+  planned cell at its GATE while another robot is at work (the paper's rule, which also says at
+  least one robot goes on); ``policy="rejoin"`` sends it to the nearest work instead, and does work
+  nearer than its top GATE's side first (the GATE stays on the stack).
 - T-shaped dead ends: with no candidate around it the robot goes to the nearest PLANNED cell of the
   shared map by a shortest path over known free cells.  Two robots meeting head-on settle it by id:
-  the lower id keeps the cell, the other yields and looks for other work.
+  the lower id keeps the cell, the other steps aside or looks for other work.
+- Coming back to its own trail through a one-cell door on the first ring, the robot keeps what is
+  covered on its right and spirals into that room (the door side is done first, as with a GATE)
+  rather than walking the boundary out again (measured: the literal walk-back repeats more).
 - Completeness beyond the paper: a robot ends only when no PLANNED cell and no frontier (an UNKNOWN
   cell next to a COVERED one, not known to be blocked) is reachable in its map.  Moves made to reach
   a frontier, or to rejoin work where the paper would have stopped, are flagged ``fallback``.
-- Robots ahead: a robot never races another for the same work.  A target that another robot is
-  nearer to (or, at equal distance, has the lower id) is left to it; with no work of its own a robot
-  waits rather than crowd in behind another (it resumes as soon as work falls to it, e.g. when the
-  other fails).
+- Robots ahead: a robot never races another for the same work.  A target that a robot at work is
+  nearer to (Manhattan, ties to the lower id: both judge alike, so exactly one keeps it), or that
+  lies within ``reserve_radius`` of the goal another robot is travelling to (``Announce.goal``), is
+  left to it.  A trip that is long against the work left (``trip_factor``: path length x robots at
+  work > factor x PLANNED and UNKNOWN cells) is not made either.  With no work of its own a robot
+  waits (looking again with a backoff) rather than crowd in behind another, and it resumes as soon
+  as work falls to it, e.g. when the other robot stops or fails.  (ALGORITHM-NOTES: trips to work
+  another robot reaches first were a fifth of the repeated moves.)
+- Robot contacts: a cell another robot is in, is entering, or claims (a waiting robot announces the
+  cell it waits for) is held; the robot waits ``contact_patience`` ticks, then the lower-priority one
+  of a head-on pair steps aside, and otherwise re-plans round the held cell for a while.  A failed
+  robot's body is where it said it was, or where it was driving to: the planner learns which by
+  bumping into it or passing the other cell.
 """
 
 from __future__ import annotations
