@@ -42,7 +42,6 @@ import time
 import uuid
 
 import zenoh
-from zenoh.handlers import Callback
 
 from misc_agent.planner import Planner
 from misc_mapstore import wire
@@ -105,12 +104,8 @@ class Agent:
 
     def declare(self) -> None:
         k, s, me, put = self.keys, self.session, self.robot, self.inbox.put
-        # obs and tick, once a tick each: queued from Zenoh's own thread (indirect=False), not through
-        # the extra Python thread zenoh-python runs a plain callable in (one thread hop less per message)
-        self._entities.append(s.declare_subscriber(k.obs(me), Callback(lambda smp: put(("obs", smp.payload.to_bytes())),
-                                                                       indirect=False)))
-        self._entities.append(s.declare_subscriber(k.tick, Callback(lambda smp: put(("tick", smp.payload.to_bytes())),
-                                                                    indirect=False)))
+        self._entities.append(s.declare_subscriber(k.obs(me), lambda smp: put(("obs", smp.payload.to_bytes()))))
+        self._entities.append(s.declare_subscriber(k.tick, lambda smp: put(("tick", smp.payload.to_bytes()))))
         self._entities.append(s.liveliness().declare_subscriber(
             k.world_token, lambda smp: put(("world", smp.kind == zenoh.SampleKind.PUT)), history=True))
         self._token = s.liveliness().declare_token(k.robot_token(me))

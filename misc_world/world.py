@@ -54,7 +54,6 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import zenoh
-from zenoh.handlers import Callback
 
 from misc_mapstore import wire
 from misc_mapstore.keys import Keys
@@ -148,9 +147,7 @@ class WorldNode:
         put = self.inbox.put
         self._token = s.liveliness().declare_token(k.world_token)
         self._entities = [
-            # actions (one per robot and tick) are queued from Zenoh's own thread (indirect=False), not
-            # through the extra Python thread zenoh-python runs a plain callable in
-            s.declare_subscriber(k.all_robots("action"), Callback(lambda smp: put(("action", smp)), indirect=False)),
+            s.declare_subscriber(k.all_robots("action"), lambda smp: put(("action", smp))),
             s.liveliness().declare_subscriber(k.robot_tokens, lambda smp: put(("live", smp)), history=True),
             s.declare_queryable(k.all_robots("spawn"), lambda q: put(("spawn", q))),
             s.declare_queryable(k.ctl, lambda q: put(("ctl", q))),
