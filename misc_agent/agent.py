@@ -225,8 +225,12 @@ class Agent:
         for t in [t for t in self.ticks if t < self.latest_tick - 4]:
             del self.ticks[t]
         if tick.done:
-            log.info("robot %s: run over at tick %d", self.robot, tick.tick)
             self.run_over = True
+            if self.robot in tick.failed and self.ended_status is None:
+                log.warning("robot %s: the run is over (tick %d) and the world failed this robot", self.robot,
+                            tick.tick)
+                return EXIT_FAILED
+            log.info("robot %s: run over at tick %d", self.robot, tick.tick)
             return EXIT_OK
         if self.robot in tick.failed:
             if tick.tick <= self.rejoined_tick:

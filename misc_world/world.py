@@ -766,8 +766,12 @@ class WorldNode:
         for i in range(REPORT_PUTS):
             self._put(self.keys.report, data)
             self.pump(0.2 if i < REPORT_PUTS - 1 else 0.0)
+        last_done = time.monotonic()
         while not self.stop_event.is_set() and time.monotonic() < end:
             self.pump(0.1)
+            if time.monotonic() - last_done >= RESEND_S:  # for a robot whose link comes back just now
+                last_done = time.monotonic()
+                self.publish_tick(done=True)
         log.info("run %s ended at tick %d: %d/%d cells, complete=%s", self.opts.run, core.tick,
                  rep["covered_cells"], rep["coverable_cells"], rep["complete"])
         return rep

@@ -1,5 +1,13 @@
-"""The network-namespace harness (deploy/netns.py) with raw zenoh sessions: a router in h0 and a client in
-each of r1..r3 talk over veth links and a bridge; r1's link is cut for 5 s and comes back.
+"""Across hosts made of network namespaces (deploy/netns.py): h0 = router host, r1..r3 = robot hosts, joined
+by veth links and a bridge.
+
+- the harness with raw zenoh sessions: a router in h0 and a client in each of r1..r3; r1's link is cut for
+  5 s and comes back;
+- the real processes (deploy/multihost.py's ``Deployment``: misc-mapstore and misc-world in h0, one
+  misc-agent in each robot host): the paper plan is covered with mutual TLS and access control on; then a
+  session without credentials gets no reply from the store and its writes change nothing, and a robot
+  writing another robot's keys is refused; r1's link cut for 5 s mid-run: robot 1 rejoins, the run
+  completes and its final replica equals the store's grid; the user script on a small map.
 
 Needs root, iproute2 and namespace support: skipped with the reason otherwise.
 """
@@ -7,6 +15,7 @@ Needs root, iproute2 and namespace support: skipped with the reason otherwise.
 from __future__ import annotations
 
 import importlib.util
+import json
 import subprocess
 import sys
 import threading
@@ -14,6 +23,7 @@ import time
 from collections.abc import Callable, Iterator
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -195,20 +205,164 @@ def test_teardown_on_error_and_stale_cleanup() -> None:
         subprocess.run(["ip", "netns", "del", stale], capture_output=True, timeout=10)
 
 
+# ------------------------------------------------------------- the real processes across the hosts
+
+mh = _load("misc_deploy_multihost", DEPLOY / "multihost.py")
+ROBOTS = ["1", "2", "3"]
+
+# A child run inside a namespace: opens a session with the given config (it may fail: no credentials),
+# asks the store for a snapshot, puts the given deltas; prints what happened as JSON.
+PROBE = r"""
+import json, sys, time, zenoh
+from misc_mapstore import wire
+from misc_mapstore.keys import Keys
+from misc_mapstore.lattice import Delta
+from misc_mapstore.messages import SyncRequest
+conf, run, puts = sys.argv[1], sys.argv[2], json.loads(sys.argv[3])
+out = {"opened": False}
+try:
+    s = zenoh.open(zenoh.Config.from_file(conf))
+except Exception as e:
+    out["error"] = f"{type(e).__name__}: {e}"
+    print(json.dumps(out)); sys.exit(0)
+out["opened"] = True
+k = Keys(run)
+try:
+    time.sleep(0.5)  # the router tells us where the subscribers and queryables are
+    out["replies"] = sum(1 for r in s.get(k.sync, payload=wire.encode(SyncRequest({}, True)), timeout=2.0)
+                         if r.ok is not None)
+    for key_robot, writer, seq, r, c, v in puts:
+        s.put(k.delta(key_robot), wire.encode(Delta(writer, seq, ((r, c, v),))))
+    time.sleep(1.0)
+finally:
+    s.close()
+print(json.dumps(out))
+"""
+
+
+def probe(d, host: str, config: str, puts: list) -> dict:
+    p = d.child(host, PROBE, config, d.run, json.dumps(puts), timeout=60)
+    assert p.returncode == 0, p.stderr[-3000:]
+    return json.loads(p.stdout.strip().splitlines()[-1])
+
+
+@pytest.fixture
+def hosts(tmp_path) -> Iterator:
+    """The four hosts; a :class:`mh.Deployment` made on them is stopped at the end (also on failure)."""
+    made: list = []
+    with netns.topology(["h0", "r1", "r2", "r3"]) as topo:
+
+        def deploy(security: str, map_name: str = "paper", run: str = "mh"):
+            d = mh.Deployment.make(topo, tmp_path / f"{run}-{security}", security=security, robots=ROBOTS,
+                                   run=run, map_name=map_name)
+            made.append(d)
+            return d
+
+        try:
+            yield deploy
+        finally:
+            for d in made:
+                d.stop_all()
+    assert topo.remaining() == [], "namespaces left after teardown"
+
+
+def run_to_end(d, report: Path, timeout: float, **world) -> dict:
+    d.start_store()
+    d.start_world(report, **world)
+    d.start_agents(dump=True)
+    rc_world = d.wait_world(timeout)
+    assert rc_world == 0, f"world exit {rc_world}:\n{d.log('misc-world')[-3000:]}"
+    return json.loads(report.read_text())
+
+
 @pytest.mark.slow
-@pytest.mark.parametrize("security", ["none", "mtls", "userpass"])
-def test_real_processes_cover_a_small_map_across_hosts(security: str, tmp_path: Path) -> None:
-    """deploy/multihost.py: misc-mapstore + misc-world in h0, one misc-agent in each of r1..r3."""
-    mh = _load("misc_deploy_multihost", DEPLOY / "multihost.py")
-    if security != "none" and not mh.world_takes_zenoh_config():
-        pytest.skip("misc-world run has no --zenoh-config yet: TLS/ACL runs need it")
+def test_paper_plan_with_mutual_tls_and_access_control_across_hosts(hosts, tmp_path) -> None:
+    """(a) the paper plan (physics engine, lockstep) is covered with the store and world on h0 and one
+    agent on each robot host, (c) with mutual TLS and access control on; then, against the real store:
+    (d) a session without credentials gets no reply and its writes change nothing, (e) robot 2 writing
+    robot 1's keys (or claiming robot 1's id on its own key) is refused, while its own write is taken."""
+    d = hosts("mtls")
+    t0 = time.monotonic()
+    rep = run_to_end(d, tmp_path / "report.json", 150, rejoin_grace=30)
+    took = time.monotonic() - t0
+    assert rep["complete"] and rep["covered_cells"] == rep["coverable_cells"] == 1115
+    assert rep["engine"] == "physics"
+    assert all(r["status"] != "failed" for r in rep["robots"].values()), rep["events"]
+    exits = d.wait_agents(30)
+    assert exits == {r: 0 for r in ROBOTS}, exits
+    grid0, v0 = d.store_snapshot()
+    for r, chk in d.compare_replicas(grid0, v0).items():
+        assert chk.equal, f"robot {r}: {chk.describe()}"
+
+    # a cell the store holds below COVERED (a wall): a write that gets in would raise it
+    r_, c_ = (int(x) for x in np.argwhere(grid0 < 3)[0])
+    forged = [["1", "1", v0["1"] + 1, r_, c_, 3]]
+    # (d) no credentials: a TLS client that trusts the CA but shows no certificate, and a plain TCP one
+    no_cert = mh.render("robot-tls", tmp_path / "no-cert.json5", ROUTER=d.ep, CERT_DIR=str(d.work / "certs"),
+                        CONNECT_TIMEOUT_MS="2000")
+    plain = mh.render("robot", tmp_path / "plain.json5", ROUTER=d.ep.replace("tls/", "tcp/"),
+                      CONNECT_TIMEOUT_MS="2000")
+    for cfg in (no_cert, plain):
+        out = probe(d, "r2", cfg, forged)
+        assert not out["opened"] and out.get("replies", 0) == 0, out  # the router lets it in nowhere
+    # (e) robot 2, with its own valid certificate: robot 1's key, and its own key with robot 1's id
+    out = probe(d, "r2", d.files["2"], [["1", "1", v0["1"] + 1, r_, c_, 3], ["2", "1", v0["1"] + 1, r_, c_, 3]])
+    assert out["opened"] and out["replies"] == 1, out  # it may read the map
+    grid1, v1 = d.store_snapshot()
+    assert np.array_equal(grid1, grid0) and v1 == v0, "a refused write reached the store"
+    # the control: robot 2's write on its own key, as itself, is taken
+    out = probe(d, "r2", d.files["2"], [["2", "2", v0["2"] + 1, r_, c_, 3]])
+    grid2, v2 = d.store_snapshot()
+    assert v2["2"] == v0["2"] + 1 and grid2[r_, c_] == 3, (v0, v2)
+    print(f"paper plan across hosts (mTLS + ACL, physics, lockstep): {took:.1f} s, {rep['ticks']} ticks")
+
+
+@pytest.mark.slow
+def test_link_cut_for_5s_mid_run_robot_rejoins_and_its_replica_equals_the_store(hosts, tmp_path) -> None:
+    """(b) r1's link is cut for 5 s mid-run and restored: the world takes robot 1 for lost (the others go
+    on), it rejoins at its body's cell when the link is back, the run completes, and robot 1's final
+    replica equals the store's grid (same version vector).  The realtime clock (25 ms a tick, grid
+    engine) keeps the run going while r1 is away, as the real world would."""
+    d = hosts("mtls", run="cut")
+    report = tmp_path / "report.json"
+    d.start_store()
+    d.start_world(report, rejoin_grace=30, extra=["--engine", "grid", "--clock", "realtime", "--rtf", "20"])
+    d.start_agents(dump=True)
+    started = d.wait_run_started(60)
+    assert started is not None, d.log("misc-world")[-3000:]
+    time.sleep(max(0.0, started + 3.0 - time.monotonic()))
+    assert d.procs["misc-world"].poll() is None, "the run ended before the cut"
+    d.net.cut("r1")
+    time.sleep(5.0)
+    d.net.restore("r1")
+    assert d.wait_world(120) == 0, d.log("misc-world")[-3000:]
+    rep = json.loads(report.read_text())
+    assert rep["complete"], rep["uncovered"]
+    ev = [e for e in rep["events"] if e.get("robot") == "1"]
+    lost = next(e for e in ev if e["event"] in ("lost", "deadline"))
+    back = next(e for e in ev if e["event"] == "rejoin")
+    assert back["tick"] > lost["tick"] and rep["robots"]["1"]["status"] != "failed", ev
+    exits = d.wait_agents(30)
+    assert exits["1"] == 0, d.log("misc-agent-1")[-3000:]
+    grid, versions = d.store_snapshot()
+    chk = d.compare_replicas(grid, versions)["1"]
+    assert chk.equal and not chk.behind, chk.describe()
+    assert "rejoined at" in d.log("misc-agent-1")
+    print(f"r1 cut for 5 s: lost at tick {lost['tick']}, rejoined at tick {back['tick']}, "
+          f"run over at tick {rep['ticks']}")
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("security", ["none", "userpass"])
+def test_multihost_script_covers_a_small_map(security: str, tmp_path: Path) -> None:
+    """deploy/multihost.py as a user runs it: misc-mapstore + misc-world in h0, one misc-agent in each of
+    r1..r3; every robot's replica checked against the store's grid."""
     report = tmp_path / "report.json"
     p = subprocess.run([sys.executable, str(DEPLOY / "multihost.py"), "--map", "tee1", "--robots", "3",
                         "--security", security, "--report", str(report), "--logs", str(tmp_path / "logs"),
-                        "--timeout", "120"], capture_output=True, text=True, timeout=200)
+                        "--check-replicas", "--timeout", "120"], capture_output=True, text=True, timeout=200)
     assert p.returncode == 0, p.stdout + p.stderr
-    import json
-
     rep = json.loads(report.read_text())
     assert rep["complete"] is True and rep["covered_cells"] == rep["coverable_cells"]
     assert "complete=True" in p.stdout
+    assert p.stdout.count("replica equals the store's grid") == 3, p.stdout
