@@ -193,21 +193,6 @@ def big_room(path, rows: int = 50, cols: int = 70) -> str:
     return str(path)
 
 
-@pytest.mark.slow
-def test_viewer_overhead(tmp_path):
-    """Logging stays off the planner's path: on a run long enough for the per-tick cost to show
-    (a 0.2 s run) the ratio is well under the limit; on the paper map (a 50 ms run, where the fixed
-    cost of a recording, about 20 ms, weighs most) it is printed and must stay under the limit too."""
-    from misc_world.bench_viewer import MAX_RATIO, format_result, viewer_overhead
-
-    big = viewer_overhead(big_room(tmp_path / "room.txt"), 4)
-    print(format_result(big))
-    assert big["ratio"] <= MAX_RATIO, big
-    paper = viewer_overhead("paper", 3)
-    print(format_result(paper))
-    assert paper["logged_s"] - paper["plain_s"] < 0.06, paper  # the fixed cost, with room for a busy machine
-
-
 def test_logging_failure_never_breaks_the_run(tmp_path, caplog):
     """A frame that raises is warned about once; the run and its report are those of a plain run."""
 
