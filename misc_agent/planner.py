@@ -696,19 +696,8 @@ class _Ctx:
 
     def _candidates(self, kind: str, yield_work: bool) -> np.ndarray:
         """Flat indices of PLANNED cells (or frontier cells) no other robot is nearer to, nearest first."""
-        a = self.grid.array
-        if kind == "planned":
-            mask = a == PLANNED
-        else:
-            cov = a == COVERED
-            near = np.zeros_like(cov)
-            near[1:, :] |= cov[:-1, :]
-            near[:-1, :] |= cov[1:, :]
-            near[:, 1:] |= cov[:, :-1]
-            near[:, :-1] |= cov[:, 1:]
-            mask = (a == UNKNOWN) & near
+        mask = (self.grid.array == PLANNED) if kind == "planned" else self._frontier_mask()
         if self.pending:
-            mask = mask.copy()
             flat_mask = mask.reshape(-1)
             for i, v in self.pending.items():
                 flat_mask[i] = (v == PLANNED) if kind == "planned" else False
@@ -815,21 +804,23 @@ class _Ctx:
             if PLANNED in self.pending.values() or self.data.count(PLANNED):
                 self._work = True
             else:
-                a = self.grid.array
-                unknown = a == UNKNOWN
-                if self.pending:
-                    unknown = unknown.copy()
-                    for i, v in self.pending.items():
-                        if v != UNKNOWN:
-                            unknown.flat[i] = False
-                cov = a == COVERED
-                near = np.zeros_like(cov)
-                near[1:, :] |= cov[:-1, :]
-                near[:-1, :] |= cov[1:, :]
-                near[:, 1:] |= cov[:, :-1]
-                near[:, :-1] |= cov[:, 1:]
-                self._work = bool((unknown & near).any())
+                frontier = self._frontier_mask()
+                for i, v in self.pending.items():
+                    if v != UNKNOWN:
+                        frontier.flat[i] = False
+                self._work = bool(frontier.any())
         return self._work
+
+    def _frontier_mask(self) -> np.ndarray:
+        """UNKNOWN cells 4-adjacent to a COVERED one, over the whole grid (a new array)."""
+        a = self.grid.array
+        cov = a == COVERED
+        near = np.zeros_like(cov)
+        near[1:, :] |= cov[:-1, :]
+        near[:-1, :] |= cov[1:, :]
+        near[:, 1:] |= cov[:, :-1]
+        near[:, :-1] |= cov[:, 1:]
+        return (a == UNKNOWN) & near
 
     def _next_to_covered(self, j: int) -> bool:
         r, c = divmod(j, self.cols)
