@@ -236,10 +236,12 @@ class CpuSampler:
     """CPU time of a process and its children (Linux /proc), sampled every ``interval`` seconds in a
     thread: how much of the machine each kind of process used in a time window."""
 
-    def __init__(self, root: int, interval: float = 0.05) -> None:
+    def __init__(self, root: int, interval: float = 0.05, *, threads: bool = False) -> None:
         self.root = root
         self.interval = interval
-        self.samples: list[tuple[float, dict[int, float]]] = []
+        self.threads = threads  # also per thread (key (pid, tid)); self.thread_names[(pid, tid)]
+        self.thread_names: dict[tuple[int, int], str] = {}
+        self.samples: list[tuple[float, dict]] = []
         self.kinds: dict[int, str] = {root: "sim"}
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._loop, name="misc-bench-cpu", daemon=True)
@@ -272,15 +274,19 @@ class CpuSampler:
                 cpu[pid] = st[1]
                 if pid not in self.kinds:
                     self.kinds[pid] = _kind_of(pid)
+                if self.threads:
+                    for tid, name, c in _thread_cpu(pid):
+                        cpu[(pid, tid)] = c
+                        self.thread_names[(pid, tid)] = name
         self.samples.append((now, cpu))
 
-    def window(self, t0: float, t1: float) -> dict[str, float]:
+    def window(self, t0: float, t1: float, *, by_thread: bool = False) -> dict:
         """CPU seconds per process kind between ``t0`` and ``t1`` (perf_counter), from the samples
-        just around them (linear between samples)."""
+        just around them (linear between samples); ``by_thread``: per (kind, thread class) instead."""
         if len(self.samples) < 2 or t1 <= t0:
             return {}
 
-        def at(t: float, pid: int) -> float | None:
+        def at(t: float, pid) -> float | None:
             prev = None
             for ts, cpu in self.samples:
                 if pid not in cpu:
@@ -293,17 +299,54 @@ class CpuSampler:
                 prev = (ts, cpu[pid])
             return prev[1] if prev is not None else None
 
-        out: dict[str, float] = {}
-        for pid, kind in self.kinds.items():
-            a, b = at(t0, pid), at(t1, pid)
-            if a is not None and b is not None:
-                out[kind] = out.get(kind, 0.0) + max(0.0, b - a)
+        out: dict = {}
+        keys = list(self.thread_names) if by_thread else list(self.kinds)
+        for key in keys:
+            a, b = at(t0, key), at(t1, key)
+            if a is None or b is None:
+                continue
+            if by_thread:
+                pid, tid = key
+                k = (self.kinds.get(pid, "other"), _thread_class(pid, tid, self.thread_names[key]))
+            else:
+                k = self.kinds[key]
+            out[k] = out.get(k, 0.0) + max(0.0, b - a)
         return out
+
+
+THREAD_CLASSES = ("main thread (Python)", "other Python threads (callbacks, workers)", "Zenoh threads (Rust)")
+
+
+def _thread_class(pid: int, tid: int, name: str) -> str:
+    """The main thread; a thread Python started (named like the interpreter: zenoh-python runs each
+    callback subscriber's callable in one of these); or one of Zenoh's own (rx-0, tx-0, app-0, ...)."""
+    if tid == pid:
+        return THREAD_CLASSES[0]
+    if name.startswith("python") or name == Path(sys.executable).name[:15]:
+        return THREAD_CLASSES[1]
+    return THREAD_CLASSES[2]
+
+
+def _thread_cpu(pid: int) -> list[tuple[int, str, float]]:
+    out = []
+    try:
+        tids = os.listdir(f"/proc/{pid}/task")
+    except OSError:
+        return out
+    for t in tids:
+        try:
+            with open(f"/proc/{pid}/task/{t}/stat") as f:
+                st = f.read()
+            fields = st.rsplit(")", 1)[1].split()
+            out.append((int(t), st[st.index("(") + 1:st.rindex(")")], (int(fields[11]) + int(fields[12])) / _HZ))
+        except (OSError, ValueError, IndexError):
+            continue
+    return out
 
 
 def sim_run(map_spec: str, robots: int, *, engine: str = "distributed", world_engine: str = "grid",
             timeout: float = 300.0, work: Path, profile_dir: Path | None = None, tag: str = "run",
-            code: Path | None = None) -> dict:
+            code: Path | None = None, threads: bool = False) -> dict:
     """One ``misc-sim`` command, timed from outside.  ``engine="distributed"`` runs the processes
     (``--world-engine``), ``"grid"`` the in-process engine through the same command line.  Returns the
     command, its exit status and wall time, the report's figures and, for the distributed run, the
@@ -343,7 +386,7 @@ def sim_run(map_spec: str, robots: int, *, engine: str = "distributed", world_en
         t0 = time.perf_counter()
         p = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, env=env,
                              cwd=str(Path(code).resolve()) if code is not None else None)
-        sampler = CpuSampler(p.pid).start() if engine != "grid" else None
+        sampler = CpuSampler(p.pid, 0.1 if threads else 0.05, threads=threads).start() if engine != "grid" else None
         try:
             rc = p.wait(timeout=timeout + 30)
         except subprocess.TimeoutExpired:
@@ -377,6 +420,9 @@ def sim_run(map_spec: str, robots: int, *, engine: str = "distributed", world_en
         out["first_wait_s"] = wait[0] if wait else None
         out["ticks_timed"] = len(wait)
         out["clock_s"] = sum(wait) + sum(step)
+        if tt.get("t0") is not None:  # the world's perf_counter is this machine's monotonic clock, as ours
+            out["startup_s"] = tt["t0"] - t0
+            out["shutdown_s"] = t0 + wall - tt["t1"]
         if sampler is not None and tt.get("t0") is not None and wait:
             # the middle of the run (every process up, none ending): CPU per tick and cores used
             a, b = tt["t0"], tt["t1"]
@@ -385,6 +431,9 @@ def sim_run(map_spec: str, robots: int, *, engine: str = "distributed", world_en
             ticks_in = len(wait) * 0.8
             out["cpu"] = {"window_s": b - a, "by_kind_s": cpu, "cores": sum(cpu.values()) / (b - a) if b > a else None,
                           "ms_per_tick": {k: 1e3 * v / ticks_in for k, v in cpu.items()}}
+            if threads:
+                out["cpu"]["threads_ms_per_tick"] = {f"{k}/{c}": 1e3 * v / ticks_in
+                                                     for (k, c), v in sampler.window(a, b, by_thread=True).items()}
     return out
 
 
@@ -696,6 +745,9 @@ def _parser() -> argparse.ArgumentParser:
     ap.add_argument("--profile-top", type=int, default=12, help="functions listed per process kind")
     ap.add_argument("--quick", action="store_true", help="small and fast: grid engine only, K = 1,2 on a 20 x 20 "
                     "map, 300 pings")
+    ap.add_argument("--code", metavar="DIR", type=Path, default=None, help="run the distributed system from the "
+                    "misc_* packages in DIR (a copy of another version: before/after comparisons; in-process figures "
+                    "stay this checkout's)")
     ap.add_argument("--keep", metavar="DIR", default=None, help="keep reports, tick timings, logs and profiles here")
     ap.add_argument("--json", metavar="FILE", help="also write every figure as JSON")
     return ap
@@ -708,6 +760,8 @@ def cmd_distributed(rest: Sequence[str]) -> int:
         args.scale = QUICK_SCALE if "--scale" not in rest else args.scale
         args.scale_size = 20 if "--scale-size" not in rest else args.scale_size
         args.pings = 300 if "--pings" not in rest else args.pings
+    if args.code is not None and not (args.code / "misc_world" / "sim.py").is_file():
+        raise BenchError(f"--code {args.code}: no misc_world/sim.py there")
     engines = [e.strip() for e in args.engines.split(",") if e.strip()]
     if not engines or any(e not in ("grid", "physics") for e in engines):
         raise BenchError(f"--engines: use grid and/or physics, got {args.engines!r}")
@@ -732,6 +786,7 @@ def cmd_distributed(rest: Sequence[str]) -> int:
         if scale:
             failed |= _scale(console, command, args, scale, work, payload)
         if args.profile:
+            failed |= _thread_split(console, command, args, work, payload)
             failed |= _profile(console, command, args, work, payload)
     finally:
         if tmp is not None:
@@ -752,7 +807,8 @@ def _ratio_and_latency(console, command: str, args, engines: list[str], scale: l
     inproc = inprocess_run(m, k, "grid", args.repeat)
     inproc_phys = inprocess_run(m, k, "physics", args.repeat) if "physics" in engines else None
     cmd_grid = sim_run(m, k, engine="grid", work=work, tag="grid-cmd", timeout=args.timeout)
-    dist = {e: sim_run(m, k, world_engine=e, work=work, tag=f"dist-{e}", timeout=args.timeout) for e in engines}
+    dist = {e: sim_run(m, k, world_engine=e, work=work, tag=f"dist-{e}", timeout=args.timeout, code=args.code)
+            for e in engines}
     fan = sorted({k, *scale})
     pp = zenoh_pingpong(sizes["request"], sizes["reply"], args.pings, work=work, fanout=fan, skeleton_cpu_for=k)
     payload.update({"message_sizes": sizes, "inprocess": inproc, "inprocess_physics": inproc_phys,
@@ -844,7 +900,8 @@ def _scale(console, command: str, args, scale: list[int], work: Path, payload: d
               "command s", "in-process s", "run / in-process", "robot-ticks/s", "CPU ms / tick"):
         t.add_column(c, justify="left" if c == "complete" else "right")
     for k in scale:
-        r = sim_run(str(path), k, world_engine="grid", work=work, tag=f"scale-{k}", timeout=args.timeout)
+        r = sim_run(str(path), k, world_engine="grid", work=work, tag=f"scale-{k}", timeout=args.timeout,
+                    code=args.code)
         ip = inprocess_run(str(path), k, "grid", args.repeat)
         r["inprocess"] = ip
         rows.append(r)
@@ -865,13 +922,38 @@ def _scale(console, command: str, args, scale: list[int], work: Path, payload: d
     return failed
 
 
+def _thread_split(console, command: str, args, work: Path, payload: dict) -> bool:
+    """A distributed run (no profiler) with every thread's CPU sampled: where the CPU of a tick goes."""
+    r = sim_run(args.map, args.robots, world_engine="grid", work=work, tag="threads", threads=True,
+                timeout=args.timeout, code=args.code)
+    per = (r.get("cpu") or {}).get("threads_ms_per_tick") or {}
+    kinds = [k for k in ("agent", "world", "mapstore", "sim") if any(x.startswith(k + "/") for x in per)]
+    t = Table(title=f"CPU of one distributed tick by process and thread (misc-sim --map {args.map} --robots "
+              f"{args.robots} --world-engine grid, no profiler, /proc), ms per tick")
+    t.add_column("threads")
+    for k in kinds:
+        t.add_column(k + (f" (x{args.robots})" if k == "agent" else ""), justify="right")
+    t.add_column("all", justify="right")
+    for c in THREAD_CLASSES:
+        vals = [per.get(f"{k}/{c}", 0.0) for k in kinds]
+        t.add_row(c, *[f"{v:.3f}" for v in vals], f"{sum(vals):.3f}")
+    tot = [sum(per.get(f"{k}/{c}", 0.0) for c in THREAD_CLASSES) for k in kinds]
+    t.add_row("all threads", *[f"{v:.3f}" for v in tot], f"{sum(tot):.3f}")
+    tk = r.get("tick") or {}
+    _show(console, t, command, f"tick mean {_ms(tk.get('mean'))} ms in that run; the in-process engine's whole tick "
+          "(3 planners, engine, recorder) is in the latency table above; the planner is part of the agents' main "
+          "threads")
+    payload["threads"] = r
+    return not _run_ok(r)
+
+
 def _profile(console, command: str, args, work: Path, payload: dict) -> bool:
     prof_dir = work / "profiles"
     prof_dir.mkdir(parents=True, exist_ok=True)
     for f in prof_dir.glob("*.prof"):
         f.unlink()
     r = sim_run(args.map, args.robots, world_engine="grid", work=work, tag="profiled", profile_dir=prof_dir,
-                timeout=args.timeout)
+                timeout=args.timeout, code=args.code)
     profiles = load_profiles(prof_dir)
     split_rows = {}
     t = Table(title=f"Where a distributed tick's time goes (misc-sim --map {args.map} --robots {args.robots} "
