@@ -54,6 +54,7 @@ def system(procs, tmp_path, port):
 # ------------------------------------------------------------------------------- part 1: 127.0.0.1
 
 
+@pytest.mark.slow
 def test_frozen_agent_rejoins_within_the_grace(system, procs, tmp_path):
     """SIGSTOP robot 2 for 3 s (past its 1 s lease): failed to the others at once, back after SIGCONT
     at its body's cell; the run completes with robot 2 not failed and its replica equal to the store's."""
@@ -100,6 +101,60 @@ def test_frozen_agent_rejoins_within_the_grace(system, procs, tmp_path):
     print(f"frozen robot noticed after {noticed:.2f}s; lost at tick {lost['tick']}, rejoined at {back['tick']}")
 
 
+@pytest.mark.slow
+def test_restarted_agent_takes_its_body_back(system, procs, tmp_path):
+    """A crashed agent (SIGKILL) started again within the grace (as systemd does): the new process gets
+    the body where it stopped, with the map from the store, and goes on; the run completes."""
+    s = system(PILLARS, robots=3, world_args=("--rejoin-grace", "30", "--clock", "realtime", "--rtf", "10"))
+    s.start_all()
+    s.wait_tick(30)
+    os.kill(s.agents["2"].pid, signal.SIGKILL)
+    s.agents["2"].wait(timeout=10)
+    wait_until(lambda: s.last_tick is not None and "2" in s.last_tick.failed, 5.0, interval=0.01,
+               what="the world to take the killed robot for lost")
+    dump = tmp_path / "replica-2b.msgpack"
+    s.start_agent("2", "--start", "1,1", "--dump-map", str(dump))  # a start cell it does not get
+    wait_until(lambda: s.last_tick is not None and "2" in s.last_tick.live, 20, interval=0.02,
+               what="the restarted robot 2 to rejoin")
+    rep = s.wait_report(120)
+    assert rep["complete"], rep["uncovered"]
+    back = next(e for e in rep["events"] if e["event"] == "rejoin" and e["robot"] == "2")
+    assert rep["robots"]["2"]["status"] != "failed" and back["cell"] != [1, 1]
+    assert s.agents["2"].wait(timeout=30) == 0, procs.log("agent-2")[-2000:]
+    assert np.array_equal(dumped(dump).array(), s.snapshot())
+
+
+def test_lockstep_barrier_goes_on_without_a_lost_robot_and_takes_it_back(system, procs):
+    """Lockstep: the clock stops waiting for a robot once it is lost (the others go on), and when it is
+    back (SIGCONT right after) it is in the barrier again from the tick after it rejoined."""
+    try:
+        from misc_world.floorplan import load
+        from misc_world.world import build_engine
+
+        build_engine(load("paper"), "physics").add_robot("1", (33, 1), 1)
+    except Exception as e:  # noqa: BLE001
+        pytest.skip(f"the physics world is not usable on the paper plan: {e}")
+    s = system("paper", robots=3, engine="physics", world_args=("--rejoin-grace", "30"))
+    s.start_all()
+    s.wait_tick(30)
+    os.kill(s.agents["2"].pid, signal.SIGSTOP)
+    try:
+        wait_until(lambda: s.last_tick is not None and "2" in s.last_tick.failed, 6.0, interval=0.01,
+                   what="the world to take the frozen robot for lost")
+        lost_at = s.tick
+        s.wait_tick(lost_at + 20, 20)  # the others go on: it is out of the barrier
+    finally:
+        os.kill(s.agents["2"].pid, signal.SIGCONT)
+    wait_until(lambda: s.last_tick is not None and "2" in s.last_tick.live, 20, interval=0.01,
+               what="robot 2 to rejoin")
+    rep = s.wait_report(120)
+    assert rep["complete"], rep["uncovered"]
+    back = next(e for e in rep["events"] if e["event"] == "rejoin" and e["robot"] == "2")
+    assert rep["robots"]["2"]["status"] != "failed" and back["tick"] < rep["ticks"]
+    assert s.agents["2"].wait(timeout=30) == 0, procs.log("agent-2")[-2000:]
+
+
+@pytest.mark.slow
 def test_sigkilled_agent_is_failed_after_the_grace(system, procs):
     """A SIGKILLed agent never comes back: failed to the others at once (the run goes on without it),
     its body turns static when the grace is over, the report says failed."""
