@@ -446,7 +446,7 @@ def finish_dump(agent: Agent, path: str, wait: float) -> None:
     """``--dump-map``: wait for the run's end if we stopped early, converge with the store, write."""
     if agent.ended_status is not None and not agent.run_over:
         agent.wait_run_end(wait)
-    ok = agent.converge()
+    ok = agent.converge(3.0 if agent.stop_event.is_set() else 10.0)  # told to stop: do not hold it up long
     try:
         agent.dump_map(path)
     except OSError as e:
