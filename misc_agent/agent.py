@@ -57,6 +57,7 @@ from misc_mapstore.messages import (
     SyncRequest,
     Tick,
 )
+from misc_mapstore.viz_lite import AgentChanges, add_viewer_args, has_viewer_options
 from misc_mapstore.zenoh_cfg import ROBOT_LEASE_MS, add_zenoh_args, config_from_args
 
 log = logging.getLogger("misc.agent")
@@ -99,6 +100,7 @@ class Agent:
         self.rejoined_tick = -1  # tick of the last rejoin: Ticks before it that name us failed are stale
         self.rejoins = 0
         self._failed_before: frozenset[str] = frozenset()
+        self.view: AgentChanges | None = None  # Rerun: the planner's changes, when a viewer option is given
 
     # -- wiring ------------------------------------------------------------------------------------
 
@@ -313,6 +315,11 @@ class Agent:
         if gates != self.last_gates:
             self.last_gates = gates
             self._put(self.keys.gates(self.robot), wire.encode(wire.Gates(self.robot, gates)), block=False)
+        if self.view is not None:  # compares and buffers; a throttled frame sends the changes
+            st = tick.sim_time * obs.tick / tick.tick if tick.tick else 0.0
+            self.view.step(obs.tick, st, dec.phase, gates, p.route_goal if p.route else None, dec.events)
+            if dec.action == Action.STOP:
+                self.view.note(obs.tick, f"end: {dec.phase} at {list(p.cell)}", sim_time=st)
         if dec.action == Action.STOP:
             self.ended_status = dec.phase
             log.info("robot %s ends (%s) at tick %d", self.robot, dec.phase, obs.tick)
@@ -483,7 +490,42 @@ def build_parser() -> argparse.ArgumentParser:
                    help="on exit, write the replica (synced with the store) here as a misc-snapshot message")
     p.add_argument("--log-level", default="INFO")
     add_zenoh_args(p)
+    # Rerun (misc_mapstore.viz): agents/<id>/phase and /log, world/gates/<id>, world/robots/<id>/goal;
+    # process name agent-<id>, recording id default: the run id
+    add_viewer_args(p)
     return p
+
+
+class AgentRerun:
+    """This agent's Rerun logging (``misc_mapstore.viz.AgentView``, process ``agent-<id>``, recording id
+    default the run id), built in a background thread so that Rerun's import (about 0.6 s of CPU)
+    overlaps opening Zenoh; :meth:`ready` waits for it before the robot joins (an import during the
+    run would hold the GIL against the planner).  ``changes`` (an ``AgentChanges``, no Rerun) keeps
+    every change until the view sends it."""
+
+    def __init__(self, args: argparse.Namespace) -> None:
+        self.changes = AgentChanges(args.robot)
+        self.view = None
+        self._thread = threading.Thread(target=self._build, args=(args,), name="rerun-setup", daemon=True)
+        self._thread.start()
+
+    def _build(self, args: argparse.Namespace) -> None:
+        try:
+            from misc_mapstore.viz import AgentView, Viz
+
+            viz = Viz.from_args(args, recording_id=args.recording_id or args.run, process=f"agent-{args.robot}")
+            self.view = AgentView(viz, self.changes)
+        except Exception as e:  # noqa: BLE001 - no viewer, the robot goes on
+            log.warning("robot %s: Rerun logging disabled: %s: %s", args.robot, type(e).__name__, e)
+
+    def ready(self, timeout: float = 30.0) -> None:
+        self._thread.join(timeout)
+
+    def close(self, timeout: float = 10.0) -> None:
+        """Send what is left and close the recording (waits for the setup, bounded)."""
+        self._thread.join(timeout)
+        if self.view is not None:
+            self.view.close()
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -502,6 +544,7 @@ def main(argv: list[str] | None = None) -> int:
     except ValueError as e:
         print(f"misc-agent: {e}", file=sys.stderr)
         return EXIT_BAD_ARGS
+    viewer = AgentRerun(args) if has_viewer_options(args) else None
     stop = threading.Event()
     old = {s: signal.signal(s, lambda *_: stop.set()) for s in (signal.SIGINT, signal.SIGTERM)}
     session = None
@@ -518,6 +561,8 @@ def main(argv: list[str] | None = None) -> int:
                   spawn_timeout=args.spawn_timeout, idle_timeout=args.idle_timeout)
     agent.stop_event = stop
     try:
+        if viewer is not None:
+            viewer.ready()  # Rerun set up before the robot joins: none of it during the run
         agent.declare()
         rep = agent.spawn()
         if rep is None:
@@ -530,11 +575,16 @@ def main(argv: list[str] | None = None) -> int:
             return EXIT_NO_WORLD
         log.info("robot %s has a body at %s heading %d (tick %d)", args.robot, list(rep.cell), rep.heading, rep.tick)
         agent.start(rep)
+        if viewer is not None:
+            viewer.changes.cell_size = float(rep.cell_size or 1.0)
+            agent.view = viewer.changes
         rc = agent.run()
         if args.dump_map:
             finish_dump(agent, args.dump_map, args.idle_timeout)
         return rc
     finally:
+        if viewer is not None:
+            viewer.close()
         agent.close()
         session.close()
         for s, h in old.items():

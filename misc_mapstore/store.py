@@ -28,6 +28,7 @@ from misc_mapstore.keys import Keys, valid_run_id
 from misc_mapstore.lattice import Delta, Replica, Snapshot, valid_writer_id
 from misc_mapstore.messages import SyncReply, SyncRequest
 from misc_mapstore.persist import DeltaLog, PersistError, recover
+from misc_mapstore.viz_lite import add_viewer_args, has_viewer_options
 from misc_mapstore.zenoh_cfg import add_zenoh_args, config_from_args
 
 DEFAULT_LISTEN = "tcp/127.0.0.1:7447"
@@ -317,7 +318,85 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--verbose", action="store_true", help="log every rejected message")
     add_zenoh_args(p)
+    # Rerun (misc_mapstore.viz): store/map about once a second and store/stats/*; process name "store"
+    add_viewer_args(p)
     return p
+
+
+class StoreViewer:
+    """The store's Rerun logging (``misc_mapstore.viz.StoreView``, process ``store``, recording id
+    ``--recording-id`` or the run id): its map and counters at the run's latest tick, which it follows
+    on ``misc/<run>/progress`` (the world's, twice a second).  Built only when a viewer option is given,
+    in a background thread once the run has started (or after ``SETUP_DELAY_S``): Rerun's import, about
+    0.6 s of CPU, then neither delays the store's service nor competes with the other processes'
+    start-up, and the store is not on the clock's path."""
+
+    SETUP_DELAY_S = 10.0
+
+    def __init__(self, args: argparse.Namespace, session: zenoh.Session, keys: Keys, store: MapStore) -> None:
+        self.store = store
+        self.tick: int | None = None
+        self.sim_time: float | None = None
+        self.view = None
+        self._started = threading.Event()  # the run's clock is going: time to set up
+        self._sub = session.declare_subscriber(keys.progress, self._on_progress)
+        self._thread = threading.Thread(target=self._build, args=(args,), name="rerun-setup", daemon=True)
+        self._thread.start()
+
+    def _build(self, args: argparse.Namespace) -> None:
+        self._started.wait(self.SETUP_DELAY_S)
+        try:
+            from misc_mapstore.viz import StoreView, Viz
+
+            viz = Viz.from_args(args, recording_id=getattr(args, "recording_id", None) or args.run, process="store")
+            self.view = StoreView(viz, _cell_size(args))
+        except Exception as e:  # noqa: BLE001 - no viewer, the store serves on
+            print(f"misc-mapstore: Rerun logging disabled: {type(e).__name__}: {e}", file=sys.stderr, flush=True)
+
+    def _on_progress(self, sample: zenoh.Sample) -> None:
+        from misc_mapstore.messages import Progress
+
+        try:
+            pr = wire.decode(sample.payload.to_bytes(), Progress)
+        except Exception:  # noqa: BLE001 - anything on the key: ignored
+            return
+        if self.tick is None or pr.tick >= self.tick:
+            self.tick, self.sim_time = pr.tick, pr.sim_time
+        if pr.tick > 0 or pr.finished:
+            self._started.set()
+
+    def update(self, force: bool = False) -> None:
+        view = self.view
+        if view is None:
+            return
+        st = self.store.stats
+        stats = {"received": st.received, "applied": st.applied, "rejected": st.rejected}
+        view.update(self.tick if self.tick is not None else 0, self.sim_time or 0.0, stats,
+                    self.store.snapshot, force=force)
+
+    def unsubscribe(self) -> None:
+        if self._sub is not None:
+            with contextlib.suppress(Exception):
+                self._sub.undeclare()
+            self._sub = None
+
+    def close(self) -> None:
+        """The final frame (call after the store is closed: every delta it acknowledged is in), close."""
+        self.unsubscribe()
+        self._started.set()
+        self._thread.join(15.0)
+        self.update(force=True)
+        if self.view is not None:
+            self.view.close()
+
+
+def _cell_size(args: argparse.Namespace) -> float:
+    if getattr(args, "map", None):
+        with contextlib.suppress(Exception):
+            from misc_world import floorplan
+
+            return float(floorplan.load(args.map, args.robot_diameter).cell_size)
+    return 1.0
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -363,8 +442,11 @@ def main(argv: list[str] | None = None) -> int:
         store.close()
         return 2
     zs = None
+    viewer = None
     try:
         zs = ZenohStore(session, keys, store, verbose=args.verbose)
+        if has_viewer_options(args):
+            viewer = StoreViewer(args, session, keys, store)
         print(
             f"misc-mapstore: ready run={args.run} grid={rows}x{cols} mode={mode} listen={','.join(listen) or '-'}"
             f" connect={','.join(args.connect) or '-'}",
@@ -375,11 +457,17 @@ def main(argv: list[str] | None = None) -> int:
             if args.stats and time.monotonic() >= next_stats:
                 print(f"misc-mapstore: stats {store.stats_line()}", flush=True)
                 next_stats += args.stats
+            if viewer is not None:
+                viewer.update()
     finally:
+        if viewer is not None:
+            viewer.unsubscribe()
         if zs is not None:
             zs.close()
         session.close()
         store.close()
+        if viewer is not None:
+            viewer.close()
         print(f"misc-mapstore: stats {store.stats_line()}", flush=True)
     return 0
 

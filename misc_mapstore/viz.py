@@ -6,7 +6,8 @@ viewer merges them into one timeline.  Each ``Viz`` owns an explicit ``rr.Record
 the global one), so several can live in one process.  A disabled ``Viz`` (no sink asked for) does
 nothing, and no method ever raises into the caller: a failure is logged once as a warning.
 
-Command line (:func:`add_viewer_args`)::
+Command line (:func:`add_viewer_args`, defined in ``misc_mapstore.viz_lite`` so that parsing them
+never imports Rerun; a process imports this module only when one of them is given)::
 
     --viewer               spawn the native viewer (or reuse one on 127.0.0.1:9876); without a display
                            (no DISPLAY / WAYLAND_DISPLAY on Linux) print one message and go on
@@ -23,21 +24,40 @@ Command line (:func:`add_viewer_args`)::
                            or merge them with :func:`merge_rrd`.
     --recording-id ID      default: the run id given by the caller
 
-Entity paths (world units: x right, y down, origin top-left, see ``misc_world.plan``)::
+``misc-world run``, ``misc-mapstore`` and ``misc-agent`` each take these options (the recording id
+defaults to their ``--run``), so an agent on another machine streams to the same viewer with
+``--connect-viewer URL``.  ``misc-sim`` spawns or serves the viewer once and passes every child
+:func:`child_viewer_argv`: ``--connect-viewer`` to that viewer, ``--recording-id`` = the run id, and
+``--rrd FILE`` to every child when FILE holds ``{process}`` (``run-{process}.rrd``: ``run-world.rrd``,
+``run-store.rrd``, ``run-agent-1.rrd`` ...), to the world only otherwise.
 
-    world/plan                        true floor plan: walls, polygons or blocked-cell outlines (static)
-    world/map                         shared map, SegmentationImage (pixel = cell) scaled by cell size,
-                                      classes 0 unknown, 1 planned, 2 obstacle, 3 covered
-    world/gates/<id>                  a robot's GATE cells (boxes)
-    world/robots/<id>/disc            disc of the robot's true radius, label = id
-    world/robots/<id>/heading         heading arrow
-    world/robots/<id>/trajectory      the positions logged so far (one strip)
-    world/robots/<id>/target          target cell (box)
-    world/robots/<id>/phase           phase as a text label above the robot
-    events                            TextLog (join, hand-over, gate, kill, failure, add, stop, done)
-    metrics/coverage                  covered / coverable (fraction)
-    metrics/repetition                repetition rate
-    metrics/moves/<id>                moves per robot
+Entity paths (world units: x right, y down, origin top-left, see ``misc_world.plan``), and who logs
+them (world = ``misc-world run`` or the in-process engine, agent = ``misc-agent``, store =
+``misc-mapstore``)::
+
+    world/plan                        world: true floor plan: walls, polygons or blocked-cell outlines
+                                      (static)
+    world/map                         world: shared map (the world's replica), SegmentationImage (pixel =
+                                      cell) scaled by cell size, classes 0 unknown, 1 planned, 2 obstacle,
+                                      3 covered
+    world/gates/<id>                  a robot's GATE cells (boxes): its agent (the in-process engine: world)
+    world/robots/<id>/disc            world: disc of the robot's true radius, label = id
+    world/robots/<id>/heading         world: heading arrow
+    world/robots/<id>/trajectory      world: the path driven so far (one strip)
+    world/robots/<id>/target          world: target cell, the next cell its last action named (box)
+    world/robots/<id>/phase           world: phase as a text label above the robot
+    world/robots/<id>/goal            agent: where its trip in progress ends (route goal, box; cleared
+                                      when it has none)
+    agents/<id>/phase                 agent: its planner's phase, a TextLog line at each change
+    agents/<id>/log                   agent: its planner's events (hand-over, gate-set R,C, gate-closed
+                                      R,C), its end (done / stopped) and rejoins, as TextLog lines
+    events                            world: TextLog of the run (join, hand-over, gate, kill, failure,
+                                      add, stop, done)
+    metrics/coverage                  world: covered / coverable (fraction)
+    metrics/repetition                world: repetition rate
+    metrics/moves/<id>                world: moves per robot
+    store/map                         store: its merged map, SegmentationImage as world/map (about 1/s)
+    store/stats/<name>                store: received, applied, rejected delta messages (Scalars)
 
 Timelines: ``tick`` (sequence) and ``sim_time`` (duration, seconds) on every call that takes them.
 
@@ -70,7 +90,7 @@ import time
 import uuid
 import zlib
 from collections.abc import Callable, Iterable, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -78,11 +98,22 @@ import numpy as np
 import rerun as rr
 import rerun.blueprint as rrb
 
+from misc_mapstore.viz_lite import (  # noqa: F401 - re-exported: these live without rerun
+    DEFAULT_BIND,
+    AgentChanges,
+    MapThrottle,
+    Throttle,
+    add_viewer_args,
+    child_viewer_argv,
+    has_viewer_options,
+    rrd_path,
+    viewer_argv,
+)
+
 log = logging.getLogger(__name__)
 
 APP_ID = "misc"
 DEFAULT_VIEWER_PORT = 9876
-DEFAULT_BIND = "127.0.0.1"
 
 # cell states (misc_mapstore.lattice) -> label, colour; shared with misc_world.figure
 STATE_LABELS = ("unknown", "planned", "obstacle", "covered")
@@ -122,81 +153,12 @@ def robot_colour(robot: str) -> tuple[int, int, int]:
 # --------------------------------------------------------------------------------------- arguments
 
 
-def add_viewer_args(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
-    """Add the Rerun options (see the module docstring) to a parser; returns the parser."""
-    g = parser.add_argument_group("Rerun viewer")
-    g.add_argument("--viewer", action="store_true", help="spawn the native Rerun viewer")
-    g.add_argument("--connect-viewer", metavar="URL", default=None,
-                   help="stream to a running viewer, e.g. rerun+http://127.0.0.1:9876/proxy")
-    g.add_argument("--serve-viewer", metavar="PORT", type=int, default=None,
-                   help="serve the web viewer on PORT and its gRPC proxy on PORT+1 (bound to --bind)")
-    g.add_argument("--bind", metavar="ADDR", default=DEFAULT_BIND,
-                   help="address --serve-viewer binds (default 127.0.0.1)")
-    g.add_argument("--rrd", metavar="FILE", default=None,
-                   help="save the recording to FILE; '{process}' in FILE becomes the process name")
-    g.add_argument("--recording-id", metavar="ID", default=None, help="Rerun recording id (default: run id)")
-    return parser
-
-
-def viewer_argv(args: argparse.Namespace, process: str | None = None) -> list[str]:
-    """The Rerun options of ``args`` as a command line to pass on to a child process.
-
-    ``--viewer`` and ``--serve-viewer`` are not passed on (the parent spawns or serves once and the
-    children connect): pass ``connect_url`` via ``--connect-viewer`` instead, see :attr:`Viz.connect_url`.
-    """
-    out: list[str] = []
-    if getattr(args, "connect_viewer", None):
-        out += ["--connect-viewer", args.connect_viewer]
-    if getattr(args, "rrd", None):
-        out += ["--rrd", args.rrd]
-    if getattr(args, "recording_id", None):
-        out += ["--recording-id", args.recording_id]
-    return out
-
-
-def rrd_path(pattern: str, process: str) -> str:
-    """The file a process writes for ``--rrd pattern``: ``{process}`` replaced, else as given."""
-    return pattern.replace("{process}", process) if "{process}" in pattern else pattern
-
-
 def merge_rrd(inputs: Sequence[str | Path], output: str | Path, timeout_s: float = 60.0) -> None:
     """Merge several .rrd files (e.g. one per process of a run) into one with ``rerun rrd merge``."""
     cmd = [*_rerun_cli(), "rrd", "merge", *map(str, inputs), "-o", str(output)]
     subprocess.run(cmd, check=True, capture_output=True, timeout=timeout_s, env=_child_env())
 
 
-# --------------------------------------------------------------------------------------- throttle
-
-
-@dataclass
-class Throttle:
-    """Decide when to log something costly (the map, the robots): ``should_log(tick)``.
-
-    True on the first call, when ``force`` is set (log the final frame!), when ``every_ticks`` ticks
-    have passed since the last True, or when ``min_interval_s`` of wall time has. With both limits
-    None it is always True.  Use ``every_ticks`` alone for a recording that is the same every run.
-    """
-
-    min_interval_s: float | None = 0.2
-    every_ticks: int | None = None
-    clock: Callable[[], float] = time.monotonic
-    _last_wall: float | None = field(default=None, init=False, repr=False)
-    _last_tick: int | None = field(default=None, init=False, repr=False)
-
-    def should_log(self, tick: int | None = None, *, force: bool = False) -> bool:
-        now = self.clock()
-        ok = force or self._last_wall is None or (self.min_interval_s is None and self.every_ticks is None)
-        if not ok and self.every_ticks is not None and tick is not None and self._last_tick is not None:
-            ok = tick - self._last_tick >= self.every_ticks
-        if not ok and self.min_interval_s is not None:
-            ok = now - self._last_wall >= self.min_interval_s
-        if ok:
-            self._last_wall = now
-            self._last_tick = tick
-        return ok
-
-
-MapThrottle = Throttle
 
 
 # --------------------------------------------------------------------------------------- processes
@@ -401,6 +363,16 @@ def _runs(mask: np.ndarray) -> list[tuple[int, int]]:
     return list(zip(np.flatnonzero(d == 1).tolist(), np.flatnonzero(d == -1).tolist(), strict=True))
 
 
+def _batcher_config() -> rr.ChunkBatcherConfig | None:
+    """Rerun's micro-batching every 0.1 s unless RERUN_FLUSH_TICK_SECS says otherwise (a network sink
+    would wake every 8 ms; the callers throttle their frames to 0.2 s anyway)."""
+    if os.environ.get("RERUN_FLUSH_TICK_SECS"):
+        return None
+    from datetime import timedelta
+
+    return rr.ChunkBatcherConfig(flush_tick=timedelta(seconds=0.1))
+
+
 class Viz:
     """One process's handle on the run's Rerun recording (see the module docstring)."""
 
@@ -415,8 +387,7 @@ class Viz:
         self._warned = False
         self._cell_size: float | None = None
         self._extent: tuple[float, float] | None = None
-        self._map_scale: float | None = None
-        self._map_static_done = False
+        self._map_scale: dict[str, float] = {}  # map entity -> the cell size its transform scales by
         self._trajectories: dict[str, list[tuple[float, float]]] = {}
 
     # ---- construction
@@ -480,7 +451,7 @@ class Viz:
                     connect_url = connect_url or url
             if not sinks:
                 return cls.disabled(process)
-            rec = rr.RecordingStream(app_id, recording_id=rid)
+            rec = rr.RecordingStream(app_id, recording_id=rid, batcher_config=_batcher_config())
             rec.set_sinks(*sinks)
         except Exception as exc:  # noqa: BLE001 - a viewer problem must not stop a run
             print(f"misc: [{process}] Rerun logging disabled: {type(exc).__name__}: {exc}", file=sys.stderr)
@@ -526,17 +497,16 @@ class Viz:
         if sim_time is not None:
             rec.set_time("sim_time", duration=float(sim_time))
 
-    def _static_map(self, cell_size: float) -> None:
+    def _static_map(self, cell_size: float, entity: str = "world/map") -> None:
         rec = self._rec
-        if not self._map_static_done:
+        if entity not in self._map_scale:
             ctx = rr.AnnotationContext(
                 [rr.AnnotationInfo(id=i, label=STATE_LABELS[i], color=STATE_COLOURS[i]) for i in range(4)]
             )
-            rec.log("world/map", ctx, static=True)
-            self._map_static_done = True
-        if self._map_scale != cell_size:
-            rec.log("world/map", rr.Transform3D(scale=[cell_size, cell_size, 1.0]), static=True)
-            self._map_scale = cell_size
+            rec.log(entity, ctx, static=True)
+        if self._map_scale.get(entity) != cell_size:
+            rec.log(entity, rr.Transform3D(scale=[cell_size, cell_size, 1.0]), static=True)
+            self._map_scale[entity] = cell_size
 
     # ---- what the processes log
 
@@ -591,16 +561,17 @@ class Viz:
 
     @_safe
     def log_map(self, grid_array: Any, cell_size: float, tick: int | None = None,
-                sim_time: float | None = None) -> None:
-        """The shared map (a Grid or its (rows, cols) uint8 array) as a segmentation image."""
+                sim_time: float | None = None, *, entity: str = "world/map") -> None:
+        """The shared map (a Grid or its (rows, cols) uint8 array) as a segmentation image at
+        ``entity`` (the world's replica: ``world/map``; the store's own copy: ``store/map``)."""
         arr = np.ascontiguousarray(getattr(grid_array, "array", grid_array), dtype=np.uint8)
         s = float(cell_size)
         self._cell_size = s
         if self._extent is None:
             self._extent = (arr.shape[1] * s, arr.shape[0] * s)
-        self._static_map(s)
+        self._static_map(s, entity)
         self._time(tick, sim_time)
-        self._rec.log("world/map", rr.SegmentationImage(arr, opacity=0.8, draw_order=_Z_MAP))
+        self._rec.log(entity, rr.SegmentationImage(arr, opacity=0.8, draw_order=_Z_MAP))
 
     @_safe
     def log_gates(self, robot: str, cells: Iterable[Sequence[int]], cell_size: float | None = None,
@@ -692,18 +663,181 @@ class Viz:
             bounds = rrb.VisualBounds2D(x_range=[0.0, float(width)], y_range=[0.0, float(height)])
         blueprint = rrb.Blueprint(
             rrb.Horizontal(
-                rrb.Spatial2DView(origin="world", name="floor plan", visual_bounds=bounds),
+                rrb.Tabs(
+                    rrb.Spatial2DView(origin="world", name="floor plan", visual_bounds=bounds),
+                    rrb.Spatial2DView(origin="store", name="store map", visual_bounds=bounds),
+                    active_tab=0,
+                ),
                 rrb.Vertical(
                     rrb.TimeSeriesView(origin="metrics", contents=["metrics/coverage", "metrics/repetition"],
                                        name="coverage / repetition"),
                     rrb.TimeSeriesView(origin="metrics/moves", name="moves per robot"),
-                    rrb.TextLogView(origin="events", name="events"),
+                    rrb.Tabs(
+                        rrb.TextLogView(origin="events", name="events"),
+                        rrb.TextLogView(origin="agents", name="agents"),
+                        rrb.TimeSeriesView(origin="store/stats", name="store"),
+                        active_tab=0,
+                    ),
                 ),
                 column_shares=[3, 2],
             ),
             collapse_panels=True,
         )
         self._rec.send_blueprint(blueprint)
+
+
+# --------------------------------------------------------------------------------------- process views
+
+
+def _time_columns(rows: Sequence[tuple]) -> list[rr.TimeColumn]:
+    """``tick`` and ``sim_time`` index columns of buffered rows whose first two fields are (tick, sim_time)."""
+    ticks = np.asarray([r[0] for r in rows], dtype=np.int64)
+    sim = np.asarray([r[1] for r in rows], dtype=np.float64)
+    return [rr.TimeColumn("tick", sequence=ticks), rr.TimeColumn("sim_time", duration=sim)]
+
+
+class _View:
+    """What the process views share: a Viz, a Throttle, warn once, never raise into the caller."""
+
+    def __init__(self, viz: Viz, throttle: Throttle) -> None:
+        self.viz = viz
+        self.throttle = throttle
+        self.frames = 0
+        self._warned = False
+
+    @property
+    def enabled(self) -> bool:
+        return self.viz.enabled
+
+    def _warn(self, exc: Exception) -> None:
+        if not self._warned:
+            self._warned = True
+            log.warning("rerun logging of %s failed (%s: %s); further failures are silent", self.viz.process,
+                        type(exc).__name__, exc)
+
+
+class AgentView(_View):
+    """An agent's own part of the run's recording: its phase, its route goal, its GATE cells and its
+    planner's events (entity paths ``agents/<id>/phase``, ``agents/<id>/log``, ``world/gates/<id>``,
+    ``world/robots/<id>/goal``; the world logs the robot's body, target, phase label and the run's
+    events, so nothing here repeats it).
+
+    The agent records into an :class:`AgentChanges` (no Rerun needed; a compare per tick); this view,
+    once built, becomes its ``sink``: the changes' throttle (default at most every 0.25 s of wall
+    time) asks it to :meth:`flush`, which sends what was gathered as columns at each change's own
+    tick, so a throttled recording still holds every change.  :meth:`close` sends the rest and closes
+    the Viz.
+    """
+
+    def __init__(self, viz: Viz, changes: AgentChanges | str, cell_size: float | None = None) -> None:
+        changes = changes if isinstance(changes, AgentChanges) else AgentChanges(str(changes))
+        super().__init__(viz, changes.throttle)
+        self.changes = changes
+        if cell_size:
+            changes.cell_size = float(cell_size)
+        self.robot = changes.robot
+        part = _part(self.robot)
+        self.paths = {"phase": f"agents/{part}/phase", "log": f"agents/{part}/log",
+                      "gates": f"world/gates/{part}", "goal": f"world/robots/{part}/goal"}
+        changes.sink = self if viz.enabled else None
+
+    def step(self, *args: Any, **kwargs: Any) -> None:
+        """:meth:`AgentChanges.step` (then a flush when the throttle says so)."""
+        self.changes.step(*args, **kwargs)
+
+    def note(self, *args: Any, **kwargs: Any) -> None:
+        self.changes.note(*args, **kwargs)
+
+    def flush(self) -> None:
+        """Send what was gathered since the last frame (never raises)."""
+        rec = self.viz.recording
+        if rec is None or not self.changes.pending():
+            return
+        rows = self.changes.take()
+        self.frames += 1
+        try:
+            self._send(rec, rows)
+        except Exception as exc:  # noqa: BLE001 - logging must never break a run
+            self._warn(exc)
+
+    def _send(self, rec: rr.RecordingStream, rows: dict[str, list[tuple]]) -> None:
+        if rows["phase"]:
+            r = rows["phase"]
+            rec.send_columns(self.paths["phase"], indexes=_time_columns(r),
+                             columns=rr.TextLog.columns(text=[x[2] for x in r], level=["INFO"] * len(r)))
+        if rows["log"]:
+            r = rows["log"]
+            rec.send_columns(self.paths["log"], indexes=_time_columns(r),
+                             columns=rr.TextLog.columns(text=[x[2] for x in r], level=[x[3] for x in r]))
+        colour = np.asarray(robot_colour(self.robot), dtype=np.uint8)
+        s = float(self.changes.cell_size or 1.0)
+        for name, half, radius in (("gates", 0.45, 0.06), ("goal", 0.3, 0.1)):
+            r = rows[name]
+            if not r:
+                continue
+            # one partition per change (an empty one clears the boxes)
+            sets = [x[2] if name == "gates" else ((x[2],) if x[2] is not None else ()) for x in r]
+            cells = np.asarray([c for cs in sets for c in cs], dtype=np.float64).reshape(-1, 2)
+            n = len(cells)
+            centres = np.stack([(cells[:, 1] + 0.5) * s, (cells[:, 0] + 0.5) * s], axis=1)
+            cols = rr.Boxes2D.columns(centers=centres, half_sizes=np.full_like(centres, s * half),
+                                      colors=np.tile(colour, (n, 1)),
+                                      radii=np.full(n, max(s * radius, 0.5), dtype=np.float32))
+            rec.send_columns(self.paths[name], indexes=_time_columns(r),
+                             columns=cols.partition([len(cs) for cs in sets]))
+
+    def close(self) -> None:
+        """Send the rest and close the Viz (flush the .rrd).  Idempotent."""
+        self.changes.sink = None
+        self.flush()
+        self.viz.close()
+
+
+class StoreView(_View):
+    """The store's part of the run's recording: its own copy of the map as a segmentation image at
+    ``store/map`` (the true merged map, against the world's replica at ``world/map``) and its counters
+    at ``store/stats/<name>`` (received, applied, rejected delta messages), at most once per
+    :class:`Throttle` interval (default 1 s), the map only when the store applied something since.
+    The ``tick`` is the run's latest known one (the store follows ``Progress``)."""
+
+    def __init__(self, viz: Viz, cell_size: float, *, throttle: Throttle | None = None) -> None:
+        super().__init__(viz, throttle if throttle is not None else Throttle(min_interval_s=1.0))
+        self.cell_size = float(cell_size) if cell_size and cell_size > 0 else 1.0
+        self._applied: int | None = None
+
+    def update(self, tick: int | None, sim_time: float | None, stats: dict[str, int],
+               grid: Callable[[], Any], *, force: bool = False) -> None:
+        """Log ``stats`` and (when ``stats['applied']`` moved, or forced) the map ``grid()`` returns (a
+        Grid, a (rows, cols) uint8 array or a Snapshot), when the throttle says so or ``force``."""
+        if not self.viz.enabled or not self.throttle.should_log(tick, force=force):
+            return
+        try:
+            self.frames += 1
+            applied = stats.get("applied")
+            if force or applied != self._applied:
+                self._applied = applied
+                g = grid()
+                if hasattr(g, "cells") and hasattr(g, "versions"):  # a Snapshot
+                    g = g.array()
+                self.viz.log_map(g, self.cell_size, tick, sim_time, entity="store/map")
+            rec = self.viz.recording
+            if rec is None:
+                return
+            self.viz._time(tick, sim_time)
+            for name, value in sorted(stats.items()):
+                rec.log(f"store/stats/{_part(name)}", rr.Scalars(float(value)))
+        except Exception as exc:  # noqa: BLE001
+            self._warn(exc)
+
+    def close(self) -> None:
+        self.viz.close()
+
+
+def recordings(path: str | Path) -> list[tuple[str, str]]:
+    """(application id, recording id) of each recording in an .rrd file."""
+    import rerun.chunk as rc
+
+    return [(e.application_id, e.recording_id) for e in rc.RrdReader(str(path)).recordings()]
 
 
 # --------------------------------------------------------------------------------------- reading back

@@ -1,4 +1,6 @@
-"""``misc-bench viewer``: what Rerun logging costs the in-process run (issue 6: at most 1.5 times).
+"""``misc-bench viewer``: what Rerun logging costs the in-process run (issue 6: at most 1.5 times);
+``misc-bench viewer distributed``: the same for the distributed run, every process logging
+(:func:`distributed_overhead`).
 
 The same run (map, robots, seed) is timed without any sink and with an .rrd sink attached (a
 :class:`~misc_world.viz_run.RunLogger` on ``on_tick``), the second timing covering everything the
@@ -103,20 +105,111 @@ def format_result(r: dict) -> str:
             f"(limit {r['max_ratio']}: {'ok' if r['ok'] else 'TOO SLOW'})")
 
 
+# ---- the distributed run: every process logging (misc-sim --rrd DIR/run-{process}.rrd)
+
+
+def _sim_once(map_name: str, robots: int, world_engine: str, work: Path, tag: str, rrd: bool,
+              timeout_s: float) -> tuple[float, float | None, dict | None, int]:
+    """One ``misc-sim`` (store, world, one agent per robot), timed from outside: (command seconds, the
+    report's run seconds, the report, bytes of .rrd written)."""
+    import subprocess
+
+    report = work / f"{tag}-report.json"
+    report.unlink(missing_ok=True)
+    rrd_dir = work / f"{tag}-rrd"
+    cmd = [sys.executable, "-c", "import sys; from misc_world.sim import main; sys.exit(main())",
+           "--map", map_name, "--robots", str(robots), "--world-engine", world_engine, "--quiet",
+           "--report", str(report), "--timeout", f"{timeout_s:.0f}", "--run", f"bench-viewer-{tag}"]
+    if rrd:
+        cmd += ["--rrd", str(rrd_dir / "run-{process}.rrd")]
+    gc.collect()
+    t0 = time.perf_counter()
+    subprocess.run(cmd, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                   timeout=timeout_s + 60, check=False)
+    wall = time.perf_counter() - t0
+    try:
+        rep = json.loads(report.read_text())
+    except (OSError, ValueError):
+        rep = None
+    size = sum(f.stat().st_size for f in rrd_dir.glob("*.rrd")) if rrd_dir.is_dir() else 0
+    return wall, (rep or {}).get("wall_time_s"), rep, size
+
+
+def distributed_overhead(map: str = "gates", robots: int = 3, *, repeat: int = 3,  # noqa: A002
+                         world_engine: str = "grid", timeout_s: float = 300.0,
+                         work_dir: str | Path | None = None) -> dict:
+    """The distributed run (``misc-sim --world-engine grid``: mapstore, world and one agent process per
+    robot over Zenoh on 127.0.0.1) without and with ``--rrd DIR/run-{process}.rrd`` (every process
+    logging to its own file), interleaved after one warm-up of each; medians of the whole command's
+    wall time (process start-up and shut-down included: each process imports Rerun, about a second of
+    CPU) and of the run itself (the world's clock, the report's ``wall_time_s``), and their ratios.
+    ``ok`` when the command's ratio is at most :data:`MAX_RATIO` and every run was complete."""
+    with tempfile.TemporaryDirectory(prefix="misc-bench-viewer-dist-", dir=work_dir) as tmp:
+        work = Path(tmp)
+        _sim_once(map, robots, world_engine, work, "warm-plain", False, timeout_s)
+        _sim_once(map, robots, world_engine, work, "warm-rrd", True, timeout_s)
+        plain, logged, plain_run, logged_run = [], [], [], []
+        complete, ticks, size = True, None, 0
+        for i in range(max(1, repeat)):
+            for rrd, walls, runs in ((False, plain, plain_run), (True, logged, logged_run)):
+                w, r, rep, n = _sim_once(map, robots, world_engine, work, f"{i}-{'rrd' if rrd else 'plain'}", rrd,
+                                         timeout_s)
+                walls.append(w)
+                complete = complete and bool(rep and rep.get("complete"))
+                if r is not None:
+                    runs.append(r)
+                if rep is not None:
+                    ticks = rep.get("ticks")
+                size = max(size, n)
+    p, q = statistics.median(plain), statistics.median(logged)
+    pr = statistics.median(plain_run) if plain_run else None
+    qr = statistics.median(logged_run) if logged_run else None
+    ratio = q / p if p > 0 else float("inf")
+    run_ratio = qr / pr if pr and qr else None
+    return {
+        "variant": "distributed", "map": map, "robots": robots, "world_engine": world_engine, "ticks": ticks,
+        "repeat": len(plain), "plain_s": round(p, 3), "logged_s": round(q, 3), "ratio": round(ratio, 3),
+        "plain_run_s": round(pr, 3) if pr else None, "logged_run_s": round(qr, 3) if qr else None,
+        "run_ratio": round(run_ratio, 3) if run_ratio else None, "max_ratio": MAX_RATIO,
+        "ok": ratio <= MAX_RATIO and complete, "complete": complete, "rrd_bytes": size,
+        "plain_runs_s": [round(x, 3) for x in plain], "logged_runs_s": [round(x, 3) for x in logged],
+    }
+
+
+def format_distributed(r: dict) -> str:
+    run = (f"; the run itself {r['plain_run_s'] * 1e3:.0f} ms vs {r['logged_run_s'] * 1e3:.0f} ms, ratio "
+           f"{r['run_ratio']:.2f}" if r.get("run_ratio") else "")
+    return (f"viewer overhead of the distributed run on {r['map']} with {r['robots']} robots "
+            f"(--world-engine {r['world_engine']}, {r['ticks']} ticks, median of {r['repeat']}): misc-sim without "
+            f"{r['plain_s']:.2f} s, with --rrd run-{{process}}.rrd {r['logged_s']:.2f} s "
+            f"({r['rrd_bytes'] / 1024:.0f} KiB): ratio {r['ratio']:.2f}{run} "
+            f"(limit {r['max_ratio']}: {'ok' if r['ok'] else 'TOO SLOW' if r['complete'] else 'RUN INCOMPLETE'})")
+
+
 def main(argv: Sequence[str] | None = None) -> int:
-    """``misc-bench viewer [--map M] [--robots K] [--repeat N] [--json]``; argv[0] may be "viewer".
-    Exit status 1 when the ratio exceeds 1.5."""
+    """``misc-bench viewer [distributed] [--map M] [--robots K] [--repeat N] [--json]``; argv[0] may be
+    "viewer".  Without ``distributed``: the in-process run (default map paper); with it: the distributed
+    run, every process logging (default map gates).  Exit status 1 when the ratio exceeds 1.5."""
     argv = list(sys.argv[1:] if argv is None else argv)
     if argv and argv[0] == "viewer":
         argv = argv[1:]
-    ap = argparse.ArgumentParser(prog="misc-bench viewer", description="Rerun logging overhead of the in-process run")
-    ap.add_argument("--map", default="paper")
+    distributed = bool(argv) and argv[0] == "distributed"
+    if distributed:
+        argv = argv[1:]
+    ap = argparse.ArgumentParser(prog="misc-bench viewer", description="Rerun logging overhead of the in-process "
+                                 "run, or with 'distributed' first of the distributed run (every process logging)")
+    ap.add_argument("--map", default=None, help="default: paper (in-process), gates (distributed)")
     ap.add_argument("--robots", type=int, default=3)
     ap.add_argument("--repeat", type=int, default=3)
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--world-engine", choices=("grid", "physics"), default="grid", help="distributed: the world's engine")
     ap.add_argument("--json", action="store_true", help="print the result as JSON")
     args = ap.parse_args(argv)
-    r = viewer_overhead(args.map, args.robots, repeat=args.repeat, seed=args.seed)
+    if distributed:
+        r = distributed_overhead(args.map or "gates", args.robots, repeat=args.repeat, world_engine=args.world_engine)
+        print(json.dumps(r, indent=1) if args.json else format_distributed(r))
+        return 0 if r["ok"] else 1
+    r = viewer_overhead(args.map or "paper", args.robots, repeat=args.repeat, seed=args.seed)
     print(json.dumps(r, indent=1) if args.json else format_result(r))
     return 0 if r["ok"] else 1
 

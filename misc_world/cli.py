@@ -13,6 +13,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
+from misc_mapstore.viz_lite import add_viewer_args
 from misc_world.floorplan import MapError, builtin_description, builtin_names, load, to_ascii
 from misc_world.groundtruth import coverable
 from misc_world.starts import parse_start, resolve_starts
@@ -132,6 +133,9 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--mode", choices=("peer", "client", "router"), default=None,
                      help="zenoh session mode (default: client with --connect, router with only --listen)")
     run.add_argument("--zenoh-config", default=None, metavar="FILE", help="json5 zenoh config loaded first")
+    # Rerun: --viewer, --connect-viewer, --serve-viewer, --bind, --rrd ('{process}' -> world),
+    # --recording-id (default: the run id); misc_mapstore.viz_lite does not import rerun
+    add_viewer_args(run)
     run.add_argument("--policy", choices=("rejoin", "paper"), default="rejoin",
                      help="what a robot added or stopped does (recorded in the report)")
     run.add_argument("--linger", type=float, default=2.0, metavar="S",

@@ -13,6 +13,12 @@ in-process engine, and a lockstep clock stops at TICK until the added robot has 
 clock gets there, misc-sim SIGKILLs the agent's process / starts the new agent process.  ``--engine grid`` runs the
 exact in-process engine instead (``misc_world.inprocess``); ``--world-engine grid`` keeps the processes
 but puts the exact grid engine inside the world process.
+
+Rerun (``misc_mapstore.viz``): every process logs into one recording (application ``misc``, the run id
+as recording id).  ``--viewer`` / ``--serve-viewer PORT`` spawn the native viewer / serve the web viewer
+once, here, and every child gets ``--connect-viewer`` to it (``--connect-viewer URL``: to the user's
+viewer); ``--rrd FILE`` with ``{process}`` in FILE gives every child its own file (``run-world.rrd``,
+``run-store.rrd``, ``run-agent-1.rrd`` ...), a FILE without it is written by the world alone.
 """
 
 from __future__ import annotations
@@ -169,7 +175,12 @@ def run_distributed(args) -> int:
     report = None
     viz = None
     try:
-        store_cmd = ["--listen", endpoint, "--run", run, "--map", args.map]
+        viz, viewer_url = _viewer(args, run)  # the viewer spawned / served once; every child connects
+
+        def viewer_opts(process: str) -> list[str]:
+            return _child_viewer_opts(args, process, viewer_url, run)
+
+        store_cmd = ["--listen", endpoint, "--run", run, "--map", args.map, *viewer_opts("store")]
         if args.robot_diameter is not None:
             store_cmd += ["--robot-diameter", args.robot_diameter]
         if args.data_dir:
@@ -187,17 +198,19 @@ def run_distributed(args) -> int:
                      "--engine", args.world_engine or "physics"]
         for s in args.start or []:
             world_cmd += ["--start", s]
-        viz, viewer_opts = _viewer(args, run)
-        if viewer_opts and _world_takes(viewer_opts):
-            world_cmd += viewer_opts
-        elif viewer_opts:
-            print("misc-sim: this misc-world has no viewer options; no Rerun logging", file=sys.stderr)
+        world_viewer = viewer_opts("world")
+        if world_viewer and _world_takes(world_viewer):
+            world_cmd += world_viewer
+        elif world_viewer:
+            print("misc-sim: this misc-world has no viewer options; the world logs nothing to Rerun",
+                  file=sys.stderr)
         if args.robot_diameter is not None:
             world_cmd += ["--robot-diameter", args.robot_diameter]
         procs.start("world", module_cmd("misc_world.cli", *world_cmd))
 
         def agent_cmd(rid: str, cell=None) -> list[str]:
-            a = ["--connect", endpoint, "--run", run, "--robot", rid, "--policy", args.policy]
+            a = ["--connect", endpoint, "--run", run, "--robot", rid, "--policy", args.policy,
+                 *viewer_opts(f"agent-{rid}")]
             if cell is not None:
                 a += ["--start", f"{cell[0]},{cell[1]}"]
             return module_cmd("misc_agent.agent", *a)
@@ -259,10 +272,11 @@ def run_distributed(args) -> int:
             watcher.close()
             session.close()
         procs.stop_all()
-        if viz is not None:
-            viz.close()
         for s, h in old.items():
             signal.signal(s, h)
+        if viz is not None:
+            _hold_viewer(viz, report is not None)  # Ctrl-C works again here
+            viz.close()
     if report is None:
         if stop.is_set():
             print("misc-sim: interrupted; every process stopped", file=sys.stderr)
@@ -283,25 +297,40 @@ def run_distributed(args) -> int:
 
 
 def _viewer(args, run: str):
-    """Rerun: misc-sim spawns the viewer / serves the web viewer once (``--viewer``, ``--serve-viewer``)
-    and the world connects to it; ``--connect-viewer``, ``--rrd`` and ``--recording-id`` are passed on.
-    Returns (the sim's own Viz or None, options for the world)."""
+    """Rerun: misc-sim spawns the native viewer / serves the web viewer once (``--viewer``,
+    ``--serve-viewer``) and every child connects to it.  Returns (the sim's own Viz holding the viewer
+    server, or None; the URL the children pass as ``--connect-viewer``, or None)."""
+    if not (getattr(args, "viewer", False) or getattr(args, "serve_viewer", None) is not None):
+        return None, None
     try:
-        from misc_mapstore.viz import Viz, viewer_argv
+        from misc_mapstore.viz import Viz
     except ImportError:
-        return None, []
-    opts = viewer_argv(args)
-    viz = None
-    if getattr(args, "viewer", False) or getattr(args, "serve_viewer", None) is not None:
-        ns = argparse.Namespace(viewer=getattr(args, "viewer", False), serve_viewer=getattr(args, "serve_viewer", None),
-                                bind=getattr(args, "bind", None), connect_viewer=None, rrd=None, recording_id=run)
-        viz = Viz.from_args(ns, recording_id=run, process="sim")
-        url = getattr(viz, "connect_url", None)
-        if url and "--connect-viewer" not in opts:
-            opts += ["--connect-viewer", url]
-    if opts and "--recording-id" not in opts:
-        opts += ["--recording-id", run]
-    return viz, opts
+        return None, None
+    ns = argparse.Namespace(viewer=getattr(args, "viewer", False), serve_viewer=getattr(args, "serve_viewer", None),
+                            bind=getattr(args, "bind", None), connect_viewer=None, rrd=None, recording_id=run)
+    viz = Viz.from_args(ns, recording_id=run, process="sim")
+    return viz, getattr(viz, "connect_url", None)
+
+
+def _child_viewer_opts(args, process: str, url: str | None, run: str) -> list[str]:
+    """The Rerun options of one child (``misc_mapstore.viz_lite.child_viewer_argv``): --connect-viewer
+    (the viewer above or the user's), --rrd when FILE holds {process} (else the world's only), and
+    --recording-id (default the run id)."""
+    from misc_mapstore.viz_lite import child_viewer_argv
+
+    return child_viewer_argv(args, process, connect_url=url, recording_id=run)
+
+
+def _hold_viewer(viz, ran: bool) -> None:
+    """After a run whose web viewer this misc-sim serves: keep it up until Ctrl-C on a terminal."""
+    if not ran or getattr(viz, "server", None) is None:
+        return
+    import types
+
+    from misc_world.viz_run import hold_viewer
+
+    with contextlib.suppress(KeyboardInterrupt):
+        hold_viewer(types.SimpleNamespace(viz=viz))
 
 
 def _world_takes(opts: list[str]) -> bool:

@@ -103,12 +103,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--timeout", type=float, default=600.0, help="wall-clock limit of the whole run, seconds")
     p.add_argument("--log-dir", default=None, help="write each process's output to a file here")
     p.add_argument("--quiet", action="store_true", help="no summary table")
-    try:
-        from misc_mapstore import viz
-    except ImportError:
-        viz = None
-    if viz is not None and hasattr(viz, "add_viewer_args"):
-        viz.add_viewer_args(p)
+    # Rerun (misc_mapstore.viz_lite: no rerun import): misc-sim spawns / serves the viewer once and
+    # gives every process (store, world, agents) --connect-viewer, --recording-id = the run id, and
+    # --rrd FILE when FILE holds {process} (each its own file), else --rrd to the world only
+    from misc_mapstore.viz_lite import RUN_RRD_HELP, add_viewer_args
+
+    add_viewer_args(p, rrd_help=RUN_RRD_HELP)
     return p
 
 

@@ -816,18 +816,26 @@ def _drop(query) -> None:
 
 
 class WorldView:
-    """Rerun logging of the world (``misc_mapstore.viz``): the plan, the robots' bodies, the shared map
-    (through a realtime MapClient replica, no writer), events and metrics, throttled to 5 frames/s."""
+    """Rerun logging of the world (``misc_mapstore.viz``, entity paths there): the plan and the
+    blueprint at the start; then, at most 5 frames/s (a Throttle; ``on_tick`` costs a clock read
+    otherwise) and once more, forced, at the end: the shared map through a realtime MapClient replica
+    (no writer; synced with the store before the final frame), each robot's disc, heading, phase label,
+    target cell and trajectory (every cell of its path, as corners: a throttled frame cuts no corner),
+    the run's events (the recorder's, planner events included) and the scalars (coverage, repetition,
+    moves per robot).  The agents log their own GATE cells, route goal and phase changes."""
 
     def __init__(self, viz, session, keys: Keys, plan: FloorPlan) -> None:
         from misc_mapstore.replica_sync import MapClient
         from misc_mapstore.viz import Throttle
+        from misc_world import viz_run  # noqa: F401 - imported here (setup thread), used per frame
 
         self.viz = viz
         self.plan = plan
         self.throttle = Throttle(min_interval_s=0.2)
         self.map = MapClient(session, keys, plan.rows, plan.cols, writer=None, ordered=False)
         self.events_seen = 0
+        self._last: dict[str, tuple] = {}
+        self._cells: dict = {}  # robot -> its path so far as an (n, 2) array
         viz.log_floorplan(plan)
         viz.send_blueprint()
 
@@ -836,31 +844,115 @@ class WorldView:
         t = core.tick
         if not self.throttle.should_log(t, force=force):
             return
+        try:
+            self._frame(node, t, force)
+        except Exception as e:  # noqa: BLE001 - logging never stops the world
+            log.warning("rerun frame failed: %s: %s", type(e).__name__, e)
+
+    def _frame(self, node: WorldNode, t: int, final: bool) -> None:
+        from misc_world.viz_run import event_text
+
+        core = node.core
         viz, plan, st = self.viz, self.plan, t * TICK_SECONDS
+        if final:
+            with contextlib.suppress(Exception):
+                self.map.sync(timeout=2.0)  # the store's final map, whatever deltas were in flight
         viz.log_map(self.map.grid.array, plan.cell_size, t, st)
         pose = getattr(core.engine, "pose", None)
+        rec = core.recorder
+        radius = float(getattr(core.engine, "radius", None) or plan.cell_size * 0.45)
         for rid, slot in core.slots.items():
             body = core.engine.state(rid)
             if pose is not None:
                 x, y, _ = pose(rid)
             else:
                 x, y = plan.centre(body.cell)
-            phase = "failed" if slot.status == Status.FAILED.value else (
-                slot.announce.phase if slot.announce is not None else None)
-            target = slot.announce.target if slot.announce is not None else None
-            viz.log_robot(rid, x, y, body.heading, plan.cell_size * 0.45, phase=phase, target_cell=target,
+            ann = slot.announce
+            running = slot.status == Status.RUNNING.value
+            phase = ann.phase if running and ann is not None else slot.status
+            target = ann.target if running and ann is not None else None
+            path = rec.robots[rid].path if rid in rec.robots else []
+            key = (float(x), float(y), body.heading, phase, target, len(path))
+            if self._last.get(rid) == key:
+                continue
+            self._last[rid] = key
+            viz.log_robot(rid, x, y, body.heading, radius, phase=phase, target_cell=target,
                           tick=t, sim_time=st, cell_size=plan.cell_size)
-        rec = core.recorder
+            self._trajectory(rid, path, (float(x), float(y)), radius)
         for e in rec.events[self.events_seen:]:
-            viz.log_event(" ".join(f"{k}={v}" for k, v in e.items()), tick=e.get("tick", t))
+            level = "WARN" if e.get("event") in ("kill", "failure", "lost", "deadline", "silent") else "INFO"
+            viz.log_event(event_text(e), tick=e.get("tick", t), level=level,
+                          sim_time=e.get("tick", t) * TICK_SECONDS)
         self.events_seen = len(rec.events)
         viz.log_scalars(t, sim_time=st, coverage=rec.coverage_fraction(), repetition=rec.repetition_rate(),
                         moves={r: x.moves for r, x in rec.robots.items()})
+
+    def _trajectory(self, rid: str, path: list, here: tuple[float, float], radius: float) -> None:
+        """The robot's whole path (cell centres, as corners) and where it is now, over the sampled strip."""
+        import numpy as np
+        import rerun as rr
+
+        from misc_mapstore.viz import robot_colour
+        from misc_world.viz_run import corners
+
+        rec = self.viz.recording
+        if rec is None or not path:
+            return
+        s = float(self.plan.cell_size)
+        cells = self._cells.get(rid)  # the path only grows: each cell converted once
+        done = 0 if cells is None else len(cells)
+        if done < len(path):
+            new = np.asarray(path[done:], dtype=np.float64).reshape(-1, 2)
+            cells = new if cells is None else np.concatenate([cells, new])
+            self._cells[rid] = cells
+        pts = corners(cells)[:, ::-1] + 0.5
+        pts *= s
+        if (pts[-1, 0], pts[-1, 1]) != here:
+            pts = np.vstack([pts, np.asarray([here])])
+        rec.log(f"world/robots/{rr.escape_entity_path_part(rid)}/trajectory",
+                rr.LineStrips2D([pts], colors=[robot_colour(rid)], radii=[max(radius * 0.08, 0.3)],
+                                draw_order=10.0))
 
     def close(self) -> None:
         with contextlib.suppress(Exception):
             self.map.close()
         self.viz.close()
+
+
+class WorldRerun:
+    """The world's ``on_tick`` for Rerun: a :class:`WorldView` built in a background thread, so that
+    Rerun's import (about 0.6 s of CPU) overlaps the robots joining; the first tick waits for it
+    (bounded), so none of it runs beside the clock.  Process ``world``, recording id
+    ``--recording-id`` or the run id."""
+
+    def __init__(self, args, session, keys: Keys, plan: FloorPlan, run: str) -> None:
+        self.view: WorldView | None = None
+        self._waited = False
+        self._thread = threading.Thread(target=self._build, args=(args, session, keys, plan, run),
+                                        name="rerun-setup", daemon=True)
+        self._thread.start()
+
+    def _build(self, args, session, keys: Keys, plan: FloorPlan, run: str) -> None:
+        try:
+            from misc_mapstore.viz import Viz
+
+            viz = Viz.from_args(args, recording_id=getattr(args, "recording_id", None) or run, process="world")
+            if viz.enabled:
+                self.view = WorldView(viz, session, keys, plan)
+        except Exception as e:  # noqa: BLE001 - no viewer, the run goes on
+            log.warning("Rerun logging disabled: %s: %s", type(e).__name__, e)
+
+    def __call__(self, node: WorldNode, force: bool = False) -> None:
+        if not self._waited:
+            self._waited = True
+            self._thread.join(15.0)
+        if self.view is not None:
+            self.view(node, force=force)
+
+    def close(self) -> None:
+        self._thread.join(15.0)
+        if self.view is not None:
+            self.view.close()
 
 
 # ---------------------------------------------------------------------------------------- main
@@ -927,15 +1019,10 @@ def run_main(args) -> int:
                            policy=getattr(args, "policy", None) or "rejoin")
     core = WorldCore(plan, engine, recorder)
     session = _open_retry(conf, 20.0)
-    view = None
-    try:
-        from misc_mapstore.viz import Viz
+    from misc_mapstore.viz_lite import has_viewer_options
 
-        viz = Viz.from_args(args, recording_id=opts.run, process="world")
-        if viz.enabled:
-            view = WorldView(viz, session, Keys(opts.run), plan)
-    except ImportError:
-        view = None
+    # Rerun is imported only with a viewer option, and then in the background (WorldRerun)
+    view = WorldRerun(args, session, Keys(opts.run), plan, opts.run) if has_viewer_options(args) else None
     node = WorldNode(session, plan, core, opts, on_tick=view)
 
     def _stop(signum, frame):  # noqa: ARG001
