@@ -835,9 +835,20 @@ class StoreView(_View):
 
 def recordings(path: str | Path) -> list[tuple[str, str]]:
     """(application id, recording id) of each recording in an .rrd file."""
+
+    return [(e.application_id, e.recording_id) for e in _reader(path).recordings()]
+
+
+def _reader(path: str | Path):
+    """An ``RrdReader``; a file without a footer (a live stream saved by ``rerun --save``) is read by
+    a whole-file scan, which Rerun warns about: expected here, not warned."""
+    import warnings
+
     import rerun.chunk as rc
 
-    return [(e.application_id, e.recording_id) for e in rc.RrdReader(str(path)).recordings()]
+    with warnings.catch_warnings():
+        warnings.filterwarnings("ignore", message="RRD file has no footer")
+        return rc.RrdReader(str(path))
 
 
 # --------------------------------------------------------------------------------------- reading back
@@ -854,10 +865,14 @@ class RrdRow:
 def read_rrd(path: str | Path) -> dict[str, list[RrdRow]]:
     """The rows of the first recording in an .rrd file, by entity path (no leading '/'), each
     entity's timed rows in tick order after its static rows.  For tests and offline checks."""
-    import rerun.chunk as rc
 
     out: dict[str, list[RrdRow]] = {}
-    for chunk in rc.RrdReader(str(path)).store().stream().to_chunks():
+    reader = _reader(path)
+    try:
+        chunks = reader.store().stream().to_chunks()
+    except RuntimeError:  # a stream saved without a footer (``rerun --save``, a writer still running)
+        chunks = reader.stream().to_chunks()
+    for chunk in chunks:
         rb = chunk.to_record_batch()
         names = [n for n in rb.schema.names if ":" in n]
         ticks = rb.column("tick").to_pylist() if "tick" in rb.schema.names else [None] * rb.num_rows

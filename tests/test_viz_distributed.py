@@ -19,7 +19,7 @@ import time
 
 import numpy as np
 import pytest
-from conftest import ROOT, module_cmd
+from conftest import ROOT, module_cmd, port_open, wait_until
 
 from misc_mapstore.lattice import COVERED
 from misc_mapstore.store import MapStore
@@ -142,6 +142,34 @@ def test_store_map_last_frame_is_the_stores_grid(distributed_run):
     assert last_scalar(st, "store/stats/rejected") == 0
     assert last_scalar(st, "store/stats/applied") >= 1
     assert last_scalar(st, "store/stats/received") >= last_scalar(st, "store/stats/applied")
+
+
+def test_every_process_streams_to_one_viewer(procs, tmp_path, port):
+    """``--connect-viewer URL``: the store, the world and every agent stream into one viewer (here a
+    headless ``rerun --save FILE`` gRPC server bound to 127.0.0.1), one recording holding them all."""
+    from misc_mapstore.viz import _child_env, _rerun_cli
+
+    saved = tmp_path / "viewer.rrd"
+    viewer = procs.start("viewer", [*_rerun_cli(), "--bind", "127.0.0.1", "--port", str(port), "--save", str(saved)],
+                         env=_child_env())
+    wait_until(lambda: port_open(port), 20, what="the viewer's port")
+    run = f"vizlive-{int(time.time() * 1000) % 10**9}"
+    sim = procs.start("sim", module_cmd("misc_world.sim", "--map", GATES, "--robots", "2", "--world-engine", "grid",
+                                        "--run", run, "--connect-viewer", f"rerun+http://127.0.0.1:{port}/proxy",
+                                        "--log-dir", str(tmp_path / "logs"), "--timeout", "120", "--quiet"))
+    assert sim.wait(timeout=150) == 0, procs.log("sim")
+    want = {"world/plan", "world/map", "world/robots/1/disc", "world/robots/2/disc", "metrics/coverage",
+            "agents/1/phase", "agents/2/phase", "world/gates/1", "world/gates/2", "store/map"}
+
+    def have():
+        try:
+            return want <= set(read_rrd(saved))
+        except Exception:  # noqa: BLE001 - the file is still being written
+            return False
+
+    wait_until(have, 20, interval=0.5, what="every process's entities in the viewer")
+    procs.stop(viewer)
+    assert {r for r in recordings(saved)} == {("misc", run)}
 
 
 def _parse(*argv: str) -> argparse.Namespace:
