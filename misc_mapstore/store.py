@@ -327,24 +327,19 @@ class StoreViewer:
     """The store's Rerun logging (``misc_mapstore.viz.StoreView``, process ``store``, recording id
     ``--recording-id`` or the run id): its map and counters at the run's latest tick, which it follows
     on ``misc/<run>/progress`` (the world's, twice a second).  Built only when a viewer option is given,
-    in a background thread once the run has started (or after ``SETUP_DELAY_S``): Rerun's import, about
-    0.6 s of CPU, then neither delays the store's service nor competes with the other processes'
-    start-up, and the store is not on the clock's path."""
-
-    SETUP_DELAY_S = 10.0
+    in a background thread at once (Rerun's import, about 0.6 s of CPU, does not delay the store's
+    service, and is over before the run's clock starts)."""
 
     def __init__(self, args: argparse.Namespace, session: zenoh.Session, keys: Keys, store: MapStore) -> None:
         self.store = store
         self.tick: int | None = None
         self.sim_time: float | None = None
         self.view = None
-        self._started = threading.Event()  # the run's clock is going: time to set up
         self._sub = session.declare_subscriber(keys.progress, self._on_progress)
         self._thread = threading.Thread(target=self._build, args=(args,), name="rerun-setup", daemon=True)
         self._thread.start()
 
     def _build(self, args: argparse.Namespace) -> None:
-        self._started.wait(self.SETUP_DELAY_S)
         try:
             from misc_mapstore.viz import StoreView, Viz
 
@@ -362,8 +357,6 @@ class StoreViewer:
             return
         if self.tick is None or pr.tick >= self.tick:
             self.tick, self.sim_time = pr.tick, pr.sim_time
-        if pr.tick > 0 or pr.finished:
-            self._started.set()
 
     def update(self, force: bool = False) -> None:
         view = self.view
@@ -383,7 +376,6 @@ class StoreViewer:
     def close(self) -> None:
         """The final frame (call after the store is closed: every delta it acknowledged is in), close."""
         self.unsubscribe()
-        self._started.set()
         self._thread.join(15.0)
         self.update(force=True)
         if self.view is not None:

@@ -739,7 +739,22 @@ class AgentView(_View):
         part = _part(self.robot)
         self.paths = {"phase": f"agents/{part}/phase", "log": f"agents/{part}/log",
                       "gates": f"world/gates/{part}", "goal": f"world/robots/{part}/goal"}
-        changes.sink = self if viz.enabled else None
+        if viz.enabled:
+            self._warm()
+            changes.sink = self
+
+    def _warm(self) -> None:
+        """Build (not send) one of each column kind: their first use costs tens of milliseconds, paid
+        here (the setup thread) rather than in the first frame (the agent's loop)."""
+        try:
+            rows = [(0, 0.0, "x", "INFO")]
+            _time_columns(rows)
+            rr.TextLog.columns(text=["x"], level=["INFO"])
+            rr.Boxes2D.columns(centers=np.zeros((1, 2)), half_sizes=np.ones((1, 2)),
+                               colors=np.zeros((1, 3), dtype=np.uint8),
+                               radii=np.ones(1, dtype=np.float32)).partition([1])
+        except Exception as exc:  # noqa: BLE001
+            self._warn(exc)
 
     def step(self, *args: Any, **kwargs: Any) -> None:
         """:meth:`AgentChanges.step` (then a flush when the throttle says so)."""
@@ -804,6 +819,8 @@ class StoreView(_View):
         super().__init__(viz, throttle if throttle is not None else Throttle(min_interval_s=1.0))
         self.cell_size = float(cell_size) if cell_size and cell_size > 0 else 1.0
         self._applied: int | None = None
+        if viz.enabled:
+            viz._static_map(self.cell_size, "store/map")  # the annotation context's first use is slow
 
     def update(self, tick: int | None, sim_time: float | None, stats: dict[str, int],
                grid: Callable[[], Any], *, force: bool = False) -> None:

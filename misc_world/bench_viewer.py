@@ -135,15 +135,17 @@ def _sim_once(map_name: str, robots: int, world_engine: str, work: Path, tag: st
     return wall, (rep or {}).get("wall_time_s"), rep, size
 
 
-def distributed_overhead(map: str = "gates", robots: int = 3, *, repeat: int = 3,  # noqa: A002
-                         world_engine: str = "grid", timeout_s: float = 300.0,
+def distributed_overhead(map: str = "paper", robots: int = 3, *, repeat: int = 3,  # noqa: A002
+                         world_engine: str = "physics", timeout_s: float = 300.0,
                          work_dir: str | Path | None = None) -> dict:
-    """The distributed run (``misc-sim --world-engine grid``: mapstore, world and one agent process per
-    robot over Zenoh on 127.0.0.1) without and with ``--rrd DIR/run-{process}.rrd`` (every process
-    logging to its own file), interleaved after one warm-up of each; medians of the whole command's
-    wall time (process start-up and shut-down included: each process imports Rerun, about a second of
-    CPU) and of the run itself (the world's clock, the report's ``wall_time_s``), and their ratios.
-    ``ok`` when the command's ratio is at most :data:`MAX_RATIO` and every run was complete."""
+    """The distributed run (``misc-sim``: mapstore, world and one agent process per robot over Zenoh on
+    127.0.0.1, the world's engine ``world_engine``) without and with ``--rrd DIR/run-{process}.rrd``
+    (every process logging to its own file), interleaved after one warm-up of each; medians of the
+    whole command's wall time (``ratio``: start-up and shut-down included, where each process imports
+    Rerun, about 0.6 s of CPU, a fixed cost that weighs most on a short run) and of the run itself
+    (``run_ratio``: the world's clock from the start to the last tick, the report's ``wall_time_s``:
+    what the planners feel).  ``ok`` when both are at most :data:`MAX_RATIO` and every run was
+    complete."""
     with tempfile.TemporaryDirectory(prefix="misc-bench-viewer-dist-", dir=work_dir) as tmp:
         work = Path(tmp)
         _sim_once(map, robots, world_engine, work, "warm-plain", False, timeout_s)
@@ -171,7 +173,8 @@ def distributed_overhead(map: str = "gates", robots: int = 3, *, repeat: int = 3
         "repeat": len(plain), "plain_s": round(p, 3), "logged_s": round(q, 3), "ratio": round(ratio, 3),
         "plain_run_s": round(pr, 3) if pr else None, "logged_run_s": round(qr, 3) if qr else None,
         "run_ratio": round(run_ratio, 3) if run_ratio else None, "max_ratio": MAX_RATIO,
-        "ok": ratio <= MAX_RATIO and complete, "complete": complete, "rrd_bytes": size,
+        "ok": ratio <= MAX_RATIO and (run_ratio or 0.0) <= MAX_RATIO and complete, "complete": complete,
+        "rrd_bytes": size,
         "plain_runs_s": [round(x, 3) for x in plain], "logged_runs_s": [round(x, 3) for x in logged],
     }
 
@@ -187,9 +190,9 @@ def format_distributed(r: dict) -> str:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """``misc-bench viewer [distributed] [--map M] [--robots K] [--repeat N] [--json]``; argv[0] may be
-    "viewer".  Without ``distributed``: the in-process run (default map paper); with it: the distributed
-    run, every process logging (default map gates).  Exit status 1 when the ratio exceeds 1.5."""
+    """``misc-bench viewer [distributed] [--map M] [--robots K] [--repeat N] [--world-engine E] [--json]``;
+    argv[0] may be "viewer".  Without ``distributed``: the in-process run; with it: the distributed run,
+    every process logging (:func:`distributed_overhead`).  Exit status 1 when a ratio exceeds 1.5."""
     argv = list(sys.argv[1:] if argv is None else argv)
     if argv and argv[0] == "viewer":
         argv = argv[1:]
@@ -198,18 +201,19 @@ def main(argv: Sequence[str] | None = None) -> int:
         argv = argv[1:]
     ap = argparse.ArgumentParser(prog="misc-bench viewer", description="Rerun logging overhead of the in-process "
                                  "run, or with 'distributed' first of the distributed run (every process logging)")
-    ap.add_argument("--map", default=None, help="default: paper (in-process), gates (distributed)")
+    ap.add_argument("--map", default="paper")
     ap.add_argument("--robots", type=int, default=3)
     ap.add_argument("--repeat", type=int, default=3)
     ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--world-engine", choices=("grid", "physics"), default="grid", help="distributed: the world's engine")
+    ap.add_argument("--world-engine", choices=("grid", "physics"), default="physics",
+                    help="distributed: the world's engine (default physics, misc-sim's)")
     ap.add_argument("--json", action="store_true", help="print the result as JSON")
     args = ap.parse_args(argv)
     if distributed:
-        r = distributed_overhead(args.map or "gates", args.robots, repeat=args.repeat, world_engine=args.world_engine)
+        r = distributed_overhead(args.map, args.robots, repeat=args.repeat, world_engine=args.world_engine)
         print(json.dumps(r, indent=1) if args.json else format_distributed(r))
         return 0 if r["ok"] else 1
-    r = viewer_overhead(args.map or "paper", args.robots, repeat=args.repeat, seed=args.seed)
+    r = viewer_overhead(args.map, args.robots, repeat=args.repeat, seed=args.seed)
     print(json.dumps(r, indent=1) if args.json else format_result(r))
     return 0 if r["ok"] else 1
 

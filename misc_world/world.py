@@ -838,6 +838,9 @@ class WorldView:
         self._cells: dict = {}  # robot -> its path so far as an (n, 2) array
         viz.log_floorplan(plan)
         viz.send_blueprint()
+        # the map as the run starts (all unknown): the first map frame's set-up cost (the annotation
+        # context, tens of ms) is paid here, in the setup thread, not in the clock's first tick
+        viz.log_map(self.map.grid.array, plan.cell_size, 0, 0.0)
 
     def __call__(self, node: WorldNode, force: bool = False) -> None:
         core = node.core
@@ -921,8 +924,8 @@ class WorldView:
 
 class WorldRerun:
     """The world's ``on_tick`` for Rerun: a :class:`WorldView` built in a background thread, so that
-    Rerun's import (about 0.6 s of CPU) overlaps the robots joining; the first tick waits for it
-    (bounded), so none of it runs beside the clock.  Process ``world``, recording id
+    Rerun's import (about 0.6 s of CPU) overlaps the agents starting; :meth:`ready` (before the run)
+    waits for it, bounded, so none of it runs beside the clock.  Process ``world``, recording id
     ``--recording-id`` or the run id."""
 
     def __init__(self, args, session, keys: Keys, plan: FloorPlan, run: str) -> None:
@@ -942,10 +945,14 @@ class WorldRerun:
         except Exception as e:  # noqa: BLE001 - no viewer, the run goes on
             log.warning("Rerun logging disabled: %s: %s", type(e).__name__, e)
 
-    def __call__(self, node: WorldNode, force: bool = False) -> None:
+    def ready(self, timeout: float = 15.0) -> None:
+        """Wait for the setup (spawn requests queue meanwhile; the agents set up their own first)."""
         if not self._waited:
             self._waited = True
-            self._thread.join(15.0)
+            self._thread.join(timeout)
+
+    def __call__(self, node: WorldNode, force: bool = False) -> None:
+        self.ready()
         if self.view is not None:
             self.view(node, force=force)
 
@@ -1031,6 +1038,8 @@ def run_main(args) -> int:
     old = {s: signal.signal(s, _stop) for s in (signal.SIGINT, signal.SIGTERM)}
     try:
         node.declare()
+        if view is not None:
+            view.ready()  # Rerun set up before the clock starts
         rep = node.run()
         if view is not None:
             view(node, force=True)

@@ -219,7 +219,7 @@ def test_distributed_viewer_overhead():
     """misc-bench viewer distributed: the run with every process logging to .rrd against without."""
     from misc_world.bench_viewer import distributed_overhead, format_distributed
 
-    r = distributed_overhead(GATES, 3, repeat=2)
+    r = distributed_overhead(GATES, 3, repeat=2, world_engine="grid")
     print(format_distributed(r))
     assert r["complete"]
     assert r["run_ratio"] is not None and r["run_ratio"] <= 1.5, r
