@@ -924,9 +924,9 @@ class WorldView:
 
 class WorldRerun:
     """The world's ``on_tick`` for Rerun: a :class:`WorldView` built in a background thread, so that
-    Rerun's import (about 0.6 s of CPU) overlaps the agents starting; :meth:`ready` (before the run)
-    waits for it, bounded, so none of it runs beside the clock.  Process ``world``, recording id
-    ``--recording-id`` or the run id."""
+    Rerun's import (about 0.6 s of CPU) overlaps the agents starting and joining (their spawn requests
+    are answered meanwhile); the first tick waits for what is left of it (bounded), so none of it runs
+    beside the clock after that.  Process ``world``, recording id ``--recording-id`` or the run id."""
 
     def __init__(self, args, session, keys: Keys, plan: FloorPlan, run: str) -> None:
         self.view: WorldView | None = None
@@ -946,7 +946,7 @@ class WorldRerun:
             log.warning("Rerun logging disabled: %s: %s", type(e).__name__, e)
 
     def ready(self, timeout: float = 15.0) -> None:
-        """Wait for the setup (spawn requests queue meanwhile; the agents set up their own first)."""
+        """Wait for the setup (bounded)."""
         if not self._waited:
             self._waited = True
             self._thread.join(timeout)
@@ -1038,8 +1038,6 @@ def run_main(args) -> int:
     old = {s: signal.signal(s, _stop) for s in (signal.SIGINT, signal.SIGTERM)}
     try:
         node.declare()
-        if view is not None:
-            view.ready()  # Rerun set up before the clock starts
         rep = node.run()
         if view is not None:
             view(node, force=True)
