@@ -1,6 +1,9 @@
 """``misc-bench viewer``: what Rerun logging costs the in-process run (issue 6: at most 1.5 times);
 ``misc-bench viewer distributed``: the same for the distributed run, every process logging
-(:func:`distributed_overhead`).
+(:func:`distributed_overhead`; on this 2-core shared machine the run itself, the world's clock, takes
+about 1.1 times as long with ``--rrd run-{process}.rrd``; the whole ``misc-sim`` command about 1.5
+times on the paper plan with the physics world (a 4 s command), 1.7 times on a 2.5 s grid-world run:
+each of the 5 processes imports Rerun, about 0.6 s of CPU, before it joins the run).
 
 The same run (map, robots, seed) is timed without any sink and with an .rrd sink attached (a
 :class:`~misc_world.viz_run.RunLogger` on ``on_tick``), the second timing covering everything the
