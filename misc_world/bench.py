@@ -703,19 +703,10 @@ def physics_split(robots: int, ticks: int, plan=None, seed: int = 0) -> dict:
     pymunk world, timing the controller, ``PhysicsWorld.step`` and, inside it, pymunk's
     ``Space.step`` (solver and the servo callbacks)."""
     from misc_world.baseline import BounceController
-    from misc_world.physics import PhysicsWorld
-    from misc_world.physics_bench import bench_plan
+    from misc_world.physics_bench import bench_world
 
-    plan = plan if plan is not None else bench_plan()
     rng = random.Random(seed)
-    world = PhysicsWorld(plan)
-    free = [(r, c) for r in range(plan.rows) for c in range(plan.cols) if not plan.blocked[r, c]]
-    starts = sorted(plan.starts.values())[:robots]
-    pool = [c for c in free if c not in set(starts)]
-    rng.shuffle(pool)
-    starts += pool[: robots - len(starts)]
-    states = {f"{i + 1:02d}": world.add_robot(f"{i + 1:02d}", cell, rng.randrange(4)) for i, cell in
-              enumerate(starts)}
+    plan, world, states = bench_world(robots, plan, rng)
     solver = [0.0]
     space_step = world.space.step
 

@@ -26,24 +26,31 @@ def bench_plan() -> FloorPlan:
         return FloorPlan(name="open-35x45", blocked=np.zeros((35, 45), dtype=bool), cell_size=20.0)
 
 
-def bench_physics(robots: int, ticks: int, plan: FloorPlan | None = None, seed: int = 0) -> dict:
-    """Run ``ticks`` ticks of ``robots`` random walkers (forward-biased, turning at bumps).
-
-    Returns ticks per second, physics steps per tick, moves and bumps per robot per tick, and the
-    wall time.  Deterministic for a given seed (apart from the timing).
-    """
+def bench_world(robots: int, plan: FloorPlan | None, rng: random.Random):
+    """A PhysicsWorld on ``plan`` (default: the paper plan) with ``robots`` bodies: the map's marked
+    starts first, then random free cells; ids "01", "02", ... with random headings."""
     plan = plan if plan is not None else bench_plan()
-    rng = random.Random(seed)
     world = PhysicsWorld(plan)
     free = [(r, c) for r in range(plan.rows) for c in range(plan.cols) if not plan.blocked[r, c]]
     starts = sorted(plan.starts.values())[:robots]
     pool = [c for c in free if c not in set(starts)]
     rng.shuffle(pool)
     starts += pool[: robots - len(starts)]
-    last = {}
+    states = {}
     for i, cell in enumerate(starts):
         name = f"{i + 1:02d}"
-        last[name] = world.add_robot(name, cell, rng.randrange(4))
+        states[name] = world.add_robot(name, cell, rng.randrange(4))
+    return plan, world, states
+
+
+def bench_physics(robots: int, ticks: int, plan: FloorPlan | None = None, seed: int = 0) -> dict:
+    """Run ``ticks`` ticks of ``robots`` random walkers (forward-biased, turning at bumps).
+
+    Returns ticks per second, physics steps per tick, moves and bumps per robot per tick, and the
+    wall time.  Deterministic for a given seed (apart from the timing).
+    """
+    rng = random.Random(seed)
+    plan, world, last = bench_world(robots, plan, rng)
     names = sorted(last)
     moves = bumps = 0
     t0 = time.perf_counter()
