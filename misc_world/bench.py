@@ -16,7 +16,7 @@ Subcommands (``misc-bench SUB --help`` for the options):
 
 Every output starts with the command line that reproduces it and the code version it measured;
 every ratio is computed from figures of the same invocation.  Exit status 0 when the measurement
-ran, 2 for bad options, 3 when a delegated benchmark is not available.
+ran, 2 for bad options.
 """
 
 from __future__ import annotations
@@ -51,7 +51,6 @@ DEFAULT_POLICIES = "rejoin,paper"
 POLICIES = ("rejoin", "paper")
 ENGINE_MAPS = "paper,gates,cave,open"
 QUICK_BIG_SIZE = 200
-EXIT_NOT_AVAILABLE = 3
 
 
 class BenchError(Exception):
@@ -767,19 +766,11 @@ def cmd_physics(rest: Sequence[str], console: Console) -> int:
 
 
 def cmd_delegated(sub: str, rest: Sequence[str], console: Console) -> int:
-    import importlib
+    """``misc-bench distributed`` and ``misc-bench viewer`` live in misc_world.bench_distributed
+    (imported only when asked for: they start processes and Zenoh)."""
+    from misc_world.bench_distributed import main as distributed_main
 
-    try:
-        mod = importlib.import_module("misc_world.bench_distributed")
-    except ModuleNotFoundError as e:
-        if e.name != "misc_world.bench_distributed":
-            raise
-        mod = None
-    fn = getattr(mod, "main", None) if mod is not None else None
-    if fn is None:
-        console.print(f"misc-bench {sub}: not available yet (misc_world.bench_distributed.main is missing)")
-        return EXIT_NOT_AVAILABLE
-    return int(fn([sub, *rest]) or 0)
+    return int(distributed_main([sub, *rest]) or 0)
 
 
 # -- all -----------------------------------------------------------------------------------------
@@ -809,8 +800,7 @@ def cmd_all(rest: Sequence[str], console: Console) -> int:
     for sub, sub_args in plan:
         console.rule(f"misc-bench {shlex.join([sub, *sub_args])}")
         rc = _dispatch(sub, sub_args, console)
-        if rc not in (0, EXIT_NOT_AVAILABLE):
-            worst = max(worst, rc)
+        worst = max(worst, rc)
     return worst
 
 

@@ -114,16 +114,6 @@ def test_bad_options_exit_2(capsys):
     assert "unknown built-in map" in capsys.readouterr().err
 
 
-def test_delegated_subcommands_exit_3_or_delegate(capsys):
-    import importlib.util
-
-    if importlib.util.find_spec("misc_world.bench_distributed") is not None:
-        pytest.skip("misc_world.bench_distributed exists: the delegation is its own benchmark")
-    assert main(["distributed"]) == 3
-    assert main(["viewer"]) == 3
-    assert "not available yet" in capsys.readouterr().out
-
-
 @pytest.mark.timeout(30)
 def test_physics_table(capsys):
     rc = main(["physics", "--robots", "3", "--ticks", "10"])
