@@ -18,7 +18,9 @@ How it reads the paper (sections 2-4) on the shared lattice UNKNOWN < PLANNED < 
   is COVERED and the front-left ring planned by the robot ahead takes over: the hand-over.  From then
   on the right is the ring covered by the robot ahead, and the robot plans the next ring on its left
   for the robot behind.  Round an unknown obstacle the same rule is the right-hand detour: the bumped
-  cell becomes OBSTACLE and the robot walks round it until a PLANNED cell is in front again.
+  cell becomes OBSTACLE and the robot walks round it until a PLANNED cell is in front again.  One
+  exception to the order: a one-cell pocket beside the robot (open, no other way in) is taken first,
+  one step in and one back, rather than left for a trip later (``pocket_first``).
 - GATE cells (Definition 1, as it works on real maps): a cell about to be entered whose uncovered
   neighbourhood falls apart into two or more pieces when it is covered is a pinch, a one-cell-wide
   planned strip at an entrance.  The robot pushes it on its own GATE stack, finishes the side it is
@@ -107,6 +109,7 @@ class Planner:
         reserve_radius: int = 2,
         trip_factor: float = 0.25,
         gate_shortcut: bool = True,
+        pocket_first: bool = True,
     ) -> None:
         if policy not in POLICIES:
             raise ValueError(f"unknown policy {policy!r} (one of {', '.join(POLICIES)})")
@@ -121,6 +124,7 @@ class Planner:
         self.reserve_radius = reserve_radius
         self.trip_factor = trip_factor
         self.gate_shortcut = gate_shortcut
+        self.pocket_first = pocket_first
         self.phase: str = _BOUNDARY
         self.cell: Cell = start
         self.heading = 0
@@ -237,11 +241,18 @@ class Planner:
             # finish the move a turn began (never spin in place where nothing is done yet)
             first = intent
         else:
-            for off in _ORDER:
-                n = _step(cell, (h + off) % 4)
-                if ctx.is_open(n):
-                    first = n
-                    break
+            opens = [n for n in (_step(cell, (h + off) % 4) for off in _ORDER) if ctx.is_open(n)]
+            if opens:
+                first = opens[0]
+                if self.pocket_first and len(opens) > 1:
+                    # a one-cell pocket beside the robot (open, with no other way in) would be left
+                    # for a trip later: take it now, one step in and one back
+                    for n in opens[1:]:
+                        if not ctx.held(n) and not any(
+                            m != cell and ctx.is_open(m) for m in ((n[0] + dr, n[1] + dc) for dr, dc in STEPS)
+                        ):
+                            first = n
+                            break
         if first is not None and ctx.held(first):
             res = self._contend(ctx, first)
             if res is not None:
