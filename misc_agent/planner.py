@@ -133,6 +133,7 @@ class Planner:
         self.route_goal: Cell | None = None
         self.route_kind = ""  # "planned", "gate", "frontier", "rejoin"
         self.bodies: dict[str, Cell] = {}  # where failed robots' bodies are, once known
+        self.blocked_edges: set[tuple[int, int]] = set()  # walls felt between two cells (flat indices)
         self._failed_at: dict[str, int] = {}  # tick at which a robot was first seen failed
         self.avoid: dict[Cell, int] = {}  # cells a robot held too long -> tick until which to avoid
         self.intent: Cell | None = None  # the cell a turn was for
@@ -180,10 +181,8 @@ class Planner:
                 continue
             n = _step(cell, (h + off) % 4)
             walls.add(n)
-            # a wall felt towards a cell another robot planned from its free side is a thin wall on
-            # the border (the cell is free): keep it to ourselves rather than erase that plan
-            if ctx.in_bounds(n) and n not in ctx.robot_cells and ctx.val(n) != PLANNED:
-                ctx.write(n, OBSTACLE)
+            if ctx.in_bounds(n) and n not in ctx.robot_cells:
+                self._wall_towards(ctx, n)
         if obs.bumped:
             # a front bump: a wall, unless a robot is (or may be) in that cell
             n = _step(cell, h)
@@ -201,7 +200,7 @@ class Planner:
                 ctx.robot_cells.add(body)
             if ctx.in_bounds(n) and n not in ctx.robot_cells and n not in ctx.maybe_cells:
                 walls.add(n)
-                ctx.write(n, OBSTACLE)
+                self._wall_towards(ctx, n, bumped=True)
         ctx.walls = walls
         plan_offs = (3, 1, 0) if self.plan_right else (3,)
         for off in plan_offs:
@@ -223,6 +222,20 @@ class Planner:
             self.ended = True
         return Decision(action, tuple(ctx.writes), target, self.phase, fallback, tuple(events))
 
+    def _wall_towards(self, ctx: _Ctx, n: Cell, bumped: bool = False) -> None:
+        """A wall between this cell and ``n``, felt at rest or bumped into.  The edge is remembered
+        (searches do not use it) and the cell becomes OBSTACLE, except that a wall felt at rest
+        towards a cell someone planned (from its free side) or stood on is a thin wall on the border:
+        that one is kept to ourselves rather than erasing the plan.  A cell marked OBSTACLE wrongly
+        (a thin wall, a robot taken for a wall) is taken back by a robot that feels no wall towards
+        it from another side (``_reopened``)."""
+        cols = self.cols
+        i, j = self.cell[0] * cols + self.cell[1], n[0] * cols + n[1]
+        self.blocked_edges.add((i, j))
+        self.blocked_edges.add((j, i))
+        if bumped or ctx.val(n) < PLANNED:
+            ctx.write(n, OBSTACLE)
+
     # -- deciding --------------------------------------------------------------------------------
 
     def _decide(self, ctx: _Ctx, events: list[str]) -> tuple[Action, Cell | None, bool]:
@@ -242,7 +255,12 @@ class Planner:
             first = intent
         else:
             opens = [n for n in (_step(cell, (h + off) % 4) for off in _ORDER) if ctx.is_open(n)]
-            if opens:
+            reopened = self._reopened(ctx)
+            if reopened is not None:
+                # a cell someone marked OBSTACLE from another side, free from here: cover it now (no
+                # one else would come for it)
+                first = reopened
+            elif opens:
                 first = opens[0]
                 if self.pocket_first and len(opens) > 1:
                     # a one-cell pocket beside the robot (open, with no other way in) would be left
@@ -277,6 +295,20 @@ class Planner:
             return action, first, False
         # dead end: GATEs first (reverse order), then the nearest work
         return self._dead_end(ctx, events)
+
+    def _reopened(self, ctx: _Ctx) -> Cell | None:
+        """A neighbour the shared map says is OBSTACLE although this robot feels no wall towards it
+        and never bumped into it from here: the mark came from another side (a thin wall on that
+        border, or a robot taken for a wall)."""
+        cell, cols = self.cell, self.cols
+        i = cell[0] * cols + cell[1]
+        for off in _ORDER:
+            n = _step(cell, (self.heading + off) % 4)
+            if (ctx.in_bounds(n) and ctx.val(n) == OBSTACLE and n not in ctx.walls and n not in ctx.permanent
+                    and n not in ctx.robot_cells and n not in ctx.maybe_cells
+                    and (i, n[0] * cols + n[1]) not in self.blocked_edges):
+                return n
+        return None
 
     def _contend(self, ctx: _Ctx, n: Cell) -> tuple[Action, Cell | None, bool] | None:
         """The cell we want is held by another robot: wait a little; the lower-priority robot of a
@@ -607,6 +639,7 @@ class _Ctx:
         s = start[0] * cols + start[1]
         goal_idx = {g[0] * cols + g[1] for g in goals}
         block = self._blocked(avoid_robots)
+        edges = self.p.blocked_edges
         state = self._state
         prev = {s: -1}
         q = deque([s])
@@ -614,7 +647,7 @@ class _Ctx:
             i = q.popleft()
             r, c = divmod(i, cols)
             for j, ok in ((i - cols, r > 0), (i + 1, c < cols - 1), (i + cols, r < rows - 1), (i - 1, c > 0)):
-                if not ok or j in prev or j in block:
+                if not ok or j in prev or j in block or (edges and (i, j) in edges):
                     continue
                 if j in goal_idx:
                     prev[j] = i
@@ -661,6 +694,7 @@ class _Ctx:
         cols, rows = self.cols, self.rows
         s = start[0] * cols + start[1]
         block = self._blocked(avoid_robots)
+        edges = self.p.blocked_edges
         occupied = {c[0] * cols + c[1] for c in self.robot_cells}
         rivals = list(self.active_pos.items()) if yield_work else []
         reserve = p.reserve_radius
@@ -680,7 +714,7 @@ class _Ctx:
             i = q.popleft()
             r, c = divmod(i, cols)
             for j, ok in ((i - cols, r > 0), (i + 1, c < cols - 1), (i + cols, r < rows - 1), (i - 1, c > 0)):
-                if not ok or j in prev or j in block:
+                if not ok or j in prev or j in block or (edges and (i, j) in edges):
                     continue
                 v = state(j)
                 if v == OBSTACLE:
@@ -755,6 +789,7 @@ class _Ctx:
         s = self.p.cell[0] * cols + self.p.cell[1]
         gr, gc = divmod(goal, cols)
         block = self._blocked(avoid_robots)
+        edges = self.p.blocked_edges
         state = self._state
         prev = {s: -1}
         g = {s: 0}
@@ -768,7 +803,7 @@ class _Ctx:
                 continue
             r, c = divmod(i, cols)
             for j, ok in ((i - cols, r > 0), (i + 1, c < cols - 1), (i + cols, r < rows - 1), (i - 1, c > 0)):
-                if not ok or j in block:
+                if not ok or j in block or (edges and (i, j) in edges):
                     continue
                 v = state(j)
                 if not (v in (COVERED, PLANNED) or unknown_goal and v == UNKNOWN and j in goals):
@@ -789,6 +824,7 @@ class _Ctx:
         cols, rows = self.cols, self.rows
         s = p.cell[0] * cols + p.cell[1]
         block = self._blocked(False)
+        edges = self.p.blocked_edges
         state = self._state
         seen = {s}
         q = deque([s])
@@ -796,7 +832,7 @@ class _Ctx:
             i = q.popleft()
             r, c = divmod(i, cols)
             for j, ok in ((i - cols, r > 0), (i + 1, c < cols - 1), (i + cols, r < rows - 1), (i - 1, c > 0)):
-                if not ok or j in seen or j in block:
+                if not ok or j in seen or j in block or (edges and (i, j) in edges):
                     continue
                 seen.add(j)
                 v = state(j)
