@@ -35,6 +35,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 import pymunk
+import pymunk.autogeometry
 
 from misc_mapstore.lattice import Cell
 from misc_mapstore.messages import SIDES, STEPS, Action

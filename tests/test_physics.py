@@ -434,3 +434,25 @@ def test_shell_bumps_on_a_corner_off_the_front_switch() -> None:
     assert st.bumped and st.cell == (1, 1)
     assert world.stats.jams == 0 and watch.steps < 20
     assert watch.worst < 0.05
+
+
+def test_non_convex_obstacle_is_decomposed_and_blocks():
+    """A non-convex (L-shaped) obstacle in a geometric plan is split into convex parts: the world
+    builds, and a robot driven at it bumps instead of passing through."""
+    from misc_world.floorplan.geometric import parse_json_text
+
+    doc = ('{"size": [200, 200], "obstacles": [[[55, 55], [145, 55], [145, 95], [95, 95], [95, 145], '
+           '[55, 145]]]}')
+    plan = parse_json_text(doc, "l-shape")
+    world = PhysicsWorld(plan)
+    assert len(world.static_shapes) > 4  # the frame plus more than one convex part
+    free = [(r, c) for r in range(plan.rows) for c in range(plan.cols) if not plan.blocked[r, c]]
+    cell = (5, 1)
+    assert cell in free and plan.blocked[5, 3]
+    world.add_robot("1", cell, 1)  # facing east, towards the obstacle's vertical arm
+    bumped = False
+    for _ in range(4):
+        st = world.step({"1": Action.FORWARD})["1"]
+        assert not plan.blocked[st.cell]
+        bumped = bumped or st.bumped
+    assert bumped and st.cell == cell
