@@ -206,3 +206,36 @@ def random_map(seed: int, kind: str | None = None, rows: int | None = None, cols
         blocked = np.zeros((rows, cols), dtype=bool)
     return FloorPlan(name=f"random-{kind}-{seed}", blocked=blocked, cell_size=CELL_SIZE,
                      source=f"mapgen:{kind}:{seed}:{rows}x{cols}")
+
+
+def random_geometric(seed: int) -> FloorPlan:
+    """A seeded random geometric floor plan (world units, cells of 20): an outer wall, up to three
+    inner walls of random thickness each with a door 25-70 wide, and up to five random convex or
+    non-convex polygons.  Thin walls and off-grid vertices give thin-wall pairs and cells a robot
+    body fits into although the rasteriser blocks them: the cases the physics world must survive.
+    The free region may be split; use the largest region's cells for starts."""
+    import math
+    import random
+
+    from misc_world.floorplan.geometric import build_plan
+    from misc_world.plan import Geometry, Wall
+
+    rng = random.Random(seed)
+    w, h = rng.randrange(300, 700, 20), rng.randrange(240, 560, 20)
+    walls = [Wall((0, 0), (w, 0), 6), Wall((w, 0), (w, h), 6), Wall((w, h), (0, h), 6), Wall((0, h), (0, 0), 6)]
+    for _ in range(rng.randint(0, 3)):
+        t, door = rng.uniform(2, 12), rng.uniform(25, 70)
+        if rng.random() < 0.5:
+            x, d0 = rng.uniform(0.25, 0.75) * w, rng.uniform(0.2, 0.7) * h
+            walls += [Wall((x, 0), (x, d0), t), Wall((x, d0 + door), (x, h), t)]
+        else:
+            y, d0 = rng.uniform(0.25, 0.75) * h, rng.uniform(0.2, 0.7) * w
+            walls += [Wall((0, y), (d0, y), t), Wall((d0 + door, y), (w, y), t)]
+    polygons = []
+    for _ in range(rng.randint(0, 5)):
+        cx, cy, r = rng.uniform(40, w - 40), rng.uniform(40, h - 40), rng.uniform(8, 40)
+        n = rng.randint(3, 6)
+        polygons.append(tuple((cx + r * math.cos(2 * math.pi * i / n + rng.random()),
+                               cy + r * math.sin(2 * math.pi * i / n + rng.random())) for i in range(n)))
+    geometry = Geometry(float(w), float(h), tuple(walls), tuple(polygons))
+    return build_plan(geometry, CELL_SIZE, name=f"random-geometric-{seed}", source="mapgen")
