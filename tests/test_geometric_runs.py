@@ -27,7 +27,7 @@ def _cases():
         yield pytest.param(seed, "physics", id=f"{seed}-physics", marks=marks)
 
 
-@pytest.mark.parametrize(("seed", "engine"), _cases())
+@pytest.mark.parametrize(("seed", "engine"), list(_cases()))
 def test_random_geometric_plan_is_covered(seed, engine):
     plan = random_geometric(seed)
     k = 1 + seed % 4
