@@ -136,9 +136,9 @@ def k(robot: str, leaf: str) -> str:
 TEMPLATE_VALUES = {
     "router": {}, "router-tls": {}, "router-mtls-acl": {"ROBOTS": "1,2,3"},
     "router-userpass-acl": {"ROBOTS": "1,2,3"},
-    "robot": {"ROUTER": "tcp/10.0.0.1:7447"}, "robot-tls": {"ROUTER": "tls/10.0.0.1:7447"},
-    "robot-mtls": {"ROUTER": "tls/10.0.0.1:7447", "ROBOT": "2"},
-    "robot-userpass": {"ROUTER": "tcp/10.0.0.1:7447", "ROBOT": "2", "PASSWORD": "pw"},
+    "robot": {"ROUTER": "tcp/127.0.0.1:7447"}, "robot-tls": {"ROUTER": "tls/127.0.0.1:7447"},
+    "robot-mtls": {"ROUTER": "tls/127.0.0.1:7447", "ROBOT": "2"},
+    "robot-userpass": {"ROUTER": "tcp/127.0.0.1:7447", "ROBOT": "2", "PASSWORD": "pw"},
 }
 
 
@@ -154,7 +154,7 @@ def test_template_renders_to_a_config_zenoh_accepts(name: str) -> None:
         assert cfg.get_json("listen/endpoints") == "[]"
         assert cfg.get_json("transport/link/tx/lease") == "1000"
         assert cfg.get_json("transport/link/tx/keep_alive") == "4"
-        assert "10.0.0.1:7447" in cfg.get_json("connect/endpoints")
+        assert "127.0.0.1:7447" in cfg.get_json("connect/endpoints")
     else:
         assert cfg.get_json("mode") == '"router"'
         assert "0.0.0.0:7447" in cfg.get_json("listen/endpoints")
