@@ -194,6 +194,7 @@ def run_distributed(args) -> int:
         watcher = Watcher(session, Keys(run), plan.rows, plan.cols)
         world_cmd = ["run", "--map", args.map, "--connect", endpoint, "--run", run, "--robots", args.robots,
                      "--clock", args.clock, "--rtf", args.rtf, "--deadline", args.deadline,
+                     "--rejoin-grace", args.rejoin_grace,
                      "--max-ticks", args.max_ticks, "--seed", args.seed,
                      "--engine", args.world_engine or "physics"]
         for s in args.start or []:

@@ -96,6 +96,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--clock", choices=("lockstep", "realtime"), default="lockstep")
     p.add_argument("--rtf", type=float, default=1.0, help="real-time factor of the realtime clock")
     p.add_argument("--deadline", type=float, default=2.0, help="lockstep: seconds a robot has to act")
+    p.add_argument("--rejoin-grace", type=float, default=0.0, metavar="S",
+                   help="seconds a lost robot (token gone, deadline missed) may come back to its body "
+                   "(default 0: lost is final; a --kill is always final)")
     p.add_argument("--listen", default=None, metavar="ENDPOINT",
                    help="endpoint of the store's router (default tcp/127.0.0.1:<free port>)")
     p.add_argument("--run", default=None, help="run id (default: sim-<pid>)")
