@@ -126,6 +126,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         p.error(str(e))
     if args.robots < 0:
         p.error("--robots must be >= 0")
+    if args.robots == 0 and not args.add_events:
+        p.error("no robot: give --robots K (K >= 1) or at least one --add ID@TICK")
     if args.rtf <= 0:
         p.error("--rtf must be > 0")
     return args
