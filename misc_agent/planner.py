@@ -573,9 +573,6 @@ class _Ctx:
             return False
         return self.val(n) <= PLANNED
 
-    def claimed_by(self, n: Cell) -> str | None:
-        return self.claims.get(n)
-
     def held(self, n: Cell) -> bool:
         """Another robot is (or is about to be) in ``n``, or claims it with priority over us."""
         if n in self.robot_cells:
@@ -605,11 +602,6 @@ class _Ctx:
             if self.is_open(m) and self.val(m) == PLANNED:
                 out.append(m)
         return out
-
-    def has_open_neighbour(self, n: Cell) -> bool:
-        return bool(self.open_neighbours(n))
-
-    # -- search ----------------------------------------------------------------------------------
 
     def _blocked(self, avoid_robots: bool) -> set[int]:
         cols = self.cols
@@ -868,14 +860,6 @@ class _Ctx:
         near[:, 1:] |= cov[:, :-1]
         near[:, :-1] |= cov[:, 1:]
         return (a == UNKNOWN) & near
-
-    def _next_to_covered(self, j: int) -> bool:
-        r, c = divmod(j, self.cols)
-        for dr, dc in STEPS:
-            m = (r + dr, c + dc)
-            if self.in_bounds(m) and self.val(m) == COVERED:
-                return True
-        return False
 
 
 def _someone_nearer(cell: Cell, here: Cell, rivals: list[tuple[str, Cell]], me: str) -> bool:
