@@ -191,7 +191,8 @@ def run_distributed(args) -> int:
                   file=sys.stderr)
             return 1
         session = _client_session(endpoint)
-        watcher = Watcher(session, Keys(run), plan.rows, plan.cols)
+        watcher = Watcher(session, Keys(run), plan.rows, plan.cols,
+                          follow_clock=bool(args.kill_events or args.add_events))
         world_cmd = ["run", "--map", args.map, "--connect", endpoint, "--run", run, "--robots", args.robots,
                      "--clock", args.clock, "--rtf", args.rtf, "--deadline", args.deadline,
                      "--rejoin-grace", args.rejoin_grace,
@@ -370,7 +371,7 @@ def _client_session(endpoint: str):
 class Watcher:
     """Follows the run: the clock (for --kill/--add), progress and the report."""
 
-    def __init__(self, session, keys: Keys, rows: int, cols: int) -> None:
+    def __init__(self, session, keys: Keys, rows: int, cols: int, *, follow_clock: bool = True) -> None:
         from misc_mapstore import wire
         from misc_mapstore.messages import Progress, Tick
 
@@ -402,11 +403,14 @@ class Watcher:
                 self.report = rep
                 self.changed.set()
 
+        # the clock itself only when processes must be killed or started at a tick (decoding every
+        # Tick costs this process as much CPU as a robot's planner); progress carries the tick too
         self._subs = [
-            session.declare_subscriber(keys.tick, on_tick),
             session.declare_subscriber(keys.progress, on_progress),
             session.declare_subscriber(keys.report, on_report),
         ]
+        if follow_clock:
+            self._subs.append(session.declare_subscriber(keys.tick, on_tick))
 
     def ctl(self, command: str, robot: str, cell, *, at: int | None = None, hold: float = 0.0) -> dict | None:
         from misc_mapstore.messages import Control
