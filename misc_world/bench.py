@@ -6,6 +6,7 @@ Subcommands (``misc-bench SUB --help`` for the options):
   repetition, makespan, makespan / lower bound, fallback moves), the paper's plan beside the
   paper's figures, and the random-bounce baseline (``misc_world.baseline``) as moves to reach 90%,
   99% and 100% coverage, with the bounce / MISC ratio from the same run;
+- ``repeats``: where repeated moves come from, counted by the planner phase that made them;
 - ``engine``: planner moves per second on the in-process grid engine, and the wall time to cover
   a big open map (1000 x 1000, 16 robots by default; ``--profile`` prints the top functions);
 - ``physics``: pymunk ticks per second for 3, 16, 64 robots and the share of a tick spent in the
@@ -806,7 +807,64 @@ def cmd_all(rest: Sequence[str], console: Console) -> int:
 
 # -- main ----------------------------------------------------------------------------------------
 
-COMMANDS = ("algorithm", "engine", "physics", "distributed", "viewer", "all")
+COMMANDS = ("algorithm", "repeats", "engine", "physics", "distributed", "viewer", "all")
+
+
+def repeat_causes(plan, k: int, max_ticks: int = 20000) -> tuple[dict[str, int], int, int]:
+    """Where a run's repeated moves come from: every move into a cell some robot had covered already,
+    counted by the phase of the planner that made it (its phase when it decided the move).  Returns
+    (counts by phase, total moves, coverable cells)."""
+    from misc_world.inprocess import RunConfig, run
+    from misc_world.starts import resolve_starts
+
+    cfg = RunConfig(plan=plan, starts=resolve_starts(plan, k, {}), max_ticks=max_ticks)
+    covered = set(cfg.starts.values())
+    where = dict(cfg.starts)
+    phase: dict[str, str] = {}
+    counts: dict[str, int] = {}
+
+    def hook(tick, core, grid, planners):
+        for rid, c in core.engine.occupied().items():
+            if rid in where and where[rid] != c and c in covered:
+                counts[phase.get(rid, "?")] = counts.get(phase.get(rid, "?"), 0) + 1
+            covered.add(c)
+            where[rid] = c
+        for rid, p in planners.items():
+            phase[rid] = p.phase
+
+    rep = run(cfg, on_tick=hook).report
+    return counts, rep["total_moves"], rep["coverable_cells"]
+
+
+def cmd_repeats(rest: Sequence[str], console: Console) -> int:
+    ap = argparse.ArgumentParser(prog="misc-bench repeats",
+                                 description="Where repeated moves come from, by planner phase "
+                                 "(the built-ins and seeded random maps).")
+    ap.add_argument("--robots", type=int, default=3)
+    ap.add_argument("--random", type=int, default=60, help="how many seeded random maps (default 60)")
+    args = ap.parse_args(list(rest))
+    command = _command("repeats", rest)
+    _header(console, command)
+    from misc_world.floorplan import builtin_names, load
+    from misc_world.mapgen import random_map
+
+    plans = [load(n) for n in builtin_names()] + [random_map(s) for s in range(args.random)]
+    total: dict[str, int] = {}
+    moves = cells = 0
+    for plan in plans:
+        c, m, n = repeat_causes(plan, args.robots)
+        for key, v in c.items():
+            total[key] = total.get(key, 0) + v
+        moves, cells = moves + m, cells + n
+    rep = sum(total.values())
+    t = Table(title=f"Repeated moves by planner phase, K = {args.robots}, {len(plans)} maps")
+    for col in ("phase", "repeated moves", "share"):
+        t.add_column(col, justify="right" if col != "phase" else "left")
+    for key, v in sorted(total.items(), key=lambda kv: -kv[1]):
+        t.add_row(key, f"{v:,}", _fmt_pct(v / rep if rep else 0.0, 1))
+    _show(console, t, command, f"all maps: {moves:,} moves for {cells:,} coverable cells, repetition "
+          f"{_fmt_pct((moves - cells) / cells if cells else 0.0, 1)}")
+    return 0
 
 
 def _dispatch(sub: str, rest: Sequence[str], console: Console) -> int:
@@ -814,6 +872,8 @@ def _dispatch(sub: str, rest: Sequence[str], console: Console) -> int:
         return cmd_algorithm(rest, console)
     if sub == "engine":
         return cmd_engine(rest, console)
+    if sub == "repeats":
+        return cmd_repeats(rest, console)
     if sub == "physics":
         return cmd_physics(rest, console)
     if sub in ("distributed", "viewer"):

@@ -130,3 +130,14 @@ def test_physics_split_shares_add_up():
     assert s["ticks"] == 10 and s["ticks_per_s"] > 0
     assert 0 < s["solver_share"] <= s["world_share"] <= 1
     assert s["world_share"] + s["rest_share"] == pytest.approx(1)
+
+
+def test_repeats_table(capsys):
+    from misc_world.bench import repeat_causes
+    from misc_world.floorplan import load
+
+    counts, moves, cells = repeat_causes(load("tees"), 2)
+    assert sum(counts.values()) == moves - (cells - 2)  # every move into a covered cell (2 starts cover 2)
+    assert main(["repeats", "--robots", "2", "--random", "2"]) == 0
+    out = capsys.readouterr().out
+    assert "$ misc-bench repeats --robots 2 --random 2" in out and "repeated moves" in out
