@@ -222,14 +222,20 @@ def run_distributed(args) -> int:
         if (args.kill_events or args.add_events) and not watcher.wait_world(30.0):
             print(f"misc-sim: the world did not come up (log {log_dir / 'world.log'})", file=sys.stderr)
             return 1
-        for k in args.kill_events:
-            ans = watcher.ctl("kill", k.robot, None, at=k.tick)
+        # every event must be scheduled before the first robot starts (else the clock could pass its
+        # tick first): retry a lost or slow answer (scheduling twice is harmless), give up with status 1
+        events = [("kill", k.robot, None, k.tick, 0.0) for k in args.kill_events] + \
+                 [("add", a.robot, a.cell, a.tick, ADD_HOLD_S) for a in args.add_events]
+        for what, rid, cell, at, hold in events:
+            ans = None
+            for _ in range(3):
+                ans = watcher.ctl(what, rid, cell, at=at, hold=hold)
+                if ans is not None:
+                    break
             if ans is None or not ans.get("ok"):
-                print(f"misc-sim: cannot schedule --kill {k.robot}@{k.tick}: {ans}", file=sys.stderr)
-        for a in args.add_events:
-            ans = watcher.ctl("add", a.robot, a.cell, at=a.tick, hold=ADD_HOLD_S)
-            if ans is None or not ans.get("ok"):
-                print(f"misc-sim: cannot schedule --add {a.robot}@{a.tick}: {ans}", file=sys.stderr)
+                print(f"misc-sim: cannot schedule --{what} {rid}@{at}: {ans or 'no answer from the world'}",
+                      file=sys.stderr)
+                return 1
         for rid in starts:
             procs.start(f"agent-{rid}", agent_cmd(rid))
         kills = sorted(args.kill_events, key=lambda k: k.tick)
