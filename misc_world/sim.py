@@ -173,6 +173,7 @@ def run_distributed(args) -> int:
     old = {s: signal.signal(s, lambda *_: stop.set()) for s in (signal.SIGINT, signal.SIGTERM)}
     session = None
     report = None
+    final_grid = None
     viz = None
     try:
         viz, viewer_url = _viewer(args, run)  # the viewer spawned / served once; every child connects
@@ -277,6 +278,8 @@ def run_distributed(args) -> int:
             watcher.changed.clear()
     finally:
         if session is not None:
+            if report is not None and getattr(args, "figure", None):
+                final_grid = _store_grid(session, Keys(run), plan.rows, plan.cols)
             watcher.close()
             session.close()
         procs.stop_all()
@@ -296,12 +299,44 @@ def run_distributed(args) -> int:
     if args.report:
         Path(args.report).parent.mkdir(parents=True, exist_ok=True)
         Path(args.report).write_text(json.dumps(report, indent=1) + "\n")
+    if getattr(args, "figure", None):
+        _write_figure(args.figure, plan, final_grid, report)
     if report.get("complete"):
         if own_logs:
             shutil.rmtree(log_dir, ignore_errors=True)
         return 0
     print(f"misc-sim: coverage incomplete (logs in {log_dir})", file=sys.stderr)
     return 1
+
+
+def _store_grid(session, keys: Keys, rows: int, cols: int, timeout: float = 3.0):
+    """The store's grid at the end of the run (a snapshot query), or None."""
+    from misc_mapstore import wire
+    from misc_mapstore.messages import SyncReply, SyncRequest
+
+    try:
+        for r in session.get(keys.sync, payload=wire.encode(SyncRequest({}, True)), timeout=timeout):
+            if r.ok is None:
+                continue
+            reply = wire.decode(r.ok.payload.to_bytes(), SyncReply, rows=rows, cols=cols)
+            if reply.snapshot is not None:
+                return reply.snapshot.array().copy()
+    except Exception:  # noqa: BLE001 - the figure then uses the report's paths
+        return None
+    return None
+
+
+def _write_figure(path: str, plan, grid, report: dict) -> None:
+    """The picture of the finished run; from the report's paths when the store's grid is missing."""
+    try:
+        from misc_world.figure import grid_from_report, render_figure
+
+        if grid is None:
+            grid = grid_from_report(plan, report)
+        Path(path).parent.mkdir(parents=True, exist_ok=True)
+        render_figure(path, plan, grid, report)
+    except Exception as e:  # a by-product: say so, keep the run's status
+        print(f"misc-sim: could not write the figure: {e}", file=sys.stderr)
 
 
 def _viewer(args, run: str):

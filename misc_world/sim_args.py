@@ -88,7 +88,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--engine", choices=("physics", "grid"), default="physics",
                    help="physics: pymunk world over Zenoh with one process per robot (default); "
                    "grid: the exact in-process engine")
-    p.add_argument("--figure", default=None, metavar="FILE", help="(grid engine) write a figure of the paths")
+    p.add_argument("--figure", default=None, metavar="FILE",
+                   help="write a PNG of the finished run: cells by state, each robot's path, summary")
     # distributed system
     p.add_argument("--world-engine", choices=("physics", "grid"), default=None,
                    help="engine inside the world process (default: physics); --world-engine grid runs the "

@@ -648,3 +648,17 @@ def test_silent_robot_fails_at_the_deadline(system, procs):
     assert report["robots"]["9"]["status"] == "failed"
     assert {"tick": 1, "event": "deadline", "robot": "9"} in report["events"]
     assert 0.9 < waited < 4.0, waited
+
+
+def test_distributed_run_writes_the_figure_from_the_store_grid(procs, tmp_path):
+    """misc-sim --figure on the distributed path: the PNG is drawn from the store's final grid (every
+    covered cell shaded covered), as on the grid engine."""
+    from PIL import Image
+
+    png = tmp_path / "run.png"
+    rc, rep = sim(procs, tmp_path, "--map", PILLARS, "--robots", "2", "--world-engine", "grid", "--run", "fig",
+                  "--figure", str(png))
+    assert rc == 0 and rep["complete"], procs.log("sim")[-3000:]
+    img = Image.open(png)
+    assert img.size[0] > 200 and img.size[1] > 100
+    assert len(set(img.convert("RGB").getdata())) > 5  # a picture, not a blank
