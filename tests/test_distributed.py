@@ -661,4 +661,4 @@ def test_distributed_run_writes_the_figure_from_the_store_grid(procs, tmp_path):
     assert rc == 0 and rep["complete"], procs.log("sim")[-3000:]
     img = Image.open(png)
     assert img.size[0] > 200 and img.size[1] > 100
-    assert len(set(img.convert("RGB").getdata())) > 5  # a picture, not a blank
+    assert len(img.convert("RGB").getcolors(maxcolors=1 << 16) or ()) > 5  # a picture, not a blank
