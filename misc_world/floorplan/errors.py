@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 
 class MapError(Exception):
     """Bad map input, as one line ``FILE:ROW:COL: reason``.
@@ -21,3 +23,14 @@ class MapError(Exception):
             if col is not None:
                 where += f":{col}"
         super().__init__(f"{where}: {' '.join(str(reason).split())}")
+
+
+def read_map_text(path: str | Path, kind: str) -> str:
+    """A map file's text, or one MapError line (unreadable, or not UTF-8 text: ``kind`` names what
+    was expected, e.g. "JSON")."""
+    try:
+        return Path(path).read_text(encoding="utf-8")
+    except UnicodeDecodeError:
+        raise MapError(str(path), f"not a text {kind} file") from None
+    except OSError as exc:
+        raise MapError(str(path), f"cannot read map file: {exc.strerror or exc}") from None

@@ -35,7 +35,7 @@ from pathlib import Path
 import numpy as np
 
 from misc_mapstore.lattice import Cell
-from misc_world.floorplan.errors import MapError
+from misc_world.floorplan.errors import MapError, read_map_text
 from misc_world.plan import FloorPlan, Geometry, Point, Wall
 
 DEFAULT_CELL_SIZE = 20.0
@@ -243,11 +243,6 @@ def parse_json_text(text: str, source: str = "<json>", cell_size: float = DEFAUL
 def load_geometric(path: str | Path, robot_diameter: float | None = None) -> FloorPlan:
     """Load a geometric JSON plan; cell size is the robot diameter (default 20)."""
     source = str(path)
-    try:
-        text = Path(path).read_text(encoding="utf-8")
-    except UnicodeDecodeError:
-        raise MapError(source, "not a text JSON file") from None
-    except OSError as exc:
-        raise MapError(source, f"cannot read map file: {exc.strerror or exc}") from None
+    text = read_map_text(path, "JSON")
     size = DEFAULT_CELL_SIZE if robot_diameter is None else robot_diameter
     return parse_json_text(text, source, size)

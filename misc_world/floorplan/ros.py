@@ -20,7 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
-from misc_world.floorplan.errors import MapError
+from misc_world.floorplan.errors import MapError, read_map_text
 from misc_world.plan import FloorPlan
 
 DEFAULT_ROBOT_DIAMETER = 0.2
@@ -221,12 +221,7 @@ def resample(free_px: np.ndarray, block: int) -> np.ndarray:
 def load_ros(path: str | Path, robot_diameter: float | None = None) -> FloorPlan:
     """Load a map_server YAML and its image, resampled to cells of the robot's diameter (metres)."""
     source = str(path)
-    try:
-        text = Path(path).read_text(encoding="utf-8")
-    except UnicodeDecodeError:
-        raise MapError(source, "not a text YAML file") from None
-    except OSError as exc:
-        raise MapError(source, f"cannot read map file: {exc.strerror or exc}") from None
+    text = read_map_text(path, "YAML")
     meta = _meta(text, source)
     diameter = DEFAULT_ROBOT_DIAMETER if robot_diameter is None else float(robot_diameter)
     if not diameter > 0:
