@@ -324,19 +324,26 @@ class RunLogger:
         rec = self.viz.recording
         if rec is None or not path:
             return
-        cells = self._cells.get(rid)
-        done = 0 if cells is None else len(cells)
-        if done < len(path):
-            new = np.asarray(path[done:], dtype=np.float64).reshape(-1, 2)
-            cells = new if cells is None else np.concatenate([cells, new])
-            self._cells[rid] = cells
-        pts = corners(cells)[:, ::-1] + 0.5
-        pts *= self.cell_size
-        if (pts[-1, 0], pts[-1, 1]) != here:
-            pts = np.vstack([pts, np.asarray([here])])
+        pts = trajectory_points(self._cells, rid, path, self.cell_size, here)
         rec.log(f"world/robots/{rr.escape_entity_path_part(rid)}/trajectory",
                 rr.LineStrips2D([pts], colors=[robot_colour(rid)], radii=[max(radius * 0.08, 0.3)],
                                 draw_order=_Z_TRAJ))
+
+
+def trajectory_points(cache: dict, rid: str, path, cell_size: float, here) -> np.ndarray:
+    """World points of a robot's trajectory: the corners of its path of cells (converted once and
+    kept in ``cache``, since a path only grows), then ``here`` if it is not the last corner."""
+    cells = cache.get(rid)
+    done = 0 if cells is None else len(cells)
+    if done < len(path):
+        new = np.asarray(path[done:], dtype=np.float64).reshape(-1, 2)
+        cells = new if cells is None else np.concatenate([cells, new])
+        cache[rid] = cells
+    pts = corners(cells)[:, ::-1] + 0.5
+    pts *= cell_size
+    if (pts[-1, 0], pts[-1, 1]) != tuple(here):
+        pts = np.vstack([pts, np.asarray([here], dtype=np.float64)])
+    return pts
 
 
 def corners(points: np.ndarray) -> np.ndarray:

@@ -892,26 +892,15 @@ class WorldView:
 
     def _trajectory(self, rid: str, path: list, here: tuple[float, float], radius: float) -> None:
         """The robot's whole path (cell centres, as corners) and where it is now, over the sampled strip."""
-        import numpy as np
         import rerun as rr
 
         from misc_mapstore.viz import robot_colour
-        from misc_world.viz_run import corners
+        from misc_world.viz_run import trajectory_points
 
         rec = self.viz.recording
         if rec is None or not path:
             return
-        s = float(self.plan.cell_size)
-        cells = self._cells.get(rid)  # the path only grows: each cell converted once
-        done = 0 if cells is None else len(cells)
-        if done < len(path):
-            new = np.asarray(path[done:], dtype=np.float64).reshape(-1, 2)
-            cells = new if cells is None else np.concatenate([cells, new])
-            self._cells[rid] = cells
-        pts = corners(cells)[:, ::-1] + 0.5
-        pts *= s
-        if (pts[-1, 0], pts[-1, 1]) != here:
-            pts = np.vstack([pts, np.asarray([here])])
+        pts = trajectory_points(self._cells, rid, path, float(self.plan.cell_size), here)
         rec.log(f"world/robots/{rr.escape_entity_path_part(rid)}/trajectory",
                 rr.LineStrips2D([pts], colors=[robot_colour(rid)], radii=[max(radius * 0.08, 0.3)],
                                 draw_order=10.0))
