@@ -206,9 +206,10 @@ def test_garbage_is_rejected_and_the_map_unchanged(procs, sessions):
         b"\x00" * (wire.MAX_BYTES + 10),  # oversized
         wire.encode(Delta("2", 1, ((5, 5, 3),))),  # writer claiming another robot's id
     ]
+    block = zenoh.CongestionControl.BLOCK  # a loaded machine must not drop a garbage put
     for g in garbage:
-        pub.put(KEYS.delta("1"), g)
-    pub.put(KEYS.root + "/robot/bad id!/delta", wire.encode(Delta("1", 2, ((1, 1, 1),))))
+        pub.put(KEYS.delta("1"), g, congestion_control=block)
+    pub.put(KEYS.root + "/robot/bad id!/delta", wire.encode(Delta("1", 2, ((1, 1, 1),))), congestion_control=block)
     n_bad = len(garbage)
     # a marker delta after the garbage: once it is in, every message before it was seen
     publish_until_heard(pub, KEYS.delta("3"), [wire.encode(Delta("3", 1, ((0, 0, 1),)))],
