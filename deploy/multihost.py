@@ -159,6 +159,30 @@ finally:
 """
 
 
+# A child (run inside a namespace): polls ``misc/<run>/<leaf>`` with plain gets (no payload) until a reply
+# that is JSON arrives or ``timeout`` s pass; prints {"reply": <the JSON>} or {"reply": null}.
+QUERY_CHILD = r"""
+import json, sys, time, zenoh
+conf, run, leaf, timeout = sys.argv[1], sys.argv[2], sys.argv[3], float(sys.argv[4])
+s = zenoh.open(zenoh.Config.from_file(conf))
+out = None
+try:
+    end = time.monotonic() + timeout
+    while out is None and time.monotonic() < end:
+        for r in s.get(f"misc/{run}/{leaf}", timeout=1.0):
+            if r.ok is not None:
+                try:
+                    out = json.loads(r.ok.payload.to_string())
+                except ValueError:
+                    pass
+        if out is None:
+            time.sleep(0.2)
+finally:
+    s.close()
+print(json.dumps({"reply": out}))
+"""
+
+
 @dataclass(frozen=True)
 class ReplicaCheck:
     """A robot's final replica against the store: ``equal`` when the grids are; a replica whose version
@@ -287,6 +311,21 @@ class Deployment:
 
     def child(self, host: str, script: str, *args: str, timeout: float = 60.0) -> subprocess.CompletedProcess:
         return self.net.run(host, [sys.executable, "-c", script, *args], timeout=timeout)
+
+    def start_query(self, leaf: str, identity: str = "ctl", timeout: float = 150.0,
+                    host: str = "h0") -> subprocess.Popen:
+        """A child on ``host`` asking ``misc/<run>/<leaf>`` as ``identity`` until a JSON reply comes
+        (e.g. ``report``, at the latest while the world lingers after the run); see :meth:`query_result`."""
+        return self.net.popen(host, [sys.executable, "-c", QUERY_CHILD, self.files[identity], self.run, leaf,
+                                     f"{timeout:g}"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+
+    @staticmethod
+    def query_result(p: subprocess.Popen, timeout: float = 180.0):
+        """The JSON reply a :meth:`start_query` child got (None: no reply)."""
+        out, err = p.communicate(timeout=timeout)
+        if p.returncode != 0 or not out.strip():
+            raise RuntimeError(f"query child failed ({p.returncode}): {err[-2000:]}")
+        return json.loads(out.strip().splitlines()[-1])["reply"]
 
     def store_snapshot(self, identity: str = "ctl"):
         """(grid as a rows x cols uint8 array, version vector) from the store, asked from h0."""

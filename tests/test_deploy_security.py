@@ -189,6 +189,42 @@ def test_render_cli_writes_file(tmp_path: Path) -> None:
     assert p.returncode == 2 and "ROUTER" in p.stderr
 
 
+def test_make_certs_add_robot_issues_one_certificate_from_the_existing_ca(sessions: Sessions,
+                                                                          tmp_path: Path) -> None:
+    """``make-certs.sh --add-robot 3`` on the directory of a first run: robot 3's certificate is signed
+    by the same CA, every other file is unchanged (nothing to redistribute), and robot 3 connects to a
+    router of the first run's certificates and writes its own key under the ACL."""
+    if shutil.which("openssl") is None:
+        pytest.skip("openssl is not installed (apt-get install -y openssl)")
+    d = tmp_path / "certs"
+    subprocess.run([str(DEPLOY / "make-certs.sh"), "-o", str(d), "1", "2"], check=True, capture_output=True,
+                   timeout=60)
+    before = {p.name: p.read_bytes() for p in d.iterdir()}
+    p = subprocess.run([str(DEPLOY / "make-certs.sh"), "-o", str(d), "--add-robot", "3"], capture_output=True,
+                       text=True, timeout=60)
+    assert p.returncode == 0, p.stderr
+    after = {p.name: p.read_bytes() for p in d.iterdir()}
+    assert set(after) - set(before) == {"robot-3.pem", "robot-3.key"}
+    assert all(after[n] == before[n] for n in before), "--add-robot changed an existing file"
+    assert (d / "robot-3.key").stat().st_mode & 0o777 == 0o600
+    v = subprocess.run(["openssl", "verify", "-CAfile", str(d / "ca.pem"), str(d / "robot-3.pem")],
+                       capture_output=True, text=True, timeout=30)
+    assert v.returncode == 0, v.stdout + v.stderr
+    again = subprocess.run([str(DEPLOY / "make-certs.sh"), "-o", str(d), "--add-robot", "3"],
+                           capture_output=True, text=True, timeout=60)
+    assert again.returncode == 2 and "exists" in again.stderr
+    nowhere = subprocess.run([str(DEPLOY / "make-certs.sh"), "-o", str(tmp_path / "none"), "--add-robot", "3"],
+                             capture_output=True, text=True, timeout=60)
+    assert nowhere.returncode == 2 and "existing CA" in nowhere.stderr
+    port = free_port()
+    router = sessions(render("router-mtls-acl", ROBOTS="1,2,3", LISTEN=f"tls/127.0.0.1:{port}", CERT_DIR=str(d)))
+    inbox = Inbox()
+    router.declare_subscriber(f"misc/{RUN}/**", inbox)
+    r3 = sessions(render("robot-mtls", ROUTER=f"tls/127.0.0.1:{port}", ROBOT="3", CERT_DIR=str(d)))
+    r3.put(k("3", "delta"), b"new robot")
+    assert inbox.has(k("3", "delta"))
+
+
 # ---------------------------------------------------------------- plain tcp and TLS
 
 
@@ -369,6 +405,19 @@ def test_robot_spawn_query_reaches_the_world_client(deployment: Deployment) -> N
     assert b"world-body" not in replies(r1, k("2", "spawn"))
     assert replies(ctl, f"misc/{RUN}/ctl") == [b"status"]
     assert replies(r1, f"misc/{RUN}/ctl") == []
+
+
+def test_operator_queries_the_worlds_report_and_progress(deployment: Deployment) -> None:
+    """The world answers ``report`` and ``progress`` from a client session: under the ACL the operator
+    (``ctl``) gets the replies; a robot gets none (it may query only the map and its own spawn)."""
+    world = deployment.client("world")
+    for leaf in ("report", "progress"):
+        world.declare_queryable(f"misc/{RUN}/{leaf}", lambda q, leaf=leaf: q.reply(q.key_expr, leaf.encode()))
+    ctl, r1 = deployment.client("ctl"), deployment.client("robot-1")
+    time.sleep(SETTLE)
+    assert replies(ctl, f"misc/{RUN}/report") == [b"report"]
+    assert replies(ctl, f"misc/{RUN}/progress") == [b"progress"]
+    assert replies(r1, f"misc/{RUN}/report") == []
 
 
 def test_unlisted_identity_gets_nothing(deployment: Deployment) -> None:

@@ -280,11 +280,16 @@ def test_paper_plan_with_mutual_tls_and_access_control_across_hosts(hosts, tmp_p
     """(a) the paper plan (physics engine, lockstep) is covered with the store and world on h0 and one
     agent on each robot host, (c) with mutual TLS and access control on; then, against the real store:
     (d) a session without credentials gets no reply and its writes change nothing, (e) robot 2 writing
-    robot 1's keys (or claiming robot 1's id on its own key) is refused, while its own write is taken."""
+    robot 1's keys (or claiming robot 1's id on its own key) is refused, while its own write is taken;
+    (f) the operator (``ctl`` certificate) gets the world's report from its queryable under the ACL."""
     d = hosts("mtls")
     t0 = time.monotonic()
+    asking = d.start_query("report", "ctl", timeout=170)  # the operator asks for the report under the ACL
     rep = run_to_end(d, tmp_path / "report.json", 150, rejoin_grace=30)
     took = time.monotonic() - t0
+    got = d.query_result(asking)
+    assert got is not None, "no reply from the world's report queryable to the ctl identity under the ACL"
+    assert got["schema"] == "misc-report/1" and got["map"] == "paper"
     assert rep["complete"] and rep["covered_cells"] == rep["coverable_cells"] == 1115
     assert rep["engine"] == "physics"
     assert all(r["status"] != "failed" for r in rep["robots"].values()), rep["events"]
