@@ -2,7 +2,9 @@
 
 Rules (see ARCHITECTURE.md): explicit ``listen``/``connect`` endpoints, multicast scouting off, gossip
 off unless asked for.  A json5 config file (TLS, access control, ... from ``deploy/``) is loaded first
-and the explicit settings are applied over it.  Robots use a short transport lease
+and the explicit settings are applied over it, except the endpoints: ``--listen``/``--connect`` and the
+file's ``listen``/``connect`` endpoints may both be given only when they name the same endpoints (a
+conflict is refused with one line, never resolved silently); given in one place only, that one is used.  Robots use a short transport lease
 (``transport/link/tx/lease``, milliseconds) so a frozen robot is noticed within about a second.
 """
 
@@ -52,6 +54,10 @@ def session_config(
     else:
         cfg = zenoh.Config()
     default_listen = zenoh.Config().get_json("listen/endpoints")
+    if config_file:
+        if cfg.get_json("listen/endpoints") != default_listen:
+            _refuse_conflict("listen", listen, file_endpoints(cfg, "listen", mode), config_file)
+        _refuse_conflict("connect", connect, file_endpoints(cfg, "connect", mode), config_file)
     _insert(cfg, "mode", mode)
     _insert(cfg, "scouting/multicast/enabled", False)
     _insert(cfg, "scouting/gossip/enabled", bool(gossip))
@@ -68,6 +74,25 @@ def session_config(
         for key, value in extra.items():
             _insert(cfg, key, value)
     return cfg
+
+
+def file_endpoints(cfg: zenoh.Config, what: str, mode: str) -> list[str]:
+    """The ``listen`` or ``connect`` endpoints a loaded config names (a list, or the list for ``mode``
+    where the file gives them per mode)."""
+    try:
+        value = json.loads(cfg.get_json(f"{what}/endpoints"))
+    except (ValueError, TypeError):
+        return []
+    if isinstance(value, dict):
+        value = value.get(mode, [])
+    return [str(e) for e in value] if isinstance(value, list) else []
+
+
+def _refuse_conflict(what: str, given: Sequence[str], in_file: list[str], config_file: str) -> None:
+    if given and in_file and sorted(given) != sorted(in_file):
+        raise ValueError(
+            f"--{what} {' '.join(given)} conflicts with {what}/endpoints {in_file} of {config_file}: give the "
+            f"endpoints in one place, or the same in both")
 
 
 def _parse_extra(extra: str | Mapping[str, Any]) -> Mapping[str, Any]:
@@ -114,6 +139,16 @@ def add_zenoh_args(parser: argparse.ArgumentParser, *, default_mode: str | None 
     )
 
 
+def _file_listens(config_file: str | None) -> bool:
+    if not config_file:
+        return False
+    try:
+        cfg = zenoh.Config.from_file(config_file)
+    except Exception:  # noqa: BLE001 - session_config reports the error
+        return False
+    return cfg.get_json("listen/endpoints") != zenoh.Config().get_json("listen/endpoints")
+
+
 def config_from_args(
     args: argparse.Namespace,
     default_mode: str = "peer",
@@ -124,7 +159,9 @@ def config_from_args(
 ) -> zenoh.Config:
     """The session config the parsed ``add_zenoh_args`` options describe."""
     mode = getattr(args, "mode", None) or default_mode
-    listen = list(getattr(args, "listen", None) or default_listen)
+    listen = list(getattr(args, "listen", None) or ())
+    if not listen and not _file_listens(getattr(args, "zenoh_config", None)):
+        listen = list(default_listen)  # a default never overrides (or conflicts with) the file's endpoints
     return session_config(
         mode,
         listen=listen,

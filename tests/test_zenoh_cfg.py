@@ -75,3 +75,41 @@ def test_two_sessions_talk():
             peer.close()
     finally:
         router.close()
+
+
+def test_endpoints_on_the_command_line_and_in_the_file_must_agree(tmp_path):
+    """``--listen``/``--connect`` and a config file's endpoints: the same ones are accepted, different
+    ones are refused with one line naming both (no silent override); given in one place, that one wins,
+    and a default listen endpoint never replaces the file's."""
+    f = tmp_path / "router.json5"
+    f.write_text('{ mode: "router", listen: { endpoints: ["tls/0.0.0.0:7447"] },'
+                 ' connect: { endpoints: ["tcp/127.0.0.1:7000"] } }')
+    same = session_config("router", listen=["tls/0.0.0.0:7447"], connect=["tcp/127.0.0.1:7000"],
+                          config_file=str(f))
+    assert same.get_json("listen/endpoints") == '["tls/0.0.0.0:7447"]'
+    with pytest.raises(ValueError, match=r"--listen tls/0.0.0.0:7448 conflicts with listen/endpoints"):
+        session_config("router", listen=["tls/0.0.0.0:7448"], config_file=str(f))
+    with pytest.raises(ValueError, match=r"--connect tcp/127.0.0.1:7001 conflicts"):
+        session_config("router", connect=["tcp/127.0.0.1:7001"], config_file=str(f))
+    p = argparse.ArgumentParser()
+    add_zenoh_args(p)
+    c = config_from_args(p.parse_args(["--zenoh-config", str(f)]), "router", default_listen=["tcp/127.0.0.1:1"])
+    assert c.get_json("listen/endpoints") == '["tls/0.0.0.0:7447"]'  # the file's, not the default
+    bare = tmp_path / "bare.json5"
+    bare.write_text("{ }")
+    c = session_config("client", listen=["tcp/127.0.0.1:9"], connect=["tcp/127.0.0.1:8"], config_file=str(bare))
+    assert c.get_json("listen/endpoints") == '["tcp/127.0.0.1:9"]'
+    assert c.get_json("connect/endpoints") == '["tcp/127.0.0.1:8"]'
+
+
+def test_mapstore_refuses_a_listen_conflicting_with_its_config_file(tmp_path):
+    import subprocess
+    import sys
+
+    f = tmp_path / "router.json5"
+    f.write_text('{ mode: "router", listen: { endpoints: ["tcp/127.0.0.1:7447"] } }')
+    p = subprocess.run([sys.executable, "-m", "misc_mapstore.store", "--mode", "router", "--listen",
+                        f"tcp/127.0.0.1:{free_port()}", "--zenoh-config", str(f), "--run", "c", "--map", "tee1"],
+                       capture_output=True, text=True, timeout=60)
+    assert p.returncode == 2, p.stdout + p.stderr
+    assert "conflicts with listen/endpoints" in p.stderr and len(p.stderr.strip().splitlines()) == 1, p.stderr
