@@ -75,6 +75,7 @@ log = logging.getLogger("misc.world")
 
 RESEND_S = 0.5  # re-send a late robot's observation this often
 PROGRESS_S = 0.5  # progress at least this often
+PROGRESS_LOG_S = 10.0  # a progress line in the log (stdout, the journal) at least this often
 LOST_GRACE_S = 0.3  # a token delete is judged this long after it arrived (is our own link down?)
 FIRST_TICK_GRACE_S = 5.0  # extra lockstep deadline for a robot's first action (its replica syncs first)
 LINK_BACK_GRACE_S = 3.0  # after our link came back, a robot whose token did not come back is lost
@@ -97,6 +98,21 @@ class WorldOptions:
     linger: float = 2.0  # seconds the report queryable stays up after the run
     client_mode: bool = True  # our session reaches the others through a router
     rejoin_grace: float = 0.0  # s a lost robot's body and slot wait for it to come back (0: fail at once)
+
+
+def known_coverage(covered: int, coverable: int) -> float | None:
+    """Covered over coverable cells; None while no coverable cell is known (no robot has joined yet)."""
+    return round(covered / coverable, 6) if coverable else None
+
+
+def progress_line(started: bool, tick: int, covered: int, coverable: int, live, failed) -> str:
+    """The world's periodic log line: tick, coverage, live and failed robots."""
+    if not started:
+        return f"progress: waiting for robots (live {len(live)}: {' '.join(live) or '-'})"
+    cov = known_coverage(covered, coverable)
+    pct = "-" if cov is None else f"{100 * cov:.1f}%"
+    return (f"progress: tick {tick}, coverage {pct} ({covered}/{coverable} cells), live {len(live)}: "
+            f"{' '.join(live) or '-'}, failed {len(failed)}: {' '.join(failed) or '-'}")
 
 
 class WorldNode:
@@ -134,6 +150,7 @@ class WorldNode:
         self.lost_at: dict[str, float] = {}  # suspended robot -> when (it may rejoin until + rejoin_grace)
         self.rejoined: dict[str, int] = {}  # robot -> tick it last rejoined (older actions are stale)
         self._last_progress = 0.0
+        self._last_progress_log = time.monotonic()
         self._on_tick = on_tick
         self.grace_ticks = 2 * (plan.rows + plan.cols) + 50
         self._entities: list = []
@@ -222,6 +239,10 @@ class WorldNode:
         msg = Progress(self.core.tick, self.core.tick * TICK_SECONDS, rec.covered_count, rec.coverable_count,
                        tuple(self.core.live()), tuple(self.core.failed()), rec.total_moves, self.finished)
         self._put(self.keys.progress, wire.encode(msg), block=False)
+        if force or now - self._last_progress_log >= PROGRESS_LOG_S:
+            self._last_progress_log = now
+            log.info("%s", progress_line(self.started, self.core.tick, rec.covered_count, rec.coverable_count,
+                                         self.core.live(), self.core.failed()))
 
     def status(self) -> dict:
         rec = self.core.recorder
@@ -232,7 +253,7 @@ class WorldNode:
             "lost": sorted(self.core.held), "rejoin_grace": self.opts.rejoin_grace,
             "robots": {r: s.status for r, s in self.core.slots.items()},
             "covered": rec.covered_count, "coverable": rec.coverable_count,
-            "coverage": round(rec.coverage_fraction(), 6), "total_moves": rec.total_moves,
+            "coverage": known_coverage(rec.covered_count, rec.coverable_count), "total_moves": rec.total_moves,
             "rejected": self.rejected, "rejected_why": dict(self.rejected_why),
         }
 
