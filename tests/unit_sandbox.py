@@ -248,14 +248,17 @@ def as_misc(argv: list[str], **kw) -> list[str]:
 
 def main(cfg_path: str) -> int:
     cfg = json.loads(Path(cfg_path).read_text())
-    work = Path(cfg["work"])
     out: dict = {}
-    logs = work / "logs"
-    logs.mkdir(exist_ok=True)
     must(["ip", "link", "set", "lo", "up"])
-    # /opt/misc, /etc/misc, /var/lib/misc of this namespace are directories of the test (on disk)
+    # /opt/misc, /etc/misc, /var/lib/misc of this namespace are directories of the test (on disk); the
+    # test's directory itself is seen at /opt/work (its /tmp is hidden below, as PrivateTmp does)
     must(["mount", "-t", "tmpfs", "tmpfs", "/opt"])
     os.mkdir("/opt/misc")
+    os.mkdir("/opt/work")
+    must(["mount", "--bind", cfg["work"], "/opt/work"])
+    work = Path("/opt/work")
+    logs = work / "logs"
+    logs.mkdir(exist_ok=True)
     must(["mount", "--bind", str(work / "opt-misc"), "/opt/misc"])
     must(["mount", "--bind", str(work / "etc-misc"), "/etc/misc"])
     must(["mount", "--bind", str(work / "var-lib-misc"), "/var/lib/misc"])
