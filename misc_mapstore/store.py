@@ -27,7 +27,7 @@ from misc_mapstore import wire
 from misc_mapstore.keys import Keys, valid_run_id
 from misc_mapstore.lattice import Delta, Replica, Snapshot, valid_writer_id
 from misc_mapstore.messages import SyncReply, SyncRequest
-from misc_mapstore.persist import DeltaLog, PersistError, recover
+from misc_mapstore.persist import DeltaLog, DirLock, PersistError, recover
 from misc_mapstore.viz_lite import add_viewer_args, has_viewer_options
 from misc_mapstore.zenoh_cfg import add_zenoh_args, config_from_args
 
@@ -69,6 +69,7 @@ class MapStore:
         compact_interval: float = 30.0,
         max_history: int = MAX_HISTORY,
         max_bytes: int = wire.MAX_BYTES,
+        salvage: bool = False,
     ) -> None:
         self.rows = rows
         self.cols = cols
@@ -84,8 +85,14 @@ class MapStore:
         self.log: DeltaLog | None = None
         self.data_dir = data_dir
         self.recovered = None
+        self.lock: DirLock | None = None
         if data_dir is not None:
-            rec = recover(data_dir, rows, cols)
+            self.lock = DirLock(data_dir)  # before reading: a second store must not touch the files
+            try:
+                rec = recover(data_dir, rows, cols, salvage=salvage)
+            except BaseException:
+                self.lock.release()
+                raise
             if rec.snapshot is not None:
                 self.replica.merge_snapshot(rec.snapshot)
                 self._floor = dict(rec.snapshot.versions)
@@ -238,6 +245,9 @@ class MapStore:
         if self.log is not None:
             self.log.close()
             self.log = None
+        if self.lock is not None:
+            self.lock.release()
+            self.lock = None
 
 
 class ZenohStore:
@@ -310,6 +320,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--map", help="take the grid size from this map (built-in name or file)")
     p.add_argument("--robot-diameter", type=float, default=None, help="cell size for --map")
     p.add_argument("--data-dir", help="persist the map here (delta log + snapshots); replayed on restart")
+    p.add_argument(
+        "--salvage", action="store_true",
+        help="start even if the delta log has damaged records in its middle: keep every intact record, "
+        "drop the damaged ones (the original is kept as deltas.log.corrupt); without it such a log "
+        "makes the store exit 2, changing nothing",
+    )
     p.add_argument("--fsync-interval", type=float, default=0.02, help="seconds between batched fsyncs")
     p.add_argument("--compact-interval", type=float, default=30.0, help="seconds between compactions")
     p.add_argument(
@@ -412,7 +428,8 @@ def main(argv: list[str] | None = None) -> int:
 
     try:
         store = MapStore(
-            rows, cols, args.data_dir, fsync_interval=args.fsync_interval, compact_interval=args.compact_interval
+            rows, cols, args.data_dir, fsync_interval=args.fsync_interval,
+            compact_interval=args.compact_interval, salvage=args.salvage,
         )
     except (PersistError, OSError) as e:
         print(f"misc-mapstore: {e}", file=sys.stderr)
@@ -421,6 +438,11 @@ def main(argv: list[str] | None = None) -> int:
         rec = store.recovered
         extra = f", cut a torn record of {rec.torn_bytes} bytes" if rec.torn_bytes else ""
         extra += f", skipped {rec.bad_records} bad records" if rec.bad_records else ""
+        if rec.skipped:
+            extra += (f", salvaged: skipped {rec.skipped} damaged record(s) ({rec.skipped_bytes} bytes; "
+                      f"the original log is kept as {args.data_dir}/deltas.log.corrupt)")
+        if rec.converted:
+            extra += ", rewrote the log from format 1 to format 2"
         print(
             f"misc-mapstore: data dir {args.data_dir}: snapshot "
             f"{'loaded' if rec.snapshot is not None else 'none'}, replayed {store.stats.replayed} deltas{extra}",

@@ -10,7 +10,14 @@ import pytest
 from misc_mapstore import wire
 from misc_mapstore.lattice import Delta, Replica
 from misc_mapstore.messages import SyncRequest
-from misc_mapstore.persist import LOG_NAME, SNAPSHOT_NAME, PersistError, read_records, record
+from misc_mapstore.persist import (
+    FILE_HEADER_SIZE,
+    LOG_NAME,
+    SNAPSHOT_NAME,
+    PersistError,
+    read_records,
+    record,
+)
 from misc_mapstore.store import MapStore
 
 R, C = 8, 10
@@ -72,6 +79,7 @@ def test_log_replay_torn_tail_and_compaction(tmp_path):
     # a crash: the process dies with the log as is, and a half-written record at its end
     with open(os.path.join(d, LOG_NAME), "ab") as f:
         f.write(record(enc(Delta("a", 41, ((0, 0, 3),))))[:-3])
+    st.lock.release()  # the crashed process's lock goes with it
     st2 = MapStore(R, C, d)
     assert st2.stats.replayed == 40 and st2.recovered.torn_bytes > 0
     assert st2.snapshot() == ref.snapshot()
@@ -105,9 +113,10 @@ def test_periodic_compaction(tmp_path):
     while st.log.compactions == 0 and time.monotonic() < deadline:
         time.sleep(0.02)
     assert st.log.compactions >= 1
-    assert os.path.getsize(os.path.join(d, LOG_NAME)) == 0
+    assert os.path.getsize(os.path.join(d, LOG_NAME)) == FILE_HEADER_SIZE  # the header only
     snap = st.snapshot()
     # simulate a crash after compaction: a new store over the same directory sees everything
+    st.lock.release()
     st2 = MapStore(R, C, d)
     assert st2.stats.replayed == 0 and st2.snapshot() == snap
     st2.close()
