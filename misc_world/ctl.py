@@ -1,6 +1,6 @@
 """misc-ctl: talk to a running MISC system.
 
-``misc-ctl --connect ENDPOINT [--run R] status | kill ID | add ID [--at ROW,COL]``
+``misc-ctl --connect ENDPOINT [--run R] status | kill ID | add ID [--at ROW,COL] | watch [KEYEXPR]``
 
 - ``status``: the world's tick, live and failed robots, coverage, rejected-message counter (JSON).
 - ``kill ID``: the world fails robot ID at once, as a crash would (its body stays; its agent process,
@@ -12,6 +12,11 @@
   with ``--hold S`` a lockstep world stops its clock until then (at most S seconds), so the robot
   joins at the tick it was added.
 
+- ``watch [KEYEXPR]`` (default ``misc/R/**``): subscribes and prints every message that arrives,
+  decoded, one JSON line each: ``{"key": ..., "encoding": ..., "schema": "misc-tick/1", "fields":
+  {...}}`` (a payload that does not decode: ``"schema": null`` and ``"error"``).  Runs until
+  Ctrl-C / SIGTERM, ``--count N`` messages or ``--seconds S``; exit 0.
+
 Exit status: 0 ok, 1 refused, 3 no answer from the world, 2 bad arguments.
 """
 
@@ -19,13 +24,16 @@ from __future__ import annotations
 
 import argparse
 import json
+import queue
+import signal
 import subprocess
 import sys
+import threading
 import time
 
 import zenoh
 
-from misc_mapstore import wire
+from misc_mapstore import jsonview, wire
 from misc_mapstore.keys import Keys, valid_run_id
 from misc_mapstore.lattice import valid_writer_id
 from misc_mapstore.messages import Control
@@ -49,6 +57,12 @@ def build_parser() -> argparse.ArgumentParser:
     a.add_argument("--no-agent", action="store_true", help="only reserve; start the agent yourself")
     a.add_argument("--hold", type=float, default=0.0, metavar="S",
                    help="lockstep: the world's clock waits up to S seconds for the new robot to join")
+    w = sub.add_parser("watch", help="print every message on KEYEXPR decoded, one JSON line each",
+                       description="Subscribe to KEYEXPR (default misc/R/**) and print every message decoded, "
+                                   "one JSON line each: key, encoding, schema, fields.")
+    w.add_argument("keyexpr", nargs="?", default=None, help="key expression (default misc/R/**)")
+    w.add_argument("--count", type=int, default=0, metavar="N", help="stop after N messages (default: no limit)")
+    w.add_argument("--seconds", type=float, default=0.0, metavar="S", help="stop after S seconds (default: none)")
     add_zenoh_args(p)
     return p
 
@@ -72,6 +86,40 @@ def ask(session: zenoh.Session, keys: Keys, ctl: Control, timeout: float, *, hol
         if isinstance(ans, dict):
             return ans
     return None
+
+
+def watch_line(key: str, payload: bytes, encoding: str | None) -> str:
+    """One output line of ``misc-ctl watch``."""
+    return json.dumps({"key": key, "encoding": encoding, **jsonview.describe(payload, encoding)},
+                      separators=(",", ":"))
+
+
+def watch(session: zenoh.Session, keyexpr: str, count: int, seconds: float) -> int:
+    inbox: queue.Queue = queue.Queue()
+    stop = threading.Event()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda *_: stop.set())
+    sub = session.declare_subscriber(
+        keyexpr, lambda s: inbox.put((str(s.key_expr), s.payload.to_bytes(), str(s.encoding))))
+    print(f"misc-ctl: watching {keyexpr}", file=sys.stderr, flush=True)
+    end = time.monotonic() + seconds if seconds > 0 else None
+    n = 0
+    try:
+        while not stop.is_set() and (count <= 0 or n < count):
+            if end is not None and time.monotonic() >= end:
+                break
+            try:
+                key, payload, enc = inbox.get(timeout=0.1)
+            except queue.Empty:
+                continue
+            try:
+                print(watch_line(key, payload, enc), flush=True)
+            except BrokenPipeError:
+                break
+            n += 1
+    finally:
+        sub.undeclare()
+    return 0
 
 
 def start_agent(args, cell) -> subprocess.Popen:
@@ -98,8 +146,16 @@ def main(argv: list[str] | None = None) -> int:
     if not valid_run_id(args.run):
         p.error(f"bad run id {args.run!r}")
     robot = getattr(args, "robot", "")
-    if args.command != "status" and not valid_writer_id(robot):
+    if args.command in ("kill", "add") and not valid_writer_id(robot):
         p.error(f"bad robot id {robot!r}")
+    if args.command == "watch":
+        if args.count < 0 or args.seconds < 0:
+            p.error("--count and --seconds must not be negative")
+        if args.keyexpr is not None:
+            try:
+                zenoh.KeyExpr(args.keyexpr)
+            except Exception as e:  # noqa: BLE001 - zenoh's own error type
+                p.error(f"bad key expression {args.keyexpr!r}: {e}")
     cell = None
     if args.command == "add" and args.at:
         try:
@@ -124,6 +180,14 @@ def main(argv: list[str] | None = None) -> int:
                 print(f"misc-ctl: cannot reach zenoh at {', '.join(args.connect)}: {e}", file=sys.stderr)
                 return 3
             time.sleep(0.2)
+    if args.command == "watch":
+        try:
+            return watch(session, args.keyexpr or keys.everything, args.count, args.seconds)
+        except zenoh.ZError as e:
+            print(f"misc-ctl: watch {args.keyexpr}: {e}", file=sys.stderr)
+            return 2
+        finally:
+            session.close()
     try:
         ans = ask(session, keys, Control(args.command, robot or "", cell), args.timeout,
                   hold=getattr(args, "hold", 0.0) or 0.0)
