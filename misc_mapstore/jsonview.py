@@ -4,6 +4,10 @@
   ``{"schema": "misc-tick/1", "fields": {...}}``; the fields are the message's own (the ``schema`` and
   ``v`` header folded into ``schema``), bytes shown as text: a snapshot's ``cells`` as :func:`grid_text`,
   anything else as base64.  A payload that does not decode gives ``{"schema": null, "error": reason}``.
+- :func:`encode_json` / :func:`decode_json` are the JSON form of any message (``{"schema":
+  "misc-progress/1", ...fields}``), checked by the same validators as msgpack; :func:`decode_payload`
+  takes either, by the Zenoh encoding or the first byte.  :func:`encoding_of` names the Zenoh encoding
+  of a payload: ``application/msgpack;<schema>/<v>`` or ``application/json``.
 - :func:`map_json` is the JSON form of the shared map (``misc-map/1``): rows, cols, the code of each
   state, the cells as one string of state digits per row (row 0 first), the version vector.
   :func:`parse_grid_text` turns the cells back into the bytes of a snapshot.
@@ -50,6 +54,56 @@ def map_json(snap: Snapshot, **extra: Any) -> dict:
     """The shared map as JSON (schema ``misc-map/1``)."""
     return {"schema": f"{MAP_SCHEMA}/{MAP_VERSION}", "rows": snap.rows, "cols": snap.cols, "states": STATE_CODES,
             "cells": grid_text(snap.cells, snap.rows, snap.cols), "versions": dict(snap.versions), **extra}
+
+
+JSON = "application/json"
+MSGPACK = "application/msgpack"
+
+
+def encoding_of(msg: Any) -> str:
+    """The Zenoh encoding of ``wire.encode(msg)``: ``application/msgpack;misc-tick/1``."""
+    return f"{MSGPACK};{wire.schema_of(type(msg))}/{wire.VERSION}"
+
+
+def encode_json(msg: Any) -> bytes:
+    """``msg`` as JSON: ``{"schema": "<name>/<v>", ...fields}`` (bytes as in :func:`describe`)."""
+    d = describe(wire.encode(msg))
+    return json.dumps({"schema": d["schema"], **d["fields"]}, separators=(",", ":")).encode()
+
+
+def decode_json(data: bytes | bytearray | memoryview, expected: type, *, defaults: dict | None = None,
+                **limits: Any) -> Any:
+    """A JSON message of type ``expected``, validated as its msgpack form is (``wire.WireError`` if not).
+
+    ``schema`` may be left out; ``defaults`` fills fields the JSON leaves out (e.g. a control request
+    ``{"command": "status"}``)."""
+    try:
+        obj = json.loads(bytes(data))
+    except (ValueError, UnicodeDecodeError) as e:
+        raise wire.WireError(f"not JSON: {e}") from None
+    if type(obj) is not dict:
+        raise wire.WireError(f"expected a JSON object, got {type(obj).__name__}")
+    want = wire.schema_of(expected)
+    schema = obj.pop("schema", f"{want}/{wire.VERSION}")
+    if schema != f"{want}/{wire.VERSION}":
+        raise wire.WireError(f"expected schema {want}/{wire.VERSION!r}, got {schema!r}")
+    body = {**(defaults or {}), **obj, "schema": want, "v": wire.VERSION}
+    if isinstance(body.get("cells"), list) and body["cells"] and type(body["cells"][0]) is str:
+        try:
+            body["cells"] = parse_grid_text(body["cells"], body.get("rows"), body.get("cols"))
+        except (ValueError, TypeError) as e:
+            raise wire.WireError(f"{want} cells: {e}") from None
+    return wire.decode(msgpack.packb(body, use_bin_type=True), expected, **limits)
+
+
+def decode_payload(data: bytes | bytearray | memoryview, expected: type, encoding: str | None = None,
+                   **kw: Any) -> Any:
+    """A message of type ``expected`` from msgpack or JSON (told apart by ``encoding`` or the first byte)."""
+    buf = bytes(data)
+    if is_json(buf, encoding):
+        return decode_json(buf, expected, **kw)
+    kw.pop("defaults", None)
+    return wire.decode(buf, expected, **kw)
 
 
 def _jsonable(v: Any) -> Any:

@@ -95,3 +95,27 @@ def test_jsonview_describes_every_kind_of_payload():
         "schema": "misc-report/1", "fields": {"map": "x"}}
     bad = jsonview.describe(b"\x93\x01\x02")
     assert bad["schema"] is None and bad["error"]
+
+
+def test_json_form_of_every_message_round_trips_and_is_checked_like_msgpack():
+    from misc_mapstore import jsonview, wire
+    from misc_mapstore.lattice import Snapshot
+    from misc_mapstore.messages import Control, Progress
+
+    pr = Progress(120, 60.0, 400, 1115, ("1", "2"), (), 412, False)
+    text = jsonview.encode_json(pr)
+    assert text.startswith(b'{"schema":"misc-progress/1",')
+    assert jsonview.decode_json(text, Progress) == pr == jsonview.decode_payload(text, Progress)
+    assert jsonview.decode_payload(wire.encode(pr), Progress, jsonview.encoding_of(pr)) == pr
+    assert jsonview.encoding_of(pr) == "application/msgpack;misc-progress/1"
+    snap = Snapshot(2, 2, bytes([3, 0, 1, 2]), {"1": 2})
+    assert jsonview.decode_json(jsonview.encode_json(snap), Snapshot) == snap
+    ctl = jsonview.decode_payload(b'{"command": "status"}', Control, defaults={"robot": "", "cell": None})
+    assert ctl == Control("status")
+    for bad in (b'{"command": "fly"}', b'{"command": "kill", "robot": "a/b"}', b'[1]', b'{"command": 1}',
+                b'{"schema": "misc-tick/1", "command": "status"}', b"{oops"):
+        try:
+            jsonview.decode_payload(bad, Control, defaults={"robot": "", "cell": None})
+        except wire.WireError:
+            continue
+        raise AssertionError(bad)
