@@ -136,7 +136,8 @@ class Agent:
         end = time.monotonic() + (self.spawn_timeout if timeout is None else timeout)
         while not self.stop_event.is_set() and time.monotonic() < end:
             try:
-                replies = list(self.session.get(self.keys.spawn(self.robot), payload=req, timeout=2.0))
+                replies = list(self.session.get(self.keys.spawn(self.robot), payload=req, timeout=2.0,
+                                                encoding=_ENC_SPAWN))
             except Exception as e:  # noqa: BLE001 - not connected yet
                 log.debug("spawn query failed: %s", e)
                 replies = []
@@ -386,7 +387,7 @@ class Agent:
         """The store's version vector (``map/sync`` with what we hold: no snapshot)."""
         req = wire.encode(SyncRequest(versions=self.client.versions, want_snapshot=False))
         try:
-            for reply in self.session.get(self.keys.sync, payload=req, timeout=timeout):
+            for reply in self.session.get(self.keys.sync, payload=req, timeout=timeout, encoding=_ENC_SYNC):
                 if reply.ok is None:
                     continue
                 try:
@@ -444,9 +445,15 @@ class Agent:
     def _put(self, key: str, payload: bytes, block: bool = True) -> None:
         cc = zenoh.CongestionControl.BLOCK if block else zenoh.CongestionControl.DROP
         try:
-            self.session.put(key, payload, congestion_control=cc)
+            self.session.put(key, payload, congestion_control=cc, encoding=_ENCODINGS.get(key.rsplit("/", 1)[-1]))
         except Exception as e:  # noqa: BLE001
             log.warning("put %s failed: %s", key, e)
+
+
+_ENCODINGS = {leaf: zenoh.Encoding(f"application/msgpack;{wire.schema_of(typ)}/{wire.VERSION}")
+              for leaf, typ in (("action", ActionMsg), ("gates", wire.Gates))}  # by the key's last chunk
+_ENC_SPAWN = zenoh.Encoding(f"application/msgpack;{wire.schema_of(SpawnRequest)}/{wire.VERSION}")
+_ENC_SYNC = zenoh.Encoding(f"application/msgpack;{wire.schema_of(SyncRequest)}/{wire.VERSION}")
 
 
 def finish_dump(agent: Agent, path: str, wait: float) -> None:

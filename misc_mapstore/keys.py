@@ -67,6 +67,10 @@ class Keys:
         return f"{self.root}/robot/*/{leaf}"
 
     @property
+    def map(self) -> str:
+        return f"{self.root}/map"
+
+    @property
     def sync(self) -> str:
         return f"{self.root}/map/sync"
 

@@ -33,6 +33,8 @@ from misc_mapstore.keys import Keys
 from misc_mapstore.lattice import CellWrite, Delta, Grid, Replica, valid_writer_id
 from misc_mapstore.messages import SyncReply, SyncRequest
 
+_ENC_SYNC = zenoh.Encoding(f"application/msgpack;{wire.schema_of(SyncRequest)}/{wire.VERSION}")
+
 
 @dataclass
 class ClientStats:
@@ -87,7 +89,8 @@ class MapClient:
         self._pub = None
         if writer is not None:
             self._pub = session.declare_publisher(
-                keys.delta(writer), congestion_control=zenoh.CongestionControl.BLOCK
+                keys.delta(writer), congestion_control=zenoh.CongestionControl.BLOCK,
+                encoding=zenoh.Encoding(f"application/msgpack;{wire.schema_of(Delta)}/{wire.VERSION}"),
             )
         self._sub = session.declare_subscriber(keys.all_robots("delta"), self._on_delta)
         self._live = None
@@ -244,7 +247,8 @@ class MapClient:
 
     def _query(self, req: SyncRequest, timeout: float) -> SyncReply | None:
         try:
-            replies = self.session.get(self.keys.sync, payload=wire.encode(req), timeout=timeout)
+            replies = self.session.get(self.keys.sync, payload=wire.encode(req), timeout=timeout,
+                                           encoding=_ENC_SYNC)
             for reply in replies:
                 if reply.ok is None:
                     continue

@@ -2,8 +2,15 @@
 
 It opens Zenoh (router mode by default, so nothing else is needed on one machine), subscribes to every
 robot's deltas (``misc/<run>/robot/*/delta``), merges them with the lattice, answers sync queries on
-``misc/<run>/map/sync`` (a snapshot with its version vector, or the deltas above a given vector), and
-declares the liveliness token ``misc/<run>/store``.  With ``--data-dir`` every delta is logged and
+``misc/<run>/map/sync`` (a ``misc-sync-request/1`` payload: a snapshot with its version vector, or the
+deltas above a given vector, msgpack), and declares the liveliness token ``misc/<run>/store``.
+For people and generic Zenoh tools: a get with no payload on ``misc/<run>/map`` or ``map/sync`` is
+answered with the map as JSON (``misc-map/1``: rows, cols, state codes, one digit string per row,
+the version vector); ``misc/<run>/map`` with a ``misc-sync-request/1`` payload, or with the selector
+parameter ``format=msgpack``, answers the binary form (``misc-sync-reply/1``).  The JSON map is also
+put on ``misc/<run>/map`` at most ``MAP_PUT_HZ`` times a second while it changes, and once at the end.
+Every put and reply carries its Zenoh encoding (``application/msgpack;<schema>/1`` or
+``application/json``).  With ``--data-dir`` every delta is logged and
 fsynced before it is acknowledged (before it shows in a sync answer); periodic snapshots compact the
 log, and a restart replays it.
 
@@ -15,6 +22,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import json
 import signal
 import sys
 import threading
@@ -23,7 +31,7 @@ from dataclasses import asdict, dataclass, field
 
 import zenoh
 
-from misc_mapstore import wire
+from misc_mapstore import jsonview, wire
 from misc_mapstore.keys import Keys, valid_run_id
 from misc_mapstore.lattice import Delta, Replica, Snapshot, valid_writer_id
 from misc_mapstore.messages import SyncReply, SyncRequest
@@ -34,6 +42,8 @@ from misc_mapstore.zenoh_cfg import add_zenoh_args, config_from_args
 DEFAULT_LISTEN = "tcp/127.0.0.1:7447"
 MAX_HISTORY = 500_000  # deltas kept in memory to answer "deltas since" queries
 REPLY_CELLS = 200_000  # a deltas answer larger than this becomes a snapshot answer
+MAP_PUT_HZ = 2.0  # the JSON map put on misc/<run>/map at most this often (when it changed)
+SYNC_REPLY_ENCODING = f"{jsonview.MSGPACK};{wire.schema_of(SyncReply)}/{wire.VERSION}"
 
 
 @dataclass
@@ -260,7 +270,10 @@ class ZenohStore:
         self.verbose = verbose
         self._sub = session.declare_subscriber(keys.all_robots("delta"), self._on_delta)
         self._queryable = session.declare_queryable(keys.sync, self._on_query)
+        self._map_queryable = session.declare_queryable(keys.map, self._on_map_query)
         self._token = session.liveliness().declare_token(keys.store_token)
+        self._map_put_versions: dict[str, int] | None = None
+        self._map_put_at = 0.0
 
     def _on_delta(self, sample: zenoh.Sample) -> None:
         key = str(sample.key_expr)
@@ -273,22 +286,61 @@ class ZenohStore:
         except Exception as e:  # noqa: BLE001 - never let a callback die on one message
             print(f"misc-mapstore: error on {key}: {type(e).__name__}: {e}", file=sys.stderr, flush=True)
 
+    def map_json(self) -> bytes:
+        return json.dumps(jsonview.map_json(self.store.snapshot()), separators=(",", ":")).encode()
+
     def _on_query(self, query: zenoh.Query) -> None:
-        payload = query.payload
+        self._answer(query, self.keys.sync, plain_msgpack=False)
+
+    def _on_map_query(self, query: zenoh.Query) -> None:
+        self._answer(query, self.keys.map, plain_msgpack=_param(query, "format") == "msgpack")
+
+    def _answer(self, query: zenoh.Query, key: str, *, plain_msgpack: bool) -> None:
+        """A sync request (msgpack payload) gets the msgpack answer; a get with no payload the JSON map,
+        or (``plain_msgpack``) the msgpack snapshot answer.  Always replied from ``key``."""
+        payload = query.payload.to_bytes() if query.payload is not None else b""
         try:
-            reply = self.store.answer_bytes(None if payload is None else payload.to_bytes())
+            if not payload and not plain_msgpack:
+                query.reply(key, self.map_json(), encoding=zenoh.Encoding(jsonview.JSON))
+                return
+            reply = self.store.answer_bytes(payload or None)
         except wire.WireError as e:
-            query.reply_err(f"bad sync request: {e.reason}".encode())
+            query.reply_err(f"bad sync request: {e.reason}".encode(), encoding=zenoh.Encoding("text/plain"))
             return
         except Exception as e:  # noqa: BLE001
-            query.reply_err(f"store error: {type(e).__name__}: {e}".encode())
+            query.reply_err(f"store error: {type(e).__name__}: {e}".encode(), encoding=zenoh.Encoding("text/plain"))
             return
-        query.reply(self.keys.sync, reply)
+        query.reply(key, reply, encoding=zenoh.Encoding(SYNC_REPLY_ENCODING))
+
+    def put_map(self, force: bool = False) -> bool:
+        """Put the JSON map on ``misc/<run>/map`` if it changed (at most MAP_PUT_HZ a second unless
+        ``force``); True when it was put."""
+        now = time.monotonic()
+        if not force and now - self._map_put_at < 1.0 / MAP_PUT_HZ:
+            return False
+        snap = self.store.snapshot()
+        if snap.versions == self._map_put_versions and not force:
+            return False
+        self._map_put_at, self._map_put_versions = now, dict(snap.versions)
+        data = json.dumps(jsonview.map_json(snap), separators=(",", ":")).encode()
+        try:
+            self.session.put(self.keys.map, data, encoding=zenoh.Encoding(jsonview.JSON))
+        except Exception as e:  # noqa: BLE001 - a closed session at shutdown
+            print(f"misc-mapstore: map put failed: {e}", file=sys.stderr, flush=True)
+            return False
+        return True
 
     def close(self) -> None:
-        for obj in (self._token, self._queryable, self._sub):
+        for obj in (self._token, self._queryable, self._map_queryable, self._sub):
             with contextlib.suppress(Exception):  # closing anyway
                 obj.undeclare()
+
+
+def _param(query: zenoh.Query, name: str) -> str | None:
+    try:
+        return query.parameters.get(name)
+    except Exception:  # noqa: BLE001 - no or odd parameters
+        return None
 
 
 # ----------------------------------------------------------------------------------- main
@@ -368,7 +420,7 @@ class StoreViewer:
         from misc_mapstore.messages import Progress
 
         try:
-            pr = wire.decode(sample.payload.to_bytes(), Progress)
+            pr = jsonview.decode_payload(sample.payload.to_bytes(), Progress, str(sample.encoding))
         except Exception:  # noqa: BLE001 - anything on the key: ignored
             return
         if self.tick is None or pr.tick >= self.tick:
@@ -473,10 +525,12 @@ def main(argv: list[str] | None = None) -> int:
                 next_stats += args.stats
             if viewer is not None:
                 viewer.update()
+            zs.put_map()
     finally:
         if viewer is not None:
             viewer.unsubscribe()
         if zs is not None:
+            zs.put_map(force=True)  # the final map, for a late subscriber or a Zenoh storage
             zs.close()
         session.close()
         store.close()

@@ -31,6 +31,7 @@ import sys
 import threading
 import time
 
+import msgpack
 import zenoh
 
 from misc_mapstore import jsonview, wire
@@ -76,16 +77,26 @@ def ask(session: zenoh.Session, keys: Keys, ctl: Control, timeout: float, *, hol
     if at is not None:
         params.append(f"at={int(at)}")
     selector = f"{keys.ctl}?{';'.join(params)}" if params else keys.ctl
-    for r in session.get(selector, payload=payload, timeout=timeout):
+    enc = zenoh.Encoding(jsonview.encoding_of(ctl))
+    for r in session.get(selector, payload=payload, encoding=enc, timeout=timeout):
         if r.ok is None:
             continue
-        try:
-            ans = json.loads(r.ok.payload.to_bytes())
-        except (ValueError, UnicodeDecodeError):
-            continue
+        ans = answer_of(r.ok.payload.to_bytes())
         if isinstance(ans, dict):
             return ans
     return None
+
+
+def answer_of(data: bytes) -> dict | None:
+    """A ctl answer: a JSON object (what the world sends), or a msgpack map."""
+    try:
+        ans = json.loads(data)
+    except (ValueError, UnicodeDecodeError):
+        try:
+            ans = msgpack.unpackb(data, raw=False)
+        except Exception:  # noqa: BLE001 - not msgpack either
+            return None
+    return ans if isinstance(ans, dict) else None
 
 
 def watch_line(key: str, payload: bytes, encoding: str | None) -> str:

@@ -413,7 +413,7 @@ class Watcher:
     """Follows the run: the clock (for --kill/--add), progress and the report."""
 
     def __init__(self, session, keys: Keys, rows: int, cols: int, *, follow_clock: bool = True) -> None:
-        from misc_mapstore import wire
+        from misc_mapstore import jsonview, wire
         from misc_mapstore.messages import Progress, Tick
 
         self.session = session
@@ -433,7 +433,7 @@ class Watcher:
 
         def on_progress(s):
             try:
-                self.progress = wire.decode(s.payload.to_bytes(), Progress)
+                self.progress = jsonview.decode_payload(s.payload.to_bytes(), Progress, str(s.encoding))
             except wire.WireError:
                 return
             self.tick = max(self.tick, self.progress.tick)
@@ -499,8 +499,8 @@ def _report_of(data: bytes) -> dict | None:
         rep = json.loads(data)
     except (ValueError, UnicodeDecodeError):
         return None
-    if isinstance(rep, dict) and rep.get("schema") == "misc-report/1":
-        return rep
+    if isinstance(rep, dict) and rep.get("schema") == "misc-report/1" and rep.get("final", True) is True:
+        return rep  # a report "so far" (final false, a query during the run) is not the run's result
     return None
 
 

@@ -55,13 +55,14 @@ from pathlib import Path
 
 import zenoh
 
-from misc_mapstore import wire
+from misc_mapstore import jsonview, wire
 from misc_mapstore.keys import Keys
 from misc_mapstore.lattice import Cell, valid_writer_id
 from misc_mapstore.messages import (
     Action,
     ActionMsg,
     Control,
+    Observation,
     Progress,
     SpawnReply,
     SpawnRequest,
@@ -75,6 +76,11 @@ log = logging.getLogger("misc.world")
 
 RESEND_S = 0.5  # re-send a late robot's observation this often
 PROGRESS_S = 0.5  # progress at least this often
+ENC_JSON = zenoh.Encoding(jsonview.JSON)
+ENC_OBS = zenoh.Encoding(f"{jsonview.MSGPACK};{wire.schema_of(Observation)}/{wire.VERSION}")
+ENC_TICK = zenoh.Encoding(f"{jsonview.MSGPACK};misc-tick/{wire.VERSION}")
+ENC_SPAWN_REPLY = zenoh.Encoding(f"{jsonview.MSGPACK};{wire.schema_of(SpawnReply)}/{wire.VERSION}")
+CONTROL_DEFAULTS = {"robot": "", "cell": None}  # fields a JSON control request may leave out
 PROGRESS_LOG_S = 10.0  # a progress line in the log (stdout, the journal) at least this often
 LOST_GRACE_S = 0.3  # a token delete is judged this long after it arrived (is our own link down?)
 FIRST_TICK_GRACE_S = 5.0  # extra lockstep deadline for a robot's first action (its replica syncs first)
@@ -169,6 +175,7 @@ class WorldNode:
             s.declare_queryable(k.all_robots("spawn"), lambda q: put(("spawn", q))),
             s.declare_queryable(k.ctl, lambda q: put(("ctl", q))),
             s.declare_queryable(k.report, lambda q: put(("report", q))),
+            s.declare_queryable(k.progress, lambda q: put(("progress", q))),
         ]
 
     def close(self) -> None:
@@ -186,7 +193,7 @@ class WorldNode:
                 kind, item = self.inbox.get_nowait()
             except queue.Empty:
                 break
-            if kind in ("spawn", "ctl", "report"):
+            if kind in QUERY_KINDS:
                 _drop(item)
 
     # -- helpers -------------------------------------------------------------------------------
@@ -210,10 +217,10 @@ class WorldNode:
         except Exception:  # noqa: BLE001
             return ()
 
-    def _put(self, key: str, payload: bytes, block: bool = True) -> None:
+    def _put(self, key: str, payload: bytes, block: bool = True, encoding: zenoh.Encoding | None = None) -> None:
         cc = zenoh.CongestionControl.BLOCK if block else zenoh.CongestionControl.DROP
         try:
-            self.session.put(key, payload, congestion_control=cc)
+            self.session.put(key, payload, congestion_control=cc, encoding=encoding)
         except Exception as e:  # noqa: BLE001 - a closing session must not crash the loop
             log.warning("put %s failed: %s", key, e)
 
@@ -225,10 +232,10 @@ class WorldNode:
 
     def resend_obs(self, robot: str) -> None:
         self.obs_sent_at[robot] = time.monotonic()
-        self._put(self.keys.obs(robot), self.last_obs[robot])
+        self._put(self.keys.obs(robot), self.last_obs[robot], encoding=ENC_OBS)
 
     def publish_tick(self, done: bool = False) -> None:
-        self._put(self.keys.tick, wire.encode(self.core.tick_message(done=done)))
+        self._put(self.keys.tick, wire.encode(self.core.tick_message(done=done)), encoding=ENC_TICK)
 
     def progress(self, force: bool = False) -> None:
         now = time.monotonic()
@@ -236,13 +243,16 @@ class WorldNode:
             return
         self._last_progress = now
         rec = self.core.recorder
-        msg = Progress(self.core.tick, self.core.tick * TICK_SECONDS, rec.covered_count, rec.coverable_count,
-                       tuple(self.core.live()), tuple(self.core.failed()), rec.total_moves, self.finished)
-        self._put(self.keys.progress, wire.encode(msg), block=False)
+        self._put(self.keys.progress, jsonview.encode_json(self.progress_message()), block=False, encoding=ENC_JSON)
         if force or now - self._last_progress_log >= PROGRESS_LOG_S:
             self._last_progress_log = now
             log.info("%s", progress_line(self.started, self.core.tick, rec.covered_count, rec.coverable_count,
                                          self.core.live(), self.core.failed()))
+
+    def progress_message(self) -> Progress:
+        rec = self.core.recorder
+        return Progress(self.core.tick, self.core.tick * TICK_SECONDS, rec.covered_count, rec.coverable_count,
+                        tuple(self.core.live()), tuple(self.core.failed()), rec.total_moves, self.finished)
 
     def status(self) -> dict:
         rec = self.core.recorder
@@ -285,10 +295,12 @@ class WorldNode:
                 self.on_ctl(item)
             elif kind == "report":
                 self.on_report_query(item)
+            elif kind == "progress":
+                self.on_progress_query(item)
         except Exception as e:  # noqa: BLE001 - nothing from the wire may crash the world
             self.reject(f"{kind}: {type(e).__name__}")
             log.exception("error handling %s", kind)
-            if kind in ("spawn", "ctl", "report"):
+            if kind in QUERY_KINDS:
                 _drop(item)
 
     def on_action(self, sample) -> None:
@@ -408,31 +420,35 @@ class WorldNode:
     # -- spawn -----------------------------------------------------------------------------------
 
     def on_spawn(self, query) -> None:
+        """A body for the robot of the key.  Only a ``misc-spawn/1`` payload on one robot's own key asks
+        for one; a wildcard query is not answered (it is for no robot in particular) and a get with no
+        payload gets a JSON line saying how to ask: neither is counted as rejected."""
         rid = self.keys.robot_of(str(query.key_expr))
         try:
             if rid is None or not valid_writer_id(rid) or str(query.key_expr) != self.keys.spawn(rid):
-                self.reject("spawn: bad key")
-                return
+                return  # exploring (misc/R/**, misc/R/robot/*/spawn): ignored
             payload = query.payload.to_bytes() if query.payload is not None else b""
-            if payload:
-                try:
-                    req = wire.decode(payload, SpawnRequest, rows=self.plan.rows, cols=self.plan.cols)
-                except wire.WireError as e:
-                    self.reject("spawn: malformed")
-                    self._reply(query, SpawnReply(rid, False, None, 0, reason=f"malformed spawn request: {e}"))
-                    return
-            else:
-                req = SpawnRequest(rid, None)
+            if not payload:
+                query.reply(self.keys.spawn(rid), json.dumps(
+                    {"ok": False, "robot": rid, "reason": "ask for a body with a misc-spawn/1 payload "
+                     "(see docs/protocol.md)"}).encode(), encoding=ENC_JSON)
+                return
+            try:
+                req = wire.decode(payload, SpawnRequest, rows=self.plan.rows, cols=self.plan.cols)
+            except wire.WireError as e:
+                self.reject("spawn: malformed")
+                self._reply(rid, query, SpawnReply(rid, False, None, 0, reason=f"malformed spawn request: {e}"))
+                return
             if req.robot != rid:
                 self.reject("spawn: robot id does not match key")
-                self._reply(query, SpawnReply(rid, False, None, 0, reason="robot id does not match the key"))
+                self._reply(rid, query, SpawnReply(rid, False, None, 0, reason="robot id does not match the key"))
                 return
-            self._reply(query, self.spawn(rid, req.start))
+            self._reply(rid, query, self.spawn(rid, req.start))
         finally:
             _drop(query)
 
-    def _reply(self, query, msg) -> None:
-        query.reply(query.key_expr, wire.encode(msg))
+    def _reply(self, rid: str, query, msg: SpawnReply) -> None:
+        query.reply(self.keys.spawn(rid), wire.encode(msg), encoding=ENC_SPAWN_REPLY)
 
     def spawn(self, rid: str, start: Cell | None) -> SpawnReply:
         core, plan = self.core, self.plan
@@ -523,10 +539,17 @@ class WorldNode:
     # -- control ---------------------------------------------------------------------------------
 
     def on_ctl(self, query) -> None:
+        """A ``misc-control/1`` request, msgpack or JSON (``{"command": "status"}``: robot and cell may be
+        left out), answered in JSON from ``misc/R/ctl``.  A get with no payload, or a wildcard query,
+        gets the status (and is not counted as rejected)."""
         try:
             payload = query.payload.to_bytes() if query.payload is not None else b""
+            if not payload or str(query.key_expr) != self.keys.ctl:
+                query.reply(self.keys.ctl, json.dumps(self.status()).encode(), encoding=ENC_JSON)
+                return
             try:
-                ctl = wire.decode(payload, Control, rows=self.plan.rows, cols=self.plan.cols)
+                ctl = jsonview.decode_payload(payload, Control, str(query.encoding), defaults=CONTROL_DEFAULTS,
+                                              rows=self.plan.rows, cols=self.plan.cols)
             except wire.WireError as e:
                 self.reject("ctl: malformed")
                 answer = {"ok": False, "reason": f"malformed control message: {e}"}
@@ -539,7 +562,7 @@ class WorldNode:
                     if ctl.command == "add" and answer.get("ok") and hold > 0 and self.opts.clock == "lockstep":
                         self.holds[ctl.robot] = time.monotonic() + hold
                         answer["hold_s"] = hold
-            query.reply(query.key_expr, json.dumps(answer).encode())
+            query.reply(self.keys.ctl, json.dumps(answer).encode(), encoding=ENC_JSON)
         finally:
             _drop(query)
 
@@ -623,11 +646,26 @@ class WorldNode:
                     self.holds[rid] = time.monotonic() + hold
 
     def on_report_query(self, query) -> None:
+        """The report, JSON: the final one once the run is over, else the report so far (``final``
+        false), whatever the payload."""
         try:
-            if self.report is not None:
-                query.reply(self.keys.report, json.dumps(self.report).encode())
+            rep = self.report if self.report is not None else self.report_so_far()
+            query.reply(self.keys.report, json.dumps(rep).encode(), encoding=ENC_JSON)
         finally:
             _drop(query)
+
+    def on_progress_query(self, query) -> None:
+        try:
+            query.reply(self.keys.progress, jsonview.encode_json(self.progress_message()), encoding=ENC_JSON)
+        finally:
+            _drop(query)
+
+    def report_so_far(self) -> dict:
+        rep = self.core.recorder.report(time.monotonic() - self.t_start)
+        rep["rejected_messages"] = self.rejected
+        rep["run"] = self.opts.run
+        rep["final"] = False
+        return rep
 
     # -- the clock -------------------------------------------------------------------------------
 
@@ -776,6 +814,7 @@ class WorldNode:
         rep = core.recorder.report(time.monotonic() - self.t_start)
         rep["rejected_messages"] = self.rejected
         rep["run"] = self.opts.run
+        rep["final"] = True
         self.report = rep
         if self.opts.report:
             p = Path(self.opts.report)
@@ -785,7 +824,7 @@ class WorldNode:
         self.progress(force=True)
         end = time.monotonic() + self.opts.linger
         for i in range(REPORT_PUTS):
-            self._put(self.keys.report, data)
+            self._put(self.keys.report, data, encoding=ENC_JSON)
             self.pump(0.2 if i < REPORT_PUTS - 1 else 0.0)
         last_done = time.monotonic()
         while not self.stop_event.is_set() and time.monotonic() < end:
@@ -812,6 +851,9 @@ def _write_tick_times(times: list[tuple[int, float, float, float]]) -> None:
                                           "step": [round(t[3] - t[2], 7) for t in times]}))
     except OSError as e:
         log.warning("cannot write tick times to %s: %s", path, e)
+
+
+QUERY_KINDS = ("spawn", "ctl", "report", "progress")
 
 
 def _ctl_params(query) -> tuple[float, int | None]:

@@ -119,3 +119,157 @@ def test_json_form_of_every_message_round_trips_and_is_checked_like_msgpack():
         except wire.WireError:
             continue
         raise AssertionError(bad)
+
+
+# ------------------------------------------------------------------ the key space with plain Zenoh calls
+# The calls below are those of the official zenoh-python examples (examples/z_get.py, z_sub.py,
+# z_get_liveliness.py and their common.get_config_from_args with --mode client --connect EP
+# --no-multicast-scouting): a reply's or sample's payload is printed with ``payload.to_string()``.
+
+
+def example_config(endpoint: str):
+    import json
+
+    import zenoh
+
+    conf = zenoh.Config()
+    conf.insert_json5("mode", json.dumps("client"))
+    conf.insert_json5("connect/endpoints", json.dumps([endpoint]))
+    conf.insert_json5("scouting/multicast/enabled", json.dumps(False))
+    return conf
+
+
+def z_get(conf, selector: str, payload=None, timeout: float = 3.0) -> list[tuple[str, str]]:
+    """examples/z_get.py: every reply as (key, payload.to_string()); a binary payload raises."""
+    import zenoh
+
+    out = []
+    with zenoh.open(conf) as session:
+        replies = session.get(selector, target=zenoh.QueryTarget.BEST_MATCHING, payload=payload, timeout=timeout)
+        for reply in replies:
+            try:
+                out.append((str(reply.ok.key_expr), reply.ok.payload.to_string()))
+            except Exception:  # noqa: BLE001 - as the example: an ok reply that is not text lands here too
+                out.append(("ERROR", reply.err.payload.to_string()))
+    return out
+
+
+def z_get_liveliness(conf, key: str, timeout: float = 3.0) -> list[str]:
+    import zenoh
+
+    with zenoh.open(conf) as session:
+        return [str(reply.ok.key_expr) for reply in session.liveliness().get(key, timeout=timeout)]
+
+
+class ZSub:
+    """examples/z_sub.py's listener, recording (key, payload.to_string()) or the error it raised."""
+
+    def __init__(self, conf, key: str) -> None:
+        import threading
+
+        import zenoh
+
+        self.got: list[tuple[str, str]] = []
+        self.errors: list[str] = []
+        self._lock = threading.Lock()
+        self.session = zenoh.open(conf)
+
+        def listener(sample: zenoh.Sample):
+            try:
+                text = sample.payload.to_string()
+            except Exception as e:  # noqa: BLE001 - z_sub.py would print a callback error here
+                with self._lock:
+                    self.errors.append(f"{sample.key_expr}: {e}")
+                return
+            with self._lock:
+                self.got.append((str(sample.key_expr), text))
+
+        self.sub = self.session.declare_subscriber(key, listener)
+
+    def close(self) -> None:
+        self.sub.undeclare()
+        self.session.close()
+
+
+def test_plain_zenoh_clients_read_the_key_space_as_json(system, procs):  # noqa: F811
+    """With a system running, the official examples' calls work: z_get misc/R/** gets a readable (JSON)
+    reply from every queryable, each from its own key; z_get misc/R/map is the map as JSON; z_sub on
+    misc/R/map and misc/R/progress prints JSON; z_get_liveliness lists every part; the explorations
+    are not counted as rejected; every put carries its encoding."""
+    import json
+
+    from misc_mapstore import jsonview, wire
+    from misc_mapstore.messages import SyncReply, SyncRequest
+
+    s = system("tee1", robots=2)
+    s.start_store()
+    s.connect()
+    encodings: dict[str, set[str]] = {}
+
+    def on_any(sample):
+        leaf = str(sample.key_expr).rsplit("/", 1)[-1]
+        encodings.setdefault(leaf, set()).add(str(sample.encoding))
+
+    raw = s.session.declare_subscriber(s.keys.everything, on_any)
+    s.start_world()
+    conf = example_config(s.ep)
+    subs = {leaf: ZSub(example_config(s.ep), f"misc/{s.run}/{leaf}") for leaf in ("map", "progress")}
+    try:
+        s.start_agent("1")
+        wait_until(lambda: s.alive(s.keys.robot_token("1")), 30, what="robot 1's token")
+        # the run waits for robot 2: explore it as a newcomer would
+        everything = z_get(conf, f"misc/{s.run}/**")
+        assert all(k != "ERROR" for k, _ in everything), everything
+        keys = {k for k, _ in everything}
+        assert {s.keys.map, s.keys.sync, s.keys.ctl, s.keys.report, s.keys.progress} <= keys, keys
+        assert not any("*" in k for k in keys), keys
+        for k, text in everything:
+            json.loads(text)  # readable: every reply is JSON
+        (mk, mtext), = z_get(conf, s.keys.map)
+        m = json.loads(mtext)
+        assert mk == s.keys.map and m["schema"] == "misc-map/1"
+        assert (m["rows"], m["cols"]) == (s.plan.rows, s.plan.cols) and len(m["cells"]) == m["rows"]
+        assert m["states"] == {"unknown": 0, "planned": 1, "obstacle": 2, "covered": 3} and "versions" in m
+        rep = json.loads(z_get(conf, s.keys.report)[0][1])
+        assert rep["schema"] == "misc-report/1" and rep["final"] is False  # the report so far
+        pr = json.loads(z_get(conf, s.keys.progress)[0][1])
+        assert pr["schema"] == "misc-progress/1" and pr["finished"] is False
+        st = json.loads(z_get(conf, s.keys.ctl)[0][1])
+        assert st["ok"] and st["started"] is False
+        assert json.loads(z_get(conf, s.keys.ctl, payload='{"command": "status"}')[0][1])["run"] == s.run
+        no_body = json.loads(z_get(conf, s.keys.spawn("7"))[0][1])
+        assert no_body["ok"] is False and no_body["robot"] == "7"
+        alive = set(z_get_liveliness(conf, "misc/**"))
+        assert {s.keys.store_token, s.keys.world_token, s.keys.robot_token("1")} <= alive, alive
+        # binary, when asked for it
+        for sel, payload in ((s.keys.map, wire.encode(SyncRequest({}, True))), (f"{s.keys.map}?format=msgpack", None)):
+            got = [r.ok for r in s.session.get(sel, payload=payload, timeout=3.0) if r.ok is not None]
+            assert len(got) == 1 and str(got[0].encoding) == "application/msgpack;misc-sync-reply/1", sel
+            snap = wire.decode(got[0].payload.to_bytes(), SyncReply).snapshot
+            assert snap is not None and (snap.rows, snap.cols) == (s.plan.rows, s.plan.cols)
+        assert s.ctl("status")["rejected"] == 0  # exploring is not a bad message
+        s.start_agent("2")
+        final = s.wait_report(120)
+        assert final["complete"] and final["final"] is True
+        grid = s.snapshot()
+        want = jsonview.grid_text(grid.tobytes(), *grid.shape)
+        wait_until(lambda: subs["map"].got and json.loads(subs["map"].got[-1][1])["cells"] == want, 10,
+                   what="the final map on misc/R/map")
+        wait_until(lambda: subs["progress"].got and json.loads(subs["progress"].got[-1][1])["finished"], 10,
+                   what="the last progress")
+        for z in subs.values():
+            assert not z.errors, z.errors[:3]
+            assert all(json.loads(text) for _, text in z.got)
+        assert final["rejected_messages"] == 0
+    finally:
+        for z in subs.values():
+            z.close()
+        raw.undeclare()
+    msgpack_of = {"tick": "misc-tick/1", "obs": "misc-obs/1", "action": "misc-action/1", "delta": "misc-delta/1",
+                  "gates": "misc-gates/1"}
+    for leaf, schema in msgpack_of.items():
+        assert encodings.get(leaf) == {f"application/msgpack;{schema}"}, (leaf, encodings.get(leaf))
+    for leaf in ("progress", "report", "map"):
+        assert encodings.get(leaf) == {"application/json"}, (leaf, encodings.get(leaf))
+    print(f"z_get misc/{s.run}/**: {len(everything)} replies from {sorted(keys)}; map subscriber got "
+          f"{len(subs['map'].got)} maps, progress {len(subs['progress'].got)}")
