@@ -223,7 +223,7 @@ def test_plain_zenoh_clients_read_the_key_space_as_json(system, procs):  # noqa:
         keys = {k for k, _ in everything}
         assert {s.keys.map, s.keys.sync, s.keys.ctl, s.keys.report, s.keys.progress} <= keys, keys
         assert not any("*" in k for k in keys), keys
-        for k, text in everything:
+        for _key, text in everything:
             json.loads(text)  # readable: every reply is JSON
         (mk, mtext), = z_get(conf, s.keys.map)
         m = json.loads(mtext)
