@@ -1,4 +1,4 @@
-"""The Zenoh key space of a run.  Everything of run ``R`` lives under ``misc/R/``.
+"""The Zenoh key space of a run.  Everything of run ``R`` lives under ``misc/R/`` (docs/protocol.md).
 
 | key | who writes | what |
 |---|---|---|
@@ -8,12 +8,13 @@
 | ``misc/R/robot/<id>/spawn`` | world (queryable) | body request for robot ``id`` (``misc-spawn/1``) |
 | ``misc/R/robot/<id>/obs`` | world | the robot's observation (``misc-obs/1``) |
 | ``misc/R/robot/<id>/gates`` | agent | its private GATE cells, for the viewer |
-| ``misc/R/map/sync`` | store (queryable) | snapshot and missing deltas (``misc-sync/1``) |
+| ``misc/R/map`` | store (put + queryable) | the map as JSON (``misc-map/1``); binary on request |
+| ``misc/R/map/sync`` | store (queryable) | snapshot and missing deltas (``misc-sync-reply/1``) |
 | ``misc/R/store`` | store | liveliness token of the store |
 | ``misc/R/world`` | world | liveliness token of the world |
 | ``misc/R/tick`` | world | the clock (``misc-tick/1``) |
-| ``misc/R/progress`` | world | progress, at least once a second (``misc-progress/1``) |
-| ``misc/R/report`` | world | the final report, JSON ``misc-report/1`` |
+| ``misc/R/progress`` | world | progress (JSON ``misc-progress/1``), at least once a second; queryable |
+| ``misc/R/report`` | world | the report, JSON ``misc-report/1`` (a get during the run: so far) |
 | ``misc/R/ctl`` | world (queryable) | status / kill / add (``misc-control/1``) |
 """
 

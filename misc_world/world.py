@@ -23,20 +23,27 @@ What it does on the wire (keys from ``misc_mapstore.keys``, run ``R``):
 - realtime clock (``--clock realtime --rtf X``): a tick every ``TICK_SECONDS / X`` seconds applies every
   robot's latest action for its latest observation (a robot that sent nothing waits); a robot gets a
   new observation after each action applied, so agents act asynchronously;
-- ``Progress`` on ``misc/R/progress`` at least once a second;
+- ``Progress`` as JSON on ``misc/R/progress`` at least once a second, and a queryable there answering
+  it; a progress line in the log at least every 10 s;
 - the report JSON (``misc-report/1``) put on ``misc/R/report`` (a few times) and answered by a queryable
-  on the same key, and written to ``--report FILE``;
+  on the same key (during the run: the report so far, ``"final": false``), and written to
+  ``--report FILE``;
 - queryable ``misc/R/ctl`` (``Control``): ``status`` (JSON), ``kill ID`` (fail at once), ``add ID
   [cell]`` (checks the id and cell and reserves the cell; the robot itself joins when its agent asks
   to spawn).  Replies are JSON ``{"ok": bool, ...}``.  Selector parameters: ``?at=T`` schedules the
   kill/add for tick T (the kill happens before tick T is planned, as in the in-process engine);
   ``?hold=S`` on an add makes a lockstep clock wait (at most S s) for that robot to join, at T or now.
   misc-sim schedules its ``--kill``/``--add`` this way, so its runs equal the in-process engine's.
+  The request may be msgpack or JSON; a get with no payload (or a wildcard query) answers the status.
+
+Every put and reply carries its Zenoh encoding (``application/msgpack;<schema>/1``, ``application/json``);
+every reply comes from the key it answers for, never the query's wildcard; the spawn queryable ignores
+wildcard queries and answers a get with no payload with a JSON refusal (no body).
 
 The run starts when ``--robots K`` robots have joined (K = 0: as soon as the first robot joins) and
 ends when coverage is complete and every robot has ended, at ``--max-ticks``, or when no robot is live.
-Anything malformed or unknown on a world key is dropped and counted (``rejected`` in the status and the
-report), never a crash.  SIGINT/SIGTERM end the run cleanly (report of what happened so far).
+Anything malformed on a world key is dropped and counted (``rejected`` in the status and the report),
+never a crash; exploring queries (wildcards, gets without a payload) are not counted.  SIGINT/SIGTERM end the run cleanly (report of what happened so far).
 """
 
 from __future__ import annotations

@@ -40,6 +40,7 @@ def test_every_schema_the_code_knows_is_documented():
             continue
         assert f"`{schema}/{wire.VERSION}`" in text, f"{schema} is not in docs/protocol.md"
     assert "`misc-report/1`" in text
+    assert f"`{jsonview.MAP_SCHEMA}/{jsonview.MAP_VERSION}`" in text
     for code, name in ((0, "UNKNOWN"), (1, "PLANNED"), (2, "OBSTACLE"), (3, "COVERED")):
         assert f"| `{code}` | {name} |" in text
 
@@ -48,7 +49,7 @@ def test_every_key_is_documented():
     text = DOC.read_text()
     k = Keys("R")
     keys = [k.robot_token("<id>"), k.delta("<id>"), k.action("<id>"), k.gates("<id>"), k.spawn("<id>"),
-            k.obs("<id>"), k.tick, k.progress, k.report, k.ctl, k.world_token, k.sync, k.store_token]
+            k.obs("<id>"), k.tick, k.progress, k.report, k.ctl, k.world_token, k.map, k.sync, k.store_token]
     for key in keys:
         assert f"| `{key}` |" in text, key
 
@@ -69,3 +70,12 @@ def test_each_example_decodes_as_its_message():
             wire.decode(raw, typ)  # raises on any mismatch of types or ranges
             checked += 1
     assert checked >= 12, checked
+
+
+def test_the_map_example_is_what_the_store_answers():
+    from misc_mapstore.lattice import Snapshot
+
+    (block,) = next(b for names, b in sections() if names == ["misc-map/1"])
+    d = json.loads(block)
+    cells = jsonview.parse_grid_text(d["cells"], d["rows"], d["cols"])
+    assert jsonview.map_json(Snapshot(d["rows"], d["cols"], cells, d["versions"])) == d
