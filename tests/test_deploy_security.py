@@ -420,6 +420,21 @@ def test_operator_queries_the_worlds_report_and_progress(deployment: Deployment)
     assert replies(r1, f"misc/{RUN}/report") == []
 
 
+def test_operator_explores_the_run_with_a_wildcard(deployment: Deployment) -> None:
+    """``z_get -s 'misc/R/**'`` as the operator under the ACL: the world's queryables (ctl, progress,
+    report) answer from their own keys, and so does the store's map/sync; a robot's wildcard query
+    reaches only what it may ask (the map)."""
+    world = deployment.client("world")
+    for leaf in ("ctl", "report", "progress"):
+        world.declare_queryable(f"misc/{RUN}/{leaf}",
+                                lambda q, leaf=leaf: q.reply(f"misc/{RUN}/{leaf}", leaf.encode()))
+    ctl, r1 = deployment.client("ctl"), deployment.client("robot-1")
+    time.sleep(SETTLE)
+    got = sorted(replies(ctl, f"misc/{RUN}/**"))
+    assert got == [b"ctl", b"progress", b"report", b"snapshot"], got
+    assert sorted(replies(r1, f"misc/{RUN}/**")) in ([b"snapshot"], []), "a robot explores more than the map"
+
+
 def test_unlisted_identity_gets_nothing(deployment: Deployment) -> None:
     """Robot 3 holds valid credentials but the ACL lists robots 1 and 2 only."""
     r3 = deployment.client("robot-3")
