@@ -7,6 +7,9 @@ Subcommands (``misc-bench SUB --help`` for the options):
   paper's figures, and the random-bounce baseline (``misc_world.baseline``) as moves to reach 90%,
   99% and 100% coverage, with the bounce / MISC ratio from the same run;
 - ``repeats``: where repeated moves come from, counted by the planner phase that made them;
+- ``team``: K = 1..16 robots on the built-ins and seeded random office, cave, maze and warehouse
+  maps: makespan, speed-up over K = 1, efficiency, repetition, idle and waiting ticks, beside the
+  offline baseline that knows the map (``misc_world.bench_team``, ``misc_world.offline``);
 - ``engine``: planner moves per second on the in-process grid engine, and the wall time to cover
   a big open map (1000 x 1000, 16 robots by default; ``--profile`` prints the top functions);
 - ``physics``: pymunk ticks per second for 3, 16, 64 robots and the share of a tick spent in the
@@ -807,7 +810,7 @@ def cmd_all(rest: Sequence[str], console: Console) -> int:
 
 # -- main ----------------------------------------------------------------------------------------
 
-COMMANDS = ("algorithm", "repeats", "engine", "physics", "distributed", "viewer", "all")
+COMMANDS = ("algorithm", "repeats", "team", "engine", "physics", "distributed", "viewer", "all")
 
 
 def repeat_causes(plan, k: int, max_ticks: int = 20000) -> tuple[dict[str, int], int, int]:
@@ -874,6 +877,10 @@ def _dispatch(sub: str, rest: Sequence[str], console: Console) -> int:
         return cmd_engine(rest, console)
     if sub == "repeats":
         return cmd_repeats(rest, console)
+    if sub == "team":
+        from misc_world.bench_team import cmd_team
+
+        return cmd_team(rest, console)
     if sub == "physics":
         return cmd_physics(rest, console)
     if sub in ("distributed", "viewer"):

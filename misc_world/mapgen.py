@@ -8,7 +8,13 @@
 - ``pillars``: an open room with 1x1 and 2x2 pillars;
 - ``tees``: a room with T-shaped protrusions (1-3 cells wide, 1-5 deep) on its sides;
 - ``cave``: an irregular cave grown by a cellular automaton;
-- ``mix``: rooms with pillars and protrusions.
+- ``mix``: rooms with pillars and protrusions;
+- ``office`` (not drawn by ``kind=None``): bands of rooms along 2-cell corridors, a one-cell wall
+  between rooms, each room's 1-2 cell door onto a corridor, corridors joined at both ends;
+- ``warehouse`` (not drawn by ``kind=None``): a hall of storage racks (1-2 cells thick, broken by
+  cross-aisles) separated by aisles 1-3 cells wide, a free aisle round the edge.
+
+``TEAM_KINDS`` are the kinds of ``misc-bench team``'s random maps (office, cave, maze, warehouse).
 
 Every map has one connected free region (smaller pockets are filled in) and no start marks; use
 ``misc_world.starts.resolve_starts``.  Sizes default to 10..40 cells a side.  The same seed and
@@ -23,6 +29,9 @@ from misc_world.groundtruth import largest_region
 from misc_world.plan import FloorPlan
 
 KINDS: tuple[str, ...] = ("rooms", "maze", "corridors", "pillars", "tees", "cave", "mix")
+# kinds that ``kind=None`` never draws (so that the maps of existing seeds stay the same)
+EXTRA_KINDS: tuple[str, ...] = ("office", "warehouse")
+TEAM_KINDS: tuple[str, ...] = ("office", "cave", "maze", "warehouse")
 CELL_SIZE = 20.0
 MIN_SIDE = 5
 
@@ -180,14 +189,82 @@ def _mix(rng: np.random.Generator, rows: int, cols: int) -> np.ndarray:
     return _tees(rng, rows, cols, core)
 
 
+def _office(rng: np.random.Generator, rows: int, cols: int) -> np.ndarray:
+    """Bands of rooms between horizontal corridors; vertical corridors at both ends join them."""
+    blocked = np.ones((rows, cols), dtype=bool)
+    cw = 2 if min(rows, cols) >= 12 else 1
+    lo, hi = 1, cols - 1  # free columns [lo, hi)
+    blocked[1:rows - 1, lo:lo + cw] = False
+    blocked[1:rows - 1, hi - cw:hi] = False
+    inner0, inner1 = lo + cw + 1, hi - cw - 1  # room columns [inner0, inner1)
+
+    def rooms(r0: int, r1: int, door_row: int) -> None:
+        """Rooms filling rows [r0, r1), each with a door in ``door_row`` (a wall row)."""
+        c = inner0
+        while c < inner1:
+            w = int(rng.integers(3, 9))
+            w = min(w, inner1 - c)
+            if inner1 - (c + w) < 3:  # no sliver room at the end
+                w = inner1 - c
+            blocked[r0:r1, c:c + w] = False
+            dw = int(rng.integers(1, min(2, w) + 1))
+            d0 = c + int(rng.integers(0, w - dw + 1))
+            blocked[door_row, d0:d0 + dw] = False
+            c += w + 1
+
+    r = 1
+    while r + cw <= rows - 1:
+        blocked[r:r + cw, lo:hi] = False  # a corridor
+        r += cw
+        left = rows - 1 - r
+        if left < 5:
+            break
+        h = int(rng.integers(3, 7))
+        double = left >= 2 * h + 3 + cw and rng.random() < 0.7
+        if double:  # two rows of rooms back to back: doors up and down
+            rooms(r + 1, r + 1 + h, r)
+            h2 = int(rng.integers(3, 7))
+            h2 = min(h2, left - h - 3 - cw)
+            top = r + 1 + h + 1
+            rooms(top, top + h2, top + h2)
+            r = top + h2 + 1
+        else:
+            h = min(h, left - 2)
+            rooms(r + 1, r + 1 + h, r)
+            r = r + 1 + h + 1
+    return blocked
+
+
+def _warehouse(rng: np.random.Generator, rows: int, cols: int) -> np.ndarray:
+    """Racks along the long side, aisles between them, cross-aisles breaking the racks."""
+    transpose = rows > cols
+    if transpose:
+        rows, cols = cols, rows
+    blocked = np.zeros((rows, cols), dtype=bool)
+    margin = 2 if min(rows, cols) >= 12 else 1
+    r = margin
+    while r < rows - margin - 1:
+        thick = int(rng.integers(1, 3))
+        if r + thick > rows - margin:
+            break
+        c = margin
+        while c < cols - margin:
+            seg = int(rng.integers(6, 17))
+            end = min(c + seg, cols - margin)
+            blocked[r:r + thick, c:end] = True
+            c = end + int(rng.integers(1, 4))  # a cross-aisle
+        r += thick + int(rng.integers(1, 4))  # an aisle
+    return blocked.T.copy() if transpose else blocked
+
+
 _GENERATORS = {"rooms": _rooms, "maze": _maze, "corridors": _corridors, "pillars": _pillars,
-               "tees": _tees, "cave": _cave, "mix": _mix}
+               "tees": _tees, "cave": _cave, "mix": _mix, "office": _office, "warehouse": _warehouse}
 
 
 def random_map(seed: int, kind: str | None = None, rows: int | None = None, cols: int | None = None) -> FloorPlan:
     """A random floor plan with one connected free region; ``kind`` None draws one from KINDS."""
     if kind is not None and kind not in _GENERATORS:
-        raise ValueError(f"unknown map kind {kind!r}; kinds: {', '.join(KINDS)}")
+        raise ValueError(f"unknown map kind {kind!r}; kinds: {', '.join(KINDS + EXTRA_KINDS)}")
     rng = np.random.default_rng(int(seed))
     kind = kind or KINDS[int(rng.integers(len(KINDS)))]
     rows = int(rows if rows is not None else rng.integers(10, 41))

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from misc_world.groundtruth import components, coverable
-from misc_world.mapgen import KINDS, open_map, random_map
+from misc_world.mapgen import EXTRA_KINDS, KINDS, open_map, random_map
 from misc_world.starts import resolve_starts
 
 
@@ -28,7 +28,7 @@ def test_two_hundred_seeds_are_valid_and_quick():
     assert time.perf_counter() - t0 < 20
 
 
-@pytest.mark.parametrize("kind", KINDS)
+@pytest.mark.parametrize("kind", KINDS + EXTRA_KINDS)
 def test_each_kind_with_given_size(kind):
     for seed in range(10):
         plan = random_map(seed, kind, rows=15, cols=25)
@@ -65,3 +65,11 @@ def test_bad_arguments():
 def test_open_map():
     plan = open_map(4, 7)
     assert plan.blocked.shape == (4, 7) and not plan.blocked.any() and plan.cell_size == 20.0
+
+
+@pytest.mark.parametrize("kind", EXTRA_KINDS)
+def test_extra_kinds_at_bench_size(kind):
+    for seed in range(3):
+        plan = random_map(seed, kind, 60, 90)
+        assert components(plan)[1] == 1
+        assert (~plan.blocked).sum() >= 60 * 90 // 3
