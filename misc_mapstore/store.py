@@ -300,6 +300,9 @@ def _grid_size(args: argparse.Namespace) -> tuple[int, int]:
             raise SystemExit("misc-mapstore: give both --rows and --cols, positive")
         return args.rows, args.cols
     if args.map:
+        d = args.robot_diameter
+        if d is not None and not (d > 0 and d != float("inf")):  # nan fails both
+            raise SystemExit(f"misc-mapstore: --robot-diameter must be a finite number > 0, got {d}")
         try:
             from misc_world import floorplan  # lazy: the store does not need misc_world otherwise
         except ImportError as e:

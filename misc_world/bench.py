@@ -215,6 +215,7 @@ def misc_task(map_name: str, k: int, policy: str, max_ticks: int | None) -> dict
         "complete": bool(rep["complete"]),
         "coverage": (rep["covered_cells"] + rep["walled_off_cells"]) / n if n else 1.0,
         "total_moves": rep["total_moves"], "repetition": rep["repetition_rate"],
+        "paper_repetition": rep.get("paper_repetition_rate"),
         "makespan": rep["makespan_ticks"], "lower_bound": rep["lower_bound_moves"], "ticks": rep["ticks"],
         "max_ticks": mt, "hit_max_ticks": rep["ticks"] >= mt,
         "fallback": sum(r.get("fallback_moves", 0) for r in robots.values()),
@@ -426,7 +427,9 @@ def _paper_table(console: Console, command: str, runs: list[tuple[str, dict]]) -
         rid = str(i + 1)
         t.add_row(f"robot {rid} steps", str(steps), *cells(lambda r, rid=rid: str(r["robot_moves"].get(rid, "-"))))
     t.add_row("total steps", str(sum(pf["steps"])), *cells(lambda r: str(int(r["total_moves"]))))
-    t.add_row("repetition", _fmt_pct(pf["repetition"]), *cells(lambda r: _fmt_pct(r["repetition"])))
+    t.add_row("repetition (moves - N) / N", _fmt_pct(pf["repetition"]),
+              *cells(lambda r: _fmt_pct(r["paper_repetition"])))
+    t.add_row("repeated moves / moves", "-", *cells(lambda r: _fmt_pct(r["repetition"])))
     t.add_row("complete", "yes", *cells(lambda r: "yes" if r["complete"] else "NO"))
     t.add_row("makespan", f"{max(pf['steps'])} steps",
               *cells(lambda r: f"{_fmt_num(r['makespan'])} ticks"))

@@ -16,6 +16,7 @@ import numpy as np
 from misc_mapstore.viz_lite import add_viewer_args
 from misc_world.floorplan import MapError, builtin_description, builtin_names, load, to_ascii
 from misc_world.groundtruth import coverable
+from misc_world.sim_args import OneLineParser, nonneg_float, positive_int
 from misc_world.starts import parse_start, resolve_starts
 
 EXIT_BAD_INPUT = 2
@@ -92,8 +93,8 @@ def _cmd_run(args: argparse.Namespace) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="misc-world", description="MISC world: floor plans and simulation.")
-    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    parser = OneLineParser(prog="misc-world", description="MISC world: floor plans and simulation.")
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND", parser_class=OneLineParser)
 
     show = sub.add_parser("show", help="print a rasterised floor plan and its cell counts")
     show.add_argument("map", metavar="MAP", help="built-in name or file (.txt, .yaml, .json)")
@@ -122,7 +123,8 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--rtf", type=_positive_float, default=1.0, metavar="X", help="real-time factor")
     run.add_argument("--deadline", type=_positive_float, default=2.0, metavar="S",
                      help="seconds a robot has to act in a lockstep tick")
-    run.add_argument("--max-ticks", type=_count, default=100000, metavar="N")
+    run.add_argument("--max-ticks", type=positive_int, default=100000, metavar="N",
+                     help="stop the run after N ticks (N >= 1)")
     run.add_argument("--report", default=None, metavar="FILE", help="write the run report (JSON) here")
     run.add_argument("--seed", type=int, default=0, metavar="N")
     run.add_argument("--engine", choices=("physics", "grid"), default="physics")
@@ -138,9 +140,9 @@ def build_parser() -> argparse.ArgumentParser:
     add_viewer_args(run)
     run.add_argument("--policy", choices=("rejoin", "paper"), default="rejoin",
                      help="what a robot added or stopped does (recorded in the report)")
-    run.add_argument("--linger", type=float, default=2.0, metavar="S",
+    run.add_argument("--linger", type=nonneg_float, default=2.0, metavar="S",
                      help="seconds the report stays queryable after the run")
-    run.add_argument("--rejoin-grace", type=float, default=0.0, metavar="S",
+    run.add_argument("--rejoin-grace", type=nonneg_float, default=0.0, metavar="S",
                      help="seconds a lost robot's body and slot wait for it to rejoin (default 0: lost is final)")
     run.add_argument("--log-level", default="INFO", metavar="LEVEL")
     run.set_defaults(handler=_cmd_run)

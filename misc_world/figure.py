@@ -123,7 +123,8 @@ def summary_lines(report: dict) -> list[str]:
     lines += [
         f"complete: {'yes' if report.get('complete') else 'no'}",
         f"total moves: {report.get('total_moves', '-')}",
-        f"repetition rate: {_fmt_rate(report.get('repetition_rate'))}",
+        f"repetition rate: {_fmt_rate(report.get('repetition_rate'))} of moves",
+        f"paper's (moves - N) / N: {_fmt_rate(report.get('paper_repetition_rate'))}",
         "makespan: " + (f"{report['makespan_ticks']} ticks" if report.get("makespan_ticks") is not None
                         else "- (not all covered)"),
     ]

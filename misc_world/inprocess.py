@@ -164,11 +164,18 @@ def summary_table(report: dict) -> str:
         f"coverable {report['coverable_cells']}  covered {report['covered_cells']}  "
         f"walled off {report['walled_off_cells']}  complete {'yes' if report['complete'] else 'NO'}")
     lines.append(
-        f"total moves {report['total_moves']}  repetition {report['repetition_rate'] * 100:.2f}%  "
+        f"total moves {report['total_moves']}  repetition {_repetition(report)}  "
         f"makespan {mk if mk is not None else '-'} ticks  lower bound {lb} moves  ({ratio})")
     if not report["complete"]:
         lines.append(f"uncovered: {len(report['uncovered'])} cells, e.g. {report['uncovered'][:5]}")
     return "\n".join(lines)
+
+
+def _repetition(report: dict) -> str:
+    """Both repetition figures: repeated moves / moves, and the paper's (moves - N) / N when complete."""
+    paper = report.get("paper_repetition_rate")
+    return (f"{report['repetition_rate'] * 100:.2f}% of moves (paper's (moves - N) / N: "
+            + ("-, incomplete" if paper is None else f"{paper * 100:.2f}%") + ")")
 
 
 def print_summary(report: dict, file=None) -> None:
@@ -193,7 +200,7 @@ def print_summary(report: dict, file=None) -> None:
     console.print(
         f"coverable {report['coverable_cells']}  covered {report['covered_cells']}  walled off "
         f"{report['walled_off_cells']}  complete: {'yes' if report['complete'] else 'NO'}\n"
-        f"total moves {report['total_moves']}  repetition rate {report['repetition_rate'] * 100:.2f}%  "
+        f"total moves {report['total_moves']}  repetition {_repetition(report)}  "
         f"makespan {mk if mk is not None else '-'} ticks  lower bound {lb} moves"
         + (f"  (makespan / lower bound {mk / lb:.2f})" if mk and lb else ""))
     if not report["complete"]:

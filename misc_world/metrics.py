@@ -1,5 +1,15 @@
 """Run metrics from ground truth, and the run report (schema ``misc-report/1``).
 
+Repetition, two figures (both never below 0):
+
+- ``repetition_rate`` = repeated moves / moves made, where a repeated move is a cell-to-cell step into
+  a cell some robot had covered already.  Meaningful at every tick and at the end of any run (0 before
+  the first move); this is what the live plot shows.
+- ``paper_repetition_rate`` = (moves - N) / N with N the coverable cells, the paper's figure
+  ((493 + 230 + 456 - 1117) / 1117 = 5.55%).  It only means something for a complete run, so it is
+  ``None`` otherwise (a short run has fewer moves than cells: the formula would go negative); on a
+  complete run it is at least -k / N (k robots start on k cells) and is reported as max(0, ...).
+
 The recorder is pure bookkeeping: the engine loop tells it what each robot did each tick; it knows
 the coverable cells from the floor plan and computes coverage, repetition, makespan, walled-off
 cells and the report.  It never sees the shared map.
@@ -83,6 +93,7 @@ class RunRecorder:
         self.makespan: int | None = None
         self.initial_robots = 0
         self.tick = 0
+        self.repeated_moves = 0  # moves into a cell that was covered already
         self._walled = np.zeros((plan.rows, plan.cols), dtype=bool)
         self._walled_count = 0
         self._failed_cells: dict[str, Cell] = {}
@@ -151,6 +162,8 @@ class RunRecorder:
         if action == Action.FORWARD:
             if moved:
                 rec.moves += 1
+                if self.covered[cell]:
+                    self.repeated_moves += 1
                 rec.path.append(cell)
                 if fallback:
                     rec.fallback_moves += 1
@@ -213,8 +226,16 @@ class RunRecorder:
         return self.covered_count / self.coverable_count if self.coverable_count else 1.0
 
     def repetition_rate(self) -> float:
+        """Repeated moves / moves made: in [0, 1] at every tick (0 before the first move)."""
+        moves = self.total_moves
+        return self.repeated_moves / moves if moves else 0.0
+
+    def paper_repetition_rate(self) -> float | None:
+        """The paper's (moves - N) / N, for a complete run only (None otherwise), never below 0."""
         n = self.coverable_count
-        return (self.total_moves - n) / n if n else 0.0
+        if not n or not self.coverage_complete():
+            return None
+        return max(0.0, (self.total_moves - n) / n)
 
     def lower_bound(self) -> int:
         k = max(1, self.initial_robots)
@@ -251,7 +272,9 @@ class RunRecorder:
             "complete": self.coverage_complete(),
             "uncovered": [[int(a), int(b)] for a, b in uncovered],
             "total_moves": self.total_moves,
+            "repeated_moves": self.repeated_moves,
             "repetition_rate": round(self.repetition_rate(), 6),
+            "paper_repetition_rate": (None if (p := self.paper_repetition_rate()) is None else round(p, 6)),
             "makespan_ticks": self.makespan,
             "ticks": self.tick,
             "lower_bound_moves": self.lower_bound(),

@@ -9,7 +9,9 @@ read kill/add events through :func:`parse_kill` and :func:`parse_add`.
 from __future__ import annotations
 
 import argparse
+import math
 import re
+import sys
 from dataclasses import dataclass
 
 from misc_mapstore.lattice import Cell, valid_writer_id
@@ -66,8 +68,49 @@ def parse_cell(text: str) -> Cell:
     return (int(m.group(1)), int(m.group(2)))
 
 
+class OneLineParser(argparse.ArgumentParser):
+    """An ArgumentParser whose errors are one line on stderr (``prog: error: message``), status 2."""
+
+    def error(self, message: str):  # type: ignore[override]
+        sys.stderr.write(f"{self.prog}: error: {message} (see --help)\n")
+        raise SystemExit(2)
+
+
+def positive_float(text: str) -> float:
+    """argparse type: a finite number > 0."""
+    try:
+        x = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
+    if not (math.isfinite(x) and x > 0):
+        raise argparse.ArgumentTypeError(f"must be a finite number > 0, got {text!r}")
+    return x
+
+
+def nonneg_float(text: str) -> float:
+    """argparse type: a finite number >= 0."""
+    try:
+        x = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
+    if not (math.isfinite(x) and x >= 0):
+        raise argparse.ArgumentTypeError(f"must be a finite number >= 0, got {text!r}")
+    return x
+
+
+def positive_int(text: str) -> int:
+    """argparse type: an integer >= 1."""
+    try:
+        n = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not an integer: {text!r}") from None
+    if n < 1:
+        raise argparse.ArgumentTypeError(f"must be >= 1, got {text!r}")
+    return n
+
+
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(
+    p = OneLineParser(
         prog="misc-sim",
         description="Run a whole MISC coverage system on this machine: store, world and one process per robot "
         "(default), or the in-process grid engine (--engine grid).",
@@ -77,12 +120,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--start", action="append", default=[], metavar="ID=ROW,COL",
                    help="start cell of a robot (repeatable); otherwise the map's marks, then free cells")
-    p.add_argument("--robot-diameter", type=float, default=None, help="robot diameter in map units")
+    p.add_argument("--robot-diameter", type=positive_float, default=None, help="robot diameter in map units")
     p.add_argument("--kill", action="append", default=[], metavar="ID@TICK",
                    help="SIGKILL robot ID's process when the run reaches TICK (repeatable)")
     p.add_argument("--add", action="append", default=[], metavar="ID@TICK[=ROW,COL]",
                    help="start a new robot process at TICK (repeatable)")
-    p.add_argument("--max-ticks", type=int, default=20000)
+    p.add_argument("--max-ticks", type=positive_int, default=20000, help="stop the run after N ticks (N >= 1)")
     p.add_argument("--report", default=None, metavar="FILE", help="write the misc-report/1 JSON here")
     p.add_argument("--policy", choices=("rejoin", "paper"), default="rejoin")
     p.add_argument("--engine", choices=("physics", "grid"), default="physics",
@@ -95,16 +138,16 @@ def build_parser() -> argparse.ArgumentParser:
                    help="engine inside the world process (default: physics); --world-engine grid runs the "
                    "distributed system over the exact grid engine")
     p.add_argument("--clock", choices=("lockstep", "realtime"), default="lockstep")
-    p.add_argument("--rtf", type=float, default=1.0, help="real-time factor of the realtime clock")
-    p.add_argument("--deadline", type=float, default=2.0, help="lockstep: seconds a robot has to act")
-    p.add_argument("--rejoin-grace", type=float, default=0.0, metavar="S",
+    p.add_argument("--rtf", type=positive_float, default=1.0, help="real-time factor of the realtime clock")
+    p.add_argument("--deadline", type=positive_float, default=2.0, help="lockstep: seconds a robot has to act")
+    p.add_argument("--rejoin-grace", type=nonneg_float, default=0.0, metavar="S",
                    help="seconds a lost robot (token gone, deadline missed) may come back to its body "
                    "(default 0: lost is final; a --kill is always final)")
     p.add_argument("--listen", default=None, metavar="ENDPOINT",
                    help="endpoint of the store's router (default tcp/127.0.0.1:<free port>)")
     p.add_argument("--run", default=None, help="run id (default: sim-<pid>)")
     p.add_argument("--data-dir", default=None, help="the store's persistence directory")
-    p.add_argument("--timeout", type=float, default=600.0, help="wall-clock limit of the whole run, seconds")
+    p.add_argument("--timeout", type=positive_float, default=600.0, help="wall-clock limit of the whole run, seconds")
     p.add_argument("--log-dir", default=None, help="write each process's output to a file here")
     p.add_argument("--quiet", action="store_true", help="no summary table")
     # Rerun (misc_mapstore.viz_lite: no rerun import): misc-sim spawns / serves the viewer once and
@@ -129,6 +172,9 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         p.error("--robots must be >= 0")
     if args.robots == 0 and not args.add_events:
         p.error("no robot: give --robots K (K >= 1) or at least one --add ID@TICK")
-    if args.rtf <= 0:
-        p.error("--rtf must be > 0")
+    seen: set[str] = set()
+    for a in args.add_events:
+        if a.robot in seen:
+            p.error(f"robot {a.robot} is added twice (--add {a.robot}@...): one --add per robot id")
+        seen.add(a.robot)
     return args

@@ -98,7 +98,7 @@ class RunLogger:
         self._robot_last: dict[str, tuple] = {}
         self._cells: dict[str, np.ndarray] = {}  # each robot's path as an array, converted once
         # scalar rows not sent yet: (tick, covered, coverable, moves per robot in joining order)
-        self._rows: list[tuple[int, int, int, list[int]]] = []
+        self._rows: list[tuple[int, int, int, list[int], int]] = []
         self._robot_ids: Any = {}
         self._e_buf: list[tuple[int, str, str]] = []  # events not sent yet: (tick, text, level)
         if viz.enabled:
@@ -210,11 +210,12 @@ class RunLogger:
 
     def _sample(self, tick: int, core: Any, *, replace: bool = False) -> None:
         """One row of raw counts for this tick: (tick, covered, coverable, moves of each robot in
-        joining order); the fractions are computed per frame, vectorised (:meth:`_send_scalars`)."""
+        joining order, repeated moves); the fractions are computed per frame, vectorised (:meth:`_send_scalars`)."""
         rec, rows = core.recorder, self._rows
         if replace and rows and rows[-1][0] == tick:
             rows.pop()
-        rows.append((tick, rec.covered_count, rec.coverable_count, [r.moves for r in rec.robots.values()]))
+        rows.append((tick, rec.covered_count, rec.coverable_count, [r.moves for r in rec.robots.values()],
+                     rec.repeated_moves))
         self._robot_ids = rec.robots
 
     def _gate_changes(self, tick: int, planners: dict[str, Any]) -> None:
@@ -250,7 +251,7 @@ class RunLogger:
 
     def _send_scalars(self) -> None:
         """The scalar rows gathered since the last frame, one ``send_columns`` per series: coverage =
-        covered / coverable and repetition = (total moves - coverable) / coverable, as
+        covered / coverable and repetition = repeated moves / moves (never below 0), as
         ``RunRecorder.coverage_fraction`` and ``repetition_rate`` compute them."""
         rec, rows = self.viz.recording, self._rows
         if rec is None or not rows:
@@ -261,10 +262,11 @@ class RunLogger:
         covered = np.fromiter((r[1] for r in rows), dtype=np.float64, count=n)
         coverable = np.fromiter((r[2] for r in rows), dtype=np.float64, count=n)
         total = np.fromiter((sum(r[3]) for r in rows), dtype=np.float64, count=n)
+        repeated = np.fromiter((r[4] for r in rows), dtype=np.float64, count=n)
         some = coverable > 0
         safe = np.where(some, coverable, 1.0)
         series = [("metrics/coverage", ticks, np.where(some, covered / safe, 1.0)),
-                  ("metrics/repetition", ticks, np.where(some, (total - coverable) / safe, 0.0))]
+                  ("metrics/repetition", ticks, np.where(total > 0, repeated / np.maximum(total, 1.0), 0.0))]
         for i, rid in enumerate(list(self._robot_ids)):
             have = [r for r in rows if len(r[3]) > i]  # a robot added mid-run has no earlier rows
             if have:

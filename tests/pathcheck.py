@@ -18,7 +18,8 @@ What is checked:
 - the union of all paths equals the coverable set (ground truth over all start cells, added robots
   included) minus the walled-off cells (recomputed: coverable cells not reachable from the surviving
   robots' final cells when the failed robots' final cells are blocked, and not covered); the report's
-  counts, ``complete``, ``uncovered``, ``moves``, ``total_moves``, ``new_cells``, ``repetition_rate``
+  counts, ``complete``, ``uncovered``, ``moves``, ``total_moves``, ``new_cells``, ``repeated_moves``,
+  ``repetition_rate`` (repeated / moves), ``paper_repetition_rate`` ((moves - N) / N, complete runs only)
   and ``lower_bound_moves`` agree with that;
 - the final shared map: no coverable cell is OBSTACLE (a robot contact is never written as a wall,
   and a cell some robot stood on is COVERED), and every COVERED cell lies on some path.
@@ -237,10 +238,30 @@ def check_run(cfg: RunConfig, result: RunResult, trace: Trace, *, expect_complet
     new_sum = sum(r["new_cells"] for r in robots.values())
     if new_sum != int(union.sum()):
         problems.append(f"sum of new_cells {new_sum} != cells on paths {int(union.sum())}")
-    if n:
-        rate = round((total - n) / n, 6)
-        if not math.isclose(report["repetition_rate"], rate, abs_tol=1e-6):
-            problems.append(f"repetition_rate {report['repetition_rate']} != (moves - N) / N = {rate}")
+    # repetition: a move into a cell covered before (by the trace, tick by tick), over all moves
+    seen: set[Cell] = set()
+    prev: Positions = {}
+    repeated = 0
+    for pos in trace.positions:
+        for rid, c in pos.items():
+            if rid not in prev and rid in robots:  # a robot joins on its start (and may move at once)
+                was = tuple(robots[rid]["start"])
+                seen.add(was)
+            else:
+                was = prev.get(rid, c)
+            if was != c and c in seen:
+                repeated += 1
+        seen.update(pos.values())
+        prev = pos
+    if report["repeated_moves"] != repeated:
+        problems.append(f"repeated_moves {report['repeated_moves']} != moves into covered cells = {repeated}")
+    rate = round(repeated / total, 6) if total else 0.0
+    if not math.isclose(report["repetition_rate"], rate, abs_tol=1e-6) or not 0 <= report["repetition_rate"] <= 1:
+        problems.append(f"repetition_rate {report['repetition_rate']} != repeated / moves = {rate}")
+    paper = round(max(0.0, (total - n) / n), 6) if n and complete else None
+    got = report["paper_repetition_rate"]
+    if (got is None) != (paper is None) or (paper is not None and not math.isclose(got, paper, abs_tol=1e-6)):
+        problems.append(f"paper_repetition_rate {got} != (moves - N) / N for a complete run = {paper}")
     k = max(1, len(cfg.starts))
     lb = max(0, math.ceil((n - k) / k))
     if report["lower_bound_moves"] != lb:

@@ -93,7 +93,7 @@ def test_figure_is_deterministic_and_defaults(tmp_path):
 def test_summary_numbers_and_bad_grid(tmp_path):
     plan, grid, report, _ = fake_run()
     lines = summary_lines(report)
-    assert "repetition rate: 5.26%" in lines and "coverable cells: 76" in lines
+    assert "repetition rate: 5.26% of moves" in lines and "coverable cells: 76" in lines
     assert "makespan: 40 ticks" in lines and "covered cells: 74" in lines
     with pytest.raises(ValueError):
         render_figure(tmp_path / "x.png", plan, grid[:, :5], report)

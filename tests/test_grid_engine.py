@@ -227,7 +227,8 @@ ROBOT_FIELDS = {"start": list, "moves": int, "new_cells": int, "turns": int, "bu
                 "path": list, "fallback_moves": int}
 TOP_FIELDS = {"schema": str, "map": str, "engine": str, "clock": str, "seed": int, "grid": dict,
               "coverable_cells": int, "covered_cells": int, "walled_off_cells": int, "complete": bool,
-              "uncovered": list, "total_moves": int, "repetition_rate": float, "makespan_ticks": int,
+              "uncovered": list, "total_moves": int, "repeated_moves": int,
+              "repetition_rate": float, "makespan_ticks": int,
               "lower_bound_moves": int, "robots": dict, "events": list, "wall_time_s": float}
 
 
