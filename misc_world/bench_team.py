@@ -4,7 +4,7 @@ MISC with K = 1, 2, 3, 4, 8, 16 robots (``--robots``) on the built-in maps and o
 of the office, cave, maze and warehouse-aisle kinds (``misc_world.mapgen.TEAM_KINDS``), sized so
 that every robot still has several hundred cells at K = 16.  Grid engine, lockstep, in process.
 
-Per map and K: complete, repetition ((summed moves - cells) / cells), makespan (ticks until every
+Per map and K: complete, repetition (the paper's (summed moves - cells) / cells), makespan (ticks until every
 coverable cell is covered, turns included), makespan / lower bound (ceil((cells - K) / K) moves),
 speed-up over the same map's K = 1 makespan, efficiency = speed-up / K, idle ticks (robot-ticks
 before the makespan with no work of its own: waiting for work, done or stopped) and waiting ticks
@@ -119,7 +119,9 @@ def misc_team_task(spec: tuple, k: int, variant: str, options: dict, policy: str
         out["error"] = f"{type(e).__name__}: {e}"
         return out
     out.update({"cells": rep["coverable_cells"], "complete": bool(rep["complete"]),
-                "total_moves": rep["total_moves"], "repetition": rep["repetition_rate"],
+                "total_moves": rep["total_moves"],
+                # the paper's figure, (moves - N) / N, as the targets and the offline baseline use it
+                "repetition": (rep["total_moves"] - rep["coverable_cells"]) / max(1, rep["coverable_cells"]),
                 "makespan": rep["makespan_ticks"], "lower_bound": rep["lower_bound_moves"],
                 "idle": counts["idle"], "waiting": counts["waiting"], "wall_s": round(wall, 3)})
     return out
