@@ -175,7 +175,6 @@ class WorldNode:
         k = self.keys
         s = self.session
         put = self.inbox.put
-        self._token = s.liveliness().declare_token(k.world_token)
         self._entities = [
             s.declare_subscriber(k.all_robots("action"), lambda smp: put(("action", smp))),
             s.liveliness().declare_subscriber(k.robot_tokens, lambda smp: put(("live", smp)), history=True),
@@ -184,6 +183,8 @@ class WorldNode:
             s.declare_queryable(k.report, lambda q: put(("report", q))),
             s.declare_queryable(k.progress, lambda q: put(("progress", q))),
         ]
+        # last: whoever sees the world's token finds its queryables declared
+        self._token = s.liveliness().declare_token(k.world_token)
 
     def close(self) -> None:
         for e in self._entities:
