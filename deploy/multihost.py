@@ -136,9 +136,9 @@ def configs(security: str, work: Path, h0: str, robots: list[str]) -> tuple[str,
 # A child (run inside a namespace): the store's grid and version vector, as JSON on stdout.
 SNAPSHOT_CHILD = r"""
 import base64, json, sys, zenoh
-from misc_mapstore import wire
-from misc_mapstore.keys import Keys
-from misc_mapstore.messages import SyncReply, SyncRequest
+from misc_mapstore.protocol import codec as wire
+from misc_mapstore.protocol.keys import Keys
+from misc_mapstore.protocol.messages import SyncReply, SyncRequest
 conf, run = sys.argv[1], sys.argv[2]
 s = zenoh.open(zenoh.Config.from_file(conf))
 try:
@@ -303,8 +303,8 @@ class Deployment:
         """Every dumped replica against the store's ``grid`` and version vector."""
         import numpy as np
 
-        from misc_mapstore import wire
-        from misc_mapstore.lattice import Snapshot
+        from misc_mapstore.protocol import codec as wire
+        from misc_mapstore.protocol.lattice import Snapshot
 
         out: dict[str, ReplicaCheck] = {}
         for r, path in self.dumps.items():

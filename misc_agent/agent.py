@@ -6,7 +6,7 @@
    declares the liveliness token ``misc/R/robot/ID``;
 2. subscribes to its observations (``misc/R/robot/ID/obs``) and the clock (``misc/R/tick``), then asks
    the world for a body (``misc/R/robot/ID/spawn``, retried until the world answers, bounded);
-3. embeds a map replica (``misc_mapstore.replica_sync.MapClient``: snapshot sync, then deltas);
+3. embeds a map replica (``misc_mapstore.replica.MapClient``: snapshot sync, then deltas);
 4. per observation of tick ``t``: waits for the Tick ``t``, applies the map deltas up to the Tick's
    per-robot ``delta_seq`` (so it plans on exactly the map every other robot plans on: reproducible
    bit for bit), calls ``Planner.step``, publishes the delta (if any writes), then the ``ActionMsg``,
@@ -44,10 +44,10 @@ import uuid
 import zenoh
 
 from misc_agent.planner import Planner
-from misc_mapstore import wire
-from misc_mapstore.keys import Keys, valid_run_id
-from misc_mapstore.lattice import Cell, Snapshot, valid_writer_id
-from misc_mapstore.messages import (
+from misc_mapstore.protocol import codec as wire
+from misc_mapstore.protocol.keys import Keys, valid_run_id
+from misc_mapstore.protocol.lattice import Cell, Snapshot, valid_writer_id
+from misc_mapstore.protocol.messages import (
     Action,
     ActionMsg,
     Observation,
@@ -57,7 +57,7 @@ from misc_mapstore.messages import (
     SyncRequest,
     Tick,
 )
-from misc_mapstore.viz_lite import AgentChanges, add_viewer_args, has_viewer_options
+from misc_mapstore.viz.options import AgentChanges, add_viewer_args, has_viewer_options
 from misc_mapstore.zenoh_cfg import ROBOT_LEASE_MS, add_zenoh_args, config_from_args
 
 log = logging.getLogger("misc.agent")
@@ -156,7 +156,7 @@ class Agent:
     # -- the loop ----------------------------------------------------------------------------------
 
     def start(self, rep: SpawnReply) -> None:
-        from misc_mapstore.replica_sync import MapClient
+        from misc_mapstore.replica import MapClient
 
         self.rows, self.cols = rep.rows, rep.cols
         self.client = MapClient(self.session, self.keys, rep.rows, rep.cols, writer=self.robot, ordered=True)
@@ -490,14 +490,14 @@ def build_parser() -> argparse.ArgumentParser:
                    help="on exit, write the replica (synced with the store) here as a misc-snapshot message")
     p.add_argument("--log-level", default="INFO")
     add_zenoh_args(p)
-    # Rerun (misc_mapstore.viz): agents/<id>/phase and /log, world/gates/<id>, world/robots/<id>/goal;
+    # Rerun (misc_mapstore.viz.stream): agents/<id>/phase and /log, world/gates/<id>, world/robots/<id>/goal;
     # process name agent-<id>, recording id default: the run id
     add_viewer_args(p)
     return p
 
 
 class AgentRerun:
-    """This agent's Rerun logging (``misc_mapstore.viz.AgentView``, process ``agent-<id>``, recording id
+    """This agent's Rerun logging (``misc_mapstore.viz.stream.AgentView``, process ``agent-<id>``, recording id
     default the run id), built in a background thread so that Rerun's import (about 0.6 s of CPU)
     overlaps opening Zenoh; :meth:`ready` waits for it before the robot joins (an import during the
     run would hold the GIL against the planner).  ``changes`` (an ``AgentChanges``, no Rerun) keeps
@@ -511,7 +511,7 @@ class AgentRerun:
 
     def _build(self, args: argparse.Namespace) -> None:
         try:
-            from misc_mapstore.viz import AgentView, Viz
+            from misc_mapstore.viz.stream import AgentView, Viz
 
             viz = Viz.from_args(args, recording_id=args.recording_id or args.run, process=f"agent-{args.robot}")
             self.view = AgentView(viz, self.changes)

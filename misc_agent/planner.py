@@ -60,8 +60,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from misc_mapstore.lattice import COVERED, OBSTACLE, PLANNED, UNKNOWN, Cell, CellWrite, Grid
-from misc_mapstore.messages import STEPS, Action, Announce, Observation, Phase
+from misc_mapstore.protocol.lattice import COVERED, OBSTACLE, PLANNED, UNKNOWN, Cell, CellWrite, Grid
+from misc_mapstore.protocol.messages import STEPS, Action, Announce, Observation, Phase
 
 POLICIES = ("rejoin", "paper")
 # phase names as plain strings (an enum's .value is a slow descriptor on the hot path)

@@ -1,8 +1,8 @@
 """An independent checker of a run's report against the floor plan.
 
 It uses neither the planner nor the run recorder: only the floor plan (``plan.can_move``), the ground
-truth (``misc_world.groundtruth``), the tick-resolved positions of every body (recorded through the
-``on_tick`` hook of ``misc_world.inprocess.run`` from ``core.engine.occupied()``) and the report.
+truth (``misc_world.floorplan.groundtruth``), the tick-resolved positions of every body (recorded through the
+``on_tick`` hook of ``misc_world.launch.inprocess.run`` from ``core.engine.occupied()``) and the report.
 
 - ``Trace``: the per-tick positions and headings; ``trace.hook`` is the ``on_tick`` callback.
 - ``run_traced(cfg) -> (RunResult, Trace)``: one run with a trace.
@@ -31,11 +31,11 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from misc_mapstore.lattice import COVERED, OBSTACLE, Cell, Grid
-from misc_world.groundtruth import coverable, reachable
-from misc_world.inprocess import RunConfig, RunResult, run
-from misc_world.plan import FloorPlan
-from misc_world.starts import start_heading
+from misc_mapstore.protocol.lattice import COVERED, OBSTACLE, Cell, Grid
+from misc_world.floorplan.groundtruth import coverable, reachable
+from misc_world.floorplan.plan import FloorPlan
+from misc_world.floorplan.starts import start_heading
+from misc_world.launch.inprocess import RunConfig, RunResult, run
 
 Positions = dict[str, Cell]
 
@@ -52,7 +52,7 @@ class Trace:
     @classmethod
     def start(cls, cfg: RunConfig, *, keep_grids: bool = False) -> Trace:
         grids = [np.zeros((cfg.plan.rows, cfg.plan.cols), dtype=np.uint8)] if keep_grids else None
-        # the engine gives a joining robot the heading start_heading() picks (misc_world.inprocess)
+        # the engine gives a joining robot the heading start_heading() picks (misc_world.launch.inprocess)
         heads = {r: start_heading(cfg.plan, c) for r, c in cfg.starts.items()}
         return cls([dict(cfg.starts)], [heads], grids)
 

@@ -7,11 +7,11 @@ import random
 
 import pytest
 
-from misc_world.baseline import BounceController, bounce_run
-from misc_world.bench import main
+from misc_world.bench.baseline import BounceController, bounce_run
+from misc_world.bench.main import main
 from misc_world.floorplan import parse_ascii
-from misc_world.mapgen import open_map
-from misc_world.plan import FloorPlan
+from misc_world.floorplan.mapgen import open_map
+from misc_world.floorplan.plan import FloorPlan
 
 TINY = """\
 #########
@@ -64,8 +64,8 @@ def test_bounce_cap_stops_the_run_and_reports_not_reached():
 
 def test_bounce_controller_turns_away_from_a_bump():
     """After a front bump the new line never points into the bumped side."""
-    from misc_mapstore.messages import Action
-    from misc_world.engine import BodyState
+    from misc_mapstore.protocol.messages import Action
+    from misc_world.engines.engine import BodyState
 
     ctl = BounceController(random.Random(1))
     for _ in range(50):
@@ -124,7 +124,7 @@ def test_physics_table(capsys):
 
 
 def test_physics_split_shares_add_up():
-    from misc_world.bench import physics_split
+    from misc_world.bench.main import physics_split
 
     s = physics_split(3, 10)
     assert s["ticks"] == 10 and s["ticks_per_s"] > 0
@@ -133,7 +133,7 @@ def test_physics_split_shares_add_up():
 
 
 def test_repeats_table(capsys):
-    from misc_world.bench import repeat_causes
+    from misc_world.bench.main import repeat_causes
     from misc_world.floorplan import load
 
     counts, moves, cells = repeat_causes(load("tees"), 2)

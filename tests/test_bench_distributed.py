@@ -9,8 +9,8 @@ from pathlib import Path
 
 import pytest
 
-from misc_world.bench import main as bench_main
-from misc_world.bench_distributed import latency_stats, main, write_open_map, zenoh_pingpong
+from misc_world.bench.distributed import latency_stats, main, write_open_map, zenoh_pingpong
+from misc_world.bench.main import main as bench_main
 
 
 def test_latency_stats():

@@ -23,10 +23,10 @@ import pytest
 import zenoh
 from conftest import ROOT, module_cmd, wait_until
 
-from misc_mapstore import wire
-from misc_mapstore.keys import Keys
-from misc_mapstore.lattice import Delta
-from misc_mapstore.messages import (
+from misc_mapstore.protocol import codec as wire
+from misc_mapstore.protocol.keys import Keys
+from misc_mapstore.protocol.lattice import Delta
+from misc_mapstore.protocol.messages import (
     ActionMsg,
     Announce,
     Control,
@@ -39,10 +39,10 @@ from misc_mapstore.messages import (
 )
 from misc_mapstore.zenoh_cfg import session_config
 from misc_world.floorplan import load
-from misc_world.inprocess import Add, Kill, RunConfig, run
-from misc_world.sim_args import parse_kill
-from misc_world.starts import resolve_starts
-from misc_world.world import build_engine
+from misc_world.floorplan.starts import resolve_starts
+from misc_world.launch.inprocess import Add, Kill, RunConfig, run
+from misc_world.launch.sim_args import parse_kill
+from misc_world.node.node import build_engine
 
 PILLARS = "pillars"  # 16 x 26 built-in, ~150 ticks with 3 robots
 ROOMS = str(ROOT / "tests" / "maps" / "rooms.txt")  # 6 x 10, two robots marked
@@ -69,7 +69,7 @@ def _physics_ok() -> bool:
         return False
 
 
-needs_physics = pytest.mark.skipif(not _physics_ok(), reason="misc_world.physics not usable yet")
+needs_physics = pytest.mark.skipif(not _physics_ok(), reason="misc_world.engines.physics not usable yet")
 
 
 # ------------------------------------------------------------------------------------------ helpers
@@ -94,7 +94,7 @@ def same_run(a: dict, b: dict) -> None:
 
 def sim(procs, tmp_path: Path, *args: str, name: str = "sim", timeout: float = 150.0):
     report = tmp_path / f"{name}.json"
-    cmd = module_cmd("misc_world.sim", *args, "--report", str(report), "--log-dir", str(tmp_path / f"{name}-logs"),
+    cmd = module_cmd("misc_world.launch.sim", *args, "--report", str(report), "--log-dir", str(tmp_path / f"{name}-logs"),
                      "--timeout", str(timeout - 20))
     p = procs.start(name, cmd)
     try:
@@ -159,7 +159,7 @@ class System:
         if self.data_dir is not None:
             args += ["--data-dir", str(self.data_dir)]
         self.store_n += 1
-        self.store = self.procs.start(f"store{self.store_n}", module_cmd("misc_mapstore.store", *args))
+        self.store = self.procs.start(f"store{self.store_n}", module_cmd("misc_mapstore.store.service", *args))
         wait_until(lambda: port_open(self.port), 20, what="the store's router")
         return self.store
 
@@ -189,7 +189,7 @@ class System:
     def start_world(self) -> subprocess.Popen:
         args = ["run", "--map", self.map, "--connect", self.ep, "--run", self.run, "--robots", str(self.robots),
                 "--engine", self.engine, "--report", str(self.report_path), *self.world_args]
-        self.world = self.procs.start("world", module_cmd("misc_world.cli", *args))
+        self.world = self.procs.start("world", module_cmd("misc_world.node.cli", *args))
         wait_until(lambda: self.alive(self.keys.world_token), 30, what="the world's token")
         return self.world
 
@@ -266,7 +266,7 @@ def system(procs, tmp_path, port, request):
 
 
 def test_sim_args_parse_kill_add():
-    from misc_world.sim_args import AddAt, KillAt, parse_add, parse_args, parse_kill
+    from misc_world.launch.sim_args import AddAt, KillAt, parse_add, parse_args, parse_kill
 
     assert parse_kill("2@150") == KillAt("2", 150)
     assert parse_add("4@100") == AddAt("4", 100, None)
@@ -283,9 +283,9 @@ def test_sim_args_parse_kill_add():
 
 
 def test_sim_bad_input_exits_2(procs, tmp_path):
-    p = procs.start("bad", module_cmd("misc_world.sim", "--map", str(tmp_path / "nope.txt"), "--robots", "2"))
+    p = procs.start("bad", module_cmd("misc_world.launch.sim", "--map", str(tmp_path / "nope.txt"), "--robots", "2"))
     assert p.wait(timeout=60) == 2
-    p = procs.start("bad2", module_cmd("misc_world.sim", "--map", "paper", "--kill", "2@x"))
+    p = procs.start("bad2", module_cmd("misc_world.launch.sim", "--map", "paper", "--kill", "2@x"))
     assert p.wait(timeout=60) == 2
 
 
@@ -393,7 +393,7 @@ def test_ctl_status_kill_add(system, procs, tmp_path):
     s.start_store()
     s.connect()
     s.start_world()
-    p = procs.start("ctl-status", module_cmd("misc_world.ctl", "--connect", s.ep, "--run", s.run, "status"))
+    p = procs.start("ctl-status", module_cmd("misc_world.launch.ctl", "--connect", s.ep, "--run", s.run, "status"))
     assert p.wait(timeout=30) == 0, procs.log("ctl-status")
     st = json.loads(procs.log("ctl-status"))
     assert st["ok"] and not st["started"] and st["live"] == []
@@ -406,7 +406,7 @@ def test_ctl_status_kill_add(system, procs, tmp_path):
     assert s.ctl("kill", "2")["ok"]  # fails at once, as a crash would
     assert "2" in s.ctl("status")["failed"]
     log = tmp_path / "agent5.log"
-    p = procs.start("ctl-add", module_cmd("misc_world.ctl", "--connect", s.ep, "--run", s.run, "add", "5",
+    p = procs.start("ctl-add", module_cmd("misc_world.launch.ctl", "--connect", s.ep, "--run", s.run, "add", "5",
                                           "--agent-log", str(log)))
     assert p.wait(timeout=30) == 0, procs.log("ctl-add")
     out = json.loads(procs.log("ctl-add"))
@@ -595,13 +595,13 @@ def test_agent_exits_cleanly_on_sigterm(system, procs):
 
 def test_world_records_rerun(system, procs, tmp_path):
     """The world logs plan, map, robots, events and metrics to Rerun (here an .rrd file) when asked."""
-    from misc_mapstore.viz import read_rrd
+    from misc_mapstore.viz.stream import read_rrd
 
     s = system(ROOMS, robots=2)
     s.start_store()
     s.connect()
     code = (
-        "import argparse, sys; from misc_world.world import run_main; "
+        "import argparse, sys; from misc_world.node.node import run_main; "
         f"sys.exit(run_main(argparse.Namespace(map={ROOMS!r}, connect=[{s.ep!r}], listen=[], run={s.run!r}, "
         "robots=2, robot_diameter=None, clock='lockstep', rtf=1.0, deadline=2.0, max_ticks=1000, report=None, "
         f"seed=0, engine='grid', start=[], rrd={str(tmp_path / '{process}.rrd')!r}, recording_id={s.run!r})))")

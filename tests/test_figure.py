@@ -6,10 +6,10 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from misc_mapstore.lattice import COVERED, OBSTACLE, PLANNED, UNKNOWN
-from misc_mapstore.viz import STATE_COLOURS, robot_colour
-from misc_world.figure import MARGIN, PANEL_W, TITLE_H, cell_origin, render_figure, summary_lines
-from misc_world.plan import FloorPlan
+from misc_mapstore.protocol.lattice import COVERED, OBSTACLE, PLANNED, UNKNOWN
+from misc_mapstore.viz.stream import STATE_COLOURS, robot_colour
+from misc_world.floorplan.plan import FloorPlan
+from misc_world.viz.figure import MARGIN, PANEL_W, TITLE_H, cell_origin, render_figure, summary_lines
 
 ROWS, COLS, S = 8, 10, 20
 
@@ -102,7 +102,7 @@ def test_summary_numbers_and_bad_grid(tmp_path):
 def test_figure_cli_from_report(tmp_path):
     import json
 
-    from misc_world.figure import grid_from_report, main
+    from misc_world.viz.figure import grid_from_report, main
 
     (tmp_path / "m.txt").write_text("1..#\n....\n...2\n")
     report = {"map": "m", "grid": {"rows": 3, "cols": 4, "cell_size": 10.0}, "coverable_cells": 11,

@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 
 from misc_world.floorplan import builtin_names, load
-from misc_world.groundtruth import components, coverable
-from misc_world.starts import resolve_starts
+from misc_world.floorplan.groundtruth import components, coverable
+from misc_world.floorplan.starts import resolve_starts
 
 
 def test_names():
@@ -47,7 +47,7 @@ def test_paper_has_three_rooms_joined_by_narrow_doors():
     # Cut the doors (rows 15-16) and the plan falls apart into three rooms.
     cut = plan.blocked.copy()
     cut[15:17, :] = True
-    from misc_world.plan import FloorPlan
+    from misc_world.floorplan.plan import FloorPlan
 
     labels, n = components(FloorPlan("cut", cut, 20.0))
     assert n == 3

@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from misc_world.cli import build_parser, main
+from misc_world.node.cli import build_parser, main
 
 MAPS = Path(__file__).parent / "maps"
 YAML = ("image: {image}\nresolution: 0.05\norigin: [0, 0, 0]\nnegate: 0\n"
@@ -117,7 +117,7 @@ def test_run_subcommand_arguments():
 
 def test_console_entry_exits_2_without_traceback(tmp_path):
     (tmp_path / "bad.txt").write_text("..\n.?\n")
-    proc = subprocess.run([sys.executable, "-m", "misc_world.cli", "show", str(tmp_path / "bad.txt")],
+    proc = subprocess.run([sys.executable, "-m", "misc_world.node.cli", "show", str(tmp_path / "bad.txt")],
                           capture_output=True, text=True, timeout=60)
     assert proc.returncode == 2
     assert proc.stderr.strip() == f"misc-world: error: {tmp_path / 'bad.txt'}:2:2: unknown character '?' " \

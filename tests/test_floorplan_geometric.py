@@ -10,7 +10,7 @@ import pytest
 
 from misc_world.floorplan import MapError, build_plan, load, parse_json_text
 from misc_world.floorplan.geometric import point_in_polygon, segment_segment_distance
-from misc_world.plan import Geometry, Wall
+from misc_world.floorplan.plan import Geometry, Wall
 
 MAPS = Path(__file__).parent / "maps"
 

@@ -7,10 +7,10 @@ from __future__ import annotations
 
 import pytest
 
-from misc_world.inprocess import RunConfig, run
-from misc_world.mapgen import random_geometric
-from misc_world.physics import PhysicsWorld
-from misc_world.starts import resolve_starts
+from misc_world.engines.physics import PhysicsWorld
+from misc_world.floorplan.mapgen import random_geometric
+from misc_world.floorplan.starts import resolve_starts
+from misc_world.launch.inprocess import RunConfig, run
 
 SEEDS = list(range(16))
 # Known physics failure (open): on plan 1 the pymunk bodies pass a narrow gap one way only (the
@@ -46,6 +46,6 @@ def test_some_plans_have_thin_walls_and_non_convex_obstacles():
     """The generator really produces the hard cases."""
     plans = [random_geometric(s) for s in SEEDS]
     assert sum(1 for p in plans if p.edge_blocked) >= 4
-    from misc_world.physics import _is_convex
+    from misc_world.engines.physics import _is_convex
 
     assert any(not _is_convex(tuple(poly)) for p in plans for poly in p.geometry.polygons)

@@ -2,7 +2,7 @@
 
 - every built-in map with K = 1..6: complete, the checker passes, two runs give the same report;
 - both policies complete on the built-ins without faults;
-- seeded random maps of every kind (misc_world.mapgen), K = 1..5, random kills of up to K-1 robots at
+- seeded random maps of every kind (misc_world.floorplan.mapgen), K = 1..5, random kills of up to K-1 robots at
   random ticks and random additions (with and without a cell), in batches of 10 seeds so that a
   failure names its seeds (reproduce one with ``scenario(seed)``);
 - the checker itself catches tampered runs;
@@ -26,10 +26,10 @@ import pytest
 from pathcheck import assert_run_ok, check_run, run_traced, strip_wall_time
 
 from misc_world.floorplan import builtin_names, load
-from misc_world.groundtruth import coverable
-from misc_world.inprocess import Add, Kill, RunConfig, run
-from misc_world.mapgen import KINDS, random_map
-from misc_world.starts import resolve_starts
+from misc_world.floorplan.groundtruth import coverable
+from misc_world.floorplan.mapgen import KINDS, random_map
+from misc_world.floorplan.starts import resolve_starts
+from misc_world.launch.inprocess import Add, Kill, RunConfig, run
 
 ROOT = Path(__file__).resolve().parent.parent
 BUILTINS = builtin_names()
@@ -276,7 +276,7 @@ def test_report_schema_in_process():
 
 
 def _sim_cmd() -> list[str]:
-    return [sys.executable, "-m", "misc_world.sim"]
+    return [sys.executable, "-m", "misc_world.launch.sim"]
 
 
 def _sim(args: list[str], tmp_path: Path, cmd: list[str] | None = None) -> subprocess.CompletedProcess:

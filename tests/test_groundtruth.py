@@ -10,9 +10,9 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from misc_world.floorplan import load, parse_ascii
-from misc_world.groundtruth import components, coverable, largest_region, neighbours, reachable
-from misc_world.mapgen import open_map
-from misc_world.plan import FloorPlan
+from misc_world.floorplan.groundtruth import components, coverable, largest_region, neighbours, reachable
+from misc_world.floorplan.mapgen import open_map
+from misc_world.floorplan.plan import FloorPlan
 
 
 def bfs(plan: FloorPlan, sources, extra=frozenset()) -> np.ndarray:

@@ -7,7 +7,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from misc_mapstore.lattice import (
+from misc_mapstore.protocol.lattice import (
     COVERED,
     OBSTACLE,
     PLANNED,

@@ -7,9 +7,9 @@ import time
 import numpy as np
 import pytest
 
-from misc_world.groundtruth import components, coverable
-from misc_world.mapgen import KINDS, open_map, random_map
-from misc_world.starts import resolve_starts
+from misc_world.floorplan.groundtruth import components, coverable
+from misc_world.floorplan.mapgen import KINDS, open_map, random_map
+from misc_world.floorplan.starts import resolve_starts
 
 
 def test_two_hundred_seeds_are_valid_and_quick():

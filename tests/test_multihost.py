@@ -25,8 +25,8 @@ import pytest
 from conftest import wait_until
 from test_distributed import System
 
-from misc_mapstore import wire
-from misc_mapstore.lattice import Snapshot
+from misc_mapstore.protocol import codec as wire
+from misc_mapstore.protocol.lattice import Snapshot
 
 PILLARS = "pillars"
 
@@ -129,7 +129,7 @@ def test_lockstep_barrier_goes_on_without_a_lost_robot_and_takes_it_back(system,
     back (SIGCONT right after) it is in the barrier again from the tick after it rejoined."""
     try:
         from misc_world.floorplan import load
-        from misc_world.world import build_engine
+        from misc_world.node.node import build_engine
 
         build_engine(load("paper"), "physics").add_robot("1", (33, 1), 1)
     except Exception as e:  # noqa: BLE001
@@ -192,11 +192,11 @@ def test_core_suspend_revive_expire_keep_the_metrics_right(tmp_path):
     """WorldCore.suspend/revive/expire and RunRecorder.revive_robot, in process: a held body walls off
     the corridor behind it (coverage then counts as complete, makespan set); when it rejoins the cells
     are reachable again and the makespan is taken back; expired, it stays failed."""
-    from misc_mapstore.messages import Action
-    from misc_world.core import RobotAction, WorldCore
+    from misc_mapstore.protocol.messages import Action
+    from misc_world.core.metrics import RunRecorder
+    from misc_world.core.world import RobotAction, WorldCore
+    from misc_world.engines.grid import GridWorld
     from misc_world.floorplan import load
-    from misc_world.gridworld import GridWorld
-    from misc_world.metrics import RunRecorder
 
     (tmp_path / "corridor.txt").write_text("#######\n#1.2..#\n#######\n")
     plan = load(str(tmp_path / "corridor.txt"))

@@ -214,10 +214,10 @@ ROBOTS = ["1", "2", "3"]
 # asks the store for a snapshot, puts the given deltas; prints what happened as JSON.
 PROBE = r"""
 import json, sys, time, zenoh
-from misc_mapstore import wire
-from misc_mapstore.keys import Keys
-from misc_mapstore.lattice import Delta
-from misc_mapstore.messages import SyncRequest
+from misc_mapstore.protocol import codec as wire
+from misc_mapstore.protocol.keys import Keys
+from misc_mapstore.protocol.lattice import Delta
+from misc_mapstore.protocol.messages import SyncRequest
 conf, run, puts = sys.argv[1], sys.argv[2], json.loads(sys.argv[3])
 out = {"opened": False}
 try:

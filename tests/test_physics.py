@@ -8,11 +8,11 @@ import random
 import numpy as np
 import pytest
 
-from misc_mapstore.messages import SIDES, STEPS, Action
+from misc_mapstore.protocol.messages import SIDES, STEPS, Action
+from misc_world.engines.grid import GridWorld
+from misc_world.engines.physics import PhysicsWorld, blocked_rects
 from misc_world.floorplan import parse_ascii
-from misc_world.gridworld import GridWorld
-from misc_world.physics import PhysicsWorld, blocked_rects
-from misc_world.plan import FloorPlan
+from misc_world.floorplan.plan import FloorPlan
 
 F, L, R, W = Action.FORWARD, Action.LEFT, Action.RIGHT, Action.WAIT
 
@@ -421,7 +421,7 @@ def test_shell_bumps_on_a_corner_off_the_front_switch() -> None:
     """A corner grazing the shoulder (about 60 degrees off the heading) stops the move at once
     instead of jamming the robot against it."""
     from misc_world.floorplan import build_plan
-    from misc_world.plan import Geometry
+    from misc_world.floorplan.plan import Geometry
 
     s = 20.0
     corner = (2.3 * s, 1.9 * s)

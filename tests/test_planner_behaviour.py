@@ -15,12 +15,12 @@ import numpy as np
 import pytest
 from pathcheck import assert_run_ok, check_run, run_traced
 
-from misc_mapstore.lattice import COVERED, OBSTACLE, PLANNED
-from misc_mapstore.messages import STEPS
+from misc_mapstore.protocol.lattice import COVERED, OBSTACLE, PLANNED
+from misc_mapstore.protocol.messages import STEPS
 from misc_world.floorplan import load, parse_ascii
-from misc_world.groundtruth import coverable, reachable
-from misc_world.inprocess import Add, Kill, RunConfig
-from misc_world.starts import resolve_starts
+from misc_world.floorplan.groundtruth import coverable, reachable
+from misc_world.floorplan.starts import resolve_starts
+from misc_world.launch.inprocess import Add, Kill, RunConfig
 
 Cell = tuple[int, int]
 

@@ -8,10 +8,16 @@ import numpy as np
 import pytest
 
 from misc_world.floorplan import MapError, load, parse_ascii
-from misc_world.groundtruth import coverable
-from misc_world.mapgen import open_map
-from misc_world.plan import FloorPlan
-from misc_world.starts import boundary_loop, parse_start, pick_add_cell, resolve_starts, start_heading
+from misc_world.floorplan.groundtruth import coverable
+from misc_world.floorplan.mapgen import open_map
+from misc_world.floorplan.plan import FloorPlan
+from misc_world.floorplan.starts import (
+    boundary_loop,
+    parse_start,
+    pick_add_cell,
+    resolve_starts,
+    start_heading,
+)
 
 
 def test_marks_are_used():

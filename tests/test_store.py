@@ -16,10 +16,10 @@ import numpy as np
 import pytest
 import zenoh
 
-from misc_mapstore import wire
-from misc_mapstore.keys import Keys
-from misc_mapstore.lattice import Delta, Replica
-from misc_mapstore.messages import SyncReply, SyncRequest
+from misc_mapstore.protocol import codec as wire
+from misc_mapstore.protocol.keys import Keys
+from misc_mapstore.protocol.lattice import Delta, Replica
+from misc_mapstore.protocol.messages import SyncReply, SyncRequest
 from misc_mapstore.zenoh_cfg import open_session
 
 R, C = 20, 30
@@ -38,7 +38,7 @@ class Proc:
 
     def __init__(self, args: list[str]) -> None:
         self.p = subprocess.Popen(
-            [sys.executable, "-m", "misc_mapstore.store", *args],
+            [sys.executable, "-m", "misc_mapstore.store.service", *args],
             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
         )
         self.lines: list[str] = []
@@ -294,7 +294,7 @@ def clients():
     made: list = []
 
     def make(session, **kw):
-        from misc_mapstore.replica_sync import MapClient
+        from misc_mapstore.replica import MapClient
 
         c = MapClient(session, KEYS, R, C, **kw)
         made.append(c)

@@ -7,11 +7,11 @@ import os
 import msgpack
 import pytest
 
-from misc_mapstore import wire
-from misc_mapstore.lattice import Delta, Replica
-from misc_mapstore.messages import SyncRequest
-from misc_mapstore.persist import LOG_NAME, SNAPSHOT_NAME, PersistError, read_records, record
-from misc_mapstore.store import MapStore
+from misc_mapstore.protocol import codec as wire
+from misc_mapstore.protocol.lattice import Delta, Replica
+from misc_mapstore.protocol.messages import SyncRequest
+from misc_mapstore.store.persist import LOG_NAME, SNAPSHOT_NAME, PersistError, read_records, record
+from misc_mapstore.store.service import MapStore
 
 R, C = 8, 10
 
@@ -115,7 +115,7 @@ def test_periodic_compaction(tmp_path):
 
 
 def test_cli_errors_exit_2(tmp_path, capsys):
-    from misc_mapstore.store import main
+    from misc_mapstore.store.service import main
 
     assert main(["--rows", "0", "--cols", "3"]) == 2
     assert main([]) == 2

@@ -14,8 +14,8 @@ import textwrap
 import numpy as np
 import pytest
 
-from misc_mapstore.lattice import COVERED, OBSTACLE, PLANNED, Grid
-from misc_mapstore.viz import (
+from misc_mapstore.protocol.lattice import COVERED, OBSTACLE, PLANNED, Grid
+from misc_mapstore.viz.stream import (
     Throttle,
     Viz,
     add_viewer_args,
@@ -28,7 +28,7 @@ from misc_mapstore.viz import (
     rrd_path,
     viewer_argv,
 )
-from misc_world.plan import FloorPlan, Geometry, Wall
+from misc_world.floorplan.plan import FloorPlan, Geometry, Wall
 
 ROBOT_PARTS = ("disc", "heading", "trajectory", "target", "phase")
 
@@ -174,7 +174,7 @@ def test_disabled_is_a_noop(tmp_path):
 
 def test_bad_input_never_raises_and_warns_once(tmp_path, caplog):
     viz = Viz.to_file(tmp_path / "bad.rrd", recording_id="r")
-    with caplog.at_level(logging.WARNING, logger="misc_mapstore.viz"):
+    with caplog.at_level(logging.WARNING, logger="misc_mapstore.viz.stream"):
         viz.log_map("not a grid", 1.0, 0, 0.0)
         viz.log_robot("1", "x", None, 0, 1.0)
         viz.log_scalars(0, coverage="many")
@@ -239,7 +239,7 @@ def test_throttle():
 
 NETNS_SCRIPT = textwrap.dedent("""
     import argparse, os, signal, subprocess, sys
-    from misc_mapstore.viz import Viz, add_viewer_args
+    from misc_mapstore.viz.stream import Viz, add_viewer_args
     signal.signal(signal.SIGTERM, lambda *a: sys.exit(1))
     p = add_viewer_args(argparse.ArgumentParser())
     os.environ.pop("DISPLAY", None); os.environ.pop("WAYLAND_DISPLAY", None)

@@ -1,7 +1,7 @@
 """Rerun across the processes of a distributed run: every process logs into one recording.
 
 A real ``misc-sim --world-engine grid --rrd DIR/run-{process}.rrd`` run (mapstore, world and one agent
-process per robot over Zenoh on 127.0.0.1) is read back with ``misc_mapstore.viz.read_rrd``: each
+process per robot over Zenoh on 127.0.0.1) is read back with ``misc_mapstore.viz.stream.read_rrd``: each
 process wrote its own file, all with the run id as recording id and the application id ``misc``; the
 world's holds every robot's entities and the coverage the report gives; each agent's holds its phase,
 GATE cells, route goal and the planner events the world recorded for it; the store's last map image is
@@ -21,10 +21,10 @@ import numpy as np
 import pytest
 from conftest import ROOT, module_cmd, port_open, wait_until
 
-from misc_mapstore.lattice import COVERED
-from misc_mapstore.store import MapStore
-from misc_mapstore.viz import last_component, last_map, last_scalar, read_rrd, recordings
-from misc_mapstore.viz_lite import add_viewer_args, child_viewer_argv
+from misc_mapstore.protocol.lattice import COVERED
+from misc_mapstore.store.service import MapStore
+from misc_mapstore.viz.options import add_viewer_args, child_viewer_argv
+from misc_mapstore.viz.stream import last_component, last_map, last_scalar, read_rrd, recordings
 
 GATES = "gates"  # built-in 19 x 31, four rooms, about 270 ticks with 3 robots: GATE cells set and closed
 ROBOT_PARTS = ("disc", "heading", "trajectory", "target", "phase")
@@ -53,7 +53,7 @@ def distributed_run(tmp_path_factory):
     run = f"vizd-{int(time.time() * 1000) % 10**9}"
     report = tmp / "report.json"
     data = tmp / "store"
-    cmd = module_cmd("misc_world.sim", "--map", GATES, "--robots", "3", "--world-engine", "grid", "--run", run,
+    cmd = module_cmd("misc_world.launch.sim", "--map", GATES, "--robots", "3", "--world-engine", "grid", "--run", run,
                      "--rrd", str(tmp / "run-{process}.rrd"), "--data-dir", str(data), "--report", str(report),
                      "--log-dir", str(tmp / "logs"), "--timeout", "120", "--quiet")
     # misc-sim stops every process it started by pid (also on failure); the timeout bounds it
@@ -147,14 +147,14 @@ def test_store_map_last_frame_is_the_stores_grid(distributed_run):
 def test_every_process_streams_to_one_viewer(procs, tmp_path, port):
     """``--connect-viewer URL``: the store, the world and every agent stream into one viewer (here a
     headless ``rerun --save FILE`` gRPC server bound to 127.0.0.1), one recording holding them all."""
-    from misc_mapstore.viz import _child_env, _rerun_cli
+    from misc_mapstore.viz.stream import _child_env, _rerun_cli
 
     saved = tmp_path / "viewer.rrd"
     viewer = procs.start("viewer", [*_rerun_cli(), "--bind", "127.0.0.1", "--port", str(port), "--save", str(saved)],
                          env=_child_env())
     wait_until(lambda: port_open(port), 20, what="the viewer's port")
     run = f"vizlive-{int(time.time() * 1000) % 10**9}"
-    sim = procs.start("sim", module_cmd("misc_world.sim", "--map", GATES, "--robots", "2", "--world-engine", "grid",
+    sim = procs.start("sim", module_cmd("misc_world.launch.sim", "--map", GATES, "--robots", "2", "--world-engine", "grid",
                                         "--run", run, "--connect-viewer", f"rerun+http://127.0.0.1:{port}/proxy",
                                         "--log-dir", str(tmp_path / "logs"), "--timeout", "120", "--quiet"))
     assert sim.wait(timeout=150) == 0, procs.log("sim")
@@ -199,10 +199,10 @@ def test_processes_take_the_viewer_options_and_import_rerun_only_with_one():
     """misc-world run, misc-mapstore and misc-agent parse the options; none imports Rerun for it."""
     code = (
         "import sys\n"
-        "from misc_world.cli import build_parser as world\n"
-        "from misc_mapstore.store import build_parser as store\n"
+        "from misc_world.node.cli import build_parser as world\n"
+        "from misc_mapstore.store.service import build_parser as store\n"
         "from misc_agent.agent import build_parser as agent\n"
-        "import misc_world.sim, misc_world.world\n"
+        "import misc_world.launch.sim, misc_world.node.node\n"
         "opts = ['--connect-viewer', 'rerun+http://127.0.0.1:1/proxy', '--rrd', 'x-{process}.rrd', "
         "'--recording-id', 'r', '--serve-viewer', '9000', '--bind', '127.0.0.1', '--viewer']\n"
         "a = world().parse_args(['run', '--map', 'gates', *opts]); assert a.rrd == 'x-{process}.rrd'\n"
@@ -217,7 +217,7 @@ def test_processes_take_the_viewer_options_and_import_rerun_only_with_one():
 @pytest.mark.slow
 def test_distributed_viewer_overhead():
     """misc-bench viewer distributed: the run with every process logging to .rrd against without."""
-    from misc_world.bench_viewer import distributed_overhead, format_distributed
+    from misc_world.bench.viewer import distributed_overhead, format_distributed
 
     r = distributed_overhead(GATES, 3, repeat=2, world_engine="grid")
     print(format_distributed(r))

@@ -1,4 +1,4 @@
-"""Rerun logging of the in-process grid run (misc_world.viz_run), ``misc-sim --engine grid --rrd/--figure``
+"""Rerun logging of the in-process grid run (misc_world.viz.run), ``misc-sim --engine grid --rrd/--figure``
 and the viewer-overhead benchmark: real runs, recordings read back with rerun.chunk.RrdReader."""
 
 from __future__ import annotations
@@ -10,14 +10,22 @@ import pytest
 import rerun.chunk as rc
 from PIL import Image
 
-from misc_mapstore.lattice import COVERED
-from misc_mapstore.viz import STATE_COLOURS, Throttle, Viz, last_component, last_map, last_scalar, read_rrd
-from misc_world.figure import MARGIN, PANEL_W, TITLE_H, cell_origin, default_scale
+from misc_mapstore.protocol.lattice import COVERED
+from misc_mapstore.viz.stream import (
+    STATE_COLOURS,
+    Throttle,
+    Viz,
+    last_component,
+    last_map,
+    last_scalar,
+    read_rrd,
+)
 from misc_world.floorplan import load
-from misc_world.inprocess import Add, Kill, RunConfig, run, run_from_args, status_of
-from misc_world.sim_args import parse_args
-from misc_world.starts import resolve_starts
-from misc_world.viz_run import RunLogger, corners, default_recording_id, event_text, has_viewer_options
+from misc_world.floorplan.starts import resolve_starts
+from misc_world.launch.inprocess import Add, Kill, RunConfig, run, run_from_args, status_of
+from misc_world.launch.sim_args import parse_args
+from misc_world.viz.figure import MARGIN, PANEL_W, TITLE_H, cell_origin, default_scale
+from misc_world.viz.run import RunLogger, corners, default_recording_id, event_text, has_viewer_options
 
 ROBOT_PARTS = ("disc", "heading", "trajectory", "phase", "target")
 
@@ -176,7 +184,7 @@ def test_no_viewer_option_no_logger(tmp_path):
 
 
 def test_viewer_overhead_small():
-    from misc_world.bench_viewer import format_result, main, viewer_overhead
+    from misc_world.bench.viewer import format_result, main, viewer_overhead
 
     r = viewer_overhead("tests/maps/rooms.txt", 2, repeat=1)
     assert r["plain_s"] > 0 and r["logged_s"] > 0 and r["rrd_bytes"] > 0 and r["frames"] >= 1

@@ -10,9 +10,10 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from misc_mapstore import wire
-from misc_mapstore.lattice import Delta, Snapshot
-from misc_mapstore.messages import (
+from misc_mapstore.protocol import codec as wire
+from misc_mapstore.protocol.codec import Gates, WireError, decode, decode_any, encode
+from misc_mapstore.protocol.lattice import Delta, Snapshot
+from misc_mapstore.protocol.messages import (
     SIDES,
     Action,
     ActionMsg,
@@ -27,7 +28,6 @@ from misc_mapstore.messages import (
     Tick,
     TickRobot,
 )
-from misc_mapstore.wire import Gates, WireError, decode, decode_any, encode
 
 ROWS, COLS = 12, 9
 

@@ -14,8 +14,8 @@ from misc_world.floorplan.ascii import load_ascii, parse_ascii, to_ascii
 from misc_world.floorplan.builtin import builtin_description, builtin_names, load_builtin
 from misc_world.floorplan.errors import MapError
 from misc_world.floorplan.geometric import build_plan, load_geometric, parse_json_text
+from misc_world.floorplan.plan import FloorPlan
 from misc_world.floorplan.ros import load_ros
-from misc_world.plan import FloorPlan
 
 __all__ = [
     "MapError", "load", "builtin_names", "builtin_description", "parse_ascii", "parse_json_text",

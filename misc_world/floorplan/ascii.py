@@ -11,9 +11,9 @@ from pathlib import Path
 
 import numpy as np
 
-from misc_mapstore.lattice import Cell
+from misc_mapstore.protocol.lattice import Cell
 from misc_world.floorplan.errors import MapError
-from misc_world.plan import FloorPlan
+from misc_world.floorplan.plan import FloorPlan
 
 DEFAULT_CELL_SIZE = 20.0
 

@@ -23,7 +23,7 @@ from collections.abc import Callable
 from misc_world.floorplan.ascii import DEFAULT_CELL_SIZE, parse_ascii
 from misc_world.floorplan.errors import MapError
 from misc_world.floorplan.geometric import build_plan
-from misc_world.plan import FloorPlan, Geometry, Point, Wall
+from misc_world.floorplan.plan import FloorPlan, Geometry, Point, Wall
 
 GATES = """\
 ###############################

@@ -34,9 +34,9 @@ from pathlib import Path
 
 import numpy as np
 
-from misc_mapstore.lattice import Cell
+from misc_mapstore.protocol.lattice import Cell
 from misc_world.floorplan.errors import MapError, read_map_text
-from misc_world.plan import FloorPlan, Geometry, Point, Wall
+from misc_world.floorplan.plan import FloorPlan, Geometry, Point, Wall
 
 DEFAULT_CELL_SIZE = 20.0
 KNOWN_KEYS = {"size", "walls", "obstacles", "starts", "name", "description"}

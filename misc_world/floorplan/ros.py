@@ -21,7 +21,7 @@ from pathlib import Path
 import numpy as np
 
 from misc_world.floorplan.errors import MapError, read_map_text
-from misc_world.plan import FloorPlan
+from misc_world.floorplan.plan import FloorPlan
 
 DEFAULT_ROBOT_DIAMETER = 0.2
 REQUIRED_KEYS = ("image", "resolution", "origin", "negate", "occupied_thresh", "free_thresh")

@@ -1,0 +1,666 @@
+"""The msgpack wire format of every message of a run, validated on the way in.
+
+Each encoded message is a msgpack map carrying its schema name and version::
+
+    {"schema": "misc-delta", "v": 1, "writer": "1", "seq": 7, "cells": [[3, 4, 3], [3, 5, 1]]}
+
+``encode(msg)`` turns a message dataclass (``messages.py``, lattice ``Delta``/``Snapshot``, ``Gates``)
+into bytes; ``decode(data, Type)`` turns bytes into exactly that type or raises ``WireError(reason)``.
+Decoding checks everything before it builds anything (types, with ``bool`` never taken for ``int``;
+missing or extra fields; tuple shapes; cell bounds; state range; sizes; id formats; finite floats;
+action and side names), so a bad message is never applied in part.
+
+Nested values (the ``Announce`` of an action, the deltas and snapshot of a sync reply) are plain maps
+without a schema header; only the outermost map carries ``schema`` and ``v``.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any, TypeVar
+
+import msgpack
+
+from misc_mapstore.protocol.keys import valid_run_id
+from misc_mapstore.protocol.lattice import MAX_STATE, Cell, Delta, Snapshot, valid_writer_id
+from misc_mapstore.protocol.messages import (
+    SIDES,
+    Action,
+    ActionMsg,
+    Announce,
+    Control,
+    Observation,
+    Progress,
+    SpawnReply,
+    SpawnRequest,
+    SyncReply,
+    SyncRequest,
+    Tick,
+    TickRobot,
+)
+
+T = TypeVar("T")
+
+VERSION = 1
+MAX_BYTES = 4 * 1024 * 1024  # default limit of one encoded message
+MAX_DELTA_CELLS = 16384  # cells in one delta
+MAX_WRITERS = 4096  # entries of a version vector, robots of a tick
+MAX_INT = 2**62  # ticks, sequence numbers, counters
+MAX_TEXT = 1024  # reason strings and the like
+MAX_NAME = 64  # phase names, nonces
+CONTROL_COMMANDS = ("status", "kill", "add")
+
+_ACTIONS = frozenset(a.value for a in Action)
+_SIDES = frozenset(SIDES)
+
+
+class WireError(ValueError):
+    """A message that does not decode to a valid value of the expected type."""
+
+    def __init__(self, reason: str) -> None:
+        super().__init__(reason)
+        self.reason = reason
+
+
+@dataclass(frozen=True, slots=True)
+class Gates:
+    """A robot's private GATE cells (not part of the shared lattice), published for the viewer."""
+
+    robot: str
+    cells: tuple[Cell, ...]
+
+
+# ----------------------------------------------------------------------------------------- checks
+
+
+class _Ctx:
+    __slots__ = ("rows", "cols", "max_cells")
+
+    def __init__(self, rows: int | None, cols: int | None, max_cells: int) -> None:
+        self.rows = rows
+        self.cols = cols
+        self.max_cells = max_cells
+
+
+def _fields(d: Any, names: frozenset[str], what: str) -> None:
+    if type(d) is not dict:
+        raise WireError(f"{what}: expected a map, got {type(d).__name__}")
+    if d.keys() != names:
+        keys = set(d.keys())
+        missing = sorted(names - keys)
+        extra = sorted(str(k) for k in keys - names)
+        raise WireError(f"{what}: missing fields {missing}, unexpected fields {extra}")
+
+
+def _int(v: Any, what: str, lo: int = 0, hi: int = MAX_INT) -> int:
+    if type(v) is not int:
+        raise WireError(f"{what}: expected an integer, got {type(v).__name__}")
+    if not lo <= v <= hi:
+        raise WireError(f"{what}: {v} outside {lo}..{hi}")
+    return v
+
+
+def _bool(v: Any, what: str) -> bool:
+    if type(v) is not bool:
+        raise WireError(f"{what}: expected a boolean, got {type(v).__name__}")
+    return v
+
+
+def _float(v: Any, what: str, lo: float = -math.inf) -> float:
+    if type(v) is float or type(v) is int:
+        f = float(v)
+        if not math.isfinite(f):
+            raise WireError(f"{what}: not a finite number")
+        if f < lo:
+            raise WireError(f"{what}: {f} below {lo}")
+        return f
+    raise WireError(f"{what}: expected a number, got {type(v).__name__}")
+
+
+def _str(v: Any, what: str, max_len: int = MAX_TEXT) -> str:
+    if type(v) is not str:
+        raise WireError(f"{what}: expected a string, got {type(v).__name__}")
+    if len(v) > max_len:
+        raise WireError(f"{what}: longer than {max_len} characters")
+    return v
+
+
+def _id(v: Any, what: str) -> str:
+    if not (type(v) is str and valid_writer_id(v)):
+        raise WireError(f"{what}: bad id {v!r} (letters, digits, '_', '.', '-', at most 32)")
+    return v
+
+
+def _list(v: Any, what: str, max_len: int) -> list:
+    if type(v) is not list:
+        raise WireError(f"{what}: expected a list, got {type(v).__name__}")
+    if len(v) > max_len:
+        raise WireError(f"{what}: more than {max_len} entries")
+    return v
+
+
+def _ids(v: Any, what: str) -> tuple[str, ...]:
+    items = _list(v, what, MAX_WRITERS)
+    out = tuple(_id(x, what) for x in items)
+    if len(set(out)) != len(out):
+        raise WireError(f"{what}: duplicate ids")
+    return out
+
+
+def _cell(v: Any, ctx: _Ctx, what: str) -> Cell:
+    if type(v) is not list or len(v) != 2:
+        raise WireError(f"{what}: expected [row, col]")
+    r, c = v
+    if type(r) is not int or type(c) is not int:
+        raise WireError(f"{what}: row and col must be integers")
+    rows = MAX_INT if ctx.rows is None else ctx.rows
+    cols = MAX_INT if ctx.cols is None else ctx.cols
+    if not (0 <= r < rows and 0 <= c < cols):
+        raise WireError(f"{what}: cell ({r}, {c}) outside the grid")
+    return (r, c)
+
+
+def _opt_cell(v: Any, ctx: _Ctx, what: str) -> Cell | None:
+    return None if v is None else _cell(v, ctx, what)
+
+
+def _versions(v: Any, what: str) -> dict[str, int]:
+    if type(v) is not dict:
+        raise WireError(f"{what}: expected a map, got {type(v).__name__}")
+    if len(v) > MAX_WRITERS:
+        raise WireError(f"{what}: more than {MAX_WRITERS} writers")
+    for w, s in v.items():
+        _id(w, f"{what} writer")
+        _int(s, f"{what}[{w}]")
+    return dict(v)
+
+
+def _heading(v: Any, what: str) -> int:
+    return _int(v, what, 0, 3)
+
+
+# ------------------------------------------------------------------------------- body codecs
+# Each type has fields (the body keys), to_body(obj) -> dict and from_body(d, ctx) -> obj; from_body
+# is called after the key set was checked.
+
+
+def _delta_from(d: dict, ctx: _Ctx) -> Delta:
+    writer = d["writer"]
+    if not (type(writer) is str and valid_writer_id(writer)):
+        raise WireError(f"delta writer: bad id {writer!r}")
+    seq = d["seq"]
+    if type(seq) is not int or not 1 <= seq <= MAX_INT:
+        raise WireError(f"delta seq: expected an integer 1..{MAX_INT}")
+    cells = d["cells"]
+    if type(cells) is not list:
+        raise WireError("delta cells: expected a list")
+    if len(cells) > ctx.max_cells:
+        raise WireError(f"delta cells: more than {ctx.max_cells} cells")
+    rows = MAX_INT if ctx.rows is None else ctx.rows
+    cols = MAX_INT if ctx.cols is None else ctx.cols
+    out = []
+    for w in cells:
+        if type(w) is not list or len(w) != 3:
+            raise WireError("delta cell: expected [row, col, state]")
+        r, c, s = w
+        if type(r) is not int or type(c) is not int or type(s) is not int:
+            raise WireError("delta cell: row, col and state must be integers")
+        if not (0 <= r < rows and 0 <= c < cols):
+            raise WireError(f"delta cell ({r}, {c}) outside the grid")
+        if not 0 <= s <= MAX_STATE:
+            raise WireError(f"delta cell state {s} outside 0..{MAX_STATE}")
+        out.append((r, c, s))
+    return Delta(writer, seq, tuple(out))
+
+
+def _delta_to(x: Delta) -> dict:
+    return {"writer": x.writer, "seq": x.seq, "cells": [list(w) for w in x.cells]}
+
+
+def _snapshot_from(d: dict, ctx: _Ctx) -> Snapshot:
+    rows = _int(d["rows"], "snapshot rows", 1, MAX_BYTES)
+    cols = _int(d["cols"], "snapshot cols", 1, MAX_BYTES)
+    if ctx.rows is not None and rows != ctx.rows or ctx.cols is not None and cols != ctx.cols:
+        raise WireError(f"snapshot size {rows} x {cols} does not match the grid {ctx.rows} x {ctx.cols}")
+    cells = d["cells"]
+    if type(cells) is not bytes:
+        raise WireError("snapshot cells: expected bytes")
+    if len(cells) != rows * cols:
+        raise WireError(f"snapshot cells: {len(cells)} bytes, expected {rows * cols}")
+    if cells and max(cells) > MAX_STATE:
+        raise WireError(f"snapshot cells: a state above {MAX_STATE}")
+    return Snapshot(rows, cols, cells, _versions(d["versions"], "snapshot versions"))
+
+
+def _snapshot_to(x: Snapshot) -> dict:
+    return {"rows": x.rows, "cols": x.cols, "cells": bytes(x.cells), "versions": dict(x.versions)}
+
+
+def _announce_from(d: dict, ctx: _Ctx) -> Announce:
+    return Announce(
+        robot=_id(d["robot"], "announce robot"),
+        start=_cell(d["start"], ctx, "announce start"),
+        cell=_cell(d["cell"], ctx, "announce cell"),
+        target=_opt_cell(d["target"], ctx, "announce target"),
+        heading=_heading(d["heading"], "announce heading"),
+        phase=_str(d["phase"], "announce phase", MAX_NAME),
+        moving=_bool(d["moving"], "announce moving"),
+        goal=_opt_cell(d["goal"], ctx, "announce goal"),
+    )
+
+
+def _announce_to(x: Announce) -> dict:
+    return {
+        "robot": x.robot,
+        "start": list(x.start),
+        "cell": list(x.cell),
+        "target": None if x.target is None else list(x.target),
+        "heading": x.heading,
+        "phase": str(x.phase),
+        "moving": bool(x.moving),
+        "goal": None if x.goal is None else list(x.goal),
+    }
+
+
+def _nested(v: Any, ctx: _Ctx, codec: _Codec, what: str) -> Any:
+    _fields(v, codec.fields, what)
+    return codec.from_body(v, ctx)
+
+
+def _obs_from(d: dict, ctx: _Ctx) -> Observation:
+    contacts = _list(d["contacts"], "obs contacts", 4)
+    for s in contacts:
+        if type(s) is not str or s not in _SIDES:
+            raise WireError(f"obs contacts: bad side {s!r} (one of {', '.join(SIDES)})")
+    if len(set(contacts)) != len(contacts):
+        raise WireError("obs contacts: duplicate side")
+    return Observation(
+        robot=_id(d["robot"], "obs robot"),
+        tick=_int(d["tick"], "obs tick"),
+        cell=_cell(d["cell"], ctx, "obs cell"),
+        heading=_heading(d["heading"], "obs heading"),
+        contacts=frozenset(contacts),
+        bumped=_bool(d["bumped"], "obs bumped"),
+    )
+
+
+def _obs_to(x: Observation) -> dict:
+    return {
+        "robot": x.robot,
+        "tick": x.tick,
+        "cell": list(x.cell),
+        "heading": x.heading,
+        "contacts": sorted(x.contacts, key=SIDES.index),
+        "bumped": x.bumped,
+    }
+
+
+def _action_from(d: dict, ctx: _Ctx) -> ActionMsg:
+    robot = _id(d["robot"], "action robot")
+    action = d["action"]
+    if type(action) is not str or action not in _ACTIONS:
+        raise WireError(f"action: bad action {action!r} (one of {', '.join(sorted(_ACTIONS))})")
+    announce = _nested(d["announce"], ctx, ANNOUNCE, "action announce")
+    if announce.robot != robot:
+        raise WireError(f"action: announce of robot {announce.robot!r} in an action of {robot!r}")
+    return ActionMsg(
+        robot=robot,
+        tick=_int(d["tick"], "action tick"),
+        action=action,
+        delta_seq=_int(d["delta_seq"], "action delta_seq"),
+        announce=announce,
+        fallback=_bool(d["fallback"], "action fallback"),
+        events=_events(d["events"]),
+    )
+
+
+MAX_EVENTS = 16
+
+
+def _events(v: Any) -> tuple[str, ...]:
+    if type(v) is not list or len(v) > MAX_EVENTS:
+        raise WireError(f"action events: expected a list of at most {MAX_EVENTS} strings")
+    return tuple(_str(e, "action event", MAX_NAME) for e in v)
+
+
+def _action_to(x: ActionMsg) -> dict:
+    return {
+        "robot": x.robot,
+        "tick": x.tick,
+        "action": str(x.action),
+        "delta_seq": x.delta_seq,
+        "announce": _announce_to(x.announce),
+        "fallback": bool(x.fallback),
+        "events": list(x.events),
+    }
+
+
+_TICK_ROBOT_FIELDS = frozenset(("delta_seq", "announce"))
+
+
+def _tick_from(d: dict, ctx: _Ctx) -> Tick:
+    robots_in = d["robots"]
+    if type(robots_in) is not dict:
+        raise WireError("tick robots: expected a map")
+    if len(robots_in) > MAX_WRITERS:
+        raise WireError(f"tick robots: more than {MAX_WRITERS}")
+    robots: dict[str, TickRobot] = {}
+    for rid, tr in robots_in.items():
+        _id(rid, "tick robot id")
+        _fields(tr, _TICK_ROBOT_FIELDS, f"tick robot {rid}")
+        a = tr["announce"]
+        ann = None if a is None else _nested(a, ctx, ANNOUNCE, f"tick robot {rid} announce")
+        if ann is not None and ann.robot != rid:
+            raise WireError(f"tick robot {rid}: announce of robot {ann.robot!r}")
+        robots[rid] = TickRobot(_int(tr["delta_seq"], f"tick robot {rid} delta_seq"), ann)
+    return Tick(
+        tick=_int(d["tick"], "tick tick"),
+        sim_time=_float(d["sim_time"], "tick sim_time", 0.0),
+        robots=robots,
+        live=_ids(d["live"], "tick live"),
+        failed=_ids(d["failed"], "tick failed"),
+        done=_bool(d["done"], "tick done"),
+    )
+
+
+def _tick_to(x: Tick) -> dict:
+    return {
+        "tick": x.tick,
+        "sim_time": float(x.sim_time),
+        "robots": {
+            rid: {
+                "delta_seq": tr.delta_seq,
+                "announce": None if tr.announce is None else _announce_to(tr.announce),
+            }
+            for rid, tr in x.robots.items()
+        },
+        "live": list(x.live),
+        "failed": list(x.failed),
+        "done": x.done,
+    }
+
+
+def _spawn_from(d: dict, ctx: _Ctx) -> SpawnRequest:
+    return SpawnRequest(
+        robot=_id(d["robot"], "spawn robot"),
+        start=_opt_cell(d["start"], ctx, "spawn start"),
+        nonce=_str(d["nonce"], "spawn nonce", MAX_NAME),
+    )
+
+
+def _spawn_to(x: SpawnRequest) -> dict:
+    return {"robot": x.robot, "start": None if x.start is None else list(x.start), "nonce": x.nonce}
+
+
+def _spawn_reply_from(d: dict, ctx: _Ctx) -> SpawnReply:
+    run = _str(d["run"], "spawn-reply run", MAX_NAME)
+    if run and not valid_run_id(run):
+        raise WireError(f"spawn-reply run: bad run id {run!r}")
+    return SpawnReply(
+        robot=_id(d["robot"], "spawn-reply robot"),
+        ok=_bool(d["ok"], "spawn-reply ok"),
+        cell=_opt_cell(d["cell"], ctx, "spawn-reply cell"),
+        heading=_heading(d["heading"], "spawn-reply heading"),
+        reason=_str(d["reason"], "spawn-reply reason"),
+        tick=_int(d["tick"], "spawn-reply tick"),
+        rows=_int(d["rows"], "spawn-reply rows", 0, MAX_BYTES),
+        cols=_int(d["cols"], "spawn-reply cols", 0, MAX_BYTES),
+        cell_size=_float(d["cell_size"], "spawn-reply cell_size", 0.0),
+        run=run,
+    )
+
+
+def _spawn_reply_to(x: SpawnReply) -> dict:
+    return {
+        "robot": x.robot,
+        "ok": x.ok,
+        "cell": None if x.cell is None else list(x.cell),
+        "heading": x.heading,
+        "reason": x.reason,
+        "tick": x.tick,
+        "rows": x.rows,
+        "cols": x.cols,
+        "cell_size": float(x.cell_size),
+        "run": x.run,
+    }
+
+
+def _progress_from(d: dict, ctx: _Ctx) -> Progress:
+    return Progress(
+        tick=_int(d["tick"], "progress tick"),
+        sim_time=_float(d["sim_time"], "progress sim_time", 0.0),
+        covered=_int(d["covered"], "progress covered"),
+        coverable=_int(d["coverable"], "progress coverable"),
+        live=_ids(d["live"], "progress live"),
+        failed=_ids(d["failed"], "progress failed"),
+        total_moves=_int(d["total_moves"], "progress total_moves"),
+        finished=_bool(d["finished"], "progress finished"),
+    )
+
+
+def _progress_to(x: Progress) -> dict:
+    return {
+        "tick": x.tick,
+        "sim_time": float(x.sim_time),
+        "covered": x.covered,
+        "coverable": x.coverable,
+        "live": list(x.live),
+        "failed": list(x.failed),
+        "total_moves": x.total_moves,
+        "finished": x.finished,
+    }
+
+
+def _sync_request_from(d: dict, ctx: _Ctx) -> SyncRequest:
+    return SyncRequest(
+        versions=_versions(d["versions"], "sync-request versions"),
+        want_snapshot=_bool(d["want_snapshot"], "sync-request want_snapshot"),
+    )
+
+
+def _sync_request_to(x: SyncRequest) -> dict:
+    return {"versions": dict(x.versions), "want_snapshot": x.want_snapshot}
+
+
+def _sync_reply_from(d: dict, ctx: _Ctx) -> SyncReply:
+    s = d["snapshot"]
+    snap = None if s is None else _nested(s, ctx, SNAPSHOT, "sync-reply snapshot")
+    items = d["deltas"]
+    if type(items) is not list:
+        raise WireError("sync-reply deltas: expected a list")
+    deltas = tuple(_nested(x, ctx, DELTA, "sync-reply delta") for x in items)
+    return SyncReply(snapshot=snap, deltas=deltas, versions=_versions(d["versions"], "sync-reply versions"))
+
+
+def _sync_reply_to(x: SyncReply) -> dict:
+    return {
+        "snapshot": None if x.snapshot is None else _snapshot_to(x.snapshot),
+        "deltas": [_delta_to(y) for y in x.deltas],
+        "versions": dict(x.versions),
+    }
+
+
+def _control_from(d: dict, ctx: _Ctx) -> Control:
+    command = d["command"]
+    if type(command) is not str or command not in CONTROL_COMMANDS:
+        raise WireError(f"control: bad command {command!r} (one of {', '.join(CONTROL_COMMANDS)})")
+    robot = _str(d["robot"], "control robot", MAX_NAME)
+    if robot:
+        _id(robot, "control robot")
+    return Control(command=command, robot=robot, cell=_opt_cell(d["cell"], ctx, "control cell"))
+
+
+def _control_to(x: Control) -> dict:
+    return {"command": x.command, "robot": x.robot, "cell": None if x.cell is None else list(x.cell)}
+
+
+def _gates_from(d: dict, ctx: _Ctx) -> Gates:
+    items = _list(d["cells"], "gates cells", ctx.max_cells)
+    return Gates(robot=_id(d["robot"], "gates robot"), cells=tuple(_cell(x, ctx, "gates cell") for x in items))
+
+
+def _gates_to(x: Gates) -> dict:
+    return {"robot": x.robot, "cells": [list(c) for c in x.cells]}
+
+
+# ---------------------------------------------------------------------------------- registry
+
+
+class _Codec:
+    __slots__ = ("type", "schema", "fields", "header_fields", "to_body", "from_body")
+
+    def __init__(self, typ: type, schema: str, fields: tuple[str, ...], to_body, from_body) -> None:
+        self.type = typ
+        self.schema = schema
+        self.fields = frozenset(fields)
+        self.header_fields = frozenset(fields) | {"schema", "v"}
+        self.to_body = to_body
+        self.from_body = from_body
+
+
+DELTA = _Codec(Delta, "misc-delta", ("writer", "seq", "cells"), _delta_to, _delta_from)
+SNAPSHOT = _Codec(Snapshot, "misc-snapshot", ("rows", "cols", "cells", "versions"), _snapshot_to, _snapshot_from)
+ANNOUNCE = _Codec(
+    Announce, "misc-announce", ("robot", "start", "cell", "target", "heading", "phase", "moving", "goal"),
+    _announce_to, _announce_from
+)
+_CODECS: tuple[_Codec, ...] = (
+    DELTA,
+    SNAPSHOT,
+    ANNOUNCE,
+    _Codec(SyncRequest, "misc-sync-request", ("versions", "want_snapshot"), _sync_request_to, _sync_request_from),
+    _Codec(
+        SyncReply,
+        "misc-sync-reply",
+        ("snapshot", "deltas", "versions"),
+        _sync_reply_to,
+        _sync_reply_from,
+    ),
+    _Codec(Observation, "misc-obs", ("robot", "tick", "cell", "heading", "contacts", "bumped"), _obs_to, _obs_from),
+    _Codec(ActionMsg, "misc-action", ("robot", "tick", "action", "delta_seq", "announce", "fallback", "events"),
+           _action_to, _action_from),
+    _Codec(Tick, "misc-tick", ("tick", "sim_time", "robots", "live", "failed", "done"), _tick_to, _tick_from),
+    _Codec(SpawnRequest, "misc-spawn", ("robot", "start", "nonce"), _spawn_to, _spawn_from),
+    _Codec(
+        SpawnReply,
+        "misc-spawn-reply",
+        ("robot", "ok", "cell", "heading", "reason", "tick", "rows", "cols", "cell_size", "run"),
+        _spawn_reply_to,
+        _spawn_reply_from,
+    ),
+    _Codec(
+        Progress,
+        "misc-progress",
+        ("tick", "sim_time", "covered", "coverable", "live", "failed", "total_moves", "finished"),
+        _progress_to,
+        _progress_from,
+    ),
+    _Codec(Control, "misc-control", ("command", "robot", "cell"), _control_to, _control_from),
+    _Codec(Gates, "misc-gates", ("robot", "cells"), _gates_to, _gates_from),
+)
+_BY_TYPE: dict[type, _Codec] = {c.type: c for c in _CODECS}
+_BY_SCHEMA: dict[str, _Codec] = {c.schema: c for c in _CODECS}
+
+MESSAGE_TYPES: tuple[type, ...] = tuple(c.type for c in _CODECS)
+SCHEMAS: dict[type, str] = {c.type: c.schema for c in _CODECS}
+
+
+def schema_of(typ: type) -> str:
+    """The schema name of a message type (e.g. ``Delta`` -> ``"misc-delta"``)."""
+    return _BY_TYPE[typ].schema
+
+
+# -------------------------------------------------------------------------------------- API
+
+
+def encode(msg: Any) -> bytes:
+    """Encode a message dataclass as a msgpack map with ``schema`` and ``v``."""
+    codec = _BY_TYPE.get(type(msg))
+    if codec is None:
+        raise WireError(f"no wire format for {type(msg).__name__}")
+    body = codec.to_body(msg)
+    body["schema"] = codec.schema
+    body["v"] = VERSION
+    return msgpack.packb(body, use_bin_type=True)
+
+
+def _as_bytes(data: Any) -> bytes | bytearray | memoryview:
+    if isinstance(data, bytes | bytearray | memoryview):
+        return data
+    to_bytes = getattr(data, "to_bytes", None)  # zenoh.ZBytes
+    if to_bytes is not None and not isinstance(data, int):
+        try:
+            out = to_bytes()
+        except Exception as e:  # noqa: BLE001
+            raise WireError(f"payload not readable as bytes: {e}") from None
+        if isinstance(out, bytes):
+            return out
+    raise WireError(f"expected bytes, got {type(data).__name__}")
+
+
+def _unpack(data: Any, max_bytes: int) -> dict:
+    buf = _as_bytes(data)
+    if len(buf) > max_bytes:
+        raise WireError(f"message of {len(buf)} bytes exceeds the limit of {max_bytes}")
+    try:
+        d = msgpack.unpackb(buf, raw=False, use_list=True, strict_map_key=True)
+    except Exception as e:  # noqa: BLE001 - any failure of the unpacker is a bad message
+        raise WireError(f"not msgpack: {type(e).__name__}: {e}") from None
+    if type(d) is not dict:
+        raise WireError(f"expected a msgpack map, got {type(d).__name__}")
+    return d
+
+
+def _body(d: dict, codec: _Codec, ctx: _Ctx) -> Any:
+    schema = d.get("schema")
+    if schema != codec.schema:
+        raise WireError(f"expected schema {codec.schema!r}, got {schema!r}")
+    v = d.get("v")
+    if type(v) is not int or v != VERSION:
+        raise WireError(f"{codec.schema}: unsupported version {v!r} (expected {VERSION})")
+    if d.keys() != codec.header_fields:
+        _fields(d, codec.header_fields, codec.schema)
+    try:
+        return codec.from_body(d, ctx)
+    except WireError:
+        raise
+    except Exception as e:  # noqa: BLE001 - a validator bug must still surface as a bad message
+        raise WireError(f"{codec.schema}: {type(e).__name__}: {e}") from None
+
+
+def decode(
+    data: bytes | bytearray | memoryview,
+    expected: type[T],
+    *,
+    max_bytes: int = MAX_BYTES,
+    rows: int | None = None,
+    cols: int | None = None,
+    max_cells: int = MAX_DELTA_CELLS,
+) -> T:
+    """Decode and fully validate a message of type ``expected``; raise ``WireError`` otherwise.
+
+    ``rows``/``cols`` bound every cell (cells are always non-negative); ``max_cells`` bounds the cells
+    of a delta (and of a gates message).  ``data`` may also be a ``zenoh.ZBytes``.
+    """
+    codec = _BY_TYPE.get(expected)
+    if codec is None:
+        raise WireError(f"no wire format for {getattr(expected, '__name__', expected)!r}")
+    return _body(_unpack(data, max_bytes), codec, _Ctx(rows, cols, max_cells))
+
+
+def decode_any(
+    data: bytes | bytearray | memoryview,
+    *,
+    max_bytes: int = MAX_BYTES,
+    rows: int | None = None,
+    cols: int | None = None,
+    max_cells: int = MAX_DELTA_CELLS,
+) -> Any:
+    """Decode a message of any known schema (for tools and viewers)."""
+    d = _unpack(data, max_bytes)
+    schema = d.get("schema")
+    codec = _BY_SCHEMA.get(schema) if type(schema) is str else None
+    if codec is None:
+        raise WireError(f"unknown schema {schema!r}")
+    return _body(d, codec, _Ctx(rows, cols, max_cells))

@@ -1,0 +1,187 @@
+"""Typed messages exchanged by the parts of a run (world, agents, store, control).
+
+These dataclasses are the contract between processes; ``misc_mapstore.protocol.codec`` encodes and decodes them
+(msgpack, with a schema name and version, validated on the way in).  Cells are ``(row, col)``, row 0
+being the top line of the map.  Headings: 0 north (row - 1), 1 east (col + 1), 2 south, 3 west.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from enum import StrEnum
+
+from misc_mapstore.protocol.lattice import Cell, Delta, Snapshot
+
+# headings and the cell step each one makes
+NORTH, EAST, SOUTH, WEST = 0, 1, 2, 3
+STEPS: tuple[Cell, ...] = ((-1, 0), (0, 1), (1, 0), (0, -1))
+HEADING_NAMES = ("N", "E", "S", "W")
+SIDES = ("front", "right", "back", "left")  # side i is heading + i (mod 4)
+
+
+def side_heading(heading: int, side: str) -> int:
+    """Absolute heading of a robot's side ('front', 'right', 'back', 'left')."""
+    return (heading + SIDES.index(side)) % 4
+
+
+def step(cell: Cell, heading: int) -> Cell:
+    dr, dc = STEPS[heading]
+    return (cell[0] + dr, cell[1] + dc)
+
+
+class Action(StrEnum):
+    FORWARD = "forward"
+    LEFT = "left"
+    RIGHT = "right"
+    WAIT = "wait"
+    STOP = "stop"
+
+
+class Phase(StrEnum):
+    BOUNDARY = "boundary"
+    ONLINE = "online"
+    DETOUR = "detour"
+    TO_GATE = "to-gate"
+    TO_PLANNED = "to-planned"
+    FALLBACK = "fallback"
+    WAITING = "waiting"
+    STOPPED = "stopped"
+    DONE = "done"
+    FAILED = "failed"
+
+
+class Status(StrEnum):
+    DONE = "done"
+    STOPPED = "stopped"
+    FAILED = "failed"
+    RUNNING = "running"
+
+
+@dataclass(frozen=True, slots=True)
+class Announce:
+    """What a robot tells the others about itself: where it started, is, and goes next."""
+
+    robot: str
+    start: Cell
+    cell: Cell
+    target: Cell | None
+    heading: int
+    phase: str
+    moving: bool = False  # True when this tick's action drives into ``target``
+    goal: Cell | None = None  # where a trip in progress ends (the work it goes to)
+
+
+@dataclass(frozen=True, slots=True)
+class Observation:
+    """What a robot's own sensors say at the start of a tick.
+
+    ``contacts`` are the bumper switches pressed at rest (subset of front/right/back/left);
+    ``bumped`` is True when the last forward move was aborted by a front bump (the robot is back at
+    the centre of the cell it left).
+    """
+
+    robot: str
+    tick: int
+    cell: Cell
+    heading: int
+    contacts: frozenset[str]
+    bumped: bool = False
+
+
+@dataclass(frozen=True, slots=True)
+class ActionMsg:
+    """A robot's action for one tick, with the sequence number of its last map delta."""
+
+    robot: str
+    tick: int
+    action: str
+    delta_seq: int
+    announce: Announce
+    fallback: bool = False  # this action is a move beyond the paper's rules (counted in the report)
+    events: tuple[str, ...] = ()  # planner events: "hand-over", "gate-set R,C", "gate-closed R,C"
+
+
+@dataclass(frozen=True, slots=True)
+class TickRobot:
+    delta_seq: int
+    announce: Announce | None
+
+
+@dataclass(frozen=True, slots=True)
+class Tick:
+    """The world's clock message: who is alive, and what each robot declared last tick.
+
+    An agent plans for ``tick`` only once its replica holds every robot's deltas up to
+    ``robots[id].delta_seq``; ``announce`` relays what each robot said with its last action, so every
+    agent plans on the same view, whatever the network.
+    """
+
+    tick: int
+    sim_time: float
+    robots: dict[str, TickRobot]
+    live: tuple[str, ...]
+    failed: tuple[str, ...]
+    done: bool = False
+
+
+@dataclass(frozen=True, slots=True)
+class SpawnRequest:
+    robot: str
+    start: Cell | None
+    nonce: str = ""
+
+
+@dataclass(frozen=True, slots=True)
+class SpawnReply:
+    robot: str
+    ok: bool
+    cell: Cell | None
+    heading: int
+    reason: str = ""
+    tick: int = 0
+    rows: int = 0
+    cols: int = 0
+    cell_size: float = 0.0
+    run: str = ""
+
+
+@dataclass(frozen=True, slots=True)
+class Progress:
+    tick: int
+    sim_time: float
+    covered: int
+    coverable: int
+    live: tuple[str, ...]
+    failed: tuple[str, ...]
+    total_moves: int
+    finished: bool = False
+
+
+@dataclass(frozen=True, slots=True)
+class SyncRequest:
+    """Ask the store for what a replica misses: deltas above ``versions``, or a whole snapshot."""
+
+    versions: dict[str, int] = field(default_factory=dict)
+    want_snapshot: bool = True
+
+
+@dataclass(frozen=True, slots=True)
+class SyncReply:
+    """The store's answer: a snapshot (when asked for, or when it lacks the history) and/or deltas.
+
+    ``versions`` is the store's version vector when it answered (what it holds durably), so a replica
+    knows which of its own deltas the store lacks and pushes them again.
+    """
+
+    snapshot: Snapshot | None
+    deltas: tuple[Delta, ...] = ()
+    versions: dict[str, int] = field(default_factory=dict)
+
+
+@dataclass(frozen=True, slots=True)
+class Control:
+    """A command from misc-ctl (or misc-sim) to the world: status, kill, add."""
+
+    command: str  # "status" | "kill" | "add"
+    robot: str = ""
+    cell: Cell | None = None

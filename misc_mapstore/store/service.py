@@ -1,0 +1,468 @@
+"""misc-mapstore: the shared map's store service.
+
+It opens Zenoh (router mode by default, so nothing else is needed on one machine), subscribes to every
+robot's deltas (``misc/<run>/robot/*/delta``), merges them with the lattice, answers sync queries on
+``misc/<run>/map/sync`` (a snapshot with its version vector, or the deltas above a given vector), and
+declares the liveliness token ``misc/<run>/store``.  With ``--data-dir`` every delta is logged and
+fsynced before it is acknowledged (before it shows in a sync answer); periodic snapshots compact the
+log, and a restart replays it.
+
+The core (``MapStore``: validation, merge, history, sync answers, persistence) is plain Python; the
+Zenoh part (``ZenohStore``) is a thin adapter over it.
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import signal
+import sys
+import threading
+import time
+from dataclasses import asdict, dataclass, field
+
+import zenoh
+
+from misc_mapstore.protocol import codec as wire
+from misc_mapstore.protocol.keys import Keys, valid_run_id
+from misc_mapstore.protocol.lattice import Delta, Replica, Snapshot, valid_writer_id
+from misc_mapstore.protocol.messages import SyncReply, SyncRequest
+from misc_mapstore.store.persist import DeltaLog, PersistError, recover
+from misc_mapstore.viz.options import add_viewer_args, has_viewer_options
+from misc_mapstore.zenoh_cfg import add_zenoh_args, config_from_args
+
+DEFAULT_LISTEN = "tcp/127.0.0.1:7447"
+MAX_HISTORY = 500_000  # deltas kept in memory to answer "deltas since" queries
+REPLY_CELLS = 200_000  # a deltas answer larger than this becomes a snapshot answer
+
+
+@dataclass
+class StoreStats:
+    received: int = 0  # delta messages that arrived
+    applied: int = 0  # accepted (acknowledged) deltas merged into the map
+    duplicates: int = 0  # deltas the store already held (nothing new)
+    rejected: int = 0  # bad messages (undecodable, wrong schema, out of range, wrong writer, ...)
+    replayed: int = 0  # deltas replayed from the log at start
+    sync_queries: int = 0
+    bad_queries: int = 0
+    reasons: dict[str, int] = field(default_factory=dict)  # rejected messages by first word of reason
+
+    def line(self, writers: int) -> str:
+        d = asdict(self)
+        d.pop("reasons")
+        return " ".join(f"{k}={v}" for k, v in d.items()) + f" writers={writers}"
+
+
+class MapStore:
+    """The store's state: a replica, the per-writer delta history, stats, optional persistence.
+
+    Thread-safe: ``receive`` and ``answer`` may be called from any thread (Zenoh callbacks).
+    """
+
+    def __init__(
+        self,
+        rows: int,
+        cols: int,
+        data_dir: str | None = None,
+        *,
+        fsync_interval: float = 0.02,
+        compact_interval: float = 30.0,
+        max_history: int = MAX_HISTORY,
+        max_bytes: int = wire.MAX_BYTES,
+    ) -> None:
+        self.rows = rows
+        self.cols = cols
+        self.replica = Replica(rows, cols)
+        self.stats = StoreStats()
+        self.max_history = max_history
+        self.max_bytes = max_bytes
+        self._lock = threading.Lock()
+        self._history: dict[str, dict[int, Delta]] = {}
+        self._top: dict[str, int] = {}  # highest seq held per writer
+        self._floor: dict[str, int] = {}  # history at or below this seq was dropped (snapshot only)
+        self._held = 0
+        self.log: DeltaLog | None = None
+        self.data_dir = data_dir
+        self.recovered = None
+        if data_dir is not None:
+            rec = recover(data_dir, rows, cols)
+            if rec.snapshot is not None:
+                self.replica.merge_snapshot(rec.snapshot)
+                self._floor = dict(rec.snapshot.versions)
+            for d in rec.deltas:
+                self._commit_one(d)
+            self.stats.replayed = len(rec.deltas)
+            self.recovered = rec
+            self.log = DeltaLog(
+                data_dir,
+                self._on_durable,
+                self._compact_source,
+                interval=fsync_interval,
+                compact_interval=compact_interval,
+                logged=len(rec.deltas),
+            )
+
+    # ------------------------------------------------------------------------- deltas in
+
+    def receive(self, key_robot: str | None, payload) -> Delta | None:
+        """Validate one delta message from robot ``key_robot``'s delta key; queue or apply it.
+
+        Returns the delta when accepted (it is acknowledged once durable), None when it was a
+        duplicate; raises ``wire.WireError`` (and counts it) when rejected.
+        """
+        raw = payload if isinstance(payload, bytes) else None
+        try:
+            delta = wire.decode(payload, Delta, rows=self.rows, cols=self.cols, max_bytes=self.max_bytes)
+            if key_robot is None or not valid_writer_id(key_robot):
+                raise wire.WireError(f"delta on a key without a valid robot id ({key_robot!r})")
+            if delta.writer != key_robot:
+                raise wire.WireError(f"writer {delta.writer!r} claims a delta on robot {key_robot!r}'s key")
+        except wire.WireError as e:
+            with self._lock:
+                self.stats.received += 1
+                self.stats.rejected += 1
+                word = e.reason.split(":", 1)[0][:40]
+                self.stats.reasons[word] = self.stats.reasons.get(word, 0) + 1
+            raise
+        with self._lock:
+            self.stats.received += 1
+            if self.replica.has(delta.writer, delta.seq):
+                g = self.replica.grid
+                if all(g.get(r, c) >= s for r, c, s in delta.cells):
+                    self.stats.duplicates += 1
+                    return None
+            if self.log is None:
+                self._commit_one(delta)
+                return delta
+        self.log.submit(delta, raw if raw is not None else wire.encode(delta))
+        return delta
+
+    def _on_durable(self, deltas: list[Delta]) -> None:
+        with self._lock:
+            for d in deltas:
+                self._commit_one(d)
+
+    def _commit_one(self, d: Delta) -> None:
+        """Merge an acknowledged delta (lock held)."""
+        self.replica.apply(d)
+        self.stats.applied += 1
+        h = self._history.setdefault(d.writer, {})
+        old = h.get(d.seq)
+        if old is None:
+            h[d.seq] = d
+            self._held += 1
+        elif old != d:  # the same seq twice with other cells: keep both writes
+            h[d.seq] = Delta(d.writer, d.seq, old.cells + d.cells)
+        if d.seq > self._top.get(d.writer, 0):
+            self._top[d.writer] = d.seq
+
+    def _compact_source(self) -> tuple[Snapshot, list[Delta]]:
+        """For compaction: the snapshot and the deltas it does not cover (ahead of a gap)."""
+        with self._lock:
+            snap = self.replica.snapshot()
+            keep = self._above(snap.versions)
+            if self._held > self.max_history:
+                self._prune(snap.versions)
+            return snap, keep
+
+    def _prune(self, versions: dict[str, int]) -> None:
+        for w, h in self._history.items():
+            v = versions.get(w, 0)
+            for s in [s for s in h if s <= v]:
+                del h[s]
+                self._held -= 1
+            if v > self._floor.get(w, 0):
+                self._floor[w] = v
+
+    # ------------------------------------------------------------------------- sync answers
+
+    def _above(self, versions: dict[str, int]) -> list[Delta]:
+        """Held deltas with seq above ``versions`` (lock held), by writer then seq."""
+        out: list[Delta] = []
+        for w in sorted(self._history):
+            h = self._history[w]
+            base = versions.get(w, 0)
+            top = self._top.get(w, 0)
+            if top <= base:
+                continue
+            if top - base <= 2 * len(h):
+                out.extend(h[s] for s in range(base + 1, top + 1) if s in h)
+            else:
+                out.extend(h[s] for s in sorted(h) if s > base)
+        return out
+
+    def answer(self, req: SyncRequest) -> SyncReply:
+        with self._lock:
+            self.stats.sync_queries += 1
+            versions = dict(self.replica.versions)
+            lacks_history = any(req.versions.get(w, 0) < f for w, f in self._floor.items() if f > 0)
+            if not req.want_snapshot and not lacks_history:
+                deltas = self._above(req.versions)
+                if sum(len(d.cells) for d in deltas) <= REPLY_CELLS:
+                    return SyncReply(snapshot=None, deltas=tuple(deltas), versions=versions)
+            snap = self.replica.snapshot()
+            return SyncReply(snapshot=snap, deltas=tuple(self._above(snap.versions)), versions=versions)
+
+    def answer_bytes(self, payload) -> bytes:
+        """Decode a sync request (empty payload: snapshot) and encode the answer."""
+        try:
+            if payload is None or len(payload) == 0:
+                req = SyncRequest()
+            else:
+                req = wire.decode(payload, SyncRequest, max_bytes=self.max_bytes)
+        except wire.WireError:
+            with self._lock:
+                self.stats.bad_queries += 1
+            raise
+        return wire.encode(self.answer(req))
+
+    # ------------------------------------------------------------------------- misc
+
+    def snapshot(self) -> Snapshot:
+        with self._lock:
+            return self.replica.snapshot()
+
+    def writers(self) -> int:
+        with self._lock:
+            return len(self.replica.versions)
+
+    def stats_line(self) -> str:
+        with self._lock:
+            return self.stats.line(len(self.replica.versions))
+
+    def wait_durable(self, timeout: float = 5.0) -> bool:
+        return True if self.log is None else self.log.wait_durable(timeout)
+
+    def close(self) -> None:
+        """Write and fsync what is queued and compact (a clean restart then replays nothing)."""
+        if self.log is not None:
+            self.log.close()
+            self.log = None
+
+
+class ZenohStore:
+    """The Zenoh adapter: delta subscriber, sync queryable and liveliness token over a MapStore."""
+
+    def __init__(self, session: zenoh.Session, keys: Keys, store: MapStore, *, verbose: bool = False) -> None:
+        self.session = session
+        self.keys = keys
+        self.store = store
+        self.verbose = verbose
+        self._sub = session.declare_subscriber(keys.all_robots("delta"), self._on_delta)
+        self._queryable = session.declare_queryable(keys.sync, self._on_query)
+        self._token = session.liveliness().declare_token(keys.store_token)
+
+    def _on_delta(self, sample: zenoh.Sample) -> None:
+        key = str(sample.key_expr)
+        robot = self.keys.robot_of(key)
+        try:
+            self.store.receive(robot, sample.payload.to_bytes())
+        except wire.WireError as e:
+            if self.verbose:
+                print(f"misc-mapstore: rejected a delta on {key}: {e.reason}", file=sys.stderr, flush=True)
+        except Exception as e:  # noqa: BLE001 - never let a callback die on one message
+            print(f"misc-mapstore: error on {key}: {type(e).__name__}: {e}", file=sys.stderr, flush=True)
+
+    def _on_query(self, query: zenoh.Query) -> None:
+        payload = query.payload
+        try:
+            reply = self.store.answer_bytes(None if payload is None else payload.to_bytes())
+        except wire.WireError as e:
+            query.reply_err(f"bad sync request: {e.reason}".encode())
+            return
+        except Exception as e:  # noqa: BLE001
+            query.reply_err(f"store error: {type(e).__name__}: {e}".encode())
+            return
+        query.reply(self.keys.sync, reply)
+
+    def close(self) -> None:
+        for obj in (self._token, self._queryable, self._sub):
+            with contextlib.suppress(Exception):  # closing anyway
+                obj.undeclare()
+
+
+# ----------------------------------------------------------------------------------- main
+
+
+def _grid_size(args: argparse.Namespace) -> tuple[int, int]:
+    if args.rows is not None or args.cols is not None:
+        if args.rows is None or args.cols is None or args.rows <= 0 or args.cols <= 0:
+            raise SystemExit("misc-mapstore: give both --rows and --cols, positive")
+        return args.rows, args.cols
+    if args.map:
+        try:
+            from misc_world import floorplan  # lazy: the store does not need misc_world otherwise
+        except ImportError as e:
+            raise SystemExit(f"misc-mapstore: --map needs misc_world.floorplan ({e})") from None
+        try:
+            plan = floorplan.load(args.map, args.robot_diameter)
+        except Exception as e:  # noqa: BLE001 - MapError and friends: one clear line
+            raise SystemExit(f"misc-mapstore: {e}") from None
+        return plan.rows, plan.cols
+    raise SystemExit("misc-mapstore: give the grid size with --rows R --cols C, or --map MAP")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="misc-mapstore", description="The shared-map store of a MISC run.")
+    p.add_argument("--run", default="misc", help="run id: keys live under misc/RUN/ (default misc)")
+    p.add_argument("--rows", type=int, help="grid rows")
+    p.add_argument("--cols", type=int, help="grid columns")
+    p.add_argument("--map", help="take the grid size from this map (built-in name or file)")
+    p.add_argument("--robot-diameter", type=float, default=None, help="cell size for --map")
+    p.add_argument("--data-dir", help="persist the map here (delta log + snapshots); replayed on restart")
+    p.add_argument("--fsync-interval", type=float, default=0.02, help="seconds between batched fsyncs")
+    p.add_argument("--compact-interval", type=float, default=30.0, help="seconds between compactions")
+    p.add_argument(
+        "--stats", nargs="?", type=float, const=5.0, default=None, metavar="SECONDS",
+        help="print a stats line every SECONDS (default 5); one is always printed at exit",
+    )
+    p.add_argument("--verbose", action="store_true", help="log every rejected message")
+    add_zenoh_args(p)
+    # Rerun (misc_mapstore.viz.stream): store/map about once a second and store/stats/*; process name "store"
+    add_viewer_args(p)
+    return p
+
+
+class StoreViewer:
+    """The store's Rerun logging (``misc_mapstore.viz.stream.StoreView``, process ``store``, recording id
+    ``--recording-id`` or the run id): its map and counters at the run's latest tick, which it follows
+    on ``misc/<run>/progress`` (the world's, twice a second).  Built only when a viewer option is given,
+    in a background thread at once (Rerun's import, about 0.6 s of CPU, does not delay the store's
+    service, and is over before the run's clock starts)."""
+
+    def __init__(self, args: argparse.Namespace, session: zenoh.Session, keys: Keys, store: MapStore) -> None:
+        self.store = store
+        self.tick: int | None = None
+        self.sim_time: float | None = None
+        self.view = None
+        self._sub = session.declare_subscriber(keys.progress, self._on_progress)
+        self._thread = threading.Thread(target=self._build, args=(args,), name="rerun-setup", daemon=True)
+        self._thread.start()
+
+    def _build(self, args: argparse.Namespace) -> None:
+        try:
+            from misc_mapstore.viz.stream import StoreView, Viz
+
+            viz = Viz.from_args(args, recording_id=getattr(args, "recording_id", None) or args.run, process="store")
+            self.view = StoreView(viz, _cell_size(args))
+        except Exception as e:  # noqa: BLE001 - no viewer, the store serves on
+            print(f"misc-mapstore: Rerun logging disabled: {type(e).__name__}: {e}", file=sys.stderr, flush=True)
+
+    def _on_progress(self, sample: zenoh.Sample) -> None:
+        from misc_mapstore.protocol.messages import Progress
+
+        try:
+            pr = wire.decode(sample.payload.to_bytes(), Progress)
+        except Exception:  # noqa: BLE001 - anything on the key: ignored
+            return
+        if self.tick is None or pr.tick >= self.tick:
+            self.tick, self.sim_time = pr.tick, pr.sim_time
+
+    def update(self, force: bool = False) -> None:
+        view = self.view
+        if view is None:
+            return
+        st = self.store.stats
+        stats = {"received": st.received, "applied": st.applied, "rejected": st.rejected}
+        view.update(self.tick if self.tick is not None else 0, self.sim_time or 0.0, stats,
+                    self.store.snapshot, force=force)
+
+    def unsubscribe(self) -> None:
+        if self._sub is not None:
+            with contextlib.suppress(Exception):
+                self._sub.undeclare()
+            self._sub = None
+
+    def close(self) -> None:
+        """The final frame (call after the store is closed: every delta it acknowledged is in), close."""
+        self.unsubscribe()
+        self._thread.join(15.0)
+        self.update(force=True)
+        if self.view is not None:
+            self.view.close()
+
+
+def _cell_size(args: argparse.Namespace) -> float:
+    if getattr(args, "map", None):
+        with contextlib.suppress(Exception):
+            from misc_world import floorplan
+
+            return float(floorplan.load(args.map, args.robot_diameter).cell_size)
+    return 1.0
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    if not valid_run_id(args.run):
+        print(f"misc-mapstore: bad run id {args.run!r}", file=sys.stderr)
+        return 2
+    try:
+        rows, cols = _grid_size(args)
+    except SystemExit as e:
+        print(e, file=sys.stderr)
+        return 2
+    keys = Keys(args.run)
+    listen = list(args.listen) or ([] if args.connect else [DEFAULT_LISTEN])
+    mode = args.mode or ("peer" if args.connect else "router")
+    args.listen = listen
+
+    stop = threading.Event()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda *_: stop.set())
+
+    try:
+        store = MapStore(
+            rows, cols, args.data_dir, fsync_interval=args.fsync_interval, compact_interval=args.compact_interval
+        )
+    except (PersistError, OSError) as e:
+        print(f"misc-mapstore: {e}", file=sys.stderr)
+        return 2
+    if args.data_dir:
+        rec = store.recovered
+        extra = f", cut a torn record of {rec.torn_bytes} bytes" if rec.torn_bytes else ""
+        extra += f", skipped {rec.bad_records} bad records" if rec.bad_records else ""
+        print(
+            f"misc-mapstore: data dir {args.data_dir}: snapshot "
+            f"{'loaded' if rec.snapshot is not None else 'none'}, replayed {store.stats.replayed} deltas{extra}",
+            flush=True,
+        )
+    try:
+        session = zenoh.open(config_from_args(args, mode))
+    except Exception as e:  # noqa: BLE001 - zenoh errors: one line
+        print(f"misc-mapstore: cannot open zenoh ({mode}, listen {listen}, connect {args.connect}): {e}",
+              file=sys.stderr)
+        store.close()
+        return 2
+    zs = None
+    viewer = None
+    try:
+        zs = ZenohStore(session, keys, store, verbose=args.verbose)
+        if has_viewer_options(args):
+            viewer = StoreViewer(args, session, keys, store)
+        print(
+            f"misc-mapstore: ready run={args.run} grid={rows}x{cols} mode={mode} listen={','.join(listen) or '-'}"
+            f" connect={','.join(args.connect) or '-'}",
+            flush=True,
+        )
+        next_stats = time.monotonic() + (args.stats or 0)
+        while not stop.wait(0.2):
+            if args.stats and time.monotonic() >= next_stats:
+                print(f"misc-mapstore: stats {store.stats_line()}", flush=True)
+                next_stats += args.stats
+            if viewer is not None:
+                viewer.update()
+    finally:
+        if viewer is not None:
+            viewer.unsubscribe()
+        if zs is not None:
+            zs.close()
+        session.close()
+        store.close()
+        if viewer is not None:
+            viewer.close()
+        print(f"misc-mapstore: stats {store.stats_line()}", flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,1 @@
+"""Rerun for every process: viewer options (no Rerun import), the palette, the recording stream and views."""

@@ -1,0 +1,1 @@
+"""Benchmarks and baselines (``misc-bench``); nothing in the product imports this package."""

@@ -1,0 +1,902 @@
+"""misc-bench: the measuring tool (algorithm quality, engine speed, physics speed).
+
+Subcommands (``misc-bench SUB --help`` for the options):
+
+- ``algorithm``: MISC over the built-in maps, K robots and both policies (complete, coverage,
+  repetition, makespan, makespan / lower bound, fallback moves), the paper's plan beside the
+  paper's figures, and the random-bounce baseline (``misc_world.bench.baseline``) as moves to reach 90%,
+  99% and 100% coverage, with the bounce / MISC ratio from the same run;
+- ``repeats``: where repeated moves come from, counted by the planner phase that made them;
+- ``engine``: planner moves per second on the in-process grid engine, and the wall time to cover
+  a big open map (1000 x 1000, 16 robots by default; ``--profile`` prints the top functions);
+- ``physics``: pymunk ticks per second for 3, 16, 64 robots and the share of a tick spent in the
+  physics world versus the rest;
+- ``distributed``, ``viewer``: delegated to ``misc_world.bench.distributed.main(argv)`` (argv is
+  ``[SUB, *options]``) when that module exists;
+- ``all``: everything, quick.
+
+Every output starts with the command line that reproduces it and the code version it measured;
+every ratio is computed from figures of the same invocation.  Exit status 0 when the measurement
+ran, 2 for bad options.
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import cProfile
+import hashlib
+import io
+import json
+import math
+import os
+import platform
+import pstats
+import random
+import shlex
+import shutil
+import statistics
+import subprocess
+import sys
+import time
+from collections.abc import Callable, Sequence
+from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
+
+from rich.console import Console
+from rich.table import Table
+
+PAPER_FIGURES = {"cells": 1117, "steps": (493, 230, 456), "repetition": 0.0555}
+DEFAULT_ROBOTS = "1,2,3,4,8"
+DEFAULT_POLICIES = "rejoin,paper"
+POLICIES = ("rejoin", "paper")
+ENGINE_MAPS = "paper,gates,cave,open"
+QUICK_BIG_SIZE = 200
+
+
+class BenchError(Exception):
+    """Bad options (exit status 2)."""
+
+
+# -- output --------------------------------------------------------------------------------------
+
+
+def _console() -> Console:
+    out = sys.stdout
+    width = shutil.get_terminal_size((160, 24)).columns if out.isatty() else 160
+    return Console(file=out, width=max(width, 100), highlight=False, soft_wrap=False)
+
+
+def _root() -> Path:
+    return Path(__file__).resolve().parents[1]
+
+
+def provenance() -> dict:
+    """What was measured and where: code version, planner hash, machine and its load."""
+    info: dict = {"python": platform.python_version(), "cpus": os.cpu_count()}
+    with contextlib.suppress(OSError):
+        info["load"] = [round(x, 2) for x in os.getloadavg()]
+    try:
+        import misc_agent.planner as planner_mod
+
+        info["planner_sha1"] = hashlib.sha1(Path(planner_mod.__file__).read_bytes()).hexdigest()[:10]
+    except Exception:  # noqa: BLE001 - the hash is informative only
+        pass
+    try:
+        root = str(_root())
+        rev = subprocess.run(["git", "-C", root, "rev-parse", "--short", "HEAD"], capture_output=True,
+                             text=True, timeout=5)
+        if rev.returncode == 0:
+            info["git"] = rev.stdout.strip()
+            st = subprocess.run(["git", "-C", root, "status", "--porcelain", "--", "misc_agent", "misc_world",
+                                 "misc_mapstore"], capture_output=True, text=True, timeout=5)
+            if st.returncode == 0 and st.stdout.strip():
+                info["git"] += f"+{len(st.stdout.strip().splitlines())} modified"
+    except (OSError, subprocess.SubprocessError):
+        pass
+    return info
+
+
+def _command(sub: str, rest: Sequence[str]) -> str:
+    return "misc-bench " + shlex.join([sub, *rest])
+
+
+def _header(console: Console, command: str) -> dict:
+    prov = provenance()
+    console.print(f"[bold]$ {command}[/bold]")
+    parts = [f"git {prov['git']}" if "git" in prov else None,
+             f"planner {prov['planner_sha1']}" if "planner_sha1" in prov else None,
+             f"python {prov['python']}", f"{prov['cpus']} cpus",
+             f"load {' '.join(map(str, prov['load']))}" if "load" in prov else None,
+             time.strftime("%Y-%m-%d %H:%M:%S")]
+    console.print("  " + ", ".join(p for p in parts if p), style="dim")
+    return prov
+
+
+def _show(console: Console, table: Table, command: str, note: str = "") -> None:
+    """A table, then the command line that produced its figures (and a note)."""
+    console.print(table)
+    console.print(f"  from: {command}" + (f"  ({note})" if note else ""), style="dim")
+
+
+def _fmt_pct(x: float | None, digits: int = 2) -> str:
+    return "-" if x is None else f"{100 * x:.{digits}f}%"
+
+
+def _fmt_num(x: float | None, digits: int = 0) -> str:
+    if x is None:
+        return "-"
+    if isinstance(x, float) and math.isinf(x):
+        return ">cap"
+    return f"{x:,.{digits}f}" if digits else f"{round(x):,}"
+
+
+def _median(values: Sequence[float]) -> float:
+    return float(statistics.median(values))
+
+
+def _write_json(path: str | None, payload: dict) -> None:
+    if path:
+        with open(path, "w") as f:
+            json.dump(payload, f, indent=1, default=str)
+            f.write("\n")
+
+
+# -- parsing helpers -----------------------------------------------------------------------------
+
+
+def _int_list(text: str, what: str) -> list[int]:
+    try:
+        out = [int(x) for x in text.split(",") if x.strip()]
+    except ValueError:
+        raise BenchError(f"{what}: expected comma-separated integers, got {text!r}") from None
+    if not out or any(x < 1 for x in out):
+        raise BenchError(f"{what}: expected positive integers, got {text!r}")
+    return out
+
+
+def _map_list(text: str | None) -> list[str]:
+    from misc_world.floorplan import builtin_names
+
+    names = list(builtin_names())
+    if not text or text == "all":
+        return names
+    out = [x.strip() for x in text.split(",") if x.strip()]
+    bad = [m for m in out if m not in names]
+    if bad:
+        raise BenchError(f"--maps: unknown built-in map(s) {', '.join(bad)} (built-ins: {', '.join(names)})")
+    return out
+
+
+def _policy_list(text: str) -> list[str]:
+    out = [x.strip() for x in text.split(",") if x.strip()]
+    bad = [p for p in out if p not in POLICIES]
+    if bad or not out:
+        raise BenchError(f"--policies: unknown policy {', '.join(bad) or text!r} (use {', '.join(POLICIES)})")
+    return out
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message: str):  # raise instead of exiting, so main() returns the status
+        raise BenchError(f"{self.prog}: {message}")
+
+
+# -- tasks (top level so that a process pool can run them) ---------------------------------------
+
+
+def auto_max_ticks(free_cells: int, rows: int, cols: int) -> int:
+    """The tick bound of one benchmark run: generous (10 x the cells), never unbounded."""
+    return 10 * free_cells + 4 * (rows + cols) + 500
+
+
+def misc_task(map_name: str, k: int, policy: str, max_ticks: int | None) -> dict:
+    """One MISC run on a built-in map with the default starts; a small summary of its report."""
+    from misc_world.floorplan import load
+    from misc_world.floorplan.starts import resolve_starts
+    from misc_world.launch.inprocess import RunConfig, run
+
+    out: dict = {"map": map_name, "k": k, "policy": policy}
+    try:
+        plan = load(map_name)
+        starts = resolve_starts(plan, k, {})
+        mt = max_ticks or auto_max_ticks(int((~plan.blocked).sum()), plan.rows, plan.cols)
+        t0 = time.perf_counter()
+        rep = run(RunConfig(plan=plan, starts=starts, map_name=map_name, policy=policy, max_ticks=mt)).report
+        wall = time.perf_counter() - t0
+    except Exception as e:  # noqa: BLE001 - a broken run is a row of the table, not a crash
+        out["error"] = f"{type(e).__name__}: {e}"
+        return out
+    digest = hashlib.sha1(json.dumps({a: b for a, b in rep.items() if a != "wall_time_s"},
+                                     sort_keys=True).encode()).hexdigest()[:12]
+    robots = rep["robots"]
+    n = rep["coverable_cells"]
+    out.update({
+        "coverable": n, "covered": rep["covered_cells"], "walled_off": rep["walled_off_cells"],
+        "complete": bool(rep["complete"]),
+        "coverage": (rep["covered_cells"] + rep["walled_off_cells"]) / n if n else 1.0,
+        "total_moves": rep["total_moves"], "repetition": rep["repetition_rate"],
+        "makespan": rep["makespan_ticks"], "lower_bound": rep["lower_bound_moves"], "ticks": rep["ticks"],
+        "max_ticks": mt, "hit_max_ticks": rep["ticks"] >= mt,
+        "fallback": sum(r.get("fallback_moves", 0) for r in robots.values()),
+        "robot_moves": {rid: r["moves"] for rid, r in robots.items()},
+        "statuses": sorted({r["status"] for r in robots.values()}),
+        "wall_s": wall, "digest": digest,
+    })
+    return out
+
+
+def bounce_task(map_name: str, k: int, seed: int, cap_factor: float, mode: str) -> dict:
+    """One random-bounce run from the same starts MISC uses."""
+    from misc_world.bench.baseline import bounce_run
+    from misc_world.floorplan import load
+    from misc_world.floorplan.starts import resolve_starts
+
+    out: dict = {"map": map_name, "k": k, "seed": seed}
+    try:
+        plan = load(map_name)
+        starts = resolve_starts(plan, k, {})
+        t0 = time.perf_counter()
+        r = bounce_run(plan, starts, seed=seed, cap_factor=cap_factor, mode=mode)
+        wall = time.perf_counter() - t0
+    except Exception as e:  # noqa: BLE001
+        out["error"] = f"{type(e).__name__}: {e}"
+        return out
+    out.update({"coverable": r.coverable, "cap": r.cap_moves, "ticks": r.ticks, "total_moves": r.total_moves,
+                "moves_to": {str(t): m for t, m in r.moves_to.items()}, "tick_capped": r.tick_capped,
+                "wall_s": wall})
+    return out
+
+
+def _call(spec: tuple) -> dict:
+    fn, args = spec
+    return fn(*args)
+
+
+def run_tasks(specs: Sequence[tuple[Callable, tuple]], jobs: int, label: str = "") -> list[dict]:
+    """Run task specs (function, args) in order, in ``jobs`` worker processes when jobs > 1."""
+    show = sys.stderr.isatty()
+    out: list[dict] = []
+    if jobs <= 1:
+        for i, spec in enumerate(specs):
+            out.append(_call(spec))
+            if show:
+                print(f"\r{label} {i + 1}/{len(specs)}", end="", file=sys.stderr, flush=True)
+    else:
+        with ProcessPoolExecutor(max_workers=jobs) as ex:
+            for i, r in enumerate(ex.map(_call, specs)):
+                out.append(r)
+                if show:
+                    print(f"\r{label} {i + 1}/{len(specs)}", end="", file=sys.stderr, flush=True)
+    if show and specs:
+        print("\r" + " " * 40 + "\r", end="", file=sys.stderr, flush=True)
+    return out
+
+
+# -- algorithm -----------------------------------------------------------------------------------
+
+
+def _algorithm_parser() -> argparse.ArgumentParser:
+    ap = _Parser(prog="misc-bench algorithm", description="MISC quality over the built-in maps, the paper's "
+                 "figures, and the random-bounce baseline.")
+    ap.add_argument("--maps", default="all", help="comma-separated built-in maps (default all)")
+    ap.add_argument("--robots", default=DEFAULT_ROBOTS, help=f"robot counts (default {DEFAULT_ROBOTS})")
+    ap.add_argument("--policies", default=DEFAULT_POLICIES, help=f"policies (default {DEFAULT_POLICIES})")
+    ap.add_argument("--jobs", type=int, default=1, help="worker processes (default 1; the machine is shared)")
+    ap.add_argument("--repeat", type=int, default=1, help="repeat each run (bounce: seeds seed..seed+N-1); "
+                    "medians are printed")
+    ap.add_argument("--seed", type=int, default=0, help="first seed of the random-bounce robots")
+    ap.add_argument("--max-ticks", type=int, default=None, help="tick bound of a MISC run "
+                    "(default 10 x cells + 4 x (rows + cols) + 500)")
+    ap.add_argument("--bounce-cap", type=float, default=200.0, help="random-bounce move cap, x the cells "
+                    "(default 200)")
+    ap.add_argument("--bounce-mode", default="angle", choices=("angle", "axis"),
+                    help="random-bounce turn model (misc_world.bench.baseline; default angle)")
+    ap.add_argument("--no-baseline", action="store_true", help="skip the random-bounce baseline")
+    ap.add_argument("--json", metavar="FILE", help="also write every figure as JSON")
+    return ap
+
+
+def _agg_misc(runs: list[dict]) -> dict:
+    """The median of repeated runs of one configuration (they should be identical)."""
+    ok = [r for r in runs if "error" not in r]
+    if not ok:
+        return runs[0]
+    a = dict(ok[0])
+    for key in ("wall_s",):
+        a[key] = _median([r[key] for r in ok])
+    for key in ("coverage", "total_moves", "repetition", "ticks", "fallback"):
+        a[key] = _median([r[key] for r in ok])
+    mks = [r["makespan"] if r["makespan"] is not None else math.inf for r in ok]
+    m = _median(mks)
+    a["makespan"] = None if math.isinf(m) else m
+    a["complete"] = all(r["complete"] for r in ok)
+    a["deterministic"] = len({r["digest"] for r in ok}) == 1
+    a["runs"] = len(ok)
+    return a
+
+
+def _agg_bounce(runs: list[dict], thresholds: Sequence[str]) -> dict:
+    ok = [r for r in runs if "error" not in r]
+    if not ok:
+        return runs[0]
+    a = {"map": ok[0]["map"], "k": ok[0]["k"], "coverable": ok[0]["coverable"], "cap": ok[0]["cap"],
+         "seeds": [r["seed"] for r in ok], "moves_to": {}, "reached": {},
+         "wall_s": _median([r["wall_s"] for r in ok]), "tick_capped": sum(r["tick_capped"] for r in ok)}
+    for t in thresholds:
+        vals = [r["moves_to"][t] if r["moves_to"][t] is not None else math.inf for r in ok]
+        a["moves_to"][t] = _median(vals)
+        a["reached"][t] = sum(not math.isinf(v) for v in vals)
+    a["runs"] = len(ok)
+    return a
+
+
+def cmd_algorithm(rest: Sequence[str], console: Console) -> int:
+    args = _algorithm_parser().parse_args(list(rest))
+    maps = _map_list(args.maps)
+    ks = _int_list(args.robots, "--robots")
+    policies = _policy_list(args.policies)
+    if args.jobs < 1 or args.repeat < 1:
+        raise BenchError("--jobs and --repeat must be at least 1")
+    if args.bounce_cap <= 0:
+        raise BenchError("--bounce-cap must be positive")
+    command = _command("algorithm", rest)
+    prov = _header(console, command)
+    t_start = time.perf_counter()
+
+    configs = [(m, k, p) for m in maps for k in ks for p in policies]
+    shown = list(configs)
+    if "paper" in maps and 3 not in ks:  # the paper's own setting, for the comparison below
+        configs += [("paper", 3, p) for p in policies]
+    specs = [(misc_task, (m, k, p, args.max_ticks)) for (m, k, p) in configs for _ in range(args.repeat)]
+    raw = run_tasks(specs, args.jobs, "misc")
+    misc: dict[tuple, dict] = {}
+    for i, cfg in enumerate(configs):
+        misc[cfg] = _agg_misc(raw[i * args.repeat:(i + 1) * args.repeat])
+
+    rep_note = f", median of {args.repeat} runs" if args.repeat > 1 else ""
+    t = Table(title=f"MISC on the in-process grid engine{rep_note}")
+    cols = ["map", "cells", "K", "policy", "complete", "coverage", "repetition", "makespan", "lower bd",
+            "mk / lb", "fallback", "wall s"]
+    if args.repeat > 1:
+        cols.append("same")
+    for c in cols:
+        t.add_column(c, justify="left" if c in ("map", "policy", "complete") else "right")
+    for cfg in shown:
+        r = misc[cfg]
+        if "error" in r:
+            t.add_row(cfg[0], "", str(cfg[1]), cfg[2], f"[red]error: {r['error']}[/red]")
+            continue
+        done = "yes" if r["complete"] else "[red]NO[/red]" + (" (max ticks)" if r["hit_max_ticks"] else "")
+        mk = r["makespan"]
+        row = [cfg[0], str(r["coverable"]), str(cfg[1]), cfg[2], done, _fmt_pct(r["coverage"], 1),
+               _fmt_pct(r["repetition"]), _fmt_num(mk), str(r["lower_bound"]),
+               f"{mk / r['lower_bound']:.2f}" if mk and r["lower_bound"] else "-",
+               _fmt_num(r["fallback"]), f"{r['wall_s']:.2f}"]
+        if args.repeat > 1:
+            row.append("yes" if r["deterministic"] else "[red]NO[/red]")
+        t.add_row(*row)
+    _show(console, t, command)
+    for p in policies:
+        rs = [misc[c] for c in shown if c[2] == p and "error" not in misc[c]]
+        if rs:
+            ratios = [r["makespan"] / r["lower_bound"] for r in rs if r["makespan"] and r["lower_bound"]]
+            console.print(
+                f"policy {p}: {sum(r['complete'] for r in rs)}/{len(rs)} complete, mean repetition "
+                f"{_fmt_pct(statistics.fmean(r['repetition'] for r in rs))}, median repetition "
+                f"{_fmt_pct(_median([r['repetition'] for r in rs]))}, mean makespan / lower bound "
+                + (f"{statistics.fmean(ratios):.2f}" if ratios else "-")
+                + f", fallback moves {sum(int(r['fallback']) for r in rs):,}")
+
+    if "paper" in maps:
+        _paper_table(console, command, [(p, misc[("paper", 3, p)]) for p in policies])
+
+    bounce: dict[tuple, dict] = {}
+    thresholds = ("0.9", "0.99", "1.0")
+    if not args.no_baseline:
+        bconfigs = [(m, k) for m in maps for k in ks]
+        bspecs = [(bounce_task, (m, k, args.seed + s, args.bounce_cap, args.bounce_mode))
+                  for (m, k) in bconfigs for s in range(args.repeat)]
+        braw = run_tasks(bspecs, args.jobs, "bounce")
+        for i, cfg in enumerate(bconfigs):
+            bounce[cfg] = _agg_bounce(braw[i * args.repeat:(i + 1) * args.repeat], thresholds)
+        _bounce_table(console, command, bconfigs, bounce, misc, policies[0], thresholds, args)
+
+    wall = time.perf_counter() - t_start
+    console.print(f"total wall time {wall:.1f} s", style="dim")
+    _write_json(args.json, {"command": command, "provenance": prov, "wall_s": wall,
+                            "misc": [misc[c] for c in configs],
+                            "bounce": [bounce[c] for c in bounce], "paper_figures": PAPER_FIGURES})
+    return 0
+
+
+def _paper_table(console: Console, command: str, runs: list[tuple[str, dict]]) -> None:
+    pf = PAPER_FIGURES
+    t = Table(title="The paper's plan, 3 robots (corner starts), against the paper", min_width=72)
+    t.add_column("figure", justify="left")
+    t.add_column("paper", justify="right")
+    for p, _ in runs:
+        t.add_column(f"MISC {p}", justify="right")
+    ok = [(p, r) for p, r in runs]
+
+    def cells(fn: Callable[[dict], str]) -> list[str]:
+        return [fn(r) if "error" not in r else "error" for _, r in ok]
+
+    t.add_row("cells", str(pf["cells"]), *cells(lambda r: str(r["coverable"])))
+    for i, steps in enumerate(pf["steps"]):
+        rid = str(i + 1)
+        t.add_row(f"robot {rid} steps", str(steps), *cells(lambda r, rid=rid: str(r["robot_moves"].get(rid, "-"))))
+    t.add_row("total steps", str(sum(pf["steps"])), *cells(lambda r: str(int(r["total_moves"]))))
+    t.add_row("repetition", _fmt_pct(pf["repetition"]), *cells(lambda r: _fmt_pct(r["repetition"])))
+    t.add_row("complete", "yes", *cells(lambda r: "yes" if r["complete"] else "NO"))
+    t.add_row("makespan", f"{max(pf['steps'])} steps",
+              *cells(lambda r: f"{_fmt_num(r['makespan'])} ticks"))
+    t.add_row("max robot steps / paper's", "1.00",
+              *cells(lambda r: f"{max(r['robot_moves'].values()) / max(pf['steps']):.2f}"))
+    _show(console, t, command, "steps = forward moves; makespan in ticks, turns included")
+
+
+def _bounce_table(console: Console, command: str, bconfigs: list[tuple], bounce: dict, misc: dict,
+                  policy: str, thresholds: Sequence[str], args) -> None:
+    rep_note = f", median of seeds {args.seed}..{args.seed + args.repeat - 1}" if args.repeat > 1 else \
+        f", seed {args.seed}"
+    t = Table(title=f"Random-bounce baseline ({args.bounce_mode} mode{rep_note}): summed moves to reach coverage "
+              f"(cap {args.bounce_cap:g} x cells), against MISC {policy}")
+    for c in ("map", "cells", "K", "to 90%", "to 99%", "to 100%", "100% / cells", f"MISC {policy} moves",
+              "bounce / MISC", "wall s"):
+        t.add_column(c, justify="left" if c == "map" else "right")
+    ratios = []
+    for cfg in bconfigs:
+        b = bounce[cfg]
+        if "error" in b:
+            t.add_row(cfg[0], "", str(cfg[1]), f"[red]error: {b['error']}[/red]")
+            continue
+        vals = []
+        for th in thresholds:
+            v = b["moves_to"][th]
+            s = _fmt_num(v)
+            if b["runs"] > 1 and 0 < b["reached"][th] < b["runs"]:
+                s += f" ({b['reached'][th]}/{b['runs']})"
+            vals.append(s)
+        full = b["moves_to"]["1.0"]
+        m = misc.get((cfg[0], cfg[1], policy))
+        mm = m["total_moves"] if m and "error" not in m and m["complete"] else None
+        ratio = full / mm if mm and not math.isinf(full) else None
+        if ratio is not None:
+            ratios.append(ratio)
+        t.add_row(cfg[0], str(b["coverable"]), str(cfg[1]), *vals,
+                  "-" if math.isinf(full) else f"{full / b['coverable']:.1f}",
+                  _fmt_num(mm), "-" if ratio is None else f"{ratio:.1f}x", f"{b['wall_s']:.2f}")
+    _show(console, t, command, "moves summed over robots; the same starts as MISC; '>cap': not reached "
+          "within the cap")
+    if ratios:
+        console.print(f"bounce moves to 100% / MISC {policy} moves: median {_median(ratios):.1f}x, "
+                      f"range {min(ratios):.1f}x to {max(ratios):.1f}x over {len(ratios)} configurations "
+                      "where both completed")
+
+
+# -- engine --------------------------------------------------------------------------------------
+
+
+class _Timeout(Exception):
+    pass
+
+
+def _engine_parser() -> argparse.ArgumentParser:
+    ap = _Parser(prog="misc-bench engine", description="Planner moves per second on the in-process grid "
+                 "engine, and the wall time to cover a big open map.")
+    ap.add_argument("--maps", default=ENGINE_MAPS, help=f"maps for the moves/s table (default {ENGINE_MAPS})")
+    ap.add_argument("--robots", default="3", help="robot counts for the moves/s table (default 3)")
+    ap.add_argument("--repeat", type=int, default=1, help="repeat each small run; medians are printed")
+    ap.add_argument("--big-size", type=int, default=1000, help="side of the big open map (0: skip; default 1000)")
+    ap.add_argument("--big-robots", type=int, default=16, help="robots on the big map (default 16)")
+    ap.add_argument("--big-timeout", type=float, default=900.0, help="give up the big run after this many "
+                    "seconds (default 900)")
+    ap.add_argument("--profile", action="store_true", help="run the big run under cProfile and print the top "
+                    "functions by cumulative time")
+    ap.add_argument("--profile-top", type=int, default=15, help="functions to print with --profile (default 15)")
+    ap.add_argument("--profile-sort", default="cumulative", choices=("cumulative", "tottime", "ncalls"),
+                    help="order of the printed functions (default cumulative)")
+    ap.add_argument("--profile-out", metavar="FILE", help="with --profile, also dump the pstats file")
+    ap.add_argument("--json", metavar="FILE", help="also write every figure as JSON")
+    return ap
+
+
+def _small_engine_run(map_name: str, k: int) -> dict:
+    from misc_world.floorplan import load
+    from misc_world.floorplan.starts import resolve_starts
+    from misc_world.launch.inprocess import RunConfig, run
+
+    plan = load(map_name)
+    starts = resolve_starts(plan, k, {})
+    mt = auto_max_ticks(int((~plan.blocked).sum()), plan.rows, plan.cols)
+    robot_ticks = [0]
+
+    def on_tick(tick, core, grid, planners) -> None:
+        robot_ticks[0] += len(core.live())
+
+    t0 = time.perf_counter()
+    rep = run(RunConfig(plan=plan, starts=starts, map_name=map_name, max_ticks=mt), on_tick=on_tick).report
+    wall = time.perf_counter() - t0
+    return {"map": map_name, "k": k, "cells": rep["coverable_cells"], "ticks": rep["ticks"],
+            "moves": rep["total_moves"], "robot_ticks": robot_ticks[0], "wall_s": wall,
+            "complete": rep["complete"]}
+
+
+def big_run(size: int, robots: int, timeout_s: float, profile: bool = False,
+            progress: Callable[[str], None] | None = None) -> tuple[dict, pstats.Stats | None]:
+    """Cover an open ``size`` x ``size`` map with ``robots`` robots on the in-process grid engine.
+
+    Bounded by a tick limit (4 x cells / robots + 20 x size + 1000) and by ``timeout_s`` of wall
+    time (checked every tick from the engine's ``on_tick`` hook).  Records the wall time at which
+    coverage reached 99% and 100%, when the last tick ended (the robots' tail after coverage
+    included) and when ``run`` returned (its report built).  Returns the figures, and the profile
+    when ``profile``.
+    """
+    from misc_world.floorplan.mapgen import open_map
+    from misc_world.floorplan.starts import resolve_starts
+    from misc_world.launch.inprocess import RunConfig, run
+
+    t0 = time.perf_counter()
+    plan = open_map(size, size)
+    starts = resolve_starts(plan, robots, {})
+    setup = time.perf_counter() - t0
+    cells = size * size
+    max_ticks = 4 * cells // max(1, robots) + 20 * size + 1000
+    last: dict = {"tick": 0, "moves": 0, "covered": 0, "t_last_tick": None, "t99": None, "t100": None,
+                  "tick99": None, "moves100": None}
+    state = {"next_progress": 10.0}
+    t_run = time.perf_counter()
+
+    def on_tick(tick, core, grid, planners) -> None:
+        now = time.perf_counter()
+        el = now - t_run
+        rec = core.recorder
+        last["t_last_tick"] = el
+        if last["t99"] is None and rec.covered_count >= 0.99 * rec.coverable_count:
+            last["t99"], last["tick99"] = el, tick
+        if last["t100"] is None and rec.makespan is not None:
+            last["t100"], last["moves100"] = el, rec.total_moves
+        if el >= state["next_progress"] or el > timeout_s:
+            last.update(tick=tick, moves=rec.total_moves, covered=rec.covered_count)
+            if progress is not None:
+                progress(f"  big run: tick {tick:,}, {rec.covered_count:,}/{rec.coverable_count:,} cells covered, "
+                         f"{rec.total_moves:,} moves, {el:.0f} s")
+            state["next_progress"] = el + 10.0
+            if el > timeout_s:
+                raise _Timeout
+
+    prof = cProfile.Profile() if profile else None
+    out: dict = {"size": size, "robots": robots, "cells": cells, "setup_s": setup, "max_ticks": max_ticks,
+                 "profiled": profile, "timeout_s": timeout_s}
+    try:
+        if prof is not None:
+            prof.enable()
+        try:
+            res = run(RunConfig(plan=plan, starts=starts, map_name=plan.name, max_ticks=max_ticks),
+                      on_tick=on_tick)
+        finally:
+            if prof is not None:
+                prof.disable()
+        wall = time.perf_counter() - t_run
+        rep = res.report
+        out.update({"timed_out": False, "wall_s": wall, "complete": rep["complete"], "ticks": rep["ticks"],
+                    "makespan": rep["makespan_ticks"], "lower_bound": rep["lower_bound_moves"],
+                    "moves": rep["total_moves"], "covered": rep["covered_cells"],
+                    "coverable": rep["coverable_cells"], "repetition": rep["repetition_rate"],
+                    "fallback": sum(r.get("fallback_moves", 0) for r in rep["robots"].values())})
+    except _Timeout:
+        wall = time.perf_counter() - t_run
+        out.update({"timed_out": True, "wall_s": wall, "complete": last["t100"] is not None, "ticks": last["tick"],
+                    "moves": last["moves"], "covered": last["covered"], "coverable": cells})
+    out.update({"to99_s": last["t99"], "to100_s": last["t100"], "last_tick_s": last["t_last_tick"],
+                "tick99": last["tick99"], "moves100": last["moves100"]})
+    # the cover rate: moves up to full coverage over the time it took (the tail after it apart)
+    if last["t100"]:
+        out["moves_per_s"] = last["moves100"] / last["t100"]
+        out["ticks_per_s"] = (out.get("makespan") or last["tick"]) / last["t100"]
+    else:
+        out["moves_per_s"] = out["moves"] / out["wall_s"] if out["wall_s"] > 0 else float("inf")
+        out["ticks_per_s"] = out["ticks"] / out["wall_s"] if out["wall_s"] > 0 else float("inf")
+    stats = pstats.Stats(prof) if prof is not None else None
+    return out, stats
+
+
+def cmd_engine(rest: Sequence[str], console: Console) -> int:
+    args = _engine_parser().parse_args(list(rest))
+    maps = _map_list(args.maps)
+    ks = _int_list(args.robots, "--robots")
+    if args.repeat < 1 or args.big_size < 0 or args.big_robots < 1 or args.big_timeout <= 0:
+        raise BenchError("--repeat and --big-robots must be at least 1, --big-size at least 0, "
+                         "--big-timeout positive")
+    if 0 < args.big_size < 4:
+        raise BenchError("--big-size must be 0 (skip) or at least 4")
+    command = _command("engine", rest)
+    prov = _header(console, command)
+
+    rows = []
+    t = Table(title="Planner speed on the in-process grid engine (whole runs: planner + engine + recorder)"
+              + (f", median of {args.repeat}" if args.repeat > 1 else ""))
+    for c in ("map", "cells", "K", "complete", "ticks", "moves", "robot-ticks", "wall s", "moves/s", "ticks/s",
+              "robot-ticks/s"):
+        t.add_column(c, justify="left" if c in ("map", "complete") else "right")
+    for m in maps:
+        for k in ks:
+            runs = [_small_engine_run(m, k) for _ in range(args.repeat)]
+            r = dict(runs[0])
+            r["wall_s"] = _median([x["wall_s"] for x in runs])
+            rows.append(r)
+            w = r["wall_s"] or float("inf")
+            t.add_row(m, str(r["cells"]), str(k), "yes" if r["complete"] else "NO", f"{r['ticks']:,}",
+                      f"{r['moves']:,}", f"{r['robot_ticks']:,}", f"{r['wall_s']:.3f}", f"{r['moves'] / w:,.0f}",
+                      f"{r['ticks'] / w:,.0f}", f"{r['robot_ticks'] / w:,.0f}")
+    if rows:
+        _show(console, t, command)
+        tot_m = sum(r["moves"] for r in rows)
+        tot_w = sum(r["wall_s"] for r in rows)
+        console.print(f"all small runs: {tot_m:,} moves in {tot_w:.2f} s = {tot_m / tot_w:,.0f} moves/s")
+
+    big = None
+    if args.big_size:
+        console.print(f"big run: open {args.big_size} x {args.big_size} map, {args.big_robots} robots"
+                      + (" under cProfile (times inflated)" if args.profile else "") + " ...")
+
+        def progress(msg: str) -> None:
+            print(msg, file=sys.stderr, flush=True)
+
+        big, stats = big_run(args.big_size, args.big_robots, args.big_timeout, args.profile, progress)
+        bt = Table(title=f"Covering an open {args.big_size} x {args.big_size} map with {args.big_robots} robots "
+                   "(in-process grid engine" + (", under cProfile" if args.profile else "") + ")")
+        for c in ("cells", "robots", "complete", "makespan", "mk / lb", "moves", "repet.", "to 99% s",
+                  "to 100% s", "moves/s", "ticks/s", "run end s", "report s", "< 60 s"):
+            bt.add_column(c, justify="right")
+        done = "yes" if big["complete"] else "[red]NO[/red]"
+        if big["timed_out"]:
+            done += " [red](timed out)[/red]"
+        mk, lb = big.get("makespan"), big.get("lower_bound")
+        t100, tend = big["to100_s"], big["last_tick_s"]
+        bt.add_row(f"{big['cells']:,}", str(big["robots"]), done, _fmt_num(mk),
+                   f"{mk / lb:.2f}" if mk and lb else "-", f"{big['moves']:,}",
+                   _fmt_pct(big.get("repetition")), _fmt_num(big["to99_s"], 1), _fmt_num(t100, 1),
+                   f"{big['moves_per_s']:,.0f}", f"{big['ticks_per_s']:,.1f}", f"{big['wall_s']:.1f}",
+                   "-" if tend is None or big["timed_out"] else f"{big['wall_s'] - tend:.1f}",
+                   ("yes" if t100 is not None and t100 < 60 else "no") + (" (profiled)" if args.profile else ""))
+        _show(console, bt, command, "moves/s and ticks/s up to full coverage; 'run end': until every robot "
+              f"ended and the report was built; 'report s': after the last tick; '< 60 s': to 100%; map and "
+              f"starts set up in {big['setup_s']:.2f} s")
+        if stats is not None:
+            buf = io.StringIO()
+            stats.stream = buf
+            stats.sort_stats(args.profile_sort).print_stats(args.profile_top)
+            console.print(f"top {args.profile_top} functions by {args.profile_sort} (cProfile, {command}):")
+            console.print(_trim_pstats(buf.getvalue()), markup=False, highlight=False)
+            if args.profile_out:
+                stats.dump_stats(args.profile_out)
+                console.print(f"profile written to {args.profile_out} (python -m pstats {args.profile_out})")
+    _write_json(args.json, {"command": command, "provenance": prov, "small": rows, "big": big})
+    return 0
+
+
+def _trim_pstats(text: str) -> str:
+    """pstats output without its leading blank lines and with the repository prefix shortened."""
+    root = str(_root()) + os.sep
+    lines = [ln.replace(root, "") for ln in text.splitlines()]
+    while lines and not lines[0].strip():
+        lines.pop(0)
+    return "\n".join(lines).rstrip()
+
+
+# -- physics -------------------------------------------------------------------------------------
+
+
+def _physics_parser() -> argparse.ArgumentParser:
+    ap = _Parser(prog="misc-bench physics", description="pymunk physics ticks per second (paper plan) and "
+                 "the share of a tick spent in the physics world.")
+    ap.add_argument("--robots", default="3,16,64", help="robot counts (default 3,16,64)")
+    ap.add_argument("--ticks", type=int, default=200, help="ticks per measurement (default 200)")
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--json", metavar="FILE", help="also write every figure as JSON")
+    return ap
+
+
+def physics_split(robots: int, ticks: int, plan=None, seed: int = 0) -> dict:
+    """Where a physics tick goes: random-bounce robots (``baseline.BounceController``) on the
+    pymunk world, timing the controller, ``PhysicsWorld.step`` and, inside it, pymunk's
+    ``Space.step`` (solver and the servo callbacks)."""
+    from misc_world.bench.baseline import BounceController
+    from misc_world.bench.physics import bench_world
+
+    rng = random.Random(seed)
+    plan, world, states = bench_world(robots, plan, rng)
+    solver = [0.0]
+    space_step = world.space.step
+
+    def timed_step(dt: float) -> None:
+        s = time.perf_counter()
+        space_step(dt)
+        solver[0] += time.perf_counter() - s
+
+    world.space.step = timed_step  # this world's own space only
+    ctl = BounceController(rng)
+    t_ctl = t_world = 0.0
+    t0 = time.perf_counter()
+    for _ in range(ticks):
+        a = time.perf_counter()
+        actions = ctl.decide(states)
+        b = time.perf_counter()
+        states = world.step(actions)
+        c = time.perf_counter()
+        t_ctl += b - a
+        t_world += c - b
+    wall = time.perf_counter() - t0
+    return {"robots": robots, "ticks": ticks, "wall_s": wall, "ticks_per_s": ticks / wall if wall else math.inf,
+            "world_share": t_world / wall if wall else 0.0, "solver_share": solver[0] / wall if wall else 0.0,
+            "rest_share": 1 - t_world / wall if wall else 0.0,
+            "steps_per_tick": world.stats.physics_steps / max(1, ticks)}
+
+
+def cmd_physics(rest: Sequence[str], console: Console) -> int:
+    args = _physics_parser().parse_args(list(rest))
+    ks = _int_list(args.robots, "--robots")
+    if args.ticks < 1:
+        raise BenchError("--ticks must be at least 1")
+    command = _command("physics", rest)
+    prov = _header(console, command)
+    from misc_world.bench.physics import bench_physics, bench_plan
+
+    plan = bench_plan()
+    t = Table(title=f"pymunk physics on {plan.name} ({plan.rows} x {plan.cols}), {args.ticks} ticks")
+    for c in ("robots", "ticks/s", "ticks/cpu-s", "steps/tick", "moves/robot/tick", "wall s",
+              "split ticks/s", "physics world", "of which Space.step", "rest"):
+        t.add_column(c, justify="right")
+    rows = []
+    for k in ks:
+        r = bench_physics(k, args.ticks, plan, seed=args.seed)
+        s = physics_split(k, args.ticks, plan, seed=args.seed)
+        rows.append({"bench_physics": r, "split": s})
+        t.add_row(str(k), f"{r['ticks_per_s']:,.0f}", f"{r['ticks_per_cpu_s']:,.0f}", f"{r['steps_per_tick']:.1f}",
+                  f"{r['moves_per_robot_tick']:.2f}", f"{r['wall_s']:.2f}", f"{s['ticks_per_s']:,.0f}",
+                  _fmt_pct(s["world_share"], 1), _fmt_pct(s["solver_share"], 1), _fmt_pct(s["rest_share"], 1))
+    _show(console, t, command, "ticks/s: misc_world.bench.physics.bench_physics (its random walkers); the split: "
+          "a second run with random-bounce robots timing PhysicsWorld.step and pymunk's Space.step inside it; "
+          "'rest' is the controller and the loop (in process: messaging is measured by misc-bench distributed)")
+    _write_json(args.json, {"command": command, "provenance": prov, "rows": rows})
+    return 0
+
+
+# -- delegated -----------------------------------------------------------------------------------
+
+
+def cmd_delegated(sub: str, rest: Sequence[str], console: Console) -> int:
+    """``misc-bench distributed`` and ``misc-bench viewer`` live in misc_world.bench.distributed
+    (imported only when asked for: they start processes and Zenoh)."""
+    from misc_world.bench.distributed import main as distributed_main
+
+    return int(distributed_main([sub, *rest]) or 0)
+
+
+# -- all -----------------------------------------------------------------------------------------
+
+
+def _all_parser() -> argparse.ArgumentParser:
+    ap = _Parser(prog="misc-bench all", description="Every benchmark, quick.")
+    ap.add_argument("--jobs", type=int, default=1, help="worker processes for the algorithm table")
+    ap.add_argument("--big-size", type=int, default=QUICK_BIG_SIZE,
+                    help=f"side of the big open map (default {QUICK_BIG_SIZE}; 1000 for the real figure)")
+    ap.add_argument("--big-robots", type=int, default=16)
+    ap.add_argument("--physics-ticks", type=int, default=100)
+    return ap
+
+
+def cmd_all(rest: Sequence[str], console: Console) -> int:
+    args = _all_parser().parse_args(list(rest))
+    console.print(f"[bold]$ {_command('all', rest)}[/bold]")
+    plan = [
+        ("algorithm", ["--jobs", str(args.jobs)]),
+        ("engine", ["--big-size", str(args.big_size), "--big-robots", str(args.big_robots)]),
+        ("physics", ["--ticks", str(args.physics_ticks)]),
+        ("distributed", []),
+        ("viewer", []),
+    ]
+    worst = 0
+    for sub, sub_args in plan:
+        console.rule(f"misc-bench {shlex.join([sub, *sub_args])}")
+        rc = _dispatch(sub, sub_args, console)
+        worst = max(worst, rc)
+    return worst
+
+
+# -- main ----------------------------------------------------------------------------------------
+
+COMMANDS = ("algorithm", "repeats", "engine", "physics", "distributed", "viewer", "all")
+
+
+def repeat_causes(plan, k: int, max_ticks: int = 20000) -> tuple[dict[str, int], int, int]:
+    """Where a run's repeated moves come from: every move into a cell some robot had covered already,
+    counted by the phase of the planner that made it (its phase when it decided the move).  Returns
+    (counts by phase, total moves, coverable cells)."""
+    from misc_world.floorplan.starts import resolve_starts
+    from misc_world.launch.inprocess import RunConfig, run
+
+    cfg = RunConfig(plan=plan, starts=resolve_starts(plan, k, {}), max_ticks=max_ticks)
+    covered = set(cfg.starts.values())
+    where = dict(cfg.starts)
+    phase: dict[str, str] = {}
+    counts: dict[str, int] = {}
+
+    def hook(tick, core, grid, planners):
+        for rid, c in core.engine.occupied().items():
+            if rid in where and where[rid] != c and c in covered:
+                counts[phase.get(rid, "?")] = counts.get(phase.get(rid, "?"), 0) + 1
+            covered.add(c)
+            where[rid] = c
+        for rid, p in planners.items():
+            phase[rid] = p.phase
+
+    rep = run(cfg, on_tick=hook).report
+    return counts, rep["total_moves"], rep["coverable_cells"]
+
+
+def cmd_repeats(rest: Sequence[str], console: Console) -> int:
+    ap = argparse.ArgumentParser(prog="misc-bench repeats",
+                                 description="Where repeated moves come from, by planner phase "
+                                 "(the built-ins and seeded random maps).")
+    ap.add_argument("--robots", type=int, default=3)
+    ap.add_argument("--random", type=int, default=60, help="how many seeded random maps (default 60)")
+    args = ap.parse_args(list(rest))
+    command = _command("repeats", rest)
+    _header(console, command)
+    from misc_world.floorplan import builtin_names, load
+    from misc_world.floorplan.mapgen import random_map
+
+    plans = [load(n) for n in builtin_names()] + [random_map(s) for s in range(args.random)]
+    total: dict[str, int] = {}
+    moves = cells = 0
+    for plan in plans:
+        c, m, n = repeat_causes(plan, args.robots)
+        for key, v in c.items():
+            total[key] = total.get(key, 0) + v
+        moves, cells = moves + m, cells + n
+    rep = sum(total.values())
+    t = Table(title=f"Repeated moves by planner phase, K = {args.robots}, {len(plans)} maps")
+    for col in ("phase", "repeated moves", "share"):
+        t.add_column(col, justify="right" if col != "phase" else "left")
+    for key, v in sorted(total.items(), key=lambda kv: -kv[1]):
+        t.add_row(key, f"{v:,}", _fmt_pct(v / rep if rep else 0.0, 1))
+    _show(console, t, command, f"all maps: {moves:,} moves for {cells:,} coverable cells, repetition "
+          f"{_fmt_pct((moves - cells) / cells if cells else 0.0, 1)}")
+    return 0
+
+
+def _dispatch(sub: str, rest: Sequence[str], console: Console) -> int:
+    if sub == "algorithm":
+        return cmd_algorithm(rest, console)
+    if sub == "engine":
+        return cmd_engine(rest, console)
+    if sub == "repeats":
+        return cmd_repeats(rest, console)
+    if sub == "physics":
+        return cmd_physics(rest, console)
+    if sub in ("distributed", "viewer"):
+        return cmd_delegated(sub, rest, console)
+    if sub == "all":
+        return cmd_all(rest, console)
+    raise BenchError(f"misc-bench: unknown subcommand {sub!r} (use {', '.join(COMMANDS)})")
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if not argv or argv[0] in ("-h", "--help"):
+        print(__doc__.strip())
+        return 0 if argv else 2
+    console = _console()
+    try:
+        return _dispatch(argv[0], argv[1:], console)
+    except BenchError as e:
+        print(str(e), file=sys.stderr)
+        return 2
+    except SystemExit as e:  # --help of a subcommand
+        return int(e.code or 0) if isinstance(e.code, int) else 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,1 @@
+"""The pure world core: membership, one tick, metrics; no I/O."""

@@ -1,0 +1,265 @@
+"""Run metrics from ground truth, and the run report (schema ``misc-report/1``).
+
+The recorder is pure bookkeeping: the engine loop tells it what each robot did each tick; it knows
+the coverable cells from the floor plan and computes coverage, repetition, makespan, walled-off
+cells and the report.  It never sees the shared map.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from misc_mapstore.protocol.lattice import Cell
+from misc_mapstore.protocol.messages import Action, Status
+from misc_world.floorplan.plan import FloorPlan
+
+REPORT_SCHEMA = "misc-report/1"
+
+
+def coverable_mask(plan: FloorPlan, sources: list[Cell], blocked: set[Cell] | None = None) -> np.ndarray:
+    """Free cells 4-connected (by drivable moves) to any source, not passing ``blocked`` cells."""
+    rows, cols = plan.rows, plan.cols
+    seen = np.zeros((rows, cols), dtype=bool)
+    free = ~plan.blocked
+    if blocked:
+        free = free.copy()
+        for c in blocked:
+            free[c] = False
+    edge = plan.edge_blocked
+    q: deque[Cell] = deque()
+    for s in sources:
+        if plan.in_bounds(s) and free[s] and not seen[s]:
+            seen[s] = True
+            q.append(s)
+    while q:
+        r, c = q.popleft()
+        for nr, nc in ((r - 1, c), (r, c + 1), (r + 1, c), (r, c - 1)):
+            if 0 <= nr < rows and 0 <= nc < cols and free[nr, nc] and not seen[nr, nc]:
+                if edge:
+                    a, b = (r, c), (nr, nc)
+                    if ((a, b) if a < b else (b, a)) in edge:
+                        continue
+                seen[nr, nc] = True
+                q.append((nr, nc))
+    return seen
+
+
+@dataclass
+class RobotRecord:
+    start: Cell
+    moves: int = 0
+    new_cells: int = 0
+    turns: int = 0
+    waits: int = 0
+    bumps: int = 0
+    fallback_moves: int = 0
+    status: str = Status.RUNNING.value
+    path: list[Cell] = field(default_factory=list)
+    joined_tick: int = 0
+    ended_tick: int | None = None
+
+
+class RunRecorder:
+    """Ground-truth bookkeeping of one run."""
+
+    def __init__(self, plan: FloorPlan, *, map_name: str, engine: str, clock: str, seed: int,
+                 policy: str = "rejoin") -> None:
+        self.plan = plan
+        self.map_name = map_name
+        self.engine = engine
+        self.clock = clock
+        self.seed = seed
+        self.policy = policy
+        self.robots: dict[str, RobotRecord] = {}
+        self.covered = np.zeros((plan.rows, plan.cols), dtype=bool)
+        self._coverable = np.zeros((plan.rows, plan.cols), dtype=bool)
+        self.coverable_count = 0
+        self.covered_count = 0  # covered cells that are coverable
+        self.events: list[dict] = []
+        self.makespan: int | None = None
+        self.initial_robots = 0
+        self.tick = 0
+        self._walled = np.zeros((plan.rows, plan.cols), dtype=bool)
+        self._walled_count = 0
+        self._failed_cells: dict[str, Cell] = {}
+
+    # -- membership ----------------------------------------------------------------------------
+
+    def add_robot(self, robot: str, start: Cell, tick: int, *, initial: bool) -> None:
+        self.robots[robot] = RobotRecord(start=start, path=[start], joined_tick=tick)
+        if initial:
+            self.initial_robots += 1
+        if not self._coverable[start]:
+            self._coverable |= coverable_mask(self.plan, [start])
+            self.coverable_count = int(self._coverable.sum())
+            self.covered_count = int((self.covered & self._coverable).sum())
+        self._cover(robot, start, count_new=True)
+        if not initial:
+            self.event(tick, "add", robot, cell=list(start))
+        self._update_walled()
+
+    def fail_robot(self, robot: str, tick: int, cell: Cell, why: str = "kill") -> None:
+        rec = self.robots[robot]
+        if rec.status == Status.FAILED.value:
+            return
+        rec.status = Status.FAILED.value
+        rec.ended_tick = tick
+        self._failed_cells[robot] = cell
+        self.event(tick, why, robot)
+        self._update_walled()
+        if self.makespan is None and self.coverage_complete():
+            self.makespan = tick  # what was left is walled off now
+
+    def revive_robot(self, robot: str, tick: int, cell: Cell) -> None:
+        """A failed robot came back (``rejoin``): it runs again from ``cell``; the cells its body walled
+        off are reachable again, and a makespan set because they were walled off is taken back."""
+        rec = self.robots[robot]
+        if rec.status != Status.FAILED.value:
+            return
+        rec.status = Status.RUNNING.value
+        rec.ended_tick = None
+        self._failed_cells.pop(robot, None)
+        self.event(tick, "rejoin", robot, cell=list(cell))
+        self._update_walled()
+        if self.makespan is not None and not self.coverage_complete():
+            self.makespan = None
+
+    def end_robot(self, robot: str, tick: int, status: str) -> None:
+        rec = self.robots[robot]
+        if rec.status in (Status.RUNNING.value,):
+            rec.status = status
+            rec.ended_tick = tick
+            self.event(tick, status, robot)
+
+    def event(self, tick: int, event: str, robot: str | None = None, **extra) -> None:
+        e: dict = {"tick": tick, "event": event}
+        if robot is not None:
+            e["robot"] = robot
+        e.update(extra)
+        self.events.append(e)
+
+    # -- per tick ------------------------------------------------------------------------------
+
+    def record(self, robot: str, action: Action, cell: Cell, *, moved: bool, bumped: bool,
+               fallback: bool = False) -> None:
+        """What one robot did this tick; ``cell`` is where it is after the tick."""
+        rec = self.robots[robot]
+        if action == Action.FORWARD:
+            if moved:
+                rec.moves += 1
+                rec.path.append(cell)
+                if fallback:
+                    rec.fallback_moves += 1
+                self._cover(robot, cell, count_new=True)
+            if bumped:
+                rec.bumps += 1
+        elif action in (Action.LEFT, Action.RIGHT):
+            rec.turns += 1
+        elif action == Action.WAIT:
+            rec.waits += 1
+
+    def end_tick(self, tick: int) -> None:
+        self.tick = tick
+        if self.makespan is None and self.coverage_complete():
+            self.makespan = tick
+
+    def _cover(self, robot: str, cell: Cell, *, count_new: bool) -> None:
+        if not self.covered[cell]:
+            self.covered[cell] = True
+            if self._coverable[cell]:
+                self.covered_count += 1
+            if count_new:
+                self.robots[robot].new_cells += 1
+
+    # -- derived -------------------------------------------------------------------------------
+
+    def live_cells(self) -> list[Cell]:
+        return [r.path[-1] for rid, r in self.robots.items() if r.status != Status.FAILED.value]
+
+    def _update_walled(self) -> None:
+        if not self._failed_cells:
+            self._walled[:] = False
+            self._walled_count = 0
+            return
+        live = self.live_cells()
+        if not live:
+            self._walled[:] = False
+            self._walled_count = 0
+            return
+        reach = coverable_mask(self.plan, live, set(self._failed_cells.values()))
+        self._walled = self._coverable & ~reach
+        self._walled_count = int(self._walled.sum())
+
+    def walled_off(self) -> np.ndarray:
+        """Coverable, uncovered cells no surviving robot can reach because failed bodies block them."""
+        return self._walled & ~self.covered
+
+    def coverage_complete(self) -> bool:
+        if self.covered_count >= self.coverable_count:
+            return True
+        if not self._walled_count:
+            return False
+        return int((self._coverable & ~self.covered & ~self._walled).sum()) == 0
+
+    @property
+    def total_moves(self) -> int:
+        return sum(r.moves for r in self.robots.values())
+
+    def coverage_fraction(self) -> float:
+        return self.covered_count / self.coverable_count if self.coverable_count else 1.0
+
+    def repetition_rate(self) -> float:
+        n = self.coverable_count
+        return (self.total_moves - n) / n if n else 0.0
+
+    def lower_bound(self) -> int:
+        k = max(1, self.initial_robots)
+        return max(0, math.ceil((self.coverable_count - k) / k))
+
+    def report(self, wall_time_s: float) -> dict:
+        walled = self.walled_off()
+        uncovered = np.argwhere(self._coverable & ~self.covered & ~walled)
+        robots = {}
+        for rid in sorted(self.robots, key=_robot_sort_key):
+            r = self.robots[rid]
+            robots[rid] = {
+                "start": list(r.start),
+                "moves": r.moves,
+                "new_cells": r.new_cells,
+                "turns": r.turns,
+                "waits": r.waits,
+                "bumps": r.bumps,
+                "fallback_moves": r.fallback_moves,
+                "status": r.status,
+                "path": [list(c) for c in r.path],
+            }
+        return {
+            "schema": REPORT_SCHEMA,
+            "map": self.map_name,
+            "engine": self.engine,
+            "clock": self.clock,
+            "policy": self.policy,
+            "seed": self.seed,
+            "grid": {"rows": self.plan.rows, "cols": self.plan.cols, "cell_size": float(self.plan.cell_size)},
+            "coverable_cells": self.coverable_count,
+            "covered_cells": self.covered_count,
+            "walled_off_cells": int(walled.sum()),
+            "complete": self.coverage_complete(),
+            "uncovered": [[int(a), int(b)] for a, b in uncovered],
+            "total_moves": self.total_moves,
+            "repetition_rate": round(self.repetition_rate(), 6),
+            "makespan_ticks": self.makespan,
+            "ticks": self.tick,
+            "lower_bound_moves": self.lower_bound(),
+            "robots": robots,
+            "events": list(self.events),
+            "wall_time_s": round(wall_time_s, 3),
+        }
+
+
+def _robot_sort_key(rid: str):
+    return (0, int(rid), rid) if rid.isdigit() else (1, 0, rid)

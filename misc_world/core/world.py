@@ -1,0 +1,179 @@
+"""The world's lockstep core: membership, the tick, observations and metrics, with no I/O.
+
+Both the in-process runner (``misc_world.launch.inprocess``) and the Zenoh world process drive this same
+object: they gather one action per live robot, call ``step``, and hand out the observations and the
+tick message it returns.  The core never decides where a robot goes.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import dataclass
+
+from misc_mapstore.protocol.lattice import Cell
+from misc_mapstore.protocol.messages import Action, Announce, Observation, Status, Tick, TickRobot
+from misc_world.core.metrics import RunRecorder
+from misc_world.engines.engine import BodyState, Engine
+from misc_world.floorplan.plan import FloorPlan
+
+TICK_SECONDS = 0.5  # simulated time of one tick (one cell at 2 cells/s)
+
+
+@dataclass(frozen=True, slots=True)
+class RobotAction:
+    """One robot's action for a tick, as the world receives it."""
+
+    action: Action
+    announce: Announce | None = None
+    delta_seq: int = 0
+    fallback: bool = False
+    events: tuple[str, ...] = ()  # the planner's events ("hand-over", "gate-set R,C", ...)
+
+
+@dataclass
+class Slot:
+    robot: str
+    start: Cell
+    status: str = Status.RUNNING.value
+    announce: Announce | None = None
+    delta_seq: int = 0
+
+
+class WorldCore:
+    def __init__(self, plan: FloorPlan, engine: Engine, recorder: RunRecorder) -> None:
+        self.plan = plan
+        self.engine = engine
+        self.recorder = recorder
+        self.tick = 0
+        self.slots: dict[str, Slot] = {}
+        self.held: set[str] = set()  # suspended robots: failed to the others, body held for a comeback
+
+    # -- membership ----------------------------------------------------------------------------
+
+    def spawn(self, robot: str, cell: Cell, heading: int, *, initial: bool) -> BodyState:
+        """Give a robot a body; ValueError with a reason if the cell is blocked or taken."""
+        if robot in self.slots:
+            raise ValueError(f"robot {robot} already joined this run")
+        st = self.engine.add_robot(robot, cell, heading)
+        self.slots[robot] = Slot(robot, cell)
+        self.recorder.add_robot(robot, cell, self.tick, initial=initial)
+        return st
+
+    def fail(self, robot: str, why: str = "kill") -> bool:
+        """The robot failed (killed, lost, silent): its body stays, a static obstacle."""
+        slot = self.slots.get(robot)
+        if slot is None or slot.status == Status.FAILED.value:
+            return False
+        if slot.status != Status.RUNNING.value:
+            # it had ended on its own already; its body is an obstacle either way
+            return False
+        self.engine.fail_robot(robot)
+        slot.status = Status.FAILED.value
+        self.recorder.fail_robot(robot, self.tick, self.engine.state(robot).cell, why)
+        return True
+
+    def suspend(self, robot: str, why: str = "lost") -> bool:
+        """The robot is out of reach (its link is gone, it is silent): to the others and to the metrics
+        it failed (its body an obstacle where it stopped), but the engine holds its body still (it waits
+        each tick) so it can come back (:meth:`revive`) or be failed for good (:meth:`expire`)."""
+        slot = self.slots.get(robot)
+        if slot is None or slot.status != Status.RUNNING.value:
+            return False
+        slot.status = Status.FAILED.value
+        self.held.add(robot)
+        self.recorder.fail_robot(robot, self.tick, self.engine.state(robot).cell, why)
+        return True
+
+    def revive(self, robot: str) -> bool:
+        """A suspended robot is back: it runs again from where its body is (a ``rejoin`` event)."""
+        if robot not in self.held:
+            return False
+        self.held.discard(robot)
+        self.slots[robot].status = Status.RUNNING.value
+        self.recorder.revive_robot(robot, self.tick, self.engine.state(robot).cell)
+        return True
+
+    def expire(self, robot: str) -> bool:
+        """A suspended robot did not come back: its body turns static for good (it stays failed)."""
+        if robot not in self.held:
+            return False
+        self.held.discard(robot)
+        self.engine.fail_robot(robot)
+        return True
+
+    def live(self) -> list[str]:
+        return sorted((r for r, s in self.slots.items() if s.status == Status.RUNNING.value), key=_key)
+
+    def failed(self) -> list[str]:
+        return sorted((r for r, s in self.slots.items() if s.status == Status.FAILED.value), key=_key)
+
+    # -- messages ------------------------------------------------------------------------------
+
+    def observation(self, robot: str) -> Observation:
+        st = self.engine.state(robot)
+        return Observation(robot, self.tick, st.cell, st.heading, st.contacts, st.bumped)
+
+    def tick_message(self, done: bool = False) -> Tick:
+        robots = {r: TickRobot(s.delta_seq, s.announce) for r, s in self.slots.items()}
+        return Tick(self.tick, self.tick * TICK_SECONDS, robots, tuple(self.live()), tuple(self.failed()), done)
+
+    def _planner_event(self, robot: str, ev: str) -> None:
+        """Record a planner event ("hand-over", "gate-set R,C", ...) in the report."""
+        name, _, arg = ev.partition(" ")
+        cell = _parse_cell(arg) if arg else None
+        if cell is not None:
+            self.recorder.event(self.tick, name, robot, cell=cell)
+        else:
+            self.recorder.event(self.tick, name, robot)
+
+    # -- one tick ------------------------------------------------------------------------------
+
+    def step(self, actions: Mapping[str, RobotAction]) -> dict[str, BodyState]:
+        """Apply one action per live robot (a robot missing from ``actions`` waits)."""
+        moves: dict[str, Action] = {}
+        for robot in self.live():
+            ra = actions.get(robot)
+            slot = self.slots[robot]
+            if ra is None:
+                moves[robot] = Action.WAIT
+                continue
+            for ev in ra.events:
+                self._planner_event(robot, ev)
+            if ra.announce is not None:
+                slot.announce = ra.announce
+            slot.delta_seq = max(slot.delta_seq, ra.delta_seq)
+            if ra.action == Action.STOP:
+                status = Status.STOPPED.value
+                if ra.announce is not None and ra.announce.phase == "done":
+                    status = Status.DONE.value
+                slot.status = status
+                self.engine.fail_robot(robot)  # its body stays where it ended
+                self.recorder.end_robot(robot, self.tick, status)
+                continue
+            moves[robot] = ra.action
+        recorded = list(moves)
+        for robot in sorted(self.held, key=_key):
+            moves[robot] = Action.WAIT  # a suspended robot's body stands still (not in the metrics)
+        states = self.engine.step(moves)
+        rec = self.recorder
+        for robot in recorded:
+            action = moves[robot]
+            st = states[robot]
+            ra = actions.get(robot)
+            rec.record(robot, action, st.cell, moved=st.moved, bumped=st.bumped,
+                       fallback=bool(ra and ra.fallback))
+        self.tick += 1
+        rec.end_tick(self.tick)
+        return states
+
+
+def _parse_cell(text: str) -> list[int] | None:
+    try:
+        a, b = text.split(",")
+        return [int(a), int(b)]
+    except ValueError:
+        return None
+
+
+def _key(rid: str):
+    return (0, int(rid), rid) if rid.isdigit() else (1, 0, rid)

@@ -1,0 +1,1 @@
+"""Body simulation behind one ``Engine`` protocol: the exact grid and the pymunk physics (where a bump is sensed)."""

@@ -1,0 +1,1 @@
+"""Commands that start runs: ``misc-sim`` (distributed or in-process) and ``misc-ctl``."""

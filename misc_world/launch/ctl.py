@@ -1,0 +1,143 @@
+"""misc-ctl: talk to a running MISC system.
+
+``misc-ctl --connect ENDPOINT [--run R] status | kill ID | add ID [--at ROW,COL]``
+
+- ``status``: the world's tick, live and failed robots, coverage, rejected-message counter (JSON).
+- ``kill ID``: the world fails robot ID at once, as a crash would (its body stays; its agent process,
+  wherever it runs, sees itself failed in the next tick and exits with status 4).
+- ``add ID [--at ROW,COL]``: asks the world whether the id and cell are acceptable (without ``--at``
+  the world proposes a free cell and reserves it), then starts a ``misc-agent`` process here,
+  detached (own session, output to ``--agent-log``, default ``misc-agent-ID.log``), connecting to the
+  same endpoint; it prints the agent's pid.  The robot joins when that agent asks for its body;
+  with ``--hold S`` a lockstep world stops its clock until then (at most S seconds), so the robot
+  joins at the tick it was added.
+
+Exit status: 0 ok, 1 refused, 3 no answer from the world, 2 bad arguments.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import subprocess
+import sys
+import time
+
+import zenoh
+
+from misc_mapstore.protocol import codec as wire
+from misc_mapstore.protocol.keys import Keys, valid_run_id
+from misc_mapstore.protocol.lattice import valid_writer_id
+from misc_mapstore.protocol.messages import Control
+from misc_mapstore.zenoh_cfg import add_zenoh_args, config_from_args
+from misc_world.launch.sim_args import parse_cell
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="misc-ctl", description="Control a running MISC run: status, kill, add.")
+    p.add_argument("--run", default="misc", help="run id (default misc)")
+    p.add_argument("--timeout", type=float, default=5.0, help="seconds to wait for the world's answer")
+    sub = p.add_subparsers(dest="command", required=True)
+    sub.add_parser("status", help="tick, live/failed robots, coverage")
+    k = sub.add_parser("kill", help="fail a robot at once")
+    k.add_argument("robot")
+    a = sub.add_parser("add", help="add a robot: reserve its cell, start a local misc-agent")
+    a.add_argument("robot")
+    a.add_argument("--at", default=None, metavar="ROW,COL", help="start cell (default: the world picks)")
+    a.add_argument("--policy", choices=("rejoin", "paper"), default="rejoin")
+    a.add_argument("--agent-log", default=None, metavar="FILE", help="the agent's output (default misc-agent-ID.log)")
+    a.add_argument("--no-agent", action="store_true", help="only reserve; start the agent yourself")
+    a.add_argument("--hold", type=float, default=0.0, metavar="S",
+                   help="lockstep: the world's clock waits up to S seconds for the new robot to join")
+    add_zenoh_args(p)
+    return p
+
+
+def ask(session: zenoh.Session, keys: Keys, ctl: Control, timeout: float, *, hold: float = 0.0,
+        at: int | None = None) -> dict | None:
+    """One control query.  ``hold`` (add, lockstep): the world's clock waits up to that long for the
+    robot to join; ``at``: do the kill/add at that tick instead of now."""
+    payload = wire.encode(ctl)
+    params = [f"hold={hold:g}"] if hold > 0 else []
+    if at is not None:
+        params.append(f"at={int(at)}")
+    selector = f"{keys.ctl}?{';'.join(params)}" if params else keys.ctl
+    for r in session.get(selector, payload=payload, timeout=timeout):
+        if r.ok is None:
+            continue
+        try:
+            ans = json.loads(r.ok.payload.to_bytes())
+        except (ValueError, UnicodeDecodeError):
+            continue
+        if isinstance(ans, dict):
+            return ans
+    return None
+
+
+def start_agent(args, cell) -> subprocess.Popen:
+    code = "import sys; from misc_agent.agent import main as _m; sys.exit(_m())"
+    cmd = [sys.executable, "-c", code, "--run", args.run, "--robot", args.robot, "--policy", args.policy,
+           "--start", f"{cell[0]},{cell[1]}"]
+    for ep in args.connect:
+        cmd += ["--connect", ep]
+    for ep in args.listen:
+        cmd += ["--listen", ep]
+    if args.zenoh_config:
+        cmd += ["--zenoh-config", args.zenoh_config]
+    if args.mode:
+        cmd += ["--mode", args.mode]
+    log_path = args.agent_log or f"misc-agent-{args.robot}.log"
+    with open(log_path, "ab") as log:
+        return subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
+                                start_new_session=True)
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = build_parser()
+    args = p.parse_args(argv)
+    if not valid_run_id(args.run):
+        p.error(f"bad run id {args.run!r}")
+    robot = getattr(args, "robot", "")
+    if args.command != "status" and not valid_writer_id(robot):
+        p.error(f"bad robot id {robot!r}")
+    cell = None
+    if args.command == "add" and args.at:
+        try:
+            cell = parse_cell(args.at)
+        except ValueError as e:
+            p.error(str(e))
+    if not args.connect and not args.listen and not args.zenoh_config:
+        args.connect = ["tcp/127.0.0.1:7447"]
+    mode = args.mode or "client"
+    try:
+        conf = config_from_args(args, mode)
+    except ValueError as e:
+        p.error(str(e))
+    keys = Keys(args.run)
+    session = None
+    end = time.monotonic() + args.timeout
+    while session is None:
+        try:
+            session = zenoh.open(conf)
+        except Exception as e:  # noqa: BLE001
+            if time.monotonic() > end:
+                print(f"misc-ctl: cannot reach zenoh at {', '.join(args.connect)}: {e}", file=sys.stderr)
+                return 3
+            time.sleep(0.2)
+    try:
+        ans = ask(session, keys, Control(args.command, robot or "", cell), args.timeout,
+                  hold=getattr(args, "hold", 0.0) or 0.0)
+    finally:
+        session.close()
+    if ans is None:
+        print(f"misc-ctl: no answer from the world of run {args.run!r}", file=sys.stderr)
+        return 3
+    if args.command == "add" and ans.get("ok") and not args.no_agent:
+        proc = start_agent(args, tuple(ans["cell"]))
+        ans["agent_pid"] = proc.pid
+    print(json.dumps(ans, indent=1))
+    return 0 if ans.get("ok") else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,266 @@
+"""The in-process lockstep engine: K planners and one world in one process (tests, benchmarks).
+
+Each tick every live robot's planner sees the map as it stood at the start of the tick, plus the
+announcements the other robots made with their previous action (exactly what an agent process sees
+over Zenoh in lockstep); all writes are merged after every robot has decided; then the engine moves
+the bodies.  Deterministic: the same inputs give the same report.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+
+from misc_agent.planner import Planner
+from misc_mapstore.protocol.lattice import Cell, Grid
+from misc_mapstore.protocol.messages import Action, Announce, Status
+from misc_world.core.metrics import RunRecorder
+from misc_world.core.world import RobotAction, WorldCore
+from misc_world.engines.engine import Engine
+from misc_world.engines.grid import GridWorld
+from misc_world.floorplan.plan import FloorPlan
+
+
+@dataclass(frozen=True)
+class Kill:
+    robot: str
+    tick: int
+
+
+@dataclass(frozen=True)
+class Add:
+    robot: str
+    tick: int
+    cell: Cell | None = None
+
+
+@dataclass
+class RunConfig:
+    plan: FloorPlan
+    starts: dict[str, Cell]
+    map_name: str = "map"
+    policy: str = "rejoin"
+    seed: int = 0
+    kills: Sequence[Kill] = ()
+    adds: Sequence[Add] = ()
+    max_ticks: int = 100_000
+    engine: str = "grid"
+    planner_options: dict = field(default_factory=dict)
+    grace_ticks: int | None = None  # ticks allowed after coverage completes for robots to end
+
+
+@dataclass
+class RunResult:
+    report: dict
+    grid: Grid
+    gates: dict[str, list[Cell]]
+    phases: dict[str, str]
+
+
+def run(cfg: RunConfig, *, engine: Engine | None = None,
+        on_tick: Callable[[int, WorldCore, Grid, dict[str, Planner]], None] | None = None) -> RunResult:
+    """Run one whole coverage run in this process and return its report."""
+    from misc_world.floorplan.starts import pick_add_cell, start_heading
+
+    t0 = time.perf_counter()
+    plan = cfg.plan
+    if engine is None:
+        engine = GridWorld(plan)
+    rec = RunRecorder(plan, map_name=cfg.map_name, engine=cfg.engine, clock="lockstep", seed=cfg.seed,
+                      policy=cfg.policy)
+    core = WorldCore(plan, engine, rec)
+    grid = Grid(plan.rows, plan.cols)
+    planners: dict[str, Planner] = {}
+    announces: dict[str, Announce] = {}
+
+    def join(robot: str, cell: Cell, initial: bool) -> None:
+        heading = start_heading(plan, cell)
+        core.spawn(robot, cell, heading, initial=initial)
+        planners[robot] = Planner(robot, plan.rows, plan.cols, start=cell, policy=cfg.policy,
+                                  **cfg.planner_options)
+
+    for robot, cell in sorted(cfg.starts.items(), key=lambda kv: _key(kv[0])):
+        join(robot, cell, True)
+    kills: dict[int, list[str]] = {}
+    for k in cfg.kills:
+        kills.setdefault(k.tick, []).append(k.robot)
+    adds: dict[int, list[Add]] = {}
+    for a in cfg.adds:
+        adds.setdefault(a.tick, []).append(a)
+    grace = cfg.grace_ticks if cfg.grace_ticks is not None else 2 * (plan.rows + plan.cols) + 50
+    complete_at: int | None = None
+
+    while core.tick < cfg.max_ticks:
+        t = core.tick
+        for robot in kills.get(t, ()):
+            core.fail(robot, "kill")
+        for a in adds.get(t, ()):
+            if a.robot in core.slots:
+                rec.event(t, "add-refused", a.robot, reason="id already in the run")
+                continue
+            occupied = set(engine.occupied().values())
+            cell = a.cell if a.cell is not None else pick_add_cell(plan, occupied, rec.covered)
+            if cell in occupied or not plan.is_free(cell):
+                rec.event(t, "add-refused", a.robot, reason=f"cell {list(cell)} blocked or occupied")
+                continue
+            join(a.robot, cell, False)
+        live = core.live()
+        if not live:
+            break
+        if rec.makespan is not None:
+            if complete_at is None:
+                complete_at = t
+            elif t - complete_at >= grace:
+                break
+        failed = frozenset(r for r in core.slots if r not in live)
+        decisions = {}
+        for robot in live:
+            p = planners[robot]
+            obs = core.observation(robot)
+            d = p.step(obs, grid, announces, failed)
+            decisions[robot] = d
+        actions = {}
+        for robot, d in decisions.items():
+            if d.writes:
+                grid.apply(d.writes)
+            a = planners[robot].announce(d)
+            announces[robot] = a
+            actions[robot] = RobotAction(d.action, a, 0, d.fallback, d.events)
+        core.step(actions)
+        if on_tick is not None:
+            on_tick(core.tick, core, grid, planners)
+    report = rec.report(time.perf_counter() - t0)
+    return RunResult(report, grid, {r: list(p.gates) for r, p in planners.items()},
+                     {r: p.phase for r, p in planners.items()})
+
+
+def _key(rid: str):
+    return (0, int(rid), rid) if rid.isdigit() else (1, 0, rid)
+
+
+# -- the summary table ------------------------------------------------------------------------------
+
+
+def summary_table(report: dict) -> str:
+    """A plain-text summary of a report (per robot and totals)."""
+    lines = []
+    hdr = f"{'robot':>6} {'moves':>7} {'new':>6} {'turns':>6} {'bumps':>6} {'fallback':>8}  status"
+    lines.append(hdr)
+    lines.append("-" * len(hdr))
+    for rid, r in report["robots"].items():
+        lines.append(f"{rid:>6} {r['moves']:>7} {r['new_cells']:>6} {r['turns']:>6} {r['bumps']:>6} "
+                     f"{r.get('fallback_moves', 0):>8}  {r['status']}")
+    lines.append("-" * len(hdr))
+    mk = report["makespan_ticks"]
+    lb = report["lower_bound_moves"]
+    ratio = f"{mk / lb:.2f}x" if mk and lb else "-"
+    lines.append(
+        f"map {report['map']} ({report['grid']['rows']}x{report['grid']['cols']}), engine {report['engine']}, "
+        f"policy {report.get('policy', '-')}")
+    lines.append(
+        f"coverable {report['coverable_cells']}  covered {report['covered_cells']}  "
+        f"walled off {report['walled_off_cells']}  complete {'yes' if report['complete'] else 'NO'}")
+    lines.append(
+        f"total moves {report['total_moves']}  repetition {report['repetition_rate'] * 100:.2f}%  "
+        f"makespan {mk if mk is not None else '-'} ticks  lower bound {lb} moves  ({ratio})")
+    if not report["complete"]:
+        lines.append(f"uncovered: {len(report['uncovered'])} cells, e.g. {report['uncovered'][:5]}")
+    return "\n".join(lines)
+
+
+def print_summary(report: dict, file=None) -> None:
+    """Print the summary with rich when the output is a terminal, plain text otherwise."""
+    file = file or sys.stdout
+    try:
+        from rich.console import Console
+        from rich.table import Table
+    except ImportError:  # pragma: no cover
+        print(summary_table(report), file=file)
+        return
+    console = Console(file=file, highlight=False, soft_wrap=True)
+    table = Table(title=f"MISC run on {report['map']} ({report['engine']} engine)")
+    for col in ("robot", "moves", "new cells", "turns", "bumps", "fallback", "status"):
+        table.add_column(col, justify="right" if col != "status" else "left")
+    for rid, r in report["robots"].items():
+        table.add_row(rid, str(r["moves"]), str(r["new_cells"]), str(r["turns"]), str(r["bumps"]),
+                      str(r.get("fallback_moves", 0)), r["status"])
+    console.print(table)
+    mk = report["makespan_ticks"]
+    lb = report["lower_bound_moves"]
+    console.print(
+        f"coverable {report['coverable_cells']}  covered {report['covered_cells']}  walled off "
+        f"{report['walled_off_cells']}  complete: {'yes' if report['complete'] else 'NO'}\n"
+        f"total moves {report['total_moves']}  repetition rate {report['repetition_rate'] * 100:.2f}%  "
+        f"makespan {mk if mk is not None else '-'} ticks  lower bound {lb} moves"
+        + (f"  (makespan / lower bound {mk / lb:.2f})" if mk and lb else ""))
+    if not report["complete"]:
+        console.print(f"uncovered cells: {len(report['uncovered'])}, first {report['uncovered'][:8]}")
+
+
+def status_of(report: dict) -> int:
+    return 0 if report["complete"] else 1
+
+
+def run_from_args(args) -> int:
+    """``misc-sim --engine grid ...``: build the run from parsed arguments, print, write the report."""
+    from misc_world.floorplan import MapError, load
+    from misc_world.floorplan.starts import parse_start, resolve_starts
+
+    try:
+        plan = load(args.map, args.robot_diameter)
+        overrides = dict(parse_start(s) for s in (args.start or []))
+        starts = resolve_starts(plan, args.robots, overrides)
+    except MapError as e:
+        print(f"misc-sim: {e}", file=sys.stderr)
+        return 2
+    except Exception as e:  # argparse.ArgumentTypeError from parse_start
+        print(f"misc-sim: {e}", file=sys.stderr)
+        return 2
+    for a in getattr(args, "add_events", ()):
+        if a.cell is not None and not plan.is_free(a.cell):
+            print(f"misc-sim: --add {a.robot}@{a.tick}: cell {list(a.cell)} is blocked or outside the map",
+                  file=sys.stderr)
+            return 2
+    for k in getattr(args, "kill_events", ()):
+        if k.robot not in starts and k.robot not in {a.robot for a in getattr(args, "add_events", ())}:
+            print(f"misc-sim: --kill {k.robot}@{k.tick}: no robot {k.robot} in this run", file=sys.stderr)
+            return 2
+    cfg = RunConfig(
+        plan=plan, starts=starts, map_name=args.map, policy=args.policy, seed=args.seed,
+        kills=[Kill(k.robot, k.tick) for k in getattr(args, "kill_events", ())],
+        adds=[Add(a.robot, a.tick, a.cell) for a in getattr(args, "add_events", ())],
+        max_ticks=args.max_ticks,
+    )
+    from misc_world.viz.run import hold_viewer, logger_from_args
+
+    logger = logger_from_args(args, plan, args.map)  # None unless --viewer/--connect-viewer/--serve-viewer/--rrd
+    try:
+        res = run(cfg, on_tick=logger)
+        if logger is not None:
+            logger.finish(res)
+            hold_viewer(logger)
+    finally:
+        if logger is not None:
+            logger.close()
+    report = res.report
+    if not getattr(args, "quiet", False):
+        print_summary(report)
+    if args.report:
+        with open(args.report, "w") as f:
+            json.dump(report, f, indent=1)
+            f.write("\n")
+    if getattr(args, "figure", None):
+        try:
+            from misc_world.viz.figure import render_figure
+
+            render_figure(args.figure, plan, res.grid.array, report, res.gates)
+        except Exception as e:  # the figure is a by-product: say so, keep the run's status
+            print(f"misc-sim: could not write the figure: {e}", file=sys.stderr)
+    return status_of(report)
+
+
+__all__ = ["Add", "Kill", "RunConfig", "RunResult", "run", "run_from_args", "summary_table", "print_summary",
+           "Action", "Status"]

@@ -1,0 +1,508 @@
+"""misc-sim: a whole MISC system on this machine.
+
+Default (physics engine over Zenoh): picks a free port on 127.0.0.1 (or ``--listen``), starts
+``misc-mapstore`` (its embedded Zenoh router listens there), ``misc-world run`` and one ``misc-agent``
+process per robot, all connecting to that router; waits for the report (bounded by ``--timeout``),
+prints the summary, writes ``--report``, stops every process it started (by pid: SIGTERM, SIGKILL after
+a grace) and exits 0 only on complete coverage (1 incomplete or failed, 2 bad input).
+
+``--kill ID@TICK`` and ``--add ID@TICK[=ROW,COL]`` (repeatable) are scheduled in the world first
+(ctl ``kill``/``add`` with ``?at=TICK``): the robot fails exactly before tick TICK is planned, as in the
+in-process engine, and a lockstep clock stops at TICK until the added robot has joined (at most
+30 s, its cell chosen by the world then unless given), so both engines give the same run.  When the
+clock gets there, misc-sim SIGKILLs the agent's process / starts the new agent process.  ``--engine grid`` runs the
+exact in-process engine instead (``misc_world.launch.inprocess``); ``--world-engine grid`` keeps the processes
+but puts the exact grid engine inside the world process.
+
+Rerun (``misc_mapstore.viz.stream``): every process logs into one recording (application ``misc``, the run id
+as recording id).  ``--viewer`` / ``--serve-viewer PORT`` spawn the native viewer / serve the web viewer
+once, here, and every child gets ``--connect-viewer`` to it (``--connect-viewer URL``: to the user's
+viewer); ``--rrd FILE`` with ``{process}`` in FILE gives every child its own file (``run-world.rrd``,
+``run-store.rrd``, ``run-agent-1.rrd`` ...), a FILE without it is written by the world alone.
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import json
+import os
+import shutil
+import signal
+import socket
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from pathlib import Path
+
+from misc_mapstore.protocol.keys import Keys, valid_run_id
+from misc_world.launch.sim_args import parse_args
+
+GRACE_S = 5.0
+ADD_HOLD_S = 30.0  # an added robot: the lockstep clock waits this long at most for its process to join
+
+
+def module_cmd(module: str, *args) -> list[str]:
+    """Run ``module.main()`` with ``args`` as argv in this interpreter (no console script needed)."""
+    code = f"import sys; from {module} import main as _m; sys.exit(_m())"
+    return [sys.executable, "-c", code, *map(str, args)]
+
+
+def free_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _port_of(endpoint: str) -> tuple[str, int] | None:
+    try:
+        proto, rest = endpoint.split("/", 1)
+        host, port = rest.rsplit(":", 1)
+        return host.strip("[]"), int(port.split("#", 1)[0])
+    except ValueError:
+        return None
+
+
+def wait_port(host: str, port: int, timeout: float) -> bool:
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        try:
+            with socket.create_connection((host, port), timeout=0.2):
+                return True
+        except OSError:
+            time.sleep(0.05)
+    return False
+
+
+class Processes:
+    """The processes this run started, stopped by pid."""
+
+    def __init__(self, log_dir: Path) -> None:
+        self.log_dir = log_dir
+        self.procs: dict[str, subprocess.Popen] = {}
+
+    def start(self, name: str, cmd: list[str]) -> subprocess.Popen:
+        with open(self.log_dir / f"{name}.log", "ab") as log:
+            env = dict(os.environ, PYTHONUNBUFFERED="1")
+            p = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
+                                 env=env, start_new_session=True)
+        self.procs[name] = p
+        return p
+
+    def kill(self, name: str, sig: int = signal.SIGKILL) -> bool:
+        p = self.procs.get(name)
+        if p is None or p.poll() is not None:
+            return False
+        try:
+            os.kill(p.pid, sig)
+        except ProcessLookupError:
+            return False
+        return True
+
+    def stop(self, names: list[str], grace: float = GRACE_S) -> None:
+        live = [(n, self.procs[n]) for n in names if n in self.procs and self.procs[n].poll() is None]
+        for _, p in live:
+            for sig in (signal.SIGCONT, signal.SIGTERM):
+                with contextlib.suppress(ProcessLookupError):
+                    os.kill(p.pid, sig)
+        end = time.monotonic() + grace
+        for _, p in live:
+            try:
+                p.wait(timeout=max(0.05, end - time.monotonic()))
+            except subprocess.TimeoutExpired:
+                with contextlib.suppress(ProcessLookupError):
+                    os.kill(p.pid, signal.SIGKILL)
+                p.wait(timeout=5)
+
+    def stop_all(self) -> None:
+        agents = [n for n in self.procs if n.startswith("agent-")]
+        self.stop(agents)
+        self.stop(["world"])
+        self.stop([n for n in self.procs if n not in agents and n != "world"])
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = parse_args(argv)
+    if args.engine == "grid":
+        from misc_world.launch.inprocess import run_from_args
+
+        return run_from_args(args)
+    return run_distributed(args)
+
+
+def run_distributed(args) -> int:
+    from misc_world.floorplan import MapError, load
+    from misc_world.floorplan.starts import parse_start, resolve_starts
+
+    try:
+        plan = load(args.map, args.robot_diameter)
+        overrides = dict(parse_start(s) for s in (args.start or []))
+        starts = resolve_starts(plan, args.robots, overrides)
+    except (MapError, ValueError) as e:  # ArgumentTypeError is a ValueError... not quite: catch both
+        print(f"misc-sim: {e}", file=sys.stderr)
+        return 2
+    except Exception as e:  # noqa: BLE001 - argparse.ArgumentTypeError from parse_start
+        print(f"misc-sim: {e}", file=sys.stderr)
+        return 2
+    known = set(starts) | {a.robot for a in args.add_events}
+    for k in args.kill_events:
+        if k.robot not in known:
+            print(f"misc-sim: --kill {k.robot}@{k.tick}: no robot {k.robot} in this run", file=sys.stderr)
+            return 2
+    for a in args.add_events:
+        if a.cell is not None and not plan.is_free(a.cell):
+            print(f"misc-sim: --add {a.robot}@{a.tick}: cell {list(a.cell)} is blocked or outside the map",
+                  file=sys.stderr)
+            return 2
+        if a.robot in starts:
+            print(f"misc-sim: --add {a.robot}@{a.tick}: robot {a.robot} is already in the run", file=sys.stderr)
+            return 2
+    run = args.run or f"sim-{os.getpid()}"
+    if not valid_run_id(run):
+        print(f"misc-sim: bad run id {run!r}", file=sys.stderr)
+        return 2
+    endpoint = args.listen or f"tcp/127.0.0.1:{free_port()}"
+    hp = _port_of(endpoint)
+    own_logs = args.log_dir is None
+    log_dir = Path(args.log_dir or tempfile.mkdtemp(prefix="misc-sim-"))
+    log_dir.mkdir(parents=True, exist_ok=True)
+    procs = Processes(log_dir)
+    stop = threading.Event()
+    old = {s: signal.signal(s, lambda *_: stop.set()) for s in (signal.SIGINT, signal.SIGTERM)}
+    session = None
+    report = None
+    final_grid = None
+    viz = None
+    try:
+        viz, viewer_url = _viewer(args, run)  # the viewer spawned / served once; every child connects
+
+        def viewer_opts(process: str) -> list[str]:
+            return _child_viewer_opts(args, process, viewer_url, run)
+
+        store_cmd = ["--listen", endpoint, "--run", run, "--map", args.map, *viewer_opts("store")]
+        if args.robot_diameter is not None:
+            store_cmd += ["--robot-diameter", args.robot_diameter]
+        if args.data_dir:
+            store_cmd += ["--data-dir", args.data_dir]
+        procs.start("mapstore", module_cmd("misc_mapstore.store.service", *store_cmd))
+        if hp is not None and not wait_port(hp[0], hp[1], 30.0):
+            print(f"misc-sim: the store did not listen on {endpoint} (log {log_dir / 'mapstore.log'})",
+                  file=sys.stderr)
+            return 1
+        session = _client_session(endpoint)
+        watcher = Watcher(session, Keys(run), plan.rows, plan.cols,
+                          follow_clock=bool(args.kill_events or args.add_events))
+        world_cmd = ["run", "--map", args.map, "--connect", endpoint, "--run", run, "--robots", args.robots,
+                     "--clock", args.clock, "--rtf", args.rtf, "--deadline", args.deadline,
+                     "--rejoin-grace", args.rejoin_grace,
+                     "--max-ticks", args.max_ticks, "--seed", args.seed,
+                     "--engine", args.world_engine or "physics"]
+        for s in args.start or []:
+            world_cmd += ["--start", s]
+        world_viewer = viewer_opts("world")
+        if world_viewer and _world_takes(world_viewer):
+            world_cmd += world_viewer
+        elif world_viewer:
+            print("misc-sim: this misc-world has no viewer options; the world logs nothing to Rerun",
+                  file=sys.stderr)
+        if args.robot_diameter is not None:
+            world_cmd += ["--robot-diameter", args.robot_diameter]
+        procs.start("world", module_cmd("misc_world.node.cli", *world_cmd))
+
+        def agent_cmd(rid: str, cell=None) -> list[str]:
+            a = ["--connect", endpoint, "--run", run, "--robot", rid, "--policy", args.policy,
+                 *viewer_opts(f"agent-{rid}")]
+            if cell is not None:
+                a += ["--start", f"{cell[0]},{cell[1]}"]
+            return module_cmd("misc_agent.agent", *a)
+
+        # kills and adds are scheduled in the world (exact ticks, as in the in-process engine); the
+        # processes are killed / started when the clock gets there
+        if (args.kill_events or args.add_events) and not watcher.wait_world(30.0):
+            print(f"misc-sim: the world did not come up (log {log_dir / 'world.log'})", file=sys.stderr)
+            return 1
+        # every event must be scheduled before the first robot starts (else the clock could pass its
+        # tick first): retry a lost or slow answer (scheduling twice is harmless), give up with status 1
+        events = [("kill", k.robot, None, k.tick, 0.0) for k in args.kill_events] + \
+                 [("add", a.robot, a.cell, a.tick, ADD_HOLD_S) for a in args.add_events]
+        for what, rid, cell, at, hold in events:
+            ans = None
+            for _ in range(3):
+                ans = watcher.ctl(what, rid, cell, at=at, hold=hold)
+                if ans is not None:
+                    break
+            if ans is None or not ans.get("ok"):
+                print(f"misc-sim: cannot schedule --{what} {rid}@{at}: {ans or 'no answer from the world'}",
+                      file=sys.stderr)
+                return 1
+        for rid in starts:
+            procs.start(f"agent-{rid}", agent_cmd(rid))
+        kills = sorted(args.kill_events, key=lambda k: k.tick)
+        adds = sorted(args.add_events, key=lambda a: a.tick)
+        t_end = time.monotonic() + args.timeout
+        last_line = 0.0
+        while not stop.is_set():
+            report = watcher.report
+            if report is not None:
+                break
+            now = time.monotonic()
+            if now > t_end:
+                print(f"misc-sim: no report within --timeout {args.timeout:.0f}s (logs in {log_dir})",
+                      file=sys.stderr)
+                break
+            if procs.procs["world"].poll() is not None:
+                report = watcher.fetch_report(2.0)
+                if report is None:
+                    print(f"misc-sim: the world exited ({procs.procs['world'].returncode}) without a report "
+                          f"(log {log_dir / 'world.log'})", file=sys.stderr)
+                break
+            tick = watcher.tick
+            while kills and tick >= kills[0].tick:
+                k = kills.pop(0)
+                ok = procs.kill(f"agent-{k.robot}")
+                print(f"misc-sim: tick {tick}: SIGKILL robot {k.robot}" + ("" if ok else " (not running)"),
+                      flush=True)
+            while adds and tick >= adds[0].tick:
+                a = adds.pop(0)
+                procs.start(f"agent-{a.robot}", agent_cmd(a.robot, a.cell))
+                print(f"misc-sim: tick {tick}: started robot {a.robot}", flush=True)
+            if not args.quiet and now - last_line > 5.0 and watcher.progress is not None and \
+                    watcher.progress.coverable:
+                last_line = now
+                pr = watcher.progress
+                print(f"misc-sim: tick {pr.tick}  covered {pr.covered}/{pr.coverable}  live {','.join(pr.live)}",
+                      flush=True)
+            watcher.changed.wait(0.05)
+            watcher.changed.clear()
+    finally:
+        if session is not None:
+            if report is not None and getattr(args, "figure", None):
+                final_grid = _store_grid(session, Keys(run), plan.rows, plan.cols)
+            watcher.close()
+            session.close()
+        procs.stop_all()
+        for s, h in old.items():
+            signal.signal(s, h)
+        if viz is not None:
+            _hold_viewer(viz, report is not None)  # Ctrl-C works again here
+            viz.close()
+    if report is None:
+        if stop.is_set():
+            print("misc-sim: interrupted; every process stopped", file=sys.stderr)
+        return 1
+    if not args.quiet:
+        from misc_world.launch.inprocess import print_summary
+
+        print_summary(report)
+    if args.report:
+        Path(args.report).parent.mkdir(parents=True, exist_ok=True)
+        Path(args.report).write_text(json.dumps(report, indent=1) + "\n")
+    if getattr(args, "figure", None):
+        _write_figure(args.figure, plan, final_grid, report)
+    if report.get("complete"):
+        if own_logs:
+            shutil.rmtree(log_dir, ignore_errors=True)
+        return 0
+    print(f"misc-sim: coverage incomplete (logs in {log_dir})", file=sys.stderr)
+    return 1
+
+
+def _store_grid(session, keys: Keys, rows: int, cols: int, timeout: float = 3.0):
+    """The store's grid at the end of the run (a snapshot query), or None."""
+    from misc_mapstore.protocol import codec as wire
+    from misc_mapstore.protocol.messages import SyncReply, SyncRequest
+
+    try:
+        for r in session.get(keys.sync, payload=wire.encode(SyncRequest({}, True)), timeout=timeout):
+            if r.ok is None:
+                continue
+            reply = wire.decode(r.ok.payload.to_bytes(), SyncReply, rows=rows, cols=cols)
+            if reply.snapshot is not None:
+                return reply.snapshot.array().copy()
+    except Exception:  # noqa: BLE001 - the figure then uses the report's paths
+        return None
+    return None
+
+
+def _write_figure(path: str, plan, grid, report: dict) -> None:
+    """The picture of the finished run; from the report's paths when the store's grid is missing."""
+    try:
+        from misc_world.viz.figure import grid_from_report, render_figure
+
+        if grid is None:
+            grid = grid_from_report(plan, report)
+        Path(path).parent.mkdir(parents=True, exist_ok=True)
+        render_figure(path, plan, grid, report)
+    except Exception as e:  # a by-product: say so, keep the run's status
+        print(f"misc-sim: could not write the figure: {e}", file=sys.stderr)
+
+
+def _viewer(args, run: str):
+    """Rerun: misc-sim spawns the native viewer / serves the web viewer once (``--viewer``,
+    ``--serve-viewer``) and every child connects to it.  Returns (the sim's own Viz holding the viewer
+    server, or None; the URL the children pass as ``--connect-viewer``, or None)."""
+    if not (getattr(args, "viewer", False) or getattr(args, "serve_viewer", None) is not None):
+        return None, None
+    try:
+        from misc_mapstore.viz.stream import Viz
+    except ImportError:
+        return None, None
+    ns = argparse.Namespace(viewer=getattr(args, "viewer", False), serve_viewer=getattr(args, "serve_viewer", None),
+                            bind=getattr(args, "bind", None), connect_viewer=None, rrd=None, recording_id=run)
+    viz = Viz.from_args(ns, recording_id=run, process="sim")
+    return viz, getattr(viz, "connect_url", None)
+
+
+def _child_viewer_opts(args, process: str, url: str | None, run: str) -> list[str]:
+    """The Rerun options of one child (``misc_mapstore.viz.options.child_viewer_argv``): --connect-viewer
+    (the viewer above or the user's), --rrd when FILE holds {process} (else the world's only), and
+    --recording-id (default the run id)."""
+    from misc_mapstore.viz.options import child_viewer_argv
+
+    return child_viewer_argv(args, process, connect_url=url, recording_id=run)
+
+
+def _hold_viewer(viz, ran: bool) -> None:
+    """After a run whose web viewer this misc-sim serves: keep it up until Ctrl-C on a terminal."""
+    if not ran or getattr(viz, "server", None) is None:
+        return
+    import types
+
+    from misc_world.viz.run import hold_viewer
+
+    with contextlib.suppress(KeyboardInterrupt):
+        hold_viewer(types.SimpleNamespace(viz=viz))
+
+
+def _world_takes(opts: list[str]) -> bool:
+    """Whether ``misc-world run`` accepts these options (its parser is misc_world.node.cli's)."""
+    import contextlib
+    import io
+
+    try:
+        from misc_world.node.cli import build_parser
+    except ImportError:
+        return False
+    with contextlib.redirect_stderr(io.StringIO()):
+        try:
+            build_parser().parse_args(["run", "--map", "x", *opts])
+        except SystemExit:
+            return False
+    return True
+
+
+def _client_session(endpoint: str):
+    import zenoh
+
+    from misc_mapstore.zenoh_cfg import session_config
+
+    conf = session_config("client", connect=[endpoint])
+    end = time.monotonic() + 20.0
+    while True:
+        try:
+            return zenoh.open(conf)
+        except Exception:  # noqa: BLE001
+            if time.monotonic() > end:
+                raise
+            time.sleep(0.2)
+
+
+class Watcher:
+    """Follows the run: the clock (for --kill/--add), progress and the report."""
+
+    def __init__(self, session, keys: Keys, rows: int, cols: int, *, follow_clock: bool = True) -> None:
+        from misc_mapstore.protocol import codec as wire
+        from misc_mapstore.protocol.messages import Progress, Tick
+
+        self.session = session
+        self.keys = keys
+        self.tick = -1
+        self.progress = None
+        self.report: dict | None = None
+        self.changed = threading.Event()
+
+        def on_tick(s):
+            try:
+                t = wire.decode(s.payload.to_bytes(), Tick, rows=rows, cols=cols)
+            except wire.WireError:
+                return
+            self.tick = max(self.tick, t.tick)
+            self.changed.set()
+
+        def on_progress(s):
+            try:
+                self.progress = wire.decode(s.payload.to_bytes(), Progress)
+            except wire.WireError:
+                return
+            self.tick = max(self.tick, self.progress.tick)
+
+        def on_report(s):
+            rep = _report_of(s.payload.to_bytes())
+            if rep is not None:
+                self.report = rep
+                self.changed.set()
+
+        # the clock itself only when processes must be killed or started at a tick (decoding every
+        # Tick costs this process as much CPU as a robot's planner); progress carries the tick too
+        self._subs = [
+            session.declare_subscriber(keys.progress, on_progress),
+            session.declare_subscriber(keys.report, on_report),
+        ]
+        if follow_clock:
+            self._subs.append(session.declare_subscriber(keys.tick, on_tick))
+
+    def ctl(self, command: str, robot: str, cell, *, at: int | None = None, hold: float = 0.0) -> dict | None:
+        from misc_mapstore.protocol.messages import Control
+        from misc_world.launch.ctl import ask
+
+        try:
+            return ask(self.session, self.keys, Control(command, robot, cell), 5.0, hold=hold, at=at)
+        except Exception:  # noqa: BLE001
+            return None
+
+    def wait_world(self, timeout: float) -> bool:
+        end = time.monotonic() + timeout
+        while time.monotonic() < end:
+            try:
+                if any(r.ok is not None for r in self.session.liveliness().get(self.keys.world_token, timeout=1.0)):
+                    return True
+            except Exception:  # noqa: BLE001
+                pass
+            time.sleep(0.1)
+        return False
+
+    def fetch_report(self, timeout: float) -> dict | None:
+        if self.report is not None:
+            return self.report
+        try:
+            for r in self.session.get(self.keys.report, timeout=timeout):
+                if r.ok is not None:
+                    rep = _report_of(r.ok.payload.to_bytes())
+                    if rep is not None:
+                        self.report = rep
+                        return rep
+        except Exception:  # noqa: BLE001
+            return None
+        return self.report
+
+    def close(self) -> None:
+        for s in self._subs:
+            with contextlib.suppress(Exception):
+                s.undeclare()
+        self._subs = []
+
+
+def _report_of(data: bytes) -> dict | None:
+    try:
+        rep = json.loads(data)
+    except (ValueError, UnicodeDecodeError):
+        return None
+    if isinstance(rep, dict) and rep.get("schema") == "misc-report/1":
+        return rep
+    return None
+
+
+if __name__ == "__main__":
+    sys.exit(main())

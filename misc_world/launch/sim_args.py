@@ -1,0 +1,134 @@
+"""Command-line arguments of ``misc-sim``, shared by the distributed path and the in-process grid path.
+
+One parser, one Namespace: ``map, robots, seed, start (list of "ID=ROW,COL"), robot_diameter, kill (list
+of "ID@TICK"), add (list of "ID@TICK[=ROW,COL]"), max_ticks, report, policy, engine, figure`` plus the
+distributed options (``clock, rtf, deadline, listen, run, timeout, data_dir, viewer ...``).  Both paths
+read kill/add events through :func:`parse_kill` and :func:`parse_add`.
+"""
+
+from __future__ import annotations
+
+import argparse
+import re
+from dataclasses import dataclass
+
+from misc_mapstore.protocol.lattice import Cell, valid_writer_id
+
+_EVENT_RE = re.compile(r"^\s*([^@=\s]+)\s*@\s*(\d+)\s*(?:=\s*(-?\d+)\s*,\s*(-?\d+)\s*)?$")
+
+
+@dataclass(frozen=True, slots=True)
+class KillAt:
+    robot: str
+    tick: int
+
+
+@dataclass(frozen=True, slots=True)
+class AddAt:
+    robot: str
+    tick: int
+    cell: Cell | None = None
+
+
+def _parse_event(text: str, what: str, allow_cell: bool) -> tuple[str, int, Cell | None]:
+    m = _EVENT_RE.match(text or "")
+    form = "ID@TICK[=ROW,COL]" if allow_cell else "ID@TICK"
+    if m is None:
+        raise ValueError(f"bad --{what} {text!r}: expected {form}")
+    robot, tick, r, c = m.group(1), int(m.group(2)), m.group(3), m.group(4)
+    if not valid_writer_id(robot):
+        raise ValueError(f"bad --{what} {text!r}: robot id must be letters, digits, '_', '.', '-'")
+    if r is not None and not allow_cell:
+        raise ValueError(f"bad --{what} {text!r}: expected {form} (a kill takes no cell)")
+    cell = (int(r), int(c)) if r is not None else None
+    if cell is not None and (cell[0] < 0 or cell[1] < 0):
+        raise ValueError(f"bad --{what} {text!r}: negative cell")
+    return robot, tick, cell
+
+
+def parse_kill(text: str) -> KillAt:
+    """``"2@150"`` -> KillAt("2", 150); ValueError with a clear message otherwise."""
+    robot, tick, _ = _parse_event(text, "kill", allow_cell=False)
+    return KillAt(robot, tick)
+
+
+def parse_add(text: str) -> AddAt:
+    """``"4@100"`` or ``"4@100=3,7"`` -> AddAt("4", 100, (3, 7) | None)."""
+    robot, tick, cell = _parse_event(text, "add", allow_cell=True)
+    return AddAt(robot, tick, cell)
+
+
+def parse_cell(text: str) -> Cell:
+    """``"ROW,COL"`` -> (row, col)."""
+    m = re.match(r"^\s*(\d+)\s*,\s*(\d+)\s*$", text or "")
+    if m is None:
+        raise ValueError(f"bad cell {text!r}: expected ROW,COL")
+    return (int(m.group(1)), int(m.group(2)))
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="misc-sim",
+        description="Run a whole MISC coverage system on this machine: store, world and one process per robot "
+        "(default), or the in-process grid engine (--engine grid).",
+    )
+    p.add_argument("--map", required=True, help="map: a built-in name (paper, ...), an ASCII .txt or a ROS .yaml")
+    p.add_argument("--robots", type=int, default=3, help="number of robots at the start (default 3)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--start", action="append", default=[], metavar="ID=ROW,COL",
+                   help="start cell of a robot (repeatable); otherwise the map's marks, then free cells")
+    p.add_argument("--robot-diameter", type=float, default=None, help="robot diameter in map units")
+    p.add_argument("--kill", action="append", default=[], metavar="ID@TICK",
+                   help="SIGKILL robot ID's process when the run reaches TICK (repeatable)")
+    p.add_argument("--add", action="append", default=[], metavar="ID@TICK[=ROW,COL]",
+                   help="start a new robot process at TICK (repeatable)")
+    p.add_argument("--max-ticks", type=int, default=20000)
+    p.add_argument("--report", default=None, metavar="FILE", help="write the misc-report/1 JSON here")
+    p.add_argument("--policy", choices=("rejoin", "paper"), default="rejoin")
+    p.add_argument("--engine", choices=("physics", "grid"), default="physics",
+                   help="physics: pymunk world over Zenoh with one process per robot (default); "
+                   "grid: the exact in-process engine")
+    p.add_argument("--figure", default=None, metavar="FILE",
+                   help="write a PNG of the finished run: cells by state, each robot's path, summary")
+    # distributed system
+    p.add_argument("--world-engine", choices=("physics", "grid"), default=None,
+                   help="engine inside the world process (default: physics); --world-engine grid runs the "
+                   "distributed system over the exact grid engine")
+    p.add_argument("--clock", choices=("lockstep", "realtime"), default="lockstep")
+    p.add_argument("--rtf", type=float, default=1.0, help="real-time factor of the realtime clock")
+    p.add_argument("--deadline", type=float, default=2.0, help="lockstep: seconds a robot has to act")
+    p.add_argument("--rejoin-grace", type=float, default=0.0, metavar="S",
+                   help="seconds a lost robot (token gone, deadline missed) may come back to its body "
+                   "(default 0: lost is final; a --kill is always final)")
+    p.add_argument("--listen", default=None, metavar="ENDPOINT",
+                   help="endpoint of the store's router (default tcp/127.0.0.1:<free port>)")
+    p.add_argument("--run", default=None, help="run id (default: sim-<pid>)")
+    p.add_argument("--data-dir", default=None, help="the store's persistence directory")
+    p.add_argument("--timeout", type=float, default=600.0, help="wall-clock limit of the whole run, seconds")
+    p.add_argument("--log-dir", default=None, help="write each process's output to a file here")
+    p.add_argument("--quiet", action="store_true", help="no summary table")
+    # Rerun (misc_mapstore.viz.options: no rerun import): misc-sim spawns / serves the viewer once and
+    # gives every process (store, world, agents) --connect-viewer, --recording-id = the run id, and
+    # --rrd FILE when FILE holds {process} (each its own file), else --rrd to the world only
+    from misc_mapstore.viz.options import RUN_RRD_HELP, add_viewer_args
+
+    add_viewer_args(p, rrd_help=RUN_RRD_HELP)
+    return p
+
+
+def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
+    """Parse and validate; exits with status 2 and one clear line on bad input."""
+    p = build_parser()
+    args = p.parse_args(argv)
+    try:
+        args.kill_events = [parse_kill(k) for k in args.kill]
+        args.add_events = [parse_add(a) for a in args.add]
+    except ValueError as e:
+        p.error(str(e))
+    if args.robots < 0:
+        p.error("--robots must be >= 0")
+    if args.robots == 0 and not args.add_events:
+        p.error("no robot: give --robots K (K >= 1) or at least one --add ID@TICK")
+    if args.rtf <= 0:
+        p.error("--rtf must be > 0")
+    return args

@@ -1,0 +1,163 @@
+"""``misc-world``: inspect floor plans (``show``, ``maps``) and run the world process (``run``).
+
+``misc-world show MAP`` prints the rasterised grid (``#`` blocked, ``.`` free, start ids; ids of
+two or more digits show as ``*``), then the grid size, cell size and the blocked, free and coverable
+cell counts.  Bad input prints one line on stderr and exits with status 2.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from collections.abc import Sequence
+
+import numpy as np
+
+from misc_mapstore.viz.options import add_viewer_args
+from misc_world.floorplan import MapError, builtin_description, builtin_names, load, to_ascii
+from misc_world.floorplan.groundtruth import coverable
+from misc_world.floorplan.starts import parse_start, resolve_starts
+
+EXIT_BAD_INPUT = 2
+
+
+def _positive_float(text: str) -> float:
+    try:
+        x = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
+    if not (x > 0 and np.isfinite(x)):
+        raise argparse.ArgumentTypeError(f"must be a positive number, got {text!r}")
+    return x
+
+
+def _count(text: str) -> int:
+    try:
+        n = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not an integer: {text!r}") from None
+    if n < 0:
+        raise argparse.ArgumentTypeError(f"must be >= 0, got {text!r}")
+    return n
+
+
+def show_text(spec: str, robot_diameter: float | None = None, robots: int | None = None,
+              overrides: dict[str, tuple[int, int]] | None = None) -> str:
+    """What ``misc-world show`` prints; raises MapError on bad input."""
+    plan = load(spec, robot_diameter)
+    overrides = overrides or {}
+    if robots is None:
+        marked = max((int(k) for k in plan.starts), default=0)
+        robots = max(marked, max((int(k) for k in overrides), default=0), 1)
+    starts = resolve_starts(plan, robots, overrides)
+    cover = coverable(plan, starts)
+    blocked = int(plan.blocked.sum())
+    lines = [to_ascii(plan, starts), ""]
+    lines.append(f"map:        {plan.name} ({plan.source or spec})")
+    lines.append(f"grid:       {plan.rows} rows x {plan.cols} cols")
+    lines.append(f"cell size:  {plan.cell_size:g}")
+    lines.append(f"blocked:    {blocked}")
+    lines.append(f"free:       {plan.rows * plan.cols - blocked}")
+    lines.append(f"coverable:  {int(cover.sum())}")
+    if plan.edge_blocked:
+        lines.append(f"edge-blocked pairs: {len(plan.edge_blocked)}")
+    lines.append("starts:     " + ", ".join(f"{k}={r},{c}" for k, (r, c) in starts.items())
+                 + "  (row,col, 0-based)")
+    return "\n".join(lines)
+
+
+def _cmd_show(args: argparse.Namespace) -> int:
+    overrides = dict(args.start or [])
+    text = show_text(args.map, args.robot_diameter, args.robots, overrides)
+    sys.stdout.write(text + "\n")
+    return 0
+
+
+def _cmd_maps(args: argparse.Namespace) -> int:
+    for name in builtin_names():
+        sys.stdout.write(f"{name:10s} {builtin_description(name)}\n")
+    return 0
+
+
+def _cmd_run(args: argparse.Namespace) -> int:
+    try:
+        import misc_world.node.node as world
+    except ModuleNotFoundError as exc:
+        if exc.name != "misc_world.node.node":
+            raise
+        sys.stderr.write("misc-world: error: the world process (misc_world.node.node) is not installed\n")
+        return EXIT_BAD_INPUT
+    rc = world.run_main(args)
+    return int(rc or 0)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="misc-world", description="MISC world: floor plans and simulation.")
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+
+    show = sub.add_parser("show", help="print a rasterised floor plan and its cell counts")
+    show.add_argument("map", metavar="MAP", help="built-in name or file (.txt, .yaml, .json)")
+    show.add_argument("--robot-diameter", type=_positive_float, default=None, metavar="D",
+                      help="cell size in map units (default 20; 0.2 m for ROS maps)")
+    show.add_argument("--robots", type=_count, default=None, metavar="K",
+                      help="number of robots whose starts to show (default: the map's marks)")
+    show.add_argument("--start", type=parse_start, action="append", metavar="ID=ROW,COL",
+                      help="override a start cell (0-based row and column); repeatable")
+    show.set_defaults(handler=_cmd_show)
+
+    maps = sub.add_parser("maps", help="list the built-in scenarios")
+    maps.set_defaults(handler=_cmd_maps)
+
+    run = sub.add_parser("run", help="run the world process (physics, clock, ground truth) over Zenoh")
+    run.add_argument("--map", required=True, metavar="MAP", help="built-in name or file")
+    run.add_argument("--connect", action="append", default=[], metavar="ENDPOINT",
+                     help="Zenoh endpoint to connect to, e.g. tcp/127.0.0.1:7447; repeatable")
+    run.add_argument("--listen", action="append", default=[], metavar="ENDPOINT",
+                     help="Zenoh endpoint to listen on; repeatable")
+    run.add_argument("--run", default="misc", metavar="RUN_ID", help="run id in the key space (default misc)")
+    run.add_argument("--robots", type=_count, default=0, metavar="K", help="expected robot count (default 0)")
+    run.add_argument("--robot-diameter", type=_positive_float, default=None, metavar="D",
+                     help="cell size in map units (default 20; 0.2 m for ROS maps)")
+    run.add_argument("--clock", choices=("lockstep", "realtime"), default="lockstep")
+    run.add_argument("--rtf", type=_positive_float, default=1.0, metavar="X", help="real-time factor")
+    run.add_argument("--deadline", type=_positive_float, default=2.0, metavar="S",
+                     help="seconds a robot has to act in a lockstep tick")
+    run.add_argument("--max-ticks", type=_count, default=100000, metavar="N")
+    run.add_argument("--report", default=None, metavar="FILE", help="write the run report (JSON) here")
+    run.add_argument("--seed", type=int, default=0, metavar="N")
+    run.add_argument("--engine", choices=("physics", "grid"), default="physics")
+    run.add_argument("--start", type=parse_start, action="append", default=[], metavar="ID=ROW,COL",
+                     help="override a start cell (0-based row and column); repeatable")
+    # Read by misc_world.node.node.run_main and misc_mapstore.zenoh_cfg.config_from_args (same names as
+    # zenoh_cfg.add_zenoh_args, defined here so `show` does not import zenoh).
+    run.add_argument("--mode", choices=("peer", "client", "router"), default=None,
+                     help="zenoh session mode (default: client with --connect, router with only --listen)")
+    run.add_argument("--zenoh-config", default=None, metavar="FILE", help="json5 zenoh config loaded first")
+    # Rerun: --viewer, --connect-viewer, --serve-viewer, --bind, --rrd ('{process}' -> world),
+    # --recording-id (default: the run id); misc_mapstore.viz.options does not import rerun
+    add_viewer_args(run)
+    run.add_argument("--policy", choices=("rejoin", "paper"), default="rejoin",
+                     help="what a robot added or stopped does (recorded in the report)")
+    run.add_argument("--linger", type=float, default=2.0, metavar="S",
+                     help="seconds the report stays queryable after the run")
+    run.add_argument("--rejoin-grace", type=float, default=0.0, metavar="S",
+                     help="seconds a lost robot's body and slot wait for it to rejoin (default 0: lost is final)")
+    run.add_argument("--log-level", default="INFO", metavar="LEVEL")
+    run.set_defaults(handler=_cmd_run)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return args.handler(args)
+    except MapError as exc:
+        sys.stderr.write(f"misc-world: error: {exc}\n")
+        return EXIT_BAD_INPUT
+    except BrokenPipeError:
+        return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,1 @@
+"""The world's pictures: Rerun logging of a run and the PNG figure."""
