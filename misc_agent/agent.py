@@ -45,8 +45,9 @@ import zenoh
 
 from misc_agent.planner import Planner
 from misc_mapstore.protocol import codec as wire
+from misc_mapstore.protocol.cells import Cell, parse_cell, robot_order
 from misc_mapstore.protocol.keys import Keys, valid_run_id
-from misc_mapstore.protocol.lattice import Cell, Snapshot, valid_writer_id
+from misc_mapstore.protocol.lattice import Snapshot, valid_writer_id
 from misc_mapstore.protocol.messages import (
     Action,
     ActionMsg,
@@ -291,7 +292,7 @@ class Agent:
         required = {r: tr.delta_seq for r, tr in tick.robots.items() if r != self.robot}
         if not self._apply(required):
             return None if not self.stop_event.is_set() else EXIT_OK
-        others = {r: tick.robots[r].announce for r in sorted(tick.robots, key=_key)
+        others = {r: tick.robots[r].announce for r in sorted(tick.robots, key=robot_order)
                   if r != self.robot and tick.robots[r].announce is not None}
         failed = frozenset(set(tick.robots) - set(tick.live) - {self.robot})
         p = self.planner
@@ -463,18 +464,11 @@ def finish_dump(agent: Agent, path: str, wait: float) -> None:
              "converged" if ok else "NOT converged", agent.client.versions)
 
 
-def _key(rid: str):
-    return (0, int(rid), rid) if rid.isdigit() else (1, 0, rid)
-
-
 def _cell(text: str) -> Cell:
     try:
-        r, c = (int(x) for x in text.split(","))
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"bad cell {text!r}: expected ROW,COL") from None
-    if r < 0 or c < 0:
-        raise argparse.ArgumentTypeError(f"bad cell {text!r}: row and column must be >= 0")
-    return (r, c)
+        return parse_cell(text)
+    except ValueError as e:
+        raise argparse.ArgumentTypeError(str(e)) from None
 
 
 def build_parser() -> argparse.ArgumentParser:

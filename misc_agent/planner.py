@@ -60,8 +60,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from misc_mapstore.protocol.lattice import COVERED, OBSTACLE, PLANNED, UNKNOWN, Cell, CellWrite, Grid
-from misc_mapstore.protocol.messages import STEPS, Action, Announce, Observation, Phase
+from misc_mapstore.protocol.cells import STEPS, Cell, robot_order, step
+from misc_mapstore.protocol.lattice import COVERED, OBSTACLE, PLANNED, UNKNOWN, CellWrite, Grid
+from misc_mapstore.protocol.messages import Action, Announce, Observation, Phase
 
 POLICIES = ("rejoin", "paper")
 # phase names as plain strings (an enum's .value is a slow descriptor on the hot path)
@@ -179,13 +180,13 @@ class Planner:
             off = _SIDE_OFFSET.get(side)
             if off is None:
                 continue
-            n = _step(cell, (h + off) % 4)
+            n = step(cell, (h + off) % 4)
             walls.add(n)
             if ctx.in_bounds(n) and n not in ctx.robot_cells:
                 self._wall_towards(ctx, n)
         if obs.bumped:
             # a front bump: a wall, unless a robot is (or may be) in that cell
-            n = _step(cell, h)
+            n = step(cell, h)
             rid = ctx.unsure.get(n)
             if rid is not None:
                 a = others.get(rid)
@@ -204,13 +205,13 @@ class Planner:
         ctx.walls = walls
         plan_offs = (3, 1, 0) if self.plan_right else (3,)
         for off in plan_offs:
-            n = _step(cell, (h + off) % 4)
+            n = step(cell, (h + off) % 4)
             if n not in walls and ctx.in_bounds(n) and ctx.val(n) == UNKNOWN:
                 ctx.write(n, PLANNED)
 
         # -- hand-over: the robot reached a cell some robot started from -------------------------
         if self.phase == _BOUNDARY:
-            front = _step(cell, h)
+            front = step(cell, h)
             if ctx.in_bounds(front) and ctx.val(front) == COVERED and (
                 front in ctx.starts or front == self.start
             ):
@@ -254,7 +255,7 @@ class Planner:
             # finish the move a turn began (never spin in place where nothing is done yet)
             first = intent
         else:
-            opens = [n for n in (_step(cell, (h + off) % 4) for off in _ORDER) if ctx.is_open(n)]
+            opens = [n for n in (step(cell, (h + off) % 4) for off in _ORDER) if ctx.is_open(n)]
             reopened = self._reopened(ctx)
             if reopened is not None:
                 # a cell someone marked OBSTACLE from another side, free from here: cover it now (no
@@ -278,7 +279,7 @@ class Planner:
             # patience is over: the cell is the other robot's; walk on as if it were done
             first = None
             for off in _ORDER:
-                n = _step(cell, (h + off) % 4)
+                n = step(cell, (h + off) % 4)
                 if ctx.is_open(n) and not ctx.held(n):
                     first = n
                     break
@@ -303,7 +304,7 @@ class Planner:
         cell, cols = self.cell, self.cols
         i = cell[0] * cols + cell[1]
         for off in _ORDER:
-            n = _step(cell, (self.heading + off) % 4)
+            n = step(cell, (self.heading + off) % 4)
             if (ctx.in_bounds(n) and ctx.val(n) == OBSTACLE and n not in ctx.walls and n not in ctx.permanent
                     and n not in ctx.robot_cells and n not in ctx.maybe_cells
                     and (i, n[0] * cols + n[1]) not in self.blocked_edges):
@@ -317,13 +318,13 @@ class Planner:
             self.waited += 1
             return Action.WAIT, n, False
         holder = ctx.holder(n)
-        if holder is not None and _prio(holder) < _prio(self.robot):
+        if holder is not None and robot_order(holder) < robot_order(self.robot):
             a = ctx.others.get(holder)
             wants_mine = a is not None and a.target is not None and tuple(a.target) == self.cell
             if wants_mine:
                 # head-on with a robot that has priority: get out of its way
                 for off in _ORDER:
-                    m = _step(self.cell, (self.heading + off) % 4)
+                    m = step(self.cell, (self.heading + off) % 4)
                     if m != n and ctx.can_enter(m) and not ctx.held(m):
                         self.route = []
                         self.waited = 0
@@ -578,7 +579,7 @@ class _Ctx:
         if n in self.robot_cells:
             return True
         c = self.claims.get(n)
-        return c is not None and _prio(c) < _prio(self.p.robot)
+        return c is not None and robot_order(c) < robot_order(self.p.robot)
 
     def holder(self, n: Cell) -> str | None:
         for rid, a in self.others.items():
@@ -749,10 +750,10 @@ class _Ctx:
         dme = np.abs(rr - r0) + np.abs(cc - c0)
         if yield_work and self.active_pos:
             keep = np.ones(idx.size, dtype=bool)
-            mine = _prio(self.p.robot)
+            mine = robot_order(self.p.robot)
             for rid, (pr, pc) in self.active_pos.items():
                 dr = np.abs(rr - pr) + np.abs(cc - pc)
-                keep &= ~((dr < dme) | ((dr == dme) & (_prio(rid) < mine)))
+                keep &= ~((dr < dme) | ((dr == dme) & (robot_order(rid) < mine)))
             if self.p.reserve_radius > 0:
                 for gr, gc in self.goals:
                     keep &= (np.abs(rr - gr) + np.abs(cc - gc)) > self.p.reserve_radius
@@ -870,7 +871,7 @@ def _someone_nearer(cell: Cell, here: Cell, rivals: list[tuple[str, Cell]], me: 
     mine = abs(here[0] - cell[0]) + abs(here[1] - cell[1])
     for rid, pos in rivals:
         dm = abs(pos[0] - cell[0]) + abs(pos[1] - cell[1])
-        if dm < mine or (dm == mine and _prio(rid) < _prio(me)):
+        if dm < mine or (dm == mine and robot_order(rid) < robot_order(me)):
             return True
     return False
 
@@ -880,15 +881,7 @@ def _near_any(cell: Cell, goals: list[Cell], radius: int) -> bool:
     return any(abs(g[0] - r) + abs(g[1] - c) <= radius for g in goals)
 
 
-def _step(cell: Cell, heading: int) -> Cell:
-    dr, dc = STEPS[heading]
-    return (cell[0] + dr, cell[1] + dc)
-
-
 def _dir(a: Cell, b: Cell) -> int:
     dr, dc = b[0] - a[0], b[1] - a[1]
     return STEPS.index((dr, dc))
 
-
-def _prio(rid: str):
-    return (0, int(rid), rid) if rid.isdigit() else (1, 0, rid)

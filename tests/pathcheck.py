@@ -31,7 +31,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from misc_mapstore.protocol.lattice import COVERED, OBSTACLE, Cell, Grid
+from misc_mapstore.protocol.cells import Cell
+from misc_mapstore.protocol.lattice import COVERED, OBSTACLE, Grid
 from misc_world.floorplan.groundtruth import coverable, reachable
 from misc_world.floorplan.plan import FloorPlan
 from misc_world.floorplan.starts import start_heading

@@ -8,7 +8,8 @@ import random
 import numpy as np
 import pytest
 
-from misc_mapstore.protocol.messages import SIDES, STEPS, Action
+from misc_mapstore.protocol.cells import SIDES, STEPS
+from misc_mapstore.protocol.messages import Action
 from misc_world.engines.grid import GridWorld
 from misc_world.engines.physics import PhysicsWorld, blocked_rects
 from misc_world.floorplan import parse_ascii

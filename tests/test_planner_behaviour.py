@@ -15,8 +15,8 @@ import numpy as np
 import pytest
 from pathcheck import assert_run_ok, check_run, run_traced
 
+from misc_mapstore.protocol.cells import STEPS
 from misc_mapstore.protocol.lattice import COVERED, OBSTACLE, PLANNED
-from misc_mapstore.protocol.messages import STEPS
 from misc_world.floorplan import load, parse_ascii
 from misc_world.floorplan.groundtruth import coverable, reachable
 from misc_world.floorplan.starts import resolve_starts

@@ -11,10 +11,10 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from misc_mapstore.protocol import codec as wire
+from misc_mapstore.protocol.cells import SIDES
 from misc_mapstore.protocol.codec import Gates, WireError, decode, decode_any, encode
 from misc_mapstore.protocol.lattice import Delta, Snapshot
 from misc_mapstore.protocol.messages import (
-    SIDES,
     Action,
     ActionMsg,
     Announce,

@@ -22,10 +22,10 @@ from typing import Any, TypeVar
 
 import msgpack
 
+from misc_mapstore.protocol.cells import SIDES, Cell
 from misc_mapstore.protocol.keys import valid_run_id
-from misc_mapstore.protocol.lattice import MAX_STATE, Cell, Delta, Snapshot, valid_writer_id
+from misc_mapstore.protocol.lattice import MAX_STATE, Delta, Snapshot, valid_writer_id
 from misc_mapstore.protocol.messages import (
-    SIDES,
     Action,
     ActionMsg,
     Announce,

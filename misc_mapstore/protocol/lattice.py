@@ -19,7 +19,6 @@ from enum import IntEnum
 
 import numpy as np
 
-Cell = tuple[int, int]
 CellWrite = tuple[int, int, int]  # (row, col, state)
 
 WRITER_ID_RE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,31}$")

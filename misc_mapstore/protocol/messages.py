@@ -10,23 +10,8 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from enum import StrEnum
 
-from misc_mapstore.protocol.lattice import Cell, Delta, Snapshot
-
-# headings and the cell step each one makes
-NORTH, EAST, SOUTH, WEST = 0, 1, 2, 3
-STEPS: tuple[Cell, ...] = ((-1, 0), (0, 1), (1, 0), (0, -1))
-HEADING_NAMES = ("N", "E", "S", "W")
-SIDES = ("front", "right", "back", "left")  # side i is heading + i (mod 4)
-
-
-def side_heading(heading: int, side: str) -> int:
-    """Absolute heading of a robot's side ('front', 'right', 'back', 'left')."""
-    return (heading + SIDES.index(side)) % 4
-
-
-def step(cell: Cell, heading: int) -> Cell:
-    dr, dc = STEPS[heading]
-    return (cell[0] + dr, cell[1] + dc)
+from misc_mapstore.protocol.cells import Cell
+from misc_mapstore.protocol.lattice import Delta, Snapshot
 
 
 class Action(StrEnum):

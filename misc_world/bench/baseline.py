@@ -15,8 +15,8 @@ import random
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 
-from misc_mapstore.protocol.lattice import Cell
-from misc_mapstore.protocol.messages import STEPS, Action
+from misc_mapstore.protocol.cells import STEPS, Cell
+from misc_mapstore.protocol.messages import Action
 from misc_world.core.metrics import coverable_mask
 from misc_world.engines.engine import BodyState
 from misc_world.engines.grid import GridWorld

@@ -11,7 +11,8 @@ import time
 
 import numpy as np
 
-from misc_mapstore.protocol.messages import STEPS, Action
+from misc_mapstore.protocol.cells import STEPS
+from misc_mapstore.protocol.messages import Action
 from misc_world.engines.physics import PhysicsWorld
 from misc_world.floorplan.plan import FloorPlan
 

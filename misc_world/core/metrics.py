@@ -13,7 +13,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from misc_mapstore.protocol.lattice import Cell
+from misc_mapstore.protocol.cells import Cell, robot_order
 from misc_mapstore.protocol.messages import Action, Status
 from misc_world.floorplan.plan import FloorPlan
 
@@ -224,7 +224,7 @@ class RunRecorder:
         walled = self.walled_off()
         uncovered = np.argwhere(self._coverable & ~self.covered & ~walled)
         robots = {}
-        for rid in sorted(self.robots, key=_robot_sort_key):
+        for rid in sorted(self.robots, key=robot_order):
             r = self.robots[rid]
             robots[rid] = {
                 "start": list(r.start),
@@ -260,6 +260,3 @@ class RunRecorder:
             "wall_time_s": round(wall_time_s, 3),
         }
 
-
-def _robot_sort_key(rid: str):
-    return (0, int(rid), rid) if rid.isdigit() else (1, 0, rid)

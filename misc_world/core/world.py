@@ -10,7 +10,7 @@ from __future__ import annotations
 from collections.abc import Mapping
 from dataclasses import dataclass
 
-from misc_mapstore.protocol.lattice import Cell
+from misc_mapstore.protocol.cells import Cell, parse_cell, robot_order
 from misc_mapstore.protocol.messages import Action, Announce, Observation, Status, Tick, TickRobot
 from misc_world.core.metrics import RunRecorder
 from misc_world.engines.engine import BodyState, Engine
@@ -102,10 +102,10 @@ class WorldCore:
         return True
 
     def live(self) -> list[str]:
-        return sorted((r for r, s in self.slots.items() if s.status == Status.RUNNING.value), key=_key)
+        return sorted((r for r, s in self.slots.items() if s.status == Status.RUNNING.value), key=robot_order)
 
     def failed(self) -> list[str]:
-        return sorted((r for r, s in self.slots.items() if s.status == Status.FAILED.value), key=_key)
+        return sorted((r for r, s in self.slots.items() if s.status == Status.FAILED.value), key=robot_order)
 
     # -- messages ------------------------------------------------------------------------------
 
@@ -120,10 +120,9 @@ class WorldCore:
     def _planner_event(self, robot: str, ev: str) -> None:
         """Record a planner event ("hand-over", "gate-set R,C", ...) in the report."""
         name, _, arg = ev.partition(" ")
-        cell = _parse_cell(arg) if arg else None
-        if cell is not None:
-            self.recorder.event(self.tick, name, robot, cell=cell)
-        else:
+        try:
+            self.recorder.event(self.tick, name, robot, cell=list(parse_cell(arg)))
+        except ValueError:  # no cell, or not one
             self.recorder.event(self.tick, name, robot)
 
     # -- one tick ------------------------------------------------------------------------------
@@ -152,7 +151,7 @@ class WorldCore:
                 continue
             moves[robot] = ra.action
         recorded = list(moves)
-        for robot in sorted(self.held, key=_key):
+        for robot in sorted(self.held, key=robot_order):
             moves[robot] = Action.WAIT  # a suspended robot's body stands still (not in the metrics)
         states = self.engine.step(moves)
         rec = self.recorder
@@ -166,14 +165,3 @@ class WorldCore:
         rec.end_tick(self.tick)
         return states
 
-
-def _parse_cell(text: str) -> list[int] | None:
-    try:
-        a, b = text.split(",")
-        return [int(a), int(b)]
-    except ValueError:
-        return None
-
-
-def _key(rid: str):
-    return (0, int(rid), rid) if rid.isdigit() else (1, 0, rid)

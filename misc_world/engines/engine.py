@@ -23,7 +23,7 @@ from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Protocol
 
-from misc_mapstore.protocol.lattice import Cell
+from misc_mapstore.protocol.cells import Cell
 from misc_mapstore.protocol.messages import Action
 
 

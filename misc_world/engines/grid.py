@@ -4,8 +4,8 @@ from __future__ import annotations
 
 from collections.abc import Mapping
 
-from misc_mapstore.protocol.lattice import Cell
-from misc_mapstore.protocol.messages import SIDES, STEPS, Action
+from misc_mapstore.protocol.cells import SIDES, STEPS, Cell
+from misc_mapstore.protocol.messages import Action
 from misc_world.engines.engine import BodyState
 from misc_world.floorplan.plan import FloorPlan
 

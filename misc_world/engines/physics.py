@@ -37,8 +37,8 @@ import numpy as np
 import pymunk
 import pymunk.autogeometry
 
-from misc_mapstore.protocol.lattice import Cell
-from misc_mapstore.protocol.messages import SIDES, STEPS, Action
+from misc_mapstore.protocol.cells import SIDES, STEPS, Cell
+from misc_mapstore.protocol.messages import Action
 from misc_world.engines.engine import BodyState
 from misc_world.floorplan.plan import FloorPlan
 

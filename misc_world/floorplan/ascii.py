@@ -11,7 +11,7 @@ from pathlib import Path
 
 import numpy as np
 
-from misc_mapstore.protocol.lattice import Cell
+from misc_mapstore.protocol.cells import Cell
 from misc_world.floorplan.errors import MapError
 from misc_world.floorplan.plan import FloorPlan
 

@@ -34,7 +34,7 @@ from pathlib import Path
 
 import numpy as np
 
-from misc_mapstore.protocol.lattice import Cell
+from misc_mapstore.protocol.cells import Cell
 from misc_world.floorplan.errors import MapError, read_map_text
 from misc_world.floorplan.plan import FloorPlan, Geometry, Point, Wall
 

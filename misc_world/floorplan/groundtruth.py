@@ -11,7 +11,7 @@ from collections.abc import Iterable, Mapping
 
 import numpy as np
 
-from misc_mapstore.protocol.lattice import Cell
+from misc_mapstore.protocol.cells import Cell
 from misc_world.floorplan.plan import FloorPlan
 
 STEPS: tuple[Cell, ...] = ((-1, 0), (0, 1), (1, 0), (0, -1))  # N, E, S, W

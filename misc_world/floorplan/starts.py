@@ -16,7 +16,7 @@ from collections.abc import Iterable
 
 import numpy as np
 
-from misc_mapstore.protocol.lattice import Cell
+from misc_mapstore.protocol.cells import Cell
 from misc_world.floorplan.errors import MapError
 from misc_world.floorplan.groundtruth import STEPS, components, largest_region
 from misc_world.floorplan.plan import FloorPlan

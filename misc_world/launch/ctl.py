@@ -26,11 +26,11 @@ import time
 import zenoh
 
 from misc_mapstore.protocol import codec as wire
+from misc_mapstore.protocol.cells import parse_cell
 from misc_mapstore.protocol.keys import Keys, valid_run_id
 from misc_mapstore.protocol.lattice import valid_writer_id
 from misc_mapstore.protocol.messages import Control
 from misc_mapstore.zenoh_cfg import add_zenoh_args, config_from_args
-from misc_world.launch.sim_args import parse_cell
 
 
 def build_parser() -> argparse.ArgumentParser:

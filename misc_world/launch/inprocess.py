@@ -15,7 +15,8 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 
 from misc_agent.planner import Planner
-from misc_mapstore.protocol.lattice import Cell, Grid
+from misc_mapstore.protocol.cells import Cell, robot_order
+from misc_mapstore.protocol.lattice import Grid
 from misc_mapstore.protocol.messages import Action, Announce, Status
 from misc_world.core.metrics import RunRecorder
 from misc_world.core.world import RobotAction, WorldCore
@@ -82,7 +83,7 @@ def run(cfg: RunConfig, *, engine: Engine | None = None,
         planners[robot] = Planner(robot, plan.rows, plan.cols, start=cell, policy=cfg.policy,
                                   **cfg.planner_options)
 
-    for robot, cell in sorted(cfg.starts.items(), key=lambda kv: _key(kv[0])):
+    for robot, cell in sorted(cfg.starts.items(), key=lambda kv: robot_order(kv[0])):
         join(robot, cell, True)
     kills: dict[int, list[str]] = {}
     for k in cfg.kills:
@@ -136,9 +137,6 @@ def run(cfg: RunConfig, *, engine: Engine | None = None,
     return RunResult(report, grid, {r: list(p.gates) for r, p in planners.items()},
                      {r: p.phase for r, p in planners.items()})
 
-
-def _key(rid: str):
-    return (0, int(rid), rid) if rid.isdigit() else (1, 0, rid)
 
 
 # -- the summary table ------------------------------------------------------------------------------

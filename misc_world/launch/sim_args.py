@@ -12,7 +12,8 @@ import argparse
 import re
 from dataclasses import dataclass
 
-from misc_mapstore.protocol.lattice import Cell, valid_writer_id
+from misc_mapstore.protocol.cells import Cell
+from misc_mapstore.protocol.lattice import valid_writer_id
 
 _EVENT_RE = re.compile(r"^\s*([^@=\s]+)\s*@\s*(\d+)\s*(?:=\s*(-?\d+)\s*,\s*(-?\d+)\s*)?$")
 
@@ -56,14 +57,6 @@ def parse_add(text: str) -> AddAt:
     """``"4@100"`` or ``"4@100=3,7"`` -> AddAt("4", 100, (3, 7) | None)."""
     robot, tick, cell = _parse_event(text, "add", allow_cell=True)
     return AddAt(robot, tick, cell)
-
-
-def parse_cell(text: str) -> Cell:
-    """``"ROW,COL"`` -> (row, col)."""
-    m = re.match(r"^\s*(\d+)\s*,\s*(\d+)\s*$", text or "")
-    if m is None:
-        raise ValueError(f"bad cell {text!r}: expected ROW,COL")
-    return (int(m.group(1)), int(m.group(2)))
 
 
 def build_parser() -> argparse.ArgumentParser:
