@@ -159,7 +159,7 @@ class System:
         if self.data_dir is not None:
             args += ["--data-dir", str(self.data_dir)]
         self.store_n += 1
-        self.store = self.procs.start(f"store{self.store_n}", module_cmd("misc_mapstore.store.service", *args))
+        self.store = self.procs.start(f"store{self.store_n}", module_cmd("misc_world.launch.mapstore", *args))
         wait_until(lambda: port_open(self.port), 20, what="the store's router")
         return self.store
 

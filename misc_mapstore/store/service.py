@@ -19,6 +19,7 @@ import signal
 import sys
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
 
 import zenoh
@@ -284,21 +285,35 @@ class ZenohStore:
 # ----------------------------------------------------------------------------------- main
 
 
-def _grid_size(args: argparse.Namespace) -> tuple[int, int]:
+@dataclass(frozen=True, slots=True)
+class GridShape:
+    """The shared map's shape: rows, columns, and the cell size in world units (for the viewer)."""
+
+    rows: int
+    cols: int
+    cell_size: float = 1.0
+
+
+MapShape = Callable[[str, float | None], GridShape]
+"""``--map MAP`` -> its grid's shape: the floor plans are the world's, so the caller hands this in
+(``misc_world.launch.mapstore`` for the ``misc-mapstore`` command); it raises with a one-line reason."""
+
+
+def grid_shape(args: argparse.Namespace, map_shape: MapShape | None) -> GridShape:
+    """The grid from ``--rows``/``--cols``, or from ``--map`` through ``map_shape``; SystemExit with one
+    line otherwise."""
     if args.rows is not None or args.cols is not None:
         if args.rows is None or args.cols is None or args.rows <= 0 or args.cols <= 0:
             raise SystemExit("misc-mapstore: give both --rows and --cols, positive")
-        return args.rows, args.cols
+        return GridShape(args.rows, args.cols)
     if args.map:
+        if map_shape is None:
+            raise SystemExit("misc-mapstore: --map needs the misc-mapstore command (it reads floor plans); "
+                             "give --rows R --cols C here")
         try:
-            from misc_world import floorplan  # lazy: the store does not need misc_world otherwise
-        except ImportError as e:
-            raise SystemExit(f"misc-mapstore: --map needs misc_world.floorplan ({e})") from None
-        try:
-            plan = floorplan.load(args.map, args.robot_diameter)
+            return map_shape(args.map, args.robot_diameter)
         except Exception as e:  # noqa: BLE001 - MapError and friends: one clear line
             raise SystemExit(f"misc-mapstore: {e}") from None
-        return plan.rows, plan.cols
     raise SystemExit("misc-mapstore: give the grid size with --rows R --cols C, or --map MAP")
 
 
@@ -330,8 +345,10 @@ class StoreViewer:
     in a background thread at once (Rerun's import, about 0.6 s of CPU, does not delay the store's
     service, and is over before the run's clock starts)."""
 
-    def __init__(self, args: argparse.Namespace, session: zenoh.Session, keys: Keys, store: MapStore) -> None:
+    def __init__(self, args: argparse.Namespace, session: zenoh.Session, keys: Keys, store: MapStore,
+                 cell_size: float) -> None:
         self.store = store
+        self.cell_size = cell_size
         self.tick: int | None = None
         self.sim_time: float | None = None
         self.view = None
@@ -344,7 +361,7 @@ class StoreViewer:
             from misc_mapstore.viz.stream import StoreView, Viz
 
             viz = Viz.from_args(args, recording_id=getattr(args, "recording_id", None) or args.run, process="store")
-            self.view = StoreView(viz, _cell_size(args))
+            self.view = StoreView(viz, self.cell_size)
         except Exception as e:  # noqa: BLE001 - no viewer, the store serves on
             print(f"misc-mapstore: Rerun logging disabled: {type(e).__name__}: {e}", file=sys.stderr, flush=True)
 
@@ -382,22 +399,14 @@ class StoreViewer:
             self.view.close()
 
 
-def _cell_size(args: argparse.Namespace) -> float:
-    if getattr(args, "map", None):
-        with contextlib.suppress(Exception):
-            from misc_world import floorplan
-
-            return float(floorplan.load(args.map, args.robot_diameter).cell_size)
-    return 1.0
-
-
-def main(argv: list[str] | None = None) -> int:
+def main(argv: list[str] | None = None, *, map_shape: MapShape | None = None) -> int:
+    """``misc-mapstore``; ``map_shape`` reads ``--map`` (without it, the grid is ``--rows``/``--cols``)."""
     args = build_parser().parse_args(argv)
     if not valid_run_id(args.run):
         print(f"misc-mapstore: bad run id {args.run!r}", file=sys.stderr)
         return 2
     try:
-        rows, cols = _grid_size(args)
+        shape = grid_shape(args, map_shape)
     except SystemExit as e:
         print(e, file=sys.stderr)
         return 2
@@ -412,7 +421,7 @@ def main(argv: list[str] | None = None) -> int:
 
     try:
         store = MapStore(
-            rows, cols, args.data_dir, fsync_interval=args.fsync_interval, compact_interval=args.compact_interval
+            shape.rows, shape.cols, args.data_dir, fsync_interval=args.fsync_interval, compact_interval=args.compact_interval
         )
     except (PersistError, OSError) as e:
         print(f"misc-mapstore: {e}", file=sys.stderr)
@@ -438,9 +447,9 @@ def main(argv: list[str] | None = None) -> int:
     try:
         zs = ZenohStore(session, keys, store, verbose=args.verbose)
         if has_viewer_options(args):
-            viewer = StoreViewer(args, session, keys, store)
+            viewer = StoreViewer(args, session, keys, store, shape.cell_size)
         print(
-            f"misc-mapstore: ready run={args.run} grid={rows}x{cols} mode={mode} listen={','.join(listen) or '-'}"
+            f"misc-mapstore: ready run={args.run} grid={shape.rows}x{shape.cols} mode={mode} listen={','.join(listen) or '-'}"
             f" connect={','.join(args.connect) or '-'}",
             flush=True,
         )

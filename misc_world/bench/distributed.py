@@ -89,7 +89,7 @@ if _os.environ.get("MISC_BENCH_PROFILE_DIR"):
             role = "agent-" + rid
         elif "misc_world.node.node" in m:
             role = "world"
-        elif "misc_mapstore.store.service" in m:
+        elif "misc_world.launch.mapstore" in m:
             role = "mapstore"
         else:
             role = "other"
@@ -218,7 +218,7 @@ def message_sizes(map_spec: str, robots: int, ticks: int = 200) -> dict:
 
 
 _HZ = os.sysconf("SC_CLK_TCK") if hasattr(os, "sysconf") else 100
-KINDS = (("misc_agent", "agent"), ("misc_world.node.cli", "world"), ("misc_mapstore.store.service", "mapstore"),
+KINDS = (("misc_agent", "agent"), ("misc_world.node.cli", "world"), ("misc_world.launch.mapstore", "mapstore"),
          ("misc_world.launch.sim", "sim"))
 
 

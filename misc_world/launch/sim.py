@@ -186,7 +186,7 @@ def run_distributed(args) -> int:
             store_cmd += ["--robot-diameter", args.robot_diameter]
         if args.data_dir:
             store_cmd += ["--data-dir", args.data_dir]
-        procs.start("mapstore", module_cmd("misc_mapstore.store.service", *store_cmd))
+        procs.start("mapstore", module_cmd("misc_world.launch.mapstore", *store_cmd))
         if hp is not None and not wait_port(hp[0], hp[1], 30.0):
             print(f"misc-sim: the store did not listen on {endpoint} (log {log_dir / 'mapstore.log'})",
                   file=sys.stderr)
