@@ -7,7 +7,7 @@ import pytest
 from PIL import Image
 
 from misc_mapstore.protocol.lattice import COVERED, OBSTACLE, PLANNED, UNKNOWN
-from misc_mapstore.viz.stream import STATE_COLOURS, robot_colour
+from misc_mapstore.viz.palette import STATE_COLOURS, robot_colour
 from misc_world.floorplan.plan import FloorPlan
 from misc_world.viz.figure import MARGIN, PANEL_W, TITLE_H, cell_origin, render_figure, summary_lines
 

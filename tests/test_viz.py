@@ -15,18 +15,15 @@ import numpy as np
 import pytest
 
 from misc_mapstore.protocol.lattice import COVERED, OBSTACLE, PLANNED, Grid
+from misc_mapstore.viz.options import Throttle, add_viewer_args, rrd_path, viewer_argv
+from misc_mapstore.viz.palette import blocked_outline_segments
 from misc_mapstore.viz.stream import (
-    Throttle,
     Viz,
-    add_viewer_args,
-    blocked_outline_segments,
     last_component,
     last_map,
     last_scalar,
     merge_rrd,
     read_rrd,
-    rrd_path,
-    viewer_argv,
 )
 from misc_world.floorplan.plan import FloorPlan, Geometry, Wall
 
@@ -239,7 +236,8 @@ def test_throttle():
 
 NETNS_SCRIPT = textwrap.dedent("""
     import argparse, os, signal, subprocess, sys
-    from misc_mapstore.viz.stream import Viz, add_viewer_args
+    from misc_mapstore.viz.options import add_viewer_args
+    from misc_mapstore.viz.stream import Viz
     signal.signal(signal.SIGTERM, lambda *a: sys.exit(1))
     p = add_viewer_args(argparse.ArgumentParser())
     os.environ.pop("DISPLAY", None); os.environ.pop("WAYLAND_DISPLAY", None)

@@ -11,9 +11,9 @@ import rerun.chunk as rc
 from PIL import Image
 
 from misc_mapstore.protocol.lattice import COVERED
+from misc_mapstore.viz.options import Throttle
+from misc_mapstore.viz.palette import STATE_COLOURS
 from misc_mapstore.viz.stream import (
-    STATE_COLOURS,
-    Throttle,
     Viz,
     last_component,
     last_map,

@@ -88,7 +88,6 @@ import subprocess
 import sys
 import time
 import uuid
-import zlib
 from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -98,16 +97,18 @@ import numpy as np
 import rerun as rr
 import rerun.blueprint as rrb
 
-from misc_mapstore.viz.options import (  # noqa: F401 - re-exported: these live without rerun
+from misc_mapstore.viz.options import (
     DEFAULT_BIND,
     AgentChanges,
-    MapThrottle,
     Throttle,
-    add_viewer_args,
-    child_viewer_argv,
-    has_viewer_options,
     rrd_path,
-    viewer_argv,
+)
+from misc_mapstore.viz.palette import (
+    FAILED_COLOUR,
+    STATE_COLOURS,
+    STATE_LABELS,
+    blocked_outline_segments,
+    robot_colour,
 )
 
 log = logging.getLogger(__name__)
@@ -115,39 +116,11 @@ log = logging.getLogger(__name__)
 APP_ID = "misc"
 DEFAULT_VIEWER_PORT = 9876
 
-# cell states (misc_mapstore.protocol.lattice) -> label, colour; shared with misc_world.viz.figure
-STATE_LABELS = ("unknown", "planned", "obstacle", "covered")
-STATE_COLOURS: tuple[tuple[int, int, int], ...] = (
-    (235, 235, 235),  # unknown: very light grey
-    (250, 214, 120),  # planned: light amber
-    (110, 110, 110),  # obstacle: grey
-    (150, 210, 150),  # covered: light green
-)
-ROBOT_COLOURS: tuple[tuple[int, int, int], ...] = (
-    (31, 119, 180),  # blue
-    (214, 39, 40),  # red
-    (44, 160, 44),  # green
-    (148, 103, 189),  # purple
-    (255, 127, 14),  # orange
-    (23, 190, 207),  # cyan
-    (140, 86, 75),  # brown
-    (227, 119, 194),  # pink
-    (188, 189, 34),  # olive
-)
-FAILED_COLOUR = (60, 60, 60)
-
 # draw order in the 2D view (higher on top)
 _Z_MAP, _Z_GATES, _Z_PLAN, _Z_TRAJ, _Z_TARGET, _Z_DISC, _Z_HEADING = -10.0, 1.0, 5.0, 10.0, 12.0, 20.0, 21.0
 
 # heading 0=N 1=E 2=S 3=W (misc_mapstore.protocol.messages) as unit vectors in world coordinates (y down)
 _HEADING_VECTORS = ((0.0, -1.0), (1.0, 0.0), (0.0, 1.0), (-1.0, 0.0))
-
-
-def robot_colour(robot: str) -> tuple[int, int, int]:
-    """A stable colour per robot id: "1" is the first palette colour, others by a stable hash."""
-    r = str(robot)
-    index = int(r) - 1 if r.isdigit() and int(r) > 0 else zlib.crc32(r.encode())
-    return ROBOT_COLOURS[index % len(ROBOT_COLOURS)]
 
 
 # --------------------------------------------------------------------------------------- arguments
@@ -332,35 +305,6 @@ def _heading_vector(heading: Any) -> tuple[float, float]:
         return _HEADING_VECTORS[int(heading) % 4]
     a = float(heading)
     return (math.cos(a), math.sin(a))
-
-
-def blocked_outline_segments(blocked: np.ndarray, cell_size: float) -> list[np.ndarray]:
-    """Outlines of the blocked cells (outside counts as blocked) as merged straight segments.
-
-    Each maximal run of cell edges between a blocked and a free cell becomes one segment, so a map
-    gives a few hundred segments, not one entity per cell.
-    """
-    b = np.pad(np.asarray(blocked, dtype=bool), 1, constant_values=True)
-    s = float(cell_size)
-    segs: list[np.ndarray] = []
-    # horizontal edges: between padded rows i and i+1 -> y = i * s (grid row i is padded row i+1)
-    horiz = b[:-1, 1:-1] != b[1:, 1:-1]
-    for i, row in enumerate(horiz):
-        for start, stop in _runs(row):
-            segs.append(np.array([[start * s, i * s], [stop * s, i * s]]))
-    vert = b[1:-1, :-1] != b[1:-1, 1:]
-    for j, col in enumerate(vert.T):
-        for start, stop in _runs(col):
-            segs.append(np.array([[j * s, start * s], [j * s, stop * s]]))
-    return segs
-
-
-def _runs(mask: np.ndarray) -> list[tuple[int, int]]:
-    """Maximal runs of True as (start, stop) index pairs."""
-    if not mask.any():
-        return []
-    d = np.diff(np.concatenate([[0], mask.astype(np.int8), [0]]))
-    return list(zip(np.flatnonzero(d == 1).tolist(), np.flatnonzero(d == -1).tolist(), strict=True))
 
 
 def _batcher_config() -> rr.ChunkBatcherConfig | None:

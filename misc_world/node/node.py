@@ -56,8 +56,9 @@ from pathlib import Path
 import zenoh
 
 from misc_mapstore.protocol import codec as wire
+from misc_mapstore.protocol.cells import Cell
 from misc_mapstore.protocol.keys import Keys
-from misc_mapstore.protocol.lattice import Cell, valid_writer_id
+from misc_mapstore.protocol.lattice import valid_writer_id
 from misc_mapstore.protocol.messages import (
     Action,
     ActionMsg,
@@ -826,7 +827,7 @@ class WorldView:
 
     def __init__(self, viz, session, keys: Keys, plan: FloorPlan) -> None:
         from misc_mapstore.replica import MapClient
-        from misc_mapstore.viz.stream import Throttle
+        from misc_mapstore.viz.options import Throttle
         from misc_world.viz import run as viz_run  # noqa: F401 - imported here (setup thread), used per frame
 
         self.viz = viz
@@ -894,7 +895,7 @@ class WorldView:
         """The robot's whole path (cell centres, as corners) and where it is now, over the sampled strip."""
         import rerun as rr
 
-        from misc_mapstore.viz.stream import robot_colour
+        from misc_mapstore.viz.palette import robot_colour
         from misc_world.viz.run import trajectory_points
 
         rec = self.viz.recording

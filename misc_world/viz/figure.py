@@ -22,8 +22,9 @@ from typing import Any
 import numpy as np
 from PIL import Image, ImageDraw, ImageFont
 
-from misc_mapstore.protocol.lattice import COVERED, OBSTACLE, PLANNED, UNKNOWN, Cell
-from misc_mapstore.viz.stream import STATE_COLOURS, blocked_outline_segments, robot_colour
+from misc_mapstore.protocol.cells import Cell, robot_order
+from misc_mapstore.protocol.lattice import COVERED, OBSTACLE, PLANNED, UNKNOWN
+from misc_mapstore.viz.palette import STATE_COLOURS, blocked_outline_segments, robot_colour
 
 MARGIN = 16
 TITLE_H = 28
@@ -146,8 +147,8 @@ def render_figure(path: str | Path, plan: Any, final_grid: np.ndarray, report: d
     if blocked.shape != grid.shape:
         raise ValueError(f"grid {grid.shape} does not match the plan {blocked.shape}")
     s = int(scale) if scale else default_scale(rows, cols)
-    robots: dict[str, dict] = dict(sorted((report.get("robots") or {}).items(), key=lambda kv: _robot_key(kv[0])))
-    gates = {str(k): list(v) for k, v in sorted((gates or {}).items(), key=lambda kv: _robot_key(kv[0]))}
+    robots: dict[str, dict] = dict(sorted((report.get("robots") or {}).items(), key=lambda kv: robot_order(str(kv[0]))))
+    gates = {str(k): list(v) for k, v in sorted((gates or {}).items(), key=lambda kv: robot_order(str(kv[0])))}
 
     font = _font(13)
     small = _font(11)
@@ -270,11 +271,6 @@ def render_figure(path: str | Path, plan: Any, final_grid: np.ndarray, report: d
     out.parent.mkdir(parents=True, exist_ok=True)
     img.save(out, format="PNG", optimize=False)
     return img.size
-
-
-def _robot_key(robot: str) -> tuple[int, int, str]:
-    r = str(robot)
-    return (0, int(r), r) if r.isdigit() else (1, 0, r)
 
 
 def grid_from_report(plan: Any, report: dict) -> np.ndarray:

@@ -38,7 +38,9 @@ import numpy as np
 import rerun as rr
 
 from misc_mapstore.protocol.messages import Status
-from misc_mapstore.viz.stream import Throttle, Viz, robot_colour
+from misc_mapstore.viz.options import Throttle
+from misc_mapstore.viz.palette import robot_colour
+from misc_mapstore.viz.stream import Viz
 from misc_world.core.world import TICK_SECONDS
 
 log = logging.getLogger(__name__)
