@@ -51,6 +51,7 @@ from misc_mapstore.protocol.lattice import Snapshot, valid_writer_id
 from misc_mapstore.protocol.messages import (
     Action,
     ActionMsg,
+    Gates,
     Observation,
     SpawnReply,
     SpawnRequest,
@@ -315,7 +316,7 @@ class Agent:
         gates = tuple(p.gates)
         if gates != self.last_gates:
             self.last_gates = gates
-            self._put(self.keys.gates(self.robot), wire.encode(wire.Gates(self.robot, gates)), block=False)
+            self._put(self.keys.gates(self.robot), wire.encode(Gates(self.robot, gates)), block=False)
         if self.view is not None:  # compares and buffers; a throttled frame sends the changes
             st = tick.sim_time * obs.tick / tick.tick if tick.tick else 0.0
             self.view.step(obs.tick, st, dec.phase, gates, p.route_goal if p.route else None, dec.events)

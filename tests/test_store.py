@@ -19,7 +19,7 @@ import zenoh
 from misc_mapstore.protocol import codec as wire
 from misc_mapstore.protocol.keys import Keys
 from misc_mapstore.protocol.lattice import Delta, Replica
-from misc_mapstore.protocol.messages import SyncReply, SyncRequest
+from misc_mapstore.protocol.messages import Gates, SyncReply, SyncRequest
 from misc_mapstore.zenoh_cfg import open_session
 
 R, C = 20, 30
@@ -199,7 +199,7 @@ def test_garbage_is_rejected_and_the_map_unchanged(procs, sessions):
     rng = np.random.default_rng(7)
     garbage = [bytes(rng.integers(0, 256, int(rng.integers(0, 64)), dtype=np.uint8)) for _ in range(20)]
     garbage += [
-        wire.encode(wire.Gates("1", ((0, 0),))),  # wrong schema
+        wire.encode(Gates("1", ((0, 0),))),  # wrong schema
         wire.encode(Delta("1", 2, ((R, 0, 3),))),  # out of range
         wire.encode(Delta("1", 2, ((0, C + 5, 3),))),
         wire.encode(Delta("1", 2, ((0, 0, 1),) * (wire.MAX_DELTA_CELLS + 1))),  # too many cells

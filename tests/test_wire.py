@@ -12,13 +12,14 @@ from hypothesis import strategies as st
 
 from misc_mapstore.protocol import codec as wire
 from misc_mapstore.protocol.cells import SIDES
-from misc_mapstore.protocol.codec import Gates, WireError, decode, decode_any, encode
+from misc_mapstore.protocol.codec import WireError, decode, decode_any, encode
 from misc_mapstore.protocol.lattice import Delta, Snapshot
 from misc_mapstore.protocol.messages import (
     Action,
     ActionMsg,
     Announce,
     Control,
+    Gates,
     Observation,
     Progress,
     SpawnReply,

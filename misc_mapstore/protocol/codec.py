@@ -4,7 +4,7 @@ Each encoded message is a msgpack map carrying its schema name and version::
 
     {"schema": "misc-delta", "v": 1, "writer": "1", "seq": 7, "cells": [[3, 4, 3], [3, 5, 1]]}
 
-``encode(msg)`` turns a message dataclass (``messages.py``, lattice ``Delta``/``Snapshot``, ``Gates``)
+``encode(msg)`` turns a message dataclass (``messages.py``, lattice ``Delta``/``Snapshot``)
 into bytes; ``decode(data, Type)`` turns bytes into exactly that type or raises ``WireError(reason)``.
 Decoding checks everything before it builds anything (types, with ``bool`` never taken for ``int``;
 missing or extra fields; tuple shapes; cell bounds; state range; sizes; id formats; finite floats;
@@ -17,7 +17,6 @@ without a schema header; only the outermost map carries ``schema`` and ``v``.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
 from typing import Any, TypeVar
 
 import msgpack
@@ -30,6 +29,7 @@ from misc_mapstore.protocol.messages import (
     ActionMsg,
     Announce,
     Control,
+    Gates,
     Observation,
     Progress,
     SpawnReply,
@@ -61,14 +61,6 @@ class WireError(ValueError):
     def __init__(self, reason: str) -> None:
         super().__init__(reason)
         self.reason = reason
-
-
-@dataclass(frozen=True, slots=True)
-class Gates:
-    """A robot's private GATE cells (not part of the shared lattice), published for the viewer."""
-
-    robot: str
-    cells: tuple[Cell, ...]
 
 
 # ----------------------------------------------------------------------------------------- checks

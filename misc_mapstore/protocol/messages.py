@@ -170,3 +170,11 @@ class Control:
     command: str  # "status" | "kill" | "add"
     robot: str = ""
     cell: Cell | None = None
+
+
+@dataclass(frozen=True, slots=True)
+class Gates:
+    """A robot's private GATE cells (not part of the shared lattice), published for the viewer."""
+
+    robot: str
+    cells: tuple[Cell, ...]
