@@ -46,15 +46,15 @@ from pathlib import Path
 
 from rich.table import Table
 
-from misc_world.bench.main import (
+from misc_world.bench.common import (
     BenchError,
-    _command,
-    _console,
-    _header,
-    _int_list,
-    _Parser,
-    _show,
-    _trim_pstats,
+    Parser,
+    command_line,
+    header,
+    int_list,
+    make_console,
+    show_table,
+    trim_pstats,
 )
 
 PROFILE_ENV = "MISC_BENCH_PROFILE_DIR"
@@ -737,7 +737,7 @@ def _main_total(st: pstats.Stats) -> float:
 
 
 def _parser() -> argparse.ArgumentParser:
-    ap = _Parser(prog="misc-bench distributed", description="The distributed system against the in-process "
+    ap = Parser(prog="misc-bench distributed", description="The distributed system against the in-process "
                  "engine: wall-time ratio, tick latency against a raw Zenoh ping-pong, K agents on an open map.")
     ap.add_argument("--map", default="paper", help="map of the ratio and latency runs (default paper)")
     ap.add_argument("--robots", type=int, default=3, help="robots of those runs (default 3)")
@@ -774,13 +774,13 @@ def cmd_distributed(rest: Sequence[str]) -> int:
     engines = [e.strip() for e in args.engines.split(",") if e.strip()]
     if not engines or any(e not in ("grid", "physics") for e in engines):
         raise BenchError(f"--engines: use grid and/or physics, got {args.engines!r}")
-    scale = [] if args.scale.strip().lower() in ("none", "0", "") else _int_list(args.scale, "--scale")
+    scale = [] if args.scale.strip().lower() in ("none", "0", "") else int_list(args.scale, "--scale")
     if args.robots < 1 or args.pings < 10 or args.repeat < 1 or args.scale_size < 4 or args.timeout <= 0:
         raise BenchError("--robots and --repeat must be at least 1, --pings at least 10, --scale-size at least 4, "
                          "--timeout positive")
-    console = _console()
-    command = _command("distributed", rest)
-    prov = _header(console, command)
+    console = make_console()
+    command = command_line("distributed", rest)
+    prov = header(console, command)
     tmp = None
     if args.keep:
         work = Path(args.keep)
@@ -848,7 +848,7 @@ def _ratio_and_latency(console, command: str, args, engines: list[str], scale: l
         if e == "physics" and inproc_phys is not None and r.get("run_s"):
             t.add_row("  (against in-process physics)", "", "", "", "", _ratio(r["run_s"], inproc_phys["wall_s"]),
                       "", "")
-    _show(console, t, command, "'run s': the world's clock from the start (every robot joined) to the last tick, "
+    show_table(console, t, command, "'run s': the world's clock from the start (every robot joined) to the last tick, "
           "against inprocess.run on the same map and starts; 'command s': the whole misc-sim command (process "
           "start-up, joining, the run, the report, stopping) against misc-sim --engine grid")
 
@@ -874,7 +874,7 @@ def _ratio_and_latency(console, command: str, args, engines: list[str], scale: l
         row(f"world tick, {e} engine: with the step (whole tick)", r.get("tick"))
     row("in-process grid engine, one tick (mean only)", {"n": inproc["ticks"], "mean": inproc["tick_s"],
                                                          "median": None, "p95": None, "max": None})
-    _show(console, lt, command, "world ticks measured by the world process (MISC_WORLD_TICK_TIMES, every tick of "
+    show_table(console, lt, command, "world ticks measured by the world process (MISC_WORLD_TICK_TIMES, every tick of "
           "the run; the first tick includes the replicas' first sync); ping-pong: router, echo and this process, "
           f"{pp['n']} round trips after a warm-up")
 
@@ -893,7 +893,7 @@ def _ratio_and_latency(console, command: str, args, engines: list[str], scale: l
         sc = pp["skeleton_cpu"]
         ct.add_row(f"Zenoh tick skeleton, {k} echoes", f"{sc['echo']:.3f}", f"{sc['pinger']:.3f}", f"{sc['router']:.3f}",
                    "-", f"{sum(sc.values()):.3f}", "-", _ms(skel.get("mean") if skel else None))
-    _show(console, ct, command, f"agent: all {k} agent processes together; on this machine's {os.cpu_count()} cores, "
+    show_table(console, ct, command, f"agent: all {k} agent processes together; on this machine's {os.cpu_count()} cores, "
           "shared with whatever else runs")
     return failed
 
@@ -924,7 +924,7 @@ def _scale(console, command: str, args, scale: list[int], work: Path, payload: d
                   _ratio(r.get("run_s"), ip["wall_s"]), f"{k * ticks / r['run_s']:,.0f}" if r.get("run_s") else "-",
                   f"{sum(cpu.values()):.2f}" if cpu else "-")
     payload["scale"] = {"size": n, "rows": rows}
-    _show(console, t, command, "tick: observations out until the step after the last action is done, measured by "
+    show_table(console, t, command, "tick: observations out until the step after the last action is done, measured by "
           "the world; 'Zenoh skeleton': the same messages with K echo processes and no planner (mean); 'run s': "
           "the world's clock; 'command s': the whole misc-sim command; 'CPU ms / tick': every process of the run "
           "(all threads, /proc) in the middle of the run")
@@ -949,7 +949,7 @@ def _thread_split(console, command: str, args, work: Path, payload: dict) -> boo
     tot = [sum(per.get(f"{k}/{c}", 0.0) for c in THREAD_CLASSES) for k in kinds]
     t.add_row("all threads", *[f"{v:.3f}" for v in tot], f"{sum(tot):.3f}")
     tk = r.get("tick") or {}
-    _show(console, t, command, f"tick mean {_ms(tk.get('mean'))} ms in that run; the in-process engine's whole tick "
+    show_table(console, t, command, f"tick mean {_ms(tk.get('mean'))} ms in that run; the in-process engine's whole tick "
           "(3 planners, engine, recorder) is in the latency table above; the planner is part of the agents' main "
           "threads")
     payload["threads"] = r
@@ -980,7 +980,7 @@ def _profile(console, command: str, args, work: Path, payload: dict) -> bool:
     for kind in kinds:
         split_rows[kind] = {"total_s": totals[kind], "split": [(a, b) for a, b, _ in splits[kind]]}
     tk = r.get("tick") or {}
-    _show(console, t, command, f"profiled run: {r.get('ticks')} ticks, tick mean {_ms(tk.get('mean'))} ms under "
+    show_table(console, t, command, f"profiled run: {r.get('ticks')} ticks, tick mean {_ms(tk.get('mean'))} ms under "
           "cProfile (times inflated, Python code most); shares of each process kind's main thread, all agents "
           "together; categories are cumulative times of entry points and may nest (a put inside publish counts "
           "in both)")
@@ -990,7 +990,7 @@ def _profile(console, command: str, args, work: Path, payload: dict) -> bool:
         st.stream = buf
         st.sort_stats("tottime").print_stats(args.profile_top)
         console.print(f"{kind}: top {args.profile_top} functions by own time (cProfile, {command}):", style="bold")
-        console.print(_trim_pstats(buf.getvalue()), markup=False, highlight=False)
+        console.print(trim_pstats(buf.getvalue()), markup=False, highlight=False)
     payload["profile"] = {"run": r, "split": split_rows}
     return not _run_ok(r)
 
@@ -1000,12 +1000,12 @@ def _profile(console, command: str, args, work: Path, payload: dict) -> bool:
 
 def cmd_viewer(rest: Sequence[str]) -> int:
     try:
-        from misc_world.bench.main import viewer as bench_viewer
+        from misc_world.bench import viewer as bench_viewer
     except ImportError:
         bench_viewer = None
     if bench_viewer is not None and hasattr(bench_viewer, "main"):
-        console = _console()
-        _header(console, _command("viewer", rest))
+        console = make_console()
+        header(console, command_line("viewer", rest))
         sys.stdout.flush()
         return int(bench_viewer.main(["viewer", *rest]) or 0)
     return _viewer_fallback(rest)
@@ -1013,13 +1013,13 @@ def cmd_viewer(rest: Sequence[str]) -> int:
 
 def _viewer_fallback(rest: Sequence[str]) -> int:
     """The in-process run with and without ``--rrd`` (misc-sim --engine grid), timed here."""
-    ap = _Parser(prog="misc-bench viewer", description="Rerun logging overhead of the in-process run")
+    ap = Parser(prog="misc-bench viewer", description="Rerun logging overhead of the in-process run")
     ap.add_argument("--map", default="paper")
     ap.add_argument("--robots", type=int, default=3)
     args = ap.parse_args(list(rest))
-    console = _console()
-    command = _command("viewer", rest)
-    _header(console, command)
+    console = make_console()
+    command = command_line("viewer", rest)
+    header(console, command)
     with tempfile.TemporaryDirectory(prefix="misc-bench-viewer-") as tmp:
         base = ["--map", args.map, "--robots", str(args.robots), "--engine", "grid", "--quiet"]
         times = {}
@@ -1033,7 +1033,7 @@ def _viewer_fallback(rest: Sequence[str]) -> int:
         t.add_column(c)
     for name, (s, rc) in times.items():
         t.add_row(name, str(rc), f"{s:.2f}")
-    _show(console, t, command, f"ratio {times['with --rrd'][0] / times['without'][0]:.2f} (limit 1.5)")
+    show_table(console, t, command, f"ratio {times['with --rrd'][0] / times['without'][0]:.2f} (limit 1.5)")
     return 0
 
 

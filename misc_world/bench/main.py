@@ -23,162 +23,45 @@ ran, 2 for bad options.
 from __future__ import annotations
 
 import argparse
-import contextlib
 import cProfile
 import hashlib
 import io
 import json
 import math
-import os
-import platform
 import pstats
 import random
 import shlex
-import shutil
 import statistics
-import subprocess
 import sys
 import time
 from collections.abc import Callable, Sequence
 from concurrent.futures import ProcessPoolExecutor
-from pathlib import Path
 
 from rich.console import Console
 from rich.table import Table
 
+from misc_world.bench.common import (
+    BenchError,
+    Parser,
+    command_line,
+    fmt_num,
+    fmt_pct,
+    header,
+    int_list,
+    make_console,
+    map_list,
+    median,
+    policy_list,
+    show_table,
+    trim_pstats,
+    write_json,
+)
+
 PAPER_FIGURES = {"cells": 1117, "steps": (493, 230, 456), "repetition": 0.0555}
 DEFAULT_ROBOTS = "1,2,3,4,8"
 DEFAULT_POLICIES = "rejoin,paper"
-POLICIES = ("rejoin", "paper")
 ENGINE_MAPS = "paper,gates,cave,open"
 QUICK_BIG_SIZE = 200
-
-
-class BenchError(Exception):
-    """Bad options (exit status 2)."""
-
-
-# -- output --------------------------------------------------------------------------------------
-
-
-def _console() -> Console:
-    out = sys.stdout
-    width = shutil.get_terminal_size((160, 24)).columns if out.isatty() else 160
-    return Console(file=out, width=max(width, 100), highlight=False, soft_wrap=False)
-
-
-def _root() -> Path:
-    return Path(__file__).resolve().parents[1]
-
-
-def provenance() -> dict:
-    """What was measured and where: code version, planner hash, machine and its load."""
-    info: dict = {"python": platform.python_version(), "cpus": os.cpu_count()}
-    with contextlib.suppress(OSError):
-        info["load"] = [round(x, 2) for x in os.getloadavg()]
-    try:
-        import misc_agent.planner as planner_mod
-
-        info["planner_sha1"] = hashlib.sha1(Path(planner_mod.__file__).read_bytes()).hexdigest()[:10]
-    except Exception:  # noqa: BLE001 - the hash is informative only
-        pass
-    try:
-        root = str(_root())
-        rev = subprocess.run(["git", "-C", root, "rev-parse", "--short", "HEAD"], capture_output=True,
-                             text=True, timeout=5)
-        if rev.returncode == 0:
-            info["git"] = rev.stdout.strip()
-            st = subprocess.run(["git", "-C", root, "status", "--porcelain", "--", "misc_agent", "misc_world",
-                                 "misc_mapstore"], capture_output=True, text=True, timeout=5)
-            if st.returncode == 0 and st.stdout.strip():
-                info["git"] += f"+{len(st.stdout.strip().splitlines())} modified"
-    except (OSError, subprocess.SubprocessError):
-        pass
-    return info
-
-
-def _command(sub: str, rest: Sequence[str]) -> str:
-    return "misc-bench " + shlex.join([sub, *rest])
-
-
-def _header(console: Console, command: str) -> dict:
-    prov = provenance()
-    console.print(f"[bold]$ {command}[/bold]")
-    parts = [f"git {prov['git']}" if "git" in prov else None,
-             f"planner {prov['planner_sha1']}" if "planner_sha1" in prov else None,
-             f"python {prov['python']}", f"{prov['cpus']} cpus",
-             f"load {' '.join(map(str, prov['load']))}" if "load" in prov else None,
-             time.strftime("%Y-%m-%d %H:%M:%S")]
-    console.print("  " + ", ".join(p for p in parts if p), style="dim")
-    return prov
-
-
-def _show(console: Console, table: Table, command: str, note: str = "") -> None:
-    """A table, then the command line that produced its figures (and a note)."""
-    console.print(table)
-    console.print(f"  from: {command}" + (f"  ({note})" if note else ""), style="dim")
-
-
-def _fmt_pct(x: float | None, digits: int = 2) -> str:
-    return "-" if x is None else f"{100 * x:.{digits}f}%"
-
-
-def _fmt_num(x: float | None, digits: int = 0) -> str:
-    if x is None:
-        return "-"
-    if isinstance(x, float) and math.isinf(x):
-        return ">cap"
-    return f"{x:,.{digits}f}" if digits else f"{round(x):,}"
-
-
-def _median(values: Sequence[float]) -> float:
-    return float(statistics.median(values))
-
-
-def _write_json(path: str | None, payload: dict) -> None:
-    if path:
-        with open(path, "w") as f:
-            json.dump(payload, f, indent=1, default=str)
-            f.write("\n")
-
-
-# -- parsing helpers -----------------------------------------------------------------------------
-
-
-def _int_list(text: str, what: str) -> list[int]:
-    try:
-        out = [int(x) for x in text.split(",") if x.strip()]
-    except ValueError:
-        raise BenchError(f"{what}: expected comma-separated integers, got {text!r}") from None
-    if not out or any(x < 1 for x in out):
-        raise BenchError(f"{what}: expected positive integers, got {text!r}")
-    return out
-
-
-def _map_list(text: str | None) -> list[str]:
-    from misc_world.floorplan import builtin_names
-
-    names = list(builtin_names())
-    if not text or text == "all":
-        return names
-    out = [x.strip() for x in text.split(",") if x.strip()]
-    bad = [m for m in out if m not in names]
-    if bad:
-        raise BenchError(f"--maps: unknown built-in map(s) {', '.join(bad)} (built-ins: {', '.join(names)})")
-    return out
-
-
-def _policy_list(text: str) -> list[str]:
-    out = [x.strip() for x in text.split(",") if x.strip()]
-    bad = [p for p in out if p not in POLICIES]
-    if bad or not out:
-        raise BenchError(f"--policies: unknown policy {', '.join(bad) or text!r} (use {', '.join(POLICIES)})")
-    return out
-
-
-class _Parser(argparse.ArgumentParser):
-    def error(self, message: str):  # raise instead of exiting, so main() returns the status
-        raise BenchError(f"{self.prog}: {message}")
 
 
 # -- tasks (top level so that a process pool can run them) ---------------------------------------
@@ -276,7 +159,7 @@ def run_tasks(specs: Sequence[tuple[Callable, tuple]], jobs: int, label: str = "
 
 
 def _algorithm_parser() -> argparse.ArgumentParser:
-    ap = _Parser(prog="misc-bench algorithm", description="MISC quality over the built-in maps, the paper's "
+    ap = Parser(prog="misc-bench algorithm", description="MISC quality over the built-in maps, the paper's "
                  "figures, and the random-bounce baseline.")
     ap.add_argument("--maps", default="all", help="comma-separated built-in maps (default all)")
     ap.add_argument("--robots", default=DEFAULT_ROBOTS, help=f"robot counts (default {DEFAULT_ROBOTS})")
@@ -303,11 +186,11 @@ def _agg_misc(runs: list[dict]) -> dict:
         return runs[0]
     a = dict(ok[0])
     for key in ("wall_s",):
-        a[key] = _median([r[key] for r in ok])
+        a[key] = median([r[key] for r in ok])
     for key in ("coverage", "total_moves", "repetition", "ticks", "fallback"):
-        a[key] = _median([r[key] for r in ok])
+        a[key] = median([r[key] for r in ok])
     mks = [r["makespan"] if r["makespan"] is not None else math.inf for r in ok]
-    m = _median(mks)
+    m = median(mks)
     a["makespan"] = None if math.isinf(m) else m
     a["complete"] = all(r["complete"] for r in ok)
     a["deterministic"] = len({r["digest"] for r in ok}) == 1
@@ -321,10 +204,10 @@ def _agg_bounce(runs: list[dict], thresholds: Sequence[str]) -> dict:
         return runs[0]
     a = {"map": ok[0]["map"], "k": ok[0]["k"], "coverable": ok[0]["coverable"], "cap": ok[0]["cap"],
          "seeds": [r["seed"] for r in ok], "moves_to": {}, "reached": {},
-         "wall_s": _median([r["wall_s"] for r in ok]), "tick_capped": sum(r["tick_capped"] for r in ok)}
+         "wall_s": median([r["wall_s"] for r in ok]), "tick_capped": sum(r["tick_capped"] for r in ok)}
     for t in thresholds:
         vals = [r["moves_to"][t] if r["moves_to"][t] is not None else math.inf for r in ok]
-        a["moves_to"][t] = _median(vals)
+        a["moves_to"][t] = median(vals)
         a["reached"][t] = sum(not math.isinf(v) for v in vals)
     a["runs"] = len(ok)
     return a
@@ -332,15 +215,15 @@ def _agg_bounce(runs: list[dict], thresholds: Sequence[str]) -> dict:
 
 def cmd_algorithm(rest: Sequence[str], console: Console) -> int:
     args = _algorithm_parser().parse_args(list(rest))
-    maps = _map_list(args.maps)
-    ks = _int_list(args.robots, "--robots")
-    policies = _policy_list(args.policies)
+    maps = map_list(args.maps)
+    ks = int_list(args.robots, "--robots")
+    policies = policy_list(args.policies)
     if args.jobs < 1 or args.repeat < 1:
         raise BenchError("--jobs and --repeat must be at least 1")
     if args.bounce_cap <= 0:
         raise BenchError("--bounce-cap must be positive")
-    command = _command("algorithm", rest)
-    prov = _header(console, command)
+    command = command_line("algorithm", rest)
+    prov = header(console, command)
     t_start = time.perf_counter()
 
     configs = [(m, k, p) for m in maps for k in ks for p in policies]
@@ -368,22 +251,22 @@ def cmd_algorithm(rest: Sequence[str], console: Console) -> int:
             continue
         done = "yes" if r["complete"] else "[red]NO[/red]" + (" (max ticks)" if r["hit_max_ticks"] else "")
         mk = r["makespan"]
-        row = [cfg[0], str(r["coverable"]), str(cfg[1]), cfg[2], done, _fmt_pct(r["coverage"], 1),
-               _fmt_pct(r["repetition"]), _fmt_num(mk), str(r["lower_bound"]),
+        row = [cfg[0], str(r["coverable"]), str(cfg[1]), cfg[2], done, fmt_pct(r["coverage"], 1),
+               fmt_pct(r["repetition"]), fmt_num(mk), str(r["lower_bound"]),
                f"{mk / r['lower_bound']:.2f}" if mk and r["lower_bound"] else "-",
-               _fmt_num(r["fallback"]), f"{r['wall_s']:.2f}"]
+               fmt_num(r["fallback"]), f"{r['wall_s']:.2f}"]
         if args.repeat > 1:
             row.append("yes" if r["deterministic"] else "[red]NO[/red]")
         t.add_row(*row)
-    _show(console, t, command)
+    show_table(console, t, command)
     for p in policies:
         rs = [misc[c] for c in shown if c[2] == p and "error" not in misc[c]]
         if rs:
             ratios = [r["makespan"] / r["lower_bound"] for r in rs if r["makespan"] and r["lower_bound"]]
             console.print(
                 f"policy {p}: {sum(r['complete'] for r in rs)}/{len(rs)} complete, mean repetition "
-                f"{_fmt_pct(statistics.fmean(r['repetition'] for r in rs))}, median repetition "
-                f"{_fmt_pct(_median([r['repetition'] for r in rs]))}, mean makespan / lower bound "
+                f"{fmt_pct(statistics.fmean(r['repetition'] for r in rs))}, median repetition "
+                f"{fmt_pct(median([r['repetition'] for r in rs]))}, mean makespan / lower bound "
                 + (f"{statistics.fmean(ratios):.2f}" if ratios else "-")
                 + f", fallback moves {sum(int(r['fallback']) for r in rs):,}")
 
@@ -403,7 +286,7 @@ def cmd_algorithm(rest: Sequence[str], console: Console) -> int:
 
     wall = time.perf_counter() - t_start
     console.print(f"total wall time {wall:.1f} s", style="dim")
-    _write_json(args.json, {"command": command, "provenance": prov, "wall_s": wall,
+    write_json(args.json, {"command": command, "provenance": prov, "wall_s": wall,
                             "misc": [misc[c] for c in configs],
                             "bounce": [bounce[c] for c in bounce], "paper_figures": PAPER_FIGURES})
     return 0
@@ -426,13 +309,13 @@ def _paper_table(console: Console, command: str, runs: list[tuple[str, dict]]) -
         rid = str(i + 1)
         t.add_row(f"robot {rid} steps", str(steps), *cells(lambda r, rid=rid: str(r["robot_moves"].get(rid, "-"))))
     t.add_row("total steps", str(sum(pf["steps"])), *cells(lambda r: str(int(r["total_moves"]))))
-    t.add_row("repetition", _fmt_pct(pf["repetition"]), *cells(lambda r: _fmt_pct(r["repetition"])))
+    t.add_row("repetition", fmt_pct(pf["repetition"]), *cells(lambda r: fmt_pct(r["repetition"])))
     t.add_row("complete", "yes", *cells(lambda r: "yes" if r["complete"] else "NO"))
     t.add_row("makespan", f"{max(pf['steps'])} steps",
-              *cells(lambda r: f"{_fmt_num(r['makespan'])} ticks"))
+              *cells(lambda r: f"{fmt_num(r['makespan'])} ticks"))
     t.add_row("max robot steps / paper's", "1.00",
               *cells(lambda r: f"{max(r['robot_moves'].values()) / max(pf['steps']):.2f}"))
-    _show(console, t, command, "steps = forward moves; makespan in ticks, turns included")
+    show_table(console, t, command, "steps = forward moves; makespan in ticks, turns included")
 
 
 def _bounce_table(console: Console, command: str, bconfigs: list[tuple], bounce: dict, misc: dict,
@@ -453,7 +336,7 @@ def _bounce_table(console: Console, command: str, bconfigs: list[tuple], bounce:
         vals = []
         for th in thresholds:
             v = b["moves_to"][th]
-            s = _fmt_num(v)
+            s = fmt_num(v)
             if b["runs"] > 1 and 0 < b["reached"][th] < b["runs"]:
                 s += f" ({b['reached'][th]}/{b['runs']})"
             vals.append(s)
@@ -465,11 +348,11 @@ def _bounce_table(console: Console, command: str, bconfigs: list[tuple], bounce:
             ratios.append(ratio)
         t.add_row(cfg[0], str(b["coverable"]), str(cfg[1]), *vals,
                   "-" if math.isinf(full) else f"{full / b['coverable']:.1f}",
-                  _fmt_num(mm), "-" if ratio is None else f"{ratio:.1f}x", f"{b['wall_s']:.2f}")
-    _show(console, t, command, "moves summed over robots; the same starts as MISC; '>cap': not reached "
+                  fmt_num(mm), "-" if ratio is None else f"{ratio:.1f}x", f"{b['wall_s']:.2f}")
+    show_table(console, t, command, "moves summed over robots; the same starts as MISC; '>cap': not reached "
           "within the cap")
     if ratios:
-        console.print(f"bounce moves to 100% / MISC {policy} moves: median {_median(ratios):.1f}x, "
+        console.print(f"bounce moves to 100% / MISC {policy} moves: median {median(ratios):.1f}x, "
                       f"range {min(ratios):.1f}x to {max(ratios):.1f}x over {len(ratios)} configurations "
                       "where both completed")
 
@@ -482,7 +365,7 @@ class _Timeout(Exception):
 
 
 def _engine_parser() -> argparse.ArgumentParser:
-    ap = _Parser(prog="misc-bench engine", description="Planner moves per second on the in-process grid "
+    ap = Parser(prog="misc-bench engine", description="Planner moves per second on the in-process grid "
                  "engine, and the wall time to cover a big open map.")
     ap.add_argument("--maps", default=ENGINE_MAPS, help=f"maps for the moves/s table (default {ENGINE_MAPS})")
     ap.add_argument("--robots", default="3", help="robot counts for the moves/s table (default 3)")
@@ -603,15 +486,15 @@ def big_run(size: int, robots: int, timeout_s: float, profile: bool = False,
 
 def cmd_engine(rest: Sequence[str], console: Console) -> int:
     args = _engine_parser().parse_args(list(rest))
-    maps = _map_list(args.maps)
-    ks = _int_list(args.robots, "--robots")
+    maps = map_list(args.maps)
+    ks = int_list(args.robots, "--robots")
     if args.repeat < 1 or args.big_size < 0 or args.big_robots < 1 or args.big_timeout <= 0:
         raise BenchError("--repeat and --big-robots must be at least 1, --big-size at least 0, "
                          "--big-timeout positive")
     if 0 < args.big_size < 4:
         raise BenchError("--big-size must be 0 (skip) or at least 4")
-    command = _command("engine", rest)
-    prov = _header(console, command)
+    command = command_line("engine", rest)
+    prov = header(console, command)
 
     rows = []
     t = Table(title="Planner speed on the in-process grid engine (whole runs: planner + engine + recorder)"
@@ -623,14 +506,14 @@ def cmd_engine(rest: Sequence[str], console: Console) -> int:
         for k in ks:
             runs = [_small_engine_run(m, k) for _ in range(args.repeat)]
             r = dict(runs[0])
-            r["wall_s"] = _median([x["wall_s"] for x in runs])
+            r["wall_s"] = median([x["wall_s"] for x in runs])
             rows.append(r)
             w = r["wall_s"] or float("inf")
             t.add_row(m, str(r["cells"]), str(k), "yes" if r["complete"] else "NO", f"{r['ticks']:,}",
                       f"{r['moves']:,}", f"{r['robot_ticks']:,}", f"{r['wall_s']:.3f}", f"{r['moves'] / w:,.0f}",
                       f"{r['ticks'] / w:,.0f}", f"{r['robot_ticks'] / w:,.0f}")
     if rows:
-        _show(console, t, command)
+        show_table(console, t, command)
         tot_m = sum(r["moves"] for r in rows)
         tot_w = sum(r["wall_s"] for r in rows)
         console.print(f"all small runs: {tot_m:,} moves in {tot_w:.2f} s = {tot_m / tot_w:,.0f} moves/s")
@@ -654,13 +537,13 @@ def cmd_engine(rest: Sequence[str], console: Console) -> int:
             done += " [red](timed out)[/red]"
         mk, lb = big.get("makespan"), big.get("lower_bound")
         t100, tend = big["to100_s"], big["last_tick_s"]
-        bt.add_row(f"{big['cells']:,}", str(big["robots"]), done, _fmt_num(mk),
+        bt.add_row(f"{big['cells']:,}", str(big["robots"]), done, fmt_num(mk),
                    f"{mk / lb:.2f}" if mk and lb else "-", f"{big['moves']:,}",
-                   _fmt_pct(big.get("repetition")), _fmt_num(big["to99_s"], 1), _fmt_num(t100, 1),
+                   fmt_pct(big.get("repetition")), fmt_num(big["to99_s"], 1), fmt_num(t100, 1),
                    f"{big['moves_per_s']:,.0f}", f"{big['ticks_per_s']:,.1f}", f"{big['wall_s']:.1f}",
                    "-" if tend is None or big["timed_out"] else f"{big['wall_s'] - tend:.1f}",
                    ("yes" if t100 is not None and t100 < 60 else "no") + (" (profiled)" if args.profile else ""))
-        _show(console, bt, command, "moves/s and ticks/s up to full coverage; 'run end': until every robot "
+        show_table(console, bt, command, "moves/s and ticks/s up to full coverage; 'run end': until every robot "
               f"ended and the report was built; 'report s': after the last tick; '< 60 s': to 100%; map and "
               f"starts set up in {big['setup_s']:.2f} s")
         if stats is not None:
@@ -668,28 +551,19 @@ def cmd_engine(rest: Sequence[str], console: Console) -> int:
             stats.stream = buf
             stats.sort_stats(args.profile_sort).print_stats(args.profile_top)
             console.print(f"top {args.profile_top} functions by {args.profile_sort} (cProfile, {command}):")
-            console.print(_trim_pstats(buf.getvalue()), markup=False, highlight=False)
+            console.print(trim_pstats(buf.getvalue()), markup=False, highlight=False)
             if args.profile_out:
                 stats.dump_stats(args.profile_out)
                 console.print(f"profile written to {args.profile_out} (python -m pstats {args.profile_out})")
-    _write_json(args.json, {"command": command, "provenance": prov, "small": rows, "big": big})
+    write_json(args.json, {"command": command, "provenance": prov, "small": rows, "big": big})
     return 0
-
-
-def _trim_pstats(text: str) -> str:
-    """pstats output without its leading blank lines and with the repository prefix shortened."""
-    root = str(_root()) + os.sep
-    lines = [ln.replace(root, "") for ln in text.splitlines()]
-    while lines and not lines[0].strip():
-        lines.pop(0)
-    return "\n".join(lines).rstrip()
 
 
 # -- physics -------------------------------------------------------------------------------------
 
 
 def _physics_parser() -> argparse.ArgumentParser:
-    ap = _Parser(prog="misc-bench physics", description="pymunk physics ticks per second (paper plan) and "
+    ap = Parser(prog="misc-bench physics", description="pymunk physics ticks per second (paper plan) and "
                  "the share of a tick spent in the physics world.")
     ap.add_argument("--robots", default="3,16,64", help="robot counts (default 3,16,64)")
     ap.add_argument("--ticks", type=int, default=200, help="ticks per measurement (default 200)")
@@ -736,11 +610,11 @@ def physics_split(robots: int, ticks: int, plan=None, seed: int = 0) -> dict:
 
 def cmd_physics(rest: Sequence[str], console: Console) -> int:
     args = _physics_parser().parse_args(list(rest))
-    ks = _int_list(args.robots, "--robots")
+    ks = int_list(args.robots, "--robots")
     if args.ticks < 1:
         raise BenchError("--ticks must be at least 1")
-    command = _command("physics", rest)
-    prov = _header(console, command)
+    command = command_line("physics", rest)
+    prov = header(console, command)
     from misc_world.bench.physics import bench_physics, bench_plan
 
     plan = bench_plan()
@@ -755,11 +629,11 @@ def cmd_physics(rest: Sequence[str], console: Console) -> int:
         rows.append({"bench_physics": r, "split": s})
         t.add_row(str(k), f"{r['ticks_per_s']:,.0f}", f"{r['ticks_per_cpu_s']:,.0f}", f"{r['steps_per_tick']:.1f}",
                   f"{r['moves_per_robot_tick']:.2f}", f"{r['wall_s']:.2f}", f"{s['ticks_per_s']:,.0f}",
-                  _fmt_pct(s["world_share"], 1), _fmt_pct(s["solver_share"], 1), _fmt_pct(s["rest_share"], 1))
-    _show(console, t, command, "ticks/s: misc_world.bench.physics.bench_physics (its random walkers); the split: "
+                  fmt_pct(s["world_share"], 1), fmt_pct(s["solver_share"], 1), fmt_pct(s["rest_share"], 1))
+    show_table(console, t, command, "ticks/s: misc_world.bench.physics.bench_physics (its random walkers); the split: "
           "a second run with random-bounce robots timing PhysicsWorld.step and pymunk's Space.step inside it; "
           "'rest' is the controller and the loop (in process: messaging is measured by misc-bench distributed)")
-    _write_json(args.json, {"command": command, "provenance": prov, "rows": rows})
+    write_json(args.json, {"command": command, "provenance": prov, "rows": rows})
     return 0
 
 
@@ -778,7 +652,7 @@ def cmd_delegated(sub: str, rest: Sequence[str], console: Console) -> int:
 
 
 def _all_parser() -> argparse.ArgumentParser:
-    ap = _Parser(prog="misc-bench all", description="Every benchmark, quick.")
+    ap = Parser(prog="misc-bench all", description="Every benchmark, quick.")
     ap.add_argument("--jobs", type=int, default=1, help="worker processes for the algorithm table")
     ap.add_argument("--big-size", type=int, default=QUICK_BIG_SIZE,
                     help=f"side of the big open map (default {QUICK_BIG_SIZE}; 1000 for the real figure)")
@@ -789,7 +663,7 @@ def _all_parser() -> argparse.ArgumentParser:
 
 def cmd_all(rest: Sequence[str], console: Console) -> int:
     args = _all_parser().parse_args(list(rest))
-    console.print(f"[bold]$ {_command('all', rest)}[/bold]")
+    console.print(f"[bold]$ {command_line('all', rest)}[/bold]")
     plan = [
         ("algorithm", ["--jobs", str(args.jobs)]),
         ("engine", ["--big-size", str(args.big_size), "--big-robots", str(args.big_robots)]),
@@ -843,8 +717,8 @@ def cmd_repeats(rest: Sequence[str], console: Console) -> int:
     ap.add_argument("--robots", type=int, default=3)
     ap.add_argument("--random", type=int, default=60, help="how many seeded random maps (default 60)")
     args = ap.parse_args(list(rest))
-    command = _command("repeats", rest)
-    _header(console, command)
+    command = command_line("repeats", rest)
+    header(console, command)
     from misc_world.floorplan import builtin_names, load
     from misc_world.floorplan.mapgen import random_map
 
@@ -861,9 +735,9 @@ def cmd_repeats(rest: Sequence[str], console: Console) -> int:
     for col in ("phase", "repeated moves", "share"):
         t.add_column(col, justify="right" if col != "phase" else "left")
     for key, v in sorted(total.items(), key=lambda kv: -kv[1]):
-        t.add_row(key, f"{v:,}", _fmt_pct(v / rep if rep else 0.0, 1))
-    _show(console, t, command, f"all maps: {moves:,} moves for {cells:,} coverable cells, repetition "
-          f"{_fmt_pct((moves - cells) / cells if cells else 0.0, 1)}")
+        t.add_row(key, f"{v:,}", fmt_pct(v / rep if rep else 0.0, 1))
+    show_table(console, t, command, f"all maps: {moves:,} moves for {cells:,} coverable cells, repetition "
+          f"{fmt_pct((moves - cells) / cells if cells else 0.0, 1)}")
     return 0
 
 
@@ -888,7 +762,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     if not argv or argv[0] in ("-h", "--help"):
         print(__doc__.strip())
         return 0 if argv else 2
-    console = _console()
+    console = make_console()
     try:
         return _dispatch(argv[0], argv[1:], console)
     except BenchError as e:
