@@ -38,9 +38,10 @@ from misc_mapstore.protocol.messages import (
     Tick,
 )
 from misc_mapstore.zenoh_cfg import session_config
+from misc_world.core.spec import Add, Kill
 from misc_world.floorplan import load
 from misc_world.floorplan.starts import resolve_starts
-from misc_world.launch.inprocess import Add, Kill, RunConfig, run
+from misc_world.launch.inprocess import RunConfig, run
 from misc_world.launch.sim_args import parse_kill
 from misc_world.node.node import build_engine
 
@@ -266,18 +267,18 @@ def system(procs, tmp_path, port, request):
 
 
 def test_sim_args_parse_kill_add():
-    from misc_world.launch.sim_args import AddAt, KillAt, parse_add, parse_args, parse_kill
+    from misc_world.launch.sim_args import parse_add, parse_args, parse_kill
 
-    assert parse_kill("2@150") == KillAt("2", 150)
-    assert parse_add("4@100") == AddAt("4", 100, None)
-    assert parse_add(" 4 @ 100 = 3 , 7 ") == AddAt("4", 100, (3, 7))
+    assert parse_kill("2@150") == Kill("2", 150)
+    assert parse_add("4@100") == Add("4", 100, None)
+    assert parse_add(" 4 @ 100 = 3 , 7 ") == Add("4", 100, (3, 7))
     for bad in ("2", "@3", "2@", "2@x", "2@3=1", "2@3=1,2,3", "a b@3"):
         with pytest.raises(ValueError):
             parse_add(bad)
     with pytest.raises(ValueError):
         parse_kill("2@3=1,1")
     args = parse_args(["--map", "paper", "--kill", "2@5", "--add", "4@9=1,1", "--engine", "grid"])
-    assert args.kill_events == [KillAt("2", 5)] and args.add_events == [AddAt("4", 9, (1, 1))]
+    assert args.kill_events == [Kill("2", 5)] and args.add_events == [Add("4", 9, (1, 1))]
     assert (args.map, args.robots, args.policy, args.engine, args.start, args.figure) == ("paper", 3, "rejoin",
                                                                                           "grid", [], None)
 
@@ -324,7 +325,7 @@ def test_kill_agents_mid_run(procs, tmp_path, kills):
     for k in events:
         assert rep["robots"][k.robot]["status"] == "failed"
         assert {"tick": k.tick, "event": "kill", "robot": k.robot} in rep["events"]
-    same_run(rep, grid_report(PILLARS, 3, kills=[Kill(k.robot, k.tick) for k in events]))
+    same_run(rep, grid_report(PILLARS, 3, kills=events))
     assert not processes_with(f"--run kill{len(kills)}")
 
 

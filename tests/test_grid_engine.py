@@ -25,11 +25,12 @@ import numpy as np
 import pytest
 from pathcheck import assert_run_ok, check_run, run_traced, strip_wall_time
 
+from misc_world.core.spec import Add, Kill
 from misc_world.floorplan import builtin_names, load
 from misc_world.floorplan.groundtruth import coverable
 from misc_world.floorplan.mapgen import KINDS, random_map
 from misc_world.floorplan.starts import resolve_starts
-from misc_world.launch.inprocess import Add, Kill, RunConfig, run
+from misc_world.launch.inprocess import RunConfig, run
 
 ROOT = Path(__file__).resolve().parent.parent
 BUILTINS = builtin_names()

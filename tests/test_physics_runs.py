@@ -8,10 +8,11 @@ import random
 
 import pytest
 
+from misc_world.core.spec import Add, Kill
 from misc_world.engines.physics import PhysicsWorld
 from misc_world.floorplan.mapgen import random_map
 from misc_world.floorplan.starts import resolve_starts
-from misc_world.launch.inprocess import Add, Kill, RunConfig, run
+from misc_world.launch.inprocess import RunConfig, run
 
 
 def scenario(seed: int) -> RunConfig:

@@ -17,10 +17,11 @@ from pathcheck import assert_run_ok, check_run, run_traced
 
 from misc_mapstore.protocol.cells import STEPS
 from misc_mapstore.protocol.lattice import COVERED, OBSTACLE, PLANNED
+from misc_world.core.spec import Add, Kill
 from misc_world.floorplan import load, parse_ascii
 from misc_world.floorplan.groundtruth import coverable, reachable
 from misc_world.floorplan.starts import resolve_starts
-from misc_world.launch.inprocess import Add, Kill, RunConfig
+from misc_world.launch.inprocess import RunConfig
 
 Cell = tuple[int, int]
 

@@ -20,9 +20,11 @@ from misc_mapstore.viz.stream import (
     last_scalar,
     read_rrd,
 )
+from misc_world.core.spec import Add, Kill
 from misc_world.floorplan import load
 from misc_world.floorplan.starts import resolve_starts
-from misc_world.launch.inprocess import Add, Kill, RunConfig, run, run_from_args, status_of
+from misc_world.launch.inprocess import RunConfig, run, status_of
+from misc_world.launch.sim import main as sim_main
 from misc_world.launch.sim_args import parse_args
 from misc_world.viz.figure import MARGIN, PANEL_W, TITLE_H, cell_origin, default_scale
 from misc_world.viz.run import RunLogger, corners, default_recording_id, event_text, has_viewer_options
@@ -89,14 +91,13 @@ def check_recording(contents: dict, report: dict, grid: np.ndarray, plan) -> Non
 
 
 def test_misc_sim_grid_rrd_and_figure(tmp_path):
-    """``misc-sim --engine grid --rrd FILE --figure FILE.png`` through run_from_args; the recording
+    """``misc-sim --engine grid --rrd FILE --figure FILE.png``; the recording
     read back equals a re-run of the same (deterministic) configuration."""
     rrd, report_file, fig = tmp_path / "run-{process}.rrd", tmp_path / "report.json", tmp_path / "fig.png"
-    args = parse_args(["--engine", "grid", "--map", "gates", "--robots", "3", "--quiet", "--max-ticks", "3000",
-                       "--rrd", str(rrd),
-                       "--report", str(report_file), "--figure", str(fig)])
-    assert has_viewer_options(args)
-    status = run_from_args(args)
+    argv = ["--engine", "grid", "--map", "gates", "--robots", "3", "--quiet", "--max-ticks", "3000",
+            "--rrd", str(rrd), "--report", str(report_file), "--figure", str(fig)]
+    assert has_viewer_options(parse_args(argv))
+    status = sim_main(argv)
     report = json.loads(report_file.read_text())
     assert status == status_of(report)
     res = run(config("gates", 3, max_ticks=3000))
@@ -169,10 +170,9 @@ def test_logger_kill_add_frames(tmp_path):
 
 
 def test_no_viewer_option_no_logger(tmp_path):
-    args = parse_args(["--engine", "grid", "--map", "tests/maps/rooms.txt", "--robots", "2", "--quiet",
-                       "--max-ticks", "3000"])
-    assert not has_viewer_options(args)
-    assert run_from_args(args) == 0
+    argv = ["--engine", "grid", "--map", "tests/maps/rooms.txt", "--robots", "2", "--quiet", "--max-ticks", "3000"]
+    assert not has_viewer_options(parse_args(argv))
+    assert sim_main(argv) == 0
     assert list(tmp_path.iterdir()) == []
     # a disabled Viz: the logger is a no-op
     cfg = config("tests/maps/rooms.txt", 2, max_ticks=3000)

@@ -1,13 +1,18 @@
 """The world's lockstep core: membership, the tick, observations and metrics, with no I/O.
 
-Both the in-process runner (``misc_world.launch.inprocess``) and the Zenoh world process drive this same
-object: they gather one action per live robot, call ``step``, and hand out the observations and the
-tick message it returns.  The core never decides where a robot goes.
+Both the in-process runner (``misc_world.launch.inprocess``) and the Zenoh world process
+(``misc_world.node``) run their ticks through :func:`run_tick`: the events due at this tick (kills,
+adds), the end-of-run rule (:meth:`WorldCore.over`), one action per live robot gathered by the caller
+(planners in this process, or agents over Zenoh), and :meth:`WorldCore.step`.  They hand out the
+observations and the tick message the core makes.  The core never decides where a robot goes.
+
+A run is over at ``max_ticks``, when no robot is live, or :func:`end_grace_ticks` ticks after coverage
+completed (time for the robots to end on their own: ``2 * (rows + cols) + 50``).
 """
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 
 from misc_mapstore.protocol.cells import Cell, parse_cell, robot_order
@@ -17,6 +22,11 @@ from misc_world.engines.engine import BodyState, Engine
 from misc_world.floorplan.plan import FloorPlan
 
 TICK_SECONDS = 0.5  # simulated time of one tick (one cell at 2 cells/s)
+
+
+def end_grace_ticks(plan: FloorPlan) -> int:
+    """Ticks the robots get after coverage completes to end on their own."""
+    return 2 * (plan.rows + plan.cols) + 50
 
 
 @dataclass(frozen=True, slots=True)
@@ -101,6 +111,15 @@ class WorldCore:
         self.engine.fail_robot(robot)
         return True
 
+    def over(self, max_ticks: int, grace_ticks: int | None = None) -> bool:
+        """The run is over: ``max_ticks`` reached, no robot live, or coverage complete for
+        ``grace_ticks`` ticks (default :func:`end_grace_ticks`)."""
+        if self.tick >= max_ticks or not self.live():
+            return True
+        done_at = self.recorder.makespan
+        grace = end_grace_ticks(self.plan) if grace_ticks is None else grace_ticks
+        return done_at is not None and self.tick - done_at >= grace
+
     def live(self) -> list[str]:
         return sorted((r for r, s in self.slots.items() if s.status == Status.RUNNING.value), key=robot_order)
 
@@ -165,3 +184,18 @@ class WorldCore:
         rec.end_tick(self.tick)
         return states
 
+
+def run_tick(core: WorldCore, due: Callable[[], None], gather: Callable[[], Mapping[str, RobotAction] | None],
+             *, max_ticks: int, grace_ticks: int | None = None) -> bool:
+    """One tick of a run, the same for every engine and clock: apply what is ``due`` now (scheduled
+    kills and adds; a realtime clock first waits for the tick's time), stop if the run is
+    :meth:`~WorldCore.over`, ``gather`` one action per live robot (None: stopped from outside), step.
+    Returns whether a step was made (False: the run is over)."""
+    due()
+    if core.over(max_ticks, grace_ticks):
+        return False
+    actions = gather()
+    if actions is None:
+        return False
+    core.step(actions)
+    return True

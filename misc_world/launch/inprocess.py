@@ -17,25 +17,13 @@ from dataclasses import dataclass, field
 from misc_agent.planner import Planner
 from misc_mapstore.protocol.cells import Cell, robot_order
 from misc_mapstore.protocol.lattice import Grid
-from misc_mapstore.protocol.messages import Action, Announce, Status
+from misc_mapstore.protocol.messages import Announce
 from misc_world.core.metrics import RunRecorder
-from misc_world.core.world import RobotAction, WorldCore
+from misc_world.core.spec import Add, Kill, RunSpec
+from misc_world.core.world import RobotAction, WorldCore, run_tick
 from misc_world.engines.engine import Engine
 from misc_world.engines.grid import GridWorld
 from misc_world.floorplan.plan import FloorPlan
-
-
-@dataclass(frozen=True)
-class Kill:
-    robot: str
-    tick: int
-
-
-@dataclass(frozen=True)
-class Add:
-    robot: str
-    tick: int
-    cell: Cell | None = None
 
 
 @dataclass
@@ -91,10 +79,8 @@ def run(cfg: RunConfig, *, engine: Engine | None = None,
     adds: dict[int, list[Add]] = {}
     for a in cfg.adds:
         adds.setdefault(a.tick, []).append(a)
-    grace = cfg.grace_ticks if cfg.grace_ticks is not None else 2 * (plan.rows + plan.cols) + 50
-    complete_at: int | None = None
 
-    while core.tick < cfg.max_ticks:
+    def due() -> None:
         t = core.tick
         for robot in kills.get(t, ()):
             core.fail(robot, "kill")
@@ -108,21 +94,12 @@ def run(cfg: RunConfig, *, engine: Engine | None = None,
                 rec.event(t, "add-refused", a.robot, reason=f"cell {list(cell)} blocked or occupied")
                 continue
             join(a.robot, cell, False)
+
+    def decide() -> dict[str, RobotAction]:
+        """Every live robot plans on the map as it stood at the start of the tick; then the writes merge."""
         live = core.live()
-        if not live:
-            break
-        if rec.makespan is not None:
-            if complete_at is None:
-                complete_at = t
-            elif t - complete_at >= grace:
-                break
         failed = frozenset(r for r in core.slots if r not in live)
-        decisions = {}
-        for robot in live:
-            p = planners[robot]
-            obs = core.observation(robot)
-            d = p.step(obs, grid, announces, failed)
-            decisions[robot] = d
+        decisions = {r: planners[r].step(core.observation(r), grid, announces, failed) for r in live}
         actions = {}
         for robot, d in decisions.items():
             if d.writes:
@@ -130,7 +107,9 @@ def run(cfg: RunConfig, *, engine: Engine | None = None,
             a = planners[robot].announce(d)
             announces[robot] = a
             actions[robot] = RobotAction(d.action, a, 0, d.fallback, d.events)
-        core.step(actions)
+        return actions
+
+    while run_tick(core, due, decide, max_ticks=cfg.max_ticks, grace_ticks=cfg.grace_ticks):
         if on_tick is not None:
             on_tick(core.tick, core, grid, planners)
     report = rec.report(time.perf_counter() - t0)
@@ -202,35 +181,12 @@ def status_of(report: dict) -> int:
     return 0 if report["complete"] else 1
 
 
-def run_from_args(args) -> int:
-    """``misc-sim --engine grid ...``: build the run from parsed arguments, print, write the report."""
-    from misc_world.floorplan import MapError, load
-    from misc_world.floorplan.starts import parse_start, resolve_starts
-
-    try:
-        plan = load(args.map, args.robot_diameter)
-        overrides = dict(parse_start(s) for s in (args.start or []))
-        starts = resolve_starts(plan, args.robots, overrides)
-    except MapError as e:
-        print(f"misc-sim: {e}", file=sys.stderr)
-        return 2
-    except Exception as e:  # argparse.ArgumentTypeError from parse_start
-        print(f"misc-sim: {e}", file=sys.stderr)
-        return 2
-    for a in getattr(args, "add_events", ()):
-        if a.cell is not None and not plan.is_free(a.cell):
-            print(f"misc-sim: --add {a.robot}@{a.tick}: cell {list(a.cell)} is blocked or outside the map",
-                  file=sys.stderr)
-            return 2
-    for k in getattr(args, "kill_events", ()):
-        if k.robot not in starts and k.robot not in {a.robot for a in getattr(args, "add_events", ())}:
-            print(f"misc-sim: --kill {k.robot}@{k.tick}: no robot {k.robot} in this run", file=sys.stderr)
-            return 2
+def run_from_args(args, spec: RunSpec) -> int:
+    """``misc-sim --engine grid ...``: run ``spec`` in this process, print, write the report (and figure)."""
+    plan = spec.plan
     cfg = RunConfig(
-        plan=plan, starts=starts, map_name=args.map, policy=args.policy, seed=args.seed,
-        kills=[Kill(k.robot, k.tick) for k in getattr(args, "kill_events", ())],
-        adds=[Add(a.robot, a.tick, a.cell) for a in getattr(args, "add_events", ())],
-        max_ticks=args.max_ticks,
+        plan=plan, starts=dict(spec.starts), map_name=spec.map_name, policy=args.policy, seed=args.seed,
+        kills=spec.kills, adds=spec.adds, max_ticks=args.max_ticks,
     )
     from misc_world.viz.run import hold_viewer, logger_from_args
 
@@ -244,13 +200,13 @@ def run_from_args(args) -> int:
         if logger is not None:
             logger.close()
     report = res.report
-    if not getattr(args, "quiet", False):
+    if not args.quiet:
         print_summary(report)
     if args.report:
         with open(args.report, "w") as f:
             json.dump(report, f, indent=1)
             f.write("\n")
-    if getattr(args, "figure", None):
+    if args.figure:
         try:
             from misc_world.viz.figure import render_figure
 
@@ -260,5 +216,3 @@ def run_from_args(args) -> int:
     return status_of(report)
 
 
-__all__ = ["Add", "Kill", "RunConfig", "RunResult", "run", "run_from_args", "summary_table", "print_summary",
-           "Action", "Status"]

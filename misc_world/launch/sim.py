@@ -38,6 +38,7 @@ import time
 from pathlib import Path
 
 from misc_mapstore.protocol.keys import Keys, valid_run_id
+from misc_world.core.spec import RunSpec, SpecError, run_spec
 from misc_world.launch.sim_args import parse_args
 
 GRACE_S = 5.0
@@ -125,40 +126,21 @@ class Processes:
 
 def main(argv: list[str] | None = None) -> int:
     args = parse_args(argv)
+    try:
+        spec = run_spec(args.map, args.robots, robot_diameter=args.robot_diameter, starts=args.start,
+                        kills=args.kill_events, adds=args.add_events)
+    except SpecError as e:
+        print(f"misc-sim: {e}", file=sys.stderr)
+        return 2
     if args.engine == "grid":
         from misc_world.launch.inprocess import run_from_args
 
-        return run_from_args(args)
-    return run_distributed(args)
+        return run_from_args(args, spec)
+    return run_distributed(args, spec)
 
 
-def run_distributed(args) -> int:
-    from misc_world.floorplan import MapError, load
-    from misc_world.floorplan.starts import parse_start, resolve_starts
-
-    try:
-        plan = load(args.map, args.robot_diameter)
-        overrides = dict(parse_start(s) for s in (args.start or []))
-        starts = resolve_starts(plan, args.robots, overrides)
-    except (MapError, ValueError) as e:  # ArgumentTypeError is a ValueError... not quite: catch both
-        print(f"misc-sim: {e}", file=sys.stderr)
-        return 2
-    except Exception as e:  # noqa: BLE001 - argparse.ArgumentTypeError from parse_start
-        print(f"misc-sim: {e}", file=sys.stderr)
-        return 2
-    known = set(starts) | {a.robot for a in args.add_events}
-    for k in args.kill_events:
-        if k.robot not in known:
-            print(f"misc-sim: --kill {k.robot}@{k.tick}: no robot {k.robot} in this run", file=sys.stderr)
-            return 2
-    for a in args.add_events:
-        if a.cell is not None and not plan.is_free(a.cell):
-            print(f"misc-sim: --add {a.robot}@{a.tick}: cell {list(a.cell)} is blocked or outside the map",
-                  file=sys.stderr)
-            return 2
-        if a.robot in starts:
-            print(f"misc-sim: --add {a.robot}@{a.tick}: robot {a.robot} is already in the run", file=sys.stderr)
-            return 2
+def run_distributed(args, spec: RunSpec) -> int:
+    plan = spec.plan
     run = args.run or f"sim-{os.getpid()}"
     if not valid_run_id(run):
         print(f"misc-sim: bad run id {run!r}", file=sys.stderr)
@@ -193,7 +175,7 @@ def run_distributed(args) -> int:
             return 1
         session = _client_session(endpoint)
         watcher = Watcher(session, Keys(run), plan.rows, plan.cols,
-                          follow_clock=bool(args.kill_events or args.add_events))
+                          follow_clock=bool(spec.kills or spec.adds))
         world_cmd = ["run", "--map", args.map, "--connect", endpoint, "--run", run, "--robots", args.robots,
                      "--clock", args.clock, "--rtf", args.rtf, "--deadline", args.deadline,
                      "--rejoin-grace", args.rejoin_grace,
@@ -201,12 +183,7 @@ def run_distributed(args) -> int:
                      "--engine", args.world_engine or "physics"]
         for s in args.start or []:
             world_cmd += ["--start", s]
-        world_viewer = viewer_opts("world")
-        if world_viewer and _world_takes(world_viewer):
-            world_cmd += world_viewer
-        elif world_viewer:
-            print("misc-sim: this misc-world has no viewer options; the world logs nothing to Rerun",
-                  file=sys.stderr)
+        world_cmd += viewer_opts("world")
         if args.robot_diameter is not None:
             world_cmd += ["--robot-diameter", args.robot_diameter]
         procs.start("world", module_cmd("misc_world.node.cli", *world_cmd))
@@ -220,13 +197,13 @@ def run_distributed(args) -> int:
 
         # kills and adds are scheduled in the world (exact ticks, as in the in-process engine); the
         # processes are killed / started when the clock gets there
-        if (args.kill_events or args.add_events) and not watcher.wait_world(30.0):
+        if (spec.kills or spec.adds) and not watcher.wait_world(30.0):
             print(f"misc-sim: the world did not come up (log {log_dir / 'world.log'})", file=sys.stderr)
             return 1
         # every event must be scheduled before the first robot starts (else the clock could pass its
         # tick first): retry a lost or slow answer (scheduling twice is harmless), give up with status 1
-        events = [("kill", k.robot, None, k.tick, 0.0) for k in args.kill_events] + \
-                 [("add", a.robot, a.cell, a.tick, ADD_HOLD_S) for a in args.add_events]
+        events = [("kill", k.robot, None, k.tick, 0.0) for k in spec.kills] + \
+                 [("add", a.robot, a.cell, a.tick, ADD_HOLD_S) for a in spec.adds]
         for what, rid, cell, at, hold in events:
             ans = None
             for _ in range(3):
@@ -237,10 +214,10 @@ def run_distributed(args) -> int:
                 print(f"misc-sim: cannot schedule --{what} {rid}@{at}: {ans or 'no answer from the world'}",
                       file=sys.stderr)
                 return 1
-        for rid in starts:
+        for rid in spec.starts:
             procs.start(f"agent-{rid}", agent_cmd(rid))
-        kills = sorted(args.kill_events, key=lambda k: k.tick)
-        adds = sorted(args.add_events, key=lambda a: a.tick)
+        kills = sorted(spec.kills, key=lambda k: k.tick)
+        adds = sorted(spec.adds, key=lambda a: a.tick)
         t_end = time.monotonic() + args.timeout
         last_line = 0.0
         while not stop.is_set():
@@ -374,23 +351,6 @@ def _hold_viewer(viz, ran: bool) -> None:
 
     with contextlib.suppress(KeyboardInterrupt):
         hold_viewer(types.SimpleNamespace(viz=viz))
-
-
-def _world_takes(opts: list[str]) -> bool:
-    """Whether ``misc-world run`` accepts these options (its parser is misc_world.node.cli's)."""
-    import contextlib
-    import io
-
-    try:
-        from misc_world.node.cli import build_parser
-    except ImportError:
-        return False
-    with contextlib.redirect_stderr(io.StringIO()):
-        try:
-            build_parser().parse_args(["run", "--map", "x", *opts])
-        except SystemExit:
-            return False
-    return True
 
 
 def _client_session(endpoint: str):

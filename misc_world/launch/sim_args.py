@@ -3,32 +3,20 @@
 One parser, one Namespace: ``map, robots, seed, start (list of "ID=ROW,COL"), robot_diameter, kill (list
 of "ID@TICK"), add (list of "ID@TICK[=ROW,COL]"), max_ticks, report, policy, engine, figure`` plus the
 distributed options (``clock, rtf, deadline, listen, run, timeout, data_dir, viewer ...``).  Both paths
-read kill/add events through :func:`parse_kill` and :func:`parse_add`.
+read kill/add events through :func:`parse_kill` and :func:`parse_add` (``misc_world.core.spec`` events);
+``misc-sim`` then checks the whole run once (:func:`misc_world.core.spec.run_spec`).
 """
 
 from __future__ import annotations
 
 import argparse
 import re
-from dataclasses import dataclass
 
 from misc_mapstore.protocol.cells import Cell
 from misc_mapstore.protocol.lattice import valid_writer_id
+from misc_world.core.spec import Add, Kill
 
 _EVENT_RE = re.compile(r"^\s*([^@=\s]+)\s*@\s*(\d+)\s*(?:=\s*(-?\d+)\s*,\s*(-?\d+)\s*)?$")
-
-
-@dataclass(frozen=True, slots=True)
-class KillAt:
-    robot: str
-    tick: int
-
-
-@dataclass(frozen=True, slots=True)
-class AddAt:
-    robot: str
-    tick: int
-    cell: Cell | None = None
 
 
 def _parse_event(text: str, what: str, allow_cell: bool) -> tuple[str, int, Cell | None]:
@@ -47,16 +35,16 @@ def _parse_event(text: str, what: str, allow_cell: bool) -> tuple[str, int, Cell
     return robot, tick, cell
 
 
-def parse_kill(text: str) -> KillAt:
-    """``"2@150"`` -> KillAt("2", 150); ValueError with a clear message otherwise."""
+def parse_kill(text: str) -> Kill:
+    """``"2@150"`` -> Kill("2", 150); ValueError with a clear message otherwise."""
     robot, tick, _ = _parse_event(text, "kill", allow_cell=False)
-    return KillAt(robot, tick)
+    return Kill(robot, tick)
 
 
-def parse_add(text: str) -> AddAt:
-    """``"4@100"`` or ``"4@100=3,7"`` -> AddAt("4", 100, (3, 7) | None)."""
+def parse_add(text: str) -> Add:
+    """``"4@100"`` or ``"4@100=3,7"`` -> Add("4", 100, (3, 7) | None)."""
     robot, tick, cell = _parse_event(text, "add", allow_cell=True)
-    return AddAt(robot, tick, cell)
+    return Add(robot, tick, cell)
 
 
 def build_parser() -> argparse.ArgumentParser:
