@@ -9,7 +9,9 @@ and the explicit settings are applied over it.  Robots use a short transport lea
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
+import time
 from collections.abc import Mapping, Sequence
 from typing import Any
 
@@ -133,3 +135,22 @@ def config_from_args(
         extra_json5=extra_json5,
         config_file=getattr(args, "zenoh_config", None),
     )
+
+
+def open_retry(conf: zenoh.Config, timeout: float) -> zenoh.Session:
+    """``zenoh.open(conf)``, retried every 0.2 s while the router is not up yet; RuntimeError after
+    ``timeout`` seconds."""
+    end = time.monotonic() + timeout
+    while True:
+        try:
+            return zenoh.open(conf)
+        except Exception as e:  # noqa: BLE001 - zenoh raises ZError
+            if time.monotonic() > end:
+                raise RuntimeError(f"cannot open zenoh session: {e}") from None
+            time.sleep(0.2)
+
+
+def drop_query(query: zenoh.Query) -> None:
+    """Finish a query (its final reply goes out), whatever state it is in."""
+    with contextlib.suppress(Exception):
+        query.drop()

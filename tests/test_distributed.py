@@ -43,7 +43,7 @@ from misc_world.floorplan import load
 from misc_world.floorplan.starts import resolve_starts
 from misc_world.launch.inprocess import RunConfig, run
 from misc_world.launch.sim_args import parse_kill
-from misc_world.node.node import build_engine
+from misc_world.node.main import build_engine
 
 PILLARS = "pillars"  # 16 x 26 built-in, ~150 ticks with 3 robots
 ROOMS = str(ROOT / "tests" / "maps" / "rooms.txt")  # 6 x 10, two robots marked
@@ -602,10 +602,10 @@ def test_world_records_rerun(system, procs, tmp_path):
     s.start_store()
     s.connect()
     code = (
-        "import argparse, sys; from misc_world.node.node import run_main; "
-        f"sys.exit(run_main(argparse.Namespace(map={ROOMS!r}, connect=[{s.ep!r}], listen=[], run={s.run!r}, "
-        "robots=2, robot_diameter=None, clock='lockstep', rtf=1.0, deadline=2.0, max_ticks=1000, report=None, "
-        f"seed=0, engine='grid', start=[], rrd={str(tmp_path / '{process}.rrd')!r}, recording_id={s.run!r})))")
+        "import sys; from misc_world.node.cli import main; "
+        f"sys.exit(main(['run', '--map', {ROOMS!r}, '--connect', {s.ep!r}, '--run', {s.run!r}, '--robots', '2', "
+        f"'--max-ticks', '1000', '--engine', 'grid', '--rrd', {str(tmp_path / '{process}.rrd')!r}, "
+        f"'--recording-id', {s.run!r}]))")
     s.world = procs.start("world", [sys.executable, "-c", code])
     wait_until(lambda: s.alive(s.keys.world_token), 30, what="the world's token")
     for rid in ("1", "2"):

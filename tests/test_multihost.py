@@ -129,7 +129,7 @@ def test_lockstep_barrier_goes_on_without_a_lost_robot_and_takes_it_back(system,
     back (SIGCONT right after) it is in the barrier again from the tick after it rejoined."""
     try:
         from misc_world.floorplan import load
-        from misc_world.node.node import build_engine
+        from misc_world.node.main import build_engine
 
         build_engine(load("paper"), "physics").add_robot("1", (33, 1), 1)
     except Exception as e:  # noqa: BLE001

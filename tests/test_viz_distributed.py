@@ -202,7 +202,7 @@ def test_processes_take_the_viewer_options_and_import_rerun_only_with_one():
         "from misc_world.node.cli import build_parser as world\n"
         "from misc_mapstore.store.service import build_parser as store\n"
         "from misc_agent.agent import build_parser as agent\n"
-        "import misc_world.launch.sim, misc_world.node.node\n"
+        "import misc_world.launch.sim, misc_world.node.main\n"
         "opts = ['--connect-viewer', 'rerun+http://127.0.0.1:1/proxy', '--rrd', 'x-{process}.rrd', "
         "'--recording-id', 'r', '--serve-viewer', '9000', '--bind', '127.0.0.1', '--viewer']\n"
         "a = world().parse_args(['run', '--map', 'gates', *opts]); assert a.rrd == 'x-{process}.rrd'\n"

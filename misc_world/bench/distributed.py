@@ -58,7 +58,7 @@ from misc_world.bench.common import (
 )
 
 PROFILE_ENV = "MISC_BENCH_PROFILE_DIR"
-TICK_TIMES_ENV = "MISC_WORLD_TICK_TIMES"  # misc_world.node.node writes per-tick timings there
+TICK_TIMES_ENV = "MISC_WORLD_TICK_TIMES"  # misc_world.node.clocks writes per-tick timings there
 DEFAULT_SCALE = "1,2,4,8,16"
 QUICK_SCALE = "1,2"
 

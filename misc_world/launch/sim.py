@@ -354,19 +354,9 @@ def _hold_viewer(viz, ran: bool) -> None:
 
 
 def _client_session(endpoint: str):
-    import zenoh
+    from misc_mapstore.zenoh_cfg import open_retry, session_config
 
-    from misc_mapstore.zenoh_cfg import session_config
-
-    conf = session_config("client", connect=[endpoint])
-    end = time.monotonic() + 20.0
-    while True:
-        try:
-            return zenoh.open(conf)
-        except Exception:  # noqa: BLE001
-            if time.monotonic() > end:
-                raise
-            time.sleep(0.2)
+    return open_retry(session_config("client", connect=[endpoint]), 20.0)
 
 
 class Watcher:

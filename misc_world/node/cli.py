@@ -81,11 +81,11 @@ def _cmd_maps(args: argparse.Namespace) -> int:
 
 def _cmd_run(args: argparse.Namespace) -> int:
     try:
-        import misc_world.node.node as world
+        import misc_world.node.main as world
     except ModuleNotFoundError as exc:
-        if exc.name != "misc_world.node.node":
+        if exc.name != "misc_world.node.main":
             raise
-        sys.stderr.write("misc-world: error: the world process (misc_world.node.node) is not installed\n")
+        sys.stderr.write("misc-world: error: the world process (misc_world.node.main) is not installed\n")
         return EXIT_BAD_INPUT
     rc = world.run_main(args)
     return int(rc or 0)
@@ -128,7 +128,7 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--engine", choices=("physics", "grid"), default="physics")
     run.add_argument("--start", type=parse_start, action="append", default=[], metavar="ID=ROW,COL",
                      help="override a start cell (0-based row and column); repeatable")
-    # Read by misc_world.node.node.run_main and misc_mapstore.zenoh_cfg.config_from_args (same names as
+    # Read by misc_world.node.options and misc_mapstore.zenoh_cfg.config_from_args (same names as
     # zenoh_cfg.add_zenoh_args, defined here so `show` does not import zenoh).
     run.add_argument("--mode", choices=("peer", "client", "router"), default=None,
                      help="zenoh session mode (default: client with --connect, router with only --listen)")

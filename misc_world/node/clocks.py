@@ -1,0 +1,182 @@
+"""The world's clocks: when a tick runs.  Both run each tick through
+:func:`misc_world.core.world.run_tick` (the in-process engine's function too).
+
+- lockstep (default): each tick publishes every live robot's ``Observation`` on
+  ``misc/R/robot/<id>/obs`` and the ``Tick`` on ``misc/R/tick``, gathers one ``ActionMsg`` per robot
+  (matched by tick number), re-sends the observation to a robot that is late (every ``RESEND_S``,
+  lost-message safety) and fails a robot still silent after ``--deadline`` seconds (its first tick gets
+  ``FIRST_TICK_GRACE_S`` more: its replica syncs first).  While the world's own router link is down the
+  clock stops and nobody is blamed.  An ``add`` with ``?hold=S`` stops the clock until that robot joins.
+- realtime (``--clock realtime --rtf X``): a tick every ``TICK_SECONDS / X`` seconds applies every
+  robot's latest action for its latest observation (a robot that sent nothing waits); a robot gets a
+  new observation after each action applied, so agents act asynchronously.
+
+The run starts when ``--robots K`` robots have joined (K = 0: as soon as the first one joins).
+``MISC_WORLD_TICK_TIMES=FILE`` (benchmarks): the lockstep's per-tick timings written there as JSON.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import os
+import time
+from pathlib import Path
+from typing import Any
+
+from misc_world.core.world import TICK_SECONDS, RobotAction, run_tick
+
+log = logging.getLogger("misc.world")
+
+RESEND_S = 0.5  # re-send a late robot's observation this often
+FIRST_TICK_GRACE_S = 5.0  # extra lockstep deadline for a robot's first action (its replica syncs first)
+TICK_TIMES_ENV = "MISC_WORLD_TICK_TIMES"  # benchmarks: lockstep per-tick timings (JSON) written to this file
+
+WorldNode = Any  # misc_world.node.node.WorldNode, which imports this module: the clocks drive it
+
+
+def wait_for_start(node: WorldNode) -> None:
+    while not node.stop_event.is_set():
+        node.pump(0.1)
+        node.progress()
+        n = len(node.core.slots)
+        if (node.opts.robots > 0 and n >= node.opts.robots) or (node.opts.robots <= 0 and n > 0):
+            node.started = True
+            node.t_start = time.monotonic()
+            log.info("run %s starts with %d robots", node.opts.run, n)
+            return
+
+
+def wait_holds(node: WorldNode) -> None:
+    """Lockstep: an ``add`` with ``?hold=S`` stops the clock until that robot joins (at most S s)."""
+    while node.holds and not node.stop_event.is_set():
+        now = time.monotonic()
+        for rid, until in list(node.holds.items()):
+            if rid in node.core.slots or now > until:
+                if rid not in node.core.slots:
+                    log.info("robot %s did not join within its hold; the clock goes on", rid)
+                del node.holds[rid]
+        if node.holds:
+            node.pump(0.05)
+            node.progress()
+
+
+def run_lockstep(node: WorldNode) -> None:
+    core = node.core
+    times: list[tuple[int, float, float, float]] = []  # (robots, obs sent, all actions in, stepped)
+    tick: dict[str, float] = {}
+
+    def due() -> None:
+        node.run_schedule()
+        wait_holds(node)
+
+    def gather() -> dict[str, RobotAction] | None:
+        """Every live robot's action for this tick (the barrier), or None when the world stops."""
+        barrier = set(core.live())
+        node.pending = {}
+        tick["robots"], tick["pub"] = len(barrier), time.perf_counter()
+        for rid in barrier:
+            node.publish_obs(rid)
+        node.publish_tick()
+        t0 = time.monotonic()
+        paused = 0.0
+        while not node.stop_event.is_set():
+            now = time.monotonic()
+            barrier &= set(core.live())
+            missing = barrier - node.pending.keys()
+            if not missing:
+                break
+            if not node.connected():  # our router is gone: the clock stops, nobody is blamed
+                paused = now - t0
+                node.pump(0.05)
+                continue
+            late = [r for r in missing if now - node.obs_sent_at.get(r, 0.0) >= RESEND_S]
+            if late:
+                for r in sorted(late):
+                    node.resend_obs(r)
+                node.publish_tick()
+            waited = now - t0 - paused
+            if waited > node.opts.deadline and node.link_up_for() > node.opts.deadline:
+                # a robot's first tick gets FIRST_TICK_GRACE_S more (its replica is still syncing)
+                late = [r for r in sorted(missing)
+                        if r in node.acted or waited > node.opts.deadline + FIRST_TICK_GRACE_S]
+                for r in late:
+                    log.info("robot %s missed the %.1fs deadline at tick %d", r, node.opts.deadline, core.tick)
+                    node.fail_lost(r, "deadline")
+                if late:
+                    continue
+            node.pump(min(RESEND_S, max(0.02, node.opts.deadline - waited)))
+            node.progress()
+        if node.stop_event.is_set():
+            return None
+        tick["in"] = time.perf_counter()
+        return node.take_actions()
+
+    while not node.stop_event.is_set() and run_tick(core, due, gather, max_ticks=node.opts.max_ticks):
+        node.stepped()
+        node.progress()
+        times.append((int(tick["robots"]), tick["pub"], tick["in"], time.perf_counter()))
+    _write_tick_times(times)
+
+
+def run_realtime(node: WorldNode) -> None:
+    core = node.core
+    period = TICK_SECONDS / node.opts.rtf
+    for rid in core.live():
+        node.publish_obs(rid)
+    node.publish_tick()
+    next_t = time.monotonic() + period
+
+    def due() -> None:
+        """The tick's time comes (unless the run is over already), then what is scheduled for it."""
+        while not node.stop_event.is_set() and not core.over(node.opts.max_ticks):
+            now = time.monotonic()
+            if now >= next_t:
+                break
+            node.pump(next_t - now)
+        node.run_schedule()
+
+    acted: set[str] = set()
+
+    def gather() -> dict[str, RobotAction] | None:
+        """Each live robot's latest action (a robot that sent none waits)."""
+        if node.stop_event.is_set():
+            return None
+        actions = node.take_actions()
+        acted.clear()
+        acted.update(actions)
+        return actions
+
+    while not node.stop_event.is_set() and run_tick(core, due, gather, max_ticks=node.opts.max_ticks):
+        node.stepped()
+        live = set(core.live())
+        now = time.monotonic()
+        for rid in sorted(live):
+            if rid in acted or rid not in node.expect:
+                node.publish_obs(rid)
+            elif now - node.obs_sent_at.get(rid, 0.0) > 4 * RESEND_S:
+                node.resend_obs(rid)  # lost-message safety: same observation again
+        node.publish_tick()
+        node.progress()
+        next_t += period
+        if next_t < time.monotonic() - period:
+            next_t = time.monotonic() + period
+
+
+def _write_tick_times(times: list[tuple[int, float, float, float]]) -> None:
+    """``MISC_WORLD_TICK_TIMES=FILE``: per lockstep tick the robots waited for, the seconds from the
+    observations sent to the last action in (``wait``) and the step after it (``step``); ``t0``/``t1``
+    the first tick's start and the last one's end (``time.perf_counter``, the system's monotonic clock)."""
+    path = os.environ.get(TICK_TIMES_ENV)
+    if not path:
+        return
+    try:
+        Path(path).write_text(json.dumps({"t0": times[0][1] if times else None, "t1": times[-1][3] if times else None,
+                                          "robots": [t[0] for t in times],
+                                          "wait": [round(t[2] - t[1], 7) for t in times],
+                                          "step": [round(t[3] - t[2], 7) for t in times]}))
+    except OSError as e:
+        log.warning("cannot write tick times to %s: %s", path, e)
+
+
+CLOCKS = {"lockstep": run_lockstep, "realtime": run_realtime}  # --clock NAME -> the loop that runs the ticks

@@ -1,0 +1,158 @@
+"""Control of a running world: ``misc/R/ctl`` (queryable, ``Control``), answered with JSON
+``{"ok": bool, ...}``.
+
+- ``status``: the run's state (tick, live / failed / lost robots, coverage, rejected messages);
+- ``kill ID``: the robot fails at once (a lost robot waiting to rejoin: for good);
+- ``add ID [cell]``: checks the id and the cell and reserves it; the robot itself joins when its
+  agent asks to spawn (:mod:`misc_world.node.membership`).
+
+Selector parameters: ``?at=T`` schedules the kill/add for tick T (the kill happens before tick T is
+planned, as in the in-process engine; :meth:`Control.run_schedule` at each tick); ``?hold=S`` on an
+add makes a lockstep clock wait (at most S s) for that robot to join, at T or now.  ``misc-sim``
+schedules its ``--kill``/``--add`` this way, so its runs equal the in-process engine's.
+
+State (set up by :meth:`Control.init_control`): ``reserved`` cells, ``holds`` of the lockstep clock,
+``kill_at`` and ``add_at``.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import time
+
+from misc_mapstore.protocol import codec as wire
+from misc_mapstore.protocol.cells import Cell
+from misc_mapstore.protocol.lattice import valid_writer_id
+from misc_mapstore.protocol.messages import Control as ControlMsg
+from misc_mapstore.protocol.messages import Status
+from misc_mapstore.zenoh_cfg import drop_query
+
+log = logging.getLogger("misc.world")
+
+
+class Control:
+    """The world node's control part (a mixin of :class:`misc_world.node.node.WorldNode`)."""
+
+    def init_control(self) -> None:
+        self.reserved: dict[str, Cell | None] = {}  # ctl add: id -> cell
+        self.holds: dict[str, float] = {}  # ctl add with ?hold=S: the clock waits for that robot until then
+        self.kill_at: dict[int, list[str]] = {}  # ctl kill with ?at=T
+        self.add_at: dict[str, tuple[int, float]] = {}  # ctl add with ?at=T: robot -> (T, hold seconds)
+
+    def on_ctl(self, query) -> None:
+        try:
+            payload = query.payload.to_bytes() if query.payload is not None else b""
+            try:
+                ctl = wire.decode(payload, ControlMsg, rows=self.plan.rows, cols=self.plan.cols)
+            except wire.WireError as e:
+                self.reject("ctl: malformed")
+                answer = {"ok": False, "reason": f"malformed control message: {e}"}
+            else:
+                hold, at = ctl_params(query)
+                if at is not None and ctl.command in ("kill", "add"):
+                    answer = self.schedule(ctl, at, hold)
+                else:
+                    answer = self.control(ctl)
+                    if ctl.command == "add" and answer.get("ok") and hold > 0 and self.opts.clock == "lockstep":
+                        self.holds[ctl.robot] = time.monotonic() + hold
+                        answer["hold_s"] = hold
+            query.reply(query.key_expr, json.dumps(answer).encode())
+        finally:
+            drop_query(query)
+
+    def control(self, ctl: ControlMsg) -> dict:
+        core = self.core
+        if ctl.command == "status":
+            return self.status()
+        rid = ctl.robot
+        if not valid_writer_id(rid):
+            return {"ok": False, "reason": f"bad robot id {rid!r}"}
+        if ctl.command == "kill":
+            slot = core.slots.get(rid)
+            if slot is None:
+                return {"ok": False, "reason": f"robot {rid} is not in this run"}
+            if core.expire(rid):  # lost and waiting to rejoin: failed for good now
+                self.lost_at.pop(rid, None)
+                log.info("robot %s (lost) killed by control at tick %d", rid, core.tick)
+                return {"ok": True, "robot": rid, "tick": core.tick, "cell": list(core.engine.state(rid).cell)}
+            if slot.status != Status.RUNNING.value:
+                return {"ok": False, "reason": f"robot {rid} is not running (status {slot.status})"}
+            self.pending.pop(rid, None)
+            core.fail(rid, "kill")
+            log.info("robot %s killed by control at tick %d", rid, core.tick)
+            return {"ok": True, "robot": rid, "tick": core.tick, "cell": list(core.engine.state(rid).cell)}
+        if ctl.command == "add":
+            if self.finished:
+                return {"ok": False, "reason": "the run is over"}
+            if rid in core.slots:
+                return {"ok": False, "reason": f"robot {rid} already joined this run"}
+            if ctl.cell is not None:
+                cell = tuple(ctl.cell)
+                if not self.plan.is_free(cell):
+                    return {"ok": False, "reason": f"cell {list(cell)} is blocked or outside the map"}
+                if cell in self.occupied_cells(rid):
+                    return {"ok": False, "reason": f"cell {list(cell)} is occupied"}
+            else:
+                try:
+                    cell = self.default_cell(rid)
+                except ValueError as e:
+                    return {"ok": False, "reason": str(e)}
+            self.reserved[rid] = cell
+            return {"ok": True, "robot": rid, "cell": list(cell), "tick": core.tick,
+                    "note": "reserved; the robot joins when its agent asks to spawn"}
+        return {"ok": False, "reason": f"unknown command {ctl.command!r}"}
+
+    def schedule(self, ctl: ControlMsg, at: int, hold: float) -> dict:
+        """``kill``/``add`` at tick ``at`` (``misc/R/ctl?at=T[;hold=S]``): the kill happens before the
+        robots plan tick T (as in the in-process engine); the add stops the lockstep clock at tick T
+        until that robot joins (at most ``hold`` s, default 30), the world choosing its cell then."""
+        rid = ctl.robot
+        if not valid_writer_id(rid):
+            return {"ok": False, "reason": f"bad robot id {rid!r}"}
+        if self.finished:
+            return {"ok": False, "reason": "the run is over"}
+        if ctl.command == "kill":
+            self.kill_at.setdefault(at, []).append(rid)
+            return {"ok": True, "robot": rid, "scheduled": at}
+        if rid in self.core.slots:
+            return {"ok": False, "reason": f"robot {rid} already joined this run"}
+        if ctl.cell is not None:
+            cell = tuple(ctl.cell)
+            if not self.plan.is_free(cell):
+                return {"ok": False, "reason": f"cell {list(cell)} is blocked or outside the map"}
+            self.reserved[rid] = cell
+        self.add_at[rid] = (at, hold if hold > 0 else 30.0)
+        return {"ok": True, "robot": rid, "scheduled": at, "cell": list(ctl.cell) if ctl.cell else None}
+
+    def run_schedule(self) -> None:
+        """Scheduled kills and adds due at the current tick."""
+        t = self.core.tick
+        for at in sorted(a for a in self.kill_at if a <= t):
+            for rid in self.kill_at.pop(at):
+                self.pending.pop(rid, None)
+                self.lost_at.pop(rid, None)
+                if self.core.fail(rid, "kill") or self.core.expire(rid):
+                    log.info("robot %s killed at tick %d (scheduled for %d)", rid, t, at)
+        for rid, (at, hold) in list(self.add_at.items()):
+            if at <= t:
+                del self.add_at[rid]
+                if rid not in self.core.slots and self.opts.clock == "lockstep":
+                    self.holds[rid] = time.monotonic() + hold
+
+
+def ctl_params(query) -> tuple[float, int | None]:
+    """``hold`` (seconds, 0..120) and ``at`` (tick) parameters of a ctl query; bad values are ignored."""
+    hold, at = 0.0, None
+    try:
+        params = query.parameters
+        v = params.get("hold")
+        if v is not None:
+            h = float(v)
+            hold = min(max(h, 0.0), 120.0) if h == h else 0.0
+        v = params.get("at")
+        if v is not None and v.isdigit():
+            at = int(v)
+    except (ValueError, TypeError, AttributeError):
+        return 0.0, None
+    return hold, at

@@ -1,0 +1,76 @@
+"""``misc-world run``: the world process wired from its options: the floor plan, the engine, the core,
+the Zenoh session, the Rerun view (only with a viewer option) and the :class:`WorldNode`.  Exit status
+0 when coverage is complete, 1 otherwise, 2 on bad input."""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import signal
+
+from misc_mapstore.protocol.keys import Keys
+from misc_mapstore.viz.options import has_viewer_options
+from misc_mapstore.zenoh_cfg import config_from_args, open_retry
+from misc_world.core.metrics import RunRecorder
+from misc_world.core.world import WorldCore
+from misc_world.floorplan.plan import FloorPlan
+from misc_world.node.node import WorldNode
+from misc_world.node.options import options_from_args
+
+
+def build_engine(plan: FloorPlan, name: str):
+    """The body simulation by name: ``grid`` (exact) or ``physics`` (pymunk)."""
+    if name == "grid":
+        from misc_world.engines.grid import GridWorld
+
+        return GridWorld(plan)
+    from misc_world.engines.physics import PhysicsWorld
+
+    return PhysicsWorld(plan)
+
+
+def run_main(args: argparse.Namespace) -> int:
+    """Run the world of ``misc-world run``'s parsed ``args``."""
+    from misc_world.floorplan import MapError, load
+
+    opts = options_from_args(args)
+    logging.basicConfig(level=opts.log_level, format="%(asctime)s world %(levelname)s %(message)s")
+    try:
+        plan = load(opts.map, opts.robot_diameter)
+        for rid, cell in opts.starts.items():
+            if not plan.is_free(cell):
+                raise ValueError(f"--start {rid}={cell[0]},{cell[1]}: cell is blocked or outside the map")
+        keys = Keys(opts.run)
+        conf = config_from_args(args, default_mode=opts.mode)
+    except (MapError, ValueError) as e:
+        print(f"misc-world: {e}")
+        return 2
+    engine = build_engine(plan, opts.engine)
+    recorder = RunRecorder(plan, map_name=str(opts.map), engine=opts.engine, clock=opts.clock, seed=opts.seed,
+                           policy=opts.policy)
+    core = WorldCore(plan, engine, recorder)
+    session = open_retry(conf, 20.0)
+    view = None
+    if has_viewer_options(args):  # Rerun is imported only then, and in the background (WorldRerun)
+        from misc_world.viz.world import WorldRerun
+
+        view = WorldRerun(args, session, keys, plan, opts.run)
+    node = WorldNode(session, plan, core, opts, on_tick=view)
+
+    def _stop(signum, frame):  # noqa: ARG001
+        node.stop_event.set()
+
+    old = {s: signal.signal(s, _stop) for s in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        node.declare()
+        rep = node.run()
+        if view is not None:
+            view(node, force=True)
+    finally:
+        node.close()
+        if view is not None:
+            view.close()
+        session.close()
+        for s, h in old.items():
+            signal.signal(s, h)
+    return 0 if rep.get("complete") else 1

@@ -1,0 +1,252 @@
+"""Who is in the run: spawn requests, liveliness tokens, lost robots and their comeback.
+
+- ``misc/R/robot/*/spawn`` (queryable): ``SpawnRequest`` -> ``SpawnReply``.  A request without a cell
+  gets the map's (or ``--start``) cell for that id before the run starts, a free cell for a robot added
+  mid-run, or the cell reserved for it by ``ctl add``; a blocked, occupied or reserved cell is refused
+  with the reason; a retry of a granted spawn gets the same answer.
+- ``misc/R/robot/*`` (liveliness): a token that goes away fails its robot (its body stays), judged
+  ``LOST_GRACE_S`` after the delete: a token lost together with the world's own router link is not a
+  failure; such a robot is failed only if its token has not come back ``LINK_BACK_GRACE_S`` after the
+  link is up again.
+- rejoin (``--rejoin-grace S`` > 0): a lost robot is failed to the others and to the metrics at once,
+  but its slot and body wait S seconds: a spawn request of that id within them revives it at its
+  body's cell; after S seconds the body turns static for good.
+
+State (set up by :meth:`Membership.init_membership`): ``tokens``, the lost robots waiting to be judged,
+the suspects lost with our own link, ``lost_at`` (robots that may still rejoin) and ``rejoined``.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+
+import zenoh
+
+from misc_mapstore.protocol import codec as wire
+from misc_mapstore.protocol.cells import Cell
+from misc_mapstore.protocol.lattice import valid_writer_id
+from misc_mapstore.protocol.messages import Action, SpawnReply, SpawnRequest, Status
+from misc_mapstore.zenoh_cfg import drop_query
+
+log = logging.getLogger("misc.world")
+
+LOST_GRACE_S = 0.3  # a token delete is judged this long after it arrived (is our own link down?)
+LINK_BACK_GRACE_S = 3.0  # after our link came back, a robot whose token did not come back is lost
+
+
+class Membership:
+    """The world node's membership part (a mixin of :class:`misc_world.node.node.WorldNode`)."""
+
+    def init_membership(self) -> None:
+        self.tokens: set[str] = set()  # robot ids whose liveliness token is up
+        self._lost: list[tuple[float, str, tuple]] = []  # (time, robot, routers at delete time)
+        self._suspect: set[str] = set()  # lost while our own link was down
+        self._connected_since: float | None = time.monotonic()
+        self.lost_at: dict[str, float] = {}  # suspended robot -> when (it may rejoin until + rejoin_grace)
+        self.rejoined: dict[str, int] = {}  # robot -> tick it last rejoined (older actions are stale)
+
+    # -- tokens ----------------------------------------------------------------------------------
+
+    def on_live(self, sample) -> None:
+        rid = self.keys.robot_of(str(sample.key_expr))
+        key = str(sample.key_expr)
+        if rid is None or key != self.keys.robot_token(rid) or not valid_writer_id(rid):
+            return  # a token deeper in the tree: not a robot
+        if sample.kind == zenoh.SampleKind.PUT:
+            self.tokens.add(rid)
+            self._suspect.discard(rid)
+            return
+        self.tokens.discard(rid)
+        self._lost.append((time.monotonic(), rid, self._routers()))
+
+    def _judge_lost(self) -> None:
+        now = time.monotonic()
+        if self._lost:
+            keep = []
+            for t, rid, routers in self._lost:
+                if now - t < LOST_GRACE_S:
+                    keep.append((t, rid, routers))
+                    continue
+                if rid in self.tokens:
+                    continue  # came back already
+                if self.opts.client_mode and (not self.connected() or self._routers() != routers):
+                    self._suspect.add(rid)  # our own link went down with it
+                    continue
+                self.fail_lost(rid, "lost")
+            self._lost = keep
+        conn = self.connected()
+        if not conn:
+            self._connected_since = None
+        elif self._connected_since is None:
+            self._connected_since = now
+            log.info("router link up again; re-sending observations")
+            self.obs_sent_at = {r: 0.0 for r in self.obs_sent_at}
+        if self._suspect and conn and self._connected_since is not None and \
+                now - self._connected_since > LINK_BACK_GRACE_S:
+            for rid in sorted(self._suspect):
+                if rid not in self.tokens:
+                    self.fail_lost(rid, "lost")
+            self._suspect.clear()
+        for rid, t in list(self.lost_at.items()):
+            if now - t > self.opts.rejoin_grace:
+                del self.lost_at[rid]
+                if self.core.expire(rid):
+                    log.info("robot %s did not come back within %.0f s: failed for good", rid,
+                             self.opts.rejoin_grace)
+
+    def fail_lost(self, rid: str, why: str) -> None:
+        slot = self.core.slots.get(rid)
+        if slot is None:
+            return
+        msg = self.pending.get(rid)
+        if msg is not None and msg.action == Action.STOP.value:
+            return  # it said goodbye and left: the STOP is applied with the tick
+        if self.opts.rejoin_grace > 0:
+            if self.core.suspend(rid, why):
+                self.lost_at[rid] = time.monotonic()
+                self.pending.pop(rid, None)
+                log.info("robot %s lost (%s) at tick %d; its body and slot wait %.0f s for it to rejoin", rid,
+                         why, self.core.tick, self.opts.rejoin_grace)
+            return
+        if self.core.fail(rid, why):
+            log.info("robot %s failed (%s) at tick %d", rid, why, self.core.tick)
+            self.pending.pop(rid, None)
+
+    def rejoin(self, rid: str) -> bool:
+        """A suspended robot asked for its body again (a spawn request within the grace): it runs
+        again from its body's cell; in lockstep it is in the barrier from the next tick on."""
+        if self.finished or not self.core.revive(rid):
+            return False
+        self.lost_at.pop(rid, None)
+        self._suspect.discard(rid)
+        self._lost = [x for x in self._lost if x[1] != rid]
+        self.pending.pop(rid, None)
+        self.expect.pop(rid, None)
+        self.acted.discard(rid)  # its first action again gets the extra time (its replica re-syncs)
+        self.rejoined[rid] = self.core.tick
+        st = self.core.engine.state(rid)
+        log.info("robot %s rejoined at %s heading %d (tick %d)", rid, list(st.cell), st.heading, self.core.tick)
+        if self.started and self.opts.clock == "realtime":
+            self.publish_obs(rid)
+        return True
+
+    def link_up_for(self) -> float:
+        """Seconds our router link has been up (0 while it is down)."""
+        since = self._connected_since
+        return 0.0 if since is None else time.monotonic() - since
+
+    # -- spawn -----------------------------------------------------------------------------------
+
+    def on_spawn(self, query) -> None:
+        rid = self.keys.robot_of(str(query.key_expr))
+        try:
+            if rid is None or not valid_writer_id(rid) or str(query.key_expr) != self.keys.spawn(rid):
+                self.reject("spawn: bad key")
+                return
+            payload = query.payload.to_bytes() if query.payload is not None else b""
+            if payload:
+                try:
+                    req = wire.decode(payload, SpawnRequest, rows=self.plan.rows, cols=self.plan.cols)
+                except wire.WireError as e:
+                    self.reject("spawn: malformed")
+                    self._reply(query, SpawnReply(rid, False, None, 0, reason=f"malformed spawn request: {e}"))
+                    return
+            else:
+                req = SpawnRequest(rid, None)
+            if req.robot != rid:
+                self.reject("spawn: robot id does not match key")
+                self._reply(query, SpawnReply(rid, False, None, 0, reason="robot id does not match the key"))
+                return
+            self._reply(query, self.spawn(rid, req.start))
+        finally:
+            drop_query(query)
+
+    def _reply(self, query, msg) -> None:
+        query.reply(query.key_expr, wire.encode(msg))
+
+    def spawn(self, rid: str, start: Cell | None) -> SpawnReply:
+        core, plan = self.core, self.plan
+        base = dict(rows=plan.rows, cols=plan.cols, cell_size=float(plan.cell_size), run=self.opts.run)
+        slot = core.slots.get(rid)
+        if slot is not None and rid in core.held and self.rejoin(rid):
+            st = core.engine.state(rid)  # the body is where it stopped, whatever cell was asked for
+            return SpawnReply(rid, True, st.cell, st.heading, tick=core.tick, **base)
+        if slot is not None:
+            if slot.status == Status.RUNNING.value:
+                st = core.engine.state(rid)  # a retry of a spawn already granted
+                if start is None or tuple(start) == slot.start or tuple(start) == st.cell:
+                    return SpawnReply(rid, True, st.cell, st.heading, tick=core.tick, **base)
+            why = " and cannot rejoin" if slot.status == Status.FAILED.value else ""
+            return SpawnReply(rid, False, None, 0, reason=f"robot {rid} already joined this run "
+                              f"(status {slot.status}){why}", tick=core.tick, **base)
+        if self.finished:
+            return SpawnReply(rid, False, None, 0, reason="the run is over", tick=core.tick, **base)
+        cell = tuple(start) if start is not None else None
+        if cell is not None:
+            holder = next((r for r, c in self.reserved.items() if c == cell and r != rid), None)
+            if holder is not None:
+                return SpawnReply(rid, False, None, 0, reason=f"cell {list(cell)} is reserved for robot {holder}",
+                                  tick=core.tick, **base)
+        if cell is None:
+            cell = self.reserved.get(rid)
+        if cell is None:
+            try:
+                cell = self.default_cell(rid)
+            except ValueError as e:
+                return SpawnReply(rid, False, None, 0, reason=str(e), tick=core.tick, **base)
+        from misc_world.floorplan.starts import start_heading
+
+        heading = start_heading(plan, cell)
+        try:
+            st = core.spawn(rid, cell, heading, initial=not self.started)
+        except ValueError as e:
+            return SpawnReply(rid, False, None, 0, reason=str(e), tick=core.tick, **base)
+        self.reserved.pop(rid, None)
+        self.holds.pop(rid, None)
+        log.info("robot %s joined at %s heading %d (tick %d)", rid, list(cell), heading, core.tick)
+        if self.started and self.opts.clock == "realtime":
+            self.publish_obs(rid)
+        return SpawnReply(rid, True, st.cell, st.heading, tick=core.tick, **base)
+
+    def occupied_cells(self, robot: str | None = None) -> set[Cell]:
+        """Cells of every body, plus cells reserved (``ctl add``) for robots other than ``robot``."""
+        cells = set(self.core.engine.occupied().values())
+        cells |= {c for r, c in self.reserved.items() if c is not None and r != robot}
+        return cells
+
+    def default_cell(self, rid: str) -> Cell:
+        """The map's (or ``--start``) cell for this id, else a free cell (ValueError if none)."""
+        from misc_world.floorplan.starts import pick_add_cell
+
+        if rid in self.opts.starts:
+            return self.opts.starts[rid]
+        if not self.started:
+            cell = self.initial_start(rid)
+            if cell is not None:
+                return cell
+        from misc_world.floorplan import MapError
+
+        try:
+            cell = pick_add_cell(self.plan, self.occupied_cells(rid), self.core.recorder.covered)
+        except MapError as e:
+            raise ValueError(str(e)) from None
+        return tuple(cell)
+
+    def initial_start(self, rid: str) -> Cell | None:
+        from misc_world.floorplan.starts import resolve_starts
+
+        k = max(self.opts.robots, len(self.core.slots) + 1)
+        ids = [str(i) for i in range(1, k + 1)]
+        if rid not in ids:
+            return None
+        from misc_world.floorplan import MapError
+
+        try:
+            starts = resolve_starts(self.plan, k, self.opts.starts)
+        except MapError:
+            return None
+        cell = starts.get(rid)
+        if cell is None or tuple(cell) in set(self.core.engine.occupied().values()):
+            return None
+        return tuple(cell)
