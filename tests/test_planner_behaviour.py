@@ -15,15 +15,13 @@ import numpy as np
 import pytest
 from pathcheck import assert_run_ok, check_run, run_traced
 
-from misc_mapstore.protocol.cells import STEPS
+from misc_mapstore.protocol.cells import Cell, step
 from misc_mapstore.protocol.lattice import COVERED, OBSTACLE, PLANNED
 from misc_world.core.spec import Add, Kill
 from misc_world.floorplan import load, parse_ascii
 from misc_world.floorplan.groundtruth import coverable, reachable
 from misc_world.floorplan.starts import resolve_starts
 from misc_world.launch.inprocess import RunConfig
-
-Cell = tuple[int, int]
 
 
 def cfg_of(text: str, k: int | None = None, **kw) -> RunConfig:
@@ -37,11 +35,6 @@ def run_ok(cfg: RunConfig, label: str = ""):
     res, trace = run_traced(cfg, keep_grids=True)
     assert_run_ok(cfg, res, trace, label=label)
     return res, trace
-
-
-def step(cell: Cell, heading: int) -> Cell:
-    dr, dc = STEPS[heading]
-    return (cell[0] + dr, cell[1] + dc)
 
 
 def events(report: dict, name: str, robot: str | None = None) -> list[dict]:

@@ -16,9 +16,9 @@ from collections.abc import Iterable
 
 import numpy as np
 
-from misc_mapstore.protocol.cells import Cell
+from misc_mapstore.protocol.cells import STEPS, Cell
 from misc_world.floorplan.errors import MapError
-from misc_world.floorplan.groundtruth import STEPS, components, largest_region
+from misc_world.floorplan.groundtruth import components, largest_region
 from misc_world.floorplan.plan import FloorPlan
 
 _START_RE = re.compile(r"\s*([1-9][0-9]*)\s*=\s*(-?[0-9]+)\s*,\s*(-?[0-9]+)\s*")
