@@ -6,7 +6,6 @@ import os
 import queue
 import re
 import signal
-import socket
 import subprocess
 import sys
 import threading
@@ -15,6 +14,7 @@ import time
 import numpy as np
 import pytest
 import zenoh
+from conftest import free_port
 
 from misc_mapstore.protocol import codec as wire
 from misc_mapstore.protocol.keys import Keys
@@ -25,12 +25,6 @@ from misc_mapstore.zenoh_cfg import open_session
 R, C = 20, 30
 RUN = "t"
 KEYS = Keys(RUN)
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 class Proc:

@@ -4,17 +4,11 @@ from __future__ import annotations
 
 import argparse
 import queue
-import socket
 
 import pytest
+from conftest import free_port
 
 from misc_mapstore.zenoh_cfg import LEASE_KEY, add_zenoh_args, config_from_args, open_session, session_config
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def test_config_keys(tmp_path):
