@@ -1,0 +1,114 @@
+"""The Engine protocol's move rules (``misc_world/engines/engine.py``), checked on every engine.
+
+Each case places bodies on a small ASCII plan, runs one tick and compares what each body did (its
+cell, heading, bump, move) and, at rest, what its bumper ring feels.  The exact grid and the pymunk
+physics must agree on every rule.
+"""
+
+from __future__ import annotations
+
+import pytest
+
+from misc_mapstore.protocol.cells import EAST, NORTH, SOUTH, WEST
+from misc_mapstore.protocol.messages import Action
+from misc_world.engines.grid import GridWorld
+from misc_world.engines.physics import PhysicsWorld
+from misc_world.floorplan import parse_ascii
+
+PLAN = parse_ascii("""\
+#######
+#.....#
+#.....#
+#..#..#
+#.....#
+#######
+""", name="contract")
+
+ENGINES = {"grid": GridWorld, "physics": PhysicsWorld}
+F, L, R, W = Action.FORWARD, Action.LEFT, Action.RIGHT, Action.WAIT
+
+
+@pytest.fixture(params=sorted(ENGINES))
+def engine(request):
+    return ENGINES[request.param](PLAN)
+
+
+def tick(engine, bodies: dict, actions: dict):
+    for rid, (cell, heading) in bodies.items():
+        engine.add_robot(rid, cell, heading)
+    return engine.step(actions)
+
+
+def test_free_forward_moves_one_cell(engine):
+    st = tick(engine, {"1": ((2, 1), EAST)}, {"1": F})["1"]
+    assert (st.cell, st.heading, st.moved, st.bumped) == ((2, 2), EAST, True, False)
+
+
+@pytest.mark.parametrize("cell, heading", [((1, 1), NORTH), ((2, 3), SOUTH), ((4, 5), EAST)],
+                         ids=["outer-wall", "blocked-cell", "corner"])
+def test_forward_into_blocked_cell_bumps_and_stays(engine, cell, heading):
+    st = tick(engine, {"1": (cell, heading)}, {"1": F})["1"]
+    assert (st.cell, st.moved, st.bumped) == (cell, False, True)
+
+
+def test_turns_change_heading_only(engine):
+    s = tick(engine, {"1": ((2, 2), NORTH), "2": ((4, 4), NORTH)}, {"1": L, "2": R})
+    assert (s["1"].cell, s["1"].heading, s["1"].bumped) == ((2, 2), WEST, False)
+    assert (s["2"].cell, s["2"].heading, s["2"].bumped) == ((4, 4), EAST, False)
+
+
+def test_two_robots_entering_one_cell_both_bump(engine):
+    s = tick(engine, {"1": ((1, 2), EAST), "2": ((1, 4), WEST)}, {"1": F, "2": F})
+    assert (s["1"].cell, s["1"].bumped) == ((1, 2), True)
+    assert (s["2"].cell, s["2"].bumped) == ((1, 4), True)
+
+
+def test_following_in_the_same_direction_moves_both(engine):
+    s = tick(engine, {"1": ((2, 2), EAST), "2": ((2, 1), EAST)}, {"1": F, "2": F})
+    assert (s["1"].cell, s["1"].moved) == ((2, 3), True)
+    assert (s["2"].cell, s["2"].moved) == ((2, 2), True)
+
+
+def test_head_on_swap_bumps_both(engine):
+    s = tick(engine, {"1": ((2, 2), EAST), "2": ((2, 3), WEST)}, {"1": F, "2": F})
+    assert (s["1"].cell, s["1"].bumped) == ((2, 2), True)
+    assert (s["2"].cell, s["2"].bumped) == ((2, 3), True)
+
+
+def test_perpendicular_entry_into_a_cell_being_left_bumps(engine):
+    s = tick(engine, {"1": ((2, 2), EAST), "2": ((1, 2), SOUTH)}, {"1": F, "2": F})
+    assert (s["1"].cell, s["1"].moved) == ((2, 3), True)
+    assert (s["2"].cell, s["2"].bumped) == ((1, 2), True)
+
+
+def test_forward_into_a_body_that_stays_bumps(engine):
+    s = tick(engine, {"1": ((2, 2), EAST), "2": ((2, 1), EAST)}, {"1": W, "2": F})
+    assert s["1"].cell == (2, 2)
+    assert (s["2"].cell, s["2"].bumped) == ((2, 1), True)
+
+
+def test_a_failed_body_is_a_static_obstacle(engine):
+    engine.add_robot("1", (2, 2), WEST)
+    engine.fail_robot("1")
+    engine.add_robot("2", (2, 1), EAST)
+    for _ in range(3):
+        s = engine.step({"2": F})
+        assert (s["2"].cell, s["2"].bumped) == ((2, 1), True)
+    assert engine.occupied()["1"] == (2, 2)
+
+
+def test_contacts_at_rest_are_walls_bordering_the_cell_not_robots(engine):
+    st = engine.add_robot("1", (1, 1), NORTH)
+    engine.add_robot("2", (1, 2), NORTH)  # at rest, one cell to robot 1's right: not felt
+    assert st.contacts == frozenset({"front", "left"})
+    s = engine.step({"1": W, "2": W})
+    assert s["1"].contacts == frozenset({"front", "left"})
+    assert s["2"].contacts == frozenset({"front"})
+
+
+def test_add_robot_refuses_blocked_and_occupied_cells(engine):
+    engine.add_robot("1", (2, 2), NORTH)
+    with pytest.raises(ValueError):
+        engine.add_robot("2", (3, 3), NORTH)
+    with pytest.raises(ValueError):
+        engine.add_robot("3", (2, 2), NORTH)
