@@ -1,4 +1,5 @@
-"""Rerun logging of an in-process run: the ``on_tick`` hook of :func:`misc_world.launch.inprocess.run`.
+"""Rerun logging of a run's world frames: the ``on_tick`` hook of :func:`misc_world.launch.inprocess.run`,
+and of the world process through :class:`misc_world.viz.world.WorldView`.
 
 A :class:`RunLogger` turns the engine's per-tick callback into :class:`misc_mapstore.viz.stream.Viz` calls
 (entity paths and timelines as documented there):
@@ -47,7 +48,7 @@ log = logging.getLogger(__name__)
 
 DIAMETER_FRAC = 0.9  # a robot's disc in cells when the engine does not say (the physics default)
 _Z_TRAJ = 10.0  # draw order of trajectories, as misc_mapstore.viz.stream draws them
-_WARN_EVENTS = frozenset({"kill", "failure", "lost", "silent", "add-refused"})
+_WARN_EVENTS = frozenset({"kill", "failure", "lost", "deadline", "silent", "add-refused"})
 
 
 def has_viewer_options(args: argparse.Namespace) -> bool:
