@@ -8,6 +8,8 @@ else, the options included, is the service's.
 
 from __future__ import annotations
 
+import sys
+
 from misc_mapstore.store.service import GridShape
 from misc_mapstore.store.service import main as store_main
 
@@ -22,3 +24,7 @@ def map_shape(name: str, robot_diameter: float | None) -> GridShape:
 
 def main(argv: list[str] | None = None) -> int:
     return store_main(argv, map_shape=map_shape)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -48,8 +48,24 @@ from misc_world.node.options import WorldOptions
 log = logging.getLogger("misc.world")
 
 PROGRESS_S = 0.5  # progress at least this often
+PROGRESS_LOG_S = 10.0  # a progress line in the log (stdout, the journal) at least this often
 REPORT_PUTS = 3
 MAX_MSG_BYTES = 1 << 20
+
+
+def known_coverage(covered: int, coverable: int) -> float | None:
+    """Covered over coverable cells; None while no coverable cell is known (no robot has joined yet)."""
+    return round(covered / coverable, 6) if coverable else None
+
+
+def progress_line(started: bool, tick: int, covered: int, coverable: int, live, failed) -> str:
+    """The world's periodic log line: tick, coverage, live and failed robots."""
+    if not started:
+        return f"progress: waiting for robots (live {len(live)}: {' '.join(live) or '-'})"
+    cov = known_coverage(covered, coverable)
+    pct = "-" if cov is None else f"{100 * cov:.1f}%"
+    return (f"progress: tick {tick}, coverage {pct} ({covered}/{coverable} cells), live {len(live)}: "
+            f"{' '.join(live) or '-'}, failed {len(failed)}: {' '.join(failed) or '-'}")
 
 
 class WorldNode(Membership, Control):
@@ -78,6 +94,7 @@ class WorldNode(Membership, Control):
         self.acted: set[str] = set()  # robots that sent at least one action
         self.pending: dict[str, ActionMsg] = {}  # robot -> action for expect[robot]
         self._last_progress = 0.0
+        self._last_progress_log = time.monotonic()
         self._on_tick = on_tick
         self._entities: list = []
         self._token = None
@@ -167,6 +184,10 @@ class WorldNode(Membership, Control):
         msg = Progress(self.core.tick, self.core.tick * TICK_SECONDS, rec.covered_count, rec.coverable_count,
                        tuple(self.core.live()), tuple(self.core.failed()), rec.total_moves, self.finished)
         self._put(self.keys.progress, wire.encode(msg), block=False)
+        if force or now - self._last_progress_log >= PROGRESS_LOG_S:
+            self._last_progress_log = now
+            log.info("%s", progress_line(self.started, self.core.tick, rec.covered_count, rec.coverable_count,
+                                         self.core.live(), self.core.failed()))
 
     def status(self) -> dict:
         rec = self.core.recorder
@@ -177,7 +198,7 @@ class WorldNode(Membership, Control):
             "lost": sorted(self.core.held), "rejoin_grace": self.opts.rejoin_grace,
             "robots": {r: s.status for r, s in self.core.slots.items()},
             "covered": rec.covered_count, "coverable": rec.coverable_count,
-            "coverage": round(rec.coverage_fraction(), 6), "total_moves": rec.total_moves,
+            "coverage": known_coverage(rec.covered_count, rec.coverable_count), "total_moves": rec.total_moves,
             "rejected": self.rejected, "rejected_why": dict(self.rejected_why),
         }
 
