@@ -1,6 +1,6 @@
 """How every process of a run builds its Zenoh configuration.
 
-Rules (see ARCHITECTURE.md): explicit ``listen``/``connect`` endpoints, multicast scouting off, gossip
+Rules: explicit ``listen``/``connect`` endpoints, multicast scouting off, gossip
 off unless asked for.  A json5 config file (TLS, access control, ... from ``deploy/``) is loaded first
 and the explicit settings are applied over it, except the endpoints: ``--listen``/``--connect`` and the
 file's ``listen``/``connect`` endpoints may both be given only when they name the same endpoints (a

@@ -17,8 +17,7 @@
    ``sitecustomize`` on ``PYTHONPATH``, no code change), the main threads' time split into
    waiting, Zenoh calls, message encoding, the planner and the world's step, and the top functions.
 
-``viewer``: ``misc_world.bench.viewer.main`` (the Rerun overhead, issue 6) when it exists, else the
-in-process run with and without an ``.rrd`` sink timed here.
+``viewer``: ``misc_world.bench.viewer.main`` (the Rerun overhead).
 
 ``main(argv)`` takes ``[SUB, *options]`` (``misc-bench SUB ...`` calls it); exit status 0 when the
 measurements ran, 1 when a run failed (incomplete, timed out), 2 for bad options.
@@ -999,42 +998,12 @@ def _profile(console, command: str, args, work: Path, payload: dict) -> bool:
 
 
 def cmd_viewer(rest: Sequence[str]) -> int:
-    try:
-        from misc_world.bench import viewer as bench_viewer
-    except ImportError:
-        bench_viewer = None
-    if bench_viewer is not None and hasattr(bench_viewer, "main"):
-        console = make_console()
-        header(console, command_line("viewer", rest))
-        sys.stdout.flush()
-        return int(bench_viewer.main(["viewer", *rest]) or 0)
-    return _viewer_fallback(rest)
+    from misc_world.bench import viewer
 
-
-def _viewer_fallback(rest: Sequence[str]) -> int:
-    """The in-process run with and without ``--rrd`` (misc-sim --engine grid), timed here."""
-    ap = Parser(prog="misc-bench viewer", description="Rerun logging overhead of the in-process run")
-    ap.add_argument("--map", default="paper")
-    ap.add_argument("--robots", type=int, default=3)
-    args = ap.parse_args(list(rest))
     console = make_console()
-    command = command_line("viewer", rest)
-    header(console, command)
-    with tempfile.TemporaryDirectory(prefix="misc-bench-viewer-") as tmp:
-        base = ["--map", args.map, "--robots", str(args.robots), "--engine", "grid", "--quiet"]
-        times = {}
-        for name, extra in (("without", []), ("with --rrd", ["--rrd", str(Path(tmp) / "run.rrd")])):
-            t0 = time.perf_counter()
-            rc = subprocess.run(module_cmd("misc_world.launch.sim", "main", *base, *extra), stdout=subprocess.DEVNULL,
-                                stderr=subprocess.DEVNULL, timeout=600).returncode
-            times[name] = (time.perf_counter() - t0, rc)
-    t = Table(title=f"Rerun overhead, in-process run on {args.map} with {args.robots} robots")
-    for c in ("run", "exit", "s"):
-        t.add_column(c)
-    for name, (s, rc) in times.items():
-        t.add_row(name, str(rc), f"{s:.2f}")
-    show_table(console, t, command, f"ratio {times['with --rrd'][0] / times['without'][0]:.2f} (limit 1.5)")
-    return 0
+    header(console, command_line("viewer", rest))
+    sys.stdout.flush()
+    return int(viewer.main(["viewer", *rest]) or 0)
 
 
 # -- main ------------------------------------------------------------------------------------------

@@ -12,7 +12,7 @@ Subcommands (``misc-bench SUB --help`` for the options):
 - ``physics``: pymunk ticks per second for 3, 16, 64 robots and the share of a tick spent in the
   physics world versus the rest;
 - ``distributed``, ``viewer``: delegated to ``misc_world.bench.distributed.main(argv)`` (argv is
-  ``[SUB, *options]``) when that module exists;
+  ``[SUB, *options]``);
 - ``all``: everything, quick.
 
 Every output starts with the command line that reproduces it and the code version it measured;

@@ -1,4 +1,4 @@
-"""``misc-bench viewer``: what Rerun logging costs the in-process run (issue 6: at most 1.5 times);
+"""``misc-bench viewer``: what Rerun logging costs the in-process run (the aim: at most 1.5 times);
 ``misc-bench viewer distributed``: the same for the distributed run, every process logging
 (:func:`distributed_overhead`; on this 2-core shared machine the run itself, the world's clock, takes
 about 1.1 times as long with ``--rrd run-{process}.rrd``; the whole ``misc-sim`` command about 1.5
