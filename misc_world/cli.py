@@ -87,7 +87,20 @@ def _cmd_run(args: argparse.Namespace) -> int:
             raise
         sys.stderr.write("misc-world: error: the world process (misc_world.world) is not installed\n")
         return EXIT_BAD_INPUT
-    rc = world.run_main(args)
+    child = None
+    if getattr(args, "mcap", None):  # the recorder beside the world (misc_world.ros2.launch)
+        from misc_world.ros2 import launch as ros2_launch
+
+        try:
+            child = ros2_launch.start_beside_world(args)
+        except ValueError as e:
+            sys.stderr.write(f"misc-world: error: {e}\n")
+            return EXIT_BAD_INPUT
+    try:
+        rc = world.run_main(args)
+    finally:
+        if child is not None:
+            ros2_launch.stop_child(child)
     return int(rc or 0)
 
 
@@ -143,6 +156,10 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--rejoin-grace", type=float, default=0.0, metavar="S",
                      help="seconds a lost robot's body and slot wait for it to rejoin (default 0: lost is final)")
     run.add_argument("--log-level", default="INFO", metavar="LEVEL")
+    # --mcap FILE and --ros-*: a misc-ros2 recorder beside the world (misc_world.ros2.launch)
+    from misc_world.ros2.launch import add_launch_args
+
+    add_launch_args(run, ros2=False)
     run.set_defaults(handler=_cmd_run)
     return parser
 

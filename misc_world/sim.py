@@ -38,6 +38,7 @@ import time
 from pathlib import Path
 
 from misc_mapstore.keys import Keys, valid_run_id
+from misc_world.ros2 import launch as ros2_launch
 from misc_world.sim_args import parse_args
 
 GRACE_S = 5.0
@@ -128,6 +129,10 @@ def main(argv: list[str] | None = None) -> int:
     if args.engine == "grid":
         from misc_world.inprocess import run_from_args
 
+        if ros2_launch.wanted(args):
+            print("misc-sim: --ros2 and --mcap need the distributed run (not --engine grid)", file=sys.stderr)
+            return 2
+
         return run_from_args(args)
     return run_distributed(args)
 
@@ -192,6 +197,8 @@ def run_distributed(args) -> int:
                   file=sys.stderr)
             return 1
         session = _client_session(endpoint)
+        if ros2_launch.wanted(args):  # misc-ros2 beside the run; the robots start once it listens
+            procs.start("ros2", ros2_launch.child_cmd(args, [endpoint], run))
         watcher = Watcher(session, Keys(run), plan.rows, plan.cols,
                           follow_clock=bool(args.kill_events or args.add_events))
         world_cmd = ["run", "--map", args.map, "--connect", endpoint, "--run", run, "--robots", args.robots,
@@ -237,6 +244,9 @@ def run_distributed(args) -> int:
                 print(f"misc-sim: cannot schedule --{what} {rid}@{at}: {ans or 'no answer from the world'}",
                       file=sys.stderr)
                 return 1
+        if "ros2" in procs.procs and not ros2_launch.wait_ready(session, run):
+            print(f"misc-sim: misc-ros2 did not come up (log {log_dir / 'ros2.log'})", file=sys.stderr)
+            return 1
         for rid in starts:
             procs.start(f"agent-{rid}", agent_cmd(rid))
         kills = sorted(args.kill_events, key=lambda k: k.tick)
@@ -277,6 +287,8 @@ def run_distributed(args) -> int:
             watcher.changed.wait(0.05)
             watcher.changed.clear()
     finally:
+        if report is not None:  # misc-ros2 writes its final frame (the store's map) and ends by itself
+            ros2_launch.wait_done(procs.procs.get("ros2"))
         if session is not None:
             if report is not None and getattr(args, "figure", None):
                 final_grid = _store_grid(session, Keys(run), plan.rows, plan.cols)

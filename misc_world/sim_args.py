@@ -113,6 +113,10 @@ def build_parser() -> argparse.ArgumentParser:
     from misc_mapstore.viz_lite import RUN_RRD_HELP, add_viewer_args
 
     add_viewer_args(p, rrd_help=RUN_RRD_HELP)
+    # ROS 2 (misc_world.ros2): --ros2, --mcap FILE and the --ros-* options, passed on to misc-ros2
+    from misc_world.ros2.launch import add_launch_args
+
+    add_launch_args(p)
     return p
 
 

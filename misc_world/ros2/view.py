@@ -1,0 +1,204 @@
+"""The ROS 2 view of a run as pure state: what the run did (robots' observations, the shared map, the
+world's progress and report) in, serialised ROS 2 messages out.  No Zenoh, no files, no clock of its
+own (the caller passes the wall time; the stamps are the run's clock).
+
+Topics (namespace ``ns``, default ``/misc``):
+
+| topic | type | when |
+|---|---|---|
+| ``ns/map`` | ``nav_msgs/msg/OccupancyGrid`` | at most ``map_rate`` per second while it changes, and at the end |
+| ``ns/robot_<id>/pose`` | ``geometry_msgs/msg/PoseStamped`` | at most ``rate`` per second per robot that moved (``every_tick``: each tick), and at the end |
+| ``ns/robot_<id>/path`` | ``nav_msgs/msg/Path`` | with the map, for robots whose path grew, and at the end (the report's paths) |
+| ``ns/coverage`` | ``std_msgs/msg/Float64MultiArray`` | ``[coverage, repetition]`` at most ``rate`` per second while it changes, and at the end |
+
+Stamps are the run's clock: tick x ``TICK_SECONDS`` (0.5 s), so a recording replays at the run's
+simulated pace whatever the wall time.  Positions are cell centres (``msgs.Geometry``).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from misc_world.ros2 import msgs, rmw
+
+TICK_SECONDS = 0.5  # misc_world.core.TICK_SECONDS (not imported: this package must not pull the core in)
+
+
+@dataclass(frozen=True)
+class Out:
+    """One message to publish / record."""
+
+    topic: str
+    ros_type: str
+    data: bytes
+    stamp_ns: int
+
+
+@dataclass
+class RobotView:
+    tick: int = -1
+    cell: tuple[int, int] | None = None
+    heading: int = 0
+    path: list[tuple[int, int]] = field(default_factory=list)
+    pose_dirty: bool = False
+    path_dirty: bool = False
+
+
+class Topics:
+    """The view's topic names under one namespace, and each one's type and QoS."""
+
+    def __init__(self, namespace: str = "/misc") -> None:
+        self.namespace = rmw.check_namespace(namespace)
+        self.map = rmw.join(self.namespace, "map")
+        self.coverage = rmw.join(self.namespace, "coverage")
+
+    def pose(self, robot: str) -> str:
+        return rmw.join(self.namespace, rmw.robot_token(robot), "pose")
+
+    def path(self, robot: str) -> str:
+        return rmw.join(self.namespace, rmw.robot_token(robot), "path")
+
+    def qos(self, topic: str) -> rmw.Qos:
+        """The map is transient local, depth 1 (like a map server: a late subscriber gets the last map);
+        everything else volatile, depth 10."""
+        if topic == self.map:
+            return rmw.Qos(durability=rmw.TRANSIENT_LOCAL, depth=1)
+        return rmw.Qos(depth=10)
+
+
+class RunView:
+    """See the module docstring.  Feed it with :meth:`observe`, :meth:`progress` and the map grid;
+    take messages from :meth:`frame` (throttled) and :meth:`finish` (everything, once)."""
+
+    def __init__(self, ros: msgs.Ros, geo: msgs.Geometry, topics: Topics, *, rate: float = 10.0,
+                 map_rate: float = 2.0, every_tick: bool = False) -> None:
+        if rate <= 0 or map_rate <= 0:
+            raise ValueError("rates must be positive")
+        self.ros = ros
+        self.geo = geo
+        self.topics = topics
+        self.pose_period = 1.0 / rate
+        self.map_period = 1.0 / map_rate
+        self.every_tick = every_tick
+        self.robots: dict[str, RobotView] = {}
+        self.tick = 0
+        self.coverage: tuple[float, float] | None = None
+        self._coverage_sent: tuple[float, float] | None = None
+        self._map_sent = None  # the grid version last sent
+        self._next_pose = 0.0
+        self._next_map = 0.0
+        self.finished = False
+
+    @property
+    def stamp(self) -> int:
+        return msgs.stamp_ns(self.tick * TICK_SECONDS)
+
+    # -- input ----------------------------------------------------------------------------------
+
+    def observe(self, robot: str, tick: int, cell, heading: int) -> list[Out]:
+        """A robot's observation (its cell and heading at the start of ``tick``).  Returns the pose
+        message of that tick when ``every_tick`` (for recordings), else nothing."""
+        rv = self.robots.get(robot)
+        if rv is None:
+            rv = self.robots[robot] = RobotView()
+        if tick <= rv.tick:
+            return []  # a re-sent observation
+        cell = (int(cell[0]), int(cell[1]))
+        rv.tick = tick
+        self.tick = max(self.tick, tick)
+        moved = cell != rv.cell or heading != rv.heading
+        if not rv.path or rv.path[-1] != cell:
+            rv.path.append(cell)
+            rv.path_dirty = True
+        rv.cell, rv.heading = cell, int(heading)
+        if moved:
+            rv.pose_dirty = True
+        if self.every_tick and moved:
+            return [self._pose(robot, rv, msgs.stamp_ns(tick * TICK_SECONDS))]
+        return []
+
+    def progress(self, tick: int, covered: int, coverable: int, total_moves: int) -> None:
+        self.tick = max(self.tick, int(tick))
+        if coverable > 0:
+            self.coverage = (covered / coverable, (total_moves - coverable) / coverable)
+
+    # -- output ---------------------------------------------------------------------------------
+
+    def frame(self, now: float, grid: np.ndarray | None = None, version=None) -> list[Out]:
+        """Messages due at wall time ``now`` (seconds, any monotonic clock).  ``grid`` is the shared
+        map and ``version`` anything that changes when it does (the replica's version vector)."""
+        out: list[Out] = []
+        if now >= self._next_pose:
+            self._next_pose = now + self.pose_period
+            if not self.every_tick:
+                for rid, rv in sorted(self.robots.items()):
+                    if rv.pose_dirty and rv.cell is not None:
+                        out.append(self._pose(rid, rv, self.stamp))
+                        rv.pose_dirty = False
+            out += self._coverage()
+        if now >= self._next_map:
+            self._next_map = now + self.map_period
+            if grid is not None and version != self._map_sent:
+                self._map_sent = version
+                out.append(self._map(grid))
+            for rid, rv in sorted(self.robots.items()):
+                if rv.path_dirty:
+                    out.append(self._path(rid, rv.path, rv.heading))
+                    rv.path_dirty = False
+        return out
+
+    def finish(self, grid: np.ndarray | None, report: dict | None = None) -> list[Out]:
+        """Everything, once, at the end of the run: the final map, every robot's pose and path (the
+        report's paths and coverage figures when there is a report: they are the world's own)."""
+        self.finished = True
+        if report:
+            self.tick = max(self.tick, int(report.get("ticks") or 0))
+            n = int(report.get("coverable_cells") or 0)
+            if n:
+                self.coverage = (float(report.get("covered_cells") or 0) / n, float(report.get("repetition_rate") or 0.0))
+            for rid, info in (report.get("robots") or {}).items():
+                path = [tuple(int(v) for v in c) for c in info.get("path") or ()]
+                rv = self.robots.setdefault(str(rid), RobotView())
+                if path:
+                    rv.path = path
+                    if rv.cell != path[-1]:
+                        rv.cell = path[-1]
+        out: list[Out] = []
+        if grid is not None:
+            out.append(self._map(grid))
+        stamp = self.stamp
+        for rid, rv in sorted(self.robots.items()):
+            if rv.cell is not None:
+                out.append(self._pose(rid, rv, stamp))
+            if rv.path:
+                out.append(self._path(rid, rv.path, None))
+            rv.pose_dirty = rv.path_dirty = False
+        self._coverage_sent = None
+        out += self._coverage()
+        return out
+
+    # -- messages -------------------------------------------------------------------------------
+
+    def _pose(self, rid: str, rv: RobotView, stamp: int) -> Out:
+        x, y = self.geo.xy(rv.cell)
+        msg = self.ros.pose_stamped(stamp, x, y, msgs.yaw_of(rv.heading))
+        return Out(self.topics.pose(rid), msgs.POSE, self.ros.serialize(msg, msgs.POSE), stamp)
+
+    def _path(self, rid: str, cells, heading) -> Out:
+        stamp = self.stamp
+        msg = self.ros.path(stamp, self.geo, cells, heading if cells and len(cells) == 1 else None)
+        return Out(self.topics.path(rid), msgs.PATH, self.ros.serialize(msg, msgs.PATH), stamp)
+
+    def _map(self, grid: np.ndarray) -> Out:
+        stamp = self.stamp
+        msg = self.ros.occupancy_grid(stamp, self.geo, grid)
+        return Out(self.topics.map, msgs.MAP, self.ros.serialize(msg, msgs.MAP), stamp)
+
+    def _coverage(self) -> list[Out]:
+        if self.coverage is None or self.coverage == self._coverage_sent:
+            return []
+        self._coverage_sent = self.coverage
+        msg = self.ros.coverage(*self.coverage)
+        return [Out(self.topics.coverage, msgs.COVERAGE, self.ros.serialize(msg, msgs.COVERAGE), self.stamp)]
