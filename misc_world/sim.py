@@ -191,14 +191,14 @@ def run_distributed(args) -> int:
             store_cmd += ["--robot-diameter", args.robot_diameter]
         if args.data_dir:
             store_cmd += ["--data-dir", args.data_dir]
+        if ros2_launch.wanted(args):  # misc-ros2 beside the run (it connects once the store listens);
+            procs.start("ros2", ros2_launch.child_cmd(args, [endpoint], run))  # the robots wait for it
         procs.start("mapstore", module_cmd("misc_mapstore.store", *store_cmd))
         if hp is not None and not wait_port(hp[0], hp[1], 30.0):
             print(f"misc-sim: the store did not listen on {endpoint} (log {log_dir / 'mapstore.log'})",
                   file=sys.stderr)
             return 1
         session = _client_session(endpoint)
-        if ros2_launch.wanted(args):  # misc-ros2 beside the run; the robots start once it listens
-            procs.start("ros2", ros2_launch.child_cmd(args, [endpoint], run))
         watcher = Watcher(session, Keys(run), plan.rows, plan.cols,
                           follow_clock=bool(args.kill_events or args.add_events))
         world_cmd = ["run", "--map", args.map, "--connect", endpoint, "--run", run, "--robots", args.robots,

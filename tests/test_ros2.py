@@ -7,7 +7,6 @@ from __future__ import annotations
 
 import json
 import math
-import subprocess
 import threading
 import time
 from pathlib import Path
@@ -165,22 +164,30 @@ def _flat(geo: Geometry, cells) -> list[float]:
     return [v for c in cells for v in geo.xy(c)]
 
 
-def test_bad_options_are_one_line_and_status_2(tmp_path):
+def test_bad_options_are_one_line_and_status_2(tmp_path, capsys):
+    from misc_world import cli, sim
+    from misc_world.ros2 import node
+
+    ep = ["--connect", "tcp/127.0.0.1:1"]
     cases = [
-        (["misc_world.ros2.node", "--connect", "tcp/127.0.0.1:1", "--map", "gates", "--ros-namespace", "misc"],
-         "namespace"),
-        (["misc_world.ros2.node", "--connect", "tcp/127.0.0.1:1", "--map", "gates", "--ros-domain", "300"], "domain"),
-        (["misc_world.ros2.node", "--connect", "tcp/127.0.0.1:1", "--map", "nosuchmap"], "nosuchmap"),
-        (["misc_world.ros2.node", "--connect", "tcp/127.0.0.1:1", "--map", "gates", "--no-topics"], "--mcap"),
-        (["misc_world.sim", "--engine", "grid", "--map", "gates", "--robots", "1", "--mcap", str(tmp_path / "x.mcap")],
+        (node.main, [*ep, "--map", "gates", "--ros-namespace", "misc"], "namespace"),
+        (node.main, [*ep, "--map", "gates", "--ros-domain", "300"], "domain"),
+        (node.main, [*ep, "--map", "gates", "--ros-distro", "iron"], "ros-distro"),
+        (node.main, [*ep, "--map", "nosuchmap"], "nosuchmap"),
+        (node.main, [*ep, "--map", "gates", "--no-topics"], "--mcap"),
+        (sim.main, ["--engine", "grid", "--map", "gates", "--robots", "1", "--mcap", str(tmp_path / "x.mcap")],
          "--engine grid"),
-        (["misc_world.cli", "run", "--map", "gates", "--listen", "tcp/127.0.0.1:0", "--mcap", str(tmp_path / "x.mcap")],
+        (cli.main, ["run", "--map", "gates", "--listen", "tcp/127.0.0.1:0", "--mcap", str(tmp_path / "x.mcap")],
          "--connect"),
     ]
-    for argv, word in cases:
-        p = subprocess.run(module_cmd(*argv), capture_output=True, text=True, timeout=60)
-        assert p.returncode == 2, (argv, p.stderr)
-        assert word in p.stderr, (argv, p.stderr)
+    for main, argv, word in cases:
+        try:
+            rc = main(argv)
+        except SystemExit as e:  # argparse
+            rc = e.code
+        err = capsys.readouterr().err
+        assert rc == 2, (argv, err)
+        assert word in err.strip().splitlines()[-1], (argv, err)  # argparse's usage lines, then one error line
 
 
 # ------------------------------------------------------------------------------------ a real run

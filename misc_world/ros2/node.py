@@ -188,7 +188,7 @@ class Ros2Node:
                     o = wire.decode(data, Observation, rows=self.plan.rows, cols=self.plan.cols)
                     if self.keys.robot_of(str(s.key_expr)) != o.robot:
                         raise wire.WireError("robot id does not match the key")
-                    self._record(self.view.observe(o.robot, o.tick, o.cell, o.heading))
+                    self.view.observe(o.robot, o.tick, o.cell, o.heading)
                 elif kind == "progress":
                     p = wire.decode(data, Progress)
                     self.view.progress(p.tick, p.covered, p.coverable, p.total_moves)
@@ -212,11 +212,6 @@ class Ros2Node:
 
     # -- output ---------------------------------------------------------------------------------
 
-    def _record(self, outs) -> None:
-        if self.recorder is not None:
-            for o in outs:
-                self.recorder.write(o)
-
     def _emit(self, outs, *, record_poses: bool) -> None:
         from misc_world.ros2.msgs import POSE
 
@@ -230,7 +225,7 @@ class Ros2Node:
         self.drain()
         grid = self.map.grid.array
         outs = self.view.frame(now, grid, tuple(sorted(self.map.versions.items())))
-        # with a recording, poses go in at every tick (observe); the throttled ones only to Zenoh
+        # with a recording, the poses of every tick go in at the end; the throttled ones only to Zenoh
         self._emit(outs, record_poses=self.recorder is None)
 
     def finish(self) -> None:
@@ -238,6 +233,9 @@ class Ros2Node:
         self.drain()
         with contextlib.suppress(Exception):
             self.map.sync(timeout=3.0)
+        if self.recorder is not None:
+            for o in self.view.take_tick_poses():
+                self.recorder.write(o)
         self._emit(self.view.finish(self.map.grid.array.copy(), self.report), record_poses=True)
         if self.recorder is not None:
             path = self.recorder.close()
@@ -341,6 +339,12 @@ def run(args: argparse.Namespace) -> int:
                 break
             time.sleep(POLL_S)
         node.finish()
+        import resource
+
+        ru = resource.getrusage(resource.RUSAGE_SELF)
+        log.info("run over: %d messages published, %d rejected inputs, %.2f s CPU (user %.2f, system %.2f)",
+                 node.publisher.published if node.publisher else 0, node.rejected, ru.ru_utime + ru.ru_stime,
+                 ru.ru_utime, ru.ru_stime)
         end = time.monotonic() + args.linger
         while not stop.is_set() and time.monotonic() < end:
             stop.wait(min(0.1, max(0.0, end - time.monotonic())))

@@ -7,7 +7,7 @@ Topics (namespace ``ns``, default ``/misc``):
 | topic | type | when |
 |---|---|---|
 | ``ns/map`` | ``nav_msgs/msg/OccupancyGrid`` | at most ``map_rate`` per second while it changes, and at the end |
-| ``ns/robot_<id>/pose`` | ``geometry_msgs/msg/PoseStamped`` | at most ``rate`` per second per robot that moved (``every_tick``: each tick), and at the end |
+| ``ns/robot_<id>/pose`` | ``geometry_msgs/msg/PoseStamped`` | at most ``rate`` per second per robot that moved, and at the end (``every_tick``: also every tick it moved, kept for a recording) |
 | ``ns/robot_<id>/path`` | ``nav_msgs/msg/Path`` | with the map, for robots whose path grew, and at the end (the report's paths) |
 | ``ns/coverage`` | ``std_msgs/msg/Float64MultiArray`` | ``[coverage, repetition]`` at most ``rate`` per second while it changes, and at the end |
 
@@ -82,6 +82,7 @@ class RunView:
         self.pose_period = 1.0 / rate
         self.map_period = 1.0 / map_rate
         self.every_tick = every_tick
+        self.tick_poses: list[tuple[str, int, tuple[int, int], int]] = []  # every_tick: not serialised yet
         self.robots: dict[str, RobotView] = {}
         self.tick = 0
         self.coverage: tuple[float, float] | None = None
@@ -97,14 +98,15 @@ class RunView:
 
     # -- input ----------------------------------------------------------------------------------
 
-    def observe(self, robot: str, tick: int, cell, heading: int) -> list[Out]:
-        """A robot's observation (its cell and heading at the start of ``tick``).  Returns the pose
-        message of that tick when ``every_tick`` (for recordings), else nothing."""
+    def observe(self, robot: str, tick: int, cell, heading: int) -> None:
+        """A robot's observation (its cell and heading at the start of ``tick``).  With ``every_tick``
+        (recordings) the pose of every tick it moved or turned is kept, to be serialised later by
+        :meth:`take_tick_poses` (after the run: no CPU taken from it meanwhile)."""
         rv = self.robots.get(robot)
         if rv is None:
             rv = self.robots[robot] = RobotView()
         if tick <= rv.tick:
-            return []  # a re-sent observation
+            return  # a re-sent observation
         cell = (int(cell[0]), int(cell[1]))
         rv.tick = tick
         self.tick = max(self.tick, tick)
@@ -116,8 +118,18 @@ class RunView:
         if moved:
             rv.pose_dirty = True
         if self.every_tick and moved:
-            return [self._pose(robot, rv, msgs.stamp_ns(tick * TICK_SECONDS))]
-        return []
+            self.tick_poses.append((robot, tick, cell, rv.heading))
+
+    def take_tick_poses(self) -> list[Out]:
+        """The poses kept by :meth:`observe` (``every_tick``), serialised, in tick order; then forgets them."""
+        out = []
+        for robot, tick, cell, heading in self.tick_poses:
+            stamp = msgs.stamp_ns(tick * TICK_SECONDS)
+            x, y = self.geo.xy(cell)
+            msg = self.ros.pose_stamped(stamp, x, y, msgs.yaw_of(heading))
+            out.append(Out(self.topics.pose(robot), msgs.POSE, self.ros.serialize(msg, msgs.POSE), stamp))
+        self.tick_poses = []
+        return out
 
     def progress(self, tick: int, covered: int, coverable: int, total_moves: int) -> None:
         self.tick = max(self.tick, int(tick))
@@ -132,11 +144,10 @@ class RunView:
         out: list[Out] = []
         if now >= self._next_pose:
             self._next_pose = now + self.pose_period
-            if not self.every_tick:
-                for rid, rv in sorted(self.robots.items()):
-                    if rv.pose_dirty and rv.cell is not None:
-                        out.append(self._pose(rid, rv, self.stamp))
-                        rv.pose_dirty = False
+            for rid, rv in sorted(self.robots.items()):
+                if rv.pose_dirty and rv.cell is not None:
+                    out.append(self._pose(rid, rv, self.stamp))
+                    rv.pose_dirty = False
             out += self._coverage()
         if now >= self._next_map:
             self._next_map = now + self.map_period

@@ -1,0 +1,99 @@
+"""What the ROS 2 view costs a distributed run: ``python -m misc_world.ros2.bench`` (``--json``).
+
+The same ``misc-sim`` run (map, robots, seed, the physics world by default) is timed with no ROS 2
+view, with ``--ros2`` (misc-ros2 publishing on rmw_zenoh keys), with ``--mcap FILE`` and with both;
+the modes are interleaved, ``--repeat`` runs each (one warm-up round first, not counted).  Two times
+per run:
+
+- ``run``: the world's own wall time of the run (the report's ``wall_time_s``: first tick to the
+  end), which is what the view could slow down (it shares the machine's cores; nothing in the run
+  waits for it);
+- ``command``: the whole misc-sim command (it also starts misc-ros2, waits until it listens before
+  the robots start, and waits at the end for its final frame and the MCAP file).
+
+Printed: per mode the median of each, the ratio of the medians to the mode without the view, and the
+median of the per-round ratios (each round's runs are back to back).  The target is a ratio of the
+run time of at most 1.10.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import shlex
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+MODES = {"off": [], "ros2": ["--ros2"], "mcap": ["--mcap", "{mcap}"], "ros2+mcap": ["--ros2", "--mcap", "{mcap}"]}
+TARGET = 1.10
+
+
+def one_run(base: list[str], extra: list[str], tmp: Path, tag: str) -> tuple[float, float]:
+    report = tmp / f"{tag}.json"
+    mcap = tmp / f"{tag}.mcap"
+    cmd = [sys.executable, "-m", "misc_world.sim", *base, "--quiet", "--report", str(report),
+           *[a.replace("{mcap}", str(mcap)) for a in extra]]
+    t0 = time.perf_counter()
+    p = subprocess.run(cmd, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
+                       text=True, timeout=900)
+    wall = time.perf_counter() - t0
+    if p.returncode != 0:
+        raise RuntimeError(f"{' '.join(cmd)} exited {p.returncode}: {p.stderr[-500:]}")
+    rep = json.loads(report.read_text())
+    return float(rep["wall_time_s"]), wall
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m misc_world.ros2.bench", description=__doc__.split("\n")[0])
+    ap.add_argument("--map", default="paper")
+    ap.add_argument("--robots", type=int, default=3)
+    ap.add_argument("--repeat", type=int, default=3)
+    ap.add_argument("--modes", default=",".join(MODES), help=f"comma-separated, of {', '.join(MODES)}")
+    ap.add_argument("--sim-args", default="", help="more misc-sim options, e.g. '--world-engine grid'")
+    ap.add_argument("--json", action="store_true", help="print the figures as JSON")
+    args = ap.parse_args(argv)
+    modes = [m for m in args.modes.split(",") if m]
+    bad = [m for m in modes if m not in MODES]
+    if bad or "off" not in modes or args.repeat < 1:
+        ap.error(f"--modes must include off and be among {', '.join(MODES)}; --repeat >= 1")
+    base = ["--map", args.map, "--robots", str(args.robots), *shlex.split(args.sim_args)]
+    times: dict[str, list[tuple[float, float]]] = {m: [] for m in modes}
+    with tempfile.TemporaryDirectory(prefix="misc-ros2-bench-") as d:
+        tmp = Path(d)
+        for rnd in range(args.repeat + 1):
+            for m in modes:
+                t = one_run(base, MODES[m], tmp, f"{m}-{rnd}")
+                if rnd > 0:
+                    times[m].append(t)
+    out = {"command": "python -m misc_world.ros2.bench " + " ".join(shlex.quote(a) for a in (argv or sys.argv[1:])),
+           "map": args.map, "robots": args.robots, "repeat": args.repeat, "modes": {}}
+    off = times["off"]
+    for m in modes:
+        run_t = [t[0] for t in times[m]]
+        cmd_t = [t[1] for t in times[m]]
+        out["modes"][m] = {
+            "run_s": round(statistics.median(run_t), 3), "command_s": round(statistics.median(cmd_t), 3),
+            "run_ratio": round(statistics.median(run_t) / statistics.median([t[0] for t in off]), 3),
+            "command_ratio": round(statistics.median(cmd_t) / statistics.median([t[1] for t in off]), 3),
+            "run_ratio_paired": round(statistics.median(a[0] / b[0] for a, b in zip(times[m], off, strict=True)), 3),
+            "runs": [[round(a, 3), round(b, 3)] for a, b in times[m]],
+        }
+    if args.json:
+        print(json.dumps(out, indent=1))
+        return 0
+    print(out["command"])
+    print(f"misc-sim --map {args.map} --robots {args.robots} {args.sim_args}".rstrip() +
+          f": median of {args.repeat} interleaved runs per mode (target: run ratio <= {TARGET:.2f})")
+    print(f"{'mode':10s} {'run s':>7s} {'ratio':>6s} {'paired':>7s} {'command s':>10s} {'ratio':>6s}")
+    for m, f in out["modes"].items():
+        print(f"{m:10s} {f['run_s']:7.2f} {f['run_ratio']:6.2f} {f['run_ratio_paired']:7.2f} "
+              f"{f['command_s']:10.2f} {f['command_ratio']:6.2f}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
