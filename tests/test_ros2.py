@@ -7,6 +7,8 @@ from __future__ import annotations
 
 import json
 import math
+import subprocess
+import sys
 import threading
 import time
 from pathlib import Path
@@ -134,7 +136,7 @@ def test_occupancy_values_and_frame():
 
 def test_view_is_throttled_and_finishes_with_the_report():
     ros, geo, topics = Ros("jazzy"), Geometry(4, 4, 0.2), Topics("/misc")
-    view = RunView(ros, geo, topics, rate=10.0, map_rate=2.0)
+    view = RunView(ros, geo, topics, rate=10.0, map_rate=2.0, clock=lambda: 0.0)  # frames cost nothing
     grid = np.zeros((4, 4), dtype=np.uint8)
     view.observe("1", 0, (3, 0), 0)
     first = view.frame(0.0, grid, 1)
@@ -154,6 +156,18 @@ def test_view_is_throttled_and_finishes_with_the_report():
     path = ros.deserialize(next(o.data for o in fin if o.topic == "/misc/robot_1/path"), msgs.PATH)
     assert _xy(path) == pytest.approx(_flat(geo, [(3, 0), (2, 0), (1, 0)]))
     assert all(o.stamp_ns == 9 * 500_000_000 for o in fin)
+
+
+def test_map_and_path_frames_keep_to_their_time_budget():
+    ticks = iter(np.arange(0.0, 100.0, 0.1))  # every clock read 0.1 s later: a frame "costs" 0.1 s
+    view = RunView(Ros("jazzy"), Geometry(4, 4, 0.2), Topics("/misc"), map_rate=2.0, budget=0.05,
+                   clock=lambda: float(next(ticks)))
+    grid = np.zeros((4, 4), dtype=np.uint8)
+    view.observe("1", 0, (3, 0), 0)
+    assert any(o.ros_type == msgs.MAP for o in view.frame(0.0, grid, 1))
+    view.observe("1", 1, (2, 0), 0)
+    assert not any(o.ros_type in (msgs.MAP, msgs.PATH) for o in view.frame(1.0, grid, 2))  # 0.1 / 0.05 = 2 s
+    assert any(o.ros_type == msgs.MAP for o in view.frame(2.0, grid, 2))
 
 
 def _xy(path) -> list[float]:
@@ -373,3 +387,11 @@ def test_sim_ros2_and_mcap(procs, tmp_path):
     assert cov.data.tolist() == pytest.approx([report["covered_cells"] / report["coverable_cells"],
                                                report["repetition_rate"]])
     assert conns["/cov/map"].ext.offered_qos_profiles[0].durability.name == "TRANSIENT_LOCAL"
+    # Rerun reads the recording too (its MCAP importer, ROS 2 message support)
+    rerun = str(Path(sys.executable).parent / "rerun")
+    rrd = tmp_path / "sim.rrd"
+    for argv in (["mcap", "check", str(mcap)], ["mcap", "convert", str(mcap), "-o", str(rrd)]):
+        p = subprocess.run([rerun, *argv], capture_output=True, text=True, timeout=120)
+        assert p.returncode == 0, (argv, p.stdout[-2000:], p.stderr[-2000:])
+    printed = subprocess.run([rerun, "rrd", "print", str(rrd)], capture_output=True, text=True, timeout=120)
+    assert printed.returncode == 0 and "cov/map" in printed.stdout + printed.stderr

@@ -129,28 +129,13 @@ class Ros:
             width=geo.cols, height=geo.rows, origin=self.pose(0.0, 0.0, 0.0))
         return self.OccupancyGrid(header=self.header(ns), info=info, data=occupancy(grid))
 
-    def path(self, ns: int, geo: Geometry, cells, heading: int | None = None) -> object:
-        """The robot's path through ``cells``, each pose facing the way it was entered (the first one
-        its ``heading`` when known, else the way to the next cell)."""
-        cells = [tuple(c) for c in cells]
-        poses = []
-        for i, cell in enumerate(cells):
-            if i > 0:
-                yaw = _step_yaw(cells[i - 1], cell)
-            elif len(cells) > 1 and heading is None:
-                yaw = _step_yaw(cell, cells[1])
-            else:
-                yaw = yaw_of(heading or 0)
-            x, y = geo.xy(cell)
-            poses.append(self.pose_stamped(ns, x, y, yaw))
-        return self.Path(header=self.header(ns), poses=poses)
-
     def coverage(self, coverage: float, repetition: float) -> object:
         layout = self.Layout(dim=[self.Dim(label=COVERAGE_LABEL, size=2, stride=2)], data_offset=0)
         return self.Float64MultiArray(layout=layout, data=np.array([coverage, repetition], dtype=np.float64))
 
 
-def _step_yaw(a, b) -> float:
+def step_yaw(a, b) -> float:
+    """The yaw of a step from cell ``a`` to cell ``b`` (rows grow downwards, y upwards)."""
     dr, dc = b[0] - a[0], b[1] - a[1]
     if (dr, dc) == (0, 0):
         return 0.0

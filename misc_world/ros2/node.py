@@ -256,6 +256,13 @@ class Ros2Node:
                 self.recorder.close()
 
 
+def _cpu() -> float:
+    import resource
+
+    ru = resource.getrusage(resource.RUSAGE_SELF)
+    return ru.ru_utime + ru.ru_stime
+
+
 def _report_of(data: bytes) -> dict | None:
     try:
         rep = json.loads(data)
@@ -321,6 +328,7 @@ def run(args: argparse.Namespace) -> int:
         log.info("ROS 2 view of run %s: namespace %s, domain %d, %s%s", args.run, topics.namespace,
                  args.ros_domain, args.ros_distro, f", recording {args.mcap}" if args.mcap else "")
         print(READY_LINE, flush=True)  # stdout: misc-world waits for this line (launch.start_beside_world)
+        cpu_ready = _cpu()
         t_end = time.monotonic() + args.timeout if args.timeout else None
         finished_at = None
         while not stop.is_set():
@@ -338,13 +346,11 @@ def run(args: argparse.Namespace) -> int:
             if t_end is not None and now > t_end:
                 break
             time.sleep(POLL_S)
+        cpu_run = _cpu()
         node.finish()
-        import resource
-
-        ru = resource.getrusage(resource.RUSAGE_SELF)
-        log.info("run over: %d messages published, %d rejected inputs, %.2f s CPU (user %.2f, system %.2f)",
-                 node.publisher.published if node.publisher else 0, node.rejected, ru.ru_utime + ru.ru_stime,
-                 ru.ru_utime, ru.ru_stime)
+        log.info("run over: %d messages published, %d rejected inputs; CPU %.2f s to get ready, %.2f s while "
+                 "the run went on, %.2f s for the final frame", node.publisher.published if node.publisher else 0,
+                 node.rejected, cpu_ready, cpu_run - cpu_ready, _cpu() - cpu_run)
         end = time.monotonic() + args.linger
         while not stop.is_set() and time.monotonic() < end:
             stop.wait(min(0.1, max(0.0, end - time.monotonic())))

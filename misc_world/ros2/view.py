@@ -6,17 +6,20 @@ Topics (namespace ``ns``, default ``/misc``):
 
 | topic | type | when |
 |---|---|---|
-| ``ns/map`` | ``nav_msgs/msg/OccupancyGrid`` | at most ``map_rate`` per second while it changes, and at the end |
+| ``ns/map`` | ``nav_msgs/msg/OccupancyGrid`` | at most ``map_rate`` per second while it changes (and less when building the map and path messages would take more than ``budget``, 5 %, of the time: they grow with the map and the run), and at the end |
 | ``ns/robot_<id>/pose`` | ``geometry_msgs/msg/PoseStamped`` | at most ``rate`` per second per robot that moved, and at the end (``every_tick``: also every tick it moved, kept for a recording) |
 | ``ns/robot_<id>/path`` | ``nav_msgs/msg/Path`` | with the map, for robots whose path grew, and at the end (the report's paths) |
 | ``ns/coverage`` | ``std_msgs/msg/Float64MultiArray`` | ``[coverage, repetition]`` at most ``rate`` per second while it changes, and at the end |
 
+``clock`` (default ``time.perf_counter``) only measures what building the map and path frames costs.
 Stamps are the run's clock: tick x ``TICK_SECONDS`` (0.5 s), so a recording replays at the run's
 simulated pace whatever the wall time.  Positions are cell centres (``msgs.Geometry``).
 """
 
 from __future__ import annotations
 
+import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -42,6 +45,9 @@ class RobotView:
     cell: tuple[int, int] | None = None
     heading: int = 0
     path: list[tuple[int, int]] = field(default_factory=list)
+    path_ticks: list[int] = field(default_factory=list)  # the tick each path cell was reached
+    path_poses: list = field(default_factory=list)  # PoseStamped of path[:n], built once each
+    start_heading: int | None = None
     pose_dirty: bool = False
     path_dirty: bool = False
 
@@ -73,9 +79,12 @@ class RunView:
     take messages from :meth:`frame` (throttled) and :meth:`finish` (everything, once)."""
 
     def __init__(self, ros: msgs.Ros, geo: msgs.Geometry, topics: Topics, *, rate: float = 10.0,
-                 map_rate: float = 2.0, every_tick: bool = False) -> None:
-        if rate <= 0 or map_rate <= 0:
-            raise ValueError("rates must be positive")
+                 map_rate: float = 2.0, every_tick: bool = False, budget: float = 0.05,
+                 clock: Callable[[], float] = time.perf_counter) -> None:
+        if rate <= 0 or map_rate <= 0 or not 0 < budget <= 1:
+            raise ValueError("rates must be positive, the budget in (0, 1]")
+        self.budget = budget
+        self.clock = clock
         self.ros = ros
         self.geo = geo
         self.topics = topics
@@ -111,8 +120,11 @@ class RunView:
         rv.tick = tick
         self.tick = max(self.tick, tick)
         moved = cell != rv.cell or heading != rv.heading
+        if rv.start_heading is None:
+            rv.start_heading = int(heading)
         if not rv.path or rv.path[-1] != cell:
             rv.path.append(cell)
+            rv.path_ticks.append(tick)
             rv.path_dirty = True
         rv.cell, rv.heading = cell, int(heading)
         if moved:
@@ -150,14 +162,16 @@ class RunView:
                     rv.pose_dirty = False
             out += self._coverage()
         if now >= self._next_map:
-            self._next_map = now + self.map_period
+            t0 = self.clock()
             if grid is not None and version != self._map_sent:
                 self._map_sent = version
                 out.append(self._map(grid))
             for rid, rv in sorted(self.robots.items()):
                 if rv.path_dirty:
-                    out.append(self._path(rid, rv.path, rv.heading))
+                    out.append(self._path(rid, rv))
                     rv.path_dirty = False
+            # the map and the paths grow with the run: their frames take at most ``budget`` of the time
+            self._next_map = now + max(self.map_period, (self.clock() - t0) / self.budget)
         return out
 
     def finish(self, grid: np.ndarray | None, report: dict | None = None) -> list[Out]:
@@ -173,6 +187,9 @@ class RunView:
                 path = [tuple(int(v) for v in c) for c in info.get("path") or ()]
                 rv = self.robots.setdefault(str(rid), RobotView())
                 if path:
+                    n = len(rv.path_poses)
+                    if path[:n] != rv.path[:n]:  # not the path seen: rebuild its poses
+                        rv.path_poses, rv.path_ticks = [], []
                     rv.path = path
                     if rv.cell != path[-1]:
                         rv.cell = path[-1]
@@ -184,7 +201,7 @@ class RunView:
             if rv.cell is not None:
                 out.append(self._pose(rid, rv, stamp))
             if rv.path:
-                out.append(self._path(rid, rv.path, None))
+                out.append(self._path(rid, rv))
             rv.pose_dirty = rv.path_dirty = False
         self._coverage_sent = None
         out += self._coverage()
@@ -197,9 +214,23 @@ class RunView:
         msg = self.ros.pose_stamped(stamp, x, y, msgs.yaw_of(rv.heading))
         return Out(self.topics.pose(rid), msgs.POSE, self.ros.serialize(msg, msgs.POSE), stamp)
 
-    def _path(self, rid: str, cells, heading) -> Out:
+    def _path(self, rid: str, rv: RobotView) -> Out:
+        """The robot's path: one pose per cell, stamped with the tick it got there (the message's stamp
+        where unknown), facing the way it came in (the first: its start heading, else the way out).
+        Each pose is built once; a message only wraps the list."""
         stamp = self.stamp
-        msg = self.ros.path(stamp, self.geo, cells, heading if cells and len(cells) == 1 else None)
+        cells = rv.path
+        for i in range(len(rv.path_poses), len(cells)):
+            if i > 0:
+                yaw = msgs.step_yaw(cells[i - 1], cells[i])
+            elif rv.start_heading is not None:
+                yaw = msgs.yaw_of(rv.start_heading)
+            else:
+                yaw = msgs.step_yaw(cells[0], cells[1]) if len(cells) > 1 else 0.0
+            t = msgs.stamp_ns(rv.path_ticks[i] * TICK_SECONDS) if i < len(rv.path_ticks) else stamp
+            x, y = self.geo.xy(cells[i])
+            rv.path_poses.append(self.ros.pose_stamped(t, x, y, yaw))
+        msg = self.ros.Path(header=self.ros.header(stamp), poses=rv.path_poses)
         return Out(self.topics.path(rid), msgs.PATH, self.ros.serialize(msg, msgs.PATH), stamp)
 
     def _map(self, grid: np.ndarray) -> Out:
