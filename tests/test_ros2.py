@@ -290,8 +290,19 @@ def test_run_on_rmw_zenoh_keys_and_in_the_worlds_mcap(procs, tmp_path, port):
         rsub = session.declare_subscriber(keys.report, lambda s: reports.append(s.payload.to_bytes()))
         wait_until(lambda: reports or world.poll() is not None, 180, what="the report")
         rsub.undeclare()
-        # misc-ros2 lingers: a transient-local subscriber that joins now still gets the last map
+        # the final map (the store's) reaches the plain subscriber; misc-ros2 lingers, and a
+        # transient-local subscriber that joins after that gets it from the publisher's cache
+        ros = Ros("jazzy")
+        store_grid = _store_grid(session, keys, plan.rows, plan.cols)
+        expected = msgs.occupancy(store_grid).reshape(plan.rows, plan.cols)  # bottom row first, as the messages
         map_key = next(k for k in col.samples if "/misc/map/" in k)
+
+        def final_map_seen():
+            with col.lock:
+                last = col.samples[map_key][-1][0]
+            return (_grid_of(ros.deserialize(last, msgs.MAP)) == expected).all()
+
+        wait_until(final_map_seen, 20, what="the final map on the plain subscriber")
         late: list[bytes] = []
         adv = zenoh.ext.declare_advanced_subscriber(
             session, map_key, lambda s: late.append(s.payload.to_bytes()),
@@ -303,13 +314,10 @@ def test_run_on_rmw_zenoh_keys_and_in_the_worlds_mcap(procs, tmp_path, port):
         assert report["complete"]
         assert ros2.wait(timeout=60) == 0, procs.log("ros2")[-3000:]
         wait_until(lambda: col.tokens and not any(col.tokens.values()), 10, what="the tokens to go")
-        store_grid = _store_grid(session, keys, plan.rows, plan.cols)
     finally:
         col.close()
         session.close()
 
-    ros = Ros("jazzy")
-    expected = msgs.occupancy(store_grid).reshape(plan.rows, plan.cols)  # bottom row first, as the messages
     # -- data keys: <domain>/<topic>/<DDS type>/<RIHS01>, payloads rosbags can read as that type
     topics_seen = {}
     for key, samples in col.samples.items():
@@ -333,7 +341,7 @@ def test_run_on_rmw_zenoh_keys_and_in_the_worlds_mcap(procs, tmp_path, port):
                                 "/misc/robot_1/path", "/misc/robot_2/path"}
     last_map = ros.deserialize(col.samples[map_key][-1][0], msgs.MAP)
     assert (_grid_of(last_map) == expected).all()
-    assert (_grid_of(ros.deserialize(late[-1], msgs.MAP)) == expected).all()
+    assert all((_grid_of(ros.deserialize(m, msgs.MAP)) == expected).all() for m in late)  # only the cached one
     # -- liveliness tokens: one node, one publisher per topic, by the documented grammar
     toks = [rmw.parse_token(k) for k in col.tokens]
     nodes = [t for t in toks if t.kind == "NN"]
