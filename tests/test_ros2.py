@@ -145,12 +145,13 @@ def test_view_is_throttled_and_finishes_with_the_report():
     view.observe("1", 1, (2, 0), 0)  # a re-sent observation changes nothing
     assert view.frame(0.05, grid, 1) == []  # within the pose period
     assert [o.topic for o in view.frame(0.11, grid, 1)] == ["/misc/robot_1/pose"]  # map: same version, period
-    view.progress(2, 3, 12, 4)
+    view.observe("1", 2, (3, 0), 3)  # back: a repeated move
+    view.progress(2, 3, 12, 2)
     outs = view.frame(0.6, grid, 2)
-    assert {o.topic for o in outs} == {"/misc/coverage", "/misc/map", "/misc/robot_1/path"}
+    assert {o.topic for o in outs} == {"/misc/coverage", "/misc/map", "/misc/robot_1/path", "/misc/robot_1/pose"}
     cov = ros.deserialize(next(o.data for o in outs if o.topic == "/misc/coverage"), msgs.COVERAGE)
-    assert cov.data.tolist() == pytest.approx([0.25, (4 - 12) / 12])
-    report = {"ticks": 9, "coverable_cells": 12, "covered_cells": 12, "repetition_rate": 0.5,
+    assert cov.data.tolist() == pytest.approx([0.25, 0.5])
+    report = {"ticks": 9, "coverable_cells": 12, "covered_cells": 12, "repetition_rate": 0.25,
               "robots": {"1": {"path": [[3, 0], [2, 0], [1, 0]]}}}
     fin = view.finish(grid, report)
     path = ros.deserialize(next(o.data for o in fin if o.topic == "/misc/robot_1/path"), msgs.PATH)
@@ -168,6 +169,33 @@ def test_map_and_path_frames_keep_to_their_time_budget():
     view.observe("1", 1, (2, 0), 0)
     assert not any(o.ros_type in (msgs.MAP, msgs.PATH) for o in view.frame(1.0, grid, 2))  # 0.1 / 0.05 = 2 s
     assert any(o.ros_type == msgs.MAP for o in view.frame(2.0, grid, 2))
+
+
+def test_humble_keys_and_domain_on_a_real_session():
+    """--ros-distro humble --ros-domain 3: keys and tokens carry the placeholder hash and the domain."""
+    from misc_world.ros2.publish import RmwZenohPublisher
+
+    session = zenoh.open(session_config("peer"))  # no endpoints: this session's own subscribers only
+    got: list[tuple[str, bytes]] = []
+    sub = session.declare_subscriber("3/**", lambda s: got.append((str(s.key_expr), s.attachment.to_bytes())))
+    ros = Ros("humble")
+    pub = RmwZenohPublisher(session, ros, Topics("/misc"), domain=3)
+    try:
+        for seq in (1, 2):
+            pub.write("/misc/robot_7/pose", msgs.POSE, ros.serialize(ros.pose_stamped(seq, 0.0, 0.0, 0.0), msgs.POSE))
+        wait_until(lambda: len(got) == 2, 10, what="two local samples")
+        keys = {k for k, _ in got}
+        assert keys == {"3/misc/robot_7/pose/geometry_msgs::msg::dds_::PoseStamped_/TypeHashNotSupported"}
+        assert [rmw.parse_attachment(a)[0] for _, a in got] == [1, 2]
+        toks = [rmw.parse_token(str(r.ok.key_expr)) for r in session.liveliness().get("@ros2_lv/3/**", timeout=2.0)
+                if r.ok is not None]
+        assert sorted(t.kind for t in toks) == ["MP", "NN"]
+        mp = next(t for t in toks if t.kind == "MP")
+        assert (mp.domain, mp.type_hash, mp.topic_name) == (3, "TypeHashNotSupported", "/misc/robot_7/pose")
+    finally:
+        pub.close()
+        sub.undeclare()
+        session.close()
 
 
 def _xy(path) -> list[float]:

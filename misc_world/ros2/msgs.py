@@ -34,7 +34,7 @@ MAP = "nav_msgs/msg/OccupancyGrid"
 POSE = "geometry_msgs/msg/PoseStamped"
 PATH = "nav_msgs/msg/Path"
 COVERAGE = "std_msgs/msg/Float64MultiArray"
-COVERAGE_LABEL = "coverage,repetition"  # data[0] covered / coverable, data[1] (moves - N) / N
+COVERAGE_LABEL = "coverage,repetition"  # data[0] covered / coverable, data[1] repeated moves / moves
 FRAME_ID = "map"
 TYPES = (MAP, POSE, PATH, COVERAGE)
 

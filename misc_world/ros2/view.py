@@ -9,7 +9,7 @@ Topics (namespace ``ns``, default ``/misc``):
 | ``ns/map`` | ``nav_msgs/msg/OccupancyGrid`` | at most ``map_rate`` per second while it changes (and less when building the map and path messages would take more than ``budget``, 5 %, of the time: they grow with the map and the run), and at the end |
 | ``ns/robot_<id>/pose`` | ``geometry_msgs/msg/PoseStamped`` | at most ``rate`` per second per robot that moved, and at the end (``every_tick``: also every tick it moved, kept for a recording) |
 | ``ns/robot_<id>/path`` | ``nav_msgs/msg/Path`` | with the map, for robots whose path grew, and at the end (the report's paths) |
-| ``ns/coverage`` | ``std_msgs/msg/Float64MultiArray`` | ``[coverage, repetition]`` at most ``rate`` per second while it changes, and at the end |
+| ``ns/coverage`` | ``std_msgs/msg/Float64MultiArray`` | ``[coverage, repetition]`` (covered / coverable cells; repeated moves / moves, as the report's ``repetition_rate``) at most ``rate`` per second while it changes, and at the end (the report's figures) |
 
 ``clock`` (default ``time.perf_counter``) only measures what building the map and path frames costs.
 Stamps are the run's clock: tick x ``TICK_SECONDS`` (0.5 s), so a recording replays at the run's
@@ -95,6 +95,10 @@ class RunView:
         self.robots: dict[str, RobotView] = {}
         self.tick = 0
         self.coverage: tuple[float, float] | None = None
+        self.covered_fraction: float | None = None  # the world's covered / coverable (progress)
+        self.moves = 0  # cell-to-cell steps seen in the observations
+        self.repeated = 0  # of which into a cell some robot had stood on already
+        self._visited: set[tuple[int, int]] = set()
         self._coverage_sent: tuple[float, float] | None = None
         self._map_sent = None  # the grid version last sent
         self._next_pose = 0.0
@@ -123,6 +127,10 @@ class RunView:
         if rv.start_heading is None:
             rv.start_heading = int(heading)
         if not rv.path or rv.path[-1] != cell:
+            if rv.path:
+                self.moves += 1
+                self.repeated += cell in self._visited
+            self._visited.add(cell)
             rv.path.append(cell)
             rv.path_ticks.append(tick)
             rv.path_dirty = True
@@ -143,10 +151,18 @@ class RunView:
         self.tick_poses = []
         return out
 
-    def progress(self, tick: int, covered: int, coverable: int, total_moves: int) -> None:
+    def progress(self, tick: int, covered: int, coverable: int, total_moves: int = 0) -> None:
+        """The world's progress: coverage = covered / coverable; repetition = repeated moves / moves,
+        counted from the observations (as the world's recorder counts them; a view that joined late
+        counts the moves it saw)."""
         self.tick = max(self.tick, int(tick))
         if coverable > 0:
-            self.coverage = (covered / coverable, (total_moves - coverable) / coverable)
+            self.covered_fraction = covered / coverable
+        self._update_coverage()
+
+    def _update_coverage(self) -> None:
+        if self.covered_fraction is not None:
+            self.coverage = (self.covered_fraction, self.repeated / self.moves if self.moves else 0.0)
 
     # -- output ---------------------------------------------------------------------------------
 
@@ -160,6 +176,7 @@ class RunView:
                 if rv.pose_dirty and rv.cell is not None:
                     out.append(self._pose(rid, rv, self.stamp))
                     rv.pose_dirty = False
+            self._update_coverage()
             out += self._coverage()
         if now >= self._next_map:
             t0 = self.clock()
