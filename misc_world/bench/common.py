@@ -29,6 +29,11 @@ from rich.table import Table
 POLICIES = ("rejoin", "paper")
 
 
+def auto_max_ticks(free_cells: int, rows: int, cols: int) -> int:
+    """The tick bound of one benchmark run: generous (10 x the cells), never unbounded."""
+    return 10 * free_cells + 4 * (rows + cols) + 500
+
+
 class BenchError(Exception):
     """Bad options (exit status 2)."""
 

@@ -40,6 +40,7 @@ from pathlib import Path
 from misc_mapstore.protocol.keys import Keys, valid_run_id
 from misc_world.core.spec import RunSpec, SpecError, run_spec
 from misc_world.launch.sim_args import parse_args
+from misc_world.ros2 import launch as ros2_launch
 
 GRACE_S = 5.0
 ADD_HOLD_S = 30.0  # an added robot: the lockstep clock waits this long at most for its process to join
@@ -135,6 +136,9 @@ def main(argv: list[str] | None = None) -> int:
     if args.engine == "grid":
         from misc_world.launch.inprocess import run_from_args
 
+        if ros2_launch.wanted(args):
+            print("misc-sim: --ros2 and --mcap need the distributed run (not --engine grid)", file=sys.stderr)
+            return 2
         return run_from_args(args, spec)
     return run_distributed(args, spec)
 
@@ -168,6 +172,8 @@ def run_distributed(args, spec: RunSpec) -> int:
             store_cmd += ["--robot-diameter", args.robot_diameter]
         if args.data_dir:
             store_cmd += ["--data-dir", args.data_dir]
+        if ros2_launch.wanted(args):  # misc-ros2 beside the run (it connects once the store listens);
+            procs.start("ros2", ros2_launch.child_cmd(args, [endpoint], run))  # the robots wait for it
         procs.start("mapstore", module_cmd("misc_world.launch.mapstore", *store_cmd))
         if hp is not None and not wait_port(hp[0], hp[1], 30.0):
             print(f"misc-sim: the store did not listen on {endpoint} (log {log_dir / 'mapstore.log'})",
@@ -214,6 +220,9 @@ def run_distributed(args, spec: RunSpec) -> int:
                 print(f"misc-sim: cannot schedule --{what} {rid}@{at}: {ans or 'no answer from the world'}",
                       file=sys.stderr)
                 return 1
+        if "ros2" in procs.procs and not ros2_launch.wait_ready(session, run):
+            print(f"misc-sim: misc-ros2 did not come up (log {log_dir / 'ros2.log'})", file=sys.stderr)
+            return 1
         for rid in spec.starts:
             procs.start(f"agent-{rid}", agent_cmd(rid))
         kills = sorted(spec.kills, key=lambda k: k.tick)
@@ -254,6 +263,8 @@ def run_distributed(args, spec: RunSpec) -> int:
             watcher.changed.wait(0.05)
             watcher.changed.clear()
     finally:
+        if report is not None:  # misc-ros2 writes its final frame (the store's map) and ends by itself
+            ros2_launch.wait_done(procs.procs.get("ros2"))
         if session is not None:
             if report is not None and getattr(args, "figure", None):
                 final_grid = _store_grid(session, Keys(run), plan.rows, plan.cols)
