@@ -207,7 +207,8 @@ def _flat(geo: Geometry, cells) -> list[float]:
 
 
 def test_bad_options_are_one_line_and_status_2(tmp_path, capsys):
-    from misc_world import cli, sim
+    from misc_world.launch import sim
+    from misc_world.node import cli
     from misc_world.ros2 import node
 
     ep = ["--connect", "tcp/127.0.0.1:1"]
