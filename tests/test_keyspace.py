@@ -8,7 +8,7 @@ import time
 from conftest import wait_until
 from test_distributed import system  # noqa: F401 - the fixture
 
-from misc_world.world import PROGRESS_LOG_S, known_coverage, progress_line
+from misc_world.node.node import PROGRESS_LOG_S, known_coverage, progress_line
 
 
 def test_known_coverage_and_progress_line():
@@ -47,7 +47,7 @@ def test_ctl_watch_prints_every_message_of_a_run_as_json_lines(system, procs):  
     s.start_store()
     s.connect()
     s.start_world()
-    w = procs.start("watch", module_cmd("misc_world.ctl", "--connect", s.ep, "--run", s.run, "watch"))
+    w = procs.start("watch", module_cmd("misc_world.launch.ctl", "--connect", s.ep, "--run", s.run, "watch"))
     wait_until(lambda: "misc-ctl: watching misc/" in procs.log("watch"), 30, what="watch to subscribe")
     for r in ("1", "2"):
         s.start_agent(r)
@@ -72,9 +72,10 @@ def test_ctl_watch_prints_every_message_of_a_run_as_json_lines(system, procs):  
 
 
 def test_jsonview_describes_every_kind_of_payload():
-    from misc_mapstore import jsonview, wire
-    from misc_mapstore.lattice import Delta, Snapshot
-    from misc_mapstore.messages import SyncReply
+    from misc_mapstore.protocol import codec as wire
+    from misc_mapstore.protocol import jsonview
+    from misc_mapstore.protocol.lattice import Delta, Snapshot
+    from misc_mapstore.protocol.messages import SyncReply
 
     snap = Snapshot(2, 3, bytes([0, 1, 2, 3, 3, 0]), {"1": 4})
     assert jsonview.grid_text(snap.cells, 2, 3) == ["012", "330"]
@@ -98,9 +99,10 @@ def test_jsonview_describes_every_kind_of_payload():
 
 
 def test_json_form_of_every_message_round_trips_and_is_checked_like_msgpack():
-    from misc_mapstore import jsonview, wire
-    from misc_mapstore.lattice import Snapshot
-    from misc_mapstore.messages import Control, Progress
+    from misc_mapstore.protocol import codec as wire
+    from misc_mapstore.protocol import jsonview
+    from misc_mapstore.protocol.lattice import Snapshot
+    from misc_mapstore.protocol.messages import Control, Progress
 
     pr = Progress(120, 60.0, 400, 1115, ("1", "2"), (), 412, False)
     text = jsonview.encode_json(pr)
@@ -198,8 +200,9 @@ def test_plain_zenoh_clients_read_the_key_space_as_json(system, procs):  # noqa:
     are not counted as rejected; every put carries its encoding."""
     import json
 
-    from misc_mapstore import jsonview, wire
-    from misc_mapstore.messages import SyncReply, SyncRequest
+    from misc_mapstore.protocol import codec as wire
+    from misc_mapstore.protocol import jsonview
+    from misc_mapstore.protocol.messages import SyncReply, SyncRequest
 
     s = system("tee1", robots=2)
     s.start_store()

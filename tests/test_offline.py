@@ -7,11 +7,11 @@ from collections import deque
 
 import pytest
 
+from misc_world.bench.offline import cover_path, divide, offline_plan, path_ticks
+from misc_world.core.metrics import coverable_mask
 from misc_world.floorplan import load
-from misc_world.mapgen import TEAM_KINDS, open_map, random_geometric, random_map
-from misc_world.metrics import coverable_mask
-from misc_world.offline import cover_path, divide, offline_plan, path_ticks
-from misc_world.starts import resolve_starts
+from misc_world.floorplan.mapgen import TEAM_KINDS, open_map, random_geometric, random_map
+from misc_world.floorplan.starts import resolve_starts
 
 
 def _connected(plan, cells) -> bool:

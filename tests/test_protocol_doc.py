@@ -10,8 +10,9 @@ from pathlib import Path
 
 import msgpack
 
-from misc_mapstore import jsonview, wire
-from misc_mapstore.keys import Keys
+from misc_mapstore.protocol import codec as wire
+from misc_mapstore.protocol import jsonview
+from misc_mapstore.protocol.keys import Keys
 
 DOC = Path(__file__).resolve().parent.parent / "docs" / "protocol.md"
 HEADING = re.compile(r"^### (.+)$", re.M)
@@ -73,7 +74,7 @@ def test_each_example_decodes_as_its_message():
 
 
 def test_the_map_example_is_what_the_store_answers():
-    from misc_mapstore.lattice import Snapshot
+    from misc_mapstore.protocol.lattice import Snapshot
 
     (block,) = next(b for names, b in sections() if names == ["misc-map/1"])
     d = json.loads(block)

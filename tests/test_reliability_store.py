@@ -14,11 +14,11 @@ from pathlib import Path
 import pytest
 from conftest import free_port, wait_until
 
-from misc_mapstore import wire
-from misc_mapstore.keys import Keys
-from misc_mapstore.lattice import Delta
-from misc_mapstore.messages import SyncReply, SyncRequest
-from misc_mapstore.persist import (
+from misc_mapstore.protocol import codec as wire
+from misc_mapstore.protocol.keys import Keys
+from misc_mapstore.protocol.lattice import Delta
+from misc_mapstore.protocol.messages import SyncReply, SyncRequest
+from misc_mapstore.store.persist import (
     FILE_HEADER_SIZE,
     HEADER,
     LOG_NAME,
@@ -27,7 +27,7 @@ from misc_mapstore.persist import (
     record_v1,
     scan,
 )
-from misc_mapstore.store import MapStore
+from misc_mapstore.store.service import MapStore
 from misc_mapstore.zenoh_cfg import open_session
 
 R, C = 12, 10

@@ -4,17 +4,11 @@ from __future__ import annotations
 
 import argparse
 import queue
-import socket
 
 import pytest
+from conftest import free_port
 
 from misc_mapstore.zenoh_cfg import LEASE_KEY, add_zenoh_args, config_from_args, open_session, session_config
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def test_config_keys(tmp_path):
@@ -108,7 +102,7 @@ def test_mapstore_refuses_a_listen_conflicting_with_its_config_file(tmp_path):
 
     f = tmp_path / "router.json5"
     f.write_text('{ mode: "router", listen: { endpoints: ["tcp/127.0.0.1:7447"] } }')
-    p = subprocess.run([sys.executable, "-m", "misc_mapstore.store", "--mode", "router", "--listen",
+    p = subprocess.run([sys.executable, "-m", "misc_world.launch.mapstore", "--mode", "router", "--listen",
                         f"tcp/127.0.0.1:{free_port()}", "--zenoh-config", str(f), "--run", "c", "--map", "tee1"],
                        capture_output=True, text=True, timeout=60)
     assert p.returncode == 2, p.stdout + p.stderr
