@@ -1,9 +1,14 @@
 """Shared test fixtures: free TCP ports on 127.0.0.1, processes stopped by pid, bounded waits.
 
-- ``free_port()`` / fixture ``port``: a TCP port on 127.0.0.1 that was free a moment ago.
+The tests are laid out like the code: ``tests/mapstore/``, ``tests/agent/``, ``tests/world/`` hold the
+unit tests of each package; ``tests/process/`` the tests that start real processes over Zenoh on
+127.0.0.1 (marked ``process``: ``pytest -m "not process"`` runs the unit tests alone).
+
+- ``free_port()`` / fixture ``port``: a TCP port on 127.0.0.1 that was free a moment ago (misc-sim's own).
 - fixture ``procs``: a :class:`Procs` that starts subprocesses (own session, output to files) and at
   teardown stops every one it started by pid (SIGTERM, then SIGKILL after a grace), also on failure.
 - ``wait_until(pred, timeout)``: poll a predicate, bounded.
+- ``ROOT``, ``MAPS``: the repository and the test maps.
 """
 
 from __future__ import annotations
@@ -19,13 +24,18 @@ from pathlib import Path
 
 import pytest
 
+from misc_world.launch.sim import free_port  # noqa: F401 - the one definition, shared with misc-sim
+
 ROOT = Path(__file__).resolve().parent.parent
+MAPS = ROOT / "tests" / "maps"
+PROCESS_TESTS = ROOT / "tests" / "process"
 
 
-def free_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
+def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
+    """Every test under tests/process/ is marked ``process``."""
+    for item in items:
+        if PROCESS_TESTS in Path(item.fspath).parents:
+            item.add_marker(pytest.mark.process)
 
 
 def port_open(port: int, host: str = "127.0.0.1") -> bool:

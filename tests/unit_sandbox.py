@@ -8,7 +8,7 @@ whitespace-separated words (none when unset).  The environment is systemd's clea
 ``Environment=`` lines, in order.
 
 The other half, :func:`main`, runs inside ``unshare --mount --net`` as root (see
-tests/test_deploy_units.py): it follows deploy/README.md's "Running on several machines" on one host
+tests/process/test_deploy_units.py): it follows deploy/README.md's "Running on several machines" on one host
 (install under /opt/misc, certificates, configs, /etc/misc/misc.env) and then starts every unit's
 ``ExecStart`` as the unit's ``User=``/``Group=`` with its environment, ``WorkingDirectory=``,
 ``NoNewPrivileges=yes`` and, for ``ProtectHome=yes``, /home, /root and /run/user hidden by empty

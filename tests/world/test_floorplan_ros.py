@@ -7,12 +7,12 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import MAPS
 from PIL import Image
 
 from misc_world.floorplan import MapError, load
 from misc_world.floorplan.ros import occupancy_free, parse_yaml, read_pgm, resample
 
-MAPS = Path(__file__).parent / "maps"
 EXPECTED = [[False, True, False, False], [False, False, False, False], [False, False, False, True]]
 TURTLEBOT = Path("/work/shared/maps/ros/turtlebot3_world.yaml")
 

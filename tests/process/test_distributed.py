@@ -43,7 +43,6 @@ from misc_world.floorplan import load
 from misc_world.floorplan.starts import resolve_starts
 from misc_world.launch.inprocess import RunConfig, run
 from misc_world.launch.sim_args import parse_kill
-from misc_world.node.main import build_engine
 
 PILLARS = "pillars"  # 16 x 26 built-in, ~150 ticks with 3 robots
 ROOMS = str(ROOT / "tests" / "maps" / "rooms.txt")  # 6 x 10, two robots marked
@@ -57,20 +56,6 @@ SMALL = """\
 #2........3#
 ############
 """
-
-
-def _physics_ok() -> bool:
-    """The pymunk world is usable: a robot at rest beside a wall feels it."""
-    try:
-        plan = load(ROOMS)
-        eng = build_engine(plan, "physics")
-        st = eng.add_robot("1", (1, 1), 0)
-        return "front" in st.contacts
-    except Exception:  # noqa: BLE001
-        return False
-
-
-needs_physics = pytest.mark.skipif(not _physics_ok(), reason="misc_world.engines.physics not usable yet")
 
 
 # ------------------------------------------------------------------------------------------ helpers
@@ -557,7 +542,6 @@ def test_realtime_clock_paper_three_agents(procs, tmp_path):
     assert not processes_with("--run rtpaper")
 
 
-@needs_physics
 def test_physics_ascii_map_equals_grid_engine(procs, tmp_path):
     rc, rep = sim(procs, tmp_path, "--map", PILLARS, "--robots", "3", "--run", "phys")
     assert rc == 0, procs.log("sim")[-3000:]

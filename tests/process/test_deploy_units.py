@@ -22,9 +22,9 @@ import sys
 from pathlib import Path
 
 import pytest
+from conftest import ROOT
 from unit_sandbox import exec_argv, parse_env_file, parse_unit, unit_environment
 
-ROOT = Path(__file__).resolve().parent.parent
 UNITS = ROOT / "deploy" / "systemd"
 GUIDE = ROOT / "deploy" / "README.md"
 ROBOTS = ["1", "2", "3"]

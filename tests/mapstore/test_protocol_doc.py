@@ -6,15 +6,15 @@ from __future__ import annotations
 import dataclasses
 import json
 import re
-from pathlib import Path
 
 import msgpack
+from conftest import ROOT
 
 from misc_mapstore import jsonview
 from misc_mapstore.protocol import codec as wire
 from misc_mapstore.protocol.keys import Keys
 
-DOC = Path(__file__).resolve().parent.parent / "docs" / "protocol.md"
+DOC = ROOT / "docs" / "protocol.md"
 HEADING = re.compile(r"^### (.+)$", re.M)
 SCHEMA = re.compile(r"`([a-z-]+)/(\d+)`")
 

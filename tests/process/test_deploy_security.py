@@ -27,9 +27,8 @@ from pathlib import Path
 
 import pytest
 import zenoh
-from conftest import free_port
+from conftest import ROOT, free_port
 
-ROOT = Path(__file__).resolve().parent.parent
 DEPLOY = ROOT / "deploy"
 RUN = "sec"
 SETTLE = 0.4  # s for declarations to propagate

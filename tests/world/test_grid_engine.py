@@ -23,6 +23,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import ROOT
 from pathcheck import assert_run_ok, check_run, run_traced, strip_wall_time
 
 from misc_world.core.spec import Add, Kill
@@ -32,7 +33,6 @@ from misc_world.floorplan.mapgen import KINDS, random_map
 from misc_world.floorplan.starts import resolve_starts
 from misc_world.launch.inprocess import RunConfig, run
 
-ROOT = Path(__file__).resolve().parent.parent
 BUILTINS = builtin_names()
 SEEDS_PER_BATCH = 10
 BATCHES = 30  # 300 random maps

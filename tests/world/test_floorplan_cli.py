@@ -8,10 +8,10 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import MAPS
 
 from misc_world.node.cli import build_parser, main
 
-MAPS = Path(__file__).parent / "maps"
 YAML = ("image: {image}\nresolution: 0.05\norigin: [0, 0, 0]\nnegate: 0\n"
         "occupied_thresh: 0.65\nfree_thresh: 0.196\n")
 

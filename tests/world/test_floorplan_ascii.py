@@ -2,14 +2,11 @@
 
 from __future__ import annotations
 
-from pathlib import Path
-
 import numpy as np
 import pytest
+from conftest import MAPS
 
 from misc_world.floorplan import MapError, load, parse_ascii, to_ascii
-
-MAPS = Path(__file__).parent / "maps"
 
 
 def test_parse_marks_blocked_free_and_starts():

@@ -3,16 +3,14 @@
 from __future__ import annotations
 
 import json
-from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import MAPS
 
 from misc_world.floorplan import MapError, build_plan, load, parse_json_text
 from misc_world.floorplan.geometric import point_in_polygon, segment_segment_distance
 from misc_world.floorplan.plan import Geometry, Wall
-
-MAPS = Path(__file__).parent / "maps"
 
 
 def plan_of(doc: dict, cell: float = 20.0):
