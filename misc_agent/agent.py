@@ -60,7 +60,7 @@ from misc_mapstore.protocol.messages import (
     Tick,
 )
 from misc_mapstore.viz.options import AgentChanges, add_viewer_args, has_viewer_options
-from misc_mapstore.zenoh_cfg import ROBOT_LEASE_MS, add_zenoh_args, config_from_args
+from misc_mapstore.zenoh_cfg import ROBOT_LEASE_MS, add_zenoh_args, config_from_args, open_retry
 
 log = logging.getLogger("misc.agent")
 
@@ -542,16 +542,11 @@ def main(argv: list[str] | None = None) -> int:
     viewer = AgentRerun(args) if has_viewer_options(args) else None
     stop = threading.Event()
     old = {s: signal.signal(s, lambda *_: stop.set()) for s in (signal.SIGINT, signal.SIGTERM)}
-    session = None
-    end = time.monotonic() + args.spawn_timeout
-    while session is None:
-        try:
-            session = zenoh.open(conf)
-        except Exception as e:  # noqa: BLE001 - the router may not be up yet
-            if time.monotonic() > end or stop.is_set():
-                print(f"misc-agent: cannot open zenoh: {e}", file=sys.stderr)
-                return EXIT_NO_WORLD
-            time.sleep(0.2)
+    try:  # the router may not be up yet
+        session = open_retry(conf, args.spawn_timeout, stop=stop.is_set)
+    except RuntimeError as e:
+        print(f"misc-agent: {e}", file=sys.stderr)
+        return EXIT_NO_WORLD
     agent = Agent(session, Keys(args.run), args.robot, start=args.start, policy=args.policy,
                   spawn_timeout=args.spawn_timeout, idle_timeout=args.idle_timeout)
     agent.stop_event = stop

@@ -14,7 +14,7 @@ import argparse
 import contextlib
 import json
 import time
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from typing import Any
 
 import zenoh
@@ -174,15 +174,15 @@ def config_from_args(
     )
 
 
-def open_retry(conf: zenoh.Config, timeout: float) -> zenoh.Session:
+def open_retry(conf: zenoh.Config, timeout: float, stop: Callable[[], bool] | None = None) -> zenoh.Session:
     """``zenoh.open(conf)``, retried every 0.2 s while the router is not up yet; RuntimeError after
-    ``timeout`` seconds."""
+    ``timeout`` seconds (or as soon as ``stop()`` says so)."""
     end = time.monotonic() + timeout
     while True:
         try:
             return zenoh.open(conf)
         except Exception as e:  # noqa: BLE001 - zenoh raises ZError
-            if time.monotonic() > end:
+            if time.monotonic() > end or (stop is not None and stop()):
                 raise RuntimeError(f"cannot open zenoh session: {e}") from None
             time.sleep(0.2)
 

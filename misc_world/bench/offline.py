@@ -25,7 +25,7 @@ from collections import deque
 from collections.abc import Mapping
 from dataclasses import dataclass
 
-from misc_mapstore.protocol.cells import Cell
+from misc_mapstore.protocol.cells import Cell, robot_order
 from misc_world.floorplan.plan import FloorPlan
 
 _STEPS = ((-1, 0), (0, 1), (1, 0), (0, -1))  # N E S W, headings 0..3
@@ -130,7 +130,7 @@ def divide(plan: FloorPlan, starts: Mapping[str, Cell], iterations: int = 60) ->
     share gets a later start, one under it an earlier; the division with the smallest largest
     region is kept.  Then ``_hand_over`` balances what the weights cannot (a room behind a door
     goes whole)."""
-    robots = sorted(starts, key=_key)
+    robots = sorted(starts, key=robot_order)
     if len(set(starts.values())) != len(robots):
         raise ValueError("two robots start in the same cell")
     for r in robots:
@@ -319,10 +319,6 @@ def offline_plan(plan: FloorPlan, starts: Mapping[str, Cell]) -> OfflineResult:
     seen = {c for p in paths.values() for c in p}
     complete = all(mask[c] for c in seen) and len(seen) >= cells
     return OfflineResult(regions, paths, ticks, cells, complete)
-
-
-def _key(rid: str):
-    return (0, int(rid), rid) if rid.isdigit() else (1, 0, rid)
 
 
 __all__ = ["OfflineResult", "divide", "cover_path", "path_ticks", "offline_plan", "neighbours"]

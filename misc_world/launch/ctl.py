@@ -39,7 +39,7 @@ from misc_mapstore.protocol.cells import parse_cell
 from misc_mapstore.protocol.keys import Keys, valid_run_id
 from misc_mapstore.protocol.lattice import valid_writer_id
 from misc_mapstore.protocol.messages import Control
-from misc_mapstore.zenoh_cfg import add_zenoh_args, config_from_args
+from misc_mapstore.zenoh_cfg import add_zenoh_args, config_from_args, open_retry
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -171,16 +171,11 @@ def main(argv: list[str] | None = None) -> int:
     except ValueError as e:
         p.error(str(e))
     keys = Keys(args.run)
-    session = None
-    end = time.monotonic() + args.timeout
-    while session is None:
-        try:
-            session = zenoh.open(conf)
-        except Exception as e:  # noqa: BLE001
-            if time.monotonic() > end:
-                print(f"misc-ctl: cannot reach zenoh at {', '.join(args.connect)}: {e}", file=sys.stderr)
-                return 3
-            time.sleep(0.2)
+    try:
+        session = open_retry(conf, args.timeout)
+    except RuntimeError as e:
+        print(f"misc-ctl: cannot reach zenoh at {', '.join(args.connect)}: {e}", file=sys.stderr)
+        return 3
     if args.command == "watch":
         try:
             return watch(session, args.keyexpr or keys.everything, args.count, args.seconds)

@@ -272,19 +272,9 @@ def _report_of(data: bytes) -> dict | None:
 
 
 def _open_session(args):
-    import zenoh
+    from misc_mapstore.zenoh_cfg import config_from_args, open_retry
 
-    from misc_mapstore.zenoh_cfg import config_from_args
-
-    conf = config_from_args(args, "client")
-    end = time.monotonic() + 20.0
-    while True:
-        try:
-            return zenoh.open(conf)
-        except Exception:  # noqa: BLE001 - the router may not be up yet
-            if time.monotonic() > end:
-                raise
-            time.sleep(0.2)
+    return open_retry(config_from_args(args, "client"), 20.0)
 
 
 def run(args: argparse.Namespace) -> int:
