@@ -33,8 +33,8 @@ import time
 
 import zenoh
 
-from misc_mapstore import jsonview
 from misc_mapstore.protocol import codec as wire
+from misc_mapstore.protocol import jsonview
 from misc_mapstore.protocol.cells import parse_cell
 from misc_mapstore.protocol.keys import Keys, valid_run_id
 from misc_mapstore.protocol.lattice import valid_writer_id

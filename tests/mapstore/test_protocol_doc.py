@@ -10,8 +10,8 @@ import re
 import msgpack
 from conftest import ROOT
 
-from misc_mapstore import jsonview
 from misc_mapstore.protocol import codec as wire
+from misc_mapstore.protocol import jsonview
 from misc_mapstore.protocol.keys import Keys
 
 DOC = ROOT / "docs" / "protocol.md"

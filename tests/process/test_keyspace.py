@@ -72,8 +72,8 @@ def test_ctl_watch_prints_every_message_of_a_run_as_json_lines(system, procs):  
 
 
 def test_jsonview_describes_every_kind_of_payload():
-    from misc_mapstore import jsonview
     from misc_mapstore.protocol import codec as wire
+    from misc_mapstore.protocol import jsonview
     from misc_mapstore.protocol.lattice import Delta, Snapshot
     from misc_mapstore.protocol.messages import SyncReply
 
