@@ -10,10 +10,9 @@ read kill/add events through :func:`parse_kill` and :func:`parse_add` (``misc_wo
 from __future__ import annotations
 
 import argparse
-import math
 import re
-import sys
 
+from misc_mapstore.cli_args import OneLineParser, nonneg_float, positive_float, positive_int
 from misc_mapstore.protocol.cells import Cell
 from misc_mapstore.protocol.lattice import valid_writer_id
 from misc_world.core.spec import Add, Kill
@@ -47,47 +46,6 @@ def parse_add(text: str) -> Add:
     """``"4@100"`` or ``"4@100=3,7"`` -> Add("4", 100, (3, 7) | None)."""
     robot, tick, cell = _parse_event(text, "add", allow_cell=True)
     return Add(robot, tick, cell)
-
-
-class OneLineParser(argparse.ArgumentParser):
-    """An ArgumentParser whose errors are one line on stderr (``prog: error: message``), status 2."""
-
-    def error(self, message: str):  # type: ignore[override]
-        sys.stderr.write(f"{self.prog}: error: {message} (see --help)\n")
-        raise SystemExit(2)
-
-
-def positive_float(text: str) -> float:
-    """argparse type: a finite number > 0."""
-    try:
-        x = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
-    if not (math.isfinite(x) and x > 0):
-        raise argparse.ArgumentTypeError(f"must be a finite number > 0, got {text!r}")
-    return x
-
-
-def nonneg_float(text: str) -> float:
-    """argparse type: a finite number >= 0."""
-    try:
-        x = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
-    if not (math.isfinite(x) and x >= 0):
-        raise argparse.ArgumentTypeError(f"must be a finite number >= 0, got {text!r}")
-    return x
-
-
-def positive_int(text: str) -> int:
-    """argparse type: an integer >= 1."""
-    try:
-        n = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"not an integer: {text!r}") from None
-    if n < 1:
-        raise argparse.ArgumentTypeError(f"must be >= 1, got {text!r}")
-    return n
 
 
 def build_parser() -> argparse.ArgumentParser:

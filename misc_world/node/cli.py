@@ -11,35 +11,13 @@ import argparse
 import sys
 from collections.abc import Sequence
 
-import numpy as np
-
+from misc_mapstore.cli_args import OneLineParser, count, nonneg_float, positive_float, positive_int
 from misc_mapstore.viz.options import add_viewer_args
 from misc_world.floorplan import MapError, builtin_description, builtin_names, load, to_ascii
 from misc_world.floorplan.groundtruth import coverable
 from misc_world.floorplan.starts import parse_start, resolve_starts
-from misc_world.launch.sim_args import OneLineParser, nonneg_float, positive_int
 
 EXIT_BAD_INPUT = 2
-
-
-def _positive_float(text: str) -> float:
-    try:
-        x = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
-    if not (x > 0 and np.isfinite(x)):
-        raise argparse.ArgumentTypeError(f"must be a positive number, got {text!r}")
-    return x
-
-
-def _count(text: str) -> int:
-    try:
-        n = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"not an integer: {text!r}") from None
-    if n < 0:
-        raise argparse.ArgumentTypeError(f"must be >= 0, got {text!r}")
-    return n
 
 
 def show_text(spec: str, robot_diameter: float | None = None, robots: int | None = None,
@@ -111,9 +89,9 @@ def build_parser() -> argparse.ArgumentParser:
 
     show = sub.add_parser("show", help="print a rasterised floor plan and its cell counts")
     show.add_argument("map", metavar="MAP", help="built-in name or file (.txt, .yaml, .json)")
-    show.add_argument("--robot-diameter", type=_positive_float, default=None, metavar="D",
+    show.add_argument("--robot-diameter", type=positive_float, default=None, metavar="D",
                       help="cell size in map units (default 20; 0.2 m for ROS maps)")
-    show.add_argument("--robots", type=_count, default=None, metavar="K",
+    show.add_argument("--robots", type=count, default=None, metavar="K",
                       help="number of robots whose starts to show (default: the map's marks)")
     show.add_argument("--start", type=parse_start, action="append", metavar="ID=ROW,COL",
                       help="override a start cell (0-based row and column); repeatable")
@@ -129,12 +107,12 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--listen", action="append", default=[], metavar="ENDPOINT",
                      help="Zenoh endpoint to listen on; repeatable")
     run.add_argument("--run", default="misc", metavar="RUN_ID", help="run id in the key space (default misc)")
-    run.add_argument("--robots", type=_count, default=0, metavar="K", help="expected robot count (default 0)")
-    run.add_argument("--robot-diameter", type=_positive_float, default=None, metavar="D",
+    run.add_argument("--robots", type=count, default=0, metavar="K", help="expected robot count (default 0)")
+    run.add_argument("--robot-diameter", type=positive_float, default=None, metavar="D",
                      help="cell size in map units (default 20; 0.2 m for ROS maps)")
     run.add_argument("--clock", choices=("lockstep", "realtime"), default="lockstep")
-    run.add_argument("--rtf", type=_positive_float, default=1.0, metavar="X", help="real-time factor")
-    run.add_argument("--deadline", type=_positive_float, default=2.0, metavar="S",
+    run.add_argument("--rtf", type=positive_float, default=1.0, metavar="X", help="real-time factor")
+    run.add_argument("--deadline", type=positive_float, default=2.0, metavar="S",
                      help="seconds a robot has to act in a lockstep tick")
     run.add_argument("--max-ticks", type=positive_int, default=100000, metavar="N",
                      help="stop the run after N ticks (N >= 1)")
