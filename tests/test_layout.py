@@ -109,6 +109,22 @@ def test_nothing_outside_bench_imports_bench():
     assert not bad, bad
 
 
+# misc_world's folders from the ground up: each imports only folders below it (bench, ros2 and launch
+# may use any of them)
+WORLD_LAYERS = ("floorplan", "engines", "core", "viz", "node")
+
+
+@pytest.mark.parametrize("i", range(len(WORLD_LAYERS)))
+def test_world_folders_import_only_those_below(i):
+    here = f"misc_world.{WORLD_LAYERS[i]}"
+    above = [f"misc_world.{x}" for x in (*WORLD_LAYERS[i + 1:], "launch", "bench", "ros2")]
+    if WORLD_LAYERS[i] == "node":
+        above.remove("misc_world.ros2")  # misc-world --mcap starts the ROS 2 recorder beside the world
+    bad = [(m, d) for m, deps in GRAPH.items() if m.startswith(here) for d in deps
+           if any(d == a or d.startswith(a + ".") for a in above)]
+    assert not bad, bad
+
+
 def test_store_and_protocol_import_no_world():
     bad = [(m, d) for m, deps in GRAPH.items() if m.startswith("misc_mapstore")
            for d in deps if not d.startswith("misc_mapstore")]
