@@ -1,1 +1,1 @@
-"""misc_world."""
+"""The world of a run: floor plans, body engines, the pure core, the world process, launchers, pictures, benchmarks."""

@@ -1,1 +1,2 @@
-"""The pure world core: membership, one tick, metrics; no I/O."""
+"""The pure world core: membership, one tick for every engine and clock (``run_tick``), metrics, the run
+specification; no I/O."""

@@ -1,4 +1,6 @@
-"""Floor-plan loaders: ASCII text, ROS map_server YAML + image, geometric JSON, and built-in scenarios.
+"""Floor plans: loaders for ASCII text, ROS map_server YAML + image, geometric JSON and built-in scenarios;
+``plan`` (FloorPlan), ``starts`` (start cells), ``groundtruth`` (reachable, coverable cells) and ``mapgen``
+(seeded random maps) beside them.
 
 ``load(spec)`` takes a built-in name (see ``builtin_names()``) or a file path (``.txt`` ASCII,
 ``.yaml``/``.yml`` ROS map_server, ``.json`` geometric) and returns a ``FloorPlan``.  Every bad
