@@ -5,8 +5,9 @@ unit tests of each package; ``tests/process/`` the tests that start real process
 127.0.0.1 (marked ``process``: ``pytest -m "not process"`` runs the unit tests alone).
 
 - ``free_port()`` / fixture ``port``: a TCP port on 127.0.0.1 that was free a moment ago (misc-sim's own).
-- fixture ``procs``: a :class:`Procs` that starts subprocesses (own session, output to files) and at
-  teardown stops every one it started by pid (SIGTERM, then SIGKILL after a grace), also on failure.
+- fixture ``procs``: a :class:`Procs` that starts subprocesses (own session, output to files), finds
+  lines in their output (``wait_line``) and at teardown stops every one it started by pid (SIGTERM, then
+  SIGKILL after a grace), also on failure.
 - ``wait_until(pred, timeout)``: poll a predicate, bounded.
 - ``ROOT``, ``MAPS``: the repository and the test maps.
 """
@@ -15,6 +16,7 @@ from __future__ import annotations
 
 import contextlib
 import os
+import re
 import signal
 import socket
 import subprocess
@@ -84,6 +86,18 @@ class Procs:
     def log(self, name: str) -> str:
         path = self.log_dir / f"{name}.log"
         return path.read_text(errors="replace") if path.exists() else ""
+
+    def wait_line(self, p: subprocess.Popen, pattern: str, timeout: float = 10.0) -> re.Match:
+        """The first line of ``p``'s output matching ``pattern``, waiting for it at most ``timeout`` s."""
+        name = next(n for n, q in self.started if q is p)
+        end = time.monotonic() + timeout
+        while True:
+            for line in self.log(name).splitlines():
+                if m := re.search(pattern, line):
+                    return m
+            if time.monotonic() > end:
+                raise AssertionError(f"no line matching {pattern!r} in the output of {name}:\n{self.log(name)}")
+            time.sleep(0.05)
 
     def alive(self) -> list[str]:
         return [n for n, p in self.started if p.poll() is None]

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import os
-import queue
 import re
 import signal
 import subprocess
@@ -27,63 +26,16 @@ RUN = "t"
 KEYS = Keys(RUN)
 
 
-class Proc:
-    """A misc-mapstore process whose output lines are collected by a reader thread."""
-
-    def __init__(self, args: list[str]) -> None:
-        self.p = subprocess.Popen(
-            [sys.executable, "-m", "misc_mapstore.store.service", *args],
-            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
-        )
-        self.lines: list[str] = []
-        self._q: queue.Queue[str] = queue.Queue()
-        threading.Thread(target=self._read, daemon=True).start()
-
-    def _read(self) -> None:
-        for line in self.p.stdout:
-            self.lines.append(line.rstrip("\n"))
-            self._q.put(line)
-
-    def wait_line(self, pattern: str, timeout: float = 10.0) -> re.Match:
-        deadline = time.monotonic() + timeout
-        for line in list(self.lines):
-            if m := re.search(pattern, line):
-                return m
-        while time.monotonic() < deadline:
-            try:
-                line = self._q.get(timeout=max(0.01, deadline - time.monotonic()))
-            except queue.Empty:
-                break
-            if m := re.search(pattern, line):
-                return m
-        raise AssertionError(f"no line matching {pattern!r} in {self.lines}")
-
-    def stop(self, sig=signal.SIGTERM, timeout: float = 10.0) -> int:
-        if self.p.poll() is None:
-            self.p.send_signal(sig)
-        try:
-            return self.p.wait(timeout)
-        except subprocess.TimeoutExpired:
-            self.p.kill()
-            self.p.wait(5)
-            raise AssertionError(f"store did not exit on {sig}: {self.lines}") from None
-
-
 @pytest.fixture
-def procs():
-    started: list[Proc] = []
+def start_store(procs):
+    """``start_store(*args)``: a misc-mapstore process, once it is ready."""
 
-    def start(*args: str) -> Proc:
-        p = Proc(list(args))
-        started.append(p)
-        p.wait_line("ready")
+    def start(*args: str) -> subprocess.Popen:
+        p = procs.start(f"store{len(procs.started)}", [sys.executable, "-m", "misc_mapstore.store.service", *args])
+        procs.wait_line(p, "ready")
         return p
 
-    yield start
-    for p in started:
-        if p.p.poll() is None:
-            os.kill(p.p.pid, signal.SIGKILL)
-            p.p.wait(5)
+    return start
 
 
 @pytest.fixture
@@ -119,8 +71,8 @@ def wait_versions(session, want: dict[str, int], timeout: float = 10.0) -> SyncR
     raise AssertionError(f"store never reached {want}: {last and last.versions}")
 
 
-def stats_of(proc: Proc) -> dict[str, int]:
-    m = proc.wait_line(r"stats (.*)")
+def stats_of(procs, proc: subprocess.Popen) -> dict[str, int]:
+    m = procs.wait_line(proc, r"stats (.*)")
     return {k: int(v) for k, v in re.findall(r"(\w+)=(\d+)", m.group(1))}
 
 
@@ -146,9 +98,9 @@ def random_deltas(rng, writer: str, n: int) -> list[Delta]:
     ]
 
 
-def test_two_publishers_snapshot_and_sync(procs, sessions):
+def test_two_publishers_snapshot_and_sync(procs, start_store, sessions):
     ep = f"tcp/127.0.0.1:{free_port()}"
-    store = procs("--run", RUN, "--rows", str(R), "--cols", str(C), "--listen", ep)
+    store = start_store("--run", RUN, "--rows", str(R), "--cols", str(C), "--listen", ep)
     a, b, q = sessions(ep), sessions(ep, "peer"), sessions(ep)
     rng = np.random.default_rng(1)
     da, db = random_deltas(rng, "1", 50), random_deltas(rng, "2", 30)
@@ -177,14 +129,14 @@ def test_two_publishers_snapshot_and_sync(procs, sessions):
     # the liveliness token of the store
     tokens = [str(r.ok.key_expr) for r in q.liveliness().get(KEYS.store_token, timeout=2.0) if r.ok]
     assert tokens == [KEYS.store_token]
-    assert store.stop() == 0
-    s = stats_of(store)
+    assert procs.stop(store, grace=10.0) == 0
+    s = stats_of(procs, store)
     assert s["rejected"] == 0 and s["applied"] == 80
 
 
-def test_garbage_is_rejected_and_the_map_unchanged(procs, sessions):
+def test_garbage_is_rejected_and_the_map_unchanged(procs, start_store, sessions):
     ep = f"tcp/127.0.0.1:{free_port()}"
-    store = procs("--run", RUN, "--rows", str(R), "--cols", str(C), "--listen", ep)
+    store = start_store("--run", RUN, "--rows", str(R), "--cols", str(C), "--listen", ep)
     pub, q = sessions(ep), sessions(ep)
     good = Delta("1", 1, ((2, 3, 3),))
     publish_until_heard(pub, KEYS.delta("1"), [wire.encode(good)],
@@ -209,7 +161,7 @@ def test_garbage_is_rejected_and_the_map_unchanged(procs, sessions):
     publish_until_heard(pub, KEYS.delta("3"), [wire.encode(Delta("3", 1, ((0, 0, 1),)))],
                         lambda: (r := sync(q, timeout=1)) is not None and r.versions.get("3") == 1)
     after = sync(q)
-    assert store.p.poll() is None  # still running
+    assert store.poll() is None  # still running
     b, a = before.snapshot.array().copy(), after.snapshot.array().copy()
     assert a[0, 0] == 1 and b[0, 0] == 0
     a[0, 0] = 0
@@ -218,20 +170,20 @@ def test_garbage_is_rejected_and_the_map_unchanged(procs, sessions):
     # a bad sync query gets an error reply, the store keeps running
     errs = [r.err for r in q.get(KEYS.sync, payload=b"\xff\x00", timeout=2.0) if r.err is not None]
     assert errs and b"bad sync request" in errs[0].payload.to_bytes()
-    assert store.stop() == 0
-    s = stats_of(store)
+    assert procs.stop(store, grace=10.0) == 0
+    s = stats_of(procs, store)
     assert s["rejected"] >= n_bad, s
     assert s["bad_queries"] == 1
 
 
 @pytest.mark.timeout(60)
-def test_sigkill_restart_keeps_acknowledged(procs, sessions, tmp_path):
+def test_sigkill_restart_keeps_acknowledged(procs, start_store, sessions, tmp_path):
     port = free_port()
     ep = f"tcp/127.0.0.1:{port}"
     data = str(tmp_path / "store")
     args = ("--run", RUN, "--rows", str(R), "--cols", str(C), "--listen", ep, "--data-dir", data,
             "--compact-interval", "0.4")
-    store = procs(*args)
+    store = start_store(*args)
     pub, q = sessions(ep), sessions(ep)
     rng = np.random.default_rng(3)
     deltas = random_deltas(rng, "w", 100000)
@@ -256,13 +208,13 @@ def test_sigkill_restart_keeps_acknowledged(procs, sessions, tmp_path):
                 acked = r
             time.sleep(0.05)
         assert acked is not None, "the store acknowledged nothing"
-        os.kill(store.p.pid, signal.SIGKILL)
-        store.p.wait(5)
+        os.kill(store.pid, signal.SIGKILL)
+        store.wait(5)
     finally:
         stop.set()
         t.join(10)
-    restarted = procs(*args)
-    m = restarted.wait_line(r"replayed (\d+) deltas")
+    restarted = start_store(*args)
+    m = procs.wait_line(restarted, r"replayed (\d+) deltas")
     replayed = int(m.group(1))
     after = wait_versions(q, acked.versions)
     assert (after.snapshot.array() >= acked.snapshot.array()).all(), "the restarted store lost cells"
@@ -274,8 +226,8 @@ def test_sigkill_restart_keeps_acknowledged(procs, sessions, tmp_path):
     for d in after.deltas:
         ref.apply(d)
     assert after.snapshot.cells == bytes(ref.grid.data)
-    assert restarted.stop() == 0
-    s = stats_of(restarted)
+    assert procs.stop(restarted, grace=10.0) == 0
+    s = stats_of(procs, restarted)
     assert s["replayed"] == replayed
     print(f"acked {acked.versions['w']} before SIGKILL, replayed {replayed} after")
 
@@ -308,9 +260,9 @@ def until(pred, timeout: float = 10.0, what: str = "condition") -> None:
     raise AssertionError(f"timed out waiting for {what}")
 
 
-def test_map_client_realtime_and_ordered(procs, sessions, clients):
+def test_map_client_realtime_and_ordered(procs, start_store, sessions, clients):
     ep = f"tcp/127.0.0.1:{free_port()}"
-    procs("--run", RUN, "--rows", str(R), "--cols", str(C), "--listen", ep)
+    start_store("--run", RUN, "--rows", str(R), "--cols", str(C), "--listen", ep)
     sa, sb, sc = sessions(ep), sessions(ep), sessions(ep)
     a = clients(sa, writer="a")
     b = clients(sb, writer="b")
@@ -355,9 +307,9 @@ def test_map_client_realtime_and_ordered(procs, sessions, clients):
     assert a.seq == base + 5  # a rejected write takes no sequence number
 
 
-def test_map_client_fetches_gaps_from_the_store(procs, sessions, clients):
+def test_map_client_fetches_gaps_from_the_store(procs, start_store, sessions, clients):
     ep = f"tcp/127.0.0.1:{free_port()}"
-    procs("--run", RUN, "--rows", str(R), "--cols", str(C), "--listen", ep)
+    start_store("--run", RUN, "--rows", str(R), "--cols", str(C), "--listen", ep)
     a = clients(sessions(ep), writer="a")
     for i in range(4):
         a.publish([(3, i, 3)])
@@ -371,25 +323,25 @@ def test_map_client_fetches_gaps_from_the_store(procs, sessions, clients):
 
 
 @pytest.mark.timeout(60)
-def test_map_client_resyncs_both_ways_after_store_restart(procs, sessions, clients, tmp_path):
+def test_map_client_resyncs_both_ways_after_store_restart(procs, start_store, sessions, clients, tmp_path):
     ep = f"tcp/127.0.0.1:{free_port()}"
     args = ("--run", RUN, "--rows", str(R), "--cols", str(C), "--listen", ep, "--data-dir", str(tmp_path / "d"))
-    store = procs(*args)
+    store = start_store(*args)
     a = clients(sessions(ep), writer="a")
     b = clients(sessions(ep), writer="b")
     q = sessions(ep)
     for i in range(3):
         a.publish([(0, i, 3)])
     until(lambda: a.sync(1.0) and a.unacknowledged() == [], 5, "store acknowledges a:1..3")
-    os.kill(store.p.pid, signal.SIGKILL)
-    store.p.wait(5)
+    os.kill(store.pid, signal.SIGKILL)
+    store.wait(5)
     until(lambda: not a.store_seen and not b.store_seen, 5, "clients notice the store is gone")
     # written while the store is down: nobody hears these
     a.publish([(1, 0, 3)])
     a.publish([(1, 1, 3)])
     b.publish([(2, 0, 2)])
-    restarted = procs(*args)
-    assert int(restarted.wait_line(r"replayed (\d+) deltas").group(1)) >= 0
+    restarted = start_store(*args)
+    assert int(procs.wait_line(restarted, r"replayed (\d+) deltas").group(1)) >= 0
     # the clients see the store's token again and re-sync both ways by themselves
     wait_versions(q, {"a": 5, "b": 1}, 10)
     until(lambda: a.versions.get("b") == 1 and b.versions.get("a") == 5, 10, "clients pull what they missed")
