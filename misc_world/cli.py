@@ -55,12 +55,17 @@ def show_text(spec: str, robot_diameter: float | None = None, robots: int | None
     lines = [to_ascii(plan, starts), ""]
     lines.append(f"map:        {plan.name} ({plan.source or spec})")
     lines.append(f"grid:       {plan.rows} rows x {plan.cols} cols")
-    lines.append(f"cell size:  {plan.cell_size:g}")
+    lines.append(f"cell size:  {plan.cell_size:g}  (robot diameter {plan.robot_diameter:g} + clearance "
+                 f"{plan.cell_size - plan.robot_diameter:g})")
     lines.append(f"blocked:    {blocked}")
     lines.append(f"free:       {plan.rows * plan.cols - blocked}")
     lines.append(f"coverable:  {int(cover.sum())}")
     if plan.edge_blocked:
         lines.append(f"edge-blocked pairs: {len(plan.edge_blocked)}")
+    if plan.felt is not None:
+        felt = sum(bin(int(b)).count("1") for b in plan.felt[~plan.blocked].tolist())
+        lines.append(f"blocked moves: {len(plan.bump_travel)} ({felt} felt at rest, "
+                     f"{len(plan.bump_travel) - felt} found by a bump)")
     lines.append("starts:     " + ", ".join(f"{k}={r},{c}" for k, (r, c) in starts.items())
                  + "  (row,col, 0-based)")
     return "\n".join(lines)
@@ -98,7 +103,7 @@ def build_parser() -> argparse.ArgumentParser:
     show = sub.add_parser("show", help="print a rasterised floor plan and its cell counts")
     show.add_argument("map", metavar="MAP", help="built-in name or file (.txt, .yaml, .json)")
     show.add_argument("--robot-diameter", type=_positive_float, default=None, metavar="D",
-                      help="cell size in map units (default 20; 0.2 m for ROS maps)")
+                      help="the robot body's diameter in map units; cells are D / 0.9 (default 18: cells of 20; 0.18 m for ROS maps)")
     show.add_argument("--robots", type=_count, default=None, metavar="K",
                       help="number of robots whose starts to show (default: the map's marks)")
     show.add_argument("--start", type=parse_start, action="append", metavar="ID=ROW,COL",
@@ -117,7 +122,7 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--run", default="misc", metavar="RUN_ID", help="run id in the key space (default misc)")
     run.add_argument("--robots", type=_count, default=0, metavar="K", help="expected robot count (default 0)")
     run.add_argument("--robot-diameter", type=_positive_float, default=None, metavar="D",
-                     help="cell size in map units (default 20; 0.2 m for ROS maps)")
+                     help="the robot body's diameter in map units; cells are D / 0.9 (default 18: cells of 20; 0.18 m for ROS maps)")
     run.add_argument("--clock", choices=("lockstep", "realtime"), default="lockstep")
     run.add_argument("--rtf", type=_positive_float, default=1.0, metavar="X", help="real-time factor")
     run.add_argument("--deadline", type=_positive_float, default=2.0, metavar="S",

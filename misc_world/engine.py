@@ -12,9 +12,12 @@ Move rules (the grid engine follows what the physics does):
   robot (and only if that robot's move succeeds); crossing, perpendicular and head-on moves bump;
 - failed robots' bodies are static obstacles that never move.
 
-At rest, ``contacts`` are the sides (front/right/back/left, relative to the heading) whose
-neighbouring cell is blocked or whose edge is blocked: the bumper ring feels a wall bordering the
-cell.  Other robots at rest one cell away are not felt (there is a gap between bodies).
+At rest, ``contacts`` are the sides (front/right/back/left, relative to the heading) in which the
+robot feels fixed geometry: the plan's ground truth (``FloorPlan.feels``), one table for both engines.
+On ASCII and ROS maps that is every side whose neighbouring cell or edge is blocked (a wall bordering
+the cell); on geometric plans, every side where the body would touch geometry within the bumper's
+travel.  A blocked move that is not felt is found by driving into it: a bump and a return, within the
+tick.  Other robots at rest one cell away are not felt (there is a gap between bodies).
 """
 
 from __future__ import annotations
@@ -23,8 +26,11 @@ from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Protocol
 
+import numpy as np
+
 from misc_mapstore.lattice import Cell
-from misc_mapstore.messages import Action
+from misc_mapstore.messages import SIDES, Action
+from misc_world.plan import FloorPlan
 
 
 @dataclass(frozen=True, slots=True)
@@ -54,3 +60,34 @@ class Engine(Protocol):
     def occupied(self) -> dict[str, Cell]:
         """Cell of every body (live or failed)."""
         ...
+
+
+def felt_bits(plan: FloorPlan) -> np.ndarray:
+    """``bits[r, c]``: bit ``d`` set where a robot at rest on free cell (r, c) feels fixed geometry in
+    absolute direction ``d`` (N, E, S, W); the table both engines read their contacts from."""
+    if plan.felt is not None:
+        return plan.felt.astype(np.uint8, copy=True)
+    rows, cols = plan.rows, plan.cols
+    pad = np.ones((rows + 2, cols + 2), dtype=bool)
+    pad[1:-1, 1:-1] = plan.blocked
+    bits = np.zeros((rows, cols), dtype=np.uint8)
+    for d, (dr, dc) in enumerate(((-1, 0), (0, 1), (1, 0), (0, -1))):
+        bits |= pad[1 + dr: 1 + dr + rows, 1 + dc: 1 + dc + cols].astype(np.uint8) << d
+    for a, b in plan.edge_blocked:
+        d = 1 if b[1] == a[1] + 1 else 2
+        bits[a] |= 1 << d
+        bits[b] |= 1 << ((d + 2) % 4)
+    return bits
+
+
+_SIDES_FELT: dict[tuple[int, int], frozenset[str]] = {}
+
+
+def sides_felt(bits: int, heading: int) -> frozenset[str]:
+    """The bumper sides (front, right, back, left) a robot facing ``heading`` feels, from its cell's bits."""
+    key = (bits, heading)
+    out = _SIDES_FELT.get(key)
+    if out is None:
+        out = frozenset(side for i, side in enumerate(SIDES) if bits >> ((heading + i) % 4) & 1)
+        _SIDES_FELT[key] = out
+    return out

@@ -5,11 +5,9 @@ from __future__ import annotations
 from collections.abc import Mapping
 
 from misc_mapstore.lattice import Cell
-from misc_mapstore.messages import SIDES, STEPS, Action
-from misc_world.engine import BodyState
+from misc_mapstore.messages import STEPS, Action
+from misc_world.engine import BodyState, felt_bits, sides_felt
 from misc_world.plan import FloorPlan
-
-_CONTACTS: dict[tuple[str, ...], frozenset[str]] = {}  # interned contact sets (immutable values)
 
 
 class GridWorld:
@@ -17,15 +15,7 @@ class GridWorld:
 
     def __init__(self, plan: FloorPlan) -> None:
         self.plan = plan
-        # free cells as a padded byte grid (a border of blocked cells) for fast contact queries
-        self._pcols = plan.cols + 2
-        pad = bytearray((plan.rows + 2) * self._pcols)
-        free = (~plan.blocked).astype("uint8")
-        for r in range(plan.rows):
-            i = (r + 1) * self._pcols + 1
-            pad[i:i + plan.cols] = free[r].tobytes()
-        self._free = pad
-        self._steps = tuple(dr * self._pcols + dc for dr, dc in STEPS)
+        self._felt = felt_bits(plan).tolist()  # what a robot at rest feels, per cell (ground truth)
         self._cell: dict[str, Cell] = {}
         self._heading: dict[str, int] = {}
         self._failed: set[str] = set()
@@ -40,20 +30,7 @@ class GridWorld:
         return self._last[robot]
 
     def contacts(self, cell: Cell, heading: int) -> frozenset[str]:
-        plan = self.plan
-        free = self._free
-        base = (cell[0] + 1) * self._pcols + cell[1] + 1
-        edges = plan.edge_blocked
-        out = []
-        for i, side in enumerate(SIDES):
-            h = (heading + i) % 4
-            if not free[base + self._steps[h]]:
-                out.append(side)
-            elif edges:
-                dr, dc = STEPS[h]
-                if not plan.can_move(cell, (cell[0] + dr, cell[1] + dc)):
-                    out.append(side)
-        return _CONTACTS.setdefault(tuple(out), frozenset(out))
+        return sides_felt(self._felt[cell[0]][cell[1]], heading)
 
     # -- membership ----------------------------------------------------------------------------
 
@@ -118,7 +95,7 @@ class GridWorld:
         plan = self.plan
         cells = self._cell
         heads = self._heading
-        # moves blocked by geometry (the wall is within the bumper margin at rest: no move at all)
+        # moves blocked by geometry bump (felt at rest or found on the way: the robot is back either way)
         cand = {r: t for r, t in movers.items() if plan.can_move(cells[r], t)}
         started = set(cand)
         by_cell = {c: r for r, c in cells.items()}

@@ -4,20 +4,29 @@ It implements the ``Engine`` protocol of ``misc_world.engine`` with real rigid-b
 
 - static geometry: the walls (segments with their thickness) and polygons of a geometric plan, or
   the blocked cells of an ASCII/ROS map merged into rectangles, plus a boundary around the map;
-- robots: dynamic discs of ``diameter_frac`` cells, driven by a velocity servo run inside pymunk's
-  ``velocity_func`` (so the contact solver always has the last word: nothing passes through a wall
-  or another body), frictionless and inelastic;
-- bumpers: a ring of four contact switches (front/right/back/left relative to the heading) read by a
-  shape query with a disc ``sensing_margin_frac`` cells larger than the body.  Each switch covers
-  100 degrees, so neighbouring switches overlap by 10 degrees and a contact on a seam closes both.
-  The margin is more than the gap to a wall bordering the cell (``(1 - diameter_frac) / 2``) and
-  less than the gap between bodies at rest in adjacent cells (``1 - diameter_frac``): at rest a robot
-  feels the walls of its cell and never its neighbours;
+- robots: dynamic discs of the robot's diameter (``BODY_FRACTION`` of a cell, the body the plan's
+  ground truth is computed for), driven by a velocity servo run inside pymunk's ``velocity_func`` (so
+  the contact solver always has the last word: nothing passes through a wall or another body),
+  frictionless and inelastic;
+- fixed geometry, sensed: a robot at rest feels what the plan's ground truth says it feels
+  (``FloorPlan.feels``: geometry it would touch within the bumper's travel), the same table the grid
+  engine reads.  A forward move the ground truth blocks (the swept body touches geometry) is driven
+  until the body touches: at the ground truth's contact distance (``bump_travel``; continuous
+  collision detection, computed once from the geometry, so no grazing contact is missed between two
+  physics steps) or at the first contact pymunk reports, whichever comes first.  A move the ground
+  truth allows never touches fixed geometry (the body keeps its clearance the whole way), so moves are
+  possible both ways or neither;
+- bumpers against bodies: a ring of four contact switches (front/right/back/left relative to the
+  heading) read by a shape query with a disc ``sensing_margin_frac`` cells larger than the body.  Each
+  switch covers 100 degrees, so neighbouring switches overlap by 10 degrees and a contact on a seam
+  closes both.  The margin is less than the gap between bodies at rest in adjacent cells
+  (``1 - BODY_FRACTION``): at rest a robot never feels its neighbours;
 - primitives: forward drives to the centre of the next cell; the controller reads the bumpers before
-  every physics step and the first time the front switch closes it cuts the motors and drives back
-  to the centre of the cell it left (``bumped``).  Turns rotate 90 degrees in place.  One ``step``
-  is one tick: physics runs at a fixed ``dt`` until every primitive has finished, then the tiny
-  floating-point residuals are snapped away so every tick starts from exact cell centres;
+  every physics step and the first time the front switch closes on another body (or the body reaches
+  fixed geometry) it cuts the motors and drives back to the centre of the cell it left (``bumped``).
+  Turns rotate 90 degrees in place.  One ``step`` is one tick: physics runs at a fixed ``dt`` until
+  every primitive has finished, then the tiny floating-point residuals are snapped away so every tick
+  starts from exact cell centres;
 - a failed robot's body turns static where it stands.
 
 Speed: one physics step may move a body at most the gap between neighbours at rest and a quarter
@@ -39,8 +48,9 @@ import pymunk.autogeometry
 
 from misc_mapstore.lattice import Cell
 from misc_mapstore.messages import SIDES, STEPS, Action
-from misc_world.engine import BodyState
-from misc_world.plan import FloorPlan
+from misc_world.engine import BodyState, felt_bits, sides_felt
+from misc_world.floorplan.geometric import wall_radius
+from misc_world.plan import BODY_FRACTION, FloorPlan
 
 CAT_WALL = 0b001
 CAT_BODY = 0b010
@@ -119,6 +129,9 @@ class _Robot:
     origin: Cell = (0, 0)
     target: Cell = (0, 0)
     driving: bool = False  # a forward move in progress, not aborted
+    bump_at: float | None = None  # a move the ground truth blocks: the body touches geometry this far in
+    ux: float = 0.0  # the direction of the forward move
+    uy: float = 0.0
     bumped: bool = False
     moved: bool = False
     failed: bool = False
@@ -142,7 +155,7 @@ class PhysicsWorld:
         self,
         plan: FloorPlan,
         *,
-        diameter_frac: float = 0.9,
+        diameter_frac: float = BODY_FRACTION,
         speed_cells_per_s: float = 2.0,
         physics_hz: float = 20.0,
         turn_deg_per_s: float = 360.0,
@@ -191,8 +204,10 @@ class PhysicsWorld:
         self._wall_filter = pymunk.ShapeFilter(categories=CAT_WALL, mask=CAT_BODY | CAT_SENSOR)
         self.static_shapes = self._build_static()
         self._fixed: set[pymunk.Shape] = set(self.static_shapes)  # walls and failed robots' bodies
+        self._static: frozenset[pymunk.Shape] = frozenset(self.static_shapes)
         # the sensor disc overlaps a shape this deep when the body itself touches it
         self._shell_depth = -(self.sensor_radius - self.radius) + 1e-6 * s
+        self._felt = felt_bits(plan).tolist()
         space.add(*self.static_shapes)
         self._robots: dict[str, _Robot] = {}
         self._by_shape: dict[pymunk.Shape, _Robot] = {}
@@ -227,15 +242,14 @@ class PhysicsWorld:
                 shapes.append(pymunk.Segment(sb, p, q, thin))
         else:
             for w in geo.walls:
-                shapes.append(pymunk.Segment(sb, w.a, w.b, max(w.thickness / 2, 1e-3 * s)))
+                shapes.append(pymunk.Segment(sb, w.a, w.b, wall_radius(w, s)))
             for poly in geo.polygons:
                 pts = tuple((float(x), float(y)) for x, y in poly)
                 if _is_convex(pts):
                     shapes.append(pymunk.Poly(sb, pts))
-                else:
-                    closed = [*pts, pts[0]]
-                    for part in pymunk.autogeometry.convex_decomposition(closed, 1e-3 * s):
-                        shapes.append(pymunk.Poly(sb, part))
+                else:  # its edges, exactly the ground truth's (a convex decomposition would round it)
+                    for a, b in zip(pts, pts[1:] + pts[:1], strict=True):
+                        shapes.append(pymunk.Segment(sb, a, b, 0.0))
         # a boundary around the grid (and around the geometry when it is larger)
         w, h = plan.cols * s, plan.rows * s
         frames = [(w, h)]
@@ -270,7 +284,7 @@ class PhysicsWorld:
         rob = self._robots[robot]
         return frozenset(SIDES[i] for i in range(4) if self._pressed(rob)[i])
 
-    def _pressed(self, rob: _Robot) -> list[bool]:
+    def _pressed(self, rob: _Robot, bodies_only: bool = False) -> list[bool]:
         """Switches front, right, back, left, and whether the body's own shell presses against
         fixed geometry ahead (a wall or failed robot it cannot slide past: a bump even off the front
         switch's arc, e.g. a corner grazing the shoulder)."""
@@ -285,7 +299,10 @@ class PhysicsWorld:
         cx, cy = body.position
         fx, fy = math.cos(a), math.sin(a)  # front; right is (-fy, fx) with y down
         cs = self._cos_switch
+        static = self._static
         for info in hits:
+            if bodies_only and info.shape in static:
+                continue
             # the direction from the body's centre to the touched point (the reported normal is
             # unreliable when the disc's centre lines up with a polygon's vertex)
             cps = info.contact_point_set
@@ -311,8 +328,9 @@ class PhysicsWorld:
         return out
 
     def _contacts(self, rob: _Robot) -> frozenset[str]:
-        p = self._pressed(rob)
-        return frozenset(SIDES[i] for i in range(4) if p[i])
+        """What the robot at rest feels: fixed geometry from the ground truth (bodies at rest are never
+        within the bumper's reach)."""
+        return sides_felt(self._felt[rob.cell[0]][rob.cell[1]], rob.heading)
 
     # -- membership ------------------------------------------------------------------------------
 
@@ -412,6 +430,7 @@ class PhysicsWorld:
     def _abort(self, rob: _Robot) -> None:
         """Front bump: cut the motors, head back to the centre of the cell the robot left."""
         rob.driving = False
+        rob.bump_at = None
         rob.bumped = True
         rob.body.velocity = (0.0, 0.0)  # stopping can never push a body through anything
         rob.tx, rob.ty = self.plan.centre(rob.origin)
@@ -433,6 +452,13 @@ class PhysicsWorld:
                 dr, dc = STEPS[rob.heading]
                 rob.target = (rob.cell[0] + dr, rob.cell[1] + dc)
                 rob.tx, rob.ty = self.plan.centre(rob.target)
+                rob.ux, rob.uy = float(dc), float(dr)
+                rob.bump_at = None
+                if not self.plan.can_move(rob.cell, rob.target):
+                    # drive to where the body first touches the geometry, no further
+                    rob.bump_at = self.plan.bump_travel.get((rob.cell, rob.heading), 0.0)
+                    ox, oy = self.plan.centre(rob.cell)
+                    rob.tx, rob.ty = ox + rob.ux * rob.bump_at, oy + rob.uy * rob.bump_at
                 rob.driving = True
                 drivers.append(rob)
             elif action == Action.LEFT:
@@ -454,11 +480,19 @@ class PhysicsWorld:
                 if not rob.driving:
                     continue
                 p = rob.body.position
-                if abs(rob.tx - p.x) <= tol and abs(rob.ty - p.y) <= tol:
+                if rob.bump_at is not None:  # blocked by fixed geometry: drive until the body touches
+                    ox, oy = self.plan.centre(rob.origin)
+                    if (p.x - ox) * rob.ux + (p.y - oy) * rob.uy >= rob.bump_at - tol:
+                        self._abort(rob)
+                        continue
+                    sw = self._pressed(rob)
+                    if sw[0] or sw[4]:
+                        self._abort(rob)
+                elif abs(rob.tx - p.x) <= tol and abs(rob.ty - p.y) <= tol:
                     rob.driving = False
                     rob.moved = True
                 else:
-                    sw = self._pressed(rob)
+                    sw = self._pressed(rob, bodies_only=True)
                     if sw[0] or sw[4]:
                         self._abort(rob)
             for name in sorted(jostled):

@@ -15,6 +15,23 @@ from misc_mapstore.lattice import Cell
 
 Point = tuple[float, float]
 
+# The robot model every engine and the ground truth share (in cells of the plan):
+BODY_FRACTION = 0.9  # the body's diameter over the cell's side: ``--robot-diameter`` D gives cells of D / 0.9
+BUMPER_TRAVEL = 0.075  # a robot at rest feels fixed geometry it would touch within this much travel
+TOUCH_EPS = 1e-6  # touching (within this, in cells) counts as overlap
+N, E, S, W = 0, 1, 2, 3  # absolute directions (the order of ``STEPS``)
+
+
+def cell_size_for(robot_diameter: float) -> float:
+    """The side of the cells for a robot of this diameter: the body plus the clearance between bodies at
+    rest in neighbouring cells (``1 - BODY_FRACTION`` of a cell, more than the bumper's travel, so robots
+    at rest never feel each other)."""
+    return float(robot_diameter) / BODY_FRACTION
+
+
+def robot_diameter_for(cell_size: float) -> float:
+    return float(cell_size) * BODY_FRACTION
+
 
 @dataclass(frozen=True)
 class Wall:
@@ -44,6 +61,15 @@ class FloorPlan:
     once, smaller cell first.  ``starts`` maps robot ids ("1".."9") to the cells the map marks.
     ``geometry`` is the true geometry of a geometric plan (None for ASCII and ROS maps, whose
     blocked cells are the geometry).
+
+    The ground truth of a geometric plan (``misc_world.floorplan.geometric.robot_truth``) is computed
+    once from the geometry for the robot's body (diameter ``BODY_FRACTION`` cells): a cell is free where
+    the body centred on it touches no geometry; a move between 4-adjacent free cells is possible where the
+    body swept from centre to centre touches none (so a move is possible both ways or neither).
+    ``felt[r, c]`` has bit ``d`` (N, E, S, W) set where a robot at rest on the cell feels fixed geometry
+    in direction ``d`` (it would touch it within ``BUMPER_TRAVEL`` of a cell); a blocked move it does not
+    feel is found by driving into it: a bump at ``bump_travel[(cell, d)]`` (world units) and a return.
+    ``felt`` is None where every blocked move is felt (ASCII and ROS maps: the walls are cell borders).
     """
 
     name: str
@@ -53,6 +79,8 @@ class FloorPlan:
     edge_blocked: frozenset[tuple[Cell, Cell]] = frozenset()
     geometry: Geometry | None = None
     source: str = ""
+    felt: np.ndarray | None = None
+    bump_travel: dict[tuple[Cell, int], float] = field(default_factory=dict)
 
     @property
     def rows(self) -> int:
@@ -75,6 +103,17 @@ class FloorPlan:
         if not self.edge_blocked:
             return True
         return ((a, b) if a < b else (b, a)) not in self.edge_blocked
+
+    @property
+    def robot_diameter(self) -> float:
+        return robot_diameter_for(self.cell_size)
+
+    def feels(self, cell: Cell, direction: int) -> bool:
+        """True when a robot at rest on free ``cell`` feels fixed geometry in absolute ``direction``."""
+        if self.felt is not None:
+            return bool(int(self.felt[cell]) >> direction & 1)
+        dr, dc = ((-1, 0), (0, 1), (1, 0), (0, -1))[direction]
+        return not self.can_move(cell, (cell[0] + dr, cell[1] + dc))
 
     def centre(self, cell: Cell) -> Point:
         s = self.cell_size

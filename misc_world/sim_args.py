@@ -77,7 +77,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--start", action="append", default=[], metavar="ID=ROW,COL",
                    help="start cell of a robot (repeatable); otherwise the map's marks, then free cells")
-    p.add_argument("--robot-diameter", type=float, default=None, help="robot diameter in map units")
+    p.add_argument("--robot-diameter", type=float, default=None, help="the robot body's diameter in map units; cells are D / 0.9 (default 18: cells of 20; 0.18 m for ROS maps)")
     p.add_argument("--kill", action="append", default=[], metavar="ID@TICK",
                    help="SIGKILL robot ID's process when the run reaches TICK (repeatable)")
     p.add_argument("--add", action="append", default=[], metavar="ID@TICK[=ROW,COL]",

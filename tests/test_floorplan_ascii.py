@@ -24,8 +24,8 @@ def test_parse_marks_blocked_free_and_starts():
 def test_load_file_with_robot_diameter_and_crlf(tmp_path):
     path = tmp_path / "m.txt"
     path.write_bytes(b"1..\r\n.#.\r\n\r\n")
-    plan = load(str(path), robot_diameter=0.5)
-    assert plan.cell_size == 0.5
+    plan = load(str(path), robot_diameter=0.45)  # cells of the body plus its clearance
+    assert plan.cell_size == pytest.approx(0.5)
     assert plan.blocked.sum() == 1
     assert plan.name == "m"
 

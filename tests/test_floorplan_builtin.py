@@ -62,7 +62,7 @@ def test_tees_have_dead_ends_of_width_1_2_3():
 
 
 def test_builtin_cell_size_follows_robot_diameter():
-    assert load("gates", robot_diameter=0.3).cell_size == 0.3
-    plan = load("paper", robot_diameter=25.0)
+    assert load("gates", robot_diameter=0.27).cell_size == pytest.approx(0.3)
+    plan = load("paper", robot_diameter=22.5)  # cells of 25
     assert (plan.rows, plan.cols) == (28, 36)
     assert np.count_nonzero(coverable(plan, plan.starts)) > 500

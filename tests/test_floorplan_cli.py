@@ -48,7 +48,7 @@ def test_show_ros_with_robot_diameter(capsys):
 
 def test_show_edge_blocked_pairs(capsys):
     rc, out, _ = run_cli(capsys, "show", str(MAPS / "thin_wall.json"))
-    assert rc == 0 and "edge-blocked pairs: 3" in out
+    assert rc == 0 and "edge-blocked pairs: 1" in out
 
 
 def test_maps_lists_builtins(capsys):

@@ -26,8 +26,15 @@ def test_empty_floor_is_all_free_and_partial_cells_dropped():
     assert plan.geometry == Geometry(105.0, 59.0)
 
 
-def test_wall_on_a_cell_border_blocks_both_sides():
+def test_thin_wall_on_a_cell_border_blocks_the_move_across_it_and_is_felt_from_both_sides():
     plan = plan_of({"size": [100, 60], "walls": [{"from": [40, 0], "to": [40, 60], "thickness": 0}]})
+    assert not plan.blocked.any()  # the 18-wide body fits on either side of the wall
+    assert plan.edge_blocked == frozenset(((r, 1), (r, 2)) for r in range(3))
+    for r in range(3):
+        assert plan.feels((r, 1), 1) and plan.feels((r, 2), 3)  # E of column 1, W of column 2
+        assert not plan.feels((r, 1), 3) and not plan.feels((r, 0), 1)
+    # a thick wall on the border blocks the cells on both sides
+    plan = plan_of({"size": [100, 60], "walls": [{"from": [40, 0], "to": [40, 60], "thickness": 4}]})
     assert plan.blocked[:, 1].all() and plan.blocked[:, 2].all()
     assert not plan.blocked[:, [0, 3, 4]].any()
 
@@ -35,13 +42,13 @@ def test_wall_on_a_cell_border_blocks_both_sides():
 def test_wall_through_cell_centres_blocks_one_column_when_thin():
     plan = plan_of({"size": [100, 60], "walls": [{"from": [50, 0], "to": [50, 60], "thickness": 10}]})
     assert plan.blocked[:, 2].all() and plan.blocked.sum() == 3
-    plan = plan_of({"size": [100, 60], "walls": [{"from": [50, 0], "to": [50, 60], "thickness": 20}]})
-    assert plan.blocked[:, 1:4].all() and plan.blocked.sum() == 9  # touching counts as overlap
+    plan = plan_of({"size": [100, 60], "walls": [{"from": [50, 0], "to": [50, 60], "thickness": 22}]})
+    assert plan.blocked[:, 1:4].all() and plan.blocked.sum() == 9  # touching the body counts as overlap
 
 
 def test_polygon_blocks_cells_within_robot_radius():
-    plan = plan_of({"size": [100, 100], "obstacles": [[[40, 40], [60, 40], [60, 60], [40, 60]]]})
-    # a disc (not a square) round each centre: the diagonal neighbours stay free (14.1 > 10)
+    plan = plan_of({"size": [100, 100], "obstacles": [[[38, 38], [62, 38], [62, 62], [38, 62]]]})
+    # the body is a disc (not a square) round each centre: the diagonal neighbours stay free (11.3 > 9)
     assert plan.blocked[1:4, 2].all() and plan.blocked[2, 1:4].all() and plan.blocked.sum() == 5
 
 

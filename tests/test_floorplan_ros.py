@@ -41,11 +41,11 @@ def test_shipped_maps_resample_to_robot_cells(name):
 
 
 def test_robot_diameter_sets_block_size():
-    plan = load(str(MAPS / "tiny.yaml"), robot_diameter=0.1)  # 2-pixel blocks
+    plan = load(str(MAPS / "tiny.yaml"), robot_diameter=0.09)  # cells of 0.1: 2-pixel blocks
     assert (plan.rows, plan.cols) == (6, 8)
     assert plan.cell_size == pytest.approx(0.1)
     assert plan.blocked[0, 2] and plan.blocked[5, 6] and plan.blocked.sum() == 2
-    plan = load(str(MAPS / "tiny.yaml"), robot_diameter=0.22)  # round(4.4) = 4 pixels
+    plan = load(str(MAPS / "tiny.yaml"), robot_diameter=0.198)  # cells of 0.22: round(4.4) = 4 pixels
     assert plan.blocked.tolist() == EXPECTED
 
 

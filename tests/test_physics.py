@@ -406,15 +406,36 @@ def test_paper_plan_true_geometry_no_pass_through() -> None:
     assert watch.worst < 0.2
 
 
-@pytest.mark.xfail(reason="the rasteriser blocks cells for a robot of a full cell's diameter; the 0.9-cell "
-                          "body fits where the clearance is 0.45..0.5 cell (e.g. beside the paper's pillars)")
-def test_paper_plan_robot_stays_in_rasterised_free_cells() -> None:
-    plan = paper_plan()
-    world = PhysicsWorld(plan)
-    world.add_robot("1", (5, 5), 1)
-    for _ in range(4):
-        st = world.step({"1": F})["1"]
-        assert plan.is_free(st.cell), st
+@pytest.mark.parametrize("plan_name", ["paper", "random-geometric-3", "random-geometric-11"])
+def test_every_move_the_physics_makes_is_the_ground_truths_both_ways(plan_name) -> None:
+    """From every free cell in every direction the pymunk body moves exactly where the ground truth
+    says it can (both ways or neither: no one-way gap), never leaves the free cells, and feels at rest
+    exactly what the grid engine feels."""
+    from misc_world.gridworld import GridWorld
+    from misc_world.mapgen import random_geometric
+
+    plan = paper_plan() if plan_name == "paper" else random_geometric(int(plan_name.rsplit("-", 1)[1]))
+    grid = GridWorld(plan)
+    free = [(r, c) for r in range(plan.rows) for c in range(plan.cols) if not plan.blocked[r, c]]
+    # every cell next to something blocked, and a sample of the others
+    near = [c for c in free if any(not plan.can_move(c, (c[0] + dr, c[1] + dc)) for dr, dc in STEPS)]
+    rng = random.Random(7)
+    cells = near + rng.sample([c for c in free if c not in near], 20)
+    for cell in cells:
+        for heading in range(4):
+            world = PhysicsWorld(plan)
+            name = "1"
+            st = world.add_robot(name, cell, heading)
+            assert st.contacts == grid.contacts(cell, heading), (cell, heading)
+            st = world.step({name: F})[name]
+            dr, dc = STEPS[heading]
+            target = (cell[0] + dr, cell[1] + dc)
+            ok = plan.can_move(cell, target)
+            assert ok == plan.can_move(target, cell)
+            assert (st.cell, st.moved, st.bumped) == ((target, True, False) if ok else (cell, False, True)), \
+                (plan_name, cell, heading)
+            assert plan.is_free(st.cell)
+            assert world.stats.jams == 0 and world.stats.unsettled == 0
 
 
 def test_shell_bumps_on_a_corner_off_the_front_switch() -> None:
@@ -437,15 +458,15 @@ def test_shell_bumps_on_a_corner_off_the_front_switch() -> None:
 
 
 def test_non_convex_obstacle_is_decomposed_and_blocks():
-    """A non-convex (L-shaped) obstacle in a geometric plan is split into convex parts: the world
-    builds, and a robot driven at it bumps instead of passing through."""
+    """A non-convex (L-shaped) obstacle in a geometric plan is built from its edges (exactly the
+    ground truth's shape): the world builds, and a robot driven at it bumps instead of passing through."""
     from misc_world.floorplan.geometric import parse_json_text
 
     doc = ('{"size": [200, 200], "obstacles": [[[55, 55], [145, 55], [145, 95], [95, 95], [95, 145], '
            '[55, 145]]]}')
     plan = parse_json_text(doc, "l-shape")
     world = PhysicsWorld(plan)
-    assert len(world.static_shapes) > 4  # the frame plus more than one convex part
+    assert len(world.static_shapes) == 4 + 6  # the frame plus the L's six edges
     free = [(r, c) for r in range(plan.rows) for c in range(plan.cols) if not plan.blocked[r, c]]
     cell = (5, 1)
     assert cell in free and plan.blocked[5, 3]

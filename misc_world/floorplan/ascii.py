@@ -13,7 +13,7 @@ import numpy as np
 
 from misc_mapstore.lattice import Cell
 from misc_world.floorplan.errors import MapError
-from misc_world.plan import FloorPlan
+from misc_world.plan import FloorPlan, cell_size_for
 
 DEFAULT_CELL_SIZE = 20.0
 
@@ -61,7 +61,7 @@ def parse_ascii(text: str, source: str = "<text>", cell_size: float = DEFAULT_CE
 
 
 def load_ascii(path: str | Path, robot_diameter: float | None = None) -> FloorPlan:
-    """Load an ASCII map file; cell size is the robot diameter (default 20)."""
+    """Load an ASCII map file for a robot of ``robot_diameter`` (default 18: cells of 20)."""
     source = str(path)
     try:
         raw = Path(path).read_bytes()
@@ -71,7 +71,7 @@ def load_ascii(path: str | Path, robot_diameter: float | None = None) -> FloorPl
         text = raw.decode("utf-8")
     except UnicodeDecodeError as exc:
         raise MapError(source, f"not a text file (invalid UTF-8 at byte {exc.start})") from None
-    size = DEFAULT_CELL_SIZE if robot_diameter is None else robot_diameter
+    size = DEFAULT_CELL_SIZE if robot_diameter is None else cell_size_for(robot_diameter)
     return parse_ascii(text, source=source, cell_size=size)
 
 

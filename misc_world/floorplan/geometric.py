@@ -19,11 +19,14 @@ non-convex one).  ``starts`` maps robot ids to world points; a start is the cell
 The floor's outer edge is not part of the geometry: the physics bounds the world by
 ``[0, width] x [0, height]`` itself.
 
-Rasterising: a cell is blocked where a robot disc (diameter = cell size) centred on the cell centre
-overlaps geometry, touching included (within a tiny epsilon), so a wall lying exactly on a cell
-border blocks the cells on both sides.  ``edge_blocked`` holds the pairs of free 4-adjacent cells
-between which the swept disc (the stadium from one centre to the other) would touch geometry, e.g.
-a short wall stub beside the line between the two centres.
+The ground truth (``robot_truth``): the robot's body is a disc of ``BODY_FRACTION`` (0.9) of a cell,
+so ``--robot-diameter`` D gives cells of D / 0.9 (default D = 18: cells of 20).  A cell is blocked where
+the body centred on the cell overlaps geometry, touching included (within a tiny epsilon).
+``edge_blocked`` holds the pairs of free 4-adjacent cells between which the swept body (the stadium from
+one centre to the other) would touch geometry, e.g. a short wall stub beside the line between the two
+centres.  For every blocked move, the distance the body drives before it touches geometry decides
+whether a robot at rest feels it (``felt``) or finds it by a bump.  The physics world and the grid
+engine both use this one table.
 """
 
 from __future__ import annotations
@@ -36,9 +39,19 @@ import numpy as np
 
 from misc_mapstore.lattice import Cell
 from misc_world.floorplan.errors import MapError, read_map_text
-from misc_world.plan import FloorPlan, Geometry, Point, Wall
+from misc_world.plan import (
+    BODY_FRACTION,
+    BUMPER_TRAVEL,
+    TOUCH_EPS,
+    FloorPlan,
+    Geometry,
+    Point,
+    Wall,
+    cell_size_for,
+)
 
-DEFAULT_CELL_SIZE = 20.0
+DEFAULT_ROBOT_DIAMETER = 18.0
+DEFAULT_CELL_SIZE = 20.0  # cell_size_for(DEFAULT_ROBOT_DIAMETER)
 KNOWN_KEYS = {"size", "walls", "obstacles", "starts", "name", "description"}
 MAX_CELLS = 16_000_000  # 4000 x 4000: beyond that the rasteriser's arrays get too large
 
@@ -94,7 +107,7 @@ def polygon_edges(polygon: tuple[Point, ...]):
         yield polygon[i], polygon[(i + 1) % n]
 
 
-# ---- rasterising ---------------------------------------------------------------------------------
+# ---- the ground truth for the robot's body ----------------------------------------------------
 
 def grid_shape(geometry: Geometry, cell_size: float) -> tuple[int, int]:
     rows = int(math.floor(geometry.height / cell_size + 1e-9))
@@ -102,22 +115,58 @@ def grid_shape(geometry: Geometry, cell_size: float) -> tuple[int, int]:
     return rows, cols
 
 
-def rasterise(geometry: Geometry, cell_size: float) -> tuple[np.ndarray, frozenset[tuple[Cell, Cell]]]:
-    """Blocked cells and edge-blocked pairs of free cells for robot discs of diameter ``cell_size``."""
+def wall_radius(wall: Wall, cell_size: float) -> float:
+    """The half-thickness a wall has for every engine (a thin wall is 1e-3 of a cell thick, as in the
+    physics world, where a segment needs some radius)."""
+    return max(wall.thickness / 2.0, 1e-3 * cell_size)
+
+
+def _primitives(geometry: Geometry, rows: int, cols: int, s: float) -> np.ndarray:
+    """The fixed geometry's boundary as capsules, one row ``(ax, ay, bx, by, radius)`` each: the walls,
+    the polygons' edges (radius 0) and the frame the physics world puts around the grid."""
+    rows_ = [(w.a[0], w.a[1], w.b[0], w.b[1], wall_radius(w, s)) for w in geometry.walls]
+    w, h = cols * s, rows * s
+    for poly in geometry.polygons:
+        rows_ += [(x1, y1, x2, y2, 0.0) for (x1, y1), (x2, y2) in polygon_edges(poly)]
+    rows_ += [(0.0, 0.0, w, 0.0, 0.0), (w, 0.0, w, h, 0.0), (w, h, 0.0, h, 0.0), (0.0, h, 0.0, 0.0, 0.0)]
+    return np.array(rows_, dtype=np.float64).reshape(-1, 5)
+
+
+def _segment_clearance(prims: np.ndarray, p0x, p0y, p1x, p1y, chunk: int = 2048) -> np.ndarray:
+    """Distance from segments ``p0``-``p1`` to the fixed geometry (0 where a segment crosses it; the
+    segments' first points are never inside a polygon, so crossing into one crosses an edge)."""
+    out = np.empty(np.shape(p0x))
+    ax, ay, bx, by, rad = (prims[:, i][None, :] for i in range(5))
+    for i in range(0, out.size, chunk):
+        j = slice(i, i + chunk)
+        d = segment_segment_distance(p0x[j, None], p0y[j, None], p1x[j, None], p1y[j, None], ax, ay, bx, by)
+        out[j] = (d - rad).min(axis=1)
+    return out
+
+
+def robot_truth(geometry: Geometry, cell_size: float, body_fraction: float = BODY_FRACTION):
+    """The one ground truth of a geometric plan for a robot body of ``body_fraction`` cells.
+
+    Returns ``(blocked, edge_blocked, felt, bump_travel)`` as ``FloorPlan`` holds them: a cell is
+    blocked where the body centred on it touches geometry (touching within ``TOUCH_EPS`` counts); a pair
+    of free 4-adjacent cells is edge-blocked where the body swept from one centre to the other touches
+    geometry; for every blocked move of a free cell (towards a blocked cell, across a blocked edge or off
+    the grid), ``bump_travel`` is how far the body drives before it first touches geometry (bisection on
+    the swept segment's clearance, which only falls as the segment grows) and ``felt`` has the move's
+    direction bit set where that is at most ``BUMPER_TRAVEL`` of a cell.
+    """
     rows, cols = grid_shape(geometry, cell_size)
     s = float(cell_size)
-    reach = s / 2.0 + 1e-6 * s  # robot radius, touching counts as overlap
+    reach = body_fraction * s / 2.0 + TOUCH_EPS * s  # the body's radius, touching counts as overlap
+    prims = _primitives(geometry, rows, cols, s)
     cy, cx = np.mgrid[0:rows, 0:cols].astype(np.float64)
     cx = (cx + 0.5) * s
     cy = (cy + 0.5) * s
     blocked = np.zeros((rows, cols), dtype=bool)
-    for w in geometry.walls:
-        d = point_segment_distance(cx, cy, w.a[0], w.a[1], w.b[0], w.b[1]) - w.thickness / 2.0
-        blocked |= d <= reach
+    for ax, ay, bx, by, rad in prims.tolist():
+        blocked |= point_segment_distance(cx, cy, ax, ay, bx, by) - rad <= reach
     for poly in geometry.polygons:
         blocked |= point_in_polygon(cx, cy, poly)
-        for (x1, y1), (x2, y2) in polygon_edges(poly):
-            blocked |= point_segment_distance(cx, cy, x1, y1, x2, y2) <= reach
 
     pairs: list[tuple[Cell, Cell]] = []
     free = ~blocked
@@ -127,17 +176,47 @@ def rasterise(geometry: Geometry, cell_size: float) -> tuple[np.ndarray, frozens
         if rr.size == 0:
             continue
         ax, ay = (cc + 0.5) * s, (rr + 0.5) * s
-        bx, by = ax + dc * s, ay + dr * s
-        hit = np.zeros(rr.shape, dtype=bool)
-        for w in geometry.walls:
-            d = segment_segment_distance(ax, ay, bx, by, w.a[0], w.a[1], w.b[0], w.b[1]) - w.thickness / 2.0
-            hit |= d <= reach
-        for poly in geometry.polygons:
-            for (x1, y1), (x2, y2) in polygon_edges(poly):
-                hit |= segment_segment_distance(ax, ay, bx, by, x1, y1, x2, y2) <= reach
+        hit = _segment_clearance(prims, ax, ay, ax + dc * s, ay + dr * s) <= reach
         for r, c in zip(rr[hit].tolist(), cc[hit].tolist(), strict=True):
             pairs.append(((r, c), (r + dr, c + dc)))
-    return blocked, frozenset(pairs)
+    edges = frozenset(pairs)
+
+    # every blocked move of a free cell, and where the body first touches geometry on it
+    felt = np.zeros((rows, cols), dtype=np.uint8)
+    travel: dict[tuple[Cell, int], float] = {}
+    pad = np.ones((rows + 2, cols + 2), dtype=bool)
+    pad[1:-1, 1:-1] = blocked
+    moves = []
+    for d, (dr, dc) in enumerate(((-1, 0), (0, 1), (1, 0), (0, -1))):
+        nb = pad[1 + dr: 1 + dr + rows, 1 + dc: 1 + dc + cols]
+        rr, cc = np.nonzero(free & nb)
+        moves += [(r, c, d) for r, c in zip(rr.tolist(), cc.tolist(), strict=True)]
+    for a, b in edges:
+        d = 1 if b[1] == a[1] + 1 else 2
+        moves += [(a[0], a[1], d), (b[0], b[1], (d + 2) % 4)]
+    if moves:
+        mr, mc, md = (np.array(x) for x in zip(*moves, strict=True))
+        ux = np.array([0.0, 1.0, 0.0, -1.0])[md]
+        uy = np.array([-1.0, 0.0, 1.0, 0.0])[md]
+        ox, oy = (mc + 0.5) * s, (mr + 0.5) * s
+        lo, hi = np.zeros(mr.shape), np.full(mr.shape, s)
+        for _ in range(24):  # to 6e-8 of a cell
+            mid = (lo + hi) / 2
+            touch = _segment_clearance(prims, ox, oy, ox + ux * mid, oy + uy * mid) <= reach
+            hi = np.where(touch, mid, hi)
+            lo = np.where(touch, lo, mid)
+        bump = BUMPER_TRAVEL * s
+        for r, c, d, t in zip(mr.tolist(), mc.tolist(), md.tolist(), hi.tolist(), strict=True):
+            travel[((r, c), d)] = t
+            if t <= bump:
+                felt[r, c] |= 1 << d
+    return blocked, edges, felt, travel
+
+
+def rasterise(geometry: Geometry, cell_size: float) -> tuple[np.ndarray, frozenset[tuple[Cell, Cell]]]:
+    """Blocked cells and edge-blocked pairs of free cells for the robot's body (see ``robot_truth``)."""
+    blocked, edges, _, _ = robot_truth(geometry, cell_size)
+    return blocked, edges
 
 
 def build_plan(geometry: Geometry, cell_size: float, starts_world: dict[str, Point] | None = None,
@@ -152,7 +231,7 @@ def build_plan(geometry: Geometry, cell_size: float, starts_world: dict[str, Poi
     if rows * cols > MAX_CELLS:
         raise MapError(source, f"floor {geometry.width:g} x {geometry.height:g} at cell size {cell_size:g} "
                        f"is more than {MAX_CELLS} cells; use a larger robot diameter")
-    blocked, edges = rasterise(geometry, cell_size)
+    blocked, edges, felt, travel = robot_truth(geometry, cell_size)
     if blocked.all():
         raise MapError(source, "map has no free cell at this robot diameter")
     starts: dict[str, Cell] = {}
@@ -167,7 +246,7 @@ def build_plan(geometry: Geometry, cell_size: float, starts_world: dict[str, Poi
             raise MapError(source, f"starts {other} and {rid} are in the same cell {list(cell)}")
         starts[rid] = cell
     return FloorPlan(name=name, blocked=blocked, cell_size=float(cell_size), starts=dict(sorted(starts.items())),
-                     edge_blocked=edges, geometry=geometry, source=source)
+                     edge_blocked=edges, geometry=geometry, source=source, felt=felt, bump_travel=travel)
 
 
 # ---- JSON ----------------------------------------------------------------------------------------
@@ -241,8 +320,8 @@ def parse_json_text(text: str, source: str = "<json>", cell_size: float = DEFAUL
 
 
 def load_geometric(path: str | Path, robot_diameter: float | None = None) -> FloorPlan:
-    """Load a geometric JSON plan; cell size is the robot diameter (default 20)."""
+    """Load a geometric JSON plan for a robot of ``robot_diameter`` (default 18: cells of 20)."""
     source = str(path)
     text = read_map_text(path, "JSON")
-    size = DEFAULT_CELL_SIZE if robot_diameter is None else robot_diameter
+    size = DEFAULT_CELL_SIZE if robot_diameter is None else cell_size_for(robot_diameter)
     return parse_json_text(text, source, size)

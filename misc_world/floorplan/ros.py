@@ -21,9 +21,9 @@ from pathlib import Path
 import numpy as np
 
 from misc_world.floorplan.errors import MapError, read_map_text
-from misc_world.plan import FloorPlan
+from misc_world.plan import FloorPlan, cell_size_for
 
-DEFAULT_ROBOT_DIAMETER = 0.2
+DEFAULT_ROBOT_DIAMETER = 0.18  # metres: cells of 0.2 m
 REQUIRED_KEYS = ("image", "resolution", "origin", "negate", "occupied_thresh", "free_thresh")
 OPTIONAL_KEYS = ("mode",)
 
@@ -219,7 +219,8 @@ def resample(free_px: np.ndarray, block: int) -> np.ndarray:
 
 
 def load_ros(path: str | Path, robot_diameter: float | None = None) -> FloorPlan:
-    """Load a map_server YAML and its image, resampled to cells of the robot's diameter (metres)."""
+    """Load a map_server YAML and its image, resampled to cells for a robot of ``robot_diameter`` metres
+    (``cell_size_for``: the body plus its clearance)."""
     source = str(path)
     text = read_map_text(path, "YAML")
     meta = _meta(text, source)
@@ -227,9 +228,9 @@ def load_ros(path: str | Path, robot_diameter: float | None = None) -> FloorPlan
     if not diameter > 0:
         raise MapError(source, f"robot diameter must be positive, got {diameter}")
     resolution = float(meta["resolution"])  # type: ignore[arg-type]
-    block = int(round(diameter / resolution))
+    block = int(round(cell_size_for(diameter) / resolution))
     if block < 1:
-        raise MapError(source, f"robot diameter {diameter} is smaller than one pixel ({resolution} m)")
+        raise MapError(source, f"robot diameter {diameter} gives cells smaller than one pixel ({resolution} m)")
     image_path = Path(str(meta["image"]))
     if not image_path.is_absolute():
         image_path = Path(path).parent / image_path
