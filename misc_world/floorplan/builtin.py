@@ -1,11 +1,11 @@
 """Built-in scenarios: the paper's three-room plan (geometric) and ASCII maps that exercise MISC.
 
-- ``paper``: after the paper's section 5 and Figure 4: a 900 x 700 room (robot diameter 20, so
-  35 x 45 cells) inside an outer wall, divided by 10-unit walls into an upper-left room, an
-  upper-right room and a big lower room; the upper rooms open into the lower one through doors of 3
-  and 4 cells, narrower than the rooms.  A large triangular obstacle stands in the lower room and a
-  few small box obstacles are spread over all three.  Starts at three corners: 1 bottom-left,
-  2 bottom-right, 3 top-right.  1112 coverable cells (the paper counts 1117).
+- ``paper``: after the paper's section 5 and Figure 4: a 900 x 700 room (cells of 20 for robots of
+  diameter 18, so 35 x 45 cells) inside an outer wall, divided by walls on cell borders into an
+  upper-left room, an upper-right room and a big lower room; the upper rooms open into the lower one
+  through doors of 3 and 4 cells, narrower than the rooms.  A large triangular obstacle stands in the
+  lower room and six 3 x 3 boxes are spread over all three.  Starts at three corners: 1 bottom-left,
+  2 bottom-right, 3 top-right.  1119 coverable cells for the robot's body (the paper counts 1117).
 - ``gates``: four rooms joined by doors of 1, 2 and 3 cells (GATE cells).
 - ``tee1``, ``tee2``, ``tee3``: a room with a protrusion 1, 2 or 3 cells wide on its top side, the
   T-shaped dead ends of the paper's Figure 2; ``tees`` has several on one map.
@@ -23,7 +23,7 @@ from collections.abc import Callable
 from misc_world.floorplan.ascii import DEFAULT_CELL_SIZE, parse_ascii
 from misc_world.floorplan.errors import MapError
 from misc_world.floorplan.geometric import build_plan
-from misc_world.plan import FloorPlan, Geometry, Point, Wall
+from misc_world.plan import FloorPlan, Geometry, Point, cell_size_for
 
 GATES = """\
 ###############################
@@ -224,42 +224,44 @@ OPEN = """\
 
 
 def paper_geometry() -> tuple[Geometry, dict[str, Point]]:
-    """The paper's 900 x 700 three-room environment, in world units (robot diameter 20)."""
-    t = 10.0
+    """The paper's 900 x 700 three-room environment, in world units (cells of 20, robots of 18).
 
-    def wall(a: Point, b: Point) -> Wall:
-        return Wall(a, b, t)
+    Walls and boxes stand on cell borders, so a robot beside a wall feels it at rest, as the paper's
+    robots do (they sense an obstacle on contact); the triangle's sides are diagonal, so a robot finds
+    most of them by bumping into them.
+    """
+    s = 20.0
 
-    walls = (
-        # outer wall, inside the 900 x 700 floor
-        wall((5, 5), (895, 5)), wall((895, 5), (895, 695)), wall((895, 695), (5, 695)), wall((5, 695), (5, 5)),
-        # between the upper rooms and the lower room, with a 3-cell and a 4-cell door
-        wall((0, 320), (140, 320)), wall((240, 320), (640, 320)), wall((760, 320), (900, 320)),
-        # between the upper-left and the upper-right room
-        wall((400, 0), (400, 320)),
-    )
+    def block(r0: int, c0: int, r1: int, c1: int) -> tuple[Point, ...]:
+        """Rows r0..r1-1 and columns c0..c1-1 of cells, as a rectangle."""
+        return ((c0 * s, r0 * s), (c1 * s, r0 * s), (c1 * s, r1 * s), (c0 * s, r1 * s))
+
     polygons: tuple[tuple[Point, ...], ...] = (
-        ((480, 405), (735, 620), (370, 620)),  # the triangle (vertices off cell borders: no thin-wall pairs)
-        ((150, 120), (190, 120), (190, 160), (150, 160)),  # upper-left room
-        ((540, 100), (580, 100), (580, 140), (540, 140)),  # upper-right room
-        ((690, 140), (730, 140), (730, 180), (690, 180)),
-        ((160, 470), (200, 470), (200, 510), (160, 510)),  # lower room
-        ((790, 440), (830, 440), (830, 480), (790, 480)),
-        ((240, 600), (280, 600), (280, 640), (240, 640)),
+        # the outer wall, one cell thick, inside the 900 x 700 floor
+        block(0, 0, 1, 45), block(34, 0, 35, 45), block(0, 0, 35, 1), block(0, 44, 35, 45),
+        # between the upper rooms and the lower room, with a 3-cell and a 4-cell door
+        block(15, 0, 17, 7), block(15, 10, 17, 32), block(15, 36, 17, 45),
+        # between the upper-left and the upper-right room
+        block(0, 19, 15, 21),
+        # the triangle in the lower room
+        ((475.2, 390.7), (755.7, 627.2), (354.2, 627.2)),
+        # boxes of 3 x 3 cells: one in the upper-left room, two upper right, three in the lower room
+        block(6, 7, 9, 10), block(5, 27, 8, 30), block(7, 34, 10, 37),
+        block(23, 8, 26, 11), block(22, 39, 25, 42), block(30, 12, 33, 15),
     )
     starts: dict[str, Point] = {"1": (30.0, 670.0), "2": (870.0, 670.0), "3": (870.0, 30.0)}
-    return Geometry(900.0, 700.0, walls, polygons), starts
+    return Geometry(900.0, 700.0, (), polygons), starts
 
 
 def _paper(robot_diameter: float | None) -> FloorPlan:
     geometry, starts = paper_geometry()
-    size = DEFAULT_CELL_SIZE if robot_diameter is None else robot_diameter
+    size = DEFAULT_CELL_SIZE if robot_diameter is None else cell_size_for(robot_diameter)
     return build_plan(geometry, size, starts, name="paper", source="builtin:paper")
 
 
 def _ascii(name: str, text: str) -> Callable[[float | None], FloorPlan]:
     def make(robot_diameter: float | None) -> FloorPlan:
-        size = DEFAULT_CELL_SIZE if robot_diameter is None else robot_diameter
+        size = DEFAULT_CELL_SIZE if robot_diameter is None else cell_size_for(robot_diameter)
         return parse_ascii(text, source=f"builtin:{name}", cell_size=size, name=name)
 
     return make
