@@ -240,7 +240,11 @@ class Planner:
 
     def _decide(self, ctx: _Ctx, events: list[str]) -> tuple[Action, Cell | None, bool]:
         cell, h = self.cell, self.heading
-        # a trip in progress (to a PLANNED cell, a GATE, a frontier)
+        # a trip in progress (to a PLANNED cell, a GATE, a frontier), unless a cell beside the robot
+        # was marked OBSTACLE from another side although it is open from here: nobody else would come
+        # for it, so it is covered now, on the way
+        if self.route and self._reopened(ctx) is not None:
+            self.route = []
         if self.route:
             res = self._follow_route(ctx, events)
             if res is not None:
