@@ -189,6 +189,56 @@ def auto_max_ticks(free_cells: int, rows: int, cols: int) -> int:
     return 10 * free_cells + 4 * (rows + cols) + 500
 
 
+def engines_task(map_name: str, k: int) -> dict:
+    """One run of the same plan on the grid engine and on the pymunk world: both figures and whether
+    the paths, bumps and statuses are the same."""
+    from misc_world.floorplan import load
+    from misc_world.inprocess import RunConfig, run
+    from misc_world.mapgen import random_geometric
+    from misc_world.physics import PhysicsWorld
+    from misc_world.starts import resolve_starts
+
+    out: dict = {"map": map_name, "k": k}
+    try:
+        plan = random_geometric(int(map_name.rsplit("-", 1)[1])) if map_name.startswith("random-geometric-") \
+            else load(map_name)
+        starts = resolve_starts(plan, k, {})
+        mt = auto_max_ticks(int((~plan.blocked).sum()), plan.rows, plan.cols)
+        for engine in ("grid", "physics"):
+            cfg = RunConfig(plan=plan, starts=starts, map_name=map_name, engine=engine, max_ticks=mt)
+            t0 = time.perf_counter()
+            rep = run(cfg, engine=PhysicsWorld(plan) if engine == "physics" else None).report
+            n = rep["coverable_cells"]
+            out[engine] = {"complete": bool(rep["complete"]), "coverable": n,
+                           "repetition": (rep["total_moves"] - n) / n if n else 0.0,
+                           "makespan": rep["makespan_ticks"], "lower_bound": rep["lower_bound_moves"],
+                           "bumps": sum(r["bumps"] for r in rep["robots"].values()),
+                           "wall_s": time.perf_counter() - t0,
+                           "trace": [(r["path"], r["status"], r["bumps"]) for _, r in sorted(rep["robots"].items())]}
+        out["same"] = out["grid"].pop("trace") == out["physics"].pop("trace")
+    except Exception as e:  # noqa: BLE001 - a broken run is a row of the table, not a crash
+        out["error"] = f"{type(e).__name__}: {e}"
+    return out
+
+
+def _engines_table(console: Console, command: str, rows: list[dict]) -> None:
+    t = Table(title="Geometric plans: the pymunk world beside the grid engine (repetition = (moves - N) / N)")
+    for c in ("map", "cells", "K", "repetition grid", "repetition physics", "makespan grid",
+              "makespan physics", "mk / lb", "bumps", "same paths", "physics s"):
+        t.add_column(c, justify="left" if c == "map" else "right")
+    for r in rows:
+        if "error" in r:
+            t.add_row(r["map"], "", str(r["k"]), f"[red]error: {r['error']}[/red]")
+            continue
+        g, p = r["grid"], r["physics"]
+        mk = g["makespan"]
+        t.add_row(r["map"], str(g["coverable"]), str(r["k"]), _fmt_pct(g["repetition"]), _fmt_pct(p["repetition"]),
+                  _fmt_num(mk), _fmt_num(p["makespan"]),
+                  f"{mk / g['lower_bound']:.2f}" if mk and g["lower_bound"] else "-", str(p["bumps"]),
+                  "yes" if r["same"] else "[red]NO[/red]", f"{p['wall_s']:.1f}")
+    _show(console, t, command)
+
+
 def misc_task(map_name: str, k: int, policy: str, max_ticks: int | None) -> dict:
     """One MISC run on a built-in map with the default starts; a small summary of its report."""
     from misc_world.floorplan import load
@@ -292,6 +342,9 @@ def _algorithm_parser() -> argparse.ArgumentParser:
     ap.add_argument("--bounce-mode", default="angle", choices=("angle", "axis"),
                     help="random-bounce turn model (misc_world.baseline; default angle)")
     ap.add_argument("--no-baseline", action="store_true", help="skip the random-bounce baseline")
+    ap.add_argument("--geometric", type=int, default=6, metavar="N",
+                    help="geometric plans run on both engines (the paper plan and N-1 seeded random ones; "
+                    "default 6, 0 to skip)")
     ap.add_argument("--json", metavar="FILE", help="also write every figure as JSON")
     return ap
 
@@ -390,6 +443,12 @@ def cmd_algorithm(rest: Sequence[str], console: Console) -> int:
     if "paper" in maps:
         _paper_table(console, command, [(p, misc[("paper", 3, p)]) for p in policies])
 
+    engines: list[dict] = []
+    if args.geometric > 0:
+        gmaps = ["paper"] + [f"random-geometric-{i}" for i in range(args.geometric - 1)]
+        engines = run_tasks([(engines_task, (m, k)) for m in gmaps for k in ks], args.jobs, "engines")
+        _engines_table(console, command, engines)
+
     bounce: dict[tuple, dict] = {}
     thresholds = ("0.9", "0.99", "1.0")
     if not args.no_baseline:
@@ -405,7 +464,8 @@ def cmd_algorithm(rest: Sequence[str], console: Console) -> int:
     console.print(f"total wall time {wall:.1f} s", style="dim")
     _write_json(args.json, {"command": command, "provenance": prov, "wall_s": wall,
                             "misc": [misc[c] for c in configs],
-                            "bounce": [bounce[c] for c in bounce], "paper_figures": PAPER_FIGURES})
+                            "bounce": [bounce[c] for c in bounce], "engines": engines,
+                            "paper_figures": PAPER_FIGURES})
     return 0
 
 

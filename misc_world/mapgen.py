@@ -209,33 +209,66 @@ def random_map(seed: int, kind: str | None = None, rows: int | None = None, cols
 
 
 def random_geometric(seed: int) -> FloorPlan:
-    """A seeded random geometric floor plan (world units, cells of 20): an outer wall, up to three
-    inner walls of random thickness each with a door 25-70 wide, and up to five random convex or
-    non-convex polygons.  Thin walls and off-grid vertices give thin-wall pairs and cells a robot
-    body fits into although the rasteriser blocks them: the cases the physics world must survive.
-    The free region may be split; use the largest region's cells for starts."""
+    """A seeded random geometric floor plan in world units (cells of 20 for robots of 18): what the
+    physics world and the grid engine must agree on.  An outer wall off the cell grid; up to three inner
+    walls of random thickness (thin ones included), each with a door 25-70 wide; sometimes a diagonal
+    wall; sometimes a row of shelves (rotated a little) whose aisles are 1.0-1.5 robot diameters wide;
+    and up to five obstacles: random convex or non-convex polygons, discs (many-sided polygons) and
+    rotated boxes.  The free region may be split; use ``resolve_starts`` (the largest region) for starts."""
     import math
     import random
 
     from misc_world.floorplan.geometric import build_plan
-    from misc_world.plan import Geometry, Wall
+    from misc_world.plan import Geometry, Wall, robot_diameter_for
 
     rng = random.Random(seed)
+    d = robot_diameter_for(CELL_SIZE)
     w, h = rng.randrange(300, 700, 20), rng.randrange(240, 560, 20)
-    walls = [Wall((0, 0), (w, 0), 6), Wall((w, 0), (w, h), 6), Wall((w, h), (0, h), 6), Wall((0, h), (0, 0), 6)]
+    o = rng.uniform(0, 9)  # the outer wall's inner face, off the cell borders
+    t0 = rng.uniform(4, 10)
+    walls = [Wall((o, o), (w - o, o), t0), Wall((w - o, o), (w - o, h - o), t0),
+             Wall((w - o, h - o), (o, h - o), t0), Wall((o, h - o), (o, o), t0)]
     for _ in range(rng.randint(0, 3)):
-        t, door = rng.uniform(2, 12), rng.uniform(25, 70)
+        t, door = rng.choice((0.0, rng.uniform(1, 12))), rng.uniform(25, 70)
         if rng.random() < 0.5:
             x, d0 = rng.uniform(0.25, 0.75) * w, rng.uniform(0.2, 0.7) * h
             walls += [Wall((x, 0), (x, d0), t), Wall((x, d0 + door), (x, h), t)]
         else:
             y, d0 = rng.uniform(0.25, 0.75) * h, rng.uniform(0.2, 0.7) * w
             walls += [Wall((0, y), (d0, y), t), Wall((d0 + door, y), (w, y), t)]
-    polygons = []
+    if rng.random() < 0.4:  # a diagonal wall
+        x0, y0 = rng.uniform(0.2, 0.5) * w, rng.uniform(0.2, 0.5) * h
+        ang, length = rng.uniform(0.3, 1.3), rng.uniform(60, 160)
+        walls.append(Wall((x0, y0), (x0 + length * math.cos(ang), y0 + length * math.sin(ang)), rng.uniform(0, 8)))
+    polygons: list[tuple[tuple[float, float], ...]] = []
+
+    def box(cx: float, cy: float, hw: float, hh: float, ang: float) -> tuple[tuple[float, float], ...]:
+        c, s_ = math.cos(ang), math.sin(ang)
+        return tuple((cx + x * c - y * s_, cy + x * s_ + y * c) for x, y in ((-hw, -hh), (hw, -hh), (hw, hh), (-hw, hh)))
+
+    if rng.random() < 0.5:  # shelves with aisles of 1.0 to 1.5 robot diameters
+        n, depth = rng.randint(2, 4), rng.uniform(10, 30)
+        length = rng.uniform(0.3, 0.5) * w
+        x0, y = rng.uniform(0.15, 0.4) * w, rng.uniform(0.2, 0.4) * h
+        ang = rng.uniform(-0.08, 0.08)
+        for _ in range(n):
+            polygons.append(box(x0 + length / 2, y + depth / 2, length / 2, depth / 2, ang))
+            y += depth + rng.uniform(1.0, 1.5) * d
     for _ in range(rng.randint(0, 5)):
         cx, cy, r = rng.uniform(40, w - 40), rng.uniform(40, h - 40), rng.uniform(8, 40)
-        n = rng.randint(3, 6)
-        polygons.append(tuple((cx + r * math.cos(2 * math.pi * i / n + rng.random()),
-                               cy + r * math.sin(2 * math.pi * i / n + rng.random())) for i in range(n)))
+        kind = rng.random()
+        if kind < 0.25:  # a disc
+            n = 24
+            polygons.append(tuple((cx + r * math.cos(2 * math.pi * i / n), cy + r * math.sin(2 * math.pi * i / n))
+                                  for i in range(n)))
+        elif kind < 0.5:  # a rotated box
+            polygons.append(box(cx, cy, r, rng.uniform(0.3, 1.0) * r, rng.uniform(0, math.pi)))
+        else:  # a random star-shaped polygon, convex or not (a radius of its own for every vertex)
+            n = rng.randint(3, 7)
+            pts = []
+            for i in range(n):
+                a_, q = 2 * math.pi * (i + 0.8 * rng.random()) / n, r * rng.uniform(0.4, 1.0)
+                pts.append((cx + q * math.cos(a_), cy + q * math.sin(a_)))
+            polygons.append(tuple(pts))
     geometry = Geometry(float(w), float(h), tuple(walls), tuple(polygons))
     return build_plan(geometry, CELL_SIZE, name=f"random-geometric-{seed}", source="mapgen")

@@ -1,51 +1,71 @@
-"""Random geometric floor plans (thin walls, doors, convex and non-convex polygons) covered on both
-engines: the grid engine over the rasterised plan and the pymunk world over the true geometry.
-Every run must complete: no free cell is lost to a thin wall on a cell border, to a wall the bodies
-do not feel at rest, or to a robot taken for a wall."""
+"""Geometric plans: the pymunk world and the grid engine are one model of one robot.
+
+On the paper's plan with 1 to 4 robots, and on 60 seeded random geometric plans (walls off the cell
+grid, thin walls with doors, diagonal walls, discs, rotated boxes, random convex and non-convex
+polygons, shelves with aisles 1.0 to 1.5 robot diameters wide) with random kills and additions, the
+planner over the physics world takes exactly the grid engine's paths, bumps and statuses, the reports
+are equal but for timing, and every run covers every coverable cell."""
 
 from __future__ import annotations
 
+import random
+
 import pytest
 
-from misc_world.inprocess import RunConfig, run
+from misc_world.floorplan import load
+from misc_world.inprocess import Add, Kill, RunConfig, run
 from misc_world.mapgen import random_geometric
 from misc_world.physics import PhysicsWorld
 from misc_world.starts import resolve_starts
 
-SEEDS = list(range(16))
-# Known physics failure (open): on plan 1 the pymunk bodies pass a narrow gap one way only (the
-# world's "shoulder" bump rule aborts a move when fixed geometry touches the sensor shell within 75
-# degrees of ahead), so robot 2 ends trapped and robot 1 cannot reach the room behind it.
-PHYSICS_XFAIL = {1}
+TIMING = {"engine", "wall_time_s"}
 
 
-def _cases():
-    for seed in SEEDS:
-        yield pytest.param(seed, "grid", id=f"{seed}-grid")
-        marks = [pytest.mark.xfail(strict=True, reason="one-way gap in the physics world (see PHYSICS_XFAIL)")] \
-            if seed in PHYSICS_XFAIL else []
-        yield pytest.param(seed, "physics", id=f"{seed}-physics", marks=marks)
 
-
-@pytest.mark.parametrize(("seed", "engine"), list(_cases()))
-def test_random_geometric_plan_is_covered(seed, engine):
+def scenario(seed: int) -> RunConfig:
+    rng = random.Random(1000 + seed)
     plan = random_geometric(seed)
-    k = 1 + seed % 4
+    k = rng.randint(1, 4)
     starts = resolve_starts(plan, k, {})
-    cfg = RunConfig(plan=plan, starts=starts, map_name=plan.name, engine=engine,
-                    max_ticks=40 * plan.rows * plan.cols)
-    res = run(cfg, engine=PhysicsWorld(plan) if engine == "physics" else None)
-    r = res.report
-    assert r["complete"], (f"{plan.name} ({plan.rows}x{plan.cols}, {len(plan.edge_blocked)} thin-wall pairs) "
-                           f"K={k} {engine}: {len(r['uncovered'])} uncovered, e.g. {r['uncovered'][:5]}; "
-                           f"statuses {[x['status'] for x in r['robots'].values()]}")
-    assert all(x["status"] in ("done", "stopped") for x in r["robots"].values())
+    kills = [Kill(r, rng.randint(1, 150)) for r in rng.sample(sorted(starts), rng.randint(0, k - 1))]
+    adds = [Add(str(k + 1), rng.randint(1, 120))] if rng.random() < 0.4 else []
+    return RunConfig(plan=plan, starts=starts, map_name=plan.name, kills=kills, adds=adds,
+                     max_ticks=40 * plan.rows * plan.cols)
 
 
-def test_some_plans_have_thin_walls_and_non_convex_obstacles():
-    """The generator really produces the hard cases."""
-    plans = [random_geometric(s) for s in SEEDS]
-    assert sum(1 for p in plans if p.edge_blocked) >= 4
+def assert_same_run(cfg: RunConfig) -> dict:
+    grid = run(cfg).report
+    cfg.engine = "physics"
+    phys = run(cfg, engine=PhysicsWorld(cfg.plan)).report
+    where = f"{cfg.map_name} K={len(cfg.starts)} kills={cfg.kills} adds={cfg.adds}"
+    assert grid["complete"] and phys["complete"], (where, grid["uncovered"][:5], phys["uncovered"][:5])
+    for rid, g in grid["robots"].items():
+        p = phys["robots"][rid]
+        assert (p["path"], p["status"], p["bumps"]) == (g["path"], g["status"], g["bumps"]), (where, rid)
+    assert {k: v for k, v in phys.items() if k not in TIMING} == {k: v for k, v in grid.items() if k not in TIMING}
+    return grid
+
+
+@pytest.mark.parametrize("k", [1, 2, 3, 4])
+def test_paper_plan_physics_run_equals_grid_run(k):
+    plan = load("paper")
+    starts = resolve_starts(plan, k, {})
+    report = assert_same_run(RunConfig(plan=plan, starts=starts, map_name="paper", max_ticks=20000))
+    assert report["coverable_cells"] == 1119
+
+
+@pytest.mark.parametrize("seed", range(60))
+def test_random_geometric_plan_physics_run_equals_grid_run(seed):
+    assert_same_run(scenario(seed))
+
+
+def test_the_random_plans_have_the_hard_cases():
+    """The generator really produces what the identical-runs test claims to cover."""
     from misc_world.physics import _is_convex
 
+    plans = [random_geometric(s) for s in range(60)]
+    assert sum(1 for p in plans if p.edge_blocked) >= 10  # thin walls and stubs between free cells
     assert any(not _is_convex(tuple(poly)) for p in plans for poly in p.geometry.polygons)
+    assert any(len(poly) == 24 for p in plans for poly in p.geometry.polygons)  # discs
+    bumps = sum(len(p.bump_travel) - sum(bin(int(b)).count("1") for b in p.felt[~p.blocked].tolist()) for p in plans)
+    assert bumps > 1000  # blocked moves a robot at rest does not feel: found by a bump
