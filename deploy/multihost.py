@@ -136,9 +136,9 @@ def configs(security: str, work: Path, h0: str, robots: list[str]) -> tuple[str,
 # A child (run inside a namespace): the store's grid and version vector, as JSON on stdout.
 SNAPSHOT_CHILD = r"""
 import base64, json, sys, zenoh
-from misc_mapstore import wire
-from misc_mapstore.keys import Keys
-from misc_mapstore.messages import SyncReply, SyncRequest
+from misc_mapstore.protocol import codec as wire
+from misc_mapstore.protocol.keys import Keys
+from misc_mapstore.protocol.messages import SyncReply, SyncRequest
 conf, run = sys.argv[1], sys.argv[2]
 s = zenoh.open(zenoh.Config.from_file(conf))
 try:
@@ -156,6 +156,30 @@ try:
     print(json.dumps(out))
 finally:
     s.close()
+"""
+
+
+# A child (run inside a namespace): polls ``misc/<run>/<leaf>`` with plain gets (no payload) until a reply
+# that is JSON arrives or ``timeout`` s pass; prints {"reply": <the JSON>} or {"reply": null}.
+QUERY_CHILD = r"""
+import json, sys, time, zenoh
+conf, run, leaf, timeout = sys.argv[1], sys.argv[2], sys.argv[3], float(sys.argv[4])
+s = zenoh.open(zenoh.Config.from_file(conf))
+out = None
+try:
+    end = time.monotonic() + timeout
+    while out is None and time.monotonic() < end:
+        for r in s.get(f"misc/{run}/{leaf}", timeout=1.0):
+            if r.ok is not None:
+                try:
+                    out = json.loads(r.ok.payload.to_string())
+                except ValueError:
+                    pass
+        if out is None:
+            time.sleep(0.2)
+finally:
+    s.close()
+print(json.dumps({"reply": out}))
 """
 
 
@@ -288,6 +312,21 @@ class Deployment:
     def child(self, host: str, script: str, *args: str, timeout: float = 60.0) -> subprocess.CompletedProcess:
         return self.net.run(host, [sys.executable, "-c", script, *args], timeout=timeout)
 
+    def start_query(self, leaf: str, identity: str = "ctl", timeout: float = 150.0,
+                    host: str = "h0") -> subprocess.Popen:
+        """A child on ``host`` asking ``misc/<run>/<leaf>`` as ``identity`` until a JSON reply comes
+        (e.g. ``report``, at the latest while the world lingers after the run); see :meth:`query_result`."""
+        return self.net.popen(host, [sys.executable, "-c", QUERY_CHILD, self.files[identity], self.run, leaf,
+                                     f"{timeout:g}"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+
+    @staticmethod
+    def query_result(p: subprocess.Popen, timeout: float = 180.0):
+        """The JSON reply a :meth:`start_query` child got (None: no reply)."""
+        out, err = p.communicate(timeout=timeout)
+        if p.returncode != 0 or not out.strip():
+            raise RuntimeError(f"query child failed ({p.returncode}): {err[-2000:]}")
+        return json.loads(out.strip().splitlines()[-1])["reply"]
+
     def store_snapshot(self, identity: str = "ctl"):
         """(grid as a rows x cols uint8 array, version vector) from the store, asked from h0."""
         import numpy as np
@@ -303,8 +342,8 @@ class Deployment:
         """Every dumped replica against the store's ``grid`` and version vector."""
         import numpy as np
 
-        from misc_mapstore import wire
-        from misc_mapstore.lattice import Snapshot
+        from misc_mapstore.protocol import codec as wire
+        from misc_mapstore.protocol.lattice import Snapshot
 
         out: dict[str, ReplicaCheck] = {}
         for r, path in self.dumps.items():

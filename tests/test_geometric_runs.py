@@ -12,11 +12,12 @@ import random
 
 import pytest
 
+from misc_world.core.spec import Add, Kill
+from misc_world.engines.physics import PhysicsWorld
 from misc_world.floorplan import load
-from misc_world.inprocess import Add, Kill, RunConfig, run
-from misc_world.mapgen import random_geometric
-from misc_world.physics import PhysicsWorld
-from misc_world.starts import resolve_starts
+from misc_world.floorplan.mapgen import random_geometric
+from misc_world.floorplan.starts import resolve_starts
+from misc_world.launch.inprocess import RunConfig, run
 
 TIMING = {"engine", "wall_time_s"}
 
@@ -61,7 +62,7 @@ def test_random_geometric_plan_physics_run_equals_grid_run(seed):
 
 def test_the_random_plans_have_the_hard_cases():
     """The generator really produces what the identical-runs test claims to cover."""
-    from misc_world.physics import _is_convex
+    from misc_world.engines.physics import _is_convex
 
     plans = [random_geometric(s) for s in range(60)]
     assert sum(1 for p in plans if p.edge_blocked) >= 10  # thin walls and stubs between free cells

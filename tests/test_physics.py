@@ -8,11 +8,12 @@ import random
 import numpy as np
 import pytest
 
-from misc_mapstore.messages import SIDES, STEPS, Action
+from misc_mapstore.protocol.cells import SIDES, STEPS
+from misc_mapstore.protocol.messages import Action
+from misc_world.engines.grid import GridWorld
+from misc_world.engines.physics import PhysicsWorld, blocked_rects
 from misc_world.floorplan import parse_ascii
-from misc_world.gridworld import GridWorld
-from misc_world.physics import PhysicsWorld, blocked_rects
-from misc_world.plan import FloorPlan
+from misc_world.floorplan.plan import FloorPlan
 
 F, L, R, W = Action.FORWARD, Action.LEFT, Action.RIGHT, Action.WAIT
 
@@ -411,8 +412,8 @@ def test_every_move_the_physics_makes_is_the_ground_truths_both_ways(plan_name) 
     """From every free cell in every direction the pymunk body moves exactly where the ground truth
     says it can (both ways or neither: no one-way gap), never leaves the free cells, and feels at rest
     exactly what the grid engine feels."""
-    from misc_world.gridworld import GridWorld
-    from misc_world.mapgen import random_geometric
+    from misc_world.engines.grid import GridWorld
+    from misc_world.floorplan.mapgen import random_geometric
 
     plan = paper_plan() if plan_name == "paper" else random_geometric(int(plan_name.rsplit("-", 1)[1]))
     grid = GridWorld(plan)
@@ -442,7 +443,7 @@ def test_shell_bumps_on_a_corner_off_the_front_switch() -> None:
     """A corner grazing the shoulder (about 60 degrees off the heading) stops the move at once
     instead of jamming the robot against it."""
     from misc_world.floorplan import build_plan
-    from misc_world.plan import Geometry
+    from misc_world.floorplan.plan import Geometry
 
     s = 20.0
     corner = (2.3 * s, 1.9 * s)

@@ -37,9 +37,9 @@ from pathlib import Path
 
 import numpy as np
 
-from misc_mapstore.lattice import Cell
+from misc_mapstore.protocol.cells import Cell
 from misc_world.floorplan.errors import MapError, read_map_text
-from misc_world.plan import (
+from misc_world.floorplan.plan import (
     BODY_FRACTION,
     BUMPER_TRAVEL,
     TOUCH_EPS,

@@ -21,7 +21,7 @@ from pathlib import Path
 import numpy as np
 
 from misc_world.floorplan.errors import MapError, read_map_text
-from misc_world.plan import FloorPlan, cell_size_for
+from misc_world.floorplan.plan import FloorPlan, cell_size_for
 
 DEFAULT_ROBOT_DIAMETER = 0.18  # metres: cells of 0.2 m
 REQUIRED_KEYS = ("image", "resolution", "origin", "negate", "occupied_thresh", "free_thresh")
