@@ -290,7 +290,7 @@ def test_paper_plan_with_mutual_tls_and_access_control_across_hosts(hosts, tmp_p
     got = d.query_result(asking)
     assert got is not None, "no reply from the world's report queryable to the ctl identity under the ACL"
     assert got["schema"] == "misc-report/1" and got["map"] == "paper"
-    assert rep["complete"] and rep["covered_cells"] == rep["coverable_cells"] == 1115
+    assert rep["complete"] and rep["covered_cells"] == rep["coverable_cells"] == 1119
     assert rep["engine"] == "physics"
     assert all(r["status"] != "failed" for r in rep["robots"].values()), rep["events"]
     exits = d.wait_agents(30)

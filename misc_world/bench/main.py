@@ -114,11 +114,11 @@ def _engines_table(console: Console, command: str, rows: list[dict]) -> None:
             continue
         g, p = r["grid"], r["physics"]
         mk = g["makespan"]
-        t.add_row(r["map"], str(g["coverable"]), str(r["k"]), _fmt_pct(g["repetition"]), _fmt_pct(p["repetition"]),
-                  _fmt_num(mk), _fmt_num(p["makespan"]),
+        t.add_row(r["map"], str(g["coverable"]), str(r["k"]), fmt_pct(g["repetition"]), fmt_pct(p["repetition"]),
+                  fmt_num(mk), fmt_num(p["makespan"]),
                   f"{mk / g['lower_bound']:.2f}" if mk and g["lower_bound"] else "-", str(p["bumps"]),
                   "yes" if r["same"] else "[red]NO[/red]", f"{p['wall_s']:.1f}")
-    _show(console, t, command)
+    show_table(console, t, command)
 
 
 def misc_task(map_name: str, k: int, policy: str, max_ticks: int | None) -> dict:
