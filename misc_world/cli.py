@@ -101,7 +101,10 @@ def _cmd_run(args: argparse.Namespace) -> int:
         rc = world.run_main(args)
     finally:
         if child is not None:
-            ros2_launch.stop_child(child)
+            child_rc = ros2_launch.stop_child(child)
+    if child is not None and (why := ros2_launch.failure(child_rc, args)):
+        sys.stderr.write(f"misc-world: {why}\n")
+        return max(int(rc or 0), 1)
     return int(rc or 0)
 
 

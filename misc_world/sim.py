@@ -178,6 +178,7 @@ def run_distributed(args) -> int:
     old = {s: signal.signal(s, lambda *_: stop.set()) for s in (signal.SIGINT, signal.SIGTERM)}
     session = None
     report = None
+    ros2_rc = None
     final_grid = None
     viz = None
     try:
@@ -288,7 +289,7 @@ def run_distributed(args) -> int:
             watcher.changed.clear()
     finally:
         if report is not None:  # misc-ros2 writes its final frame (the store's map) and ends by itself
-            ros2_launch.wait_done(procs.procs.get("ros2"))
+            ros2_rc = ros2_launch.wait_done(procs.procs.get("ros2"))
         if session is not None:
             if report is not None and getattr(args, "figure", None):
                 final_grid = _store_grid(session, Keys(run), plan.rows, plan.cols)
@@ -313,6 +314,9 @@ def run_distributed(args) -> int:
         Path(args.report).write_text(json.dumps(report, indent=1) + "\n")
     if getattr(args, "figure", None):
         _write_figure(args.figure, plan, final_grid, report)
+    if ros2_launch.wanted(args) and (why := ros2_launch.failure(ros2_rc, args)):
+        print(f"misc-sim: {why} (log {log_dir / 'ros2.log'})", file=sys.stderr)
+        return 1
     if report.get("complete"):
         if own_logs:
             shutil.rmtree(log_dir, ignore_errors=True)

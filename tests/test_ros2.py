@@ -198,6 +198,23 @@ def test_humble_keys_and_domain_on_a_real_session():
         session.close()
 
 
+def test_launch_failure_reasons(tmp_path):
+    import argparse
+
+    from misc_world.ros2.launch import child_cmd, failure
+
+    done = tmp_path / "done.mcap"
+    done.write_bytes(b"")
+    ns = argparse.Namespace(mcap=str(done), ros2=False, map="paper", robot_diameter=None, ros_domain=4,
+                            ros_namespace="/x", ros_distro="humble", ros_rate=None, ros_map_rate=None, ros_scale=None)
+    assert failure(0, ns) is None
+    assert "did not end" in failure(None, ns) and "exited 3" in failure(3, ns)
+    assert "wrote no" in failure(0, argparse.Namespace(mcap=str(tmp_path / "missing.mcap")))
+    cmd = child_cmd(ns, ["tcp/127.0.0.1:1"], "R")
+    assert cmd[cmd.index("--ros-domain") + 1] == "4" and cmd[cmd.index("--ros-distro") + 1] == "humble"
+    assert "--no-topics" in cmd and cmd[cmd.index("--mcap") + 1] == str(done)
+
+
 def _xy(path) -> list[float]:
     return [v for p in path.poses for v in (p.pose.position.x, p.pose.position.y)]
 

@@ -49,6 +49,20 @@ def child_cmd(args: argparse.Namespace, connect: list[str], run: str, *, linger:
     return [sys.executable, "-c", code, *a]
 
 
+def failure(rc: int | None, args: argparse.Namespace) -> str | None:
+    """Why the ROS 2 view the user asked for failed (None: it did not): the launchers then exit 1."""
+    import os
+
+    if rc is None:
+        return "misc-ros2 did not end after the run"
+    if rc != 0:
+        return f"misc-ros2 exited {rc}"
+    mcap = getattr(args, "mcap", None)
+    if mcap and not os.path.isfile(mcap):
+        return f"misc-ros2 wrote no {mcap}"
+    return None
+
+
 def wait_ready(session, run: str, timeout: float = READY_S) -> bool:
     """Until misc-ros2's liveliness token ``misc/<run>/ros2`` is there (its subscriptions are up)."""
     from misc_world.ros2.node import ready_key
