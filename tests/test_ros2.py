@@ -135,6 +135,10 @@ def test_occupancy_values_and_frame():
 
 
 def test_view_is_throttled_and_finishes_with_the_report():
+    from misc_world.core import TICK_SECONDS
+    from misc_world.ros2 import view as view_mod
+
+    assert view_mod.TICK_SECONDS == TICK_SECONDS
     ros, geo, topics = Ros("jazzy"), Geometry(4, 4, 0.2), Topics("/misc")
     view = RunView(ros, geo, topics, rate=10.0, map_rate=2.0, clock=lambda: 0.0)  # frames cost nothing
     grid = np.zeros((4, 4), dtype=np.uint8)

@@ -1,6 +1,6 @@
 """The ROS 2 view of a run as pure state: what the run did (robots' observations, the shared map, the
-world's progress and report) in, serialised ROS 2 messages out.  No Zenoh, no files, no clock of its
-own (the caller passes the wall time; the stamps are the run's clock).
+world's progress and report) in, serialised ROS 2 messages out.  No Zenoh, no files; the caller
+passes the wall time, the stamps are the run's clock, and ``clock`` only meters what frames cost.
 
 Topics (namespace ``ns``, default ``/misc``):
 
@@ -11,7 +11,6 @@ Topics (namespace ``ns``, default ``/misc``):
 | ``ns/robot_<id>/path`` | ``nav_msgs/msg/Path`` | with the map, for robots whose path grew, and at the end (the report's paths) |
 | ``ns/coverage`` | ``std_msgs/msg/Float64MultiArray`` | ``[coverage, repetition]`` (covered / coverable cells; repeated moves / moves, as the report's ``repetition_rate``) at most ``rate`` per second while it changes, and at the end (the report's figures) |
 
-``clock`` (default ``time.perf_counter``) only measures what building the map and path frames costs.
 Stamps are the run's clock: tick x ``TICK_SECONDS`` (0.5 s), so a recording replays at the run's
 simulated pace whatever the wall time.  Positions are cell centres (``msgs.Geometry``).
 """
@@ -26,7 +25,7 @@ import numpy as np
 
 from misc_world.ros2 import msgs, rmw
 
-TICK_SECONDS = 0.5  # misc_world.core.TICK_SECONDS (not imported: this package must not pull the core in)
+TICK_SECONDS = 0.5  # misc_world.core.TICK_SECONDS (a test checks; not imported: the view needs no world core)
 
 
 @dataclass(frozen=True)
