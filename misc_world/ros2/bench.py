@@ -2,7 +2,8 @@
 
 The same ``misc-sim`` run (map, robots, seed, the physics world by default) is timed with no ROS 2
 view, with ``--ros2`` (misc-ros2 publishing on rmw_zenoh keys), with ``--mcap FILE`` and with both;
-the modes are interleaved, ``--repeat`` runs each (one warm-up round first, not counted).  Two times
+the modes are interleaved (each round in a rotated order), ``--repeat`` runs each (one warm-up round
+first, not counted).  Two times
 per run:
 
 - ``run``: the world's own wall time of the run (the report's ``wall_time_s``: first tick to the
@@ -85,7 +86,8 @@ def main(argv: list[str] | None = None) -> int:
     with tempfile.TemporaryDirectory(prefix="misc-ros2-bench-") as d:
         tmp = Path(d)
         for rnd in range(args.repeat + 1):
-            for m in modes:
+            k = rnd % len(modes)  # each round starts with another mode: no mode always runs first
+            for m in modes[k:] + modes[:k]:
                 t = one_run(base, MODES[m], tmp, f"{m}-{rnd}")
                 if rnd > 0:
                     times[m].append(t)
