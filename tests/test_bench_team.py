@@ -6,8 +6,8 @@ import json
 
 import pytest
 
-from misc_world.bench import main
-from misc_world.bench_team import map_specs, parse_variant
+from misc_world.bench.main import main
+from misc_world.bench.team import map_specs, parse_variant
 
 
 @pytest.mark.timeout(600)

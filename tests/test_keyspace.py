@@ -8,7 +8,7 @@ import time
 from conftest import wait_until
 from test_distributed import system  # noqa: F401 - the fixture
 
-from misc_world.world import PROGRESS_LOG_S, known_coverage, progress_line
+from misc_world.node.node import PROGRESS_LOG_S, known_coverage, progress_line
 
 
 def test_known_coverage_and_progress_line():
@@ -47,7 +47,7 @@ def test_ctl_watch_prints_every_message_of_a_run_as_json_lines(system, procs):  
     s.start_store()
     s.connect()
     s.start_world()
-    w = procs.start("watch", module_cmd("misc_world.ctl", "--connect", s.ep, "--run", s.run, "watch"))
+    w = procs.start("watch", module_cmd("misc_world.launch.ctl", "--connect", s.ep, "--run", s.run, "watch"))
     wait_until(lambda: "misc-ctl: watching misc/" in procs.log("watch"), 30, what="watch to subscribe")
     for r in ("1", "2"):
         s.start_agent(r)
@@ -72,9 +72,10 @@ def test_ctl_watch_prints_every_message_of_a_run_as_json_lines(system, procs):  
 
 
 def test_jsonview_describes_every_kind_of_payload():
-    from misc_mapstore import jsonview, wire
-    from misc_mapstore.lattice import Delta, Snapshot
-    from misc_mapstore.messages import SyncReply
+    from misc_mapstore import jsonview
+    from misc_mapstore.protocol import codec as wire
+    from misc_mapstore.protocol.lattice import Delta, Snapshot
+    from misc_mapstore.protocol.messages import SyncReply
 
     snap = Snapshot(2, 3, bytes([0, 1, 2, 3, 3, 0]), {"1": 4})
     assert jsonview.grid_text(snap.cells, 2, 3) == ["012", "330"]

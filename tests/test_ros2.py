@@ -19,10 +19,10 @@ import zenoh
 from conftest import module_cmd, port_open, wait_until
 from zenoh.ext import Int64, z_deserialize
 
-from misc_mapstore import wire
-from misc_mapstore.keys import Keys
-from misc_mapstore.lattice import COVERED, OBSTACLE, PLANNED, UNKNOWN
-from misc_mapstore.messages import SyncReply, SyncRequest
+from misc_mapstore.protocol import codec as wire
+from misc_mapstore.protocol.keys import Keys
+from misc_mapstore.protocol.lattice import COVERED, OBSTACLE, PLANNED, UNKNOWN
+from misc_mapstore.protocol.messages import SyncReply, SyncRequest
 from misc_mapstore.zenoh_cfg import session_config
 from misc_world.floorplan import load
 from misc_world.ros2 import msgs, rmw
@@ -228,7 +228,8 @@ def _flat(geo: Geometry, cells) -> list[float]:
 
 
 def test_bad_options_are_one_line_and_status_2(tmp_path, capsys):
-    from misc_world import cli, sim
+    from misc_world.launch import sim
+    from misc_world.node import cli
     from misc_world.ros2 import node
 
     ep = ["--connect", "tcp/127.0.0.1:1"]
@@ -316,7 +317,7 @@ def test_run_on_rmw_zenoh_keys_and_in_the_worlds_mcap(procs, tmp_path, port):
     plan = load(map_spec)
     mcap = tmp_path / "world.mcap"
     report_path = tmp_path / "report.json"
-    procs.start("store", module_cmd("misc_mapstore.store", "--listen", ep, "--run", run, "--map", map_spec))
+    procs.start("store", module_cmd("misc_world.launch.mapstore", "--listen", ep, "--run", run, "--map", map_spec))
     wait_until(lambda: port_open(port), 20, what="the store's router")
     session = zenoh.open(session_config("client", connect=[ep]))
     col = Collector(session)
@@ -328,7 +329,7 @@ def test_run_on_rmw_zenoh_keys_and_in_the_worlds_mcap(procs, tmp_path, port):
             return any(r.ok is not None for r in session.liveliness().get(f"misc/{run}/ros2", timeout=1.0))
 
         wait_until(ready, 30, what="misc-ros2's ready token")
-        world = procs.start("world", module_cmd("misc_world.cli", "run", "--map", map_spec, "--connect", ep,
+        world = procs.start("world", module_cmd("misc_world.node.cli", "run", "--map", map_spec, "--connect", ep,
                                                 "--run", run, "--robots", "2", "--engine", "grid",
                                                 "--report", str(report_path), "--mcap", str(mcap)))
         wait_until(lambda: any(r.ok is not None for r in session.liveliness().get(keys.world_token, timeout=1.0)),
@@ -423,7 +424,7 @@ def test_sim_ros2_and_mcap(procs, tmp_path):
     cell on a path covered, nothing else), its grid the report's grid."""
     mcap = tmp_path / "sim.mcap"
     report_path = tmp_path / "sim.json"
-    p = procs.start("sim", module_cmd("misc_world.sim", "--map", "tee1", "--robots", "2", "--world-engine", "grid",
+    p = procs.start("sim", module_cmd("misc_world.launch.sim", "--map", "tee1", "--robots", "2", "--world-engine", "grid",
                                       "--ros2", "--mcap", str(mcap), "--ros-namespace", "/cov",
                                       "--report", str(report_path), "--log-dir", str(tmp_path / "logs"),
                                       "--quiet", "--timeout", "150"))

@@ -7,10 +7,10 @@ import os
 import msgpack
 import pytest
 
-from misc_mapstore import wire
-from misc_mapstore.lattice import Delta, Replica
-from misc_mapstore.messages import SyncRequest
-from misc_mapstore.persist import (
+from misc_mapstore.protocol import codec as wire
+from misc_mapstore.protocol.lattice import Delta, Replica
+from misc_mapstore.protocol.messages import SyncRequest
+from misc_mapstore.store.persist import (
     FILE_HEADER_SIZE,
     LOG_NAME,
     SNAPSHOT_NAME,
@@ -18,7 +18,7 @@ from misc_mapstore.persist import (
     read_records,
     record,
 )
-from misc_mapstore.store import MapStore
+from misc_mapstore.store.service import MapStore
 
 R, C = 8, 10
 
@@ -124,7 +124,7 @@ def test_periodic_compaction(tmp_path):
 
 
 def test_cli_errors_exit_2(tmp_path, capsys):
-    from misc_mapstore.store import main
+    from misc_mapstore.store.service import main
 
     assert main(["--rows", "0", "--cols", "3"]) == 2
     assert main([]) == 2

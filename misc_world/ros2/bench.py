@@ -50,7 +50,7 @@ def one_run(base: list[str], extra: list[str], tmp: Path, tag: str) -> tuple[flo
     report = tmp / f"{tag}.json"
     mcap = tmp / f"{tag}.mcap"
     logs = tmp / f"{tag}-logs"
-    cmd = [sys.executable, "-m", "misc_world.sim", *base, "--quiet", "--report", str(report),
+    cmd = [sys.executable, "-m", "misc_world.launch.sim", *base, "--quiet", "--report", str(report),
            "--log-dir", str(logs), *[a.replace("{mcap}", str(mcap)) for a in extra]]
     cpu0 = _children_cpu()
     t0 = time.perf_counter()

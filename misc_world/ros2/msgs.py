@@ -26,7 +26,7 @@ from functools import cached_property
 
 import numpy as np
 
-from misc_mapstore.lattice import COVERED, OBSTACLE, PLANNED, UNKNOWN
+from misc_mapstore.protocol.lattice import COVERED, OBSTACLE, PLANNED, UNKNOWN
 from misc_world.ros2 import rmw
 
 OCCUPANCY = {UNKNOWN: -1, PLANNED: 20, COVERED: 0, OBSTACLE: 100}

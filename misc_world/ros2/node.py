@@ -37,7 +37,7 @@ READY_LINE = "misc-ros2: ready"
 
 
 def ready_key(run: str) -> str:
-    from misc_mapstore.keys import Keys
+    from misc_mapstore.protocol.keys import Keys
 
     return f"{Keys(run).root}/ros2"
 
@@ -136,8 +136,8 @@ class Ros2Node:
 
     def __init__(self, session, run: str, plan, *, ros, geo, topics, publish: bool, mcap: str | None,
                  rate: float, map_rate: float, domain: int) -> None:
-        from misc_mapstore.keys import Keys
-        from misc_mapstore.replica_sync import MapClient
+        from misc_mapstore.protocol.keys import Keys
+        from misc_mapstore.replica import MapClient
         from misc_world.ros2.publish import RmwZenohPublisher
         from misc_world.ros2.record import McapRecorder
         from misc_world.ros2.view import RunView
@@ -174,8 +174,8 @@ class Ros2Node:
     # -- input ----------------------------------------------------------------------------------
 
     def drain(self) -> None:
-        from misc_mapstore import wire
-        from misc_mapstore.messages import Observation, Progress
+        from misc_mapstore.protocol import codec as wire
+        from misc_mapstore.protocol.messages import Observation, Progress
 
         while True:
             try:
@@ -288,7 +288,7 @@ def _open_session(args):
 
 
 def run(args: argparse.Namespace) -> int:
-    from misc_mapstore.keys import valid_run_id
+    from misc_mapstore.protocol.keys import valid_run_id
     from misc_world.floorplan import MapError, load
     from misc_world.ros2.msgs import Ros
     from misc_world.ros2.view import Topics

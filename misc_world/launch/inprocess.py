@@ -1,0 +1,225 @@
+"""The in-process lockstep engine: K planners and one world in one process (tests, benchmarks).
+
+Each tick every live robot's planner sees the map as it stood at the start of the tick, plus the
+announcements the other robots made with their previous action (exactly what an agent process sees
+over Zenoh in lockstep); all writes are merged after every robot has decided; then the engine moves
+the bodies.  Deterministic: the same inputs give the same report.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+
+from misc_agent.planner import Planner
+from misc_mapstore.protocol.cells import Cell, robot_order
+from misc_mapstore.protocol.lattice import Grid
+from misc_mapstore.protocol.messages import Announce
+from misc_world.core.metrics import RunRecorder
+from misc_world.core.spec import Add, Kill, RunSpec
+from misc_world.core.world import RobotAction, WorldCore, run_tick
+from misc_world.engines.engine import Engine
+from misc_world.engines.grid import GridWorld
+from misc_world.floorplan.plan import FloorPlan
+
+
+@dataclass
+class RunConfig:
+    plan: FloorPlan
+    starts: dict[str, Cell]
+    map_name: str = "map"
+    policy: str = "rejoin"
+    seed: int = 0
+    kills: Sequence[Kill] = ()
+    adds: Sequence[Add] = ()
+    max_ticks: int = 100_000
+    engine: str = "grid"
+    planner_options: dict = field(default_factory=dict)
+    grace_ticks: int | None = None  # ticks allowed after coverage completes for robots to end
+
+
+@dataclass
+class RunResult:
+    report: dict
+    grid: Grid
+    gates: dict[str, list[Cell]]
+    phases: dict[str, str]
+
+
+def run(cfg: RunConfig, *, engine: Engine | None = None,
+        on_tick: Callable[[int, WorldCore, Grid, dict[str, Planner]], None] | None = None) -> RunResult:
+    """Run one whole coverage run in this process and return its report."""
+    from misc_world.floorplan.starts import pick_add_cell, start_heading
+
+    t0 = time.perf_counter()
+    plan = cfg.plan
+    if engine is None:
+        engine = GridWorld(plan)
+    rec = RunRecorder(plan, map_name=cfg.map_name, engine=cfg.engine, clock="lockstep", seed=cfg.seed,
+                      policy=cfg.policy)
+    core = WorldCore(plan, engine, rec)
+    grid = Grid(plan.rows, plan.cols)
+    planners: dict[str, Planner] = {}
+    announces: dict[str, Announce] = {}
+
+    def join(robot: str, cell: Cell, initial: bool) -> None:
+        heading = start_heading(plan, cell)
+        core.spawn(robot, cell, heading, initial=initial)
+        planners[robot] = Planner(robot, plan.rows, plan.cols, start=cell, policy=cfg.policy,
+                                  **cfg.planner_options)
+
+    for robot, cell in sorted(cfg.starts.items(), key=lambda kv: robot_order(kv[0])):
+        join(robot, cell, True)
+    kills: dict[int, list[str]] = {}
+    for k in cfg.kills:
+        kills.setdefault(k.tick, []).append(k.robot)
+    adds: dict[int, list[Add]] = {}
+    for a in cfg.adds:
+        adds.setdefault(a.tick, []).append(a)
+
+    def due() -> None:
+        t = core.tick
+        for robot in kills.get(t, ()):
+            core.fail(robot, "kill")
+        for a in adds.get(t, ()):
+            if a.robot in core.slots:
+                rec.event(t, "add-refused", a.robot, reason="id already in the run")
+                continue
+            occupied = set(engine.occupied().values())
+            cell = a.cell if a.cell is not None else pick_add_cell(plan, occupied, rec.covered)
+            if cell in occupied or not plan.is_free(cell):
+                rec.event(t, "add-refused", a.robot, reason=f"cell {list(cell)} blocked or occupied")
+                continue
+            join(a.robot, cell, False)
+
+    def decide() -> dict[str, RobotAction]:
+        """Every live robot plans on the map as it stood at the start of the tick; then the writes merge."""
+        live = core.live()
+        failed = frozenset(r for r in core.slots if r not in live)
+        decisions = {r: planners[r].step(core.observation(r), grid, announces, failed) for r in live}
+        actions = {}
+        for robot, d in decisions.items():
+            if d.writes:
+                grid.apply(d.writes)
+            a = planners[robot].announce(d)
+            announces[robot] = a
+            actions[robot] = RobotAction(d.action, a, 0, d.fallback, d.events)
+        return actions
+
+    while run_tick(core, due, decide, max_ticks=cfg.max_ticks, grace_ticks=cfg.grace_ticks):
+        if on_tick is not None:
+            on_tick(core.tick, core, grid, planners)
+    report = rec.report(time.perf_counter() - t0)
+    return RunResult(report, grid, {r: list(p.gates) for r, p in planners.items()},
+                     {r: p.phase for r, p in planners.items()})
+
+
+
+# -- the summary table ------------------------------------------------------------------------------
+
+
+def summary_table(report: dict) -> str:
+    """A plain-text summary of a report (per robot and totals)."""
+    lines = []
+    hdr = f"{'robot':>6} {'moves':>7} {'new':>6} {'turns':>6} {'bumps':>6} {'fallback':>8}  status"
+    lines.append(hdr)
+    lines.append("-" * len(hdr))
+    for rid, r in report["robots"].items():
+        lines.append(f"{rid:>6} {r['moves']:>7} {r['new_cells']:>6} {r['turns']:>6} {r['bumps']:>6} "
+                     f"{r.get('fallback_moves', 0):>8}  {r['status']}")
+    lines.append("-" * len(hdr))
+    mk = report["makespan_ticks"]
+    lb = report["lower_bound_moves"]
+    ratio = f"{mk / lb:.2f}x" if mk and lb else "-"
+    lines.append(
+        f"map {report['map']} ({report['grid']['rows']}x{report['grid']['cols']}), engine {report['engine']}, "
+        f"policy {report.get('policy', '-')}")
+    lines.append(
+        f"coverable {report['coverable_cells']}  covered {report['covered_cells']}  "
+        f"walled off {report['walled_off_cells']}  complete {'yes' if report['complete'] else 'NO'}")
+    lines.append(
+        f"total moves {report['total_moves']}  repetition {_repetition(report)}  "
+        f"makespan {mk if mk is not None else '-'} ticks  lower bound {lb} moves  ({ratio})")
+    if not report["complete"]:
+        lines.append(f"uncovered: {len(report['uncovered'])} cells, e.g. {report['uncovered'][:5]}")
+    return "\n".join(lines)
+
+
+def _repetition(report: dict) -> str:
+    """Both repetition figures: repeated moves / moves, and the paper's (moves - N) / N when complete."""
+    paper = report.get("paper_repetition_rate")
+    return (f"{report['repetition_rate'] * 100:.2f}% of moves (paper's (moves - N) / N: "
+            + ("-, incomplete" if paper is None else f"{paper * 100:.2f}%") + ")")
+
+
+def print_summary(report: dict, file=None) -> None:
+    """Print the summary with rich when the output is a terminal, plain text otherwise."""
+    file = file or sys.stdout
+    try:
+        from rich.console import Console
+        from rich.table import Table
+    except ImportError:  # pragma: no cover
+        print(summary_table(report), file=file)
+        return
+    console = Console(file=file, highlight=False, soft_wrap=True)
+    table = Table(title=f"MISC run on {report['map']} ({report['engine']} engine)")
+    for col in ("robot", "moves", "new cells", "turns", "bumps", "fallback", "status"):
+        table.add_column(col, justify="right" if col != "status" else "left")
+    for rid, r in report["robots"].items():
+        table.add_row(rid, str(r["moves"]), str(r["new_cells"]), str(r["turns"]), str(r["bumps"]),
+                      str(r.get("fallback_moves", 0)), r["status"])
+    console.print(table)
+    mk = report["makespan_ticks"]
+    lb = report["lower_bound_moves"]
+    console.print(
+        f"coverable {report['coverable_cells']}  covered {report['covered_cells']}  walled off "
+        f"{report['walled_off_cells']}  complete: {'yes' if report['complete'] else 'NO'}\n"
+        f"total moves {report['total_moves']}  repetition {_repetition(report)}  "
+        f"makespan {mk if mk is not None else '-'} ticks  lower bound {lb} moves"
+        + (f"  (makespan / lower bound {mk / lb:.2f})" if mk and lb else ""))
+    if not report["complete"]:
+        console.print(f"uncovered cells: {len(report['uncovered'])}, first {report['uncovered'][:8]}")
+
+
+def status_of(report: dict) -> int:
+    return 0 if report["complete"] else 1
+
+
+def run_from_args(args, spec: RunSpec) -> int:
+    """``misc-sim --engine grid ...``: run ``spec`` in this process, print, write the report (and figure)."""
+    plan = spec.plan
+    cfg = RunConfig(
+        plan=plan, starts=dict(spec.starts), map_name=spec.map_name, policy=args.policy, seed=args.seed,
+        kills=spec.kills, adds=spec.adds, max_ticks=args.max_ticks,
+    )
+    from misc_world.viz.run import hold_viewer, logger_from_args
+
+    logger = logger_from_args(args, plan, args.map)  # None unless --viewer/--connect-viewer/--serve-viewer/--rrd
+    try:
+        res = run(cfg, on_tick=logger)
+        if logger is not None:
+            logger.finish(res)
+            hold_viewer(logger)
+    finally:
+        if logger is not None:
+            logger.close()
+    report = res.report
+    if not args.quiet:
+        print_summary(report)
+    if args.report:
+        with open(args.report, "w") as f:
+            json.dump(report, f, indent=1)
+            f.write("\n")
+    if args.figure:
+        try:
+            from misc_world.viz.figure import render_figure
+
+            render_figure(args.figure, plan, res.grid.array, report, res.gates)
+        except Exception as e:  # the figure is a by-product: say so, keep the run's status
+            print(f"misc-sim: could not write the figure: {e}", file=sys.stderr)
+    return status_of(report)
+
+
