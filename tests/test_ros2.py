@@ -135,7 +135,7 @@ def test_occupancy_values_and_frame():
 
 
 def test_view_is_throttled_and_finishes_with_the_report():
-    from misc_world.core import TICK_SECONDS
+    from misc_world.core.world import TICK_SECONDS
     from misc_world.ros2 import view as view_mod
 
     assert view_mod.TICK_SECONDS == TICK_SECONDS

@@ -25,7 +25,7 @@ import numpy as np
 
 from misc_world.ros2 import msgs, rmw
 
-TICK_SECONDS = 0.5  # misc_world.core.TICK_SECONDS (a test checks; not imported: the view needs no world core)
+TICK_SECONDS = 0.5  # misc_world.core.world.TICK_SECONDS (a test checks; not imported: the view needs no world core)
 
 
 @dataclass(frozen=True)
