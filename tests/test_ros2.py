@@ -135,6 +135,10 @@ def test_occupancy_values_and_frame():
 
 
 def test_view_is_throttled_and_finishes_with_the_report():
+    from misc_world.core.world import TICK_SECONDS
+    from misc_world.ros2 import view as view_mod
+
+    assert view_mod.TICK_SECONDS == TICK_SECONDS
     ros, geo, topics = Ros("jazzy"), Geometry(4, 4, 0.2), Topics("/misc")
     view = RunView(ros, geo, topics, rate=10.0, map_rate=2.0, clock=lambda: 0.0)  # frames cost nothing
     grid = np.zeros((4, 4), dtype=np.uint8)
@@ -196,6 +200,23 @@ def test_humble_keys_and_domain_on_a_real_session():
         pub.close()
         sub.undeclare()
         session.close()
+
+
+def test_launch_failure_reasons(tmp_path):
+    import argparse
+
+    from misc_world.ros2.launch import child_cmd, failure
+
+    done = tmp_path / "done.mcap"
+    done.write_bytes(b"")
+    ns = argparse.Namespace(mcap=str(done), ros2=False, map="paper", robot_diameter=None, ros_domain=4,
+                            ros_namespace="/x", ros_distro="humble", ros_rate=None, ros_map_rate=None, ros_scale=None)
+    assert failure(0, ns) is None
+    assert "did not end" in failure(None, ns) and "exited 3" in failure(3, ns)
+    assert "wrote no" in failure(0, argparse.Namespace(mcap=str(tmp_path / "missing.mcap")))
+    cmd = child_cmd(ns, ["tcp/127.0.0.1:1"], "R")
+    assert cmd[cmd.index("--ros-domain") + 1] == "4" and cmd[cmd.index("--ros-distro") + 1] == "humble"
+    assert "--no-topics" in cmd and cmd[cmd.index("--mcap") + 1] == str(done)
 
 
 def _xy(path) -> list[float]:
