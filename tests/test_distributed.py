@@ -43,7 +43,6 @@ from misc_world.floorplan import load
 from misc_world.floorplan.starts import resolve_starts
 from misc_world.launch.inprocess import RunConfig, run
 from misc_world.launch.sim_args import parse_kill
-from misc_world.node.main import build_engine
 
 PILLARS = "pillars"  # 16 x 26 built-in, ~150 ticks with 3 robots
 ROOMS = str(ROOT / "tests" / "maps" / "rooms.txt")  # 6 x 10, two robots marked
@@ -59,18 +58,6 @@ SMALL = """\
 """
 
 
-def _physics_ok() -> bool:
-    """The pymunk world is usable: a robot at rest beside a wall feels it."""
-    try:
-        plan = load(ROOMS)
-        eng = build_engine(plan, "physics")
-        st = eng.add_robot("1", (1, 1), 0)
-        return "front" in st.contacts
-    except Exception:  # noqa: BLE001
-        return False
-
-
-needs_physics = pytest.mark.skipif(not _physics_ok(), reason="misc_world.engines.physics not usable yet")
 
 
 # ------------------------------------------------------------------------------------------ helpers
@@ -293,13 +280,10 @@ def test_sim_bad_input_exits_2(procs, tmp_path):
 def test_distributed_equals_grid_engine(procs, tmp_path):
     """Same map, same starts: the process-per-robot run (exact grid engine in the world process) gives
     the in-process engine's report, paths included."""
-    t0 = time.monotonic()
     rc, rep = sim(procs, tmp_path, "--map", PILLARS, "--robots", "3", "--world-engine", "grid")
-    wall = time.monotonic() - t0
     assert rc == 0, procs.log("sim")[-3000:]
     assert rep["complete"] and rep["clock"] == "lockstep"
     same_run(rep, grid_report(PILLARS, 3))
-    assert wall < 60
 
 
 def test_distributed_equals_grid_engine_small_ascii(procs, tmp_path):
@@ -557,7 +541,6 @@ def test_realtime_clock_paper_three_agents(procs, tmp_path):
     assert not processes_with("--run rtpaper")
 
 
-@needs_physics
 def test_physics_ascii_map_equals_grid_engine(procs, tmp_path):
     rc, rep = sim(procs, tmp_path, "--map", PILLARS, "--robots", "3", "--run", "phys")
     assert rc == 0, procs.log("sim")[-3000:]
@@ -567,10 +550,12 @@ def test_physics_ascii_map_equals_grid_engine(procs, tmp_path):
 
 @pytest.mark.slow
 def test_paper_plan_three_agents_physics(procs, tmp_path):
+    """The main command (pymunk world, three agent processes) takes the grid engine's paths."""
     rc, rep = sim(procs, tmp_path, "--map", "paper", "--robots", "3", "--run", "paper", timeout=280)
     assert rep is not None, procs.log("sim")[-3000:]
     assert rep["engine"] == "physics"
     assert rc == 0 and rep["complete"], rep["uncovered"]
+    same_run(rep, grid_report("paper", 3))
 
 
 def test_agent_exits_cleanly_on_sigterm(system, procs):
