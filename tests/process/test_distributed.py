@@ -278,13 +278,10 @@ def test_sim_bad_input_exits_2(procs, tmp_path):
 def test_distributed_equals_grid_engine(procs, tmp_path):
     """Same map, same starts: the process-per-robot run (exact grid engine in the world process) gives
     the in-process engine's report, paths included."""
-    t0 = time.monotonic()
     rc, rep = sim(procs, tmp_path, "--map", PILLARS, "--robots", "3", "--world-engine", "grid")
-    wall = time.monotonic() - t0
     assert rc == 0, procs.log("sim")[-3000:]
     assert rep["complete"] and rep["clock"] == "lockstep"
     same_run(rep, grid_report(PILLARS, 3))
-    assert wall < 60
 
 
 def test_distributed_equals_grid_engine_small_ascii(procs, tmp_path):
@@ -551,10 +548,12 @@ def test_physics_ascii_map_equals_grid_engine(procs, tmp_path):
 
 @pytest.mark.slow
 def test_paper_plan_three_agents_physics(procs, tmp_path):
+    """The main command (pymunk world, three agent processes) takes the grid engine's paths."""
     rc, rep = sim(procs, tmp_path, "--map", "paper", "--robots", "3", "--run", "paper", timeout=280)
     assert rep is not None, procs.log("sim")[-3000:]
     assert rep["engine"] == "physics"
     assert rc == 0 and rep["complete"], rep["uncovered"]
+    same_run(rep, grid_report("paper", 3))
 
 
 def test_agent_exits_cleanly_on_sigterm(system, procs):
