@@ -225,9 +225,9 @@ def _algorithm_parser() -> argparse.ArgumentParser:
     ap.add_argument("--bounce-mode", default="angle", choices=("angle", "axis"),
                     help="random-bounce turn model (misc_world.bench.baseline; default angle)")
     ap.add_argument("--no-baseline", action="store_true", help="skip the random-bounce baseline")
-    ap.add_argument("--geometric", type=int, default=6, metavar="N",
+    ap.add_argument("--geometric", type=int, default=None, metavar="N",
                     help="geometric plans run on both engines (the paper plan and N-1 seeded random ones; "
-                    "default 6, 0 to skip)")
+                    "default 6 with --maps all, else 0)")
     ap.add_argument("--json", metavar="FILE", help="also write every figure as JSON")
     return ap
 
@@ -327,8 +327,9 @@ def cmd_algorithm(rest: Sequence[str], console: Console) -> int:
         _paper_table(console, command, [(p, misc[("paper", 3, p)]) for p in policies])
 
     engines: list[dict] = []
-    if args.geometric > 0:
-        gmaps = ["paper"] + [f"random-geometric-{i}" for i in range(args.geometric - 1)]
+    n_geo = args.geometric if args.geometric is not None else (6 if args.maps == "all" else 0)
+    if n_geo > 0:
+        gmaps = ["paper"] + [f"random-geometric-{i}" for i in range(n_geo - 1)]
         engines = run_tasks([(engines_task, (m, k)) for m in gmaps for k in ks], args.jobs, "engines")
         _engines_table(console, command, engines)
 
