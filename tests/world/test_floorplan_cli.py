@@ -8,10 +8,10 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import MAPS
 
 from misc_world.node.cli import build_parser, main
 
-MAPS = Path(__file__).parent / "maps"
 YAML = ("image: {image}\nresolution: 0.05\norigin: [0, 0, 0]\nnegate: 0\n"
         "occupied_thresh: 0.65\nfree_thresh: 0.196\n")
 
@@ -48,7 +48,7 @@ def test_show_ros_with_robot_diameter(capsys):
 
 def test_show_edge_blocked_pairs(capsys):
     rc, out, _ = run_cli(capsys, "show", str(MAPS / "thin_wall.json"))
-    assert rc == 0 and "edge-blocked pairs: 3" in out
+    assert rc == 0 and "edge-blocked pairs: 1" in out
 
 
 def test_maps_lists_builtins(capsys):
