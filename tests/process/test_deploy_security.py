@@ -423,8 +423,11 @@ def test_operator_explores_the_run_with_a_wildcard(deployment: Deployment) -> No
                                 lambda q, leaf=leaf: q.reply(f"misc/{RUN}/{leaf}", leaf.encode()))
     ctl, r1 = deployment.client("ctl"), deployment.client("robot-1")
     time.sleep(SETTLE)
-    got = sorted(replies(ctl, f"misc/{RUN}/**"))
-    assert got == [b"ctl", b"progress", b"report", b"snapshot"], got
+    want = [b"ctl", b"progress", b"report", b"snapshot"]
+    got: list = []
+    # declarations may take a moment to reach the router on a loaded machine: ask until all answered
+    assert wait_until(lambda: (got.__setitem__(slice(None), sorted(replies(ctl, f"misc/{RUN}/**"))) or
+                               got == want), 6.0), got
     assert sorted(replies(r1, f"misc/{RUN}/**")) in ([b"snapshot"], []), "a robot explores more than the map"
 
 
