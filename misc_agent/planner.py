@@ -40,11 +40,24 @@ How it reads the paper (sections 2-4) on the shared lattice UNKNOWN < PLANNED < 
 - Robots ahead: a robot never races another for the same work.  A target that a robot at work is
   nearer to (Manhattan, ties to the lower id: both judge alike, so exactly one keeps it), or that
   lies within ``reserve_radius`` of the goal another robot is travelling to (``Announce.goal``), is
-  left to it.  A trip that is long against the work left (``trip_factor``: path length x robots at
-  work > factor x PLANNED and UNKNOWN cells) is not made either.  With no work of its own a robot
-  waits (looking again with a backoff) rather than crowd in behind another, and it resumes as soon
-  as work falls to it, e.g. when the other robot stops or fails.  (ALGORITHM-NOTES: trips to work
-  another robot reaches first were a fifth of the repeated moves.)
+  left to it; so is work nearer to the goal another robot is travelling to than to us
+  (``yield_goals``: it will be there first; without it a robot raced a robot on a trip).  A trip
+  is priced against the time it saves: with L work cells in sight (PLANNED cells and UNKNOWN ones
+  next to a known free cell, ``work_left``) and A robots at work, a robot d moves away joining them
+  finishes in about (L + d) / (A + 1) ticks instead of L / A, a gain while d x A < L; the trip is
+  not made when d x (A + 1) > ``trip_factor`` x L (2.0 by default: the cells in sight undercount
+  the unexplored part; it was 0.25 over every UNKNOWN cell of the grid, which kept robots
+  waiting).  With no work of its own a robot takes the far end of the largest share of work
+  another robot has (``share_work``, ``_share``: work cells split by distance among the robots at
+  work and itself; the robot with the most keeps the near part, this one takes the cell where it
+  is least far behind, if its trip is shorter than half that share and no other waiting robot is
+  nearer); otherwise it waits (looking again with a backoff) rather than crowd in behind another,
+  and it resumes as soon as work falls to it, e.g. when the other robot stops or fails.
+  (ALGORITHM-NOTES: trips to work another robot reaches first were a fifth of the repeated
+  moves.)  ``trip_price="count"``, ``trip_factor=0.25``, ``share_work=False``,
+  ``yield_goals=False`` is the planner before these rules.  ``yield_slack`` (default 1, off) makes
+  a robot yield only to robots that many times nearer (measured: faster at K = 8, more
+  repetition).
 - Robot contacts: a cell another robot is in, is entering, or claims (a waiting robot announces the
   cell it waits for) is held; the robot waits ``contact_patience`` ticks, then the lower-priority one
   of a head-on pair steps aside, and otherwise re-plans round the held cell for a while.  A failed
@@ -107,7 +120,11 @@ class Planner:
         yield_work: bool = True,
         contact_patience: int = 3,
         reserve_radius: int = 2,
-        trip_factor: float = 0.25,
+        trip_factor: float = 2.0,
+        yield_slack: float = 1.0,
+        share_work: bool = True,
+        trip_price: str = "sight",
+        yield_goals: bool = True,
         gate_shortcut: bool = True,
         pocket_first: bool = True,
     ) -> None:
@@ -123,6 +140,10 @@ class Planner:
         self.contact_patience = contact_patience
         self.reserve_radius = reserve_radius
         self.trip_factor = trip_factor
+        self.yield_slack = yield_slack
+        self.share_work = share_work
+        self.trip_price = trip_price
+        self.yield_goals = yield_goals
         self.gate_shortcut = gate_shortcut
         self.pocket_first = pocket_first
         self.phase: str = _BOUNDARY
@@ -379,9 +400,11 @@ class Planner:
             # a trip that is long against the work left (planned and unknown cells, shared with the
             # robots at work) costs more moves than it saves time: leave that work to the robots
             # at work, and take it if they stop or fail
-            left = ctx.data.count(PLANNED) + ctx.data.count(UNKNOWN)
+            left = ctx.work_left() if self.trip_price == "sight" else ctx.data.count(PLANNED) + ctx.data.count(UNKNOWN)
             if len(goal[0]) * (len(ctx.active_pos) + 1) > self.trip_factor * left:
                 goal = None
+        if goal is None and self.share_work and ctx.active_pos:
+            goal = self._share(ctx)
         if goal is None:
             if ctx.any_work_left():
                 # work remains, but nearer to others (or behind them): wait, looking again now and
@@ -401,6 +424,76 @@ class Planner:
         self.phase = _FALLBACK if kind == "frontier" else _TO_PLANNED
         res = self._follow_route(ctx, events)
         return res or (Action.WAIT, None, False)
+
+    def _share(self, ctx: _Ctx) -> tuple[list[Cell], str] | None:
+        """No work of its own: take the far end of the largest share of work another robot has.
+
+        The work cells (PLANNED, and frontiers) are split among the robots at work and this one by
+        Manhattan distance (ties to the lower id); the robot at work with the most cells keeps the
+        near part and this robot takes the cell of that share where it is least far behind, when
+        its trip there is shorter than half the share (the two then finish that share sooner than
+        one alone) and no other waiting robot is nearer to that cell.  Pure and deterministic:
+        the same map and announcements give the same choice."""
+        grid = ctx.grid
+        work = (grid.array == PLANNED) | ctx._frontier_mask()
+        flat = work.reshape(-1)
+        for i, v in ctx.pending.items():
+            flat[i] = v == PLANNED
+        for c in ctx.robot_cells | ctx.permanent | ctx.walls:
+            if ctx.in_bounds(c):
+                work[c] = False
+        idx = np.flatnonzero(flat)
+        if idx.size == 0:
+            return None
+        rr, cc = np.divmod(idx, self.cols)
+        if self.reserve_radius > 0 and ctx.goals:
+            keep = np.ones(idx.size, dtype=bool)
+            for gr, gc in ctx.goals:  # work another robot is travelling to
+                keep &= (np.abs(rr - gr) + np.abs(cc - gc)) > self.reserve_radius
+            idx, rr, cc = idx[keep], rr[keep], cc[keep]
+            if idx.size == 0:
+                return None
+        r0, c0 = self.cell
+        dme = np.abs(rr - r0) + np.abs(cc - c0)
+        rivals = sorted(ctx.active_pos.items(), key=lambda kv: _prio(kv[0]))
+        mine = _prio(self.robot)
+        # the nearest robot owns a cell, ties to the lower id: participants in id order, strict '<'
+        people = sorted([(mine, -1, self.cell)] + [(_prio(rid), n, pos) for n, (rid, pos) in enumerate(rivals)])
+        best_d = np.full(idx.size, 1 << 30)
+        owner = np.full(idx.size, -1)
+        for _, n, (pr, pc) in people:
+            d = np.abs(rr - pr) + np.abs(cc - pc)
+            take = d < best_d
+            owner[take] = n
+            best_d = np.where(take, d, best_d)
+        counts = np.bincount(owner[owner >= 0], minlength=len(rivals))
+        if counts.size == 0 or counts.max() == 0:
+            return None
+        big = int(np.argmax(counts))  # the lowest index (id) among equals
+        share = int(counts[big])
+        sel = owner == big
+        cand, dr, dm = idx[sel], best_d[sel], dme[sel]
+        # least far behind the robot at work, then nearest to us, then the lowest index
+        order = np.lexsort((cand, dm, dm - dr))
+        waiting = [a.cell for rid, a in ctx.others.items()
+                   if rid != self.robot and a is not None and a.phase == _WAITING and rid not in ctx.p._failed_at]
+        waiting_ids = [rid for rid, a in ctx.others.items()
+                       if rid != self.robot and a is not None and a.phase == _WAITING and rid not in ctx.p._failed_at]
+        for o in order[:3]:
+            target = int(cand[o])
+            d = int(dm[o])
+            if 2 * d >= share:
+                return None
+            t = divmod(target, self.cols)
+            if any(abs(w[0] - t[0]) + abs(w[1] - t[1]) < d or
+                   (abs(w[0] - t[0]) + abs(w[1] - t[1]) == d and _prio(wid) < mine)
+                   for w, wid in zip(waiting, waiting_ids, strict=True)):
+                continue
+            unknown = ctx._state(target) == UNKNOWN
+            path = ctx._astar(target, {target}, self.waited > 0, unknown)
+            if path and 2 * len(path) < share:
+                return path, "frontier" if unknown else "planned"
+        return None
 
     def _start_route(self, path: list[Cell], kind: str) -> None:
         self.route = path
@@ -478,7 +571,7 @@ class _Ctx:
 
     __slots__ = ("p", "grid", "data", "cols", "rows", "pending", "writes", "walls", "robot_cells",
                  "maybe_cells", "permanent", "claims", "starts", "others", "active_pos", "unsure", "_work",
-                 "goals")
+                 "goals", "goal_of")
 
     def __init__(self, p: Planner, grid: Grid, others: Mapping[str, Announce], failed) -> None:
         self.p = p
@@ -499,6 +592,7 @@ class _Ctx:
         self.unsure: dict[Cell, str] = {}  # cells a failed robot may be in (not yet known which)
         self._work: bool | None = None
         self.goals: list[Cell] = []  # where other robots' trips end: work they have taken
+        self.goal_of: dict[str, Cell] = {}  # the same, by robot
         me = p.robot
         boundary = p.phase == _BOUNDARY
         heading = p.heading
@@ -542,6 +636,7 @@ class _Ctx:
                     active[rid] = t
                     if a.goal is not None:
                         self.goals.append(a.goal)
+                        self.goal_of[rid] = a.goal
             else:
                 robot_cells.add(c)
                 if t is not None:
@@ -550,9 +645,18 @@ class _Ctx:
                     active[rid] = c
                     if a.goal is not None:
                         self.goals.append(a.goal)
+                        self.goal_of[rid] = a.goal
 
     def in_bounds(self, n: Cell) -> bool:
         return 0 <= n[0] < self.rows and 0 <= n[1] < self.cols
+
+    def rivals(self) -> list[tuple[str, Cell]]:
+        """Where the robots at work are, and (``yield_goals``) where those on a trip will be: work
+        nearer to a robot's goal than to us is work it reaches first (a race otherwise)."""
+        out = list(self.active_pos.items())
+        if self.p.yield_goals:
+            out += list(self.goal_of.items())
+        return out
 
     def val(self, n: Cell) -> int:
         i = n[0] * self.cols + n[1]
@@ -688,8 +792,9 @@ class _Ctx:
         block = self._blocked(avoid_robots)
         edges = self.p.blocked_edges
         occupied = {c[0] * cols + c[1] for c in self.robot_cells}
-        rivals = list(self.active_pos.items()) if yield_work else []
+        rivals = self.rivals() if yield_work else []
         reserve = p.reserve_radius
+        slack = p.yield_slack
         goals = self.goals if (yield_work and reserve > 0) else []
         me = p.robot
         state = self._state
@@ -713,7 +818,7 @@ class _Ctx:
                     continue
                 prev[j] = i
                 if v == PLANNED:
-                    if j not in occupied and not (rivals and _someone_nearer(divmod(j, cols), start, rivals, me)) \
+                    if j not in occupied and not (rivals and _someone_nearer(divmod(j, cols), start, rivals, me, slack)) \
                             and not (goals and _near_any(divmod(j, cols), goals, reserve)):
                         return (self._unwind(prev, j), "planned"), True
                     q.append(j)
@@ -721,7 +826,7 @@ class _Ctx:
                     # a frontier: unknown next to a covered cell (not next to someone's plan), and
                     # not nearer to another robot at work
                     if (frontier_goal is None and j not in occupied and state(i) == COVERED
-                            and not (rivals and _someone_nearer(divmod(j, cols), start, rivals, me))):
+                            and not (rivals and _someone_nearer(divmod(j, cols), start, rivals, me, slack))):
                         frontier_goal = j
                     elif j != frontier_goal:
                         del prev[j]  # may still be reached from a covered cell
@@ -750,8 +855,9 @@ class _Ctx:
         if yield_work and self.active_pos:
             keep = np.ones(idx.size, dtype=bool)
             mine = _prio(self.p.robot)
-            for rid, (pr, pc) in self.active_pos.items():
-                dr = np.abs(rr - pr) + np.abs(cc - pc)
+            slack = self.p.yield_slack
+            for rid, (pr, pc) in self.rivals():
+                dr = (np.abs(rr - pr) + np.abs(cc - pc)) * slack
                 keep &= ~((dr < dme) | ((dr == dme) & (_prio(rid) < mine)))
             if self.p.reserve_radius > 0:
                 for gr, gc in self.goals:
@@ -836,6 +942,19 @@ class _Ctx:
                     q.append(j)
         return False
 
+    def work_left(self) -> float:
+        """The work cells in sight: PLANNED cells and the UNKNOWN cells next to a known free one (an
+        unknown cell deep inside a wall or outside the floor is no work; the whole-grid count of
+        UNKNOWN cells counted those and priced late trips as worth it)."""
+        a = self.grid.array
+        known_free = (a == COVERED) | (a == PLANNED)
+        near = np.zeros_like(known_free)
+        near[1:, :] |= known_free[:-1, :]
+        near[:-1, :] |= known_free[1:, :]
+        near[:, 1:] |= known_free[:, :-1]
+        near[:, :-1] |= known_free[:, 1:]
+        return float(np.count_nonzero(a == PLANNED) + np.count_nonzero((a == UNKNOWN) & near))
+
     def work_exists(self) -> bool:
         """Is there any PLANNED cell or frontier in the whole map?  (Whole-grid numpy passes, far
         cheaper than a search over a large covered map, e.g. once coverage is complete.)"""
@@ -862,14 +981,14 @@ class _Ctx:
         return (a == UNKNOWN) & near
 
 
-def _someone_nearer(cell: Cell, here: Cell, rivals: list[tuple[str, Cell]], me: str) -> bool:
+def _someone_nearer(cell: Cell, here: Cell, rivals: list[tuple[str, Cell]], me: str, slack: float = 1.0) -> bool:
     """Is a robot at work nearer to ``cell`` than we are (Manhattan both, ties to the lower id)?
 
     Both robots judge by the same measure on the same announcements, so exactly one of them keeps
     a contested cell: nobody yields a cell to a robot that yields it back."""
     mine = abs(here[0] - cell[0]) + abs(here[1] - cell[1])
     for rid, pos in rivals:
-        dm = abs(pos[0] - cell[0]) + abs(pos[1] - cell[1])
+        dm = (abs(pos[0] - cell[0]) + abs(pos[1] - cell[1])) * slack
         if dm < mine or (dm == mine and _prio(rid) < _prio(me)):
             return True
     return False

@@ -36,9 +36,9 @@ DEFAULT_ROBOTS = "1,2,3,4,8,16"
 QUICK_ROBOTS = "1,2,3,4,8"
 DEFAULT_RANDOM = 40
 QUICK_RANDOM = 8
-# random map sizes (rows, cols) by kind: about 4,500 free cells (K = 16: some 280 cells a robot);
-# quick: about 700
-SIZES = {"office": (70, 96), "cave": (96, 96), "maze": (95, 95), "warehouse": (60, 112)}
+# random map sizes (rows, cols) by kind: about 3,300 free cells (K = 16: some 200 cells a robot,
+# K = 8: 400); quick: about 700
+SIZES = {"office": (62, 84), "cave": (77, 77), "maze": (77, 77), "warehouse": (49, 91)}
 QUICK_SIZES = {"office": (28, 38), "cave": (38, 38), "maze": (37, 37), "warehouse": (24, 44)}
 FIRST_SEED = 1000
 
@@ -249,7 +249,7 @@ def _parser():
 
 
 def parse_variant(text: str) -> tuple[str, dict]:
-    """``NAME:KEY=VALUE,KEY=VALUE`` -> (name, options); values int, float, or true/false."""
+    """``NAME:KEY=VALUE,KEY=VALUE`` -> (name, options); values int, float, true/false, or a word."""
     from misc_world.bench import BenchError
 
     name, _, rest = text.partition(":")
@@ -272,7 +272,7 @@ def parse_variant(text: str) -> tuple[str, dict]:
                 try:
                     v = float(val)
                 except ValueError:
-                    raise BenchError(f"--variant {text!r}: {key}: expected a number or true/false") from None
+                    v = val.strip()  # a word (e.g. trip_price=count)
         opts[key.strip()] = v
     return name, opts
 
