@@ -130,6 +130,8 @@ class Planner:
     ) -> None:
         if policy not in POLICIES:
             raise ValueError(f"unknown policy {policy!r} (one of {', '.join(POLICIES)})")
+        if trip_price not in ("sight", "count"):
+            raise ValueError(f"unknown trip_price {trip_price!r} (sight or count)")
         self.robot = robot
         self.rows = rows
         self.cols = cols

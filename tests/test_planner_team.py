@@ -1,0 +1,78 @@
+"""The team rules of the planner, on hand-made shared maps (pure: Planner.step, no engine).
+
+An idle robot takes the far end of a large share of work another robot has (``share_work``); work
+nearer to the goal a travelling robot announced is left to it (``yield_goals``); trips are priced
+against the work in sight; the old rules stay available by option."""
+
+from __future__ import annotations
+
+import pytest
+
+from misc_agent.planner import Planner
+from misc_mapstore.lattice import COVERED, OBSTACLE, PLANNED, Grid
+from misc_mapstore.messages import Action, Announce, Observation, Phase
+
+
+def _grid(rows: int, cols: int, planned_rows: range) -> Grid:
+    g = Grid(rows, cols)
+    for r in range(rows):
+        for c in range(cols):
+            g.data[r * cols + c] = PLANNED if r in planned_rows else COVERED
+    return g
+
+
+def _obs(robot: str, cell, heading: int = 1, tick: int = 50) -> Observation:
+    return Observation(robot, tick, cell, heading, frozenset(), False)
+
+
+def test_idle_robot_takes_the_far_end_of_a_large_share():
+    # 30 x 30: rows 20..29 planned (300 cells), robot 1 at work in their middle, robot 2 far above
+    # in covered cells: every planned cell is nearer to robot 1, so robot 2 has no work of its own
+    grid = _grid(30, 30, range(20, 30))
+    others = {"1": Announce("1", (29, 0), (25, 15), None, 1, Phase.ONLINE.value, False, None)}
+    p = Planner("2", 30, 30, start=(0, 15))
+    d = p.step(_obs("2", (0, 15), heading=2), grid, others)
+    assert d.phase == Phase.TO_PLANNED.value and d.action == Action.FORWARD
+    assert p.route_goal == (20, 15)  # the near edge of the share, where robot 2 is least far behind
+    old = Planner("2", 30, 30, start=(0, 15), share_work=False)
+    d = old.step(_obs("2", (0, 15), heading=2), grid, others)
+    assert d.phase == Phase.WAITING.value and d.action == Action.WAIT
+
+
+def test_small_share_is_left_to_its_robot():
+    # the same, but only one planned row (30 cells): the trip (20 moves) is not shorter than half
+    grid = _grid(30, 30, range(20, 21))
+    others = {"1": Announce("1", (29, 0), (20, 15), None, 1, Phase.ONLINE.value, False, None)}
+    p = Planner("2", 30, 30, start=(0, 15))
+    d = p.step(_obs("2", (0, 15), heading=2), grid, others)
+    assert d.phase == Phase.WAITING.value
+
+
+def test_two_idle_robots_do_not_both_take_the_same_share_end():
+    grid = _grid(30, 30, range(20, 30))
+    at_work = Announce("1", (29, 0), (25, 15), None, 1, Phase.ONLINE.value, False, None)
+    nearer = Announce("3", (0, 0), (5, 15), None, 2, Phase.WAITING.value, False, None)
+    p = Planner("2", 30, 30, start=(0, 15))
+    d = p.step(_obs("2", (0, 15), heading=2), grid, {"1": at_work, "3": nearer})
+    assert d.phase == Phase.WAITING.value  # robot 3 is nearer to that cell: it goes, not robot 2
+
+
+def test_work_near_a_travelling_robots_goal_is_left_to_it():
+    # robot 1 is on a trip to (20, 5), still far away; the planned row 20 is nearer to robot 2 than
+    # to where robot 1 is, but every cell of it is nearer (or as near, robot 1 has the lower id)
+    # to robot 1's goal: robot 2 leaves the row to robot 1 instead of racing it
+    grid = _grid(30, 30, range(20, 21))
+    for c in range(30):
+        grid.data[21 * 30 + c] = OBSTACLE
+    trip = Announce("1", (29, 0), (5, 0), (5, 1), 1, Phase.TO_PLANNED.value, True, (20, 5))
+    p = Planner("2", 30, 30, start=(17, 7))
+    d = p.step(_obs("2", (17, 7), heading=2), grid, {"1": trip})
+    assert d.phase == Phase.WAITING.value
+    old = Planner("2", 30, 30, start=(17, 7), yield_goals=False)
+    d = old.step(_obs("2", (17, 7), heading=2), grid, {"1": trip})
+    assert d.phase == Phase.TO_PLANNED.value and old.route_goal[0] == 20  # (20, 7) is within reserve_radius
+
+
+def test_bad_trip_price():
+    with pytest.raises(ValueError):
+        Planner("1", 5, 5, start=(0, 0), trip_price="guess")
