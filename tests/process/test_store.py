@@ -1,0 +1,352 @@
+"""misc-mapstore as a real process over real Zenoh on 127.0.0.1, and the MapClient replica."""
+
+from __future__ import annotations
+
+import os
+import re
+import signal
+import subprocess
+import sys
+import threading
+import time
+
+import numpy as np
+import pytest
+import zenoh
+from conftest import free_port
+
+from misc_mapstore.protocol import codec as wire
+from misc_mapstore.protocol.keys import Keys
+from misc_mapstore.protocol.lattice import Delta, Replica
+from misc_mapstore.protocol.messages import Gates, SyncReply, SyncRequest
+from misc_mapstore.zenoh_cfg import open_session
+
+R, C = 20, 30
+RUN = "t"
+KEYS = Keys(RUN)
+
+
+@pytest.fixture
+def start_store(procs):
+    """``start_store(*args)``: a misc-mapstore process, once it is ready."""
+
+    def start(*args: str) -> subprocess.Popen:
+        p = procs.start(f"store{len(procs.started)}", [sys.executable, "-m", "misc_mapstore.store.service", *args])
+        procs.wait_line(p, "ready")
+        return p
+
+    return start
+
+
+@pytest.fixture
+def sessions():
+    opened: list[zenoh.Session] = []
+
+    def open_(ep: str, mode: str = "client") -> zenoh.Session:
+        s = open_session(mode, connect=[ep])
+        opened.append(s)
+        return s
+
+    yield open_
+    for s in opened:
+        s.close()
+
+
+def sync(session: zenoh.Session, req: SyncRequest | None = None, timeout: float = 2.0) -> SyncReply | None:
+    payload = wire.encode(req or SyncRequest())
+    for reply in session.get(KEYS.sync, payload=payload, timeout=timeout):
+        if reply.ok is not None:
+            return wire.decode(reply.ok.payload.to_bytes(), SyncReply, rows=R, cols=C)
+    return None
+
+
+def wait_versions(session, want: dict[str, int], timeout: float = 10.0) -> SyncReply:
+    deadline = time.monotonic() + timeout
+    last = None
+    while time.monotonic() < deadline:
+        last = sync(session)
+        if last is not None and all(last.versions.get(w, 0) >= s for w, s in want.items()):
+            return last
+        time.sleep(0.05)
+    raise AssertionError(f"store never reached {want}: {last and last.versions}")
+
+
+def stats_of(procs, proc: subprocess.Popen) -> dict[str, int]:
+    m = procs.wait_line(proc, r"stats (.*)")
+    return {k: int(v) for k, v in re.findall(r"(\w+)=(\d+)", m.group(1))}
+
+
+def publish_until_heard(session, key: str, payloads: list[bytes], check, timeout: float = 10.0) -> None:
+    """Zenoh drops puts made before the routes exist: publish, and publish again until heard."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        for p in payloads:
+            session.put(key, p)
+        t = time.monotonic() + 0.3
+        while time.monotonic() < t:
+            if check():
+                return
+            time.sleep(0.03)
+    raise AssertionError("store never saw the deltas")
+
+
+def random_deltas(rng, writer: str, n: int) -> list[Delta]:
+    return [
+        Delta(writer, i, tuple((int(rng.integers(R)), int(rng.integers(C)), int(rng.integers(4)))
+                               for _ in range(int(rng.integers(1, 4)))))
+        for i in range(1, n + 1)
+    ]
+
+
+def test_two_publishers_snapshot_and_sync(procs, start_store, sessions):
+    ep = f"tcp/127.0.0.1:{free_port()}"
+    store = start_store("--run", RUN, "--rows", str(R), "--cols", str(C), "--listen", ep)
+    a, b, q = sessions(ep), sessions(ep, "peer"), sessions(ep)
+    rng = np.random.default_rng(1)
+    da, db = random_deltas(rng, "1", 50), random_deltas(rng, "2", 30)
+    ref = Replica(R, C)
+    for d in da + db:
+        ref.apply(d)
+
+    def heard():
+        r = sync(q, timeout=1.0)
+        return r is not None and r.versions == {"1": 50, "2": 30}
+
+    # interleave both publishers
+    for x, y in zip(da, db + [None] * 20, strict=True):
+        a.put(KEYS.delta("1"), wire.encode(x))
+        if y is not None:
+            b.put(KEYS.delta("2"), wire.encode(y))
+    if not heard():  # anything sent before the routes were up is sent again
+        publish_until_heard(a, KEYS.delta("1"), [wire.encode(x) for x in da], lambda: True, 1)
+        publish_until_heard(b, KEYS.delta("2"), [wire.encode(y) for y in db], heard)
+    full = sync(q)
+    assert full.snapshot is not None and full.snapshot.cells == bytes(ref.grid.data)
+    assert full.versions == full.snapshot.versions == {"1": 50, "2": 30}
+    part = sync(q, SyncRequest(versions={"1": 45, "2": 30}, want_snapshot=False))
+    assert part.snapshot is None and [(d.writer, d.seq) for d in part.deltas] == [("1", s) for s in range(46, 51)]
+    assert list(part.deltas) == da[45:]
+    # the liveliness token of the store
+    tokens = [str(r.ok.key_expr) for r in q.liveliness().get(KEYS.store_token, timeout=2.0) if r.ok]
+    assert tokens == [KEYS.store_token]
+    assert procs.stop(store, grace=10.0) == 0
+    s = stats_of(procs, store)
+    assert s["rejected"] == 0 and s["applied"] == 80
+
+
+def test_garbage_is_rejected_and_the_map_unchanged(procs, start_store, sessions):
+    ep = f"tcp/127.0.0.1:{free_port()}"
+    store = start_store("--run", RUN, "--rows", str(R), "--cols", str(C), "--listen", ep)
+    pub, q = sessions(ep), sessions(ep)
+    good = Delta("1", 1, ((2, 3, 3),))
+    publish_until_heard(pub, KEYS.delta("1"), [wire.encode(good)],
+                        lambda: (r := sync(q, timeout=1)) is not None and r.versions == {"1": 1})
+    before = sync(q)
+    rng = np.random.default_rng(7)
+    garbage = [bytes(rng.integers(0, 256, int(rng.integers(0, 64)), dtype=np.uint8)) for _ in range(20)]
+    garbage += [
+        wire.encode(Gates("1", ((0, 0),))),  # wrong schema
+        wire.encode(Delta("1", 2, ((R, 0, 3),))),  # out of range
+        wire.encode(Delta("1", 2, ((0, C + 5, 3),))),
+        wire.encode(Delta("1", 2, ((0, 0, 1),) * (wire.MAX_DELTA_CELLS + 1))),  # too many cells
+        b"\x00" * (wire.MAX_BYTES + 10),  # oversized
+        wire.encode(Delta("2", 1, ((5, 5, 3),))),  # writer claiming another robot's id
+    ]
+    block = zenoh.CongestionControl.BLOCK  # a loaded machine must not drop a garbage put
+    for g in garbage:
+        pub.put(KEYS.delta("1"), g, congestion_control=block)
+    pub.put(KEYS.root + "/robot/bad id!/delta", wire.encode(Delta("1", 2, ((1, 1, 1),))), congestion_control=block)
+    n_bad = len(garbage)
+    # a marker delta after the garbage: once it is in, every message before it was seen
+    publish_until_heard(pub, KEYS.delta("3"), [wire.encode(Delta("3", 1, ((0, 0, 1),)))],
+                        lambda: (r := sync(q, timeout=1)) is not None and r.versions.get("3") == 1)
+    after = sync(q)
+    assert store.poll() is None  # still running
+    b, a = before.snapshot.array().copy(), after.snapshot.array().copy()
+    assert a[0, 0] == 1 and b[0, 0] == 0
+    a[0, 0] = 0
+    assert (a == b).all(), "garbage changed the map"
+    assert after.versions == {"1": 1, "3": 1}
+    # a bad sync query gets an error reply, the store keeps running
+    errs = [r.err for r in q.get(KEYS.sync, payload=b"\xff\x00", timeout=2.0) if r.err is not None]
+    assert errs and b"bad sync request" in errs[0].payload.to_bytes()
+    assert procs.stop(store, grace=10.0) == 0
+    s = stats_of(procs, store)
+    assert s["rejected"] >= n_bad, s
+    assert s["bad_queries"] == 1
+
+
+@pytest.mark.timeout(60)
+def test_sigkill_restart_keeps_acknowledged(procs, start_store, sessions, tmp_path):
+    port = free_port()
+    ep = f"tcp/127.0.0.1:{port}"
+    data = str(tmp_path / "store")
+    args = ("--run", RUN, "--rows", str(R), "--cols", str(C), "--listen", ep, "--data-dir", data,
+            "--compact-interval", "0.4")
+    store = start_store(*args)
+    pub, q = sessions(ep), sessions(ep)
+    rng = np.random.default_rng(3)
+    deltas = random_deltas(rng, "w", 100000)
+    stop = threading.Event()
+
+    def stream():
+        for d in deltas:
+            if stop.is_set():
+                return
+            pub.put(KEYS.delta("w"), wire.encode(d))
+            if d.seq % 50 == 0:
+                time.sleep(0.005)
+
+    t = threading.Thread(target=stream)
+    t.start()
+    acked = None
+    try:
+        deadline = time.monotonic() + 1.5
+        while time.monotonic() < deadline:
+            r = sync(q, timeout=1.0)
+            if r is not None and r.versions.get("w", 0) > 0:
+                acked = r
+            time.sleep(0.05)
+        assert acked is not None, "the store acknowledged nothing"
+        os.kill(store.pid, signal.SIGKILL)
+        store.wait(5)
+    finally:
+        stop.set()
+        t.join(10)
+    restarted = start_store(*args)
+    m = procs.wait_line(restarted, r"replayed (\d+) deltas")
+    replayed = int(m.group(1))
+    after = wait_versions(q, acked.versions)
+    assert (after.snapshot.array() >= acked.snapshot.array()).all(), "the restarted store lost cells"
+    assert after.versions["w"] >= acked.versions["w"]
+    # the grid after restart equals the deltas 1..n it claims to hold (plus any it holds ahead)
+    ref = Replica(R, C)
+    for d in deltas[: after.versions["w"]]:
+        ref.apply(d)
+    for d in after.deltas:
+        ref.apply(d)
+    assert after.snapshot.cells == bytes(ref.grid.data)
+    assert procs.stop(restarted, grace=10.0) == 0
+    s = stats_of(procs, restarted)
+    assert s["replayed"] == replayed
+    print(f"acked {acked.versions['w']} before SIGKILL, replayed {replayed} after")
+
+
+# --------------------------------------------------------------------------------- MapClient
+
+
+@pytest.fixture
+def clients():
+    made: list = []
+
+    def make(session, **kw):
+        from misc_mapstore.replica import MapClient
+
+        c = MapClient(session, KEYS, R, C, **kw)
+        made.append(c)
+        return c
+
+    yield make
+    for c in made:
+        c.close()
+
+
+def until(pred, timeout: float = 10.0, what: str = "condition") -> None:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if pred():
+            return
+        time.sleep(0.02)
+    raise AssertionError(f"timed out waiting for {what}")
+
+
+def test_map_client_realtime_and_ordered(procs, start_store, sessions, clients):
+    ep = f"tcp/127.0.0.1:{free_port()}"
+    start_store("--run", RUN, "--rows", str(R), "--cols", str(C), "--listen", ep)
+    sa, sb, sc = sessions(ep), sessions(ep), sessions(ep)
+    a = clients(sa, writer="a")
+    b = clients(sb, writer="b")
+    seen: list = []
+    c = clients(sc, writer=None, ordered=True, on_change=seen.extend)
+    for x in (a, b, c):
+        assert x.sync(3.0)
+    until(lambda: a.store_seen and b.store_seen, 5, "store token")
+    # the subscriptions need a moment to propagate before the first put counts
+    probe = 0
+    while True:
+        probe += 1
+        a.publish([(0, probe % C, 1)])
+        try:
+            until(lambda: c.wait_for({"a": a.seq}, 0.05) and b.versions.get("a", 0) == a.seq, 0.3)
+            break
+        except AssertionError:
+            assert probe < 30, "no delta ever arrived"
+    base = a.seq
+    da = [a.publish([(1, i, 3), (2, i, 1)]) for i in range(5)]
+    assert [d.seq for d in da] == list(range(base + 1, base + 6))
+    db = b.publish([(5, 5, 2)])
+    assert db.seq == 1 and b.grid.get(5, 5) == 2  # applied locally at once
+    # realtime: everything arrives and is applied as it comes
+    until(lambda: b.versions.get("a") == base + 5 and a.versions.get("b") == 1, 5, "realtime deltas")
+    assert a.grid == b.grid
+    # ordered: only up to what the tick names
+    until(lambda: c.stats.received >= base + 6, 5, "ordered deltas buffered")
+    assert c.grid.get(1, 2) == 0  # buffered, not applied
+    assert c.apply_up_to({"a": base + 2, "b": 0}, 2.0)
+    assert c.versions.get("a") == base + 2 and c.versions.get("b", 0) == 0
+    assert c.grid.get(1, 1) == 3 and c.grid.get(1, 2) == 0 and c.grid.get(5, 5) == 0
+    assert c.apply_up_to({"a": base + 5, "b": 1}, 2.0)
+    assert c.grid == a.grid
+    assert (5, 5, 2) in seen
+    assert not c.apply_up_to({"a": base + 99}, 0.3)  # never published: times out
+    assert c.stats.gap_fetches >= 1
+    # the store acknowledged a's deltas after a sync
+    until(lambda: a.sync(2.0) and a.unacknowledged() == [], 5, "acknowledgement")
+    with pytest.raises(ValueError):
+        a.publish([(R, 0, 1)])
+    assert a.seq == base + 5  # a rejected write takes no sequence number
+
+
+def test_map_client_fetches_gaps_from_the_store(procs, start_store, sessions, clients):
+    ep = f"tcp/127.0.0.1:{free_port()}"
+    start_store("--run", RUN, "--rows", str(R), "--cols", str(C), "--listen", ep)
+    a = clients(sessions(ep), writer="a")
+    for i in range(4):
+        a.publish([(3, i, 3)])
+    until(lambda: a.sync(1.0) and a.unacknowledged() == [], 5, "store has a's deltas (pushed by sync)")
+    # a late joiner missed them all: an ordered wait fetches them from the store
+    late = clients(sessions(ep), writer=None, ordered=True, auto_resync=False, gap_fetch_after=0.05)
+    assert late.apply_up_to({"a": 3}, 3.0)
+    assert late.versions == {"a": 3} and late.grid.get(3, 2) == 3 and late.grid.get(3, 3) == 0
+    assert late.stats.gap_fetches >= 1
+    assert late.apply_up_to({"a": 4}, 3.0) and late.grid.get(3, 3) == 3
+
+
+@pytest.mark.timeout(60)
+def test_map_client_resyncs_both_ways_after_store_restart(procs, start_store, sessions, clients, tmp_path):
+    ep = f"tcp/127.0.0.1:{free_port()}"
+    args = ("--run", RUN, "--rows", str(R), "--cols", str(C), "--listen", ep, "--data-dir", str(tmp_path / "d"))
+    store = start_store(*args)
+    a = clients(sessions(ep), writer="a")
+    b = clients(sessions(ep), writer="b")
+    q = sessions(ep)
+    for i in range(3):
+        a.publish([(0, i, 3)])
+    until(lambda: a.sync(1.0) and a.unacknowledged() == [], 5, "store acknowledges a:1..3")
+    os.kill(store.pid, signal.SIGKILL)
+    store.wait(5)
+    until(lambda: not a.store_seen and not b.store_seen, 5, "clients notice the store is gone")
+    # written while the store is down: nobody hears these
+    a.publish([(1, 0, 3)])
+    a.publish([(1, 1, 3)])
+    b.publish([(2, 0, 2)])
+    restarted = start_store(*args)
+    assert int(procs.wait_line(restarted, r"replayed (\d+) deltas").group(1)) >= 0
+    # the clients see the store's token again and re-sync both ways by themselves
+    wait_versions(q, {"a": 5, "b": 1}, 10)
+    until(lambda: a.versions.get("b") == 1 and b.versions.get("a") == 5, 10, "clients pull what they missed")
+    assert a.grid == b.grid
+    snap = sync(q).snapshot.array()
+    assert snap[1, 1] == 3 and snap[2, 0] == 2 and snap[0, 2] == 3
+    until(lambda: a.unacknowledged() == [] or (a.sync(1.0) and a.unacknowledged() == []), 5, "acks")
+    assert a.stats.pushed >= 2 and b.stats.pushed >= 1
