@@ -16,6 +16,8 @@ Subcommands (``misc-bench SUB --help`` for the options):
   physics world versus the rest;
 - ``distributed``, ``viewer``: delegated to ``misc_world.bench.distributed.main(argv)`` (argv is
   ``[SUB, *options]``);
+- ``ros2``: what the ROS 2 view (misc-sim ``--ros2`` / ``--mcap``) costs a distributed run
+  (``misc_world.bench.ros2``);
 - ``all``: everything, quick.
 
 Every output starts with the command line that reproduces it and the code version it measured;
@@ -683,7 +685,7 @@ def cmd_all(rest: Sequence[str], console: Console) -> int:
 
 # -- main ----------------------------------------------------------------------------------------
 
-COMMANDS = ("algorithm", "repeats", "team", "engine", "physics", "distributed", "viewer", "all")
+COMMANDS = ("algorithm", "repeats", "team", "engine", "physics", "distributed", "viewer", "ros2", "all")
 
 
 def repeat_causes(plan, k: int, max_ticks: int = 20000) -> tuple[dict[str, int], int, int]:
@@ -758,6 +760,10 @@ def _dispatch(sub: str, rest: Sequence[str], console: Console) -> int:
         return cmd_physics(rest, console)
     if sub in ("distributed", "viewer"):
         return cmd_delegated(sub, rest, console)
+    if sub == "ros2":
+        from misc_world.bench.ros2 import main as ros2_main
+
+        return int(ros2_main(list(rest)) or 0)
     if sub == "all":
         return cmd_all(rest, console)
     raise BenchError(f"misc-bench: unknown subcommand {sub!r} (use {', '.join(COMMANDS)})")

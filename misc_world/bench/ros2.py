@@ -1,4 +1,4 @@
-"""What the ROS 2 view costs a distributed run: ``python -m misc_world.ros2.bench`` (``--json``).
+"""``misc-bench ros2``: what the ROS 2 view (``misc_world.ros2``) costs a distributed run (``--json``).
 
 The same ``misc-sim`` run (map, robots, seed, the physics world by default) is timed with no ROS 2
 view, with ``--ros2`` (misc-ros2 publishing on rmw_zenoh keys), with ``--mcap FILE`` and with both;
@@ -68,8 +68,8 @@ def one_run(base: list[str], extra: list[str], tmp: Path, tag: str) -> tuple[flo
     return float(rep["wall_time_s"]), wall, cpu, view
 
 
-def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m misc_world.ros2.bench", description=__doc__.split("\n")[0])
+def main(argv: list[str] | None = None, prog: str = "misc-bench ros2") -> int:
+    ap = argparse.ArgumentParser(prog=prog, description="What the ROS 2 view costs a distributed misc-sim run.")
     ap.add_argument("--map", default="paper")
     ap.add_argument("--robots", type=int, default=3)
     ap.add_argument("--repeat", type=int, default=3)
@@ -91,7 +91,7 @@ def main(argv: list[str] | None = None) -> int:
                 t = one_run(base, MODES[m], tmp, f"{m}-{rnd}")
                 if rnd > 0:
                     times[m].append(t)
-    out = {"command": "python -m misc_world.ros2.bench " + " ".join(shlex.quote(a) for a in (argv or sys.argv[1:])),
+    out = {"command": f"{prog} " + " ".join(shlex.quote(a) for a in (sys.argv[1:] if argv is None else argv)),
            "map": args.map, "robots": args.robots, "repeat": args.repeat, "modes": {}}
     off = times["off"]
     for m in modes:
@@ -123,4 +123,4 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    sys.exit(main(prog="python -m misc_world.bench.ros2"))
