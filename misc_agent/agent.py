@@ -47,6 +47,7 @@ from misc_agent.planner import Planner
 from misc_mapstore import wire
 from misc_mapstore.keys import Keys, valid_run_id
 from misc_mapstore.lattice import Cell, Snapshot, valid_writer_id
+from misc_mapstore.lifeline import follow_parent
 from misc_mapstore.messages import (
     Action,
     ActionMsg,
@@ -65,6 +66,7 @@ log = logging.getLogger("misc.agent")
 EXIT_OK, EXIT_BAD_ARGS, EXIT_NO_WORLD, EXIT_FAILED = 0, 2, 3, 4
 WORLD_GONE_S = 10.0  # the world's liveliness token gone this long (with our link up): give up
 APPLY_GIVE_UP_S = 10.0  # ... and after this long plan anyway (logged)
+DUPLICATE_WAIT_S = 3.0  # another process holds our robot's token: wait this long for it to go (a crash)
 REJOIN_TIMEOUT_S = 10.0  # asking the world to rejoin: give up (exit 3) when it does not answer this long
 
 
@@ -103,6 +105,22 @@ class Agent:
         self.view: AgentChanges | None = None  # Rerun: the planner's changes, when a viewer option is given
 
     # -- wiring ------------------------------------------------------------------------------------
+
+    def token_held(self, wait: float, stop: threading.Event | None = None) -> bool:
+        """Another process holds this robot's liveliness token (a live agent for the same id), and it
+        did not go within ``wait`` seconds (a crashed predecessor's token goes within its lease)."""
+        key = self.keys.robot_token(self.robot)
+        end = time.monotonic() + wait
+        while True:
+            try:
+                held = any(r.ok is not None for r in self.session.liveliness().get(key, timeout=1.0))
+            except Exception:  # noqa: BLE001 - no answer: nobody to clash with
+                held = False
+            if not held:
+                return False
+            if time.monotonic() >= end or (stop is not None and stop.is_set()):
+                return True
+            time.sleep(0.25)
 
     def declare(self) -> None:
         k, s, me, put = self.keys, self.session, self.robot, self.inbox.put
@@ -529,6 +547,7 @@ class AgentRerun:
 
 
 def main(argv: list[str] | None = None) -> int:
+    follow_parent()  # started by misc-sim: end with it
     p = build_parser()
     args = p.parse_args(argv)
     logging.basicConfig(level=args.log_level.upper(), format=f"%(asctime)s agent {args.robot} %(levelname)s %(message)s")
@@ -563,6 +582,11 @@ def main(argv: list[str] | None = None) -> int:
     try:
         if viewer is not None:
             viewer.ready()  # Rerun set up before the robot joins: none of it during the run
+        if agent.token_held(DUPLICATE_WAIT_S, stop):
+            print(f"misc-agent {args.robot}: robot {args.robot} is already running in run {args.run} (another "
+                  f"process holds its liveliness token {Keys(args.run).robot_token(args.robot)}); "
+                  "not starting a second one", file=sys.stderr)
+            return EXIT_BAD_ARGS
         agent.declare()
         rep = agent.spawn()
         if rep is None:

@@ -26,6 +26,7 @@ import zenoh
 from misc_mapstore import wire
 from misc_mapstore.keys import Keys, valid_run_id
 from misc_mapstore.lattice import Delta, Replica, Snapshot, valid_writer_id
+from misc_mapstore.lifeline import follow_parent
 from misc_mapstore.messages import SyncReply, SyncRequest
 from misc_mapstore.persist import DeltaLog, DirLock, PersistError, recover
 from misc_mapstore.viz_lite import add_viewer_args, has_viewer_options
@@ -410,7 +411,34 @@ def _cell_size(args: argparse.Namespace) -> float:
     return 1.0
 
 
+CLASH_WAIT_S = 12.0  # another store's token: wait this long for it to go (a killed store's, until its lease)
+
+
+def _other_store(session: zenoh.Session, keys: Keys, wait: float = CLASH_WAIT_S,
+                 stop: threading.Event | None = None) -> str | None:
+    """The key of another store's liveliness token on this run if one stays up ``wait`` seconds (issue 11
+    item 8; a store killed a moment ago keeps its token at the router until its lease runs out)."""
+    end = time.monotonic() + wait
+    said = False
+    while True:
+        found = None
+        try:
+            for r in session.liveliness().get(keys.store_token, timeout=1.0):
+                if r.ok is not None:
+                    found = str(r.ok.key_expr)
+        except Exception:  # noqa: BLE001 - no answer: nobody to clash with
+            return None
+        if found is None or time.monotonic() >= end or (stop is not None and stop.is_set()):
+            return found
+        if not said:
+            print(f"misc-mapstore: {found} is up: another store on this run? waiting up to {wait:.0f} s for it "
+                  "to go", flush=True)
+            said = True
+        time.sleep(0.5)
+
+
 def main(argv: list[str] | None = None) -> int:
+    follow_parent()  # started by misc-sim: end with it
     args = build_parser().parse_args(argv)
     if not valid_run_id(args.run):
         print(f"misc-mapstore: bad run id {args.run!r}", file=sys.stderr)
@@ -456,6 +484,13 @@ def main(argv: list[str] | None = None) -> int:
     except Exception as e:  # noqa: BLE001 - zenoh errors: one line
         print(f"misc-mapstore: cannot open zenoh ({mode}, listen {listen}, connect {args.connect}): {e}",
               file=sys.stderr)
+        store.close()
+        return 2
+    other = _other_store(session, keys, stop=stop)
+    if other is not None:
+        print(f"misc-mapstore: run {args.run} already has a store (liveliness token {other} is up on this "
+              f"Zenoh network); not starting a second one", file=sys.stderr)
+        session.close()
         store.close()
         return 2
     zs = None

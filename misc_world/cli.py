@@ -13,6 +13,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
+from misc_mapstore.lifeline import follow_parent
 from misc_mapstore.viz_lite import add_viewer_args
 from misc_world.floorplan import MapError, builtin_description, builtin_names, load, to_ascii
 from misc_world.groundtruth import coverable
@@ -150,6 +151,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
+    follow_parent()  # started by misc-sim: end with it
     parser = build_parser()
     args = parser.parse_args(argv)
     try:

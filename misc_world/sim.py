@@ -38,6 +38,7 @@ import time
 from pathlib import Path
 
 from misc_mapstore.keys import Keys, valid_run_id
+from misc_mapstore.lifeline import child_env
 from misc_world.sim_args import parse_args
 
 GRACE_S = 5.0
@@ -85,7 +86,7 @@ class Processes:
 
     def start(self, name: str, cmd: list[str]) -> subprocess.Popen:
         with open(self.log_dir / f"{name}.log", "ab") as log:
-            env = dict(os.environ, PYTHONUNBUFFERED="1")
+            env = child_env(dict(os.environ, PYTHONUNBUFFERED="1"))  # ends with us (misc_mapstore.lifeline)
             p = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
                                  env=env, start_new_session=True)
         self.procs[name] = p

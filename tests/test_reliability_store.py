@@ -229,3 +229,23 @@ def test_systemd_does_not_restart_a_store_that_exits_2(tmp_path):
     assert r.returncode == 2 and "corrupt record at offset 8" in r.stderr, r.stderr
     agent = _unit("misc-agent@.service")
     assert {"2", "4"} <= {x for v in agent.get("RestartPreventExitStatus", []) for x in v.split()}
+
+
+@pytest.mark.timeout(120)
+def test_second_store_on_a_run_refuses_naming_the_first(procs, tmp_path):
+    """Item 8 (store): a store joining a Zenoh network where its run already has a store exits 2."""
+    ep = f"tcp/127.0.0.1:{free_port()}"
+    procs.start("first", [str(BIN / "misc-mapstore"), "--run", RUN, "--rows", str(R), "--cols", str(C),
+                          "--listen", ep])
+    ready(procs, "first")
+    r = subprocess.run([str(BIN / "misc-mapstore"), "--run", RUN, "--rows", str(R), "--cols", str(C),
+                        "--connect", ep, "--listen", f"tcp/127.0.0.1:{free_port()}"],
+                       capture_output=True, text=True, timeout=60)
+    assert r.returncode == 2, r.stdout + r.stderr
+    err = r.stderr.strip().splitlines()
+    assert len(err) == 1 and f"run {RUN} already has a store" in err[0] and KEYS.store_token in err[0], err
+    # another run on the same network is fine
+    other = procs.start("other", [str(BIN / "misc-mapstore"), "--run", "rel2", "--rows", str(R), "--cols", str(C),
+                                  "--connect", ep, "--listen", f"tcp/127.0.0.1:{free_port()}"])
+    ready(procs, "other")
+    assert procs.stop(other) == 0

@@ -1,0 +1,48 @@
+"""Children end when their launcher dies (issue 11 item 5).
+
+A launcher (misc-sim) puts its pid in the environment of every process it starts
+(``MISC_PARENT_PID``); such a child calls :func:`follow_parent` first thing.  On Linux it asks the
+kernel for a parent-death signal (``prctl(PR_SET_PDEATHSIG, SIGTERM)`` through ctypes): when the
+launcher dies, even by SIGKILL, the child gets SIGTERM and shuts down as on Ctrl-C (the store
+fsyncs and compacts, the world writes its report).  A child whose launcher is already gone when it
+starts (the race before ``prctl``) ends at once.  The variable is removed from the child's environment,
+so what the child starts in turn is not tied to the launcher.  Without the variable (systemd, a shell,
+another machine) nothing changes.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import os
+import signal
+import sys
+
+ENV = "MISC_PARENT_PID"
+PR_SET_PDEATHSIG = 1
+
+
+def child_env(env: dict[str, str] | None = None) -> dict[str, str]:
+    """The environment for a child that must end with this process."""
+    out = dict(os.environ if env is None else env)
+    out[ENV] = str(os.getpid())
+    return out
+
+
+def follow_parent(sig: int = signal.SIGTERM) -> bool:
+    """If started by a launcher (``MISC_PARENT_PID``), end with it.  True when tied to a parent."""
+    want = os.environ.pop(ENV, None)
+    if not want:
+        return False
+    try:
+        parent = int(want)
+    except ValueError:
+        return False
+    if sys.platform.startswith("linux"):
+        try:
+            libc = ctypes.CDLL(None, use_errno=True)
+            libc.prctl(PR_SET_PDEATHSIG, int(sig), 0, 0, 0)
+        except (OSError, AttributeError):
+            pass
+    if os.getppid() != parent:  # the launcher died before prctl took effect
+        os.kill(os.getpid(), sig)
+    return True
