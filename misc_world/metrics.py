@@ -212,6 +212,10 @@ class RunRecorder:
         return self._walled & ~self.covered
 
     def coverage_complete(self) -> bool:
+        """Every coverable cell covered (or walled off by failed bodies).  A run no robot ever joined
+        has no coverable cell and is not complete (nothing was covered)."""
+        if not self.robots or not self.coverable_count:
+            return False
         if self.covered_count >= self.coverable_count:
             return True
         if not self._walled_count:
@@ -241,7 +245,9 @@ class RunRecorder:
         k = max(1, self.initial_robots)
         return max(0, math.ceil((self.coverable_count - k) / k))
 
-    def report(self, wall_time_s: float) -> dict:
+    def report(self, wall_time_s: float, *, interrupted: bool = False) -> dict:
+        """The ``misc-report/1`` dict.  ``interrupted``: the run was stopped (a signal) before it ended;
+        such a report says so and is never complete."""
         walled = self.walled_off()
         uncovered = np.argwhere(self._coverable & ~self.covered & ~walled)
         robots = {}
@@ -269,12 +275,14 @@ class RunRecorder:
             "coverable_cells": self.coverable_count,
             "covered_cells": self.covered_count,
             "walled_off_cells": int(walled.sum()),
-            "complete": self.coverage_complete(),
+            "complete": self.coverage_complete() and not interrupted,
+            "interrupted": interrupted,
             "uncovered": [[int(a), int(b)] for a, b in uncovered],
             "total_moves": self.total_moves,
             "repeated_moves": self.repeated_moves,
             "repetition_rate": round(self.repetition_rate(), 6),
-            "paper_repetition_rate": (None if (p := self.paper_repetition_rate()) is None else round(p, 6)),
+            "paper_repetition_rate": (None if interrupted or (p := self.paper_repetition_rate()) is None
+                                      else round(p, 6)),
             "makespan_ticks": self.makespan,
             "ticks": self.tick,
             "lower_bound_moves": self.lower_bound(),

@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import contextlib
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -43,14 +44,16 @@ def kill_all(pids: list[int]) -> None:
 @pytest.mark.timeout(180)
 def test_duplicate_agent_refused_and_children_end_when_misc_sim_is_sigkilled(procs, tmp_path):
     run = f"orphan{os.getpid()}x{free_port()}"
-    port = free_port()
     logs = tmp_path / "logs"
     sim = procs.start("sim", [str(BIN / "misc-sim"), "--map", "paper", "--robots", "2", "--run", run,
-                              "--listen", f"tcp/127.0.0.1:{port}", "--log-dir", str(logs), "--timeout", "150"])
+                              "--log-dir", str(logs), "--timeout", "150"])
     try:
         # the run is under way: store, world and both agents are up
         wait_until(lambda: len(pids_with(run)) >= 4 and "has a body" in (logs / "agent-2.log").read_text()
                    if (logs / "agent-2.log").exists() else False, 90, interval=0.2, what="the run to start")
+        m = re.search(r"listen=tcp/127\.0\.0\.1:(\d+)", (logs / "mapstore.log").read_text())
+        assert m, (logs / "mapstore.log").read_text()
+        port = int(m.group(1))
         children = [p for p in pids_with(run) if p != sim.pid]
         assert len(children) >= 4, children
         # item 7: robot 1 is live; a second agent for it is refused, naming why
