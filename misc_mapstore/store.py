@@ -299,6 +299,8 @@ def _grid_size(args: argparse.Namespace) -> tuple[int, int]:
     if args.rows is not None or args.cols is not None:
         if args.rows is None or args.cols is None or args.rows <= 0 or args.cols <= 0:
             raise SystemExit("misc-mapstore: give both --rows and --cols, positive")
+        if (err := wire.grid_size_error(args.rows, args.cols)) is not None:
+            raise SystemExit(f"misc-mapstore: {err}")
         return args.rows, args.cols
     if args.map:
         d = args.robot_diameter
@@ -312,6 +314,8 @@ def _grid_size(args: argparse.Namespace) -> tuple[int, int]:
             plan = floorplan.load(args.map, args.robot_diameter)
         except Exception as e:  # noqa: BLE001 - MapError and friends: one clear line
             raise SystemExit(f"misc-mapstore: {e}") from None
+        if (err := wire.grid_size_error(plan.rows, plan.cols)) is not None:
+            raise SystemExit(f"misc-mapstore: {err}")
         return plan.rows, plan.cols
     raise SystemExit("misc-mapstore: give the grid size with --rows R --cols C, or --map MAP")
 

@@ -44,6 +44,18 @@ T = TypeVar("T")
 
 VERSION = 1
 MAX_BYTES = 4 * 1024 * 1024  # default limit of one encoded message
+# largest grid a distributed run takes (misc-sim, misc-world run, misc-mapstore refuse bigger maps at once):
+# a snapshot carries a byte per cell in one message (below MAX_BYTES), and the world's ground truth and
+# the agents' replicas are sized by it; 1000 x 1000 is what the system has been run on
+MAX_GRID_CELLS = 1_000_000
+
+
+def grid_size_error(rows: int, cols: int) -> str | None:
+    """One line saying why a ``rows`` x ``cols`` grid is too large for a run, or None."""
+    if rows * cols > MAX_GRID_CELLS:
+        return (f"the map is {rows} x {cols} = {rows * cols:,} cells; the limit is {MAX_GRID_CELLS:,} cells "
+                f"(e.g. 1000 x 1000): use a larger --robot-diameter or a smaller map")
+    return None
 MAX_DELTA_CELLS = 16384  # cells in one delta
 MAX_WRITERS = 4096  # entries of a version vector, robots of a tick
 MAX_INT = 2**62  # ticks, sequence numbers, counters

@@ -37,6 +37,7 @@ import threading
 import time
 from pathlib import Path
 
+from misc_mapstore import wire
 from misc_mapstore.keys import Keys, valid_run_id
 from misc_mapstore.lifeline import child_env
 from misc_world.sim_args import parse_args
@@ -92,6 +93,44 @@ class Processes:
         self.procs[name] = p
         return p
 
+    def last_line(self, name: str) -> str:
+        """The last non-empty line of a child's output (its own one-line reason, if it gave one)."""
+        try:
+            lines = [ln.strip() for ln in (self.log_dir / f"{name}.log").read_text(errors="replace").splitlines()]
+        except OSError:
+            return "(no output)"
+        lines = [ln for ln in lines if ln]
+        return lines[-1] if lines else "(no output)"
+
+    def wait_line(self, name: str, text: str, timeout: float) -> str | None:
+        """Wait until child ``name`` prints ``text`` (None) or exits first (why, one line), bounded."""
+        p = self.procs[name]
+        path = self.log_dir / f"{name}.log"
+        end = time.monotonic() + timeout
+        while time.monotonic() < end:
+            try:
+                if text in path.read_text(errors="replace"):
+                    return None
+            except OSError:
+                pass
+            if p.poll() is not None:
+                return f"exited ({p.returncode}) at start-up: {self.last_line(name)}"
+            time.sleep(0.05)
+        return f"did not start within {timeout:.0f} s (log {path})"
+
+    def died_at_startup(self, killed: set[str]) -> str | None:
+        """A robot process that ended with an error before it had a body, as one line; else None."""
+        for name, p in self.procs.items():
+            if not name.startswith("agent-") or name in killed or p.poll() is None or p.returncode == 0:
+                continue
+            try:
+                text = (self.log_dir / f"{name}.log").read_text(errors="replace")
+            except OSError:
+                text = ""
+            if "has a body" not in text:
+                return f"robot {name[6:]}'s misc-agent exited ({p.returncode}) at start-up: {self.last_line(name)}"
+        return None
+
     def kill(self, name: str, sig: int = signal.SIGKILL) -> bool:
         p = self.procs.get(name)
         if p is None or p.poll() is not None:
@@ -141,6 +180,8 @@ def run_distributed(args) -> int:
         plan = load(args.map, args.robot_diameter)
         overrides = dict(parse_start(s) for s in (args.start or []))
         starts = resolve_starts(plan, args.robots, overrides)
+        if (err := wire.grid_size_error(plan.rows, plan.cols)) is not None:
+            raise ValueError(err)
     except (MapError, ValueError) as e:  # ArgumentTypeError is a ValueError... not quite: catch both
         print(f"misc-sim: {e}", file=sys.stderr)
         return 2
@@ -174,6 +215,7 @@ def run_distributed(args) -> int:
     old = {s: signal.signal(s, lambda *_: stop.set()) for s in (signal.SIGINT, signal.SIGTERM)}
     session = None
     report = None
+    failed_child = False
     final_grid = None
     viz = None
     try:
@@ -188,6 +230,11 @@ def run_distributed(args) -> int:
         if args.data_dir:
             store_cmd += ["--data-dir", args.data_dir]
         procs.start("mapstore", module_cmd("misc_mapstore.store", *store_cmd))
+        # our own store must be up: another router (or any listener) on the port must not stand in for it
+        why = procs.wait_line("mapstore", "misc-mapstore: ready", 60.0)
+        if why is not None:
+            print(f"misc-sim: misc-mapstore {why}", file=sys.stderr)
+            return 1
         if hp is not None and not wait_port(hp[0], hp[1], 30.0):
             print(f"misc-sim: the store did not listen on {endpoint} (log {log_dir / 'mapstore.log'})",
                   file=sys.stderr)
@@ -195,11 +242,12 @@ def run_distributed(args) -> int:
         session = _client_session(endpoint)
         watcher = Watcher(session, Keys(run), plan.rows, plan.cols,
                           follow_clock=bool(args.kill_events or args.add_events))
+        world_report = log_dir / "world-report.json"  # read back when the run is interrupted
         world_cmd = ["run", "--map", args.map, "--connect", endpoint, "--run", run, "--robots", args.robots,
                      "--clock", args.clock, "--rtf", args.rtf, "--deadline", args.deadline,
                      "--rejoin-grace", args.rejoin_grace,
                      "--max-ticks", args.max_ticks, "--seed", args.seed,
-                     "--engine", args.world_engine or "physics"]
+                     "--engine", args.world_engine or "physics", "--report", world_report]
         for s in args.start or []:
             world_cmd += ["--start", s]
         world_viewer = viewer_opts("world")
@@ -256,8 +304,14 @@ def run_distributed(args) -> int:
             if procs.procs["world"].poll() is not None:
                 report = watcher.fetch_report(2.0)
                 if report is None:
-                    print(f"misc-sim: the world exited ({procs.procs['world'].returncode}) without a report "
-                          f"(log {log_dir / 'world.log'})", file=sys.stderr)
+                    print(f"misc-sim: the world exited ({procs.procs['world'].returncode}) without a report: "
+                          f"{procs.last_line('world')}", file=sys.stderr)
+                break
+            dead = procs.died_at_startup(killed={f"agent-{k.robot}" for k in args.kill_events
+                                                 if k not in kills})
+            if dead is not None:
+                print(f"misc-sim: {dead}", file=sys.stderr)
+                failed_child = True
                 break
             tick = watcher.tick
             while kills and tick >= kills[0].tick:
@@ -289,9 +343,24 @@ def run_distributed(args) -> int:
         if viz is not None:
             _hold_viewer(viz, report is not None)  # Ctrl-C works again here
             viz.close()
+    if report is None and stop.is_set() and not failed_child:
+        # interrupted: the world wrote what it had when it was stopped; kept, marked incomplete
+        try:
+            report = json.loads(world_report.read_text())
+        except (OSError, ValueError, NameError):
+            report = None
+        if report is not None:
+            report["interrupted"] = True
+            report["complete"] = False
+            report["paper_repetition_rate"] = None
+            if args.report:
+                Path(args.report).parent.mkdir(parents=True, exist_ok=True)
+                Path(args.report).write_text(json.dumps(report, indent=1) + "\n")
+        print("misc-sim: interrupted; every process stopped" +
+              (f", partial report (incomplete) in {args.report}" if report is not None and args.report else ""),
+              file=sys.stderr)
+        return 1
     if report is None:
-        if stop.is_set():
-            print("misc-sim: interrupted; every process stopped", file=sys.stderr)
         return 1
     if not args.quiet:
         from misc_world.inprocess import print_summary

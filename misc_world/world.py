@@ -47,6 +47,7 @@ import logging
 import os
 import queue
 import signal
+import sys
 import threading
 import time
 from collections.abc import Callable
@@ -143,6 +144,8 @@ class WorldNode:
         self.obs_sent_at: dict[str, float] = {}
         self.last_obs: dict[str, bytes] = {}
         self.acted: set[str] = set()  # robots that sent at least one action
+        self.acted_at: dict[str, float] = {}  # when each robot's last action arrived (monotonic)
+        self.joined_at: dict[str, float] = {}  # when each robot got (back) its body
         self.pending: dict[str, ActionMsg] = {}  # robot -> action for expect[robot]
         self._lost: list[tuple[float, str, tuple]] = []  # (time, robot, routers at delete time)
         self._suspect: set[str] = set()  # lost while our own link was down
@@ -157,6 +160,26 @@ class WorldNode:
         self._token = None
 
     # -- wiring --------------------------------------------------------------------------------
+
+    def other_world(self) -> str | None:
+        """The key of another world's liveliness token on this run, if one is up (issue 11 item 8)."""
+        try:
+            for r in self.session.liveliness().get(self.keys.world_token, timeout=1.0):
+                if r.ok is not None:
+                    return str(r.ok.key_expr)
+        except Exception:  # noqa: BLE001 - no answer: nobody to clash with
+            return None
+        return None
+
+    def token_up(self, rid: str) -> bool:
+        """Robot ``rid``'s liveliness token is up (the subscriber's view, else asked at the router)."""
+        if rid in self.tokens:
+            return True
+        try:
+            return any(r.ok is not None for r in
+                       self.session.liveliness().get(self.keys.robot_token(rid), timeout=1.0))
+        except Exception:  # noqa: BLE001
+            return False
 
     def declare(self) -> None:
         k = self.keys
@@ -321,6 +344,7 @@ class WorldNode:
             return
         self.pending[msg.robot] = msg
         self.acted.add(msg.robot)
+        self.acted_at[msg.robot] = time.monotonic()
 
     def on_live(self, sample) -> None:
         rid = self.keys.robot_of(str(sample.key_expr))
@@ -399,6 +423,7 @@ class WorldNode:
         self.expect.pop(rid, None)
         self.acted.discard(rid)  # its first action again gets the extra time (its replica re-syncs)
         self.rejoined[rid] = self.core.tick
+        self.joined_at[rid] = time.monotonic()
         st = self.core.engine.state(rid)
         log.info("robot %s rejoined at %s heading %d (tick %d)", rid, list(st.cell), st.heading, self.core.tick)
         if self.started and self.opts.clock == "realtime":
@@ -441,7 +466,16 @@ class WorldNode:
         if slot is not None and rid in core.held and self.rejoin(rid):
             st = core.engine.state(rid)  # the body is where it stopped, whatever cell was asked for
             return SpawnReply(rid, True, st.cell, st.heading, tick=core.tick, **base)
+        if not self.token_up(rid):
+            # a body only for a requester that holds the robot's token (so that it is failed when it goes)
+            return SpawnReply(rid, False, None, 0, reason=f"robot {rid} holds no liveliness token "
+                              f"({self.keys.robot_token(rid)}): declare it before asking for a body",
+                              tick=core.tick, **base)
         if slot is not None:
+            if slot.status == Status.RUNNING.value and rid in self.acted and rid not in core.held:
+                # its body is being driven: a second agent with this id is refused (issue 11 item 7)
+                return SpawnReply(rid, False, None, 0, reason=f"robot {rid} is live (another agent drives its "
+                                  "body): refused", tick=core.tick, **base)
             if slot.status == Status.RUNNING.value:
                 st = core.engine.state(rid)  # a retry of a spawn already granted
                 if start is None or tuple(start) == slot.start or tuple(start) == st.cell:
@@ -474,6 +508,7 @@ class WorldNode:
         self.reserved.pop(rid, None)
         self.holds.pop(rid, None)
         log.info("robot %s joined at %s heading %d (tick %d)", rid, list(cell), heading, core.tick)
+        self.joined_at[rid] = time.monotonic()
         if self.started and self.opts.clock == "realtime":
             self.publish_obs(rid)
         return SpawnReply(rid, True, st.cell, st.heading, tick=core.tick, **base)
@@ -649,7 +684,9 @@ class WorldNode:
                 self.run_realtime()
             else:
                 self.run_lockstep()
-        return self.finish()
+        # stopped (SIGINT/SIGTERM) before the run was over: the report says so and is not complete
+        interrupted = self.stop_event.is_set() and not (self.started and self.ended())
+        return self.finish(interrupted=interrupted)
 
     def ended(self) -> bool:
         """Run over: max ticks, nobody live, or coverage complete and the grace period for the robots
@@ -736,6 +773,24 @@ class WorldNode:
             times.append((len(barrier), t_pub, t_in, time.perf_counter()))
         _write_tick_times(times)
 
+    def _fail_silent(self, now: float) -> None:
+        """Realtime clock: a live robot that has not acted for ``--deadline`` seconds (its first action:
+        ``FIRST_TICK_GRACE_S`` more) is lost, as a lockstep one that misses its tick (issue 11 item 6:
+        a body nobody drives never holds the run; a link cut longer than the deadline always counts)."""
+        if not self.connected() or self._connected_since is None or \
+                now - self._connected_since <= self.opts.deadline:
+            return  # our own link is (was just) down: nobody is blamed
+        for rid in sorted(self.core.live()):
+            since = self.acted_at.get(rid)
+            limit = self.opts.deadline
+            if rid not in self.acted or since is None:
+                since = max(self.joined_at.get(rid, now), self.t_start)
+                limit += FIRST_TICK_GRACE_S
+            if now - since > limit:
+                log.info("robot %s silent for %.1fs (deadline %.1fs) at tick %d", rid, now - since, limit,
+                         self.core.tick)
+                self._fail_lost(rid, "deadline")
+
     def run_realtime(self) -> None:
         core = self.core
         period = TICK_SECONDS / self.opts.rtf
@@ -765,15 +820,16 @@ class WorldNode:
                     self.resend_obs(rid)  # lost-message safety: same observation again
             self.publish_tick()
             self.progress()
+            self._fail_silent(now)
             next_t += period
             if next_t < time.monotonic() - period:
                 next_t = time.monotonic() + period
 
-    def finish(self) -> dict:
+    def finish(self, interrupted: bool = False) -> dict:
         self.finished = True
         core = self.core
         self.publish_tick(done=True)
-        rep = core.recorder.report(time.monotonic() - self.t_start)
+        rep = core.recorder.report(time.monotonic() - self.t_start, interrupted=interrupted)
         rep["rejected_messages"] = self.rejected
         rep["run"] = self.opts.run
         self.report = rep
@@ -1004,6 +1060,8 @@ def run_main(args) -> int:
                         format="%(asctime)s world %(levelname)s %(message)s")
     try:
         plan = load(args.map, getattr(args, "robot_diameter", None))
+        if (err := wire.grid_size_error(plan.rows, plan.cols)) is not None:
+            raise ValueError(err)
         starts = _parse_starts(getattr(args, "start", None))
         for rid, cell in starts.items():
             if not plan.is_free(cell):
@@ -1029,7 +1087,7 @@ def run_main(args) -> int:
         opts.client_mode = mode == "client"
         conf = config_from_args(args, default_mode=mode)
     except (MapError, ValueError) as e:
-        print(f"misc-world: {e}")
+        print(f"misc-world: {e}", file=sys.stderr)
         return 2
     engine = build_engine(plan, engine_name)
     recorder = RunRecorder(plan, map_name=str(args.map), engine=engine_name, clock=opts.clock, seed=opts.seed,
@@ -1046,6 +1104,12 @@ def run_main(args) -> int:
         node.stop_event.set()
 
     old = {s: signal.signal(s, _stop) for s in (signal.SIGINT, signal.SIGTERM)}
+    other = node.other_world()
+    if other is not None:
+        print(f"misc-world: run {opts.run} already has a world (liveliness token {other} is up); not starting "
+              "a second one", file=sys.stderr)
+        session.close()
+        return 2
     try:
         node.declare()
         rep = node.run()

@@ -581,10 +581,14 @@ def test_agent_exits_cleanly_on_sigterm(system, procs):
     wait_until(lambda: "1" in s.ctl("status")["robots"], 30, interval=0.2, what="robot 1 to join")
     # a spawn request for an occupied or a blocked cell is refused with the reason
     cell = s.plan.starts["1"]
+    # (a body is only for a holder of the robot's liveliness token: the test holds 7's and 8's)
+    tokens = [s.session.liveliness().declare_token(s.keys.robot_token(r)) for r in ("7", "8")]
     for rid, c, why in (("7", cell, "occupied"), ("8", (0, 0), "blocked")):
         replies = list(s.session.get(s.keys.spawn(rid), payload=wire.encode(SpawnRequest(rid, c)), timeout=3.0))
         rep = wire.decode(replies[0].ok.payload.to_bytes(), SpawnReply)
         assert not rep.ok and why in rep.reason, rep
+    for t in tokens:
+        t.undeclare()
     t0 = time.monotonic()
     a.send_signal(signal.SIGTERM)
     assert a.wait(timeout=10) == 0

@@ -156,15 +156,28 @@ class Trial:
         world = self.start("world", "misc-world", [
             "run", "--map", self.map, "--connect", self.ep, "--run", self.run, "--robots", self.k,
             "--engine", "grid", "--deadline", DEADLINE, "--report", self.report_path, "--linger", "0.5"])
-        agents = {str(r): self.start(f"agent-{r}", "misc-agent", self.agent_argv(str(r))) for r in range(1, self.k + 1)}
-        self.mark("started")
         at = self.rng.randint(2, 20)
         victim = str(self.rng.randint(1, self.k))
+        extra: dict = {}
+        ids = [str(r) for r in range(1, self.k + 1)]
+        if self.fault == "duplicate":
+            # the run is short: the duplicate comes while the run waits for its last robot (lockstep starts
+            # when all K joined), so that the robot it copies is surely live
+            victim = str(self.rng.randint(1, self.k - 1))
+            agents = {r: self.start(f"agent-{r}", "misc-agent", self.agent_argv(r)) for r in ids[:-1]}
+            wait_until(lambda: "has a body" in self.log(f"agent-{victim}"), 60, interval=0.05,
+                       what=f"robot {victim}'s body")
+            dup = self.start("duplicate", "misc-agent", ["--connect", self.ep, "--run", self.run, "--robot", victim])
+            dup.join(60)
+            extra["duplicate_rc"] = dup.exitcode
+            agents[ids[-1]] = self.start(f"agent-{ids[-1]}", "misc-agent", self.agent_argv(ids[-1]))
+        else:
+            agents = {r: self.start(f"agent-{r}", "misc-agent", self.agent_argv(r)) for r in ids}
+        self.mark("started")
         wait_until(lambda: tick[0] >= at or world.exitcode is not None, 60, interval=0.01,
                    what=f"tick {at} in trial {self.seed}")
         self.mark(f"tick{at}")
         acked = self.snapshot()  # acknowledged: every cell and version in it must survive
-        extra: dict = {}
         if self.fault == "kill":
             os.kill(agents[victim].pid, signal.SIGKILL)
         elif self.fault == "stop":
@@ -179,10 +192,6 @@ class Trial:
             os.kill(store.pid, signal.SIGKILL)
             store.join(10)
             store = self.start_store(2)
-        elif self.fault == "duplicate":
-            dup = self.start("duplicate", "misc-agent", ["--connect", self.ep, "--run", self.run, "--robot", victim])
-            dup.join(60)
-            extra["duplicate_rc"] = dup.exitcode
         elif self.fault == "phantom":
             replies = list(self.session.get(keys.spawn("9"), timeout=5.0))
             oks = [wire.decode(r.ok.payload.to_bytes(), SpawnReply) for r in replies if r.ok is not None]

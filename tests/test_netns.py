@@ -347,12 +347,14 @@ def test_link_cut_for_5s_mid_run_robot_rejoins_and_its_replica_equals_the_store(
     assert "link back" in d.log("misc-agent-1"), d.log("misc-agent-1")[-3000:]  # the cut was felt
     lost = next((e for e in ev if e["event"] in ("lost", "deadline")), None)
     back = next((e for e in ev if e["event"] == "rejoin"), None)
-    # Usually the router drops robot 1's session within its 1 s lease and the world takes it for lost;
-    # in some runs here the world saw no token go before the link was back (the agent re-connected
-    # with the same Zenoh id), and then there is nothing to rejoin.  Either way robot 1 must end alive.
-    if lost is not None:
-        assert back is not None and back["tick"] > lost["tick"], ev
-        assert "rejoined at" in d.log("misc-agent-1")
+    # Deterministic by design (issue 11 item 14): the router expires robot 1's link after the lease robot 1
+    # announced (1 s; Zenoh's receiving side uses the other side's lease), and the world fails it then
+    # ("lost"); should that token event not reach the world in time, the world's deadline under every
+    # clock (--deadline, 2 s, here the realtime clock) fails the silent robot anyway ("deadline").  The 5 s
+    # cut is longer than both, so robot 1 is always lost, and it rejoins within --rejoin-grace.
+    assert lost is not None, ev
+    assert back is not None and back["tick"] > lost["tick"], ev
+    assert "rejoined at" in d.log("misc-agent-1")
     assert rep["robots"]["1"]["status"] != "failed", ev
     exits = d.wait_agents(30)
     assert exits["1"] == 0, d.log("misc-agent-1")[-3000:]
