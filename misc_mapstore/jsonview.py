@@ -17,8 +17,8 @@ from typing import Any
 
 import msgpack
 
-from misc_mapstore import wire
-from misc_mapstore.lattice import MAX_STATE, CellState, Snapshot
+from misc_mapstore.protocol import codec as wire
+from misc_mapstore.protocol.lattice import MAX_STATE, CellState, Snapshot
 
 MAP_SCHEMA = "misc-map"
 MAP_VERSION = 1

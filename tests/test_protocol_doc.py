@@ -10,8 +10,9 @@ from pathlib import Path
 
 import msgpack
 
-from misc_mapstore import jsonview, wire
-from misc_mapstore.keys import Keys
+from misc_mapstore import jsonview
+from misc_mapstore.protocol import codec as wire
+from misc_mapstore.protocol.keys import Keys
 
 DOC = Path(__file__).resolve().parent.parent / "docs" / "protocol.md"
 HEADING = re.compile(r"^### (.+)$", re.M)

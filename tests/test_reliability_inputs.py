@@ -52,7 +52,7 @@ def test_grid_engine_refuses_an_infinite_diameter(tmp_path):
 @pytest.mark.parametrize("bad", BAD_SIM, ids=lambda b: " ".join(b))
 def test_misc_sim_bad_numbers(tmp_path, capsys, engine, bad):
     """Every variant, through misc-sim's main in this process (a process each would cost ~3 s)."""
-    from misc_world.sim import main
+    from misc_world.launch.sim import main
 
     logs = tmp_path / "logs"
     with pytest.raises(SystemExit) as e:

@@ -10,14 +10,16 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from misc_mapstore import wire
-from misc_mapstore.lattice import Delta, Snapshot
-from misc_mapstore.messages import (
-    SIDES,
+from misc_mapstore.protocol import codec as wire
+from misc_mapstore.protocol.cells import SIDES
+from misc_mapstore.protocol.codec import WireError, decode, decode_any, encode
+from misc_mapstore.protocol.lattice import Delta, Snapshot
+from misc_mapstore.protocol.messages import (
     Action,
     ActionMsg,
     Announce,
     Control,
+    Gates,
     Observation,
     Progress,
     SpawnReply,
@@ -27,7 +29,6 @@ from misc_mapstore.messages import (
     Tick,
     TickRobot,
 )
-from misc_mapstore.wire import Gates, WireError, decode, decode_any, encode
 
 ROWS, COLS = 12, 9
 

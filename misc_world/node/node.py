@@ -1,0 +1,350 @@
+"""The Zenoh world process (``misc-world run``): a thin shell around :class:`misc_world.core.world.WorldCore`.
+
+What it does on the wire (keys from ``misc_mapstore.protocol.keys``, run ``R``):
+
+- liveliness token ``misc/R/world``;
+- spawn requests and robots' liveliness: :mod:`misc_world.node.membership` (rejoin included);
+- the clock, lockstep or realtime: :mod:`misc_world.node.clocks` (each tick through
+  :func:`misc_world.core.world.run_tick`);
+- ``ActionMsg`` on ``misc/R/robot/*/action``: checked (key, tick, delta sequence) and kept for the
+  clock; ``Observation`` on ``misc/R/robot/<id>/obs`` and the ``Tick`` on ``misc/R/tick``;
+- ``Progress`` on ``misc/R/progress`` at least once a second;
+- the report JSON (``misc-report/1``) put on ``misc/R/report`` (a few times) and answered by a queryable
+  on the same key, and written to ``--report FILE``;
+- control on ``misc/R/ctl``: :mod:`misc_world.node.control`.
+
+The run ends when coverage is complete and every robot has ended (or the grace after coverage is
+over), at ``--max-ticks``, or when no robot is live.  Anything malformed or unknown on a world key is
+dropped and counted (``rejected`` in the status and the report), never a crash.  SIGINT/SIGTERM end
+the run cleanly (report of what happened so far).  All state is touched by the thread running
+:meth:`WorldNode.run`; Zenoh callbacks only queue what arrived.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import logging
+import queue
+import threading
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+import zenoh
+
+from misc_mapstore.protocol import codec as wire
+from misc_mapstore.protocol.keys import Keys
+from misc_mapstore.protocol.messages import Action, ActionMsg, Progress, Status
+from misc_mapstore.zenoh_cfg import drop_query
+from misc_world.core.world import TICK_SECONDS, RobotAction, WorldCore
+from misc_world.floorplan.plan import FloorPlan
+from misc_world.node import clocks
+from misc_world.node.clocks import RESEND_S
+from misc_world.node.control import Control
+from misc_world.node.membership import Membership
+from misc_world.node.options import WorldOptions
+
+log = logging.getLogger("misc.world")
+
+PROGRESS_S = 0.5  # progress at least this often
+PROGRESS_LOG_S = 10.0  # a progress line in the log (stdout, the journal) at least this often
+REPORT_PUTS = 3
+MAX_MSG_BYTES = 1 << 20
+
+
+def known_coverage(covered: int, coverable: int) -> float | None:
+    """Covered over coverable cells; None while no coverable cell is known (no robot has joined yet)."""
+    return round(covered / coverable, 6) if coverable else None
+
+
+def progress_line(started: bool, tick: int, covered: int, coverable: int, live, failed) -> str:
+    """The world's periodic log line: tick, coverage, live and failed robots."""
+    if not started:
+        return f"progress: waiting for robots (live {len(live)}: {' '.join(live) or '-'})"
+    cov = known_coverage(covered, coverable)
+    pct = "-" if cov is None else f"{100 * cov:.1f}%"
+    return (f"progress: tick {tick}, coverage {pct} ({covered}/{coverable} cells), live {len(live)}: "
+            f"{' '.join(live) or '-'}, failed {len(failed)}: {' '.join(failed) or '-'}")
+
+
+class WorldNode(Membership, Control):
+    """The world's Zenoh shell: the wiring, the wire's checks and the report; membership and control
+    are its mixins, the clocks drive it.  All state is touched by the thread running :meth:`run` only;
+    Zenoh callbacks just queue what arrived."""
+
+    def __init__(self, session: zenoh.Session, plan: FloorPlan, core: WorldCore, opts: WorldOptions,
+                 *, on_tick: Callable[[WorldNode], None] | None = None) -> None:
+        self.session = session
+        self.plan = plan
+        self.core = core
+        self.opts = opts
+        self.keys = Keys(opts.run)
+        self.inbox: queue.Queue = queue.Queue()
+        self.stop_event = threading.Event()
+        self.rejected = 0
+        self.rejected_why: dict[str, int] = {}
+        self.started = False
+        self.finished = False
+        self.report: dict | None = None
+        self.t_start = time.monotonic()
+        self.expect: dict[str, int] = {}  # robot -> tick of the last observation sent to it
+        self.obs_sent_at: dict[str, float] = {}
+        self.last_obs: dict[str, bytes] = {}
+        self.acted: set[str] = set()  # robots that sent at least one action
+        self.acted_at: dict[str, float] = {}  # when each robot's last action arrived (monotonic)
+        self.joined_at: dict[str, float] = {}  # when each robot got (back) its body
+        self.pending: dict[str, ActionMsg] = {}  # robot -> action for expect[robot]
+        self._last_progress = 0.0
+        self._last_progress_log = time.monotonic()
+        self._on_tick = on_tick
+        self._entities: list = []
+        self._token = None
+        self.init_membership()
+        self.init_control()
+
+    # -- wiring --------------------------------------------------------------------------------
+
+    def other_world(self) -> str | None:
+        """The key of another world's liveliness token on this run, if one is up (issue 11 item 8)."""
+        try:
+            for r in self.session.liveliness().get(self.keys.world_token, timeout=1.0):
+                if r.ok is not None:
+                    return str(r.ok.key_expr)
+        except Exception:  # noqa: BLE001 - no answer: nobody to clash with
+            return None
+        return None
+
+    def token_up(self, rid: str) -> bool:
+        """Robot ``rid``'s liveliness token is up (the subscriber's view, else asked at the router)."""
+        if rid in self.tokens:
+            return True
+        try:
+            return any(r.ok is not None for r in
+                       self.session.liveliness().get(self.keys.robot_token(rid), timeout=1.0))
+        except Exception:  # noqa: BLE001
+            return False
+
+    def declare(self) -> None:
+        k = self.keys
+        s = self.session
+        put = self.inbox.put
+        self._token = s.liveliness().declare_token(k.world_token)
+        self._entities = [
+            s.declare_subscriber(k.all_robots("action"), lambda smp: put(("action", smp))),
+            s.liveliness().declare_subscriber(k.robot_tokens, lambda smp: put(("live", smp)), history=True),
+            s.declare_queryable(k.all_robots("spawn"), lambda q: put(("spawn", q))),
+            s.declare_queryable(k.ctl, lambda q: put(("ctl", q))),
+            s.declare_queryable(k.report, lambda q: put(("report", q))),
+        ]
+
+    def close(self) -> None:
+        for e in self._entities:
+            with contextlib.suppress(Exception):
+                e.undeclare()
+        self._entities = []
+        if self._token is not None:
+            with contextlib.suppress(Exception):
+                self._token.undeclare()
+            self._token = None
+        # drain queued queries so none waits for its final reply
+        while True:
+            try:
+                kind, item = self.inbox.get_nowait()
+            except queue.Empty:
+                break
+            if kind in ("spawn", "ctl", "report"):
+                drop_query(item)
+
+    # -- helpers -------------------------------------------------------------------------------
+
+    def reject(self, why: str) -> None:
+        self.rejected += 1
+        self.rejected_why[why] = self.rejected_why.get(why, 0) + 1
+        log.debug("rejected: %s", why)
+
+    def connected(self) -> bool:
+        if not self.opts.client_mode:
+            return True
+        try:
+            return bool(self.session.info.routers_zid())
+        except Exception:  # noqa: BLE001
+            return False
+
+    def _routers(self) -> tuple:
+        try:
+            return tuple(str(z) for z in self.session.info.routers_zid())
+        except Exception:  # noqa: BLE001
+            return ()
+
+    def _put(self, key: str, payload: bytes, block: bool = True) -> None:
+        cc = zenoh.CongestionControl.BLOCK if block else zenoh.CongestionControl.DROP
+        try:
+            self.session.put(key, payload, congestion_control=cc)
+        except Exception as e:  # noqa: BLE001 - a closing session must not crash the loop
+            log.warning("put %s failed: %s", key, e)
+
+    def publish_obs(self, robot: str) -> None:
+        obs = self.core.observation(robot)
+        self.expect[robot] = obs.tick
+        self.last_obs[robot] = wire.encode(obs)
+        self.resend_obs(robot)
+
+    def resend_obs(self, robot: str) -> None:
+        self.obs_sent_at[robot] = time.monotonic()
+        self._put(self.keys.obs(robot), self.last_obs[robot])
+
+    def publish_tick(self, done: bool = False) -> None:
+        self._put(self.keys.tick, wire.encode(self.core.tick_message(done=done)))
+
+    def progress(self, force: bool = False) -> None:
+        now = time.monotonic()
+        if not force and now - self._last_progress < PROGRESS_S:
+            return
+        self._last_progress = now
+        rec = self.core.recorder
+        msg = Progress(self.core.tick, self.core.tick * TICK_SECONDS, rec.covered_count, rec.coverable_count,
+                       tuple(self.core.live()), tuple(self.core.failed()), rec.total_moves, self.finished)
+        self._put(self.keys.progress, wire.encode(msg), block=False)
+        if force or now - self._last_progress_log >= PROGRESS_LOG_S:
+            self._last_progress_log = now
+            log.info("%s", progress_line(self.started, self.core.tick, rec.covered_count, rec.coverable_count,
+                                         self.core.live(), self.core.failed()))
+
+    def status(self) -> dict:
+        rec = self.core.recorder
+        return {
+            "ok": True, "run": self.opts.run, "tick": self.core.tick, "started": self.started,
+            "finished": self.finished, "clock": self.opts.clock,
+            "live": self.core.live(), "failed": self.core.failed(),
+            "lost": sorted(self.core.held), "rejoin_grace": self.opts.rejoin_grace,
+            "robots": {r: s.status for r, s in self.core.slots.items()},
+            "covered": rec.covered_count, "coverable": rec.coverable_count,
+            "coverage": known_coverage(rec.covered_count, rec.coverable_count), "total_moves": rec.total_moves,
+            "rejected": self.rejected, "rejected_why": dict(self.rejected_why),
+        }
+
+    # -- events --------------------------------------------------------------------------------
+
+    def pump(self, timeout: float) -> None:
+        """Handle queued events for up to ``timeout`` seconds (returns early after the first batch)."""
+        try:
+            item = self.inbox.get(timeout=max(0.0, timeout))
+        except queue.Empty:
+            item = None
+        while item is not None:
+            self.handle(*item)
+            try:
+                item = self.inbox.get_nowait()
+            except queue.Empty:
+                item = None
+        self._judge_lost()
+
+    def handle(self, kind: str, item) -> None:
+        try:
+            if kind == "action":
+                self.on_action(item)
+            elif kind == "live":
+                self.on_live(item)
+            elif kind == "spawn":
+                self.on_spawn(item)
+            elif kind == "ctl":
+                self.on_ctl(item)
+            elif kind == "report":
+                self.on_report_query(item)
+        except Exception as e:  # noqa: BLE001 - nothing from the wire may crash the world
+            self.reject(f"{kind}: {type(e).__name__}")
+            log.exception("error handling %s", kind)
+            if kind in ("spawn", "ctl", "report"):
+                drop_query(item)
+
+    def on_action(self, sample) -> None:
+        key_robot = self.keys.robot_of(str(sample.key_expr))
+        payload = sample.payload.to_bytes()
+        if len(payload) > MAX_MSG_BYTES:
+            self.reject("action: oversized")
+            return
+        try:
+            msg = wire.decode(payload, ActionMsg, rows=self.plan.rows, cols=self.plan.cols)
+        except wire.WireError:
+            self.reject("action: malformed")
+            return
+        if msg.robot != key_robot or msg.announce.robot != msg.robot:
+            self.reject("action: robot id does not match key")
+            return
+        slot = self.core.slots.get(msg.robot)
+        if slot is None or slot.status != Status.RUNNING.value:
+            self.reject("action: robot not live")
+            return
+        exp = self.expect.get(msg.robot)
+        if msg.tick < self.rejoined.get(msg.robot, -1):
+            return  # from before it was lost (re-sent on reconnection): stale, ignore quietly
+        if exp is None or msg.tick != exp:
+            if exp is None or msg.tick > exp:
+                self.reject("action: wrong tick")
+            return  # a late duplicate of an action already applied: ignore quietly
+        if msg.delta_seq < slot.delta_seq:
+            self.reject("action: delta_seq went back")
+            return
+        self.pending[msg.robot] = msg
+        self.acted.add(msg.robot)
+        self.acted_at[msg.robot] = time.monotonic()
+
+    def on_report_query(self, query) -> None:
+        try:
+            if self.report is not None:
+                query.reply(self.keys.report, json.dumps(self.report).encode())
+        finally:
+            drop_query(query)
+
+    # -- the run -------------------------------------------------------------------------------
+
+    def run(self) -> dict:
+        """Wait for the robots, run the clock until the run is over, publish the report."""
+        clocks.wait_for_start(self)
+        if self.started:
+            clocks.CLOCKS[self.opts.clock](self)
+        # stopped (SIGINT/SIGTERM) before the run was over: the report says so and is not complete
+        interrupted = self.stop_event.is_set() and not (self.started and self.core.over(self.opts.max_ticks))
+        return self.finish(interrupted=interrupted)
+
+    def take_actions(self) -> dict[str, RobotAction]:
+        """The pending action of every live robot, as the core takes it (the pending set is emptied)."""
+        live = set(self.core.live())
+        msgs = {r: m for r, m in self.pending.items() if r in live}
+        self.pending = {}
+        return {r: RobotAction(Action(m.action), m.announce, m.delta_seq, fallback=m.fallback, events=m.events)
+                for r, m in msgs.items()}
+
+    def stepped(self) -> None:
+        """After each step: the ``on_tick`` hook (Rerun)."""
+        if self._on_tick is not None:
+            self._on_tick(self)
+
+    def finish(self, interrupted: bool = False) -> dict:
+        self.finished = True
+        core = self.core
+        self.publish_tick(done=True)
+        rep = core.recorder.report(time.monotonic() - self.t_start, interrupted=interrupted)
+        rep["rejected_messages"] = self.rejected
+        rep["run"] = self.opts.run
+        self.report = rep
+        if self.opts.report:
+            p = Path(self.opts.report)
+            p.parent.mkdir(parents=True, exist_ok=True)
+            p.write_text(json.dumps(rep, indent=1) + "\n")
+        data = json.dumps(rep).encode()
+        self.progress(force=True)
+        end = time.monotonic() + self.opts.linger
+        for i in range(REPORT_PUTS):
+            self._put(self.keys.report, data)
+            self.pump(0.2 if i < REPORT_PUTS - 1 else 0.0)
+        last_done = time.monotonic()
+        while not self.stop_event.is_set() and time.monotonic() < end:
+            self.pump(0.1)
+            if time.monotonic() - last_done >= RESEND_S:  # for a robot whose link comes back just now
+                last_done = time.monotonic()
+                self.publish_tick(done=True)
+        log.info("run %s ended at tick %d: %d/%d cells, complete=%s", self.opts.run, core.tick,
+                 rep["covered_cells"], rep["coverable_cells"], rep["complete"])
+        return rep
