@@ -62,7 +62,8 @@ def ctx():
     global _CTX
     if _CTX is None:
         c = mp.get_context("forkserver")
-        lazy = ["misc_world.world", "misc_world.floorplan", "misc_world.gridworld", "misc_mapstore.replica_sync"]
+        lazy = ["misc_world.node.main", "misc_world.floorplan", "misc_world.engines.grid", "misc_mapstore.replica",
+                "misc_world.launch.mapstore"]
         c.set_forkserver_preload(["forkcli", *forkcli.programs(), *lazy])
         _CTX = c
     return _CTX
@@ -138,9 +139,9 @@ class Trial:
                 self.session.close()
 
     def _go(self, store) -> dict:
-        from misc_mapstore import wire
-        from misc_mapstore.keys import Keys
-        from misc_mapstore.messages import SpawnReply, Tick
+        from misc_mapstore.protocol import codec as wire
+        from misc_mapstore.protocol.keys import Keys
+        from misc_mapstore.protocol.messages import SpawnReply, Tick
 
         keys = self.keys = Keys(self.run)
         tick = [-1]
@@ -213,8 +214,8 @@ class Trial:
                 "world_rc": world.exitcode, "store_rc": store.exitcode, **extra}
 
     def snapshot(self):
-        from misc_mapstore import wire
-        from misc_mapstore.messages import SyncReply, SyncRequest
+        from misc_mapstore.protocol import codec as wire
+        from misc_mapstore.protocol.messages import SyncReply, SyncRequest
 
         req = wire.encode(SyncRequest(versions={}, want_snapshot=True))
 
@@ -243,8 +244,8 @@ class Trial:
 
 def check(t: Trial, out: dict) -> list[str]:
     """Every problem of one trial."""
-    from misc_mapstore import wire
-    from misc_mapstore.lattice import Snapshot
+    from misc_mapstore.protocol import codec as wire
+    from misc_mapstore.protocol.lattice import Snapshot
 
     bad = []
     rep, acked, final = out["report"], out["acked"], out["final"]

@@ -24,9 +24,9 @@ from pathlib import Path
 import pytest
 from conftest import free_port, wait_until
 
-from misc_mapstore import wire
-from misc_mapstore.keys import Keys
-from misc_mapstore.messages import SpawnReply, SpawnRequest
+from misc_mapstore.protocol import codec as wire
+from misc_mapstore.protocol.keys import Keys
+from misc_mapstore.protocol.messages import SpawnReply, SpawnRequest
 from misc_mapstore.zenoh_cfg import open_session
 
 BIN = Path(sys.executable).parent
@@ -170,7 +170,7 @@ def test_realtime_world_gives_bodies_only_to_token_holders_that_act(procs, tmp_p
 
 
 def ctl_status(session, keys: Keys) -> dict:
-    from misc_mapstore.messages import Control
+    from misc_mapstore.protocol.messages import Control
 
     for r in session.get(keys.ctl, payload=wire.encode(Control("status", "", None)), timeout=5.0):
         if r.ok is not None:

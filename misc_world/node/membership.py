@@ -170,14 +170,14 @@ class Membership:
         core, plan = self.core, self.plan
         base = dict(rows=plan.rows, cols=plan.cols, cell_size=float(plan.cell_size), run=self.opts.run)
         slot = core.slots.get(rid)
-        if slot is not None and rid in core.held and self.rejoin(rid):
-            st = core.engine.state(rid)  # the body is where it stopped, whatever cell was asked for
-            return SpawnReply(rid, True, st.cell, st.heading, tick=core.tick, **base)
         if not self.token_up(rid):
             # a body only for a requester that holds the robot's token (so that it is failed when it goes)
             return SpawnReply(rid, False, None, 0, reason=f"robot {rid} holds no liveliness token "
                               f"({self.keys.robot_token(rid)}): declare it before asking for a body",
                               tick=core.tick, **base)
+        if slot is not None and rid in core.held and self.rejoin(rid):
+            st = core.engine.state(rid)  # the body is where it stopped, whatever cell was asked for
+            return SpawnReply(rid, True, st.cell, st.heading, tick=core.tick, **base)
         if slot is not None:
             if slot.status == Status.RUNNING.value and rid in self.acted and rid not in core.held:
                 # its body is being driven: a second agent with this id is refused (issue 11 item 7)
