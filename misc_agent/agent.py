@@ -453,6 +453,13 @@ class Agent:
             return
         if linked and not self._linked:
             log.info("robot %s: link back, re-syncing the map both ways", self.robot)
+            # the world's token and its messages come back over the new link: the time the link was down
+            # does not count against the world (a router restart longer than WORLD_GONE_S is no reason to
+            # give up; found by tests/test_fault_injection.py)
+            now = time.monotonic()
+            if self._world_gone_at is not None:
+                self._world_gone_at = now
+            self._heard = max(self._heard, now)
             try:
                 self.client.sync()
             except Exception as e:  # noqa: BLE001

@@ -74,6 +74,7 @@ class Trial:
     seed: int
     tmp: Path
     fault: str = ""
+    restart_after: float = 0.0  # store trials: seconds the store stays down
     rng: random.Random = field(init=False)
     procs: list = field(default_factory=list)
     notes: list = field(default_factory=list)
@@ -183,6 +184,7 @@ class Trial:
             os.kill(agents[victim].pid, signal.SIGKILL)
         elif self.fault == "stop":
             os.kill(agents[victim].pid, signal.SIGSTOP)
+            extra["stop_tick"] = tick[0]
             try:
                 wait_until(lambda: f"robot {victim} failed" in self.log("world") or world.exitcode is not None,
                            30, interval=0.02, what="the world to fail the frozen robot")
@@ -192,6 +194,7 @@ class Trial:
             acked = self.snapshot()
             os.kill(store.pid, signal.SIGKILL)
             store.join(10)
+            time.sleep(self.restart_after)
             store = self.start_store(2)
         elif self.fault == "phantom":
             replies = list(self.session.get(keys.spawn("9"), timeout=5.0))
@@ -274,7 +277,10 @@ def check(t: Trial, out: dict) -> list[str]:
         if rep["robots"][v]["status"] != "failed" and out["agents"][v].exitcode == -signal.SIGKILL:
             bad.append(f"killed robot {v} not failed in the report")
     elif t.fault == "stop":
-        if rep["robots"][v]["status"] != "failed":
+        ended = [e["tick"] for e in rep["events"] if e.get("robot") == v and e["event"] in ("done", "stopped")]
+        if ended and ended[0] <= out.get("stop_tick", -1) + 1:
+            pass  # it had finished its work before it was frozen: nothing to fail
+        elif rep["robots"][v]["status"] != "failed":
             bad.append(f"frozen robot {v} not failed ({rep['robots'][v]['status']})")
     elif t.fault == "duplicate":
         if out.get("duplicate_rc") != 2:
@@ -293,7 +299,8 @@ def check(t: Trial, out: dict) -> list[str]:
 def test_fault_injection_trials(tmp_path):
     results: dict[int, tuple[str, list[str], float]] = {}
     lock = threading.Lock()
-    seeds = list(range(TRIALS))
+    only = os.environ.get("FAULT_SEEDS")  # e.g. FAULT_SEEDS=31,37: just those trials (to look into one)
+    seeds = [int(x) for x in only.split(",")] if only else list(range(TRIALS))
 
     def worker():
         while True:
@@ -326,5 +333,6 @@ def test_fault_injection_trials(tmp_path):
     took = sum(r[2] for r in results.values())
     print(f"fault injection: {len(results)} trials {by_fault}, {len(results) - len(failed)} passed, "
           f"{took:.0f} s of trial time; per trial: " + ", ".join(f"{s}:{r[0]}:{r[2]:.1f}s" for s, r in sorted(results.items())))
-    assert len(results) == TRIALS
+    assert len(results) == (len(only.split(",")) if only else TRIALS)
     assert not failed, "\n".join(f"seed {s} ({f}): {p}  [logs {tmp_path}/trial{s}]" for s, (f, p, _) in failed.items())
+
