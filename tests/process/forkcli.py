@@ -1,5 +1,5 @@
 """Run a console script's main in a process forked from a multiprocessing forkserver (used by
-tests/test_fault_injection.py).  Kept apart and light: a forked child imports this module, and the
+tests/process/test_fault_injection.py).  Kept apart and light: a forked child imports this module, and the
 programs themselves are preloaded in the forkserver."""
 
 from __future__ import annotations
