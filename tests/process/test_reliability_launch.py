@@ -45,7 +45,9 @@ def kill_all(pids: list[int]) -> None:
 def test_duplicate_agent_refused_and_children_end_when_misc_sim_is_sigkilled(procs, tmp_path):
     run = f"orphan{os.getpid()}x{free_port()}"
     logs = tmp_path / "logs"
+    # realtime at rtf 2 (a tick every 0.25 s): the run lasts minutes, robot 1 is surely live meanwhile
     sim = procs.start("sim", [str(BIN / "misc-sim"), "--map", "paper", "--robots", "2", "--run", run,
+                              "--clock", "realtime", "--rtf", "2",
                               "--log-dir", str(logs), "--timeout", "150"])
     try:
         # the run is under way: store, world and both agents are up

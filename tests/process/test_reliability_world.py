@@ -66,7 +66,7 @@ def test_busy_listen_port_stops_misc_sim_with_one_line(procs, tmp_path):
 def test_sigterm_writes_a_partial_report_marked_incomplete(procs, tmp_path):
     rep, logs = tmp_path / "r.json", tmp_path / "logs"
     sim = procs.start("sim", [str(BIN / "misc-sim"), "--map", "paper", "--robots", "2", "--report", str(rep),
-                              "--log-dir", str(logs), "--quiet"])
+                              "--clock", "realtime", "--rtf", "2", "--log-dir", str(logs), "--quiet"])
     wait_until(lambda: (logs / "world.log").exists() and "starts with" in (logs / "world.log").read_text(), 90,
                interval=0.1, what="the run to start")
     sim.send_signal(signal.SIGTERM)
