@@ -125,6 +125,7 @@ class Membership:
         self.expect.pop(rid, None)
         self.acted.discard(rid)  # its first action again gets the extra time (its replica re-syncs)
         self.rejoined[rid] = self.core.tick
+        self.joined_at[rid] = time.monotonic()
         st = self.core.engine.state(rid)
         log.info("robot %s rejoined at %s heading %d (tick %d)", rid, list(st.cell), st.heading, self.core.tick)
         if self.started and self.opts.clock == "realtime":
@@ -169,10 +170,19 @@ class Membership:
         core, plan = self.core, self.plan
         base = dict(rows=plan.rows, cols=plan.cols, cell_size=float(plan.cell_size), run=self.opts.run)
         slot = core.slots.get(rid)
+        if not self.token_up(rid):
+            # a body only for a requester that holds the robot's token (so that it is failed when it goes)
+            return SpawnReply(rid, False, None, 0, reason=f"robot {rid} holds no liveliness token "
+                              f"({self.keys.robot_token(rid)}): declare it before asking for a body",
+                              tick=core.tick, **base)
         if slot is not None and rid in core.held and self.rejoin(rid):
             st = core.engine.state(rid)  # the body is where it stopped, whatever cell was asked for
             return SpawnReply(rid, True, st.cell, st.heading, tick=core.tick, **base)
         if slot is not None:
+            if slot.status == Status.RUNNING.value and rid in self.acted and rid not in core.held:
+                # its body is being driven: a second agent with this id is refused (issue 11 item 7)
+                return SpawnReply(rid, False, None, 0, reason=f"robot {rid} is live (another agent drives its "
+                                  "body): refused", tick=core.tick, **base)
             if slot.status == Status.RUNNING.value:
                 st = core.engine.state(rid)  # a retry of a spawn already granted
                 if start is None or tuple(start) == slot.start or tuple(start) == st.cell:
@@ -205,6 +215,7 @@ class Membership:
         self.reserved.pop(rid, None)
         self.holds.pop(rid, None)
         log.info("robot %s joined at %s heading %d (tick %d)", rid, list(cell), heading, core.tick)
+        self.joined_at[rid] = time.monotonic()
         if self.started and self.opts.clock == "realtime":
             self.publish_obs(rid)
         return SpawnReply(rid, True, st.cell, st.heading, tick=core.tick, **base)
