@@ -24,6 +24,7 @@ from dataclasses import asdict, dataclass, field
 
 import zenoh
 
+from misc_mapstore.lifeline import follow_parent
 from misc_mapstore.protocol import codec as wire
 from misc_mapstore.protocol.keys import Keys, valid_run_id
 from misc_mapstore.protocol.lattice import Delta, Replica, Snapshot, valid_writer_id
@@ -315,6 +316,8 @@ def grid_shape(args: argparse.Namespace, map_shape: MapShape | None) -> GridShap
     if args.rows is not None or args.cols is not None:
         if args.rows is None or args.cols is None or args.rows <= 0 or args.cols <= 0:
             raise SystemExit("misc-mapstore: give both --rows and --cols, positive")
+        if (err := wire.grid_size_error(args.rows, args.cols)) is not None:
+            raise SystemExit(f"misc-mapstore: {err}")
         return GridShape(args.rows, args.cols)
     if args.map:
         d = args.robot_diameter
@@ -324,9 +327,12 @@ def grid_shape(args: argparse.Namespace, map_shape: MapShape | None) -> GridShap
             raise SystemExit("misc-mapstore: --map needs the misc-mapstore command (it reads floor plans); "
                              "give --rows R --cols C here")
         try:
-            return map_shape(args.map, args.robot_diameter)
+            shape = map_shape(args.map, args.robot_diameter)
         except Exception as e:  # noqa: BLE001 - MapError and friends: one clear line
             raise SystemExit(f"misc-mapstore: {e}") from None
+        if (err := wire.grid_size_error(shape.rows, shape.cols)) is not None:
+            raise SystemExit(f"misc-mapstore: {err}")
+        return shape
     raise SystemExit("misc-mapstore: give the grid size with --rows R --cols C, or --map MAP")
 
 
@@ -418,8 +424,35 @@ class StoreViewer:
             self.view.close()
 
 
+CLASH_WAIT_S = 12.0  # another store's token: wait this long for it to go (a killed store's, until its lease)
+
+
+def _other_store(session: zenoh.Session, keys: Keys, wait: float = CLASH_WAIT_S,
+                 stop: threading.Event | None = None) -> str | None:
+    """The key of another store's liveliness token on this run if one stays up ``wait`` seconds (issue 11
+    item 8; a store killed a moment ago keeps its token at the router until its lease runs out)."""
+    end = time.monotonic() + wait
+    said = False
+    while True:
+        found = None
+        try:
+            for r in session.liveliness().get(keys.store_token, timeout=1.0):
+                if r.ok is not None:
+                    found = str(r.ok.key_expr)
+        except Exception:  # noqa: BLE001 - no answer: nobody to clash with
+            return None
+        if found is None or time.monotonic() >= end or (stop is not None and stop.is_set()):
+            return found
+        if not said:
+            print(f"misc-mapstore: {found} is up: another store on this run? waiting up to {wait:.0f} s for it "
+                  "to go", flush=True)
+            said = True
+        time.sleep(0.5)
+
+
 def main(argv: list[str] | None = None, *, map_shape: MapShape | None = None) -> int:
     """``misc-mapstore``; ``map_shape`` reads ``--map`` (without it, the grid is ``--rows``/``--cols``)."""
+    follow_parent()  # started by misc-sim: end with it
     args = build_parser().parse_args(argv)
     if not valid_run_id(args.run):
         print(f"misc-mapstore: bad run id {args.run!r}", file=sys.stderr)
@@ -465,6 +498,13 @@ def main(argv: list[str] | None = None, *, map_shape: MapShape | None = None) ->
     except Exception as e:  # noqa: BLE001 - zenoh errors: one line
         print(f"misc-mapstore: cannot open zenoh ({mode}, listen {listen}, connect {args.connect}): {e}",
               file=sys.stderr)
+        store.close()
+        return 2
+    other = _other_store(session, keys, stop=stop)
+    if other is not None:
+        print(f"misc-mapstore: run {args.run} already has a store (liveliness token {other} is up on this "
+              f"Zenoh network); not starting a second one", file=sys.stderr)
+        session.close()
         store.close()
         return 2
     zs = None

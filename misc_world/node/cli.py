@@ -12,6 +12,7 @@ import sys
 from collections.abc import Sequence
 
 from misc_mapstore.cli_args import OneLineParser, count, nonneg_float, positive_float, positive_int
+from misc_mapstore.lifeline import follow_parent
 from misc_mapstore.viz.options import add_viewer_args
 from misc_world.floorplan import MapError, builtin_description, builtin_names, load, to_ascii
 from misc_world.floorplan.groundtruth import coverable
@@ -153,6 +154,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
+    follow_parent()  # started by misc-sim: end with it
     parser = build_parser()
     args = parser.parse_args(argv)
     try:

@@ -7,7 +7,9 @@ from __future__ import annotations
 import argparse
 import logging
 import signal
+import sys
 
+from misc_mapstore.protocol import codec as wire
 from misc_mapstore.protocol.keys import Keys
 from misc_mapstore.viz.options import has_viewer_options
 from misc_mapstore.zenoh_cfg import config_from_args, open_retry
@@ -37,13 +39,15 @@ def run_main(args: argparse.Namespace) -> int:
     logging.basicConfig(level=opts.log_level, format="%(asctime)s world %(levelname)s %(message)s")
     try:
         plan = load(opts.map, opts.robot_diameter)
+        if (err := wire.grid_size_error(plan.rows, plan.cols)) is not None:
+            raise ValueError(err)
         for rid, cell in opts.starts.items():
             if not plan.is_free(cell):
                 raise ValueError(f"--start {rid}={cell[0]},{cell[1]}: cell is blocked or outside the map")
         keys = Keys(opts.run)
         conf = config_from_args(args, default_mode=opts.mode)
     except (MapError, ValueError) as e:
-        print(f"misc-world: {e}")
+        print(f"misc-world: {e}", file=sys.stderr)
         return 2
     engine = build_engine(plan, opts.engine)
     recorder = RunRecorder(plan, map_name=str(opts.map), engine=opts.engine, clock=opts.clock, seed=opts.seed,
@@ -60,6 +64,12 @@ def run_main(args: argparse.Namespace) -> int:
     def _stop(signum, frame):  # noqa: ARG001
         node.stop_event.set()
 
+    other = node.other_world()
+    if other is not None:
+        print(f"misc-world: run {opts.run} already has a world (liveliness token {other} is up); not starting "
+              "a second one", file=sys.stderr)
+        session.close()
+        return 2
     old = {s: signal.signal(s, _stop) for s in (signal.SIGINT, signal.SIGTERM)}
     try:
         node.declare()
