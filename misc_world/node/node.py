@@ -103,6 +103,8 @@ class WorldNode(Membership, Control):
         self.obs_sent_at: dict[str, float] = {}
         self.last_obs: dict[str, bytes] = {}
         self.acted: set[str] = set()  # robots that sent at least one action
+        self.acted_at: dict[str, float] = {}  # when each robot's last action arrived (monotonic)
+        self.joined_at: dict[str, float] = {}  # when each robot got (back) its body
         self.pending: dict[str, ActionMsg] = {}  # robot -> action for expect[robot]
         self._last_progress = 0.0
         self._last_progress_log = time.monotonic()
@@ -113,6 +115,26 @@ class WorldNode(Membership, Control):
         self.init_control()
 
     # -- wiring --------------------------------------------------------------------------------
+
+    def other_world(self) -> str | None:
+        """The key of another world's liveliness token on this run, if one is up (issue 11 item 8)."""
+        try:
+            for r in self.session.liveliness().get(self.keys.world_token, timeout=1.0):
+                if r.ok is not None:
+                    return str(r.ok.key_expr)
+        except Exception:  # noqa: BLE001 - no answer: nobody to clash with
+            return None
+        return None
+
+    def token_up(self, rid: str) -> bool:
+        """Robot ``rid``'s liveliness token is up (the subscriber's view, else asked at the router)."""
+        if rid in self.tokens:
+            return True
+        try:
+            return any(r.ok is not None for r in
+                       self.session.liveliness().get(self.keys.robot_token(rid), timeout=1.0))
+        except Exception:  # noqa: BLE001
+            return False
 
     def declare(self) -> None:
         k = self.keys
@@ -284,6 +306,7 @@ class WorldNode(Membership, Control):
             return
         self.pending[msg.robot] = msg
         self.acted.add(msg.robot)
+        self.acted_at[msg.robot] = time.monotonic()
 
     def on_report_query(self, query) -> None:
         """The report, JSON: the final one once the run is over, else the report so far (``final``
@@ -314,7 +337,9 @@ class WorldNode(Membership, Control):
         clocks.wait_for_start(self)
         if self.started:
             clocks.CLOCKS[self.opts.clock](self)
-        return self.finish()
+        # stopped (SIGINT/SIGTERM) before the run was over: the report says so and is not complete
+        interrupted = self.stop_event.is_set() and not (self.started and self.core.over(self.opts.max_ticks))
+        return self.finish(interrupted=interrupted)
 
     def take_actions(self) -> dict[str, RobotAction]:
         """The pending action of every live robot, as the core takes it (the pending set is emptied)."""
@@ -329,11 +354,11 @@ class WorldNode(Membership, Control):
         if self._on_tick is not None:
             self._on_tick(self)
 
-    def finish(self) -> dict:
+    def finish(self, interrupted: bool = False) -> dict:
         self.finished = True
         core = self.core
         self.publish_tick(done=True)
-        rep = core.recorder.report(time.monotonic() - self.t_start)
+        rep = core.recorder.report(time.monotonic() - self.t_start, interrupted=interrupted)
         rep["rejected_messages"] = self.rejected
         rep["run"] = self.opts.run
         rep["final"] = True
