@@ -139,9 +139,13 @@ def test_realtime_world_gives_bodies_only_to_token_holders_that_act(procs, tmp_p
                     return wire.decode(r.ok.payload.to_bytes(), SpawnReply)
             raise AssertionError("no spawn answer")
 
-        # item 6: no token, no body (a plain get with no payload)
-        no = spawn("9", None)
+        # item 6: no token, no body: a spawn request from a session holding no token for robot 9 ...
+        no = spawn("9", wire.encode(SpawnRequest("9", None)))
         assert not no.ok and "holds no liveliness token" in no.reason, no
+        # ... and a plain get with no payload: a JSON refusal (docs/protocol.md), no body
+        plain = [json.loads(r.ok.payload.to_string()) for r in s.get(keys.spawn("9"), timeout=10.0)
+                 if r.ok is not None]
+        assert plain and plain[0]["ok"] is False and plain[0]["robot"] == "9", plain
         # item 8: a second world on this run
         r = run([BIN / "misc-world", "run", "--map", "gates", "--connect", ep, "--run", run_id, "--robots", "1"])
         assert r.returncode == 2 and "already has a world" in r.stderr and keys.world_token in r.stderr, r.stderr
