@@ -127,13 +127,6 @@ def test_restarted_agent_takes_its_body_back(system, procs, tmp_path):
 def test_lockstep_barrier_goes_on_without_a_lost_robot_and_takes_it_back(system, procs):
     """Lockstep: the clock stops waiting for a robot once it is lost (the others go on), and when it is
     back (SIGCONT right after) it is in the barrier again from the tick after it rejoined."""
-    try:
-        from misc_world.floorplan import load
-        from misc_world.node.main import build_engine
-
-        build_engine(load("paper"), "physics").add_robot("1", (33, 1), 1)
-    except Exception as e:  # noqa: BLE001
-        pytest.skip(f"the physics world is not usable on the paper plan: {e}")
     s = system("paper", robots=3, engine="physics", world_args=("--rejoin-grace", "30"))
     s.start_all()
     s.wait_tick(30)

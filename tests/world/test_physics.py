@@ -375,12 +375,9 @@ def test_determinism() -> None:
 
 
 def paper_plan() -> FloorPlan:
-    try:
-        from misc_world.floorplan import load
+    from misc_world.floorplan import load
 
-        return load("paper")
-    except Exception as exc:  # noqa: BLE001
-        pytest.skip(f"the paper plan is not loadable yet: {exc}")
+    return load("paper")
 
 
 def test_paper_plan_true_geometry_no_pass_through() -> None:
