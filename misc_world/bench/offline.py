@@ -25,10 +25,8 @@ from collections import deque
 from collections.abc import Mapping
 from dataclasses import dataclass
 
-from misc_mapstore.protocol.cells import Cell, robot_order
+from misc_mapstore.protocol.cells import STEPS, Cell, robot_order
 from misc_world.floorplan.plan import FloorPlan
-
-_STEPS = ((-1, 0), (0, 1), (1, 0), (0, -1))  # N E S W, headings 0..3
 
 
 @dataclass(frozen=True)
@@ -62,7 +60,7 @@ def neighbours(plan: FloorPlan, cell: Cell) -> list[Cell]:
     """Free 4-neighbours a robot can drive to (thin walls respected)."""
     r, c = cell
     out = []
-    for dr, dc in _STEPS:
+    for dr, dc in STEPS:
         n = (r + dr, c + dc)
         if plan.in_bounds(n) and not plan.blocked[n] and plan.can_move(cell, n):
             out.append(n)
@@ -242,7 +240,7 @@ def cover_path(plan: FloorPlan, region: frozenset[Cell] | set[Cell], start: Cell
 
     def direction(i: int, j: int) -> int:
         (r0, c0), (r1, c1) = cells[i], cells[j]
-        return _STEPS.index((r1 - r0, c1 - c0))
+        return STEPS.index((r1 - r0, c1 - c0))
 
     turn_cost = (0, 1, 2, 1)
     while remaining:
@@ -295,7 +293,7 @@ def path_ticks(path: list[Cell], heading: int) -> int:
     """Ticks to drive ``path``: one a move, one a quarter turn, two a reversal."""
     ticks, h = 0, heading
     for a, b in zip(path, path[1:], strict=False):
-        d = _STEPS.index((b[0] - a[0], b[1] - a[1]))
+        d = STEPS.index((b[0] - a[0], b[1] - a[1]))
         turn = (d - h) % 4
         ticks += 1 + (2 if turn == 2 else (1 if turn else 0))
         h = d

@@ -28,7 +28,7 @@ from typing import Protocol
 
 import numpy as np
 
-from misc_mapstore.protocol.cells import SIDES, Cell
+from misc_mapstore.protocol.cells import SIDES, STEPS, Cell
 from misc_mapstore.protocol.messages import Action
 from misc_world.floorplan.plan import FloorPlan
 
@@ -71,7 +71,7 @@ def felt_bits(plan: FloorPlan) -> np.ndarray:
     pad = np.ones((rows + 2, cols + 2), dtype=bool)
     pad[1:-1, 1:-1] = plan.blocked
     bits = np.zeros((rows, cols), dtype=np.uint8)
-    for d, (dr, dc) in enumerate(((-1, 0), (0, 1), (1, 0), (0, -1))):
+    for d, (dr, dc) in enumerate(STEPS):
         bits |= pad[1 + dr: 1 + dr + rows, 1 + dc: 1 + dc + cols].astype(np.uint8) << d
     for a, b in plan.edge_blocked:
         d = 1 if b[1] == a[1] + 1 else 2

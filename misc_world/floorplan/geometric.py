@@ -37,7 +37,7 @@ from pathlib import Path
 
 import numpy as np
 
-from misc_mapstore.protocol.cells import Cell
+from misc_mapstore.protocol.cells import STEPS, Cell
 from misc_world.floorplan.errors import MapError, read_map_text
 from misc_world.floorplan.plan import (
     BODY_FRACTION,
@@ -187,7 +187,7 @@ def robot_truth(geometry: Geometry, cell_size: float, body_fraction: float = BOD
     pad = np.ones((rows + 2, cols + 2), dtype=bool)
     pad[1:-1, 1:-1] = blocked
     moves = []
-    for d, (dr, dc) in enumerate(((-1, 0), (0, 1), (1, 0), (0, -1))):
+    for d, (dr, dc) in enumerate(STEPS):
         nb = pad[1 + dr: 1 + dr + rows, 1 + dc: 1 + dc + cols]
         rr, cc = np.nonzero(free & nb)
         moves += [(r, c, d) for r, c in zip(rr.tolist(), cc.tolist(), strict=True)]

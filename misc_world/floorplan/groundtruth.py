@@ -11,10 +11,8 @@ from collections.abc import Iterable, Mapping
 
 import numpy as np
 
-from misc_mapstore.protocol.cells import Cell
+from misc_mapstore.protocol.cells import STEPS, Cell
 from misc_world.floorplan.plan import FloorPlan
-
-STEPS: tuple[Cell, ...] = ((-1, 0), (0, 1), (1, 0), (0, -1))  # N, E, S, W
 
 
 def neighbours(plan: FloorPlan, cell: Cell) -> list[Cell]:

@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from misc_mapstore.protocol.cells import STEPS
 from misc_world.floorplan.groundtruth import largest_region
 from misc_world.floorplan.plan import FloorPlan
 
@@ -91,7 +92,7 @@ def _maze(rng: np.random.Generator, rows: int, cols: int) -> np.ndarray:
     blocked[2 * stack[0][0] + 1, 2 * stack[0][1] + 1] = False
     while stack:
         r, c = stack[-1]
-        nbrs = [(r + dr, c + dc) for dr, dc in ((-1, 0), (0, 1), (1, 0), (0, -1))
+        nbrs = [(r + dr, c + dc) for dr, dc in STEPS
                 if 0 <= r + dr < nr and 0 <= c + dc < nc and not seen[r + dr, c + dc]]
         if not nbrs:
             stack.pop()

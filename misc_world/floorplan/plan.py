@@ -11,7 +11,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from misc_mapstore.protocol.cells import Cell
+from misc_mapstore.protocol.cells import STEPS, Cell
 
 Point = tuple[float, float]
 
@@ -112,7 +112,7 @@ class FloorPlan:
         """True when a robot at rest on free ``cell`` feels fixed geometry in absolute ``direction``."""
         if self.felt is not None:
             return bool(int(self.felt[cell]) >> direction & 1)
-        dr, dc = ((-1, 0), (0, 1), (1, 0), (0, -1))[direction]
+        dr, dc = STEPS[direction]
         return not self.can_move(cell, (cell[0] + dr, cell[1] + dc))
 
     def centre(self, cell: Cell) -> Point:
