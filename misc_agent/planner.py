@@ -60,6 +60,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from misc_mapstore.frozen import fast_init
 from misc_mapstore.lattice import COVERED, OBSTACLE, PLANNED, UNKNOWN, Cell, CellWrite, Grid
 from misc_mapstore.messages import STEPS, Action, Announce, Observation, Phase
 
@@ -75,6 +76,8 @@ _TO_GATE = Phase.TO_GATE.value
 _TO_PLANNED = Phase.TO_PLANNED.value
 _WAITING = Phase.WAITING.value
 _IDLE_PHASES = frozenset((_WAITING, _DONE, _STOPPED))
+_FORWARD, _LEFT, _RIGHT = Action.FORWARD, Action.LEFT, Action.RIGHT
+_DIRS = {d: h for h, d in enumerate(STEPS)}  # a unit step -> its heading
 _SIDE_OFFSET = {"front": 0, "right": 1, "back": 2, "left": 3}
 # candidate order for the right-hand rule, as heading offsets: right, front, left, back
 _ORDER = (1, 0, 3, 2)
@@ -82,6 +85,7 @@ _ORDER = (1, 0, 3, 2)
 _RING = ((-1, -1), (-1, 0), (-1, 1), (0, 1), (1, 1), (1, 0), (1, -1), (0, -1))
 
 
+@fast_init
 @dataclass(frozen=True, slots=True)
 class Decision:
     action: Action
@@ -181,7 +185,7 @@ class Planner:
                 continue
             n = _step(cell, (h + off) % 4)
             walls.add(n)
-            if ctx.in_bounds(n) and n not in ctx.robot_cells:
+            if ctx.in_bounds(n) and not ctx.is_robot(n):
                 self._wall_towards(ctx, n)
         if obs.bumped:
             # a front bump: a wall, unless a robot is (or may be) in that cell
@@ -197,15 +201,17 @@ class Planner:
                     body = n  # it was the failed robot's body
                 self.bodies[rid] = body
                 ctx.permanent.add(body)
-                ctx.robot_cells.add(body)
-            if ctx.in_bounds(n) and n not in ctx.robot_cells and n not in ctx.maybe_cells:
+                ctx.add_robot_cell(body)
+            if ctx.in_bounds(n) and not ctx.is_robot(n) and not ctx.is_maybe(n):
                 walls.add(n)
                 self._wall_towards(ctx, n, bumped=True)
         ctx.walls = walls
-        plan_offs = (3, 1, 0) if self.plan_right else (3,)
-        for off in plan_offs:
-            n = _step(cell, (h + off) % 4)
-            if n not in walls and ctx.in_bounds(n) and ctx.val(n) == UNKNOWN:
+        r0, c0 = cell
+        rows, cols = self.rows, self.cols
+        val = ctx.val
+        for dr, dc in (_PLAN_STEPS if self.plan_right else _PLAN_STEPS_LEFT)[h]:
+            n = (r0 + dr, c0 + dc)
+            if (not walls or n not in walls) and 0 <= n[0] < rows and 0 <= n[1] < cols and val(n) == UNKNOWN:
                 ctx.write(n, PLANNED)
 
         # -- hand-over: the robot reached a cell some robot started from -------------------------
@@ -254,7 +260,9 @@ class Planner:
             # finish the move a turn began (never spin in place where nothing is done yet)
             first = intent
         else:
-            opens = [n for n in (_step(cell, (h + off) % 4) for off in _ORDER) if ctx.is_open(n)]
+            r0, c0 = cell
+            is_open = ctx.is_open
+            opens = [n for n in [(r0 + dr, c0 + dc) for dr, dc in _ORDER_STEPS[h]] if is_open(n)]
             reopened = self._reopened(ctx)
             if reopened is not None:
                 # a cell someone marked OBSTACLE from another side, free from here: cover it now (no
@@ -267,7 +275,7 @@ class Planner:
                     # for a trip later: take it now, one step in and one back
                     for n in opens[1:]:
                         if not ctx.held(n) and not any(
-                            m != cell and ctx.is_open(m) for m in ((n[0] + dr, n[1] + dc) for dr, dc in STEPS)
+                            m != cell and is_open(m) for m in [(n[0] + dr, n[1] + dc) for dr, dc in STEPS]
                         ):
                             first = n
                             break
@@ -300,12 +308,15 @@ class Planner:
         """A neighbour the shared map says is OBSTACLE although this robot feels no wall towards it
         and never bumped into it from here: the mark came from another side (a thin wall on that
         border, or a robot taken for a wall)."""
-        cell, cols = self.cell, self.cols
+        cell, cols, rows = self.cell, self.cols, self.rows
         i = cell[0] * cols + cell[1]
-        for off in _ORDER:
-            n = _step(cell, (self.heading + off) % 4)
-            if (ctx.in_bounds(n) and ctx.val(n) == OBSTACLE and n not in ctx.walls and n not in ctx.permanent
-                    and n not in ctx.robot_cells and n not in ctx.maybe_cells
+        r0, c0 = cell
+        val = ctx.val
+        for dr, dc in _ORDER_STEPS[self.heading]:
+            n = (r0 + dr, c0 + dc)
+            if (0 <= n[0] < rows and 0 <= n[1] < cols and val(n) == OBSTACLE and n not in ctx.walls
+                    and n not in ctx.permanent
+                    and not ctx.is_robot(n) and not ctx.is_maybe(n)
                     and (i, n[0] * cols + n[1]) not in self.blocked_edges):
                 return n
         return None
@@ -435,25 +446,60 @@ class Planner:
 
     def _go(self, n: Cell) -> Action:
         h = self.heading
-        d = _dir(self.cell, n)
+        c = self.cell
+        d = _DIRS[(n[0] - c[0], n[1] - c[1])]
         if d == h:
-            return Action.FORWARD
+            return _FORWARD
         if d == (h + 3) % 4:
-            return Action.LEFT
-        return Action.RIGHT  # right, or the first of two turns to face backwards
+            return _LEFT
+        return _RIGHT  # right, or the first of two turns to face backwards
 
     def _is_gate(self, ctx: _Ctx, n: Cell) -> bool:
         """Is ``n`` a pinch: does covering it split the uncovered cells around it into pieces?"""
         if self.phase == _BOUNDARY:
             return False
-        ring = []
+        r0, c0 = n
+        mr, mc = self.cell
+        rows, cols = ctx.rows, ctx.cols
+        data, pending, walls = ctx.data, ctx.pending, ctx.walls
+        if 0 < r0 < rows - 1 and 0 < c0 < cols - 1:
+            # inside the border: the ring's eight states in one go (rows above and below, then
+            # the sides), then this tick's raises, the walls felt and the robot's own cell
+            b = r0 * cols + c0
+            mask = _PINCH_KEY[int.from_bytes(
+                (data[b - cols - 1:b - cols + 2] + data[b - 1:b + 2:2] + data[b + cols - 1:b + cols + 2])
+                .translate(_UNCOVERED), "little")]
+            for i, v in pending.items():
+                if v > PLANNED:
+                    k = _RING_BIT.get((i // cols - r0, i % cols - c0))
+                    if k is not None:
+                        mask &= ~k
+            for r, c in walls:
+                k = _RING_BIT.get((r - r0, c - c0))
+                if k is not None:
+                    mask &= ~k
+            k = _RING_BIT.get((mr - r0, mc - c0))
+            if k is not None:
+                mask &= ~k
+            return _PINCH[mask]
+        mask = 0
+        bit = 1
         for dr, dc in _RING:
-            m = (n[0] + dr, n[1] + dc)
-            ring.append(m != self.cell and ctx.in_bounds(m) and ctx.val(m) <= PLANNED and m not in ctx.walls)
-        return _edge_runs(ring) >= 2
+            r, c = r0 + dr, c0 + dc
+            if 0 <= r < rows and 0 <= c < cols and (r != mr or c != mc):
+                i = r * cols + c
+                v = data[i]
+                if pending:
+                    pv = pending.get(i)
+                    if pv is not None and pv > v:
+                        v = pv
+                if v <= PLANNED and not (walls and (r, c) in walls):
+                    mask |= bit
+            bit <<= 1
+        return _PINCH[mask]
 
 
-def _edge_runs(ring: list[bool]) -> int:
+def _edge_runs(ring: list[bool] | tuple[bool, ...]) -> int:
     """Number of 4-connected pieces among the uncovered edge cells of the 8-ring (corners link)."""
     edges = [ring[1], ring[3], ring[5], ring[7]]  # N, E, S, W
     corners = [ring[2], ring[4], ring[6], ring[0]]  # NE, SE, SW, NW: corner i joins edge i and i+1
@@ -473,12 +519,107 @@ def _edge_runs(ring: list[bool]) -> int:
     return len({find(i) for i in range(4) if edges[i]})
 
 
-class _Ctx:
-    """One tick's view: the replica grid plus this tick's own writes, and the other robots."""
+# is the 8-ring (bit k: ``_RING[k]`` uncovered) a pinch?  All 256 rings, computed once
+_PINCH = tuple(_edge_runs(tuple(bool(m >> k & 1) for k in range(8))) >= 2 for m in range(256))
+# the ring bit of each offset; the bytes NW N NE W E SW S SE (0/1: uncovered) read little-endian as
+# an int -> the ring mask
+_RING_BIT = {d: 1 << k for k, d in enumerate(_RING)}
+_UNCOVERED = bytes(1 if v <= PLANNED else 0 for v in range(256))
+_PINCH_KEY = {
+    sum(((m >> _RING.index(d)) & 1) << (8 * pos) for pos, d in enumerate(
+        ((-1, -1), (-1, 0), (-1, 1), (0, -1), (0, 1), (1, -1), (1, 0), (1, 1)))): m
+    for m in range(256)
+}
+# per heading, the steps to the neighbours in candidate order, and to the ones sensing plans
+_ORDER_STEPS = tuple(tuple(STEPS[(h + off) % 4] for off in _ORDER) for h in range(4))
+_PLAN_STEPS = tuple(tuple(STEPS[(h + off) % 4] for off in (3, 1, 0)) for h in range(4))
+_PLAN_STEPS_LEFT = tuple((STEPS[(h + 3) % 4],) for h in range(4))
 
-    __slots__ = ("p", "grid", "data", "cols", "rows", "pending", "writes", "walls", "robot_cells",
-                 "maybe_cells", "permanent", "claims", "starts", "others", "active_pos", "unsure", "_work",
-                 "goals")
+
+class Others(dict):
+    """The other robots' announcements of one tick (robot id -> ``Announce``), indexed once.
+
+    A plain mapping works as ``others`` too; an engine that runs several planners on the same
+    announcements passes one ``Others`` to all of them, so the index (who is, enters, claims,
+    works where) is built once per tick rather than once per robot.  Treat it as read-only."""
+
+    __slots__ = ("failed", "_index")
+
+    def __init__(self, announces: Mapping[str, Announce] = (), failed=frozenset()) -> None:
+        super().__init__(announces)
+        self.failed = frozenset(failed)
+        self._index = None
+
+    @classmethod
+    def of(cls, others: Mapping[str, Announce], failed) -> Others:
+        if type(others) is cls and (others.failed is failed or others.failed == failed):
+            return others
+        return cls(others, failed)
+
+    def index(self) -> _Index:
+        ix = self._index
+        if ix is None:
+            ix = self._index = _Index(self)
+        return ix
+
+
+class _Index:
+    """Where the robots that did not fail are, go and claim, by cell (insertion order = ``others`` order)."""
+
+    __slots__ = ("occ", "maybe", "claims", "active", "goals", "starts", "failed_items")
+
+    def __init__(self, others: Others) -> None:
+        failed = others.failed
+        occ: dict[Cell, list[tuple[str, int]]] = {}  # cell -> (robot, h): held unless h is our heading
+        maybe: dict[Cell, list[str]] = {}  # cells a moving robot may still be in
+        claims: dict[Cell, list[str]] = {}  # cells waiting robots want next, in order
+        active: dict[str, Cell] = {}  # robots at work and where
+        goals: list[tuple[str, Cell]] = []
+        starts: list[tuple[str, Cell]] = []
+        failed_items: list[tuple[str, Announce]] = []
+        for rid, a in others.items():
+            if a is None:
+                continue
+            starts.append((rid, a.start))
+            if rid in failed:
+                failed_items.append((rid, a))
+                continue
+            c = a.cell
+            t = a.target
+            if a.moving and t is not None:
+                occ.setdefault(t, []).append((rid, -1))
+                maybe.setdefault(c, []).append(rid)
+                # a robot moving ahead in our own direction leaves its cell free for us
+                occ.setdefault(c, []).append((rid, a.heading))
+                pos = t
+            else:
+                occ.setdefault(c, []).append((rid, -1))
+                if t is not None:
+                    claims.setdefault(t, []).append(rid)
+                pos = c
+            if a.phase not in _IDLE_PHASES:
+                active[rid] = pos
+                if a.goal is not None:
+                    goals.append((rid, a.goal))
+        self.occ = occ
+        self.maybe = maybe
+        self.claims = claims
+        self.active = active
+        self.goals = goals
+        self.starts = starts
+        self.failed_items = failed_items
+
+
+class _Ctx:
+    """One tick's view: the replica grid plus this tick's own writes, and the other robots.
+
+    The other robots come from the tick's shared ``_Index``; the sets a search needs
+    (``robot_cells``, ``maybe_cells``, ``claims``, ``active_pos``, ``goals``, ``starts``) are built
+    from it on first use, and the hot path asks ``is_robot`` / ``is_maybe`` / ``held`` instead."""
+
+    __slots__ = ("p", "grid", "data", "cols", "rows", "pending", "writes", "walls", "_xrobot", "_xmaybe",
+                 "permanent", "others", "unsure", "_work", "_ix", "_me", "_heading", "_rc", "_mc", "_claims",
+                 "_active", "_goals", "_starts")
 
     def __init__(self, p: Planner, grid: Grid, others: Mapping[str, Announce], failed) -> None:
         self.p = p
@@ -489,67 +630,141 @@ class _Ctx:
         self.pending: dict[int, int] = {}
         self.writes: list[CellWrite] = []
         self.walls: set[Cell] = set()
-        self.robot_cells: set[Cell] = set()  # where other robots are (best estimate) now
-        self.maybe_cells: set[Cell] = set()  # where they may still be (a move that could bump)
+        self._xrobot: set[Cell] = set()  # failed robots' bodies (and cells they may be in), robots felt
+        self._xmaybe: set[Cell] = set()
         self.permanent: set[Cell] = set()  # failed or ended robots' bodies
-        self.claims: dict[Cell, str] = {}  # cells other robots intend to enter next
-        self.starts: set[Cell] = set()
-        self.others = others
-        self.active_pos: dict[str, Cell] = {}  # robots at work (not waiting), where they are
+        view = Others.of(others, failed)
+        self.others = view
         self.unsure: dict[Cell, str] = {}  # cells a failed robot may be in (not yet known which)
         self._work: bool | None = None
-        self.goals: list[Cell] = []  # where other robots' trips end: work they have taken
-        me = p.robot
-        boundary = p.phase == _BOUNDARY
-        heading = p.heading
-        robot_cells, maybe_cells, claims, active = self.robot_cells, self.maybe_cells, self.claims, self.active_pos
-        for rid, a in others.items():
-            if rid == me or a is None:
+        ix = self._ix = view.index()
+        me = self._me = p.robot
+        self._heading = p.heading
+        self._rc = self._mc = self._claims = self._active = self._goals = self._starts = None
+        for rid, a in ix.failed_items:
+            if rid == me:
                 continue
-            if boundary:
-                self.starts.add(a.start)  # (announcements carry cells as tuples)
             c = a.cell
-            if rid in failed:
-                # a failed robot's body: where it last said it was, or where it was driving to;
-                # the planner learns which (by bumping into it, or by passing the other cell)
-                body = p.bodies.get(rid)
-                if body is None:
-                    t = a.target
-                    if a.moving and t is not None and t != c:
-                        if p.cell == c or p.cell == t:
-                            body = t if p.cell == c else c
-                        else:
-                            # not held: driving into it tells (a bump there is the body, not a wall)
-                            maybe_cells.add(c)
-                            maybe_cells.add(t)
-                            self.unsure[c] = rid
-                            self.unsure[t] = rid
-                            continue
+            # a failed robot's body: where it last said it was, or where it was driving to;
+            # the planner learns which (by bumping into it, or by passing the other cell)
+            body = p.bodies.get(rid)
+            if body is None:
+                t = a.target
+                if a.moving and t is not None and t != c:
+                    if p.cell == c or p.cell == t:
+                        body = t if p.cell == c else c
                     else:
-                        body = c
-                    p.bodies[rid] = body
-                self.permanent.add(body)
-                robot_cells.add(body)
-                continue
-            t = a.target
-            if a.moving and t is not None:
-                robot_cells.add(t)
-                maybe_cells.add(c)
-                # a robot moving ahead in our own direction leaves its cell free for us
-                if a.heading != heading:
-                    robot_cells.add(c)
-                if a.phase not in _IDLE_PHASES:
-                    active[rid] = t
-                    if a.goal is not None:
-                        self.goals.append(a.goal)
-            else:
-                robot_cells.add(c)
-                if t is not None:
-                    claims[t] = rid
-                if a.phase not in _IDLE_PHASES:
-                    active[rid] = c
-                    if a.goal is not None:
-                        self.goals.append(a.goal)
+                        # not held: driving into it tells (a bump there is the body, not a wall)
+                        self._xmaybe.add(c)
+                        self._xmaybe.add(t)
+                        self.unsure[c] = rid
+                        self.unsure[t] = rid
+                        continue
+                else:
+                    body = c
+                p.bodies[rid] = body
+            self.permanent.add(body)
+            self._xrobot.add(body)
+
+    # -- the other robots ------------------------------------------------------------------------
+
+    def is_robot(self, n: Cell) -> bool:
+        """Is another robot (best estimate) in ``n`` now, or entering it?"""
+        rc = self._rc
+        if rc is not None:
+            return n in rc
+        if n in self._xrobot:
+            return True
+        lst = self._ix.occ.get(n)
+        if lst is None:
+            return False
+        me, h = self._me, self._heading
+        for rid, hh in lst:  # noqa: SIM110 - a loop: no generator on the hot path
+            if rid != me and hh != h:
+                return True
+        return False
+
+    def is_maybe(self, n: Cell) -> bool:
+        """May another robot still be in ``n`` (a move that could bump)?"""
+        mc = self._mc
+        if mc is not None:
+            return n in mc
+        if n in self._xmaybe:
+            return True
+        lst = self._ix.maybe.get(n)
+        if lst is None:
+            return False
+        me = self._me
+        return any(rid != me for rid in lst)
+
+    def add_robot_cell(self, n: Cell) -> None:
+        self._xrobot.add(n)
+        if self._rc is not None:
+            self._rc.add(n)
+
+    @property
+    def robot_cells(self) -> set[Cell]:
+        """Where other robots are (best estimate) now, or are entering."""
+        rc = self._rc
+        if rc is None:
+            me, h = self._me, self._heading
+            rc = {n for n, lst in self._ix.occ.items() if any(rid != me and hh != h for rid, hh in lst)}
+            rc |= self._xrobot
+            self._rc = rc
+        return rc
+
+    @property
+    def maybe_cells(self) -> set[Cell]:
+        """Where other robots may still be (a move that could bump)."""
+        mc = self._mc
+        if mc is None:
+            me = self._me
+            mc = {n for n, lst in self._ix.maybe.items() if any(rid != me for rid in lst)}
+            mc |= self._xmaybe
+            self._mc = mc
+        return mc
+
+    @property
+    def claims(self) -> dict[Cell, str]:
+        """Cells other (waiting) robots intend to enter next."""
+        cl = self._claims
+        if cl is None:
+            me = self._me
+            cl = {}
+            for n, lst in self._ix.claims.items():
+                for rid in reversed(lst):
+                    if rid != me:
+                        cl[n] = rid
+                        break
+            self._claims = cl
+        return cl
+
+    @property
+    def active_pos(self) -> dict[str, Cell]:
+        """Robots at work (not waiting), where they are."""
+        ac = self._active
+        if ac is None:
+            me = self._me
+            ac = self._active = {rid: c for rid, c in self._ix.active.items() if rid != me}
+        return ac
+
+    @property
+    def goals(self) -> list[Cell]:
+        """Where other robots' trips end: work they have taken."""
+        g = self._goals
+        if g is None:
+            me = self._me
+            g = self._goals = [c for rid, c in self._ix.goals if rid != me]
+        return g
+
+    @property
+    def starts(self) -> set[Cell]:
+        """The other robots' start cells."""
+        st = self._starts
+        if st is None:
+            me = self._me
+            st = self._starts = {c for rid, c in self._ix.starts if rid != me}
+        return st
 
     def in_bounds(self, n: Cell) -> bool:
         return 0 <= n[0] < self.rows and 0 <= n[1] < self.cols
@@ -557,26 +772,47 @@ class _Ctx:
     def val(self, n: Cell) -> int:
         i = n[0] * self.cols + n[1]
         v = self.data[i]
-        pv = self.pending.get(i)
-        return pv if pv is not None and pv > v else v
+        pending = self.pending
+        if pending:
+            pv = pending.get(i)
+            if pv is not None and pv > v:
+                return pv
+        return v
 
     def write(self, n: Cell, state: int) -> None:
-        if self.val(n) < state:
-            self.pending[n[0] * self.cols + n[1]] = state
-            self.writes.append((n[0], n[1], state))
+        r, c = n
+        i = r * self.cols + c
+        v = self.data[i]
+        pv = self.pending.get(i)
+        if pv is not None and pv > v:
+            v = pv
+        if v < state:
+            self.pending[i] = state
+            self.writes.append((r, c, state))
 
     def is_open(self, n: Cell) -> bool:
         """Uncovered, not known blocked, not a failed body."""
-        if not (0 <= n[0] < self.rows and 0 <= n[1] < self.cols):
+        r, c = n
+        if not (0 <= r < self.rows and 0 <= c < self.cols):
             return False
-        if n in self.walls or n in self.permanent:
+        if (self.walls and n in self.walls) or (self.permanent and n in self.permanent):
             return False
-        return self.val(n) <= PLANNED
+        i = r * self.cols + c
+        if self.data[i] > PLANNED:
+            return False  # this tick's writes only raise a cell
+        pending = self.pending
+        if pending:
+            pv = pending.get(i)
+            if pv is not None and pv > PLANNED:
+                return False
+        return True
 
     def held(self, n: Cell) -> bool:
         """Another robot is (or is about to be) in ``n``, or claims it with priority over us."""
-        if n in self.robot_cells:
+        if self.is_robot(n):
             return True
+        if n not in self._ix.claims:
+            return False
         c = self.claims.get(n)
         return c is not None and _prio(c) < _prio(self.p.robot)
 
