@@ -10,6 +10,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from enum import StrEnum
 
+from misc_mapstore.frozen import fast_init
 from misc_mapstore.lattice import Cell, Delta, Snapshot
 
 # headings and the cell step each one makes
@@ -57,6 +58,7 @@ class Status(StrEnum):
     RUNNING = "running"
 
 
+@fast_init
 @dataclass(frozen=True, slots=True)
 class Announce:
     """What a robot tells the others about itself: where it started, is, and goes next."""
@@ -71,6 +73,7 @@ class Announce:
     goal: Cell | None = None  # where a trip in progress ends (the work it goes to)
 
 
+@fast_init
 @dataclass(frozen=True, slots=True)
 class Observation:
     """What a robot's own sensors say at the start of a tick.
@@ -88,6 +91,7 @@ class Observation:
     bumped: bool = False
 
 
+@fast_init
 @dataclass(frozen=True, slots=True)
 class ActionMsg:
     """A robot's action for one tick, with the sequence number of its last map delta."""
@@ -101,12 +105,14 @@ class ActionMsg:
     events: tuple[str, ...] = ()  # planner events: "hand-over", "gate-set R,C", "gate-closed R,C"
 
 
+@fast_init
 @dataclass(frozen=True, slots=True)
 class TickRobot:
     delta_seq: int
     announce: Announce | None
 
 
+@fast_init
 @dataclass(frozen=True, slots=True)
 class Tick:
     """The world's clock message: who is alive, and what each robot declared last tick.

@@ -10,6 +10,7 @@ from __future__ import annotations
 from collections.abc import Mapping
 from dataclasses import dataclass
 
+from misc_mapstore.frozen import fast_init
 from misc_mapstore.lattice import Cell
 from misc_mapstore.messages import Action, Announce, Observation, Status, Tick, TickRobot
 from misc_world.engine import BodyState, Engine
@@ -19,6 +20,7 @@ from misc_world.plan import FloorPlan
 TICK_SECONDS = 0.5  # simulated time of one tick (one cell at 2 cells/s)
 
 
+@fast_init
 @dataclass(frozen=True, slots=True)
 class RobotAction:
     """One robot's action for a tick, as the world receives it."""
@@ -47,6 +49,7 @@ class WorldCore:
         self.tick = 0
         self.slots: dict[str, Slot] = {}
         self.held: set[str] = set()  # suspended robots: failed to the others, body held for a comeback
+        self._live: list[str] | None = None  # live() in order, until a robot's status changes
 
     # -- membership ----------------------------------------------------------------------------
 
@@ -56,6 +59,7 @@ class WorldCore:
             raise ValueError(f"robot {robot} already joined this run")
         st = self.engine.add_robot(robot, cell, heading)
         self.slots[robot] = Slot(robot, cell)
+        self._live = None
         self.recorder.add_robot(robot, cell, self.tick, initial=initial)
         return st
 
@@ -69,6 +73,7 @@ class WorldCore:
             return False
         self.engine.fail_robot(robot)
         slot.status = Status.FAILED.value
+        self._live = None
         self.recorder.fail_robot(robot, self.tick, self.engine.state(robot).cell, why)
         return True
 
@@ -80,6 +85,7 @@ class WorldCore:
         if slot is None or slot.status != Status.RUNNING.value:
             return False
         slot.status = Status.FAILED.value
+        self._live = None
         self.held.add(robot)
         self.recorder.fail_robot(robot, self.tick, self.engine.state(robot).cell, why)
         return True
@@ -90,6 +96,7 @@ class WorldCore:
             return False
         self.held.discard(robot)
         self.slots[robot].status = Status.RUNNING.value
+        self._live = None
         self.recorder.revive_robot(robot, self.tick, self.engine.state(robot).cell)
         return True
 
@@ -102,7 +109,11 @@ class WorldCore:
         return True
 
     def live(self) -> list[str]:
-        return sorted((r for r, s in self.slots.items() if s.status == Status.RUNNING.value), key=_key)
+        live = self._live
+        if live is None:
+            live = self._live = sorted((r for r, s in self.slots.items() if s.status == Status.RUNNING.value),
+                                       key=_key)
+        return list(live)
 
     def failed(self) -> list[str]:
         return sorted((r for r, s in self.slots.items() if s.status == Status.FAILED.value), key=_key)
@@ -147,6 +158,7 @@ class WorldCore:
                 if ra.announce is not None and ra.announce.phase == "done":
                     status = Status.DONE.value
                 slot.status = status
+                self._live = None
                 self.engine.fail_robot(robot)  # its body stays where it ended
                 self.recorder.end_robot(robot, self.tick, status)
                 continue

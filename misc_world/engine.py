@@ -23,10 +23,12 @@ from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Protocol
 
+from misc_mapstore.frozen import fast_init
 from misc_mapstore.lattice import Cell
 from misc_mapstore.messages import Action
 
 
+@fast_init
 @dataclass(frozen=True, slots=True)
 class BodyState:
     cell: Cell
