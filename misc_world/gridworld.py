@@ -4,12 +4,20 @@ from __future__ import annotations
 
 from collections.abc import Mapping
 
+import numpy as np
+
 from misc_mapstore.lattice import Cell
 from misc_mapstore.messages import SIDES, STEPS, Action
 from misc_world.engine import BodyState
 from misc_world.plan import FloorPlan
 
-_CONTACTS: dict[tuple[str, ...], frozenset[str]] = {}  # interned contact sets (immutable values)
+
+def _sides(heading: int, bits: int) -> frozenset[str]:
+    return frozenset(side for i, side in enumerate(SIDES) if bits >> ((heading + i) % 4) & 1)
+
+
+# the contact set (front/right/back/left) of every heading and blocked-ways bit mask
+_BY_BITS: tuple[tuple[frozenset[str], ...], ...] = tuple(tuple(_sides(h, m) for m in range(16)) for h in range(4))
 
 
 class GridWorld:
@@ -18,6 +26,7 @@ class GridWorld:
     def __init__(self, plan: FloorPlan) -> None:
         self.plan = plan
         # free cells as a padded byte grid (a border of blocked cells) for fast contact queries
+        self._cols = plan.cols
         self._pcols = plan.cols + 2
         pad = bytearray((plan.rows + 2) * self._pcols)
         free = (~plan.blocked).astype("uint8")
@@ -26,6 +35,18 @@ class GridWorld:
             pad[i:i + plan.cols] = free[r].tobytes()
         self._free = pad
         self._steps = tuple(dr * self._pcols + dc for dr, dc in STEPS)
+        # per cell, bit h: the way in absolute heading h is blocked (a blocked or outside cell, or a
+        # thin wall on that border); contacts are a table look-up from it
+        padded = np.frombuffer(bytes(pad), dtype=np.uint8).reshape(plan.rows + 2, plan.cols + 2)
+        bits = np.zeros((plan.rows, plan.cols), dtype=np.uint8)
+        for h, (dr, dc) in enumerate(STEPS):
+            bits |= (padded[1 + dr:plan.rows + 1 + dr, 1 + dc:plan.cols + 1 + dc] == 0).astype(np.uint8) << h
+        for a, b in plan.edge_blocked:
+            d = (b[0] - a[0], b[1] - a[1])
+            if d in STEPS and plan.in_bounds(a) and plan.in_bounds(b):
+                bits[a] |= 1 << STEPS.index(d)
+                bits[b] |= 1 << STEPS.index((-d[0], -d[1]))
+        self._wall_bits = bytearray(bits.tobytes())
         self._cell: dict[str, Cell] = {}
         self._heading: dict[str, int] = {}
         self._failed: set[str] = set()
@@ -40,20 +61,7 @@ class GridWorld:
         return self._last[robot]
 
     def contacts(self, cell: Cell, heading: int) -> frozenset[str]:
-        plan = self.plan
-        free = self._free
-        base = (cell[0] + 1) * self._pcols + cell[1] + 1
-        edges = plan.edge_blocked
-        out = []
-        for i, side in enumerate(SIDES):
-            h = (heading + i) % 4
-            if not free[base + self._steps[h]]:
-                out.append(side)
-            elif edges:
-                dr, dc = STEPS[h]
-                if not plan.can_move(cell, (cell[0] + dr, cell[1] + dc)):
-                    out.append(side)
-        return _CONTACTS.setdefault(tuple(out), frozenset(out))
+        return _BY_BITS[heading][self._wall_bits[cell[0] * self._cols + cell[1]]]
 
     # -- membership ----------------------------------------------------------------------------
 
@@ -119,7 +127,12 @@ class GridWorld:
         cells = self._cell
         heads = self._heading
         # moves blocked by geometry (the wall is within the bumper margin at rest: no move at all)
-        cand = {r: t for r, t in movers.items() if plan.can_move(cells[r], t)}
+        free, pcols, edges = self._free, self._pcols, plan.edge_blocked
+        cand = {}
+        for r, t in movers.items():
+            # the target's cell in the padded grid (the robot's own cell is free: it stands there)
+            if free[(t[0] + 1) * pcols + t[1] + 1] and (not edges or plan.can_move(cells[r], t)):
+                cand[r] = t
         started = set(cand)
         by_cell = {c: r for r, c in cells.items()}
         # at once (a few hundredths of a cell in, as the physics does it): a move into an occupied

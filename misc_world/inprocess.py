@@ -14,7 +14,7 @@ import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 
-from misc_agent.planner import Planner
+from misc_agent.planner import Others, Planner
 from misc_mapstore.lattice import Cell, Grid
 from misc_mapstore.messages import Action, Announce, Status
 from misc_world.core import RobotAction, WorldCore
@@ -46,7 +46,7 @@ class RunConfig:
     seed: int = 0
     kills: Sequence[Kill] = ()
     adds: Sequence[Add] = ()
-    max_ticks: int = 100_000
+    max_ticks: int | None = 100_000  # None: metrics.default_max_ticks for the map and the starting robots
     engine: str = "grid"
     planner_options: dict = field(default_factory=dict)
     grace_ticks: int | None = None  # ticks allowed after coverage completes for robots to end
@@ -92,8 +92,9 @@ def run(cfg: RunConfig, *, engine: Engine | None = None,
         adds.setdefault(a.tick, []).append(a)
     grace = cfg.grace_ticks if cfg.grace_ticks is not None else 2 * (plan.rows + plan.cols) + 50
     complete_at: int | None = None
+    max_ticks = cfg.max_ticks if cfg.max_ticks is not None else rec.default_max_ticks()
 
-    while core.tick < cfg.max_ticks:
+    while core.tick < max_ticks:
         t = core.tick
         for robot in kills.get(t, ()):
             core.fail(robot, "kill")
@@ -115,12 +116,14 @@ def run(cfg: RunConfig, *, engine: Engine | None = None,
                 complete_at = t
             elif t - complete_at >= grace:
                 break
-        failed = frozenset(r for r in core.slots if r not in live)
+        live_set = set(live)
+        failed = frozenset(r for r in core.slots if r not in live_set)
+        view = Others(announces, failed)  # indexed once for every planner of this tick
         decisions = {}
         for robot in live:
             p = planners[robot]
             obs = core.observation(robot)
-            d = p.step(obs, grid, announces, failed)
+            d = p.step(obs, grid, view, failed)
             decisions[robot] = d
         actions = {}
         for robot, d in decisions.items():
@@ -133,6 +136,8 @@ def run(cfg: RunConfig, *, engine: Engine | None = None,
         if on_tick is not None:
             on_tick(core.tick, core, grid, planners)
     report = rec.report(time.perf_counter() - t0)
+    report["max_ticks"] = max_ticks
+    report["stopped_at_max_ticks"] = core.tick >= max_ticks and not report["complete"]
     return RunResult(report, grid, {r: list(p.gates) for r, p in planners.items()},
                      {r: p.phase for r, p in planners.items()})
 
@@ -246,6 +251,10 @@ def run_from_args(args) -> int:
         if logger is not None:
             logger.close()
     report = res.report
+    if report.get("stopped_at_max_ticks"):
+        from misc_world.metrics import max_ticks_line
+
+        print(max_ticks_line("misc-sim", report, report["max_ticks"], args.max_ticks is None), file=sys.stderr)
     if not getattr(args, "quiet", False):
         print_summary(report)
     if args.report:

@@ -8,7 +8,6 @@ cells and the report.  It never sees the shared map.
 from __future__ import annotations
 
 import math
-from collections import deque
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -18,34 +17,31 @@ from misc_mapstore.messages import Action, Status
 from misc_world.plan import FloorPlan
 
 REPORT_SCHEMA = "misc-report/1"
+MIN_MAX_TICKS = 20_000
+
+
+def default_max_ticks(coverable: int, robots: int, rows: int, cols: int) -> int:
+    """The tick limit of a run when none is given: generous for the map and the robots, ten times the
+    lower bound ``ceil((N - k) / k)`` plus twice the map's perimeter in cells (turns, waits, trips
+    round obstacles, robots that fail), never below 20,000 ticks."""
+    k = max(1, robots)
+    lb = max(0, math.ceil((coverable - k) / k))
+    return max(MIN_MAX_TICKS, 10 * lb + 4 * (rows + cols))
+
+
+def max_ticks_line(prog: str, report: dict, limit: int, derived: bool) -> str:
+    """One line saying a run stopped on its tick limit before coverage was complete."""
+    how = "the default for this map and robots" if derived else "--max-ticks"
+    return (f"{prog}: the run stopped at the tick limit {limit:,} ({how}) with {report['covered_cells']:,} of "
+            f"{report['coverable_cells']:,} cells covered; give a larger --max-ticks to let it go on")
 
 
 def coverable_mask(plan: FloorPlan, sources: list[Cell], blocked: set[Cell] | None = None) -> np.ndarray:
-    """Free cells 4-connected (by drivable moves) to any source, not passing ``blocked`` cells."""
-    rows, cols = plan.rows, plan.cols
-    seen = np.zeros((rows, cols), dtype=bool)
-    free = ~plan.blocked
-    if blocked:
-        free = free.copy()
-        for c in blocked:
-            free[c] = False
-    edge = plan.edge_blocked
-    q: deque[Cell] = deque()
-    for s in sources:
-        if plan.in_bounds(s) and free[s] and not seen[s]:
-            seen[s] = True
-            q.append(s)
-    while q:
-        r, c = q.popleft()
-        for nr, nc in ((r - 1, c), (r, c + 1), (r + 1, c), (r, c - 1)):
-            if 0 <= nr < rows and 0 <= nc < cols and free[nr, nc] and not seen[nr, nc]:
-                if edge:
-                    a, b = (r, c), (nr, nc)
-                    if ((a, b) if a < b else (b, a)) in edge:
-                        continue
-                seen[nr, nc] = True
-                q.append((nr, nc))
-    return seen
+    """Free cells 4-connected (by drivable moves) to any source, not passing ``blocked`` cells
+    (``misc_world.groundtruth.reachable``: row runs and a union-find, milliseconds on 1000 x 1000)."""
+    from misc_world.groundtruth import reachable
+
+    return reachable(plan, sources, blocked or ())
 
 
 @dataclass
@@ -215,6 +211,10 @@ class RunRecorder:
     def repetition_rate(self) -> float:
         n = self.coverable_count
         return (self.total_moves - n) / n if n else 0.0
+
+    def default_max_ticks(self) -> int:
+        """``default_max_ticks`` for the coverable cells and the robots that started."""
+        return default_max_ticks(self.coverable_count, self.initial_robots, self.plan.rows, self.plan.cols)
 
     def lower_bound(self) -> int:
         k = max(1, self.initial_robots)
