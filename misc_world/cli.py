@@ -122,7 +122,9 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--rtf", type=_positive_float, default=1.0, metavar="X", help="real-time factor")
     run.add_argument("--deadline", type=_positive_float, default=2.0, metavar="S",
                      help="seconds a robot has to act in a lockstep tick")
-    run.add_argument("--max-ticks", type=_count, default=100000, metavar="N")
+    run.add_argument("--max-ticks", type=_count, default=None, metavar="N",
+                     help="stop after N ticks (default: 10 x the lower bound + 4 x (rows + cols) of the robots "
+                     "that start, at least 20000)")
     run.add_argument("--report", default=None, metavar="FILE", help="write the run report (JSON) here")
     run.add_argument("--seed", type=int, default=0, metavar="N")
     run.add_argument("--engine", choices=("physics", "grid"), default="physics")

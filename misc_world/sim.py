@@ -197,8 +197,9 @@ def run_distributed(args) -> int:
         world_cmd = ["run", "--map", args.map, "--connect", endpoint, "--run", run, "--robots", args.robots,
                      "--clock", args.clock, "--rtf", args.rtf, "--deadline", args.deadline,
                      "--rejoin-grace", args.rejoin_grace,
-                     "--max-ticks", args.max_ticks, "--seed", args.seed,
-                     "--engine", args.world_engine or "physics"]
+                     "--seed", args.seed, "--engine", args.world_engine or "physics"]
+        if args.max_ticks is not None:
+            world_cmd += ["--max-ticks", args.max_ticks]
         for s in args.start or []:
             world_cmd += ["--start", s]
         world_viewer = viewer_opts("world")
@@ -292,6 +293,11 @@ def run_distributed(args) -> int:
         if stop.is_set():
             print("misc-sim: interrupted; every process stopped", file=sys.stderr)
         return 1
+    if report.get("stopped_at_max_ticks"):
+        from misc_world.metrics import max_ticks_line
+
+        print(max_ticks_line("misc-sim", report, int(report.get("max_ticks") or 0), args.max_ticks is None),
+              file=sys.stderr)
     if not args.quiet:
         from misc_world.inprocess import print_summary
 

@@ -82,7 +82,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="SIGKILL robot ID's process when the run reaches TICK (repeatable)")
     p.add_argument("--add", action="append", default=[], metavar="ID@TICK[=ROW,COL]",
                    help="start a new robot process at TICK (repeatable)")
-    p.add_argument("--max-ticks", type=int, default=20000)
+    p.add_argument("--max-ticks", type=int, default=None, metavar="N",
+                   help="stop the run after N ticks (default: 10 x the lower bound + 4 x (rows + cols), at least "
+                   "20000; a run that stops on it says so)")
     p.add_argument("--report", default=None, metavar="FILE", help="write the misc-report/1 JSON here")
     p.add_argument("--policy", choices=("rejoin", "paper"), default="rejoin")
     p.add_argument("--engine", choices=("physics", "grid"), default="physics",

@@ -89,7 +89,7 @@ class WorldOptions:
     clock: str = "lockstep"
     rtf: float = 1.0
     deadline: float = 2.0
-    max_ticks: int = 20000
+    max_ticks: int | None = None  # None: metrics.default_max_ticks once the run starts
     robots: int = 1
     report: str | None = None
     starts: dict[str, Cell] = field(default_factory=dict)
@@ -109,6 +109,7 @@ class WorldNode:
         self.plan = plan
         self.core = core
         self.opts = opts
+        self.max_ticks: int | None = opts.max_ticks  # the derived default once the run starts, if none given
         self.keys = Keys(opts.run)
         self.inbox: queue.Queue = queue.Queue()
         self.stop_event = threading.Event()
@@ -618,6 +619,8 @@ class WorldNode:
             if (self.opts.robots > 0 and n >= self.opts.robots) or (self.opts.robots <= 0 and n > 0):
                 self.started = True
                 self.t_start = time.monotonic()
+                if self.max_ticks is None:
+                    self.max_ticks = self.core.recorder.default_max_ticks()
                 log.info("run %s starts with %d robots", self.opts.run, n)
                 return
 
@@ -634,7 +637,7 @@ class WorldNode:
         """Run over: max ticks, nobody live, or coverage complete and the grace period for the robots
         to end on their own is over (the in-process runner's rule: 2 * (rows + cols) + 50 ticks)."""
         core = self.core
-        if core.tick >= self.opts.max_ticks or not core.live():
+        if core.tick >= (self.max_ticks or 0) or not core.live():
             return True
         mk = core.recorder.makespan
         return mk is not None and core.tick - mk >= self.grace_ticks
@@ -755,6 +758,13 @@ class WorldNode:
         rep = core.recorder.report(time.monotonic() - self.t_start)
         rep["rejected_messages"] = self.rejected
         rep["run"] = self.opts.run
+        limit = self.max_ticks if self.max_ticks is not None else self.core.recorder.default_max_ticks()
+        rep["max_ticks"] = limit
+        rep["stopped_at_max_ticks"] = core.tick >= limit and not rep["complete"]
+        if rep["stopped_at_max_ticks"]:
+            from misc_world.metrics import max_ticks_line
+
+            log.warning("%s", max_ticks_line("misc-world", rep, limit, self.opts.max_ticks is None))
         self.report = rep
         if self.opts.report:
             p = Path(self.opts.report)
@@ -992,7 +1002,7 @@ def run_main(args) -> int:
             clock=getattr(args, "clock", None) or "lockstep",
             rtf=float(getattr(args, "rtf", None) or 1.0),
             deadline=float(getattr(args, "deadline", None) or 2.0),
-            max_ticks=int(getattr(args, "max_ticks", None) or 20000),
+            max_ticks=int(args.max_ticks) if getattr(args, "max_ticks", None) else None,
             robots=int(getattr(args, "robots", 1) if getattr(args, "robots", None) is not None else 1),
             report=getattr(args, "report", None),
             starts=starts,

@@ -108,7 +108,7 @@ def test_run_subcommand_arguments():
                                       "--connect", "tcp/127.0.0.1:7448", "--start", "1=2,3"])
     assert args.connect == ["tcp/127.0.0.1:7447", "tcp/127.0.0.1:7448"]
     assert args.listen == [] and args.run == "misc" and args.robots == 0
-    assert (args.clock, args.rtf, args.deadline, args.max_ticks) == ("lockstep", 1.0, 2.0, 100000)
+    assert (args.clock, args.rtf, args.deadline, args.max_ticks) == ("lockstep", 1.0, 2.0, None)
     assert (args.seed, args.engine, args.report, args.robot_diameter) == (0, "physics", None, None)
     assert args.start == [("1", (2, 3))]
     with pytest.raises(SystemExit):

@@ -316,6 +316,23 @@ def test_sim_incomplete_exit_1(tmp_path):
     check_schema(rep)
     assert not rep["complete"] and rep["uncovered"] and rep["makespan_ticks"] is None
     assert all(r["status"] == "running" for r in rep["robots"].values())
+    # one line says the run stopped on its tick limit
+    lines = [ln for ln in p.stderr.splitlines() if "tick limit" in ln]
+    assert len(lines) == 1 and "tick limit 5 (--max-ticks)" in lines[0], p.stderr
+    assert rep["max_ticks"] == 5 and rep["stopped_at_max_ticks"] is True
+
+
+def test_default_max_ticks_follows_the_map_and_the_robots():
+    from misc_world.metrics import default_max_ticks
+
+    # the 1000 x 1000 open map with 16 robots needs about 63,000 ticks: the default leaves room
+    assert default_max_ticks(1_000_000, 16, 1000, 1000) == 10 * 62_499 + 8000
+    assert default_max_ticks(1117, 3, 35, 45) == 20_000  # never below the old fixed limit
+    assert default_max_ticks(1_000_000, 1, 1000, 1000) > default_max_ticks(1_000_000, 16, 1000, 1000)
+    plan = load("tee1")
+    res = run(RunConfig(plan=plan, starts=resolve_starts(plan, 2), max_ticks=None))
+    assert res.report["complete"] and res.report["max_ticks"] == 20_000
+    assert res.report["stopped_at_max_ticks"] is False
 
 
 def _a_wall_cell(name: str) -> tuple[int, int]:
