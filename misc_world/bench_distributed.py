@@ -791,9 +791,111 @@ def cmd_distributed(rest: Sequence[str]) -> int:
     finally:
         if tmp is not None:
             tmp.cleanup()
+    payload["figures"] = figures(payload)
     if args.json:
         Path(args.json).write_text(json.dumps(payload, indent=1, default=str) + "\n")
     return 1 if failed else 0
+
+
+FIGURES_SCHEMA = "misc-bench-distributed-figures/1"
+
+
+def _stat_figures(out: dict, prefix: str, st: dict | None) -> None:
+    """``prefix.n``, ``.mean_ms``, ``.median_ms``, ``.p95_ms``, ``.max_ms`` of a ``latency_stats`` dict."""
+    if not st or not st.get("n"):
+        return
+    out[f"{prefix}.n"] = st["n"]
+    for k in ("mean", "median", "p95", "max"):
+        if st.get(k) is not None:
+            out[f"{prefix}.{k}_ms"] = 1e3 * st[k]
+
+
+def _run_figures(out: dict, prefix: str, r: dict | None) -> None:
+    """One misc-sim run: complete, ticks, run and command seconds, tick statistics, CPU per tick."""
+    if not r:
+        return
+    out[f"{prefix}.complete"] = bool(r.get("complete")) and r.get("rc") == 0
+    for k in ("ticks", "moves"):
+        if r.get(k) is not None:
+            out[f"{prefix}.{k}"] = r[k]
+    if r.get("run_s") is not None:
+        out[f"{prefix}.run_s"] = r["run_s"]
+    out[f"{prefix}.command_s"] = r.get("wall_s")
+    for k in ("startup_s", "shutdown_s"):
+        if r.get(k) is not None:
+            out[f"{prefix}.{k}"] = r[k]
+    _stat_figures(out, f"{prefix}.tick", r.get("tick"))
+    _stat_figures(out, f"{prefix}.wait", r.get("wait"))
+    _stat_figures(out, f"{prefix}.step", r.get("step"))
+    cpu = (r.get("cpu") or {}).get("ms_per_tick")
+    if cpu:
+        out[f"{prefix}.cpu_ms_per_tick"] = sum(cpu.values())
+        for kind, v in cpu.items():
+            out[f"{prefix}.cpu_ms_per_tick.{kind}"] = v
+        if (r.get("cpu") or {}).get("cores") is not None:
+            out[f"{prefix}.cores"] = r["cpu"]["cores"]
+    if r.get("agent_rss_mb") is not None:
+        out[f"{prefix}.agent_rss_mb"] = r["agent_rss_mb"]
+
+
+def figures(payload: dict) -> dict:
+    """Every figure the tables print, under stable flat names (``figures`` in the JSON), for comparing
+    versions: ``ratio.*`` (the ratios of the issue's targets), ``pingpong.raw.*``, ``pingpong.queued.*``,
+    ``skeleton.k<K>.*`` (milliseconds), ``message.*_bytes``, ``inprocess.*``, ``command_grid.*``,
+    ``distributed.<engine>.*`` (the map's run: ``tick.mean_ms`` / ``median_ms`` / ``p95_ms``,
+    ``cpu_ms_per_tick``, ``run_s``, ``command_s`` ...), ``scale.k<K>.*`` (the same per K on the open map),
+    ``threads.*``, ``profile.*``."""
+    out: dict = {"schema": FIGURES_SCHEMA}
+    sizes = payload.get("message_sizes") or {}
+    for k, v in sizes.items():
+        if isinstance(v, (int, float)):
+            out[f"message.{k}_bytes"] = v
+    pp = payload.get("pingpong") or {}
+    _stat_figures(out, "pingpong.raw", pp.get("raw"))
+    _stat_figures(out, "pingpong.queued", pp.get("queued"))
+    for k, st in sorted((pp.get("fanout") or {}).items(), key=lambda kv: int(kv[0])):
+        _stat_figures(out, f"skeleton.k{k}", st)
+    for w, v in (pp.get("skeleton_cpu") or {}).items():
+        out[f"skeleton.cpu_ms_per_tick.{w}"] = v
+    if pp.get("skeleton_cpu"):
+        out["skeleton.cpu_ms_per_tick"] = sum(pp["skeleton_cpu"].values())
+    for name in ("inprocess", "inprocess_physics"):
+        ip = payload.get(name)
+        if ip:
+            out[f"{name}.complete"] = ip.get("complete")
+            out[f"{name}.ticks"] = ip.get("ticks")
+            out[f"{name}.run_s"] = ip.get("wall_s")
+            if ip.get("tick_s") is not None:
+                out[f"{name}.tick.mean_ms"] = 1e3 * ip["tick_s"]
+    _run_figures(out, "command_grid", payload.get("command_grid"))
+    for e, r in (payload.get("distributed") or {}).items():
+        _run_figures(out, f"distributed.{e}", r)
+    scale = payload.get("scale") or {}
+    if scale:
+        out["scale.size"] = scale.get("size")
+    for r in scale.get("rows", ()):
+        k = r.get("robots")
+        _run_figures(out, f"scale.k{k}", r)
+        ip = r.get("inprocess") or {}
+        if ip.get("wall_s") is not None:
+            out[f"scale.k{k}.inprocess_s"] = ip["wall_s"]
+    _run_figures(out, "threads", payload.get("threads"))
+    _run_figures(out, "profile", (payload.get("profile") or {}).get("run"))
+    # the issue's targets, from figures of this same invocation
+    raw = out.get("pingpong.raw.mean_ms")
+    for e in (payload.get("distributed") or {}):
+        t = out.get(f"distributed.{e}.tick.mean_ms")
+        if t is not None and raw:
+            out[f"ratio.distributed.{e}.tick_over_pingpong"] = t / raw
+    for r in scale.get("rows", ()):
+        k = r.get("robots")
+        t, sk = out.get(f"scale.k{k}.tick.mean_ms"), out.get(f"skeleton.k{k}.mean_ms")
+        if t is not None and sk:
+            out[f"ratio.scale.k{k}.tick_over_skeleton"] = t / sk
+    c4, c16 = out.get("scale.k4.cpu_ms_per_tick"), out.get("scale.k16.cpu_ms_per_tick")
+    if c4 and c16:
+        out["ratio.scale.cpu_k16_over_k4"] = c16 / c4
+    return out
 
 
 def _run_ok(r: dict) -> bool:

@@ -10,7 +10,7 @@ from pathlib import Path
 import pytest
 
 from misc_world.bench import main as bench_main
-from misc_world.bench_distributed import latency_stats, main, write_open_map, zenoh_pingpong
+from misc_world.bench_distributed import figures, latency_stats, main, write_open_map, zenoh_pingpong
 
 
 def test_latency_stats():
@@ -55,9 +55,46 @@ def test_quick_run_prints_the_ratio_and_latency_rows(tmp_path: Path, capsys):
     assert data["pingpong"]["raw"]["mean"] > 0
     assert [r["robots"] for r in data["scale"]["rows"]] == [1, 2]
     assert all(r["complete"] for r in data["scale"]["rows"])
+    fig = data["figures"]  # every printed figure under a stable name
+    assert fig["schema"] == "misc-bench-distributed-figures/1"
+    for name in ("pingpong.raw.mean_ms", "pingpong.queued.p95_ms", "skeleton.k1.mean_ms", "skeleton.k2.median_ms",
+                 "distributed.grid.tick.mean_ms", "distributed.grid.tick.median_ms", "distributed.grid.tick.p95_ms",
+                 "distributed.grid.run_s", "distributed.grid.command_s", "command_grid.command_s",
+                 "inprocess.run_s", "scale.k1.tick.mean_ms", "scale.k2.tick.p95_ms", "scale.k2.run_s",
+                 "scale.k2.command_s", "ratio.distributed.grid.tick_over_pingpong", "ratio.scale.k2.tick_over_skeleton"):
+        assert isinstance(fig[name], (int, float)) and fig[name] > 0, name
+    assert fig["distributed.grid.tick.mean_ms"] == pytest.approx(1e3 * dist["tick"]["mean"])
 
 
 def test_bad_options():
     assert main(["distributed", "--engines", "warp"]) == 2
     assert main(["distributed", "--scale", "0,x"]) == 2
     assert main(["nothing"]) == 2
+
+
+def test_figures_names_every_printed_figure():
+    st = {"n": 10, "mean": 0.002, "median": 0.0015, "p95": 0.004, "max": 0.005}
+
+    def run(k, cpu):
+        return {"robots": k, "complete": True, "rc": 0, "ticks": 100, "moves": 90, "run_s": 1.5, "wall_s": 4.0,
+                "tick": st, "wait": st, "step": st, "cpu": {"ms_per_tick": {"agent": cpu, "world": 1.0}, "cores": 1.2},
+                "inprocess": {"wall_s": 0.1}}
+
+    payload = {"message_sizes": {"request": 300, "reply": 100}, "pingpong": {
+        "raw": {**st, "mean": 0.001}, "queued": st, "fanout": {4: st, 16: {**st, "mean": 0.004}},
+        "skeleton_cpu": {"echo": 1.0, "pinger": 0.5, "router": 0.5}},
+        "inprocess": {"complete": True, "ticks": 100, "wall_s": 0.2, "tick_s": 0.002},
+        "command_grid": run(3, 1.0), "distributed": {"grid": run(3, 2.0)},
+        "scale": {"size": 60, "rows": [run(4, 3.0), run(16, 11.0)]}}
+    fig = figures(payload)
+    assert fig["pingpong.raw.mean_ms"] == pytest.approx(1.0) and fig["skeleton.k16.mean_ms"] == pytest.approx(4.0)
+    assert fig["skeleton.cpu_ms_per_tick"] == pytest.approx(2.0) and fig["message.request_bytes"] == 300
+    assert fig["distributed.grid.tick.median_ms"] == pytest.approx(1.5)
+    assert fig["distributed.grid.tick.p95_ms"] == pytest.approx(4.0)
+    assert fig["distributed.grid.cpu_ms_per_tick"] == pytest.approx(3.0)
+    assert fig["distributed.grid.cpu_ms_per_tick.agent"] == pytest.approx(2.0)
+    assert fig["scale.k16.run_s"] == 1.5 and fig["scale.k16.command_s"] == 4.0 and fig["scale.k16.inprocess_s"] == 0.1
+    assert fig["ratio.distributed.grid.tick_over_pingpong"] == pytest.approx(2.0)
+    assert fig["ratio.scale.k16.tick_over_skeleton"] == pytest.approx(0.5)
+    assert fig["ratio.scale.cpu_k16_over_k4"] == pytest.approx(12.0 / 4.0)
+    assert figures({}) == {"schema": "misc-bench-distributed-figures/1"}
