@@ -675,8 +675,50 @@ def cmd_engine(rest: Sequence[str], console: Console) -> int:
             if args.profile_out:
                 stats.dump_stats(args.profile_out)
                 console.print(f"profile written to {args.profile_out} (python -m pstats {args.profile_out})")
-    _write_json(args.json, {"command": command, "provenance": prov, "small": rows, "big": big})
+    payload = {"command": command, "provenance": prov, "small": rows, "big": big}
+    payload["figures"] = engine_figures(payload)
+    _write_json(args.json, payload)
     return 0
+
+
+ENGINE_FIGURES_SCHEMA = "misc-bench-engine-figures/1"
+
+
+def engine_figures(payload: dict) -> dict:
+    """Every figure ``misc-bench engine`` prints, under stable flat names (``figures`` in the JSON):
+    ``small.<map>.k<K>.*`` (cells, ticks, moves, robot_ticks, wall_s, moves_per_s, ticks_per_s,
+    robot_ticks_per_s, complete), ``small.moves_per_s``, and ``big.*`` / ``office.*`` for the big runs
+    (cells, robots, complete, makespan, makespan_over_lb, moves, repetition, to99_s, to100_s, moves_per_s,
+    ticks_per_s, run_end_s, report_s, setup_s, timed_out)."""
+    out: dict = {"schema": ENGINE_FIGURES_SCHEMA}
+    rows = payload.get("small") or []
+    for r in rows:
+        pre = f"small.{r['map']}.k{r['k']}"
+        w = r["wall_s"] or float("inf")
+        for k in ("cells", "ticks", "moves", "robot_ticks", "wall_s", "complete"):
+            out[f"{pre}.{k}"] = r[k]
+        out[f"{pre}.moves_per_s"] = r["moves"] / w
+        out[f"{pre}.ticks_per_s"] = r["ticks"] / w
+        out[f"{pre}.robot_ticks_per_s"] = r["robot_ticks"] / w
+    if rows:
+        out["small.moves_per_s"] = sum(r["moves"] for r in rows) / (sum(r["wall_s"] for r in rows) or float("inf"))
+    for name in ("big", "office"):
+        big = payload.get(name)
+        if not big:
+            continue
+        mk, lb = big.get("makespan"), big.get("lower_bound")
+        fig = {"cells": big.get("cells"), "coverable": big.get("coverable"), "robots": big.get("robots"),
+               "complete": big.get("complete"), "timed_out": big.get("timed_out"), "makespan": mk,
+               "makespan_over_lb": mk / lb if mk and lb else None, "moves": big.get("moves"),
+               "repetition": big.get("repetition"), "to99_s": big.get("to99_s"), "to100_s": big.get("to100_s"),
+               "moves_per_s": big.get("moves_per_s"), "ticks_per_s": big.get("ticks_per_s"),
+               "run_end_s": big.get("wall_s"), "setup_s": big.get("setup_s"), "cpu_s": big.get("cpu_s"),
+               "report_s": (big["wall_s"] - big["last_tick_s"]) if big.get("last_tick_s") is not None
+               and not big.get("timed_out") else None}
+        for k, v in fig.items():
+            if v is not None:
+                out[f"{name}.{k}"] = v
+    return out
 
 
 def _trim_pstats(text: str) -> str:

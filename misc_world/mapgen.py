@@ -208,6 +208,21 @@ def random_map(seed: int, kind: str | None = None, rows: int | None = None, cols
                      source=f"mapgen:{kind}:{seed}:{rows}x{cols}")
 
 
+def office_map(rows: int, cols: int, seed: int = 0, room: int = 15, cell_size: float = CELL_SIZE) -> FloorPlan:
+    """An office-like floor: the plan split recursively into rooms of about ``room`` to ``2 room``
+    cells a side by one-cell walls, each wall with a door of 1 to 3 cells (the ``rooms`` kind at office
+    scale); pockets cut off from the largest region are filled in.  Seeded: the same arguments give
+    the same map."""
+    if rows < MIN_SIDE or cols < MIN_SIDE or room < 3:
+        raise ValueError(f"office maps need at least {MIN_SIDE} x {MIN_SIDE} cells and rooms of 3, "
+                         f"got {rows} x {cols}, room {room}")
+    rng = np.random.default_rng(int(seed))
+    blocked = _rooms(rng, rows, cols, min_room=room)
+    region = largest_region(FloorPlan(name="tmp", blocked=blocked, cell_size=cell_size))
+    return FloorPlan(name=f"office-{rows}x{cols}-{seed}", blocked=~region, cell_size=cell_size,
+                     source=f"mapgen:office:{seed}:{rows}x{cols}:{room}")
+
+
 def random_geometric(seed: int) -> FloorPlan:
     """A seeded random geometric floor plan (world units, cells of 20): an outer wall, up to three
     inner walls of random thickness each with a door 25-70 wide, and up to five random convex or
