@@ -60,9 +60,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from misc_mapstore.frozen import fast_init
-from misc_mapstore.lattice import COVERED, OBSTACLE, PLANNED, UNKNOWN, Cell, CellWrite, Grid
-from misc_mapstore.messages import STEPS, Action, Announce, Observation, Phase
+from misc_mapstore.protocol.cells import STEPS, Cell, robot_order, step
+from misc_mapstore.protocol.frozen import fast_init
+from misc_mapstore.protocol.lattice import COVERED, OBSTACLE, PLANNED, UNKNOWN, CellWrite, Grid
+from misc_mapstore.protocol.messages import Action, Announce, Observation, Phase
 
 POLICIES = ("rejoin", "paper")
 # phase names as plain strings (an enum's .value is a slow descriptor on the hot path)
@@ -183,13 +184,13 @@ class Planner:
             off = _SIDE_OFFSET.get(side)
             if off is None:
                 continue
-            n = _step(cell, (h + off) % 4)
+            n = step(cell, (h + off) % 4)
             walls.add(n)
             if ctx.in_bounds(n) and not ctx.is_robot(n):
                 self._wall_towards(ctx, n)
         if obs.bumped:
             # a front bump: a wall, unless a robot is (or may be) in that cell
-            n = _step(cell, h)
+            n = step(cell, h)
             rid = ctx.unsure.get(n)
             if rid is not None:
                 a = others.get(rid)
@@ -216,7 +217,7 @@ class Planner:
 
         # -- hand-over: the robot reached a cell some robot started from -------------------------
         if self.phase == _BOUNDARY:
-            front = _step(cell, h)
+            front = step(cell, h)
             if ctx.in_bounds(front) and ctx.val(front) == COVERED and (
                 front in ctx.starts or front == self.start
             ):
@@ -246,7 +247,11 @@ class Planner:
 
     def _decide(self, ctx: _Ctx, events: list[str]) -> tuple[Action, Cell | None, bool]:
         cell, h = self.cell, self.heading
-        # a trip in progress (to a PLANNED cell, a GATE, a frontier)
+        # a trip in progress (to a PLANNED cell, a GATE, a frontier), unless a cell beside the robot
+        # was marked OBSTACLE from another side although it is open from here: nobody else would come
+        # for it, so it is covered now, on the way
+        if self.route and self._reopened(ctx) is not None:
+            self.route = []
         if self.route:
             res = self._follow_route(ctx, events)
             if res is not None:
@@ -286,7 +291,7 @@ class Planner:
             # patience is over: the cell is the other robot's; walk on as if it were done
             first = None
             for off in _ORDER:
-                n = _step(cell, (h + off) % 4)
+                n = step(cell, (h + off) % 4)
                 if ctx.is_open(n) and not ctx.held(n):
                     first = n
                     break
@@ -328,13 +333,13 @@ class Planner:
             self.waited += 1
             return Action.WAIT, n, False
         holder = ctx.holder(n)
-        if holder is not None and _prio(holder) < _prio(self.robot):
+        if holder is not None and robot_order(holder) < robot_order(self.robot):
             a = ctx.others.get(holder)
             wants_mine = a is not None and a.target is not None and tuple(a.target) == self.cell
             if wants_mine:
                 # head-on with a robot that has priority: get out of its way
                 for off in _ORDER:
-                    m = _step(self.cell, (self.heading + off) % 4)
+                    m = step(self.cell, (self.heading + off) % 4)
                     if m != n and ctx.can_enter(m) and not ctx.held(m):
                         self.route = []
                         self.waited = 0
@@ -814,7 +819,7 @@ class _Ctx:
         if n not in self._ix.claims:
             return False
         c = self.claims.get(n)
-        return c is not None and _prio(c) < _prio(self.p.robot)
+        return c is not None and robot_order(c) < robot_order(self.p.robot)
 
     def holder(self, n: Cell) -> str | None:
         for rid, a in self.others.items():
@@ -985,10 +990,10 @@ class _Ctx:
         dme = np.abs(rr - r0) + np.abs(cc - c0)
         if yield_work and self.active_pos:
             keep = np.ones(idx.size, dtype=bool)
-            mine = _prio(self.p.robot)
+            mine = robot_order(self.p.robot)
             for rid, (pr, pc) in self.active_pos.items():
                 dr = np.abs(rr - pr) + np.abs(cc - pc)
-                keep &= ~((dr < dme) | ((dr == dme) & (_prio(rid) < mine)))
+                keep &= ~((dr < dme) | ((dr == dme) & (robot_order(rid) < mine)))
             if self.p.reserve_radius > 0:
                 for gr, gc in self.goals:
                     keep &= (np.abs(rr - gr) + np.abs(cc - gc)) > self.p.reserve_radius
@@ -1106,7 +1111,7 @@ def _someone_nearer(cell: Cell, here: Cell, rivals: list[tuple[str, Cell]], me: 
     mine = abs(here[0] - cell[0]) + abs(here[1] - cell[1])
     for rid, pos in rivals:
         dm = abs(pos[0] - cell[0]) + abs(pos[1] - cell[1])
-        if dm < mine or (dm == mine and _prio(rid) < _prio(me)):
+        if dm < mine or (dm == mine and robot_order(rid) < robot_order(me)):
             return True
     return False
 
@@ -1116,15 +1121,7 @@ def _near_any(cell: Cell, goals: list[Cell], radius: int) -> bool:
     return any(abs(g[0] - r) + abs(g[1] - c) <= radius for g in goals)
 
 
-def _step(cell: Cell, heading: int) -> Cell:
-    dr, dc = STEPS[heading]
-    return (cell[0] + dr, cell[1] + dc)
-
-
 def _dir(a: Cell, b: Cell) -> int:
     dr, dc = b[0] - a[0], b[1] - a[1]
     return STEPS.index((dr, dc))
 
-
-def _prio(rid: str):
-    return (0, int(rid), rid) if rid.isdigit() else (1, 0, rid)

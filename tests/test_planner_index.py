@@ -14,9 +14,9 @@ import random
 import pytest
 
 from misc_agent.planner import _IDLE_PHASES, Decision, Others, Planner, _Ctx
-from misc_mapstore.frozen import fast_init
-from misc_mapstore.lattice import Grid
-from misc_mapstore.messages import Action, ActionMsg, Announce, Observation, Phase, Tick, TickRobot
+from misc_mapstore.protocol.frozen import fast_init
+from misc_mapstore.protocol.lattice import Grid
+from misc_mapstore.protocol.messages import Action, ActionMsg, Announce, Observation, Phase, Tick, TickRobot
 
 PHASES = [p.value for p in Phase]
 

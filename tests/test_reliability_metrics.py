@@ -11,7 +11,7 @@ from pathlib import Path
 
 import pytest
 
-from misc_mapstore.viz import read_rrd
+from misc_mapstore.viz.stream import read_rrd
 
 BIN = Path(sys.executable).parent
 

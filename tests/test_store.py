@@ -6,7 +6,6 @@ import os
 import queue
 import re
 import signal
-import socket
 import subprocess
 import sys
 import threading
@@ -15,11 +14,12 @@ import time
 import numpy as np
 import pytest
 import zenoh
+from conftest import free_port
 
-from misc_mapstore import wire
-from misc_mapstore.keys import Keys
-from misc_mapstore.lattice import Delta, Replica
-from misc_mapstore.messages import SyncReply, SyncRequest
+from misc_mapstore.protocol import codec as wire
+from misc_mapstore.protocol.keys import Keys
+from misc_mapstore.protocol.lattice import Delta, Replica
+from misc_mapstore.protocol.messages import Gates, SyncReply, SyncRequest
 from misc_mapstore.zenoh_cfg import open_session
 
 R, C = 20, 30
@@ -27,18 +27,12 @@ RUN = "t"
 KEYS = Keys(RUN)
 
 
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
 class Proc:
     """A misc-mapstore process whose output lines are collected by a reader thread."""
 
     def __init__(self, args: list[str]) -> None:
         self.p = subprocess.Popen(
-            [sys.executable, "-m", "misc_mapstore.store", *args],
+            [sys.executable, "-m", "misc_mapstore.store.service", *args],
             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
         )
         self.lines: list[str] = []
@@ -199,7 +193,7 @@ def test_garbage_is_rejected_and_the_map_unchanged(procs, sessions):
     rng = np.random.default_rng(7)
     garbage = [bytes(rng.integers(0, 256, int(rng.integers(0, 64)), dtype=np.uint8)) for _ in range(20)]
     garbage += [
-        wire.encode(wire.Gates("1", ((0, 0),))),  # wrong schema
+        wire.encode(Gates("1", ((0, 0),))),  # wrong schema
         wire.encode(Delta("1", 2, ((R, 0, 3),))),  # out of range
         wire.encode(Delta("1", 2, ((0, C + 5, 3),))),
         wire.encode(Delta("1", 2, ((0, 0, 1),) * (wire.MAX_DELTA_CELLS + 1))),  # too many cells
@@ -294,7 +288,7 @@ def clients():
     made: list = []
 
     def make(session, **kw):
-        from misc_mapstore.replica_sync import MapClient
+        from misc_mapstore.replica import MapClient
 
         c = MapClient(session, KEYS, R, C, **kw)
         made.append(c)
