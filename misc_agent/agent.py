@@ -47,7 +47,7 @@ from misc_agent.planner import Planner
 from misc_mapstore.protocol import codec as wire
 from misc_mapstore.protocol.cells import Cell, parse_cell, robot_order
 from misc_mapstore.protocol.keys import Keys, valid_run_id
-from misc_mapstore.protocol.lattice import Snapshot, valid_writer_id
+from misc_mapstore.protocol.lattice import Delta, Snapshot, valid_writer_id
 from misc_mapstore.protocol.messages import (
     Action,
     ActionMsg,
@@ -161,7 +161,9 @@ class Agent:
         from misc_mapstore.replica import MapClient
 
         self.rows, self.cols = rep.rows, rep.cols
-        self.client = MapClient(self.session, self.keys, rep.rows, rep.cols, writer=self.robot, ordered=True)
+        # no subscription to every robot's deltas: the Tick relays them (``_take_relayed``)
+        self.client = MapClient(self.session, self.keys, rep.rows, rep.cols, writer=self.robot, ordered=True,
+                                subscribe=False)
         self.client.sync()
         self.planner = Planner(self.robot, rep.rows, rep.cols, start=tuple(rep.cell), policy=self.policy)
 
@@ -223,6 +225,7 @@ class Agent:
             self.rejected += 1
             return None
         self._heard = time.monotonic()
+        self._take_relayed(tick)
         if tick.tick >= self.latest_tick:
             self.latest_tick = tick.tick
         self.ticks[tick.tick] = tick
@@ -243,6 +246,16 @@ class Agent:
         if self.ended_status is not None and self.robot in tick.robots and self.robot not in tick.live:
             return EXIT_OK  # our STOP was applied
         return None
+
+    def _take_relayed(self, tick: Tick) -> None:
+        """The other robots' deltas the Tick relays go into the replica's buffer (applied up to what a
+        tick names, as any delta; one missed is fetched from the store)."""
+        if self.client is None:
+            return
+        for r, tr in tick.robots.items():
+            if r != self.robot:
+                for seq, cells in tr.deltas:
+                    self.client.offer(Delta(r, seq, cells))
 
     def rejoin(self, tick: Tick) -> int | None:
         """The world failed this robot (we were out of reach): re-sync the map both ways, ask for the
@@ -307,7 +320,9 @@ class Agent:
         seq = self.client.seq
         if dec.writes:
             seq = self.client.publish(dec.writes).seq
-        msg = ActionMsg(self.robot, obs.tick, dec.action.value, seq, p.announce(dec), dec.fallback, dec.events)
+        cells = tuple(dec.writes) if dec.writes else ()  # relayed by the world in the next Tick
+        msg = ActionMsg(self.robot, obs.tick, dec.action.value, seq, p.announce(dec), dec.fallback, dec.events,
+                        cells)
         self.last_action = wire.encode(msg)
         self.last_acted = obs.tick
         for t in [t for t in self.obs_by_tick if t <= obs.tick]:

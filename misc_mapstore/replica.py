@@ -61,6 +61,7 @@ class MapClient:
         auto_resync: bool = True,
         sync_timeout: float = 2.0,
         on_change: Callable[[list[CellWrite]], None] | None = None,
+        subscribe: bool = True,
     ) -> None:
         if writer is not None and not valid_writer_id(writer):
             raise ValueError(f"bad writer id {writer!r}")
@@ -89,7 +90,9 @@ class MapClient:
             self._pub = session.declare_publisher(
                 keys.delta(writer), congestion_control=zenoh.CongestionControl.BLOCK
             )
-        self._sub = session.declare_subscriber(keys.all_robots("delta"), self._on_delta)
+        # without the subscription the deltas come in through ``offer`` (an agent takes them from the
+        # world's Tick, which relays every robot's deltas: one message per tick instead of one per robot)
+        self._sub = session.declare_subscriber(keys.all_robots("delta"), self._on_delta) if subscribe else None
         self._live = None
         self._worker = None
         if auto_resync:
@@ -132,6 +135,24 @@ class MapClient:
         if delta.writer == self.writer:
             return  # our own, already applied (or a stale copy of it)
         changed = None
+        with self._cond:
+            self.stats.received += 1
+            changed = self._take(delta)
+            self._cond.notify_all()
+        if changed and self.on_change is not None:
+            self._notify(changed)
+
+    def offer(self, delta: Delta) -> None:
+        """Take in a delta that came another way than the delta keys (relayed in a Tick): applied or
+        buffered as one from the subscription; a duplicate or one of our own is ignored."""
+        if delta.writer == self.writer or not valid_writer_id(delta.writer):
+            return
+        try:
+            self.replica.check(delta)
+        except ValueError:
+            with self._cond:
+                self.stats.rejected += 1
+            return
         with self._cond:
             self.stats.received += 1
             changed = self._take(delta)

@@ -67,6 +67,8 @@ def announce_of(robot: str):
 
 
 announces = ids.flatmap(announce_of)
+cell_writes = st.lists(st.tuples(st.integers(0, ROWS - 1), st.integers(0, COLS - 1), st.integers(0, 3)),
+                       max_size=6).map(tuple)
 observations = st.builds(
     Observation,
     robot=ids,
@@ -84,11 +86,14 @@ actions = ids.flatmap(
         action=st.sampled_from([a.value for a in Action]),
         delta_seq=counts,
         announce=announce_of(r),
+        cells=cell_writes,
     )
 )
 tick_robots = st.dictionaries(ids, st.just(None), max_size=4).flatmap(
     lambda d: st.fixed_dictionaries(
-        {r: st.builds(TickRobot, delta_seq=counts, announce=st.none() | announce_of(r)) for r in d}
+        {r: st.builds(TickRobot, delta_seq=counts, announce=st.none() | announce_of(r),
+                      deltas=st.lists(st.tuples(st.integers(1, 10**6), cell_writes), max_size=3).map(tuple))
+         for r in d}
     )
 )
 ticks = st.builds(
@@ -367,3 +372,31 @@ def test_delta_decode_is_fast():
             decode(raw, Delta, rows=100, cols=100)
         best = min(best, (time.perf_counter() - t0) / n)
     assert best < 100e-6, f"{best * 1e6:.1f} us per small delta"
+
+
+def test_relayed_deltas_round_trip_and_may_be_absent():
+    """A Tick relays each robot's deltas since the last tick; an action carries its delta's cells.
+    Both fields may be absent (an older sender): decoded as none."""
+    ann = Announce("1", (0, 0), (1, 1), (1, 2), 1, "online", True)
+    tick = Tick(3, 1.5, {"1": TickRobot(7, ann, ((6, ((1, 1, 3),)), (7, ((1, 2, 1), (0, 1, 2))))),
+                         "2": TickRobot(0, None)}, ("1", "2"), (), False)
+    back = decode(encode(tick), Tick, rows=5, cols=5)
+    assert back == tick and back.robots["1"].deltas[1] == (7, ((1, 2, 1), (0, 1, 2)))
+    act = ActionMsg("1", 3, "forward", 7, ann, False, (), ((1, 2, 1),))
+    assert decode(encode(act), ActionMsg, rows=5, cols=5) == act
+    d = msgpack.unpackb(encode(act), raw=False)
+    del d["cells"]
+    assert decode(msgpack.packb(d), ActionMsg).cells == ()
+    d = msgpack.unpackb(encode(tick), raw=False)
+    del d["robots"]["1"]["deltas"]
+    assert decode(msgpack.packb(d), Tick).robots["1"].deltas == ()
+    # relayed cells are checked like a delta's: outside the grid, a bad state, a bad seq are refused
+    for bad in ([[0, [[1, 1, 3]]]], [[1, [[9, 1, 3]]]], [[1, [[1, 1, 7]]]], [[1]], "x"):
+        d = msgpack.unpackb(encode(tick), raw=False)
+        d["robots"]["1"]["deltas"] = bad
+        with pytest.raises(WireError):
+            decode(msgpack.packb(d), Tick, rows=5, cols=5)
+    d = msgpack.unpackb(encode(act), raw=False)
+    d["cells"] = [[9, 9, 1]]
+    with pytest.raises(WireError):
+        decode(msgpack.packb(d), ActionMsg, rows=5, cols=5)

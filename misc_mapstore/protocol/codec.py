@@ -23,7 +23,7 @@ import msgpack
 
 from misc_mapstore.protocol.cells import SIDES, Cell
 from misc_mapstore.protocol.keys import valid_run_id
-from misc_mapstore.protocol.lattice import MAX_STATE, Delta, Snapshot, valid_writer_id
+from misc_mapstore.protocol.lattice import MAX_STATE, CellWrite, Delta, Snapshot, valid_writer_id
 from misc_mapstore.protocol.messages import (
     Action,
     ActionMsg,
@@ -184,11 +184,15 @@ def _delta_from(d: dict, ctx: _Ctx) -> Delta:
     seq = d["seq"]
     if type(seq) is not int or not 1 <= seq <= MAX_INT:
         raise WireError(f"delta seq: expected an integer 1..{MAX_INT}")
-    cells = d["cells"]
+    return Delta(writer, seq, _cells(d["cells"], ctx, "delta cells"))
+
+
+def _cells(cells: Any, ctx: _Ctx, what: str) -> tuple[CellWrite, ...]:
+    """A list of ``[row, col, state]`` cell writes inside the grid."""
     if type(cells) is not list:
-        raise WireError("delta cells: expected a list")
+        raise WireError(f"{what}: expected a list")
     if len(cells) > ctx.max_cells:
-        raise WireError(f"delta cells: more than {ctx.max_cells} cells")
+        raise WireError(f"{what}: more than {ctx.max_cells} cells")
     rows = MAX_INT if ctx.rows is None else ctx.rows
     cols = MAX_INT if ctx.cols is None else ctx.cols
     out = []
@@ -203,7 +207,7 @@ def _delta_from(d: dict, ctx: _Ctx) -> Delta:
         if not 0 <= s <= MAX_STATE:
             raise WireError(f"delta cell state {s} outside 0..{MAX_STATE}")
         out.append((r, c, s))
-    return Delta(writer, seq, tuple(out))
+    return tuple(out)
 
 
 def _delta_to(x: Delta) -> dict:
@@ -304,6 +308,7 @@ def _action_from(d: dict, ctx: _Ctx) -> ActionMsg:
         announce=announce,
         fallback=_bool(d["fallback"], "action fallback"),
         events=_events(d["events"]),
+        cells=_cells(d.get("cells", []), ctx, "action cells"),
     )
 
 
@@ -325,10 +330,26 @@ def _action_to(x: ActionMsg) -> dict:
         "announce": _announce_to(x.announce),
         "fallback": bool(x.fallback),
         "events": list(x.events),
+        "cells": [list(w) for w in x.cells],
     }
 
 
-_TICK_ROBOT_FIELDS = frozenset(("delta_seq", "announce"))
+_TICK_ROBOT_FIELDS = frozenset(("delta_seq", "announce", "deltas"))
+_TICK_ROBOT_REQUIRED = frozenset(("delta_seq", "announce"))
+MAX_RELAYED = 64  # deltas of one robot in one Tick
+
+
+def _relayed(v: Any, ctx: _Ctx, rid: str) -> tuple[tuple[int, tuple], ...]:
+    """A Tick's relayed deltas of one robot: a list of ``[seq, cells]``."""
+    if type(v) is not list or len(v) > MAX_RELAYED:
+        raise WireError(f"tick robot {rid} deltas: expected a list of at most {MAX_RELAYED} [seq, cells]")
+    out = []
+    for x in v:
+        if type(x) is not list or len(x) != 2:
+            raise WireError(f"tick robot {rid} delta: expected [seq, cells]")
+        seq = _int(x[0], f"tick robot {rid} delta seq", 1)
+        out.append((seq, _cells(x[1], ctx, f"tick robot {rid} delta cells")))
+    return tuple(out)
 
 
 def _tick_from(d: dict, ctx: _Ctx) -> Tick:
@@ -340,12 +361,14 @@ def _tick_from(d: dict, ctx: _Ctx) -> Tick:
     robots: dict[str, TickRobot] = {}
     for rid, tr in robots_in.items():
         _id(rid, "tick robot id")
-        _fields(tr, _TICK_ROBOT_FIELDS, f"tick robot {rid}")
+        if type(tr) is not dict or not _TICK_ROBOT_REQUIRED <= tr.keys() <= _TICK_ROBOT_FIELDS:
+            _fields(tr, _TICK_ROBOT_FIELDS, f"tick robot {rid}")
         a = tr["announce"]
         ann = None if a is None else _nested(a, ctx, ANNOUNCE, f"tick robot {rid} announce")
         if ann is not None and ann.robot != rid:
             raise WireError(f"tick robot {rid}: announce of robot {ann.robot!r}")
-        robots[rid] = TickRobot(_int(tr["delta_seq"], f"tick robot {rid} delta_seq"), ann)
+        robots[rid] = TickRobot(_int(tr["delta_seq"], f"tick robot {rid} delta_seq"), ann,
+                                _relayed(tr.get("deltas", []), ctx, rid))
     return Tick(
         tick=_int(d["tick"], "tick tick"),
         sim_time=_float(d["sim_time"], "tick sim_time", 0.0),
@@ -364,6 +387,7 @@ def _tick_to(x: Tick) -> dict:
             rid: {
                 "delta_seq": tr.delta_seq,
                 "announce": None if tr.announce is None else _announce_to(tr.announce),
+                "deltas": [[seq, [list(w) for w in cells]] for seq, cells in tr.deltas],
             }
             for rid, tr in x.robots.items()
         },
@@ -500,13 +524,15 @@ def _gates_to(x: Gates) -> dict:
 
 
 class _Codec:
-    __slots__ = ("type", "schema", "fields", "header_fields", "to_body", "from_body")
+    __slots__ = ("type", "schema", "fields", "header_fields", "optional", "to_body", "from_body")
 
-    def __init__(self, typ: type, schema: str, fields: tuple[str, ...], to_body, from_body) -> None:
+    def __init__(self, typ: type, schema: str, fields: tuple[str, ...], to_body, from_body,
+                 optional: tuple[str, ...] = ()) -> None:
         self.type = typ
         self.schema = schema
         self.fields = frozenset(fields)
         self.header_fields = frozenset(fields) | {"schema", "v"}
+        self.optional = frozenset(optional)  # fields added within version 1: always written, may be absent
         self.to_body = to_body
         self.from_body = from_body
 
@@ -530,8 +556,8 @@ _CODECS: tuple[_Codec, ...] = (
         _sync_reply_from,
     ),
     _Codec(Observation, "misc-obs", ("robot", "tick", "cell", "heading", "contacts", "bumped"), _obs_to, _obs_from),
-    _Codec(ActionMsg, "misc-action", ("robot", "tick", "action", "delta_seq", "announce", "fallback", "events"),
-           _action_to, _action_from),
+    _Codec(ActionMsg, "misc-action", ("robot", "tick", "action", "delta_seq", "announce", "fallback", "events",
+                                       "cells"), _action_to, _action_from, optional=("cells",)),
     _Codec(Tick, "misc-tick", ("tick", "sim_time", "robots", "live", "failed", "done"), _tick_to, _tick_from),
     _Codec(SpawnRequest, "misc-spawn", ("robot", "start", "nonce"), _spawn_to, _spawn_from),
     _Codec(
@@ -611,7 +637,8 @@ def _body(d: dict, codec: _Codec, ctx: _Ctx) -> Any:
     v = d.get("v")
     if type(v) is not int or v != VERSION:
         raise WireError(f"{codec.schema}: unsupported version {v!r} (expected {VERSION})")
-    if d.keys() != codec.header_fields:
+    if d.keys() != codec.header_fields and not (
+            codec.optional and codec.header_fields - codec.optional <= d.keys() <= codec.header_fields):
         _fields(d, codec.header_fields, codec.schema)
     try:
         return codec.from_body(d, ctx)

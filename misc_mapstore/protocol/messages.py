@@ -12,7 +12,7 @@ from enum import StrEnum
 
 from misc_mapstore.protocol.cells import Cell
 from misc_mapstore.protocol.frozen import fast_init
-from misc_mapstore.protocol.lattice import Delta, Snapshot
+from misc_mapstore.protocol.lattice import CellWrite, Delta, Snapshot
 
 
 class Action(StrEnum):
@@ -88,13 +88,18 @@ class ActionMsg:
     announce: Announce
     fallback: bool = False  # this action is a move beyond the paper's rules (counted in the report)
     events: tuple[str, ...] = ()  # planner events: "hand-over", "gate-set R,C", "gate-closed R,C"
+    cells: tuple[CellWrite, ...] = ()  # the cells of delta ``delta_seq`` when this tick wrote it (the world relays them)
 
 
 @fast_init
 @dataclass(frozen=True, slots=True)
 class TickRobot:
+    """Per robot in a Tick: its last delta sequence and announcement, and the deltas it wrote since the
+    previous Tick (``(seq, cells)`` pairs, relayed by the world so an agent needs no other message)."""
+
     delta_seq: int
     announce: Announce | None
+    deltas: tuple[tuple[int, tuple[CellWrite, ...]], ...] = ()
 
 
 @fast_init

@@ -143,8 +143,10 @@ class WorldCore:
         st = self.engine.state(robot)
         return Observation(robot, self.tick, st.cell, st.heading, st.contacts, st.bumped)
 
-    def tick_message(self, done: bool = False) -> Tick:
-        robots = {r: TickRobot(s.delta_seq, s.announce) for r, s in self.slots.items()}
+    def tick_message(self, done: bool = False, relay: Mapping[str, tuple] | None = None) -> Tick:
+        """The Tick of the current tick; ``relay``: per robot the ``(seq, cells)`` deltas to pass on."""
+        relay = relay or {}
+        robots = {r: TickRobot(s.delta_seq, s.announce, relay.get(r, ())) for r, s in self.slots.items()}
         return Tick(self.tick, self.tick * TICK_SECONDS, robots, tuple(self.live()), tuple(self.failed()), done)
 
     def _planner_event(self, robot: str, ev: str) -> None:

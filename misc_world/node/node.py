@@ -94,6 +94,10 @@ class WorldNode(Membership, Control):
         self.last_obs: dict[str, bytes] = {}
         self.acted: set[str] = set()  # robots that sent at least one action
         self.pending: dict[str, ActionMsg] = {}  # robot -> action for expect[robot]
+        # deltas that came with actions (robot -> seq -> cells), relayed in the next tick's Tick
+        self._incoming: dict[str, dict[int, tuple]] = {}
+        self._relay: dict[str, tuple] = {}
+        self._relay_tick = -1
         self._last_progress = 0.0
         self._last_progress_log = time.monotonic()
         self._on_tick = on_tick
@@ -174,7 +178,14 @@ class WorldNode(Membership, Control):
         self._put(self.keys.obs(robot), self.last_obs[robot])
 
     def publish_tick(self, done: bool = False) -> None:
-        self._put(self.keys.tick, wire.encode(self.core.tick_message(done=done)))
+        """Put the Tick of the current tick, relaying every robot's deltas that came in with its actions
+        since the previous tick's Tick (a Tick sent again for a late robot relays the same ones)."""
+        t = self.core.tick
+        if t != self._relay_tick:
+            self._relay_tick = t
+            self._relay = {r: tuple(sorted(d.items())) for r, d in self._incoming.items()}
+            self._incoming = {}
+        self._put(self.keys.tick, wire.encode(self.core.tick_message(done=done, relay=self._relay)))
 
     def progress(self, force: bool = False) -> None:
         now = time.monotonic()
@@ -267,6 +278,8 @@ class WorldNode(Membership, Control):
             return
         self.pending[msg.robot] = msg
         self.acted.add(msg.robot)
+        if msg.cells and msg.delta_seq > slot.delta_seq:
+            self._incoming.setdefault(msg.robot, {})[msg.delta_seq] = msg.cells
 
     def on_report_query(self, query) -> None:
         try:
