@@ -54,6 +54,7 @@ How it reads the paper (sections 2-4) on the shared lattice UNKNOWN < PLANNED < 
 
 from __future__ import annotations
 
+import heapq
 from collections import deque
 from collections.abc import Mapping
 from dataclasses import dataclass
@@ -1059,10 +1060,22 @@ class _Ctx:
         block = self._blocked(False)
         edges = self.p.blocked_edges
         state = self._state
+        # best-first towards the nearest uncovered cell (Manhattan): it explores the same cells by the
+        # same rule as a breadth-first search, so it gives the same answer (any order that exhausts the
+        # covered region does), after far fewer cells when work is far across a covered area
+        a = self.grid.array
+        idx = np.flatnonzero(a.reshape(-1) <= PLANNED)
+        if idx.size:
+            rr, cc = np.divmod(idx, cols)
+            k = int(np.argmin(np.abs(rr - p.cell[0]) + np.abs(cc - p.cell[1])))
+            tr, tc = int(rr[k]), int(cc[k])
+        else:
+            tr, tc = p.cell
         seen = {s}
-        q = deque([s])
-        while q:
-            i = q.popleft()
+        heap = [(0, s)]
+        pop, push = heapq.heappop, heapq.heappush
+        while heap:
+            i = pop(heap)[1]
             r, c = divmod(i, cols)
             for j, ok in ((i - cols, r > 0), (i + 1, c < cols - 1), (i + cols, r < rows - 1), (i - 1, c > 0)):
                 if not ok or j in seen or j in block or (edges and (i, j) in edges):
@@ -1074,7 +1087,8 @@ class _Ctx:
                 if v == UNKNOWN:
                     return True  # next to a covered or planned cell: a frontier
                 if v == COVERED:
-                    q.append(j)
+                    jr, jc = divmod(j, cols)
+                    push(heap, (abs(jr - tr) + abs(jc - tc), j))
         return False
 
     def work_exists(self) -> bool:
