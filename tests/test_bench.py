@@ -95,13 +95,22 @@ def test_algorithm_table(capsys, tmp_path):
 
 
 @pytest.mark.timeout(30)
-def test_engine_small_big_run(capsys):
-    rc = main(["engine", "--maps", "open", "--big-size", "60", "--big-robots", "4"])
+def test_engine_small_big_run(capsys, tmp_path):
+    out_json = tmp_path / "engine.json"
+    rc = main(["engine", "--maps", "open", "--big-size", "60", "--big-robots", "4", "--office-size", "40",
+               "--office-robots", "3", "--json", str(out_json)])
     out = capsys.readouterr().out
     assert rc == 0
     assert "$ misc-bench engine --maps open --big-size 60 --big-robots 4" in out
     assert "Covering an open 60 x 60 map with 4 robots" in out
+    assert "Covering an office-like 40 x 40 map" in out
     assert "moves/s" in out
+    fig = json.loads(out_json.read_text())["figures"]  # every printed figure under a stable name
+    assert fig["schema"] == "misc-bench-engine-figures/1"
+    for name in ("small.open.k3.moves_per_s", "small.open.k3.wall_s", "small.moves_per_s", "big.to100_s",
+                 "big.moves_per_s", "big.makespan", "big.run_end_s", "big.cpu_s", "office.to100_s", "office.makespan"):
+        assert isinstance(fig[name], (int, float)) and fig[name] > 0, name
+    assert fig["big.complete"] is True and fig["office.complete"] is True and fig["big.cells"] == 3600
 
 
 @pytest.mark.timeout(30)

@@ -37,7 +37,7 @@ def test_pingpong_and_fanout_through_a_router(tmp_path: Path):
     assert f"misc-bench/pingpong/{os.getpid()}" not in ps
 
 
-@pytest.mark.timeout(120)
+@pytest.mark.timeout(240)
 def test_quick_run_prints_the_ratio_and_latency_rows(tmp_path: Path, capsys):
     out_json = tmp_path / "bench.json"
     rc = bench_main(["distributed", "--quick", "--pings", "40", "--json", str(out_json), "--keep",
@@ -64,6 +64,9 @@ def test_quick_run_prints_the_ratio_and_latency_rows(tmp_path: Path, capsys):
                  "scale.k2.command_s", "ratio.distributed.grid.tick_over_pingpong", "ratio.scale.k2.tick_over_skeleton"):
         assert isinstance(fig[name], (int, float)) and fig[name] > 0, name
     assert fig["distributed.grid.tick.mean_ms"] == pytest.approx(1e3 * dist["tick"]["mean"])
+    assert data["big_k"]["run"]["complete"] and fig["big_k.k2.complete"] is True
+    assert fig["big_k.k2.agent_rss_mb"] > 10 and fig["scale.k2.agent_rss_max_mb"] >= fig["scale.k2.agent_rss_mb"]
+    assert "2 agent processes on an open 10 x 10 map" in text
 
 
 def test_bad_options():

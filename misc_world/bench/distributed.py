@@ -231,6 +231,18 @@ def _proc_cpu(pid: int) -> tuple[int, float] | None:
     return int(fields[1]), (int(fields[11]) + int(fields[12])) / _HZ
 
 
+def _proc_rss_mb(pid: int) -> float | None:
+    """Resident set size of a process in MiB (``VmRSS`` of /proc/PID/status), None when gone."""
+    try:
+        with open(f"/proc/{pid}/status") as f:
+            for line in f:
+                if line.startswith("VmRSS:"):
+                    return int(line.split()[1]) / 1024.0
+    except (OSError, ValueError, IndexError):
+        return None
+    return None
+
+
 def _kind_of(pid: int) -> str:
     try:
         with open(f"/proc/{pid}/cmdline", "rb") as f:
@@ -251,6 +263,7 @@ class CpuSampler:
         self.thread_names: dict[tuple[int, int], str] = {}
         self.samples: list[tuple[float, dict]] = []
         self.kinds: dict[int, str] = {root: "sim"}
+        self.rss_mb: dict[int, float] = {}  # per process, the largest resident set seen (MiB)
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._loop, name="misc-bench-cpu", daemon=True)
 
@@ -282,6 +295,9 @@ class CpuSampler:
                 cpu[pid] = st[1]
                 if pid not in self.kinds:
                     self.kinds[pid] = _kind_of(pid)
+                rss = _proc_rss_mb(pid)
+                if rss is not None and rss > self.rss_mb.get(pid, 0.0):
+                    self.rss_mb[pid] = rss
                 if self.threads:
                     for tid, name, c in _thread_cpu(pid):
                         cpu[(pid, tid)] = c
@@ -409,6 +425,12 @@ def sim_run(map_spec: str, robots: int, *, engine: str = "distributed", world_en
         rep = json.loads(report.read_text())
     except (OSError, ValueError):
         rep = None
+    if sampler is not None:
+        agents = [mb for pid, mb in sampler.rss_mb.items() if sampler.kinds.get(pid) == "agent"]
+        if agents:  # the largest resident set each agent process reached, averaged and the largest
+            out["agent_rss_mb"] = statistics.fmean(agents)
+            out["agent_rss_max_mb"] = max(agents)
+            out["agents_sampled"] = len(agents)
     if rep is not None:
         out.update({"ticks": rep["ticks"], "complete": bool(rep["complete"]), "run_s": rep.get("wall_time_s"),
                     "moves": rep["total_moves"]})
@@ -745,6 +767,10 @@ def _parser() -> argparse.ArgumentParser:
     ap.add_argument("--scale", default=DEFAULT_SCALE, help=f"agent counts on the open map (default {DEFAULT_SCALE}; "
                     "'none' to skip)")
     ap.add_argument("--scale-size", type=int, default=60, help="side of the open map (default 60)")
+    ap.add_argument("--big-k", type=int, default=64, help="agent processes of the many-robots run (0: skip; "
+                    "default 64)")
+    ap.add_argument("--big-k-cells", type=int, default=300, help="free cells per robot of that run's open map "
+                    "(default 300: a 139 x 139 map for 64 robots)")
     ap.add_argument("--pings", type=int, default=1000, help="ping-pong round trips per mode (default 1000)")
     ap.add_argument("--repeat", type=int, default=1, help="in-process runs per figure (median; default 1)")
     ap.add_argument("--timeout", type=float, default=300.0, help="limit of one misc-sim run, s (default 300)")
@@ -768,6 +794,10 @@ def cmd_distributed(rest: Sequence[str]) -> int:
         args.scale = QUICK_SCALE if "--scale" not in rest else args.scale
         args.scale_size = 20 if "--scale-size" not in rest else args.scale_size
         args.pings = 300 if "--pings" not in rest else args.pings
+        args.big_k = 2 if "--big-k" not in rest else args.big_k
+        args.big_k_cells = 50 if "--big-k-cells" not in rest else args.big_k_cells
+    if args.big_k < 0 or args.big_k_cells < 4:
+        raise BenchError("--big-k must be at least 0 (0: skip), --big-k-cells at least 4")
     if args.code is not None and not (args.code / "misc_world" / "sim.py").is_file():
         raise BenchError(f"--code {args.code}: no misc_world/launch/sim.py there")
     engines = [e.strip() for e in args.engines.split(",") if e.strip()]
@@ -793,6 +823,8 @@ def cmd_distributed(rest: Sequence[str]) -> int:
         failed |= _ratio_and_latency(console, command, args, engines, scale, work, payload)
         if scale:
             failed |= _scale(console, command, args, scale, work, payload)
+        if args.big_k:
+            failed |= _big_k(console, command, args, work, payload)
         if args.profile:
             failed |= _thread_split(console, command, args, work, payload)
             failed |= _profile(console, command, args, work, payload)
@@ -842,8 +874,9 @@ def _run_figures(out: dict, prefix: str, r: dict | None) -> None:
             out[f"{prefix}.cpu_ms_per_tick.{kind}"] = v
         if (r.get("cpu") or {}).get("cores") is not None:
             out[f"{prefix}.cores"] = r["cpu"]["cores"]
-    if r.get("agent_rss_mb") is not None:
-        out[f"{prefix}.agent_rss_mb"] = r["agent_rss_mb"]
+    for k in ("agent_rss_mb", "agent_rss_max_mb"):
+        if r.get(k) is not None:
+            out[f"{prefix}.{k}"] = r[k]
 
 
 def figures(payload: dict) -> dict:
@@ -887,6 +920,10 @@ def figures(payload: dict) -> dict:
         ip = r.get("inprocess") or {}
         if ip.get("wall_s") is not None:
             out[f"scale.k{k}.inprocess_s"] = ip["wall_s"]
+    bk = payload.get("big_k") or {}
+    if bk:
+        out["big_k.size"] = bk.get("size")
+        _run_figures(out, f"big_k.k{(bk.get('run') or {}).get('robots')}", bk.get("run"))
     _run_figures(out, "threads", payload.get("threads"))
     _run_figures(out, "profile", (payload.get("profile") or {}).get("run"))
     # the issue's targets, from figures of this same invocation
@@ -1030,6 +1067,31 @@ def _scale(console, command: str, args, scale: list[int], work: Path, payload: d
           "the world's clock; 'command s': the whole misc-sim command; 'CPU ms / tick': every process of the run "
           "(all threads, /proc) in the middle of the run")
     return failed
+
+
+def _big_k(console, command: str, args, work: Path, payload: dict) -> bool:
+    """K agent processes (``--big-k``) on an open map with ``--big-k-cells`` cells per robot: does the
+    run complete, at what tick, CPU and memory per agent."""
+    k = args.big_k
+    n = max(4, math.ceil(math.sqrt(k * args.big_k_cells)))
+    path = write_open_map(n, n, work)
+    r = sim_run(str(path), k, world_engine="grid", work=work, tag=f"big-{k}", timeout=max(args.timeout, 1200.0),
+                code=args.code)
+    payload["big_k"] = {"size": n, "run": r}
+    t = Table(title=f"{k} agent processes on an open {n} x {n} map ({n * n // k} cells per robot; misc-sim "
+              "--world-engine grid)")
+    for c in ("K", "complete", "ticks", "tick mean ms", "median ms", "p95 ms", "run s", "command s",
+              "CPU ms / tick", "agent RSS MiB (mean / max)"):
+        t.add_column(c, justify="left" if c == "complete" else "right")
+    tk = r.get("tick") or {}
+    cpu = (r.get("cpu") or {}).get("ms_per_tick")
+    status = "yes" if r.get("complete") else ("[red]TIMED OUT[/red]" if r["timed_out"] else "[red]NO[/red]")
+    t.add_row(str(k), status, f"{r.get('ticks') or 0:,}", _ms(tk.get("mean")), _ms(tk.get("median")),
+              _ms(tk.get("p95")), _s(r.get("run_s")), _s(r["wall_s"]), f"{sum(cpu.values()):.2f}" if cpu else "-",
+              f"{r['agent_rss_mb']:.0f} / {r['agent_rss_max_mb']:.0f}" if r.get("agent_rss_mb") else "-")
+    show_table(console, t, command, "RSS: the largest resident set each agent process reached (/proc VmRSS), "
+               "their mean and the largest; the machine's memory bounds K at about its size / RSS")
+    return not _run_ok(r)
 
 
 def _thread_split(console, command: str, args, work: Path, payload: dict) -> bool:

@@ -436,6 +436,11 @@ def _engine_parser() -> argparse.ArgumentParser:
     ap.add_argument("--big-robots", type=int, default=16, help="robots on the big map (default 16)")
     ap.add_argument("--big-timeout", type=float, default=900.0, help="give up the big run after this many "
                     "seconds (default 900)")
+    ap.add_argument("--office-size", type=int, default=1000, help="side of the office-like map (mapgen.office_map; "
+                    "0: skip; default 1000)")
+    ap.add_argument("--office-robots", type=int, default=256, help="robots on the office map (default 256)")
+    ap.add_argument("--office-timeout", type=float, default=1800.0, help="give up the office run after this many "
+                    "seconds (default 1800)")
     ap.add_argument("--profile", action="store_true", help="run the big run under cProfile and print the top "
                     "functions by cumulative time")
     ap.add_argument("--profile-top", type=int, default=15, help="functions to print with --profile (default 15)")
@@ -468,8 +473,9 @@ def _small_engine_run(map_name: str, k: int) -> dict:
 
 
 def big_run(size: int, robots: int, timeout_s: float, profile: bool = False,
-            progress: Callable[[str], None] | None = None) -> tuple[dict, pstats.Stats | None]:
-    """Cover an open ``size`` x ``size`` map with ``robots`` robots on the in-process grid engine.
+            progress: Callable[[str], None] | None = None, kind: str = "open") -> tuple[dict, pstats.Stats | None]:
+    """Cover an open ``size`` x ``size`` map (``kind="office"``: ``mapgen.office_map``, seed 0, with the
+    default tick limit of ``metrics.default_max_ticks``) with ``robots`` robots on the in-process grid engine.
 
     Bounded by a tick limit (4 x cells / robots + 20 x size + 1000) and by ``timeout_s`` of wall
     time (checked every tick from the engine's ``on_tick`` hook).  Records the wall time at which
@@ -477,16 +483,17 @@ def big_run(size: int, robots: int, timeout_s: float, profile: bool = False,
     included) and when ``run`` returned (its report built).  Returns the figures, and the profile
     when ``profile``.
     """
-    from misc_world.floorplan.mapgen import open_map
+    from misc_world.floorplan.mapgen import office_map, open_map
     from misc_world.floorplan.starts import resolve_starts
     from misc_world.launch.inprocess import RunConfig, run
 
     t0 = time.perf_counter()
-    plan = open_map(size, size)
+    plan = open_map(size, size) if kind == "open" else office_map(size, size, 0)
     starts = resolve_starts(plan, robots, {})
     setup = time.perf_counter() - t0
-    cells = size * size
-    max_ticks = 4 * cells // max(1, robots) + 20 * size + 1000
+    cells = int((~plan.blocked).sum())
+    max_ticks = 4 * cells // max(1, robots) + 20 * size + 1000 if kind == "open" else None
+    cpu0 = time.process_time()
     last: dict = {"tick": 0, "moves": 0, "covered": 0, "t_last_tick": None, "t99": None, "t100": None,
                   "tick99": None, "moves100": None}
     state = {"next_progress": 10.0}
@@ -512,7 +519,7 @@ def big_run(size: int, robots: int, timeout_s: float, profile: bool = False,
 
     prof = cProfile.Profile() if profile else None
     out: dict = {"size": size, "robots": robots, "cells": cells, "setup_s": setup, "max_ticks": max_ticks,
-                 "profiled": profile, "timeout_s": timeout_s}
+                 "profiled": profile, "timeout_s": timeout_s, "kind": kind}
     try:
         if prof is not None:
             prof.enable()
@@ -534,7 +541,7 @@ def big_run(size: int, robots: int, timeout_s: float, profile: bool = False,
         out.update({"timed_out": True, "wall_s": wall, "complete": last["t100"] is not None, "ticks": last["tick"],
                     "moves": last["moves"], "covered": last["covered"], "coverable": cells})
     out.update({"to99_s": last["t99"], "to100_s": last["t100"], "last_tick_s": last["t_last_tick"],
-                "tick99": last["tick99"], "moves100": last["moves100"]})
+                "tick99": last["tick99"], "moves100": last["moves100"], "cpu_s": time.process_time() - cpu0})
     # the cover rate: moves up to full coverage over the time it took (the tail after it apart)
     if last["t100"]:
         out["moves_per_s"] = last["moves100"] / last["t100"]
@@ -617,7 +624,28 @@ def cmd_engine(rest: Sequence[str], console: Console) -> int:
             if args.profile_out:
                 stats.dump_stats(args.profile_out)
                 console.print(f"profile written to {args.profile_out} (python -m pstats {args.profile_out})")
-    payload = {"command": command, "provenance": prov, "small": rows, "big": big}
+    office = None
+    if args.office_size:
+        console.print(f"office run: {args.office_size} x {args.office_size} office-like map, {args.office_robots} "
+                      "robots ...")
+        office, _ = big_run(args.office_size, args.office_robots, args.office_timeout, False,
+                            lambda msg: print(msg.replace("big run", "office run"), file=sys.stderr, flush=True),
+                            kind="office")
+        ot = Table(title=f"Covering an office-like {args.office_size} x {args.office_size} map (rooms of 15-30 cells, "
+                   f"1-3 cell doors) with {args.office_robots} robots (in-process grid engine)")
+        for c in ("free cells", "robots", "complete", "makespan", "mk / lb", "moves", "repet.", "to 99% s",
+                  "to 100% s", "run end s", "CPU s"):
+            ot.add_column(c, justify="right")
+        mk, lb = office.get("makespan"), office.get("lower_bound")
+        done = ("yes" if office["complete"] else "[red]NO[/red]") + (" [red](timed out)[/red]"
+                                                                    if office["timed_out"] else "")
+        ot.add_row(f"{office['cells']:,}", str(office["robots"]), done, fmt_num(mk),
+                   f"{mk / lb:.2f}" if mk and lb else "-", f"{office['moves']:,}", fmt_pct(office.get("repetition")),
+                   fmt_num(office["to99_s"], 1), fmt_num(office["to100_s"], 1), f"{office['wall_s']:.1f}",
+                   f"{office['cpu_s']:.1f}")
+        show_table(console, ot, command, "mapgen.office_map(size, size, seed 0); tick limit: the default for the "
+                   "map and robots (metrics.default_max_ticks)")
+    payload = {"command": command, "provenance": prov, "small": rows, "big": big, "office": office}
     payload["figures"] = engine_figures(payload)
     write_json(args.json, payload)
     return 0
@@ -770,7 +798,8 @@ def cmd_all(rest: Sequence[str], console: Console) -> int:
     console.print(f"[bold]$ {command_line('all', rest)}[/bold]")
     plan = [
         ("algorithm", ["--jobs", str(args.jobs)]),
-        ("engine", ["--big-size", str(args.big_size), "--big-robots", str(args.big_robots)]),
+        ("engine", ["--big-size", str(args.big_size), "--big-robots", str(args.big_robots), "--office-size", "100",
+                    "--office-robots", "16"]),
         ("physics", ["--ticks", str(args.physics_ticks)]),
         ("distributed", []),
         ("viewer", []),
