@@ -1,15 +1,22 @@
 """Shared test fixtures: free TCP ports on 127.0.0.1, processes stopped by pid, bounded waits.
 
-- ``free_port()`` / fixture ``port``: a TCP port on 127.0.0.1 that was free a moment ago.
-- fixture ``procs``: a :class:`Procs` that starts subprocesses (own session, output to files) and at
-  teardown stops every one it started by pid (SIGTERM, then SIGKILL after a grace), also on failure.
+The tests are laid out like the code: ``tests/mapstore/``, ``tests/agent/``, ``tests/world/`` hold the
+unit tests of each package; ``tests/process/`` the tests that start real processes over Zenoh on
+127.0.0.1 (marked ``process``: ``pytest -m "not process"`` runs the unit tests alone).
+
+- ``free_port()`` / fixture ``port``: a TCP port on 127.0.0.1 that was free a moment ago (misc-sim's own).
+- fixture ``procs``: a :class:`Procs` that starts subprocesses (own session, output to files), finds
+  lines in their output (``wait_line``) and at teardown stops every one it started by pid (SIGTERM, then
+  SIGKILL after a grace), also on failure.
 - ``wait_until(pred, timeout)``: poll a predicate, bounded.
+- ``ROOT``, ``MAPS``: the repository and the test maps.
 """
 
 from __future__ import annotations
 
 import contextlib
 import os
+import re
 import signal
 import socket
 import subprocess
@@ -19,13 +26,18 @@ from pathlib import Path
 
 import pytest
 
+from misc_world.launch.sim import free_port  # noqa: F401 - the one definition, shared with misc-sim
+
 ROOT = Path(__file__).resolve().parent.parent
+MAPS = ROOT / "tests" / "maps"
+PROCESS_TESTS = ROOT / "tests" / "process"
 
 
-def free_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
+def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
+    """Every test under tests/process/ is marked ``process``."""
+    for item in items:
+        if PROCESS_TESTS in Path(item.fspath).parents:
+            item.add_marker(pytest.mark.process)
 
 
 def port_open(port: int, host: str = "127.0.0.1") -> bool:
@@ -74,6 +86,18 @@ class Procs:
     def log(self, name: str) -> str:
         path = self.log_dir / f"{name}.log"
         return path.read_text(errors="replace") if path.exists() else ""
+
+    def wait_line(self, p: subprocess.Popen, pattern: str, timeout: float = 10.0) -> re.Match:
+        """The first line of ``p``'s output matching ``pattern``, waiting for it at most ``timeout`` s."""
+        name = next(n for n, q in self.started if q is p)
+        end = time.monotonic() + timeout
+        while True:
+            for line in self.log(name).splitlines():
+                if m := re.search(pattern, line):
+                    return m
+            if time.monotonic() > end:
+                raise AssertionError(f"no line matching {pattern!r} in the output of {name}:\n{self.log(name)}")
+            time.sleep(0.05)
 
     def alive(self) -> list[str]:
         return [n for n, p in self.started if p.poll() is None]

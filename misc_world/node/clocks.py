@@ -121,6 +121,25 @@ def run_lockstep(node: WorldNode) -> None:
     _write_tick_times(times)
 
 
+def fail_silent(node: WorldNode, now: float) -> None:
+    """Realtime clock: a live robot that has not acted for ``--deadline`` seconds (its first action:
+    ``FIRST_TICK_GRACE_S`` more) is lost, as a lockstep one that misses its tick (issue 11 item 6: a body
+    nobody drives never holds the run; a link cut longer than the deadline always counts)."""
+    if not node.connected() or node._connected_since is None or \
+            now - node._connected_since <= node.opts.deadline:
+        return  # our own link is (was just) down: nobody is blamed
+    for rid in sorted(node.core.live()):
+        since = node.acted_at.get(rid)
+        limit = node.opts.deadline
+        if rid not in node.acted or since is None:
+            since = max(node.joined_at.get(rid, now), node.t_start)
+            limit += FIRST_TICK_GRACE_S
+        if now - since > limit:
+            log.info("robot %s silent for %.1fs (deadline %.1fs) at tick %d", rid, now - since, limit,
+                     node.core.tick)
+            node.fail_lost(rid, "deadline")
+
+
 def run_realtime(node: WorldNode) -> None:
     core = node.core
     period = TICK_SECONDS / node.opts.rtf
@@ -160,6 +179,7 @@ def run_realtime(node: WorldNode) -> None:
                 node.resend_obs(rid)  # lost-message safety: same observation again
         node.publish_tick()
         node.progress()
+        fail_silent(node, now)
         next_t += period
         if next_t < time.monotonic() - period:
             next_t = time.monotonic() + period
