@@ -33,6 +33,8 @@ from misc_mapstore.protocol.keys import Keys
 from misc_mapstore.protocol.lattice import CellWrite, Delta, Grid, Replica, valid_writer_id
 from misc_mapstore.protocol.messages import SyncReply, SyncRequest
 
+_ENC_SYNC = zenoh.Encoding(f"application/msgpack;{wire.schema_of(SyncRequest)}/{wire.VERSION}")
+
 
 @dataclass
 class ClientStats:
@@ -88,7 +90,8 @@ class MapClient:
         self._pub = None
         if writer is not None:
             self._pub = session.declare_publisher(
-                keys.delta(writer), congestion_control=zenoh.CongestionControl.BLOCK
+                keys.delta(writer), congestion_control=zenoh.CongestionControl.BLOCK,
+                encoding=zenoh.Encoding(f"application/msgpack;{wire.schema_of(Delta)}/{wire.VERSION}"),
             )
         # without the subscription the deltas come in through ``offer`` (an agent takes them from the
         # world's Tick, which relays every robot's deltas: one message per tick instead of one per robot)
@@ -265,7 +268,8 @@ class MapClient:
 
     def _query(self, req: SyncRequest, timeout: float) -> SyncReply | None:
         try:
-            replies = self.session.get(self.keys.sync, payload=wire.encode(req), timeout=timeout)
+            replies = self.session.get(self.keys.sync, payload=wire.encode(req), timeout=timeout,
+                                           encoding=_ENC_SYNC)
             for reply in replies:
                 if reply.ok is None:
                     continue

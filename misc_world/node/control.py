@@ -6,6 +6,10 @@
 - ``add ID [cell]``: checks the id and the cell and reserves it; the robot itself joins when its
   agent asks to spawn (:mod:`misc_world.node.membership`).
 
+The request may be msgpack or JSON (``{"command": "status"}``: ``robot`` and ``cell`` may be left out);
+the answer is always JSON (``application/json``) from ``misc/R/ctl``.  A get with no payload, or a
+wildcard query (``misc/R/**``), is answered with the status and not counted as rejected.
+
 Selector parameters: ``?at=T`` schedules the kill/add for tick T (the kill happens before tick T is
 planned, as in the in-process engine; :meth:`Control.run_schedule` at each tick); ``?hold=S`` on an
 add makes a lockstep clock wait (at most S s) for that robot to join, at T or now.  ``misc-sim``
@@ -21,7 +25,10 @@ import json
 import logging
 import time
 
+import zenoh
+
 from misc_mapstore.protocol import codec as wire
+from misc_mapstore.protocol import jsonview
 from misc_mapstore.protocol.cells import Cell
 from misc_mapstore.protocol.lattice import valid_writer_id
 from misc_mapstore.protocol.messages import Control as ControlMsg
@@ -29,6 +36,8 @@ from misc_mapstore.protocol.messages import Status
 from misc_mapstore.zenoh_cfg import drop_query
 
 log = logging.getLogger("misc.world")
+ENC_JSON = zenoh.Encoding(jsonview.JSON)
+CONTROL_DEFAULTS = {"robot": "", "cell": None}  # fields a JSON control request may leave out
 
 
 class Control:
@@ -43,8 +52,12 @@ class Control:
     def on_ctl(self, query) -> None:
         try:
             payload = query.payload.to_bytes() if query.payload is not None else b""
+            if not payload or str(query.key_expr) != self.keys.ctl:
+                query.reply(self.keys.ctl, json.dumps(self.status()).encode(), encoding=ENC_JSON)
+                return
             try:
-                ctl = wire.decode(payload, ControlMsg, rows=self.plan.rows, cols=self.plan.cols)
+                ctl = jsonview.decode_payload(payload, ControlMsg, str(query.encoding), defaults=CONTROL_DEFAULTS,
+                                              rows=self.plan.rows, cols=self.plan.cols)
             except wire.WireError as e:
                 self.reject("ctl: malformed")
                 answer = {"ok": False, "reason": f"malformed control message: {e}"}
@@ -57,7 +70,7 @@ class Control:
                     if ctl.command == "add" and answer.get("ok") and hold > 0 and self.opts.clock == "lockstep":
                         self.holds[ctl.robot] = time.monotonic() + hold
                         answer["hold_s"] = hold
-            query.reply(query.key_expr, json.dumps(answer).encode())
+            query.reply(self.keys.ctl, json.dumps(answer).encode(), encoding=ENC_JSON)
         finally:
             drop_query(query)
 

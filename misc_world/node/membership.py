@@ -18,6 +18,7 @@ the suspects lost with our own link, ``lost_at`` (robots that may still rejoin) 
 
 from __future__ import annotations
 
+import json
 import logging
 import time
 
@@ -28,6 +29,9 @@ from misc_mapstore.protocol.cells import Cell
 from misc_mapstore.protocol.lattice import valid_writer_id
 from misc_mapstore.protocol.messages import Action, SpawnReply, SpawnRequest, Status
 from misc_mapstore.zenoh_cfg import drop_query
+
+ENC_SPAWN_REPLY = zenoh.Encoding(f"application/msgpack;{wire.schema_of(SpawnReply)}/{wire.VERSION}")
+ENC_JSON = zenoh.Encoding("application/json")
 
 log = logging.getLogger("misc.world")
 
@@ -140,31 +144,35 @@ class Membership:
     # -- spawn -----------------------------------------------------------------------------------
 
     def on_spawn(self, query) -> None:
+        """A body for the robot of the key.  Only a ``misc-spawn/1`` payload on one robot's own key asks
+        for one; a wildcard query is not answered (it is for no robot in particular) and a get with no
+        payload gets a JSON line saying how to ask: neither is counted as rejected."""
         rid = self.keys.robot_of(str(query.key_expr))
         try:
             if rid is None or not valid_writer_id(rid) or str(query.key_expr) != self.keys.spawn(rid):
-                self.reject("spawn: bad key")
-                return
+                return  # exploring (misc/R/**, misc/R/robot/*/spawn): ignored
             payload = query.payload.to_bytes() if query.payload is not None else b""
-            if payload:
-                try:
-                    req = wire.decode(payload, SpawnRequest, rows=self.plan.rows, cols=self.plan.cols)
-                except wire.WireError as e:
-                    self.reject("spawn: malformed")
-                    self._reply(query, SpawnReply(rid, False, None, 0, reason=f"malformed spawn request: {e}"))
-                    return
-            else:
-                req = SpawnRequest(rid, None)
+            if not payload:
+                query.reply(self.keys.spawn(rid), json.dumps(
+                    {"ok": False, "robot": rid, "reason": "ask for a body with a misc-spawn/1 payload "
+                     "(see docs/protocol.md)"}).encode(), encoding=ENC_JSON)
+                return
+            try:
+                req = wire.decode(payload, SpawnRequest, rows=self.plan.rows, cols=self.plan.cols)
+            except wire.WireError as e:
+                self.reject("spawn: malformed")
+                self._reply(rid, query, SpawnReply(rid, False, None, 0, reason=f"malformed spawn request: {e}"))
+                return
             if req.robot != rid:
                 self.reject("spawn: robot id does not match key")
-                self._reply(query, SpawnReply(rid, False, None, 0, reason="robot id does not match the key"))
+                self._reply(rid, query, SpawnReply(rid, False, None, 0, reason="robot id does not match the key"))
                 return
-            self._reply(query, self.spawn(rid, req.start))
+            self._reply(rid, query, self.spawn(rid, req.start))
         finally:
             drop_query(query)
 
-    def _reply(self, query, msg) -> None:
-        query.reply(query.key_expr, wire.encode(msg))
+    def _reply(self, rid: str, query, msg: SpawnReply) -> None:
+        query.reply(self.keys.spawn(rid), wire.encode(msg), encoding=ENC_SPAWN_REPLY)
 
     def spawn(self, rid: str, start: Cell | None) -> SpawnReply:
         core, plan = self.core, self.plan

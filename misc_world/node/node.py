@@ -8,14 +8,20 @@ What it does on the wire (keys from ``misc_mapstore.protocol.keys``, run ``R``):
   :func:`misc_world.core.world.run_tick`);
 - ``ActionMsg`` on ``misc/R/robot/*/action``: checked (key, tick, delta sequence) and kept for the
   clock; ``Observation`` on ``misc/R/robot/<id>/obs`` and the ``Tick`` on ``misc/R/tick``;
-- ``Progress`` on ``misc/R/progress`` at least once a second;
+- ``Progress`` as JSON on ``misc/R/progress`` at least once a second, and a queryable there answering
+  it; a progress line in the log at least every 10 s;
 - the report JSON (``misc-report/1``) put on ``misc/R/report`` (a few times) and answered by a queryable
-  on the same key, and written to ``--report FILE``;
+  on the same key (during the run: the report so far, ``"final": false``), and written to
+  ``--report FILE``;
 - control on ``misc/R/ctl``: :mod:`misc_world.node.control`.
 
+Every put and reply carries its Zenoh encoding (``application/msgpack;<schema>/1``, ``application/json``)
+and every reply comes from the key it answers for, never the query's wildcard.
+
 The run ends when coverage is complete and every robot has ended (or the grace after coverage is
-over), at ``--max-ticks``, or when no robot is live.  Anything malformed or unknown on a world key is
-dropped and counted (``rejected`` in the status and the report), never a crash.  SIGINT/SIGTERM end
+over), at ``--max-ticks``, or when no robot is live.  Anything malformed on a world key is dropped and
+counted (``rejected`` in the status and the report), never a crash; exploring queries (wildcards, gets
+without a payload) are answered or ignored, never counted.  SIGINT/SIGTERM end
 the run cleanly (report of what happened so far).  All state is touched by the thread running
 :meth:`WorldNode.run`; Zenoh callbacks only queue what arrived.
 """
@@ -34,8 +40,9 @@ from pathlib import Path
 import zenoh
 
 from misc_mapstore.protocol import codec as wire
+from misc_mapstore.protocol import jsonview
 from misc_mapstore.protocol.keys import Keys
-from misc_mapstore.protocol.messages import Action, ActionMsg, Progress, Status
+from misc_mapstore.protocol.messages import Action, ActionMsg, Observation, Progress, Status, Tick
 from misc_mapstore.zenoh_cfg import drop_query
 from misc_world.core.world import TICK_SECONDS, RobotAction, WorldCore
 from misc_world.floorplan.plan import FloorPlan
@@ -48,6 +55,10 @@ from misc_world.node.options import WorldOptions
 log = logging.getLogger("misc.world")
 
 PROGRESS_S = 0.5  # progress at least this often
+ENC_JSON = zenoh.Encoding(jsonview.JSON)
+ENC_OBS = zenoh.Encoding(f"{jsonview.MSGPACK};{wire.schema_of(Observation)}/{wire.VERSION}")
+ENC_TICK = zenoh.Encoding(f"{jsonview.MSGPACK};{wire.schema_of(Tick)}/{wire.VERSION}")
+QUERY_KINDS = ("spawn", "ctl", "report", "progress")
 PROGRESS_LOG_S = 10.0  # a progress line in the log (stdout, the journal) at least this often
 REPORT_PUTS = 3
 MAX_MSG_BYTES = 1 << 20
@@ -134,14 +145,16 @@ class WorldNode(Membership, Control):
         k = self.keys
         s = self.session
         put = self.inbox.put
-        self._token = s.liveliness().declare_token(k.world_token)
         self._entities = [
             s.declare_subscriber(k.all_robots("action"), lambda smp: put(("action", smp))),
             s.liveliness().declare_subscriber(k.robot_tokens, lambda smp: put(("live", smp)), history=True),
             s.declare_queryable(k.all_robots("spawn"), lambda q: put(("spawn", q))),
             s.declare_queryable(k.ctl, lambda q: put(("ctl", q))),
             s.declare_queryable(k.report, lambda q: put(("report", q))),
+            s.declare_queryable(k.progress, lambda q: put(("progress", q))),
         ]
+        # last: whoever sees the world's token finds its queryables declared
+        self._token = s.liveliness().declare_token(k.world_token)
 
     def close(self) -> None:
         for e in self._entities:
@@ -158,7 +171,7 @@ class WorldNode(Membership, Control):
                 kind, item = self.inbox.get_nowait()
             except queue.Empty:
                 break
-            if kind in ("spawn", "ctl", "report"):
+            if kind in QUERY_KINDS:
                 drop_query(item)
 
     # -- helpers -------------------------------------------------------------------------------
@@ -182,10 +195,10 @@ class WorldNode(Membership, Control):
         except Exception:  # noqa: BLE001
             return ()
 
-    def _put(self, key: str, payload: bytes, block: bool = True) -> None:
+    def _put(self, key: str, payload: bytes, block: bool = True, encoding: zenoh.Encoding | None = None) -> None:
         cc = zenoh.CongestionControl.BLOCK if block else zenoh.CongestionControl.DROP
         try:
-            self.session.put(key, payload, congestion_control=cc)
+            self.session.put(key, payload, congestion_control=cc, encoding=encoding)
         except Exception as e:  # noqa: BLE001 - a closing session must not crash the loop
             log.warning("put %s failed: %s", key, e)
 
@@ -197,7 +210,7 @@ class WorldNode(Membership, Control):
 
     def resend_obs(self, robot: str) -> None:
         self.obs_sent_at[robot] = time.monotonic()
-        self._put(self.keys.obs(robot), self.last_obs[robot])
+        self._put(self.keys.obs(robot), self.last_obs[robot], encoding=ENC_OBS)
 
     def publish_tick(self, done: bool = False) -> None:
         """Put the Tick of the current tick, relaying every robot's deltas that came in with its actions
@@ -207,7 +220,7 @@ class WorldNode(Membership, Control):
             self._relay_tick = t
             self._relay = {r: tuple(sorted(d.items())) for r, d in self._incoming.items()}
             self._incoming = {}
-        self._put(self.keys.tick, wire.encode(self.core.tick_message(done=done, relay=self._relay)))
+        self._put(self.keys.tick, wire.encode(self.core.tick_message(done=done, relay=self._relay)), encoding=ENC_TICK)
 
     def progress(self, force: bool = False) -> None:
         now = time.monotonic()
@@ -215,13 +228,16 @@ class WorldNode(Membership, Control):
             return
         self._last_progress = now
         rec = self.core.recorder
-        msg = Progress(self.core.tick, self.core.tick * TICK_SECONDS, rec.covered_count, rec.coverable_count,
-                       tuple(self.core.live()), tuple(self.core.failed()), rec.total_moves, self.finished)
-        self._put(self.keys.progress, wire.encode(msg), block=False)
+        self._put(self.keys.progress, jsonview.encode_json(self.progress_message()), block=False, encoding=ENC_JSON)
         if force or now - self._last_progress_log >= PROGRESS_LOG_S:
             self._last_progress_log = now
             log.info("%s", progress_line(self.started, self.core.tick, rec.covered_count, rec.coverable_count,
                                          self.core.live(), self.core.failed()))
+
+    def progress_message(self) -> Progress:
+        rec = self.core.recorder
+        return Progress(self.core.tick, self.core.tick * TICK_SECONDS, rec.covered_count, rec.coverable_count,
+                        tuple(self.core.live()), tuple(self.core.failed()), rec.total_moves, self.finished)
 
     def status(self) -> dict:
         rec = self.core.recorder
@@ -264,10 +280,12 @@ class WorldNode(Membership, Control):
                 self.on_ctl(item)
             elif kind == "report":
                 self.on_report_query(item)
+            elif kind == "progress":
+                self.on_progress_query(item)
         except Exception as e:  # noqa: BLE001 - nothing from the wire may crash the world
             self.reject(f"{kind}: {type(e).__name__}")
             log.exception("error handling %s", kind)
-            if kind in ("spawn", "ctl", "report"):
+            if kind in QUERY_KINDS:
                 drop_query(item)
 
     def on_action(self, sample) -> None:
@@ -305,11 +323,26 @@ class WorldNode(Membership, Control):
             self._incoming.setdefault(msg.robot, {})[msg.delta_seq] = msg.cells
 
     def on_report_query(self, query) -> None:
+        """The report, JSON: the final one once the run is over, else the report so far (``final``
+        false), whatever the payload."""
         try:
-            if self.report is not None:
-                query.reply(self.keys.report, json.dumps(self.report).encode())
+            rep = self.report if self.report is not None else self.report_so_far()
+            query.reply(self.keys.report, json.dumps(rep).encode(), encoding=ENC_JSON)
         finally:
             drop_query(query)
+
+    def on_progress_query(self, query) -> None:
+        try:
+            query.reply(self.keys.progress, jsonview.encode_json(self.progress_message()), encoding=ENC_JSON)
+        finally:
+            drop_query(query)
+
+    def report_so_far(self) -> dict:
+        rep = self.core.recorder.report(time.monotonic() - self.t_start)
+        rep["rejected_messages"] = self.rejected
+        rep["run"] = self.opts.run
+        rep["final"] = False
+        return rep
 
     # -- the run -------------------------------------------------------------------------------
 
@@ -349,6 +382,7 @@ class WorldNode(Membership, Control):
             from misc_world.core.metrics import max_ticks_line
 
             log.warning("%s", max_ticks_line("misc-world", rep, limit, self.opts.max_ticks is None))
+        rep["final"] = True
         self.report = rep
         if self.opts.report:
             p = Path(self.opts.report)
@@ -358,7 +392,7 @@ class WorldNode(Membership, Control):
         self.progress(force=True)
         end = time.monotonic() + self.opts.linger
         for i in range(REPORT_PUTS):
-            self._put(self.keys.report, data)
+            self._put(self.keys.report, data, encoding=ENC_JSON)
             self.pump(0.2 if i < REPORT_PUTS - 1 else 0.0)
         last_done = time.monotonic()
         while not self.stop_event.is_set() and time.monotonic() < end:
