@@ -11,7 +11,8 @@ from dataclasses import dataclass, field
 from enum import StrEnum
 
 from misc_mapstore.protocol.cells import Cell
-from misc_mapstore.protocol.lattice import Delta, Snapshot
+from misc_mapstore.protocol.frozen import fast_init
+from misc_mapstore.protocol.lattice import CellWrite, Delta, Snapshot
 
 
 class Action(StrEnum):
@@ -42,6 +43,7 @@ class Status(StrEnum):
     RUNNING = "running"
 
 
+@fast_init
 @dataclass(frozen=True, slots=True)
 class Announce:
     """What a robot tells the others about itself: where it started, is, and goes next."""
@@ -56,6 +58,7 @@ class Announce:
     goal: Cell | None = None  # where a trip in progress ends (the work it goes to)
 
 
+@fast_init
 @dataclass(frozen=True, slots=True)
 class Observation:
     """What a robot's own sensors say at the start of a tick.
@@ -73,6 +76,7 @@ class Observation:
     bumped: bool = False
 
 
+@fast_init
 @dataclass(frozen=True, slots=True)
 class ActionMsg:
     """A robot's action for one tick, with the sequence number of its last map delta."""
@@ -84,14 +88,21 @@ class ActionMsg:
     announce: Announce
     fallback: bool = False  # this action is a move beyond the paper's rules (counted in the report)
     events: tuple[str, ...] = ()  # planner events: "hand-over", "gate-set R,C", "gate-closed R,C"
+    cells: tuple[CellWrite, ...] = ()  # the cells of delta ``delta_seq`` when this tick wrote it (the world relays them)
 
 
+@fast_init
 @dataclass(frozen=True, slots=True)
 class TickRobot:
+    """Per robot in a Tick: its last delta sequence and announcement, and the deltas it wrote since the
+    previous Tick (``(seq, cells)`` pairs, relayed by the world so an agent needs no other message)."""
+
     delta_seq: int
     announce: Announce | None
+    deltas: tuple[tuple[int, tuple[CellWrite, ...]], ...] = ()
 
 
+@fast_init
 @dataclass(frozen=True, slots=True)
 class Tick:
     """The world's clock message: who is alive, and what each robot declared last tick.

@@ -16,6 +16,7 @@ from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 
 from misc_mapstore.protocol.cells import Cell, parse_cell, robot_order
+from misc_mapstore.protocol.frozen import fast_init
 from misc_mapstore.protocol.messages import Action, Announce, Observation, Status, Tick, TickRobot
 from misc_world.core.metrics import RunRecorder
 from misc_world.engines.engine import BodyState, Engine
@@ -29,6 +30,7 @@ def end_grace_ticks(plan: FloorPlan) -> int:
     return 2 * (plan.rows + plan.cols) + 50
 
 
+@fast_init
 @dataclass(frozen=True, slots=True)
 class RobotAction:
     """One robot's action for a tick, as the world receives it."""
@@ -57,6 +59,7 @@ class WorldCore:
         self.tick = 0
         self.slots: dict[str, Slot] = {}
         self.held: set[str] = set()  # suspended robots: failed to the others, body held for a comeback
+        self._live: list[str] | None = None  # live() in order, until a robot's status changes
 
     # -- membership ----------------------------------------------------------------------------
 
@@ -66,6 +69,7 @@ class WorldCore:
             raise ValueError(f"robot {robot} already joined this run")
         st = self.engine.add_robot(robot, cell, heading)
         self.slots[robot] = Slot(robot, cell)
+        self._live = None
         self.recorder.add_robot(robot, cell, self.tick, initial=initial)
         return st
 
@@ -79,6 +83,7 @@ class WorldCore:
             return False
         self.engine.fail_robot(robot)
         slot.status = Status.FAILED.value
+        self._live = None
         self.recorder.fail_robot(robot, self.tick, self.engine.state(robot).cell, why)
         return True
 
@@ -90,6 +95,7 @@ class WorldCore:
         if slot is None or slot.status != Status.RUNNING.value:
             return False
         slot.status = Status.FAILED.value
+        self._live = None
         self.held.add(robot)
         self.recorder.fail_robot(robot, self.tick, self.engine.state(robot).cell, why)
         return True
@@ -100,6 +106,7 @@ class WorldCore:
             return False
         self.held.discard(robot)
         self.slots[robot].status = Status.RUNNING.value
+        self._live = None
         self.recorder.revive_robot(robot, self.tick, self.engine.state(robot).cell)
         return True
 
@@ -121,7 +128,11 @@ class WorldCore:
         return done_at is not None and self.tick - done_at >= grace
 
     def live(self) -> list[str]:
-        return sorted((r for r, s in self.slots.items() if s.status == Status.RUNNING.value), key=robot_order)
+        live = self._live
+        if live is None:
+            live = self._live = sorted((r for r, s in self.slots.items() if s.status == Status.RUNNING.value),
+                                       key=robot_order)
+        return list(live)
 
     def failed(self) -> list[str]:
         return sorted((r for r, s in self.slots.items() if s.status == Status.FAILED.value), key=robot_order)
@@ -132,8 +143,10 @@ class WorldCore:
         st = self.engine.state(robot)
         return Observation(robot, self.tick, st.cell, st.heading, st.contacts, st.bumped)
 
-    def tick_message(self, done: bool = False) -> Tick:
-        robots = {r: TickRobot(s.delta_seq, s.announce) for r, s in self.slots.items()}
+    def tick_message(self, done: bool = False, relay: Mapping[str, tuple] | None = None) -> Tick:
+        """The Tick of the current tick; ``relay``: per robot the ``(seq, cells)`` deltas to pass on."""
+        relay = relay or {}
+        robots = {r: TickRobot(s.delta_seq, s.announce, relay.get(r, ())) for r, s in self.slots.items()}
         return Tick(self.tick, self.tick * TICK_SECONDS, robots, tuple(self.live()), tuple(self.failed()), done)
 
     def _planner_event(self, robot: str, ev: str) -> None:
@@ -165,6 +178,7 @@ class WorldCore:
                 if ra.announce is not None and ra.announce.phase == "done":
                     status = Status.DONE.value
                 slot.status = status
+                self._live = None
                 self.engine.fail_robot(robot)  # its body stays where it ended
                 self.recorder.end_robot(robot, self.tick, status)
                 continue

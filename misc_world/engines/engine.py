@@ -29,10 +29,12 @@ from typing import Protocol
 import numpy as np
 
 from misc_mapstore.protocol.cells import SIDES, STEPS, Cell
+from misc_mapstore.protocol.frozen import fast_init
 from misc_mapstore.protocol.messages import Action
 from misc_world.floorplan.plan import FloorPlan
 
 
+@fast_init
 @dataclass(frozen=True, slots=True)
 class BodyState:
     cell: Cell

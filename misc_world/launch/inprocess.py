@@ -14,7 +14,7 @@ import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 
-from misc_agent.planner import Planner
+from misc_agent.planner import Others, Planner
 from misc_mapstore.protocol.cells import Cell, robot_order
 from misc_mapstore.protocol.lattice import Grid
 from misc_mapstore.protocol.messages import Announce
@@ -35,7 +35,7 @@ class RunConfig:
     seed: int = 0
     kills: Sequence[Kill] = ()
     adds: Sequence[Add] = ()
-    max_ticks: int = 100_000
+    max_ticks: int | None = 100_000  # None: metrics.default_max_ticks for the map and the starting robots
     engine: str = "grid"
     planner_options: dict = field(default_factory=dict)
     grace_ticks: int | None = None  # ticks allowed after coverage completes for robots to end
@@ -98,8 +98,10 @@ def run(cfg: RunConfig, *, engine: Engine | None = None,
     def decide() -> dict[str, RobotAction]:
         """Every live robot plans on the map as it stood at the start of the tick; then the writes merge."""
         live = core.live()
-        failed = frozenset(r for r in core.slots if r not in live)
-        decisions = {r: planners[r].step(core.observation(r), grid, announces, failed) for r in live}
+        live_set = set(live)
+        failed = frozenset(r for r in core.slots if r not in live_set)
+        view = Others(announces, failed)  # indexed once for every planner of this tick
+        decisions = {r: planners[r].step(core.observation(r), grid, view, failed) for r in live}
         actions = {}
         for robot, d in decisions.items():
             if d.writes:
@@ -109,10 +111,13 @@ def run(cfg: RunConfig, *, engine: Engine | None = None,
             actions[robot] = RobotAction(d.action, a, 0, d.fallback, d.events)
         return actions
 
-    while run_tick(core, due, decide, max_ticks=cfg.max_ticks, grace_ticks=cfg.grace_ticks):
+    max_ticks = cfg.max_ticks if cfg.max_ticks is not None else rec.default_max_ticks()
+    while run_tick(core, due, decide, max_ticks=max_ticks, grace_ticks=cfg.grace_ticks):
         if on_tick is not None:
             on_tick(core.tick, core, grid, planners)
     report = rec.report(time.perf_counter() - t0)
+    report["max_ticks"] = max_ticks
+    report["stopped_at_max_ticks"] = core.tick >= max_ticks and not report["complete"]
     return RunResult(report, grid, {r: list(p.gates) for r, p in planners.items()},
                      {r: p.phase for r, p in planners.items()})
 
@@ -207,6 +212,10 @@ def run_from_args(args, spec: RunSpec) -> int:
         if logger is not None:
             logger.close()
     report = res.report
+    if report.get("stopped_at_max_ticks"):
+        from misc_world.core.metrics import max_ticks_line
+
+        print(max_ticks_line("misc-sim", report, report["max_ticks"], args.max_ticks is None), file=sys.stderr)
     if not args.quiet:
         print_summary(report)
     if args.report:

@@ -43,6 +43,8 @@ def wait_for_start(node: WorldNode) -> None:
         if (node.opts.robots > 0 and n >= node.opts.robots) or (node.opts.robots <= 0 and n > 0):
             node.started = True
             node.t_start = time.monotonic()
+            if node.max_ticks is None:
+                node.max_ticks = node.core.recorder.default_max_ticks()
             log.info("run %s starts with %d robots", node.opts.run, n)
             return
 
@@ -112,7 +114,7 @@ def run_lockstep(node: WorldNode) -> None:
         tick["in"] = time.perf_counter()
         return node.take_actions()
 
-    while not node.stop_event.is_set() and run_tick(core, due, gather, max_ticks=node.opts.max_ticks):
+    while not node.stop_event.is_set() and run_tick(core, due, gather, max_ticks=node.max_ticks or 0):
         node.stepped()
         node.progress()
         times.append((int(tick["robots"]), tick["pub"], tick["in"], time.perf_counter()))
@@ -148,7 +150,7 @@ def run_realtime(node: WorldNode) -> None:
 
     def due() -> None:
         """The tick's time comes (unless the run is over already), then what is scheduled for it."""
-        while not node.stop_event.is_set() and not core.over(node.opts.max_ticks):
+        while not node.stop_event.is_set() and not core.over(node.max_ticks or 0):
             now = time.monotonic()
             if now >= next_t:
                 break
@@ -166,7 +168,7 @@ def run_realtime(node: WorldNode) -> None:
         acted.update(actions)
         return actions
 
-    while not node.stop_event.is_set() and run_tick(core, due, gather, max_ticks=node.opts.max_ticks):
+    while not node.stop_event.is_set() and run_tick(core, due, gather, max_ticks=node.max_ticks or 0):
         node.stepped()
         live = set(core.live())
         now = time.monotonic()

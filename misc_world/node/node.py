@@ -99,6 +99,7 @@ class WorldNode(Membership, Control):
         self.finished = False
         self.report: dict | None = None
         self.t_start = time.monotonic()
+        self.max_ticks: int | None = opts.max_ticks  # the derived default once the run starts, if none given
         self.expect: dict[str, int] = {}  # robot -> tick of the last observation sent to it
         self.obs_sent_at: dict[str, float] = {}
         self.last_obs: dict[str, bytes] = {}
@@ -106,6 +107,10 @@ class WorldNode(Membership, Control):
         self.acted_at: dict[str, float] = {}  # when each robot's last action arrived (monotonic)
         self.joined_at: dict[str, float] = {}  # when each robot got (back) its body
         self.pending: dict[str, ActionMsg] = {}  # robot -> action for expect[robot]
+        # deltas that came with actions (robot -> seq -> cells), relayed in the next tick's Tick
+        self._incoming: dict[str, dict[int, tuple]] = {}
+        self._relay: dict[str, tuple] = {}
+        self._relay_tick = -1
         self._last_progress = 0.0
         self._last_progress_log = time.monotonic()
         self._on_tick = on_tick
@@ -208,7 +213,14 @@ class WorldNode(Membership, Control):
         self._put(self.keys.obs(robot), self.last_obs[robot], encoding=ENC_OBS)
 
     def publish_tick(self, done: bool = False) -> None:
-        self._put(self.keys.tick, wire.encode(self.core.tick_message(done=done)), encoding=ENC_TICK)
+        """Put the Tick of the current tick, relaying every robot's deltas that came in with its actions
+        since the previous tick's Tick (a Tick sent again for a late robot relays the same ones)."""
+        t = self.core.tick
+        if t != self._relay_tick:
+            self._relay_tick = t
+            self._relay = {r: tuple(sorted(d.items())) for r, d in self._incoming.items()}
+            self._incoming = {}
+        self._put(self.keys.tick, wire.encode(self.core.tick_message(done=done, relay=self._relay)), encoding=ENC_TICK)
 
     def progress(self, force: bool = False) -> None:
         now = time.monotonic()
@@ -307,6 +319,8 @@ class WorldNode(Membership, Control):
         self.pending[msg.robot] = msg
         self.acted.add(msg.robot)
         self.acted_at[msg.robot] = time.monotonic()
+        if msg.cells and msg.delta_seq > slot.delta_seq:
+            self._incoming.setdefault(msg.robot, {})[msg.delta_seq] = msg.cells
 
     def on_report_query(self, query) -> None:
         """The report, JSON: the final one once the run is over, else the report so far (``final``
@@ -361,6 +375,13 @@ class WorldNode(Membership, Control):
         rep = core.recorder.report(time.monotonic() - self.t_start, interrupted=interrupted)
         rep["rejected_messages"] = self.rejected
         rep["run"] = self.opts.run
+        limit = self.max_ticks if self.max_ticks is not None else core.recorder.default_max_ticks()
+        rep["max_ticks"] = limit
+        rep["stopped_at_max_ticks"] = core.tick >= limit and not rep["complete"]
+        if rep["stopped_at_max_ticks"]:
+            from misc_world.core.metrics import max_ticks_line
+
+            log.warning("%s", max_ticks_line("misc-world", rep, limit, self.opts.max_ticks is None))
         rep["final"] = True
         self.report = rep
         if self.opts.report:

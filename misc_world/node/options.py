@@ -17,7 +17,7 @@ class WorldOptions:
     clock: str = "lockstep"  # lockstep | realtime
     rtf: float = 1.0  # real-time factor of the realtime clock
     deadline: float = 2.0  # lockstep: seconds a robot has to act
-    max_ticks: int = 100_000
+    max_ticks: int | None = None  # None: metrics.default_max_ticks once the run starts
     robots: int = 0  # the run starts when this many robots joined (0: at the first)
     robot_diameter: float | None = None
     report: str | None = None
