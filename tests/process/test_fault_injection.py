@@ -181,6 +181,7 @@ class Trial:
         self.mark(f"tick{at}")
         acked = self.snapshot()  # acknowledged: every cell and version in it must survive
         if self.fault == "kill":
+            extra["kill_tick"] = tick[0]
             os.kill(agents[victim].pid, signal.SIGKILL)
         elif self.fault == "stop":
             os.kill(agents[victim].pid, signal.SIGSTOP)
@@ -274,8 +275,11 @@ def check(t: Trial, out: dict) -> list[str]:
             bad.append(f"agent {rid}'s replica differs from the store's grid")
     v = out["victim"]
     if t.fault == "kill":
-        if rep["robots"][v]["status"] != "failed" and out["agents"][v].exitcode == -signal.SIGKILL:
-            bad.append(f"killed robot {v} not failed in the report")
+        ended = [e["tick"] for e in rep["events"] if e.get("robot") == v and e["event"] in ("done", "stopped")]
+        if ended and ended[0] <= out.get("kill_tick", -1) + 1:
+            pass  # it had finished its work before it was killed (the snapshot before the kill takes time)
+        elif rep["robots"][v]["status"] != "failed" and out["agents"][v].exitcode == -signal.SIGKILL:
+            bad.append(f"killed robot {v} not failed in the report ({rep['robots'][v]['status']})")
     elif t.fault == "stop":
         ended = [e["tick"] for e in rep["events"] if e.get("robot") == v and e["event"] in ("done", "stopped")]
         if ended and ended[0] <= out.get("stop_tick", -1) + 1:
