@@ -170,6 +170,8 @@ class Agent:
                     self.rejected += 1
                     continue
                 if rep.robot == self.robot:
+                    if not rep.ok and "holds no liveliness token" in rep.reason and time.monotonic() < end:
+                        break  # our token has not reached the world yet (a loaded machine): ask again
                     return rep
             self.stop_event.wait(0.3)
         return None

@@ -798,7 +798,7 @@ def cmd_distributed(rest: Sequence[str]) -> int:
         args.big_k_cells = 50 if "--big-k-cells" not in rest else args.big_k_cells
     if args.big_k < 0 or args.big_k_cells < 4:
         raise BenchError("--big-k must be at least 0 (0: skip), --big-k-cells at least 4")
-    if args.code is not None and not (args.code / "misc_world" / "sim.py").is_file():
+    if args.code is not None and not (args.code / "misc_world" / "launch" / "sim.py").is_file():
         raise BenchError(f"--code {args.code}: no misc_world/launch/sim.py there")
     engines = [e.strip() for e in args.engines.split(",") if e.strip()]
     if not engines or any(e not in ("grid", "physics") for e in engines):
