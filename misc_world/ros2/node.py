@@ -28,6 +28,8 @@ import threading
 import time
 from collections.abc import Sequence
 
+from misc_mapstore.cli_args import nonneg_float, positive_float
+
 log = logging.getLogger("misc-ros2")
 
 EXIT_OK, EXIT_NO_REPORT, EXIT_BAD_INPUT = 0, 1, 2
@@ -40,26 +42,6 @@ def ready_key(run: str) -> str:
     from misc_mapstore.protocol.keys import Keys
 
     return f"{Keys(run).root}/ros2"
-
-
-def _positive(text: str) -> float:
-    try:
-        x = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
-    if not x > 0 or x == float("inf"):
-        raise argparse.ArgumentTypeError(f"must be a positive number, got {text!r}")
-    return x
-
-
-def _non_negative(text: str) -> float:
-    try:
-        x = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
-    if not x >= 0 or x == float("inf"):
-        raise argparse.ArgumentTypeError(f"must be >= 0, got {text!r}")
-    return x
 
 
 def _domain(text: str) -> int:
@@ -90,11 +72,11 @@ def add_ros_args(p: argparse.ArgumentParser) -> None:
                    help="namespace of the topics and of the misc_ros2 node (default /misc)")
     g.add_argument("--ros-distro", choices=("jazzy", "humble"), default="jazzy",
                    help="type hashes in the keys: RIHS01 (jazzy, default) or TypeHashNotSupported (humble)")
-    g.add_argument("--ros-rate", type=_positive, default=10.0, metavar="HZ",
+    g.add_argument("--ros-rate", type=positive_float, default=10.0, metavar="HZ",
                    help="poses and coverage at most this often (default 10)")
-    g.add_argument("--ros-map-rate", type=_positive, default=2.0, metavar="HZ",
+    g.add_argument("--ros-map-rate", type=positive_float, default=2.0, metavar="HZ",
                    help="map and paths at most this often (default 2); all of them once more at the end")
-    g.add_argument("--ros-scale", type=_positive, default=None, metavar="M",
+    g.add_argument("--ros-scale", type=positive_float, default=None, metavar="M",
                    help=f"metres per map unit (default: 1 for ROS .yaml maps, {DEFAULT_SCALE} otherwise: "
                         "the built-in plans' unit is a centimetre)")
 
@@ -110,13 +92,13 @@ def build_parser() -> argparse.ArgumentParser:
     add_zenoh_args(p, default_mode="client")
     p.add_argument("--run", default="misc", help="run id: keys live under misc/RUN/ (default misc)")
     p.add_argument("--map", required=True, help="the run's map (built-in name or file), for its grid and cell size")
-    p.add_argument("--robot-diameter", type=_positive, default=None, metavar="D", help="cell size, as the run's")
+    p.add_argument("--robot-diameter", type=positive_float, default=None, metavar="D", help="the robot's diameter, as the run's")
     add_ros_args(p)
     p.add_argument("--mcap", metavar="FILE", default=None, help="record the topics in this MCAP file")
     p.add_argument("--no-topics", action="store_true", help="record only (--mcap): publish nothing on Zenoh")
-    p.add_argument("--linger", type=_non_negative, default=10.0, metavar="S",
+    p.add_argument("--linger", type=nonneg_float, default=10.0, metavar="S",
                    help="seconds to stay after the run's report, the last map answerable (default 10)")
-    p.add_argument("--timeout", type=_non_negative, default=0.0, metavar="S",
+    p.add_argument("--timeout", type=nonneg_float, default=0.0, metavar="S",
                    help="stop after this many seconds whatever happens (default 0: no limit)")
     p.add_argument("--log-level", default="INFO", metavar="LEVEL")
     return p
