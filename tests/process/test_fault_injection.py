@@ -142,7 +142,7 @@ class Trial:
     def _go(self, store) -> dict:
         from misc_mapstore.protocol import codec as wire
         from misc_mapstore.protocol.keys import Keys
-        from misc_mapstore.protocol.messages import SpawnReply, Tick
+        from misc_mapstore.protocol.messages import Tick
 
         keys = self.keys = Keys(self.run)
         tick = [-1]
@@ -199,8 +199,9 @@ class Trial:
             store = self.start_store(2)
         elif self.fault == "phantom":
             replies = list(self.session.get(keys.spawn("9"), timeout=5.0))
-            oks = [wire.decode(r.ok.payload.to_bytes(), SpawnReply) for r in replies if r.ok is not None]
-            extra["phantom"] = [(x.ok, x.reason) for x in oks]
+            # a get with no payload is answered in JSON (docs/protocol.md): a refusal, never a body
+            oks = [json.loads(r.ok.payload.to_string()) for r in replies if r.ok is not None]
+            extra["phantom"] = [(x.get("ok"), x.get("reason")) for x in oks]
         self.mark("fault")
         world.join(120)
         self.mark("world")
