@@ -352,7 +352,8 @@ class WorldNode(Membership, Control):
         if self.started:
             clocks.CLOCKS[self.opts.clock](self)
         # stopped (SIGINT/SIGTERM) before the run was over: the report says so and is not complete
-        interrupted = self.stop_event.is_set() and not (self.started and self.core.over(self.opts.max_ticks))
+        limit = self.max_ticks if self.max_ticks is not None else self.core.recorder.default_max_ticks()
+        interrupted = self.stop_event.is_set() and not (self.started and self.core.over(limit))
         return self.finish(interrupted=interrupted)
 
     def take_actions(self) -> dict[str, RobotAction]:
