@@ -202,7 +202,13 @@ class Planner:
         events: list[str] = []
 
         # -- sensing: own cell, bumpers, planning the neighbours --------------------------------
-        ctx.write(cell, COVERED)
+        r0, c0 = cell
+        cols = self.cols
+        data, pending, writes = ctx.data, ctx.pending, ctx.writes
+        i = r0 * cols + c0
+        if data[i] < COVERED:  # ctx.write(cell, COVERED) with nothing pending yet
+            pending[i] = COVERED
+            writes.append((r0, c0, COVERED))
         walls = set()
         for side in obs.contacts:
             off = _SIDE_OFFSET.get(side)
@@ -231,13 +237,16 @@ class Planner:
                 walls.add(n)
                 self._wall_towards(ctx, n, bumped=True)
         ctx.walls = walls
-        r0, c0 = cell
-        rows, cols = self.rows, self.cols
-        val = ctx.val
+        rows = self.rows
         for dr, dc in (_PLAN_STEPS if self.plan_right else _PLAN_STEPS_LEFT)[h]:
-            n = (r0 + dr, c0 + dc)
-            if (not walls or n not in walls) and 0 <= n[0] < rows and 0 <= n[1] < cols and val(n) == UNKNOWN:
-                ctx.write(n, PLANNED)
+            r, c = r0 + dr, c0 + dc
+            if 0 <= r < rows and 0 <= c < cols and (not walls or (r, c) not in walls):
+                # val == UNKNOWN: nothing known and nothing pending (a pending write is above UNKNOWN);
+                # then ctx.write(n, PLANNED)
+                i = r * cols + c
+                if data[i] == UNKNOWN and i not in pending:
+                    pending[i] = PLANNED
+                    writes.append((r, c, PLANNED))
 
         # -- hand-over: the robot reached a cell some robot started from -------------------------
         if self.phase == _BOUNDARY:
@@ -290,8 +299,7 @@ class Planner:
             first = intent
         else:
             r0, c0 = cell
-            is_open = ctx.is_open
-            opens = [n for n in [(r0 + dr, c0 + dc) for dr, dc in _ORDER_STEPS[h]] if is_open(n)]
+            opens = ctx.open_cells([(r0 + dr, c0 + dc) for dr, dc in _ORDER_STEPS[h]])
             reopened = self._reopened(ctx)
             if reopened is not None:
                 # a cell someone marked OBSTACLE from another side, free from here: cover it now (no
@@ -303,9 +311,8 @@ class Planner:
                     # a one-cell pocket beside the robot (open, with no other way in) would be left
                     # for a trip later: take it now, one step in and one back
                     for n in opens[1:]:
-                        if not ctx.held(n) and not any(
-                            m != cell and is_open(m) for m in [(n[0] + dr, n[1] + dc) for dr, dc in STEPS]
-                        ):
+                        if not ctx.held(n) and not ctx.any_open_but(
+                                [(n[0] + dr, n[1] + dc) for dr, dc in STEPS], cell):
                             first = n
                             break
         if first is not None and ctx.held(first):
@@ -340,13 +347,25 @@ class Planner:
         cell, cols, rows = self.cell, self.cols, self.rows
         i = cell[0] * cols + cell[1]
         r0, c0 = cell
-        val = ctx.val
+        data, pending = ctx.data, ctx.pending
         for dr, dc in _ORDER_STEPS[self.heading]:
-            n = (r0 + dr, c0 + dc)
-            if (0 <= n[0] < rows and 0 <= n[1] < cols and val(n) == OBSTACLE and n not in ctx.walls
-                    and n not in ctx.permanent
+            r, c = r0 + dr, c0 + dc
+            if not (0 <= r < rows and 0 <= c < cols):
+                continue
+            j = r * cols + c
+            v = data[j]  # ctx.val(n), inline
+            if v == COVERED:
+                continue
+            if pending:
+                pv = pending.get(j)
+                if pv is not None and pv > v:
+                    v = pv
+            if v != OBSTACLE:
+                continue
+            n = (r, c)
+            if (n not in ctx.walls and n not in ctx.permanent
                     and not ctx.is_robot(n) and not ctx.is_maybe(n)
-                    and (i, n[0] * cols + n[1]) not in self.blocked_edges):
+                    and (i, j) not in self.blocked_edges):
                 return n
         return None
 
@@ -720,7 +739,7 @@ class _Ctx:
 
     __slots__ = ("p", "grid", "data", "cols", "rows", "pending", "writes", "walls", "_xrobot", "_xmaybe",
                  "permanent", "others", "unsure", "_work", "_ix", "_me", "_heading", "_rc", "_mc", "_claims",
-                 "_active", "_goals", "_starts", "_goal_of")
+                 "_active", "_goals", "_starts", "_goal_of", "_merged")
 
     def __init__(self, p: Planner, grid: Grid, others: Mapping[str, Announce], failed) -> None:
         self.p = p
@@ -738,6 +757,7 @@ class _Ctx:
         self.others = view
         self.unsure: dict[Cell, str] = {}  # cells a failed robot may be in (not yet known which)
         self._work: bool | None = None
+        self._merged: bytes | bytearray | None = None
         ix = self._ix = view.index()
         me = self._me = p.robot
         self._heading = p.heading
@@ -907,6 +927,7 @@ class _Ctx:
         if v < state:
             self.pending[i] = state
             self.writes.append((r, c, state))
+            self._merged = None
 
     def is_open(self, n: Cell) -> bool:
         """Uncovered, not known blocked, not a failed body."""
@@ -924,6 +945,49 @@ class _Ctx:
             if pv is not None and pv > PLANNED:
                 return False
         return True
+
+    def open_cells(self, cells: list[Cell]) -> list[Cell]:
+        """The cells of ``cells`` that are ``is_open``, in order (one call for a robot's neighbours)."""
+        rows, cols, data = self.rows, self.cols, self.data
+        walls, permanent, pending = self.walls, self.permanent, self.pending
+        out = []
+        for n in cells:
+            r, c = n
+            if not (0 <= r < rows and 0 <= c < cols):
+                continue
+            if (walls and n in walls) or (permanent and n in permanent):
+                continue
+            i = r * cols + c
+            if data[i] > PLANNED:
+                continue
+            if pending:
+                pv = pending.get(i)
+                if pv is not None and pv > PLANNED:
+                    continue
+            out.append(n)
+        return out
+
+    def any_open_but(self, cells: list[Cell], but: Cell) -> bool:
+        """Is any cell of ``cells`` other than ``but`` ``is_open``?"""
+        rows, cols, data = self.rows, self.cols, self.data
+        walls, permanent, pending = self.walls, self.permanent, self.pending
+        for n in cells:
+            if n == but:
+                continue
+            r, c = n
+            if not (0 <= r < rows and 0 <= c < cols):
+                continue
+            if (walls and n in walls) or (permanent and n in permanent):
+                continue
+            i = r * cols + c
+            if data[i] > PLANNED:
+                continue
+            if pending:
+                pv = pending.get(i)
+                if pv is not None and pv > PLANNED:
+                    continue
+            return True
+        return False
 
     def held(self, n: Cell) -> bool:
         """Another robot is (or is about to be) in ``n``, or claims it with priority over us."""
@@ -971,6 +1035,22 @@ class _Ctx:
                     cells = cells | {n}
         return {c[0] * cols + c[1] for c in cells}
 
+    def merged(self) -> bytes | bytearray:
+        """The grid's states with this tick's writes merged in (flat, ``_state(i) == merged()[i]``),
+        for the searches: one copy per tick rather than a lookup per cell visited."""
+        m = self._merged
+        if m is None:
+            pending = self.pending
+            if pending:
+                m = bytearray(self.data)
+                for i, v in pending.items():
+                    if v > m[i]:
+                        m[i] = v
+            else:
+                m = self.data
+            self._merged = m
+        return m
+
     def _state(self, i: int) -> int:
         v = self.data[i]
         pv = self.pending.get(i)
@@ -986,22 +1066,24 @@ class _Ctx:
         goal_idx = {g[0] * cols + g[1] for g in goals}
         block = self._blocked(avoid_robots)
         edges = self.p.blocked_edges
-        state = self._state
+        st = self.merged()
+        south, last = rows * cols - cols, cols - 1  # i < south: not on the last row
         prev = {s: -1}
         q = deque([s])
+        popleft, append = q.popleft, q.append
         while q:
-            i = q.popleft()
-            r, c = divmod(i, cols)
-            for j, ok in ((i - cols, r > 0), (i + 1, c < cols - 1), (i + cols, r < rows - 1), (i - 1, c > 0)):
+            i = popleft()
+            c = i % cols
+            for j, ok in ((i - cols, i >= cols), (i + 1, c != last), (i + cols, i < south), (i - 1, c != 0)):
                 if not ok or j in prev or j in block or (edges and (i, j) in edges):
                     continue
                 if j in goal_idx:
                     prev[j] = i
                     return self._unwind(prev, j)
-                v = state(j)
+                v = st[j]
                 if v in (COVERED, PLANNED):
                     prev[j] = i
-                    q.append(j)
+                    append(j)
         return None
 
     def _unwind(self, prev: dict[int, int], j: int) -> list[Cell]:
@@ -1047,9 +1129,11 @@ class _Ctx:
         slack = p.yield_slack
         goals = self.goals if (yield_work and reserve > 0) else []
         me = p.robot
-        state = self._state
+        st = self.merged()
+        south, last = rows * cols - cols, cols - 1  # i < south: not on the last row
         prev = {s: -1}
         q = deque([s])
+        popleft = q.popleft
         frontier_goal = None
         budget = limit if limit is not None else -1
         while q:
@@ -1058,12 +1142,12 @@ class _Ctx:
                     break
                 return None, False
             budget -= 1
-            i = q.popleft()
-            r, c = divmod(i, cols)
-            for j, ok in ((i - cols, r > 0), (i + 1, c < cols - 1), (i + cols, r < rows - 1), (i - 1, c > 0)):
+            i = popleft()
+            c = i % cols
+            for j, ok in ((i - cols, i >= cols), (i + 1, c != last), (i + cols, i < south), (i - 1, c != 0)):
                 if not ok or j in prev or j in block or (edges and (i, j) in edges):
                     continue
-                v = state(j)
+                v = st[j]
                 if v == OBSTACLE:
                     continue
                 prev[j] = i
@@ -1075,7 +1159,7 @@ class _Ctx:
                 elif v == UNKNOWN:
                     # a frontier: unknown next to a covered cell (not next to someone's plan), and
                     # not nearer to another robot at work
-                    if (frontier_goal is None and j not in occupied and state(i) == COVERED
+                    if (frontier_goal is None and j not in occupied and st[i] == COVERED
                             and not (rivals and _someone_nearer(divmod(j, cols), start, rivals, me, slack))):
                         frontier_goal = j
                     elif j != frontier_goal:
@@ -1138,30 +1222,32 @@ class _Ctx:
         gr, gc = divmod(goal, cols)
         block = self._blocked(avoid_robots)
         edges = self.p.blocked_edges
-        state = self._state
+        st = self.merged()
+        south, last = rows * cols - cols, cols - 1  # i < south: not on the last row
         prev = {s: -1}
         g = {s: 0}
         sr, sc = divmod(s, cols)
         heap = [(abs(sr - gr) + abs(sc - gc), 0, s)]
+        pop, push, gget = heapq.heappop, heapq.heappush, g.get
         while heap:
-            _, gi, i = heapq.heappop(heap)
+            _, gi, i = pop(heap)
             if i in goals and i != s:
                 return self._unwind(prev, i)
-            if gi > g.get(i, gi):
+            if gi > gget(i, gi):
                 continue
-            r, c = divmod(i, cols)
-            for j, ok in ((i - cols, r > 0), (i + 1, c < cols - 1), (i + cols, r < rows - 1), (i - 1, c > 0)):
+            c = i % cols
+            for j, ok in ((i - cols, i >= cols), (i + 1, c != last), (i + cols, i < south), (i - 1, c != 0)):
                 if not ok or j in block or (edges and (i, j) in edges):
                     continue
-                v = state(j)
+                v = st[j]
                 if not (v in (COVERED, PLANNED) or unknown_goal and v == UNKNOWN and j in goals):
                     continue
                 nj = gi + 1
-                if nj < g.get(j, 1 << 60):
+                if nj < gget(j, 1 << 60):
                     g[j] = nj
                     prev[j] = i
                     jr, jc = divmod(j, cols)
-                    heapq.heappush(heap, (nj + abs(jr - gr) + abs(jc - gc), nj, j))
+                    push(heap, (nj + abs(jr - gr) + abs(jc - gc), nj, j))
         return None
 
     def any_work_left(self) -> bool:
@@ -1173,7 +1259,8 @@ class _Ctx:
         s = p.cell[0] * cols + p.cell[1]
         block = self._blocked(False)
         edges = self.p.blocked_edges
-        state = self._state
+        st = self.merged()
+        south, last = rows * cols - cols, cols - 1  # i < south: not on the last row
         # best-first towards the nearest uncovered cell (Manhattan): it explores the same cells by the
         # same rule as a breadth-first search, so it gives the same answer (any order that exhausts the
         # covered region does), after far fewer cells when work is far across a covered area
@@ -1188,14 +1275,15 @@ class _Ctx:
         seen = {s}
         heap = [(0, s)]
         pop, push = heapq.heappop, heapq.heappush
+        add = seen.add
         while heap:
             i = pop(heap)[1]
-            r, c = divmod(i, cols)
-            for j, ok in ((i - cols, r > 0), (i + 1, c < cols - 1), (i + cols, r < rows - 1), (i - 1, c > 0)):
+            c = i % cols
+            for j, ok in ((i - cols, i >= cols), (i + 1, c != last), (i + cols, i < south), (i - 1, c != 0)):
                 if not ok or j in seen or j in block or (edges and (i, j) in edges):
                     continue
-                seen.add(j)
-                v = state(j)
+                add(j)
+                v = st[j]
                 if v == PLANNED:
                     return True
                 if v == UNKNOWN:

@@ -158,12 +158,17 @@ class RunRecorder:
         if action == Action.FORWARD:
             if moved:
                 rec.moves += 1
-                if self.covered[cell]:
-                    self.repeated_moves += 1
                 rec.path.append(cell)
                 if fallback:
                     rec.fallback_moves += 1
-                self._cover(robot, cell, count_new=True)
+                covered = self.covered
+                if covered[cell]:
+                    self.repeated_moves += 1
+                else:  # self._cover(robot, cell, count_new=True), inline
+                    covered[cell] = True
+                    if self._coverable[cell]:
+                        self.covered_count += 1
+                    rec.new_cells += 1
             if bumped:
                 rec.bumps += 1
         elif action in (Action.LEFT, Action.RIGHT):

@@ -22,6 +22,7 @@ from misc_world.core.metrics import RunRecorder
 from misc_world.engines.engine import BodyState, Engine
 from misc_world.floorplan.plan import FloorPlan
 
+_STOP = Action.STOP
 TICK_SECONDS = 0.5  # simulated time of one tick (one cell at 2 cells/s)
 
 
@@ -162,18 +163,21 @@ class WorldCore:
     def step(self, actions: Mapping[str, RobotAction]) -> dict[str, BodyState]:
         """Apply one action per live robot (a robot missing from ``actions`` waits)."""
         moves: dict[str, Action] = {}
+        slots = self.slots
         for robot in self.live():
             ra = actions.get(robot)
-            slot = self.slots[robot]
+            slot = slots[robot]
             if ra is None:
                 moves[robot] = Action.WAIT
                 continue
-            for ev in ra.events:
-                self._planner_event(robot, ev)
+            if ra.events:
+                for ev in ra.events:
+                    self._planner_event(robot, ev)
             if ra.announce is not None:
                 slot.announce = ra.announce
-            slot.delta_seq = max(slot.delta_seq, ra.delta_seq)
-            if ra.action == Action.STOP:
+            if ra.delta_seq > slot.delta_seq:
+                slot.delta_seq = ra.delta_seq
+            if ra.action == _STOP:
                 status = Status.STOPPED.value
                 if ra.announce is not None and ra.announce.phase == "done":
                     status = Status.DONE.value
@@ -184,18 +188,19 @@ class WorldCore:
                 continue
             moves[robot] = ra.action
         recorded = list(moves)
-        for robot in sorted(self.held, key=robot_order):
-            moves[robot] = Action.WAIT  # a suspended robot's body stands still (not in the metrics)
+        if self.held:
+            for robot in sorted(self.held, key=robot_order):
+                moves[robot] = Action.WAIT  # a suspended robot's body stands still (not in the metrics)
         states = self.engine.step(moves)
-        rec = self.recorder
+        record = self.recorder.record
+        get = actions.get
         for robot in recorded:
-            action = moves[robot]
             st = states[robot]
-            ra = actions.get(robot)
-            rec.record(robot, action, st.cell, moved=st.moved, bumped=st.bumped,
-                       fallback=bool(ra and ra.fallback))
+            ra = get(robot)
+            record(robot, moves[robot], st.cell, moved=st.moved, bumped=st.bumped,
+                   fallback=ra is not None and ra.fallback)
         self.tick += 1
-        rec.end_tick(self.tick)
+        self.recorder.end_tick(self.tick)
         return states
 
 

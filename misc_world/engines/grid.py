@@ -9,6 +9,10 @@ from misc_mapstore.protocol.messages import Action
 from misc_world.engines.engine import BodyState, felt_bits, sides_felt
 from misc_world.floorplan.plan import FloorPlan
 
+_FORWARD, _LEFT, _RIGHT = Action.FORWARD, Action.LEFT, Action.RIGHT
+# the sides felt, by a cell's felt bits (N, E, S, W) and the robot's heading
+_FELT = tuple(tuple(sides_felt(bits, h) for h in range(4)) for bits in range(16))
+
 
 class GridWorld:
     """Bodies on an exact grid, following the move rules of ``misc_world.engines.engine``."""
@@ -16,6 +20,10 @@ class GridWorld:
     def __init__(self, plan: FloorPlan) -> None:
         self.plan = plan
         self._felt = felt_bits(plan).tolist()  # what a robot at rest feels, per cell (ground truth)
+        self._rows, self._cols = plan.rows, plan.cols
+        # the hot path's copies of the plan: free cells (flat), blocked edges, contacts by (bits, heading)
+        self._free = (~plan.blocked).reshape(-1).tolist()
+        self._edges = plan.edge_blocked
         self._cell: dict[str, Cell] = {}
         self._heading: dict[str, int] = {}
         self._failed: set[str] = set()
@@ -30,7 +38,18 @@ class GridWorld:
         return self._last[robot]
 
     def contacts(self, cell: Cell, heading: int) -> frozenset[str]:
-        return sides_felt(self._felt[cell[0]][cell[1]], heading)
+        return _FELT[self._felt[cell[0]][cell[1]]][heading]
+
+    def _can_move(self, a: Cell, b: Cell) -> bool:
+        """``plan.can_move`` on the engine's own copies (the same answer, without the plan's properties)."""
+        rows, cols = self._rows, self._cols
+        if not (0 <= a[0] < rows and 0 <= a[1] < cols and 0 <= b[0] < rows and 0 <= b[1] < cols):
+            return False
+        free = self._free
+        if not (free[a[0] * cols + a[1]] and free[b[0] * cols + b[1]]):
+            return False
+        edges = self._edges
+        return not edges or ((a, b) if a < b else (b, a)) not in edges
 
     # -- membership ----------------------------------------------------------------------------
 
@@ -57,46 +76,48 @@ class GridWorld:
     def step(self, actions: Mapping[str, Action]) -> dict[str, BodyState]:
         cells = self._cell
         heads = self._heading
+        failed = self._failed
         # turns first (they never collide)
         movers: dict[str, Cell] = {}
+        acting = []
         for robot, action in actions.items():
-            if robot in self._failed or robot not in cells:
+            if robot in failed or robot not in cells:
                 continue
-            if action == Action.LEFT:
+            acting.append(robot)
+            if action == _LEFT:
                 heads[robot] = (heads[robot] + 3) % 4
-            elif action == Action.RIGHT:
+            elif action == _RIGHT:
                 heads[robot] = (heads[robot] + 1) % 4
-            elif action == Action.FORWARD:
+            elif action == _FORWARD:
                 c = cells[robot]
                 dr, dc = STEPS[heads[robot]]
                 movers[robot] = (c[0] + dr, c[1] + dc)
-        ok = self._resolve(movers)
+        ok = self._resolve(movers) if movers else set()
+        for robot in ok:
+            cells[robot] = movers[robot]
         result: dict[str, BodyState] = {}
-        for robot, target in movers.items():
-            if robot in ok:
-                cells[robot] = target
-        for robot in actions:
-            if robot in self._failed or robot not in cells:
-                continue
-            moving = robot in movers
-            st = BodyState(
-                cells[robot],
-                heads[robot],
-                self.contacts(cells[robot], heads[robot]),
-                bumped=moving and robot not in ok,
-                moved=moving and robot in ok,
-            )
-            self._last[robot] = st
+        last = self._last
+        felt = self._felt
+        for robot in acting:
+            cell = cells[robot]
+            h = heads[robot]
+            contacts = _FELT[felt[cell[0]][cell[1]]][h]
+            if robot in movers:
+                moved = robot in ok
+                st = BodyState(cell, h, contacts, not moved, moved)
+            else:
+                st = BodyState(cell, h, contacts)
+            last[robot] = st
             result[robot] = st
         return result
 
     def _resolve(self, movers: dict[str, Cell]) -> set[str]:
         """Which forward moves succeed this tick (the rules in ``misc_world.engines.engine``)."""
-        plan = self.plan
         cells = self._cell
         heads = self._heading
         # moves blocked by geometry bump (felt at rest or found on the way: the robot is back either way)
-        cand = {r: t for r, t in movers.items() if plan.can_move(cells[r], t)}
+        can_move = self._can_move
+        cand = {r: t for r, t in movers.items() if can_move(cells[r], t)}
         started = set(cand)
         by_cell = {c: r for r, c in cells.items()}
         # at once (a few hundredths of a cell in, as the physics does it): a move into an occupied

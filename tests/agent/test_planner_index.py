@@ -161,3 +161,30 @@ def test_fast_init_refuses_what_it_cannot_keep():
 def test_observation_built_fast_is_the_same_value():
     o = Observation("1", 3, (1, 1), 2, frozenset({"front"}))
     assert o.bumped is False and o == Observation("1", 3, (1, 1), 2, frozenset({"front"}), False)
+
+
+@pytest.mark.parametrize("seed", range(20))
+def test_ctx_fast_views_equal_the_cell_by_cell_queries(seed):
+    """``merged()`` (the states with this tick's writes, for the searches), ``open_cells`` and
+    ``any_open_but`` give what ``_state``, ``val`` and ``is_open`` give cell by cell, before and after
+    more writes, with walls felt and failed bodies."""
+    rng = random.Random(seed)
+    rows, cols = rng.choice([(4, 5), (7, 7), (9, 3)])
+    grid = Grid(rows, cols)
+    for i in range(rows * cols):
+        grid.data[i] = rng.randrange(4)
+    p = Planner("1", rows, cols, start=(0, 0))
+    p.cell = (rng.randrange(rows), rng.randrange(cols))
+    ctx = _Ctx(p, grid, {}, frozenset())
+    cells = [(r, c) for r in range(-1, rows + 1) for c in range(-1, cols + 1)]
+    ctx.walls = set(rng.sample(cells, 3))
+    ctx.permanent = set(rng.sample(cells, 2))
+    for _ in range(3):
+        assert list(ctx.merged()) == [ctx._state(i) for i in range(rows * cols)]
+        assert all(ctx.merged()[r * cols + c] == ctx.val((r, c)) for r in range(rows) for c in range(cols))
+        some = rng.sample(cells, 6)
+        assert ctx.open_cells(some) == [n for n in some if ctx.is_open(n)]
+        but = rng.choice(some)
+        assert ctx.any_open_but(some, but) == any(n != but and ctx.is_open(n) for n in some)
+        for _ in range(rng.randrange(1, 6)):  # this tick's writes: merged() follows them
+            ctx.write((rng.randrange(rows), rng.randrange(cols)), rng.randrange(1, 4))

@@ -8,6 +8,7 @@ physics must agree on every rule.
 from __future__ import annotations
 
 import pytest
+from conftest import ROOT
 
 from misc_mapstore.protocol.cells import EAST, NORTH, SOUTH, WEST
 from misc_mapstore.protocol.messages import Action
@@ -112,3 +113,25 @@ def test_add_robot_refuses_blocked_and_occupied_cells(engine):
         engine.add_robot("2", (3, 3), NORTH)
     with pytest.raises(ValueError):
         engine.add_robot("3", (2, 2), NORTH)
+
+
+@pytest.mark.parametrize("name", ["paper", "gates", "rooms.txt", "thin_wall.json"])
+def test_grid_engine_fast_paths_equal_the_plan(name):
+    """The grid engine's own copies of the plan (free cells, blocked edges, felt sides) answer as the
+    plan does, for every cell and every move, on ASCII maps and geometric ones (one with a thin wall)."""
+    from misc_world.engines.engine import felt_bits, sides_felt
+    from misc_world.floorplan import load
+
+    plan = load(str(ROOT / "tests" / "maps" / name) if "." in name else name)
+    g = GridWorld(plan)
+    bits = felt_bits(plan)
+    for r in range(-1, plan.rows + 1):
+        for c in range(-1, plan.cols + 1):
+            for dr, dc in ((-1, 0), (0, 1), (1, 0), (0, -1)):
+                a, b = (r, c), (r + dr, c + dc)
+                assert g._can_move(a, b) == plan.can_move(a, b), (a, b)
+            if plan.in_bounds((r, c)):
+                for h in range(4):
+                    assert g.contacts((r, c), h) == sides_felt(int(bits[r, c]), h)
+    if name == "thin_wall.json":
+        assert plan.edge_blocked  # a thin wall between two free cells: the edge check is exercised
