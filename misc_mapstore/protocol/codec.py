@@ -130,9 +130,17 @@ def _str(v: Any, what: str, max_len: int = MAX_TEXT) -> str:
     return v
 
 
+# ids seen valid (a run's robot ids come back in every Tick): a set lookup instead of the pattern
+_VALID_IDS: set[str] = set()
+
+
 def _id(v: Any, what: str) -> str:
+    if type(v) is str and v in _VALID_IDS:
+        return v
     if not (type(v) is str and valid_writer_id(v)):
         raise WireError(f"{what}: bad id {v!r} (letters, digits, '_', '.', '-', at most 32)")
+    if len(_VALID_IDS) < MAX_WRITERS:
+        _VALID_IDS.add(v)
     return v
 
 
@@ -208,7 +216,14 @@ def _cells(cells: Any, ctx: _Ctx, what: str) -> tuple[CellWrite, ...]:
     rows = MAX_INT if ctx.rows is None else ctx.rows
     cols = MAX_INT if ctx.cols is None else ctx.cols
     out = []
+    append = out.append
     for w in cells:
+        if type(w) is list and len(w) == 3:  # the checks below, at once for a good cell
+            r, c, s = w
+            if (type(r) is int and type(c) is int and type(s) is int and 0 <= r < rows and 0 <= c < cols
+                    and 0 <= s <= MAX_STATE):
+                append((r, c, s))
+                continue
         if type(w) is not list or len(w) != 3:
             raise WireError("delta cell: expected [row, col, state]")
         r, c, s = w
@@ -246,6 +261,43 @@ def _snapshot_to(x: Snapshot) -> dict:
 
 
 def _announce_from(d: dict, ctx: _Ctx) -> Announce:
+    a = _announce_fast(d, MAX_INT if ctx.rows is None else ctx.rows, MAX_INT if ctx.cols is None else ctx.cols)
+    return a if a is not None else _announce_checked(d, ctx)
+
+
+def _fast_cell(v: Any, rows: int, cols: int) -> Cell | None:
+    """``_cell`` for a good cell (None for anything else, which ``_cell`` then reports)."""
+    if type(v) is list and len(v) == 2:
+        r, c = v
+        if type(r) is int and type(c) is int and 0 <= r < rows and 0 <= c < cols:
+            return (r, c)
+    return None
+
+
+def _announce_fast(d: dict, rows: int, cols: int) -> Announce | None:
+    """The announce when every check of ``_announce_checked`` passes, else None (that one then says
+    what is wrong): the same checks, without a call per field."""
+    robot, start, cell, target = d["robot"], d["start"], d["cell"], d["target"]
+    heading, phase, moving, goal = d["heading"], d["phase"], d["moving"], d["goal"]
+    if not (type(robot) is str and robot in _VALID_IDS and type(heading) is int and 0 <= heading <= 3
+            and type(phase) is str and len(phase) <= MAX_NAME and type(moving) is bool):
+        return None
+    start = _fast_cell(start, rows, cols)
+    cell = _fast_cell(cell, rows, cols)
+    if start is None or cell is None:
+        return None
+    if target is not None:
+        target = _fast_cell(target, rows, cols)
+        if target is None:
+            return None
+    if goal is not None:
+        goal = _fast_cell(goal, rows, cols)
+        if goal is None:
+            return None
+    return Announce(robot, start, cell, target, heading, phase, moving, goal)
+
+
+def _announce_checked(d: dict, ctx: _Ctx) -> Announce:
     return Announce(
         robot=_id(d["robot"], "announce robot"),
         start=_cell(d["start"], ctx, "announce start"),

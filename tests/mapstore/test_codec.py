@@ -400,3 +400,40 @@ def test_relayed_deltas_round_trip_and_may_be_absent():
     d["cells"] = [[9, 9, 1]]
     with pytest.raises(WireError):
         decode(msgpack.packb(d), ActionMsg, rows=5, cols=5)
+
+
+_ANY = st.one_of(st.none(), st.booleans(), st.integers(-3, 12), st.text(max_size=3), st.floats(allow_nan=False),
+                 st.lists(st.integers(-2, 12), max_size=3), st.lists(st.booleans(), max_size=2))
+_GOOD_CELL = st.lists(st.integers(0, 9), min_size=2, max_size=2)
+
+
+@settings(max_examples=400, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(robot=st.one_of(st.sampled_from(["1", "r2", "bad id", "", "x" * 40]), _ANY),
+       start=st.one_of(_GOOD_CELL, _ANY), cell=st.one_of(_GOOD_CELL, _ANY),
+       target=st.one_of(st.none(), _GOOD_CELL, _ANY), heading=st.one_of(st.integers(0, 3), _ANY),
+       phase=st.one_of(st.sampled_from(["online", "x" * 70]), _ANY), moving=st.one_of(st.booleans(), _ANY),
+       goal=st.one_of(st.none(), _GOOD_CELL, _ANY), bounded=st.booleans())
+def test_announce_fast_path_decodes_as_the_checked_path(robot, start, cell, target, heading, phase, moving, goal,
+                                                        bounded):
+    """The announce decoder's fast path (every check at once) accepts exactly what the field-by-field
+    checks accept, builds the same value, and leaves the reason of a bad one to those checks."""
+    d = {"robot": robot, "start": start, "cell": cell, "target": target, "heading": heading, "phase": phase,
+         "moving": moving, "goal": goal}
+    ctx = wire._Ctx(8, 9, wire.MAX_DELTA_CELLS) if bounded else wire._Ctx(None, None, wire.MAX_DELTA_CELLS)
+    try:
+        want = wire._announce_checked(d, ctx)
+    except WireError as e:
+        with pytest.raises(WireError) as got:
+            wire._announce_from(d, ctx)
+        assert got.value.reason == e.reason
+        assert wire._announce_fast(d, ctx.rows or wire.MAX_INT, ctx.cols or wire.MAX_INT) is None
+        return
+    assert wire._announce_from(d, ctx) == want
+    assert robot in wire._VALID_IDS  # the checked path saw it valid
+
+
+def test_a_bad_id_is_never_taken_for_a_known_one():
+    for bad in ["bad id", "", "x" * 40, "é"]:
+        with pytest.raises(WireError):
+            wire._id(bad, "robot")
+        assert bad not in wire._VALID_IDS
