@@ -6,6 +6,10 @@ from __future__ import annotations
 import argparse
 import math
 import sys
+from collections.abc import Callable
+from typing import TypeVar
+
+N = TypeVar("N", int, float)
 
 
 class OneLineParser(argparse.ArgumentParser):
@@ -16,45 +20,33 @@ class OneLineParser(argparse.ArgumentParser):
         raise SystemExit(2)
 
 
+def _number(text: str, convert: Callable[[str], N], kind: str, ok: Callable[[N], bool], bound: str) -> N:
+    """``convert(text)`` if it parses and ``ok`` holds; otherwise the one-line argparse error
+    ``not <kind>: 'text'`` or ``must be <bound>, got 'text'``."""
+    try:
+        x = convert(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not {kind}: {text!r}") from None
+    if not ok(x):
+        raise argparse.ArgumentTypeError(f"must be {bound}, got {text!r}")
+    return x
+
+
 def positive_float(text: str) -> float:
     """argparse type: a finite number > 0."""
-    try:
-        x = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
-    if not (math.isfinite(x) and x > 0):
-        raise argparse.ArgumentTypeError(f"must be a finite number > 0, got {text!r}")
-    return x
+    return _number(text, float, "a number", lambda x: math.isfinite(x) and x > 0, "a finite number > 0")
 
 
 def nonneg_float(text: str) -> float:
     """argparse type: a finite number >= 0."""
-    try:
-        x = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
-    if not (math.isfinite(x) and x >= 0):
-        raise argparse.ArgumentTypeError(f"must be a finite number >= 0, got {text!r}")
-    return x
+    return _number(text, float, "a number", lambda x: math.isfinite(x) and x >= 0, "a finite number >= 0")
 
 
 def positive_int(text: str) -> int:
     """argparse type: an integer >= 1."""
-    try:
-        n = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"not an integer: {text!r}") from None
-    if n < 1:
-        raise argparse.ArgumentTypeError(f"must be >= 1, got {text!r}")
-    return n
+    return _number(text, int, "an integer", lambda n: n >= 1, ">= 1")
 
 
 def count(text: str) -> int:
     """argparse type: an integer >= 0."""
-    try:
-        n = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"not an integer: {text!r}") from None
-    if n < 0:
-        raise argparse.ArgumentTypeError(f"must be >= 0, got {text!r}")
-    return n
+    return _number(text, int, "an integer", lambda n: n >= 0, ">= 0")

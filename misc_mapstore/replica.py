@@ -137,13 +137,7 @@ class MapClient:
             return
         if delta.writer == self.writer:
             return  # our own, already applied (or a stale copy of it)
-        changed = None
-        with self._cond:
-            self.stats.received += 1
-            changed = self._take(delta)
-            self._cond.notify_all()
-        if changed and self.on_change is not None:
-            self._notify(changed)
+        self._receive(delta)
 
     def offer(self, delta: Delta) -> None:
         """Take in a delta that came another way than the delta keys (relayed in a Tick): applied or
@@ -156,6 +150,11 @@ class MapClient:
             with self._cond:
                 self.stats.rejected += 1
             return
+        self._receive(delta)
+
+    def _receive(self, delta: Delta) -> None:
+        """A valid delta of another writer, from the subscription or relayed: counted, applied or
+        buffered (:meth:`_take`), waiters woken, the viewer told what changed."""
         with self._cond:
             self.stats.received += 1
             changed = self._take(delta)

@@ -18,6 +18,8 @@ Subcommands (``misc-bench SUB --help`` for the options):
   ``[SUB, *options]``);
 - ``ros2``: what the ROS 2 view (misc-sim ``--ros2`` / ``--mcap``) costs a distributed run
   (``misc_world.bench.ros2``);
+- ``micro``: the small timed figures tests used to assert (random maps, the ground truth of a
+  1000 x 1000 map, decoding a small delta, a frozen robot's lease; ``misc_world.bench.micro``);
 - ``all``: everything, quick.
 
 Every output starts with the command line that reproduces it and the code version it measured;
@@ -804,6 +806,7 @@ def cmd_all(rest: Sequence[str], console: Console) -> int:
         ("engine", ["--big-size", str(args.big_size), "--big-robots", str(args.big_robots), "--office-size", "100",
                     "--office-robots", "16"]),
         ("physics", ["--ticks", str(args.physics_ticks)]),
+        ("micro", []),
         ("distributed", []),
         ("viewer", []),
     ]
@@ -817,7 +820,7 @@ def cmd_all(rest: Sequence[str], console: Console) -> int:
 
 # -- main ----------------------------------------------------------------------------------------
 
-COMMANDS = ("algorithm", "repeats", "team", "engine", "physics", "distributed", "viewer", "ros2", "all")
+COMMANDS = ("algorithm", "repeats", "team", "engine", "physics", "distributed", "viewer", "ros2", "micro", "all")
 
 
 def repeat_causes(plan, k: int, max_ticks: int = 20000) -> tuple[dict[str, int], int, int]:
@@ -896,6 +899,10 @@ def _dispatch(sub: str, rest: Sequence[str], console: Console) -> int:
         from misc_world.bench.ros2 import main as ros2_main
 
         return int(ros2_main(list(rest)) or 0)
+    if sub == "micro":
+        from misc_world.bench.micro import cmd_micro
+
+        return cmd_micro(rest, console)
     if sub == "all":
         return cmd_all(rest, console)
     raise BenchError(f"misc-bench: unknown subcommand {sub!r} (use {', '.join(COMMANDS)})")

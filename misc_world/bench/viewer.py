@@ -140,7 +140,7 @@ def _sim_once(map_name: str, robots: int, world_engine: str, work: Path, tag: st
 
 def distributed_overhead(map: str = "paper", robots: int = 3, *, repeat: int = 3,  # noqa: A002
                          world_engine: str = "physics", timeout_s: float = 300.0,
-                         work_dir: str | Path | None = None) -> dict:
+                         work_dir: str | Path | None = None, warmup: bool = True) -> dict:
     """The distributed run (``misc-sim``: mapstore, world and one agent process per robot over Zenoh on
     127.0.0.1, the world's engine ``world_engine``) without and with ``--rrd DIR/run-{process}.rrd``
     (every process logging to its own file), interleaved after one warm-up of each; medians of the
@@ -148,11 +148,12 @@ def distributed_overhead(map: str = "paper", robots: int = 3, *, repeat: int = 3
     Rerun, about 0.6 s of CPU, a fixed cost that weighs most on a short run) and of the run itself
     (``run_ratio``: the world's clock from the start to the last tick, the report's ``wall_time_s``:
     what the planners feel).  ``ok`` when both are at most :data:`MAX_RATIO` and every run was
-    complete."""
+    complete.  ``warmup=False`` skips the warm-up runs (a test that checks the measurement works)."""
     with tempfile.TemporaryDirectory(prefix="misc-bench-viewer-dist-", dir=work_dir) as tmp:
         work = Path(tmp)
-        _sim_once(map, robots, world_engine, work, "warm-plain", False, timeout_s)
-        _sim_once(map, robots, world_engine, work, "warm-rrd", True, timeout_s)
+        if warmup:
+            _sim_once(map, robots, world_engine, work, "warm-plain", False, timeout_s)
+            _sim_once(map, robots, world_engine, work, "warm-rrd", True, timeout_s)
         plain, logged, plain_run, logged_run = [], [], [], []
         complete, ticks, size = True, None, 0
         for i in range(max(1, repeat)):

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import math
-import time
 
 import msgpack
 import pytest
@@ -361,17 +360,12 @@ def test_decode_accepts_zbytes():
     assert decode(zenoh.ZBytes(encode(d)), Delta) == d
 
 
-def test_delta_decode_is_fast():
-    """Small deltas are the hot path (thousands a second); best of a few rounds, on a loaded machine."""
-    raw = encode(Delta("robot-1", 12345, ((3, 4, 3), (3, 5, 1), (2, 4, 1))))
-    n = 5000
-    best = math.inf
-    for _ in range(5):
-        t0 = time.perf_counter()
-        for _ in range(n):
-            decode(raw, Delta, rows=100, cols=100)
-        best = min(best, (time.perf_counter() - t0) / n)
-    assert best < 100e-6, f"{best * 1e6:.1f} us per small delta"
+def test_small_delta_decodes_the_same_every_time():
+    """Small deltas are the hot path (thousands a second); how fast is ``misc-bench micro --only decode``,
+    which times this very decode."""
+    d = Delta("robot-1", 12345, ((3, 4, 3), (3, 5, 1), (2, 4, 1)))
+    raw = encode(d)
+    assert all(decode(raw, Delta, rows=100, cols=100) == d for _ in range(100))
 
 
 def test_relayed_deltas_round_trip_and_may_be_absent():

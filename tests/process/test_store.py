@@ -201,8 +201,9 @@ def test_sigkill_restart_keeps_acknowledged(procs, start_store, sessions, tmp_pa
     t.start()
     acked = None
     try:
-        deadline = time.monotonic() + 1.5
-        while time.monotonic() < deadline:
+        # stream for 1.5 s, longer (bounded: 20 s) until the store has acknowledged something
+        deadline, bound = time.monotonic() + 1.5, time.monotonic() + 20
+        while time.monotonic() < deadline or (acked is None and time.monotonic() < bound):
             r = sync(q, timeout=1.0)
             if r is not None and r.versions.get("w", 0) > 0:
                 acked = r

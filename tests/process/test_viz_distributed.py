@@ -220,7 +220,7 @@ def test_distributed_viewer_overhead():
     .rrd against without (the ratio is a benchmark figure: this shared machine is too noisy to assert it)."""
     from misc_world.bench.viewer import distributed_overhead, format_distributed
 
-    r = distributed_overhead(GATES, 3, repeat=2, world_engine="grid")
+    r = distributed_overhead(GATES, 3, repeat=1, world_engine="grid", warmup=False)  # one run each way
     print(format_distributed(r))
-    assert r["complete"]
+    assert r["complete"] and r["repeat"] == 1 and r["rrd_bytes"] > 0
     assert r["run_ratio"] is not None and r["run_ratio"] > 0, r  # the figure is the benchmark's, not a test's

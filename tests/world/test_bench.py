@@ -150,3 +150,22 @@ def test_repeats_table(capsys):
     assert main(["repeats", "--robots", "2", "--random", "2"]) == 0
     out = capsys.readouterr().out
     assert "$ misc-bench repeats --robots 2 --random 2" in out and "repeated moves" in out
+
+
+@pytest.mark.timeout(60)
+def test_micro_prints_every_figure(capsys, tmp_path):
+    """misc-bench micro: the timed figures tests used to assert (small here), each printed and in --json."""
+    out_json = tmp_path / "micro.json"
+    rc = main(["micro", "--seeds", "3", "--size", "50", "--decodes", "20", "--repeat", "1", "--json", str(out_json)])
+    out = capsys.readouterr().out
+    assert rc == 0
+    assert "$ misc-bench micro --seeds 3" in out
+    assert "random maps generated" in out and "50 x 50 open map" in out and "small delta" in out
+    assert "lease 1000 ms" in out
+    d = json.loads(out_json.read_text())
+    assert d["mapgen"]["seeds"] == 3 and d["mapgen"]["wall_s"] > 0
+    assert d["groundtruth"]["cells"] == 2500 and d["groundtruth"]["reachable"] == 2499
+    assert 0 < d["decode"]["best_us"] <= d["decode"]["median_us"]
+    lease = d["lease"]
+    assert lease["missed"] == 0 and len(lease["noticed_s"]) == 1 and lease["noticed_s"][0] > 0
+    assert main(["micro", "--only", "mapgen,warp"]) == 2 and main(["micro", "--seeds", "0"]) == 2

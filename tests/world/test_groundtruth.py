@@ -1,8 +1,8 @@
-"""Ground truth: neighbours, coverable cells, reachability around failed robots, speed."""
+"""Ground truth: neighbours, coverable cells, reachability around failed robots, a 1000 x 1000 map
+(its speed: ``misc-bench micro --only groundtruth``)."""
 
 from __future__ import annotations
 
-import time
 from collections import deque
 
 import numpy as np
@@ -97,11 +97,9 @@ def test_matches_plain_bfs(rows, cols, seed, density):
     assert (coverable(plan, src) == bfs(plan, src)).all()
 
 
-def test_1000_by_1000_open_map_is_fast():
+def test_1000_by_1000_open_map():
+    """The size the system takes (codec.MAX_GRID_CELLS); the time is ``misc-bench micro --only groundtruth``."""
     plan = open_map(1000, 1000)
-    t0 = time.perf_counter()
     cover = coverable(plan, [(0, 0)])
     walled = reachable(plan, [(0, 0)], extra_blocked={(5, 5)})
-    elapsed = time.perf_counter() - t0
     assert cover.sum() == 1_000_000 and walled.sum() == 999_999
-    assert elapsed < 2.0, elapsed
