@@ -163,6 +163,8 @@ class Planner:
         self.route_kind = ""  # "planned", "gate", "frontier", "rejoin"
         self.bodies: dict[str, Cell] = {}  # where failed robots' bodies are, once known
         self.blocked_edges: set[tuple[int, int]] = set()  # walls felt between two cells (flat indices)
+        self._edges_from: dict[int, set[int]] | None = None  # the same by cell (edges_from)
+        self._edges_n = 0
         self._failed_at: dict[str, int] = {}  # tick at which a robot was first seen failed
         self.avoid: dict[Cell, int] = {}  # cells a robot held too long -> tick until which to avoid
         self.intent: Cell | None = None  # the cell a turn was for
@@ -173,6 +175,17 @@ class Planner:
         self._idle_backoff = 1
 
     # -- public ----------------------------------------------------------------------------------
+
+    def edges_from(self) -> dict[int, set[int]]:
+        """``blocked_edges`` by cell: i -> {j: (i, j) in blocked_edges} (a search looks a cell up once
+        rather than each of its four edges).  Rebuilt when edges were added (they are never removed)."""
+        ef = self._edges_from
+        if ef is None or self._edges_n != len(self.blocked_edges):
+            ef = {}
+            for i, j in self.blocked_edges:
+                ef.setdefault(i, set()).add(j)
+            self._edges_from, self._edges_n = ef, len(self.blocked_edges)
+        return ef
 
     @property
     def gates(self) -> tuple[Cell, ...]:
@@ -1065,7 +1078,7 @@ class _Ctx:
         s = start[0] * cols + start[1]
         goal_idx = {g[0] * cols + g[1] for g in goals}
         block = self._blocked(avoid_robots)
-        edges = self.p.blocked_edges
+        edges = self.p.edges_from()  # i -> the cells j with a wall felt between i and j
         st = self.merged()
         south, last = rows * cols - cols, cols - 1  # i < south: not on the last row
         prev = {s: -1}
@@ -1074,8 +1087,9 @@ class _Ctx:
         while q:
             i = popleft()
             c = i % cols
+            ei = edges.get(i) if edges else None
             for j, ok in ((i - cols, i >= cols), (i + 1, c != last), (i + cols, i < south), (i - 1, c != 0)):
-                if not ok or j in prev or j in block or (edges and (i, j) in edges):
+                if not ok or j in prev or j in block or (ei is not None and j in ei):
                     continue
                 if j in goal_idx:
                     prev[j] = i
@@ -1122,7 +1136,7 @@ class _Ctx:
         cols, rows = self.cols, self.rows
         s = start[0] * cols + start[1]
         block = self._blocked(avoid_robots)
-        edges = self.p.blocked_edges
+        edges = self.p.edges_from()  # i -> the cells j with a wall felt between i and j
         occupied = {c[0] * cols + c[1] for c in self.robot_cells}
         rivals = self.rivals() if yield_work else []
         reserve = p.reserve_radius
@@ -1144,8 +1158,9 @@ class _Ctx:
             budget -= 1
             i = popleft()
             c = i % cols
+            ei = edges.get(i) if edges else None
             for j, ok in ((i - cols, i >= cols), (i + 1, c != last), (i + cols, i < south), (i - 1, c != 0)):
-                if not ok or j in prev or j in block or (edges and (i, j) in edges):
+                if not ok or j in prev or j in block or (ei is not None and j in ei):
                     continue
                 v = st[j]
                 if v == OBSTACLE:
@@ -1221,7 +1236,7 @@ class _Ctx:
         s = self.p.cell[0] * cols + self.p.cell[1]
         gr, gc = divmod(goal, cols)
         block = self._blocked(avoid_robots)
-        edges = self.p.blocked_edges
+        edges = self.p.edges_from()  # i -> the cells j with a wall felt between i and j
         st = self.merged()
         south, last = rows * cols - cols, cols - 1  # i < south: not on the last row
         prev = {s: -1}
@@ -1236,8 +1251,9 @@ class _Ctx:
             if gi > gget(i, gi):
                 continue
             c = i % cols
+            ei = edges.get(i) if edges else None
             for j, ok in ((i - cols, i >= cols), (i + 1, c != last), (i + cols, i < south), (i - 1, c != 0)):
-                if not ok or j in block or (edges and (i, j) in edges):
+                if not ok or j in block or (ei is not None and j in ei):
                     continue
                 v = st[j]
                 if not (v in (COVERED, PLANNED) or unknown_goal and v == UNKNOWN and j in goals):
@@ -1258,7 +1274,7 @@ class _Ctx:
         cols, rows = self.cols, self.rows
         s = p.cell[0] * cols + p.cell[1]
         block = self._blocked(False)
-        edges = self.p.blocked_edges
+        edges = self.p.edges_from()  # i -> the cells j with a wall felt between i and j
         st = self.merged()
         south, last = rows * cols - cols, cols - 1  # i < south: not on the last row
         # best-first towards the nearest uncovered cell (Manhattan): it explores the same cells by the
@@ -1279,8 +1295,9 @@ class _Ctx:
         while heap:
             i = pop(heap)[1]
             c = i % cols
+            ei = edges.get(i) if edges else None
             for j, ok in ((i - cols, i >= cols), (i + 1, c != last), (i + cols, i < south), (i - 1, c != 0)):
-                if not ok or j in seen or j in block or (edges and (i, j) in edges):
+                if not ok or j in seen or j in block or (ei is not None and j in ei):
                     continue
                 add(j)
                 v = st[j]

@@ -188,3 +188,17 @@ def test_ctx_fast_views_equal_the_cell_by_cell_queries(seed):
         assert ctx.any_open_but(some, but) == any(n != but and ctx.is_open(n) for n in some)
         for _ in range(rng.randrange(1, 6)):  # this tick's writes: merged() follows them
             ctx.write((rng.randrange(rows), rng.randrange(cols)), rng.randrange(1, 4))
+
+
+def test_edges_from_follows_the_blocked_edges():
+    """``edges_from`` (the walls felt, by cell, for the searches) is ``blocked_edges`` grouped by the
+    first cell, also after more walls are felt."""
+    rng = random.Random(3)
+    p = Planner("1", 9, 9, start=(0, 0))
+    for _ in range(5):
+        for _ in range(rng.randrange(1, 6)):
+            i, j = rng.randrange(81), rng.randrange(81)
+            p.blocked_edges.add((i, j))
+        ef = p.edges_from()
+        assert {(i, j) for i, js in ef.items() for j in js} == p.blocked_edges
+        assert p.edges_from() is ef  # nothing new: the same index
