@@ -81,6 +81,9 @@ class Membership:
             self._lost = keep
         conn = self.connected()
         if not conn:
+            if self._connected_since is not None:
+                log.info("router link down at tick %d; robots whose token went with it are judged when it is back",
+                         self.core.tick)
             self._connected_since = None
         elif self._connected_since is None:
             self._connected_since = now

@@ -648,3 +648,40 @@ def test_distributed_run_writes_the_figure_from_the_store_grid(procs, tmp_path):
     img = Image.open(png)
     assert img.size[0] > 200 and img.size[1] > 100
     assert len(img.convert("RGB").getcolors(maxcolors=1 << 16) or ()) > 5  # a picture, not a blank
+
+
+def test_store_down_longer_than_world_gone_agents_wait_for_the_world_at_link_back(system, procs, tmp_path):
+    """Fault-injection trial 37 (issue 11), made deterministic: the store (the run's only router) is
+    SIGKILLed mid-run and stays down longer than the agents' ``WORLD_GONE_S``; the world comes back after
+    the agents (it is SIGSTOPped meanwhile, as a loaded machine may schedule it).  The time the agents'
+    link was down does not count against the world: at link-back they wait for its token, and the run
+    completes.  Before the fix both agents gave up at link-back ("the world's token is gone", exit 3)."""
+    from misc_agent.agent import EXIT_NO_WORLD, WORLD_GONE_S
+
+    s = system(PILLARS, robots=2, data_dir=tmp_path / "data")
+    s.start_all()
+    s.wait_tick(10)
+    os.kill(s.store.pid, signal.SIGKILL)
+    s.store.wait(timeout=10)
+    killed_at = s.tick
+    procs.wait_line(s.world, "router link down", 30)
+    os.kill(s.world.pid, signal.SIGSTOP)  # the world reconnects after the agents
+    try:
+        time.sleep(WORLD_GONE_S + 1.0)  # down longer than the agents wait for a gone world
+        s.start_store()
+        for rid in s.agents:
+            wait_until(lambda r=rid: "link back" in procs.log(f"agent-{r}") or s.agents[r].poll() is not None,
+                       60, what=f"agent {rid}'s link back")
+        time.sleep(1.0)  # their loops went round after link-back (before the fix they gave up in the same round)
+        gave_up = {rid: p.poll() for rid, p in s.agents.items()
+                   if p.poll() is not None or "giving up" in procs.log(f"agent-{rid}")}
+    finally:
+        os.kill(s.world.pid, signal.SIGCONT)
+    assert gave_up == {}, (f"agents exited at link-back: {gave_up} (EXIT_NO_WORLD={EXIT_NO_WORLD})\n"
+                           + "\n".join(procs.log(f"agent-{r}")[-1500:] for r in gave_up))
+    rep = s.wait_report(120)
+    assert rep["complete"], rep["uncovered"]
+    assert killed_at < rep["ticks"] - 10  # the store really died mid-run
+    for rid, p in s.agents.items():
+        assert p.wait(timeout=60) == 0, procs.log(f"agent-{rid}")[-2000:]
+        assert "giving up" not in procs.log(f"agent-{rid}")
