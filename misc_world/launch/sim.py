@@ -192,6 +192,12 @@ def run_distributed(args, spec: RunSpec) -> int:
     if not valid_run_id(run):
         print(f"misc-sim: bad run id {run!r}", file=sys.stderr)
         return 2
+    if args.report:  # an earlier run's report must never stand for this one, which may end without one
+        try:
+            Path(args.report).unlink(missing_ok=True)
+        except OSError as e:
+            print(f"misc-sim: cannot replace --report {args.report}: {e.strerror}", file=sys.stderr)
+            return 2
     endpoint = args.listen or f"tcp/127.0.0.1:{free_port()}"
     hp = _port_of(endpoint)
     own_logs = args.log_dir is None

@@ -67,7 +67,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--max-ticks", type=positive_int, default=None, metavar="N",
                    help="stop the run after N ticks (N >= 1; default: 10 x the lower bound + 4 x (rows + cols), "
                    "at least 20000; a run that stops on it says so)")
-    p.add_argument("--report", default=None, metavar="FILE", help="write the misc-report/1 JSON here")
+    p.add_argument("--report", default=None, metavar="FILE", help="write the misc-report/1 JSON here (a file already there is removed when the "
+                   "distributed run starts: a run that ends without a report leaves none)")
     p.add_argument("--policy", choices=("rejoin", "paper"), default="rejoin")
     p.add_argument("--engine", choices=("physics", "grid"), default="physics",
                    help="physics: pymunk world over Zenoh with one process per robot (default); "

@@ -53,7 +53,11 @@ def run_main(args: argparse.Namespace) -> int:
     recorder = RunRecorder(plan, map_name=str(opts.map), engine=opts.engine, clock=opts.clock, seed=opts.seed,
                            policy=opts.policy)
     core = WorldCore(plan, engine, recorder)
-    session = open_retry(conf, 20.0)
+    try:
+        session = open_retry(conf, 20.0)
+    except RuntimeError as e:  # nothing to connect to: one line, no traceback (as misc-agent)
+        print(f"misc-world: {e}", file=sys.stderr)
+        return 1
     view = None
     if has_viewer_options(args):  # Rerun is imported only then, and in the background (WorldRerun)
         from misc_world.viz.world import WorldRerun

@@ -186,6 +186,80 @@ def test_router_and_robots_across_the_bridge_survive_a_5s_cut(net) -> None:
         net.stop(lines.proc)
 
 
+# The router of the TLS test: a tick of 1 KB at 10 Hz on the key the robots subscribe; once the trigger file
+# exists, a burst of 256 such puts (256 KB) right away, as when a snapshot or a batch of relayed deltas is
+# on its way to a robot at the moment its link is cut.
+TLS_ROUTER_CHILD = r"""
+import os, sys, threading, time, zenoh
+trigger = sys.argv[1]
+s = zenoh.open(zenoh.Config.from_json5(sys.stdin.read()))
+out = threading.Lock()
+def say(*a):
+    with out:
+        print(*a, flush=True)
+sub = s.declare_subscriber("misc/net/robot/*/delta", lambda x: say("ping", str(x.key_expr).split("/")[3]))
+liv = s.liveliness().declare_subscriber("misc/net/robot/*",
+    lambda x: say("alive" if x.kind == zenoh.SampleKind.PUT else "gone", str(x.key_expr).split("/")[3]))
+say("up")
+pad, n, burst = b"x" * 1000, 0, False
+try:
+    while True:
+        if not burst and os.path.exists(trigger):
+            burst = True
+            for _ in range(256):
+                s.put("misc/net/tick", pad, congestion_control=zenoh.CongestionControl.DROP)
+            say("burst")
+        s.put("misc/net/tick", pad); n += 1; time.sleep(0.1)
+except KeyboardInterrupt:
+    pass
+finally:
+    sub.undeclare(); liv.undeclare(); s.close()
+"""
+
+
+def test_tls_router_drops_a_cut_robot_while_the_cut_lasts_with_data_on_its_way(net, tmp_path) -> None:
+    """Issue 11 item 14, the root cause: when a robot's link is cut, the router's RX task expires it after
+    the robot's 1 s lease and closes the link; a TLS link's close flushes the TLS stream under its write
+    lock, with no time limit, so with the kernel's send buffer to the robot full (data on its way when the
+    cable went) the close, and with it the robot's liveliness token, waited until the link came back
+    (router debug log: "RX task failed: ... expired after 1000 milliseconds" 0.98 s after the cut,
+    "Closing transport with peer" only 2.2 s after the restore).  The shipped router configs give the
+    router's links a send buffer (``so_sndbuf``) that holds far more than a robot gets in a lease: the
+    256 KB on its way to r1 here fit, the close does not wait, and the token goes while the cut lasts.
+    With the kernel's autotuned buffer (tens of KB for a robot's small flow) the token went only after
+    the restore."""
+    _, files = mh.configs("mtls", tmp_path, net.addr("h0"), ["1", "2"])
+    trigger = tmp_path / "burst"
+    router = start(net, "h0", TLS_ROUTER_CHILD,
+                   Path(files["store"]).read_text(), str(trigger))
+    assert router.wait(lambda w: w == ["up"], 20), "router did not start"
+    ping = ROBOT_CHILD.replace("/ping", "/delta")  # a key the robots may write under the ACL
+    robots = {r: start(net, f"r{r}", ping, Path(files[r]).read_text(), r) for r in ("1", "2")}
+    for r, lines in robots.items():
+        assert router.wait(pinged(r), 30), f"no ping from robot {r}"
+        assert lines.wait(lambda w: w[:1] == ["tick"], 10), f"robot {r} gets no ticks"
+    time.sleep(1.0)
+
+    net.cut("r1")
+    cut_at = time.monotonic()
+    trigger.write_text("now")
+    assert router.wait(lambda w: w == ["burst"], 10, since=cut_at), "the router did not send the burst"
+    gone = router.wait(lambda w: w == ["gone", "1"], max(0.1, cut_at + 5.0 - time.monotonic()), since=cut_at)
+    time.sleep(max(0.0, cut_at + 5.0 - time.monotonic()))
+    net.restore("r1")
+    restored_at = time.monotonic()
+    late = gone or router.wait(lambda w: w == ["gone", "1"], 20, since=cut_at)
+    assert gone is not None and gone < restored_at, (
+        "the router kept r1's token for the whole 5 s cut: "
+        + (f"it went {late - restored_at:.1f} s after the link came back" if late else "it never went"))
+    assert router.wait(lambda w: w == ["alive", "1"], 20, since=restored_at) is not None
+    assert router.wait(pinged("1"), 20, since=restored_at) is not None, "r1 did not come back"
+    assert router.where(pinged("2"), since=cut_at + 1.5), "r2 was held up by r1's cut"
+    print(f"r1 (mTLS, 256 KB on its way): gone {gone - cut_at:.2f} s after the cut")
+    for lines in (*robots.values(), router):
+        net.stop(lines.proc)
+
+
 def test_teardown_on_error_and_stale_cleanup() -> None:
     with pytest.raises(RuntimeError, match="boom"), netns.topology(["h0", "r1"]) as topo:
         topo.popen("r1", ["sleep", "30"])

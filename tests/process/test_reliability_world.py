@@ -44,13 +44,14 @@ def test_busy_listen_port_stops_misc_sim_with_one_line(procs, tmp_path):
                           "--map", "gates"])
     wait_until(lambda: "ready" in procs.log("other"), 60, what="the other store")
     rep = tmp_path / "b.json"
+    rep.write_text('{"schema": "misc-report/1", "complete": true}\n')  # an earlier run's, in the same place
     r = run([BIN / "misc-sim", "--map", "gates", "--listen", f"tcp/127.0.0.1:{port}", "--run", "b",
              "--data-dir", tmp_path / "D", "--report", rep, "--quiet"])
     assert r.returncode == 1, r.stdout + r.stderr
     lines = r.stderr.strip().splitlines()
     assert len(lines) == 1 and "misc-mapstore exited (2) at start-up" in lines[0] and "Address already in use" in \
         lines[0], r.stderr
-    assert not rep.exists()
+    assert not rep.exists(), "an earlier run's report stands for this failed one"
     # a plain TCP listener on the port: the same line, no traceback
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
@@ -60,6 +61,16 @@ def test_busy_listen_port_stops_misc_sim_with_one_line(procs, tmp_path):
     assert r.returncode == 1 and "Traceback" not in r.stderr, r.stderr
     lines = r.stderr.strip().splitlines()
     assert len(lines) == 1 and "misc-mapstore exited (2) at start-up" in lines[0], r.stderr
+
+
+def test_misc_world_with_no_router_to_reach_says_so_in_one_line():
+    """``misc-world run --connect`` to an endpoint nobody listens on: after its 20 s of retries, one line
+    and status 1 (it was a traceback, found by the session-3 re-check of issue 11)."""
+    r = run([BIN / "misc-world", "run", "--map", "gates", "--robots", "1", "--connect",
+             f"tcp/127.0.0.1:{free_port()}"], timeout=90)
+    assert r.returncode == 1 and "Traceback" not in r.stderr, r.stderr
+    lines = r.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("misc-world: cannot open zenoh session"), r.stderr
 
 
 @pytest.mark.timeout(200)
