@@ -159,17 +159,18 @@ finally:
 """
 
 
-# A child (run inside a namespace): polls ``misc/<run>/<leaf>`` with plain gets (no payload) until a reply
-# that is JSON arrives or ``timeout`` s pass; prints {"reply": <the JSON>} or {"reply": null}.
+# A child (run inside a namespace, or as a unit's user: tests/unit_sandbox.py runs it too): ``CONF KEY
+# TIMEOUT``; polls KEY with plain gets (no payload) until a reply that is JSON arrives or TIMEOUT s pass;
+# prints {"reply": <the JSON>} or {"reply": null}.
 QUERY_CHILD = r"""
 import json, sys, time, zenoh
-conf, run, leaf, timeout = sys.argv[1], sys.argv[2], sys.argv[3], float(sys.argv[4])
+conf, key, timeout = sys.argv[1], sys.argv[2], float(sys.argv[3])
 s = zenoh.open(zenoh.Config.from_file(conf))
 out = None
 try:
     end = time.monotonic() + timeout
     while out is None and time.monotonic() < end:
-        for r in s.get(f"misc/{run}/{leaf}", timeout=1.0):
+        for r in s.get(key, timeout=1.0):
             if r.ok is not None:
                 try:
                     out = json.loads(r.ok.payload.to_string())
@@ -316,7 +317,7 @@ class Deployment:
                     host: str = "h0") -> subprocess.Popen:
         """A child on ``host`` asking ``misc/<run>/<leaf>`` as ``identity`` until a JSON reply comes
         (e.g. ``report``, at the latest while the world lingers after the run); see :meth:`query_result`."""
-        return self.net.popen(host, [sys.executable, "-c", QUERY_CHILD, self.files[identity], self.run, leaf,
+        return self.net.popen(host, [sys.executable, "-c", QUERY_CHILD, self.files[identity], f"misc/{self.run}/{leaf}",
                                      f"{timeout:g}"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
 
     @staticmethod

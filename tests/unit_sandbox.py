@@ -218,26 +218,17 @@ class Services:
                 p.wait(timeout=10)
 
 
-QUERY = r"""
-import json, sys, time, zenoh
-conf, key, timeout = sys.argv[1], sys.argv[2], float(sys.argv[3])
-s = zenoh.open(zenoh.Config.from_file(conf))
-out = None
-try:
-    end = time.monotonic() + timeout
-    while out is None and time.monotonic() < end:
-        for r in s.get(key, timeout=1.0):
-            if r.ok is not None:
-                try:
-                    out = json.loads(r.ok.payload.to_string())
-                except ValueError:
-                    pass
-        if out is None:
-            time.sleep(0.2)
-finally:
-    s.close()
-print(json.dumps(out))
-"""
+def query_child() -> str:
+    """deploy/multihost.py's QUERY_CHILD (``CONF KEY TIMEOUT``: asks KEY until a JSON reply, prints
+    ``{"reply": ...}``), from the installed copy under /opt/misc."""
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("misc_deploy_multihost", "/opt/misc/deploy/multihost.py")
+    assert spec is not None and spec.loader is not None
+    mod = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = mod
+    spec.loader.exec_module(mod)
+    return mod.QUERY_CHILD
 
 
 def as_misc(argv: list[str], **kw) -> list[str]:
@@ -314,7 +305,7 @@ def main(cfg_path: str) -> int:
         time.sleep(1.0)
         ctl = sh(as_misc(["bash", "-c", cfg["status_cmd"]]), timeout=60)
         out["status_before"] = {"rc": ctl.returncode, "out": ctl.stdout, "err": ctl.stderr[-1000:]}
-        asking = subprocess.Popen(as_misc(["/opt/misc/.venv/bin/python", "-c", QUERY, "/etc/misc/ctl.json5",
+        asking = subprocess.Popen(as_misc(["/opt/misc/.venv/bin/python", "-c", query_child(), "/etc/misc/ctl.json5",
                                            f"misc/{cfg['misc_env']['MISC_RUN']}/report", "150"]),
                                   stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
         for r in cfg["robots"]:
@@ -325,7 +316,7 @@ def main(cfg_path: str) -> int:
         except subprocess.TimeoutExpired:
             out["world_rc"] = None
         rq, rerr = asking.communicate(timeout=180)
-        out["report_reply"] = json.loads(rq.strip().splitlines()[-1]) if rq.strip() else None
+        out["report_reply"] = json.loads(rq.strip().splitlines()[-1])["reply"] if rq.strip() else None
         out["report_reply_err"] = rerr[-1000:]
         agents = {}
         for r in cfg["robots"]:

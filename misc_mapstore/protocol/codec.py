@@ -381,14 +381,13 @@ def _tick_from(d: dict, ctx: _Ctx) -> Tick:
             raise WireError(f"tick robot {rid}: announce of robot {ann.robot!r}")
         robots[rid] = TickRobot(_int(tr["delta_seq"], f"tick robot {rid} delta_seq"), ann,
                                 _relayed(tr.get("deltas", []), ctx, rid))
-    return Tick(
-        tick=_int(d["tick"], "tick tick"),
-        sim_time=_float(d["sim_time"], "tick sim_time", 0.0),
-        robots=robots,
-        live=_ids(d["live"], "tick live"),
-        failed=_ids(d["failed"], "tick failed"),
-        done=_bool(d["done"], "tick done"),
-    )
+    return Tick(**_clock_from(d, "tick"), robots=robots, done=_bool(d["done"], "tick done"))
+
+
+def _clock_from(d: dict, what: str) -> dict:
+    """The clock's fields a Tick and a Progress share, checked alike: tick, sim_time, live, failed."""
+    return {"tick": _int(d["tick"], f"{what} tick"), "sim_time": _float(d["sim_time"], f"{what} sim_time", 0.0),
+            "live": _ids(d["live"], f"{what} live"), "failed": _ids(d["failed"], f"{what} failed")}
 
 
 def _tick_to(x: Tick) -> dict:
@@ -456,12 +455,9 @@ def _spawn_reply_to(x: SpawnReply) -> dict:
 
 def _progress_from(d: dict, ctx: _Ctx) -> Progress:
     return Progress(
-        tick=_int(d["tick"], "progress tick"),
-        sim_time=_float(d["sim_time"], "progress sim_time", 0.0),
+        **_clock_from(d, "progress"),
         covered=_int(d["covered"], "progress covered"),
         coverable=_int(d["coverable"], "progress coverable"),
-        live=_ids(d["live"], "progress live"),
-        failed=_ids(d["failed"], "progress failed"),
         total_moves=_int(d["total_moves"], "progress total_moves"),
         finished=_bool(d["finished"], "progress finished"),
     )

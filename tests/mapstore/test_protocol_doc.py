@@ -80,3 +80,31 @@ def test_the_map_example_is_what_the_store_answers():
     d = json.loads(block)
     cells = jsonview.parse_grid_text(d["cells"], d["rows"], d["cols"])
     assert jsonview.map_json(Snapshot(d["rows"], d["cols"], cells, d["versions"])) == d
+
+
+def test_the_paper_run_examples_have_the_paper_plans_figures():
+    """The examples of a paper run (the report names the map; progress and status show its 3 robots)
+    and deploy/README's sample output of the paper run carry the built-in plan's own figures: its
+    coverable cells (``misc-world show paper``), grid and robot 1's start."""
+    from misc_world.floorplan import load
+    from misc_world.floorplan.groundtruth import coverable
+    from misc_world.floorplan.starts import resolve_starts
+
+    plan = load("paper")
+    starts = resolve_starts(plan, 3)
+    n = int(coverable(plan, list(starts.values())).sum())
+    examples = [json.loads(b) for _, blocks in sections() for b in blocks]
+    report = next(d for d in examples if d.get("schema") == "misc-report/1")
+    assert report["map"] == "paper"
+    assert report["coverable_cells"] == report["covered_cells"] == n
+    assert report["grid"] == {"rows": plan.rows, "cols": plan.cols, "cell_size": plan.cell_size}
+    r1 = report["robots"]["1"]
+    assert r1["start"] == list(starts["1"]) == r1["path"][0]
+    with_coverable = [d for d in examples if "coverable" in d]
+    assert len(with_coverable) >= 2  # misc-progress/1 and the status answer
+    for d in with_coverable:
+        assert d["coverable"] == n, d
+        if d.get("coverage") is not None:
+            assert d["coverage"] == round(d["covered"] / n, 6), d
+    sample = re.findall(r"covered=(\d+)/(\d+)", (ROOT / "deploy" / "README.md").read_text())
+    assert sample and all(int(a) == int(b) == n for a, b in sample), sample

@@ -4,10 +4,10 @@ from __future__ import annotations
 
 import json
 import os
-import subprocess
 from pathlib import Path
 
 import pytest
+from conftest import processes_with
 
 from misc_world.bench.distributed import figures, latency_stats, main, write_open_map, zenoh_pingpong
 from misc_world.bench.main import main as bench_main
@@ -33,8 +33,7 @@ def test_pingpong_and_fanout_through_a_router(tmp_path: Path):
     for st in (r["raw"], r["queued"], r["fanout"][2]):
         assert st["n"] >= 10 and 0 < st["median"] <= st["p95"] <= st["max"] < 2.0
     # every process it started (router, echoes: their arguments name this process's prefix) is gone
-    ps = subprocess.run(["ps", "-eo", "args"], capture_output=True, text=True).stdout
-    assert f"misc-bench/pingpong/{os.getpid()}" not in ps
+    assert not processes_with(f"misc-bench/pingpong/{os.getpid()}")  # (from /proc: no procps needed)
 
 
 @pytest.mark.timeout(240)

@@ -18,10 +18,9 @@ import time
 from pathlib import Path
 
 import msgpack
-import numpy as np
 import pytest
 import zenoh
-from conftest import ROOT, module_cmd, wait_until
+from conftest import ROOT, module_cmd, processes_with, wait_until
 
 from misc_mapstore.protocol import codec as wire
 from misc_mapstore.protocol.keys import Keys
@@ -29,15 +28,10 @@ from misc_mapstore.protocol.lattice import Delta
 from misc_mapstore.protocol.messages import (
     ActionMsg,
     Announce,
-    Control,
     Observation,
     SpawnReply,
     SpawnRequest,
-    SyncReply,
-    SyncRequest,
-    Tick,
 )
-from misc_mapstore.zenoh_cfg import session_config
 from misc_world.core.spec import Add, Kill
 from misc_world.floorplan import load
 from misc_world.floorplan.starts import resolve_starts
@@ -90,162 +84,6 @@ def sim(procs, tmp_path: Path, *args: str, name: str = "sim", timeout: float = 1
         pytest.fail(f"misc-sim did not finish in {timeout}s:\n{procs.log(name)[-3000:]}")
     rep = json.loads(report.read_text()) if report.exists() else None
     return rc, rep
-
-
-def processes_with(marker: str) -> list[str]:
-    """Processes (pid, state, command) whose command line mentions ``marker``: none may be left behind."""
-    out = []
-    for d in Path("/proc").iterdir():
-        if not d.name.isdigit() or int(d.name) == os.getpid():
-            continue
-        try:
-            cmd = (d / "cmdline").read_bytes().replace(b"\0", b" ").decode(errors="replace")
-        except OSError:
-            continue
-        if marker in cmd:
-            try:
-                state = (d / "stat").read_text().split(") ", 1)[1][:1]
-            except (OSError, IndexError):
-                state = "?"
-            if state not in ("Z", "X"):
-                out.append(f"{d.name} {state} {cmd[:160]}")
-    return out
-
-
-class System:
-    """Store, world and agents started one by one (for tests that reach inside the run)."""
-
-    def __init__(self, procs, tmp_path: Path, port: int, map_spec: str, *, run_id: str, robots: int,
-                 engine: str = "grid", data_dir: Path | None = None, world_args: tuple[str, ...] = ()) -> None:
-        self.procs = procs
-        self.tmp = tmp_path
-        self.port = port
-        self.ep = f"tcp/127.0.0.1:{port}"
-        self.map = map_spec
-        self.run = run_id
-        self.keys = Keys(run_id)
-        self.robots = robots
-        self.engine = engine
-        self.data_dir = data_dir
-        self.world_args = world_args
-        self.report_path = tmp_path / f"{run_id}-report.json"
-        self.agents: dict[str, subprocess.Popen] = {}
-        self.plan = load(map_spec)
-        self.session: zenoh.Session | None = None
-        self.tick = -1
-        self.last_tick: Tick | None = None
-        self.report: dict | None = None
-        self._subs: list = []
-        self.store_n = 0
-
-    def start_store(self) -> subprocess.Popen:
-        from conftest import port_open
-
-        args = ["--listen", self.ep, "--run", self.run, "--map", self.map]
-        if self.data_dir is not None:
-            args += ["--data-dir", str(self.data_dir)]
-        self.store_n += 1
-        self.store = self.procs.start(f"store{self.store_n}", module_cmd("misc_world.launch.mapstore", *args))
-        wait_until(lambda: port_open(self.port), 20, what="the store's router")
-        return self.store
-
-    def connect(self) -> None:
-        self.session = zenoh.open(session_config("client", connect=[self.ep]))
-        rows, cols = self.plan.rows, self.plan.cols
-
-        def on_tick(s):
-            try:
-                t = wire.decode(s.payload.to_bytes(), Tick, rows=rows, cols=cols)
-            except wire.WireError:
-                return
-            if t.tick >= self.tick:
-                self.tick, self.last_tick = t.tick, t
-
-        def on_report(s):
-            try:
-                rep = json.loads(s.payload.to_bytes())
-            except ValueError:
-                return
-            if isinstance(rep, dict) and rep.get("schema") == "misc-report/1":
-                self.report = rep
-
-        self._subs = [self.session.declare_subscriber(self.keys.tick, on_tick),
-                      self.session.declare_subscriber(self.keys.report, on_report)]
-
-    def start_world(self) -> subprocess.Popen:
-        args = ["run", "--map", self.map, "--connect", self.ep, "--run", self.run, "--robots", str(self.robots),
-                "--engine", self.engine, "--report", str(self.report_path), *self.world_args]
-        self.world = self.procs.start("world", module_cmd("misc_world.node.cli", *args))
-        wait_until(lambda: self.alive(self.keys.world_token), 30, what="the world's token")
-        return self.world
-
-    def start_agent(self, rid: str, *extra: str) -> subprocess.Popen:
-        p = self.procs.start(f"agent-{rid}", module_cmd("misc_agent.agent", "--connect", self.ep, "--run", self.run,
-                                                        "--robot", rid, *extra))
-        self.agents[rid] = p
-        return p
-
-    def start_all(self) -> None:
-        self.start_store()
-        self.connect()
-        self.start_world()
-        for i in range(1, self.robots + 1):
-            self.start_agent(str(i))
-
-    def alive(self, key: str) -> bool:
-        return any(r.ok is not None for r in self.session.liveliness().get(key, timeout=1.0))
-
-    def ctl(self, command: str, robot: str = "", cell=None) -> dict:
-        for r in self.session.get(self.keys.ctl, payload=wire.encode(Control(command, robot, cell)), timeout=5.0):
-            if r.ok is not None:
-                return json.loads(r.ok.payload.to_bytes())
-        raise AssertionError("no answer from the world's ctl queryable")
-
-    def snapshot(self) -> np.ndarray:
-        req = wire.encode(SyncRequest(versions={}, want_snapshot=True))
-        for r in self.session.get(self.keys.sync, payload=req, timeout=3.0):
-            if r.ok is not None:
-                rep = wire.decode(r.ok.payload.to_bytes(), SyncReply, rows=self.plan.rows, cols=self.plan.cols)
-                if rep.snapshot is not None:
-                    return rep.snapshot.array().copy()
-        raise AssertionError("no snapshot from the store")
-
-    def wait_tick(self, t: int, timeout: float = 60.0) -> None:
-        wait_until(lambda: self.tick >= t, timeout, interval=0.002, what=f"tick {t}")
-
-    def wait_report(self, timeout: float = 120.0) -> dict:
-        def got():
-            if self.report is not None:
-                return self.report
-            if self.report_path.exists() and self.world.poll() is not None:
-                return json.loads(self.report_path.read_text())
-            return None
-
-        return wait_until(got, timeout, interval=0.1, what="the report")
-
-    def close(self) -> None:
-        for s in self._subs:
-            s.undeclare()
-        self._subs = []
-        if self.session is not None:
-            self.session.close()
-            self.session = None
-
-
-@pytest.fixture
-def system(procs, tmp_path, port, request):
-    made: list[System] = []
-
-    def make(map_spec: str, **kw) -> System:
-        s = System(procs, tmp_path, port, map_spec, run_id=kw.pop("run_id", f"t{port}"), **kw)
-        made.append(s)
-        return s
-
-    try:
-        yield make
-    finally:
-        for s in made:
-            s.close()
 
 
 # -------------------------------------------------------------------------------------------- tests

@@ -6,7 +6,6 @@ from __future__ import annotations
 import time
 
 from conftest import wait_until
-from test_distributed import system  # noqa: F401 - the fixture
 
 from misc_world.node.node import PROGRESS_LOG_S, known_coverage, progress_line
 

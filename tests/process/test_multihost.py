@@ -23,7 +23,6 @@ from pathlib import Path
 import numpy as np
 import pytest
 from conftest import wait_until
-from test_distributed import System
 
 from misc_mapstore.protocol import codec as wire
 from misc_mapstore.protocol.lattice import Snapshot
@@ -33,22 +32,6 @@ PILLARS = "pillars"
 
 def dumped(path: Path) -> Snapshot:
     return wire.decode(path.read_bytes(), Snapshot)
-
-
-@pytest.fixture
-def system(procs, tmp_path, port):
-    made: list[System] = []
-
-    def make(map_spec: str, **kw) -> System:
-        s = System(procs, tmp_path, port, map_spec, run_id=kw.pop("run_id", f"m{port}"), **kw)
-        made.append(s)
-        return s
-
-    try:
-        yield make
-    finally:
-        for s in made:
-            s.close()
 
 
 # ------------------------------------------------------------------------------- part 1: 127.0.0.1

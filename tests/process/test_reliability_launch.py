@@ -14,25 +14,14 @@ import sys
 from pathlib import Path
 
 import pytest
-from conftest import free_port, port_open, wait_until
+from conftest import free_port, pids_of, port_open, processes_with, wait_until
 
 BIN = Path(sys.executable).parent
 
 
 def pids_with(marker: str) -> list[int]:
     """Live (not zombie) processes whose command line mentions ``marker``."""
-    out = []
-    for d in Path("/proc").iterdir():
-        if not d.name.isdigit() or int(d.name) == os.getpid():
-            continue
-        try:
-            cmd = (d / "cmdline").read_bytes().replace(b"\0", b" ").decode(errors="replace")
-            state = (d / "stat").read_text().rsplit(")", 1)[1].split()[0]
-        except (OSError, IndexError):
-            continue
-        if marker in cmd and state != "Z":
-            out.append(int(d.name))
-    return out
+    return pids_of(processes_with(marker))
 
 
 def kill_all(pids: list[int]) -> None:
