@@ -7,6 +7,9 @@ Subcommands (``misc-bench SUB --help`` for the options):
   paper's figures, and the random-bounce baseline (``misc_world.bench.baseline``) as moves to reach 90%,
   99% and 100% coverage, with the bounce / MISC ratio from the same run;
 - ``repeats``: where repeated moves come from, counted by the planner phase that made them;
+- ``paper-family``: MISC on a seeded family of paper-like plans (the triangle moved), with the plan's
+  ground truth (walls found by bumping), with every blocked move felt, and the offline baseline
+  (``misc_world.bench.family``): how much of the paper run's figure is the plan, how much is bumping;
 - ``team``: K = 1..16 robots on the built-ins and seeded random office, cave, maze and warehouse
   maps: makespan, speed-up over K = 1, efficiency, repetition, idle and waiting ticks, beside the
   offline baseline that knows the map (``misc_world.bench.team``, ``misc_world.bench.offline``);
@@ -817,7 +820,7 @@ def cmd_all(rest: Sequence[str], console: Console) -> int:
 
 # -- main ----------------------------------------------------------------------------------------
 
-COMMANDS = ("algorithm", "repeats", "team", "engine", "physics", "distributed", "viewer", "ros2", "all")
+COMMANDS = ("algorithm", "repeats", "paper-family", "team", "engine", "physics", "distributed", "viewer", "ros2", "all")
 
 
 def repeat_causes(plan, k: int, max_ticks: int = 20000) -> tuple[dict[str, int], int, int]:
@@ -888,6 +891,10 @@ def _dispatch(sub: str, rest: Sequence[str], console: Console) -> int:
         from misc_world.bench.team import cmd_team
 
         return cmd_team(rest, console)
+    if sub == "paper-family":
+        from misc_world.bench.family import cmd_family
+
+        return cmd_family(rest, console)
     if sub == "physics":
         return cmd_physics(rest, console)
     if sub in ("distributed", "viewer"):

@@ -150,3 +150,27 @@ def test_repeats_table(capsys):
     assert main(["repeats", "--robots", "2", "--random", "2"]) == 0
     out = capsys.readouterr().out
     assert "$ misc-bench repeats --robots 2 --random 2" in out and "repeated moves" in out
+
+
+def test_paper_family_table(capsys, tmp_path):
+    from misc_world.bench.family import felt_everywhere, variant_plans
+    from misc_world.floorplan import load
+
+    plans = variant_plans(2)
+    builtin = load("paper")
+    assert (plans[0].blocked == builtin.blocked).all() and plans[0].felt is not None
+    assert not (plans[1].blocked == builtin.blocked).all()  # the triangle moved
+    felt = felt_everywhere(plans[0])
+    assert felt.felt is None and felt.bump_travel == {} and plans[0].bump_travel  # the original is untouched
+    out_json = tmp_path / "fam.json"
+    assert main(["paper-family", "--variants", "2", "--json", str(out_json)]) == 0
+    out = capsys.readouterr().out
+    assert "$ misc-bench paper-family --variants 2" in out and "Over the 2 plans" in out
+    data = json.loads(out_json.read_text())
+    assert len(data["rows"]) == 2
+    for row in data["rows"]:
+        for key in ("bump", "felt", "offline"):
+            assert row[key]["complete"] and row[key]["cells"] == row["bump"]["cells"]
+        assert row["felt"]["bumps"] < row["bump"]["bumps"]  # felt: only bumps into robots
+    assert data["rows"][0]["bump"]["cells"] == 1119
+    assert main(["paper-family", "--variants", "0"]) == 2
