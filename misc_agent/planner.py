@@ -35,7 +35,11 @@ How it reads the paper (sections 2-4) on the shared lattice UNKNOWN < PLANNED < 
   covered on its right and spirals into that room (the door side is done first, as with a GATE)
   rather than walking the boundary out again (measured: the literal walk-back repeats more).
 - Completeness beyond the paper: a robot ends only when no PLANNED cell and no frontier (an UNKNOWN
-  cell next to a COVERED one, not known to be blocked) is reachable in its map.  Moves made to reach
+  cell next to a COVERED one, not known to be blocked) is reachable in its map.  A bump proves a move
+  blocked, not always the cell (geometry may stand in the corridor between the two cells, e.g. a wall's
+  end): a cell a robot marks OBSTACLE by a bump while a COVERED neighbour never tried it (it was open
+  when a robot stood there) is a suspect; the robot tries it from that side (``_reopened``) when the
+  side is nearer than its next work or before it ends, unless another robot stands there first.  Moves made to reach
   a frontier, or to rejoin work where the paper would have stopped, are flagged ``fallback``.
 - Robots ahead: a robot never races another for the same work.  A target that a robot at work is
   nearer to (Manhattan, ties to the lower id: both judge alike, so exactly one keeps it), or that
@@ -163,6 +167,9 @@ class Planner:
         self.route_kind = ""  # "planned", "gate", "frontier", "rejoin"
         self.bodies: dict[str, Cell] = {}  # where failed robots' bodies are, once known
         self.blocked_edges: set[tuple[int, int]] = set()  # walls felt between two cells (flat indices)
+        # (cell, side): a cell this robot marked OBSTACLE by a bump although a covered neighbour ``side``
+        # had never tried it (it was open then): it is tried from there before this robot ends
+        self.suspects: list[tuple[Cell, Cell]] = []
         self._failed_at: dict[str, int] = {}  # tick at which a robot was first seen failed
         self.avoid: dict[Cell, int] = {}  # cells a robot held too long -> tick until which to avoid
         self.intent: Cell | None = None  # the cell a turn was for
@@ -200,6 +207,12 @@ class Planner:
             self._failed_at.setdefault(rid, obs.tick)
         ctx = _Ctx(self, grid, others, failed)
         events: list[str] = []
+        if self.suspects:
+            # another robot standing on a suspect's side tries it there (``_reopened``)
+            there = {tuple(a.cell) for rid, a in others.items() if rid != self.robot and a is not None
+                     and rid not in failed}
+            if there:
+                self.suspects = [(n, m) for n, m in self.suspects if m not in there]
 
         # -- sensing: own cell, bumpers, planning the neighbours --------------------------------
         ctx.write(cell, COVERED)
@@ -264,6 +277,16 @@ class Planner:
         i, j = self.cell[0] * cols + self.cell[1], n[0] * cols + n[1]
         self.blocked_edges.add((i, j))
         self.blocked_edges.add((j, i))
+        if bumped and ctx.val(n) < OBSTACLE:
+            # a bump tells that this move is blocked, not always that the cell is (geometry in the
+            # corridor between the two cells, a wall's end): a covered neighbour of ``n`` that never
+            # tried it (it was open when that robot stood there) tries it before this robot ends,
+            # unless someone passes there first
+            for dr, dc in STEPS:
+                m = (n[0] + dr, n[1] + dc)
+                if m != self.cell and ctx.in_bounds(m) and ctx.val(m) == COVERED and \
+                        (m[0] * cols + m[1], j) not in self.blocked_edges and (n, m) not in self.suspects:
+                    self.suspects.append((n, m))
         if bumped or ctx.val(n) < PLANNED:
             ctx.write(n, OBSTACLE)
 
@@ -424,6 +447,11 @@ class Planner:
                 goal = None
         if goal is None and self.share_work and ctx.active_pos:
             goal = self._share(ctx)
+        if self.suspects:
+            # a suspect nearer than the work (or no work of its own): try it on the way
+            verify = self._verify_route(ctx)
+            if verify is not None and (goal is None or len(verify[0]) < len(goal[0])):
+                goal = verify
         if goal is None:
             if ctx.any_work_left():
                 # work remains, but nearer to others (or behind them): wait, looking again now and
@@ -440,7 +468,7 @@ class Planner:
         if not path:
             return Action.WAIT, None, False
         self._start_route(path, "rejoin" if rejoin and kind == "planned" else kind)
-        self.phase = _FALLBACK if kind == "frontier" else _TO_PLANNED
+        self.phase = _FALLBACK if kind in ("frontier", "verify") else _TO_PLANNED
         res = self._follow_route(ctx, events)
         return res or (Action.WAIT, None, False)
 
@@ -514,6 +542,30 @@ class Planner:
                 return path, "frontier" if unknown else "planned"
         return None
 
+    def _verify_route(self, ctx: _Ctx) -> tuple[list[Cell], str] | None:
+        """The way to the nearest covered side of a cell this robot marked OBSTACLE by a bump that was
+        never tried from there; on arrival ``_reopened`` tries it (it is entered, or bumped into).
+        Suspects that are settled (the cell covered, the side tried or felt) or out of reach go."""
+        cols = self.cols
+        keep = []
+        for n, m in self.suspects:
+            if ctx.val(n) == OBSTACLE and (m[0] * cols + m[1], n[0] * cols + n[1]) not in self.blocked_edges \
+                    and n not in ctx.permanent:
+                keep.append((n, m))
+        self.suspects = keep
+        while self.suspects:
+            sides = {m for _, m in self.suspects}
+            if self.cell in sides:
+                # here already and ``_reopened`` did not try it (another robot holds it): later
+                sides.discard(self.cell)
+                if not sides:
+                    return None
+            path = ctx.path_to(sides, avoid_robots=self.waited > 0)
+            if path:
+                return path, "verify"
+            self.suspects = [(n, m) for n, m in self.suspects if m == self.cell]
+        return None
+
     def _start_route(self, path: list[Cell], kind: str) -> None:
         self.route = path
         self.route_goal = path[-1]
@@ -528,7 +580,7 @@ class Planner:
             self.route = []
             return None
         # the goal was taken by someone else, or became an obstacle: re-plan
-        if self.route_kind != "gate" and ctx.val(goal) >= OBSTACLE:
+        if self.route_kind not in ("gate", "verify") and ctx.val(goal) >= OBSTACLE:
             self.route = []
             return None
         nxt = self.route[0]
@@ -542,7 +594,7 @@ class Planner:
             self.route = []
             return None
         self.waited = 0
-        fallback = self.route_kind in ("frontier", "rejoin")
+        fallback = self.route_kind in ("frontier", "rejoin", "verify")
         return self._go(nxt), nxt, fallback
 
     def _go(self, n: Cell) -> Action:

@@ -70,3 +70,18 @@ def test_the_random_plans_have_the_hard_cases():
     assert any(len(poly) == 24 for p in plans for poly in p.geometry.polygons)  # discs
     bumps = sum(len(p.bump_travel) - sum(bin(int(b)).count("1") for b in p.felt[~p.blocked].tolist()) for p in plans)
     assert bumps > 1000  # blocked moves a robot at rest does not feel: found by a bump
+
+
+# Plans (seed, robots) where a bump marked a free cell OBSTACLE after its other free sides had been
+# covered without trying it (a bump proves the move blocked, not always the cell: geometry in the
+# corridor between the two cells); nobody came back, and the run ended one cell short.
+BUMP_HOLES = [(72, 1), (77, 3), (201, 2), (208, 3), (219, 1)]
+
+
+@pytest.mark.parametrize(("seed", "k"), BUMP_HOLES)
+def test_a_free_cell_found_blocked_by_a_bump_is_tried_from_its_other_sides(seed, k):
+    plan = random_geometric(seed)
+    cfg = RunConfig(plan=plan, starts=resolve_starts(plan, k, {}), map_name=plan.name,
+                    max_ticks=40 * plan.rows * plan.cols)
+    report = assert_same_run(cfg)  # complete on both engines, the same paths
+    assert report["covered_cells"] == report["coverable_cells"]
