@@ -64,11 +64,12 @@ def felt_everywhere(plan):
     return p
 
 
-def _misc(plan, k: int) -> dict:
+def _misc(plan, k: int, options: dict | None = None) -> dict:
     from misc_world.floorplan.starts import resolve_starts
     from misc_world.launch.inprocess import RunConfig, run
 
-    rep = run(RunConfig(plan=plan, starts=resolve_starts(plan, k, {}), max_ticks=None)).report
+    rep = run(RunConfig(plan=plan, starts=resolve_starts(plan, k, {}), max_ticks=None,
+                        planner_options=dict(options or {}))).report
     n = rep["coverable_cells"]
     lb = -(-(n - k) // k)
     robots = rep["robots"].values()
@@ -97,15 +98,22 @@ def cmd_family(rest: Sequence[str], console: Console) -> int:
     ap.add_argument("--variants", type=int, default=12, help="plans in the family, the built-in first (default 12)")
     ap.add_argument("--robots", type=int, default=3, help="robots (default 3)")
     ap.add_argument("--seed", type=int, default=7, help="seed of the family (default 7)")
+    ap.add_argument("--options", metavar="KEY=VALUE,...", default="",
+                    help="planner keyword options for both MISC runs (as misc-bench team --variant)")
     ap.add_argument("--json", metavar="FILE", help="also write every figure as JSON")
     args = ap.parse_args(list(rest))
+    from misc_world.bench.team import _check_options, parse_variant
+
+    _, options = parse_variant("misc:" + args.options)
+    _check_options(options)
     if args.variants < 1 or args.robots < 1:
         raise BenchError("misc-bench paper-family: --variants and --robots must be >= 1")
     command = command_line("paper-family", rest)
     prov = header(console, command)
     rows = []
     for i, plan in enumerate(variant_plans(args.variants, args.seed)):
-        rows.append({"variant": i, "bump": _misc(plan, args.robots), "felt": _misc(felt_everywhere(plan), args.robots),
+        rows.append({"variant": i, "bump": _misc(plan, args.robots, options),
+                     "felt": _misc(felt_everywhere(plan), args.robots, options),
                      "offline": _offline(plan, args.robots)})
     t = Table(title=f"Paper-like plans, K = {args.robots}: repetition / makespan÷LB (turns, bumps)")
     for col in ("variant", "cells", "MISC (bumps)", "MISC (all felt)", "offline (map known)"):
@@ -141,6 +149,7 @@ def cmd_family(rest: Sequence[str], console: Console) -> int:
             f"makespan÷LB median x{b['mk_lb_median'] / f['mk_lb_median']:.3f}, turns x{turns_b / turns_f:.2f}"
             if f["repetition_median"] > 0 else "")
     show_table(console, s, command, note)
-    write_json(args.json, {"command": command, "provenance": prov, "robots": args.robots, "rows": rows,
+    write_json(args.json, {"command": command, "provenance": prov, "robots": args.robots, "options": options,
+                           "rows": rows,
                            "summary": summary, "turns": {"bump": turns_b, "felt": turns_f}})
     return 0

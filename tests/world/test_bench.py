@@ -174,6 +174,7 @@ def test_paper_family_table(capsys, tmp_path):
         assert row["felt"]["bumps"] < row["bump"]["bumps"]  # felt: only bumps into robots
     assert data["rows"][0]["bump"]["cells"] == 1119
     assert main(["paper-family", "--variants", "0"]) == 2
+    assert main(["paper-family", "--variants", "1", "--options", "no_such_option=1"]) == 2
 
 
 @pytest.mark.timeout(60)
