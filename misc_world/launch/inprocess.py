@@ -187,6 +187,22 @@ def print_summary(report: dict, file=None) -> None:
         + (f"  (makespan / lower bound {mk / lb:.2f})" if mk and lb else ""))
     if not report["complete"]:
         console.print(f"uncovered cells: {len(report['uncovered'])}, first {report['uncovered'][:8]}")
+    note = still_working_note(report)
+    if note:
+        console.print(note)
+
+
+def still_working_note(report: dict) -> str:
+    """One line when a complete run ended with robots still at work: they cannot know every cell is covered
+    (cells planned beyond walls found by bumping are tried first), and the world ends a run a grace period
+    after coverage completes."""
+    working = [rid for rid, r in report["robots"].items() if r["status"] == "running"]
+    mk = report.get("makespan_ticks")
+    if not report.get("complete") or not working or mk is None or report.get("interrupted"):
+        return ""
+    return (f"robots {', '.join(working)} were still trying planned cells when the world ended the run at tick "
+            f"{report['ticks']}, {report['ticks'] - mk} ticks after coverage completed (robots cannot know that "
+            "every cell is covered)")
 
 
 def status_of(report: dict) -> int:

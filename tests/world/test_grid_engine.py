@@ -373,3 +373,26 @@ def test_uv_run_misc_sim_console_script(tmp_path):
     assert inc.returncode == 1, inc.stdout + inc.stderr
     bad = _sim(["--map", "no-such-map.txt"], tmp_path, ["uv", "run", "--offline", "misc-sim"])
     assert bad.returncode == 2, bad.stdout + bad.stderr
+
+
+def test_summary_says_when_robots_were_still_working_at_the_end_of_a_complete_run():
+    """A geometric plan where robots are still trying planned cells beyond bumped walls when coverage
+    completes: the world ends the run after its grace, the report says ``running``, and the summary says
+    why in one line (a complete run, not robots stuck)."""
+    import io
+
+    from misc_world.floorplan.mapgen import random_geometric
+    from misc_world.launch.inprocess import print_summary, still_working_note
+
+    plan = random_geometric(10)
+    report = run(RunConfig(plan=plan, starts=resolve_starts(plan, 2, {}), max_ticks=None)).report
+    assert report["complete"]
+    working = [rid for rid, r in report["robots"].items() if r["status"] == "running"]
+    assert working
+    out = io.StringIO()
+    print_summary(report, file=out)
+    text = out.getvalue()
+    assert f"robots {', '.join(working)} were still trying planned cells" in text
+    assert f"{report['ticks'] - report['makespan_ticks']} ticks after coverage completed" in text
+    done = run(RunConfig(plan=load("gates"), starts=resolve_starts(load("gates"), 2, {}))).report
+    assert still_working_note(done) == ""  # every robot ended on its own
