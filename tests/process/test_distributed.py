@@ -131,10 +131,11 @@ def test_distributed_equals_grid_engine_small_ascii(procs, tmp_path):
     assert not processes_with("--run small")
 
 
-@pytest.mark.parametrize("kills", [("2@30",), ("2@30", "3@40")], ids=["kill-one", "kill-two"])
-def test_kill_agents_mid_run(procs, tmp_path, kills):
-    """misc-sim --kill: the robot fails exactly at its tick (scheduled in the world), its process is
-    SIGKILLed; coverage completes, and the run is the in-process engine's run with the same kills."""
+def test_kill_agents_mid_run(procs, tmp_path):
+    """misc-sim --kill: each robot fails exactly at its tick (scheduled in the world), its process is
+    SIGKILLed; coverage completes, and the run is the in-process engine's run with the same kills.  Two
+    kills of three robots (a run with the first kill alone, once a case of its own, takes the same path)."""
+    kills = ("2@30", "3@40")
     args = ["--map", PILLARS, "--robots", "3", "--world-engine", "grid", "--run", f"kill{len(kills)}"]
     for k in kills:
         args += ["--kill", k]
