@@ -355,21 +355,11 @@ def test_garbage_on_every_key(system, procs):
     assert all(p.wait(timeout=20) == 0 for p in s.agents.values())
 
 
-def test_realtime_clock_small_map(procs, tmp_path):
-    m = tmp_path / "small.txt"
-    m.write_text(SMALL)
-    rc, rep = sim(procs, tmp_path, "--map", str(m), "--robots", "3", "--world-engine", "grid", "--clock", "realtime",
-                  "--rtf", "10", "--run", "rt")
-    assert rc == 0, procs.log("sim")[-3000:]
-    assert rep["complete"] and rep["clock"] == "realtime"
-    assert not processes_with("--run rt")
-
-
-@pytest.mark.slow
 def test_realtime_clock_three_agents(procs, tmp_path):
     """Agents act asynchronously (50 ms a tick): map merges race; coverage still completes.  On gates
     (four rooms, 1- to 3-cell doors: GATE cells set and closed while the others write), about 250 ticks
-    with 3 robots: the paper plan's 600 at 50 ms a tick checked nothing more and took 30 s of the suite."""
+    with 3 robots: the paper plan's 600 at 50 ms a tick checked nothing more and took 30 s of the suite,
+    and the same run on the 8 x 12 SMALL map (once a test of its own) checked nothing this one does not."""
     rc, rep = sim(procs, tmp_path, "--map", "gates", "--robots", "3", "--world-engine", "grid", "--clock",
                   "realtime", "--rtf", "10", "--run", "rtgates", timeout=200)
     assert rep is not None, procs.log("sim")[-3000:]
