@@ -81,7 +81,8 @@ def build_parser() -> argparse.ArgumentParser:
                    "distributed system over the exact grid engine")
     p.add_argument("--clock", choices=("lockstep", "realtime"), default="lockstep")
     p.add_argument("--rtf", type=positive_float, default=1.0, help="real-time factor of the realtime clock")
-    p.add_argument("--deadline", type=positive_float, default=2.0, help="lockstep: seconds a robot has to act")
+    p.add_argument("--deadline", type=positive_float, default=2.0, help="seconds a robot has to act (a lockstep tick; under the realtime clock, since its last "
+                   "action) before it is failed (default 2)")
     p.add_argument("--rejoin-grace", type=nonneg_float, default=0.0, metavar="S",
                    help="seconds a lost robot (token gone, deadline missed) may come back to its body "
                    "(default 0: lost is final; a --kill is always final)")

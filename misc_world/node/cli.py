@@ -122,7 +122,8 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--clock", choices=("lockstep", "realtime"), default="lockstep")
     run.add_argument("--rtf", type=positive_float, default=1.0, metavar="X", help="real-time factor")
     run.add_argument("--deadline", type=positive_float, default=2.0, metavar="S",
-                     help="seconds a robot has to act in a lockstep tick")
+                     help="seconds a robot has to act (a lockstep tick; under the realtime clock, since its last "
+                          "action) before it is failed (default 2)")
     run.add_argument("--max-ticks", type=positive_int, default=None, metavar="N",
                      help="stop the run after N ticks (N >= 1; default: 10 x the lower bound + 4 x (rows + cols) "
                      "of the robots that start, at least 20000)")
