@@ -131,10 +131,11 @@ def test_distributed_equals_grid_engine_small_ascii(procs, tmp_path):
     assert not processes_with("--run small")
 
 
-@pytest.mark.parametrize("kills", [("2@30",), ("2@30", "3@40")], ids=["kill-one", "kill-two"])
-def test_kill_agents_mid_run(procs, tmp_path, kills):
-    """misc-sim --kill: the robot fails exactly at its tick (scheduled in the world), its process is
-    SIGKILLed; coverage completes, and the run is the in-process engine's run with the same kills."""
+def test_kill_agents_mid_run(procs, tmp_path):
+    """misc-sim --kill: each robot fails exactly at its tick (scheduled in the world), its process is
+    SIGKILLed; coverage completes, and the run is the in-process engine's run with the same kills.  Two
+    kills of three robots (a run with the first kill alone, once a case of its own, takes the same path)."""
+    kills = ("2@30", "3@40")
     args = ["--map", PILLARS, "--robots", "3", "--world-engine", "grid", "--run", f"kill{len(kills)}"]
     for k in kills:
         args += ["--kill", k]
@@ -354,21 +355,11 @@ def test_garbage_on_every_key(system, procs):
     assert all(p.wait(timeout=20) == 0 for p in s.agents.values())
 
 
-def test_realtime_clock_small_map(procs, tmp_path):
-    m = tmp_path / "small.txt"
-    m.write_text(SMALL)
-    rc, rep = sim(procs, tmp_path, "--map", str(m), "--robots", "3", "--world-engine", "grid", "--clock", "realtime",
-                  "--rtf", "10", "--run", "rt")
-    assert rc == 0, procs.log("sim")[-3000:]
-    assert rep["complete"] and rep["clock"] == "realtime"
-    assert not processes_with("--run rt")
-
-
-@pytest.mark.slow
 def test_realtime_clock_three_agents(procs, tmp_path):
     """Agents act asynchronously (50 ms a tick): map merges race; coverage still completes.  On gates
     (four rooms, 1- to 3-cell doors: GATE cells set and closed while the others write), about 250 ticks
-    with 3 robots: the paper plan's 600 at 50 ms a tick checked nothing more and took 30 s of the suite."""
+    with 3 robots: the paper plan's 600 at 50 ms a tick checked nothing more and took 30 s of the suite,
+    and the same run on the 8 x 12 SMALL map (once a test of its own) checked nothing this one does not."""
     rc, rep = sim(procs, tmp_path, "--map", "gates", "--robots", "3", "--world-engine", "grid", "--clock",
                   "realtime", "--rtf", "10", "--run", "rtgates", timeout=200)
     assert rep is not None, procs.log("sim")[-3000:]
