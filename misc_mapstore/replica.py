@@ -12,8 +12,9 @@ over Zenoh.
 them on its delta key and keeps them until the store acknowledges them.  ``sync()`` asks the store
 (``misc/<run>/map/sync``) for what the replica lacks and pushes again the own deltas the store's
 version vector lacks: the re-sync both ways after a lost connection.  It runs by itself whenever the
-store's liveliness token (re)appears.  Gaps in other writers' deltas that a wait needs are fetched
-from the store when the wait exceeds ``gap_fetch_after`` seconds.
+store's liveliness token (re)appears, and again 1 s and 3 s later (the other clients push what they
+wrote meanwhile when they see the store, maybe after our pull).  Gaps in other writers' deltas that a
+wait needs are fetched from the store when the wait exceeds ``gap_fetch_after`` seconds.
 """
 
 from __future__ import annotations
@@ -343,6 +344,8 @@ class MapClient:
         else:
             self.store_seen = False
 
+    FOLLOW_UP_S = (1.0, 3.0)  # extra pulls after a re-sync, seconds after the one before
+
     def _resync_loop(self) -> None:
         while not self._closed:
             if not self._resync.wait(0.5):
@@ -352,6 +355,13 @@ class MapClient:
                 if self._closed or self.sync():
                     break
                 time.sleep(0.2)
+            # the other clients push what they wrote while the store was away when *they* see it
+            # again, maybe after our pull, and their put can reach us before our subscription is
+            # declared again at the router: pull again a little later (merges are idempotent)
+            for delay in self.FOLLOW_UP_S:
+                if self._closed or self._resync.wait(delay):
+                    break  # closing, or the store came back again: start over
+                self.sync()
 
     def close(self) -> None:
         """Undeclare the subscribers and the publisher (the caller closes the session)."""
