@@ -1034,25 +1034,7 @@ class _Ctx:
 
     def any_open_but(self, cells: list[Cell], but: Cell) -> bool:
         """Is any cell of ``cells`` other than ``but`` ``is_open``?"""
-        rows, cols, data = self.rows, self.cols, self.data
-        walls, permanent, pending = self.walls, self.permanent, self.pending
-        for n in cells:
-            if n == but:
-                continue
-            r, c = n
-            if not (0 <= r < rows and 0 <= c < cols):
-                continue
-            if (walls and n in walls) or (permanent and n in permanent):
-                continue
-            i = r * cols + c
-            if data[i] > PLANNED:
-                continue
-            if pending:
-                pv = pending.get(i)
-                if pv is not None and pv > PLANNED:
-                    continue
-            return True
-        return False
+        return any(n != but for n in self.open_cells(cells))
 
     def held(self, n: Cell) -> bool:
         """Another robot is (or is about to be) in ``n``, or claims it with priority over us."""
