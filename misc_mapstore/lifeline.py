@@ -28,15 +28,16 @@ def child_env(env: dict[str, str] | None = None) -> dict[str, str]:
     return out
 
 
-def follow_parent(sig: int = signal.SIGTERM) -> bool:
-    """If started by a launcher (``MISC_PARENT_PID``), end with it.  True when tied to a parent."""
+def follow_parent(sig: int = signal.SIGTERM) -> int:
+    """If started by a launcher (``MISC_PARENT_PID``), end with it.  The launcher's pid when tied to one
+    (a caller may also poll :func:`parent_gone`), else 0."""
     want = os.environ.pop(ENV, None)
     if not want:
-        return False
+        return 0
     try:
         parent = int(want)
     except ValueError:
-        return False
+        return 0
     if sys.platform.startswith("linux"):
         try:
             libc = ctypes.CDLL(None, use_errno=True)
@@ -45,4 +46,10 @@ def follow_parent(sig: int = signal.SIGTERM) -> bool:
             pass
     if os.getppid() != parent:  # the launcher died before prctl took effect
         os.kill(os.getpid(), sig)
-    return True
+    return parent
+
+
+def parent_gone(parent: int) -> bool:
+    """True when this process was tied to launcher ``parent`` and has been handed to another parent
+    (the launcher died: a check beside the parent-death signal)."""
+    return bool(parent) and os.getppid() != parent

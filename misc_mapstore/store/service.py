@@ -22,7 +22,9 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import faulthandler
 import json
+import os
 import signal
 import sys
 import threading
@@ -32,7 +34,7 @@ from dataclasses import asdict, dataclass, field
 
 import zenoh
 
-from misc_mapstore.lifeline import follow_parent
+from misc_mapstore.lifeline import follow_parent, parent_gone
 from misc_mapstore.protocol import codec as wire
 from misc_mapstore.protocol import jsonview
 from misc_mapstore.protocol.keys import Keys, valid_run_id
@@ -505,7 +507,7 @@ def _other_store(session: zenoh.Session, keys: Keys, wait: float = CLASH_WAIT_S,
 
 def main(argv: list[str] | None = None, *, map_shape: MapShape | None = None) -> int:
     """``misc-mapstore``; ``map_shape`` reads ``--map`` (without it, the grid is ``--rows``/``--cols``)."""
-    follow_parent()  # started by misc-sim: end with it
+    parent = follow_parent()  # started by misc-sim: end with it
     args = build_parser().parse_args(argv)
     if not valid_run_id(args.run):
         print(f"misc-mapstore: bad run id {args.run!r}", file=sys.stderr)
@@ -562,6 +564,8 @@ def main(argv: list[str] | None = None, *, map_shape: MapShape | None = None) ->
         return 2
     zs = None
     viewer = None
+    done = threading.Event()
+    close_lock = threading.Lock()
     try:
         zs = ZenohStore(session, keys, store, verbose=args.verbose)
         if has_viewer_options(args):
@@ -572,7 +576,12 @@ def main(argv: list[str] | None = None, *, map_shape: MapShape | None = None) ->
             flush=True,
         )
         next_stats = time.monotonic() + (args.stats or 0)
+        threading.Thread(target=_bounded_shutdown, args=(stop, done, store, close_lock, parent),
+                         name="misc-store-exit", daemon=True).start()
         while not stop.wait(0.2):
+            # a main loop that stalls (blocked in Zenoh, maybe holding the GIL, so that no Python thread
+            # runs) ends the process: faulthandler's C watchdog needs no GIL; it prints the stacks and exits 1
+            faulthandler.dump_traceback_later(STALL_S, exit=True)
             if args.stats and time.monotonic() >= next_stats:
                 print(f"misc-mapstore: stats {store.stats_line()}", flush=True)
                 next_stats += args.stats
@@ -580,17 +589,43 @@ def main(argv: list[str] | None = None, *, map_shape: MapShape | None = None) ->
                 viewer.update()
             zs.put_map()
     finally:
+        faulthandler.dump_traceback_later(STALL_S + SHUTDOWN_S, exit=True)  # closing Zenoh, bounded too
         if viewer is not None:
             viewer.unsubscribe()
         if zs is not None:
             zs.put_map(force=True)  # the final map, for a late subscriber or a Zenoh storage
             zs.close()
         session.close()
-        store.close()
+        faulthandler.cancel_dump_traceback_later()  # the data dir's close is ours: not cut short
+        with close_lock:
+            store.close()
         if viewer is not None:
             viewer.close()
         print(f"misc-mapstore: stats {store.stats_line()}", flush=True)
+        done.set()
     return 0
+
+
+STALL_S = 20.0  # the main loop wakes every 0.2 s: this long without a turn is a hang
+SHUTDOWN_S = 8.0  # a stop that has not finished by then (Zenoh undeclares, the session's close) is cut short
+
+
+def _bounded_shutdown(stop: threading.Event, done: threading.Event, store: MapStore, close_lock: threading.Lock,
+                      parent: int) -> None:
+    """Once asked to stop, the store ends within ``SHUTDOWN_S``: if Zenoh hangs, the data dir is still
+    written, fsynced and compacted, and the process exits (status 1) rather than stay behind.  This thread
+    also notices a dead launcher itself: a SIGTERM's Python handler runs only when the main thread runs
+    Python, and a main thread blocked in a Zenoh call (a put towards a congested peer) never would."""
+    while not stop.wait(0.5):
+        if parent_gone(parent):
+            stop.set()
+    if done.wait(SHUTDOWN_S):
+        return
+    print(f"misc-mapstore: shutting down took over {SHUTDOWN_S:.0f} s (closing Zenoh); data dir closed, exiting",
+          file=sys.stderr, flush=True)
+    with close_lock:
+        store.close()
+    os._exit(1)
 
 
 if __name__ == "__main__":
