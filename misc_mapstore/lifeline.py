@@ -16,6 +16,7 @@ import ctypes
 import os
 import signal
 import sys
+import threading
 
 ENV = "MISC_PARENT_PID"
 PR_SET_PDEATHSIG = 1
@@ -46,7 +47,23 @@ def follow_parent(sig: int = signal.SIGTERM) -> int:
             pass
     if os.getppid() != parent:  # the launcher died before prctl took effect
         os.kill(os.getpid(), sig)
+    threading.Thread(target=_watch_parent, args=(parent,), name="misc-lifeline", daemon=True).start()
     return parent
+
+
+ORPHAN_S = 15.0  # a child still alive this long after its launcher died is ended (exit status 1)
+
+
+def _watch_parent(parent: int) -> None:
+    """Keeps faulthandler's C watchdog (it needs no GIL) re-armed while the launcher lives.  Once it is
+    gone the SIGTERM of the parent-death signal normally ends the process; if that cannot run (a main
+    thread blocked in a native call), the watchdog prints the stacks and exits ``ORPHAN_S`` later."""
+    import faulthandler
+    import time
+
+    while not parent_gone(parent):
+        faulthandler.dump_traceback_later(ORPHAN_S, exit=True)
+        time.sleep(1.0)
 
 
 def parent_gone(parent: int) -> bool:

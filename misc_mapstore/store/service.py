@@ -22,7 +22,6 @@ from __future__ import annotations
 
 import argparse
 import contextlib
-import faulthandler
 import json
 import os
 import signal
@@ -579,9 +578,6 @@ def main(argv: list[str] | None = None, *, map_shape: MapShape | None = None) ->
         threading.Thread(target=_bounded_shutdown, args=(stop, done, store, close_lock, parent),
                          name="misc-store-exit", daemon=True).start()
         while not stop.wait(0.2):
-            # a main loop that stalls (blocked in Zenoh, maybe holding the GIL, so that no Python thread
-            # runs) ends the process: faulthandler's C watchdog needs no GIL; it prints the stacks and exits 1
-            faulthandler.dump_traceback_later(STALL_S, exit=True)
             if args.stats and time.monotonic() >= next_stats:
                 print(f"misc-mapstore: stats {store.stats_line()}", flush=True)
                 next_stats += args.stats
@@ -589,14 +585,12 @@ def main(argv: list[str] | None = None, *, map_shape: MapShape | None = None) ->
                 viewer.update()
             zs.put_map()
     finally:
-        faulthandler.dump_traceback_later(STALL_S + SHUTDOWN_S, exit=True)  # closing Zenoh, bounded too
         if viewer is not None:
             viewer.unsubscribe()
         if zs is not None:
             zs.put_map(force=True)  # the final map, for a late subscriber or a Zenoh storage
             zs.close()
         session.close()
-        faulthandler.cancel_dump_traceback_later()  # the data dir's close is ours: not cut short
         with close_lock:
             store.close()
         if viewer is not None:
@@ -606,7 +600,6 @@ def main(argv: list[str] | None = None, *, map_shape: MapShape | None = None) ->
     return 0
 
 
-STALL_S = 20.0  # the main loop wakes every 0.2 s: this long without a turn is a hang
 SHUTDOWN_S = 8.0  # a stop that has not finished by then (Zenoh undeclares, the session's close) is cut short
 
 
