@@ -5,10 +5,12 @@ programs themselves are preloaded in the forkserver."""
 from __future__ import annotations
 
 import os
+import re
 import signal
 import sys
 import time
 from importlib.metadata import entry_points
+from pathlib import Path
 
 
 def cli(name: str, argv: list[str], log: str) -> None:
@@ -27,9 +29,40 @@ def cli(name: str, argv: list[str], log: str) -> None:
         rc = ep.load()(argv)
     except SystemExit as e:
         rc = e.code if isinstance(e.code, int) else 1
-    sys.stdout.flush()
+    rc = int(rc or 0)
+    print(f"[forkcli] {name} exit {rc}", flush=True)  # see exit_status: the forkserver's relay can lose it
     sys.stderr.flush()
-    os._exit(int(rc or 0))
+    os._exit(rc)
+
+
+def exit_status(p, log: str, wait: float = 30.0) -> int | None:
+    """The exit status of forked process ``p`` whose output goes to file ``log``.  The status comes from
+    the forkserver over a pipe; when that pipe ends early, CPython's popen_forkserver reports 255
+    ("perhaps the forkserver process itself got killed"): seen once in 500 fault-injection trials on a
+    loaded CI machine.  The status the program itself returned is then read from its log (waiting for the
+    program to end, at most ``wait`` seconds); a program that printed none (killed) keeps 255."""
+    rc = p.exitcode
+    if rc != 255:
+        return rc
+    end = time.monotonic() + wait
+    while True:
+        text = Path(log).read_text(errors="replace") if os.path.exists(log) else ""
+        said = re.findall(r"^\[forkcli\] \S+ exit (-?\d+)$", text, flags=re.M)
+        if said:
+            return int(said[-1])
+        if time.monotonic() > end or not _alive(p.pid):
+            return rc
+        time.sleep(0.05)
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
 
 
 def programs() -> list[str]:

@@ -115,7 +115,8 @@ class Trial:
         return f.read_text(errors="replace") if f.exists() else ""
 
     def start_store(self, n: int):
-        p = self.start(f"store{n}", "misc-mapstore", ["--listen", self.ep, "--run", self.run, "--map", self.map,
+        self.store_name = f"store{n}"
+        p = self.start(self.store_name, "misc-mapstore", ["--listen", self.ep, "--run", self.run, "--map", self.map,
                                                       "--data-dir", self.data, "--fsync-interval", "0.005"])
         wait_until(lambda: port_open(self.port) and "ready" in self.log(f"store{n}"), 30, interval=0.05,
                    what=f"store {n} of trial {self.seed}")
@@ -174,7 +175,7 @@ class Trial:
                        what=f"robot {victim}'s body")
             dup = self.start("duplicate", "misc-agent", ["--connect", self.ep, "--run", self.run, "--robot", victim])
             dup.join(60)
-            extra["duplicate_rc"] = dup.exitcode
+            extra["duplicate_rc"] = forkcli.exit_status(dup, self.dir / "duplicate.log")
             agents[ids[-1]] = self.start(f"agent-{ids[-1]}", "misc-agent", self.agent_argv(ids[-1]))
         else:
             agents = {r: self.start(f"agent-{r}", "misc-agent", self.agent_argv(r)) for r in ids}
@@ -219,7 +220,9 @@ class Trial:
         store.join(30)
         self.mark("store")
         return {"report": rep, "acked": acked, "final": final, "agents": agents, "victim": victim,
-                "world_rc": world.exitcode, "store_rc": store.exitcode, **extra}
+                "world_rc": forkcli.exit_status(world, self.dir / "world.log"),
+                "store_rc": forkcli.exit_status(store, self.dir / f"{self.store_name}.log"),
+                "agent_rc": {r: forkcli.exit_status(p, self.dir / f"agent-{r}.log") for r, p in agents.items()}, **extra}
 
     def snapshot(self):
         from misc_mapstore.protocol import codec as wire
@@ -267,8 +270,8 @@ def check(t: Trial, out: dict) -> list[str]:
     for w, v in acked.versions.items():
         if final.versions.get(w, 0) < v:
             bad.append(f"writer {w}: acknowledged version {v} lost (final {final.versions.get(w, 0)})")
-    for rid, p in out["agents"].items():
-        if p.exitcode != 0:
+    for rid, rc in out["agent_rc"].items():
+        if rc != 0:
             continue  # killed, or failed and refused
         dump = t.dir / f"replica-{rid}.bin"
         if not dump.exists():
@@ -282,7 +285,7 @@ def check(t: Trial, out: dict) -> list[str]:
         ended = [e["tick"] for e in rep["events"] if e.get("robot") == v and e["event"] in ("done", "stopped")]
         if ended and ended[0] <= out.get("kill_tick", -1) + 1:
             pass  # it had finished its work before it was killed (the snapshot before the kill takes time)
-        elif rep["robots"][v]["status"] != "failed" and out["agents"][v].exitcode == -signal.SIGKILL:
+        elif rep["robots"][v]["status"] != "failed" and out["agent_rc"][v] == -signal.SIGKILL:
             bad.append(f"killed robot {v} not failed in the report ({rep['robots'][v]['status']})")
     elif t.fault == "stop":
         ended = [e["tick"] for e in rep["events"] if e.get("robot") == v and e["event"] in ("done", "stopped")]
