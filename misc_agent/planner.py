@@ -261,7 +261,7 @@ class Planner:
                 ctx.add_robot_cell(body)
             if ctx.in_bounds(n) and not ctx.is_robot(n) and not ctx.is_maybe(n):
                 walls.add(n)
-                self._wall_towards(ctx, n, bumped=True)
+                self._wall_towards(ctx, n, bumped=True, proof=obs.bump_proof)
         ctx.walls = walls
         rows = self.rows
         for dr, dc in (_PLAN_STEPS if self.plan_right else _PLAN_STEPS_LEFT)[h]:
@@ -288,7 +288,7 @@ class Planner:
             self.ended = True
         return Decision(action, tuple(ctx.writes), target, self.phase, fallback, tuple(events))
 
-    def _wall_towards(self, ctx: _Ctx, n: Cell, bumped: bool = False) -> None:
+    def _wall_towards(self, ctx: _Ctx, n: Cell, bumped: bool = False, proof: bool = False) -> None:
         """A wall between this cell and ``n``, felt at rest or bumped into.  The edge is remembered
         (searches do not use it) and the cell becomes OBSTACLE, except that a wall felt at rest
         towards a cell someone planned (from its free side) or stood on is a thin wall on the border:
@@ -299,7 +299,11 @@ class Planner:
         i, j = self.cell[0] * cols + self.cell[1], n[0] * cols + n[1]
         self.blocked_edges.add((i, j))
         self.blocked_edges.add((j, i))
-        if bumped and ctx.val(n) < OBSTACLE:
+        if proof:
+            # the bumper was pressed inside the cell's disc: the cell is blocked, nothing to try again
+            if self.suspects:
+                self.suspects = [(a, m) for a, m in self.suspects if a != n]
+        elif bumped and ctx.val(n) < OBSTACLE:
             # a bump tells that this move is blocked, not always that the cell is (geometry in the
             # corridor between the two cells, a wall's end): a covered neighbour of ``n`` that never
             # tried it (it was open when that robot stood there) tries it before this robot ends,

@@ -342,6 +342,7 @@ def _obs_from(d: dict, ctx: _Ctx) -> Observation:
         heading=_heading(d["heading"], "obs heading"),
         contacts=frozenset(contacts),
         bumped=_bool(d["bumped"], "obs bumped"),
+        bump_proof=_bool(d.get("bump_proof", False), "obs bump_proof"),
     )
 
 
@@ -353,6 +354,7 @@ def _obs_to(x: Observation) -> dict:
         "heading": x.heading,
         "contacts": sorted(x.contacts, key=SIDES.index),
         "bumped": x.bumped,
+        "bump_proof": x.bump_proof,
     }
 
 
@@ -615,7 +617,8 @@ _CODECS: tuple[_Codec, ...] = (
         _sync_reply_to,
         _sync_reply_from,
     ),
-    _Codec(Observation, "misc-obs", ("robot", "tick", "cell", "heading", "contacts", "bumped"), _obs_to, _obs_from),
+    _Codec(Observation, "misc-obs", ("robot", "tick", "cell", "heading", "contacts", "bumped", "bump_proof"),
+           _obs_to, _obs_from, optional=("bump_proof",)),
     _Codec(ActionMsg, "misc-action", ("robot", "tick", "action", "delta_seq", "announce", "fallback", "events",
                                        "cells"), _action_to, _action_from, optional=("cells",)),
     _Codec(Tick, "misc-tick", ("tick", "sim_time", "robots", "live", "failed", "done"), _tick_to, _tick_from),

@@ -65,7 +65,10 @@ class Observation:
 
     ``contacts`` are the bumper switches pressed at rest (subset of front/right/back/left);
     ``bumped`` is True when the last forward move was aborted by a front bump (the robot is back at
-    the centre of the cell it left).
+    the centre of the cell it left); ``bump_proof`` when, besides, the point where the bumper was pressed
+    lies inside the body's place in the cell it drove towards (from the bumper's angle and how far the
+    robot drove): that cell is blocked for sure.  A bump without it proves the move blocked, not the
+    cell (geometry can stand between the two cells).
     """
 
     robot: str
@@ -74,6 +77,7 @@ class Observation:
     heading: int
     contacts: frozenset[str]
     bumped: bool = False
+    bump_proof: bool = False
 
 
 @fast_init

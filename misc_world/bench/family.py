@@ -61,6 +61,7 @@ def felt_everywhere(plan):
     p = copy.copy(plan)
     p.felt = None
     p.bump_travel = {}
+    p.bump_proofs = frozenset()
     return p
 
 

@@ -142,7 +142,7 @@ class WorldCore:
 
     def observation(self, robot: str) -> Observation:
         st = self.engine.state(robot)
-        return Observation(robot, self.tick, st.cell, st.heading, st.contacts, st.bumped)
+        return Observation(robot, self.tick, st.cell, st.heading, st.contacts, st.bumped, st.bump_proof)
 
     def tick_message(self, done: bool = False, relay: Mapping[str, tuple] | None = None) -> Tick:
         """The Tick of the current tick; ``relay``: per robot the ``(seq, cells)`` deltas to pass on."""

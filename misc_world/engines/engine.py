@@ -42,6 +42,9 @@ class BodyState:
     contacts: frozenset[str]
     bumped: bool = False  # the last forward move was aborted by a front bump
     moved: bool = False  # the last action moved the robot to a new cell
+    # the bump's point of contact lies inside the cell it drove towards (FloorPlan.bump_proofs): that
+    # cell is blocked, and the robot knows it
+    bump_proof: bool = False
 
 
 class Engine(Protocol):

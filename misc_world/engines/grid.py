@@ -20,6 +20,7 @@ class GridWorld:
     def __init__(self, plan: FloorPlan) -> None:
         self.plan = plan
         self._felt = felt_bits(plan).tolist()  # what a robot at rest feels, per cell (ground truth)
+        self._proofs = plan.bump_proofs  # bumps that prove their destination blocked (ground truth)
         self._rows, self._cols = plan.rows, plan.cols
         # the hot path's copies of the plan: free cells (flat), blocked edges, contacts by (bits, heading)
         self._free = (~plan.blocked).reshape(-1).tolist()
@@ -104,7 +105,7 @@ class GridWorld:
             contacts = _FELT[felt[cell[0]][cell[1]]][h]
             if robot in movers:
                 moved = robot in ok
-                st = BodyState(cell, h, contacts, not moved, moved)
+                st = BodyState(cell, h, contacts, not moved, moved, not moved and (cell, h) in self._proofs)
             else:
                 st = BodyState(cell, h, contacts)
             last[robot] = st

@@ -133,6 +133,7 @@ class _Robot:
     ux: float = 0.0  # the direction of the forward move
     uy: float = 0.0
     bumped: bool = False
+    bump_proof: bool = False  # the bump was on the geometry, inside the cell driven to (plan.bump_proofs)
     moved: bool = False
     failed: bool = False
     servo: object = None  # the body's velocity_func while it has something to do
@@ -430,6 +431,7 @@ class PhysicsWorld:
     def _abort(self, rob: _Robot) -> None:
         """Front bump: cut the motors, head back to the centre of the cell the robot left."""
         rob.driving = False
+        rob.bump_proof = rob.bump_at is not None and (rob.origin, rob.heading) in self.plan.bump_proofs
         rob.bump_at = None
         rob.bumped = True
         rob.body.velocity = (0.0, 0.0)  # stopping can never push a body through anything
@@ -445,7 +447,7 @@ class PhysicsWorld:
         drivers: list[_Robot] = []
         for name in acting:
             rob = robots[name]
-            rob.bumped = rob.moved = rob.driving = False
+            rob.bumped = rob.moved = rob.driving = rob.bump_proof = False
             rob.origin = rob.target = rob.cell
             action = actions[name]
             if action == Action.FORWARD:
@@ -546,7 +548,8 @@ class PhysicsWorld:
         for name in acting:
             rob = robots[name]
             moved = rob.moved and rob.cell != rob.origin
-            st = BodyState(rob.cell, rob.heading, self._contacts(rob), bumped=rob.bumped, moved=moved)
+            st = BodyState(rob.cell, rob.heading, self._contacts(rob), bumped=rob.bumped, moved=moved,
+                           bump_proof=rob.bumped and rob.bump_proof)
             self._last[name] = st
             result[name] = st
         return result

@@ -147,13 +147,17 @@ def _segment_clearance(prims: np.ndarray, p0x, p0y, p1x, p1y, chunk: int = 2048)
 def robot_truth(geometry: Geometry, cell_size: float, body_fraction: float = BODY_FRACTION):
     """The one ground truth of a geometric plan for a robot body of ``body_fraction`` cells.
 
-    Returns ``(blocked, edge_blocked, felt, bump_travel)`` as ``FloorPlan`` holds them: a cell is
+    Returns ``(blocked, edge_blocked, felt, bump_travel, bump_proofs)`` as ``FloorPlan`` holds them: a cell is
     blocked where the body centred on it touches geometry (touching within ``TOUCH_EPS`` counts); a pair
     of free 4-adjacent cells is edge-blocked where the body swept from one centre to the other touches
     geometry; for every blocked move of a free cell (towards a blocked cell, across a blocked edge or off
     the grid), ``bump_travel`` is how far the body drives before it first touches geometry (bisection on
     the swept segment's clearance, which only falls as the segment grows) and ``felt`` has the move's
-    direction bit set where that is at most ``BUMPER_TRAVEL`` of a cell.
+    direction bit set where that is at most ``BUMPER_TRAVEL`` of a cell; ``bump_proofs`` has the moves found
+    by a bump whose point of contact (the geometry nearest to the body where it first touches) lies inside
+    the body's disc at the destination, which is therefore blocked: the robot, knowing where its bumper
+    was pressed and how far it drove, knows the cell is blocked (elsewhere the contact may be geometry
+    between the two cells, and the destination may be free).
     """
     rows, cols = grid_shape(geometry, cell_size)
     s = float(cell_size)
@@ -184,6 +188,7 @@ def robot_truth(geometry: Geometry, cell_size: float, body_fraction: float = BOD
     # every blocked move of a free cell, and where the body first touches geometry on it
     felt = np.zeros((rows, cols), dtype=np.uint8)
     travel: dict[tuple[Cell, int], float] = {}
+    proofs: set[tuple[Cell, int]] = set()
     pad = np.ones((rows + 2, cols + 2), dtype=bool)
     pad[1:-1, 1:-1] = blocked
     moves = []
@@ -206,11 +211,48 @@ def robot_truth(geometry: Geometry, cell_size: float, body_fraction: float = BOD
             hi = np.where(touch, mid, hi)
             lo = np.where(touch, lo, mid)
         bump = BUMPER_TRAVEL * s
-        for r, c, d, t in zip(mr.tolist(), mc.tolist(), md.tolist(), hi.tolist(), strict=True):
+        px, py = _contact_points(prims, ox + ux * hi, oy + uy * hi)
+        # the contact point lies inside the body's disc at the destination: the destination is blocked,
+        # and a robot that bumps there knows it (where on its bumper, how far it drove); clearly inside
+        # only (numbers at the border count as outside: the cell stays a suspect)
+        inside = np.hypot(px - (ox + ux * s), py - (oy + uy * s)) <= reach - PROOF_MARGIN * s
+        for r, c, d, t, k in zip(mr.tolist(), mc.tolist(), md.tolist(), hi.tolist(), inside.tolist(), strict=True):
             travel[((r, c), d)] = t
             if t <= bump:
                 felt[r, c] |= 1 << d
-    return blocked, edges, felt, travel
+            elif k:
+                dr, dc = STEPS[d]
+                if not (0 <= r + dr < rows and 0 <= c + dc < cols) or blocked[r + dr, c + dc]:
+                    proofs.add(((r, c), d))
+    return blocked, edges, felt, travel, frozenset(proofs)
+
+
+PROOF_MARGIN = 1e-3  # in cells: a contact point this far inside the destination's disc proves it blocked
+
+
+def _contact_points(prims: np.ndarray, bx: np.ndarray, by: np.ndarray, chunk: int = 2048):
+    """For bodies centred at ``(bx, by)`` (each touching the geometry), the point of the geometry nearest
+    to each centre: where the bumper is pressed."""
+    px, py = np.empty(bx.shape), np.empty(by.shape)
+    ax, ay, ex, ey, rad = (prims[:, i][None, :] for i in range(5))
+    dx, dy = ex - ax, ey - ay
+    den = dx * dx + dy * dy
+    for i in range(0, bx.size, chunk):
+        j = slice(i, i + chunk)
+        cx, cy = bx[j, None], by[j, None]
+        with np.errstate(invalid="ignore", divide="ignore"):
+            t = np.where(den > 0, ((cx - ax) * dx + (cy - ay) * dy) / np.where(den > 0, den, 1.0), 0.0)
+        t = np.clip(t, 0.0, 1.0)
+        qx, qy = ax + t * dx, ay + t * dy
+        dist = np.hypot(cx - qx, cy - qy)
+        k = np.argmin(dist - rad, axis=1)
+        rows_ = np.arange(k.size)
+        qx, qy, dk, rk = qx[rows_, k], qy[rows_, k], dist[rows_, k], rad[0, k]
+        with np.errstate(invalid="ignore", divide="ignore"):
+            f = np.where(dk > 0, rk / np.where(dk > 0, dk, 1.0), 0.0)
+        px[j] = qx + (cx[:, 0] - qx) * f
+        py[j] = qy + (cy[:, 0] - qy) * f
+    return px, py
 
 
 def rasterise(geometry: Geometry, cell_size: float) -> tuple[np.ndarray, frozenset[tuple[Cell, Cell]]]:
@@ -231,7 +273,7 @@ def build_plan(geometry: Geometry, cell_size: float, starts_world: dict[str, Poi
     if rows * cols > MAX_CELLS:
         raise MapError(source, f"floor {geometry.width:g} x {geometry.height:g} at cell size {cell_size:g} "
                        f"is more than {MAX_CELLS} cells; use a larger robot diameter")
-    blocked, edges, felt, travel = robot_truth(geometry, cell_size)
+    blocked, edges, felt, travel, proofs = robot_truth(geometry, cell_size)
     if blocked.all():
         raise MapError(source, "map has no free cell at this robot diameter")
     starts: dict[str, Cell] = {}
@@ -246,7 +288,8 @@ def build_plan(geometry: Geometry, cell_size: float, starts_world: dict[str, Poi
             raise MapError(source, f"starts {other} and {rid} are in the same cell {list(cell)}")
         starts[rid] = cell
     return FloorPlan(name=name, blocked=blocked, cell_size=float(cell_size), starts=dict(sorted(starts.items())),
-                     edge_blocked=edges, geometry=geometry, source=source, felt=felt, bump_travel=travel)
+                     edge_blocked=edges, geometry=geometry, source=source, felt=felt, bump_travel=travel,
+                     bump_proofs=proofs)
 
 
 # ---- JSON ----------------------------------------------------------------------------------------

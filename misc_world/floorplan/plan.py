@@ -68,7 +68,9 @@ class FloorPlan:
     body swept from centre to centre touches none (so a move is possible both ways or neither).
     ``felt[r, c]`` has bit ``d`` (N, E, S, W) set where a robot at rest on the cell feels fixed geometry
     in direction ``d`` (it would touch it within ``BUMPER_TRAVEL`` of a cell); a blocked move it does not
-    feel is found by driving into it: a bump at ``bump_travel[(cell, d)]`` (world units) and a return.
+    feel is found by driving into it: a bump at ``bump_travel[(cell, d)]`` (world units) and a return;
+    ``bump_proofs`` holds the bumps whose point of contact lies inside the body's disc at the destination
+    (that cell is blocked, and the robot knows it from where its bumper was pressed).
     ``felt`` is None where every blocked move is felt (ASCII and ROS maps: the walls are cell borders).
     """
 
@@ -81,6 +83,7 @@ class FloorPlan:
     source: str = ""
     felt: np.ndarray | None = None
     bump_travel: dict[tuple[Cell, int], float] = field(default_factory=dict)
+    bump_proofs: frozenset[tuple[Cell, int]] = frozenset()
 
     @property
     def rows(self) -> int:
