@@ -172,6 +172,8 @@ class Planner:
         # (cell, side): a cell this robot marked OBSTACLE by a bump although a covered neighbour ``side``
         # had never tried it (it was open then): it is tried from there before this robot ends
         self.suspects: list[tuple[Cell, Cell]] = []
+        # cells this robot's bumper proved blocked (Observation.bump_proof), flat indices: never tried again
+        self.proven: set[int] = set()
         self._failed_at: dict[str, int] = {}  # tick at which a robot was first seen failed
         self.avoid: dict[Cell, int] = {}  # cells a robot held too long -> tick until which to avoid
         self.intent: Cell | None = None  # the cell a turn was for
@@ -301,6 +303,7 @@ class Planner:
         self.blocked_edges.add((j, i))
         if proof:
             # the bumper was pressed inside the cell's disc: the cell is blocked, nothing to try again
+            self.proven.add(j)
             if self.suspects:
                 self.suspects = [(a, m) for a, m in self.suspects if a != n]
         elif bumped and ctx.val(n) < OBSTACLE:
@@ -383,7 +386,7 @@ class Planner:
     def _reopened(self, ctx: _Ctx) -> Cell | None:
         """A neighbour the shared map says is OBSTACLE although this robot feels no wall towards it
         and never bumped into it from here: the mark came from another side (a thin wall on that
-        border, or a robot taken for a wall)."""
+        border, or a robot taken for a wall).  Never a cell this robot's bumper proved blocked."""
         cell, cols, rows = self.cell, self.cols, self.rows
         i = cell[0] * cols + cell[1]
         r0, c0 = cell
@@ -403,7 +406,7 @@ class Planner:
             if v != OBSTACLE:
                 continue
             n = (r, c)
-            if (n not in ctx.walls and n not in ctx.permanent
+            if (n not in ctx.walls and n not in ctx.permanent and j not in self.proven
                     and not ctx.is_robot(n) and not ctx.is_maybe(n)
                     and (i, j) not in self.blocked_edges):
                 return n

@@ -94,3 +94,24 @@ def _bumped_planner(proof: bool) -> Planner:
 def test_a_proven_bump_leaves_no_cell_to_try_again():
     assert _bumped_planner(proof=False).suspects == [((1, 2), (1, 1))]
     assert _bumped_planner(proof=True).suspects == []
+
+
+def test_a_cell_proven_blocked_is_not_tried_again_from_another_side():
+    # robot 1 proved (1, 2) blocked from below; later, beside it on (1, 1) facing it, it feels nothing
+    # at rest (the wall is not on the border): a cell marked OBSTACLE from another side would be tried
+    # again (a thin wall, a robot taken for a wall), a proven one is not
+    def second_step(proof: bool) -> Action:
+        grid = Grid(5, 5)
+        for i in range(25):
+            grid.data[i] = COVERED
+        grid.data[1 * 5 + 2] = UNKNOWN
+        grid.data[0 * 5 + 2] = UNKNOWN  # work beyond it, so the robot goes on
+        p = Planner("1", 5, 5, start=(2, 2))
+        d = p.step(Observation("1", 1, (2, 2), N, frozenset(), True, proof), grid, {})
+        grid.apply(d.writes)
+        assert grid.get(1, 2) == OBSTACLE and not p.ended
+        d = p.step(Observation("1", 2, (1, 1), E, frozenset(), False), grid, {})
+        return d.action
+
+    assert second_step(proof=False) == Action.FORWARD  # tries it: the mark may be wrong
+    assert second_step(proof=True) != Action.FORWARD
