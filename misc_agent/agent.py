@@ -44,7 +44,7 @@ import uuid
 import zenoh
 
 from misc_agent.planner import Planner
-from misc_mapstore.lifeline import follow_parent
+from misc_mapstore.lifeline import follow_parent, stop_on_signals
 from misc_mapstore.protocol import codec as wire
 from misc_mapstore.protocol.cells import Cell, parse_cell, robot_order
 from misc_mapstore.protocol.keys import Keys, valid_run_id
@@ -591,7 +591,7 @@ def main(argv: list[str] | None = None) -> int:
         return EXIT_BAD_ARGS
     viewer = AgentRerun(args) if has_viewer_options(args) else None
     stop = threading.Event()
-    old = {s: signal.signal(s, lambda *_: stop.set()) for s in (signal.SIGINT, signal.SIGTERM)}
+    old = stop_on_signals(stop)
     try:  # the router may not be up yet
         session = open_retry(conf, args.spawn_timeout, stop=stop.is_set)
     except RuntimeError as e:

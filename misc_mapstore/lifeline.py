@@ -70,3 +70,19 @@ def parent_gone(parent: int) -> bool:
     """True when this process was tied to launcher ``parent`` and has been handed to another parent
     (the launcher died: a check beside the parent-death signal)."""
     return bool(parent) and os.getppid() != parent
+
+
+def stop_on_signals(stop: threading.Event, signals: tuple[int, ...] = (signal.SIGINT, signal.SIGTERM)) -> dict:
+    """Set ``stop`` on these signals; returns the handlers replaced (to put back with ``signal.signal``).
+
+    A Python signal handler runs in the main thread between any two bytecodes, also while that thread
+    holds ``stop``'s own lock (inside ``stop.wait`` or ``stop.set``, or a first handler's ``stop.set``
+    when a second signal comes): setting the Event there waits forever for that lock (seen: an agent
+    left behind after SIGKILL of misc-sim, four nested handlers in ``Event.set``).  The handler only
+    starts a thread that sets it; the interrupted frame goes on and releases the lock."""
+
+    def handler(signum, frame) -> None:  # noqa: ARG001
+        if not stop.is_set():  # reads a flag, takes no lock
+            threading.Thread(target=stop.set, name="misc-signal", daemon=True).start()
+
+    return {s: signal.signal(s, handler) for s in signals}

@@ -24,7 +24,6 @@ import argparse
 import contextlib
 import json
 import os
-import signal
 import sys
 import threading
 import time
@@ -33,7 +32,7 @@ from dataclasses import asdict, dataclass, field
 
 import zenoh
 
-from misc_mapstore.lifeline import follow_parent, parent_gone
+from misc_mapstore.lifeline import follow_parent, parent_gone, stop_on_signals
 from misc_mapstore.protocol import codec as wire
 from misc_mapstore.protocol import jsonview
 from misc_mapstore.protocol.keys import Keys, valid_run_id
@@ -522,8 +521,7 @@ def main(argv: list[str] | None = None, *, map_shape: MapShape | None = None) ->
     args.listen = listen
 
     stop = threading.Event()
-    for sig in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(sig, lambda *_: stop.set())
+    stop_on_signals(stop)
 
     try:
         store = MapStore(

@@ -45,6 +45,7 @@ from pathlib import Path
 
 from rich.table import Table
 
+from misc_mapstore.lifeline import stop_on_signals
 from misc_world.bench.common import (
     BenchError,
     Parser,
@@ -472,8 +473,7 @@ def sim_run(map_spec: str, robots: int, *, engine: str = "distributed", world_en
 
 def _until_term(limit: float) -> threading.Event:
     stop = threading.Event()
-    for s in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(s, lambda *_: stop.set())
+    stop_on_signals(stop)
     threading.Timer(limit, stop.set).start()  # bounded: never outlives the benchmark for long
     return stop
 

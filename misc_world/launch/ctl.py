@@ -25,7 +25,6 @@ from __future__ import annotations
 import argparse
 import json
 import queue
-import signal
 import subprocess
 import sys
 import threading
@@ -34,6 +33,7 @@ import time
 import msgpack
 import zenoh
 
+from misc_mapstore.lifeline import stop_on_signals
 from misc_mapstore.protocol import codec as wire
 from misc_mapstore.protocol import jsonview
 from misc_mapstore.protocol.cells import parse_cell
@@ -109,8 +109,7 @@ def watch_line(key: str, payload: bytes, encoding: str | None) -> str:
 def watch(session: zenoh.Session, keyexpr: str, count: int, seconds: float) -> int:
     inbox: queue.Queue = queue.Queue()
     stop = threading.Event()
-    for sig in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(sig, lambda *_: stop.set())
+    stop_on_signals(stop)
     sub = session.declare_subscriber(
         keyexpr, lambda s: inbox.put((str(s.key_expr), s.payload.to_bytes(), str(s.encoding))))
     print(f"misc-ctl: watching {keyexpr}", file=sys.stderr, flush=True)

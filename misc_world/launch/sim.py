@@ -37,7 +37,7 @@ import threading
 import time
 from pathlib import Path
 
-from misc_mapstore.lifeline import child_env
+from misc_mapstore.lifeline import child_env, stop_on_signals
 from misc_mapstore.protocol import codec as wire
 from misc_mapstore.protocol.keys import Keys, valid_run_id
 from misc_world.core.spec import RunSpec, SpecError, run_spec
@@ -205,7 +205,7 @@ def run_distributed(args, spec: RunSpec) -> int:
     log_dir.mkdir(parents=True, exist_ok=True)
     procs = Processes(log_dir)
     stop = threading.Event()
-    old = {s: signal.signal(s, lambda *_: stop.set()) for s in (signal.SIGINT, signal.SIGTERM)}
+    old = stop_on_signals(stop)
     session = None
     report = None
     failed_child = False

@@ -9,6 +9,7 @@ import logging
 import signal
 import sys
 
+from misc_mapstore.lifeline import stop_on_signals
 from misc_mapstore.protocol import codec as wire
 from misc_mapstore.protocol.keys import Keys
 from misc_mapstore.viz.options import has_viewer_options
@@ -65,16 +66,13 @@ def run_main(args: argparse.Namespace) -> int:
         view = WorldRerun(args, session, keys, plan, opts.run)
     node = WorldNode(session, plan, core, opts, on_tick=view)
 
-    def _stop(signum, frame):  # noqa: ARG001
-        node.stop_event.set()
-
     other = node.other_world()
     if other is not None:
         print(f"misc-world: run {opts.run} already has a world (liveliness token {other} is up); not starting "
               "a second one", file=sys.stderr)
         session.close()
         return 2
-    old = {s: signal.signal(s, _stop) for s in (signal.SIGINT, signal.SIGTERM)}
+    old = stop_on_signals(node.stop_event)
     try:
         node.declare()
         rep = node.run()

@@ -29,6 +29,7 @@ import time
 from collections.abc import Sequence
 
 from misc_mapstore.cli_args import nonneg_float, positive_float
+from misc_mapstore.lifeline import stop_on_signals
 
 log = logging.getLogger("misc-ros2")
 
@@ -282,7 +283,7 @@ def run(args: argparse.Namespace) -> int:
     ros = Ros(args.ros_distro)
     topics = Topics(args.ros_namespace)
     stop = threading.Event()
-    old = {s: signal.signal(s, lambda *_: stop.set()) for s in (signal.SIGINT, signal.SIGTERM)}
+    old = stop_on_signals(stop)
     try:
         session = _open_session(args)
     except Exception as e:  # noqa: BLE001
