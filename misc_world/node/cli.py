@@ -45,7 +45,8 @@ def show_text(spec: str, robot_diameter: float | None = None, robots: int | None
     if plan.felt is not None:
         felt = sum(bin(int(b)).count("1") for b in plan.felt[~plan.blocked].tolist())
         lines.append(f"blocked moves: {len(plan.bump_travel)} ({felt} felt at rest, "
-                     f"{len(plan.bump_travel) - felt} found by a bump)")
+                     f"{len(plan.bump_travel) - felt} found by a bump, {len(plan.bump_proofs)} of them proving "
+                     "the cell blocked)")
     lines.append("starts:     " + ", ".join(f"{k}={r},{c}" for k, (r, c) in starts.items())
                  + "  (row,col, 0-based)")
     return "\n".join(lines)
