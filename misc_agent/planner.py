@@ -20,7 +20,9 @@ How it reads the paper (sections 2-4) on the shared lattice UNKNOWN < PLANNED < 
   for the robot behind.  Round an unknown obstacle the same rule is the right-hand detour: the bumped
   cell becomes OBSTACLE and the robot walks round it until a PLANNED cell is in front again.  One
   exception to the order: a one-cell pocket beside the robot (open, no other way in) is taken first,
-  one step in and one back, rather than left for a trip later (``pocket_first``).
+  one step in and one back, rather than left for a trip later (``pocket_first``); so is a PLANNED cell
+  two steps away behind a covered neighbour that no ring will pass (every other neighbour done, one of
+  them proved blocked by this robot's bumper: planned beside a wall found by bumping), ``leftover_first``.
 - GATE cells (Definition 1, as it works on real maps): a cell about to be entered whose uncovered
   neighbourhood falls apart into two or more pieces when it is covered is a pinch, a one-cell-wide
   planned strip at an entrance.  The robot pushes it on its own GATE stack, finishes the side it is
@@ -137,6 +139,7 @@ class Planner:
         yield_goals: bool = True,
         gate_shortcut: bool = True,
         pocket_first: bool = True,
+        leftover_first: bool = True,
     ) -> None:
         if policy not in POLICIES:
             raise ValueError(f"unknown policy {policy!r} (one of {', '.join(POLICIES)})")
@@ -158,6 +161,7 @@ class Planner:
         self.yield_goals = yield_goals
         self.gate_shortcut = gate_shortcut
         self.pocket_first = pocket_first
+        self.leftover_first = leftover_first
         self.phase: str = _BOUNDARY
         self.cell: Cell = start
         self.heading = 0
@@ -246,6 +250,7 @@ class Planner:
             walls.add(n)
             if ctx.in_bounds(n) and not ctx.is_robot(n):
                 self._wall_towards(ctx, n)
+                ctx.fixed_walls.add(n)
         if obs.bumped:
             # a front bump: a wall, unless a robot is (or may be) in that cell
             n = step(cell, h)
@@ -263,6 +268,7 @@ class Planner:
                 ctx.add_robot_cell(body)
             if ctx.in_bounds(n) and not ctx.is_robot(n) and not ctx.is_maybe(n):
                 walls.add(n)
+                ctx.fixed_walls.add(n)
                 self._wall_towards(ctx, n, bumped=True, proof=obs.bump_proof)
         ctx.walls = walls
         rows = self.rows
@@ -350,6 +356,13 @@ class Planner:
                 first = reopened
             elif opens:
                 first = opens[0]
+                if self.leftover_first:
+                    near = self._leftover_near(ctx, opens)
+                    if near is not None:
+                        self._start_route(near, "planned")
+                        res = self._follow_route(ctx, events)
+                        if res is not None:
+                            return res
                 if self.pocket_first and len(opens) > 1:
                     # a one-cell pocket beside the robot (open, with no other way in) would be left
                     # for a trip later: take it now, one step in and one back
@@ -581,6 +594,39 @@ class Planner:
                 return path, "frontier" if unknown else "planned"
         return None
 
+    def _leftover_near(self, ctx: _Ctx, opens: list[Cell]) -> list[Cell] | None:
+        """A PLANNED cell two steps away, behind a covered neighbour, that no ring will pass: all its
+        other neighbours are done (COVERED or OBSTACLE) or off the map, one of them a cell this robot's
+        bumper proved blocked.  Such cells are planned beside walls that are found by bumping (walls off
+        the cell grid: a robot plans its neighbours before it knows they are blocked); left, each one is
+        a trip back later, now it is a step there and back.  Beside walls felt at rest it measured worse
+        (the robot often passes there again anyway), so it is not taken there."""
+        cell = self.cell
+        rows, cols = self.rows, self.cols
+        for dr, dc in _ORDER_STEPS[self.heading]:
+            m = (cell[0] + dr, cell[1] + dc)
+            if m in opens or not ctx.can_enter(m) or ctx.val(m) != COVERED or ctx.held(m):
+                continue
+            for er, ec in STEPS:
+                n = (m[0] + er, m[1] + ec)
+                if n == cell or not (0 <= n[0] < rows and 0 <= n[1] < cols):
+                    continue
+                if ctx.val(n) != PLANNED or not ctx.is_open(n) or ctx.held(n):
+                    continue
+                if (m[0] * cols + m[1], n[0] * cols + n[1]) in self.blocked_edges:
+                    continue
+                alone, bumped = True, False
+                for fr, fc in STEPS:
+                    o = (n[0] + fr, n[1] + fc)
+                    if o != m and 0 <= o[0] < rows and 0 <= o[1] < cols:
+                        if ctx.val(o) < OBSTACLE:
+                            alone = False
+                            break
+                        bumped = bumped or (o[0] * cols + o[1]) in self.proven
+                if alone and bumped:
+                    return [m, n]
+        return None
+
     def _verify_route(self, ctx: _Ctx) -> tuple[list[Cell], str] | None:
         """The way to the nearest covered side of a cell this robot marked OBSTACLE by a bump that was
         never tried from there; on arrival ``_reopened`` tries it (it is entered, or bumped into).
@@ -809,7 +855,7 @@ class _Ctx:
     (``robot_cells``, ``maybe_cells``, ``claims``, ``active_pos``, ``goals``, ``starts``) are built
     from it on first use, and the hot path asks ``is_robot`` / ``is_maybe`` / ``held`` instead."""
 
-    __slots__ = ("p", "grid", "data", "cols", "rows", "pending", "writes", "walls", "_xrobot", "_xmaybe",
+    __slots__ = ("p", "grid", "data", "cols", "rows", "pending", "writes", "walls", "fixed_walls", "_xrobot", "_xmaybe",
                  "permanent", "others", "unsure", "_work", "_ix", "_me", "_heading", "_rc", "_mc", "_claims",
                  "_active", "_goals", "_starts", "_goal_of", "_merged")
 
@@ -822,6 +868,10 @@ class _Ctx:
         self.pending: dict[int, int] = {}
         self.writes: list[CellWrite] = []
         self.walls: set[Cell] = set()
+        # of ``walls``, the ones felt or bumped into as fixed geometry: the move there is blocked
+        # (``blocked_edges``), the cell may still be reached from another side (a thin wall on the border,
+        # geometry between the two cells), so searches keep it
+        self.fixed_walls: set[Cell] = set()
         self._xrobot: set[Cell] = set()  # failed robots' bodies (and cells they may be in), robots felt
         self._xmaybe: set[Cell] = set()
         self.permanent: set[Cell] = set()  # failed or ended robots' bodies
@@ -1077,7 +1127,9 @@ class _Ctx:
 
     def _blocked(self, avoid_robots: bool) -> set[int]:
         cols = self.cols
-        cells = self.permanent | self.walls
+        # a wall felt from here blocks the move there, not the cell: the searches read that from the
+        # edges; a cell that only this robot felt a thin wall towards stays reachable from its other sides
+        cells = self.permanent | (self.walls - self.fixed_walls if self.fixed_walls else self.walls)
         if avoid_robots:
             cells = cells | self.robot_cells
         if self.p.avoid:
@@ -1233,7 +1285,7 @@ class _Ctx:
             flat_mask = mask.reshape(-1)
             for i, v in self.pending.items():
                 flat_mask[i] = (v == PLANNED) if kind == "planned" else False
-        for c in self.robot_cells | self.permanent | self.walls:
+        for c in self.robot_cells | self.permanent | (self.walls - self.fixed_walls):
             if self.in_bounds(c):
                 mask[c] = False
         idx = np.flatnonzero(mask)

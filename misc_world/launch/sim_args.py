@@ -54,7 +54,7 @@ def build_parser() -> argparse.ArgumentParser:
         description="Run a whole MISC coverage system on this machine: store, world and one process per robot "
         "(default), or the in-process grid engine (--engine grid).",
     )
-    p.add_argument("--map", required=True, help="map: a built-in name (paper, ...), an ASCII .txt or a ROS .yaml")
+    p.add_argument("--map", required=True, help="map: a built-in name (paper, gates, ...; misc-world maps lists them), an ASCII .txt, a ROS .yaml or a geometric .json (README \"Maps\")")
     p.add_argument("--robots", type=int, default=3, help="number of robots at the start (default 3)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--start", action="append", default=[], metavar="ID=ROW,COL",

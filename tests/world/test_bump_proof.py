@@ -11,7 +11,7 @@ import pytest
 
 from misc_agent.planner import Planner
 from misc_mapstore.protocol.cells import STEPS
-from misc_mapstore.protocol.lattice import COVERED, OBSTACLE, UNKNOWN, Grid
+from misc_mapstore.protocol.lattice import COVERED, OBSTACLE, PLANNED, UNKNOWN, Grid
 from misc_mapstore.protocol.messages import Action, Observation
 from misc_world.engines.grid import GridWorld
 from misc_world.engines.physics import PhysicsWorld
@@ -115,3 +115,49 @@ def test_a_cell_proven_blocked_is_not_tried_again_from_another_side():
 
     assert second_step(proof=False) == Action.FORWARD  # tries it: the mark may be wrong
     assert second_step(proof=True) != Action.FORWARD
+
+
+def test_a_planned_cell_left_beside_a_bumped_wall_is_taken_while_the_robot_is_near():
+    # robot 1 on (2, 2) heading west, open cells ahead; (1, 3) was planned beside the wall it proved at
+    # (0, 3), and every other neighbour of it is done: no ring will pass it, so it is taken now, through
+    # a covered neighbour of both, rather than by a trip back later
+    def decide(leftover_first: bool):
+        grid = Grid(4, 6)
+        for i in range(24):
+            grid.data[i] = COVERED
+        for c in range(6):
+            grid.data[0 * 6 + c] = OBSTACLE
+        grid.data[1 * 6 + 4] = OBSTACLE
+        grid.data[1 * 6 + 3] = PLANNED
+        for c in (0, 1):
+            grid.data[2 * 6 + c] = PLANNED  # work ahead of the robot
+        p = Planner("1", 4, 6, start=(2, 2), leftover_first=leftover_first)
+        p.proven.add(0 * 6 + 3)  # it bumped into (0, 3) from (1, 3)'s side: proved blocked
+        p.phase = "online"
+        d = p.step(Observation("1", 5, (2, 2), W, frozenset(), False), grid, {})
+        return d, p
+
+    d, p = decide(True)
+    assert p.route_goal == (1, 3) and d.target in ((1, 2), (2, 3))  # through a covered neighbour of it
+    d, p = decide(False)
+    assert p.route_goal != (1, 3) and d.action == Action.FORWARD  # on to the work ahead
+
+
+def test_a_covered_cell_bumped_into_across_a_thin_wall_stays_reachable_from_its_other_side():
+    # robot 1 on (1, 0) bumps east into (1, 1), which it covered earlier from above: geometry stands
+    # between the two cells (no proof).  The work left, (1, 2), lies behind (1, 1); the way there goes
+    # round by (0, 0), (0, 1).  The bump blocks the move, not the cell: the robot must not end (it did:
+    # the bumped cell was left out of the searches, as if blocked, and the run ended 11 cells short on
+    # random geometric plan 76 with two robots killed)
+    grid = Grid(3, 3)
+    for i in range(9):
+        grid.data[i] = OBSTACLE
+    for cell in ((0, 0), (0, 1), (1, 0), (1, 1)):
+        grid.data[cell[0] * 3 + cell[1]] = COVERED
+    grid.data[1 * 3 + 2] = PLANNED
+    p = Planner("1", 3, 3, start=(1, 0))
+    p.phase = "online"
+    # it feels the wall on its right (south) and the map's edge behind it (west) at rest
+    d = p.step(Observation("1", 9, (1, 0), E, frozenset({"right", "back"}), True, False), grid, {})
+    assert d.action != Action.STOP and not p.ended
+    assert p.route_goal == (1, 2) and p.route[:2] == [(0, 0), (0, 1)]

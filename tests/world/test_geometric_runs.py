@@ -85,3 +85,14 @@ def test_a_free_cell_found_blocked_by_a_bump_is_tried_from_its_other_sides(seed,
                     max_ticks=40 * plan.rows * plan.cols)
     report = assert_same_run(cfg)  # complete on both engines, the same paths
     assert report["covered_cells"] == report["coverable_cells"]
+
+
+def test_a_bumped_cell_across_a_thin_wall_does_not_cut_the_map_in_two():
+    # random geometric plan 76, robots 1 and 2 killed early: robot 3 bumped into a covered cell across a
+    # thin wall (the only way to 11 cells beyond it), took the cell for blocked in its searches and ended
+    # 11 cells short (found by the stress run of seeds 0-400, K = 1, 2, 3, 5 with kills)
+    plan = random_geometric(76)
+    cfg = RunConfig(plan=plan, starts=resolve_starts(plan, 3, {}), map_name=plan.name,
+                    kills=[Kill("1", 31), Kill("2", 14)], max_ticks=40 * plan.rows * plan.cols)
+    report = assert_same_run(cfg)
+    assert report["covered_cells"] == report["coverable_cells"]
