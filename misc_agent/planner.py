@@ -356,7 +356,7 @@ class Planner:
                 first = reopened
             elif opens:
                 first = opens[0]
-                if self.leftover_first:
+                if self.leftover_first and self.proven:  # (only beside walls this robot proved by bumping)
                     near = self._leftover_near(ctx, opens)
                     if near is not None:
                         self._start_route(near, "planned")

@@ -147,6 +147,8 @@ def build_parser() -> argparse.ArgumentParser:
                      help="seconds the report stays queryable after the run")
     run.add_argument("--rejoin-grace", type=nonneg_float, default=0.0, metavar="S",
                      help="seconds a lost robot's body and slot wait for it to rejoin (default 0: lost is final)")
+    run.add_argument("--connect-timeout", type=positive_float, default=20.0, metavar="S",
+                     help="seconds to keep trying to reach the router before giving up (default 20)")
     run.add_argument("--log-level", default="INFO", metavar="LEVEL")
     # --mcap FILE and --ros-*: a misc-ros2 recorder beside the world (misc_world.ros2.launch)
     from misc_world.ros2.launch import add_launch_args

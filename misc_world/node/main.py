@@ -55,7 +55,7 @@ def run_main(args: argparse.Namespace) -> int:
                            policy=opts.policy)
     core = WorldCore(plan, engine, recorder)
     try:
-        session = open_retry(conf, 20.0)
+        session = open_retry(conf, args.connect_timeout)
     except RuntimeError as e:  # nothing to connect to: one line, no traceback (as misc-agent)
         print(f"misc-world: {e}", file=sys.stderr)
         return 1

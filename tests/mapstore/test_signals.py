@@ -31,7 +31,7 @@ stop = threading.Event()
 handler = signal.getsignal(signal.SIGTERM)
 with stop._cond:
     handler(signal.SIGTERM, None)
-print("stopped" if stop.wait(2) else "not stopped", flush=True)
+print("stopped" if stop.wait(1) else "not stopped", flush=True)
 """
 NEW = "lifeline.stop_on_signals(stop)"
 OLD = "signal.signal(signal.SIGTERM, lambda *_: stop.set())"
@@ -41,7 +41,7 @@ def _inside_the_lock(install: str) -> str:
     proc = subprocess.Popen([sys.executable, "-c", PROGRAM.format(install=install)], stdout=subprocess.PIPE,
                             text=True, cwd=ROOT)
     try:
-        out, _ = proc.communicate(timeout=4)  # the old handler hangs for good: 4 s tell
+        out, _ = proc.communicate(timeout=2.5)  # the old handler hangs for good: 2.5 s tell
         return out.strip()
     except subprocess.TimeoutExpired:
         return "hung"

@@ -39,7 +39,9 @@ def test_pingpong_and_fanout_through_a_router(tmp_path: Path):
 @pytest.mark.timeout(240)
 def test_quick_run_prints_the_ratio_and_latency_rows(tmp_path: Path, capsys):
     out_json = tmp_path / "bench.json"
-    rc = bench_main(["distributed", "--quick", "--pings", "40", "--json", str(out_json), "--keep",
+    # a small map for the ratio and latency runs (the benchmark's default is the paper plan): the test
+    # checks that every figure is measured and named, not the figures
+    rc = bench_main(["distributed", "--quick", "--pings", "40", "--map", "tee1", "--json", str(out_json), "--keep",
                      str(tmp_path / "work")])
     text = capsys.readouterr().out
     assert rc == 0, text

@@ -27,7 +27,7 @@ def test_exit_status_survives_a_lost_forkserver_relay(tmp_path):
 
     # the relay lost: the forkserver dies before the child ends, the pipe closes without a status
     log = tmp_path / "late.log"
-    q = c.Process(target=_bad_agent, args=(str(log), 3.0))
+    q = c.Process(target=_bad_agent, args=(str(log), 1.5))
     q.start()
     os.kill(mpfs._forkserver._forkserver_pid, signal.SIGKILL)
     q.join(30)

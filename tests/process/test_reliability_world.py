@@ -64,10 +64,11 @@ def test_busy_listen_port_stops_misc_sim_with_one_line(procs, tmp_path):
 
 
 def test_misc_world_with_no_router_to_reach_says_so_in_one_line():
-    """``misc-world run --connect`` to an endpoint nobody listens on: after its 20 s of retries, one line
-    and status 1 (it was a traceback, found by the session-3 re-check of issue 11)."""
+    """``misc-world run --connect`` to an endpoint nobody listens on: after its retries (20 s by default,
+    ``--connect-timeout``), one line and status 1 (it was a traceback, found by the session-3 re-check of
+    issue 11)."""
     r = run([BIN / "misc-world", "run", "--map", "gates", "--robots", "1", "--connect",
-             f"tcp/127.0.0.1:{free_port()}"], timeout=90)
+             f"tcp/127.0.0.1:{free_port()}", "--connect-timeout", "2"], timeout=90)
     assert r.returncode == 1 and "Traceback" not in r.stderr, r.stderr
     lines = r.stderr.strip().splitlines()
     assert len(lines) == 1 and lines[0].startswith("misc-world: cannot open zenoh session"), r.stderr
@@ -132,10 +133,11 @@ def test_realtime_world_gives_bodies_only_to_token_holders_that_act(procs, tmp_p
     ep = f"tcp/127.0.0.1:{free_port()}"
     run_id = "ph"
     keys = Keys(run_id)
-    procs.start("store", [str(BIN / "misc-mapstore"), "--listen", ep, "--run", run_id, "--map", "gates"])
+    # pillars: one robot needs about 400 ticks (20 s at rtf 10), time enough for the checks below
+    procs.start("store", [str(BIN / "misc-mapstore"), "--listen", ep, "--run", run_id, "--map", "pillars"])
     wait_until(lambda: "ready" in procs.log("store"), 60, what="the store")
     rep = tmp_path / "r.json"
-    world = procs.start("world", [str(BIN / "misc-world"), "run", "--map", "gates", "--robots", "1", "--connect", ep,
+    world = procs.start("world", [str(BIN / "misc-world"), "run", "--map", "pillars", "--robots", "1", "--connect", ep,
                                   "--run", run_id, "--clock", "realtime", "--rtf", "10", "--deadline", "1",
                                   "--engine", "grid", "--report", str(rep), "--linger", "0"])
     procs.start("agent-1", [str(BIN / "misc-agent"), "--connect", ep, "--run", run_id, "--robot", "1"])
@@ -158,7 +160,7 @@ def test_realtime_world_gives_bodies_only_to_token_holders_that_act(procs, tmp_p
                  if r.ok is not None]
         assert plain and plain[0]["ok"] is False and plain[0]["robot"] == "9", plain
         # item 8: a second world on this run
-        r = run([BIN / "misc-world", "run", "--map", "gates", "--connect", ep, "--run", run_id, "--robots", "1"])
+        r = run([BIN / "misc-world", "run", "--map", "pillars", "--connect", ep, "--run", run_id, "--robots", "1"])
         assert r.returncode == 2 and "already has a world" in r.stderr and keys.world_token in r.stderr, r.stderr
         # item 7 (world side): robot 1 drives its body; a second spawn for it is refused
         wait_until(lambda: "robot 1" in procs.log("agent-1") and "planning" in procs.log("agent-1")
