@@ -50,19 +50,9 @@ def exit_status(p, log: str, wait: float = 30.0) -> int | None:
         said = re.findall(r"^\[forkcli\] \S+ exit (-?\d+)$", text, flags=re.M)
         if said:
             return int(said[-1])
-        if time.monotonic() > end or not _alive(p.pid):
+        if time.monotonic() > end or not os.path.exists(f"/proc/{p.pid}"):  # (Linux, as the tests)
             return rc
         time.sleep(0.05)
-
-
-def _alive(pid: int) -> bool:
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    except PermissionError:
-        return True
-    return True
 
 
 def programs() -> list[str]:
