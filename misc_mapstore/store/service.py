@@ -32,6 +32,7 @@ from dataclasses import asdict, dataclass, field
 
 import zenoh
 
+from misc_mapstore.cli_args import nonneg_float
 from misc_mapstore.lifeline import follow_parent, parent_gone, stop_on_signals
 from misc_mapstore.protocol import codec as wire
 from misc_mapstore.protocol import jsonview
@@ -389,6 +390,9 @@ def grid_shape(args: argparse.Namespace, map_shape: MapShape | None) -> GridShap
     raise SystemExit("misc-mapstore: give the grid size with --rows R --cols C, or --map MAP")
 
 
+CLASH_WAIT_S = 12.0  # another store's token: wait this long for it to go (a killed store's, until its lease)
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="misc-mapstore", description="The shared-map store of a MISC run.")
     p.add_argument("--run", default="misc", help="run id: keys live under misc/RUN/ (default misc)")
@@ -405,6 +409,10 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--fsync-interval", type=float, default=0.02, help="seconds between batched fsyncs")
     p.add_argument("--compact-interval", type=float, default=30.0, help="seconds between compactions")
+    p.add_argument("--clash-wait", type=nonneg_float, default=CLASH_WAIT_S, metavar="S",
+                   help="another store's liveliness token on this run: seconds to wait for it to go (a store "
+                        "killed a moment ago keeps it until its lease ends) before exiting with status 2 "
+                        f"(default {CLASH_WAIT_S:g})")
     p.add_argument(
         "--stats", nargs="?", type=float, const=5.0, default=None, metavar="SECONDS",
         help="print a stats line every SECONDS (default 5); one is always printed at exit",
@@ -475,9 +483,6 @@ class StoreViewer:
         self.update(force=True)
         if self.view is not None:
             self.view.close()
-
-
-CLASH_WAIT_S = 12.0  # another store's token: wait this long for it to go (a killed store's, until its lease)
 
 
 def _other_store(session: zenoh.Session, keys: Keys, wait: float = CLASH_WAIT_S,
@@ -552,7 +557,7 @@ def main(argv: list[str] | None = None, *, map_shape: MapShape | None = None) ->
               file=sys.stderr)
         store.close()
         return 2
-    other = _other_store(session, keys, stop=stop)
+    other = _other_store(session, keys, wait=args.clash_wait, stop=stop)
     if other is not None:
         print(f"misc-mapstore: run {args.run} already has a store (liveliness token {other} is up on this "
               f"Zenoh network); not starting a second one", file=sys.stderr)

@@ -239,7 +239,7 @@ def test_second_store_on_a_run_refuses_naming_the_first(procs, tmp_path):
                           "--listen", ep])
     ready(procs, "first")
     r = subprocess.run([str(BIN / "misc-mapstore"), "--run", RUN, "--rows", str(R), "--cols", str(C),
-                        "--connect", ep, "--listen", f"tcp/127.0.0.1:{free_port()}"],
+                        "--connect", ep, "--listen", f"tcp/127.0.0.1:{free_port()}", "--clash-wait", "2"],
                        capture_output=True, text=True, timeout=60)
     assert r.returncode == 2, r.stdout + r.stderr
     err = r.stderr.strip().splitlines()
