@@ -95,15 +95,13 @@ def test_guide_names_the_code_and_installs_uv_where_pip_is_externally_managed():
     guide_commands()
 
 
-def _have(*tools: str) -> bool:
-    return all(shutil.which(t) for t in tools)
-
-
 @pytest.mark.slow
 @pytest.mark.skipif(os.geteuid() != 0, reason="needs root (a user, mount and network namespaces)")
 def test_units_run_as_misc_with_homes_hidden_and_the_guide_works(tmp_path):
-    if not _have("unshare", "setpriv", "useradd", "ip", "openssl", "uv"):
-        pytest.skip("needs unshare, setpriv, useradd, ip, openssl and uv")  # all in the image here
+    # as root, .ci/run installs every one of them (util-linux, passwd, iproute2, openssl, uv on PATH): one
+    # missing is a broken set-up, not a reason to pass over the test
+    missing = [t for t in ("unshare", "setpriv", "useradd", "ip", "openssl", "uv") if not shutil.which(t)]
+    assert not missing, f"missing tools {missing}: .ci/run installs them (apt-get: util-linux passwd iproute2 openssl)"
     cmds = guide_commands()
     made_user = subprocess.run(["getent", "passwd", "misc"], capture_output=True).returncode != 0
     made_dirs = [d for d in ("/etc/misc", "/var/lib/misc") if not os.path.exists(d)]

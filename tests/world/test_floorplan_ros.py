@@ -14,7 +14,7 @@ from misc_world.floorplan import MapError, load
 from misc_world.floorplan.ros import occupancy_free, parse_yaml, read_pgm, resample
 
 EXPECTED = [[False, True, False, False], [False, False, False, False], [False, False, False, True]]
-TURTLEBOT = Path("/work/shared/maps/ros/turtlebot3_world.yaml")
+TURTLEBOT = Path(__file__).resolve().parents[1] / "maps" / "turtlebot3_world.yaml"  # (tests/maps/README.md)
 
 YAML = ("image: {image}\nresolution: 0.05\norigin: [-0.4, -0.3, 0.0]\nnegate: {negate}\n"
         "occupied_thresh: 0.65\nfree_thresh: 0.196\n")
@@ -88,7 +88,6 @@ def test_image_path_with_spaces_and_quotes(tmp_path):
     assert load(str(tmp_path / "m.yaml")).blocked.tolist() == [[False]]
 
 
-@pytest.mark.skipif(not TURTLEBOT.exists(), reason="shared ROS map not present")
 def test_turtlebot3_world_is_96_by_96():
     plan = load(str(TURTLEBOT))
     assert (plan.rows, plan.cols) == (96, 96)
