@@ -298,7 +298,7 @@ class Planner:
 
     def _wall_towards(self, ctx: _Ctx, n: Cell, bumped: bool = False, proof: bool = False) -> None:
         """A wall between this cell and ``n``, felt at rest or bumped into.  The edge is remembered
-        (searches do not use it) and the cell becomes OBSTACLE, except that a wall felt at rest
+        (``blocked_edges``: the searches never cross it) and the cell becomes OBSTACLE, except that a wall felt at rest
         towards a cell someone planned (from its free side) or stood on is a thin wall on the border:
         that one is kept to ourselves rather than erasing the plan.  A cell marked OBSTACLE wrongly
         (a thin wall, a robot taken for a wall) is taken back by a robot that feels no wall towards
@@ -357,7 +357,7 @@ class Planner:
             elif opens:
                 first = opens[0]
                 if self.leftover_first and self.proven:  # (only beside walls this robot proved by bumping)
-                    near = self._leftover_near(ctx, opens)
+                    near = self._leftover_near(ctx)
                     if near is not None:
                         self._start_route(near, "planned")
                         res = self._follow_route(ctx, events)
@@ -594,7 +594,7 @@ class Planner:
                 return path, "frontier" if unknown else "planned"
         return None
 
-    def _leftover_near(self, ctx: _Ctx, opens: list[Cell]) -> list[Cell] | None:
+    def _leftover_near(self, ctx: _Ctx) -> list[Cell] | None:
         """A PLANNED cell two steps away, behind a covered neighbour, that no ring will pass: all its
         other neighbours are done (COVERED or OBSTACLE) or off the map, one of them a cell this robot's
         bumper proved blocked.  Such cells are planned beside walls that are found by bumping (walls off
@@ -603,9 +603,11 @@ class Planner:
         (the robot often passes there again anyway), so it is not taken there."""
         cell = self.cell
         rows, cols = self.rows, self.cols
+        i = cell[0] * cols + cell[1]
         for dr, dc in _ORDER_STEPS[self.heading]:
             m = (cell[0] + dr, cell[1] + dc)
-            if m in opens or not ctx.can_enter(m) or ctx.val(m) != COVERED or ctx.held(m):
+            if not ctx.can_enter(m) or ctx.val(m) != COVERED or ctx.held(m) or \
+                    (i, m[0] * cols + m[1]) in self.blocked_edges:
                 continue
             for er, ec in STEPS:
                 n = (m[0] + er, m[1] + ec)
@@ -1125,11 +1127,15 @@ class _Ctx:
                 out.append(m)
         return out
 
+    def felt_robots(self) -> set[Cell]:
+        """The cells felt or bumped into this tick that the searches leave out: robots.  A wall felt or
+        bumped into blocks the move there, not the cell (the searches read that from the edges): a cell
+        beyond a thin wall stays reachable from its other sides."""
+        return self.walls - self.fixed_walls if self.fixed_walls else self.walls
+
     def _blocked(self, avoid_robots: bool) -> set[int]:
         cols = self.cols
-        # a wall felt from here blocks the move there, not the cell: the searches read that from the
-        # edges; a cell that only this robot felt a thin wall towards stays reachable from its other sides
-        cells = self.permanent | (self.walls - self.fixed_walls if self.fixed_walls else self.walls)
+        cells = self.permanent | self.felt_robots()
         if avoid_robots:
             cells = cells | self.robot_cells
         if self.p.avoid:
@@ -1285,7 +1291,7 @@ class _Ctx:
             flat_mask = mask.reshape(-1)
             for i, v in self.pending.items():
                 flat_mask[i] = (v == PLANNED) if kind == "planned" else False
-        for c in self.robot_cells | self.permanent | (self.walls - self.fixed_walls):
+        for c in self.robot_cells | self.permanent | self.felt_robots():
             if self.in_bounds(c):
                 mask[c] = False
         idx = np.flatnonzero(mask)

@@ -549,7 +549,7 @@ class PhysicsWorld:
             rob = robots[name]
             moved = rob.moved and rob.cell != rob.origin
             st = BodyState(rob.cell, rob.heading, self._contacts(rob), bumped=rob.bumped, moved=moved,
-                           bump_proof=rob.bumped and rob.bump_proof)
+                           bump_proof=rob.bump_proof)
             self._last[name] = st
             result[name] = st
         return result

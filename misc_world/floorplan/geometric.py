@@ -58,14 +58,20 @@ MAX_CELLS = 16_000_000  # 4000 x 4000: beyond that the rasteriser's arrays get t
 
 # ---- vectorised geometry -------------------------------------------------------------------------
 
-def point_segment_distance(px, py, ax, ay, bx, by) -> np.ndarray:
-    """Distance from points ``(px, py)`` to segments ``a``-``b`` (numpy broadcasting)."""
+def closest_on_segments(px, py, ax, ay, bx, by) -> tuple[np.ndarray, np.ndarray]:
+    """The points of segments ``a``-``b`` nearest to points ``(px, py)`` (numpy broadcasting)."""
     dx, dy = bx - ax, by - ay
     den = dx * dx + dy * dy
     with np.errstate(invalid="ignore", divide="ignore"):
         t = np.where(den > 0, ((px - ax) * dx + (py - ay) * dy) / np.where(den > 0, den, 1.0), 0.0)
     t = np.clip(t, 0.0, 1.0)
-    return np.hypot(px - (ax + t * dx), py - (ay + t * dy))
+    return ax + t * dx, ay + t * dy
+
+
+def point_segment_distance(px, py, ax, ay, bx, by) -> np.ndarray:
+    """Distance from points ``(px, py)`` to segments ``a``-``b`` (numpy broadcasting)."""
+    qx, qy = closest_on_segments(px, py, ax, ay, bx, by)
+    return np.hypot(px - qx, py - qy)
 
 
 def segment_segment_distance(p0x, p0y, p1x, p1y, q0x, q0y, q1x, q1y) -> np.ndarray:
@@ -235,15 +241,10 @@ def _contact_points(prims: np.ndarray, bx: np.ndarray, by: np.ndarray, chunk: in
     to each centre: where the bumper is pressed."""
     px, py = np.empty(bx.shape), np.empty(by.shape)
     ax, ay, ex, ey, rad = (prims[:, i][None, :] for i in range(5))
-    dx, dy = ex - ax, ey - ay
-    den = dx * dx + dy * dy
     for i in range(0, bx.size, chunk):
         j = slice(i, i + chunk)
         cx, cy = bx[j, None], by[j, None]
-        with np.errstate(invalid="ignore", divide="ignore"):
-            t = np.where(den > 0, ((cx - ax) * dx + (cy - ay) * dy) / np.where(den > 0, den, 1.0), 0.0)
-        t = np.clip(t, 0.0, 1.0)
-        qx, qy = ax + t * dx, ay + t * dy
+        qx, qy = closest_on_segments(cx, cy, ax, ay, ex, ey)
         dist = np.hypot(cx - qx, cy - qy)
         k = np.argmin(dist - rad, axis=1)
         rows_ = np.arange(k.size)

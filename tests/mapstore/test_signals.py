@@ -82,5 +82,5 @@ def test_a_burst_of_sigterm_ends_an_agent(tmp_path):
                                     "misc_world.bench.distributed"])
 def test_every_program_stops_on_signals_through_the_safe_handler(module):
     src = inspect.getsource(importlib.import_module(module))
-    assert "stop.set())" not in src.replace("threading.Timer(limit, stop.set)", "")
+    assert "stop.set())" not in src
     assert "signal.signal(s, _stop)" not in src
