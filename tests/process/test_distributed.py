@@ -209,7 +209,7 @@ def test_sigstop_agent_is_noticed(system, procs):
 
 def test_ctl_status_kill_add(system, procs, tmp_path):
     # the realtime clock (25 ms a tick) leaves time for commands typed while the run goes on
-    s = system(PILLARS, robots=2, world_args=("--clock", "realtime", "--rtf", "20"))
+    s = system(PILLARS, robots=2, world_args=("--clock", "realtime", "--rtf", "10"))
     s.start_store()
     s.connect()
     s.start_world()
@@ -223,8 +223,6 @@ def test_ctl_status_kill_add(system, procs, tmp_path):
     s.start_agent("2")
     s.wait_tick(5)
     assert s.ctl("add", "1")["ok"] is False  # already in the run
-    assert s.ctl("kill", "2")["ok"]  # fails at once, as a crash would
-    assert "2" in s.ctl("status")["failed"]
     log = tmp_path / "agent5.log"
     p = procs.start("ctl-add", module_cmd("misc_world.launch.ctl", "--connect", s.ep, "--run", s.run, "add", "5",
                                           "--agent-log", str(log)))
@@ -232,6 +230,12 @@ def test_ctl_status_kill_add(system, procs, tmp_path):
     out = json.loads(procs.log("ctl-add"))
     agent_pid = out["agent_pid"]
     try:
+        # the realtime clock does not wait for an added robot: kill 2 only once 5 is in, or a slow start
+        # of agent 5 lets robots 1 and 2 finish the map without it (seen on a loaded CI machine)
+        wait_until(lambda: s.last_tick is not None and "5" in s.last_tick.live, 60, interval=0.02,
+                   what=f"robot 5 to join; its log: {log}")
+        assert s.ctl("kill", "2")["ok"]  # fails at once, as a crash would
+        assert "2" in s.ctl("status")["failed"]
         rep = s.wait_report(120)
         assert rep["complete"]
         assert rep["robots"]["2"]["status"] == "failed" and rep["robots"]["5"]["moves"] > 0
