@@ -48,6 +48,15 @@ GRACE_S = 5.0
 ADD_HOLD_S = 30.0  # an added robot: the lockstep clock waits this long at most for its process to join
 
 
+def progress_text(pr, expected: int) -> str:
+    """misc-sim's progress line; before the lockstep clock starts (tick 0, fewer robots in than
+    started) it says the run waits for them, not that the missing robots are gone."""
+    live = ",".join(pr.live) or "-"
+    if pr.tick == 0 and len(pr.live) < expected and not pr.finished:
+        return f"waiting for robots to join: {len(pr.live)} of {expected} in (live {live})"
+    return f"tick {pr.tick}  covered {pr.covered}/{pr.coverable}  live {live}"
+
+
 def module_cmd(module: str, *args) -> list[str]:
     """Run ``module.main()`` with ``args`` as argv in this interpreter (no console script needed)."""
     code = f"import sys; from {module} import main as _m; sys.exit(_m())"
@@ -320,9 +329,7 @@ def run_distributed(args, spec: RunSpec) -> int:
             if not args.quiet and now - last_line > 5.0 and watcher.progress is not None and \
                     watcher.progress.coverable:
                 last_line = now
-                pr = watcher.progress
-                print(f"misc-sim: tick {pr.tick}  covered {pr.covered}/{pr.coverable}  live {','.join(pr.live)}",
-                      flush=True)
+                print(f"misc-sim: {progress_text(watcher.progress, len(spec.starts))}", flush=True)
             watcher.changed.wait(0.05)
             watcher.changed.clear()
     finally:

@@ -1,0 +1,17 @@
+"""misc-sim's progress line: before the lockstep clock starts it says the run waits for robots."""
+
+from misc_mapstore.protocol.messages import Progress
+from misc_world.launch.sim import progress_text
+
+
+def test_before_the_start_the_line_says_robots_are_joining_not_that_one_is_missing():
+    # seen: "misc-sim: tick 0  covered 2/1119  live 1,3" while robot 2's process was still starting
+    pr = Progress(0, 0.0, 2, 1119, ("1", "3"), (), 0)
+    assert progress_text(pr, 3) == "waiting for robots to join: 2 of 3 in (live 1,3)"
+
+
+def test_once_running_the_line_gives_tick_coverage_and_live_robots():
+    pr = Progress(120, 12.0, 400, 1119, ("1", "3"), ("2",), 420)
+    assert progress_text(pr, 3) == "tick 120  covered 400/1119  live 1,3"
+    # every robot in at tick 0: the run has started
+    assert progress_text(Progress(0, 0.0, 3, 1119, ("1", "2", "3"), (), 0), 3).startswith("tick 0")
