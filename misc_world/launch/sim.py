@@ -46,6 +46,7 @@ from misc_world.ros2 import launch as ros2_launch
 
 GRACE_S = 5.0
 ADD_HOLD_S = 30.0  # an added robot: the lockstep clock waits this long at most for its process to join
+STORE_RESTARTS = 3  # a store that dies during the run is started again this many times at most
 
 
 def progress_text(pr, expected: int) -> str:
@@ -113,21 +114,25 @@ class Processes:
         lines = [ln for ln in lines if ln]
         return lines[-1] if lines else "(no output)"
 
-    def wait_line(self, name: str, text: str, timeout: float) -> str | None:
-        """Wait until child ``name`` prints ``text`` (None) or exits first (why, one line), bounded."""
+    def wait_line(self, name: str, text: str, timeout: float, seen: int = 0) -> str | None:
+        """Wait until child ``name`` prints ``text`` (None) or exits first (why, one line), bounded.
+        ``seen``: how many times the log (appended to by every start of ``name``) already holds it."""
         p = self.procs[name]
         path = self.log_dir / f"{name}.log"
         end = time.monotonic() + timeout
         while time.monotonic() < end:
-            try:
-                if text in path.read_text(errors="replace"):
-                    return None
-            except OSError:
-                pass
+            if self.count_line(name, text) > seen:
+                return None
             if p.poll() is not None:
                 return f"exited ({p.returncode}) at start-up: {self.last_line(name)}"
             time.sleep(0.05)
         return f"did not start within {timeout:.0f} s (log {path})"
+
+    def count_line(self, name: str, text: str) -> int:
+        try:
+            return (self.log_dir / f"{name}.log").read_text(errors="replace").count(text)
+        except OSError:
+            return 0
 
     def died_at_startup(self, killed: set[str]) -> str | None:
         """A robot process that ended with an error before it had a body, as one line; else None."""
@@ -230,8 +235,9 @@ def run_distributed(args, spec: RunSpec) -> int:
         store_cmd = ["--listen", endpoint, "--run", run, "--map", args.map, *viewer_opts("store")]
         if args.robot_diameter is not None:
             store_cmd += ["--robot-diameter", args.robot_diameter]
-        if args.data_dir:
-            store_cmd += ["--data-dir", args.data_dir]
+        # the store always persists (without --data-dir, to a fresh directory beside the logs): a store
+        # that dies during the run is started again on the same endpoint and gets every delta back
+        store_cmd += ["--data-dir", args.data_dir or tempfile.mkdtemp(prefix="store-data-", dir=log_dir)]
         if ros2_launch.wanted(args):  # misc-ros2 beside the run (it connects once the store listens);
             procs.start("ros2", ros2_launch.child_cmd(args, [endpoint], run))  # the robots wait for it
         procs.start("mapstore", module_cmd("misc_world.launch.mapstore", *store_cmd))
@@ -296,6 +302,7 @@ def run_distributed(args, spec: RunSpec) -> int:
         adds = sorted(spec.adds, key=lambda a: a.tick)
         t_end = time.monotonic() + args.timeout
         last_line = 0.0
+        store_restarts = 0
         while not stop.is_set():
             report = watcher.report
             if report is not None:
@@ -317,6 +324,13 @@ def run_distributed(args, spec: RunSpec) -> int:
                 failed_child = True
                 break
             tick = watcher.tick
+            if procs.procs["mapstore"].poll() is not None:
+                why = _restart_store(procs, store_cmd, endpoint, tick, store_restarts)
+                store_restarts += 1
+                if why is not None:
+                    print(f"misc-sim: {why} (log {log_dir / 'mapstore.log'})", file=sys.stderr)
+                    failed_child = True
+                    break
             while kills and tick >= kills[0].tick:
                 k = kills.pop(0)
                 ok = procs.kill(f"agent-{k.robot}")
@@ -388,6 +402,26 @@ def run_distributed(args, spec: RunSpec) -> int:
         return 0
     print(f"misc-sim: coverage incomplete (logs in {log_dir})", file=sys.stderr)
     return 1
+
+
+def _restart_store(procs: Processes, store_cmd: list[str], endpoint: str, tick: int, done: int) -> str | None:
+    """The store ended during the run: start it again with the same command (same endpoint, same data
+    directory: it replays every acknowledged delta, the agents push back what it lacks) and wait until
+    it is ready.  None once it is back; else why the run cannot go on, one line."""
+    rc = procs.procs["mapstore"].returncode
+    when = f"at tick {tick}" if tick >= 0 else "before the first tick"
+    if done >= STORE_RESTARTS:
+        return f"the store exited ({rc}) {when}, after {STORE_RESTARTS} restarts already: giving up"
+    print(f"misc-sim: the store exited ({rc}) {when}; starting it again on {endpoint} "
+          f"({done + 1} of at most {STORE_RESTARTS})", flush=True)
+    ready = "misc-mapstore: ready"
+    seen = procs.count_line("mapstore", ready)
+    procs.start("mapstore", module_cmd("misc_world.launch.mapstore", *store_cmd))
+    why = procs.wait_line("mapstore", ready, 60.0, seen=seen)
+    if why is not None:
+        return f"the store exited ({rc}) {when} and could not be started again: it {why}"
+    print("misc-sim: the store is back", flush=True)
+    return None
 
 
 def _store_grid(session, keys: Keys, rows: int, cols: int, timeout: float = 3.0):

@@ -89,7 +89,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--listen", default=None, metavar="ENDPOINT",
                    help="endpoint of the store's router (default tcp/127.0.0.1:<free port>)")
     p.add_argument("--run", default=None, help="run id (default: sim-<pid>)")
-    p.add_argument("--data-dir", default=None, help="the store's persistence directory")
+    p.add_argument("--data-dir", default=None,
+                   help="the store's persistence directory (default: a fresh one beside the logs); a store "
+                        "that dies during the run is started again from it, at most 3 times")
     p.add_argument("--timeout", type=positive_float, default=600.0, help="wall-clock limit of the whole run, seconds")
     p.add_argument("--log-dir", default=None, help="write each process's output to a file here")
     p.add_argument("--quiet", action="store_true", help="no summary table")

@@ -6,11 +6,13 @@ holding the port)."""
 from __future__ import annotations
 
 import contextlib
+import json
 import os
 import re
 import signal
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import pytest
@@ -58,5 +60,52 @@ def test_duplicate_agent_refused_and_children_end_when_misc_sim_is_sigkilled(pro
         sim.wait(10)
         wait_until(lambda: not pids_with(run), 30, interval=0.2, what="every child of the killed misc-sim to end")
         assert not port_open(port), "the store still holds the port"
+    finally:
+        kill_all(pids_with(run))
+
+
+def _stored_grid(data_dir: Path, rows: int, cols: int):
+    """The map a store would start from on ``data_dir``: its snapshot, then every logged delta."""
+    from misc_mapstore.protocol.lattice import Grid
+    from misc_mapstore.store.persist import recover
+
+    rec = recover(str(data_dir), rows, cols)
+    grid = Grid(rows, cols, rec.snapshot.cells if rec.snapshot is not None else None)
+    for d in rec.deltas:
+        grid.apply(d.cells)
+    return grid
+
+
+@pytest.mark.timeout(180)
+def test_a_store_sigkilled_mid_run_is_started_again_and_no_cell_is_lost(procs, tmp_path):
+    # before: misc-sim went on with its store dead (the router inside it gone): the robots stalled, the
+    # progress line froze and the run ended only on --timeout
+    from misc_mapstore.protocol.lattice import COVERED
+
+    run = f"storekill{os.getpid()}x{free_port()}"
+    logs, data = tmp_path / "logs", tmp_path / "data"
+    report = tmp_path / "r.json"
+    sim = procs.start("sim", [str(BIN / "misc-sim"), "--map", "paper", "--robots", "3", "--run", run,
+                              "--log-dir", str(logs), "--data-dir", str(data), "--report", str(report),
+                              "--timeout", "150"])
+    try:
+        def bodies() -> bool:
+            return all((logs / f"agent-{i}.log").exists() and "has a body" in (logs / f"agent-{i}.log").read_text()
+                       for i in "123")
+        wait_until(bodies, 90, interval=0.05, what="the three robots to have bodies")
+        store = [p for p in pids_with(run) if "misc_world.launch.mapstore" in Path(f"/proc/{p}/cmdline").read_text()]
+        assert len(store) == 1, processes_with(run)
+        time.sleep(1.0)  # some hundred ticks in: the store holds deltas, and more are to come
+        os.kill(store[0], signal.SIGKILL)
+        assert sim.wait(150) == 0, procs.log("sim")
+        out = procs.log("sim")
+        assert "the store exited (-9) at tick" in out and "the store is back" in out, out
+        rep = json.loads(report.read_text())
+        assert rep["complete"]
+        # no cell lost: every cell a robot entered is COVERED in what the store kept
+        grid = _stored_grid(data, rep["grid"]["rows"], rep["grid"]["cols"])
+        entered = {tuple(c) for r in rep["robots"].values() for c in r["path"]}
+        lost = [c for c in entered if grid.get(*c) != COVERED]
+        assert not lost, lost[:10]
     finally:
         kill_all(pids_with(run))
