@@ -315,8 +315,10 @@ def run_distributed(args, spec: RunSpec) -> int:
             if procs.procs["world"].poll() is not None:
                 report = watcher.fetch_report(2.0)
                 if report is None:
-                    print(f"misc-sim: the world exited ({procs.procs['world'].returncode}) without a report: "
-                          f"{procs.last_line('world')}", file=sys.stderr)
+                    rc = procs.procs["world"].returncode
+                    why = "" if rc < 0 else f": {procs.last_line('world')}"  # a signal leaves no reason
+                    print(f"misc-sim: {_ended_without_report('world', rc, watcher.tick)}{why} (logs in {log_dir})",
+                          file=sys.stderr)
                 break
             dead = procs.died_at_startup(killed={f"agent-{k.robot}" for k in spec.kills if k not in kills})
             if dead is not None:
@@ -402,6 +404,18 @@ def run_distributed(args, spec: RunSpec) -> int:
         return 0
     print(f"misc-sim: coverage incomplete (logs in {log_dir})", file=sys.stderr)
     return 1
+
+
+def _ended_without_report(name: str, rc: int, tick: int) -> str:
+    """'the world was killed by SIGKILL at tick 7, without a report' (a signal names itself)."""
+    how = f"exited ({rc})"
+    if rc < 0:
+        try:
+            how = f"was killed by {signal.Signals(-rc).name}"
+        except ValueError:
+            how = f"was killed by signal {-rc}"
+    when = f" at tick {tick}" if tick >= 0 else ""
+    return f"the {name} {how}{when}, without a report"
 
 
 def _restart_store(procs: Processes, store_cmd: list[str], endpoint: str, tick: int, done: int) -> str | None:

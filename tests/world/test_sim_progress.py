@@ -15,3 +15,11 @@ def test_once_running_the_line_gives_tick_coverage_and_live_robots():
     assert progress_text(pr, 3) == "tick 120  covered 400/1119  live 1,3"
     # every robot in at tick 0: the run has started
     assert progress_text(Progress(0, 0.0, 3, 1119, ("1", "2", "3"), (), 0), 3).startswith("tick 0")
+
+
+def test_a_child_killed_by_a_signal_is_named_so():
+    from misc_world.launch.sim import _ended_without_report
+
+    # before: "the world exited (-9) without a report: <its last log line, unrelated>"
+    assert _ended_without_report("world", -9, 7) == "the world was killed by SIGKILL at tick 7, without a report"
+    assert _ended_without_report("world", 1, -1) == "the world exited (1), without a report"
