@@ -41,6 +41,7 @@ import zenoh
 
 from misc_mapstore.protocol import codec as wire
 from misc_mapstore.protocol import jsonview
+from misc_mapstore.protocol.cells import robot_order
 from misc_mapstore.protocol.keys import Keys
 from misc_mapstore.protocol.messages import Action, ActionMsg, Observation, Progress, Status, Tick
 from misc_mapstore.zenoh_cfg import drop_query
@@ -373,6 +374,12 @@ class WorldNode(Membership, Control):
         self.finished = True
         core = self.core
         self.publish_tick(done=True)
+        # a robot added by misc-ctl (reserved, or scheduled with ?at=) whose agent never asked for its body
+        # before the run ended: said in the report rather than left out without a word
+        for rid in sorted(set(self.reserved) | set(self.add_at), key=robot_order):
+            if rid not in core.slots:
+                core.recorder.event(core.tick, "add-never-joined", rid,
+                                    reason="added by control; its agent did not ask for a body before the run ended")
         rep = core.recorder.report(time.monotonic() - self.t_start, interrupted=interrupted)
         rep["rejected_messages"] = self.rejected
         rep["run"] = self.opts.run

@@ -236,11 +236,15 @@ def test_ctl_status_kill_add(system, procs, tmp_path):
                    what=f"robot 5 to join; its log: {log}")
         assert s.ctl("kill", "2")["ok"]  # fails at once, as a crash would
         assert "2" in s.ctl("status")["failed"]
+        assert s.ctl("add", "6")["ok"]  # reserved, and no agent ever asks for robot 6's body
         rep = s.wait_report(120)
         assert rep["complete"]
         assert rep["robots"]["2"]["status"] == "failed" and rep["robots"]["5"]["moves"] > 0
         add = next(e for e in rep["events"] if e["event"] == "add")
         assert add["robot"] == "5" and add["cell"] == out["cell"] and add["tick"] >= out["tick"]
+        # before: a robot added but never joined was left out of the report without a word
+        assert "6" not in rep["robots"]
+        assert [e["robot"] for e in rep["events"] if e["event"] == "add-never-joined"] == ["6"]
         assert s.agents["2"].wait(timeout=30) == 4  # the agent saw itself failed
     finally:
         with contextlib.suppress(ProcessLookupError):
