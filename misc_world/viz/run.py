@@ -48,7 +48,7 @@ log = logging.getLogger(__name__)
 
 DIAMETER_FRAC = 0.9  # a robot's disc in cells when the engine does not say (the physics default)
 _Z_TRAJ = 10.0  # draw order of trajectories, as misc_mapstore.viz.stream draws them
-_WARN_EVENTS = frozenset({"kill", "failure", "lost", "deadline", "silent", "add-refused"})
+_WARN_EVENTS = frozenset({"kill", "failure", "lost", "deadline", "silent", "add-refused", "add-never-joined"})
 
 
 def has_viewer_options(args: argparse.Namespace) -> bool:
