@@ -39,6 +39,15 @@ def default_max_ticks(coverable: int, robots: int, rows: int, cols: int) -> int:
     return max(MIN_MAX_TICKS, 10 * lb + 4 * (rows + cols))
 
 
+def progress_text(pr, expected: int) -> str:
+    """misc-sim's progress line; before the lockstep clock starts (tick 0, fewer robots in than
+    started) it says the run waits for them, not that the missing robots are gone."""
+    live = ",".join(pr.live) or "-"
+    if pr.tick == 0 and len(pr.live) < expected and not pr.finished:
+        return f"waiting for robots to join: {len(pr.live)} of {expected} in (live {live})"
+    return f"tick {pr.tick}  covered {pr.covered}/{pr.coverable}  live {live}"
+
+
 def max_ticks_line(prog: str, report: dict, limit: int, derived: bool) -> str:
     """One line saying a run stopped on its tick limit before coverage was complete."""
     how = "the default for this map and robots" if derived else "--max-ticks"

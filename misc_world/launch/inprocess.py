@@ -9,7 +9,9 @@ the bodies.  Deterministic: the same inputs give the same report.
 from __future__ import annotations
 
 import json
+import signal
 import sys
+import threading
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
@@ -17,8 +19,9 @@ from dataclasses import dataclass, field
 from misc_agent.planner import Others, Planner
 from misc_mapstore.protocol.cells import Cell, robot_order
 from misc_mapstore.protocol.lattice import Grid
-from misc_mapstore.protocol.messages import Announce
-from misc_world.core.metrics import RunRecorder
+from misc_mapstore.lifeline import stop_on_signals
+from misc_mapstore.protocol.messages import Announce, Progress
+from misc_world.core.metrics import RunRecorder, progress_text
 from misc_world.core.spec import Add, Kill, RunSpec
 from misc_world.core.world import RobotAction, WorldCore, run_tick
 from misc_world.engines.engine import Engine
@@ -50,8 +53,10 @@ class RunResult:
 
 
 def run(cfg: RunConfig, *, engine: Engine | None = None,
-        on_tick: Callable[[int, WorldCore, Grid, dict[str, Planner]], None] | None = None) -> RunResult:
-    """Run one whole coverage run in this process and return its report."""
+        on_tick: Callable[[int, WorldCore, Grid, dict[str, Planner]], None] | None = None,
+        stop: threading.Event | None = None) -> RunResult:
+    """Run one whole coverage run in this process and return its report.  ``stop`` set (a signal):
+    the run ends after the tick under way, its report marked ``interrupted`` (never complete)."""
     from misc_world.floorplan.starts import pick_add_cell, start_heading
 
     t0 = time.perf_counter()
@@ -112,10 +117,14 @@ def run(cfg: RunConfig, *, engine: Engine | None = None,
         return actions
 
     max_ticks = cfg.max_ticks if cfg.max_ticks is not None else rec.default_max_ticks()
+    interrupted = False
     while run_tick(core, due, decide, max_ticks=max_ticks, grace_ticks=cfg.grace_ticks):
         if on_tick is not None:
             on_tick(core.tick, core, grid, planners)
-    report = rec.report(time.perf_counter() - t0)
+        if stop is not None and stop.is_set():
+            interrupted = True
+            break
+    report = rec.report(time.perf_counter() - t0, interrupted=interrupted)
     report["max_ticks"] = max_ticks
     report["stopped_at_max_ticks"] = core.tick >= max_ticks and not report["complete"]
     return RunResult(report, grid, {r: list(p.gates) for r, p in planners.items()},
@@ -205,6 +214,25 @@ def still_working_note(report: dict) -> str:
             "every cell is covered)")
 
 
+class _ProgressLines:
+    """``misc-sim --engine grid``'s progress: a line every ``every`` seconds, as the distributed run
+    prints (a 1000 x 1000 map takes minutes)."""
+
+    def __init__(self, expected: int, every: float = 5.0) -> None:
+        self.expected, self.every = expected, every
+        self.next = time.monotonic() + every
+
+    def __call__(self, tick, core, grid, planners) -> None:
+        now = time.monotonic()
+        if now < self.next:
+            return
+        self.next = now + self.every
+        rec = core.recorder
+        pr = Progress(tick, 0.0, rec.covered_count, rec.coverable_count, tuple(core.live()), tuple(core.failed()),
+                      rec.total_moves)
+        print(f"misc-sim: {progress_text(pr, self.expected)}", flush=True)
+
+
 def status_of(report: dict) -> int:
     return 0 if report["complete"] else 1
 
@@ -219,15 +247,29 @@ def run_from_args(args, spec: RunSpec) -> int:
     from misc_world.viz.run import hold_viewer, logger_from_args
 
     logger = logger_from_args(args, plan, args.map)  # None unless --viewer/--connect-viewer/--serve-viewer/--rrd
+    progress = None if args.quiet else _ProgressLines(len(cfg.starts))
+    hooks = [h for h in (logger, progress) if h is not None]
+
+    def on_tick(tick, core, grid, planners) -> None:
+        for h in hooks:
+            h(tick, core, grid, planners)
+
+    stop = threading.Event()
+    old = stop_on_signals(stop)  # Ctrl-C / SIGTERM: the run ends after this tick, with its report so far
     try:
-        res = run(cfg, on_tick=logger)
+        res = run(cfg, on_tick=on_tick if hooks else None, stop=stop)
         if logger is not None:
             logger.finish(res)
             hold_viewer(logger)
     finally:
+        for sig, h in old.items():
+            signal.signal(sig, h)
         if logger is not None:
             logger.close()
     report = res.report
+    if report.get("interrupted"):
+        print(f"misc-sim: interrupted at tick {report.get('ticks', '?')}" +
+              (f"; partial report (incomplete) in {args.report}" if args.report else ""), file=sys.stderr)
     if report.get("stopped_at_max_ticks"):
         from misc_world.core.metrics import max_ticks_line
 

@@ -40,6 +40,7 @@ from pathlib import Path
 from misc_mapstore.lifeline import child_env, stop_on_signals
 from misc_mapstore.protocol import codec as wire
 from misc_mapstore.protocol.keys import Keys, valid_run_id
+from misc_world.core.metrics import progress_text
 from misc_world.core.spec import RunSpec, SpecError, run_spec
 from misc_world.launch.sim_args import parse_args
 from misc_world.ros2 import launch as ros2_launch
@@ -47,15 +48,6 @@ from misc_world.ros2 import launch as ros2_launch
 GRACE_S = 5.0
 ADD_HOLD_S = 30.0  # an added robot: the lockstep clock waits this long at most for its process to join
 STORE_RESTARTS = 3  # a store that dies during the run is started again this many times at most
-
-
-def progress_text(pr, expected: int) -> str:
-    """misc-sim's progress line; before the lockstep clock starts (tick 0, fewer robots in than
-    started) it says the run waits for them, not that the missing robots are gone."""
-    live = ",".join(pr.live) or "-"
-    if pr.tick == 0 and len(pr.live) < expected and not pr.finished:
-        return f"waiting for robots to join: {len(pr.live)} of {expected} in (live {live})"
-    return f"tick {pr.tick}  covered {pr.covered}/{pr.coverable}  live {live}"
 
 
 def module_cmd(module: str, *args) -> list[str]:

@@ -109,3 +109,22 @@ def test_a_store_sigkilled_mid_run_is_started_again_and_no_cell_is_lost(procs, t
         assert not lost, lost[:10]
     finally:
         kill_all(pids_with(run))
+
+
+def test_ctrl_c_on_the_grid_engine_ends_with_one_line_and_a_partial_report(procs, tmp_path):
+    # before: a KeyboardInterrupt traceback, status 130 and no report; and no progress line on a run
+    # that takes minutes
+    n = 300
+    m = tmp_path / "open.txt"
+    m.write_text("\n".join(["#" * (n + 2)] + ["#" + "." * n + "#"] * n + ["#" * (n + 2)]) + "\n")
+    report = tmp_path / "r.json"
+    sim = procs.start("sim", [str(BIN / "misc-sim"), "--engine", "grid", "--map", str(m), "--robots", "4",
+                              "--report", str(report)])
+    procs.wait_line(sim, r"misc-sim: tick \d+  covered \d+/90000", timeout=60)  # a progress line
+    os.kill(sim.pid, signal.SIGINT)
+    assert sim.wait(30) == 1
+    out = procs.log("sim")
+    assert "Traceback" not in out and "KeyboardInterrupt" not in out, out[-2000:]
+    assert re.search(r"misc-sim: interrupted at tick \d+; partial report \(incomplete\) in ", out), out[-2000:]
+    rep = json.loads(report.read_text())
+    assert rep["interrupted"] and not rep["complete"] and 0 < rep["covered_cells"] < 90000

@@ -1,7 +1,7 @@
 """misc-sim's progress line: before the lockstep clock starts it says the run waits for robots."""
 
 from misc_mapstore.protocol.messages import Progress
-from misc_world.launch.sim import progress_text
+from misc_world.core.metrics import progress_text
 
 
 def test_before_the_start_the_line_says_robots_are_joining_not_that_one_is_missing():
