@@ -16,8 +16,8 @@ What is checked:
 - the per-tick positions, with repeats removed, equal each robot's report ``path``, and every path's
   consecutive cells are 4-adjacent and drivable, never entering a blocked cell;
 - the union of all paths equals the coverable set (ground truth over all start cells, added robots
-  included) minus the walled-off cells (recomputed: coverable cells not reachable from the surviving
-  robots' final cells when the failed robots' final cells are blocked, and not covered); the report's
+  included) minus the walled-off cells (recomputed: coverable cells reachable from the surviving
+  robots' final cells, but not when the failed robots' final cells are blocked, and not covered); the report's
   counts, ``complete``, ``uncovered``, ``moves``, ``total_moves``, ``new_cells``, ``repeated_moves``,
   ``repetition_rate`` (repeated / moves), ``paper_repetition_rate`` ((moves - N) / N, complete runs only)
   and ``lower_bound_moves`` agree with that;
@@ -216,7 +216,8 @@ def check_run(cfg: RunConfig, result: RunResult, trace: Trace, *, expect_complet
     survivors = [final[rid] for rid in robots if rid not in failed and rid in final]
     if failed and survivors:
         reach = reachable(plan, survivors, [final[rid] for rid in failed if rid in final])
-        walled = cov & ~reach & ~union
+        # only what the bodies cut off: a region no survivor reaches even past them is not walled off
+        walled = cov & reachable(plan, survivors) & ~reach & ~union
     else:
         walled = np.zeros_like(cov)
     if union.any() and (union & ~cov).any():

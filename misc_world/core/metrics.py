@@ -214,7 +214,10 @@ class RunRecorder:
             self._walled_count = 0
             return
         reach = coverable_mask(self.plan, live, set(self._failed_cells.values()))
-        self._walled = self._coverable & ~reach
+        # walled off: cells the survivors could reach but for the failed bodies in the way; a region
+        # no surviving robot can reach at all (its only robots failed) is not walled off but left
+        # uncovered (the run is not complete)
+        self._walled = self._coverable & coverable_mask(self.plan, live) & ~reach
         self._walled_count = int(self._walled.sum())
 
     def walled_off(self) -> np.ndarray:

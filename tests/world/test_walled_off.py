@@ -1,0 +1,40 @@
+"""Walled off means cut off by failed bodies, not a region that lost its only robot."""
+
+from misc_world.core.spec import Kill
+from misc_world.floorplan import load
+from misc_world.launch.inprocess import RunConfig, run
+
+TWO_ROOMS = """\
+#########
+#1..#...#
+#...#..2#
+#########
+"""
+DOOR = """\
+#########
+#1..#...#
+#.....#.#
+#...#...#
+#########
+"""
+
+
+def _run(tmp_path, text, starts, kills):
+    m = tmp_path / "m.txt"
+    m.write_text(text)
+    plan = load(str(m))
+    return run(RunConfig(plan=plan, starts=starts, kills=kills)).report
+
+
+def test_a_room_whose_only_robot_failed_is_uncovered_not_walled_off(tmp_path):
+    # before: 'walled off 5  complete: yes' with the right-hand room never covered
+    rep = _run(tmp_path, TWO_ROOMS, {"1": (1, 1), "2": (2, 7)}, [Kill("2", 1)])
+    assert rep["walled_off_cells"] == 0
+    assert not rep["complete"] and len(rep["uncovered"]) > 0
+    assert all(c >= 5 for _, c in rep["uncovered"])  # all in the right-hand room
+
+
+def test_cells_behind_a_body_in_the_door_are_walled_off_and_the_run_complete(tmp_path):
+    # robot 2 dies in the one-cell door (2,4) at once: the cells behind it are walled off
+    rep = _run(tmp_path, DOOR, {"1": (1, 1), "2": (2, 4)}, [Kill("2", 0)])
+    assert rep["walled_off_cells"] > 0 and rep["complete"]
