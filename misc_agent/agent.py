@@ -593,7 +593,9 @@ def main(argv: list[str] | None = None) -> int:
     stop = threading.Event()
     old = stop_on_signals(stop)
     try:  # the router may not be up yet
-        session = open_retry(conf, args.spawn_timeout, stop=stop.is_set)
+        session = open_retry(conf, args.spawn_timeout, stop=stop.is_set, waiting=lambda: print(
+            f"misc-agent: no router at {' '.join(args.connect) or '(peers)'} yet; trying for up to "
+            f"{args.spawn_timeout:g} s (--spawn-timeout)", file=sys.stderr, flush=True))
     except RuntimeError as e:
         print(f"misc-agent: {e}", file=sys.stderr)
         return EXIT_NO_WORLD

@@ -174,17 +174,29 @@ def config_from_args(
     )
 
 
-def open_retry(conf: zenoh.Config, timeout: float, stop: Callable[[], bool] | None = None) -> zenoh.Session:
+def open_retry(conf: zenoh.Config, timeout: float, stop: Callable[[], bool] | None = None,
+               waiting: Callable[[], None] | None = None) -> zenoh.Session:
     """``zenoh.open(conf)``, retried every 0.2 s while the router is not up yet; RuntimeError after
-    ``timeout`` seconds (or as soon as ``stop()`` says so)."""
+    ``timeout`` seconds (or as soon as ``stop()`` says so).  ``waiting()`` is called once, when the
+    first attempt has failed (to say what the program waits for)."""
     end = time.monotonic() + timeout
     while True:
         try:
             return zenoh.open(conf)
         except Exception as e:  # noqa: BLE001 - zenoh raises ZError
             if time.monotonic() > end or (stop is not None and stop()):
-                raise RuntimeError(f"cannot open zenoh session: {e}") from None
+                raise RuntimeError(f"cannot open zenoh session: {zenoh_reason(e)}") from None
+            if waiting is not None:
+                waiting()
+                waiting = None
             time.sleep(0.2)
+
+
+def zenoh_reason(e: BaseException) -> str:
+    """Zenoh's error text without the Rust source location it ends with ('... at /root/.cargo/...rs:447.')."""
+    text = str(e).strip()
+    cut = text.find(" at /")
+    return (text[:cut] if cut > 0 else text).rstrip(" .") or type(e).__name__
 
 
 def drop_query(query: zenoh.Query) -> None:

@@ -55,7 +55,9 @@ def run_main(args: argparse.Namespace) -> int:
                            policy=opts.policy)
     core = WorldCore(plan, engine, recorder)
     try:
-        session = open_retry(conf, args.connect_timeout)
+        session = open_retry(conf, args.connect_timeout, waiting=lambda: print(
+            f"misc-world: no router at {' '.join(args.connect) or '(peers)'} yet; trying for up to "
+            f"{args.connect_timeout:g} s (--connect-timeout)", file=sys.stderr, flush=True))
     except RuntimeError as e:  # nothing to connect to: one line, no traceback (as misc-agent)
         print(f"misc-world: {e}", file=sys.stderr)
         return 1

@@ -107,3 +107,13 @@ def test_mapstore_refuses_a_listen_conflicting_with_its_config_file(tmp_path):
                        capture_output=True, text=True, timeout=60)
     assert p.returncode == 2, p.stdout + p.stderr
     assert "conflicts with listen/endpoints" in p.stderr and len(p.stderr.strip().splitlines()) == 1, p.stderr
+
+
+def test_zenoh_reason_drops_the_rust_source_location():
+    from misc_mapstore.zenoh_cfg import zenoh_reason
+
+    e = RuntimeError("Unable to connect to any of [Single(tcp/127.0.0.1:1)]!  at "
+                     "/root/.cargo/git/checkouts/zenoh-9c599d5ef3e0480e/cc83980/zenoh/src/net/runtime/orchestrator.rs:447.")
+    assert zenoh_reason(e) == "Unable to connect to any of [Single(tcp/127.0.0.1:1)]!"
+    assert zenoh_reason(RuntimeError("plain")) == "plain"
+    assert zenoh_reason(RuntimeError("")) == "RuntimeError"
