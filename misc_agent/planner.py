@@ -63,7 +63,11 @@ How it reads the paper (sections 2-4) on the shared lattice UNKNOWN < PLANNED < 
   moves.)  ``trip_price="count"``, ``trip_factor=0.25``, ``share_work=False``,
   ``yield_goals=False`` is the planner before these rules.  ``yield_slack`` (default 1, off) makes
   a robot yield only to robots that many times nearer (measured: faster at K = 8, more
-  repetition).
+  repetition).  ``yield_by="path"`` (default ``"manhattan"``) judges "nearer" in the breadth-first
+  search by shortest paths over the shared map's known free cells instead (``_Ctx.path_owner``: one
+  multi-source search from every robot and goal, shared data only, so robots still agree), at the
+  cost of a search over the whole known map; beyond ``SEARCH_LIMIT`` cells Manhattan is used as
+  before (README, "Team speed": better at K = 8, worse on the built-in maze at K = 3).
 - Robot contacts: a cell another robot is in, is entering, or claims (a waiting robot announces the
   cell it waits for) is held; the robot waits ``contact_patience`` ticks, then the lower-priority one
   of a head-on pair steps aside, and otherwise re-plans round the held cell for a while.  A failed
@@ -140,11 +144,14 @@ class Planner:
         gate_shortcut: bool = True,
         pocket_first: bool = True,
         leftover_first: bool = True,
+        yield_by: str = "manhattan",
     ) -> None:
         if policy not in POLICIES:
             raise ValueError(f"unknown policy {policy!r} (one of {', '.join(POLICIES)})")
         if trip_price not in ("sight", "count"):
             raise ValueError(f"unknown trip_price {trip_price!r} (sight or count)")
+        if yield_by not in ("manhattan", "path"):
+            raise ValueError(f"unknown yield_by {yield_by!r} (manhattan or path)")
         self.robot = robot
         self.rows = rows
         self.cols = cols
@@ -162,6 +169,7 @@ class Planner:
         self.gate_shortcut = gate_shortcut
         self.pocket_first = pocket_first
         self.leftover_first = leftover_first
+        self.yield_by = yield_by
         self.phase: str = _BOUNDARY
         self.cell: Cell = start
         self.heading = 0
@@ -859,7 +867,7 @@ class _Ctx:
 
     __slots__ = ("p", "grid", "data", "cols", "rows", "pending", "writes", "walls", "fixed_walls", "_xrobot", "_xmaybe",
                  "permanent", "others", "unsure", "_work", "_ix", "_me", "_heading", "_rc", "_mc", "_claims",
-                 "_active", "_goals", "_starts", "_goal_of", "_merged")
+                 "_active", "_goals", "_starts", "_goal_of", "_merged", "_owner")
 
     def __init__(self, p: Planner, grid: Grid, others: Mapping[str, Announce], failed) -> None:
         self.p = p
@@ -886,6 +894,7 @@ class _Ctx:
         me = self._me = p.robot
         self._heading = p.heading
         self._rc = self._mc = self._claims = self._active = self._goals = self._starts = self._goal_of = None
+        self._owner = None
         for rid, a in ix.failed_items:
             if rid == me:
                 continue
@@ -1030,6 +1039,40 @@ class _Ctx:
         if self.p.yield_goals:
             out += list(self.goal_of.items())
         return out
+
+    def path_owner(self) -> dict[int, int]:
+        """``yield_by="path"``: which robot is nearest to each known cell by a shortest path over the
+        shared map's known free cells (this robot, the robots at work and their trip goals; ties to
+        the source met first, sources in id order).  Only shared data (the grid as it stood at the
+        start of the tick and the announcements), so every robot computes the same owners."""
+        own = self._owner
+        if own is not None:
+            return own
+        cols, rows = self.cols, self.rows
+        data = self.data
+        src = sorted([(robot_order(self._me), self.p.cell)] +
+                     [(robot_order(rid), pos) for rid, pos in self.rivals()])
+        own = {}
+        q = deque()
+        for o, (r, c) in src:
+            i = r * cols + c
+            if 0 <= r < rows and 0 <= c < cols and i not in own:
+                own[i] = o
+                q.append(i)
+        south, last = rows * cols - cols, cols - 1
+        popleft, append = q.popleft, q.append
+        while q:
+            i = popleft()
+            if data[i] == UNKNOWN:
+                continue  # a frontier: owned, not walked through
+            o = own[i]
+            c = i % cols
+            for j, ok in ((i - cols, i >= cols), (i + 1, c != last), (i + cols, i < south), (i - 1, c != 0)):
+                if ok and j not in own and data[j] != OBSTACLE:
+                    own[j] = o
+                    append(j)
+        self._owner = own
+        return own
 
     def val(self, n: Cell) -> int:
         i = n[0] * self.cols + n[1]
@@ -1238,6 +1281,10 @@ class _Ctx:
         edges = self.p.edges_from()  # i -> the cells j with a wall felt between i and j
         occupied = {c[0] * cols + c[1] for c in self.robot_cells}
         rivals = self.rivals() if yield_work else []
+        owner = None
+        if rivals and p.yield_by == "path":
+            owner, mine_o = self.path_owner(), robot_order(p.robot)
+            rivals = []
         reserve = p.reserve_radius
         slack = p.yield_slack
         goals = self.goals if (yield_work and reserve > 0) else []
@@ -1267,6 +1314,7 @@ class _Ctx:
                 prev[j] = i
                 if v == PLANNED:
                     if j not in occupied and not (rivals and _someone_nearer(divmod(j, cols), start, rivals, me, slack)) \
+                            and not (owner is not None and owner.get(j, mine_o) != mine_o) \
                             and not (goals and _near_any(divmod(j, cols), goals, reserve)):
                         return (self._unwind(prev, j), "planned"), True
                     q.append(j)
@@ -1274,7 +1322,8 @@ class _Ctx:
                     # a frontier: unknown next to a covered cell (not next to someone's plan), and
                     # not nearer to another robot at work
                     if (frontier_goal is None and j not in occupied and st[i] == COVERED
-                            and not (rivals and _someone_nearer(divmod(j, cols), start, rivals, me, slack))):
+                            and not (rivals and _someone_nearer(divmod(j, cols), start, rivals, me, slack))
+                            and not (owner is not None and owner.get(j, mine_o) != mine_o)):
                         frontier_goal = j
                     elif j != frontier_goal:
                         del prev[j]  # may still be reached from a covered cell

@@ -76,3 +76,52 @@ def test_work_near_a_travelling_robots_goal_is_left_to_it():
 def test_bad_trip_price():
     with pytest.raises(ValueError):
         Planner("1", 5, 5, start=(0, 0), trip_price="guess")
+
+
+def _walled_work() -> Grid:
+    """12 x 12, covered; a wall down column 5 from the top to row 9 (open below); planned cells in rows
+    0-3, columns 2-4, left of the wall."""
+    g = Grid(12, 12)
+    for r in range(12):
+        for c in range(12):
+            v = COVERED
+            if c == 5 and r <= 9:
+                v = OBSTACLE
+            elif r <= 3 and 2 <= c <= 4:
+                v = PLANNED
+            g.data[r * 12 + c] = v
+    return g
+
+
+def test_yield_by_path_takes_work_a_robot_behind_a_wall_is_only_nearer_to_as_the_crow_flies():
+    # robot 1, at work at (1, 6) just right of the wall, is 6 away from (3, 2) by Manhattan but 20 by
+    # the way round the wall; robot 2 at (11, 2) is 8 away by the way up column 2.  By Manhattan robot
+    # 2 leaves the work to robot 1 and waits; by path it is its own and it goes
+    at_work = {"1": Announce("1", (0, 11), (1, 6), None, 2, Phase.ONLINE.value, False, None)}
+    manhattan = Planner("2", 12, 12, start=(11, 2))
+    d = manhattan.step(_obs("2", (11, 2), heading=0), _walled_work(), at_work)
+    assert d.phase == Phase.WAITING.value
+    path = Planner("2", 12, 12, start=(11, 2), yield_by="path")
+    d = path.step(_obs("2", (11, 2), heading=0), _walled_work(), at_work)
+    assert d.phase == Phase.TO_PLANNED.value and path.route_goal == (3, 2)
+
+
+def test_path_owners_are_the_same_seen_from_either_robot():
+    # the owners come from shared data only (the grid and the announcements): both robots agree on
+    # every cell, so exactly one of them keeps it
+    from misc_agent.planner import Others, _Ctx
+
+    grid = _walled_work()
+    a1 = Announce("1", (0, 11), (1, 6), None, 2, Phase.ONLINE.value, False, None)
+    a2 = Announce("2", (11, 2), (11, 2), None, 0, Phase.ONLINE.value, False, None)
+    p1 = Planner("1", 12, 12, start=(0, 11), yield_by="path")
+    p2 = Planner("2", 12, 12, start=(11, 2), yield_by="path")
+    p1.cell, p2.cell = (1, 6), (11, 2)
+    o1 = _Ctx(p1, grid, {"2": a2}, frozenset()).path_owner()
+    o2 = _Ctx(p2, grid, {"1": a1}, frozenset()).path_owner()
+    assert o1 == o2 and len(o1) == 12 * 12 - 10
+
+
+def test_bad_yield_by():
+    with pytest.raises(ValueError):
+        Planner("1", 5, 5, start=(0, 0), yield_by="euclid")
