@@ -64,10 +64,11 @@ How it reads the paper (sections 2-4) on the shared lattice UNKNOWN < PLANNED < 
   ``yield_goals=False`` is the planner before these rules.  ``yield_slack`` (default 1, off) makes
   a robot yield only to robots that many times nearer (measured: faster at K = 8, more
   repetition).  ``yield_by="path"`` (default ``"manhattan"``) judges "nearer" in the breadth-first
-  search by shortest paths over the shared map's known free cells instead (``_Ctx.path_owner``: one
-  multi-source search from every robot and goal, shared data only, so robots still agree), at the
-  cost of a search over the whole known map; beyond ``SEARCH_LIMIT`` cells Manhattan is used as
-  before (README, "Team speed": better at K = 8, worse on the built-in maze at K = 3).
+  search and in ``_share`` by shortest paths over the shared map's known free cells instead
+  (``_Ctx.path_owner``: one multi-source search from every robot and goal, shared data only, so
+  robots still agree), at the cost of a search over the whole known map; the far-work search beyond
+  ``SEARCH_LIMIT`` cells keeps Manhattan (README, "Team speed": better on most maps, worse on three
+  built-ins).
 - Robot contacts: a cell another robot is in, is entering, or claims (a waiting robot announces the
   cell it waits for) is held; the robot waits ``contact_patience`` ticks, then the lower-priority one
   of a head-on pair steps aside, and otherwise re-plans round the held cell for a while.  A failed
@@ -568,11 +569,24 @@ class Planner:
         people = sorted([(mine, -1, self.cell)] + [(robot_order(rid), n, pos) for n, (rid, pos) in enumerate(rivals)])
         best_d = np.full(idx.size, 1 << 30)
         owner = np.full(idx.size, -1)
-        for _, n, (pr, pc) in people:
-            d = np.abs(rr - pr) + np.abs(cc - pc)
-            take = d < best_d
-            owner[take] = n
-            best_d = np.where(take, d, best_d)
+        if self.yield_by == "path":
+            # the same split by shortest paths (ctx.path_owner), and our own way to each cell
+            own, dist = ctx.path_owner(), ctx.path_dist()
+            index = {o: n for o, n, _ in people}
+            mine_d = ctx.path_from_me()
+            far = 1 << 30
+            for k, i in enumerate(idx.tolist()):
+                o = own.get(i)
+                if o is not None:
+                    owner[k] = index.get(o, -1)
+                    best_d[k] = dist[i]
+                dme[k] = mine_d.get(i, far)
+        else:
+            for _, n, (pr, pc) in people:
+                d = np.abs(rr - pr) + np.abs(cc - pc)
+                take = d < best_d
+                owner[take] = n
+                best_d = np.where(take, d, best_d)
         counts = np.bincount(owner[owner >= 0], minlength=len(rivals))
         if counts.size == 0 or counts.max() == 0:
             return None
@@ -867,7 +881,7 @@ class _Ctx:
 
     __slots__ = ("p", "grid", "data", "cols", "rows", "pending", "writes", "walls", "fixed_walls", "_xrobot", "_xmaybe",
                  "permanent", "others", "unsure", "_work", "_ix", "_me", "_heading", "_rc", "_mc", "_claims",
-                 "_active", "_goals", "_starts", "_goal_of", "_merged", "_owner")
+                 "_active", "_goals", "_starts", "_goal_of", "_merged", "_owner", "_owner_dist")
 
     def __init__(self, p: Planner, grid: Grid, others: Mapping[str, Announce], failed) -> None:
         self.p = p
@@ -894,7 +908,7 @@ class _Ctx:
         me = self._me = p.robot
         self._heading = p.heading
         self._rc = self._mc = self._claims = self._active = self._goals = self._starts = self._goal_of = None
-        self._owner = None
+        self._owner = self._owner_dist = None
         for rid, a in ix.failed_items:
             if rid == me:
                 continue
@@ -1052,27 +1066,49 @@ class _Ctx:
         data = self.data
         src = sorted([(robot_order(self._me), self.p.cell)] +
                      [(robot_order(rid), pos) for rid, pos in self.rivals()])
-        own = {}
+        own, dist = self._walk([(o, r * cols + c) for o, (r, c) in src if 0 <= r < rows and 0 <= c < cols])
+        self._owner, self._owner_dist = own, dist
+        return own
+
+    def path_dist(self) -> dict[int, int]:
+        """The distances :meth:`path_owner` found (to the nearest robot or goal)."""
+        if self._owner is None:
+            self.path_owner()
+        return self._owner_dist
+
+    def path_from_me(self) -> dict[int, int]:
+        """Shortest-path distances from this robot over the same cells as :meth:`path_owner`."""
+        r, c = self.p.cell
+        return self._walk([(0, r * self.cols + c)])[1]
+
+    def _walk(self, sources: list[tuple[int, int]]) -> tuple[dict[int, int], dict[int, int]]:
+        """Breadth-first from ``sources`` ((label, flat index), in order) over cells the shared grid
+        does not know blocked; UNKNOWN cells are reached, not walked through.  (label, distance) of
+        the first source to reach each cell."""
+        cols, rows = self.cols, self.rows
+        data = self.data
+        own: dict[int, int] = {}
+        dist: dict[int, int] = {}
         q = deque()
-        for o, (r, c) in src:
-            i = r * cols + c
-            if 0 <= r < rows and 0 <= c < cols and i not in own:
+        for o, i in sources:
+            if i not in own:
                 own[i] = o
+                dist[i] = 0
                 q.append(i)
         south, last = rows * cols - cols, cols - 1
         popleft, append = q.popleft, q.append
         while q:
             i = popleft()
             if data[i] == UNKNOWN:
-                continue  # a frontier: owned, not walked through
-            o = own[i]
+                continue  # a frontier: reached, not walked through
+            o, d = own[i], dist[i] + 1
             c = i % cols
             for j, ok in ((i - cols, i >= cols), (i + 1, c != last), (i + cols, i < south), (i - 1, c != 0)):
                 if ok and j not in own and data[j] != OBSTACLE:
                     own[j] = o
+                    dist[j] = d
                     append(j)
-        self._owner = own
-        return own
+        return own, dist
 
     def val(self, n: Cell) -> int:
         i = n[0] * self.cols + n[1]
