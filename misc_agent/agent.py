@@ -95,6 +95,7 @@ class Agent:
         self.client = None
         self.planner: Planner | None = None
         self._entities: list = []
+        self._pubs: dict[str, zenoh.Publisher] = {}  # action and gates keys: a publisher declared once each
         self._token = None
         self._heard = time.monotonic()
         self._linked = True
@@ -139,14 +140,14 @@ class Agent:
             except Exception:  # noqa: BLE001 - closing anyway
                 log.debug("map client close failed", exc_info=True)
             self.client = None
-        for e in [*self._entities, self._token]:
+        for e in [*self._entities, *self._pubs.values(), self._token]:
             if e is None:
                 continue
             try:
                 e.undeclare()
             except Exception:  # noqa: BLE001
                 log.debug("undeclare failed", exc_info=True)
-        self._entities, self._token = [], None
+        self._entities, self._pubs, self._token = [], {}, None
 
     # -- spawn -------------------------------------------------------------------------------------
 
@@ -487,9 +488,16 @@ class Agent:
         self._linked = linked
 
     def _put(self, key: str, payload: bytes, block: bool = True) -> None:
-        cc = zenoh.CongestionControl.BLOCK if block else zenoh.CongestionControl.DROP
+        """Put on our action or gates key, through a publisher declared once per key (a put of a
+        declared key costs a fraction of ``session.put``'s, which resolves the key and its encoding
+        each time)."""
+        pub = self._pubs.get(key)
         try:
-            self.session.put(key, payload, congestion_control=cc, encoding=_ENCODINGS.get(key.rsplit("/", 1)[-1]))
+            if pub is None:
+                cc = zenoh.CongestionControl.BLOCK if block else zenoh.CongestionControl.DROP
+                pub = self._pubs[key] = self.session.declare_publisher(
+                    key, congestion_control=cc, encoding=_ENCODINGS.get(key.rsplit("/", 1)[-1]))
+            pub.put(payload)
         except Exception as e:  # noqa: BLE001
             log.warning("put %s failed: %s", key, e)
 

@@ -115,6 +115,7 @@ class WorldNode(Membership, Control):
         self._last_progress_log = time.monotonic()
         self._on_tick = on_tick
         self._entities: list = []
+        self._pubs: dict[str, zenoh.Publisher] = {}  # the per-tick keys' publishers, declared once each
         self._token = None
         self.init_membership()
         self.init_control()
@@ -157,10 +158,10 @@ class WorldNode(Membership, Control):
         self._token = s.liveliness().declare_token(k.world_token)
 
     def close(self) -> None:
-        for e in self._entities:
+        for e in [*self._entities, *self._pubs.values()]:
             with contextlib.suppress(Exception):
                 e.undeclare()
-        self._entities = []
+        self._entities, self._pubs = [], {}
         if self._token is not None:
             with contextlib.suppress(Exception):
                 self._token.undeclare()
@@ -202,6 +203,20 @@ class WorldNode(Membership, Control):
         except Exception as e:  # noqa: BLE001 - a closing session must not crash the loop
             log.warning("put %s failed: %s", key, e)
 
+    def _publish(self, key: str, payload: bytes, encoding: zenoh.Encoding) -> None:
+        """Put on one of the keys of every tick (a robot's observation, the Tick) through a publisher
+        declared once for that key: a put of a declared key costs a fraction of ``session.put``'s
+        (which resolves the key expression and its encoding each time).  Congestion control BLOCK, as
+        :meth:`_put`."""
+        pub = self._pubs.get(key)
+        try:
+            if pub is None:
+                pub = self._pubs[key] = self.session.declare_publisher(
+                    key, congestion_control=zenoh.CongestionControl.BLOCK, encoding=encoding)
+            pub.put(payload)
+        except Exception as e:  # noqa: BLE001 - a closing session must not crash the loop
+            log.warning("put %s failed: %s", key, e)
+
     def publish_obs(self, robot: str) -> None:
         obs = self.core.observation(robot)
         self.expect[robot] = obs.tick
@@ -210,7 +225,7 @@ class WorldNode(Membership, Control):
 
     def resend_obs(self, robot: str) -> None:
         self.obs_sent_at[robot] = time.monotonic()
-        self._put(self.keys.obs(robot), self.last_obs[robot], encoding=ENC_OBS)
+        self._publish(self.keys.obs(robot), self.last_obs[robot], ENC_OBS)
 
     def publish_tick(self, done: bool = False) -> None:
         """Put the Tick of the current tick, relaying every robot's deltas that came in with its actions
@@ -220,7 +235,7 @@ class WorldNode(Membership, Control):
             self._relay_tick = t
             self._relay = {r: tuple(sorted(d.items())) for r, d in self._incoming.items()}
             self._incoming = {}
-        self._put(self.keys.tick, wire.encode(self.core.tick_message(done=done, relay=self._relay)), encoding=ENC_TICK)
+        self._publish(self.keys.tick, wire.encode(self.core.tick_message(done=done, relay=self._relay)), ENC_TICK)
 
     def progress(self, force: bool = False) -> None:
         now = time.monotonic()
