@@ -425,7 +425,13 @@ def _tick_from(d: dict, ctx: _Ctx) -> Tick:
     if len(robots_in) > MAX_WRITERS:
         raise WireError(f"tick robots: more than {MAX_WRITERS}")
     robots: dict[str, TickRobot] = {}
+    rows = MAX_INT if ctx.rows is None else ctx.rows
+    cols = MAX_INT if ctx.cols is None else ctx.cols
     for rid, tr in robots_in.items():
+        fast = _tick_robot_fast(rid, tr, ctx, rows, cols)
+        if fast is not None:
+            robots[rid] = fast
+            continue
         _id(rid, "tick robot id")
         if type(tr) is not dict or not _TICK_ROBOT_REQUIRED <= tr.keys() <= _TICK_ROBOT_FIELDS:
             _fields(tr, _TICK_ROBOT_FIELDS, f"tick robot {rid}")
@@ -436,6 +442,42 @@ def _tick_from(d: dict, ctx: _Ctx) -> Tick:
         robots[rid] = TickRobot(_int(tr["delta_seq"], f"tick robot {rid} delta_seq"), ann,
                                 _relayed(tr.get("deltas", []), ctx, rid))
     return Tick(**_clock_from(d, "tick"), robots=robots, done=_bool(d["done"], "tick done"))
+
+
+def _tick_robot_fast(rid: Any, tr: Any, ctx: _Ctx, rows: int, cols: int) -> TickRobot | None:
+    """A Tick's robot entry when every check of the loop in ``_tick_from`` passes, else None (that
+    loop then says what is wrong): the same checks, with fewer calls for the entry of every tick."""
+    if not (type(rid) is str and rid in _VALID_IDS and type(tr) is dict):
+        return None
+    n = len(tr)
+    if not (n == 3 and tr.keys() == _TICK_ROBOT_FIELDS or n == 2 and tr.keys() == _TICK_ROBOT_REQUIRED):
+        return None
+    seq = tr["delta_seq"]
+    if type(seq) is not int or not 0 <= seq <= MAX_INT:
+        return None
+    a = tr["announce"]
+    if a is None:
+        ann = None
+    else:
+        if type(a) is not dict or a.keys() != ANNOUNCE.fields:
+            return None
+        ann = _announce_fast(a, rows, cols)
+        if ann is None or ann.robot != rid:
+            return None
+    if n == 2:
+        return TickRobot(seq, ann, ())
+    deltas = tr["deltas"]
+    if type(deltas) is not list or len(deltas) > MAX_RELAYED:
+        return None
+    out = []
+    for x in deltas:
+        if type(x) is not list or len(x) != 2:
+            return None
+        dseq, cells = x
+        if type(dseq) is not int or not 1 <= dseq <= MAX_INT:
+            return None
+        out.append((dseq, _cells(cells, ctx, f"tick robot {rid} delta cells")))
+    return TickRobot(seq, ann, tuple(out))
 
 
 def _clock_from(d: dict, what: str) -> dict:
