@@ -359,6 +359,9 @@ def _obs_to(x: Observation) -> dict:
 
 
 def _action_from(d: dict, ctx: _Ctx) -> ActionMsg:
+    fast = _action_fast(d, ctx)
+    if fast is not None:
+        return fast
     robot = _id(d["robot"], "action robot")
     action = d["action"]
     if type(action) is not str or action not in _ACTIONS:
@@ -379,6 +382,26 @@ def _action_from(d: dict, ctx: _Ctx) -> ActionMsg:
 
 
 MAX_EVENTS = 16
+
+
+def _action_fast(d: dict, ctx: _Ctx) -> ActionMsg | None:
+    """The action when every check of ``_action_from`` passes, else None (that one then says what is
+    wrong): the same checks, with fewer calls for the message every robot sends every tick."""
+    robot, action, a, tick, seq = d["robot"], d["action"], d["announce"], d["tick"], d["delta_seq"]
+    fallback, events = d["fallback"], d["events"]
+    if not (type(robot) is str and robot in _VALID_IDS and type(action) is str and action in _ACTIONS
+            and type(a) is dict and a.keys() == ANNOUNCE.fields and type(tick) is int and 0 <= tick <= MAX_INT
+            and type(seq) is int and 0 <= seq <= MAX_INT and type(fallback) is bool
+            and type(events) is list and len(events) <= MAX_EVENTS):
+        return None
+    for e in events:
+        if type(e) is not str or len(e) > MAX_NAME:
+            return None
+    ann = _announce_fast(a, MAX_INT if ctx.rows is None else ctx.rows, MAX_INT if ctx.cols is None else ctx.cols)
+    if ann is None or ann.robot != robot:
+        return None
+    return ActionMsg(robot, tick, action, seq, ann, fallback, tuple(events),
+                     _cells(d.get("cells", []), ctx, "action cells"))
 
 
 def _events(v: Any) -> tuple[str, ...]:
