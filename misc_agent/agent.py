@@ -69,6 +69,7 @@ EXIT_OK, EXIT_BAD_ARGS, EXIT_NO_WORLD, EXIT_FAILED = 0, 2, 3, 4
 WORLD_GONE_S = 10.0  # the world's liveliness token gone this long (with our link up): give up
 APPLY_GIVE_UP_S = 10.0  # ... and after this long plan anyway (logged)
 DUPLICATE_WAIT_S = 3.0  # another process holds our robot's token: wait this long for it to go (a crash)
+LINK_CHECK_S = 0.05  # the router link's state asked of Zenoh at most this often
 REJOIN_TIMEOUT_S = 10.0  # asking the world to rejoin: give up (exit 3) when it does not answer this long
 
 
@@ -99,6 +100,7 @@ class Agent:
         self._token = None
         self._heard = time.monotonic()
         self._linked = True
+        self._link_checked_at = -LINK_CHECK_S
         self._world_gone_at: float | None = None
         self.ended_status: str | None = None
         self.run_over = False  # the world said the run is over (Tick done)
@@ -274,10 +276,10 @@ class Agent:
         tick names, as any delta; one missed is fetched from the store)."""
         if self.client is None:
             return
-        for r, tr in tick.robots.items():
-            if r != self.robot:
-                for seq, cells in tr.deltas:
-                    self.client.offer(Delta(r, seq, cells))
+        me = self.robot
+        relayed = [Delta(r, seq, cells) for r, tr in tick.robots.items() if r != me for seq, cells in tr.deltas]
+        if relayed:  # the Tick was decoded against our grid: ids, cells and states are checked
+            self.client.offer_checked(relayed)
 
     def rejoin(self, tick: Tick) -> int | None:
         """The world failed this robot (we were out of reach): re-sync the map both ways, ask for the
@@ -466,6 +468,12 @@ class Agent:
         os.replace(tmp, path)
 
     def _check_link(self) -> None:
+        """Notice our router link coming back (re-sync, action again); asked of Zenoh at most every
+        ``LINK_CHECK_S`` (the loop runs at least twice a tick, and each ask costs tens of microseconds)."""
+        now = time.monotonic()
+        if now < self._link_checked_at + LINK_CHECK_S:
+            return
+        self._link_checked_at = now
         try:
             linked = bool(self.session.info.routers_zid()) or bool(self.session.info.peers_zid())
         except Exception:  # noqa: BLE001

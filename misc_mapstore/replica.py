@@ -153,6 +153,21 @@ class MapClient:
             return
         self._receive(delta)
 
+    def offer_checked(self, deltas: Iterable[Delta]) -> None:
+        """Take in deltas that a decoder already checked against this grid (``wire.decode`` with this
+        client's rows and cols: writer ids, cells inside the grid, states in range), e.g. the ones a
+        Tick relays: each as :meth:`offer` would, under one lock and one wake-up for them all."""
+        changed: list[CellWrite] = []
+        with self._cond:
+            for delta in deltas:
+                if delta.writer == self.writer:
+                    continue
+                self.stats.received += 1
+                changed += self._take(delta) or ()
+            self._cond.notify_all()
+        if changed and self.on_change is not None:
+            self._notify(changed)
+
     def _receive(self, delta: Delta) -> None:
         """A valid delta of another writer, from the subscription or relayed: counted, applied or
         buffered (:meth:`_take`), waiters woken, the viewer told what changed."""
