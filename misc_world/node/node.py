@@ -62,6 +62,7 @@ QUERY_KINDS = ("spawn", "ctl", "report", "progress")
 PROGRESS_LOG_S = 10.0  # a progress line in the log (stdout, the journal) at least this often
 REPORT_PUTS = 3
 MAX_MSG_BYTES = 1 << 20
+LINK_CHECK_S = 0.05  # connected() asks Zenoh at most this often
 
 
 def known_coverage(covered: int, coverable: int) -> float | None:
@@ -116,6 +117,7 @@ class WorldNode(Membership, Control):
         self._on_tick = on_tick
         self._entities: list = []
         self._pubs: dict[str, zenoh.Publisher] = {}  # the per-tick keys' publishers, declared once each
+        self._link_up, self._link_at = False, -LINK_CHECK_S  # connected(): the last answer, and when
         self._token = None
         self.init_membership()
         self.init_control()
@@ -183,12 +185,20 @@ class WorldNode(Membership, Control):
         log.debug("rejected: %s", why)
 
     def connected(self) -> bool:
+        """Our router link is up (client mode; a peer always is).  Asked of Zenoh at most every
+        ``LINK_CHECK_S``: the lockstep loop asks several times a tick, each ask costs tens of
+        microseconds, and a link that went down is noticed that much later at most."""
         if not self.opts.client_mode:
             return True
+        now = time.monotonic()
+        if now - self._link_at < LINK_CHECK_S:
+            return self._link_up
         try:
-            return bool(self.session.info.routers_zid())
+            up = bool(self.session.info.routers_zid())
         except Exception:  # noqa: BLE001
-            return False
+            up = False
+        self._link_up, self._link_at = up, now
+        return up
 
     def _routers(self) -> tuple:
         try:
