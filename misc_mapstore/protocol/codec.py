@@ -17,6 +17,7 @@ without a schema header; only the outermost map carries ``schema`` and ``v``.
 from __future__ import annotations
 
 import math
+import threading
 from typing import Any, TypeVar
 
 import msgpack
@@ -728,7 +729,16 @@ def encode(msg: Any) -> bytes:
     body = codec.to_body(msg)
     body["schema"] = codec.schema
     body["v"] = VERSION
-    return msgpack.packb(body, use_bin_type=True)
+    try:
+        packer = _PACKERS.packer
+    except AttributeError:
+        packer = _PACKERS.packer = msgpack.Packer(use_bin_type=True)
+    return packer.pack(body)
+
+
+# one msgpack Packer per thread, made once (``msgpack.packb`` makes one, and its buffer, per call; a
+# Packer resets itself after each pack and after a failed one)
+_PACKERS = threading.local()
 
 
 def _as_bytes(data: Any) -> bytes | bytearray | memoryview:
