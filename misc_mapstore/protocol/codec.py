@@ -154,6 +154,12 @@ def _list(v: Any, what: str, max_len: int) -> list:
 
 
 def _ids(v: Any, what: str) -> tuple[str, ...]:
+    if type(v) is list and len(v) <= MAX_WRITERS:  # ids seen before, all distinct: at once
+        try:
+            if _VALID_IDS.issuperset(v) and all(type(x) is str for x in v) and len(set(v)) == len(v):
+                return tuple(v)
+        except TypeError:  # an unhashable entry: the checks below say what is wrong
+            pass
     items = _list(v, what, MAX_WRITERS)
     out = tuple(_id(x, what) for x in items)
     if len(set(out)) != len(out):
@@ -329,7 +335,31 @@ def _nested(v: Any, ctx: _Ctx, codec: _Codec, what: str) -> Any:
     return codec.from_body(v, ctx)
 
 
+def _obs_fast(d: dict, ctx: _Ctx) -> Observation | None:
+    """The observation when every check of ``_obs_from`` passes, else None (that one then says what
+    is wrong): the same checks, with fewer calls for the message every robot gets every tick."""
+    robot, tick, heading, contacts = d["robot"], d["tick"], d["heading"], d["contacts"]
+    bumped, proof = d["bumped"], d.get("bump_proof", False)
+    if not (type(robot) is str and robot in _VALID_IDS and type(tick) is int and 0 <= tick <= MAX_INT
+            and type(heading) is int and 0 <= heading <= 3 and type(bumped) is bool and type(proof) is bool
+            and type(contacts) is list and len(contacts) <= 4):
+        return None
+    for c in contacts:
+        if type(c) is not str or c not in _SIDES:
+            return None
+    cell = _fast_cell(d["cell"], MAX_INT if ctx.rows is None else ctx.rows, MAX_INT if ctx.cols is None else ctx.cols)
+    if cell is None:
+        return None
+    sides = frozenset(contacts)
+    if len(sides) != len(contacts):
+        return None
+    return Observation(robot, tick, cell, heading, sides, bumped, proof)
+
+
 def _obs_from(d: dict, ctx: _Ctx) -> Observation:
+    fast = _obs_fast(d, ctx)
+    if fast is not None:
+        return fast
     contacts = _list(d["contacts"], "obs contacts", 4)
     for s in contacts:
         if type(s) is not str or s not in _SIDES:
