@@ -84,7 +84,7 @@ class Agent:
         self.spawn_timeout = spawn_timeout
         self.idle_timeout = idle_timeout
         self.stop_event = threading.Event()
-        self.inbox: queue.SimpleQueue = queue.SimpleQueue()  # C: no Python-level lock work per message
+        self.inbox: queue.Queue = queue.Queue()
         self.rejected = 0
         self.ticks: dict[int, Tick] = {}
         self.latest_tick = -1

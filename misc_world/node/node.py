@@ -92,7 +92,7 @@ class WorldNode(Membership, Control):
         self.core = core
         self.opts = opts
         self.keys = Keys(opts.run)
-        self.inbox: queue.SimpleQueue = queue.SimpleQueue()  # C: no Python-level lock work per message
+        self.inbox: queue.Queue = queue.Queue()
         self.stop_event = threading.Event()
         self.rejected = 0
         self.rejected_why: dict[str, int] = {}
