@@ -17,6 +17,7 @@ without a schema header; only the outermost map carries ``schema`` and ``v``.
 from __future__ import annotations
 
 import math
+import threading
 from typing import Any, TypeVar
 
 import msgpack
@@ -153,6 +154,12 @@ def _list(v: Any, what: str, max_len: int) -> list:
 
 
 def _ids(v: Any, what: str) -> tuple[str, ...]:
+    if type(v) is list and len(v) <= MAX_WRITERS:  # ids seen before, all distinct: at once
+        try:
+            if _VALID_IDS.issuperset(v) and all(type(x) is str for x in v) and len(set(v)) == len(v):
+                return tuple(v)
+        except TypeError:  # an unhashable entry: the checks below say what is wrong
+            pass
     items = _list(v, what, MAX_WRITERS)
     out = tuple(_id(x, what) for x in items)
     if len(set(out)) != len(out):
@@ -328,7 +335,31 @@ def _nested(v: Any, ctx: _Ctx, codec: _Codec, what: str) -> Any:
     return codec.from_body(v, ctx)
 
 
+def _obs_fast(d: dict, ctx: _Ctx) -> Observation | None:
+    """The observation when every check of ``_obs_from`` passes, else None (that one then says what
+    is wrong): the same checks, with fewer calls for the message every robot gets every tick."""
+    robot, tick, heading, contacts = d["robot"], d["tick"], d["heading"], d["contacts"]
+    bumped, proof = d["bumped"], d.get("bump_proof", False)
+    if not (type(robot) is str and robot in _VALID_IDS and type(tick) is int and 0 <= tick <= MAX_INT
+            and type(heading) is int and 0 <= heading <= 3 and type(bumped) is bool and type(proof) is bool
+            and type(contacts) is list and len(contacts) <= 4):
+        return None
+    for c in contacts:
+        if type(c) is not str or c not in _SIDES:
+            return None
+    cell = _fast_cell(d["cell"], MAX_INT if ctx.rows is None else ctx.rows, MAX_INT if ctx.cols is None else ctx.cols)
+    if cell is None:
+        return None
+    sides = frozenset(contacts)
+    if len(sides) != len(contacts):
+        return None
+    return Observation(robot, tick, cell, heading, sides, bumped, proof)
+
+
 def _obs_from(d: dict, ctx: _Ctx) -> Observation:
+    fast = _obs_fast(d, ctx)
+    if fast is not None:
+        return fast
     contacts = _list(d["contacts"], "obs contacts", 4)
     for s in contacts:
         if type(s) is not str or s not in _SIDES:
@@ -359,6 +390,9 @@ def _obs_to(x: Observation) -> dict:
 
 
 def _action_from(d: dict, ctx: _Ctx) -> ActionMsg:
+    fast = _action_fast(d, ctx)
+    if fast is not None:
+        return fast
     robot = _id(d["robot"], "action robot")
     action = d["action"]
     if type(action) is not str or action not in _ACTIONS:
@@ -379,6 +413,26 @@ def _action_from(d: dict, ctx: _Ctx) -> ActionMsg:
 
 
 MAX_EVENTS = 16
+
+
+def _action_fast(d: dict, ctx: _Ctx) -> ActionMsg | None:
+    """The action when every check of ``_action_from`` passes, else None (that one then says what is
+    wrong): the same checks, with fewer calls for the message every robot sends every tick."""
+    robot, action, a, tick, seq = d["robot"], d["action"], d["announce"], d["tick"], d["delta_seq"]
+    fallback, events = d["fallback"], d["events"]
+    if not (type(robot) is str and robot in _VALID_IDS and type(action) is str and action in _ACTIONS
+            and type(a) is dict and a.keys() == ANNOUNCE.fields and type(tick) is int and 0 <= tick <= MAX_INT
+            and type(seq) is int and 0 <= seq <= MAX_INT and type(fallback) is bool
+            and type(events) is list and len(events) <= MAX_EVENTS):
+        return None
+    for e in events:
+        if type(e) is not str or len(e) > MAX_NAME:
+            return None
+    ann = _announce_fast(a, MAX_INT if ctx.rows is None else ctx.rows, MAX_INT if ctx.cols is None else ctx.cols)
+    if ann is None or ann.robot != robot:
+        return None
+    return ActionMsg(robot, tick, action, seq, ann, fallback, tuple(events),
+                     _cells(d.get("cells", []), ctx, "action cells"))
 
 
 def _events(v: Any) -> tuple[str, ...]:
@@ -425,7 +479,13 @@ def _tick_from(d: dict, ctx: _Ctx) -> Tick:
     if len(robots_in) > MAX_WRITERS:
         raise WireError(f"tick robots: more than {MAX_WRITERS}")
     robots: dict[str, TickRobot] = {}
+    rows = MAX_INT if ctx.rows is None else ctx.rows
+    cols = MAX_INT if ctx.cols is None else ctx.cols
     for rid, tr in robots_in.items():
+        fast = _tick_robot_fast(rid, tr, ctx, rows, cols)
+        if fast is not None:
+            robots[rid] = fast
+            continue
         _id(rid, "tick robot id")
         if type(tr) is not dict or not _TICK_ROBOT_REQUIRED <= tr.keys() <= _TICK_ROBOT_FIELDS:
             _fields(tr, _TICK_ROBOT_FIELDS, f"tick robot {rid}")
@@ -436,6 +496,42 @@ def _tick_from(d: dict, ctx: _Ctx) -> Tick:
         robots[rid] = TickRobot(_int(tr["delta_seq"], f"tick robot {rid} delta_seq"), ann,
                                 _relayed(tr.get("deltas", []), ctx, rid))
     return Tick(**_clock_from(d, "tick"), robots=robots, done=_bool(d["done"], "tick done"))
+
+
+def _tick_robot_fast(rid: Any, tr: Any, ctx: _Ctx, rows: int, cols: int) -> TickRobot | None:
+    """A Tick's robot entry when every check of the loop in ``_tick_from`` passes, else None (that
+    loop then says what is wrong): the same checks, with fewer calls for the entry of every tick."""
+    if not (type(rid) is str and rid in _VALID_IDS and type(tr) is dict):
+        return None
+    n = len(tr)
+    if not (n == 3 and tr.keys() == _TICK_ROBOT_FIELDS or n == 2 and tr.keys() == _TICK_ROBOT_REQUIRED):
+        return None
+    seq = tr["delta_seq"]
+    if type(seq) is not int or not 0 <= seq <= MAX_INT:
+        return None
+    a = tr["announce"]
+    if a is None:
+        ann = None
+    else:
+        if type(a) is not dict or a.keys() != ANNOUNCE.fields:
+            return None
+        ann = _announce_fast(a, rows, cols)
+        if ann is None or ann.robot != rid:
+            return None
+    if n == 2:
+        return TickRobot(seq, ann, ())
+    deltas = tr["deltas"]
+    if type(deltas) is not list or len(deltas) > MAX_RELAYED:
+        return None
+    out = []
+    for x in deltas:
+        if type(x) is not list or len(x) != 2:
+            return None
+        dseq, cells = x
+        if type(dseq) is not int or not 1 <= dseq <= MAX_INT:
+            return None
+        out.append((dseq, _cells(cells, ctx, f"tick robot {rid} delta cells")))
+    return TickRobot(seq, ann, tuple(out))
 
 
 def _clock_from(d: dict, what: str) -> dict:
@@ -663,7 +759,16 @@ def encode(msg: Any) -> bytes:
     body = codec.to_body(msg)
     body["schema"] = codec.schema
     body["v"] = VERSION
-    return msgpack.packb(body, use_bin_type=True)
+    try:
+        packer = _PACKERS.packer
+    except AttributeError:
+        packer = _PACKERS.packer = msgpack.Packer(use_bin_type=True)
+    return packer.pack(body)
+
+
+# one msgpack Packer per thread, made once (``msgpack.packb`` makes one, and its buffer, per call; a
+# Packer resets itself after each pack and after a failed one)
+_PACKERS = threading.local()
 
 
 def _as_bytes(data: Any) -> bytes | bytearray | memoryview:
