@@ -405,8 +405,13 @@ def test_agent_exits_cleanly_on_sigterm(system, procs):
     # (a body is only for a holder of the robot's liveliness token: the test holds 7's and 8's)
     tokens = [s.session.liveliness().declare_token(s.keys.robot_token(r)) for r in ("7", "8")]
     for rid, c, why in (("7", cell, "occupied"), ("8", (0, 0), "blocked")):
-        replies = list(s.session.get(s.keys.spawn(rid), payload=wire.encode(SpawnRequest(rid, c)), timeout=3.0))
-        rep = wire.decode(replies[0].ok.payload.to_bytes(), SpawnReply)
+        end = time.monotonic() + 10
+        while True:  # the token just declared may not have reached the world yet: ask again, as an agent does
+            replies = list(s.session.get(s.keys.spawn(rid), payload=wire.encode(SpawnRequest(rid, c)), timeout=3.0))
+            rep = wire.decode(replies[0].ok.payload.to_bytes(), SpawnReply)
+            if "holds no liveliness token" not in rep.reason or time.monotonic() > end:
+                break
+            time.sleep(0.1)
         assert not rep.ok and why in rep.reason, rep
     for t in tokens:
         t.undeclare()
