@@ -247,7 +247,8 @@ def run_from_args(args, spec: RunSpec) -> int:
     from misc_world.viz.run import hold_viewer, logger_from_args
 
     logger = logger_from_args(args, plan, args.map)  # None unless --viewer/--connect-viewer/--serve-viewer/--rrd
-    progress = None if args.quiet else _ProgressLines(len(cfg.starts))
+    every = getattr(args, "progress_every", 5.0)
+    progress = None if args.quiet or every <= 0 else _ProgressLines(len(cfg.starts), every)
     hooks = [h for h in (logger, progress) if h is not None]
 
     def on_tick(tick, core, grid, planners) -> None:

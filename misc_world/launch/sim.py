@@ -334,7 +334,8 @@ def run_distributed(args, spec: RunSpec) -> int:
                 a = adds.pop(0)
                 procs.start(f"agent-{a.robot}", agent_cmd(a.robot, a.cell))
                 print(f"misc-sim: tick {tick}: started robot {a.robot}", flush=True)
-            if not args.quiet and now - last_line > 5.0 and watcher.progress is not None and \
+            if not args.quiet and args.progress_every > 0 and now - last_line > args.progress_every and \
+                    watcher.progress is not None and \
                     watcher.progress.coverable:
                 last_line = now
                 print(f"misc-sim: {progress_text(watcher.progress, len(spec.starts))}", flush=True)

@@ -94,7 +94,10 @@ def build_parser() -> argparse.ArgumentParser:
                         "that dies during the run is started again from it, at most 3 times")
     p.add_argument("--timeout", type=positive_float, default=600.0, help="wall-clock limit of the whole run, seconds")
     p.add_argument("--log-dir", default=None, help="write each process's output to a file here")
-    p.add_argument("--quiet", action="store_true", help="no summary table")
+    p.add_argument("--quiet", action="store_true", help="no summary table, no progress lines")
+    p.add_argument("--progress-every", type=nonneg_float, default=5.0, metavar="S",
+                   help="a progress line (tick, covered cells, live robots) every S seconds of wall time "
+                        "(default 5; 0: none)")
     # Rerun (misc_mapstore.viz.options: no rerun import): misc-sim spawns / serves the viewer once and
     # gives every process (store, world, agents) --connect-viewer, --recording-id = the run id, and
     # --rrd FILE when FILE holds {process} (each its own file), else --rrd to the world only

@@ -85,9 +85,10 @@ def test_a_store_sigkilled_mid_run_is_started_again_and_no_cell_is_lost(procs, t
     run = f"storekill{os.getpid()}x{free_port()}"
     logs, data = tmp_path / "logs", tmp_path / "data"
     report = tmp_path / "r.json"
+    # (the grid engine in the world process: the store does not care, and the run starts sooner)
     sim = procs.start("sim", [str(BIN / "misc-sim"), "--map", "paper", "--robots", "3", "--run", run,
-                              "--log-dir", str(logs), "--data-dir", str(data), "--report", str(report),
-                              "--timeout", "150"])
+                              "--world-engine", "grid", "--log-dir", str(logs), "--data-dir", str(data),
+                              "--report", str(report), "--timeout", "150"])
     try:
         def bodies() -> bool:
             return all((logs / f"agent-{i}.log").exists() and "has a body" in (logs / f"agent-{i}.log").read_text()
@@ -95,7 +96,7 @@ def test_a_store_sigkilled_mid_run_is_started_again_and_no_cell_is_lost(procs, t
         wait_until(bodies, 90, interval=0.05, what="the three robots to have bodies")
         store = [p for p in pids_with(run) if "misc_world.launch.mapstore" in Path(f"/proc/{p}/cmdline").read_text()]
         assert len(store) == 1, processes_with(run)
-        time.sleep(1.0)  # some hundred ticks in: the store holds deltas, and more are to come
+        time.sleep(0.5)  # some ticks in: the store holds deltas, and more are to come
         os.kill(store[0], signal.SIGKILL)
         assert sim.wait(150) == 0, procs.log("sim")
         out = procs.log("sim")
@@ -119,7 +120,7 @@ def test_ctrl_c_on_the_grid_engine_ends_with_one_line_and_a_partial_report(procs
     m.write_text("\n".join(["#" * (n + 2)] + ["#" + "." * n + "#"] * n + ["#" * (n + 2)]) + "\n")
     report = tmp_path / "r.json"
     sim = procs.start("sim", [str(BIN / "misc-sim"), "--engine", "grid", "--map", str(m), "--robots", "4",
-                              "--report", str(report)])
+                              "--report", str(report), "--progress-every", "0.5"])
     procs.wait_line(sim, r"misc-sim: tick \d+  covered \d+/90000", timeout=60)  # a progress line
     os.kill(sim.pid, signal.SIGINT)
     assert sim.wait(30) == 1

@@ -80,7 +80,7 @@ def test_misc_world_with_no_router_to_reach_says_so_in_one_line():
 def test_misc_agent_with_no_router_says_what_it_waits_for_then_gives_up_in_one_line():
     # before: 30 s of silence, then zenoh's text with its Rust source path ('... at /root/.cargo/...rs:447.')
     r = run([BIN / "misc-agent", "--connect", f"tcp/127.0.0.1:{free_port()}", "--run", "nobody", "--robot", "1",
-             "--spawn-timeout", "2"], timeout=60)
+             "--spawn-timeout", "1"], timeout=60)
     assert r.returncode == 3 and "Traceback" not in r.stderr, r.stderr
     lines = r.stderr.strip().splitlines()
     assert len(lines) == 2 and "no router at tcp/127.0.0.1:" in lines[0] and "(--spawn-timeout)" in lines[0], r.stderr
