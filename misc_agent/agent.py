@@ -61,7 +61,14 @@ from misc_mapstore.protocol.messages import (
     Tick,
 )
 from misc_mapstore.viz.options import AgentChanges, add_viewer_args, has_viewer_options
-from misc_mapstore.zenoh_cfg import ROBOT_LEASE_MS, add_zenoh_args, config_from_args, open_retry
+from misc_mapstore.zenoh_cfg import (
+    ROBOT_LEASE_MS,
+    add_zenoh_args,
+    config_from_args,
+    open_retry,
+    put_declared,
+    waiting_for_router,
+)
 
 log = logging.getLogger("misc.agent")
 
@@ -496,16 +503,11 @@ class Agent:
         self._linked = linked
 
     def _put(self, key: str, payload: bytes, block: bool = True) -> None:
-        """Put on our action or gates key, through a publisher declared once per key (a put of a
-        declared key costs a fraction of ``session.put``'s, which resolves the key and its encoding
-        each time)."""
-        pub = self._pubs.get(key)
+        """Put on our action or gates key, through a publisher declared once per key."""
+        cc = zenoh.CongestionControl.BLOCK if block else zenoh.CongestionControl.DROP
         try:
-            if pub is None:
-                cc = zenoh.CongestionControl.BLOCK if block else zenoh.CongestionControl.DROP
-                pub = self._pubs[key] = self.session.declare_publisher(
-                    key, congestion_control=cc, encoding=_ENCODINGS.get(key.rsplit("/", 1)[-1]))
-            pub.put(payload)
+            put_declared(self.session, self._pubs, key, payload, congestion_control=cc,
+                         encoding=_ENCODINGS.get(key.rsplit("/", 1)[-1]))
         except Exception as e:  # noqa: BLE001
             log.warning("put %s failed: %s", key, e)
 
@@ -609,9 +611,8 @@ def main(argv: list[str] | None = None) -> int:
     stop = threading.Event()
     old = stop_on_signals(stop)
     try:  # the router may not be up yet
-        session = open_retry(conf, args.spawn_timeout, stop=stop.is_set, waiting=lambda: print(
-            f"misc-agent: no router at {' '.join(args.connect) or '(peers)'} yet; trying for up to "
-            f"{args.spawn_timeout:g} s (--spawn-timeout)", file=sys.stderr, flush=True))
+        session = open_retry(conf, args.spawn_timeout, stop=stop.is_set, waiting=waiting_for_router(
+            "misc-agent", args.connect, args.spawn_timeout, "--spawn-timeout"))
     except RuntimeError as e:
         print(f"misc-agent: {e}", file=sys.stderr)
         return EXIT_NO_WORLD

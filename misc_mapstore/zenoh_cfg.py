@@ -13,6 +13,7 @@ from __future__ import annotations
 import argparse
 import contextlib
 import json
+import sys
 import time
 from collections.abc import Callable, Mapping, Sequence
 from typing import Any
@@ -190,6 +191,27 @@ def open_retry(conf: zenoh.Config, timeout: float, stop: Callable[[], bool] | No
                 waiting()
                 waiting = None
             time.sleep(0.2)
+
+
+def waiting_for_router(prog: str, connect: list[str], timeout: float, option: str) -> Callable[[], None]:
+    """``open_retry``'s ``waiting``: one line on stderr saying which router the program waits for, how
+    long and which option sets that."""
+    def say() -> None:
+        print(f"{prog}: no router at {' '.join(connect) or '(peers)'} yet; trying for up to {timeout:g} s "
+              f"({option})", file=sys.stderr, flush=True)
+    return say
+
+
+def put_declared(session: zenoh.Session, pubs: dict, key: str, payload: bytes, *,
+                 encoding: zenoh.Encoding | None, congestion_control: zenoh.CongestionControl) -> None:
+    """Put ``payload`` on ``key`` through a publisher declared once for that key and kept in ``pubs``
+    (undeclared by the owner): a put of a declared key costs a fraction of ``session.put``'s, which
+    resolves the key and its encoding each time.  A key's encoding and congestion control are those of
+    its first put."""
+    pub = pubs.get(key)
+    if pub is None:
+        pub = pubs[key] = session.declare_publisher(key, congestion_control=congestion_control, encoding=encoding)
+    pub.put(payload)
 
 
 def zenoh_reason(e: BaseException) -> str:

@@ -13,7 +13,7 @@ from misc_mapstore.lifeline import stop_on_signals
 from misc_mapstore.protocol import codec as wire
 from misc_mapstore.protocol.keys import Keys
 from misc_mapstore.viz.options import has_viewer_options
-from misc_mapstore.zenoh_cfg import config_from_args, open_retry
+from misc_mapstore.zenoh_cfg import config_from_args, open_retry, waiting_for_router
 from misc_world.core.metrics import RunRecorder
 from misc_world.core.world import WorldCore
 from misc_world.floorplan.plan import FloorPlan
@@ -55,9 +55,8 @@ def run_main(args: argparse.Namespace) -> int:
                            policy=opts.policy)
     core = WorldCore(plan, engine, recorder)
     try:
-        session = open_retry(conf, args.connect_timeout, waiting=lambda: print(
-            f"misc-world: no router at {' '.join(args.connect) or '(peers)'} yet; trying for up to "
-            f"{args.connect_timeout:g} s (--connect-timeout)", file=sys.stderr, flush=True))
+        session = open_retry(conf, args.connect_timeout, waiting=waiting_for_router(
+            "misc-world", args.connect, args.connect_timeout, "--connect-timeout"))
     except RuntimeError as e:  # nothing to connect to: one line, no traceback (as misc-agent)
         print(f"misc-world: {e}", file=sys.stderr)
         return 1

@@ -44,7 +44,7 @@ from misc_mapstore.protocol import jsonview
 from misc_mapstore.protocol.cells import robot_order
 from misc_mapstore.protocol.keys import Keys
 from misc_mapstore.protocol.messages import Action, ActionMsg, Observation, Progress, Status, Tick
-from misc_mapstore.zenoh_cfg import drop_query
+from misc_mapstore.zenoh_cfg import drop_query, put_declared
 from misc_world.core.world import TICK_SECONDS, RobotAction, WorldCore
 from misc_world.floorplan.plan import FloorPlan
 from misc_world.node import clocks
@@ -216,15 +216,10 @@ class WorldNode(Membership, Control):
 
     def _publish(self, key: str, payload: bytes, encoding: zenoh.Encoding) -> None:
         """Put on one of the keys of every tick (a robot's observation, the Tick) through a publisher
-        declared once for that key: a put of a declared key costs a fraction of ``session.put``'s
-        (which resolves the key expression and its encoding each time).  Congestion control BLOCK, as
-        :meth:`_put`."""
-        pub = self._pubs.get(key)
+        declared once for that key.  Congestion control BLOCK, as :meth:`_put`."""
         try:
-            if pub is None:
-                pub = self._pubs[key] = self.session.declare_publisher(
-                    key, congestion_control=zenoh.CongestionControl.BLOCK, encoding=encoding)
-            pub.put(payload)
+            put_declared(self.session, self._pubs, key, payload, encoding=encoding,
+                         congestion_control=zenoh.CongestionControl.BLOCK)
         except Exception as e:  # noqa: BLE001 - a closing session must not crash the loop
             log.warning("put %s failed: %s", key, e)
 
