@@ -1063,7 +1063,6 @@ class _Ctx:
         if own is not None:
             return own
         cols, rows = self.cols, self.rows
-        data = self.data
         src = sorted([(robot_order(self._me), self.p.cell)] +
                      [(robot_order(rid), pos) for rid, pos in self.rivals()])
         own, dist = self._walk([(o, r * cols + c) for o, (r, c) in src if 0 <= r < rows and 0 <= c < cols])

@@ -17,9 +17,9 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 
 from misc_agent.planner import Others, Planner
+from misc_mapstore.lifeline import stop_on_signals
 from misc_mapstore.protocol.cells import Cell, robot_order
 from misc_mapstore.protocol.lattice import Grid
-from misc_mapstore.lifeline import stop_on_signals
 from misc_mapstore.protocol.messages import Announce, Progress
 from misc_world.core.metrics import RunRecorder, progress_text
 from misc_world.core.spec import Add, Kill, RunSpec
