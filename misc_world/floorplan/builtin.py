@@ -256,7 +256,7 @@ def paper_geometry() -> tuple[Geometry, dict[str, Point]]:
 def _paper(robot_diameter: float | None) -> FloorPlan:
     geometry, starts = paper_geometry()
     size = DEFAULT_CELL_SIZE if robot_diameter is None else cell_size_for(robot_diameter)
-    return build_plan(geometry, size, starts, name="paper", source="builtin:paper")
+    return build_plan(geometry, size, starts, name="paper", source="builtin:paper", snap_starts=True)
 
 
 def _ascii(name: str, text: str) -> Callable[[float | None], FloorPlan]:

@@ -48,6 +48,7 @@ from misc_world.floorplan.plan import (
     Point,
     Wall,
     cell_size_for,
+    robot_diameter_for,
 )
 
 DEFAULT_ROBOT_DIAMETER = 18.0
@@ -263,8 +264,12 @@ def rasterise(geometry: Geometry, cell_size: float) -> tuple[np.ndarray, frozens
 
 
 def build_plan(geometry: Geometry, cell_size: float, starts_world: dict[str, Point] | None = None,
-               name: str = "geometric", source: str = "<geometry>") -> FloorPlan:
-    """Rasterise geometry into a FloorPlan; starts are world points, each in the cell containing it."""
+               name: str = "geometric", source: str = "<geometry>", snap_starts: bool = False) -> FloorPlan:
+    """Rasterise geometry into a FloorPlan; starts are world points, each in the cell containing it.
+
+    ``snap_starts``: a start whose cell the body does not fit in goes to the free cell whose centre is
+    nearest to its point instead (a built-in's "robot in the corner" at any robot diameter); without
+    it, that is an error naming the start."""
     if not cell_size > 0:
         raise MapError(source, f"robot diameter must be positive, got {cell_size}")
     rows, cols = grid_shape(geometry, cell_size)
@@ -282,8 +287,12 @@ def build_plan(geometry: Geometry, cell_size: float, starts_world: dict[str, Poi
         cell = (int(math.floor(y / cell_size)), int(math.floor(x / cell_size)))
         if not (0 <= cell[0] < rows and 0 <= cell[1] < cols):
             raise MapError(source, f"start {rid} at ({x}, {y}) is outside the {rows} x {cols} grid")
-        if blocked[cell]:
-            raise MapError(source, f"start {rid} at ({x}, {y}) is in blocked cell {list(cell)} (0-based row, col)")
+        if blocked[cell] and snap_starts:
+            cell = nearest_free_cell(blocked, cell_size, (x, y), set(starts.values()))
+        elif blocked[cell]:
+            raise MapError(source, f"start {rid} at ({x:g}, {y:g}) is in cell {list(cell)} (0-based row, col), "
+                           f"where a robot of diameter {robot_diameter_for(cell_size):g} (cells of "
+                           f"{cell_size:g}) does not fit; move the start away from the obstacle")
         if cell in starts.values():
             other = next(k for k, v in starts.items() if v == cell)
             raise MapError(source, f"starts {other} and {rid} are in the same cell {list(cell)}")
@@ -291,6 +300,17 @@ def build_plan(geometry: Geometry, cell_size: float, starts_world: dict[str, Poi
     return FloorPlan(name=name, blocked=blocked, cell_size=float(cell_size), starts=dict(sorted(starts.items())),
                      edge_blocked=edges, geometry=geometry, source=source, felt=felt, bump_travel=travel,
                      bump_proofs=proofs)
+
+
+def nearest_free_cell(blocked: np.ndarray, cell_size: float, point: Point, taken: set[Cell]) -> Cell:
+    """The free cell not in ``taken`` whose centre is nearest to ``point`` (ties: lowest row, col)."""
+    rows, cols = np.nonzero(~blocked)
+    d2 = ((cols + 0.5) * cell_size - point[0]) ** 2 + ((rows + 0.5) * cell_size - point[1]) ** 2
+    for i in np.lexsort((cols, rows, d2)):
+        cell = (int(rows[i]), int(cols[i]))
+        if cell not in taken:
+            return cell
+    raise ValueError("no free cell left for a start")
 
 
 # ---- JSON ----------------------------------------------------------------------------------------

@@ -42,6 +42,20 @@ def test_paper_matches_section_5():
     assert any(len(p) == 3 for p in g.polygons)  # the triangle
 
 
+@pytest.mark.parametrize("diameter", [13.0, 16.3, 19.0, 25.0, 31.0])
+def test_paper_at_any_robot_diameter_has_its_robots_in_three_corners(diameter):
+    """The built-in's starts are corners: at a diameter whose cells do not fit the corner point's cell
+    (13 put robot 2 in a cell the body overlaps the wall in), each start is the free cell nearest to it."""
+    plan = load("paper", diameter)
+    cells = plan.starts
+    assert set(cells) == {"1", "2", "3"} and len(set(cells.values())) == 3
+    assert not any(plan.blocked[c] for c in cells.values())
+    free_r, free_c = np.nonzero(~plan.blocked)
+    assert cells["1"] == (free_r.max(), free_c.min())  # bottom-left
+    assert cells["2"] == (free_r.max(), free_c.max())  # bottom-right
+    assert cells["3"] == (free_r.min(), free_c.max())  # top-right
+
+
 def test_paper_has_three_rooms_joined_by_narrow_doors():
     plan = load("paper")
     # Cut the doors (rows 15-16) and the plan falls apart into three rooms.

@@ -103,7 +103,7 @@ def test_build_plan_starts_in_world_coordinates():
         ('{"size": [10, 10]}', "smaller than one cell", "g.json:"),
         ('{"size": [100, 60], "obstacles": [[[0, 0], [100, 0], [100, 60], [0, 60]]]}', "no free cell", "g.json:"),
         ('{"size": [100, 60], "obstacles": [[[0, 0], [30, 0], [30, 30], [0, 30]]], "starts": {"1": [5, 5]}}',
-         "blocked cell", "g.json:"),
+         "where a robot of diameter 18 .cells of 20. does not fit", "g.json:"),
         ('{"size": [100, 60], "starts": {"1": [5, 5], "2": [6, 6]}}', "same cell", "g.json:"),
     ],
 )
