@@ -295,6 +295,7 @@ def run_distributed(args, spec: RunSpec) -> int:
         t_end = time.monotonic() + args.timeout
         last_line = 0.0
         store_restarts = 0
+        started, asked_started = False, 0.0  # whether the world's run has started (asked for --add ID@0)
         while not stop.is_set():
             report = watcher.report
             if report is not None:
@@ -325,12 +326,24 @@ def run_distributed(args, spec: RunSpec) -> int:
                     print(f"misc-sim: {why} (log {log_dir / 'mapstore.log'})", file=sys.stderr)
                     failed_child = True
                     break
-            while kills and tick >= kills[0].tick:
+            # a kill once the clock's Tick says the world failed the robot: progress says tick 0 while the
+            # world waits for the robots to join, and a robot killed then never joined (--kill 1@0 hung)
+            while kills and watcher.clock >= kills[0].tick:
                 k = kills.pop(0)
                 ok = procs.kill(f"agent-{k.robot}")
-                print(f"misc-sim: tick {tick}: SIGKILL robot {k.robot}" + ("" if ok else " (not running)"),
+                print(f"misc-sim: tick {watcher.clock}: SIGKILL robot {k.robot}" + ("" if ok else " (not running)"),
                       flush=True)
             while adds and tick >= adds[0].tick:
+                if adds[0].tick == 0 and not started:
+                    # progress says tick 0 while the world waits for the robots to join: a robot added
+                    # at tick 0 starts once the run has (else it takes a start robot's place or cell)
+                    if now - asked_started < 0.2:
+                        break
+                    asked_started = now
+                    st = watcher.ctl("status", "", None)
+                    started = bool(st and st.get("started"))
+                    if not started:
+                        break
                 a = adds.pop(0)
                 procs.start(f"agent-{a.robot}", agent_cmd(a.robot, a.cell))
                 print(f"misc-sim: tick {tick}: started robot {a.robot}", flush=True)
@@ -515,6 +528,7 @@ class Watcher:
         self.session = session
         self.keys = keys
         self.tick = -1
+        self.clock = -1  # the last Tick's number: the clock itself (progress says tick 0 before the start)
         self.progress = None
         self.report: dict | None = None
         self.changed = threading.Event()
@@ -525,6 +539,7 @@ class Watcher:
             except wire.WireError:
                 return
             self.tick = max(self.tick, t.tick)
+            self.clock = max(self.clock, t.tick)
             self.changed.set()
 
         def on_progress(s):

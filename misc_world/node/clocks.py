@@ -11,7 +11,8 @@
   robot's latest action for its latest observation (a robot that sent nothing waits); a robot gets a
   new observation after each action applied, so agents act asynchronously.
 
-The run starts when ``--robots K`` robots have joined (K = 0: as soon as the first one joins).
+The run starts when ``--robots K`` robots have joined (K = 0: as soon as the first one joins); a robot
+scheduled to be added (``ctl add`` with ``?at=T``) is not one of the K.
 ``MISC_WORLD_TICK_TIMES=FILE`` (benchmarks): the lockstep's per-tick timings written there as JSON.
 """
 
@@ -40,7 +41,11 @@ def wait_for_start(node: WorldNode) -> None:
         node.pump(0.1)
         node.progress()
         n = len(node.core.slots)
-        if (node.opts.robots > 0 and n >= node.opts.robots) or (node.opts.robots <= 0 and n > 0):
+        # --robots K counts the robots of the start: one scheduled to be added (ctl add ?at=T, misc-sim
+        # --add ID@T) that joins before the start is not one of them (it joined robot 2's place, which
+        # then never came, when misc-sim started --add 3@0 at once)
+        initial = sum(1 for r in node.core.slots if r not in node.add_at)
+        if (node.opts.robots > 0 and initial >= node.opts.robots) or (node.opts.robots <= 0 and n > 0):
             node.started = True
             node.t_start = time.monotonic()
             if node.max_ticks is None:

@@ -220,7 +220,7 @@ class Membership:
 
         heading = start_heading(plan, cell)
         try:
-            st = core.spawn(rid, cell, heading, initial=not self.started)
+            st = core.spawn(rid, cell, heading, initial=not self.started and rid not in self.add_at)
         except ValueError as e:
             return SpawnReply(rid, False, None, 0, reason=str(e), tick=core.tick, **base)
         self.reserved.pop(rid, None)
