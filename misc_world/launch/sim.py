@@ -334,7 +334,7 @@ def run_distributed(args, spec: RunSpec) -> int:
                 print(f"misc-sim: tick {watcher.clock}: SIGKILL robot {k.robot}" + ("" if ok else " (not running)"),
                       flush=True)
             while adds and tick >= adds[0].tick:
-                if adds[0].tick == 0 and not started:
+                if adds[0].tick == 0 and not started and spec.starts:
                     # progress says tick 0 while the world waits for the robots to join: a robot added
                     # at tick 0 starts once the run has (else it takes a start robot's place or cell)
                     if now - asked_started < 0.2:

@@ -55,13 +55,13 @@ def build_parser() -> argparse.ArgumentParser:
         "(default), or the in-process grid engine (--engine grid).",
     )
     p.add_argument("--map", required=True, help="map: a built-in name (paper, gates, ...; misc-world maps lists them), an ASCII .txt, a ROS .yaml or a geometric .json (README \"Maps\")")
-    p.add_argument("--robots", type=int, default=3, help="number of robots at the start (default 3)")
+    p.add_argument("--robots", type=int, default=3, help="number of robots at the start (default 3; 0: none, the run starts with an --add ID@0)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--start", action="append", default=[], metavar="ID=ROW,COL",
                    help="start cell of a robot (repeatable); otherwise the map's marks, then free cells")
     p.add_argument("--robot-diameter", type=positive_float, default=None, help="the robot body's diameter in map units; cells are D / 0.9 (default 18: cells of 20; 0.18 m for ROS maps)")
     p.add_argument("--kill", action="append", default=[], metavar="ID@TICK",
-                   help="SIGKILL robot ID's process when the run reaches TICK (repeatable)")
+                   help="SIGKILL robot ID's process when the run reaches TICK (repeatable; an added robot after its add's tick)")
     p.add_argument("--add", action="append", default=[], metavar="ID@TICK[=ROW,COL]",
                    help="start a new robot process at TICK (repeatable)")
     p.add_argument("--max-ticks", type=positive_int, default=None, metavar="N",
@@ -129,4 +129,13 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         if a.robot in seen:
             p.error(f"robot {a.robot} is added twice (--add {a.robot}@...): one --add per robot id")
         seen.add(a.robot)
+    if args.robots == 0 and min(a.tick for a in args.add_events) > 0:
+        first = min(args.add_events, key=lambda a: a.tick)
+        p.error(f"--robots 0: the run starts with its first robot, so one --add must be at tick 0 "
+                f"(the first is {first.robot}@{first.tick})")
+    added = {a.robot: a.tick for a in args.add_events}
+    for k in args.kill_events:
+        if k.robot in added and k.tick <= added[k.robot]:
+            p.error(f"--kill {k.robot}@{k.tick}: robot {k.robot} joins at tick {added[k.robot]} (--add); "
+                    "kill it at a later tick")
     return args
