@@ -308,3 +308,7 @@ class RunRecorder:
             "wall_time_s": round(wall_time_s, 3),
         }
 
+
+def never_reached(at: int, end: int) -> str:
+    """The reason of an ``add-never-joined`` event for an add scheduled past the run's end."""
+    return f"scheduled for tick {at}; the run ended at tick {end}"

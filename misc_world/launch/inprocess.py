@@ -21,7 +21,7 @@ from misc_mapstore.lifeline import stop_on_signals
 from misc_mapstore.protocol.cells import Cell, robot_order
 from misc_mapstore.protocol.lattice import Grid
 from misc_mapstore.protocol.messages import Announce, Progress
-from misc_world.core.metrics import RunRecorder, progress_text
+from misc_world.core.metrics import RunRecorder, never_reached, progress_text
 from misc_world.core.spec import Add, Kill, RunSpec
 from misc_world.core.world import RobotAction, WorldCore, run_tick
 from misc_world.engines.engine import Engine
@@ -124,6 +124,9 @@ def run(cfg: RunConfig, *, engine: Engine | None = None,
         if stop is not None and stop.is_set():
             interrupted = True
             break
+    for a in cfg.adds:  # an add whose tick the run never reached: said in the report, as the world does
+        if a.robot not in core.slots and a.tick > core.tick:
+            rec.event(core.tick, "add-never-joined", a.robot, reason=never_reached(a.tick, core.tick))
     report = rec.report(time.perf_counter() - t0, interrupted=interrupted)
     report["max_ticks"] = max_ticks
     report["stopped_at_max_ticks"] = core.tick >= max_ticks and not report["complete"]
@@ -159,6 +162,7 @@ def summary_table(report: dict) -> str:
         f"makespan {mk if mk is not None else '-'} ticks  lower bound {lb} moves  ({ratio})")
     if not report["complete"]:
         lines.append(f"uncovered: {len(report['uncovered'])} cells, e.g. {report['uncovered'][:5]}")
+    lines += never_joined_notes(report)
     return "\n".join(lines)
 
 
@@ -199,6 +203,14 @@ def print_summary(report: dict, file=None) -> None:
     note = still_working_note(report)
     if note:
         console.print(note)
+    for line in never_joined_notes(report):
+        console.print(line)
+
+
+def never_joined_notes(report: dict) -> list[str]:
+    """One line per robot that was to be added but never joined (event ``add-never-joined``)."""
+    return [f"robot {e['robot']} never joined: {e.get('reason', '')}" for e in report.get("events", ())
+            if e.get("event") == "add-never-joined"]
 
 
 def still_working_note(report: dict) -> str:

@@ -396,10 +396,14 @@ class WorldNode(Membership, Control):
         self.publish_tick(done=True)
         # a robot added by misc-ctl (reserved, or scheduled with ?at=) whose agent never asked for its body
         # before the run ended: said in the report rather than left out without a word
+        from misc_world.core.metrics import never_reached
+
         for rid in sorted(set(self.reserved) | set(self.add_at), key=robot_order):
             if rid not in core.slots:
-                core.recorder.event(core.tick, "add-never-joined", rid,
-                                    reason="added by control; its agent did not ask for a body before the run ended")
+                at = self.add_at.get(rid, (core.tick, 0.0))[0]
+                core.recorder.event(core.tick, "add-never-joined", rid, reason=never_reached(at, core.tick)
+                                    if at > core.tick else
+                                    "added by control; its agent did not ask for a body before the run ended")
         rep = core.recorder.report(time.monotonic() - self.t_start, interrupted=interrupted)
         rep["rejected_messages"] = self.rejected
         rep["run"] = self.opts.run

@@ -397,3 +397,19 @@ def test_summary_says_when_robots_were_still_working_at_the_end_of_a_complete_ru
     assert f"{report['ticks'] - report['makespan_ticks']} ticks after coverage completed" in text
     done = run(RunConfig(plan=load("gates"), starts=resolve_starts(load("gates"), 2, {}))).report
     assert still_working_note(done) == ""  # every robot ended on its own
+
+
+def test_an_add_past_the_end_of_the_run_is_named_in_the_report_and_the_summary():
+    # before: misc-sim --engine grid --add 2@500 on a run that ended at tick 9 left robot 2 out without a
+    # word (the distributed world named it, 'add-never-joined', with the reason of a misc-ctl add)
+    from misc_world.launch.inprocess import summary_table
+
+    plan = load("tee1")
+    rep = run(RunConfig(plan=plan, starts=resolve_starts(plan, 1), map_name="tee1",
+                        adds=[Add("2", 100_000)])).report
+    assert rep["complete"] and list(rep["robots"]) == ["1"]
+    end = rep["ticks"]
+    assert rep["events"][-1] == {"tick": end, "event": "add-never-joined", "robot": "2",
+                                 "reason": f"scheduled for tick 100000; the run ended at tick {end}"}
+    assert summary_table(rep).splitlines()[-1] == f"robot 2 never joined: scheduled for tick 100000; " \
+                                                  f"the run ended at tick {end}"
