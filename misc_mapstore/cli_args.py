@@ -1,12 +1,15 @@
 """What every MISC command's parser shares: errors as one line on stderr with status 2
-(:class:`OneLineParser`), and the value types of its options (finite, positive, non-negative)."""
+(:class:`OneLineParser`), the value types of its options (finite, positive, non-negative), and whether
+an output file can be written (:func:`output_path_error`)."""
 
 from __future__ import annotations
 
 import argparse
 import math
+import os
 import sys
 from collections.abc import Callable
+from pathlib import Path
 from typing import TypeVar
 
 N = TypeVar("N", int, float)
@@ -50,3 +53,21 @@ def positive_int(text: str) -> int:
 def count(text: str) -> int:
     """argparse type: an integer >= 0."""
     return _number(text, int, "an integer", lambda n: n >= 0, ">= 0")
+
+
+def output_path_error(path: str | None) -> str | None:
+    """Why a file cannot be written at ``path`` (its directory is made if missing), or None."""
+    if not path:
+        return None
+    f = Path(path)
+    if f.is_dir():
+        return "it is a directory"
+    try:
+        f.parent.mkdir(parents=True, exist_ok=True)
+    except (FileExistsError, NotADirectoryError):
+        return f"{f.parent} is not a directory"
+    except OSError as e:
+        return e.strerror or str(e)
+    if not os.access(f.parent, os.W_OK) or (f.exists() and not os.access(f, os.W_OK)):
+        return "permission denied"
+    return None

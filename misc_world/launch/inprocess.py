@@ -290,9 +290,13 @@ def run_from_args(args, spec: RunSpec) -> int:
     if not args.quiet:
         print_summary(report)
     if args.report:
-        with open(args.report, "w") as f:
-            json.dump(report, f, indent=1)
-            f.write("\n")
+        try:
+            with open(args.report, "w") as f:
+                json.dump(report, f, indent=1)
+                f.write("\n")
+        except OSError as e:
+            print(f"misc-sim: cannot write --report {args.report}: {e.strerror or e}", file=sys.stderr)
+            return 1
     if args.figure:
         try:
             from misc_world.viz.figure import render_figure

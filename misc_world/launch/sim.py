@@ -397,8 +397,12 @@ def run_distributed(args, spec: RunSpec) -> int:
 
         print_summary(report)
     if args.report:
-        Path(args.report).parent.mkdir(parents=True, exist_ok=True)
-        Path(args.report).write_text(json.dumps(report, indent=1) + "\n")
+        try:
+            Path(args.report).parent.mkdir(parents=True, exist_ok=True)
+            Path(args.report).write_text(json.dumps(report, indent=1) + "\n")
+        except OSError as e:
+            print(f"misc-sim: cannot write --report {args.report}: {e.strerror or e}", file=sys.stderr)
+            return 1
     if getattr(args, "figure", None):
         _write_figure(args.figure, plan, final_grid, report)
     if ros2_launch.wanted(args) and (why := ros2_launch.failure(ros2_rc, args)):

@@ -12,7 +12,13 @@ from __future__ import annotations
 import argparse
 import re
 
-from misc_mapstore.cli_args import OneLineParser, nonneg_float, positive_float, positive_int
+from misc_mapstore.cli_args import (
+    OneLineParser,
+    nonneg_float,
+    output_path_error,
+    positive_float,
+    positive_int,
+)
 from misc_mapstore.protocol.cells import Cell
 from misc_mapstore.protocol.lattice import valid_writer_id
 from misc_world.core.spec import Add, Kill
@@ -133,9 +139,14 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         first = min(args.add_events, key=lambda a: a.tick)
         p.error(f"--robots 0: the run starts with its first robot, so one --add must be at tick 0 "
                 f"(the first is {first.robot}@{first.tick})")
+    for opt, path in (("--report", args.report), ("--figure", args.figure)):
+        why = output_path_error(path)
+        if why is not None:  # said before the run, not in a traceback after it
+            p.error(f"cannot write {opt} {path}: {why}")
     added = {a.robot: a.tick for a in args.add_events}
     for k in args.kill_events:
         if k.robot in added and k.tick <= added[k.robot]:
             p.error(f"--kill {k.robot}@{k.tick}: robot {k.robot} joins at tick {added[k.robot]} (--add); "
                     "kill it at a later tick")
     return args
+

@@ -9,6 +9,7 @@ import logging
 import signal
 import sys
 
+from misc_mapstore.cli_args import output_path_error
 from misc_mapstore.lifeline import stop_on_signals
 from misc_mapstore.protocol import codec as wire
 from misc_mapstore.protocol.keys import Keys
@@ -45,6 +46,8 @@ def run_main(args: argparse.Namespace) -> int:
         for rid, cell in opts.starts.items():
             if not plan.is_free(cell):
                 raise ValueError(f"--start {rid}={cell[0]},{cell[1]}: cell is blocked or outside the map")
+        if (why := output_path_error(opts.report)) is not None:  # said now, not after the run
+            raise ValueError(f"cannot write --report {opts.report}: {why}")
         keys = Keys(opts.run)
         conf = config_from_args(args, default_mode=opts.mode)
     except (MapError, ValueError) as e:

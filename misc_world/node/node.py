@@ -418,8 +418,11 @@ class WorldNode(Membership, Control):
         self.report = rep
         if self.opts.report:
             p = Path(self.opts.report)
-            p.parent.mkdir(parents=True, exist_ok=True)
-            p.write_text(json.dumps(rep, indent=1) + "\n")
+            try:
+                p.parent.mkdir(parents=True, exist_ok=True)
+                p.write_text(json.dumps(rep, indent=1) + "\n")
+            except OSError as e:  # the report is still put on misc/R/report
+                log.error("cannot write --report %s: %s", p, e.strerror or e)
         data = json.dumps(rep).encode()
         self.progress(force=True)
         end = time.monotonic() + self.opts.linger

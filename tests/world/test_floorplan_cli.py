@@ -130,3 +130,11 @@ def test_large_maps_still_print(capsys, tmp_path):
     rc, out, _ = run_cli(capsys, "show", str(tmp_path / "big.txt"))
     assert rc == 0 and len(out.splitlines()[199]) == 300
     assert np.isclose(float(out.split("coverable:")[1].split()[0]), 60000)
+
+
+def test_run_with_a_report_that_cannot_be_written_exits_2_before_connecting(capsys, tmp_path):
+    # before: the world ran the whole run, then died in a traceback writing the report
+    rc, out, err = run_cli(capsys, "run", "--map", "open", "--connect", "tcp/127.0.0.1:1",
+                           "--report", "/proc/nope/r.json")
+    assert rc == 2 and out == ""
+    assert err.strip() == "misc-world: cannot write --report /proc/nope/r.json: No such file or directory"

@@ -33,3 +33,15 @@ def test_a_kill_of_an_added_robot_comes_after_its_add(capsys):
         assert f"--kill {kill}" in err and "joins at tick 3" in err
     args = parse_args(["--map", "open", "--robots", "1", "--add", "2@3", "--kill", "2@4"])
     assert [(k.robot, k.tick) for k in args.kill_events] == [("2", 4)]
+
+
+def test_a_report_or_figure_that_cannot_be_written_is_said_before_the_run(capsys, tmp_path):
+    # before: the run went to its end, then a FileNotFoundError traceback and no report (status 1)
+    (tmp_path / "file").write_text("")
+    for opt, path, why in (("--report", "/proc/nope/r.json", "No such file or directory"),
+                           ("--report", str(tmp_path), "it is a directory"),
+                           ("--figure", str(tmp_path / "file" / "f.png"), "is not a directory")):
+        err = _error(capsys, opt, path)
+        assert err.startswith(f"misc-sim: error: cannot write {opt} {path}: ") and why in err, err
+    args = parse_args(["--map", "open", "--report", str(tmp_path / "new" / "r.json")])
+    assert args.report and (tmp_path / "new").is_dir()  # the directory is made, as the run would
