@@ -5,6 +5,7 @@ the Zenoh session, the Rerun view (only with a viewer option) and the :class:`Wo
 from __future__ import annotations
 
 import argparse
+import json
 import logging
 import signal
 import sys
@@ -31,6 +32,25 @@ def build_engine(plan: FloorPlan, name: str):
     from misc_world.engines.physics import PhysicsWorld
 
     return PhysicsWorld(plan)
+
+
+def store_grid_mismatch(session, keys: Keys, plan: FloorPlan, map_name: str, timeout: float = 5.0) -> str | None:
+    """Why the run's store (if one answers already) holds a map of another size than ``plan``, or None.
+    A store started with another --map took the robots' deltas of this one without a word (some
+    rejected, the rest on the wrong cells) while the run itself completed."""
+    try:
+        for r in session.get(keys.map, timeout=timeout):
+            if r.ok is None:
+                continue
+            d = json.loads(r.ok.payload.to_bytes())
+            rows, cols = int(d["rows"]), int(d["cols"])
+            if (rows, cols) != (plan.rows, plan.cols):
+                return (f"the store of run {keys.run} holds a {rows} x {cols} grid but {map_name} is "
+                        f"{plan.rows} x {plan.cols}: start the store with the same --map (and --robot-diameter)")
+            return None
+    except Exception:  # noqa: BLE001 - no store yet, or an answer we cannot read: nothing to compare
+        return None
+    return None
 
 
 def run_main(args: argparse.Namespace) -> int:
@@ -74,6 +94,11 @@ def run_main(args: argparse.Namespace) -> int:
     if other is not None:
         print(f"misc-world: run {opts.run} already has a world (liveliness token {other} is up); not starting "
               "a second one", file=sys.stderr)
+        session.close()
+        return 2
+    mismatch = store_grid_mismatch(session, keys, plan, str(opts.map))
+    if mismatch is not None:
+        print(f"misc-world: {mismatch}", file=sys.stderr)
         session.close()
         return 2
     old = stop_on_signals(node.stop_event)

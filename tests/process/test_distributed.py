@@ -550,3 +550,20 @@ def test_store_down_longer_than_world_gone_agents_wait_for_the_world_at_link_bac
     for rid, p in s.agents.items():
         assert p.wait(timeout=60) == 0, procs.log(f"agent-{rid}")[-2000:]
         assert "giving up" not in procs.log(f"agent-{rid}")
+
+
+def test_world_refuses_a_store_of_another_map(procs, port):
+    """The parts started by hand, the store with one --map and the world with another: the world says so
+    (one line, status 2).  Before: the run completed while the store took the robots' deltas of the
+    other grid without a word (its map, the viewer's and the persisted one, wrong)."""
+    ep = f"tcp/127.0.0.1:{port}"
+    store = procs.start("store", module_cmd("misc_world.launch.mapstore", "--listen", ep, "--run", "mix",
+                                            "--rows", "4", "--cols", "5"))
+    procs.wait_line(store, "misc-mapstore: ready", timeout=30)
+    world = procs.start("world", module_cmd("misc_world.node.cli", "run", "--map", "tee1", "--robots", "1",
+                                            "--connect", ep, "--run", "mix", "--engine", "grid"))
+    assert world.wait(timeout=60) == 2, procs.log("world")
+    rows, cols = load("tee1").rows, load("tee1").cols
+    assert procs.log("world").strip().splitlines()[-1] == (
+        f"misc-world: the store of run mix holds a 4 x 5 grid but tee1 is {rows} x {cols}: start the store with "
+        "the same --map (and --robot-diameter)")
