@@ -61,6 +61,9 @@ class WorldCore:
         self.slots: dict[str, Slot] = {}
         self.held: set[str] = set()  # suspended robots: failed to the others, body held for a comeback
         self._live: list[str] | None = None  # live() in order, until a robot's status changes
+        # the tick of the next scheduled add still to come (set by the engine's schedule): while there
+        # is one, a run whose robots all failed goes on to it (the added robot may finish the work)
+        self.next_add: int | None = None
 
     # -- membership ----------------------------------------------------------------------------
 
@@ -120,10 +123,12 @@ class WorldCore:
         return True
 
     def over(self, max_ticks: int, grace_ticks: int | None = None) -> bool:
-        """The run is over: ``max_ticks`` reached, no robot live, or coverage complete for
-        ``grace_ticks`` ticks (default :func:`end_grace_ticks`)."""
-        if self.tick >= max_ticks or not self.live():
+        """The run is over: ``max_ticks`` reached, no robot live (but for an add scheduled for a later
+        tick while coverage is incomplete), or coverage complete for ``grace_ticks`` ticks (default :func:`end_grace_ticks`)."""
+        if self.tick >= max_ticks:
             return True
+        if not self.live():  # unless coverage is still incomplete and an add is to come
+            return self.recorder.makespan is not None or self.next_add is None or self.next_add <= self.tick
         done_at = self.recorder.makespan
         grace = end_grace_ticks(self.plan) if grace_ticks is None else grace_ticks
         return done_at is not None and self.tick - done_at >= grace

@@ -99,6 +99,7 @@ def run(cfg: RunConfig, *, engine: Engine | None = None,
                 rec.event(t, "add-refused", a.robot, reason=f"cell {list(cell)} blocked or occupied")
                 continue
             join(a.robot, cell, False)
+        core.next_add = min((at for at in adds if at > t), default=None)
 
     def decide() -> dict[str, RobotAction]:
         """Every live robot plans on the map as it stood at the start of the tick; then the writes merge."""

@@ -152,6 +152,7 @@ class Control:
                 del self.add_at[rid]
                 if rid not in self.core.slots and self.opts.clock == "lockstep":
                     self.holds[rid] = time.monotonic() + hold
+        self.core.next_add = min((at for at, _ in self.add_at.values()), default=None)
 
 
 def ctl_params(query) -> tuple[float, int | None]:

@@ -150,24 +150,33 @@ def test_kill_agents_mid_run(procs, tmp_path):
     assert not processes_with(f"--run kill{len(kills)}")
 
 
-def test_kill_and_add_at_tick_0(procs, tmp_path):
-    """misc-sim --kill 2@0 --add 4@0 --add 5@100000: robot 2 fails before tick 0 is planned, robot 4 is
-    there at tick 0 and robot 5 is named as never added, as in the in-process engine.  Before: misc-sim read tick 0 from the progress the world puts while
-    it waits for the robots to join, SIGKILLed agent 2 before it had joined (the world then waited for it
-    for ever) and started agent 4 at once, which joined as one of the --robots 3 (robot 3 never did)."""
+def test_kills_and_adds_at_tick_0_once_all_failed_and_past_the_end(procs, tmp_path):
+    """misc-sim --robots 3 --kill 2@0 --add 4@0, then every robot killed at tick 3, --add 5@12 and
+    --add 6@100000: robot 2 fails before tick 0 is planned, robot 4 is there at tick 0, the clock goes
+    on with no robot live to tick 12, where robot 5 joins and finishes, and robot 6 is named as never
+    added: the in-process engine's run.  Before: misc-sim read tick 0 from the progress the world puts
+    while it waits for the robots to join, SIGKILLed agent 2 before it had joined (the world then waited
+    for it for ever) and started agent 4 at once, which joined as one of the --robots 3; a run whose
+    robots had all failed ended there, before a scheduled add."""
     m = tmp_path / "small.txt"
     m.write_text(SMALL)
+    kills = [Kill("2", 0), Kill("1", 3), Kill("3", 3), Kill("4", 3)]
+    adds = [Add("4", 0), Add("5", 12), Add("6", 100_000)]
+    args = [a for k in kills for a in ("--kill", f"{k.robot}@{k.tick}")] + \
+           [a for x in adds for a in ("--add", f"{x.robot}@{x.tick}")]
     rc, rep = sim(procs, tmp_path, "--map", str(m), "--robots", "3", "--world-engine", "grid", "--run", "tick0",
-                  "--kill", "2@0", "--add", "4@0", "--add", "5@100000", timeout=90)
+                  *args, timeout=90)
     assert rc == 0, procs.log("sim")[-3000:]
-    assert sorted(rep["robots"]) == ["1", "2", "3", "4"] and rep["robots"]["2"]["status"] == "failed"
+    assert sorted(rep["robots"]) == ["1", "2", "3", "4", "5"] and rep["complete"]
     assert {"tick": 0, "event": "kill", "robot": "2"} in rep["events"]
-    grid = grid_report(str(m), 3, kills=[Kill("2", 0)], adds=[Add("4", 0), Add("5", 100_000)])
+    assert [(e["robot"], e["tick"]) for e in rep["events"] if e["event"] == "add"] == [("4", 0), ("5", 12)]
+    assert rep["robots"]["5"]["moves"] > 0
+    grid = grid_report(str(m), 3, kills=kills, adds=adds)
     same_run(rep, grid)
     # an add past the end: both engines name it, with the same reason (the summary prints it)
     never = [e for e in rep["events"] if e["event"] == "add-never-joined"]
-    assert never == [e for e in grid["events"] if e["event"] == "add-never-joined"] and never[0]["robot"] == "5"
-    assert f"robot 5 never joined: scheduled for tick 100000; the run ended at tick {rep['ticks']}" in procs.log("sim")
+    assert never == [e for e in grid["events"] if e["event"] == "add-never-joined"] and never[0]["robot"] == "6"
+    assert f"robot 6 never joined: scheduled for tick 100000; the run ended at tick {rep['ticks']}" in procs.log("sim")
     assert not processes_with("--run tick0")
 
 

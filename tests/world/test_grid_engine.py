@@ -413,3 +413,14 @@ def test_an_add_past_the_end_of_the_run_is_named_in_the_report_and_the_summary()
                                  "reason": f"scheduled for tick 100000; the run ended at tick {end}"}
     assert summary_table(rep).splitlines()[-1] == f"robot 2 never joined: scheduled for tick 100000; " \
                                                   f"the run ended at tick {end}"
+
+
+def test_a_run_whose_robots_all_failed_goes_on_to_a_scheduled_add():
+    # before: --robots 1 --kill 1@20 --add 2@50 ended at tick 20 (no robot live), 19 of 454 cells,
+    # incomplete, robot 2 never added; the added robot now does the work
+    plan = load("gates")
+    rep = run(RunConfig(plan=plan, starts=resolve_starts(plan, 1), map_name="gates",
+                        kills=[Kill("1", 20)], adds=[Add("2", 50)])).report
+    assert rep["complete"] and rep["robots"]["1"]["status"] == "failed"
+    assert [e["tick"] for e in rep["events"] if e["event"] == "add"] == [50] and rep["robots"]["2"]["moves"] > 0
+    assert not [e for e in rep["events"] if e["event"] == "add-never-joined"]
