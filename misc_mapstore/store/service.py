@@ -41,7 +41,7 @@ from misc_mapstore.protocol.lattice import Delta, Replica, Snapshot, valid_write
 from misc_mapstore.protocol.messages import SyncReply, SyncRequest
 from misc_mapstore.store.persist import DeltaLog, DirLock, PersistError, recover
 from misc_mapstore.viz.options import add_viewer_args, has_viewer_options
-from misc_mapstore.zenoh_cfg import add_zenoh_args, config_from_args
+from misc_mapstore.zenoh_cfg import add_zenoh_args, config_from_args, zenoh_reason
 
 DEFAULT_LISTEN = "tcp/127.0.0.1:7447"
 MAX_HISTORY = 500_000  # deltas kept in memory to answer "deltas since" queries
@@ -553,7 +553,7 @@ def main(argv: list[str] | None = None, *, map_shape: MapShape | None = None) ->
     try:
         session = zenoh.open(config_from_args(args, mode))
     except Exception as e:  # noqa: BLE001 - zenoh errors: one line
-        print(f"misc-mapstore: cannot open zenoh ({mode}, listen {listen}, connect {args.connect}): {e}",
+        print(f"misc-mapstore: cannot open zenoh ({mode}, listen {listen}, connect {args.connect}): {zenoh_reason(e)}",
               file=sys.stderr)
         store.close()
         return 2

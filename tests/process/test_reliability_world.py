@@ -61,6 +61,8 @@ def test_busy_listen_port_stops_misc_sim_with_one_line(procs, tmp_path):
     assert r.returncode == 1 and "Traceback" not in r.stderr, r.stderr
     lines = r.stderr.strip().splitlines()
     assert len(lines) == 1 and "misc-mapstore exited (2) at start-up" in lines[0], r.stderr
+    # without the Rust source location zenoh appends ('... at /root/.cargo/...tcp.rs:61.'), as agent and world
+    assert "Address already in use" in lines[0] and " at /" not in lines[0], r.stderr
 
 
 def test_misc_world_with_no_router_to_reach_says_so_in_one_line():
