@@ -381,6 +381,8 @@ def run_distributed(args, spec: RunSpec) -> int:
             if args.report:
                 Path(args.report).parent.mkdir(parents=True, exist_ok=True)
                 Path(args.report).write_text(json.dumps(report, indent=1) + "\n")
+            if getattr(args, "figure", None):  # from the partial report's paths, as the grid engine draws it
+                _write_figure(args.figure, plan, None, report)
         print("misc-sim: interrupted; every process stopped" +
               (f", partial report (incomplete) in {args.report}" if report is not None and args.report else ""),
               file=sys.stderr)

@@ -91,8 +91,9 @@ def test_misc_agent_with_no_router_says_what_it_waits_for_then_gives_up_in_one_l
 
 @pytest.mark.timeout(200)
 def test_sigterm_writes_a_partial_report_marked_incomplete(procs, tmp_path):
-    rep, logs = tmp_path / "r.json", tmp_path / "logs"
+    rep, logs, fig = tmp_path / "r.json", tmp_path / "logs", tmp_path / "r.png"
     sim = procs.start("sim", [str(BIN / "misc-sim"), "--map", "paper", "--robots", "2", "--report", str(rep),
+                              "--figure", str(fig),
                               "--clock", "realtime", "--rtf", "2", "--log-dir", str(logs), "--quiet"])
     wait_until(lambda: (logs / "world.log").exists() and "starts with" in (logs / "world.log").read_text(), 90,
                interval=0.1, what="the run to start")
@@ -102,6 +103,8 @@ def test_sigterm_writes_a_partial_report_marked_incomplete(procs, tmp_path):
     assert report["interrupted"] is True and report["complete"] is False, report
     assert report["paper_repetition_rate"] is None and set(report["robots"]) == {"1", "2"}
     assert "partial report (incomplete)" in procs.log("sim")
+    # the figure of the partial run, as the grid engine draws one (before: none, without a word)
+    assert fig.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
 
 @pytest.mark.timeout(200)
