@@ -215,6 +215,7 @@ def run_distributed(args, spec: RunSpec) -> int:
     session = None
     report = None
     failed_child = False
+    timed_out = False
     ros2_rc = None
     final_grid = None
     viz = None
@@ -304,6 +305,7 @@ def run_distributed(args, spec: RunSpec) -> int:
             if now > t_end:
                 print(f"misc-sim: no report within --timeout {args.timeout:.0f}s (logs in {log_dir})",
                       file=sys.stderr)
+                timed_out = True
                 break
             if procs.procs["world"].poll() is not None:
                 report = watcher.fetch_report(2.0)
@@ -368,8 +370,9 @@ def run_distributed(args, spec: RunSpec) -> int:
         if viz is not None:
             _hold_viewer(viz, report is not None)  # Ctrl-C works again here
             viz.close()
-    if report is None and stop.is_set() and not failed_child:
-        # interrupted: the world wrote what it had when it was stopped; kept, marked incomplete
+    if report is None and (stop.is_set() or timed_out) and not failed_child:
+        # interrupted (a signal, or --timeout): the world wrote what it had when it was stopped; kept,
+        # marked incomplete
         try:
             report = json.loads(world_report.read_text())
         except (OSError, ValueError, NameError):
@@ -383,7 +386,7 @@ def run_distributed(args, spec: RunSpec) -> int:
                 Path(args.report).write_text(json.dumps(report, indent=1) + "\n")
             if getattr(args, "figure", None):  # from the partial report's paths, as the grid engine draws it
                 _write_figure(args.figure, plan, None, report)
-        print("misc-sim: interrupted; every process stopped" +
+        print(("misc-sim: stopped on --timeout" if timed_out else "misc-sim: interrupted") + "; every process stopped" +
               (f", partial report (incomplete) in {args.report}" if report is not None and args.report else ""),
               file=sys.stderr)
         return 1

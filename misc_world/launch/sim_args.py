@@ -98,7 +98,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--data-dir", default=None,
                    help="the store's persistence directory (default: a fresh one beside the logs); a store "
                         "that dies during the run is started again from it, at most 3 times")
-    p.add_argument("--timeout", type=positive_float, default=600.0, help="wall-clock limit of the whole run, seconds")
+    p.add_argument("--timeout", type=positive_float, default=600.0, help="wall-clock limit of the whole run, seconds (default 600; then every process is stopped and the "
+                   "world's report so far written, marked interrupted and incomplete)")
     p.add_argument("--log-dir", default=None, help="write each process's output to a file here")
     p.add_argument("--quiet", action="store_true", help="no summary table, no progress lines")
     p.add_argument("--progress-every", type=nonneg_float, default=5.0, metavar="S",

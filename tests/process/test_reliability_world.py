@@ -108,6 +108,23 @@ def test_sigterm_writes_a_partial_report_marked_incomplete(procs, tmp_path):
 
 
 @pytest.mark.timeout(200)
+def test_misc_sim_timeout_writes_a_partial_report_marked_incomplete(procs, tmp_path):
+    # before: 'no report within --timeout' and no report at all, though the world had written its own
+    rep, logs = tmp_path / "r.json", tmp_path / "logs"
+    # realtime at rtf 1 (a tick every 0.1 s): the paper run takes about a minute, far beyond --timeout
+    sim = procs.start("sim", [str(BIN / "misc-sim"), "--map", "paper", "--robots", "2", "--report", str(rep),
+                              "--world-engine", "grid", "--clock", "realtime", "--timeout", "5",
+                              "--log-dir", str(logs), "--quiet"])
+    assert sim.wait(60) == 1, procs.log("sim")
+    # (a world still importing when --timeout strikes has no report to keep: then there is none)
+    assert "starts with 2 robots" in (logs / "world.log").read_text(), "the run did not start within --timeout"
+    report = json.loads(rep.read_text())
+    assert report["interrupted"] is True and report["complete"] is False and set(report["robots"]) == {"1", "2"}
+    assert f"misc-sim: stopped on --timeout; every process stopped, partial report (incomplete) in {rep}" in \
+        procs.log("sim")
+
+
+@pytest.mark.timeout(200)
 def test_world_stopped_before_anyone_joined_is_not_complete(procs, tmp_path):
     ep = f"tcp/127.0.0.1:{free_port()}"
     procs.start("store", [str(BIN / "misc-mapstore"), "--listen", ep, "--run", "e", "--map", "gates"])
