@@ -65,6 +65,7 @@ from misc_mapstore.zenoh_cfg import (
     ROBOT_LEASE_MS,
     add_zenoh_args,
     config_from_args,
+    default_connect,
     open_retry,
     put_declared,
     waiting_for_router,
@@ -551,7 +552,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--dump-map", default=None, metavar="FILE",
                    help="on exit, write the replica (synced with the store) here as a misc-snapshot message")
     p.add_argument("--log-level", default="INFO")
-    add_zenoh_args(p)
+    add_zenoh_args(p, connects_by_default=True)
     # Rerun (misc_mapstore.viz.stream): agents/<id>/phase and /log, world/gates/<id>, world/robots/<id>/goal;
     # process name agent-<id>, recording id default: the run id
     add_viewer_args(p)
@@ -601,6 +602,7 @@ def main(argv: list[str] | None = None) -> int:
     if not valid_run_id(args.run):
         print(f"misc-agent: bad run id {args.run!r}", file=sys.stderr)
         return EXIT_BAD_ARGS
+    default_connect(args)  # none given: the store's router on this machine, tcp/127.0.0.1:7447
     mode = args.mode or ("client" if args.connect else "peer")
     try:
         conf = config_from_args(args, mode, lease_ms=args.lease_ms)

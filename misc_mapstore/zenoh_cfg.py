@@ -124,12 +124,18 @@ def open_session(
     return zenoh.open(session_config(mode, listen, connect, lease_ms, extra_json5, config_file, gossip=gossip))
 
 
-def add_zenoh_args(parser: argparse.ArgumentParser, *, default_mode: str | None = None) -> None:
-    """Add ``--connect``, ``--listen`` (both repeatable), ``--zenoh-config FILE`` and ``--mode``."""
+DEFAULT_ROUTER = "tcp/127.0.0.1:7447"  # the README's store endpoint: where a client with no endpoint connects
+
+
+def add_zenoh_args(parser: argparse.ArgumentParser, *, default_mode: str | None = None,
+                   connects_by_default: bool = False) -> None:
+    """Add ``--connect``, ``--listen`` (both repeatable), ``--zenoh-config FILE`` and ``--mode``
+    (``connects_by_default``: the program applies :func:`default_connect`, and its help says so)."""
     g = parser.add_argument_group("zenoh")
     g.add_argument(
         "--connect", action="append", default=[], metavar="ENDPOINT",
-        help="zenoh endpoint to connect to, e.g. tcp/127.0.0.1:7447 (repeatable)",
+        help="zenoh endpoint to connect to, e.g. tcp/127.0.0.1:7447 (repeatable)" + (
+            f"; default, with no --listen or --zenoh-config either: {DEFAULT_ROUTER}" if connects_by_default else ""),
     )
     g.add_argument(
         "--listen", action="append", default=[], metavar="ENDPOINT",
@@ -150,6 +156,14 @@ def _file_listens(config_file: str | None) -> bool:
     except Exception:  # noqa: BLE001 - session_config reports the error
         return False
     return cfg.get_json("listen/endpoints") != zenoh.Config().get_json("listen/endpoints")
+
+
+def default_connect(args: argparse.Namespace) -> None:
+    """No ``--connect``, ``--listen`` nor ``--zenoh-config``: connect to :data:`DEFAULT_ROUTER` (a
+    session with no endpoint, scouting off, reaches nobody: a world or agent waited there for ever)."""
+    if not getattr(args, "connect", None) and not getattr(args, "listen", None) and \
+            not getattr(args, "zenoh_config", None):
+        args.connect = [DEFAULT_ROUTER]
 
 
 def config_from_args(

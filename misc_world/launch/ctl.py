@@ -40,7 +40,7 @@ from misc_mapstore.protocol.cells import parse_cell
 from misc_mapstore.protocol.keys import Keys, valid_run_id
 from misc_mapstore.protocol.lattice import valid_writer_id
 from misc_mapstore.protocol.messages import Control
-from misc_mapstore.zenoh_cfg import add_zenoh_args, config_from_args, open_retry
+from misc_mapstore.zenoh_cfg import add_zenoh_args, config_from_args, default_connect, open_retry
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -65,7 +65,7 @@ def build_parser() -> argparse.ArgumentParser:
     w.add_argument("keyexpr", nargs="?", default=None, help="key expression (default misc/R/**)")
     w.add_argument("--count", type=int, default=0, metavar="N", help="stop after N messages (default: no limit)")
     w.add_argument("--seconds", type=float, default=0.0, metavar="S", help="stop after S seconds (default: none)")
-    add_zenoh_args(p)
+    add_zenoh_args(p, connects_by_default=True)
     return p
 
 
@@ -173,8 +173,7 @@ def main(argv: list[str] | None = None) -> int:
             cell = parse_cell(args.at)
         except ValueError as e:
             p.error(str(e))
-    if not args.connect and not args.listen and not args.zenoh_config:
-        args.connect = ["tcp/127.0.0.1:7447"]
+    default_connect(args)
     mode = args.mode or "client"
     try:
         conf = config_from_args(args, mode)

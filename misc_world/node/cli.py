@@ -113,7 +113,8 @@ def build_parser() -> argparse.ArgumentParser:
     run = sub.add_parser("run", help="run the world process (physics, clock, ground truth) over Zenoh")
     run.add_argument("--map", required=True, metavar="MAP", help="built-in name or file")
     run.add_argument("--connect", action="append", default=[], metavar="ENDPOINT",
-                     help="Zenoh endpoint to connect to, e.g. tcp/127.0.0.1:7447; repeatable")
+                     help="Zenoh endpoint to connect to, e.g. tcp/127.0.0.1:7447; repeatable (default, with no "
+                     "--listen or --zenoh-config either: tcp/127.0.0.1:7447)")
     run.add_argument("--listen", action="append", default=[], metavar="ENDPOINT",
                      help="Zenoh endpoint to listen on; repeatable")
     run.add_argument("--run", default="misc", metavar="RUN_ID", help="run id in the key space (default misc)")

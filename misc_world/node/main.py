@@ -15,7 +15,7 @@ from misc_mapstore.lifeline import stop_on_signals
 from misc_mapstore.protocol import codec as wire
 from misc_mapstore.protocol.keys import Keys
 from misc_mapstore.viz.options import has_viewer_options
-from misc_mapstore.zenoh_cfg import config_from_args, open_retry, waiting_for_router
+from misc_mapstore.zenoh_cfg import config_from_args, default_connect, open_retry, waiting_for_router
 from misc_world.core.metrics import RunRecorder
 from misc_world.core.world import WorldCore
 from misc_world.floorplan.plan import FloorPlan
@@ -57,6 +57,7 @@ def run_main(args: argparse.Namespace) -> int:
     """Run the world of ``misc-world run``'s parsed ``args``."""
     from misc_world.floorplan import MapError, load
 
+    default_connect(args)  # none given: the store's router on this machine, tcp/127.0.0.1:7447
     opts = options_from_args(args)
     logging.basicConfig(level=opts.log_level, format="%(asctime)s world %(levelname)s %(message)s")
     try:

@@ -117,3 +117,21 @@ def test_zenoh_reason_drops_the_rust_source_location():
     assert zenoh_reason(e) == "Unable to connect to any of [Single(tcp/127.0.0.1:1)]!"
     assert zenoh_reason(RuntimeError("plain")) == "plain"
     assert zenoh_reason(RuntimeError("")) == "RuntimeError"
+
+
+def test_default_connect_only_when_no_endpoint_is_given():
+    # before: misc-world run / misc-agent with no --connect opened a peer session with no endpoint and,
+    # scouting off, waited for ever for robots / a world nobody could reach (misc-ctl alone defaulted)
+    from misc_mapstore.zenoh_cfg import DEFAULT_ROUTER, default_connect
+
+    def ns(**kw):
+        base = {"connect": [], "listen": [], "zenoh_config": None}
+        return argparse.Namespace(**{**base, **kw})
+
+    a = ns()
+    default_connect(a)
+    assert a.connect == [DEFAULT_ROUTER] == ["tcp/127.0.0.1:7447"]
+    for given in ({"connect": ["tcp/127.0.0.1:9"]}, {"listen": ["tcp/127.0.0.1:9"]}, {"zenoh_config": "r.json5"}):
+        a = ns(**given)
+        default_connect(a)
+        assert a.connect == given.get("connect", []), given

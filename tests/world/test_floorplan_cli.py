@@ -138,3 +138,16 @@ def test_run_with_a_report_that_cannot_be_written_exits_2_before_connecting(caps
                            "--report", "/proc/nope/r.json")
     assert rc == 2 and out == ""
     assert err.strip() == "misc-world: cannot write --report /proc/nope/r.json: No such file or directory"
+
+
+def test_run_with_no_endpoint_is_a_client_of_the_local_router(capsys):
+    # before: a peer session with no endpoint (scouting off): it waited for robots nobody could send
+    from misc_mapstore.zenoh_cfg import default_connect
+    from misc_world.node.options import options_from_args
+
+    args = build_parser().parse_args(["run", "--map", "paper"])
+    default_connect(args)  # as run_main does
+    assert args.connect == ["tcp/127.0.0.1:7447"] and options_from_args(args).mode == "client"
+    with pytest.raises(SystemExit):
+        main(["run", "--help"])
+    assert "either: tcp/127.0.0.1:7447)" in " ".join(capsys.readouterr().out.split())
