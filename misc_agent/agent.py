@@ -44,6 +44,7 @@ import uuid
 import zenoh
 
 from misc_agent.planner import Planner
+from misc_mapstore.cli_args import log_level, positive_float
 from misc_mapstore.lifeline import follow_parent, stop_on_signals
 from misc_mapstore.protocol import codec as wire
 from misc_mapstore.protocol.cells import Cell, parse_cell, robot_order
@@ -545,13 +546,18 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--robot", required=True, help="robot id (letters, digits, '_', '.', '-')")
     p.add_argument("--start", type=_cell, default=None, metavar="ROW,COL", help="ask for this start cell")
     p.add_argument("--run", default="misc", help="run id (default misc)")
-    p.add_argument("--policy", choices=("rejoin", "paper"), default="rejoin")
+    p.add_argument("--policy", choices=("rejoin", "paper"), default="rejoin",
+                   help="rejoin (default): with no planned cell at its GATE the robot goes to the nearest remaining "
+                   "work; paper: it stops there, as in the paper")
     p.add_argument("--lease-ms", type=int, default=ROBOT_LEASE_MS, help="transport lease (default %(default)s ms)")
-    p.add_argument("--spawn-timeout", type=float, default=30.0, help="give up asking for a body after this")
-    p.add_argument("--idle-timeout", type=float, default=120.0, help="give up when the world is silent this long")
+    p.add_argument("--spawn-timeout", type=positive_float, default=30.0, metavar="S",
+                   help="seconds to keep trying to reach the router and get a body (default 30)")
+    p.add_argument("--idle-timeout", type=positive_float, default=120.0, metavar="S",
+                   help="give up when the world is silent this many seconds (default 120)")
     p.add_argument("--dump-map", default=None, metavar="FILE",
                    help="on exit, write the replica (synced with the store) here as a misc-snapshot message")
-    p.add_argument("--log-level", default="INFO")
+    p.add_argument("--log-level", type=log_level, default="INFO", metavar="LEVEL",
+                   help="DEBUG, INFO (default), WARNING or ERROR")
     add_zenoh_args(p, connects_by_default=True)
     # Rerun (misc_mapstore.viz.stream): agents/<id>/phase and /log, world/gates/<id>, world/robots/<id>/goal;
     # process name agent-<id>, recording id default: the run id

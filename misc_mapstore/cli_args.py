@@ -55,6 +55,17 @@ def count(text: str) -> int:
     return _number(text, int, "an integer", lambda n: n >= 0, ">= 0")
 
 
+LOG_LEVELS = ("DEBUG", "INFO", "WARNING", "ERROR", "CRITICAL")
+
+
+def log_level(text: str) -> str:
+    """argparse type: a logging level name, any case (returned upper case)."""
+    level = str(text).strip().upper()
+    if level not in LOG_LEVELS:
+        raise argparse.ArgumentTypeError(f"not a log level: {text!r} ({', '.join(LOG_LEVELS)})")
+    return level
+
+
 def output_path_error(path: str | None) -> str | None:
     """Why a file cannot be written at ``path`` (its directory is made if missing), or None."""
     if not path:

@@ -54,7 +54,8 @@ def build_parser() -> argparse.ArgumentParser:
     a = sub.add_parser("add", help="add a robot: reserve its cell, start a local misc-agent")
     a.add_argument("robot")
     a.add_argument("--at", default=None, metavar="ROW,COL", help="start cell (default: the world picks)")
-    a.add_argument("--policy", choices=("rejoin", "paper"), default="rejoin")
+    a.add_argument("--policy", choices=("rejoin", "paper"), default="rejoin",
+                   help="the started misc-agent's --policy (default rejoin)")
     a.add_argument("--agent-log", default=None, metavar="FILE", help="the agent's output (default misc-agent-ID.log)")
     a.add_argument("--no-agent", action="store_true", help="only reserve; start the agent yourself")
     a.add_argument("--hold", type=float, default=0.0, metavar="S",

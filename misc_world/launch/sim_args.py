@@ -22,6 +22,7 @@ from misc_mapstore.cli_args import (
 from misc_mapstore.protocol.cells import Cell
 from misc_mapstore.protocol.lattice import valid_writer_id
 from misc_world.core.spec import Add, Kill
+from misc_world.node.options import CLOCK_HELP, SEED_HELP
 
 _EVENT_RE = re.compile(r"^\s*([^@=\s]+)\s*@\s*(\d+)\s*(?:=\s*(-?\d+)\s*,\s*(-?\d+)\s*)?$")
 
@@ -62,7 +63,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--map", required=True, help="map: a built-in name (paper, gates, ...; misc-world maps lists them), an ASCII .txt, a ROS .yaml or a geometric .json (README \"Maps\")")
     p.add_argument("--robots", type=int, default=3, help="number of robots at the start (default 3; 0: none, the run starts with an --add ID@0)")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seed", type=int, default=0, help=SEED_HELP)
     p.add_argument("--start", action="append", default=[], metavar="ID=ROW,COL",
                    help="start cell of a robot (repeatable); otherwise the map's marks, then free cells")
     p.add_argument("--robot-diameter", type=positive_float, default=None, help="the robot body's diameter in map units; cells are D / 0.9 (default 18: cells of 20; 0.18 m for ROS maps)")
@@ -75,7 +76,9 @@ def build_parser() -> argparse.ArgumentParser:
                    "at least 20000; a run that stops on it says so)")
     p.add_argument("--report", default=None, metavar="FILE", help="write the misc-report/1 JSON here (a file already there is removed when the "
                    "distributed run starts: a run that ends without a report leaves none)")
-    p.add_argument("--policy", choices=("rejoin", "paper"), default="rejoin")
+    p.add_argument("--policy", choices=("rejoin", "paper"), default="rejoin",
+                   help="rejoin (default): a robot with no planned cell at its GATE goes to the nearest remaining "
+                   "work; paper: it stops there, as in the paper")
     p.add_argument("--engine", choices=("physics", "grid"), default="physics",
                    help="physics: pymunk world over Zenoh with one process per robot (default); "
                    "grid: the exact in-process engine")
@@ -85,8 +88,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--world-engine", choices=("physics", "grid"), default=None,
                    help="engine inside the world process (default: physics); --world-engine grid runs the "
                    "distributed system over the exact grid engine")
-    p.add_argument("--clock", choices=("lockstep", "realtime"), default="lockstep")
-    p.add_argument("--rtf", type=positive_float, default=1.0, help="real-time factor of the realtime clock")
+    p.add_argument("--clock", choices=("lockstep", "realtime"), default="lockstep", help=CLOCK_HELP)
+    p.add_argument("--rtf", type=positive_float, default=1.0,
+                   help="real-time factor of the realtime clock (default 1: a tick every 0.5 s)")
     p.add_argument("--deadline", type=positive_float, default=2.0, help="seconds a robot has to act (a lockstep tick; under the realtime clock, since its last "
                    "action) before it is failed (default 2)")
     p.add_argument("--rejoin-grace", type=nonneg_float, default=0.0, metavar="S",

@@ -11,12 +11,13 @@ import argparse
 import sys
 from collections.abc import Sequence
 
-from misc_mapstore.cli_args import OneLineParser, count, nonneg_float, positive_float, positive_int
+from misc_mapstore.cli_args import OneLineParser, count, log_level, nonneg_float, positive_float, positive_int
 from misc_mapstore.lifeline import follow_parent
 from misc_mapstore.viz.options import add_viewer_args
 from misc_world.floorplan import MapError, builtin_description, builtin_names, load, to_ascii
 from misc_world.floorplan.groundtruth import coverable
 from misc_world.floorplan.starts import parse_start, resolve_starts
+from misc_world.node.options import CLOCK_HELP, SEED_HELP
 
 EXIT_BAD_INPUT = 2
 
@@ -121,8 +122,9 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--robots", type=count, default=0, metavar="K", help="expected robot count (default 0)")
     run.add_argument("--robot-diameter", type=positive_float, default=None, metavar="D",
                      help="the robot body's diameter in map units; cells are D / 0.9 (default 18: cells of 20; 0.18 m for ROS maps)")
-    run.add_argument("--clock", choices=("lockstep", "realtime"), default="lockstep")
-    run.add_argument("--rtf", type=positive_float, default=1.0, metavar="X", help="real-time factor")
+    run.add_argument("--clock", choices=("lockstep", "realtime"), default="lockstep", help=CLOCK_HELP)
+    run.add_argument("--rtf", type=positive_float, default=1.0, metavar="X",
+                     help="real-time factor of the realtime clock (default 1: a tick every 0.5 s)")
     run.add_argument("--deadline", type=positive_float, default=2.0, metavar="S",
                      help="seconds a robot has to act (a lockstep tick; under the realtime clock, since its last "
                           "action) before it is failed (default 2)")
@@ -130,8 +132,9 @@ def build_parser() -> argparse.ArgumentParser:
                      help="stop the run after N ticks (N >= 1; default: 10 x the lower bound + 4 x (rows + cols) "
                      "of the robots that start, at least 20000)")
     run.add_argument("--report", default=None, metavar="FILE", help="write the run report (JSON) here")
-    run.add_argument("--seed", type=int, default=0, metavar="N")
-    run.add_argument("--engine", choices=("physics", "grid"), default="physics")
+    run.add_argument("--seed", type=int, default=0, metavar="N", help=SEED_HELP)
+    run.add_argument("--engine", choices=("physics", "grid"), default="physics",
+                     help="physics (default): pymunk bodies; grid: the exact grid engine (the same paths)")
     run.add_argument("--start", type=parse_start, action="append", default=[], metavar="ID=ROW,COL",
                      help="override a start cell (0-based row and column); repeatable")
     # Read by misc_world.node.options and misc_mapstore.zenoh_cfg.config_from_args (same names as
@@ -150,7 +153,8 @@ def build_parser() -> argparse.ArgumentParser:
                      help="seconds a lost robot's body and slot wait for it to rejoin (default 0: lost is final)")
     run.add_argument("--connect-timeout", type=positive_float, default=20.0, metavar="S",
                      help="seconds to keep trying to reach the router before giving up (default 20)")
-    run.add_argument("--log-level", default="INFO", metavar="LEVEL")
+    run.add_argument("--log-level", type=log_level, default="INFO", metavar="LEVEL",
+                     help="DEBUG, INFO (default), WARNING or ERROR")
     # --mcap FILE and --ros-*: a misc-ros2 recorder beside the world (misc_world.ros2.launch)
     from misc_world.ros2.launch import add_launch_args
 

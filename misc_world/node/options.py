@@ -8,6 +8,11 @@ from dataclasses import dataclass, field
 
 from misc_mapstore.protocol.cells import Cell
 
+# help texts misc-world run and misc-sim share
+CLOCK_HELP = ("lockstep (default): each tick waits for every live robot's action; realtime: a tick every "
+              "0.5 s / --rtf, each robot's latest action applied (robots act asynchronously)")
+SEED_HELP = "recorded in the report (default 0; nothing in a run draws random numbers)"
+
 
 @dataclass(frozen=True)
 class WorldOptions:

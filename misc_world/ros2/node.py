@@ -28,7 +28,7 @@ import threading
 import time
 from collections.abc import Sequence
 
-from misc_mapstore.cli_args import nonneg_float, positive_float
+from misc_mapstore.cli_args import log_level, nonneg_float, positive_float
 from misc_mapstore.lifeline import stop_on_signals
 
 log = logging.getLogger("misc-ros2")
@@ -101,7 +101,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="seconds to stay after the run's report, the last map answerable (default 10)")
     p.add_argument("--timeout", type=nonneg_float, default=0.0, metavar="S",
                    help="stop after this many seconds whatever happens (default 0: no limit)")
-    p.add_argument("--log-level", default="INFO", metavar="LEVEL")
+    p.add_argument("--log-level", type=log_level, default="INFO", metavar="LEVEL",
+                   help="DEBUG, INFO (default), WARNING or ERROR")
     return p
 
 

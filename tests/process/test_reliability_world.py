@@ -111,7 +111,7 @@ def test_sigterm_writes_a_partial_report_marked_incomplete(procs, tmp_path):
 def test_misc_sim_timeout_writes_a_partial_report_marked_incomplete(procs, tmp_path):
     # before: 'no report within --timeout' and no report at all, though the world had written its own
     rep, logs = tmp_path / "r.json", tmp_path / "logs"
-    # realtime at rtf 1 (a tick every 0.1 s): the paper run takes about a minute, far beyond --timeout
+    # realtime at rtf 1 (a tick every 0.5 s): the paper run takes minutes, far beyond --timeout
     sim = procs.start("sim", [str(BIN / "misc-sim"), "--map", "paper", "--robots", "2", "--report", str(rep),
                               "--world-engine", "grid", "--clock", "realtime", "--timeout", "5",
                               "--log-dir", str(logs), "--quiet"])

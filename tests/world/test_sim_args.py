@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import argparse
+
 import pytest
 
 from misc_world.launch.sim_args import parse_args
@@ -45,3 +47,48 @@ def test_a_report_or_figure_that_cannot_be_written_is_said_before_the_run(capsys
         assert err.startswith(f"misc-sim: error: cannot write {opt} {path}: ") and why in err, err
     args = parse_args(["--map", "open", "--report", str(tmp_path / "new" / "r.json")])
     assert args.report and (tmp_path / "new").is_dir()  # the directory is made, as the run would
+
+
+def _options_without_help(parser: argparse.ArgumentParser, name: str) -> list[str]:
+    out = []
+    for a in parser._actions:
+        if isinstance(a, argparse._SubParsersAction):
+            for sub, sp in a.choices.items():
+                out += _options_without_help(sp, f"{name} {sub}")
+        elif a.option_strings and not isinstance(a, argparse._HelpAction) and not a.help:
+            out.append(f"{name} {a.option_strings[0]}")
+    return out
+
+
+def test_every_option_of_every_program_says_what_it_does():
+    # before: misc-sim --seed, --policy, --clock; misc-world run --seed, --clock, --engine; misc-agent
+    # --policy, --log-level; misc-ctl add --policy: no help at all
+    from misc_agent.agent import build_parser as agent
+    from misc_mapstore.store.service import build_parser as store
+    from misc_world.launch.ctl import build_parser as ctl
+    from misc_world.launch.sim_args import build_parser as sim
+    from misc_world.node.cli import build_parser as world
+    from misc_world.ros2.node import build_parser as ros2
+
+    missing = []
+    for name, build in (("misc-sim", sim), ("misc-world", world), ("misc-agent", agent), ("misc-ctl", ctl),
+                        ("misc-mapstore", store), ("misc-ros2", ros2)):
+        missing += _options_without_help(build(), name)
+    assert missing == []
+
+
+def test_log_levels_and_agent_timeouts_are_checked(capsys):
+    # before: --log-level LOUD was a ValueError traceback (misc-agent, misc-world run); misc-agent
+    # --spawn-timeout nan tried to reach the router for ever
+    from misc_agent.agent import build_parser as agent
+    from misc_world.node.cli import main as world
+
+    for argv in (["--robot", "1", "--log-level", "LOUD"], ["--robot", "1", "--spawn-timeout", "nan"],
+                 ["--robot", "1", "--idle-timeout", "-1"]):
+        with pytest.raises(SystemExit) as info:
+            agent().parse_args(argv)
+        assert info.value.code == 2 and "Traceback" not in capsys.readouterr().err
+    with pytest.raises(SystemExit) as info:
+        world(["run", "--map", "paper", "--log-level", "LOUD"])
+    assert info.value.code == 2 and "not a log level: 'LOUD'" in capsys.readouterr().err
+    assert agent().parse_args(["--robot", "1", "--log-level", "debug"]).log_level == "DEBUG"
