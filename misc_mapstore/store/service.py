@@ -32,7 +32,7 @@ from dataclasses import asdict, dataclass, field
 
 import zenoh
 
-from misc_mapstore.cli_args import nonneg_float
+from misc_mapstore.cli_args import nonneg_float, positive_float
 from misc_mapstore.lifeline import follow_parent, parent_gone, stop_on_signals
 from misc_mapstore.protocol import codec as wire
 from misc_mapstore.protocol import jsonview
@@ -407,8 +407,8 @@ def build_parser() -> argparse.ArgumentParser:
         "drop the damaged ones (the original is kept as deltas.log.corrupt); without it such a log "
         "makes the store exit 2, changing nothing",
     )
-    p.add_argument("--fsync-interval", type=float, default=0.02, help="seconds between batched fsyncs")
-    p.add_argument("--compact-interval", type=float, default=30.0, help="seconds between compactions")
+    p.add_argument("--fsync-interval", type=nonneg_float, default=0.02, help="seconds between batched fsyncs")
+    p.add_argument("--compact-interval", type=positive_float, default=30.0, help="seconds between compactions")
     p.add_argument("--clash-wait", type=nonneg_float, default=CLASH_WAIT_S, metavar="S",
                    help="another store's liveliness token on this run: seconds to wait for it to go (a store "
                         "killed a moment ago keeps it until its lease ends) before exiting with status 2 "

@@ -33,6 +33,7 @@ import time
 import msgpack
 import zenoh
 
+from misc_mapstore.cli_args import count, nonneg_float, positive_float
 from misc_mapstore.lifeline import stop_on_signals
 from misc_mapstore.protocol import codec as wire
 from misc_mapstore.protocol import jsonview
@@ -46,7 +47,7 @@ from misc_mapstore.zenoh_cfg import add_zenoh_args, config_from_args, default_co
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="misc-ctl", description="Control a running MISC run: status, kill, add.")
     p.add_argument("--run", default="misc", help="run id (default misc)")
-    p.add_argument("--timeout", type=float, default=5.0, help="seconds to wait for the world's answer")
+    p.add_argument("--timeout", type=positive_float, default=5.0, help="seconds to wait for the world's answer")
     sub = p.add_subparsers(dest="command", required=True)
     sub.add_parser("status", help="tick, live/failed robots, coverage")
     k = sub.add_parser("kill", help="fail a robot at once")
@@ -58,14 +59,14 @@ def build_parser() -> argparse.ArgumentParser:
                    help="the started misc-agent's --policy (default rejoin)")
     a.add_argument("--agent-log", default=None, metavar="FILE", help="the agent's output (default misc-agent-ID.log)")
     a.add_argument("--no-agent", action="store_true", help="only reserve; start the agent yourself")
-    a.add_argument("--hold", type=float, default=0.0, metavar="S",
+    a.add_argument("--hold", type=nonneg_float, default=0.0, metavar="S",
                    help="lockstep: the world's clock waits up to S seconds for the new robot to join")
     w = sub.add_parser("watch", help="print every message on KEYEXPR decoded, one JSON line each",
                        description="Subscribe to KEYEXPR (default misc/R/**) and print every message decoded, "
                                    "one JSON line each: key, encoding, schema, fields.")
     w.add_argument("keyexpr", nargs="?", default=None, help="key expression (default misc/R/**)")
-    w.add_argument("--count", type=int, default=0, metavar="N", help="stop after N messages (default: no limit)")
-    w.add_argument("--seconds", type=float, default=0.0, metavar="S", help="stop after S seconds (default: none)")
+    w.add_argument("--count", type=count, default=0, metavar="N", help="stop after N messages (default: no limit)")
+    w.add_argument("--seconds", type=nonneg_float, default=0.0, metavar="S", help="stop after S seconds (default: none)")
     add_zenoh_args(p, connects_by_default=True)
     return p
 

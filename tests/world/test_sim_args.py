@@ -1,4 +1,5 @@
-"""misc-sim's own checks of --robots, --kill and --add (both engines): one line, status 2."""
+"""misc-sim's own checks of --robots, --kill, --add, --report and --figure (both engines): one line, status 2;
+and the options of every program: each has a help text, each number is checked."""
 
 from __future__ import annotations
 
@@ -92,3 +93,20 @@ def test_log_levels_and_agent_timeouts_are_checked(capsys):
         world(["run", "--map", "paper", "--log-level", "LOUD"])
     assert info.value.code == 2 and "not a log level: 'LOUD'" in capsys.readouterr().err
     assert agent().parse_args(["--robot", "1", "--log-level", "debug"]).log_level == "DEBUG"
+
+
+def test_store_and_ctl_numbers_are_checked(capsys):
+    # before: misc-mapstore --compact-interval nan never compacted (-1: all the time), --fsync-interval
+    # nan was taken; misc-ctl --timeout nan / --hold nan / --seconds nan went to Zenoh as they were
+    from misc_mapstore.store.service import build_parser as store
+    from misc_world.launch.ctl import build_parser as ctl
+
+    for parser, argv in ((store, ["--compact-interval", "nan"]), (store, ["--compact-interval", "-1"]),
+                         (store, ["--fsync-interval", "nan"]), (ctl, ["--timeout", "nan", "status"]),
+                         (ctl, ["--timeout", "0", "status"]), (ctl, ["add", "4", "--hold", "nan"]),
+                         (ctl, ["watch", "--seconds", "-1"]), (ctl, ["watch", "--count", "x"])):
+        with pytest.raises(SystemExit) as info:
+            parser().parse_args(argv)
+        assert info.value.code == 2, argv
+        assert "Traceback" not in capsys.readouterr().err
+    assert store().parse_args(["--fsync-interval", "0"]).fsync_interval == 0.0
