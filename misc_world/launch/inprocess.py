@@ -209,9 +209,11 @@ def print_summary(report: dict, file=None) -> None:
 
 
 def never_joined_notes(report: dict) -> list[str]:
-    """One line per robot that was to be added but never joined (event ``add-never-joined``)."""
-    return [f"robot {e['robot']} never joined: {e.get('reason', '')}" for e in report.get("events", ())
-            if e.get("event") == "add-never-joined"]
+    """One line per robot that was to be added but never joined (events ``add-never-joined``,
+    ``add-refused``)."""
+    what = {"add-never-joined": "never joined", "add-refused": "was not added"}
+    return [f"robot {e['robot']} {what[e['event']]}: {e.get('reason', '')}" for e in report.get("events", ())
+            if e.get("event") in what]
 
 
 def still_working_note(report: dict) -> str:

@@ -128,16 +128,22 @@ class Processes:
 
     def died_at_startup(self, killed: set[str]) -> str | None:
         """A robot process that ended with an error before it had a body, as one line; else None."""
-        for name, p in self.procs.items():
-            if not name.startswith("agent-") or name in killed or p.poll() is None or p.returncode == 0:
-                continue
-            try:
-                text = (self.log_dir / f"{name}.log").read_text(errors="replace")
-            except OSError:
-                text = ""
-            if "has a body" not in text:
+        for name in self.procs:
+            if name.startswith("agent-") and name not in killed and self.ended_without_body(name):
+                p = self.procs[name]
                 return f"robot {name[6:]}'s misc-agent exited ({p.returncode}) at start-up: {self.last_line(name)}"
         return None
+
+    def ended_without_body(self, name: str) -> bool:
+        """Child ``name`` (an agent) ended with an error before the world gave it a body."""
+        p = self.procs.get(name)
+        if p is None or p.poll() is None or p.returncode == 0:
+            return False
+        try:
+            text = (self.log_dir / f"{name}.log").read_text(errors="replace")
+        except OSError:
+            text = ""
+        return "has a body" not in text
 
     def kill(self, name: str, sig: int = signal.SIGKILL) -> bool:
         p = self.procs.get(name)
@@ -297,6 +303,8 @@ def run_distributed(args, spec: RunSpec) -> int:
         last_line = 0.0
         store_restarts = 0
         started, asked_started = False, 0.0  # whether the world's run has started (asked for --add ID@0)
+        added: set[str] = set()  # agents of --add started, not yet known to have a body or to be refused
+        not_added: set[str] = set()
         while not stop.is_set():
             report = watcher.report
             if report is not None:
@@ -315,7 +323,12 @@ def run_distributed(args, spec: RunSpec) -> int:
                     print(f"misc-sim: {_ended_without_report('world', rc, watcher.tick)}{why} (logs in {log_dir})",
                           file=sys.stderr)
                 break
-            dead = procs.died_at_startup(killed={f"agent-{k.robot}" for k in spec.kills if k not in kills})
+            for name in sorted(n for n in added if procs.ended_without_body(n)):
+                # the world refused the body (its cell taken, say): recorded as add-refused, the run goes on
+                added.discard(name)
+                not_added.add(name)
+                print(f"misc-sim: robot {name[6:]} was not added: {procs.last_line(name)}", flush=True)
+            dead = procs.died_at_startup(killed={f"agent-{k.robot}" for k in spec.kills if k not in kills} | not_added)
             if dead is not None:
                 print(f"misc-sim: {dead}", file=sys.stderr)
                 failed_child = True
@@ -333,7 +346,7 @@ def run_distributed(args, spec: RunSpec) -> int:
             while kills and watcher.clock >= kills[0].tick:
                 k = kills.pop(0)
                 ok = procs.kill(f"agent-{k.robot}")
-                print(f"misc-sim: tick {watcher.clock}: SIGKILL robot {k.robot}" + ("" if ok else " (not running)"),
+                print(f"misc-sim: tick {k.tick}: SIGKILL robot {k.robot}" + ("" if ok else " (not running)"),
                       flush=True)
             while adds and tick >= adds[0].tick:
                 if adds[0].tick == 0 and not started and spec.starts:
@@ -348,6 +361,7 @@ def run_distributed(args, spec: RunSpec) -> int:
                         break
                 a = adds.pop(0)
                 procs.start(f"agent-{a.robot}", agent_cmd(a.robot, a.cell))
+                added.add(f"agent-{a.robot}")
                 print(f"misc-sim: tick {tick}: started robot {a.robot}", flush=True)
             if not args.quiet and args.progress_every > 0 and now - last_line > args.progress_every and \
                     watcher.progress is not None and \

@@ -48,6 +48,7 @@ class Control:
         self.holds: dict[str, float] = {}  # ctl add with ?hold=S: the clock waits for that robot until then
         self.kill_at: dict[int, list[str]] = {}  # ctl kill with ?at=T
         self.add_at: dict[str, tuple[int, float]] = {}  # ctl add with ?at=T: robot -> (T, hold seconds)
+        self.scheduled_adds: set[str] = set()  # every robot scheduled with ?at=T that has not joined
 
     def on_ctl(self, query) -> None:
         try:
@@ -136,6 +137,7 @@ class Control:
                 return {"ok": False, "reason": f"cell {list(cell)} is blocked or outside the map"}
             self.reserved[rid] = cell
         self.add_at[rid] = (at, hold if hold > 0 else 30.0)
+        self.scheduled_adds.add(rid)
         return {"ok": True, "robot": rid, "scheduled": at, "cell": list(ctl.cell) if ctl.cell else None}
 
     def run_schedule(self) -> None:

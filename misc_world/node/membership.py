@@ -222,6 +222,12 @@ class Membership:
         try:
             st = core.spawn(rid, cell, heading, initial=not self.started and rid not in self.add_at)
         except ValueError as e:
+            if rid in self.scheduled_adds and rid not in self.add_at:  # its tick came: refused, as in-process
+                self.scheduled_adds.discard(rid)
+                self.reserved.pop(rid, None)
+                self.holds.pop(rid, None)
+                core.recorder.event(core.tick, "add-refused", rid, reason=f"cell {list(cell)} blocked or occupied")
+                log.info("robot %s not added at tick %d: %s", rid, core.tick, e)
             return SpawnReply(rid, False, None, 0, reason=str(e), tick=core.tick, **base)
         self.reserved.pop(rid, None)
         self.holds.pop(rid, None)

@@ -162,12 +162,16 @@ def test_kills_and_adds_at_tick_0_once_all_failed_and_past_the_end(procs, tmp_pa
     m.write_text(SMALL)
     kills = [Kill("2", 0), Kill("1", 3), Kill("3", 3), Kill("4", 3)]
     adds = [Add("4", 0), Add("5", 12), Add("6", 100_000)]
+    # and robot 7 added at tick 12 on the cell of robot 1's body: refused, the run goes on (before: misc-sim
+    # took the refused agent's exit for a crash at start-up and ended the run, status 1, no report)
+    body = tuple(grid_report(str(m), 3, kills=kills, adds=adds)["robots"]["1"]["path"][-1])
+    adds.append(Add("7", 12, body))
     args = [a for k in kills for a in ("--kill", f"{k.robot}@{k.tick}")] + \
-           [a for x in adds for a in ("--add", f"{x.robot}@{x.tick}")]
+           [a for x in adds for a in ("--add", f"{x.robot}@{x.tick}" + (f"={x.cell[0]},{x.cell[1]}" if x.cell else ""))]
     rc, rep = sim(procs, tmp_path, "--map", str(m), "--robots", "3", "--world-engine", "grid", "--run", "tick0",
                   *args, timeout=90)
     assert rc == 0, procs.log("sim")[-3000:]
-    assert sorted(rep["robots"]) == ["1", "2", "3", "4", "5"] and rep["complete"]
+    assert sorted(rep["robots"]) == ["1", "2", "3", "4", "5"] and rep["complete"]  # 6 and 7 never in
     assert {"tick": 0, "event": "kill", "robot": "2"} in rep["events"]
     assert [(e["robot"], e["tick"]) for e in rep["events"] if e["event"] == "add"] == [("4", 0), ("5", 12)]
     assert rep["robots"]["5"]["moves"] > 0
@@ -177,6 +181,10 @@ def test_kills_and_adds_at_tick_0_once_all_failed_and_past_the_end(procs, tmp_pa
     never = [e for e in rep["events"] if e["event"] == "add-never-joined"]
     assert never == [e for e in grid["events"] if e["event"] == "add-never-joined"] and never[0]["robot"] == "6"
     assert f"robot 6 never joined: scheduled for tick 100000; the run ended at tick {rep['ticks']}" in procs.log("sim")
+    refused = [e for e in rep["events"] if e["event"] == "add-refused"]
+    assert refused == [e for e in grid["events"] if e["event"] == "add-refused"] == [
+        {"tick": 12, "event": "add-refused", "robot": "7", "reason": f"cell {list(body)} blocked or occupied"}]
+    assert f"robot 7 was not added: cell {list(body)} blocked or occupied" in procs.log("sim")
     assert not processes_with("--run tick0")
 
 
