@@ -39,11 +39,13 @@ def test_a_kill_of_an_added_robot_comes_after_its_add(capsys):
 
 
 def test_a_report_or_figure_that_cannot_be_written_is_said_before_the_run(capsys, tmp_path):
-    # before: the run went to its end, then a FileNotFoundError traceback and no report (status 1)
+    # before: the run went to its end, then a FileNotFoundError traceback and no report (status 1); an
+    # --rrd there: a warning, no recording, status 0
     (tmp_path / "file").write_text("")
     for opt, path, why in (("--report", "/proc/nope/r.json", "No such file or directory"),
                            ("--report", str(tmp_path), "it is a directory"),
-                           ("--figure", str(tmp_path / "file" / "f.png"), "is not a directory")):
+                           ("--figure", str(tmp_path / "file" / "f.png"), "is not a directory"),
+                           ("--rrd", "/proc/nope/run-{process}.rrd", "No such file or directory")):
         err = _error(capsys, opt, path)
         assert err.startswith(f"misc-sim: error: cannot write {opt} {path}: ") and why in err, err
     args = parse_args(["--map", "open", "--report", str(tmp_path / "new" / "r.json")])
