@@ -47,7 +47,8 @@ class Control:
         self.reserved: dict[str, Cell | None] = {}  # ctl add: id -> cell
         self.holds: dict[str, float] = {}  # ctl add with ?hold=S: the clock waits for that robot until then
         self.kill_at: dict[int, list[str]] = {}  # ctl kill with ?at=T
-        self.add_at: dict[str, tuple[int, float]] = {}  # ctl add with ?at=T: robot -> (T, hold seconds)
+        # ctl add with ?at=T: robot -> (T, hold seconds, cell or None), in the order they were scheduled
+        self.add_at: dict[str, tuple[int, float, Cell | None]] = {}
         self.scheduled_adds: set[str] = set()  # every robot scheduled with ?at=T that has not joined
 
     def on_ctl(self, query) -> None:
@@ -131,12 +132,13 @@ class Control:
             return {"ok": True, "robot": rid, "scheduled": at}
         if rid in self.core.slots:
             return {"ok": False, "reason": f"robot {rid} already joined this run"}
+        cell = None
         if ctl.cell is not None:
             cell = tuple(ctl.cell)
             if not self.plan.is_free(cell):
                 return {"ok": False, "reason": f"cell {list(cell)} is blocked or outside the map"}
-            self.reserved[rid] = cell
-        self.add_at[rid] = (at, hold if hold > 0 else 30.0)
+        # the cell is reserved (or picked) when tick T comes, as the in-process engine does it then
+        self.add_at[rid] = (at, hold if hold > 0 else 30.0, cell)
         self.scheduled_adds.add(rid)
         return {"ok": True, "robot": rid, "scheduled": at, "cell": list(ctl.cell) if ctl.cell else None}
 
@@ -149,12 +151,29 @@ class Control:
                 self.lost_at.pop(rid, None)
                 if self.core.fail(rid, "kill") or self.core.expire(rid):
                     log.info("robot %s killed at tick %d (scheduled for %d)", rid, t, at)
-        for rid, (at, hold) in list(self.add_at.items()):
+        for rid, (at, hold, cell) in list(self.add_at.items()):
             if at <= t:
                 del self.add_at[rid]
-                if rid not in self.core.slots and self.opts.clock == "lockstep":
+                if rid in self.core.slots:
+                    continue
+                # in the order they were scheduled (misc-sim: the --add order, the in-process engine's):
+                # each add due now gets its cell before its agent asks, whatever order the agents ask in
+                if cell is None:
+                    cell = self._pick_add_cell(rid)
+                if cell is not None:
+                    self.reserved[rid] = cell
+                if self.opts.clock == "lockstep":
                     self.holds[rid] = time.monotonic() + hold
-        self.core.next_add = min((at for at, _ in self.add_at.values()), default=None)
+        self.core.next_add = min((a[0] for a in self.add_at.values()), default=None)
+
+    def _pick_add_cell(self, rid: str) -> Cell | None:
+        from misc_world.floorplan import MapError
+        from misc_world.floorplan.starts import pick_add_cell
+
+        try:
+            return tuple(pick_add_cell(self.plan, self.occupied_cells(rid), self.core.recorder.covered))
+        except MapError:
+            return None
 
 
 def ctl_params(query) -> tuple[float, int | None]:

@@ -249,7 +249,7 @@ class Membership:
 
         if rid in self.opts.starts:
             return self.opts.starts[rid]
-        if not self.started:
+        if not self.started and rid not in self.add_at:  # a scheduled add's cell is picked as an add's
             cell = self.initial_start(rid)
             if cell is not None:
                 return cell

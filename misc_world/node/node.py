@@ -400,7 +400,7 @@ class WorldNode(Membership, Control):
 
         for rid in sorted(set(self.reserved) | set(self.add_at), key=robot_order):
             if rid not in core.slots:
-                at = self.add_at.get(rid, (core.tick, 0.0))[0]
+                at = self.add_at.get(rid, (core.tick, 0.0, None))[0]
                 core.recorder.event(core.tick, "add-never-joined", rid, reason=never_reached(at, core.tick)
                                     if at > core.tick else
                                     "added by control; its agent did not ask for a body before the run ended")

@@ -206,16 +206,18 @@ def test_sigkill_agent_noticed_by_liveliness(system, procs):
 
 def test_add_robot_mid_run(procs, tmp_path):
     """misc-sim --add 4@30: the lockstep clock waits at tick 30 for the new process; it joins with the
-    current map, coverage completes, and the run is the in-process engine's run with the same add."""
+    current map, coverage completes, and the run is the in-process engine's run with the same add.  With
+    robots 5 and 6 added at the same tick: each gets the in-process engine's cell whatever order their
+    agents ask in (before: the first to ask took the first cell, and paths differed from run to run)."""
     rc, rep = sim(procs, tmp_path, "--map", PILLARS, "--robots", "3", "--world-engine", "grid", "--add", "4@30",
-                  "--run", "add4")
+                  "--add", "5@30", "--add", "6@30", "--run", "add4")
     assert rc == 0, procs.log("sim")[-3000:]
     assert rep["complete"]
     r4 = rep["robots"]["4"]
     assert r4["moves"] > 0 and r4["status"] in ("done", "stopped")
-    add = next(e for e in rep["events"] if e["event"] == "add")
-    assert add["robot"] == "4" and add["tick"] == 30
-    same_run(rep, grid_report(PILLARS, 3, adds=[Add("4", 30)]))
+    added = sorted((e["robot"], e["tick"]) for e in rep["events"] if e["event"] == "add")
+    assert added == [("4", 30), ("5", 30), ("6", 30)]  # (recorded in the order the agents asked)
+    same_run(rep, grid_report(PILLARS, 3, adds=[Add("4", 30), Add("5", 30), Add("6", 30)]))
     log = (tmp_path / "sim-logs" / "agent-4.log")
     log = log.read_text() if log.exists() else ""
     # it joined with the current map: its replica held other robots' cells before its first plan
