@@ -204,6 +204,11 @@ def run_distributed(args, spec: RunSpec) -> int:
     if not valid_run_id(run):
         print(f"misc-sim: bad run id {run!r}", file=sys.stderr)
         return 2
+    if args.data_dir and (held := _stored_files(Path(args.data_dir))):
+        # the store would start from that map: robots would find it covered and stop (0 moves, incomplete)
+        print(f"misc-sim: --data-dir {args.data_dir} holds a store's map already ({', '.join(held)}, an earlier "
+              "run's): give an empty or new directory", file=sys.stderr)
+        return 2
     if args.report:  # an earlier run's report must never stand for this one, which may end without one
         try:
             Path(args.report).unlink(missing_ok=True)
@@ -532,6 +537,13 @@ def _hold_viewer(viz, ran: bool) -> None:
 
     with contextlib.suppress(KeyboardInterrupt):
         hold_viewer(types.SimpleNamespace(viz=viz))
+
+
+def _stored_files(data_dir: Path) -> list[str]:
+    """The store's files in ``data_dir`` that hold a map (a snapshot, logged deltas)."""
+    from misc_mapstore.store.persist import LOG_NAME, SNAPSHOT_NAME
+
+    return [n for n in (SNAPSHOT_NAME, LOG_NAME) if (data_dir / n).is_file() and (data_dir / n).stat().st_size > 8]
 
 
 def _client_session(endpoint: str):

@@ -100,8 +100,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="endpoint of the store's router (default tcp/127.0.0.1:<free port>)")
     p.add_argument("--run", default=None, help="run id (default: sim-<pid>)")
     p.add_argument("--data-dir", default=None,
-                   help="the store's persistence directory (default: a fresh one beside the logs); a store "
-                        "that dies during the run is started again from it, at most 3 times")
+                   help="the store's persistence directory, empty or new (default: a fresh one beside the "
+                        "logs); a store that dies during the run is started again from it, at most 3 times")
     p.add_argument("--timeout", type=positive_float, default=600.0, help="wall-clock limit of the whole run, seconds (default 600; then every process is stopped and the "
                    "world's report so far written, marked interrupted and incomplete)")
     p.add_argument("--log-dir", default=None, help="write each process's output to a file here")

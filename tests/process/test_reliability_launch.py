@@ -129,3 +129,19 @@ def test_ctrl_c_on_the_grid_engine_ends_with_one_line_and_a_partial_report(procs
     assert re.search(r"misc-sim: interrupted at tick \d+; partial report \(incomplete\) in ", out), out[-2000:]
     rep = json.loads(report.read_text())
     assert rep["interrupted"] and not rep["complete"] and 0 < rep["covered_cells"] < 90000
+
+
+def test_a_data_dir_holding_an_earlier_runs_map_is_refused(tmp_path):
+    # before: the store started from the earlier run's map, the robot found every cell covered and
+    # stopped at once: 0 moves, 'coverage incomplete', status 1, nothing said about why
+    m = tmp_path / "m.txt"
+    m.write_text("#####\n#1..#\n#...#\n#####\n")
+    data = tmp_path / "data"
+    cmd = [str(BIN / "misc-sim"), "--map", str(m), "--robots", "1", "--world-engine", "grid", "--data-dir",
+           str(data), "--quiet"]
+    first = subprocess.run(cmd, capture_output=True, text=True, timeout=120, stdin=subprocess.DEVNULL)
+    assert first.returncode == 0, first.stderr
+    again = subprocess.run(cmd, capture_output=True, text=True, timeout=120, stdin=subprocess.DEVNULL)
+    assert again.returncode == 2, again.stdout + again.stderr
+    assert again.stderr.strip().startswith(f"misc-sim: --data-dir {data} holds a store's map already ("), again.stderr
+    assert len(again.stderr.strip().splitlines()) == 1
