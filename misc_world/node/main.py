@@ -13,6 +13,7 @@ import sys
 from misc_mapstore.cli_args import output_path_error
 from misc_mapstore.lifeline import stop_on_signals
 from misc_mapstore.protocol import codec as wire
+from misc_mapstore.protocol.cells import robot_order
 from misc_mapstore.protocol.keys import Keys
 from misc_mapstore.viz.options import has_viewer_options
 from misc_mapstore.zenoh_cfg import config_from_args, default_connect, open_retry, waiting_for_router
@@ -35,9 +36,11 @@ def build_engine(plan: FloorPlan, name: str):
 
 
 def store_grid_mismatch(session, keys: Keys, plan: FloorPlan, map_name: str, timeout: float = 5.0) -> str | None:
-    """Why the run's store (if one answers already) holds a map of another size than ``plan``, or None.
-    A store started with another --map took the robots' deltas of this one without a word (some
-    rejected, the rest on the wrong cells) while the run itself completed."""
+    """Why the run's store (if one answers already) cannot serve a new world's run, or None: it holds a map
+    of another size than ``plan`` (a store started with another --map took the robots' deltas of this
+    one without a word, some rejected, the rest on the wrong cells, while the run itself completed), or
+    a map robots have written already (an earlier run's, replayed from its --data-dir: the robots found
+    it covered and stopped, the run incomplete)."""
     try:
         for r in session.get(keys.map, timeout=timeout):
             if r.ok is None:
@@ -47,6 +50,11 @@ def store_grid_mismatch(session, keys: Keys, plan: FloorPlan, map_name: str, tim
             if (rows, cols) != (plan.rows, plan.cols):
                 return (f"the store of run {keys.run} holds a {rows} x {cols} grid but {map_name} is "
                         f"{plan.rows} x {plan.cols}: start the store with the same --map (and --robot-diameter)")
+            writers = sorted(d.get("versions") or {}, key=robot_order)
+            if writers:  # robots would find the cells covered already and stop: a run that cannot complete
+                return (f"the store of run {keys.run} holds an earlier run's map (written by {', '.join(writers)}; "
+                        "the store kept running, or replayed it from its --data-dir): a new world needs a new run "
+                        "id (--run), or a new store on an empty --data-dir")
             return None
     except Exception:  # noqa: BLE001 - no store yet, or an answer we cannot read: nothing to compare
         return None

@@ -571,7 +571,7 @@ def test_store_down_longer_than_world_gone_agents_wait_for_the_world_at_link_bac
         assert "giving up" not in procs.log(f"agent-{rid}")
 
 
-def test_world_refuses_a_store_of_another_map(procs, port):
+def test_world_refuses_a_store_of_another_map_or_holding_an_earlier_runs(procs, port, tmp_path):
     """The parts started by hand, the store with one --map and the world with another: the world says so
     (one line, status 2).  Before: the run completed while the store took the robots' deltas of the
     other grid without a word (its map, the viewer's and the persisted one, wrong)."""
@@ -586,3 +586,23 @@ def test_world_refuses_a_store_of_another_map(procs, port):
     assert procs.log("world").strip().splitlines()[-1] == (
         f"misc-world: the store of run mix holds a 4 x 5 grid but tee1 is {rows} x {cols}: start the store with "
         "the same --map (and --robot-diameter)")
+    # a store holding an earlier run's map (a robot's delta, as a store kept running or replayed from its
+    # data dir has): refused too.  Before: the robots found the cells covered, stopped, the run incomplete
+    from misc_mapstore.zenoh_cfg import open_session
+
+    s = open_session("client", connect=[ep])
+    try:
+        s.put(Keys("mix").delta("7"), wire.encode(Delta("7", 1, ((1, 1, 3),))))
+        wait_until(lambda: any(r.ok is not None and json.loads(r.ok.payload.to_bytes())["versions"]
+                               for r in s.get(Keys("mix").map, timeout=5.0)), 30, what="the store to take the delta")
+    finally:
+        s.close()
+    m = tmp_path / "m.txt"
+    m.write_text("#####\n#1..#\n#...#\n#####\n")  # 4 x 5, the store's size
+    world2 = procs.start("world2", module_cmd("misc_world.node.cli", "run", "--map", str(m), "--robots", "1",
+                                              "--connect", ep, "--run", "mix", "--engine", "grid"))
+    assert world2.wait(timeout=60) == 2, procs.log("world2")
+    assert procs.log("world2").strip().splitlines()[-1] == (
+        "misc-world: the store of run mix holds an earlier run's map (written by 7; the store kept running, or "
+        "replayed it from its --data-dir): a new world needs a new run id (--run), or a new store on an empty "
+        "--data-dir")
