@@ -23,7 +23,11 @@ def map_shape(name: str, robot_diameter: float | None) -> GridShape:
 
 
 def main(argv: list[str] | None = None) -> int:
-    return store_main(argv, map_shape=map_shape)
+    try:
+        return store_main(argv, map_shape=map_shape)
+    except KeyboardInterrupt:  # Ctrl-C while --map loads (a large plan): one line, no traceback
+        print("misc-mapstore: interrupted", file=sys.stderr)
+        return 1
 
 
 if __name__ == "__main__":

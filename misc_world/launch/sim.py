@@ -185,6 +185,9 @@ def main(argv: list[str] | None = None) -> int:
     except SpecError as e:
         print(f"misc-sim: {e}", file=sys.stderr)
         return 2
+    except KeyboardInterrupt:  # Ctrl-C while a large plan's ground truth is computed: one line, no traceback
+        print(f"misc-sim: interrupted while loading {args.map}", file=sys.stderr)
+        return 1
     if args.engine == "grid":
         from misc_world.launch.inprocess import run_from_args
 

@@ -174,6 +174,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         return EXIT_BAD_INPUT
     except BrokenPipeError:
         return 0
+    except KeyboardInterrupt:  # Ctrl-C before the run's own handler (loading a large plan): no traceback
+        sys.stderr.write("misc-world: interrupted\n")
+        return 1
 
 
 if __name__ == "__main__":

@@ -145,3 +145,20 @@ def test_a_data_dir_holding_an_earlier_runs_map_is_refused(tmp_path):
     assert again.returncode == 2, again.stdout + again.stderr
     assert again.stderr.strip().startswith(f"misc-sim: --data-dir {data} holds a store's map already ("), again.stderr
     assert len(again.stderr.strip().splitlines()) == 1
+
+
+def _cpu_seconds(pid: int) -> float:
+    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")  # utime + stime
+
+
+def test_ctrl_c_while_a_large_plan_loads_is_one_line(procs, tmp_path):
+    # before: a KeyboardInterrupt traceback out of the ground truth's numpy code, status 130
+    # (the paper plan with robots of 1: 630 x 810 cells, tens of seconds of ground truth before any run)
+    sim = procs.start("sim", [str(BIN / "misc-sim"), "--engine", "grid", "--map", "paper", "--robot-diameter", "1",
+                              "--robots", "2"])
+    wait_until(lambda: _cpu_seconds(sim.pid) > 3.0, 60, interval=0.1, what="misc-sim to be loading the plan")
+    os.kill(sim.pid, signal.SIGINT)
+    assert sim.wait(30) == 1
+    out = procs.log("sim")
+    assert out.strip() == "misc-sim: interrupted while loading paper", out[-2000:]
