@@ -32,7 +32,7 @@ from dataclasses import asdict, dataclass, field
 
 import zenoh
 
-from misc_mapstore.cli_args import nonneg_float
+from misc_mapstore.cli_args import nonneg_float, positive_float
 from misc_mapstore.lifeline import follow_parent, parent_gone, stop_on_signals
 from misc_mapstore.protocol import codec as wire
 from misc_mapstore.protocol import jsonview
@@ -41,7 +41,7 @@ from misc_mapstore.protocol.lattice import Delta, Replica, Snapshot, valid_write
 from misc_mapstore.protocol.messages import SyncReply, SyncRequest
 from misc_mapstore.store.persist import DeltaLog, DirLock, PersistError, recover
 from misc_mapstore.viz.options import add_viewer_args, has_viewer_options
-from misc_mapstore.zenoh_cfg import add_zenoh_args, config_from_args
+from misc_mapstore.zenoh_cfg import add_zenoh_args, config_from_args, zenoh_reason
 
 DEFAULT_LISTEN = "tcp/127.0.0.1:7447"
 MAX_HISTORY = 500_000  # deltas kept in memory to answer "deltas since" queries
@@ -407,8 +407,8 @@ def build_parser() -> argparse.ArgumentParser:
         "drop the damaged ones (the original is kept as deltas.log.corrupt); without it such a log "
         "makes the store exit 2, changing nothing",
     )
-    p.add_argument("--fsync-interval", type=float, default=0.02, help="seconds between batched fsyncs")
-    p.add_argument("--compact-interval", type=float, default=30.0, help="seconds between compactions")
+    p.add_argument("--fsync-interval", type=nonneg_float, default=0.02, help="seconds between batched fsyncs")
+    p.add_argument("--compact-interval", type=positive_float, default=30.0, help="seconds between compactions")
     p.add_argument("--clash-wait", type=nonneg_float, default=CLASH_WAIT_S, metavar="S",
                    help="another store's liveliness token on this run: seconds to wait for it to go (a store "
                         "killed a moment ago keeps it until its lease ends) before exiting with status 2 "
@@ -553,7 +553,7 @@ def main(argv: list[str] | None = None, *, map_shape: MapShape | None = None) ->
     try:
         session = zenoh.open(config_from_args(args, mode))
     except Exception as e:  # noqa: BLE001 - zenoh errors: one line
-        print(f"misc-mapstore: cannot open zenoh ({mode}, listen {listen}, connect {args.connect}): {e}",
+        print(f"misc-mapstore: cannot open zenoh ({mode}, listen {listen}, connect {args.connect}): {zenoh_reason(e)}",
               file=sys.stderr)
         store.close()
         return 2

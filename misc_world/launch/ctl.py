@@ -33,6 +33,7 @@ import time
 import msgpack
 import zenoh
 
+from misc_mapstore.cli_args import count, nonneg_float, positive_float
 from misc_mapstore.lifeline import stop_on_signals
 from misc_mapstore.protocol import codec as wire
 from misc_mapstore.protocol import jsonview
@@ -40,13 +41,13 @@ from misc_mapstore.protocol.cells import parse_cell
 from misc_mapstore.protocol.keys import Keys, valid_run_id
 from misc_mapstore.protocol.lattice import valid_writer_id
 from misc_mapstore.protocol.messages import Control
-from misc_mapstore.zenoh_cfg import add_zenoh_args, config_from_args, open_retry
+from misc_mapstore.zenoh_cfg import add_zenoh_args, config_from_args, default_connect, open_retry
 
 
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="misc-ctl", description="Control a running MISC run: status, kill, add.")
     p.add_argument("--run", default="misc", help="run id (default misc)")
-    p.add_argument("--timeout", type=float, default=5.0, help="seconds to wait for the world's answer")
+    p.add_argument("--timeout", type=positive_float, default=5.0, help="seconds to wait for the world's answer")
     sub = p.add_subparsers(dest="command", required=True)
     sub.add_parser("status", help="tick, live/failed robots, coverage")
     k = sub.add_parser("kill", help="fail a robot at once")
@@ -54,18 +55,19 @@ def build_parser() -> argparse.ArgumentParser:
     a = sub.add_parser("add", help="add a robot: reserve its cell, start a local misc-agent")
     a.add_argument("robot")
     a.add_argument("--at", default=None, metavar="ROW,COL", help="start cell (default: the world picks)")
-    a.add_argument("--policy", choices=("rejoin", "paper"), default="rejoin")
+    a.add_argument("--policy", choices=("rejoin", "paper"), default="rejoin",
+                   help="the started misc-agent's --policy (default rejoin)")
     a.add_argument("--agent-log", default=None, metavar="FILE", help="the agent's output (default misc-agent-ID.log)")
     a.add_argument("--no-agent", action="store_true", help="only reserve; start the agent yourself")
-    a.add_argument("--hold", type=float, default=0.0, metavar="S",
+    a.add_argument("--hold", type=nonneg_float, default=0.0, metavar="S",
                    help="lockstep: the world's clock waits up to S seconds for the new robot to join")
     w = sub.add_parser("watch", help="print every message on KEYEXPR decoded, one JSON line each",
                        description="Subscribe to KEYEXPR (default misc/R/**) and print every message decoded, "
                                    "one JSON line each: key, encoding, schema, fields.")
     w.add_argument("keyexpr", nargs="?", default=None, help="key expression (default misc/R/**)")
-    w.add_argument("--count", type=int, default=0, metavar="N", help="stop after N messages (default: no limit)")
-    w.add_argument("--seconds", type=float, default=0.0, metavar="S", help="stop after S seconds (default: none)")
-    add_zenoh_args(p)
+    w.add_argument("--count", type=count, default=0, metavar="N", help="stop after N messages (default: no limit)")
+    w.add_argument("--seconds", type=nonneg_float, default=0.0, metavar="S", help="stop after S seconds (default: none)")
+    add_zenoh_args(p, connects_by_default=True)
     return p
 
 
@@ -173,8 +175,7 @@ def main(argv: list[str] | None = None) -> int:
             cell = parse_cell(args.at)
         except ValueError as e:
             p.error(str(e))
-    if not args.connect and not args.listen and not args.zenoh_config:
-        args.connect = ["tcp/127.0.0.1:7447"]
+    default_connect(args)
     mode = args.mode or "client"
     try:
         conf = config_from_args(args, mode)

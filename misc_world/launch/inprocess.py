@@ -21,7 +21,7 @@ from misc_mapstore.lifeline import stop_on_signals
 from misc_mapstore.protocol.cells import Cell, robot_order
 from misc_mapstore.protocol.lattice import Grid
 from misc_mapstore.protocol.messages import Announce, Progress
-from misc_world.core.metrics import RunRecorder, progress_text
+from misc_world.core.metrics import RunRecorder, never_reached, progress_text
 from misc_world.core.spec import Add, Kill, RunSpec
 from misc_world.core.world import RobotAction, WorldCore, run_tick
 from misc_world.engines.engine import Engine
@@ -99,6 +99,7 @@ def run(cfg: RunConfig, *, engine: Engine | None = None,
                 rec.event(t, "add-refused", a.robot, reason=f"cell {list(cell)} blocked or occupied")
                 continue
             join(a.robot, cell, False)
+        core.next_add = min((at for at in adds if at > t), default=None)
 
     def decide() -> dict[str, RobotAction]:
         """Every live robot plans on the map as it stood at the start of the tick; then the writes merge."""
@@ -124,6 +125,9 @@ def run(cfg: RunConfig, *, engine: Engine | None = None,
         if stop is not None and stop.is_set():
             interrupted = True
             break
+    for a in cfg.adds:  # an add whose tick the run never reached: said in the report, as the world does
+        if a.robot not in core.slots and a.tick > core.tick:
+            rec.event(core.tick, "add-never-joined", a.robot, reason=never_reached(a.tick, core.tick))
     report = rec.report(time.perf_counter() - t0, interrupted=interrupted)
     report["max_ticks"] = max_ticks
     report["stopped_at_max_ticks"] = core.tick >= max_ticks and not report["complete"]
@@ -159,6 +163,7 @@ def summary_table(report: dict) -> str:
         f"makespan {mk if mk is not None else '-'} ticks  lower bound {lb} moves  ({ratio})")
     if not report["complete"]:
         lines.append(f"uncovered: {len(report['uncovered'])} cells, e.g. {report['uncovered'][:5]}")
+    lines += never_joined_notes(report)
     return "\n".join(lines)
 
 
@@ -199,6 +204,16 @@ def print_summary(report: dict, file=None) -> None:
     note = still_working_note(report)
     if note:
         console.print(note)
+    for line in never_joined_notes(report):
+        console.print(line)
+
+
+def never_joined_notes(report: dict) -> list[str]:
+    """One line per robot that was to be added but never joined (events ``add-never-joined``,
+    ``add-refused``)."""
+    what = {"add-never-joined": "never joined", "add-refused": "was not added"}
+    return [f"robot {e['robot']} {what[e['event']]}: {e.get('reason', '')}" for e in report.get("events", ())
+            if e.get("event") in what]
 
 
 def still_working_note(report: dict) -> str:
@@ -278,9 +293,13 @@ def run_from_args(args, spec: RunSpec) -> int:
     if not args.quiet:
         print_summary(report)
     if args.report:
-        with open(args.report, "w") as f:
-            json.dump(report, f, indent=1)
-            f.write("\n")
+        try:
+            with open(args.report, "w") as f:
+                json.dump(report, f, indent=1)
+                f.write("\n")
+        except OSError as e:
+            print(f"misc-sim: cannot write --report {args.report}: {e.strerror or e}", file=sys.stderr)
+            return 1
     if args.figure:
         try:
             from misc_world.viz.figure import render_figure

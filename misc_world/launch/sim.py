@@ -128,16 +128,22 @@ class Processes:
 
     def died_at_startup(self, killed: set[str]) -> str | None:
         """A robot process that ended with an error before it had a body, as one line; else None."""
-        for name, p in self.procs.items():
-            if not name.startswith("agent-") or name in killed or p.poll() is None or p.returncode == 0:
-                continue
-            try:
-                text = (self.log_dir / f"{name}.log").read_text(errors="replace")
-            except OSError:
-                text = ""
-            if "has a body" not in text:
+        for name in self.procs:
+            if name.startswith("agent-") and name not in killed and self.ended_without_body(name):
+                p = self.procs[name]
                 return f"robot {name[6:]}'s misc-agent exited ({p.returncode}) at start-up: {self.last_line(name)}"
         return None
+
+    def ended_without_body(self, name: str) -> bool:
+        """Child ``name`` (an agent) ended with an error before the world gave it a body."""
+        p = self.procs.get(name)
+        if p is None or p.poll() is None or p.returncode == 0:
+            return False
+        try:
+            text = (self.log_dir / f"{name}.log").read_text(errors="replace")
+        except OSError:
+            text = ""
+        return "has a body" not in text
 
     def kill(self, name: str, sig: int = signal.SIGKILL) -> bool:
         p = self.procs.get(name)
@@ -179,6 +185,9 @@ def main(argv: list[str] | None = None) -> int:
     except SpecError as e:
         print(f"misc-sim: {e}", file=sys.stderr)
         return 2
+    except KeyboardInterrupt:  # Ctrl-C while a large plan's ground truth is computed: one line, no traceback
+        print(f"misc-sim: interrupted while loading {args.map}", file=sys.stderr)
+        return 1
     if args.engine == "grid":
         from misc_world.launch.inprocess import run_from_args
 
@@ -198,6 +207,11 @@ def run_distributed(args, spec: RunSpec) -> int:
     if not valid_run_id(run):
         print(f"misc-sim: bad run id {run!r}", file=sys.stderr)
         return 2
+    if args.data_dir and (held := _stored_files(Path(args.data_dir))):
+        # the store would start from that map: robots would find it covered and stop (0 moves, incomplete)
+        print(f"misc-sim: --data-dir {args.data_dir} holds a store's map already ({', '.join(held)}, an earlier "
+              "run's): give an empty or new directory", file=sys.stderr)
+        return 2
     if args.report:  # an earlier run's report must never stand for this one, which may end without one
         try:
             Path(args.report).unlink(missing_ok=True)
@@ -215,6 +229,7 @@ def run_distributed(args, spec: RunSpec) -> int:
     session = None
     report = None
     failed_child = False
+    timed_out = False
     ros2_rc = None
     final_grid = None
     viz = None
@@ -295,6 +310,9 @@ def run_distributed(args, spec: RunSpec) -> int:
         t_end = time.monotonic() + args.timeout
         last_line = 0.0
         store_restarts = 0
+        started, asked_started = False, 0.0  # whether the world's run has started (asked for --add ID@0)
+        added: set[str] = set()  # agents of --add started, not yet known to have a body or to be refused
+        not_added: set[str] = set()
         while not stop.is_set():
             report = watcher.report
             if report is not None:
@@ -303,6 +321,7 @@ def run_distributed(args, spec: RunSpec) -> int:
             if now > t_end:
                 print(f"misc-sim: no report within --timeout {args.timeout:.0f}s (logs in {log_dir})",
                       file=sys.stderr)
+                timed_out = True
                 break
             if procs.procs["world"].poll() is not None:
                 report = watcher.fetch_report(2.0)
@@ -312,7 +331,12 @@ def run_distributed(args, spec: RunSpec) -> int:
                     print(f"misc-sim: {_ended_without_report('world', rc, watcher.tick)}{why} (logs in {log_dir})",
                           file=sys.stderr)
                 break
-            dead = procs.died_at_startup(killed={f"agent-{k.robot}" for k in spec.kills if k not in kills})
+            for name in sorted(n for n in added if procs.ended_without_body(n)):
+                # the world refused the body (its cell taken, say): recorded as add-refused, the run goes on
+                added.discard(name)
+                not_added.add(name)
+                print(f"misc-sim: robot {name[6:]} was not added: {procs.last_line(name)}", flush=True)
+            dead = procs.died_at_startup(killed={f"agent-{k.robot}" for k in spec.kills if k not in kills} | not_added)
             if dead is not None:
                 print(f"misc-sim: {dead}", file=sys.stderr)
                 failed_child = True
@@ -325,14 +349,27 @@ def run_distributed(args, spec: RunSpec) -> int:
                     print(f"misc-sim: {why} (log {log_dir / 'mapstore.log'})", file=sys.stderr)
                     failed_child = True
                     break
-            while kills and tick >= kills[0].tick:
+            # a kill once the clock's Tick says the world failed the robot: progress says tick 0 while the
+            # world waits for the robots to join, and a robot killed then never joined (--kill 1@0 hung)
+            while kills and watcher.clock >= kills[0].tick:
                 k = kills.pop(0)
                 ok = procs.kill(f"agent-{k.robot}")
-                print(f"misc-sim: tick {tick}: SIGKILL robot {k.robot}" + ("" if ok else " (not running)"),
+                print(f"misc-sim: tick {k.tick}: SIGKILL robot {k.robot}" + ("" if ok else " (not running)"),
                       flush=True)
             while adds and tick >= adds[0].tick:
+                if adds[0].tick == 0 and not started and spec.starts:
+                    # progress says tick 0 while the world waits for the robots to join: a robot added
+                    # at tick 0 starts once the run has (else it takes a start robot's place or cell)
+                    if now - asked_started < 0.2:
+                        break
+                    asked_started = now
+                    st = watcher.ctl("status", "", None)
+                    started = bool(st and st.get("started"))
+                    if not started:
+                        break
                 a = adds.pop(0)
                 procs.start(f"agent-{a.robot}", agent_cmd(a.robot, a.cell))
+                added.add(f"agent-{a.robot}")
                 print(f"misc-sim: tick {tick}: started robot {a.robot}", flush=True)
             if not args.quiet and args.progress_every > 0 and now - last_line > args.progress_every and \
                     watcher.progress is not None and \
@@ -355,8 +392,9 @@ def run_distributed(args, spec: RunSpec) -> int:
         if viz is not None:
             _hold_viewer(viz, report is not None)  # Ctrl-C works again here
             viz.close()
-    if report is None and stop.is_set() and not failed_child:
-        # interrupted: the world wrote what it had when it was stopped; kept, marked incomplete
+    if report is None and (stop.is_set() or timed_out) and not failed_child:
+        # interrupted (a signal, or --timeout): the world wrote what it had when it was stopped; kept,
+        # marked incomplete
         try:
             report = json.loads(world_report.read_text())
         except (OSError, ValueError, NameError):
@@ -368,7 +406,9 @@ def run_distributed(args, spec: RunSpec) -> int:
             if args.report:
                 Path(args.report).parent.mkdir(parents=True, exist_ok=True)
                 Path(args.report).write_text(json.dumps(report, indent=1) + "\n")
-        print("misc-sim: interrupted; every process stopped" +
+            if getattr(args, "figure", None):  # from the partial report's paths, as the grid engine draws it
+                _write_figure(args.figure, plan, None, report)
+        print(("misc-sim: stopped on --timeout" if timed_out else "misc-sim: interrupted") + "; every process stopped" +
               (f", partial report (incomplete) in {args.report}" if report is not None and args.report else ""),
               file=sys.stderr)
         return 1
@@ -384,8 +424,12 @@ def run_distributed(args, spec: RunSpec) -> int:
 
         print_summary(report)
     if args.report:
-        Path(args.report).parent.mkdir(parents=True, exist_ok=True)
-        Path(args.report).write_text(json.dumps(report, indent=1) + "\n")
+        try:
+            Path(args.report).parent.mkdir(parents=True, exist_ok=True)
+            Path(args.report).write_text(json.dumps(report, indent=1) + "\n")
+        except OSError as e:
+            print(f"misc-sim: cannot write --report {args.report}: {e.strerror or e}", file=sys.stderr)
+            return 1
     if getattr(args, "figure", None):
         _write_figure(args.figure, plan, final_grid, report)
     if ros2_launch.wanted(args) and (why := ros2_launch.failure(ros2_rc, args)):
@@ -498,6 +542,13 @@ def _hold_viewer(viz, ran: bool) -> None:
         hold_viewer(types.SimpleNamespace(viz=viz))
 
 
+def _stored_files(data_dir: Path) -> list[str]:
+    """The store's files in ``data_dir`` that hold a map (a snapshot, logged deltas)."""
+    from misc_mapstore.store.persist import LOG_NAME, SNAPSHOT_NAME
+
+    return [n for n in (SNAPSHOT_NAME, LOG_NAME) if (data_dir / n).is_file() and (data_dir / n).stat().st_size > 8]
+
+
 def _client_session(endpoint: str):
     from misc_mapstore.zenoh_cfg import open_retry, session_config
 
@@ -515,6 +566,7 @@ class Watcher:
         self.session = session
         self.keys = keys
         self.tick = -1
+        self.clock = -1  # the last Tick's number: the clock itself (progress says tick 0 before the start)
         self.progress = None
         self.report: dict | None = None
         self.changed = threading.Event()
@@ -525,6 +577,7 @@ class Watcher:
             except wire.WireError:
                 return
             self.tick = max(self.tick, t.tick)
+            self.clock = max(self.clock, t.tick)
             self.changed.set()
 
         def on_progress(s):

@@ -12,10 +12,17 @@ from __future__ import annotations
 import argparse
 import re
 
-from misc_mapstore.cli_args import OneLineParser, nonneg_float, positive_float, positive_int
+from misc_mapstore.cli_args import (
+    OneLineParser,
+    nonneg_float,
+    output_path_error,
+    positive_float,
+    positive_int,
+)
 from misc_mapstore.protocol.cells import Cell
 from misc_mapstore.protocol.lattice import valid_writer_id
 from misc_world.core.spec import Add, Kill
+from misc_world.node.options import CLOCK_HELP, SEED_HELP
 
 _EVENT_RE = re.compile(r"^\s*([^@=\s]+)\s*@\s*(\d+)\s*(?:=\s*(-?\d+)\s*,\s*(-?\d+)\s*)?$")
 
@@ -55,13 +62,13 @@ def build_parser() -> argparse.ArgumentParser:
         "(default), or the in-process grid engine (--engine grid).",
     )
     p.add_argument("--map", required=True, help="map: a built-in name (paper, gates, ...; misc-world maps lists them), an ASCII .txt, a ROS .yaml or a geometric .json (README \"Maps\")")
-    p.add_argument("--robots", type=int, default=3, help="number of robots at the start (default 3)")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--robots", type=int, default=3, help="number of robots at the start (default 3; 0: none, the run starts with an --add ID@0)")
+    p.add_argument("--seed", type=int, default=0, help=SEED_HELP)
     p.add_argument("--start", action="append", default=[], metavar="ID=ROW,COL",
                    help="start cell of a robot (repeatable); otherwise the map's marks, then free cells")
     p.add_argument("--robot-diameter", type=positive_float, default=None, help="the robot body's diameter in map units; cells are D / 0.9 (default 18: cells of 20; 0.18 m for ROS maps)")
     p.add_argument("--kill", action="append", default=[], metavar="ID@TICK",
-                   help="SIGKILL robot ID's process when the run reaches TICK (repeatable)")
+                   help="SIGKILL robot ID's process when the run reaches TICK (repeatable; an added robot after its add's tick)")
     p.add_argument("--add", action="append", default=[], metavar="ID@TICK[=ROW,COL]",
                    help="start a new robot process at TICK (repeatable)")
     p.add_argument("--max-ticks", type=positive_int, default=None, metavar="N",
@@ -69,7 +76,9 @@ def build_parser() -> argparse.ArgumentParser:
                    "at least 20000; a run that stops on it says so)")
     p.add_argument("--report", default=None, metavar="FILE", help="write the misc-report/1 JSON here (a file already there is removed when the "
                    "distributed run starts: a run that ends without a report leaves none)")
-    p.add_argument("--policy", choices=("rejoin", "paper"), default="rejoin")
+    p.add_argument("--policy", choices=("rejoin", "paper"), default="rejoin",
+                   help="rejoin (default): a robot with no planned cell at its GATE goes to the nearest remaining "
+                   "work; paper: it stops there, as in the paper")
     p.add_argument("--engine", choices=("physics", "grid"), default="physics",
                    help="physics: pymunk world over Zenoh with one process per robot (default); "
                    "grid: the exact in-process engine")
@@ -79,8 +88,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--world-engine", choices=("physics", "grid"), default=None,
                    help="engine inside the world process (default: physics); --world-engine grid runs the "
                    "distributed system over the exact grid engine")
-    p.add_argument("--clock", choices=("lockstep", "realtime"), default="lockstep")
-    p.add_argument("--rtf", type=positive_float, default=1.0, help="real-time factor of the realtime clock")
+    p.add_argument("--clock", choices=("lockstep", "realtime"), default="lockstep", help=CLOCK_HELP)
+    p.add_argument("--rtf", type=positive_float, default=1.0,
+                   help="real-time factor of the realtime clock (default 1: a tick every 0.5 s)")
     p.add_argument("--deadline", type=positive_float, default=2.0, help="seconds a robot has to act (a lockstep tick; under the realtime clock, since its last "
                    "action) before it is failed (default 2)")
     p.add_argument("--rejoin-grace", type=nonneg_float, default=0.0, metavar="S",
@@ -90,9 +100,10 @@ def build_parser() -> argparse.ArgumentParser:
                    help="endpoint of the store's router (default tcp/127.0.0.1:<free port>)")
     p.add_argument("--run", default=None, help="run id (default: sim-<pid>)")
     p.add_argument("--data-dir", default=None,
-                   help="the store's persistence directory (default: a fresh one beside the logs); a store "
-                        "that dies during the run is started again from it, at most 3 times")
-    p.add_argument("--timeout", type=positive_float, default=600.0, help="wall-clock limit of the whole run, seconds")
+                   help="the store's persistence directory, empty or new (default: a fresh one beside the "
+                        "logs); a store that dies during the run is started again from it, at most 3 times")
+    p.add_argument("--timeout", type=positive_float, default=600.0, help="wall-clock limit of the whole run, seconds (default 600; then every process is stopped and the "
+                   "world's report so far written, marked interrupted and incomplete)")
     p.add_argument("--log-dir", default=None, help="write each process's output to a file here")
     p.add_argument("--quiet", action="store_true", help="no summary table, no progress lines")
     p.add_argument("--progress-every", type=nonneg_float, default=5.0, metavar="S",
@@ -129,4 +140,18 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         if a.robot in seen:
             p.error(f"robot {a.robot} is added twice (--add {a.robot}@...): one --add per robot id")
         seen.add(a.robot)
+    if args.robots == 0 and min(a.tick for a in args.add_events) > 0:
+        first = min(args.add_events, key=lambda a: a.tick)
+        p.error(f"--robots 0: the run starts with its first robot, so one --add must be at tick 0 "
+                f"(the first is {first.robot}@{first.tick})")
+    for opt, path in (("--report", args.report), ("--figure", args.figure), ("--rrd", getattr(args, "rrd", None))):
+        why = output_path_error(path.replace("{process}", "world") if opt == "--rrd" and path else path)
+        if why is not None:  # said before the run, not in a traceback after it
+            p.error(f"cannot write {opt} {path}: {why}")
+    added = {a.robot: a.tick for a in args.add_events}
+    for k in args.kill_events:
+        if k.robot in added and k.tick <= added[k.robot]:
+            p.error(f"--kill {k.robot}@{k.tick}: robot {k.robot} joins at tick {added[k.robot]} (--add); "
+                    "kill it at a later tick")
     return args
+

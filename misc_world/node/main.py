@@ -5,15 +5,18 @@ the Zenoh session, the Rerun view (only with a viewer option) and the :class:`Wo
 from __future__ import annotations
 
 import argparse
+import json
 import logging
 import signal
 import sys
 
+from misc_mapstore.cli_args import output_path_error
 from misc_mapstore.lifeline import stop_on_signals
 from misc_mapstore.protocol import codec as wire
+from misc_mapstore.protocol.cells import robot_order
 from misc_mapstore.protocol.keys import Keys
 from misc_mapstore.viz.options import has_viewer_options
-from misc_mapstore.zenoh_cfg import config_from_args, open_retry, waiting_for_router
+from misc_mapstore.zenoh_cfg import config_from_args, default_connect, open_retry, waiting_for_router
 from misc_world.core.metrics import RunRecorder
 from misc_world.core.world import WorldCore
 from misc_world.floorplan.plan import FloorPlan
@@ -32,10 +35,37 @@ def build_engine(plan: FloorPlan, name: str):
     return PhysicsWorld(plan)
 
 
+def store_grid_mismatch(session, keys: Keys, plan: FloorPlan, map_name: str, timeout: float = 5.0) -> str | None:
+    """Why the run's store (if one answers already) cannot serve a new world's run, or None: it holds a map
+    of another size than ``plan`` (a store started with another --map took the robots' deltas of this
+    one without a word, some rejected, the rest on the wrong cells, while the run itself completed), or
+    a map robots have written already (an earlier run's, replayed from its --data-dir: the robots found
+    it covered and stopped, the run incomplete)."""
+    try:
+        for r in session.get(keys.map, timeout=timeout):
+            if r.ok is None:
+                continue
+            d = json.loads(r.ok.payload.to_bytes())
+            rows, cols = int(d["rows"]), int(d["cols"])
+            if (rows, cols) != (plan.rows, plan.cols):
+                return (f"the store of run {keys.run} holds a {rows} x {cols} grid but {map_name} is "
+                        f"{plan.rows} x {plan.cols}: start the store with the same --map (and --robot-diameter)")
+            writers = sorted(d.get("versions") or {}, key=robot_order)
+            if writers:  # robots would find the cells covered already and stop: a run that cannot complete
+                return (f"the store of run {keys.run} holds an earlier run's map (written by {', '.join(writers)}; "
+                        "the store kept running, or replayed it from its --data-dir): a new world needs a new run "
+                        "id (--run), or a new store on an empty --data-dir")
+            return None
+    except Exception:  # noqa: BLE001 - no store yet, or an answer we cannot read: nothing to compare
+        return None
+    return None
+
+
 def run_main(args: argparse.Namespace) -> int:
     """Run the world of ``misc-world run``'s parsed ``args``."""
     from misc_world.floorplan import MapError, load
 
+    default_connect(args)  # none given: the store's router on this machine, tcp/127.0.0.1:7447
     opts = options_from_args(args)
     logging.basicConfig(level=opts.log_level, format="%(asctime)s world %(levelname)s %(message)s")
     try:
@@ -45,6 +75,8 @@ def run_main(args: argparse.Namespace) -> int:
         for rid, cell in opts.starts.items():
             if not plan.is_free(cell):
                 raise ValueError(f"--start {rid}={cell[0]},{cell[1]}: cell is blocked or outside the map")
+        if (why := output_path_error(opts.report)) is not None:  # said now, not after the run
+            raise ValueError(f"cannot write --report {opts.report}: {why}")
         keys = Keys(opts.run)
         conf = config_from_args(args, default_mode=opts.mode)
     except (MapError, ValueError) as e:
@@ -71,6 +103,11 @@ def run_main(args: argparse.Namespace) -> int:
     if other is not None:
         print(f"misc-world: run {opts.run} already has a world (liveliness token {other} is up); not starting "
               "a second one", file=sys.stderr)
+        session.close()
+        return 2
+    mismatch = store_grid_mismatch(session, keys, plan, str(opts.map))
+    if mismatch is not None:
+        print(f"misc-world: {mismatch}", file=sys.stderr)
         session.close()
         return 2
     old = stop_on_signals(node.stop_event)

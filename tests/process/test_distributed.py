@@ -150,6 +150,44 @@ def test_kill_agents_mid_run(procs, tmp_path):
     assert not processes_with(f"--run kill{len(kills)}")
 
 
+def test_kills_and_adds_at_tick_0_once_all_failed_and_past_the_end(procs, tmp_path):
+    """misc-sim --robots 3 --kill 2@0 --add 4@0, then every robot killed at tick 3, --add 5@12 and
+    --add 6@100000: robot 2 fails before tick 0 is planned, robot 4 is there at tick 0, the clock goes
+    on with no robot live to tick 12, where robot 5 joins and finishes, and robot 6 is named as never
+    added: the in-process engine's run.  Before: misc-sim read tick 0 from the progress the world puts
+    while it waits for the robots to join, SIGKILLed agent 2 before it had joined (the world then waited
+    for it for ever) and started agent 4 at once, which joined as one of the --robots 3; a run whose
+    robots had all failed ended there, before a scheduled add."""
+    m = tmp_path / "small.txt"
+    m.write_text(SMALL)
+    kills = [Kill("2", 0), Kill("1", 3), Kill("3", 3), Kill("4", 3)]
+    adds = [Add("4", 0), Add("5", 12), Add("6", 100_000)]
+    # and robot 7 added at tick 12 on the cell of robot 1's body: refused, the run goes on (before: misc-sim
+    # took the refused agent's exit for a crash at start-up and ended the run, status 1, no report)
+    body = tuple(grid_report(str(m), 3, kills=kills, adds=adds)["robots"]["1"]["path"][-1])
+    adds.append(Add("7", 12, body))
+    args = [a for k in kills for a in ("--kill", f"{k.robot}@{k.tick}")] + \
+           [a for x in adds for a in ("--add", f"{x.robot}@{x.tick}" + (f"={x.cell[0]},{x.cell[1]}" if x.cell else ""))]
+    rc, rep = sim(procs, tmp_path, "--map", str(m), "--robots", "3", "--world-engine", "grid", "--run", "tick0",
+                  *args, timeout=90)
+    assert rc == 0, procs.log("sim")[-3000:]
+    assert sorted(rep["robots"]) == ["1", "2", "3", "4", "5"] and rep["complete"]  # 6 and 7 never in
+    assert {"tick": 0, "event": "kill", "robot": "2"} in rep["events"]
+    assert [(e["robot"], e["tick"]) for e in rep["events"] if e["event"] == "add"] == [("4", 0), ("5", 12)]
+    assert rep["robots"]["5"]["moves"] > 0
+    grid = grid_report(str(m), 3, kills=kills, adds=adds)
+    same_run(rep, grid)
+    # an add past the end: both engines name it, with the same reason (the summary prints it)
+    never = [e for e in rep["events"] if e["event"] == "add-never-joined"]
+    assert never == [e for e in grid["events"] if e["event"] == "add-never-joined"] and never[0]["robot"] == "6"
+    assert f"robot 6 never joined: scheduled for tick 100000; the run ended at tick {rep['ticks']}" in procs.log("sim")
+    refused = [e for e in rep["events"] if e["event"] == "add-refused"]
+    assert refused == [e for e in grid["events"] if e["event"] == "add-refused"] == [
+        {"tick": 12, "event": "add-refused", "robot": "7", "reason": f"cell {list(body)} blocked or occupied"}]
+    assert f"robot 7 was not added: cell {list(body)} blocked or occupied" in procs.log("sim")
+    assert not processes_with("--run tick0")
+
+
 def test_sigkill_agent_noticed_by_liveliness(system, procs):
     """A crash nobody announces: the world sees the token go and fails the robot; the others finish."""
     s = system(PILLARS, robots=3)
@@ -168,16 +206,18 @@ def test_sigkill_agent_noticed_by_liveliness(system, procs):
 
 def test_add_robot_mid_run(procs, tmp_path):
     """misc-sim --add 4@30: the lockstep clock waits at tick 30 for the new process; it joins with the
-    current map, coverage completes, and the run is the in-process engine's run with the same add."""
+    current map, coverage completes, and the run is the in-process engine's run with the same add.  With
+    robots 5 and 6 added at the same tick: each gets the in-process engine's cell whatever order their
+    agents ask in (before: the first to ask took the first cell, and paths differed from run to run)."""
     rc, rep = sim(procs, tmp_path, "--map", PILLARS, "--robots", "3", "--world-engine", "grid", "--add", "4@30",
-                  "--run", "add4")
+                  "--add", "5@30", "--add", "6@30", "--run", "add4")
     assert rc == 0, procs.log("sim")[-3000:]
     assert rep["complete"]
     r4 = rep["robots"]["4"]
     assert r4["moves"] > 0 and r4["status"] in ("done", "stopped")
-    add = next(e for e in rep["events"] if e["event"] == "add")
-    assert add["robot"] == "4" and add["tick"] == 30
-    same_run(rep, grid_report(PILLARS, 3, adds=[Add("4", 30)]))
+    added = sorted((e["robot"], e["tick"]) for e in rep["events"] if e["event"] == "add")
+    assert added == [("4", 30), ("5", 30), ("6", 30)]  # (recorded in the order the agents asked)
+    same_run(rep, grid_report(PILLARS, 3, adds=[Add("4", 30), Add("5", 30), Add("6", 30)]))
     log = (tmp_path / "sim-logs" / "agent-4.log")
     log = log.read_text() if log.exists() else ""
     # it joined with the current map: its replica held other robots' cells before its first plan
@@ -529,3 +569,40 @@ def test_store_down_longer_than_world_gone_agents_wait_for_the_world_at_link_bac
     for rid, p in s.agents.items():
         assert p.wait(timeout=60) == 0, procs.log(f"agent-{rid}")[-2000:]
         assert "giving up" not in procs.log(f"agent-{rid}")
+
+
+def test_world_refuses_a_store_of_another_map_or_holding_an_earlier_runs(procs, port, tmp_path):
+    """The parts started by hand, the store with one --map and the world with another: the world says so
+    (one line, status 2).  Before: the run completed while the store took the robots' deltas of the
+    other grid without a word (its map, the viewer's and the persisted one, wrong)."""
+    ep = f"tcp/127.0.0.1:{port}"
+    store = procs.start("store", module_cmd("misc_world.launch.mapstore", "--listen", ep, "--run", "mix",
+                                            "--rows", "4", "--cols", "5"))
+    procs.wait_line(store, "misc-mapstore: ready", timeout=30)
+    world = procs.start("world", module_cmd("misc_world.node.cli", "run", "--map", "tee1", "--robots", "1",
+                                            "--connect", ep, "--run", "mix", "--engine", "grid"))
+    assert world.wait(timeout=60) == 2, procs.log("world")
+    rows, cols = load("tee1").rows, load("tee1").cols
+    assert procs.log("world").strip().splitlines()[-1] == (
+        f"misc-world: the store of run mix holds a 4 x 5 grid but tee1 is {rows} x {cols}: start the store with "
+        "the same --map (and --robot-diameter)")
+    # a store holding an earlier run's map (a robot's delta, as a store kept running or replayed from its
+    # data dir has): refused too.  Before: the robots found the cells covered, stopped, the run incomplete
+    from misc_mapstore.zenoh_cfg import open_session
+
+    s = open_session("client", connect=[ep])
+    try:
+        s.put(Keys("mix").delta("7"), wire.encode(Delta("7", 1, ((1, 1, 3),))))
+        wait_until(lambda: any(r.ok is not None and json.loads(r.ok.payload.to_bytes())["versions"]
+                               for r in s.get(Keys("mix").map, timeout=5.0)), 30, what="the store to take the delta")
+    finally:
+        s.close()
+    m = tmp_path / "m.txt"
+    m.write_text("#####\n#1..#\n#...#\n#####\n")  # 4 x 5, the store's size
+    world2 = procs.start("world2", module_cmd("misc_world.node.cli", "run", "--map", str(m), "--robots", "1",
+                                              "--connect", ep, "--run", "mix", "--engine", "grid"))
+    assert world2.wait(timeout=60) == 2, procs.log("world2")
+    assert procs.log("world2").strip().splitlines()[-1] == (
+        "misc-world: the store of run mix holds an earlier run's map (written by 7; the store kept running, or "
+        "replayed it from its --data-dir): a new world needs a new run id (--run), or a new store on an empty "
+        "--data-dir")

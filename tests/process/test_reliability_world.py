@@ -61,6 +61,8 @@ def test_busy_listen_port_stops_misc_sim_with_one_line(procs, tmp_path):
     assert r.returncode == 1 and "Traceback" not in r.stderr, r.stderr
     lines = r.stderr.strip().splitlines()
     assert len(lines) == 1 and "misc-mapstore exited (2) at start-up" in lines[0], r.stderr
+    # without the Rust source location zenoh appends ('... at /root/.cargo/...tcp.rs:61.'), as agent and world
+    assert "Address already in use" in lines[0] and " at /" not in lines[0], r.stderr
 
 
 def test_misc_world_with_no_router_to_reach_says_so_in_one_line():
@@ -89,8 +91,9 @@ def test_misc_agent_with_no_router_says_what_it_waits_for_then_gives_up_in_one_l
 
 @pytest.mark.timeout(200)
 def test_sigterm_writes_a_partial_report_marked_incomplete(procs, tmp_path):
-    rep, logs = tmp_path / "r.json", tmp_path / "logs"
+    rep, logs, fig = tmp_path / "r.json", tmp_path / "logs", tmp_path / "r.png"
     sim = procs.start("sim", [str(BIN / "misc-sim"), "--map", "paper", "--robots", "2", "--report", str(rep),
+                              "--figure", str(fig),
                               "--clock", "realtime", "--rtf", "2", "--log-dir", str(logs), "--quiet"])
     wait_until(lambda: (logs / "world.log").exists() and "starts with" in (logs / "world.log").read_text(), 90,
                interval=0.1, what="the run to start")
@@ -100,6 +103,25 @@ def test_sigterm_writes_a_partial_report_marked_incomplete(procs, tmp_path):
     assert report["interrupted"] is True and report["complete"] is False, report
     assert report["paper_repetition_rate"] is None and set(report["robots"]) == {"1", "2"}
     assert "partial report (incomplete)" in procs.log("sim")
+    # the figure of the partial run, as the grid engine draws one (before: none, without a word)
+    assert fig.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+@pytest.mark.timeout(200)
+def test_misc_sim_timeout_writes_a_partial_report_marked_incomplete(procs, tmp_path):
+    # before: 'no report within --timeout' and no report at all, though the world had written its own
+    rep, logs = tmp_path / "r.json", tmp_path / "logs"
+    # realtime at rtf 1 (a tick every 0.5 s): the paper run takes minutes, far beyond --timeout
+    sim = procs.start("sim", [str(BIN / "misc-sim"), "--map", "paper", "--robots", "2", "--report", str(rep),
+                              "--world-engine", "grid", "--clock", "realtime", "--timeout", "5",
+                              "--log-dir", str(logs), "--quiet"])
+    assert sim.wait(60) == 1, procs.log("sim")
+    # (a world still importing when --timeout strikes has no report to keep: then there is none)
+    assert "starts with 2 robots" in (logs / "world.log").read_text(), "the run did not start within --timeout"
+    report = json.loads(rep.read_text())
+    assert report["interrupted"] is True and report["complete"] is False and set(report["robots"]) == {"1", "2"}
+    assert f"misc-sim: stopped on --timeout; every process stopped, partial report (incomplete) in {rep}" in \
+        procs.log("sim")
 
 
 @pytest.mark.timeout(200)

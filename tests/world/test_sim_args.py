@@ -1,0 +1,114 @@
+"""misc-sim's own checks of --robots, --kill, --add, --report and --figure (both engines): one line, status 2;
+and the options of every program: each has a help text, each number is checked."""
+
+from __future__ import annotations
+
+import argparse
+
+import pytest
+
+from misc_world.launch.sim_args import parse_args
+
+
+def _error(capsys, *argv: str) -> str:
+    with pytest.raises(SystemExit) as info:
+        parse_args(["--map", "open", *argv])
+    assert info.value.code == 2
+    err = capsys.readouterr().err.strip().splitlines()[-1]
+    assert err.startswith("misc-sim: error: "), err
+    return err
+
+
+def test_robots_0_needs_an_add_at_tick_0(capsys):
+    # before: the distributed world waited for a first robot that misc-sim started only at tick 5 (its
+    # clock never ran: a hang until --timeout); the grid engine ended at once, 0 of 0 cells, incomplete
+    err = _error(capsys, "--robots", "0", "--add", "1@5")
+    assert "--robots 0" in err and "tick 0" in err and "1@5" in err
+    args = parse_args(["--map", "open", "--robots", "0", "--add", "1@0", "--add", "2@5"])
+    assert [a.robot for a in args.add_events] == ["1", "2"]
+
+
+def test_a_kill_of_an_added_robot_comes_after_its_add(capsys):
+    # before: --add 2@3 --kill 2@3 (or 2@1) killed nobody (the robot was not there yet) and robot 2
+    # then covered its share, status done, without a word
+    for kill in ("2@3", "2@1"):
+        err = _error(capsys, "--robots", "1", "--add", "2@3", "--kill", kill)
+        assert f"--kill {kill}" in err and "joins at tick 3" in err
+    args = parse_args(["--map", "open", "--robots", "1", "--add", "2@3", "--kill", "2@4"])
+    assert [(k.robot, k.tick) for k in args.kill_events] == [("2", 4)]
+
+
+def test_a_report_or_figure_that_cannot_be_written_is_said_before_the_run(capsys, tmp_path):
+    # before: the run went to its end, then a FileNotFoundError traceback and no report (status 1); an
+    # --rrd there: a warning, no recording, status 0
+    (tmp_path / "file").write_text("")
+    for opt, path, why in (("--report", "/proc/nope/r.json", "No such file or directory"),
+                           ("--report", str(tmp_path), "it is a directory"),
+                           ("--figure", str(tmp_path / "file" / "f.png"), "is not a directory"),
+                           ("--rrd", "/proc/nope/run-{process}.rrd", "No such file or directory")):
+        err = _error(capsys, opt, path)
+        assert err.startswith(f"misc-sim: error: cannot write {opt} {path}: ") and why in err, err
+    args = parse_args(["--map", "open", "--report", str(tmp_path / "new" / "r.json")])
+    assert args.report and (tmp_path / "new").is_dir()  # the directory is made, as the run would
+
+
+def _options_without_help(parser: argparse.ArgumentParser, name: str) -> list[str]:
+    out = []
+    for a in parser._actions:
+        if isinstance(a, argparse._SubParsersAction):
+            for sub, sp in a.choices.items():
+                out += _options_without_help(sp, f"{name} {sub}")
+        elif a.option_strings and not isinstance(a, argparse._HelpAction) and not a.help:
+            out.append(f"{name} {a.option_strings[0]}")
+    return out
+
+
+def test_every_option_of_every_program_says_what_it_does():
+    # before: misc-sim --seed, --policy, --clock; misc-world run --seed, --clock, --engine; misc-agent
+    # --policy, --log-level; misc-ctl add --policy: no help at all
+    from misc_agent.agent import build_parser as agent
+    from misc_mapstore.store.service import build_parser as store
+    from misc_world.launch.ctl import build_parser as ctl
+    from misc_world.launch.sim_args import build_parser as sim
+    from misc_world.node.cli import build_parser as world
+    from misc_world.ros2.node import build_parser as ros2
+
+    missing = []
+    for name, build in (("misc-sim", sim), ("misc-world", world), ("misc-agent", agent), ("misc-ctl", ctl),
+                        ("misc-mapstore", store), ("misc-ros2", ros2)):
+        missing += _options_without_help(build(), name)
+    assert missing == []
+
+
+def test_log_levels_and_agent_timeouts_are_checked(capsys):
+    # before: --log-level LOUD was a ValueError traceback (misc-agent, misc-world run); misc-agent
+    # --spawn-timeout nan tried to reach the router for ever
+    from misc_agent.agent import build_parser as agent
+    from misc_world.node.cli import main as world
+
+    for argv in (["--robot", "1", "--log-level", "LOUD"], ["--robot", "1", "--spawn-timeout", "nan"],
+                 ["--robot", "1", "--idle-timeout", "-1"]):
+        with pytest.raises(SystemExit) as info:
+            agent().parse_args(argv)
+        assert info.value.code == 2 and "Traceback" not in capsys.readouterr().err
+    with pytest.raises(SystemExit) as info:
+        world(["run", "--map", "paper", "--log-level", "LOUD"])
+    assert info.value.code == 2 and "not a log level: 'LOUD'" in capsys.readouterr().err
+    assert agent().parse_args(["--robot", "1", "--log-level", "debug"]).log_level == "DEBUG"
+
+
+def test_store_and_ctl_numbers_are_checked(capsys):
+    # before: misc-mapstore --compact-interval nan never compacted (-1: all the time), --fsync-interval
+    # nan was taken; misc-ctl --timeout nan / --hold nan / --seconds nan went to Zenoh as they were
+    from misc_mapstore.store.service import build_parser as store
+    from misc_world.launch.ctl import build_parser as ctl
+
+    for parser, argv in ((store, ["--compact-interval", "nan"]), (store, ["--compact-interval", "-1"]),
+                         (store, ["--fsync-interval", "nan"]), (ctl, ["--timeout", "nan", "status"]),
+                         (ctl, ["--timeout", "0", "status"]), (ctl, ["add", "4", "--hold", "nan"]),
+                         (ctl, ["watch", "--seconds", "-1"]), (ctl, ["watch", "--count", "x"])):
+        with pytest.raises(SystemExit) as info:
+            parser().parse_args(argv)
+        assert info.value.code == 2, argv
+        assert "Traceback" not in capsys.readouterr().err
+    assert store().parse_args(["--fsync-interval", "0"]).fsync_interval == 0.0
