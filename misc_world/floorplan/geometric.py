@@ -285,10 +285,12 @@ def build_plan(geometry: Geometry, cell_size: float, starts_world: dict[str, Poi
     starts: dict[str, Cell] = {}
     for rid, (x, y) in (starts_world or {}).items():
         cell = (int(math.floor(y / cell_size)), int(math.floor(x / cell_size)))
-        if not (0 <= cell[0] < rows and 0 <= cell[1] < cols):
-            raise MapError(source, f"start {rid} at ({x}, {y}) is outside the {rows} x {cols} grid")
-        if blocked[cell] and snap_starts:
+        inside = 0 <= cell[0] < rows and 0 <= cell[1] < cols
+        if snap_starts and (not inside or blocked[cell]):
+            # (a point in the floor's last partial row or column, dropped from the grid, snaps too)
             cell = nearest_free_cell(blocked, cell_size, (x, y), set(starts.values()))
+        elif not inside:
+            raise MapError(source, f"start {rid} at ({x}, {y}) is outside the {rows} x {cols} grid")
         elif blocked[cell]:
             raise MapError(source, f"start {rid} at ({x:g}, {y:g}) is in cell {list(cell)} (0-based row, col), "
                            f"where a robot of diameter {robot_diameter_for(cell_size):g} (cells of "

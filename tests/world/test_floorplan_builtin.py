@@ -56,6 +56,13 @@ def test_paper_at_any_robot_diameter_has_its_robots_in_three_corners(diameter):
     assert cells["3"] == (free_r.min(), free_c.max())  # top-right
 
 
+def test_paper_at_a_diameter_its_corner_points_fall_off_the_grid_still_loads():
+    """At 100 the cells are 111 and the floor's last partial row (y > 666) is not in the grid: the
+    bottom corners' points (y = 670) are outside it, and snap to the nearest free cells too."""
+    plan = load("paper", 100.0)
+    assert len(set(plan.starts.values())) == 3 and not any(plan.blocked[c] for c in plan.starts.values())
+
+
 def test_paper_has_three_rooms_joined_by_narrow_doors():
     plan = load("paper")
     # Cut the doors (rows 15-16) and the plan falls apart into three rooms.
