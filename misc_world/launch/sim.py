@@ -257,6 +257,9 @@ def run_distributed(args, spec: RunSpec) -> int:
             print(f"misc-sim: the store did not listen on {endpoint} (log {log_dir / 'mapstore.log'})",
                   file=sys.stderr)
             return 1
+        if not args.quiet:  # where to reach the run from another terminal (misc-ctl, misc-ros2, a viewer)
+            print(f"misc-sim: run {run}, store and router at {endpoint} (misc-ctl --connect {endpoint} --run {run} "
+                  f"status | kill ID | add ID | watch); logs in {log_dir}", flush=True)
         session = _client_session(endpoint)
         watcher = Watcher(session, Keys(run), plan.rows, plan.cols,
                           follow_clock=bool(spec.kills or spec.adds))

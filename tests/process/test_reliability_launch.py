@@ -162,3 +162,25 @@ def test_ctrl_c_while_a_large_plan_loads_is_one_line(procs, tmp_path):
     assert sim.wait(30) == 1
     out = procs.log("sim")
     assert out.strip() == "misc-sim: interrupted while loading paper", out[-2000:]
+
+
+def test_misc_sim_says_where_misc_ctl_finds_its_run(procs, tmp_path):
+    # before: misc-sim printed neither its run id nor its store's endpoint, so misc-ctl could not be
+    # pointed at a running misc-sim unless --listen and --run had been given
+    sim = procs.start("sim", [str(BIN / "misc-sim"), "--map", "gates", "--robots", "2", "--world-engine", "grid",
+                              "--clock", "realtime", "--rtf", "1", "--progress-every", "0"])
+    line = procs.wait_line(sim, r"misc-sim: run \S+, store and router at tcp/127\.0\.0\.1:\d+ ", timeout=60).string
+    m = re.search(r"misc-ctl --connect (\S+) --run (\S+) status", line)
+    assert m, line
+    def status():  # the line comes once the store is up; the world may still be starting (status 3)
+        return subprocess.run([str(BIN / "misc-ctl"), "--connect", m.group(1), "--run", m.group(2), "--timeout",
+                               "2", "status"], capture_output=True, text=True, timeout=60, stdin=subprocess.DEVNULL)
+
+    ctl = status()
+    end = time.monotonic() + 30
+    while ctl.returncode == 3 and time.monotonic() < end:
+        ctl = status()
+    assert ctl.returncode == 0, ctl.stdout + ctl.stderr
+    assert json.loads(ctl.stdout)["ok"]
+    os.kill(sim.pid, signal.SIGINT)
+    assert sim.wait(30) == 1
