@@ -264,7 +264,7 @@ def check_run(cfg: RunConfig, result: RunResult, trace: Trace, *, expect_complet
     got = report["paper_repetition_rate"]
     if (got is None) != (paper is None) or (paper is not None and not math.isclose(got, paper, abs_tol=1e-6)):
         problems.append(f"paper_repetition_rate {got} != (moves - N) / N for a complete run = {paper}")
-    k = max(1, len(cfg.starts))
+    k = max(1, len(report["robots"]))  # every robot that had a body: the starting ones and the added ones
     lb = max(0, math.ceil((n - k) / k))
     if report["lower_bound_moves"] != lb:
         problems.append(f"lower_bound_moves {report['lower_bound_moves']} != ceil((N - k) / k) = {lb}")

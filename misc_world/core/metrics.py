@@ -259,7 +259,10 @@ class RunRecorder:
         return default_max_ticks(self.coverable_count, self.initial_robots, self.plan.rows, self.plan.cols)
 
     def lower_bound(self) -> int:
-        k = max(1, self.initial_robots)
+        """``ceil((N - k) / k)`` moves, k every robot that had a body in the run (added ones too: more robots
+        from the start could only finish sooner, so it stays a lower bound; with the starting robots alone
+        a run with additions could beat its "bound")."""
+        k = max(1, len(self.robots))
         return max(0, math.ceil((self.coverable_count - k) / k))
 
     def report(self, wall_time_s: float, *, interrupted: bool = False) -> dict:

@@ -424,3 +424,13 @@ def test_a_run_whose_robots_all_failed_goes_on_to_a_scheduled_add():
     assert rep["complete"] and rep["robots"]["1"]["status"] == "failed"
     assert [e["tick"] for e in rep["events"] if e["event"] == "add"] == [50] and rep["robots"]["2"]["moves"] > 0
     assert not [e for e in rep["events"] if e["event"] == "add-never-joined"]
+
+
+def test_the_lower_bound_counts_added_robots_so_no_run_beats_it():
+    # before: k was the starting robots only, so --robots 1 --add 2@1 on gates showed a makespan of
+    # 0.67 x its "lower bound" (303 ticks against ceil((454 - 1) / 1) = 453 moves)
+    plan = load("gates")
+    rep = run(RunConfig(plan=plan, starts=resolve_starts(plan, 1), map_name="gates", adds=[Add("2", 1)])).report
+    assert rep["complete"] and set(rep["robots"]) == {"1", "2"}
+    assert rep["lower_bound_moves"] == -(-(rep["coverable_cells"] - 2) // 2)
+    assert rep["makespan_ticks"] >= rep["lower_bound_moves"]
