@@ -148,6 +148,12 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         why = output_path_error(path.replace("{process}", "world") if opt == "--rrd" and path else path)
         if why is not None:  # said before the run, not in a traceback after it
             p.error(f"cannot write {opt} {path}: {why}")
+    killed: dict[str, int] = {}
+    for k in args.kill_events:
+        if k.robot in killed:
+            p.error(f"robot {k.robot} is killed twice (--kill {k.robot}@{killed[k.robot]} and "
+                    f"--kill {k.robot}@{k.tick}): a kill is final, give one --kill per robot id")
+        killed[k.robot] = k.tick
     added = {a.robot: a.tick for a in args.add_events}
     for k in args.kill_events:
         if k.robot in added and k.tick <= added[k.robot]:

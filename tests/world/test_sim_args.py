@@ -38,6 +38,14 @@ def test_a_kill_of_an_added_robot_comes_after_its_add(capsys):
     assert [(k.robot, k.tick) for k in args.kill_events] == [("2", 4)]
 
 
+def test_a_robot_killed_twice_or_added_twice_is_refused(capsys):
+    # before: --kill 2@10 --kill 2@20 was taken and the second kill ignored without a word
+    err = _error(capsys, "--robots", "2", "--kill", "2@10", "--kill", "2@20")
+    assert "robot 2 is killed twice" in err and "2@10" in err and "2@20" in err
+    err = _error(capsys, "--robots", "2", "--add", "3@10", "--add", "3@20")
+    assert "robot 3 is added twice" in err
+
+
 def test_a_report_or_figure_that_cannot_be_written_is_said_before_the_run(capsys, tmp_path):
     # before: the run went to its end, then a FileNotFoundError traceback and no report (status 1); an
     # --rrd there: a warning, no recording, status 0
