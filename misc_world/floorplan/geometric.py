@@ -327,6 +327,16 @@ def _point(source: str, what: str, value: object) -> Point:
     return (float(value[0]), float(value[1]))
 
 
+def _inside_floor(source: str, what: str, points: tuple[Point, ...], size: list, margin: float) -> None:
+    """An obstacle or wall wholly outside the floor (0..W, 0..H) is a mistake in its coordinates (it
+    would block nothing): say so rather than drop it.  Partly outside is fine: the floor cuts it."""
+    xs, ys = [p[0] for p in points], [p[1] for p in points]
+    w, h = float(size[0]), float(size[1])
+    if max(xs) + margin < 0 or min(xs) - margin > w or max(ys) + margin < 0 or min(ys) - margin > h:
+        raise MapError(source, f"{what} lies wholly outside the {w:g} x {h:g} floor (x 0..{w:g}, y 0..{h:g}, "
+                       "y down): check its coordinates")
+
+
 def parse_geometry(doc: object, source: str) -> tuple[Geometry, dict[str, Point], str | None]:
     """Validate a decoded JSON document into Geometry, world-coordinate starts and an optional name."""
     if not isinstance(doc, dict):
@@ -352,6 +362,7 @@ def parse_geometry(doc: object, source: str) -> tuple[Geometry, dict[str, Point]
         if not (_is_num(t) and t >= 0):
             raise MapError(source, f"walls[{i}].thickness must be a number >= 0, got {json.dumps(t)[:60]}")
         walls.append(Wall(a, b, float(t)))
+        _inside_floor(source, f"walls[{i}]", (a, b), size, float(t) / 2)
     polygons: list[tuple[Point, ...]] = []
     raw_obstacles = doc.get("obstacles", [])
     if not isinstance(raw_obstacles, list):
@@ -360,6 +371,7 @@ def parse_geometry(doc: object, source: str) -> tuple[Geometry, dict[str, Point]
         if not isinstance(poly, list) or len(poly) < 3:
             raise MapError(source, f"obstacles[{i}] must be a polygon of at least 3 points [x, y]")
         polygons.append(tuple(_point(source, f"obstacles[{i}][{j}]", p) for j, p in enumerate(poly)))
+        _inside_floor(source, f"obstacles[{i}]", polygons[-1], size, 0.0)
     raw_starts = doc.get("starts", {})
     if not isinstance(raw_starts, dict):
         raise MapError(source, "starts must be an object mapping robot ids to points [x, y]")

@@ -105,6 +105,11 @@ def test_build_plan_starts_in_world_coordinates():
         ('{"size": [100, 60], "obstacles": [[[0, 0], [30, 0], [30, 30], [0, 30]]], "starts": {"1": [5, 5]}}',
          "where a robot of diameter 18 .cells of 20. does not fit", "g.json:"),
         ('{"size": [100, 60], "starts": {"1": [5, 5], "2": [6, 6]}}', "same cell", "g.json:"),
+        # before: dropped without a word (it blocked nothing)
+        ('{"size": [100, 60], "obstacles": [[[200, 0], [230, 0], [230, 30]]]}',
+         "obstacles[0] lies wholly outside the 100 x 60 floor", "g.json:"),
+        ('{"size": [100, 60], "walls": [{"from": [0, -20], "to": [100, -20], "thickness": 4}]}',
+         "walls[0] lies wholly outside", "g.json:"),
     ],
 )
 def test_bad_geometric_plans(text, words, prefix):
