@@ -85,6 +85,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from misc_agent.gridindex import covered_components, work_cells
 from misc_mapstore.protocol.cells import STEPS, Cell, robot_order, step
 from misc_mapstore.protocol.frozen import fast_init
 from misc_mapstore.protocol.lattice import COVERED, OBSTACLE, PLANNED, UNKNOWN, CellWrite, Grid
@@ -109,6 +110,8 @@ _SIDE_OFFSET = {"front": 0, "right": 1, "back": 2, "left": 3}
 _ORDER = (1, 0, 3, 2)
 # 8-neighbourhood ring, clockwise from north-west (for the local cut test)
 _RING = ((-1, -1), (-1, 0), (-1, 1), (0, 1), (1, 1), (1, 0), (1, -1), (0, -1))
+# True (tests): the searches run even where a shortcut from ``gridindex`` answered, and must agree with it
+_CHECK = False
 
 
 @fast_init
@@ -182,6 +185,7 @@ class Planner:
         self.blocked_edges: set[tuple[int, int]] = set()  # walls felt between two cells (flat indices)
         self._edges_from: dict[int, set[int]] | None = None  # the same by cell (edges_from)
         self._edges_n = 0
+        self._edge_arrays: tuple[np.ndarray, np.ndarray] | None = None  # the same as arrays (edge_arrays)
         # (cell, side): a cell this robot marked OBSTACLE by a bump although a covered neighbour ``side``
         # had never tried it (it was open then): it is tried from there before this robot ends
         self.suspects: list[tuple[Cell, Cell]] = []
@@ -208,6 +212,14 @@ class Planner:
                 ef.setdefault(i, set()).add(j)
             self._edges_from, self._edges_n = ef, len(self.blocked_edges)
         return ef
+
+    def edge_arrays(self) -> tuple[np.ndarray, np.ndarray]:
+        """``blocked_edges`` as two arrays (i, j) of flat indices, rebuilt when edges were added."""
+        ea = self._edge_arrays
+        if ea is None or len(ea[0]) != len(self.blocked_edges):
+            pairs = np.array(sorted(self.blocked_edges), dtype=np.int64).reshape(-1, 2)
+            ea = self._edge_arrays = (pairs[:, 0], pairs[:, 1])
+        return ea
 
     @property
     def gates(self) -> tuple[Cell, ...]:
@@ -1298,13 +1310,16 @@ class _Ctx:
         cell in Python)."""
         if not self.work_exists():
             return None
+        quick = yield_work and self.p.yield_by == "manhattan" and self._all_work_yielded()
+        if quick and not _CHECK:
+            return None
         found, exhausted = self._bfs_work(yield_work, avoid_robots, self.SEARCH_LIMIT)
-        if found is not None or exhausted:
-            return found
-        far, certain = self._far_work(yield_work, avoid_robots)
-        if far is not None or certain:
-            return far
-        found, _ = self._bfs_work(yield_work, avoid_robots, None)  # A* found no way: search it all
+        if found is None and not exhausted:
+            found, certain = self._far_work(yield_work, avoid_robots)
+            if found is None and not certain:
+                found, _ = self._bfs_work(yield_work, avoid_robots, None)  # A* found no way: search it all
+        if quick and found is not None:
+            raise AssertionError(f"_all_work_yielded, yet work was found: {found}")
         return found
 
     def _bfs_work(self, yield_work: bool, avoid_robots: bool, limit: int | None):
@@ -1367,6 +1382,38 @@ class _Ctx:
         if frontier_goal is not None:
             return (self._unwind(prev, frontier_goal), "frontier"), True
         return None, True
+
+    def _all_work_yielded(self) -> bool:
+        """True when every work cell of the map is nearer (Manhattan) to a rival than to this robot:
+        then neither the breadth-first search nor the far search can find work of its own (their
+        yield rule leaves more out: ties to a lower id, cells near a goal, cells of robots).  The
+        work cells and the distance to the nearest rival come from ``gridindex`` (shared by the
+        robots of a tick), plus this tick's own PLANNED writes and the unknown cells next to the
+        robot's own cell.  False: some cell may be this robot's (the searches decide)."""
+        rivals = self.rivals()
+        slack = self.p.yield_slack
+        if not rivals or not slack >= 0:
+            return False
+        rows, cols = self.rows, self.cols
+        key = tuple(pos for _, pos in rivals)
+        if not all(0 <= r < rows and 0 <= c < cols for r, c in key):
+            return False
+        w = work_cells(self.grid)
+        dist, dist_w = w.rival_distance(key)
+        r0, c0 = self.p.cell
+        if w.idx.size and (dist_w * slack >= np.abs(w.rr - r0) + np.abs(w.cc - c0)).any():
+            return False
+        extra = [i for i, v in self.pending.items() if v == PLANNED]
+        st = self.merged()
+        for dr, dc in STEPS:
+            r, c = r0 + dr, c0 + dc
+            if 0 <= r < rows and 0 <= c < cols and st[r * cols + c] == UNKNOWN:
+                extra.append(r * cols + c)
+        for i in extra:
+            r, c = divmod(i, cols)
+            if int(dist[r, c]) * slack >= abs(r - r0) + abs(c - c0):
+                return False
+        return True
 
     def _candidates(self, kind: str, yield_work: bool) -> np.ndarray:
         """Flat indices of PLANNED cells (or frontier cells) no other robot is nearer to, nearest first."""
@@ -1457,6 +1504,9 @@ class _Ctx:
         cols, rows = self.cols, self.rows
         s = p.cell[0] * cols + p.cell[1]
         block = self._blocked(False)
+        quick = self._work_reached(s, block)
+        if quick is not None and not _CHECK:
+            return quick
         edges = self.p.edges_from()  # i -> the cells j with a wall felt between i and j
         st = self.merged()
         south, last = rows * cols - cols, cols - 1  # i < south: not on the last row
@@ -1484,14 +1534,55 @@ class _Ctx:
                     continue
                 add(j)
                 v = st[j]
-                if v == PLANNED:
+                if v in (PLANNED, UNKNOWN):  # (UNKNOWN: next to a covered or planned cell, a frontier)
+                    if quick is False:
+                        raise AssertionError("_work_reached said no work, the search found some")
                     return True
-                if v == UNKNOWN:
-                    return True  # next to a covered or planned cell: a frontier
                 if v == COVERED:
                     jr, jc = divmod(j, cols)
                     push(heap, (abs(jr - tr) + abs(jc - tc), j))
+        if quick:
+            raise AssertionError("_work_reached said work, the search found none")
         return False
+
+    def _work_reached(self, s: int, block: set[int]) -> bool | None:
+        """``any_work_left`` from the shared index of covered components (``gridindex``), when nothing
+        of this robot's own touches the component of its cell: a body or cell it avoids (``block``),
+        a wall it felt between two cells the search could cross, a cell this tick's writes raised.
+        The search explores exactly that component then, and finds work iff work borders it.  None:
+        something does touch it (the search decides)."""
+        data = self.data
+        if data[s] != COVERED or s in block:
+            return None
+        comp = covered_components(self.grid)
+        find = comp.find
+        root = find(s)
+        cols, n = self.cols, len(data)
+        last = cols - 1
+
+        def near(x: int) -> bool:  # in the component, or next to it
+            if data[x] == COVERED and find(x) == root:
+                return True
+            c = x % cols
+            for j, ok in ((x - cols, x >= cols), (x + 1, c != last), (x + cols, x < n - cols), (x - 1, c != 0)):
+                if ok and data[j] == COVERED and find(j) == root:
+                    return True
+            return False
+
+        for x in block:
+            if near(x):
+                return None
+        for x, v in self.pending.items():
+            if v != PLANNED and near(x):  # a PLANNED write keeps an UNKNOWN cell work
+                return None
+        if self.p.blocked_edges:
+            ei, ej = self.p.edge_arrays()
+            st = np.frombuffer(self.merged(), dtype=np.uint8)
+            for k in np.flatnonzero(st[ej] != OBSTACLE).tolist():
+                i = int(ei[k])
+                if data[i] == COVERED and find(i) == root:
+                    return None
+        return comp.count[root] > 0
 
     def work_left(self) -> float:
         """The work cells in sight: PLANNED cells and the UNKNOWN cells next to a known free one (an

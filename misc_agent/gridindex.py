@@ -1,0 +1,197 @@
+"""Grid-derived indexes the planner shares between its robots and keeps up to date incrementally.
+
+Pure (no I/O): each index is a function of a grid's contents only, memoised.  ``for_grid(grid)``
+returns the index of that grid brought up to date: the grid's bytes are compared with the copy
+the index last saw (one ``memcmp`` when nothing changed, as between the robots of one lockstep tick);
+changed cells are folded in one by one.  The lattice only raises cells, so a cell that went down
+(a grid reused for another run) rebuilds the index from scratch.
+
+``CoveredComponents``: the 4-connected components of the COVERED cells (union-find), and for each
+component the number of (COVERED cell, neighbour) pairs whose neighbour is still work for a search
+(state <= PLANNED).  ``touches(i)``: is work next to the component of cell ``i``?  It answers the
+planner's ``any_work_left`` without walking the covered region cell by cell, when nothing of that
+robot's own (a wall felt between two cells, a body, this tick's writes) touches the component.
+"""
+
+from __future__ import annotations
+
+from array import array
+
+import numpy as np
+
+from misc_mapstore.protocol.lattice import COVERED, PLANNED, UNKNOWN, Grid
+
+
+class CoveredComponents:
+    """Components of COVERED cells of a rows x cols grid, with the work pairs of each component."""
+
+    __slots__ = ("rows", "cols", "state", "parent", "count", "size")
+
+    def __init__(self, rows: int, cols: int) -> None:
+        n = rows * cols
+        self.rows, self.cols = rows, cols
+        self.state = bytearray(n)  # the grid as this index last saw it
+        self.parent = array("l", range(n))
+        self.count = array("l", [0]) * n
+        self.size = array("l", [1]) * n
+
+    def find(self, i: int) -> int:
+        parent = self.parent
+        r = i
+        while parent[r] != r:
+            r = parent[r]
+        while parent[i] != r:  # path compression
+            parent[i], i = r, parent[i]
+        return r
+
+    def touches(self, i: int) -> bool:
+        """Is any cell next to the component of the COVERED cell ``i`` still work (state <= PLANNED)?"""
+        return self.count[self.find(i)] > 0
+
+    def _neighbours(self, i: int):
+        cols = self.cols
+        c = i % cols
+        if i >= cols:
+            yield i - cols
+        if c != cols - 1:
+            yield i + 1
+        if i < len(self.state) - cols:
+            yield i + cols
+        if c != 0:
+            yield i - 1
+
+    def set_cell(self, i: int, v: int) -> None:
+        """Raise cell ``i`` to state ``v`` (above its current state), keeping the pair counts."""
+        state, count, find = self.state, self.count, self.find
+        o = state[i]
+        if v <= o:
+            return
+        nbrs = list(self._neighbours(i))
+        if o <= PLANNED < v:
+            # ``i`` was work and is no longer: its pairs with covered neighbours go
+            for j in nbrs:
+                if state[j] == COVERED:
+                    count[find(j)] -= 1
+        state[i] = v
+        if v != COVERED:
+            return
+        # ``i`` joins the covered cells: its own pairs, then union with the covered neighbours
+        count[i] = sum(1 for j in nbrs if state[j] <= PLANNED)
+        parent, size = self.parent, self.size
+        parent[i] = i
+        size[i] = 1
+        for j in nbrs:
+            if state[j] != COVERED:
+                continue
+            a, b = find(i), find(j)
+            if a == b:
+                continue
+            if size[a] < size[b]:
+                a, b = b, a
+            parent[b] = a
+            size[a] += size[b]
+            count[a] += count[b]
+
+    def update(self, data: bytes | bytearray) -> bool:
+        """Bring the index up to ``data`` (the grid's bytes); False when it had to be rebuilt."""
+        state = self.state
+        if state == data:
+            return True
+        new = np.frombuffer(data, dtype=np.uint8)
+        old = np.frombuffer(state, dtype=np.uint8)
+        changed = np.flatnonzero(new != old)
+        if (new[changed] < old[changed]).any():
+            self.__init__(self.rows, self.cols)
+            for i in np.flatnonzero(new).tolist():
+                self.set_cell(i, data[i])
+            return False
+        for i in changed.tolist():
+            self.set_cell(i, data[i])
+        return True
+
+
+# the last few grids' indexes (a strong reference to each grid keeps its id from being reused)
+_CACHE: list[tuple[Grid, CoveredComponents]] = []
+_CACHE_SIZE = 8
+
+
+def covered_components(grid: Grid) -> CoveredComponents:
+    """The up-to-date ``CoveredComponents`` of ``grid`` (memoised per grid object)."""
+    hit = next((k for k, (g, _) in enumerate(_CACHE) if g is grid), None)
+    if hit is None:
+        _CACHE.insert(0, (grid, CoveredComponents(grid.rows, grid.cols)))
+        del _CACHE[_CACHE_SIZE:]
+    elif hit:
+        _CACHE.insert(0, _CACHE.pop(hit))
+    ix = _CACHE[0][1]
+    ix.update(grid.data)
+    return ix
+
+
+def l1_distance(rows: int, cols: int, points) -> np.ndarray:
+    """(rows, cols) int32: the Manhattan distance from each cell to the nearest of ``points`` (cells;
+    ``FAR`` everywhere when there are none).  Separable: the distance along each column to the
+    nearest point in that column, then along each row over those (two min-plus sweeps per axis)."""
+    d = np.full((rows, cols), FAR, dtype=np.int32)
+    for r, c in points:
+        if 0 <= r < rows and 0 <= c < cols:
+            d[r, c] = 0
+    if not (d == 0).any():
+        return d
+    for axis, n in ((0, rows), (1, cols)):
+        idx = np.arange(n, dtype=np.int32).reshape((-1, 1) if axis == 0 else (1, -1))
+        fwd = np.minimum.accumulate(d - idx, axis=axis) + idx
+        bwd = np.flip(np.minimum.accumulate(np.flip(d + idx, axis=axis), axis=axis), axis=axis) - idx
+        d = np.minimum(fwd, bwd)
+    return d
+
+
+FAR = 1 << 29
+
+
+class WorkCells:
+    """A grid's work cells for a search: PLANNED cells and frontiers (UNKNOWN cells next to a COVERED
+    one), flat indices in order with their rows and columns; and, per set of rival cells, the
+    Manhattan distance from each work cell to the nearest rival (``rival_distance``)."""
+
+    __slots__ = ("rows", "cols", "state", "idx", "rr", "cc", "_dist")
+
+    def __init__(self, grid: Grid) -> None:
+        self.rows, self.cols = grid.rows, grid.cols
+        self.state = bytes(grid.data)
+        a = grid.array
+        cov = a == COVERED
+        near = np.zeros_like(cov)
+        near[1:, :] |= cov[:-1, :]
+        near[:-1, :] |= cov[1:, :]
+        near[:, 1:] |= cov[:, :-1]
+        near[:, :-1] |= cov[:, 1:]
+        self.idx = np.flatnonzero((a == PLANNED) | ((a == UNKNOWN) & near))
+        self.rr, self.cc = np.divmod(self.idx, self.cols)
+        self._dist: dict[tuple, tuple[np.ndarray, np.ndarray]] = {}
+
+    def rival_distance(self, rivals: tuple[tuple[int, int], ...]) -> tuple[np.ndarray, np.ndarray]:
+        """The Manhattan distance to the nearest of ``rivals`` (cells): of every cell (rows, cols), and
+        of each work cell (in ``idx`` order)."""
+        got = self._dist.get(rivals)
+        if got is None:
+            d = l1_distance(self.rows, self.cols, rivals)
+            got = (d, d.reshape(-1)[self.idx])
+            if len(self._dist) >= 4:
+                self._dist.pop(next(iter(self._dist)))
+            self._dist[rivals] = got
+        return got
+
+
+_WORK: list[WorkCells] = []
+
+
+def work_cells(grid: Grid) -> WorkCells:
+    """The ``WorkCells`` of ``grid`` as it is now (memoised on the grid's contents)."""
+    for w in _WORK:
+        if w.rows == grid.rows and w.cols == grid.cols and w.state == grid.data:
+            return w
+    w = WorkCells(grid)
+    _WORK.insert(0, w)
+    del _WORK[4:]
+    return w

@@ -1,0 +1,164 @@
+"""``misc_agent.gridindex``: the planner's shared grid indexes equal their from-scratch computation.
+
+``CoveredComponents`` is kept up to date cell by cell as a grid's cells are raised; after any sequence
+of raises its components and work-pair counts must equal a flood fill of the grid as it stands.
+``l1_distance`` and ``WorkCells`` must equal the direct definitions.  And the planner's shortcuts that
+use them (``_work_reached``, ``_all_work_yielded``) must agree with the searches they skip: with
+``planner._CHECK`` the searches run anyway and raise on any disagreement.
+"""
+
+from __future__ import annotations
+
+import random
+from collections import deque
+
+import numpy as np
+import pytest
+
+import misc_agent.planner as planner_mod
+from misc_agent.gridindex import CoveredComponents, WorkCells, covered_components, l1_distance, work_cells
+from misc_mapstore.protocol.lattice import COVERED, PLANNED, UNKNOWN, Grid
+
+
+def flood(data: bytes, rows: int, cols: int) -> tuple[dict[int, int], dict[int, int]]:
+    """Component label (smallest cell) of each COVERED cell, and each component's work pairs."""
+    label: dict[int, int] = {}
+    pairs: dict[int, int] = {}
+    for s in range(rows * cols):
+        if data[s] != COVERED or s in label:
+            continue
+        label[s] = s
+        q = deque([s])
+        n = 0
+        while q:
+            i = q.popleft()
+            r, c = divmod(i, cols)
+            for rr, cc in ((r - 1, c), (r, c + 1), (r + 1, c), (r, c - 1)):
+                if 0 <= rr < rows and 0 <= cc < cols:
+                    j = rr * cols + cc
+                    if data[j] <= PLANNED:
+                        n += 1
+                    elif data[j] == COVERED and j not in label:
+                        label[j] = s
+                        q.append(j)
+        pairs[s] = n
+    return label, pairs
+
+
+def check_components(ix: CoveredComponents, data: bytes, rows: int, cols: int) -> None:
+    label, pairs = flood(data, rows, cols)
+    root_of: dict[int, int] = {}
+    for i, lab in label.items():
+        r = ix.find(i)
+        assert root_of.setdefault(lab, r) == r  # one root per component
+    assert len(set(root_of.values())) == len(root_of)  # and distinct components, distinct roots
+    for lab, r in root_of.items():
+        assert ix.count[r] == pairs[lab]
+        assert ix.touches(lab) == (pairs[lab] > 0)
+
+
+@pytest.mark.parametrize("seed", range(12))
+def test_covered_components_equal_a_flood_fill(seed):
+    rng = random.Random(seed)
+    rows, cols = rng.randint(1, 14), rng.randint(1, 14)
+    grid = Grid(rows, cols)
+    ix = CoveredComponents(rows, cols)
+    for _ in range(rng.randint(1, 6)):
+        # a batch of raises (one tick's writes), then the index is brought up to date
+        for _ in range(rng.randint(1, 3 * rows * cols)):
+            grid.raise_cell(rng.randrange(rows), rng.randrange(cols), rng.choice((PLANNED, 2, COVERED, COVERED)))
+        assert ix.update(grid.data)
+        check_components(ix, bytes(grid.data), rows, cols)
+
+
+def test_covered_components_rebuild_when_a_cell_goes_down():
+    rng = random.Random(7)
+    grid = Grid(9, 11)
+    for _ in range(60):
+        grid.raise_cell(rng.randrange(9), rng.randrange(11), rng.choice((PLANNED, 2, COVERED)))
+    ix = covered_components(grid)
+    assert covered_components(grid) is ix  # memoised per grid
+    check_components(ix, bytes(grid.data), 9, 11)
+    grid.data[:] = bytes(len(grid.data))  # reused: all UNKNOWN again
+    for _ in range(40):
+        grid.raise_cell(rng.randrange(9), rng.randrange(11), rng.choice((PLANNED, 2, COVERED)))
+    assert not ix.update(grid.data)  # rebuilt
+    check_components(ix, bytes(grid.data), 9, 11)
+    assert covered_components(grid) is ix
+
+
+@pytest.mark.parametrize("seed", range(8))
+def test_l1_distance_equals_brute_force(seed):
+    rng = np.random.default_rng(seed)
+    rows, cols = int(rng.integers(1, 30)), int(rng.integers(1, 30))
+    pts = [(int(rng.integers(0, rows)), int(rng.integers(0, cols))) for _ in range(int(rng.integers(0, 6)))]
+    d = l1_distance(rows, cols, pts)
+    rr, cc = np.mgrid[0:rows, 0:cols]
+    if not pts:
+        assert (d >= 1 << 20).all()
+        return
+    want = np.min([np.abs(rr - r) + np.abs(cc - c) for r, c in pts], axis=0)
+    assert (d == want).all()
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_work_cells_are_planned_cells_and_frontiers(seed):
+    rng = np.random.default_rng(seed)
+    rows, cols = int(rng.integers(2, 25)), int(rng.integers(2, 25))
+    grid = Grid(rows, cols, rng.integers(0, 4, rows * cols, dtype=np.uint8).tobytes())
+    w = work_cells(grid)
+    assert work_cells(grid) is w  # memoised while the grid is unchanged
+    want = []
+    for i, v in enumerate(grid.data):
+        r, c = divmod(i, cols)
+        nbrs = [(r - 1, c), (r, c + 1), (r + 1, c), (r, c - 1)]
+        if v == PLANNED or v == UNKNOWN and any(0 <= a < rows and 0 <= b < cols and grid.get(a, b) == COVERED
+                                                 for a, b in nbrs):
+            want.append(i)
+    assert w.idx.tolist() == want
+    assert (w.rr * cols + w.cc == w.idx).all()
+    pts = ((0, 0), (rows - 1, cols - 1))
+    full, at_work = w.rival_distance(pts)
+    assert (full == l1_distance(rows, cols, pts)).all()
+    assert (at_work == full.reshape(-1)[w.idx]).all()
+    grid.raise_cell(0, 0, COVERED)
+    grid.raise_cell(rows - 1, 0, COVERED)
+    assert isinstance(work_cells(grid), WorkCells)
+    assert work_cells(grid).state == bytes(grid.data)
+
+
+@pytest.mark.parametrize(("size", "robots", "seed"), [(60, 12, 0), (50, 8, 3), (45, 16, 5)])
+def test_planner_shortcuts_agree_with_the_searches(monkeypatch, size, robots, seed):
+    """Office-like maps, many robots (robots wait for work, the shortcuts answer often): with
+    ``_CHECK`` every shortcut's answer is checked against the search it skips (an AssertionError
+    otherwise), and the run is the same as without it."""
+    from misc_world.floorplan.mapgen import office_map
+    from misc_world.floorplan.starts import resolve_starts
+    from misc_world.launch.inprocess import RunConfig, run
+
+    plan = office_map(size, size, seed, room=8)
+    cfg = RunConfig(plan=plan, starts=resolve_starts(plan, robots, {}), map_name="o", max_ticks=20000)
+    plain = run(cfg).report
+    monkeypatch.setattr(planner_mod, "_CHECK", True)
+    answers = {"yielded": 0, "reached": 0}
+    yielded, reached = planner_mod._Ctx._all_work_yielded, planner_mod._Ctx._work_reached
+
+    def count_yielded(ctx):
+        out = yielded(ctx)
+        answers["yielded"] += out
+        return out
+
+    def count_reached(ctx, s, block):
+        out = reached(ctx, s, block)
+        answers["reached"] += out is not None
+        return out
+
+    monkeypatch.setattr(planner_mod._Ctx, "_all_work_yielded", count_yielded)
+    monkeypatch.setattr(planner_mod._Ctx, "_work_reached", count_reached)
+    checked = run(cfg).report
+    assert answers["yielded"] > 0 and answers["reached"] > 0, answers
+    assert checked["complete"]
+    for k in ("wall_time_s",):
+        plain.pop(k)
+        checked.pop(k)
+    assert checked == plain
