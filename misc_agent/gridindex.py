@@ -128,33 +128,30 @@ def covered_components(grid: Grid) -> CoveredComponents:
     return ix
 
 
-def l1_distance(rows: int, cols: int, points) -> np.ndarray:
-    """(rows, cols) int32: the Manhattan distance from each cell to the nearest of ``points`` (cells;
-    ``FAR`` everywhere when there are none).  Separable: the distance along each column to the
-    nearest point in that column, then along each row over those (two min-plus sweeps per axis)."""
-    d = np.full((rows, cols), FAR, dtype=np.int32)
-    for r, c in points:
-        if 0 <= r < rows and 0 <= c < cols:
-            d[r, c] = 0
-    if not (d == 0).any():
-        return d
-    for axis, n in ((0, rows), (1, cols)):
-        idx = np.arange(n, dtype=np.int32).reshape((-1, 1) if axis == 0 else (1, -1))
-        fwd = np.minimum.accumulate(d - idx, axis=axis) + idx
-        bwd = np.flip(np.minimum.accumulate(np.flip(d + idx, axis=axis), axis=axis), axis=axis) - idx
-        d = np.minimum(fwd, bwd)
-    return d
-
-
-FAR = 1 << 29
+def nearest(rr: np.ndarray, cc: np.ndarray, points) -> tuple[np.ndarray, np.ndarray]:
+    """For each cell (``rr[k]``, ``cc[k]``): the Manhattan distance to the nearest of ``points``
+    (cells, at least one) and that point's position in ``points`` (the first of equals).  Brute
+    force in numpy, in blocks of about a million distances."""
+    pr = np.array([p[0] for p in points], dtype=np.int64)
+    pc = np.array([p[1] for p in points], dtype=np.int64)
+    m = len(rr)
+    dist = np.empty(m, dtype=np.int64)
+    who = np.empty(m, dtype=np.int64)
+    block = max(1, (1 << 20) // len(pr))
+    for s in range(0, m, block):
+        d = np.abs(rr[s:s + block, None] - pr) + np.abs(cc[s:s + block, None] - pc)
+        w = d.argmin(axis=1)
+        who[s:s + block] = w
+        dist[s:s + block] = np.take_along_axis(d, w[:, None], axis=1)[:, 0]
+    return dist, who
 
 
 class WorkCells:
     """A grid's work cells for a search: PLANNED cells and frontiers (UNKNOWN cells next to a COVERED
-    one), flat indices in order with their rows and columns; and, per set of rival cells, the
-    Manhattan distance from each work cell to the nearest rival (``rival_distance``)."""
+    one), flat indices in order with their rows and columns; and, per tuple of cells (the robots at
+    work, their goals), the nearest of them to each work cell (``nearest``)."""
 
-    __slots__ = ("rows", "cols", "state", "idx", "rr", "cc", "_dist")
+    __slots__ = ("rows", "cols", "state", "idx", "rr", "cc", "_near")
 
     def __init__(self, grid: Grid) -> None:
         self.rows, self.cols = grid.rows, grid.cols
@@ -168,18 +165,16 @@ class WorkCells:
         near[:, :-1] |= cov[:, 1:]
         self.idx = np.flatnonzero((a == PLANNED) | ((a == UNKNOWN) & near))
         self.rr, self.cc = np.divmod(self.idx, self.cols)
-        self._dist: dict[tuple, tuple[np.ndarray, np.ndarray]] = {}
+        self._near: dict[tuple, tuple[np.ndarray, np.ndarray]] = {}
 
-    def rival_distance(self, rivals: tuple[tuple[int, int], ...]) -> tuple[np.ndarray, np.ndarray]:
-        """The Manhattan distance to the nearest of ``rivals`` (cells): of every cell (rows, cols), and
-        of each work cell (in ``idx`` order)."""
-        got = self._dist.get(rivals)
+    def nearest(self, points: tuple[tuple[int, int], ...]) -> tuple[np.ndarray, np.ndarray]:
+        """``nearest(rr, cc, points)`` for the work cells (``idx`` order), memoised per ``points``."""
+        got = self._near.get(points)
         if got is None:
-            d = l1_distance(self.rows, self.cols, rivals)
-            got = (d, d.reshape(-1)[self.idx])
-            if len(self._dist) >= 4:
-                self._dist.pop(next(iter(self._dist)))
-            self._dist[rivals] = got
+            got = nearest(self.rr, self.cc, points)
+            if len(self._near) >= 8:
+                self._near.pop(next(iter(self._near)))
+            self._near[points] = got
         return got
 
 

@@ -85,7 +85,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from misc_agent.gridindex import covered_components, work_cells
+from misc_agent.gridindex import covered_components, nearest, work_cells
 from misc_mapstore.protocol.cells import STEPS, Cell, robot_order, step
 from misc_mapstore.protocol.frozen import fast_init
 from misc_mapstore.protocol.lattice import COVERED, OBSTACLE, PLANNED, UNKNOWN, CellWrite, Grid
@@ -554,34 +554,40 @@ class Planner:
         its trip there is shorter than half the share (the two then finish that share sooner than
         one alone) and no other waiting robot is nearer to that cell.  Pure and deterministic:
         the same map and announcements give the same choice."""
-        grid = ctx.grid
-        work = (grid.array == PLANNED) | ctx._frontier_mask()
-        flat = work.reshape(-1)
-        for i, v in ctx.pending.items():
-            flat[i] = v == PLANNED
-        for c in ctx.robot_cells | ctx.permanent | ctx.walls:
-            if ctx.in_bounds(c):
-                work[c] = False
-        idx = np.flatnonzero(flat)
-        if idx.size == 0:
-            return None
-        rr, cc = np.divmod(idx, self.cols)
-        if self.reserve_radius > 0 and ctx.goals:
-            keep = np.ones(idx.size, dtype=bool)
-            for gr, gc in ctx.goals:  # work another robot is travelling to
-                keep &= (np.abs(rr - gr) + np.abs(cc - gc)) > self.reserve_radius
-            idx, rr, cc = idx[keep], rr[keep], cc[keep]
+        if self.yield_by == "manhattan":
+            rivals = ctx.active_by_order()
+            split = self._share_split(ctx, rivals)
+            if split is None:
+                return None
+            idx, best_d, owner, dme = split
+        else:
+            grid = ctx.grid
+            work = (grid.array == PLANNED) | ctx._frontier_mask()
+            flat = work.reshape(-1)
+            for i, v in ctx.pending.items():
+                flat[i] = v == PLANNED
+            for c in ctx.robot_cells | ctx.permanent | ctx.walls:
+                if ctx.in_bounds(c):
+                    work[c] = False
+            idx = np.flatnonzero(flat)
             if idx.size == 0:
                 return None
-        r0, c0 = self.cell
-        dme = np.abs(rr - r0) + np.abs(cc - c0)
-        rivals = sorted(ctx.active_pos.items(), key=lambda kv: robot_order(kv[0]))
-        mine = robot_order(self.robot)
-        # the nearest robot owns a cell, ties to the lower id: participants in id order, strict '<'
-        people = sorted([(mine, -1, self.cell)] + [(robot_order(rid), n, pos) for n, (rid, pos) in enumerate(rivals)])
-        best_d = np.full(idx.size, 1 << 30)
-        owner = np.full(idx.size, -1)
-        if self.yield_by == "path":
+            rr, cc = np.divmod(idx, self.cols)
+            if self.reserve_radius > 0 and ctx.goals:
+                keep = np.ones(idx.size, dtype=bool)
+                for gr, gc in ctx.goals:  # work another robot is travelling to
+                    keep &= (np.abs(rr - gr) + np.abs(cc - gc)) > self.reserve_radius
+                idx, rr, cc = idx[keep], rr[keep], cc[keep]
+                if idx.size == 0:
+                    return None
+            r0, c0 = self.cell
+            dme = np.abs(rr - r0) + np.abs(cc - c0)
+            rivals = sorted(ctx.active_pos.items(), key=lambda kv: robot_order(kv[0]))
+            mine = robot_order(self.robot)
+            # (yield_by "path") the nearest robot owns a cell, ties to the lower id: participants in id order
+            people = sorted([(mine, -1, self.cell)] + [(robot_order(rid), n, pos) for n, (rid, pos) in enumerate(rivals)])
+            best_d = np.full(idx.size, 1 << 30)
+            owner = np.full(idx.size, -1)
             # the same split by shortest paths (ctx.path_owner), and our own way to each cell
             own, dist = ctx.path_owner(), ctx.path_dist()
             index = {o: n for o, n, _ in people}
@@ -593,12 +599,7 @@ class Planner:
                     owner[k] = index.get(o, -1)
                     best_d[k] = dist[i]
                 dme[k] = mine_d.get(i, far)
-        else:
-            for _, n, (pr, pc) in people:
-                d = np.abs(rr - pr) + np.abs(cc - pc)
-                take = d < best_d
-                owner[take] = n
-                best_d = np.where(take, d, best_d)
+        mine = robot_order(self.robot)
         counts = np.bincount(owner[owner >= 0], minlength=len(rivals))
         if counts.size == 0 or counts.max() == 0:
             return None
@@ -627,6 +628,55 @@ class Planner:
             if path and 2 * len(path) < share:
                 return path, "frontier" if unknown else "planned"
         return None
+
+    def _share_split(self, ctx: _Ctx, rivals: list[tuple[str, Cell]]):
+        """``_share``'s split of the work cells by Manhattan distance, from the shared work cells and
+        nearest robots of ``gridindex`` (the same cells and owners as the loop over the robots):
+        (work cells, distance to the owner, owner (-1: this robot, else the index in ``rivals``),
+        distance to this robot), or None when no work is left to share."""
+        if not rivals:
+            return None  # no share of another robot's
+        cols = self.cols
+        w = work_cells(ctx.grid)
+        # this robot's view of the work cells: its PLANNED writes in, its other writes, the robots,
+        # bodies and walls felt out
+        drop = {i for i, v in ctx.pending.items() if v != PLANNED}
+        for c in ctx.robot_cells | ctx.permanent | ctx.walls:
+            if ctx.in_bounds(c):
+                drop.add(c[0] * cols + c[1])
+        add = np.array([i for i, v in ctx.pending.items() if v == PLANNED and i not in drop], dtype=np.int64)
+        if add.size:
+            add = add[~np.isin(add, w.idx)]
+        base = ~np.isin(w.idx, np.fromiter(drop, dtype=np.int64, count=len(drop))) if drop else slice(None)
+        act = tuple(pos for _, pos in rivals)
+        rr, cc = w.rr[base], w.cc[base]
+        dist, who = (a[base] for a in w.nearest(act))
+        gd = None
+        if self.reserve_radius > 0 and ctx.goals:
+            goals = tuple(ctx.goals)
+            gd = w.nearest(goals)[0][base]
+        idx = w.idx[base]
+        if add.size:
+            ar, ac = np.divmod(add, cols)
+            ad, aw = nearest(ar, ac, act)
+            idx, rr, cc = np.concatenate((idx, add)), np.concatenate((rr, ar)), np.concatenate((cc, ac))
+            dist, who = np.concatenate((dist, ad)), np.concatenate((who, aw))
+            if gd is not None:
+                gd = np.concatenate((gd, nearest(ar, ac, goals)[0]))
+        if idx.size == 0:
+            return None
+        if gd is not None:  # work another robot is travelling to
+            keep = gd > self.reserve_radius
+            idx, rr, cc, dist, who = idx[keep], rr[keep], cc[keep], dist[keep], who[keep]
+            if idx.size == 0:
+                return None
+        r0, c0 = self.cell
+        dme = np.abs(rr - r0) + np.abs(cc - c0)
+        mine = robot_order(self.robot)
+        rank = sum(1 for rid, _ in rivals if robot_order(rid) < mine)  # robots before this one in order
+        # the nearest robot owns a cell, ties to the lower id (this robot wins a tie with those after it)
+        me_first = (dme < dist) | ((dme == dist) & (who >= rank))
+        return idx, np.minimum(dme, dist), np.where(me_first, -1, who), dme
 
     def _leftover_near(self, ctx: _Ctx) -> list[Cell] | None:
         """A PLANNED cell two steps away, behind a covered neighbour, that no ring will pass: all its
@@ -840,7 +890,7 @@ class Others(dict):
 class _Index:
     """Where the robots that did not fail are, go and claim, by cell (insertion order = ``others`` order)."""
 
-    __slots__ = ("occ", "maybe", "claims", "active", "goals", "starts", "failed_items")
+    __slots__ = ("occ", "maybe", "claims", "active", "goals", "starts", "failed_items", "_by_order")
 
     def __init__(self, others: Others) -> None:
         failed = others.failed
@@ -882,6 +932,14 @@ class _Index:
         self.goals = goals
         self.starts = starts
         self.failed_items = failed_items
+        self._by_order: list[tuple[str, Cell]] | None = None
+
+    def active_by_order(self) -> list[tuple[str, Cell]]:
+        """``active`` as (robot, cell) in robot order."""
+        bo = self._by_order
+        if bo is None:
+            bo = self._by_order = sorted(self.active.items(), key=lambda kv: robot_order(kv[0]))
+        return bo
 
 
 class _Ctx:
@@ -1054,6 +1112,11 @@ class _Ctx:
             me = self._me
             st = self._starts = {c for rid, c in self._ix.starts if rid != me}
         return st
+
+    def active_by_order(self) -> list[tuple[str, Cell]]:
+        """``active_pos`` as (robot, cell) in robot order."""
+        me = self._me
+        return [kv for kv in self._ix.active_by_order() if kv[0] != me]
 
     def in_bounds(self, n: Cell) -> bool:
         return 0 <= n[0] < self.rows and 0 <= n[1] < self.cols
@@ -1390,28 +1453,36 @@ class _Ctx:
         work cells and the distance to the nearest rival come from ``gridindex`` (shared by the
         robots of a tick), plus this tick's own PLANNED writes and the unknown cells next to the
         robot's own cell.  False: some cell may be this robot's (the searches decide)."""
-        rivals = self.rivals()
         slack = self.p.yield_slack
-        if not rivals or not slack >= 0:
+        active = self.active_pos
+        if not active or not slack >= 0:
             return False
-        rows, cols = self.rows, self.cols
-        key = tuple(pos for _, pos in rivals)
-        if not all(0 <= r < rows and 0 <= c < cols for r, c in key):
-            return False
+        # the rivals (``rivals``): the robots at work and, with ``yield_goals``, their goals
+        sets = [tuple(pos for _, pos in self.active_by_order())]
+        if self.p.yield_goals and self.goals:
+            sets.append(tuple(self.goal_of.values()))
         w = work_cells(self.grid)
-        dist, dist_w = w.rival_distance(key)
         r0, c0 = self.p.cell
-        if w.idx.size and (dist_w * slack >= np.abs(w.rr - r0) + np.abs(w.cc - c0)).any():
-            return False
+        if w.idx.size:
+            dist = w.nearest(sets[0])[0]
+            for pts in sets[1:]:
+                dist = np.minimum(dist, w.nearest(pts)[0])
+            if (dist * slack >= np.abs(w.rr - r0) + np.abs(w.cc - c0)).any():
+                return False
+        # this tick's own PLANNED writes, and the unknown cells next to the robot's own cell
+        rows, cols = self.rows, self.cols
         extra = [i for i, v in self.pending.items() if v == PLANNED]
         st = self.merged()
         for dr, dc in STEPS:
             r, c = r0 + dr, c0 + dc
             if 0 <= r < rows and 0 <= c < cols and st[r * cols + c] == UNKNOWN:
                 extra.append(r * cols + c)
-        for i in extra:
-            r, c = divmod(i, cols)
-            if int(dist[r, c]) * slack >= abs(r - r0) + abs(c - c0):
+        if extra:
+            rr, cc = np.divmod(np.array(extra, dtype=np.int64), cols)
+            dist = nearest(rr, cc, sets[0])[0]
+            for pts in sets[1:]:
+                dist = np.minimum(dist, nearest(rr, cc, pts)[0])
+            if (dist * slack >= np.abs(rr - r0) + np.abs(cc - c0)).any():
                 return False
         return True
 

@@ -2,7 +2,8 @@
 
 ``CoveredComponents`` is kept up to date cell by cell as a grid's cells are raised; after any sequence
 of raises its components and work-pair counts must equal a flood fill of the grid as it stands.
-``l1_distance`` and ``WorkCells`` must equal the direct definitions.  And the planner's shortcuts that
+``nearest`` and ``WorkCells`` must equal the direct definitions; ``_share_split`` the loop over the
+robots it replaces.  And the planner's shortcuts that
 use them (``_work_reached``, ``_all_work_yielded``) must agree with the searches they skip: with
 ``planner._CHECK`` the searches run anyway and raise on any disagreement.
 """
@@ -16,7 +17,8 @@ import numpy as np
 import pytest
 
 import misc_agent.planner as planner_mod
-from misc_agent.gridindex import CoveredComponents, WorkCells, covered_components, l1_distance, work_cells
+from misc_agent.gridindex import CoveredComponents, WorkCells, covered_components, nearest, work_cells
+from misc_mapstore.protocol.cells import robot_order
 from misc_mapstore.protocol.lattice import COVERED, PLANNED, UNKNOWN, Grid
 
 
@@ -88,17 +90,17 @@ def test_covered_components_rebuild_when_a_cell_goes_down():
 
 
 @pytest.mark.parametrize("seed", range(8))
-def test_l1_distance_equals_brute_force(seed):
-    rng = np.random.default_rng(seed)
-    rows, cols = int(rng.integers(1, 30)), int(rng.integers(1, 30))
-    pts = [(int(rng.integers(0, rows)), int(rng.integers(0, cols))) for _ in range(int(rng.integers(0, 6)))]
-    d = l1_distance(rows, cols, pts)
-    rr, cc = np.mgrid[0:rows, 0:cols]
-    if not pts:
-        assert (d >= 1 << 20).all()
-        return
-    want = np.min([np.abs(rr - r) + np.abs(cc - c) for r, c in pts], axis=0)
-    assert (d == want).all()
+def test_nearest_is_the_first_nearest_point(seed):
+    rng = random.Random(seed)
+    rows, cols = rng.randint(1, 30), rng.randint(1, 30)
+    pts = [(rng.randrange(-2, rows + 2), rng.randrange(-2, cols + 2)) for _ in range(rng.randint(1, 40))]
+    cells = [(r, c) for r in range(rows) for c in range(cols)]
+    rr = np.array([r for r, _ in cells], dtype=np.int64)
+    cc = np.array([c for _, c in cells], dtype=np.int64)
+    dist, who = nearest(rr, cc, tuple(pts))
+    for k, (r, c) in enumerate(cells):
+        ds = [abs(r - a) + abs(c - b) for a, b in pts]
+        assert dist[k] == min(ds) and who[k] == ds.index(min(ds))
 
 
 @pytest.mark.parametrize("seed", range(6))
@@ -118,13 +120,52 @@ def test_work_cells_are_planned_cells_and_frontiers(seed):
     assert w.idx.tolist() == want
     assert (w.rr * cols + w.cc == w.idx).all()
     pts = ((0, 0), (rows - 1, cols - 1))
-    full, at_work = w.rival_distance(pts)
-    assert (full == l1_distance(rows, cols, pts)).all()
-    assert (at_work == full.reshape(-1)[w.idx]).all()
+    assert all((a == b).all() for a, b in zip(w.nearest(pts), nearest(w.rr, w.cc, pts), strict=True))
+    assert w.nearest(pts) is w.nearest(pts)
     grid.raise_cell(0, 0, COVERED)
     grid.raise_cell(rows - 1, 0, COVERED)
     assert isinstance(work_cells(grid), WorkCells)
     assert work_cells(grid).state == bytes(grid.data)
+
+
+def share_split_loop(p, ctx, rivals):
+    """``_share``'s split as the loop over the robots that ``_share_split`` replaces (the reference)."""
+    work = (ctx.grid.array == PLANNED) | ctx._frontier_mask()
+    flat = work.reshape(-1)
+    for i, v in ctx.pending.items():
+        flat[i] = v == PLANNED
+    for c in ctx.robot_cells | ctx.permanent | ctx.walls:
+        if ctx.in_bounds(c):
+            work[c] = False
+    idx = np.flatnonzero(flat)
+    if idx.size == 0 or not rivals:
+        return None
+    rr, cc = np.divmod(idx, p.cols)
+    if p.reserve_radius > 0 and ctx.goals:
+        keep = np.ones(idx.size, dtype=bool)
+        for gr, gc in ctx.goals:
+            keep &= (np.abs(rr - gr) + np.abs(cc - gc)) > p.reserve_radius
+        idx, rr, cc = idx[keep], rr[keep], cc[keep]
+        if idx.size == 0:
+            return None
+    dme = np.abs(rr - p.cell[0]) + np.abs(cc - p.cell[1])
+    people = sorted([(robot_order(p.robot), -1, p.cell)] +
+                    [(robot_order(rid), n, pos) for n, (rid, pos) in enumerate(rivals)])
+    best_d = np.full(idx.size, 1 << 30)
+    owner = np.full(idx.size, -1)
+    for _, n, (pr, pc) in people:
+        d = np.abs(rr - pr) + np.abs(cc - pc)
+        take = d < best_d
+        owner[take] = n
+        best_d = np.where(take, d, best_d)
+    return idx, best_d, owner, dme
+
+
+def as_table(split):
+    if split is None:
+        return None
+    idx, best_d, owner, dme = split
+    return sorted(zip(idx.tolist(), best_d.tolist(), owner.tolist(), dme.tolist(), strict=True))
 
 
 @pytest.mark.parametrize(("size", "robots", "seed"), [(60, 12, 0), (50, 8, 3), (45, 16, 5)])
@@ -153,10 +194,20 @@ def test_planner_shortcuts_agree_with_the_searches(monkeypatch, size, robots, se
         answers["reached"] += out is not None
         return out
 
+    split = planner_mod.Planner._share_split
+
+    def checked_split(p, ctx, rivals):
+        out = split(p, ctx, rivals)
+        assert rivals == sorted(ctx.active_pos.items(), key=lambda kv: robot_order(kv[0]))
+        assert as_table(out) == as_table(share_split_loop(p, ctx, rivals))
+        answers["split"] = answers.get("split", 0) + (out is not None)
+        return out
+
+    monkeypatch.setattr(planner_mod.Planner, "_share_split", checked_split)
     monkeypatch.setattr(planner_mod._Ctx, "_all_work_yielded", count_yielded)
     monkeypatch.setattr(planner_mod._Ctx, "_work_reached", count_reached)
     checked = run(cfg).report
-    assert answers["yielded"] > 0 and answers["reached"] > 0, answers
+    assert answers["yielded"] > 0 and answers["reached"] > 0 and answers.get("split", 0) > 0, answers
     assert checked["complete"]
     for k in ("wall_time_s",):
         plain.pop(k)
