@@ -131,18 +131,28 @@ def covered_components(grid: Grid) -> CoveredComponents:
 def nearest(rr: np.ndarray, cc: np.ndarray, points) -> tuple[np.ndarray, np.ndarray]:
     """For each cell (``rr[k]``, ``cc[k]``): the Manhattan distance to the nearest of ``points``
     (cells, at least one) and that point's position in ``points`` (the first of equals).  Brute
-    force in numpy, in blocks of about a million distances."""
+    force in numpy, in blocks of about 256 k distances, in int16 when every coordinate fits."""
     pr = np.array([p[0] for p in points], dtype=np.int64)
     pc = np.array([p[1] for p in points], dtype=np.int64)
     m = len(rr)
     dist = np.empty(m, dtype=np.int64)
     who = np.empty(m, dtype=np.int64)
-    block = max(1, (1 << 20) // len(pr))
+    if m == 0:
+        return dist, who
+    lo = min(int(rr.min()), int(cc.min()), int(pr.min()), int(pc.min()))
+    hi = max(int(rr.max()), int(cc.max()), int(pr.max()), int(pc.max()))
+    if lo >= 0 and hi < 1 << 13:  # distances below 2 ** 14: int16 holds every difference and sum
+        rr, cc, pr, pc = (a.astype(np.int16) for a in (rr, cc, pr, pc))
+    block = max(1, (1 << 18) // len(pr))
     for s in range(0, m, block):
-        d = np.abs(rr[s:s + block, None] - pr) + np.abs(cc[s:s + block, None] - pc)
+        d = rr[s:s + block, None] - pr
+        np.abs(d, out=d)
+        e = cc[s:s + block, None] - pc
+        np.abs(e, out=e)
+        d += e
         w = d.argmin(axis=1)
         who[s:s + block] = w
-        dist[s:s + block] = np.take_along_axis(d, w[:, None], axis=1)[:, 0]
+        dist[s:s + block] = d[np.arange(len(w)), w]
     return dist, who
 
 
