@@ -21,6 +21,12 @@ import numpy as np
 
 from misc_mapstore.protocol.lattice import COVERED, PLANNED, UNKNOWN, Grid
 
+# more changed cells than this share of the grid at once (and at least ``REBUILD_MIN``):
+# ``CoveredComponents.update`` rebuilds in numpy rather than folding them in one by one (about 4 us a
+# cell against 0.15 us a grid cell, measured on a 1000 x 1000 office map)
+REBUILD_SHARE = 1 / 30
+REBUILD_MIN = 1000
+
 
 class CoveredComponents:
     """Components of COVERED cells of a rows x cols grid, with the work pairs of each component."""
@@ -31,9 +37,9 @@ class CoveredComponents:
         n = rows * cols
         self.rows, self.cols = rows, cols
         self.state = bytearray(n)  # the grid as this index last saw it
-        self.parent = array("l", range(n))
-        self.count = array("l", [0]) * n
-        self.size = array("l", [1]) * n
+        self.parent = array("q", np.arange(n, dtype=np.int64).tobytes())
+        self.count = array("q", bytes(8 * n))
+        self.size = array("q", np.ones(n, dtype=np.int64).tobytes())
 
     def find(self, i: int) -> int:
         parent = self.parent
@@ -93,21 +99,72 @@ class CoveredComponents:
             count[a] += count[b]
 
     def update(self, data: bytes | bytearray) -> bool:
-        """Bring the index up to ``data`` (the grid's bytes); False when it had to be rebuilt."""
+        """Bring the index up to ``data`` (the grid's bytes); False when it was rebuilt from scratch
+        (a cell went down, or so many cells changed that a rebuild is quicker)."""
         state = self.state
         if state == data:
             return True
         new = np.frombuffer(data, dtype=np.uint8)
         old = np.frombuffer(state, dtype=np.uint8)
         changed = np.flatnonzero(new != old)
-        if (new[changed] < old[changed]).any():
-            self.__init__(self.rows, self.cols)
-            for i in np.flatnonzero(new).tolist():
-                self.set_cell(i, data[i])
+        if len(changed) > max(REBUILD_MIN, REBUILD_SHARE * len(state)) or (new[changed] < old[changed]).any():
+            self.rebuild(data)
             return False
         for i in changed.tolist():
             self.set_cell(i, data[i])
         return True
+
+    def rebuild(self, data: bytes | bytearray) -> None:
+        """The index of ``data`` from scratch, in numpy: runs of COVERED cells along each row, joined
+        with the runs above and below them (union-find over runs), then every cell's parent is its
+        component's first cell and each component's pairs are counted at once."""
+        rows, cols = self.rows, self.cols
+        n = rows * cols
+        a = np.frombuffer(data, dtype=np.uint8).reshape(rows, cols)
+        cov = a == COVERED
+        start = cov.copy()
+        start[:, 1:] &= ~cov[:, :-1]  # a run starts where the cell on its left is not covered
+        flat_cov = cov.reshape(-1)
+        run = np.cumsum(start.reshape(-1)) - 1  # run of each covered cell
+        nruns = int(start.sum())
+        up = (cov[1:, :] & cov[:-1, :]).reshape(-1)  # covered cells with a covered cell above
+        below = np.flatnonzero(up) + cols
+        top, bot = run[below - cols], run[below]
+        if below.size:  # the same two runs side by side along a row: one pair
+            keep = np.ones(below.size, dtype=bool)
+            keep[1:] = (top[1:] != top[:-1]) | (bot[1:] != bot[:-1])
+            top, bot = top[keep], bot[keep]
+        par = list(range(nruns))
+
+        def find(x: int) -> int:
+            while par[x] != x:
+                par[x] = par[par[x]]
+                x = par[x]
+            return x
+
+        for x, y in zip(top.tolist(), bot.tolist(), strict=True):
+            rx, ry = find(x), find(y)
+            if rx != ry:
+                par[max(rx, ry)] = min(rx, ry)
+        comp = np.array([find(x) for x in range(nruns)], dtype=np.int64)  # run -> its component's first run
+        first_cell = np.flatnonzero(start.reshape(-1))  # run -> its first cell
+        cells = np.flatnonzero(flat_cov)
+        root = first_cell[comp[run[cells]]]  # (runs in order: a component's first run has its first cell)
+        parent = np.arange(n, dtype=np.int64)
+        parent[cells] = root
+        work = a <= PLANNED
+        pairs_at = np.zeros((rows, cols), dtype=np.int64)  # work neighbours of each covered cell
+        pairs_at[1:, :] += work[:-1, :]
+        pairs_at[:-1, :] += work[1:, :]
+        pairs_at[:, 1:] += work[:, :-1]
+        pairs_at[:, :-1] += work[:, 1:]
+        count = np.bincount(root, weights=pairs_at.reshape(-1)[cells], minlength=n).astype(np.int64)
+        size = np.bincount(root, minlength=n)
+        size[size == 0] = 1
+        self.state = bytearray(data)
+        self.parent = array("q", parent.tobytes())
+        self.count = array("q", count.tobytes())
+        self.size = array("q", size.astype(np.int64).tobytes())
 
 
 # the last few grids' indexes (a strong reference to each grid keeps its id from being reused)

@@ -89,6 +89,24 @@ def test_covered_components_rebuild_when_a_cell_goes_down():
     assert covered_components(grid) is ix
 
 
+@pytest.mark.parametrize("seed", range(10))
+def test_covered_components_rebuilt_in_numpy_equal_a_flood_fill(seed, monkeypatch):
+    rng = random.Random(100 + seed)
+    rows, cols = rng.randint(1, 30), rng.randint(1, 30)
+    grid = Grid(rows, cols)
+    ix = CoveredComponents(rows, cols)
+    monkeypatch.setattr("misc_agent.gridindex.REBUILD_MIN", rng.choice((0, 5, 50)))
+    monkeypatch.setattr("misc_agent.gridindex.REBUILD_SHARE", rng.choice((0, 0.1)))
+    for _ in range(rng.randint(1, 5)):
+        for _ in range(rng.randint(1, 2 * rows * cols)):
+            grid.raise_cell(rng.randrange(rows), rng.randrange(cols), rng.choice((PLANNED, 2, COVERED, COVERED)))
+        ix.update(grid.data)  # rebuilt or folded in, as many cells changed
+        check_components(ix, bytes(grid.data), rows, cols)
+        fresh = CoveredComponents(rows, cols)
+        fresh.rebuild(grid.data)
+        check_components(fresh, bytes(grid.data), rows, cols)
+
+
 @pytest.mark.parametrize("seed", range(8))
 def test_nearest_is_the_first_nearest_point(seed):
     rng = random.Random(seed)
