@@ -1530,41 +1530,74 @@ class _Ctx:
         return None, True
 
     def _astar(self, goal: int, goals: set[int], avoid_robots: bool, unknown_goal: bool) -> list[Cell] | None:
-        """A* over known free cells from the robot to ``goal`` (stopping early at any of ``goals``)."""
-        import heapq
+        """A* over known free cells from the robot to ``goal`` (stopping early at any of ``goals``).
 
+        Entries (f, g, cell) are unique, so the heap pops them in one order whatever the order of
+        the pushes: the four neighbours are written out, the cells that may be entered are one byte
+        string (known free, or an UNKNOWN goal; not blocked) and g is a list."""
         cols, rows = self.cols, self.rows
         s = self.p.cell[0] * cols + self.p.cell[1]
         gr, gc = divmod(goal, cols)
         block = self._blocked(avoid_robots)
         edges = self.p.edges_from()  # i -> the cells j with a wall felt between i and j
         st = self.merged()
-        south, last = rows * cols - cols, cols - 1  # i < south: not on the last row
+        n = rows * cols
+        free = st.translate(_FREE)  # 1: COVERED or PLANNED
+        if block or unknown_goal:
+            free = bytearray(free)
+            if unknown_goal:
+                for j in goals:
+                    if st[j] == UNKNOWN:
+                        free[j] = 1
+            for j in block:
+                if 0 <= j < n:
+                    free[j] = 0
+        south, last = n - cols, cols - 1  # i < south: not on the last row
+        # a heap entry (f, g, i) as one int ((f * B + g) * B + i): the same order, cheaper to compare
+        bits = n.bit_length() + 1
+        mask = (1 << bits) - 1
         prev = {s: -1}
-        g = {s: 0}
+        g = [1 << 60] * n
+        g[s] = 0
         sr, sc = divmod(s, cols)
-        heap = [(abs(sr - gr) + abs(sc - gc), 0, s)]
-        pop, push, gget = heapq.heappop, heapq.heappush, g.get
+        heap = [(abs(sr - gr) + abs(sc - gc)) << (2 * bits) | s]
+        pop, push = heapq.heappop, heapq.heappush
         while heap:
-            _, gi, i = pop(heap)
+            e = pop(heap)
+            i = e & mask
+            gi = (e >> bits) & mask
             if i in goals and i != s:
                 return self._unwind(prev, i)
-            if gi > gget(i, gi):
+            if gi > g[i]:
                 continue
-            c = i % cols
+            nj = gi + 1
             ei = edges.get(i) if edges else None
-            for j, ok in ((i - cols, i >= cols), (i + 1, c != last), (i + cols, i < south), (i - 1, c != 0)):
-                if not ok or j in block or (ei is not None and j in ei):
-                    continue
-                v = st[j]
-                if not (v in (COVERED, PLANNED) or unknown_goal and v == UNKNOWN and j in goals):
-                    continue
-                nj = gi + 1
-                if nj < gget(j, 1 << 60):
+            ir, ic = divmod(i, cols)
+            dr, dc = ir - gr, ic - gc
+            if i >= cols:
+                j = i - cols
+                if free[j] and nj < g[j] and (ei is None or j not in ei):
                     g[j] = nj
                     prev[j] = i
-                    jr, jc = divmod(j, cols)
-                    push(heap, (nj + abs(jr - gr) + abs(jc - gc), nj, j))
+                    push(heap, ((nj + abs(dr - 1) + abs(dc)) << bits | nj) << bits | j)
+            if ic != last:
+                j = i + 1
+                if free[j] and nj < g[j] and (ei is None or j not in ei):
+                    g[j] = nj
+                    prev[j] = i
+                    push(heap, ((nj + abs(dr) + abs(dc + 1)) << bits | nj) << bits | j)
+            if i < south:
+                j = i + cols
+                if free[j] and nj < g[j] and (ei is None or j not in ei):
+                    g[j] = nj
+                    prev[j] = i
+                    push(heap, ((nj + abs(dr + 1) + abs(dc)) << bits | nj) << bits | j)
+            if ic:
+                j = i - 1
+                if free[j] and nj < g[j] and (ei is None or j not in ei):
+                    g[j] = nj
+                    prev[j] = i
+                    push(heap, ((nj + abs(dr) + abs(dc - 1)) << bits | nj) << bits | j)
         return None
 
     def any_work_left(self) -> bool:
@@ -1692,6 +1725,10 @@ class _Ctx:
         near[:, 1:] |= cov[:, :-1]
         near[:, :-1] |= cov[:, 1:]
         return (a == UNKNOWN) & near
+
+
+# known free states (COVERED, PLANNED) -> 1, the others -> 0 (bytes.translate)
+_FREE = bytes(1 if v in (COVERED, PLANNED) else 0 for v in range(256))
 
 
 def _someone_nearer(cell: Cell, here: Cell, rivals: list[tuple[str, Cell]], me: str, slack: float = 1.0) -> bool:

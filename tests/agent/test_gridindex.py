@@ -231,3 +231,74 @@ def test_planner_shortcuts_agree_with_the_searches(monkeypatch, size, robots, se
         plain.pop(k)
         checked.pop(k)
     assert checked == plain
+
+
+def astar_reference(ctx, goal, goals, avoid_robots, unknown_goal):
+    """``_Ctx._astar`` as it was before it was written out for speed (the reference)."""
+    import heapq
+
+    cols, rows = ctx.cols, ctx.rows
+    s = ctx.p.cell[0] * cols + ctx.p.cell[1]
+    gr, gc = divmod(goal, cols)
+    block = ctx._blocked(avoid_robots)
+    edges = ctx.p.edges_from()
+    st = ctx.merged()
+    south, last = rows * cols - cols, cols - 1
+    prev = {s: -1}
+    g = {s: 0}
+    sr, sc = divmod(s, cols)
+    heap = [(abs(sr - gr) + abs(sc - gc), 0, s)]
+    while heap:
+        _, gi, i = heapq.heappop(heap)
+        if i in goals and i != s:
+            return ctx._unwind(prev, i)
+        if gi > g.get(i, gi):
+            continue
+        c = i % cols
+        ei = edges.get(i) if edges else None
+        for j, ok in ((i - cols, i >= cols), (i + 1, c != last), (i + cols, i < south), (i - 1, c != 0)):
+            if not ok or j in block or (ei is not None and j in ei):
+                continue
+            v = st[j]
+            if not (v in (COVERED, PLANNED) or unknown_goal and v == UNKNOWN and j in goals):
+                continue
+            nj = gi + 1
+            if nj < g.get(j, 1 << 60):
+                g[j] = nj
+                prev[j] = i
+                jr, jc = divmod(j, cols)
+                heapq.heappush(heap, (nj + abs(jr - gr) + abs(jc - gc), nj, j))
+    return None
+
+
+@pytest.mark.parametrize("seed", range(40))
+def test_astar_finds_the_path_it_found_before(seed):
+    """The written-out A* returns the very path of the loop it replaced (random grids, walls felt
+    between cells, bodies, this tick's writes, unknown goals)."""
+    from misc_agent.planner import Planner, _Ctx
+
+    rng = random.Random(seed)
+    rows, cols = rng.randint(2, 40), rng.randint(2, 40)
+    weights = rng.choice(((5, 1, 2, 12), (1, 2, 1, 6), (0, 1, 1, 3)))
+    data = bytes(rng.choices((UNKNOWN, PLANNED, 2, COVERED), weights=weights, k=rows * cols))
+    start = (rng.randrange(rows), rng.randrange(cols))
+    p = Planner("3", rows, cols, start=start)
+    p.cell = start
+    for _ in range(rng.randint(0, 30)):
+        i = rng.randrange(rows * cols)
+        j = i + rng.choice((1, -1, cols, -cols))
+        if 0 <= j < rows * cols:
+            p.blocked_edges.update({(i, j), (j, i)})
+    for _ in range(rng.randint(0, 3)):
+        p.avoid[(rng.randrange(rows), rng.randrange(cols))] = 10
+    grid = Grid(rows, cols, data)
+    for _ in range(8):
+        ctx = _Ctx(p, grid, {}, frozenset())
+        for _ in range(rng.randint(0, 4)):
+            ctx.write((rng.randrange(rows), rng.randrange(cols)), rng.choice((PLANNED, 2, COVERED)))
+        for _ in range(rng.randint(0, 3)):
+            ctx.permanent.add((rng.randrange(rows), rng.randrange(cols)))
+        goals = {rng.randrange(rows * cols) for _ in range(rng.randint(1, 6))}
+        goal = rng.choice(sorted(goals))
+        unknown = rng.random() < 0.5
+        assert ctx._astar(goal, goals, False, unknown) == astar_reference(ctx, goal, goals, False, unknown)
