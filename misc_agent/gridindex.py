@@ -218,7 +218,7 @@ class WorkCells:
     one), flat indices in order with their rows and columns; and, per tuple of cells (the robots at
     work, their goals), the nearest of them to each work cell (``nearest``)."""
 
-    __slots__ = ("rows", "cols", "state", "idx", "rr", "cc", "_near")
+    __slots__ = ("rows", "cols", "state", "idx", "rr", "cc", "planned", "_near")
 
     def __init__(self, grid: Grid) -> None:
         self.rows, self.cols = grid.rows, grid.cols
@@ -232,6 +232,7 @@ class WorkCells:
         near[:, :-1] |= cov[:, 1:]
         self.idx = np.flatnonzero((a == PLANNED) | ((a == UNKNOWN) & near))
         self.rr, self.cc = np.divmod(self.idx, self.cols)
+        self.planned = a.reshape(-1)[self.idx] == PLANNED  # the others are frontiers
         self._near: dict[tuple, tuple[np.ndarray, np.ndarray]] = {}
 
     def nearest(self, points: tuple[tuple[int, int], ...]) -> tuple[np.ndarray, np.ndarray]:

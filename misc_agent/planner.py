@@ -653,7 +653,7 @@ class Planner:
         dist, who = (a[base] for a in w.nearest(act))
         gd = None
         if self.reserve_radius > 0 and ctx.goals:
-            goals = tuple(ctx.goals)
+            goals = tuple(pos for _, pos in ctx.goals_by_order())
             gd = w.nearest(goals)[0][base]
         idx = w.idx[base]
         if add.size:
@@ -890,7 +890,8 @@ class Others(dict):
 class _Index:
     """Where the robots that did not fail are, go and claim, by cell (insertion order = ``others`` order)."""
 
-    __slots__ = ("occ", "maybe", "claims", "active", "goals", "starts", "failed_items", "_by_order")
+    __slots__ = ("occ", "maybe", "claims", "active", "goals", "starts", "failed_items", "_by_order",
+                 "_goals_by_order")
 
     def __init__(self, others: Others) -> None:
         failed = others.failed
@@ -933,6 +934,7 @@ class _Index:
         self.starts = starts
         self.failed_items = failed_items
         self._by_order: list[tuple[str, Cell]] | None = None
+        self._goals_by_order: list[tuple[str, Cell]] | None = None
 
     def active_by_order(self) -> list[tuple[str, Cell]]:
         """``active`` as (robot, cell) in robot order."""
@@ -940,6 +942,13 @@ class _Index:
         if bo is None:
             bo = self._by_order = sorted(self.active.items(), key=lambda kv: robot_order(kv[0]))
         return bo
+
+    def goals_by_order(self) -> list[tuple[str, Cell]]:
+        """``goals`` in robot order."""
+        go = self._goals_by_order
+        if go is None:
+            go = self._goals_by_order = sorted(self.goals, key=lambda kv: robot_order(kv[0]))
+        return go
 
 
 class _Ctx:
@@ -1117,6 +1126,30 @@ class _Ctx:
         """``active_pos`` as (robot, cell) in robot order."""
         me = self._me
         return [kv for kv in self._ix.active_by_order() if kv[0] != me]
+
+    def goals_by_order(self) -> list[tuple[str, Cell]]:
+        """``goal_of`` as (robot, cell) in robot order."""
+        me = self._me
+        return [kv for kv in self._ix.goals_by_order() if kv[0] != me]
+
+    def nearest_rival(self, near) -> tuple[np.ndarray, np.ndarray, int]:
+        """The rivals (``rivals``: robots at work and, with ``yield_goals``, their goals) nearest to
+        some cells: (Manhattan distance, the robot-order rank of the lowest-id rival at that
+        distance, this robot's rank).  ``near(points)`` gives (distance, first index) of the nearest
+        of ``points`` for those cells (``WorkCells.nearest`` or ``gridindex.nearest``); at least one
+        robot is at work."""
+        act = self.active_by_order()
+        gl = self.goals_by_order() if self.p.yield_goals else []
+        ids = sorted({rid for rid, _ in act} | {rid for rid, _ in gl} | {self._me}, key=robot_order)
+        rank = {rid: k for k, rid in enumerate(ids)}
+        d, w = near(tuple(pos for _, pos in act))
+        best = np.array([rank[rid] for rid, _ in act], dtype=np.int64)[w]
+        if gl:
+            dg, wg = near(tuple(pos for _, pos in gl))
+            bg = np.array([rank[rid] for rid, _ in gl], dtype=np.int64)[wg]
+            best = np.where(d < dg, best, np.where(dg < d, bg, np.minimum(best, bg)))
+            d = np.minimum(d, dg)
+        return d, best, rank[self._me]
 
     def in_bounds(self, n: Cell) -> bool:
         return 0 <= n[0] < self.rows and 0 <= n[1] < self.cols
@@ -1460,7 +1493,7 @@ class _Ctx:
         # the rivals (``rivals``): the robots at work and, with ``yield_goals``, their goals
         sets = [tuple(pos for _, pos in self.active_by_order())]
         if self.p.yield_goals and self.goals:
-            sets.append(tuple(self.goal_of.values()))
+            sets.append(tuple(pos for _, pos in self.goals_by_order()))
         w = work_cells(self.grid)
         r0, c0 = self.p.cell
         if w.idx.size:
@@ -1487,7 +1520,53 @@ class _Ctx:
         return True
 
     def _candidates(self, kind: str, yield_work: bool) -> np.ndarray:
-        """Flat indices of PLANNED cells (or frontier cells) no other robot is nearer to, nearest first."""
+        """Flat indices of PLANNED cells (or frontier cells) no other robot is nearer to, nearest first.
+
+        From the shared work cells of ``gridindex`` (and the nearest rival of each, memoised per
+        tick), with this tick's writes, the robots, bodies and felt cells applied: the same cells as
+        the whole-grid masks and the pass per rival of ``_candidates_loop``, in the same order."""
+        slack = self.p.yield_slack
+        if not slack > 0:
+            return self._candidates_loop(kind, yield_work)
+        cols, pending = self.cols, self.pending
+        w = work_cells(self.grid)
+        planned = kind == "planned"
+        pos = np.flatnonzero(w.planned if planned else ~w.planned)  # positions in w's arrays
+        drop = {i for i, v in pending.items() if v != PLANNED} if planned else set(pending)
+        for c in self.robot_cells | self.permanent | self.felt_robots():
+            if self.in_bounds(c):
+                drop.add(c[0] * cols + c[1])
+        if drop and pos.size:
+            pos = pos[~np.isin(w.idx[pos], np.fromiter(drop, dtype=np.int64, count=len(drop)))]
+        # PLANNED writes of this tick (on UNKNOWN cells: never among the grid's PLANNED cells)
+        add = np.array([i for i, v in pending.items() if v == PLANNED and i not in drop] if planned else [],
+                       dtype=np.int64)
+        idx = np.concatenate((w.idx[pos], add))
+        if idx.size == 0:
+            return idx
+        rr, cc = np.concatenate((w.rr[pos], add // cols)), np.concatenate((w.cc[pos], add % cols))
+        r0, c0 = self.p.cell
+        dme = np.abs(rr - r0) + np.abs(cc - c0)
+        if yield_work and self.active_pos:
+            ar, ac = add // cols, add % cols
+
+            def near(points):
+                d, k = w.nearest(points)
+                if not add.size:
+                    return d[pos], k[pos]
+                da, ka = nearest(ar, ac, points)
+                return np.concatenate((d[pos], da)), np.concatenate((k[pos], ka))
+
+            dr, best, mine = self.nearest_rival(near)
+            dr = dr * slack
+            keep = ~((dr < dme) | ((dr == dme) & (best < mine)))
+            if self.p.reserve_radius > 0 and self.goals:
+                keep &= near(tuple(g for _, g in self.goals_by_order()))[0] > self.p.reserve_radius
+            idx, dme = idx[keep], dme[keep]
+        return idx[np.lexsort((idx, dme))]
+
+    def _candidates_loop(self, kind: str, yield_work: bool) -> np.ndarray:
+        """``_candidates`` by whole-grid masks and a pass per rival (for a ``yield_slack`` not above 0)."""
         mask = (self.grid.array == PLANNED) if kind == "planned" else self._frontier_mask()
         if self.pending:
             flat_mask = mask.reshape(-1)

@@ -302,3 +302,56 @@ def test_astar_finds_the_path_it_found_before(seed):
         goal = rng.choice(sorted(goals))
         unknown = rng.random() < 0.5
         assert ctx._astar(goal, goals, False, unknown) == astar_reference(ctx, goal, goals, False, unknown)
+
+
+def random_view(rng, rows, cols, robots, weights=None):
+    """A random grid, a planner at a random cell and the others' announcements (some at work, some
+    on trips, some waiting), with some of this tick's writes."""
+    from misc_agent.planner import Others, Planner, _Ctx
+    from misc_mapstore.protocol.messages import Announce
+
+    weights = weights or rng.choice(((5, 2, 2, 8), (1, 3, 1, 6), (8, 1, 1, 2)))
+    grid = Grid(rows, cols, bytes(rng.choices((UNKNOWN, PLANNED, 2, COVERED), weights=weights, k=rows * cols)))
+    ids = rng.sample(range(1, 40), robots)
+    me = str(ids[0])
+    phases = ("online", "boundary", "to-planned", "waiting", "done")
+    others = {}
+    for rid in ids:
+        cell = (rng.randrange(rows), rng.randrange(cols))
+        moving = rng.random() < 0.3
+        target = (min(rows - 1, cell[0] + 1), cell[1]) if moving or rng.random() < 0.2 else None
+        goal = (rng.randrange(rows), rng.randrange(cols)) if rng.random() < 0.4 else None
+        others[str(rid)] = Announce(str(rid), cell, cell, target, rng.randrange(4), rng.choice(phases), moving, goal)
+    p = Planner(me, rows, cols, start=others[me].cell, yield_slack=rng.choice((1.0, 1.0, 2.0, 0.5)),
+                reserve_radius=rng.choice((0, 2, 2)), yield_goals=rng.random() < 0.8)
+    p.cell = others[me].cell
+    failed = frozenset(rid for rid in others if rid != me and rng.random() < 0.1)
+    ctx = _Ctx(p, grid, Others(others, failed), failed)
+    for _ in range(rng.randint(0, 5)):
+        ctx.write((rng.randrange(rows), rng.randrange(cols)), rng.choice((PLANNED, PLANNED, 2, COVERED)))
+    return p, ctx
+
+
+@pytest.mark.parametrize("seed", range(60))
+def test_work_cells_by_nearest_rival_equal_the_pass_per_rival(seed):
+    """``_candidates`` and ``_share_split`` (shared work cells, nearest rivals) give what the whole-grid
+    masks and the pass per rival gave: the same cells in the same order, the same owners."""
+    rng = random.Random(seed)
+    rows, cols = rng.randint(2, 30), rng.randint(2, 30)
+    p, ctx = random_view(rng, rows, cols, rng.randint(1, 12))
+    for kind in ("planned", "frontier"):
+        for yield_work in (True, False):
+            assert ctx._candidates(kind, yield_work).tolist() == ctx._candidates_loop(kind, yield_work).tolist()
+    rivals = ctx.active_by_order()
+    assert as_table(p._share_split(ctx, rivals)) == as_table(share_split_loop(p, ctx, rivals))
+
+
+@pytest.mark.parametrize("seed", range(60))
+def test_all_work_yielded_only_when_the_searches_find_nothing(seed, monkeypatch):
+    monkeypatch.setattr(planner_mod, "_CHECK", True)  # nearest_work searches anyway, raises if it finds work
+    rng = random.Random(1000 + seed)
+    rows, cols = rng.randint(2, 30), rng.randint(2, 30)
+    weights = (0.1, 0.1, 1, 10) if seed % 2 else None  # little work left: often all of it yielded
+    p, ctx = random_view(rng, rows, cols, rng.randint(2, 16), weights)
+    ctx.nearest_work(True)
+    ctx.nearest_work(True, avoid_robots=True)
