@@ -218,7 +218,7 @@ class WorkCells:
     one), flat indices in order with their rows and columns; and, per tuple of cells (the robots at
     work, their goals), the nearest of them to each work cell (``nearest``)."""
 
-    __slots__ = ("rows", "cols", "state", "idx", "rr", "cc", "planned", "_near")
+    __slots__ = ("rows", "cols", "state", "idx", "rr", "cc", "planned", "_near", "_in_sight")
 
     def __init__(self, grid: Grid) -> None:
         self.rows, self.cols = grid.rows, grid.cols
@@ -234,6 +234,20 @@ class WorkCells:
         self.rr, self.cc = np.divmod(self.idx, self.cols)
         self.planned = a.reshape(-1)[self.idx] == PLANNED  # the others are frontiers
         self._near: dict[tuple, tuple[np.ndarray, np.ndarray]] = {}
+        self._in_sight: float | None = None
+
+    def in_sight(self) -> float:
+        """PLANNED cells plus UNKNOWN cells next to a known free (COVERED or PLANNED) one."""
+        if self._in_sight is None:
+            a = np.frombuffer(self.state, dtype=np.uint8).reshape(self.rows, self.cols)
+            known_free = (a == COVERED) | (a == PLANNED)
+            near = np.zeros_like(known_free)
+            near[1:, :] |= known_free[:-1, :]
+            near[:-1, :] |= known_free[1:, :]
+            near[:, 1:] |= known_free[:, :-1]
+            near[:, :-1] |= known_free[:, 1:]
+            self._in_sight = float(np.count_nonzero(a == PLANNED) + np.count_nonzero((a == UNKNOWN) & near))
+        return self._in_sight
 
     def nearest(self, points: tuple[tuple[int, int], ...]) -> tuple[np.ndarray, np.ndarray]:
         """``nearest(rr, cc, points)`` for the work cells (``idx`` order), memoised per ``points``."""

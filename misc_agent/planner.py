@@ -510,13 +510,22 @@ class Planner:
                     self.phase = _STOPPED
                     return Action.STOP, None, False
                 rejoin = True  # where the paper would stop; counted as fallback moves
-        goal = ctx.nearest_work(self.yield_work, avoid_robots=self.waited > 0)
-        if goal is not None and self.trip_factor > 0 and ctx.active_pos:
+        priced = self.trip_factor > 0 and ctx.active_pos
+        if priced:
             # a trip that is long against the work left (planned and unknown cells, shared with the
             # robots at work) costs more moves than it saves time: leave that work to the robots
             # at work, and take it if they stop or fail
             left = ctx.work_left() if self.trip_price == "sight" else ctx.data.count(PLANNED) + ctx.data.count(UNKNOWN)
-            if len(goal[0]) * (len(ctx.active_pos) + 1) > self.trip_factor * left:
+            limit = self.trip_factor * left
+        if priced and ctx.own_work_bound(self.yield_work) * (len(ctx.active_pos) + 1) > limit:
+            goal = None  # any way to work of its own is that long: no search (the same answer)
+            if _CHECK:
+                found = ctx.nearest_work(self.yield_work, avoid_robots=self.waited > 0)
+                if found is not None and not len(found[0]) * (len(ctx.active_pos) + 1) > limit:
+                    raise AssertionError(f"own_work_bound too high: a trip of {len(found[0])} was found")
+        else:
+            goal = ctx.nearest_work(self.yield_work, avoid_robots=self.waited > 0)
+            if goal is not None and priced and len(goal[0]) * (len(ctx.active_pos) + 1) > limit:
                 goal = None
         if goal is None and self.share_work and ctx.active_pos:
             goal = self._share(ctx)
@@ -960,7 +969,7 @@ class _Ctx:
 
     __slots__ = ("p", "grid", "data", "cols", "rows", "pending", "writes", "walls", "fixed_walls", "_xrobot", "_xmaybe",
                  "permanent", "others", "unsure", "_work", "_ix", "_me", "_heading", "_rc", "_mc", "_claims",
-                 "_active", "_goals", "_starts", "_goal_of", "_merged", "_owner", "_owner_dist")
+                 "_active", "_goals", "_starts", "_goal_of", "_merged", "_owner", "_owner_dist", "_bound")
 
     def __init__(self, p: Planner, grid: Grid, others: Mapping[str, Announce], failed) -> None:
         self.p = p
@@ -988,6 +997,7 @@ class _Ctx:
         self._heading = p.heading
         self._rc = self._mc = self._claims = self._active = self._goals = self._starts = self._goal_of = None
         self._owner = self._owner_dist = None
+        self._bound: tuple[bool, float] | None = None  # (yield_work, own_work_bound)
         for rid, a in ix.failed_items:
             if rid == me:
                 continue
@@ -1406,7 +1416,7 @@ class _Ctx:
         cell in Python)."""
         if not self.work_exists():
             return None
-        quick = yield_work and self.p.yield_by == "manhattan" and self._all_work_yielded()
+        quick = self.own_work_bound(yield_work) == float("inf")
         if quick and not _CHECK:
             return None
         found, exhausted = self._bfs_work(yield_work, avoid_robots, self.SEARCH_LIMIT)
@@ -1415,7 +1425,7 @@ class _Ctx:
             if found is None and not certain:
                 found, _ = self._bfs_work(yield_work, avoid_robots, None)  # A* found no way: search it all
         if quick and found is not None:
-            raise AssertionError(f"_all_work_yielded, yet work was found: {found}")
+            raise AssertionError(f"own_work_bound said none, yet work was found: {found}")
         return found
 
     def _bfs_work(self, yield_work: bool, avoid_robots: bool, limit: int | None):
@@ -1479,30 +1489,26 @@ class _Ctx:
             return (self._unwind(prev, frontier_goal), "frontier"), True
         return None, True
 
-    def _all_work_yielded(self) -> bool:
-        """True when every work cell of the map is nearer (Manhattan) to a rival than to this robot:
-        then neither the breadth-first search nor the far search can find work of its own (their
-        yield rule leaves more out: ties to a lower id, cells near a goal, cells of robots).  The
-        work cells and the distance to the nearest rival come from ``gridindex`` (shared by the
-        robots of a tick), plus this tick's own PLANNED writes and the unknown cells next to the
-        robot's own cell.  False: some cell may be this robot's (the searches decide)."""
+    def own_work_bound(self, yield_work: bool) -> float:
+        """A lower bound on the length of any way ``nearest_work(yield_work)`` can return this tick:
+        the Manhattan distance to the nearest work cell that may be this robot's (``inf``: none
+        may be, ``nearest_work`` returns None).  Those cells are the map's work cells (``gridindex``,
+        shared by the robots of a tick: PLANNED cells and frontiers), this tick's own PLANNED writes
+        and the unknown cells next to the robot's own cell; with ``yield_work`` (Manhattan) the
+        cells nearer to a rival than to this robot go (the searches' yield rule leaves more out:
+        ties to a lower id, cells near a goal, cells of robots)."""
+        bound = self._bound
+        if bound is not None and bound[0] == yield_work:
+            return bound[1]
         slack = self.p.yield_slack
-        active = self.active_pos
-        if not active or not slack >= 0:
-            return False
-        # the rivals (``rivals``): the robots at work and, with ``yield_goals``, their goals
-        sets = [tuple(pos for _, pos in self.active_by_order())]
-        if self.p.yield_goals and self.goals:
-            sets.append(tuple(pos for _, pos in self.goals_by_order()))
+        sets = []
+        if yield_work and self.p.yield_by == "manhattan" and self.active_pos and slack > 0:
+            # the rivals (``rivals``): the robots at work and, with ``yield_goals``, their goals
+            sets.append(tuple(pos for _, pos in self.active_by_order()))
+            if self.p.yield_goals and self.goals:
+                sets.append(tuple(pos for _, pos in self.goals_by_order()))
         w = work_cells(self.grid)
         r0, c0 = self.p.cell
-        if w.idx.size:
-            dist = w.nearest(sets[0])[0]
-            for pts in sets[1:]:
-                dist = np.minimum(dist, w.nearest(pts)[0])
-            if (dist * slack >= np.abs(w.rr - r0) + np.abs(w.cc - c0)).any():
-                return False
-        # this tick's own PLANNED writes, and the unknown cells next to the robot's own cell
         rows, cols = self.rows, self.cols
         extra = [i for i, v in self.pending.items() if v == PLANNED]
         st = self.merged()
@@ -1510,14 +1516,22 @@ class _Ctx:
             r, c = r0 + dr, c0 + dc
             if 0 <= r < rows and 0 <= c < cols and st[r * cols + c] == UNKNOWN:
                 extra.append(r * cols + c)
-        if extra:
-            rr, cc = np.divmod(np.array(extra, dtype=np.int64), cols)
-            dist = nearest(rr, cc, sets[0])[0]
-            for pts in sets[1:]:
-                dist = np.minimum(dist, nearest(rr, cc, pts)[0])
-            if (dist * slack >= np.abs(rr - r0) + np.abs(cc - c0)).any():
-                return False
-        return True
+        er, ec = np.divmod(np.array(extra, dtype=np.int64), cols)
+        out = float("inf")
+        for rr, cc, near in ((w.rr, w.cc, w.nearest), (er, ec, None)):
+            if not rr.size:
+                continue
+            dme = np.abs(rr - r0) + np.abs(cc - c0)
+            if sets:
+                dist = None
+                for pts in sets:
+                    d = near(pts)[0] if near is not None else nearest(rr, cc, pts)[0]
+                    dist = d if dist is None else np.minimum(dist, d)
+                dme = dme[dist * slack >= dme]
+            if dme.size:
+                out = min(out, float(dme.min()))
+        self._bound = (yield_work, out)
+        return out
 
     def _candidates(self, kind: str, yield_work: bool) -> np.ndarray:
         """Flat indices of PLANNED cells (or frontier cells) no other robot is nearer to, nearest first.
@@ -1770,15 +1784,9 @@ class _Ctx:
     def work_left(self) -> float:
         """The work cells in sight: PLANNED cells and the UNKNOWN cells next to a known free one (an
         unknown cell deep inside a wall or outside the floor is no work; the whole-grid count of
-        UNKNOWN cells counted those and priced late trips as worth it)."""
-        a = self.grid.array
-        known_free = (a == COVERED) | (a == PLANNED)
-        near = np.zeros_like(known_free)
-        near[1:, :] |= known_free[:-1, :]
-        near[:-1, :] |= known_free[1:, :]
-        near[:, 1:] |= known_free[:, :-1]
-        near[:, :-1] |= known_free[:, 1:]
-        return float(np.count_nonzero(a == PLANNED) + np.count_nonzero((a == UNKNOWN) & near))
+        UNKNOWN cells counted those and priced late trips as worth it).  Of the grid alone: memoised
+        with its work cells (``gridindex.WorkCells.in_sight``)."""
+        return work_cells(self.grid).in_sight()
 
     def work_exists(self) -> bool:
         """Is there any PLANNED cell or frontier in the whole map?  (Whole-grid numpy passes, far

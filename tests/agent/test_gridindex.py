@@ -4,7 +4,7 @@
 of raises its components and work-pair counts must equal a flood fill of the grid as it stands.
 ``nearest`` and ``WorkCells`` must equal the direct definitions; ``_share_split`` the loop over the
 robots it replaces.  And the planner's shortcuts that
-use them (``_work_reached``, ``_all_work_yielded``) must agree with the searches they skip: with
+use them (``_work_reached``, ``own_work_bound``) must agree with the searches they skip: with
 ``planner._CHECK`` the searches run anyway and raise on any disagreement.
 """
 
@@ -200,11 +200,11 @@ def test_planner_shortcuts_agree_with_the_searches(monkeypatch, size, robots, se
     plain = run(cfg).report
     monkeypatch.setattr(planner_mod, "_CHECK", True)
     answers = {"yielded": 0, "reached": 0}
-    yielded, reached = planner_mod._Ctx._all_work_yielded, planner_mod._Ctx._work_reached
+    bound, reached = planner_mod._Ctx.own_work_bound, planner_mod._Ctx._work_reached
 
-    def count_yielded(ctx):
-        out = yielded(ctx)
-        answers["yielded"] += out
+    def count_yielded(ctx, yield_work):
+        out = bound(ctx, yield_work)
+        answers["yielded"] += out == float("inf")
         return out
 
     def count_reached(ctx, s, block):
@@ -222,7 +222,7 @@ def test_planner_shortcuts_agree_with_the_searches(monkeypatch, size, robots, se
         return out
 
     monkeypatch.setattr(planner_mod.Planner, "_share_split", checked_split)
-    monkeypatch.setattr(planner_mod._Ctx, "_all_work_yielded", count_yielded)
+    monkeypatch.setattr(planner_mod._Ctx, "own_work_bound", count_yielded)
     monkeypatch.setattr(planner_mod._Ctx, "_work_reached", count_reached)
     checked = run(cfg).report
     assert answers["yielded"] > 0 and answers["reached"] > 0 and answers.get("split", 0) > 0, answers
@@ -347,11 +347,14 @@ def test_work_cells_by_nearest_rival_equal_the_pass_per_rival(seed):
 
 
 @pytest.mark.parametrize("seed", range(60))
-def test_all_work_yielded_only_when_the_searches_find_nothing(seed, monkeypatch):
+def test_own_work_bound_is_below_any_way_the_searches_find(seed, monkeypatch):
     monkeypatch.setattr(planner_mod, "_CHECK", True)  # nearest_work searches anyway, raises if it finds work
     rng = random.Random(1000 + seed)
     rows, cols = rng.randint(2, 30), rng.randint(2, 30)
     weights = (0.1, 0.1, 1, 10) if seed % 2 else None  # little work left: often all of it yielded
     p, ctx = random_view(rng, rows, cols, rng.randint(2, 16), weights)
-    ctx.nearest_work(True)
-    ctx.nearest_work(True, avoid_robots=True)
+    for yield_work in (True, False):
+        for avoid in (False, True):
+            found = ctx.nearest_work(yield_work, avoid_robots=avoid)  # (raises if the bound is inf)
+            if found is not None:
+                assert len(found[0]) >= ctx.own_work_bound(yield_work)
