@@ -524,7 +524,8 @@ class Planner:
                 if found is not None and not len(found[0]) * (len(ctx.active_pos) + 1) > limit:
                     raise AssertionError(f"own_work_bound too high: a trip of {len(found[0])} was found")
         else:
-            goal = ctx.nearest_work(self.yield_work, avoid_robots=self.waited > 0)
+            goal = ctx.nearest_work(self.yield_work, avoid_robots=self.waited > 0,
+                                    refused=(len(ctx.active_pos) + 1, limit) if priced else None)
             if goal is not None and priced and len(goal[0]) * (len(ctx.active_pos) + 1) > limit:
                 goal = None
         if goal is None and self.share_work and ctx.active_pos:
@@ -969,7 +970,8 @@ class _Ctx:
 
     __slots__ = ("p", "grid", "data", "cols", "rows", "pending", "writes", "walls", "fixed_walls", "_xrobot", "_xmaybe",
                  "permanent", "others", "unsure", "_work", "_ix", "_me", "_heading", "_rc", "_mc", "_claims",
-                 "_active", "_goals", "_starts", "_goal_of", "_merged", "_owner", "_owner_dist", "_bound")
+                 "_active", "_goals", "_starts", "_goal_of", "_merged", "_owner", "_owner_dist", "_bound",
+                 "_bfs_depth")
 
     def __init__(self, p: Planner, grid: Grid, others: Mapping[str, Announce], failed) -> None:
         self.p = p
@@ -998,6 +1000,7 @@ class _Ctx:
         self._rc = self._mc = self._claims = self._active = self._goals = self._starts = self._goal_of = None
         self._owner = self._owner_dist = None
         self._bound: tuple[bool, float] | None = None  # (yield_work, own_work_bound)
+        self._bfs_depth = 0  # the depth a breadth-first search reached when its budget ran out
         for rid, a in ix.failed_items:
             if rid == me:
                 continue
@@ -1407,13 +1410,17 @@ class _Ctx:
     # a breadth-first search explores at most this many cells before the far search takes over
     SEARCH_LIMIT = 4000
 
-    def nearest_work(self, yield_work: bool, *, avoid_robots: bool = False) -> tuple[list[Cell], str] | None:
+    def nearest_work(self, yield_work: bool, *, avoid_robots: bool = False,
+                     refused: tuple[int, float] | None = None) -> tuple[list[Cell], str] | None:
         """The nearest PLANNED cell (or, when there is none, the nearest frontier) by a shortest path
         over known free cells.  Work nearer to another robot at work is left to it.
 
         Breadth-first up to ``SEARCH_LIMIT`` cells (exact); beyond that, whole-grid numpy passes pick
         the candidates by distance and A* finds the way (a large covered map is never walked cell by
-        cell in Python)."""
+        cell in Python).  ``refused=(k, limit)``: the caller refuses a way of n cells with
+        n * k > limit, so None may be returned instead of one (the far search is not made when the
+        breadth-first search proved every PLANNED cell of its own that far: the ways the far search
+        finds then end at one)."""
         if not self.work_exists():
             return None
         quick = self.own_work_bound(yield_work) == float("inf")
@@ -1421,7 +1428,20 @@ class _Ctx:
             return None
         found, exhausted = self._bfs_work(yield_work, avoid_robots, self.SEARCH_LIMIT)
         if found is None and not exhausted:
-            found, certain = self._far_work(yield_work, avoid_robots)
+            if refused is not None and (self._bfs_depth + 1) * refused[0] > refused[1] and \
+                    self.p.yield_by == "manhattan" and self._candidates("planned", yield_work).size:
+                if not _CHECK:
+                    return None
+                far = self.nearest_work(yield_work, avoid_robots=avoid_robots)
+                if far is not None and not len(far[0]) * refused[0] > refused[1]:
+                    raise AssertionError(f"far search skipped, yet it finds a way of {len(far[0])}")
+                return None
+            found, certain = self._far_work(yield_work, avoid_robots,
+                                            refused if self.p.yield_by == "manhattan" else None)
+            if refused is not None and found is None and certain and _CHECK:
+                far = self.nearest_work(yield_work, avoid_robots=avoid_robots)
+                if far is not None and not len(far[0]) * refused[0] > refused[1]:
+                    raise AssertionError(f"A* gave up, yet the far search finds a way of {len(far[0])}")
             if found is None and not certain:
                 found, _ = self._bfs_work(yield_work, avoid_robots, None)  # A* found no way: search it all
         if quick and found is not None:
@@ -1452,10 +1472,13 @@ class _Ctx:
         popleft = q.popleft
         frontier_goal = None
         budget = limit if limit is not None else -1
+        i = s
         while q:
             if budget == 0:
                 if frontier_goal is not None:
                     break
+                # every cell nearer than the last one taken was taken: all work of its own is farther
+                self._bfs_depth = len(self._unwind(prev, i))
                 return None, False
             budget -= 1
             i = popleft()
@@ -1608,22 +1631,69 @@ class _Ctx:
             idx, dme = idx[keep], dme[keep]
         return idx[np.argsort(dme, kind="stable")]
 
-    def _far_work(self, yield_work: bool, avoid_robots: bool):
-        """(goal, certain): ``certain`` is False when candidates exist but A* found no way to them."""
+    def _far_work(self, yield_work: bool, avoid_robots: bool, refused: tuple[int, float] | None = None):
+        """(goal, certain): ``certain`` is False when candidates exist but A* found no way to them.
+        ``refused`` (``nearest_work``): (None, True) when the way the first A* would find is refused
+        (it gave up, and a goal is known to be reachable: it would find one)."""
         for kind in ("planned", "frontier"):
             cand = self._candidates(kind, yield_work)
             if cand.size == 0:
                 continue
             goals = {int(i) for i in cand[:64]}
             for attempt in range(min(3, cand.size)):
-                path = self._astar(int(cand[attempt]), goals, avoid_robots, kind == "frontier")
+                path = self._astar(int(cand[attempt]), goals, avoid_robots, kind == "frontier",
+                                   refused if attempt == 0 and kind == "planned" else None)
+                if path is False:
+                    if self._reachable(goals, avoid_robots):
+                        return None, True
+                    path = self._astar(int(cand[attempt]), goals, avoid_robots, kind == "frontier")
                 if path:
                     return (path, kind), True
             return None, False
         return None, True
 
-    def _astar(self, goal: int, goals: set[int], avoid_robots: bool, unknown_goal: bool) -> list[Cell] | None:
+    def _reachable(self, goals: set[int], avoid_robots: bool) -> bool:
+        """Is some PLANNED cell of ``goals`` known to be reachable over known free cells?  True when one
+        is next to the shared index's covered component of the robot's cell (``gridindex``), with no
+        cell it avoids in that component, no wall it felt between two of its cells or towards that
+        goal (then the component is connected for this robot too).  False: not known."""
+        data = self.data
+        cols = self.cols
+        s = self.p.cell[0] * cols + self.p.cell[1]
+        block = self._blocked(avoid_robots)
+        if data[s] != COVERED or s in block:
+            return False
+        comp = covered_components(self.grid)
+        find = comp.find
+        root = find(s)
+        n = len(data)
+        for x in block:
+            if 0 <= x < n and data[x] == COVERED and find(x) == root:
+                return False
+        edges = self.p.blocked_edges
+        if edges:
+            ei, ej = self.p.edge_arrays()
+            both = np.frombuffer(data, dtype=np.uint8)[ei] == COVERED
+            for i, j in zip(ei[both].tolist(), ej[both].tolist(), strict=True):
+                if data[j] == COVERED and find(i) == root:
+                    return False  # a wall felt inside the component
+        st = self.merged()
+        last = cols - 1
+        for x in sorted(goals):
+            if st[x] != PLANNED or x in block:
+                continue
+            c = x % cols
+            for z, ok in ((x - cols, x >= cols), (x + 1, c != last), (x + cols, x < n - cols), (x - 1, c != 0)):
+                if ok and data[z] == COVERED and find(z) == root and (z, x) not in edges:
+                    return True
+        return False
+
+    def _astar(self, goal: int, goals: set[int], avoid_robots: bool, unknown_goal: bool,
+               refused: tuple[int, float] | None = None) -> list[Cell] | None | bool:
         """A* over known free cells from the robot to ``goal`` (stopping early at any of ``goals``).
+        ``refused=(k, limit)``: False (given up) once every way to a goal still to be found has n
+        cells with n * k > limit (A* pops f = g + h in order, h consistent: a goal x not popped yet
+        has g(x) >= f - h(x), h(x) its Manhattan distance to ``goal``).
 
         Entries (f, g, cell) are unique, so the heap pops them in one order whatever the order of
         the pushes: the four neighbours are written out, the cells that may be entered are one byte
@@ -1655,12 +1725,21 @@ class _Ctx:
         sr, sc = divmod(s, cols)
         heap = [(abs(sr - gr) + abs(sc - gc)) << (2 * bits) | s]
         pop, push = heapq.heappop, heapq.heappush
+        f_cap = float("inf")  # a popped f above it (checked exactly then): give up
+        if refused is not None:
+            k, limit = refused
+            hmax = max(abs(x // cols - gr) + abs(x % cols - gc) for x in goals)
+            if k > 0 and limit < float("inf"):
+                f_cap = hmax + limit / k - 1
+        sh = 2 * bits
         while heap:
             e = pop(heap)
             i = e & mask
             gi = (e >> bits) & mask
             if i in goals and i != s:
                 return self._unwind(prev, i)
+            if (e >> sh) > f_cap and ((e >> sh) - hmax) * k > limit:
+                return False
             if gi > g[i]:
                 continue
             nj = gi + 1

@@ -186,16 +186,21 @@ def as_table(split):
     return sorted(zip(idx.tolist(), best_d.tolist(), owner.tolist(), dme.tolist(), strict=True))
 
 
-@pytest.mark.parametrize(("size", "robots", "seed"), [(60, 12, 0), (50, 8, 3), (45, 16, 5)])
-def test_planner_shortcuts_agree_with_the_searches(monkeypatch, size, robots, seed):
+@pytest.mark.parametrize(("size", "robots", "seed", "limit", "room"),
+                         [(60, 12, 0, None, 8), (50, 8, 3, None, 8), (45, 16, 5, None, 8), (60, 20, 3, 80, 10),
+                          (80, 24, 2, 200, 15)])
+def test_planner_shortcuts_agree_with_the_searches(monkeypatch, size, robots, seed, limit, room):
     """Office-like maps, many robots (robots wait for work, the shortcuts answer often): with
     ``_CHECK`` every shortcut's answer is checked against the search it skips (an AssertionError
-    otherwise), and the run is the same as without it."""
+    otherwise), and the run is the same as without it.  A small breadth-first budget (``limit``)
+    brings the far search in on these small maps (and A* giving up on trips the price refuses)."""
+    if limit is not None:
+        monkeypatch.setattr(planner_mod._Ctx, "SEARCH_LIMIT", limit)
     from misc_world.floorplan.mapgen import office_map
     from misc_world.floorplan.starts import resolve_starts
     from misc_world.launch.inprocess import RunConfig, run
 
-    plan = office_map(size, size, seed, room=8)
+    plan = office_map(size, size, seed, room=room)
     cfg = RunConfig(plan=plan, starts=resolve_starts(plan, robots, {}), map_name="o", max_ticks=20000)
     plain = run(cfg).report
     monkeypatch.setattr(planner_mod, "_CHECK", True)
