@@ -1846,7 +1846,7 @@ class _Ctx:
             return False
 
         for x in block:
-            if near(x):
+            if 0 <= x < n and near(x):  # (a flat index outside the grid never matches a cell)
                 return None
         for x, v in self.pending.items():
             if v != PLANNED and near(x):  # a PLANNED write keeps an UNKNOWN cell work
