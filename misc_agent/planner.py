@@ -85,6 +85,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from misc_agent.gridindex import covered_components, nearest, work_cells
 from misc_mapstore.protocol.cells import STEPS, Cell, robot_order, step
 from misc_mapstore.protocol.frozen import fast_init
 from misc_mapstore.protocol.lattice import COVERED, OBSTACLE, PLANNED, UNKNOWN, CellWrite, Grid
@@ -109,6 +110,8 @@ _SIDE_OFFSET = {"front": 0, "right": 1, "back": 2, "left": 3}
 _ORDER = (1, 0, 3, 2)
 # 8-neighbourhood ring, clockwise from north-west (for the local cut test)
 _RING = ((-1, -1), (-1, 0), (-1, 1), (0, 1), (1, 1), (1, 0), (1, -1), (0, -1))
+# True (tests): the searches run even where a shortcut from ``gridindex`` answered, and must agree with it
+_CHECK = False
 
 
 @fast_init
@@ -182,6 +185,7 @@ class Planner:
         self.blocked_edges: set[tuple[int, int]] = set()  # walls felt between two cells (flat indices)
         self._edges_from: dict[int, set[int]] | None = None  # the same by cell (edges_from)
         self._edges_n = 0
+        self._edge_arrays: tuple[np.ndarray, np.ndarray] | None = None  # the same as arrays (edge_arrays)
         # (cell, side): a cell this robot marked OBSTACLE by a bump although a covered neighbour ``side``
         # had never tried it (it was open then): it is tried from there before this robot ends
         self.suspects: list[tuple[Cell, Cell]] = []
@@ -208,6 +212,14 @@ class Planner:
                 ef.setdefault(i, set()).add(j)
             self._edges_from, self._edges_n = ef, len(self.blocked_edges)
         return ef
+
+    def edge_arrays(self) -> tuple[np.ndarray, np.ndarray]:
+        """``blocked_edges`` as two arrays (i, j) of flat indices, rebuilt when edges were added."""
+        ea = self._edge_arrays
+        if ea is None or len(ea[0]) != len(self.blocked_edges):
+            pairs = np.array(sorted(self.blocked_edges), dtype=np.int64).reshape(-1, 2)
+            ea = self._edge_arrays = (pairs[:, 0], pairs[:, 1])
+        return ea
 
     @property
     def gates(self) -> tuple[Cell, ...]:
@@ -498,13 +510,23 @@ class Planner:
                     self.phase = _STOPPED
                     return Action.STOP, None, False
                 rejoin = True  # where the paper would stop; counted as fallback moves
-        goal = ctx.nearest_work(self.yield_work, avoid_robots=self.waited > 0)
-        if goal is not None and self.trip_factor > 0 and ctx.active_pos:
+        priced = self.trip_factor > 0 and ctx.active_pos
+        if priced:
             # a trip that is long against the work left (planned and unknown cells, shared with the
             # robots at work) costs more moves than it saves time: leave that work to the robots
             # at work, and take it if they stop or fail
             left = ctx.work_left() if self.trip_price == "sight" else ctx.data.count(PLANNED) + ctx.data.count(UNKNOWN)
-            if len(goal[0]) * (len(ctx.active_pos) + 1) > self.trip_factor * left:
+            limit = self.trip_factor * left
+        if priced and ctx.own_work_bound(self.yield_work) * (len(ctx.active_pos) + 1) > limit:
+            goal = None  # any way to work of its own is that long: no search (the same answer)
+            if _CHECK:
+                found = ctx.nearest_work(self.yield_work, avoid_robots=self.waited > 0)
+                if found is not None and not len(found[0]) * (len(ctx.active_pos) + 1) > limit:
+                    raise AssertionError(f"own_work_bound too high: a trip of {len(found[0])} was found")
+        else:
+            goal = ctx.nearest_work(self.yield_work, avoid_robots=self.waited > 0,
+                                    refused=(len(ctx.active_pos) + 1, limit) if priced else None)
+            if goal is not None and priced and len(goal[0]) * (len(ctx.active_pos) + 1) > limit:
                 goal = None
         if goal is None and self.share_work and ctx.active_pos:
             goal = self._share(ctx)
@@ -542,34 +564,40 @@ class Planner:
         its trip there is shorter than half the share (the two then finish that share sooner than
         one alone) and no other waiting robot is nearer to that cell.  Pure and deterministic:
         the same map and announcements give the same choice."""
-        grid = ctx.grid
-        work = (grid.array == PLANNED) | ctx._frontier_mask()
-        flat = work.reshape(-1)
-        for i, v in ctx.pending.items():
-            flat[i] = v == PLANNED
-        for c in ctx.robot_cells | ctx.permanent | ctx.walls:
-            if ctx.in_bounds(c):
-                work[c] = False
-        idx = np.flatnonzero(flat)
-        if idx.size == 0:
-            return None
-        rr, cc = np.divmod(idx, self.cols)
-        if self.reserve_radius > 0 and ctx.goals:
-            keep = np.ones(idx.size, dtype=bool)
-            for gr, gc in ctx.goals:  # work another robot is travelling to
-                keep &= (np.abs(rr - gr) + np.abs(cc - gc)) > self.reserve_radius
-            idx, rr, cc = idx[keep], rr[keep], cc[keep]
+        if self.yield_by == "manhattan":
+            rivals = ctx.active_by_order()
+            split = self._share_split(ctx, rivals)
+            if split is None:
+                return None
+            idx, best_d, owner, dme = split
+        else:
+            grid = ctx.grid
+            work = (grid.array == PLANNED) | ctx._frontier_mask()
+            flat = work.reshape(-1)
+            for i, v in ctx.pending.items():
+                flat[i] = v == PLANNED
+            for c in ctx.robot_cells | ctx.permanent | ctx.walls:
+                if ctx.in_bounds(c):
+                    work[c] = False
+            idx = np.flatnonzero(flat)
             if idx.size == 0:
                 return None
-        r0, c0 = self.cell
-        dme = np.abs(rr - r0) + np.abs(cc - c0)
-        rivals = sorted(ctx.active_pos.items(), key=lambda kv: robot_order(kv[0]))
-        mine = robot_order(self.robot)
-        # the nearest robot owns a cell, ties to the lower id: participants in id order, strict '<'
-        people = sorted([(mine, -1, self.cell)] + [(robot_order(rid), n, pos) for n, (rid, pos) in enumerate(rivals)])
-        best_d = np.full(idx.size, 1 << 30)
-        owner = np.full(idx.size, -1)
-        if self.yield_by == "path":
+            rr, cc = np.divmod(idx, self.cols)
+            if self.reserve_radius > 0 and ctx.goals:
+                keep = np.ones(idx.size, dtype=bool)
+                for gr, gc in ctx.goals:  # work another robot is travelling to
+                    keep &= (np.abs(rr - gr) + np.abs(cc - gc)) > self.reserve_radius
+                idx, rr, cc = idx[keep], rr[keep], cc[keep]
+                if idx.size == 0:
+                    return None
+            r0, c0 = self.cell
+            dme = np.abs(rr - r0) + np.abs(cc - c0)
+            rivals = sorted(ctx.active_pos.items(), key=lambda kv: robot_order(kv[0]))
+            mine = robot_order(self.robot)
+            # (yield_by "path") the nearest robot owns a cell, ties to the lower id: participants in id order
+            people = sorted([(mine, -1, self.cell)] + [(robot_order(rid), n, pos) for n, (rid, pos) in enumerate(rivals)])
+            best_d = np.full(idx.size, 1 << 30)
+            owner = np.full(idx.size, -1)
             # the same split by shortest paths (ctx.path_owner), and our own way to each cell
             own, dist = ctx.path_owner(), ctx.path_dist()
             index = {o: n for o, n, _ in people}
@@ -581,12 +609,7 @@ class Planner:
                     owner[k] = index.get(o, -1)
                     best_d[k] = dist[i]
                 dme[k] = mine_d.get(i, far)
-        else:
-            for _, n, (pr, pc) in people:
-                d = np.abs(rr - pr) + np.abs(cc - pc)
-                take = d < best_d
-                owner[take] = n
-                best_d = np.where(take, d, best_d)
+        mine = robot_order(self.robot)
         counts = np.bincount(owner[owner >= 0], minlength=len(rivals))
         if counts.size == 0 or counts.max() == 0:
             return None
@@ -615,6 +638,55 @@ class Planner:
             if path and 2 * len(path) < share:
                 return path, "frontier" if unknown else "planned"
         return None
+
+    def _share_split(self, ctx: _Ctx, rivals: list[tuple[str, Cell]]):
+        """``_share``'s split of the work cells by Manhattan distance, from the shared work cells and
+        nearest robots of ``gridindex`` (the same cells and owners as the loop over the robots):
+        (work cells, distance to the owner, owner (-1: this robot, else the index in ``rivals``),
+        distance to this robot), or None when no work is left to share."""
+        if not rivals:
+            return None  # no share of another robot's
+        cols = self.cols
+        w = work_cells(ctx.grid)
+        # this robot's view of the work cells: its PLANNED writes in, its other writes, the robots,
+        # bodies and walls felt out
+        drop = {i for i, v in ctx.pending.items() if v != PLANNED}
+        for c in ctx.robot_cells | ctx.permanent | ctx.walls:
+            if ctx.in_bounds(c):
+                drop.add(c[0] * cols + c[1])
+        add = np.array([i for i, v in ctx.pending.items() if v == PLANNED and i not in drop], dtype=np.int64)
+        if add.size:
+            add = add[~np.isin(add, w.idx)]
+        base = ~np.isin(w.idx, np.fromiter(drop, dtype=np.int64, count=len(drop))) if drop else slice(None)
+        act = tuple(pos for _, pos in rivals)
+        rr, cc = w.rr[base], w.cc[base]
+        dist, who = (a[base] for a in w.nearest(act))
+        gd = None
+        if self.reserve_radius > 0 and ctx.goals:
+            goals = tuple(pos for _, pos in ctx.goals_by_order())
+            gd = w.nearest(goals)[0][base]
+        idx = w.idx[base]
+        if add.size:
+            ar, ac = np.divmod(add, cols)
+            ad, aw = nearest(ar, ac, act)
+            idx, rr, cc = np.concatenate((idx, add)), np.concatenate((rr, ar)), np.concatenate((cc, ac))
+            dist, who = np.concatenate((dist, ad)), np.concatenate((who, aw))
+            if gd is not None:
+                gd = np.concatenate((gd, nearest(ar, ac, goals)[0]))
+        if idx.size == 0:
+            return None
+        if gd is not None:  # work another robot is travelling to
+            keep = gd > self.reserve_radius
+            idx, rr, cc, dist, who = idx[keep], rr[keep], cc[keep], dist[keep], who[keep]
+            if idx.size == 0:
+                return None
+        r0, c0 = self.cell
+        dme = np.abs(rr - r0) + np.abs(cc - c0)
+        mine = robot_order(self.robot)
+        rank = sum(1 for rid, _ in rivals if robot_order(rid) < mine)  # robots before this one in order
+        # the nearest robot owns a cell, ties to the lower id (this robot wins a tie with those after it)
+        me_first = (dme < dist) | ((dme == dist) & (who >= rank))
+        return idx, np.minimum(dme, dist), np.where(me_first, -1, who), dme
 
     def _leftover_near(self, ctx: _Ctx) -> list[Cell] | None:
         """A PLANNED cell two steps away, behind a covered neighbour, that no ring will pass: all its
@@ -828,7 +900,8 @@ class Others(dict):
 class _Index:
     """Where the robots that did not fail are, go and claim, by cell (insertion order = ``others`` order)."""
 
-    __slots__ = ("occ", "maybe", "claims", "active", "goals", "starts", "failed_items")
+    __slots__ = ("occ", "maybe", "claims", "active", "goals", "starts", "failed_items", "_by_order",
+                 "_goals_by_order")
 
     def __init__(self, others: Others) -> None:
         failed = others.failed
@@ -870,6 +943,22 @@ class _Index:
         self.goals = goals
         self.starts = starts
         self.failed_items = failed_items
+        self._by_order: list[tuple[str, Cell]] | None = None
+        self._goals_by_order: list[tuple[str, Cell]] | None = None
+
+    def active_by_order(self) -> list[tuple[str, Cell]]:
+        """``active`` as (robot, cell) in robot order."""
+        bo = self._by_order
+        if bo is None:
+            bo = self._by_order = sorted(self.active.items(), key=lambda kv: robot_order(kv[0]))
+        return bo
+
+    def goals_by_order(self) -> list[tuple[str, Cell]]:
+        """``goals`` in robot order."""
+        go = self._goals_by_order
+        if go is None:
+            go = self._goals_by_order = sorted(self.goals, key=lambda kv: robot_order(kv[0]))
+        return go
 
 
 class _Ctx:
@@ -881,7 +970,8 @@ class _Ctx:
 
     __slots__ = ("p", "grid", "data", "cols", "rows", "pending", "writes", "walls", "fixed_walls", "_xrobot", "_xmaybe",
                  "permanent", "others", "unsure", "_work", "_ix", "_me", "_heading", "_rc", "_mc", "_claims",
-                 "_active", "_goals", "_starts", "_goal_of", "_merged", "_owner", "_owner_dist")
+                 "_active", "_goals", "_starts", "_goal_of", "_merged", "_owner", "_owner_dist", "_bound",
+                 "_bfs_depth")
 
     def __init__(self, p: Planner, grid: Grid, others: Mapping[str, Announce], failed) -> None:
         self.p = p
@@ -909,6 +999,8 @@ class _Ctx:
         self._heading = p.heading
         self._rc = self._mc = self._claims = self._active = self._goals = self._starts = self._goal_of = None
         self._owner = self._owner_dist = None
+        self._bound: tuple[bool, float] | None = None  # (yield_work, own_work_bound)
+        self._bfs_depth = 0  # the depth a breadth-first search reached when its budget ran out
         for rid, a in ix.failed_items:
             if rid == me:
                 continue
@@ -1042,6 +1134,35 @@ class _Ctx:
             me = self._me
             st = self._starts = {c for rid, c in self._ix.starts if rid != me}
         return st
+
+    def active_by_order(self) -> list[tuple[str, Cell]]:
+        """``active_pos`` as (robot, cell) in robot order."""
+        me = self._me
+        return [kv for kv in self._ix.active_by_order() if kv[0] != me]
+
+    def goals_by_order(self) -> list[tuple[str, Cell]]:
+        """``goal_of`` as (robot, cell) in robot order."""
+        me = self._me
+        return [kv for kv in self._ix.goals_by_order() if kv[0] != me]
+
+    def nearest_rival(self, near) -> tuple[np.ndarray, np.ndarray, int]:
+        """The rivals (``rivals``: robots at work and, with ``yield_goals``, their goals) nearest to
+        some cells: (Manhattan distance, the robot-order rank of the lowest-id rival at that
+        distance, this robot's rank).  ``near(points)`` gives (distance, first index) of the nearest
+        of ``points`` for those cells (``WorkCells.nearest`` or ``gridindex.nearest``); at least one
+        robot is at work."""
+        act = self.active_by_order()
+        gl = self.goals_by_order() if self.p.yield_goals else []
+        ids = sorted({rid for rid, _ in act} | {rid for rid, _ in gl} | {self._me}, key=robot_order)
+        rank = {rid: k for k, rid in enumerate(ids)}
+        d, w = near(tuple(pos for _, pos in act))
+        best = np.array([rank[rid] for rid, _ in act], dtype=np.int64)[w]
+        if gl:
+            dg, wg = near(tuple(pos for _, pos in gl))
+            bg = np.array([rank[rid] for rid, _ in gl], dtype=np.int64)[wg]
+            best = np.where(d < dg, best, np.where(dg < d, bg, np.minimum(best, bg)))
+            d = np.minimum(d, dg)
+        return d, best, rank[self._me]
 
     def in_bounds(self, n: Cell) -> bool:
         return 0 <= n[0] < self.rows and 0 <= n[1] < self.cols
@@ -1289,22 +1410,42 @@ class _Ctx:
     # a breadth-first search explores at most this many cells before the far search takes over
     SEARCH_LIMIT = 4000
 
-    def nearest_work(self, yield_work: bool, *, avoid_robots: bool = False) -> tuple[list[Cell], str] | None:
+    def nearest_work(self, yield_work: bool, *, avoid_robots: bool = False,
+                     refused: tuple[int, float] | None = None) -> tuple[list[Cell], str] | None:
         """The nearest PLANNED cell (or, when there is none, the nearest frontier) by a shortest path
         over known free cells.  Work nearer to another robot at work is left to it.
 
         Breadth-first up to ``SEARCH_LIMIT`` cells (exact); beyond that, whole-grid numpy passes pick
         the candidates by distance and A* finds the way (a large covered map is never walked cell by
-        cell in Python)."""
+        cell in Python).  ``refused=(k, limit)``: the caller refuses a way of n cells with
+        n * k > limit, so None may be returned instead of one (the far search is not made when the
+        breadth-first search proved every PLANNED cell of its own that far: the ways the far search
+        finds then end at one)."""
         if not self.work_exists():
             return None
+        quick = self.own_work_bound(yield_work) == float("inf")
+        if quick and not _CHECK:
+            return None
         found, exhausted = self._bfs_work(yield_work, avoid_robots, self.SEARCH_LIMIT)
-        if found is not None or exhausted:
-            return found
-        far, certain = self._far_work(yield_work, avoid_robots)
-        if far is not None or certain:
-            return far
-        found, _ = self._bfs_work(yield_work, avoid_robots, None)  # A* found no way: search it all
+        if found is None and not exhausted:
+            if refused is not None and (self._bfs_depth + 1) * refused[0] > refused[1] and \
+                    self.p.yield_by == "manhattan" and self._candidates("planned", yield_work).size:
+                if not _CHECK:
+                    return None
+                far = self.nearest_work(yield_work, avoid_robots=avoid_robots)
+                if far is not None and not len(far[0]) * refused[0] > refused[1]:
+                    raise AssertionError(f"far search skipped, yet it finds a way of {len(far[0])}")
+                return None
+            found, certain = self._far_work(yield_work, avoid_robots,
+                                            refused if self.p.yield_by == "manhattan" else None)
+            if refused is not None and found is None and certain and _CHECK:
+                far = self.nearest_work(yield_work, avoid_robots=avoid_robots)
+                if far is not None and not len(far[0]) * refused[0] > refused[1]:
+                    raise AssertionError(f"A* gave up, yet the far search finds a way of {len(far[0])}")
+            if found is None and not certain:
+                found, _ = self._bfs_work(yield_work, avoid_robots, None)  # A* found no way: search it all
+        if quick and found is not None:
+            raise AssertionError(f"own_work_bound said none, yet work was found: {found}")
         return found
 
     def _bfs_work(self, yield_work: bool, avoid_robots: bool, limit: int | None):
@@ -1331,10 +1472,13 @@ class _Ctx:
         popleft = q.popleft
         frontier_goal = None
         budget = limit if limit is not None else -1
+        i = s
         while q:
             if budget == 0:
                 if frontier_goal is not None:
                     break
+                # every cell nearer than the last one taken was taken: all work of its own is farther
+                self._bfs_depth = len(self._unwind(prev, i))
                 return None, False
             budget -= 1
             i = popleft()
@@ -1368,8 +1512,98 @@ class _Ctx:
             return (self._unwind(prev, frontier_goal), "frontier"), True
         return None, True
 
+    def own_work_bound(self, yield_work: bool) -> float:
+        """A lower bound on the length of any way ``nearest_work(yield_work)`` can return this tick:
+        the Manhattan distance to the nearest work cell that may be this robot's (``inf``: none
+        may be, ``nearest_work`` returns None).  Those cells are the map's work cells (``gridindex``,
+        shared by the robots of a tick: PLANNED cells and frontiers), this tick's own PLANNED writes
+        and the unknown cells next to the robot's own cell; with ``yield_work`` (Manhattan) the
+        cells nearer to a rival than to this robot go (the searches' yield rule leaves more out:
+        ties to a lower id, cells near a goal, cells of robots)."""
+        bound = self._bound
+        if bound is not None and bound[0] == yield_work:
+            return bound[1]
+        slack = self.p.yield_slack
+        sets = []
+        if yield_work and self.p.yield_by == "manhattan" and self.active_pos and slack > 0:
+            # the rivals (``rivals``): the robots at work and, with ``yield_goals``, their goals
+            sets.append(tuple(pos for _, pos in self.active_by_order()))
+            if self.p.yield_goals and self.goals:
+                sets.append(tuple(pos for _, pos in self.goals_by_order()))
+        w = work_cells(self.grid)
+        r0, c0 = self.p.cell
+        rows, cols = self.rows, self.cols
+        extra = [i for i, v in self.pending.items() if v == PLANNED]
+        st = self.merged()
+        for dr, dc in STEPS:
+            r, c = r0 + dr, c0 + dc
+            if 0 <= r < rows and 0 <= c < cols and st[r * cols + c] == UNKNOWN:
+                extra.append(r * cols + c)
+        er, ec = np.divmod(np.array(extra, dtype=np.int64), cols)
+        out = float("inf")
+        for rr, cc, near in ((w.rr, w.cc, w.nearest), (er, ec, None)):
+            if not rr.size:
+                continue
+            dme = np.abs(rr - r0) + np.abs(cc - c0)
+            if sets:
+                dist = None
+                for pts in sets:
+                    d = near(pts)[0] if near is not None else nearest(rr, cc, pts)[0]
+                    dist = d if dist is None else np.minimum(dist, d)
+                dme = dme[dist * slack >= dme]
+            if dme.size:
+                out = min(out, float(dme.min()))
+        self._bound = (yield_work, out)
+        return out
+
     def _candidates(self, kind: str, yield_work: bool) -> np.ndarray:
-        """Flat indices of PLANNED cells (or frontier cells) no other robot is nearer to, nearest first."""
+        """Flat indices of PLANNED cells (or frontier cells) no other robot is nearer to, nearest first.
+
+        From the shared work cells of ``gridindex`` (and the nearest rival of each, memoised per
+        tick), with this tick's writes, the robots, bodies and felt cells applied: the same cells as
+        the whole-grid masks and the pass per rival of ``_candidates_loop``, in the same order."""
+        slack = self.p.yield_slack
+        if not slack > 0:
+            return self._candidates_loop(kind, yield_work)
+        cols, pending = self.cols, self.pending
+        w = work_cells(self.grid)
+        planned = kind == "planned"
+        pos = np.flatnonzero(w.planned if planned else ~w.planned)  # positions in w's arrays
+        drop = {i for i, v in pending.items() if v != PLANNED} if planned else set(pending)
+        for c in self.robot_cells | self.permanent | self.felt_robots():
+            if self.in_bounds(c):
+                drop.add(c[0] * cols + c[1])
+        if drop and pos.size:
+            pos = pos[~np.isin(w.idx[pos], np.fromiter(drop, dtype=np.int64, count=len(drop)))]
+        # PLANNED writes of this tick (on UNKNOWN cells: never among the grid's PLANNED cells)
+        add = np.array([i for i, v in pending.items() if v == PLANNED and i not in drop] if planned else [],
+                       dtype=np.int64)
+        idx = np.concatenate((w.idx[pos], add))
+        if idx.size == 0:
+            return idx
+        rr, cc = np.concatenate((w.rr[pos], add // cols)), np.concatenate((w.cc[pos], add % cols))
+        r0, c0 = self.p.cell
+        dme = np.abs(rr - r0) + np.abs(cc - c0)
+        if yield_work and self.active_pos:
+            ar, ac = add // cols, add % cols
+
+            def near(points):
+                d, k = w.nearest(points)
+                if not add.size:
+                    return d[pos], k[pos]
+                da, ka = nearest(ar, ac, points)
+                return np.concatenate((d[pos], da)), np.concatenate((k[pos], ka))
+
+            dr, best, mine = self.nearest_rival(near)
+            dr = dr * slack
+            keep = ~((dr < dme) | ((dr == dme) & (best < mine)))
+            if self.p.reserve_radius > 0 and self.goals:
+                keep &= near(tuple(g for _, g in self.goals_by_order()))[0] > self.p.reserve_radius
+            idx, dme = idx[keep], dme[keep]
+        return idx[np.lexsort((idx, dme))]
+
+    def _candidates_loop(self, kind: str, yield_work: bool) -> np.ndarray:
+        """``_candidates`` by whole-grid masks and a pass per rival (for a ``yield_slack`` not above 0)."""
         mask = (self.grid.array == PLANNED) if kind == "planned" else self._frontier_mask()
         if self.pending:
             flat_mask = mask.reshape(-1)
@@ -1397,56 +1631,145 @@ class _Ctx:
             idx, dme = idx[keep], dme[keep]
         return idx[np.argsort(dme, kind="stable")]
 
-    def _far_work(self, yield_work: bool, avoid_robots: bool):
-        """(goal, certain): ``certain`` is False when candidates exist but A* found no way to them."""
+    def _far_work(self, yield_work: bool, avoid_robots: bool, refused: tuple[int, float] | None = None):
+        """(goal, certain): ``certain`` is False when candidates exist but A* found no way to them.
+        ``refused`` (``nearest_work``): (None, True) when the way the first A* would find is refused
+        (it gave up, and a goal is known to be reachable: it would find one)."""
         for kind in ("planned", "frontier"):
             cand = self._candidates(kind, yield_work)
             if cand.size == 0:
                 continue
             goals = {int(i) for i in cand[:64]}
             for attempt in range(min(3, cand.size)):
-                path = self._astar(int(cand[attempt]), goals, avoid_robots, kind == "frontier")
+                path = self._astar(int(cand[attempt]), goals, avoid_robots, kind == "frontier",
+                                   refused if attempt == 0 and kind == "planned" else None)
+                if path is False:
+                    if self._reachable(goals, avoid_robots):
+                        return None, True
+                    path = self._astar(int(cand[attempt]), goals, avoid_robots, kind == "frontier")
                 if path:
                     return (path, kind), True
             return None, False
         return None, True
 
-    def _astar(self, goal: int, goals: set[int], avoid_robots: bool, unknown_goal: bool) -> list[Cell] | None:
-        """A* over known free cells from the robot to ``goal`` (stopping early at any of ``goals``)."""
-        import heapq
+    def _reachable(self, goals: set[int], avoid_robots: bool) -> bool:
+        """Is some PLANNED cell of ``goals`` known to be reachable over known free cells?  True when one
+        is next to the shared index's covered component of the robot's cell (``gridindex``), with no
+        cell it avoids in that component, no wall it felt between two of its cells or towards that
+        goal (then the component is connected for this robot too).  False: not known."""
+        data = self.data
+        cols = self.cols
+        s = self.p.cell[0] * cols + self.p.cell[1]
+        block = self._blocked(avoid_robots)
+        if data[s] != COVERED or s in block:
+            return False
+        comp = covered_components(self.grid)
+        find = comp.find
+        root = find(s)
+        n = len(data)
+        for x in block:
+            if 0 <= x < n and data[x] == COVERED and find(x) == root:
+                return False
+        edges = self.p.blocked_edges
+        if edges:
+            ei, ej = self.p.edge_arrays()
+            both = np.frombuffer(data, dtype=np.uint8)[ei] == COVERED
+            for i, j in zip(ei[both].tolist(), ej[both].tolist(), strict=True):
+                if data[j] == COVERED and find(i) == root:
+                    return False  # a wall felt inside the component
+        st = self.merged()
+        last = cols - 1
+        for x in sorted(goals):
+            if st[x] != PLANNED or x in block:
+                continue
+            c = x % cols
+            for z, ok in ((x - cols, x >= cols), (x + 1, c != last), (x + cols, x < n - cols), (x - 1, c != 0)):
+                if ok and data[z] == COVERED and find(z) == root and (z, x) not in edges:
+                    return True
+        return False
 
+    def _astar(self, goal: int, goals: set[int], avoid_robots: bool, unknown_goal: bool,
+               refused: tuple[int, float] | None = None) -> list[Cell] | None | bool:
+        """A* over known free cells from the robot to ``goal`` (stopping early at any of ``goals``).
+        ``refused=(k, limit)``: False (given up) once every way to a goal still to be found has n
+        cells with n * k > limit (A* pops f = g + h in order, h consistent: a goal x not popped yet
+        has g(x) >= f - h(x), h(x) its Manhattan distance to ``goal``).
+
+        Entries (f, g, cell) are unique, so the heap pops them in one order whatever the order of
+        the pushes: the four neighbours are written out, the cells that may be entered are one byte
+        string (known free, or an UNKNOWN goal; not blocked) and g is a list."""
         cols, rows = self.cols, self.rows
         s = self.p.cell[0] * cols + self.p.cell[1]
         gr, gc = divmod(goal, cols)
         block = self._blocked(avoid_robots)
         edges = self.p.edges_from()  # i -> the cells j with a wall felt between i and j
         st = self.merged()
-        south, last = rows * cols - cols, cols - 1  # i < south: not on the last row
+        n = rows * cols
+        free = st.translate(_FREE)  # 1: COVERED or PLANNED
+        if block or unknown_goal:
+            free = bytearray(free)
+            if unknown_goal:
+                for j in goals:
+                    if st[j] == UNKNOWN:
+                        free[j] = 1
+            for j in block:
+                if 0 <= j < n:
+                    free[j] = 0
+        south, last = n - cols, cols - 1  # i < south: not on the last row
+        # a heap entry (f, g, i) as one int ((f * B + g) * B + i): the same order, cheaper to compare
+        bits = n.bit_length() + 1
+        mask = (1 << bits) - 1
         prev = {s: -1}
-        g = {s: 0}
+        g = [1 << 60] * n
+        g[s] = 0
         sr, sc = divmod(s, cols)
-        heap = [(abs(sr - gr) + abs(sc - gc), 0, s)]
-        pop, push, gget = heapq.heappop, heapq.heappush, g.get
+        heap = [(abs(sr - gr) + abs(sc - gc)) << (2 * bits) | s]
+        pop, push = heapq.heappop, heapq.heappush
+        f_cap = float("inf")  # a popped f above it (checked exactly then): give up
+        if refused is not None:
+            k, limit = refused
+            hmax = max(abs(x // cols - gr) + abs(x % cols - gc) for x in goals)
+            if k > 0 and limit < float("inf"):
+                f_cap = hmax + limit / k - 1
+        sh = 2 * bits
         while heap:
-            _, gi, i = pop(heap)
+            e = pop(heap)
+            i = e & mask
+            gi = (e >> bits) & mask
             if i in goals and i != s:
                 return self._unwind(prev, i)
-            if gi > gget(i, gi):
+            if (e >> sh) > f_cap and ((e >> sh) - hmax) * k > limit:
+                return False
+            if gi > g[i]:
                 continue
-            c = i % cols
+            nj = gi + 1
             ei = edges.get(i) if edges else None
-            for j, ok in ((i - cols, i >= cols), (i + 1, c != last), (i + cols, i < south), (i - 1, c != 0)):
-                if not ok or j in block or (ei is not None and j in ei):
-                    continue
-                v = st[j]
-                if not (v in (COVERED, PLANNED) or unknown_goal and v == UNKNOWN and j in goals):
-                    continue
-                nj = gi + 1
-                if nj < gget(j, 1 << 60):
+            ir, ic = divmod(i, cols)
+            dr, dc = ir - gr, ic - gc
+            if i >= cols:
+                j = i - cols
+                if free[j] and nj < g[j] and (ei is None or j not in ei):
                     g[j] = nj
                     prev[j] = i
-                    jr, jc = divmod(j, cols)
-                    push(heap, (nj + abs(jr - gr) + abs(jc - gc), nj, j))
+                    push(heap, ((nj + abs(dr - 1) + abs(dc)) << bits | nj) << bits | j)
+            if ic != last:
+                j = i + 1
+                if free[j] and nj < g[j] and (ei is None or j not in ei):
+                    g[j] = nj
+                    prev[j] = i
+                    push(heap, ((nj + abs(dr) + abs(dc + 1)) << bits | nj) << bits | j)
+            if i < south:
+                j = i + cols
+                if free[j] and nj < g[j] and (ei is None or j not in ei):
+                    g[j] = nj
+                    prev[j] = i
+                    push(heap, ((nj + abs(dr + 1) + abs(dc)) << bits | nj) << bits | j)
+            if ic:
+                j = i - 1
+                if free[j] and nj < g[j] and (ei is None or j not in ei):
+                    g[j] = nj
+                    prev[j] = i
+                    push(heap, ((nj + abs(dr) + abs(dc - 1)) << bits | nj) << bits | j)
         return None
 
     def any_work_left(self) -> bool:
@@ -1457,6 +1780,9 @@ class _Ctx:
         cols, rows = self.cols, self.rows
         s = p.cell[0] * cols + p.cell[1]
         block = self._blocked(False)
+        quick = self._work_reached(s, block)
+        if quick is not None and not _CHECK:
+            return quick
         edges = self.p.edges_from()  # i -> the cells j with a wall felt between i and j
         st = self.merged()
         south, last = rows * cols - cols, cols - 1  # i < south: not on the last row
@@ -1484,27 +1810,62 @@ class _Ctx:
                     continue
                 add(j)
                 v = st[j]
-                if v == PLANNED:
+                if v in (PLANNED, UNKNOWN):  # (UNKNOWN: next to a covered or planned cell, a frontier)
+                    if quick is False:
+                        raise AssertionError("_work_reached said no work, the search found some")
                     return True
-                if v == UNKNOWN:
-                    return True  # next to a covered or planned cell: a frontier
                 if v == COVERED:
                     jr, jc = divmod(j, cols)
                     push(heap, (abs(jr - tr) + abs(jc - tc), j))
+        if quick:
+            raise AssertionError("_work_reached said work, the search found none")
         return False
+
+    def _work_reached(self, s: int, block: set[int]) -> bool | None:
+        """``any_work_left`` from the shared index of covered components (``gridindex``), when nothing
+        of this robot's own touches the component of its cell: a body or cell it avoids (``block``),
+        a wall it felt between two cells the search could cross, a cell this tick's writes raised.
+        The search explores exactly that component then, and finds work iff work borders it.  None:
+        something does touch it (the search decides)."""
+        data = self.data
+        if data[s] != COVERED or s in block:
+            return None
+        comp = covered_components(self.grid)
+        find = comp.find
+        root = find(s)
+        cols, n = self.cols, len(data)
+        last = cols - 1
+
+        def near(x: int) -> bool:  # in the component, or next to it
+            if data[x] == COVERED and find(x) == root:
+                return True
+            c = x % cols
+            for j, ok in ((x - cols, x >= cols), (x + 1, c != last), (x + cols, x < n - cols), (x - 1, c != 0)):
+                if ok and data[j] == COVERED and find(j) == root:
+                    return True
+            return False
+
+        for x in block:
+            if 0 <= x < n and near(x):  # (a flat index outside the grid never matches a cell)
+                return None
+        for x, v in self.pending.items():
+            if v != PLANNED and near(x):  # a PLANNED write keeps an UNKNOWN cell work
+                return None
+        if self.p.blocked_edges:
+            ei, ej = self.p.edge_arrays()
+            st = np.frombuffer(self.merged(), dtype=np.uint8)
+            for k in np.flatnonzero(st[ej] != OBSTACLE).tolist():
+                i = int(ei[k])
+                if data[i] == COVERED and find(i) == root:
+                    return None
+        return comp.count[root] > 0
 
     def work_left(self) -> float:
         """The work cells in sight: PLANNED cells and the UNKNOWN cells next to a known free one (an
         unknown cell deep inside a wall or outside the floor is no work; the whole-grid count of
-        UNKNOWN cells counted those and priced late trips as worth it)."""
-        a = self.grid.array
-        known_free = (a == COVERED) | (a == PLANNED)
-        near = np.zeros_like(known_free)
-        near[1:, :] |= known_free[:-1, :]
-        near[:-1, :] |= known_free[1:, :]
-        near[:, 1:] |= known_free[:, :-1]
-        near[:, :-1] |= known_free[:, 1:]
-        return float(np.count_nonzero(a == PLANNED) + np.count_nonzero((a == UNKNOWN) & near))
+        UNKNOWN cells counted those and priced late trips as worth it).  Of the grid alone: memoised
+        with its work cells (``gridindex.WorkCells.in_sight``)."""
+        return work_cells(self.grid).in_sight()
 
     def work_exists(self) -> bool:
         """Is there any PLANNED cell or frontier in the whole map?  (Whole-grid numpy passes, far
@@ -1530,6 +1891,10 @@ class _Ctx:
         near[:, 1:] |= cov[:, :-1]
         near[:, :-1] |= cov[:, 1:]
         return (a == UNKNOWN) & near
+
+
+# known free states (COVERED, PLANNED) -> 1, the others -> 0 (bytes.translate)
+_FREE = bytes(1 if v in (COVERED, PLANNED) else 0 for v in range(256))
 
 
 def _someone_nearer(cell: Cell, here: Cell, rivals: list[tuple[str, Cell]], me: str, slack: float = 1.0) -> bool:
