@@ -28,6 +28,17 @@ REBUILD_SHARE = 1 / 30
 REBUILD_MIN = 1000
 
 
+def frontier_mask(a: np.ndarray) -> np.ndarray:
+    """UNKNOWN cells 4-adjacent to a COVERED one, over the whole grid ``a`` (a new array)."""
+    cov = a == COVERED
+    near = np.zeros_like(cov)
+    near[1:, :] |= cov[:-1, :]
+    near[:-1, :] |= cov[1:, :]
+    near[:, 1:] |= cov[:, :-1]
+    near[:, :-1] |= cov[:, 1:]
+    return (a == UNKNOWN) & near
+
+
 class CoveredComponents:
     """Components of COVERED cells of a rows x cols grid, with the work pairs of each component."""
 
@@ -224,13 +235,7 @@ class WorkCells:
         self.rows, self.cols = grid.rows, grid.cols
         self.state = bytes(grid.data)
         a = grid.array
-        cov = a == COVERED
-        near = np.zeros_like(cov)
-        near[1:, :] |= cov[:-1, :]
-        near[:-1, :] |= cov[1:, :]
-        near[:, 1:] |= cov[:, :-1]
-        near[:, :-1] |= cov[:, 1:]
-        self.idx = np.flatnonzero((a == PLANNED) | ((a == UNKNOWN) & near))
+        self.idx = np.flatnonzero((a == PLANNED) | frontier_mask(a))
         self.rr, self.cc = np.divmod(self.idx, self.cols)
         self.planned = a.reshape(-1)[self.idx] == PLANNED  # the others are frontiers
         self._near: dict[tuple, tuple[np.ndarray, np.ndarray]] = {}

@@ -85,7 +85,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from misc_agent.gridindex import covered_components, nearest, work_cells
+from misc_agent.gridindex import covered_components, frontier_mask, nearest, work_cells
 from misc_mapstore.protocol.cells import STEPS, Cell, robot_order, step
 from misc_mapstore.protocol.frozen import fast_init
 from misc_mapstore.protocol.lattice import COVERED, OBSTACLE, PLANNED, UNKNOWN, CellWrite, Grid
@@ -1883,14 +1883,7 @@ class _Ctx:
 
     def _frontier_mask(self) -> np.ndarray:
         """UNKNOWN cells 4-adjacent to a COVERED one, over the whole grid (a new array)."""
-        a = self.grid.array
-        cov = a == COVERED
-        near = np.zeros_like(cov)
-        near[1:, :] |= cov[:-1, :]
-        near[:-1, :] |= cov[1:, :]
-        near[:, 1:] |= cov[:, :-1]
-        near[:, :-1] |= cov[:, 1:]
-        return (a == UNKNOWN) & near
+        return frontier_mask(self.grid.array)
 
 
 # known free states (COVERED, PLANNED) -> 1, the others -> 0 (bytes.translate)
