@@ -29,6 +29,7 @@ import sys
 import time
 from pathlib import Path
 
+import forkcli
 import numpy as np
 import pytest
 import zenoh
@@ -72,10 +73,19 @@ def wait_until(pred, timeout: float, interval: float = 0.05, what: str = "condit
         time.sleep(interval)
 
 
+class ModuleCmd(list):
+    """A ``python -c`` command line running ``module.func()`` (what :func:`module_cmd` makes): ``Procs.start``
+    forks it from a preloaded forkserver instead (see forkcli); as a list it runs anywhere a command does."""
+
+    def __init__(self, module: str, func: str, args: list[str]) -> None:
+        code = f"import sys; from {module} import {func} as _m; sys.exit(_m())"
+        super().__init__([sys.executable, "-c", code, *args])
+        self.module, self.func, self.argv = module, func, args
+
+
 def module_cmd(module: str, *args: str, func: str = "main") -> list[str]:
     """A command running ``module.func()`` with ``args`` as its argv, in this interpreter."""
-    code = f"import sys; from {module} import {func} as _m; sys.exit(_m())"
-    return [sys.executable, "-c", code, *map(str, args)]
+    return ModuleCmd(module, func, [str(a) for a in args])
 
 
 class Procs:
@@ -86,9 +96,19 @@ class Procs:
         self.started: list[tuple[str, subprocess.Popen]] = []
 
     def start(self, name: str, cmd: list[str], **kw) -> subprocess.Popen:
+        """Start ``cmd``, its output to ``<name>.log``.  A :func:`module_cmd` is forked from the preloaded
+        forkserver (forkcli: the same program, argv, environment and working directory, in a few ms instead
+        of a second of CPU for a fresh interpreter); ``fresh=True`` (or MISC_TEST_FRESH=1 in the environment, for
+        every test) runs it as a new interpreter instead."""
         env = dict(os.environ)
         env.setdefault("PYTHONUNBUFFERED", "1")
         env.update(kw.pop("env", {}))
+        fresh = kw.pop("fresh", False) or os.environ.get("MISC_TEST_FRESH") == "1"
+        if isinstance(cmd, ModuleCmd) and not fresh and set(kw) <= {"cwd"}:
+            p = forkcli.start_module(cmd.module, cmd.func, cmd.argv, str(self.log_dir / f"{name}.log"), env,
+                                     str(kw.pop("cwd", ROOT)), list(cmd))
+            self.started.append((name, p))
+            return p
         with open(self.log_dir / f"{name}.log", "ab") as log:
             p = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
                                  cwd=kw.pop("cwd", ROOT), env=env, start_new_session=True, **kw)
@@ -210,8 +230,12 @@ class System:
         if self.data_dir is not None:
             args += ["--data-dir", str(self.data_dir)]
         self.store_n += 1
-        self.store = self.procs.start(f"store{self.store_n}", module_cmd("misc_world.launch.mapstore", *args))
-        wait_until(lambda: port_open(self.port), 20, what="the store's router")
+        name = f"store{self.store_n}"
+        self.store = self.procs.start(name, module_cmd("misc_world.launch.mapstore", *args))
+        # "ready": its queryables are declared (its router listens a little before, while it checks that the
+        # run has no other store)
+        wait_until(lambda: port_open(self.port) and "misc-mapstore: ready" in self.procs.log(name), 20,
+                   what="the store's router and queryables")
         return self.store
 
     def connect(self) -> None:

@@ -24,7 +24,6 @@ from __future__ import annotations
 
 import contextlib
 import json
-import multiprocessing as mp
 import os
 import random
 import signal
@@ -55,21 +54,7 @@ MAP = """\
 DEADLINE = 1.0
 
 
-_CTX = None
-
-
-def ctx():
-    global _CTX
-    if _CTX is None:
-        c = mp.get_context("forkserver")
-        lazy = ["misc_world.node.main", "misc_world.floorplan", "misc_world.engines.grid", "misc_mapstore.replica",
-                "misc_world.launch.mapstore"]
-        # each forked child re-runs the parent's __main__ (multiprocessing's main fix-up): under pytest that is
-        # the pytest script, whose import of _pytest.config cost 0.5-0.9 s of CPU per process; preloaded here
-        # it is found in sys.modules (a child starts in 0.02 s)
-        c.set_forkserver_preload(["_pytest.config", "forkcli", *forkcli.programs(), *lazy])
-        _CTX = c
-    return _CTX
+ctx = forkcli.context  # the forkserver that preloaded the programs (shared with conftest.Procs)
 
 
 @dataclass

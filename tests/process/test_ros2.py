@@ -318,7 +318,8 @@ def test_run_on_rmw_zenoh_keys_and_in_the_worlds_mcap(procs, tmp_path, port):
     mcap = tmp_path / "world.mcap"
     report_path = tmp_path / "report.json"
     procs.start("store", module_cmd("misc_world.launch.mapstore", "--listen", ep, "--run", run, "--map", map_spec))
-    wait_until(lambda: port_open(port), 20, what="the store's router")
+    wait_until(lambda: port_open(port) and "misc-mapstore: ready" in procs.log("store"), 20,
+               what="the store's router and queryables")
     session = zenoh.open(session_config("client", connect=[ep]))
     col = Collector(session)
     try:
