@@ -21,6 +21,7 @@ from misc_mapstore.lifeline import stop_on_signals
 from misc_mapstore.protocol.cells import Cell, robot_order
 from misc_mapstore.protocol.lattice import Grid
 from misc_mapstore.protocol.messages import Announce, Progress
+from misc_mapstore.viz.options import has_viewer_options
 from misc_world.core.metrics import RunRecorder, never_reached, progress_text
 from misc_world.core.spec import Add, Kill, RunSpec
 from misc_world.core.world import RobotAction, WorldCore, run_tick
@@ -259,9 +260,11 @@ def run_from_args(args, spec: RunSpec) -> int:
         plan=plan, starts=dict(spec.starts), map_name=spec.map_name, policy=args.policy, seed=args.seed,
         kills=spec.kills, adds=spec.adds, max_ticks=args.max_ticks,
     )
-    from misc_world.viz.run import hold_viewer, logger_from_args
+    logger = None  # unless --viewer/--connect-viewer/--serve-viewer/--rrd: then rerun is imported (about 1.5 s)
+    if has_viewer_options(args):
+        from misc_world.viz.run import logger_from_args
 
-    logger = logger_from_args(args, plan, args.map)  # None unless --viewer/--connect-viewer/--serve-viewer/--rrd
+        logger = logger_from_args(args, plan, args.map)
     every = getattr(args, "progress_every", 5.0)
     progress = None if args.quiet or every <= 0 else _ProgressLines(len(cfg.starts), every)
     hooks = [h for h in (logger, progress) if h is not None]
@@ -275,6 +278,8 @@ def run_from_args(args, spec: RunSpec) -> int:
     try:
         res = run(cfg, on_tick=on_tick if hooks else None, stop=stop)
         if logger is not None:
+            from misc_world.viz.run import hold_viewer
+
             logger.finish(res)
             hold_viewer(logger)
     finally:

@@ -310,6 +310,22 @@ def test_sim_report_byte_for_byte_deterministic(tmp_path):
     assert texts[0] == texts[1]
 
 
+def test_an_in_process_run_without_a_viewer_option_does_not_import_rerun(tmp_path):
+    """rerun's import is about 1.5 s of CPU (more where nothing is compiled to .pyc): a grid-engine run with
+    no --viewer/--connect-viewer/--serve-viewer/--rrd does without it (it imported it for every run)."""
+    code = ("import sys; from misc_world.launch.sim import main; rc = main(sys.argv[1:]); "
+            "print('rerun loaded:', 'rerun' in sys.modules); sys.exit(rc)")
+    args = ["--engine", "grid", "--map", "tee1", "--robots", "2", "--quiet"]
+    p = subprocess.run([sys.executable, "-c", code, *args], cwd=ROOT, capture_output=True, text=True, timeout=120)
+    assert p.returncode == 0, p.stderr
+    assert "rerun loaded: False" in p.stdout, p.stdout
+    rrd = tmp_path / "run.rrd"
+    p = subprocess.run([sys.executable, "-c", code, *args, "--rrd", str(rrd)], cwd=ROOT, capture_output=True,
+                       text=True, timeout=120)
+    assert p.returncode == 0, p.stderr
+    assert "rerun loaded: True" in p.stdout and rrd.stat().st_size > 0, p.stdout
+
+
 def test_sim_incomplete_exit_1(tmp_path):
     out = tmp_path / "r.json"
     p = _sim(["--map", "paper", "--robots", "3", "--max-ticks", "5", "--report", str(out)], tmp_path)
