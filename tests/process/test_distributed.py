@@ -248,8 +248,10 @@ def test_sigstop_agent_is_noticed(system, procs):
 
 
 def test_ctl_status_kill_add(system, procs, tmp_path):
-    # the realtime clock (25 ms a tick) leaves time for commands typed while the run goes on
-    s = system(PILLARS, robots=2, world_args=("--clock", "realtime", "--rtf", "10"))
+    # the realtime clock (100 ms a tick, about 20 s for the run) leaves time for commands typed while the run
+    # goes on, and for the added agent's interpreter to start: at 50 ms a tick, robots 1 and 2 once finished
+    # the map before robot 5 joined (a machine at load 12)
+    s = system(PILLARS, robots=2, world_args=("--clock", "realtime", "--rtf", "5"))
     s.start_store()
     s.connect()
     s.start_world()
