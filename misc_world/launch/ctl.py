@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import queue
 import subprocess
 import sys
@@ -125,9 +126,7 @@ def watch(session: zenoh.Session, keyexpr: str, count: int, seconds: float) -> i
                 key, payload, enc = inbox.get(timeout=0.1)
             except queue.Empty:
                 continue
-            try:
-                print(watch_line(key, payload, enc), flush=True)
-            except BrokenPipeError:
+            if not emit(watch_line(key, payload, enc)):
                 break
             n += 1
     finally:
@@ -206,8 +205,21 @@ def main(argv: list[str] | None = None) -> int:
     if args.command == "add" and ans.get("ok") and not args.no_agent:
         proc = start_agent(args, tuple(ans["cell"]))
         ans["agent_pid"] = proc.pid
-    print(json.dumps(ans, indent=1))
+    emit(json.dumps(ans, indent=1))  # misc-ctl status | head -3: no BrokenPipeError traceback
     return 0 if ans.get("ok") else 1
+
+
+def emit(line: str) -> bool:
+    """Print one line (flushed); False when nobody reads stdout any more (a closed pipe, ``| head``):
+    stdout then goes to /dev/null, so neither this print nor the flush at exit raises."""
+    try:
+        print(line, flush=True)
+        return True
+    except BrokenPipeError:
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+        os.close(devnull)
+        return False
 
 
 if __name__ == "__main__":

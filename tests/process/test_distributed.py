@@ -257,6 +257,14 @@ def test_ctl_status_kill_add(system, procs, tmp_path):
     assert p.wait(timeout=30) == 0, procs.log("ctl-status")
     st = json.loads(procs.log("ctl-status"))
     assert st["ok"] and not st["started"] and st["live"] == []
+    # misc-ctl status | head -1: its stdout's reader gone before it prints (a BrokenPipeError traceback, 1)
+    rfd, wfd = os.pipe()
+    p = subprocess.Popen(module_cmd("misc_world.launch.ctl", "--connect", s.ep, "--run", s.run, "status"),
+                         stdout=wfd, stderr=subprocess.PIPE)
+    os.close(wfd)
+    os.close(rfd)
+    _, err = p.communicate(timeout=30)
+    assert p.returncode == 0 and b"Traceback" not in err and b"BrokenPipe" not in err, err.decode()
     assert s.ctl("kill", "9")["ok"] is False
     assert s.ctl("add", "5", (0, 0))["ok"] is False  # a wall
     s.start_agent("1")
