@@ -25,7 +25,7 @@
 Exit status: 0 when the planner ends (done/stopped), the run ends, or on SIGINT/SIGTERM; 3 when the
 world refuses the body or never answers, or the world went away (its token gone 10 s, or nothing from
 it for ``--idle-timeout``); 4 when the world failed this
-robot (killed, missed the deadline, not let back in); 2 on bad arguments.  Every Zenoh entity and the
+robot (killed, missed the deadline, not let back in); 2 on bad arguments (a --listen port in use too).  Every Zenoh entity and the
 session are closed on the way out.
 """
 
@@ -64,6 +64,7 @@ from misc_mapstore.protocol.messages import (
 from misc_mapstore.viz.options import AgentChanges, add_viewer_args, has_viewer_options
 from misc_mapstore.zenoh_cfg import (
     ROBOT_LEASE_MS,
+    ListenError,
     add_zenoh_args,
     config_from_args,
     default_connect,
@@ -621,6 +622,9 @@ def main(argv: list[str] | None = None) -> int:
     try:  # the router may not be up yet
         session = open_retry(conf, args.spawn_timeout, stop=stop.is_set, waiting=waiting_for_router(
             "misc-agent", args.connect, args.spawn_timeout, "--spawn-timeout"))
+    except ListenError as e:  # its --listen port is taken: no use waiting
+        print(f"misc-agent: {e}", file=sys.stderr)
+        return EXIT_BAD_ARGS
     except RuntimeError as e:
         print(f"misc-agent: {e}", file=sys.stderr)
         return EXIT_NO_WORLD

@@ -13,6 +13,7 @@ from __future__ import annotations
 import argparse
 import contextlib
 import json
+import re
 import sys
 import time
 from collections.abc import Callable, Mapping, Sequence
@@ -189,16 +190,27 @@ def config_from_args(
     )
 
 
+class ListenError(RuntimeError):
+    """A session could not listen on one of its endpoints (the port is in use, the address is not this
+    machine's): bad input, not a router that is not up yet."""
+
+
+LISTEN_FAILED = re.compile(r"create a new \w+ listener", re.IGNORECASE)  # zenoh's text for a failed bind
+
+
 def open_retry(conf: zenoh.Config, timeout: float, stop: Callable[[], bool] | None = None,
                waiting: Callable[[], None] | None = None) -> zenoh.Session:
     """``zenoh.open(conf)``, retried every 0.2 s while the router is not up yet; RuntimeError after
-    ``timeout`` seconds (or as soon as ``stop()`` says so).  ``waiting()`` is called once, when the
+    ``timeout`` seconds (or as soon as ``stop()`` says so); ListenError at once where a listen endpoint
+    cannot be bound (another process has the port).  ``waiting()`` is called once, when the
     first attempt has failed (to say what the program waits for)."""
     end = time.monotonic() + timeout
     while True:
         try:
             return zenoh.open(conf)
         except Exception as e:  # noqa: BLE001 - zenoh raises ZError
+            if LISTEN_FAILED.search(str(e)):  # a --listen port in use: waiting will not free it
+                raise ListenError(f"cannot open zenoh session: {zenoh_reason(e)}") from None
             if time.monotonic() > end or (stop is not None and stop()):
                 raise RuntimeError(f"cannot open zenoh session: {zenoh_reason(e)}") from None
             if waiting is not None:

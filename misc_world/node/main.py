@@ -16,7 +16,13 @@ from misc_mapstore.protocol import codec as wire
 from misc_mapstore.protocol.cells import robot_order
 from misc_mapstore.protocol.keys import Keys
 from misc_mapstore.viz.options import has_viewer_options
-from misc_mapstore.zenoh_cfg import config_from_args, default_connect, open_retry, waiting_for_router
+from misc_mapstore.zenoh_cfg import (
+    ListenError,
+    config_from_args,
+    default_connect,
+    open_retry,
+    waiting_for_router,
+)
 from misc_world.core.metrics import RunRecorder
 from misc_world.core.world import WorldCore
 from misc_world.floorplan.plan import FloorPlan
@@ -89,6 +95,9 @@ def run_main(args: argparse.Namespace) -> int:
     try:
         session = open_retry(conf, args.connect_timeout, waiting=waiting_for_router(
             "misc-world", args.connect, args.connect_timeout, "--connect-timeout"))
+    except ListenError as e:  # its --listen port is taken: one line at once, bad input
+        print(f"misc-world: {e}", file=sys.stderr)
+        return 2
     except RuntimeError as e:  # nothing to connect to: one line, no traceback (as misc-agent)
         print(f"misc-world: {e}", file=sys.stderr)
         return 1

@@ -135,3 +135,22 @@ def test_default_connect_only_when_no_endpoint_is_given():
         a = ns(**given)
         default_connect(a)
         assert a.connect == given.get("connect", []), given
+
+
+def test_a_listen_port_in_use_fails_at_once():
+    # before: misc-world run / misc-agent --listen on a port another process holds said "no router at
+    # (peers) yet; trying for up to 20 s", retried a bind that could not succeed for the whole
+    # --connect-timeout / --spawn-timeout, then gave up with status 1 / 3
+    import socket
+
+    from misc_mapstore.zenoh_cfg import ListenError, open_retry
+
+    port = free_port()
+    waited = []
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", port))
+        s.listen()
+        with pytest.raises(ListenError, match="Address already in use"):
+            open_retry(session_config("peer", listen=[f"tcp/127.0.0.1:{port}"]), 120.0,
+                       waiting=lambda: waited.append(1))
+    assert waited == []
