@@ -26,11 +26,14 @@ class MapError(Exception):
 
 
 def read_map_text(path: str | Path, kind: str) -> str:
-    """A map file's text, or one MapError line (unreadable, or not UTF-8 text: ``kind`` names what
-    was expected, e.g. "JSON")."""
+    """A map file's text without a leading byte-order mark, or one MapError line (unreadable, or not
+    UTF-8 text: ``kind`` names what was expected, e.g. "JSON")."""
     try:
-        return Path(path).read_text(encoding="utf-8")
+        text = Path(path).read_text(encoding="utf-8")
     except UnicodeDecodeError:
         raise MapError(str(path), f"not a text {kind} file") from None
     except OSError as exc:
         raise MapError(str(path), f"cannot read map file: {exc.strerror or exc}") from None
+    # a UTF-8 byte-order mark some editors write (Notepad): the ASCII parser skips it, and so do the
+    # YAML and JSON ones ('not a key: value line', 'Unexpected UTF-8 BOM' before)
+    return text[1:] if text.startswith("\ufeff") else text

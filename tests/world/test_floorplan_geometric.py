@@ -125,3 +125,12 @@ def test_bad_json_file(tmp_path):
     with pytest.raises(MapError, match="bad JSON") as info:
         load(str(path))
     assert str(info.value).startswith(f"{path}:1:")
+
+
+def test_json_with_a_byte_order_mark(tmp_path):
+    # before: "m.json:1:1: bad JSON: Unexpected UTF-8 BOM (decode using utf-8-sig)" (ASCII maps took it)
+    text = (MAPS / "thin_wall.json").read_text()
+    (tmp_path / "m.json").write_bytes("\ufeff".encode() + text.encode())
+    plain = load(str(MAPS / "thin_wall.json"))
+    plan = load(str(tmp_path / "m.json"))
+    assert plan.blocked.tolist() == plain.blocked.tolist() and plan.edge_blocked == plain.edge_blocked

@@ -192,3 +192,10 @@ def test_yaml_found_relative_to_its_own_directory(tmp_path, monkeypatch):
         shutil.copy(MAPS / f, tmp_path / f)
     monkeypatch.chdir("/")
     assert load(str(tmp_path / "tiny.yaml")).blocked.tolist() == EXPECTED
+
+
+def test_yaml_with_a_byte_order_mark(tmp_path):
+    # Notepad's UTF-8 BOM: "m.yaml:1: not a 'key: value' line: '\ufeffimage: tiny.pgm'" before (ASCII maps took it)
+    shutil.copy(MAPS / "tiny.pgm", tmp_path / "tiny.pgm")
+    (tmp_path / "m.yaml").write_bytes(b"\xef\xbb\xbf" + (MAPS / "tiny.yaml").read_bytes())
+    assert load(str(tmp_path / "m.yaml")).blocked.tolist() == EXPECTED
