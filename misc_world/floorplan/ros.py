@@ -2,10 +2,13 @@
 
 The YAML is read by hand (simple ``key: value`` lines, ``origin`` a ``[x, y, yaw]`` list); the keys
 ``image``, ``resolution``, ``origin``, ``negate``, ``occupied_thresh`` and ``free_thresh`` are required,
-``mode`` is accepted and ignored (trinary interpretation).  A pixel of value ``v`` (0..255) has
+``mode`` is optional.  A pixel of value ``v`` (0..255) has
 occupancy ``p = (255 - v) / 255`` (``v / 255`` with ``negate: 1``): occupied if ``p > occupied_thresh``,
 free if ``p < free_thresh``, otherwise unknown, and unknown counts as blocked.  Colour images are
-averaged over their colour channels (alpha ignored), 16-bit images scaled to 0..255.
+averaged over their colour channels, 16-bit images scaled to 0..255.  ``mode: trinary`` (the default)
+ignores alpha; ``mode: scale`` makes a pixel that is not opaque unknown, as Nav2's map_server does;
+``mode: raw`` (pixel values are occupancy percentages, read differently by ROS 1's and Nav2's
+map_server) is refused, as is any other mode.
 
 Cells are square blocks of ``round(robot_diameter / resolution)`` pixels aligned with the image's
 top-left corner, so the cell size is that many pixels times the resolution (metres).  A cell is free
@@ -26,6 +29,7 @@ from misc_world.floorplan.plan import FloorPlan, cell_size_for
 DEFAULT_ROBOT_DIAMETER = 0.18  # metres: cells of 0.2 m
 REQUIRED_KEYS = ("image", "resolution", "origin", "negate", "occupied_thresh", "free_thresh")
 OPTIONAL_KEYS = ("mode",)
+MODES = ("trinary", "scale")
 
 
 def parse_yaml(text: str, source: str) -> dict[str, tuple[str, int]]:
@@ -104,6 +108,15 @@ def _meta(yaml_text: str, source: str) -> dict[str, object]:
         negate = True
     else:
         raise MapError(source, f"negate must be 0 or 1, got {neg_value!r}", row=neg_line)
+    mode = "trinary"
+    if "mode" in raw:
+        mode_value, mode_line = raw["mode"]
+        mode = _unquote(mode_value).strip().lower()
+        if mode == "raw":
+            raise MapError(source, "mode raw (pixel values as occupancy percentages) is not supported: use "
+                           "trinary or scale, or convert the image", row=mode_line)
+        if mode not in MODES:
+            raise MapError(source, f"mode must be trinary or scale, got {mode_value!r}", row=mode_line)
     origin_value, origin_line = raw["origin"]
     m = re.fullmatch(r"\[(.*)\]", origin_value)
     parts = [p.strip() for p in m.group(1).split(",")] if m else []
@@ -114,7 +127,7 @@ def _meta(yaml_text: str, source: str) -> dict[str, object]:
     if len(origin) not in (2, 3):
         raise MapError(source, f"origin must be a list [x, y, yaw], got {origin_value!r}", row=origin_line)
     return {"image": image, "resolution": resolution, "occupied_thresh": occ, "free_thresh": free,
-            "negate": negate, "origin": origin}
+            "negate": negate, "origin": origin, "mode": mode}
 
 
 def _pgm_tokens(data: bytes, source: str, count: int) -> tuple[list[bytes], int]:
@@ -176,14 +189,15 @@ def read_pgm(data: bytes, source: str) -> np.ndarray:
     return pixels.astype(np.uint8)
 
 
-def read_image(path: Path, source: str) -> np.ndarray:
-    """Decode a map image (PGM by hand, anything else via Pillow) into a uint8 grey array."""
+def read_image(path: Path, source: str) -> tuple[np.ndarray, np.ndarray | None]:
+    """Decode a map image (PGM by hand, anything else via Pillow) into a uint8 grey array and, where the
+    image has transparency, a bool array True where a pixel is opaque (None: every pixel is)."""
     try:
         data = path.read_bytes()
     except OSError as exc:
         raise MapError(source, f"cannot read image {str(path)!r}: {exc.strerror or exc}") from None
     if data[:2] in (b"P5", b"P2"):
-        return read_pgm(data, str(path))
+        return read_pgm(data, str(path)), None
     import io
 
     from PIL import Image, UnidentifiedImageError
@@ -194,12 +208,17 @@ def read_image(path: Path, source: str) -> np.ndarray:
             if img.mode in ("I;16", "I;16B", "I;16L", "I"):
                 arr = np.asarray(img, dtype=np.float64)
                 top = 65535.0 if img.mode.startswith("I;16") else max(float(arr.max(initial=0)), 1.0)
-                return np.rint(arr * 255.0 / top).clip(0, 255).astype(np.uint8)
-            if img.mode in ("L", "1"):
-                return np.asarray(img.convert("L"), dtype=np.uint8)
+                return np.rint(arr * 255.0 / top).clip(0, 255).astype(np.uint8), None
+            opaque = None
+            if img.mode in ("RGBA", "LA", "PA", "La", "RGBa") or "transparency" in img.info:
+                opaque = np.asarray(img.convert("RGBA"), dtype=np.uint8)[:, :, 3] == 255
+            if img.mode in ("L", "1", "LA", "La"):
+                return np.asarray(img.convert("L"), dtype=np.uint8), opaque
             rgb = np.asarray(img.convert("RGB"), dtype=np.float64)
-            return np.rint(rgb.mean(axis=2)).astype(np.uint8)
-    except (UnidentifiedImageError, OSError, ValueError, SyntaxError) as exc:
+            return np.rint(rgb.mean(axis=2)).astype(np.uint8), opaque
+    except UnidentifiedImageError:
+        raise MapError(str(path), "not a readable image (not a PGM, PNG or other format Pillow knows)") from None
+    except (OSError, ValueError, SyntaxError) as exc:
         raise MapError(str(path), f"not a readable image ({exc.__class__.__name__}: {exc})") from None
 
 
@@ -236,12 +255,14 @@ def load_ros(path: str | Path, robot_diameter: float | None = None) -> FloorPlan
         image_path = Path(path).parent / image_path
     if not image_path.is_file():
         raise MapError(source, f"image {str(image_path)!r} not found")
-    pixels = read_image(image_path, source)
+    pixels, opaque = read_image(image_path, source)
     if pixels.shape[0] < block or pixels.shape[1] < block:
         raise MapError(str(image_path), f"image {pixels.shape[1]} x {pixels.shape[0]} px is smaller than "
                        f"one cell of {block} x {block} px")
     free_px = occupancy_free(pixels, bool(meta["negate"]), float(meta["occupied_thresh"]),  # type: ignore[arg-type]
                              float(meta["free_thresh"]))  # type: ignore[arg-type]
+    if meta["mode"] == "scale" and opaque is not None:
+        free_px &= opaque  # scale: a pixel that is not opaque is unknown (Nav2's map_server)
     blocked = resample(free_px, block)
     if blocked.all():
         raise MapError(source, "map has no free cell at this robot diameter")

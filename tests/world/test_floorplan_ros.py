@@ -115,6 +115,10 @@ def _missing_key(key: str) -> str:
         (YAML.format(image="m.pgm", negate=0) + "just words\n", "key: value", 7),
         (YAML.format(image="m.pgm", negate=0) + "colour: red\n", "unknown key 'colour'", 7),
         (YAML.format(image="m.pgm", negate=0) + "negate: 1\n", "duplicate key", 7),
+        # before: any mode was taken and read as trinary (raw's pixel values are occupancy percentages:
+        # a raw map's free 0s became walls, its 100s free floor)
+        (YAML.format(image="m.pgm", negate=0) + "mode: raw\n", "mode raw .* not supported", 7),
+        (YAML.format(image="m.pgm", negate=0) + "mode: trinarie\n", "mode must be trinary or scale", 7),
     ],
 )
 def test_bad_yaml(tmp_path, yaml_text, words, line):
@@ -199,3 +203,17 @@ def test_yaml_with_a_byte_order_mark(tmp_path):
     shutil.copy(MAPS / "tiny.pgm", tmp_path / "tiny.pgm")
     (tmp_path / "m.yaml").write_bytes(b"\xef\xbb\xbf" + (MAPS / "tiny.yaml").read_bytes())
     assert load(str(tmp_path / "m.yaml")).blocked.tolist() == EXPECTED
+
+
+def test_mode_scale_makes_transparent_pixels_unknown(tmp_path):
+    # Nav2's map_server, scale mode: a pixel that is not opaque is unknown (blocked here); trinary ignores
+    # alpha.  Before: alpha was dropped in every mode, so transparent white pixels were free floor
+    rgba = np.full((4, 8, 4), 254, np.uint8)
+    rgba[:, :, 3] = 255
+    rgba[:, 4:, 3] = 0  # the right cell transparent, its colour white
+    Image.fromarray(rgba, "RGBA").save(tmp_path / "a.png")
+    path = tmp_path / "m.yaml"
+    for mode, expected in (("", [[False, False]]), ("mode: trinary\n", [[False, False]]),
+                           ("mode: scale\n", [[False, True]]), ("mode: 'Scale'\n", [[False, True]])):
+        path.write_text(YAML.format(image="a.png", negate=0) + mode)
+        assert load(str(path)).blocked.tolist() == expected, mode
