@@ -1,6 +1,7 @@
 """ROS ``map_server`` occupancy maps: a ``.yaml`` naming a ``.pgm`` (P5 or P2) or ``.png`` image.
 
-The YAML is read by hand (simple ``key: value`` lines, ``origin`` a ``[x, y, yaw]`` list); the keys
+The YAML is read by hand (simple ``key: value`` lines, ``origin`` a ``[x, y, yaw]`` list or a block list
+of ``- x`` lines, as Python's yaml.dump writes it); the keys
 ``image``, ``resolution``, ``origin``, ``negate``, ``occupied_thresh`` and ``free_thresh`` are required,
 ``mode`` is optional.  A pixel of value ``v`` (0..255) has
 occupancy ``p = (255 - v) / 255`` (``v / 255`` with ``negate: 1``): occupied if ``p > occupied_thresh``,
@@ -35,9 +36,15 @@ MODES = ("trinary", "scale")
 def parse_yaml(text: str, source: str) -> dict[str, tuple[str, int]]:
     """Parse map_server's flat YAML into ``key -> (raw value, 1-based line)``."""
     out: dict[str, tuple[str, int]] = {}
+    items: list[str] | None = None  # a block list under the last key ("origin:" then "- x" lines)
+    last = ""
     for lineno, line in enumerate(text.splitlines(), start=1):
         stripped = _strip_comment(line).strip()
         if not stripped or stripped == "---":
+            continue
+        if stripped.startswith("-") and items is not None and (len(stripped) == 1 or stripped[1].isspace()):
+            items.append(stripped[1:].strip())
+            out[last] = ("[" + ", ".join(items) + "]", out[last][1])
             continue
         key, sep, value = stripped.partition(":")
         key = key.strip()
@@ -46,6 +53,7 @@ def parse_yaml(text: str, source: str) -> dict[str, tuple[str, int]]:
         if key in out:
             raise MapError(source, f"duplicate key {key!r}", row=lineno)
         out[key] = (value.strip(), lineno)
+        items, last = ([] if not value.strip() else None), key
     return out
 
 

@@ -81,6 +81,17 @@ def test_yaml_parser_comments_quotes_and_lines():
     assert meta["resolution"] == ("0.05", 4)
 
 
+def test_yaml_origin_as_a_block_list(tmp_path):
+    # yaml.dump's default style; before: "m.yaml:4: not a 'key: value' line: '- -0.4'"
+    meta = parse_yaml("image: a.pgm\norigin:\n- -0.4\n  - -0.3  # y\n-\t0.0\nnegate: 0\n", "y")
+    assert meta["origin"] == ("[-0.4, -0.3, 0.0]", 2) and meta["negate"] == ("0", 6)
+    block = YAML.format(image="m.pgm", negate=0).replace("origin: [-0.4, -0.3, 0.0]", "origin:\n- -0.4\n- -0.3\n- 0.0")
+    path = write_map(tmp_path, np.full((4, 4), 254), yaml_text=block)
+    assert load(str(path)).blocked.tolist() == [[False]]
+    with pytest.raises(MapError, match="not a 'key: value' line"):
+        parse_yaml("image: a.pgm\n- 1\n", "y")  # a list item under a key that has a value
+
+
 def test_image_path_with_spaces_and_quotes(tmp_path):
     px = np.full((4, 4), 254, np.uint8)
     write_map(tmp_path, px, image="my map.pgm")
