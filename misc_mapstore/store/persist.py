@@ -49,6 +49,7 @@ REC_MAGIC = b"\xd3MR\x02"
 HEADER = struct.Struct(">4sII")  # magic, length, crc32(length bytes + payload)
 HEADER_V1 = struct.Struct(">II")  # format 1: length, crc32(payload)
 MAX_RECORD = 64 * 1024 * 1024
+ERROR_EVERY_S = 5.0  # a log that keeps failing (a full disk) says so at most this often
 
 
 def record(payload: bytes) -> bytes:
@@ -342,6 +343,7 @@ class DeltaLog:
         self.fsyncs = 0
         self.compactions = 0
         self.errors = 0
+        self._error_said = 0.0
         self._file = self._open_log()
         self._size = self._file.tell()
         self._since_compact = logged  # records already in the log (replayed at start)
@@ -417,8 +419,7 @@ class DeltaLog:
             self._file.flush()
             os.fsync(self._file.fileno())
         except OSError as e:
-            self.errors += 1
-            print(f"misc-mapstore: cannot write the delta log {self.path}: {e}", file=sys.stderr, flush=True)
+            self._write_failed(e)
             with self._cond:  # not durable; drop them (their writers push them again on re-sync)
                 self._durable += len(batch)
                 self._cond.notify_all()
@@ -430,6 +431,17 @@ class DeltaLog:
         with self._cond:
             self._durable += len(batch)
             self._cond.notify_all()
+
+    def _write_failed(self, e: OSError, when: str = "") -> None:
+        """Count a failed write of the log and say so: the first time, then at most once every
+        ``ERROR_EVERY_S`` seconds with the count (a full disk fails every batch: a line each before)."""
+        self.errors += 1
+        now = time.monotonic()
+        if self.errors > 1 and now - self._error_said < ERROR_EVERY_S and not when:
+            return
+        more = f" ({self.errors} failed writes so far)" if self.errors > 1 else ""
+        print(f"misc-mapstore: cannot write the delta log {self.path}{when}: {e}{more}", file=sys.stderr, flush=True)
+        self._error_said = now
 
     def _compact(self) -> None:
         snap, keep = self.compact_source()
@@ -456,4 +468,7 @@ class DeltaLog:
             self._cond.notify_all()
         self._thread.join(timeout)
         if not self._thread.is_alive():
-            self._file.close()
+            try:
+                self._file.close()  # flushes what a full disk left in its buffer
+            except OSError as e:  # an OSError traceback out of misc-mapstore's exit before
+                self._write_failed(e, " at close")

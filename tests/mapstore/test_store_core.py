@@ -123,6 +123,38 @@ def test_periodic_compaction(tmp_path):
     st.close()
 
 
+FULL_DISK = """
+import resource, signal, sys
+from misc_mapstore.protocol import codec as wire
+from misc_mapstore.protocol.lattice import Delta
+from misc_mapstore.store.service import MapStore
+signal.signal(signal.SIGXFSZ, signal.SIG_IGN)  # a write past the limit fails with EFBIG, as on a full disk
+st = MapStore(20, 20, sys.argv[1], fsync_interval=0, compact_interval=3600)
+resource.setrlimit(resource.RLIMIT_FSIZE, (200, resource.getrlimit(resource.RLIMIT_FSIZE)[1]))
+for i in range(1, 31):
+    st.receive("a", wire.encode(Delta("a", i, tuple((i % 20, c, 1) for c in range(20)))))
+    st.wait_durable(5)
+st.close()
+print("closed", st.stats.received)
+"""
+
+
+def test_a_full_disk_is_said_in_a_few_lines_and_close_does_not_raise(tmp_path):
+    # a full data directory (here: RLIMIT_FSIZE, which fails writes as ENOSPC does): the store goes on
+    # without acknowledging, says so once (then at most every 5 s), and exits cleanly.  Before: one
+    # line per failed batch (164 in a 10 s paper run) and an OSError traceback out of close() at exit
+    import subprocess
+    import sys
+
+    p = subprocess.run([sys.executable, "-c", FULL_DISK, str(tmp_path / "data")], capture_output=True,
+                       text=True, timeout=120)
+    assert p.returncode == 0 and p.stdout.strip() == "closed 30", p.stdout + p.stderr
+    assert "Traceback" not in p.stderr, p.stderr
+    lines = p.stderr.strip().splitlines()
+    assert 1 <= len(lines) <= 4, p.stderr
+    assert all("cannot write the delta log" in line or "compaction failed" in line for line in lines), p.stderr
+
+
 def test_cli_errors_exit_2(tmp_path, capsys):
     from misc_mapstore.store.service import main
 
