@@ -102,6 +102,14 @@ class Control:
                 return {"ok": False, "reason": "the run is over"}
             if rid in core.slots:
                 return {"ok": False, "reason": f"robot {rid} already joined this run"}
+            if rid in self.add_at:
+                return {"ok": False, "reason": f"robot {rid} is already scheduled to be added at tick {self.add_at[rid][0]}"}
+            if rid in self.reserved:  # a second misc-ctl add started a second agent, which exited 2
+                held = self.reserved[rid]
+                start = f" --start {held[0]},{held[1]}" if held is not None else ""
+                return {"ok": False, "reason": f"robot {rid} is already added (cell {list(held) if held else None}) "
+                        f"and its agent has not asked for its body yet; start it with misc-agent --robot {rid}"
+                        f"{start}, or add another id"}
             if ctl.cell is not None:
                 cell = tuple(ctl.cell)
                 if not self.plan.is_free(cell):

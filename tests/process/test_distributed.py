@@ -285,6 +285,9 @@ def test_ctl_status_kill_add(system, procs, tmp_path):
         assert s.ctl("kill", "2")["ok"]  # fails at once, as a crash would
         assert "2" in s.ctl("status")["failed"]
         assert s.ctl("add", "6")["ok"]  # reserved, and no agent ever asks for robot 6's body
+        # added again before its agent asked: was ok (misc-ctl then started a second agent, which exited 2)
+        again = s.ctl("add", "6")
+        assert again["ok"] is False and "already added" in again["reason"], again
         rep = s.wait_report(120)
         assert rep["complete"]
         assert rep["robots"]["2"]["status"] == "failed" and rep["robots"]["5"]["moves"] > 0
