@@ -50,6 +50,7 @@ class Control:
         # ctl add with ?at=T: robot -> (T, hold seconds, cell or None), in the order they were scheduled
         self.add_at: dict[str, tuple[int, float, Cell | None]] = {}
         self.scheduled_adds: set[str] = set()  # every robot scheduled with ?at=T that has not joined
+        self.refused_adds: dict[str, str] = {}  # scheduled adds refused at their tick: robot -> why
 
     def on_ctl(self, query) -> None:
         try:
@@ -168,6 +169,16 @@ class Control:
                 # each add due now gets its cell before its agent asks, whatever order the agents ask in
                 if cell is None:
                     cell = self._pick_add_cell(rid)
+                elif cell in self.occupied_cells(rid):
+                    # a body there, or an add due before it took the cell: refused now, as in-process.
+                    # Before: both adds reserved it, each agent was refused for the other's reservation
+                    # and neither robot joined (add-never-joined twice)
+                    why = f"cell {list(cell)} blocked or occupied"
+                    self.scheduled_adds.discard(rid)
+                    self.refused_adds[rid] = why
+                    self.core.recorder.event(t, "add-refused", rid, reason=why)
+                    log.info("robot %s not added at tick %d: %s", rid, t, why)
+                    continue
                 if cell is not None:
                     self.reserved[rid] = cell
                 if self.opts.clock == "lockstep":

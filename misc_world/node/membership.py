@@ -203,6 +203,8 @@ class Membership:
                               f"(status {slot.status}){why}", tick=core.tick, **base)
         if self.finished:
             return SpawnReply(rid, False, None, 0, reason="the run is over", tick=core.tick, **base)
+        if rid in self.refused_adds:  # not later, once the cell is free: the run is the in-process one
+            return SpawnReply(rid, False, None, 0, reason=self.refused_adds[rid], tick=core.tick, **base)
         cell = tuple(start) if start is not None else None
         if cell is not None:
             holder = next((r for r, c in self.reserved.items() if c == cell and r != rid), None)

@@ -166,14 +166,18 @@ def test_kills_and_adds_at_tick_0_once_all_failed_and_past_the_end(procs, tmp_pa
     # took the refused agent's exit for a crash at start-up and ended the run, status 1, no report)
     body = tuple(grid_report(str(m), 3, kills=kills, adds=adds)["robots"]["1"]["path"][-1])
     adds.append(Add("7", 12, body))
+    # and robots 8 and 9 added at tick 12 on one free cell: 8 joins there, 9 is refused (before: both
+    # reserved it, each agent was refused for the other's reservation, and neither joined)
+    adds += [Add("8", 12, (6, 5)), Add("9", 12, (6, 5))]
     args = [a for k in kills for a in ("--kill", f"{k.robot}@{k.tick}")] + \
            [a for x in adds for a in ("--add", f"{x.robot}@{x.tick}" + (f"={x.cell[0]},{x.cell[1]}" if x.cell else ""))]
     rc, rep = sim(procs, tmp_path, "--map", str(m), "--robots", "3", "--world-engine", "grid", "--run", "tick0",
                   *args, timeout=90)
     assert rc == 0, procs.log("sim")[-3000:]
-    assert sorted(rep["robots"]) == ["1", "2", "3", "4", "5"] and rep["complete"]  # 6 and 7 never in
+    assert sorted(rep["robots"]) == ["1", "2", "3", "4", "5", "8"] and rep["complete"]  # 6, 7 and 9 never in
     assert {"tick": 0, "event": "kill", "robot": "2"} in rep["events"]
-    assert [(e["robot"], e["tick"]) for e in rep["events"] if e["event"] == "add"] == [("4", 0), ("5", 12)]
+    assert sorted((e["robot"], e["tick"]) for e in rep["events"] if e["event"] == "add") == [
+        ("4", 0), ("5", 12), ("8", 12)]
     assert rep["robots"]["5"]["moves"] > 0
     grid = grid_report(str(m), 3, kills=kills, adds=adds)
     same_run(rep, grid)
@@ -183,7 +187,8 @@ def test_kills_and_adds_at_tick_0_once_all_failed_and_past_the_end(procs, tmp_pa
     assert f"robot 6 never joined: scheduled for tick 100000; the run ended at tick {rep['ticks']}" in procs.log("sim")
     refused = [e for e in rep["events"] if e["event"] == "add-refused"]
     assert refused == [e for e in grid["events"] if e["event"] == "add-refused"] == [
-        {"tick": 12, "event": "add-refused", "robot": "7", "reason": f"cell {list(body)} blocked or occupied"}]
+        {"tick": 12, "event": "add-refused", "robot": "7", "reason": f"cell {list(body)} blocked or occupied"},
+        {"tick": 12, "event": "add-refused", "robot": "9", "reason": "cell [6, 5] blocked or occupied"}]
     assert f"robot 7 was not added: cell {list(body)} blocked or occupied" in procs.log("sim")
     assert not processes_with("--run tick0")
 
