@@ -222,7 +222,14 @@ def run_distributed(args, spec: RunSpec) -> int:
     hp = _port_of(endpoint)
     own_logs = args.log_dir is None
     log_dir = Path(args.log_dir or tempfile.mkdtemp(prefix="misc-sim-"))
-    log_dir.mkdir(parents=True, exist_ok=True)
+    try:
+        log_dir.mkdir(parents=True, exist_ok=True)
+        probe = log_dir / f".misc-sim-{os.getpid()}"
+        probe.touch()
+        probe.unlink()
+    except OSError as e:  # a FileNotFoundError traceback (status 1) before, or a failure at the first child
+        print(f"misc-sim: cannot write --log-dir {log_dir}: {e.strerror or e}", file=sys.stderr)
+        return 2
     procs = Processes(log_dir)
     stop = threading.Event()
     old = stop_on_signals(stop)

@@ -77,3 +77,15 @@ def test_misc_mapstore_bad_diameter():
     line = one_line_status_2([str(BIN / "misc-mapstore"), "--map", "gates", "--robot-diameter", "inf",
                               "--listen", "tcp/127.0.0.1:9"])
     assert "--robot-diameter" in line
+
+
+def test_misc_sim_log_dir_that_cannot_be_made(tmp_path, capsys):
+    # before: misc-sim --log-dir /proc/x (or under a file) died in a FileNotFoundError / NotADirectoryError
+    # traceback, status 1 (misc-sim's main in this process: it returns before any child starts)
+    from misc_world.launch.sim import main
+
+    (tmp_path / "file").write_text("")
+    assert main(["--map", "gates", "--log-dir", str(tmp_path / "file" / "logs"), "--report",
+                 str(tmp_path / "r.json")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("misc-sim: cannot write --log-dir"), err
