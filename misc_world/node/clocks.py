@@ -6,7 +6,8 @@
   (matched by tick number), re-sends the observation to a robot that is late (every ``RESEND_S``,
   lost-message safety) and fails a robot still silent after ``--deadline`` seconds (its first tick gets
   ``FIRST_TICK_GRACE_S`` more: its replica syncs first).  While the world's own router link is down the
-  clock stops and nobody is blamed.  An ``add`` with ``?hold=S`` stops the clock until that robot joins.
+  clock stops and nobody is blamed; nor is anybody while the router does not answer (frozen, its link
+  still up: ``deadline_may_blame``).  An ``add`` with ``?hold=S`` stops the clock until that robot joins.
 - realtime (``--clock realtime --rtf X``): a tick every ``TICK_SECONDS / X`` seconds applies every
   robot's latest action for its latest observation (a robot that sent nothing waits); a robot gets a
   new observation after each action applied, so agents act asynchronously.
@@ -107,6 +108,8 @@ def run_lockstep(node: WorldNode) -> None:
                 # a robot's first tick gets FIRST_TICK_GRACE_S more (its replica is still syncing)
                 late = [r for r in sorted(missing)
                         if r in node.acted or waited > node.opts.deadline + FIRST_TICK_GRACE_S]
+                if late and not node.deadline_may_blame():  # a frozen router, not a frozen robot
+                    late = []
                 for r in late:
                     log.info("robot %s missed the %.1fs deadline at tick %d", r, node.opts.deadline, core.tick)
                     node.fail_lost(r, "deadline")
@@ -133,6 +136,7 @@ def fail_silent(node: WorldNode, now: float) -> None:
     if not node.connected() or node._connected_since is None or \
             now - node._connected_since <= node.opts.deadline:
         return  # our own link is (was just) down: nobody is blamed
+    silent = []
     for rid in sorted(node.core.live()):
         since = node.acted_at.get(rid)
         limit = node.opts.deadline
@@ -140,9 +144,12 @@ def fail_silent(node: WorldNode, now: float) -> None:
             since = max(node.joined_at.get(rid, now), node.t_start)
             limit += FIRST_TICK_GRACE_S
         if now - since > limit:
-            log.info("robot %s silent for %.1fs (deadline %.1fs) at tick %d", rid, now - since, limit,
-                     node.core.tick)
-            node.fail_lost(rid, "deadline")
+            silent.append((rid, now - since, limit))
+    if silent and not node.deadline_may_blame():  # a frozen router, not frozen robots
+        return
+    for rid, quiet, limit in silent:
+        log.info("robot %s silent for %.1fs (deadline %.1fs) at tick %d", rid, quiet, limit, node.core.tick)
+        node.fail_lost(rid, "deadline")
 
 
 def run_realtime(node: WorldNode) -> None:

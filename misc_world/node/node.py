@@ -64,6 +64,7 @@ PROGRESS_LOG_S = 10.0  # a progress line in the log (stdout, the journal) at lea
 REPORT_PUTS = 3
 MAX_MSG_BYTES = 1 << 20
 LINK_CHECK_S = 0.05  # connected() asks Zenoh at most this often
+ROUTER_PROBE_S = 1.0  # deadline_may_blame(): at most this long for the router's answer
 
 
 def known_coverage(covered: int, coverable: int) -> float | None:
@@ -119,6 +120,7 @@ class WorldNode(Membership, Control):
         self._entities: list = []
         self._pubs: dict[str, zenoh.Publisher] = {}  # the per-tick keys' publishers, declared once each
         self._link_up, self._link_at = False, -LINK_CHECK_S  # connected(): the last answer, and when
+        self._router_stalled = False  # deadline_may_blame(): the router did not answer the last probe
         self._token = None
         self.init_membership()
         self.init_control()
@@ -200,6 +202,42 @@ class WorldNode(Membership, Control):
             up = False
         self._link_up, self._link_at = up, now
         return up
+
+    def deadline_may_blame(self) -> bool:
+        """Before the deadline fails a silent robot: does our router answer at all?  A frozen router
+        (SIGSTOP, a host that hangs) keeps our link up for its whole lease (10 s) and holds every robot's
+        actions: the deadline failed them all and the run ended incomplete.  A liveliness get of the
+        run's top-level tokens (the store's; not the robots', which our own session would answer), or its
+        end before the timeout, tells: no answer, nobody is blamed; the first answer after that, nobody either, and the robots get a
+        whole deadline from then (their observations go out again), as after a link cut."""
+        if not self.opts.client_mode:
+            return True
+        own = self.keys.world_token
+        timeout = min(max(self.opts.deadline / 2, 0.5), ROUTER_PROBE_S)
+        answered = False
+        t0 = time.monotonic()
+        try:
+            for reply in self.session.liveliness().get(f"{self.keys.root}/*", timeout=timeout):
+                if reply.ok is not None and str(reply.ok.key_expr) != own:
+                    answered = True
+                    break
+        except Exception:  # noqa: BLE001 - a closing session: judge as before
+            return True
+        # no token but the query's end well before its timeout: a router that answers (a store that is
+        # not the router may be down); a frozen one sends nothing, and the get runs into its timeout
+        answered = answered or time.monotonic() - t0 < 0.8 * timeout
+        if not answered:
+            if not self._router_stalled:
+                log.info("the router does not answer (tick %d): nobody is blamed until it does", self.core.tick)
+            self._router_stalled = True
+            return False
+        if self._router_stalled:
+            self._router_stalled = False
+            log.info("the router answers again (tick %d); the robots get a whole deadline from now", self.core.tick)
+            self._connected_since = time.monotonic()
+            self.obs_sent_at = {r: 0.0 for r in self.obs_sent_at}
+            return False
+        return True
 
     def _routers(self) -> tuple:
         try:
