@@ -88,8 +88,15 @@ def run_lockstep(node: WorldNode) -> None:
         node.publish_tick()
         t0 = time.monotonic()
         paused = 0.0
+        last = t0
         while not node.stop_event.is_set():
             now = time.monotonic()
+            if now - last > node.opts.deadline:  # this process was held up itself (SIGSTOP, a host that
+                paused += now - last             # hung): the robots' actions wait unread in its queue
+                node.own_stall(now - last)
+                node.pump(0.05)
+                last = now = time.monotonic()
+            last = now
             barrier &= set(core.live())
             missing = barrier - node.pending.keys()
             if not missing:
@@ -133,6 +140,11 @@ def fail_silent(node: WorldNode, now: float) -> None:
     """Realtime clock: a live robot that has not acted for ``--deadline`` seconds (its first action:
     ``FIRST_TICK_GRACE_S`` more) is lost, as a lockstep one that misses its tick (issue 11 item 6: a body
     nobody drives never holds the run; a link cut longer than the deadline always counts)."""
+    last, node._silent_checked = node._silent_checked, now
+    if last is not None and now - last > node.opts.deadline + TICK_SECONDS / node.opts.rtf:
+        node.own_stall(now - last)  # this process was held up itself: the robots' actions wait unread
+        node._connected_since = now  # a whole deadline from now, as after a link cut
+        return
     if not node.connected() or node._connected_since is None or \
             now - node._connected_since <= node.opts.deadline:
         return  # our own link is (was just) down: nobody is blamed

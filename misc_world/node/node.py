@@ -121,6 +121,7 @@ class WorldNode(Membership, Control):
         self._pubs: dict[str, zenoh.Publisher] = {}  # the per-tick keys' publishers, declared once each
         self._link_up, self._link_at = False, -LINK_CHECK_S  # connected(): the last answer, and when
         self._router_stalled = False  # deadline_may_blame(): the router did not answer the last probe
+        self._silent_checked: float | None = None  # realtime clock: when fail_silent last ran
         self._token = None
         self.init_membership()
         self.init_control()
@@ -238,6 +239,13 @@ class WorldNode(Membership, Control):
             self.obs_sent_at = {r: 0.0 for r in self.obs_sent_at}
             return False
         return True
+
+    def own_stall(self, gap: float) -> None:
+        """The clock loop found itself held up ``gap`` seconds (this process frozen, a host that hung):
+        nobody is blamed for it.  Before: on SIGCONT the world failed every robot by the deadline, their
+        actions still unread in its own queue, and the run ended incomplete."""
+        log.info("the world was held up %.1f s at tick %d: nobody is blamed for it", gap, self.core.tick)
+        self.obs_sent_at = {r: 0.0 for r in self.obs_sent_at}
 
     def _routers(self) -> tuple:
         try:

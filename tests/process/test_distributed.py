@@ -536,22 +536,26 @@ def test_silent_robot_fails_at_the_deadline(system, procs):
     print(f"the report came {waited:.2f} s after the observation of tick 1 (--deadline 1)")
 
 
-def test_a_frozen_store_blames_no_robot(system, procs):
-    """The store (the run's router) frozen for four deadlines, then thawed: every robot's action was held
-    up in it, so nobody is failed, and the run completes.  Before: the world's link stayed up (the
-    router's lease is 10 s), the deadline failed every robot and the run ended incomplete."""
+def test_a_frozen_store_or_world_blames_no_robot(system, procs):
+    """The store (the run's router), then the world, frozen for four deadlines each, then thawed: every
+    robot's action was held up in it, so nobody is failed, and the run completes.  Before: the world's
+    link stayed up (the router's lease is 10 s) and the deadline failed every robot; a thawed world read
+    its own freeze as the robots' silence and failed them all: the run ended incomplete."""
     s = system(ROOMS, robots=2, world_args=("--deadline", "1"))
     s.start_all()
     s.wait_tick(10)
-    os.kill(s.store.pid, signal.SIGSTOP)
-    try:
-        time.sleep(4.0)  # the fault: four deadlines long
-    finally:
-        os.kill(s.store.pid, signal.SIGCONT)
+    for p in (s.store, s.world):
+        os.kill(p.pid, signal.SIGSTOP)
+        try:
+            time.sleep(4.0)  # the fault: four deadlines long (the lockstep clock stands still meanwhile)
+        finally:
+            os.kill(p.pid, signal.SIGCONT)
+        if p is s.store:
+            s.wait_tick(s.tick + 2)
     rep = s.wait_report(120)
     assert rep["complete"], rep["events"]
     assert all(r["status"] != "failed" for r in rep["robots"].values()), rep["events"]
-    assert "the router does not answer" in procs.log("world")
+    assert "the router does not answer" in procs.log("world") and "the world was held up" in procs.log("world")
 
 
 def test_distributed_run_writes_the_figure_from_the_store_grid(procs, tmp_path):
