@@ -144,7 +144,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         first = min(args.add_events, key=lambda a: a.tick)
         p.error(f"--robots 0: the run starts with its first robot, so one --add must be at tick 0 "
                 f"(the first is {first.robot}@{first.tick})")
-    for opt, path in (("--report", args.report), ("--figure", args.figure), ("--rrd", getattr(args, "rrd", None))):
+    for opt, path in (("--report", args.report), ("--figure", args.figure), ("--rrd", getattr(args, "rrd", None)),
+                      ("--mcap", getattr(args, "mcap", None))):
         why = output_path_error(path.replace("{process}", "world") if opt == "--rrd" and path else path)
         if why is not None:  # said before the run, not in a traceback after it
             p.error(f"cannot write {opt} {path}: {why}")

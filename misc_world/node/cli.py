@@ -76,7 +76,13 @@ def _cmd_run(args: argparse.Namespace) -> int:
         return EXIT_BAD_INPUT
     child = None
     if getattr(args, "mcap", None):  # the recorder beside the world (misc_world.ros2.launch)
+        from misc_mapstore.cli_args import output_path_error
         from misc_world.ros2 import launch as ros2_launch
+
+        # said now: misc-ros2 exited 2 at its start, and the world went on waiting for robots
+        if (why := output_path_error(args.mcap)) is not None:
+            sys.stderr.write(f"misc-world: error: cannot write --mcap {args.mcap}: {why}\n")
+            return EXIT_BAD_INPUT
 
         try:
             child = ros2_launch.start_beside_world(args)

@@ -81,8 +81,11 @@ def run_main(args: argparse.Namespace) -> int:
         for rid, cell in opts.starts.items():
             if not plan.is_free(cell):
                 raise ValueError(f"--start {rid}={cell[0]},{cell[1]}: cell is blocked or outside the map")
-        if (why := output_path_error(opts.report)) is not None:  # said now, not after the run
-            raise ValueError(f"cannot write --report {opts.report}: {why}")
+        for opt, path in (("--report", opts.report), ("--rrd", getattr(args, "rrd", None))):
+            # said now, not after the run (--rrd: a warning and no recording; --mcap: misc-world's CLI)
+            check = path.replace("{process}", "world") if opt == "--rrd" and path else path
+            if (why := output_path_error(check)) is not None:
+                raise ValueError(f"cannot write {opt} {path}: {why}")
         keys = Keys(opts.run)
         conf = config_from_args(args, default_mode=opts.mode)
     except (MapError, ValueError) as e:

@@ -89,3 +89,23 @@ def test_misc_sim_log_dir_that_cannot_be_made(tmp_path, capsys):
                  str(tmp_path / "r.json")]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and err[0].startswith("misc-sim: cannot write --log-dir"), err
+
+
+@pytest.mark.parametrize("opt", ["--rrd", "--mcap"])
+def test_misc_world_run_output_paths_checked_at_start(tmp_path, opt):
+    # before: --rrd gave a warning and no recording; --mcap's misc-ros2 exited 2 at its start while the
+    # world went on waiting for robots, saying so only when it ended
+    (tmp_path / "file").write_text("")
+    bad = str(tmp_path / "file" / "out")
+    line = one_line_status_2([str(BIN / "misc-world"), "run", "--map", "gates", "--connect", "tcp/127.0.0.1:9",
+                              "--connect-timeout", "1", opt, bad])
+    assert f"cannot write {opt} {bad}" in line, line
+
+
+def test_misc_sim_mcap_path_checked_at_start(tmp_path, capsys):
+    from misc_world.launch.sim import main
+
+    (tmp_path / "file").write_text("")
+    with pytest.raises(SystemExit) as e:
+        main(["--map", "gates", "--mcap", str(tmp_path / "file" / "r.mcap")])
+    assert e.value.code == 2 and "cannot write --mcap" in capsys.readouterr().err
