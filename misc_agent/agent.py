@@ -25,8 +25,8 @@
 Exit status: 0 when the planner ends (done/stopped), the run ends, or on SIGINT/SIGTERM; 3 when the
 world refuses the body or never answers, or the world went away (its token gone 10 s, or nothing from
 it for ``--idle-timeout``); 4 when the world failed this
-robot (killed, missed the deadline, not let back in); 2 on bad arguments (a --listen port in use too).  Every Zenoh entity and the
-session are closed on the way out.
+robot (killed, missed the deadline, not let back in); 2 on bad arguments (a --listen port in use too).
+Every Zenoh entity and the session are closed on the way out.
 """
 
 from __future__ import annotations

@@ -209,8 +209,9 @@ class WorldNode(Membership, Control):
         (SIGSTOP, a host that hangs) keeps our link up for its whole lease (10 s) and holds every robot's
         actions: the deadline failed them all and the run ended incomplete.  A liveliness get of the
         run's top-level tokens (the store's; not the robots', which our own session would answer), or its
-        end before the timeout, tells: no answer, nobody is blamed; the first answer after that, nobody either, and the robots get a
-        whole deadline from then (their observations go out again), as after a link cut."""
+        end before the timeout, tells: no answer, nobody is blamed; the first answer after that, nobody
+        either, and the robots get a whole deadline from then (their observations go out again), as
+        after a link cut."""
         if not self.opts.client_mode:
             return True
         own = self.keys.world_token
