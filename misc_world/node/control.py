@@ -50,6 +50,7 @@ class Control:
         # ctl add with ?at=T: robot -> (T, hold seconds, cell or None), in the order they were scheduled
         self.add_at: dict[str, tuple[int, float, Cell | None]] = {}
         self.scheduled_adds: set[str] = set()  # every robot scheduled with ?at=T that has not joined
+        self.refused_adds: dict[str, str] = {}  # scheduled adds refused at their tick: robot -> why
 
     def on_ctl(self, query) -> None:
         try:
@@ -102,6 +103,14 @@ class Control:
                 return {"ok": False, "reason": "the run is over"}
             if rid in core.slots:
                 return {"ok": False, "reason": f"robot {rid} already joined this run"}
+            if rid in self.add_at:
+                return {"ok": False, "reason": f"robot {rid} is already scheduled to be added at tick {self.add_at[rid][0]}"}
+            if rid in self.reserved:  # a second misc-ctl add started a second agent, which exited 2
+                held = self.reserved[rid]
+                start = f" --start {held[0]},{held[1]}" if held is not None else ""
+                return {"ok": False, "reason": f"robot {rid} is already added (cell {list(held) if held else None}) "
+                        f"and its agent has not asked for its body yet; start it with misc-agent --robot {rid}"
+                        f"{start}, or add another id"}
             if ctl.cell is not None:
                 cell = tuple(ctl.cell)
                 if not self.plan.is_free(cell):
@@ -160,6 +169,16 @@ class Control:
                 # each add due now gets its cell before its agent asks, whatever order the agents ask in
                 if cell is None:
                     cell = self._pick_add_cell(rid)
+                elif cell in self.occupied_cells(rid):
+                    # a body there, or an add due before it took the cell: refused now, as in-process.
+                    # Before: both adds reserved it, each agent was refused for the other's reservation
+                    # and neither robot joined (add-never-joined twice)
+                    why = f"cell {list(cell)} blocked or occupied"
+                    self.scheduled_adds.discard(rid)
+                    self.refused_adds[rid] = why
+                    self.core.recorder.event(t, "add-refused", rid, reason=why)
+                    log.info("robot %s not added at tick %d: %s", rid, t, why)
+                    continue
                 if cell is not None:
                     self.reserved[rid] = cell
                 if self.opts.clock == "lockstep":

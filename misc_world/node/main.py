@@ -16,7 +16,13 @@ from misc_mapstore.protocol import codec as wire
 from misc_mapstore.protocol.cells import robot_order
 from misc_mapstore.protocol.keys import Keys
 from misc_mapstore.viz.options import has_viewer_options
-from misc_mapstore.zenoh_cfg import config_from_args, default_connect, open_retry, waiting_for_router
+from misc_mapstore.zenoh_cfg import (
+    ListenError,
+    config_from_args,
+    default_connect,
+    open_retry,
+    waiting_for_router,
+)
 from misc_world.core.metrics import RunRecorder
 from misc_world.core.world import WorldCore
 from misc_world.floorplan.plan import FloorPlan
@@ -75,8 +81,11 @@ def run_main(args: argparse.Namespace) -> int:
         for rid, cell in opts.starts.items():
             if not plan.is_free(cell):
                 raise ValueError(f"--start {rid}={cell[0]},{cell[1]}: cell is blocked or outside the map")
-        if (why := output_path_error(opts.report)) is not None:  # said now, not after the run
-            raise ValueError(f"cannot write --report {opts.report}: {why}")
+        for opt, path in (("--report", opts.report), ("--rrd", getattr(args, "rrd", None))):
+            # said now, not after the run (--rrd: a warning and no recording; --mcap: misc-world's CLI)
+            check = path.replace("{process}", "world") if opt == "--rrd" and path else path
+            if (why := output_path_error(check)) is not None:
+                raise ValueError(f"cannot write {opt} {path}: {why}")
         keys = Keys(opts.run)
         conf = config_from_args(args, default_mode=opts.mode)
     except (MapError, ValueError) as e:
@@ -89,6 +98,9 @@ def run_main(args: argparse.Namespace) -> int:
     try:
         session = open_retry(conf, args.connect_timeout, waiting=waiting_for_router(
             "misc-world", args.connect, args.connect_timeout, "--connect-timeout"))
+    except ListenError as e:  # its --listen port is taken: one line at once, bad input
+        print(f"misc-world: {e}", file=sys.stderr)
+        return 2
     except RuntimeError as e:  # nothing to connect to: one line, no traceback (as misc-agent)
         print(f"misc-world: {e}", file=sys.stderr)
         return 1

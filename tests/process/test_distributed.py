@@ -166,14 +166,18 @@ def test_kills_and_adds_at_tick_0_once_all_failed_and_past_the_end(procs, tmp_pa
     # took the refused agent's exit for a crash at start-up and ended the run, status 1, no report)
     body = tuple(grid_report(str(m), 3, kills=kills, adds=adds)["robots"]["1"]["path"][-1])
     adds.append(Add("7", 12, body))
+    # and robots 8 and 9 added at tick 12 on one free cell: 8 joins there, 9 is refused (before: both
+    # reserved it, each agent was refused for the other's reservation, and neither joined)
+    adds += [Add("8", 12, (6, 5)), Add("9", 12, (6, 5))]
     args = [a for k in kills for a in ("--kill", f"{k.robot}@{k.tick}")] + \
            [a for x in adds for a in ("--add", f"{x.robot}@{x.tick}" + (f"={x.cell[0]},{x.cell[1]}" if x.cell else ""))]
     rc, rep = sim(procs, tmp_path, "--map", str(m), "--robots", "3", "--world-engine", "grid", "--run", "tick0",
                   *args, timeout=90)
     assert rc == 0, procs.log("sim")[-3000:]
-    assert sorted(rep["robots"]) == ["1", "2", "3", "4", "5"] and rep["complete"]  # 6 and 7 never in
+    assert sorted(rep["robots"]) == ["1", "2", "3", "4", "5", "8"] and rep["complete"]  # 6, 7 and 9 never in
     assert {"tick": 0, "event": "kill", "robot": "2"} in rep["events"]
-    assert [(e["robot"], e["tick"]) for e in rep["events"] if e["event"] == "add"] == [("4", 0), ("5", 12)]
+    assert sorted((e["robot"], e["tick"]) for e in rep["events"] if e["event"] == "add") == [
+        ("4", 0), ("5", 12), ("8", 12)]
     assert rep["robots"]["5"]["moves"] > 0
     grid = grid_report(str(m), 3, kills=kills, adds=adds)
     same_run(rep, grid)
@@ -183,7 +187,8 @@ def test_kills_and_adds_at_tick_0_once_all_failed_and_past_the_end(procs, tmp_pa
     assert f"robot 6 never joined: scheduled for tick 100000; the run ended at tick {rep['ticks']}" in procs.log("sim")
     refused = [e for e in rep["events"] if e["event"] == "add-refused"]
     assert refused == [e for e in grid["events"] if e["event"] == "add-refused"] == [
-        {"tick": 12, "event": "add-refused", "robot": "7", "reason": f"cell {list(body)} blocked or occupied"}]
+        {"tick": 12, "event": "add-refused", "robot": "7", "reason": f"cell {list(body)} blocked or occupied"},
+        {"tick": 12, "event": "add-refused", "robot": "9", "reason": "cell [6, 5] blocked or occupied"}]
     assert f"robot 7 was not added: cell {list(body)} blocked or occupied" in procs.log("sim")
     assert not processes_with("--run tick0")
 
@@ -259,6 +264,14 @@ def test_ctl_status_kill_add(system, procs, tmp_path):
     assert p.wait(timeout=30) == 0, procs.log("ctl-status")
     st = json.loads(procs.log("ctl-status"))
     assert st["ok"] and not st["started"] and st["live"] == []
+    # misc-ctl status | head -1: its stdout's reader gone before it prints (a BrokenPipeError traceback, 1)
+    rfd, wfd = os.pipe()
+    p = subprocess.Popen(module_cmd("misc_world.launch.ctl", "--connect", s.ep, "--run", s.run, "status"),
+                         stdout=wfd, stderr=subprocess.PIPE)
+    os.close(wfd)
+    os.close(rfd)
+    _, err = p.communicate(timeout=30)
+    assert p.returncode == 0 and b"Traceback" not in err and b"BrokenPipe" not in err, err.decode()
     assert s.ctl("kill", "9")["ok"] is False
     assert s.ctl("add", "5", (0, 0))["ok"] is False  # a wall
     s.start_agent("1")
@@ -279,6 +292,9 @@ def test_ctl_status_kill_add(system, procs, tmp_path):
         assert s.ctl("kill", "2")["ok"]  # fails at once, as a crash would
         assert "2" in s.ctl("status")["failed"]
         assert s.ctl("add", "6")["ok"]  # reserved, and no agent ever asks for robot 6's body
+        # added again before its agent asked: was ok (misc-ctl then started a second agent, which exited 2)
+        again = s.ctl("add", "6")
+        assert again["ok"] is False and "already added" in again["reason"], again
         rep = s.wait_report(120)
         assert rep["complete"]
         assert rep["robots"]["2"]["status"] == "failed" and rep["robots"]["5"]["moves"] > 0
@@ -520,6 +536,28 @@ def test_silent_robot_fails_at_the_deadline(system, procs):
     assert report["robots"]["9"]["status"] == "failed"
     assert {"tick": 1, "event": "deadline", "robot": "9"} in report["events"]  # by the deadline, at tick 1
     print(f"the report came {waited:.2f} s after the observation of tick 1 (--deadline 1)")
+
+
+def test_a_frozen_store_or_world_blames_no_robot(system, procs):
+    """The store (the run's router), then the world, frozen for four deadlines each, then thawed: every
+    robot's action was held up in it, so nobody is failed, and the run completes.  Before: the world's
+    link stayed up (the router's lease is 10 s) and the deadline failed every robot; a thawed world read
+    its own freeze as the robots' silence and failed them all: the run ended incomplete."""
+    s = system(ROOMS, robots=2, world_args=("--deadline", "1"))
+    s.start_all()
+    s.wait_tick(10)
+    for p in (s.store, s.world):
+        os.kill(p.pid, signal.SIGSTOP)
+        try:
+            time.sleep(4.0)  # the fault: four deadlines long (the lockstep clock stands still meanwhile)
+        finally:
+            os.kill(p.pid, signal.SIGCONT)
+        if p is s.store:
+            s.wait_tick(s.tick + 2)
+    rep = s.wait_report(120)
+    assert rep["complete"], rep["events"]
+    assert all(r["status"] != "failed" for r in rep["robots"].values()), rep["events"]
+    assert "the router does not answer" in procs.log("world") and "the world was held up" in procs.log("world")
 
 
 def test_distributed_run_writes_the_figure_from_the_store_grid(procs, tmp_path):

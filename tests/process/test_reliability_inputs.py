@@ -77,3 +77,35 @@ def test_misc_mapstore_bad_diameter():
     line = one_line_status_2([str(BIN / "misc-mapstore"), "--map", "gates", "--robot-diameter", "inf",
                               "--listen", "tcp/127.0.0.1:9"])
     assert "--robot-diameter" in line
+
+
+def test_misc_sim_log_dir_that_cannot_be_made(tmp_path, capsys):
+    # before: misc-sim --log-dir /proc/x (or under a file) died in a FileNotFoundError / NotADirectoryError
+    # traceback, status 1 (misc-sim's main in this process: it returns before any child starts)
+    from misc_world.launch.sim import main
+
+    (tmp_path / "file").write_text("")
+    assert main(["--map", "gates", "--log-dir", str(tmp_path / "file" / "logs"), "--report",
+                 str(tmp_path / "r.json")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("misc-sim: cannot write --log-dir"), err
+
+
+@pytest.mark.parametrize("opt", ["--rrd", "--mcap"])
+def test_misc_world_run_output_paths_checked_at_start(tmp_path, opt):
+    # before: --rrd gave a warning and no recording; --mcap's misc-ros2 exited 2 at its start while the
+    # world went on waiting for robots, saying so only when it ended
+    (tmp_path / "file").write_text("")
+    bad = str(tmp_path / "file" / "out")
+    line = one_line_status_2([str(BIN / "misc-world"), "run", "--map", "gates", "--connect", "tcp/127.0.0.1:9",
+                              "--connect-timeout", "1", opt, bad])
+    assert f"cannot write {opt} {bad}" in line, line
+
+
+def test_misc_sim_mcap_path_checked_at_start(tmp_path, capsys):
+    from misc_world.launch.sim import main
+
+    (tmp_path / "file").write_text("")
+    with pytest.raises(SystemExit) as e:
+        main(["--map", "gates", "--mcap", str(tmp_path / "file" / "r.mcap")])
+    assert e.value.code == 2 and "cannot write --mcap" in capsys.readouterr().err

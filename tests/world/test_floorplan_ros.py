@@ -81,6 +81,17 @@ def test_yaml_parser_comments_quotes_and_lines():
     assert meta["resolution"] == ("0.05", 4)
 
 
+def test_yaml_origin_as_a_block_list(tmp_path):
+    # yaml.dump's default style; before: "m.yaml:4: not a 'key: value' line: '- -0.4'"
+    meta = parse_yaml("image: a.pgm\norigin:\n- -0.4\n  - -0.3  # y\n-\t0.0\nnegate: 0\n", "y")
+    assert meta["origin"] == ("[-0.4, -0.3, 0.0]", 2) and meta["negate"] == ("0", 6)
+    block = YAML.format(image="m.pgm", negate=0).replace("origin: [-0.4, -0.3, 0.0]", "origin:\n- -0.4\n- -0.3\n- 0.0")
+    path = write_map(tmp_path, np.full((4, 4), 254), yaml_text=block)
+    assert load(str(path)).blocked.tolist() == [[False]]
+    with pytest.raises(MapError, match="not a 'key: value' line"):
+        parse_yaml("image: a.pgm\n- 1\n", "y")  # a list item under a key that has a value
+
+
 def test_image_path_with_spaces_and_quotes(tmp_path):
     px = np.full((4, 4), 254, np.uint8)
     write_map(tmp_path, px, image="my map.pgm")
@@ -115,6 +126,10 @@ def _missing_key(key: str) -> str:
         (YAML.format(image="m.pgm", negate=0) + "just words\n", "key: value", 7),
         (YAML.format(image="m.pgm", negate=0) + "colour: red\n", "unknown key 'colour'", 7),
         (YAML.format(image="m.pgm", negate=0) + "negate: 1\n", "duplicate key", 7),
+        # before: any mode was taken and read as trinary (raw's pixel values are occupancy percentages:
+        # a raw map's free 0s became walls, its 100s free floor)
+        (YAML.format(image="m.pgm", negate=0) + "mode: raw\n", "mode raw .* not supported", 7),
+        (YAML.format(image="m.pgm", negate=0) + "mode: trinarie\n", "mode must be trinary or scale", 7),
     ],
 )
 def test_bad_yaml(tmp_path, yaml_text, words, line):
@@ -192,3 +207,24 @@ def test_yaml_found_relative_to_its_own_directory(tmp_path, monkeypatch):
         shutil.copy(MAPS / f, tmp_path / f)
     monkeypatch.chdir("/")
     assert load(str(tmp_path / "tiny.yaml")).blocked.tolist() == EXPECTED
+
+
+def test_yaml_with_a_byte_order_mark(tmp_path):
+    # Notepad's UTF-8 BOM: "m.yaml:1: not a 'key: value' line: '\ufeffimage: tiny.pgm'" before (ASCII maps took it)
+    shutil.copy(MAPS / "tiny.pgm", tmp_path / "tiny.pgm")
+    (tmp_path / "m.yaml").write_bytes(b"\xef\xbb\xbf" + (MAPS / "tiny.yaml").read_bytes())
+    assert load(str(tmp_path / "m.yaml")).blocked.tolist() == EXPECTED
+
+
+def test_mode_scale_makes_transparent_pixels_unknown(tmp_path):
+    # Nav2's map_server, scale mode: a pixel that is not opaque is unknown (blocked here); trinary ignores
+    # alpha.  Before: alpha was dropped in every mode, so transparent white pixels were free floor
+    rgba = np.full((4, 8, 4), 254, np.uint8)
+    rgba[:, :, 3] = 255
+    rgba[:, 4:, 3] = 0  # the right cell transparent, its colour white
+    Image.fromarray(rgba, "RGBA").save(tmp_path / "a.png")
+    path = tmp_path / "m.yaml"
+    for mode, expected in (("", [[False, False]]), ("mode: trinary\n", [[False, False]]),
+                           ("mode: scale\n", [[False, True]]), ("mode: 'Scale'\n", [[False, True]])):
+        path.write_text(YAML.format(image="a.png", negate=0) + mode)
+        assert load(str(path)).blocked.tolist() == expected, mode
