@@ -173,8 +173,20 @@ def run_realtime(node: WorldNode) -> None:
     next_t = time.monotonic() + period
 
     def due() -> None:
-        """The tick's time comes (unless the run is over already), then what is scheduled for it."""
+        """The tick's time comes (unless the run is over already), then what is scheduled for it.  While
+        our router is gone the clock stops, as the lockstep one does: no robot could act, and the run
+        would tick on to --max-ticks with nobody able to cover a cell."""
+        held = False
         while not node.stop_event.is_set() and not core.over(node.max_ticks or 0):
+            if not node.connected():
+                if not held:
+                    log.warning("router link down at tick %d: the clock stops until it is back", core.tick)
+                    held = True
+                node.pump(0.05)
+                continue
+            if held:
+                log.info("router link back: the clock goes on at tick %d", core.tick)
+                held = False
             now = time.monotonic()
             if now >= next_t:
                 break

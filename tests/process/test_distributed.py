@@ -10,6 +10,7 @@ import contextlib
 import json
 import os
 import random
+import re
 import signal
 import subprocess
 import sys
@@ -339,6 +340,26 @@ def test_mapstore_killed_and_restarted(system, procs, tmp_path):
     assert all(r["status"] != "failed" for r in rep["robots"].values()), rep["events"]  # an outage is no crash
     print(procs.log("world")[-1500:])
     assert all(p.poll() in (None, 0) for p in s.agents.values())
+
+
+def test_realtime_clock_stops_while_the_store_router_is_down(system, procs, tmp_path):
+    """Under the realtime clock too, the world's clock stops while its router (the store) is gone: it ticked
+    on with no robot able to act (200 -> 16,093 ticks over 33 minutes, to --max-ticks)."""
+    s = system(PILLARS, robots=2, data_dir=tmp_path / "data", world_args=("--clock", "realtime", "--rtf", "10"))
+    s.start_all()
+    s.wait_tick(20)
+    os.kill(s.store.pid, signal.SIGKILL)
+    s.store.wait(timeout=10)
+    down = wait_until(lambda: re.search(r"router link down at tick (\d+): the clock stops", procs.log("world")), 20,
+                      what="the world to see its router gone")
+    time.sleep(2.0)  # 40 ticks' time at rtf 10
+    s.start_store()
+    back = wait_until(lambda: re.search(r"router link back: the clock goes on at tick (\d+)", procs.log("world")),
+                      30, what="the world to see its router back")
+    assert back.group(1) == down.group(1), procs.log("world")[-2000:]  # not one tick while it was down
+    rep = s.wait_report(120)
+    assert rep["complete"], rep["uncovered"]
+    assert all(r["status"] != "failed" for r in rep["robots"].values()), rep["events"]
 
 
 def _try(f):
