@@ -39,6 +39,20 @@ def frontier_mask(a: np.ndarray) -> np.ndarray:
     return (a == UNKNOWN) & near
 
 
+def flat_isin(values: np.ndarray, members: np.ndarray, n: int) -> np.ndarray:
+    """``np.isin(values, members)`` for flat cell indices ``0 <= i < n`` (int arrays), by a mask of the
+    ``n`` cells; anything outside that range goes to ``np.isin``.  Also quicker on a grid's work cells,
+    but mostly: ``np.isin`` imports ``numpy.ma`` on its first call (numpy 2), about 0.3 s of CPU in a
+    process that compiles it from source (no bytecode cache), in the middle of a robot's tick."""
+    if values.size == 0 or members.size == 0:
+        return np.zeros(values.shape, dtype=bool)
+    if int(values.min()) < 0 or int(values.max()) >= n or int(members.min()) < 0 or int(members.max()) >= n:
+        return np.isin(values, members)
+    mask = np.zeros(n, dtype=bool)
+    mask[members] = True
+    return mask[values]
+
+
 class CoveredComponents:
     """Components of COVERED cells of a rows x cols grid, with the work pairs of each component."""
 

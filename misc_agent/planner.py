@@ -85,7 +85,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from misc_agent.gridindex import covered_components, frontier_mask, nearest, work_cells
+from misc_agent.gridindex import covered_components, flat_isin, frontier_mask, nearest, work_cells
 from misc_mapstore.protocol.cells import STEPS, Cell, robot_order, step
 from misc_mapstore.protocol.frozen import fast_init
 from misc_mapstore.protocol.lattice import COVERED, OBSTACLE, PLANNED, UNKNOWN, CellWrite, Grid
@@ -655,9 +655,10 @@ class Planner:
             if ctx.in_bounds(c):
                 drop.add(c[0] * cols + c[1])
         add = np.array([i for i, v in ctx.pending.items() if v == PLANNED and i not in drop], dtype=np.int64)
+        n = self.rows * cols
         if add.size:
-            add = add[~np.isin(add, w.idx)]
-        base = ~np.isin(w.idx, np.fromiter(drop, dtype=np.int64, count=len(drop))) if drop else slice(None)
+            add = add[~flat_isin(add, w.idx, n)]
+        base = ~flat_isin(w.idx, np.fromiter(drop, dtype=np.int64, count=len(drop)), n) if drop else slice(None)
         act = tuple(pos for _, pos in rivals)
         rr, cc = w.rr[base], w.cc[base]
         dist, who = (a[base] for a in w.nearest(act))
@@ -1574,7 +1575,8 @@ class _Ctx:
             if self.in_bounds(c):
                 drop.add(c[0] * cols + c[1])
         if drop and pos.size:
-            pos = pos[~np.isin(w.idx[pos], np.fromiter(drop, dtype=np.int64, count=len(drop)))]
+            pos = pos[~flat_isin(w.idx[pos], np.fromiter(drop, dtype=np.int64, count=len(drop)),
+                                 self.grid.rows * self.grid.cols)]
         # PLANNED writes of this tick (on UNKNOWN cells: never among the grid's PLANNED cells)
         add = np.array([i for i, v in pending.items() if v == PLANNED and i not in drop] if planned else [],
                        dtype=np.int64)

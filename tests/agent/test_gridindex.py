@@ -17,7 +17,14 @@ import numpy as np
 import pytest
 
 import misc_agent.planner as planner_mod
-from misc_agent.gridindex import CoveredComponents, WorkCells, covered_components, nearest, work_cells
+from misc_agent.gridindex import (
+    CoveredComponents,
+    WorkCells,
+    covered_components,
+    flat_isin,
+    nearest,
+    work_cells,
+)
 from misc_mapstore.protocol.cells import robot_order
 from misc_mapstore.protocol.lattice import COVERED, PLANNED, UNKNOWN, Grid
 
@@ -57,6 +64,22 @@ def check_components(ix: CoveredComponents, data: bytes, rows: int, cols: int) -
     for lab, r in root_of.items():
         assert ix.count[r] == pairs[lab]
         assert ix.touches(lab) == (pairs[lab] > 0)
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_flat_isin_equals_numpy_isin(seed):
+    """The planner's mask membership gives np.isin's answer, for indices inside the grid (the mask)
+    and outside it (np.isin), empty arrays included."""
+    rng = np.random.default_rng(seed)
+    n = int(rng.integers(1, 400))
+    for _ in range(40):
+        lo = -3 if rng.random() < 0.2 else 0
+        hi = n + 3 if rng.random() < 0.2 else n
+        values = rng.integers(lo, hi, size=int(rng.integers(0, 30)), dtype=np.int64)
+        members = rng.integers(lo, hi, size=int(rng.integers(0, 30)), dtype=np.int64)
+        got = flat_isin(values, members, n)
+        assert got.dtype == bool and got.shape == values.shape
+        assert np.array_equal(got, np.isin(values, members)), (values, members, n)
 
 
 @pytest.mark.parametrize("seed", range(12))
