@@ -9,8 +9,10 @@
 3. embeds a map replica (``misc_mapstore.replica.MapClient``: snapshot sync, then deltas);
 4. per observation of tick ``t``: waits for the Tick ``t``, applies the map deltas up to the Tick's
    per-robot ``delta_seq`` (so it plans on exactly the map every other robot plans on: reproducible
-   bit for bit), calls ``Planner.step``, publishes the delta (if any writes), then the ``ActionMsg``,
-   and its GATE cells when they change;
+   bit for bit), calls ``Planner.step``, numbers its writes as the next delta (if any) and puts the
+   ``ActionMsg``, which carries the delta's cells (the store takes the delta from it, the world relays
+   it: one message a tick; the delta key only for deltas the store lacks, at a re-sync), and its GATE
+   cells when they change;
 5. after a lost router link it re-syncs both ways (``MapClient.sync``: pulls the deltas it missed,
    pushes its own the store lacks);
 6. when a Tick names this robot failed (its link was down longer than the lease, or it was silent
@@ -351,8 +353,8 @@ class Agent:
                      int((self.client.grid.array > 0).sum()))
         dec = p.step(obs, self.client.grid, others, failed)
         seq = self.client.seq
-        if dec.writes:
-            seq = self.client.publish(dec.writes).seq
+        if dec.writes:  # numbered and kept, not put: the action carries the cells to the store and the world
+            seq = self.client.publish(dec.writes, put=False).seq
         cells = tuple(dec.writes) if dec.writes else ()  # relayed by the world in the next Tick
         msg = ActionMsg(self.robot, obs.tick, dec.action.value, seq, p.announce(dec), dec.fallback, dec.events,
                         cells)

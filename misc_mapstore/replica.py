@@ -9,7 +9,9 @@ over Zenoh.
   map the tick names, whatever the network did: lockstep runs are reproducible bit for bit.
 
 ``publish(writes)`` numbers the client's own writes (one delta per call), applies them locally, puts
-them on its delta key and keeps them until the store acknowledges them.  ``sync()`` asks the store
+them on its delta key (an agent: not, its action carries them) and keeps them until the store
+acknowledges them.  A subscribing client takes other writers' deltas from the delta keys and from the
+actions (``misc/<run>/robot/*/action``: their ``cells``).  ``sync()`` asks the store
 (``misc/<run>/map/sync``) for what the replica lacks and pushes again the own deltas the store's
 version vector lacks: the re-sync both ways after a lost connection.  It runs by itself whenever the
 store's liveliness token (re)appears, and again 1 s and 3 s later (the other clients push what they
@@ -32,7 +34,7 @@ import zenoh
 from misc_mapstore.protocol import codec as wire
 from misc_mapstore.protocol.keys import Keys
 from misc_mapstore.protocol.lattice import CellWrite, Delta, Grid, Replica, valid_writer_id
-from misc_mapstore.protocol.messages import SyncReply, SyncRequest
+from misc_mapstore.protocol.messages import ActionMsg, SyncReply, SyncRequest
 
 _ENC_SYNC = zenoh.Encoding(f"application/msgpack;{wire.schema_of(SyncRequest)}/{wire.VERSION}")
 
@@ -97,6 +99,9 @@ class MapClient:
         # without the subscription the deltas come in through ``offer`` (an agent takes them from the
         # world's Tick, which relays every robot's deltas: one message per tick instead of one per robot)
         self._sub = session.declare_subscriber(keys.all_robots("delta"), self._on_delta) if subscribe else None
+        # an agent's delta comes in its action (``misc-action/1`` ``cells``): one message a tick
+        self._action_sub = session.declare_subscriber(keys.all_robots("action"), self._on_action) \
+            if subscribe else None
         self._live = None
         self._worker = None
         if auto_resync:
@@ -139,6 +144,22 @@ class MapClient:
         if delta.writer == self.writer:
             return  # our own, already applied (or a stale copy of it)
         self._receive(delta)
+
+    def _on_action(self, sample: zenoh.Sample) -> None:
+        """The delta an action carries (its ``cells`` are delta ``delta_seq`` of its robot)."""
+        try:
+            msg = wire.decode(sample.payload.to_bytes(), ActionMsg, rows=self.rows, cols=self.cols)
+            robot = self.keys.robot_of(str(sample.key_expr))
+            if msg.robot != robot:
+                raise wire.WireError(f"robot {msg.robot!r} on robot {robot!r}'s key")
+            if msg.cells and msg.delta_seq < 1:
+                raise wire.WireError("cells with delta_seq 0")
+        except wire.WireError:
+            with self._cond:
+                self.stats.rejected += 1
+            return
+        if msg.cells and msg.robot != self.writer:
+            self._receive(Delta(msg.robot, msg.delta_seq, msg.cells))
 
     def offer(self, delta: Delta) -> None:
         """Take in a delta that came another way than the delta keys (relayed in a Tick): applied or
@@ -260,8 +281,11 @@ class MapClient:
 
     # ------------------------------------------------------------------------- outgoing
 
-    def publish(self, writes: Iterable[tuple[int, int, int]]) -> Delta:
-        """Number the writes as the next own delta, apply them locally and put them on the delta key."""
+    def publish(self, writes: Iterable[tuple[int, int, int]], *, put: bool = True) -> Delta:
+        """Number the writes as the next own delta, apply them locally and put them on the delta key.
+        ``put=False``: not put; the caller sends the cells another way (an agent, in its action, which
+        the store and the viewers take the delta from); kept until the store has it, as any own delta
+        (:meth:`sync` puts it on the delta key when the store lacks it)."""
         if self.writer is None or self._pub is None:
             raise RuntimeError("this MapClient has no writer id: it cannot publish")
         cells = tuple((int(r), int(c), int(s)) for r, c, s in writes)
@@ -274,7 +298,8 @@ class MapClient:
             self.stats.published += 1
             self._own[delta.seq] = delta
             self._cond.notify_all()
-        self._pub.put(wire.encode(delta))
+        if put:
+            self._pub.put(wire.encode(delta))
         if changed and self.on_change is not None:
             self._notify(changed)
         return delta
@@ -382,7 +407,7 @@ class MapClient:
         """Undeclare the subscribers and the publisher (the caller closes the session)."""
         self._closed = True
         self._resync.set()
-        for obj in (self._live, self._sub, self._pub):
+        for obj in (self._live, self._sub, self._action_sub, self._pub):
             if obj is not None:
                 with contextlib.suppress(Exception):
                     obj.undeclare()

@@ -1,7 +1,8 @@
 """misc-mapstore: the shared map's store service.
 
 It opens Zenoh (router mode by default, so nothing else is needed on one machine), subscribes to every
-robot's deltas (``misc/<run>/robot/*/delta``), merges them with the lattice, answers sync queries on
+robot's deltas (``misc/<run>/robot/*/delta``, and the ones its actions carry on
+``misc/<run>/robot/*/action``: an agent puts one message a tick), merges them with the lattice, answers sync queries on
 ``misc/<run>/map/sync`` (a ``misc-sync-request/1`` payload: a snapshot with its version vector, or the
 deltas above a given vector, msgpack), and declares the liveliness token ``misc/<run>/store``.
 For people and generic Zenoh tools: a get with no payload on ``misc/<run>/map`` or ``map/sync`` is
@@ -38,7 +39,7 @@ from misc_mapstore.protocol import codec as wire
 from misc_mapstore.protocol import jsonview
 from misc_mapstore.protocol.keys import Keys, valid_run_id
 from misc_mapstore.protocol.lattice import Delta, Replica, Snapshot, valid_writer_id
-from misc_mapstore.protocol.messages import SyncReply, SyncRequest
+from misc_mapstore.protocol.messages import ActionMsg, SyncReply, SyncRequest
 from misc_mapstore.store.persist import DeltaLog, DirLock, PersistError, recover
 from misc_mapstore.viz.options import add_viewer_args, has_viewer_options
 from misc_mapstore.zenoh_cfg import add_zenoh_args, config_from_args, zenoh_reason
@@ -139,12 +140,40 @@ class MapStore:
             if delta.writer != key_robot:
                 raise wire.WireError(f"writer {delta.writer!r} claims a delta on robot {key_robot!r}'s key")
         except wire.WireError as e:
-            with self._lock:
-                self.stats.received += 1
-                self.stats.rejected += 1
-                word = e.reason.split(":", 1)[0][:40]
-                self.stats.reasons[word] = self.stats.reasons.get(word, 0) + 1
+            self._count_rejected(e)
             raise
+        return self._accept(delta, raw)
+
+    def receive_action(self, key_robot: str | None, payload) -> Delta | None:
+        """Take the delta an action message carries (``misc-action/1`` from robot ``key_robot``'s
+        action key: its ``cells`` are the writes of delta ``delta_seq`` of that robot), as
+        :meth:`receive` takes one from the delta key: an agent then puts one message per tick.  An
+        action without cells carries no delta: None.  A bad message raises ``wire.WireError`` (counted)."""
+        try:
+            msg = wire.decode(payload, ActionMsg, rows=self.rows, cols=self.cols, max_bytes=self.max_bytes)
+            if key_robot is None or not valid_writer_id(key_robot):
+                raise wire.WireError(f"action on a key without a valid robot id ({key_robot!r})")
+            if msg.robot != key_robot:
+                raise wire.WireError(f"robot {msg.robot!r} claims an action on robot {key_robot!r}'s key")
+            if msg.cells and msg.delta_seq < 1:
+                raise wire.WireError("action: cells with delta_seq 0")
+        except wire.WireError as e:
+            self._count_rejected(e)
+            raise
+        if not msg.cells:
+            return None
+        return self._accept(Delta(msg.robot, msg.delta_seq, msg.cells), None)
+
+    def _count_rejected(self, e: wire.WireError) -> None:
+        with self._lock:
+            self.stats.received += 1
+            self.stats.rejected += 1
+            word = e.reason.split(":", 1)[0][:40]
+            self.stats.reasons[word] = self.stats.reasons.get(word, 0) + 1
+
+    def _accept(self, delta: Delta, raw: bytes | None) -> Delta | None:
+        """A checked delta: a duplicate is counted and dropped; else merged (no log) or logged, merged
+        once durable."""
         with self._lock:
             self.stats.received += 1
             if self.replica.has(delta.writer, delta.seq):
@@ -273,6 +302,8 @@ class ZenohStore:
         self.store = store
         self.verbose = verbose
         self._sub = session.declare_subscriber(keys.all_robots("delta"), self._on_delta)
+        # an agent's delta comes in its action (one message a tick); the delta key is for re-sends
+        self._action_sub = session.declare_subscriber(keys.all_robots("action"), self._on_action)
         self._queryable = session.declare_queryable(keys.sync, self._on_query)
         self._map_queryable = session.declare_queryable(keys.map, self._on_map_query)
         self._token = session.liveliness().declare_token(keys.store_token)
@@ -287,6 +318,16 @@ class ZenohStore:
         except wire.WireError as e:
             if self.verbose:
                 print(f"misc-mapstore: rejected a delta on {key}: {e.reason}", file=sys.stderr, flush=True)
+        except Exception as e:  # noqa: BLE001 - never let a callback die on one message
+            print(f"misc-mapstore: error on {key}: {type(e).__name__}: {e}", file=sys.stderr, flush=True)
+
+    def _on_action(self, sample: zenoh.Sample) -> None:
+        key = str(sample.key_expr)
+        try:
+            self.store.receive_action(self.keys.robot_of(key), sample.payload.to_bytes())
+        except wire.WireError as e:
+            if self.verbose:
+                print(f"misc-mapstore: rejected an action on {key}: {e.reason}", file=sys.stderr, flush=True)
         except Exception as e:  # noqa: BLE001 - never let a callback die on one message
             print(f"misc-mapstore: error on {key}: {type(e).__name__}: {e}", file=sys.stderr, flush=True)
 
@@ -335,7 +376,7 @@ class ZenohStore:
         return True
 
     def close(self) -> None:
-        for obj in (self._token, self._queryable, self._map_queryable, self._sub):
+        for obj in (self._token, self._queryable, self._map_queryable, self._sub, self._action_sub):
             with contextlib.suppress(Exception):  # closing anyway
                 obj.undeclare()
 

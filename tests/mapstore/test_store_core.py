@@ -9,7 +9,7 @@ import pytest
 
 from misc_mapstore.protocol import codec as wire
 from misc_mapstore.protocol.lattice import Delta, Replica
-from misc_mapstore.protocol.messages import SyncRequest
+from misc_mapstore.protocol.messages import ActionMsg, Announce, SyncRequest
 from misc_mapstore.store.persist import (
     FILE_HEADER_SIZE,
     LOG_NAME,
@@ -64,6 +64,49 @@ def test_receive_validates_and_answers():
     with pytest.raises(wire.WireError):
         st.answer_bytes(b"\x01\x02")
     assert st.stats.bad_queries == 1
+
+
+def action(robot: str, seq: int, cells: tuple, tick: int = 5) -> bytes:
+    ann = Announce(robot, (0, 0), (0, 1), None, 1, "boundary", False, None)
+    return wire.encode(ActionMsg(robot, tick, "wait", seq, ann, cells=cells))
+
+
+def test_receive_action_takes_the_delta_it_carries(tmp_path):
+    """An agent puts one message a tick: the store takes delta ``delta_seq`` from the action's cells,
+    as one from the delta key: in any order, twice, beside the same delta's own put, and durably."""
+    st = MapStore(R, C)
+    assert st.receive_action("1", action("1", 2, ((0, 1, 3),))) is not None  # ahead of a gap
+    assert st.receive_action("1", action("1", 1, ((0, 0, 3), (1, 0, 1)))) is not None
+    assert st.receive_action("1", action("1", 1, ((0, 0, 3), (1, 0, 1)), tick=6)) is None  # sent again
+    assert st.receive_action("1", action("1", 2, ())) is None  # no cells: no delta
+    assert st.receive("2", enc(Delta("2", 1, ((2, 2, 2),)))) is not None
+    assert st.receive_action("2", action("2", 1, ((2, 2, 2),))) is None  # the same delta, from the action
+    bad = [
+        ("1", action("2", 3, ((0, 0, 1),))),  # another robot's action on 1's key
+        (None, action("1", 3, ((0, 0, 1),))),
+        ("1", action("1", 3, ((R, 0, 1),))),  # outside the grid
+        ("1", action("1", 0, ((0, 0, 1),))),  # cells with delta_seq 0
+        ("1", enc(Delta("1", 3, ((0, 0, 1),)))),  # not an action
+    ]
+    for robot, blob in bad:
+        with pytest.raises(wire.WireError):
+            st.receive_action(robot, blob)
+    assert st.stats.rejected == len(bad) and st.stats.duplicates == 2 and st.stats.applied == 3
+    full = st.answer(SyncRequest())
+    assert full.versions == {"1": 2, "2": 1}
+    a = full.snapshot.array()
+    assert (a[0, 0], a[0, 1], a[1, 0], a[2, 2]) == (3, 3, 1, 2)
+    logged = MapStore(R, C, str(tmp_path))  # with a data directory: logged, and a restart replays it
+    try:
+        assert logged.receive_action("1", action("1", 1, ((4, 4, 3),))) is not None
+        assert logged.wait_durable(5.0)
+    finally:
+        logged.close()
+    again = MapStore(R, C, str(tmp_path))
+    try:
+        assert again.answer(SyncRequest()).versions == {"1": 1} and again.snapshot().array()[4, 4] == 3
+    finally:
+        again.close()
 
 
 def test_log_replay_torn_tail_and_compaction(tmp_path):

@@ -61,12 +61,14 @@ def test_ctl_watch_prints_every_message_of_a_run_as_json_lines(system, procs):  
     bad = [m for m in msgs if m["schema"] is None]
     assert not bad, bad[:3]
     schemas = {m["schema"] for m in msgs}
-    assert {"misc-tick/1", "misc-obs/1", "misc-action/1", "misc-delta/1", "misc-progress/1",
-            "misc-report/1"} <= schemas, schemas
+    assert {"misc-tick/1", "misc-obs/1", "misc-action/1", "misc-progress/1", "misc-report/1"} <= schemas, schemas
     ticks = {m["fields"]["tick"] for m in msgs if m["schema"] == "misc-tick/1"}
     assert ticks == set(range(min(ticks), rep["ticks"] + 1)), (min(ticks), max(ticks), rep["ticks"])
-    d = next(m for m in msgs if m["schema"] == "misc-delta/1")
-    assert d["key"].endswith(f"/robot/{d['fields']['writer']}/delta") and d["fields"]["cells"]
+    # a robot's delta travels in its action (the delta key only for what a re-sync puts again)
+    a = next(m for m in msgs if m["schema"] == "misc-action/1" and m["fields"]["cells"])
+    assert a["key"].endswith(f"/robot/{a['fields']['robot']}/action") and a["fields"]["delta_seq"] >= 1
+    for d in (m for m in msgs if m["schema"] == "misc-delta/1"):
+        assert d["key"].endswith(f"/robot/{d['fields']['writer']}/delta") and d["fields"]["cells"]
     print(f"watch: {len(msgs)} lines, schemas {sorted(schemas)}, ticks {min(ticks)}..{max(ticks)}")
 
 
@@ -270,6 +272,8 @@ def test_plain_zenoh_clients_read_the_key_space_as_json(system, procs):  # noqa:
     msgpack_of = {"tick": "misc-tick/1", "obs": "misc-obs/1", "action": "misc-action/1", "delta": "misc-delta/1",
                   "gates": "misc-gates/1"}
     for leaf, schema in msgpack_of.items():
+        if leaf == "delta" and leaf not in encodings:
+            continue  # a robot's deltas travel in its actions; its delta key carries only re-sync puts
         assert encodings.get(leaf) == {f"application/msgpack;{schema}"}, (leaf, encodings.get(leaf))
     for leaf in ("progress", "report", "map"):
         assert encodings.get(leaf) == {"application/json"}, (leaf, encodings.get(leaf))

@@ -351,3 +351,34 @@ def test_map_client_resyncs_both_ways_after_store_restart(procs, start_store, se
     assert snap[1, 1] == 3 and snap[2, 0] == 2 and snap[0, 2] == 3
     until(lambda: a.unacknowledged() == [] or (a.sync(1.0) and a.unacknowledged() == []), 5, "acks")
     assert a.stats.pushed >= 2 and b.stats.pushed >= 1
+
+
+def test_store_and_viewers_take_the_deltas_actions_carry(procs, start_store, sessions, clients):
+    """An agent puts only its action (its ``cells`` are its delta): the store process and a viewer's
+    MapClient (subscribing, realtime) take the delta from it; a bad action is rejected and counted."""
+    from misc_mapstore.protocol.messages import ActionMsg, Announce
+
+    ep = f"tcp/127.0.0.1:{free_port()}"
+    store = start_store("--run", RUN, "--rows", str(R), "--cols", str(C), "--listen", ep)
+    agent, q = sessions(ep), sessions(ep)
+    viewer = clients(sessions(ep), writer=None)
+    ann = Announce("7", (0, 0), (0, 0), None, 1, "boundary", False, None)
+    acts = [wire.encode(ActionMsg("7", t, "forward", t, ann, cells=((t, 2, 3), (t, 3, 1)))) for t in (1, 2, 3)]
+    acts.append(wire.encode(ActionMsg("7", 4, "wait", 3, ann)))  # no writes this tick
+
+    def heard() -> bool:
+        r = sync(q, timeout=1.0)
+        return r is not None and r.versions == {"7": 3} and viewer.versions == {"7": 3}
+
+    publish_until_heard(agent, KEYS.action("7"), acts, heard)
+    full = sync(q)
+    assert full.snapshot is not None and full.versions == {"7": 3}
+    assert full.snapshot.array()[1:4, 2].tolist() == [3, 3, 3] and full.snapshot.array()[1:4, 3].tolist() == [1, 1, 1]
+    assert viewer.grid.array.tobytes() == full.snapshot.cells
+    forged = wire.encode(ActionMsg("8", 5, "wait", 9, Announce("8", (0, 0), (0, 0), None, 1, "boundary", False, None),
+                                   cells=((9, 9, 3),)))
+    agent.put(KEYS.action("7"), forged)  # robot 8's action on robot 7's key
+    until(lambda: viewer.stats.rejected >= 1, 5, "the viewer to reject the forged action")
+    assert procs.stop(store, grace=10.0) == 0
+    s = stats_of(procs, store)
+    assert s["applied"] == 3  # (its rejections: tests/mapstore/test_store_core.py)
