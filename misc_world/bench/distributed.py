@@ -192,7 +192,11 @@ def inprocess_run(map_spec: str, robots: int, engine: str = "grid", repeat: int 
 
 def message_sizes(map_spec: str, robots: int, ticks: int = 200) -> dict:
     """Mean encoded sizes (bytes) of what a lockstep tick sends: one robot's Observation plus the Tick
-    (world -> agent) and its ActionMsg (agent -> world), over the first ``ticks`` ticks in process."""
+    (world -> agent) and its ActionMsg (agent -> world), over the first ``ticks`` ticks in process.
+    The cells that changed in a tick stand for the robots' writes: shared out among the robots, in
+    their actions' ``cells`` and in the next Tick's relayed deltas, as in a distributed run."""
+    import numpy as np
+
     from misc_mapstore.protocol import codec as wire
     from misc_mapstore.protocol.messages import ActionMsg
     from misc_world.launch.inprocess import RunConfig, run
@@ -200,14 +204,26 @@ def message_sizes(map_spec: str, robots: int, ticks: int = 200) -> dict:
     plan, starts = _load(map_spec, robots)
     down: list[int] = []
     up: list[int] = []
+    last: dict = {"grid": None, "relay": {}}
 
     def on_tick(t, core, grid, planners) -> None:  # noqa: ARG001
-        tick = len(wire.encode(core.tick_message()))
-        for rid in core.live():
+        a = np.asarray(grid.array)
+        prev = last["grid"]
+        rr, cc = np.nonzero(a != prev) if prev is not None else ((), ())
+        last["grid"] = a.copy()
+        live = list(core.live())
+        writes: dict[str, list] = {rid: [] for rid in live}
+        for i, (r, c) in enumerate(zip(rr, cc, strict=True)):
+            if live:
+                writes[live[i % len(live)]].append((int(r), int(c), int(a[r, c])))
+        tick = len(wire.encode(core.tick_message(relay=last["relay"])))
+        last["relay"] = {rid: ((max(1, core.slots[rid].delta_seq), tuple(w)),) for rid, w in writes.items() if w}
+        for rid in live:
             down.append(len(wire.encode(core.observation(rid))) + tick)
             ann = core.slots[rid].announce
             if ann is not None:
-                up.append(len(wire.encode(ActionMsg(rid, t, "forward", core.slots[rid].delta_seq, ann))))
+                up.append(len(wire.encode(ActionMsg(rid, t, "forward", core.slots[rid].delta_seq, ann,
+                                                    cells=tuple(writes[rid])))))
 
     run(RunConfig(plan=plan, starts=starts, map_name=str(map_spec), max_ticks=ticks), on_tick=on_tick)
     return {"request": round(statistics.fmean(down)) if down else 64,
@@ -479,7 +495,9 @@ def _until_term(limit: float) -> threading.Event:
 
 
 def router_main(argv: Sequence[str] | None = None) -> int:
-    """``ENDPOINT``: a plain Zenoh router listening there until SIGTERM (at most 600 s)."""
+    """``ENDPOINT [PREFIX]``: a plain Zenoh router listening there until SIGTERM (at most 600 s).  With a
+    ``PREFIX`` it also takes every answer of the tick skeleton (``PREFIX/act/*``, payload read in a
+    callback), as the map store, which runs in the router's process, takes every robot's action."""
     import zenoh
 
     from misc_mapstore.zenoh_cfg import session_config
@@ -487,9 +505,13 @@ def router_main(argv: Sequence[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     stop = _until_term(600.0)
     s = zenoh.open(session_config("router", listen=[argv[0]]))
+    sub = s.declare_subscriber(f"{argv[1]}/act/*", lambda smp: smp.payload.to_bytes()) if len(argv) > 1 else None
     try:
         stop.wait()
     finally:
+        if sub is not None:
+            with contextlib.suppress(Exception):
+                sub.undeclare()
         s.close()
     os._exit(0)  # the limit timer thread: no need to wait for it
 
@@ -554,12 +576,13 @@ def _cpu_of(procs: list[subprocess.Popen], router: subprocess.Popen) -> dict[str
     return {"echo": sum(e[1] for e in echoes), "pinger": t.user + t.system, "router": r[1]}
 
 
-def _start_router(work: Path | None, log) -> tuple[subprocess.Popen, str]:
+def _start_router(work: Path | None, log, prefix: str | None = None) -> tuple[subprocess.Popen, str]:
     from misc_world.launch.sim import free_port, wait_port
 
     port = free_port()
     endpoint = f"tcp/127.0.0.1:{port}"
-    p = subprocess.Popen(module_cmd(__name__, "router_main", endpoint), stdout=log, stderr=subprocess.STDOUT,
+    p = subprocess.Popen(module_cmd(__name__, "router_main", endpoint, *([prefix] if prefix else [])), stdout=log,
+                         stderr=subprocess.STDOUT,
                          stdin=subprocess.DEVNULL)
     if not wait_port("127.0.0.1", port, 30.0):
         _stop_pid(p, 5.0)
@@ -616,7 +639,9 @@ def zenoh_pingpong(request_bytes: int, reply_bytes: int, n: int = 1000, *, warmu
     - ``queued``: it answers from its main thread (a queue in between, as in the world and the agents);
     - ``fanout[K]`` for each K in ``fanout``: a tick's messages without the planner: K echo
       processes, this side puts one ``obs`` per echo then one ``tick`` (the world's order), each echo
-      answers from its main thread once it has both, and a round ends with the K-th answer.
+      answers from its main thread once it has both (one put: the action, which carries the delta),
+      the router's process takes every answer too (as the map store there takes every action), and a
+      round ends with the K-th answer.
 
     This side always waits in its main thread.  Statistics in seconds (``latency_stats``)."""
     import zenoh
@@ -631,7 +656,7 @@ def zenoh_pingpong(request_bytes: int, reply_bytes: int, n: int = 1000, *, warmu
     subs: list = []
     end = time.monotonic() + timeout
     try:
-        router, endpoint = _start_router(work, log)
+        router, endpoint = _start_router(work, log, prefix)
         procs.append(router)
         procs.append(subprocess.Popen(module_cmd(__name__, "echo_main", endpoint, prefix, reply_bytes),
                                       stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL))
@@ -1005,7 +1030,8 @@ def _ratio_and_latency(console, command: str, args, engines: list[str], scale: l
 
     row("Zenoh ping-pong, answered in the callback (raw)", pp["raw"])
     row("Zenoh ping-pong, answered from the main thread", pp["queued"])
-    row(f"Zenoh tick skeleton: {k} echo processes (obs each, then tick; answers from main threads)",
+    row(f"Zenoh tick skeleton: {k} echo processes (obs each, then tick; one answer each from main threads, "
+        "taken by the router's process too)",
         pp["fanout"].get(k))
     for e, r in dist.items():
         row(f"world tick, {e} engine: observations out -> last action in", r.get("wait"))
