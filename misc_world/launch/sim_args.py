@@ -83,7 +83,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="physics: pymunk world over Zenoh with one process per robot (default); "
                    "grid: the exact in-process engine")
     p.add_argument("--figure", default=None, metavar="FILE",
-                   help="write a PNG of the finished run: cells by state, each robot's path, summary")
+                   help="write a PNG (FILE ends in .png) of the finished run: cells by state, each robot's path, summary")
     # distributed system
     p.add_argument("--world-engine", choices=("physics", "grid"), default=None,
                    help="engine inside the world process (default: physics); --world-engine grid runs the "
@@ -144,6 +144,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         first = min(args.add_events, key=lambda a: a.tick)
         p.error(f"--robots 0: the run starts with its first robot, so one --add must be at tick 0 "
                 f"(the first is {first.robot}@{first.tick})")
+    if args.figure and not args.figure.lower().endswith(".png"):
+        p.error(f"--figure writes a PNG: give a file name ending in .png (got {args.figure})")
     for opt, path in (("--report", args.report), ("--figure", args.figure), ("--rrd", getattr(args, "rrd", None)),
                       ("--mcap", getattr(args, "mcap", None))):
         why = output_path_error(path.replace("{process}", "world") if opt == "--rrd" and path else path)

@@ -120,3 +120,11 @@ def test_store_and_ctl_numbers_are_checked(capsys):
         assert info.value.code == 2, argv
         assert "Traceback" not in capsys.readouterr().err
     assert store().parse_args(["--fsync-interval", "0"]).fsync_interval == 0.0
+
+
+def test_a_figure_is_a_png_file(capsys, tmp_path):
+    # before: --figure run.jpg (or a name with no suffix) wrote a PNG under that name without a word
+    for name in ("run.jpg", "run"):
+        err = _error(capsys, "--figure", str(tmp_path / name))
+        assert "--figure writes a PNG" in err and ".png" in err and name in err
+    assert parse_args(["--map", "open", "--figure", str(tmp_path / "Run.PNG")]).figure.endswith("Run.PNG")
