@@ -571,25 +571,10 @@ class Planner:
                 return None
             idx, best_d, owner, dme = split
         else:
-            grid = ctx.grid
-            work = (grid.array == PLANNED) | ctx._frontier_mask()
-            flat = work.reshape(-1)
-            for i, v in ctx.pending.items():
-                flat[i] = v == PLANNED
-            for c in ctx.robot_cells | ctx.permanent | ctx.walls:
-                if ctx.in_bounds(c):
-                    work[c] = False
-            idx = np.flatnonzero(flat)
-            if idx.size == 0:
+            view = self._work_view(ctx)
+            if view is None:
                 return None
-            rr, cc = np.divmod(idx, self.cols)
-            if self.reserve_radius > 0 and ctx.goals:
-                keep = np.ones(idx.size, dtype=bool)
-                for gr, gc in ctx.goals:  # work another robot is travelling to
-                    keep &= (np.abs(rr - gr) + np.abs(cc - gc)) > self.reserve_radius
-                idx, rr, cc = idx[keep], rr[keep], cc[keep]
-                if idx.size == 0:
-                    return None
+            idx, rr, cc = view
             r0, c0 = self.cell
             dme = np.abs(rr - r0) + np.abs(cc - c0)
             rivals = sorted(ctx.active_pos.items(), key=lambda kv: robot_order(kv[0]))
@@ -638,6 +623,32 @@ class Planner:
             if path and 2 * len(path) < share:
                 return path, "frontier" if unknown else "planned"
         return None
+
+    def _work_view(self, ctx: _Ctx):
+        """This robot's view of the work cells (PLANNED and frontiers), from whole-grid masks: its
+        PLANNED writes in, its other writes, the robots, bodies and walls felt out, and the cells within
+        ``reserve_radius`` of another robot's goal out; (flat indices, rows, cols), or None when none is
+        left.  ``_share`` with ``yield_by="path"`` splits these; ``_share_split`` gets the same cells
+        from ``gridindex`` (and the tests check it against this)."""
+        work = (ctx.grid.array == PLANNED) | ctx._frontier_mask()
+        flat = work.reshape(-1)
+        for i, v in ctx.pending.items():
+            flat[i] = v == PLANNED
+        for c in ctx.robot_cells | ctx.permanent | ctx.walls:
+            if ctx.in_bounds(c):
+                work[c] = False
+        idx = np.flatnonzero(flat)
+        if idx.size == 0:
+            return None
+        rr, cc = np.divmod(idx, self.cols)
+        if self.reserve_radius > 0 and ctx.goals:
+            keep = np.ones(idx.size, dtype=bool)
+            for gr, gc in ctx.goals:  # work another robot is travelling to
+                keep &= (np.abs(rr - gr) + np.abs(cc - gc)) > self.reserve_radius
+            idx, rr, cc = idx[keep], rr[keep], cc[keep]
+            if idx.size == 0:
+                return None
+        return idx, rr, cc
 
     def _share_split(self, ctx: _Ctx, rivals: list[tuple[str, Cell]]):
         """``_share``'s split of the work cells by Manhattan distance, from the shared work cells and

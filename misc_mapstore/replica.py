@@ -132,34 +132,23 @@ class MapClient:
     # ------------------------------------------------------------------------- incoming
 
     def _on_delta(self, sample: zenoh.Sample) -> None:
-        try:
-            delta = wire.decode(sample.payload.to_bytes(), Delta, rows=self.rows, cols=self.cols)
-            robot = self.keys.robot_of(str(sample.key_expr))
-            if delta.writer != robot:
-                raise wire.WireError(f"writer {delta.writer!r} on robot {robot!r}'s key")
-        except wire.WireError:
-            with self._cond:
-                self.stats.rejected += 1
-            return
-        if delta.writer == self.writer:
-            return  # our own, already applied (or a stale copy of it)
-        self._receive(delta)
+        self._on_robot_delta(sample, Delta)
 
     def _on_action(self, sample: zenoh.Sample) -> None:
         """The delta an action carries (its ``cells`` are delta ``delta_seq`` of its robot)."""
+        self._on_robot_delta(sample, ActionMsg)
+
+    def _on_robot_delta(self, sample: zenoh.Sample, kind) -> None:
         try:
-            msg = wire.decode(sample.payload.to_bytes(), ActionMsg, rows=self.rows, cols=self.cols)
-            robot = self.keys.robot_of(str(sample.key_expr))
-            if msg.robot != robot:
-                raise wire.WireError(f"robot {msg.robot!r} on robot {robot!r}'s key")
-            if msg.cells and msg.delta_seq < 1:
-                raise wire.WireError("cells with delta_seq 0")
+            delta = wire.robot_delta(sample.payload.to_bytes(), kind, self.keys.robot_of(str(sample.key_expr)),
+                                     rows=self.rows, cols=self.cols)
         except wire.WireError:
             with self._cond:
                 self.stats.rejected += 1
             return
-        if msg.cells and msg.robot != self.writer:
-            self._receive(Delta(msg.robot, msg.delta_seq, msg.cells))
+        if delta is None or delta.writer == self.writer:
+            return  # no cells, or our own, already applied (or a stale copy of it)
+        self._receive(delta)
 
     def offer(self, delta: Delta) -> None:
         """Take in a delta that came another way than the delta keys (relayed in a Tick): applied or

@@ -851,3 +851,34 @@ def decode_any(
     if codec is None:
         raise WireError(f"unknown schema {schema!r}")
     return _body(d, codec, _Ctx(rows, cols, max_cells))
+
+
+def robot_delta(
+    data: bytes | bytearray | memoryview,
+    kind: type[Delta] | type[ActionMsg],
+    key_robot: str | None,
+    *,
+    max_bytes: int = MAX_BYTES,
+    rows: int | None = None,
+    cols: int | None = None,
+) -> Delta | None:
+    """The delta a robot's message carries, decoded and checked against the key it came on: a
+    ``misc-delta/1`` from ``misc/R/robot/<id>/delta``, or the ``cells`` of a ``misc-action/1`` from
+    ``misc/R/robot/<id>/action`` (delta ``delta_seq`` of that robot; None when it has no cells).
+    ``key_robot`` is the ``<id>`` of the key.  Raises ``WireError``: a bad message, a key without a
+    valid robot id, a message for another robot, or cells with ``delta_seq`` 0."""
+    msg = decode(data, kind, max_bytes=max_bytes, rows=rows, cols=cols)
+    what = "delta" if kind is Delta else "action"
+    if key_robot is None or not valid_writer_id(key_robot):
+        raise WireError(f"{what} on a key without a valid robot id ({key_robot!r})")
+    if isinstance(msg, Delta):
+        if msg.writer != key_robot:
+            raise WireError(f"writer {msg.writer!r} claims a delta on robot {key_robot!r}'s key")
+        return msg
+    if msg.robot != key_robot:
+        raise WireError(f"robot {msg.robot!r} claims an action on robot {key_robot!r}'s key")
+    if not msg.cells:
+        return None
+    if msg.delta_seq < 1:
+        raise WireError("action: cells with delta_seq 0")
+    return Delta(msg.robot, msg.delta_seq, msg.cells)

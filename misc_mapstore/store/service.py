@@ -38,7 +38,7 @@ from misc_mapstore.lifeline import follow_parent, parent_gone, stop_on_signals
 from misc_mapstore.protocol import codec as wire
 from misc_mapstore.protocol import jsonview
 from misc_mapstore.protocol.keys import Keys, valid_run_id
-from misc_mapstore.protocol.lattice import Delta, Replica, Snapshot, valid_writer_id
+from misc_mapstore.protocol.lattice import Delta, Replica, Snapshot
 from misc_mapstore.protocol.messages import ActionMsg, SyncReply, SyncRequest
 from misc_mapstore.store.persist import DeltaLog, DirLock, PersistError, recover
 from misc_mapstore.viz.options import add_viewer_args, has_viewer_options
@@ -133,36 +133,23 @@ class MapStore:
         duplicate; raises ``wire.WireError`` (and counts it) when rejected.
         """
         raw = payload if isinstance(payload, bytes) else None
-        try:
-            delta = wire.decode(payload, Delta, rows=self.rows, cols=self.cols, max_bytes=self.max_bytes)
-            if key_robot is None or not valid_writer_id(key_robot):
-                raise wire.WireError(f"delta on a key without a valid robot id ({key_robot!r})")
-            if delta.writer != key_robot:
-                raise wire.WireError(f"writer {delta.writer!r} claims a delta on robot {key_robot!r}'s key")
-        except wire.WireError as e:
-            self._count_rejected(e)
-            raise
-        return self._accept(delta, raw)
+        return self._accept(self._robot_delta(Delta, key_robot, payload), raw)
 
     def receive_action(self, key_robot: str | None, payload) -> Delta | None:
         """Take the delta an action message carries (``misc-action/1`` from robot ``key_robot``'s
         action key: its ``cells`` are the writes of delta ``delta_seq`` of that robot), as
         :meth:`receive` takes one from the delta key: an agent then puts one message per tick.  An
         action without cells carries no delta: None.  A bad message raises ``wire.WireError`` (counted)."""
+        delta = self._robot_delta(ActionMsg, key_robot, payload)
+        return None if delta is None else self._accept(delta, None)
+
+    def _robot_delta(self, kind, key_robot: str | None, payload) -> Delta | None:
         try:
-            msg = wire.decode(payload, ActionMsg, rows=self.rows, cols=self.cols, max_bytes=self.max_bytes)
-            if key_robot is None or not valid_writer_id(key_robot):
-                raise wire.WireError(f"action on a key without a valid robot id ({key_robot!r})")
-            if msg.robot != key_robot:
-                raise wire.WireError(f"robot {msg.robot!r} claims an action on robot {key_robot!r}'s key")
-            if msg.cells and msg.delta_seq < 1:
-                raise wire.WireError("action: cells with delta_seq 0")
+            return wire.robot_delta(payload, kind, key_robot, rows=self.rows, cols=self.cols,
+                                    max_bytes=self.max_bytes)
         except wire.WireError as e:
             self._count_rejected(e)
             raise
-        if not msg.cells:
-            return None
-        return self._accept(Delta(msg.robot, msg.delta_seq, msg.cells), None)
 
     def _count_rejected(self, e: wire.WireError) -> None:
         with self._lock:

@@ -170,25 +170,13 @@ def test_work_cells_are_planned_cells_and_frontiers(seed):
 
 
 def share_split_loop(p, ctx, rivals):
-    """``_share``'s split as the loop over the robots that ``_share_split`` replaces (the reference)."""
-    work = (ctx.grid.array == PLANNED) | ctx._frontier_mask()
-    flat = work.reshape(-1)
-    for i, v in ctx.pending.items():
-        flat[i] = v == PLANNED
-    for c in ctx.robot_cells | ctx.permanent | ctx.walls:
-        if ctx.in_bounds(c):
-            work[c] = False
-    idx = np.flatnonzero(flat)
-    if idx.size == 0 or not rivals:
+    """``_share``'s split as the loop over the robots that ``_share_split`` replaces (the reference): the
+    work cells from whole-grid masks (``Planner._work_view``, which ``yield_by="path"`` splits too), not
+    from ``gridindex``, then each cell to its nearest robot."""
+    view = p._work_view(ctx)
+    if view is None or not rivals:
         return None
-    rr, cc = np.divmod(idx, p.cols)
-    if p.reserve_radius > 0 and ctx.goals:
-        keep = np.ones(idx.size, dtype=bool)
-        for gr, gc in ctx.goals:
-            keep &= (np.abs(rr - gr) + np.abs(cc - gc)) > p.reserve_radius
-        idx, rr, cc = idx[keep], rr[keep], cc[keep]
-        if idx.size == 0:
-            return None
+    idx, rr, cc = view
     dme = np.abs(rr - p.cell[0]) + np.abs(cc - p.cell[1])
     people = sorted([(robot_order(p.robot), -1, p.cell)] +
                     [(robot_order(rid), n, pos) for n, (rid, pos) in enumerate(rivals)])
