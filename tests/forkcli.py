@@ -163,7 +163,7 @@ class Forked:
     def poll(self) -> int | None:
         if self.returncode is None and self._p.exitcode is not None:
             rc = self._p.exitcode
-            if rc == 255 or rc is None:  # the relay lost (see exit_status): what the program wrote, if it did
+            if rc == 255:  # the relay lost (see exit_status): what the program wrote, if it did
                 with_status = _status_file(self._log)
                 if os.path.exists(with_status):
                     rc = int(Path(with_status).read_text() or rc)
