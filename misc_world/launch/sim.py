@@ -346,7 +346,10 @@ def run_distributed(args, spec: RunSpec) -> int:
                 added.discard(name)
                 not_added.add(name)
                 print(f"misc-sim: robot {name[6:]} was not added: {procs.last_line(name)}", flush=True)
-            dead = procs.died_at_startup(killed={f"agent-{k.robot}" for k in spec.kills if k not in kills} | not_added)
+            # (an added robot's agent that ends without a body is "not added" above, on the next round if it
+            # ended just now: never a failed child, or a refusal a moment after that check ended the run)
+            dead = procs.died_at_startup(killed={f"agent-{k.robot}" for k in spec.kills if k not in kills}
+                                         | not_added | added)
             if dead is not None:
                 print(f"misc-sim: {dead}", file=sys.stderr)
                 failed_child = True
