@@ -59,8 +59,9 @@ class Control:
                 query.reply(self.keys.ctl, json.dumps(self.status()).encode(), encoding=ENC_JSON)
                 return
             try:
-                ctl = jsonview.decode_payload(payload, ControlMsg, str(query.encoding), defaults=CONTROL_DEFAULTS,
-                                              rows=self.plan.rows, cols=self.plan.cols)
+                # no grid bounds here: a well-formed add of a cell off the map is refused by control() with
+                # its reason, not counted as a rejected (malformed) message
+                ctl = jsonview.decode_payload(payload, ControlMsg, str(query.encoding), defaults=CONTROL_DEFAULTS)
             except wire.WireError as e:
                 self.reject("ctl: malformed")
                 answer = {"ok": False, "reason": f"malformed control message: {e}"}
@@ -113,8 +114,9 @@ class Control:
                         f"{start}, or add another id"}
             if ctl.cell is not None:
                 cell = tuple(ctl.cell)
-                if not self.plan.is_free(cell):
-                    return {"ok": False, "reason": f"cell {list(cell)} is blocked or outside the map"}
+                why = self.cell_refusal(cell)
+                if why is not None:
+                    return {"ok": False, "reason": why}
                 if cell in self.occupied_cells(rid):
                     return {"ok": False, "reason": f"cell {list(cell)} is occupied"}
             else:
@@ -126,6 +128,15 @@ class Control:
             return {"ok": True, "robot": rid, "cell": list(cell), "tick": core.tick,
                     "note": "reserved; the robot joins when its agent asks to spawn"}
         return {"ok": False, "reason": f"unknown command {ctl.command!r}"}
+
+    def cell_refusal(self, cell: Cell) -> str | None:
+        """Why an added robot cannot start at ``cell`` (off the map, or blocked), or None."""
+        if not self.plan.in_bounds(cell):
+            return (f"cell {list(cell)} is outside the map ({self.plan.rows} rows x {self.plan.cols} cols: "
+                    f"ROW 0-{self.plan.rows - 1}, COL 0-{self.plan.cols - 1})")
+        if not self.plan.is_free(cell):
+            return f"cell {list(cell)} is blocked (a wall or an obstacle)"
+        return None
 
     def schedule(self, ctl: ControlMsg, at: int, hold: float) -> dict:
         """``kill``/``add`` at tick ``at`` (``misc/R/ctl?at=T[;hold=S]``): the kill happens before the
@@ -144,8 +155,9 @@ class Control:
         cell = None
         if ctl.cell is not None:
             cell = tuple(ctl.cell)
-            if not self.plan.is_free(cell):
-                return {"ok": False, "reason": f"cell {list(cell)} is blocked or outside the map"}
+            why = self.cell_refusal(cell)
+            if why is not None:
+                return {"ok": False, "reason": why}
         # the cell is reserved (or picked) when tick T comes, as the in-process engine does it then
         self.add_at[rid] = (at, hold if hold > 0 else 30.0, cell)
         self.scheduled_adds.add(rid)

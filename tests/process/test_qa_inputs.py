@@ -1,0 +1,28 @@
+"""Input a new user gets wrong, against the real processes (store, world, misc-ctl over Zenoh on 127.0.0.1)."""
+
+from __future__ import annotations
+
+import json
+
+from conftest import module_cmd
+
+PILLARS = "pillars"  # 16 x 26 built-in
+
+
+def test_ctl_add_off_the_map_is_refused_with_its_reason_not_counted_as_rejected(system, procs):
+    # the world waits for its 2 robots: no agent is needed to ask it
+    s = system(PILLARS, robots=2)
+    s.start_store()
+    s.connect()
+    s.start_world()
+    p = procs.start("ctl-add-off", module_cmd("misc_world.launch.ctl", "--connect", s.ep, "--run", s.run,
+                                              "add", "9", "--at", "99,99", "--no-agent"))
+    assert p.wait(timeout=30) == 1, procs.log("ctl-add-off")
+    out = json.loads(procs.log("ctl-add-off"))
+    # before: "malformed control message: control cell: cell (99, 99) outside the grid", and counted rejected
+    assert out["ok"] is False and "outside the map" in out["reason"] and "malformed" not in out["reason"], out
+    assert "16 rows x 26 cols" in out["reason"], out
+    blocked = s.ctl("add", "9", (0, 0))
+    assert blocked["ok"] is False and "blocked" in blocked["reason"], blocked
+    st = s.ctl("status")
+    assert st["rejected"] == 0, st
