@@ -14,8 +14,9 @@ Format (world coordinates: x right, y down, origin top-left, in the same units a
 ``floor(width / d)`` columns and ``floor(height / d)`` rows for robot diameter ``d`` (default 20).
 A wall is every point within ``thickness / 2`` of the segment ``from``-``to`` (a capsule, what a
 ``pymunk.Segment`` with radius ``thickness / 2`` is); ``thickness`` may be 0 (a thin wall).  An
-obstacle is a simple polygon (3 or more vertices, any winding; the physics may need to split a
-non-convex one).  ``starts`` maps robot ids to world points; a start is the cell containing its point.
+obstacle is a simple polygon (3 or more distinct vertices in order around it, any winding; one whose
+edges cross or touch is an error; the physics may need to split a non-convex one).  A key given twice
+in one object is an error.  ``starts`` maps robot ids to world points; a start is the cell containing its point.
 The floor's outer edge is not part of the geometry: the physics bounds the world by
 ``[0, width] x [0, height]`` itself.
 
@@ -327,6 +328,30 @@ def _point(source: str, what: str, value: object) -> Point:
     return (float(value[0]), float(value[1]))
 
 
+def polygon_self_contact(polygon: tuple[Point, ...]) -> tuple[int, int] | None:
+    """The first two edges of a closed polygon that cross or touch though they are not neighbours, as
+    the indices of their first points (edge ``i`` runs from point ``i`` to the next), or None for a
+    simple polygon.  Repeated consecutive points (a closing point equal to the first, as GeoJSON writes
+    it) are not edges.  A polygon whose points are not in order around it (a figure-eight, a star drawn
+    in one stroke) is not one region: the even-odd rule would leave holes where its edges cross."""
+    idx = [i for i in range(len(polygon)) if polygon[i] != polygon[(i + 1) % len(polygon)]]
+    n = len(idx)
+    if n < 4:
+        return None
+    a = np.array([polygon[i] for i in idx], dtype=np.float64)
+    b = np.roll(a, -1, axis=0)
+    scale = float(np.abs(a).max()) or 1.0
+    for k in range(n - 2):
+        js = np.arange(k + 2, n if k > 0 else n - 1)  # not itself, not its neighbours (n - 1 is 0's)
+        if js.size == 0:
+            continue
+        d = segment_segment_distance(a[k, 0], a[k, 1], b[k, 0], b[k, 1], a[js, 0], a[js, 1], b[js, 0], b[js, 1])
+        hit = np.flatnonzero(d <= 1e-9 * scale)
+        if hit.size:
+            return idx[k], idx[int(js[hit[0]])]
+    return None
+
+
 def _inside_floor(source: str, what: str, points: tuple[Point, ...], size: list, margin: float) -> None:
     """An obstacle or wall wholly outside the floor (0..W, 0..H) is a mistake in its coordinates (it
     would block nothing): say so rather than drop it.  Partly outside is fine: the floor cuts it."""
@@ -371,6 +396,15 @@ def parse_geometry(doc: object, source: str) -> tuple[Geometry, dict[str, Point]
         if not isinstance(poly, list) or len(poly) < 3:
             raise MapError(source, f"obstacles[{i}] must be a polygon of at least 3 points [x, y]")
         polygons.append(tuple(_point(source, f"obstacles[{i}][{j}]", p) for j, p in enumerate(poly)))
+        if len(set(polygons[-1])) < 3:
+            raise MapError(source, f"obstacles[{i}] must be a polygon of at least 3 distinct points [x, y]")
+        contact = polygon_self_contact(polygons[-1])
+        if contact is not None:
+            e1, e2 = contact
+            m = len(polygons[-1])
+            raise MapError(source, f"obstacles[{i}] crosses or touches itself: its edge from point {e1} to "
+                           f"{(e1 + 1) % m} meets its edge from point {e2} to {(e2 + 1) % m} (0-based); list a "
+                           "polygon's points in order around it, and split a figure-eight into two obstacles")
         _inside_floor(source, f"obstacles[{i}]", polygons[-1], size, 0.0)
     raw_starts = doc.get("starts", {})
     if not isinstance(raw_starts, dict):
@@ -387,12 +421,64 @@ def parse_geometry(doc: object, source: str) -> tuple[Geometry, dict[str, Point]
     return geometry, starts, name
 
 
+class _DuplicateKey(ValueError):
+    def __init__(self, key: str) -> None:
+        super().__init__(key)
+        self.key = key
+        self.pos: int | None = None
+
+
+def _unique_keys(pairs: list[tuple[str, object]]) -> dict:
+    seen: set[str] = set()
+    for k, _ in pairs:
+        if k in seen:
+            raise _DuplicateKey(k)
+        seen.add(k)
+    return dict(pairs)
+
+
+def _duplicate_key_position(text: str) -> int | None:
+    """Where the (innermost) object holding a duplicate key opens: parsed again with the pure-Python
+    scanner, which tells each object's position (only on that error: the C scanner is faster)."""
+    import json.decoder
+    import json.scanner
+
+    dec = json.JSONDecoder(object_pairs_hook=_unique_keys)
+
+    def parse_object(s_and_end, *args, **kw):
+        try:
+            return json.decoder.JSONObject(s_and_end, *args, **kw)
+        except _DuplicateKey as dup:
+            if dup.pos is None:
+                dup.pos = s_and_end[1] - 1
+            raise
+
+    dec.parse_object = parse_object
+    dec.scan_once = json.scanner.py_make_scanner(dec)
+    try:
+        dec.decode(text)
+    except _DuplicateKey as dup:
+        return dup.pos
+    except (ValueError, RecursionError):
+        return None
+    return None
+
+
 def parse_json_text(text: str, source: str = "<json>", cell_size: float = DEFAULT_CELL_SIZE,
                     name: str | None = None) -> FloorPlan:
     try:
-        doc = json.loads(text)
+        doc = json.loads(text, object_pairs_hook=_unique_keys)
     except json.JSONDecodeError as exc:
         raise MapError(source, f"bad JSON: {exc.msg}", row=exc.lineno, col=exc.colno) from None
+    except _DuplicateKey as dup:
+        # before: the last one won without a word ("starts" twice: the first robots' starts dropped)
+        pos = _duplicate_key_position(text)
+        row = col = None
+        if pos is not None:
+            row = text.count("\n", 0, pos) + 1
+            col = pos - text.rfind("\n", 0, pos)
+        raise MapError(source, f"duplicate key {dup.key!r} in one object (a key may appear once: JSON readers "
+                       "differ on which one counts)", row=row, col=col) from None
     geometry, starts, doc_name = parse_geometry(doc, source)
     return build_plan(geometry, cell_size, starts, name=name or doc_name or Path(source).stem, source=source)
 

@@ -110,6 +110,21 @@ def test_build_plan_starts_in_world_coordinates():
          "obstacles[0] lies wholly outside the 100 x 60 floor", "g.json:"),
         ('{"size": [100, 60], "walls": [{"from": [0, -20], "to": [100, -20], "thickness": 4}]}',
          "walls[0] lies wholly outside", "g.json:"),
+        # before: the last one won without a word (robot 1's first start dropped), at the object's line
+        ('{"size": [100, 60],\n "starts": {"1": [5, 5]},\n "starts": {"1": [50, 50]}}',
+         "duplicate key 'starts'", "g.json:1:1:"),
+        ('{"size": [100, 60],\n "starts": {"1": [5, 5],\n   "1": [50, 50]}}', "duplicate key '1'", "g.json:2:12:"),
+        ('{"size": [100, 60], "walls": [{"from": [0, 0], "to": [1, 1], "to": [9, 9]}]}', "duplicate key 'to'",
+         "g.json:1:31:"),
+        # before: taken silently (a bow-tie, its points not in order around it)
+        ('{"size": [100, 60], "obstacles": [[[40, 10], [80, 50], [80, 10], [40, 50]]]}',
+         "obstacles.0. crosses or touches itself: its edge from point 0 to 1 meets its edge from point 2 to 3",
+         "g.json:"),
+        # a figure-eight whose loops touch at one corner
+        ('{"size": [100, 60], "obstacles": [[], [[40, 10], [60, 10], [60, 30], [40, 30], [40, 10], [20, 10], '
+         '[20, 0]]]}'.replace("[], ", ""), "obstacles.0. crosses or touches itself", "g.json:"),
+        ('{"size": [100, 60], "obstacles": [[[40, 10], [80, 10], [40, 10]]]}', "at least 3 distinct points",
+         "g.json:"),
     ],
 )
 def test_bad_geometric_plans(text, words, prefix):
@@ -117,6 +132,24 @@ def test_bad_geometric_plans(text, words, prefix):
         parse_json_text(text, "g.json", 20.0)
     assert str(info.value).startswith(prefix), str(info.value)
     assert "\n" not in str(info.value)
+
+
+def test_polygons_given_closed_or_with_a_repeated_point_or_round_are_simple():
+    from misc_world.floorplan.geometric import polygon_self_contact
+
+    square = ((40.0, 10.0), (80.0, 10.0), (80.0, 50.0), (40.0, 50.0))
+    assert polygon_self_contact(square) is None
+    assert polygon_self_contact((*square, square[0])) is None  # closed as GeoJSON writes it
+    assert polygon_self_contact((square[0], square[0], *square[1:])) is None
+    assert polygon_self_contact(square[::-1]) is None  # the other winding
+    circle = tuple((50 + 20 * np.cos(a), 30 + 20 * np.sin(a)) for a in np.linspace(0, 2 * np.pi, 64, endpoint=False))
+    assert polygon_self_contact(circle) is None
+    u = ((0.0, 0.0), (30.0, 0.0), (30.0, 30.0), (20.0, 30.0), (20.0, 10.0), (10.0, 10.0), (10.0, 30.0), (0.0, 30.0))
+    assert polygon_self_contact(u) is None  # not convex, still simple
+    star = tuple((50 + 20 * np.cos(a), 30 + 20 * np.sin(a)) for a in np.arange(5) * 4 * np.pi / 5)
+    assert polygon_self_contact(star) is not None  # a pentagram in one stroke
+    plan = plan_of({"size": [100, 60], "obstacles": [[list(p) for p in (*square, square[0])]]})
+    assert plan.blocked.any()
 
 
 def test_bad_json_file(tmp_path):
