@@ -291,7 +291,14 @@ def build_plan(geometry: Geometry, cell_size: float, starts_world: dict[str, Poi
             # (a point in the floor's last partial row or column, dropped from the grid, snaps too)
             cell = nearest_free_cell(blocked, cell_size, (x, y), set(starts.values()))
         elif not inside:
-            raise MapError(source, f"start {rid} at ({x}, {y}) is outside the {rows} x {cols} grid")
+            on_floor = 0 <= x <= geometry.width and 0 <= y <= geometry.height
+            why = (f"is on the {geometry.width:g} x {geometry.height:g} floor but past its last whole cell: the "
+                   f"{rows} x {cols} grid of cells of {cell_size:g} (robot diameter {robot_diameter_for(cell_size):g}) "
+                   f"covers x 0..{cols * cell_size:g}, y 0..{rows * cell_size:g} (a partial cell at the floor's edge "
+                   "is dropped)") if on_floor else (
+                   f"is outside the {geometry.width:g} x {geometry.height:g} floor (x 0..{geometry.width:g}, "
+                   f"y 0..{geometry.height:g}, y down)")
+            raise MapError(source, f"start {rid} at ({x:g}, {y:g}) {why}")
         elif blocked[cell]:
             raise MapError(source, f"start {rid} at ({x:g}, {y:g}) is in cell {list(cell)} (0-based row, col), "
                            f"where a robot of diameter {robot_diameter_for(cell_size):g} (cells of "

@@ -99,7 +99,11 @@ def test_build_plan_starts_in_world_coordinates():
         ('{"size": [100, 60], "walls": [{"from": [0, 0], "to": [1, 1], "thickness": -1}]}', "thickness", "g.json:"),
         ('{"size": [100, 60], "obstacles": [[[0, 0], [1, 1]]]}', "obstacles[0]", "g.json:"),
         ('{"size": [100, 60], "starts": {"a": [1, 1]}}', "start id", "g.json:"),
-        ('{"size": [100, 60], "starts": {"1": [500, 1]}}', "outside", "g.json:"),
+        ('{"size": [100, 60], "starts": {"1": [500, 1]}}', "outside the 100 x 60 floor", "g.json:"),
+        # before: "outside the 3 x 5 grid" for a point on the floor, in the partial column the grid drops
+        ('{"size": [110, 60], "starts": {"1": [105, 5]}}',
+         "is on the 110 x 60 floor but past its last whole cell: the 3 x 5 grid .* covers x 0..100, y 0..60",
+         "g.json:"),
         ('{"size": [10, 10]}', "smaller than one cell", "g.json:"),
         ('{"size": [100, 60], "obstacles": [[[0, 0], [100, 0], [100, 60], [0, 60]]]}', "no free cell", "g.json:"),
         ('{"size": [100, 60], "obstacles": [[[0, 0], [30, 0], [30, 30], [0, 30]]], "starts": {"1": [5, 5]}}',
