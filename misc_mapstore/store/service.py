@@ -400,7 +400,8 @@ def grid_shape(args: argparse.Namespace, map_shape: MapShape | None) -> GridShap
             raise SystemExit("misc-mapstore: give both --rows and --cols, positive")
         if (err := wire.grid_size_error(args.rows, args.cols)) is not None:
             raise SystemExit(f"misc-mapstore: {err}")
-        return GridShape(args.rows, args.cols)
+        if not args.map:
+            return GridShape(args.rows, args.cols)
     if args.map:
         d = args.robot_diameter
         if d is not None and not (d > 0 and d != float("inf")):  # nan fails both
@@ -414,6 +415,10 @@ def grid_shape(args: argparse.Namespace, map_shape: MapShape | None) -> GridShap
             raise SystemExit(f"misc-mapstore: {e}") from None
         if (err := wire.grid_size_error(shape.rows, shape.cols)) is not None:
             raise SystemExit(f"misc-mapstore: {err}")
+        if args.rows is not None and (args.rows, args.cols) != (shape.rows, shape.cols):
+            # before: --rows/--cols won without a word, and the world of that --map then refused the store
+            raise SystemExit(f"misc-mapstore: --map {args.map} is a {shape.rows} x {shape.cols} grid, not --rows "
+                             f"{args.rows} --cols {args.cols}: give --map alone (or the same size)")
         return shape
     raise SystemExit("misc-mapstore: give the grid size with --rows R --cols C, or --map MAP")
 
@@ -556,13 +561,21 @@ def main(argv: list[str] | None = None, *, map_shape: MapShape | None = None) ->
     stop = threading.Event()
     stop_on_signals(stop)
 
+    if args.data_dir and os.path.exists(args.data_dir) and not os.path.isdir(args.data_dir):
+        # before: "[Errno 17] File exists: '/etc/passwd'"
+        print(f"misc-mapstore: --data-dir {args.data_dir} is a file, not a directory", file=sys.stderr)
+        return 2
     try:
         store = MapStore(
             shape.rows, shape.cols, args.data_dir, fsync_interval=args.fsync_interval,
             compact_interval=args.compact_interval, salvage=args.salvage,
         )
-    except (PersistError, OSError) as e:
+    except PersistError as e:
         print(f"misc-mapstore: {e}", file=sys.stderr)
+        return 2
+    except OSError as e:  # the data directory cannot be made or read: one line without the errno
+        where = "" if e.filename in (None, args.data_dir) else f"{e.filename}: "
+        print(f"misc-mapstore: --data-dir {args.data_dir}: {where}{e.strerror or e}", file=sys.stderr)
         return 2
     if args.data_dir:
         rec = store.recovered

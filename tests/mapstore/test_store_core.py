@@ -198,6 +198,23 @@ def test_a_full_disk_is_said_in_a_few_lines_and_close_does_not_raise(tmp_path):
     assert all("cannot write the delta log" in line or "compaction failed" in line for line in lines), p.stderr
 
 
+def test_data_dir_that_is_a_file_and_a_map_of_another_size_than_rows_cols_exit_2_in_one_line(tmp_path, capsys):
+    from misc_world.launch.mapstore import main
+
+    f = tmp_path / "f"
+    f.write_text("x")
+    # before: "[Errno 17] File exists: '.../f'" and "[Errno 20] Not a directory: '.../f/d'"
+    assert main(["--rows", "3", "--cols", "3", "--data-dir", str(f)]) == 2
+    assert capsys.readouterr().err == f"misc-mapstore: --data-dir {f} is a file, not a directory\n"
+    assert main(["--rows", "3", "--cols", "3", "--data-dir", str(f / "d")]) == 2
+    assert capsys.readouterr().err == f"misc-mapstore: --data-dir {f / 'd'}: Not a directory\n"
+    # before: --rows/--cols won without a word (a 3 x 3 store; the world of --map paper then refused it)
+    assert main(["--map", "paper", "--rows", "3", "--cols", "3", "--data-dir", str(tmp_path / "d")]) == 2
+    assert capsys.readouterr().err == ("misc-mapstore: --map paper is a 35 x 45 grid, not --rows 3 --cols 3: "
+                                       "give --map alone (or the same size)\n")
+    assert not (tmp_path / "d").exists()
+
+
 def test_cli_errors_exit_2(tmp_path, capsys):
     from misc_mapstore.store.service import main
 
