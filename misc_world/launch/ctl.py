@@ -45,15 +45,36 @@ from misc_mapstore.protocol.messages import Control
 from misc_mapstore.zenoh_cfg import add_zenoh_args, config_from_args, default_connect, open_retry
 
 
-def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="misc-ctl", description="Control a running MISC run: status, kill, add.")
+def _common_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--run", default="misc", help="run id (default misc)")
-    p.add_argument("--timeout", type=positive_float, default=5.0, help="seconds to wait for the world's answer")
+    p.add_argument("--timeout", type=positive_float, default=5.0,
+                   help="seconds to wait for the router and the world's answer (default 5)")
+    add_zenoh_args(p, connects_by_default=True)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="misc-ctl", description="Control a running MISC run: status, kill, add, watch.",
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+        epilog="examples (the endpoint and run id misc-sim prints at its start):\n"
+               "  misc-ctl --connect tcp/127.0.0.1:7447 --run demo status\n"
+               "  misc-ctl --connect tcp/127.0.0.1:7447 --run demo kill 2\n"
+               "  misc-ctl --connect tcp/127.0.0.1:7447 --run demo add 4 --at 32,1\n"
+               "  misc-ctl --connect tcp/127.0.0.1:7447 --run demo watch 'misc/demo/progress'\n"
+               "the options before the command may also follow it (misc-ctl status --run demo).\n"
+               "exit status: 0 ok, 1 refused, 2 bad arguments, 3 no answer")
+    _common_options(p)
+    # the same options after the command (misc-ctl status --connect ...: 'unrecognized arguments'
+    # before); given there, they replace the ones before it
+    common = argparse.ArgumentParser(add_help=False)
+    _common_options(common)
+    for action in common._actions:
+        action.default = argparse.SUPPRESS
     sub = p.add_subparsers(dest="command", required=True)
-    sub.add_parser("status", help="tick, live/failed robots, coverage")
-    k = sub.add_parser("kill", help="fail a robot at once")
+    sub.add_parser("status", help="tick, live/failed robots, coverage", parents=[common])
+    k = sub.add_parser("kill", help="fail a robot at once", parents=[common])
     k.add_argument("robot")
-    a = sub.add_parser("add", help="add a robot: reserve its cell, start a local misc-agent")
+    a = sub.add_parser("add", help="add a robot: reserve its cell, start a local misc-agent", parents=[common])
     a.add_argument("robot")
     a.add_argument("--at", default=None, metavar="ROW,COL", help="start cell (default: the world picks)")
     a.add_argument("--policy", choices=("rejoin", "paper"), default="rejoin",
@@ -62,13 +83,12 @@ def build_parser() -> argparse.ArgumentParser:
     a.add_argument("--no-agent", action="store_true", help="only reserve; start the agent yourself")
     a.add_argument("--hold", type=nonneg_float, default=0.0, metavar="S",
                    help="lockstep: the world's clock waits up to S seconds for the new robot to join")
-    w = sub.add_parser("watch", help="print every message on KEYEXPR decoded, one JSON line each",
+    w = sub.add_parser("watch", help="print every message on KEYEXPR decoded, one JSON line each", parents=[common],
                        description="Subscribe to KEYEXPR (default misc/R/**) and print every message decoded, "
                                    "one JSON line each: key, encoding, schema, fields.")
     w.add_argument("keyexpr", nargs="?", default=None, help="key expression (default misc/R/**)")
     w.add_argument("--count", type=count, default=0, metavar="N", help="stop after N messages (default: no limit)")
     w.add_argument("--seconds", type=nonneg_float, default=0.0, metavar="S", help="stop after S seconds (default: none)")
-    add_zenoh_args(p, connects_by_default=True)
     return p
 
 
