@@ -67,6 +67,24 @@ def store_grid_mismatch(session, keys: Keys, plan: FloorPlan, map_name: str, tim
     return None
 
 
+def store_missing(session, keys: Keys, timeout: float = 1.0) -> str | None:
+    """A warning when no store holds its liveliness token on the world's run (a --run typo: the robots
+    then share the map with no store, nothing persists it and no viewer of the store shows it), naming
+    the runs whose stores are on this router; None when the run's store is up (or cannot be asked)."""
+    try:
+        if any(r.ok is not None for r in session.liveliness().get(keys.store_token, timeout=timeout)):
+            return None
+        runs = sorted({str(r.ok.key_expr).split("/")[1]
+                       for r in session.liveliness().get(keys.store_token.replace(f"/{keys.run}/", "/*/"),
+                                                         timeout=timeout) if r.ok is not None})
+    except Exception:  # noqa: BLE001 - no answer: nothing to say
+        return None
+    seen = (f"; this router has the store of run {', '.join(runs)}: check --run" if runs
+            else "; start misc-mapstore --run " + keys.run + " on this router")
+    return (f"warning: no store on run {keys.run} (liveliness token {keys.store_token}): the robots share the map "
+            f"without one and nothing keeps it{seen}")
+
+
 def run_main(args: argparse.Namespace) -> int:
     """Run the world of ``misc-world run``'s parsed ``args``."""
     from misc_world.floorplan import MapError, load
@@ -122,6 +140,8 @@ def run_main(args: argparse.Namespace) -> int:
         print(f"misc-world: {mismatch}", file=sys.stderr)
         session.close()
         return 2
+    if (missing := store_missing(session, keys)) is not None:  # said, and the run goes on (the store may come)
+        print(f"misc-world: {missing}", file=sys.stderr, flush=True)
     old = stop_on_signals(node.stop_event)
     try:
         node.declare()

@@ -26,3 +26,20 @@ def test_ctl_add_off_the_map_is_refused_with_its_reason_not_counted_as_rejected(
     assert blocked["ok"] is False and "blocked" in blocked["reason"], blocked
     st = s.ctl("status")
     assert st["rejected"] == 0, st
+
+
+def test_world_on_a_run_with_no_store_warns_naming_the_runs_whose_store_is_there(system, procs):
+    # the store on run t<port>, the world on another (a typo in --run): before, the run went on in silence
+    # with no store (nothing persisted, the store's view empty) and completed
+    s = system(PILLARS, robots=1)
+    s.start_store()
+    world = procs.start("world-typo", module_cmd("misc_world.node.cli", "run", "--map", PILLARS, "--robots", "1",
+                                                 "--connect", s.ep, "--run", "typo", "--engine", "grid"))
+    m = procs.wait_line(world, r"misc-world: warning: no store on run typo", timeout=30)
+    line = m.string
+    assert f"this router has the store of run {s.run}: check --run" in line, line
+    procs.stop(world)
+    # the run's own store up: no warning (it is said before the world's token is declared)
+    s.connect()
+    s.start_world()
+    assert "warning: no store" not in procs.log("world")
