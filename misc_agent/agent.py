@@ -600,6 +600,22 @@ class AgentRerun:
             self.view.close()
 
 
+def no_world_hint(session, keys: Keys, timeout: float = 1.0) -> str:
+    """Why no world answered: none holds the run's world token (a --run typo: the runs whose world is on
+    this router are named), or one does (the run may be over); '' when the router cannot be asked."""
+    try:
+        if any(r.ok is not None for r in session.liveliness().get(keys.world_token, timeout=timeout)):
+            return f"; the world of run {keys.run} is up (its run may be over)"
+        runs = sorted({str(r.ok.key_expr).split("/")[1]
+                       for r in session.liveliness().get(keys.world_token.replace(f"/{keys.run}/", "/*/"),
+                                                         timeout=timeout) if r.ok is not None})
+    except Exception:  # noqa: BLE001 - the router is gone: nothing more to say
+        return ""
+    if runs:
+        return f"; no world on run {keys.run}, but this router has the world of run {', '.join(runs)}: check --run"
+    return f"; no world on run {keys.run} (start misc-world run --run {keys.run})"
+
+
 def main(argv: list[str] | None = None) -> int:
     follow_parent()  # started by misc-sim: end with it
     p = build_parser()
@@ -646,7 +662,8 @@ def main(argv: list[str] | None = None) -> int:
         if rep is None:
             if stop.is_set():
                 return EXIT_OK
-            print(f"misc-agent {args.robot}: the world did not answer the spawn request", file=sys.stderr)
+            print(f"misc-agent {args.robot}: the world did not answer the spawn request within {args.spawn_timeout:g} s "
+                  f"(--spawn-timeout){no_world_hint(session, Keys(args.run))}", file=sys.stderr)
             return EXIT_NO_WORLD
         if not rep.ok:
             print(f"misc-agent {args.robot}: spawn refused: {rep.reason}", file=sys.stderr)

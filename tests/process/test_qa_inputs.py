@@ -43,3 +43,17 @@ def test_world_on_a_run_with_no_store_warns_naming_the_runs_whose_store_is_there
     s.connect()
     s.start_world()
     assert "warning: no store" not in procs.log("world")
+
+
+def test_agent_on_a_run_with_no_world_names_the_runs_whose_world_is_there(system, procs):
+    # before: "misc-agent 1: the world did not answer the spawn request", whatever the cause
+    s = system(PILLARS, robots=2)
+    s.start_store()
+    s.connect()
+    s.start_world()
+    a = procs.start("agent-typo", module_cmd("misc_agent.agent", "--connect", s.ep, "--run", "typo", "--robot", "1",
+                                             "--spawn-timeout", "1"))
+    assert a.wait(timeout=60) == 3, procs.log("agent-typo")
+    last = procs.log("agent-typo").strip().splitlines()[-1]
+    assert last == (f"misc-agent 1: the world did not answer the spawn request within 1 s (--spawn-timeout); no "
+                    f"world on run typo, but this router has the world of run {s.run}: check --run"), last
