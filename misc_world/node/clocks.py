@@ -189,6 +189,10 @@ def run_realtime(node: WorldNode) -> None:
                 held = False
             now = time.monotonic()
             if now >= next_t:
+                # what came meanwhile is handled at every tick, however short its period: at --rtf 1e12
+                # the clock never waited, so no action, spawn or ctl query was ever handled (20,000 ticks,
+                # no move, misc-ctl status unanswered)
+                node.pump(0.0)
                 break
             node.pump(next_t - now)
         node.run_schedule()

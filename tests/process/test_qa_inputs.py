@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import json
 
-from conftest import module_cmd
+from conftest import MAPS, module_cmd
 
 PILLARS = "pillars"  # 16 x 26 built-in
 
@@ -57,3 +57,15 @@ def test_agent_on_a_run_with_no_world_names_the_runs_whose_world_is_there(system
     last = procs.log("agent-typo").strip().splitlines()[-1]
     assert last == (f"misc-agent 1: the world did not answer the spawn request within 1 s (--spawn-timeout); no "
                     f"world on run typo, but this router has the world of run {s.run}: check --run"), last
+
+
+def test_realtime_clock_faster_than_the_robots_still_handles_their_actions(procs, tmp_path):
+    # --rtf 1e12: a tick period of 5e-13 s.  Before, the clock never waited, so it never handled what came
+    # in: the run ticked to --max-ticks with no move (and misc-ctl status went unanswered)
+    report = tmp_path / "rt.json"
+    p = procs.start("sim", module_cmd("misc_world.launch.sim", "--map", str(MAPS / "rooms.txt"), "--robots", "2",
+                                      "--world-engine", "grid", "--clock", "realtime", "--rtf", "1e12",
+                                      "--max-ticks", "100000", "--report", str(report), "--timeout", "100"))
+    assert p.wait(timeout=120) == 0, procs.log("sim")[-2000:]
+    rep = json.loads(report.read_text())
+    assert rep["complete"] and all(r["moves"] > 0 for r in rep["robots"].values()), rep["robots"]
