@@ -325,13 +325,18 @@ def nearest_free_cell(blocked: np.ndarray, cell_size: float, point: Point, taken
 
 # ---- JSON ----------------------------------------------------------------------------------------
 
+MAX_COORD = 1e12  # |coordinate|, size and thickness: beyond it the geometry's squares lose all precision (at
+# 1e154 they overflow: a wall of thickness 1e308 covering the floor blocked nothing, with numpy warnings)
+
+
 def _is_num(x: object) -> bool:
-    return isinstance(x, int | float) and not isinstance(x, bool) and math.isfinite(x)
+    return isinstance(x, int | float) and not isinstance(x, bool) and math.isfinite(x) and abs(x) <= MAX_COORD
 
 
 def _point(source: str, what: str, value: object) -> Point:
     if not (isinstance(value, list) and len(value) == 2 and all(_is_num(v) for v in value)):
-        raise MapError(source, f"{what} must be a point [x, y] of two numbers, got {json.dumps(value)[:60]}")
+        raise MapError(source, f"{what} must be a point [x, y] of two numbers (at most {MAX_COORD:g} in size), "
+                       f"got {json.dumps(value)[:60]}")
     return (float(value[0]), float(value[1]))
 
 
@@ -380,7 +385,8 @@ def parse_geometry(doc: object, source: str) -> tuple[Geometry, dict[str, Point]
         raise MapError(source, "missing key 'size' ([width, height])")
     size = doc["size"]
     if not (isinstance(size, list) and len(size) == 2 and all(_is_num(v) and v > 0 for v in size)):
-        raise MapError(source, f"size must be [width, height] of two positive numbers, got {json.dumps(size)[:60]}")
+        raise MapError(source, f"size must be [width, height] of two positive numbers (at most {MAX_COORD:g}), "
+                       f"got {json.dumps(size)[:60]}")
     walls: list[Wall] = []
     raw_walls = doc.get("walls", [])
     if not isinstance(raw_walls, list):
@@ -392,7 +398,8 @@ def parse_geometry(doc: object, source: str) -> tuple[Geometry, dict[str, Point]
         b = _point(source, f"walls[{i}].to", w["to"])
         t = w.get("thickness", 0)
         if not (_is_num(t) and t >= 0):
-            raise MapError(source, f"walls[{i}].thickness must be a number >= 0, got {json.dumps(t)[:60]}")
+            raise MapError(source, f"walls[{i}].thickness must be a number >= 0 (at most {MAX_COORD:g}), "
+                           f"got {json.dumps(t)[:60]}")
         walls.append(Wall(a, b, float(t)))
         _inside_floor(source, f"walls[{i}]", (a, b), size, float(t) / 2)
     polygons: list[tuple[Point, ...]] = []

@@ -129,6 +129,14 @@ def test_build_plan_starts_in_world_coordinates():
          '[20, 0]]]}'.replace("[], ", ""), "obstacles.0. crosses or touches itself", "g.json:"),
         ('{"size": [100, 60], "obstacles": [[[40, 10], [80, 10], [40, 10]]]}', "at least 3 distinct points",
          "g.json:"),
+        # before: taken, with numpy overflow warnings, and the wall covering the floor blocked nothing
+        ('{"size": [100, 60], "walls": [{"from": [0, 0], "to": [1e308, 1e308], "thickness": 1e308}]}',
+         "walls.0..to must be a point .x, y. of two numbers .at most 1e.12 in size.", "g.json:"),
+        ('{"size": [100, 60], "obstacles": [[[1e308, 0], [-1e308, 0], [0, 1e308]]]}', "obstacles.0..0. must be",
+         "g.json:"),
+        ('{"size": [100, 60], "walls": [{"from": [0, 0], "to": [9, 9], "thickness": 1e200}]}',
+         "walls.0..thickness must be a number >= 0 .at most 1e.12.", "g.json:"),
+        ('{"size": [1e300, 1e300]}', "size must be .width, height. of two positive numbers .at most 1e.12.", "g.json:"),
     ],
 )
 def test_bad_geometric_plans(text, words, prefix):
