@@ -71,6 +71,18 @@ def _port_of(endpoint: str) -> tuple[str, int] | None:
         return None
 
 
+def _listen_error(endpoint: str) -> str | None:
+    """Why misc-sim cannot give ``endpoint`` to its store, or None: misc-sim waits for the store on that
+    TCP port and every child connects there, so it is ``tcp/HOST:PORT`` (before, a udp endpoint or port
+    99999 failed after the processes had started, status 1)."""
+    hp = _port_of(endpoint)
+    if not endpoint.startswith("tcp/") or hp is None or not hp[0]:
+        return "give a TCP endpoint tcp/HOST:PORT, e.g. tcp/127.0.0.1:7447"
+    if not 0 <= hp[1] <= 65535:
+        return f"port {hp[1]} is not a TCP port (0-65535)"
+    return None
+
+
 def wait_port(host: str, port: int, timeout: float) -> bool:
     end = time.monotonic() + timeout
     while time.monotonic() < end:
@@ -206,6 +218,13 @@ def run_distributed(args, spec: RunSpec) -> int:
     run = args.run or f"sim-{os.getpid()}"
     if not valid_run_id(run):
         print(f"misc-sim: bad run id {run!r}", file=sys.stderr)
+        return 2
+    if args.data_dir and Path(args.data_dir).exists() and not Path(args.data_dir).is_dir():
+        # before: the store exited 2 at start-up and misc-sim 1, after the other processes had started
+        print(f"misc-sim: --data-dir {args.data_dir} is a file, not a directory", file=sys.stderr)
+        return 2
+    if args.listen is not None and (why := _listen_error(args.listen)) is not None:
+        print(f"misc-sim: --listen {args.listen}: {why}", file=sys.stderr)
         return 2
     if args.data_dir and (held := _stored_files(Path(args.data_dir))):
         # the store would start from that map: robots would find it covered and stop (0 moves, incomplete)

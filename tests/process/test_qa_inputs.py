@@ -69,3 +69,20 @@ def test_realtime_clock_faster_than_the_robots_still_handles_their_actions(procs
     assert p.wait(timeout=120) == 0, procs.log("sim")[-2000:]
     rep = json.loads(report.read_text())
     assert rep["complete"] and all(r["moves"] > 0 for r in rep["robots"].values()), rep["robots"]
+
+
+def test_misc_sim_refuses_a_bad_listen_endpoint_or_a_data_dir_that_is_a_file_before_starting_anything(procs, tmp_path):
+    # before: the store exited 2 at start-up after misc-sim had started it, and misc-sim said 1
+    f = tmp_path / "f"
+    f.write_text("x")
+    cases = [(["--data-dir", str(f)], f"misc-sim: --data-dir {f} is a file, not a directory"),
+             (["--listen", "tcp/127.0.0.1:99999"],
+              "misc-sim: --listen tcp/127.0.0.1:99999: port 99999 is not a TCP port (0-65535)"),
+             (["--listen", "udp/127.0.0.1:7447"],
+              "misc-sim: --listen udp/127.0.0.1:7447: give a TCP endpoint tcp/HOST:PORT, e.g. tcp/127.0.0.1:7447")]
+    for i, (extra, line) in enumerate(cases):
+        p = procs.start(f"sim{i}", module_cmd("misc_world.launch.sim", "--map", str(MAPS / "rooms.txt"), "--robots",
+                                              "1", "--log-dir", str(tmp_path / f"logs{i}"), *extra))
+        assert p.wait(timeout=60) == 2, procs.log(f"sim{i}")
+        assert procs.log(f"sim{i}").strip().splitlines() == [line]
+        assert not (tmp_path / f"logs{i}" / "mapstore.log").exists()
