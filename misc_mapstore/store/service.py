@@ -440,8 +440,8 @@ def build_parser() -> argparse.ArgumentParser:
         "drop the damaged ones (the original is kept as deltas.log.corrupt); without it such a log "
         "makes the store exit 2, changing nothing",
     )
-    p.add_argument("--fsync-interval", type=nonneg_float, default=0.02, help="seconds between batched fsyncs")
-    p.add_argument("--compact-interval", type=positive_float, default=30.0, help="seconds between compactions")
+    p.add_argument("--fsync-interval", type=nonneg_float, default=0.02, help="seconds between batched fsyncs (default 0.02)")
+    p.add_argument("--compact-interval", type=positive_float, default=30.0, help="seconds between compactions (default 30)")
     p.add_argument("--clash-wait", type=nonneg_float, default=CLASH_WAIT_S, metavar="S",
                    help="another store's liveliness token on this run: seconds to wait for it to go (a store "
                         "killed a moment ago keeps it until its lease ends) before exiting with status 2 "

@@ -55,11 +55,22 @@ def parse_add(text: str) -> Add:
     return Add(robot, tick, cell)
 
 
+EXAMPLES = """examples:
+  misc-sim --map paper --robots 3                       store + world + 3 robot processes
+  misc-sim --map maze --robots 3 --kill 1@80            SIGKILL robot 1's process at tick 80
+  misc-sim --engine grid --map gates --robots 4 --kill 2@150 --add 5@200 --report r.json
+  misc-sim --map paper --robots 3 --clock realtime --rtf 8 --figure run.png
+  misc-sim --map my_plan.json --robot-diameter 25 --start 1=0,0
+exit status: 0 complete, 1 incomplete, 2 bad input"""
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = OneLineParser(
         prog="misc-sim",
-        description="Run a whole MISC coverage system on this machine: store, world and one process per robot "
-        "(default), or the in-process grid engine (--engine grid).",
+        description="Run a whole MISC coverage system on this machine: store, world and one process per\n"
+        "robot (default), or the in-process grid engine (--engine grid).",
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+        epilog=EXAMPLES,
     )
     p.add_argument("--map", required=True, help="map: a built-in name (paper, gates, ...; misc-world maps lists them), an ASCII .txt, a ROS .yaml or a geometric .json (README \"Maps\")")
     p.add_argument("--robots", type=int, default=3, help="number of robots at the start (default 3; 0: none, the run starts with an --add ID@0)")

@@ -117,7 +117,17 @@ def build_parser() -> argparse.ArgumentParser:
     maps = sub.add_parser("maps", help="list the built-in scenarios")
     maps.set_defaults(handler=_cmd_maps)
 
-    run = sub.add_parser("run", help="run the world process (physics, clock, ground truth) over Zenoh")
+    run = sub.add_parser(
+        "run", help="run the world process (physics, clock, ground truth) over Zenoh",
+        description="The world of one run: it waits for --robots K agents (misc-agent) to join over the\n"
+                    "store's router (misc-mapstore), then simulates their bodies, runs the clock and writes\n"
+                    "the report.",
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+        epilog="example (README \"The parts, one per machine if you like\"):\n"
+               "  misc-mapstore --listen tcp/127.0.0.1:7447 --run demo --map paper &\n"
+               "  misc-world run --map paper --robots 3 --connect tcp/127.0.0.1:7447 --run demo --report r.json\n"
+               "  for i in 1 2 3; do misc-agent --connect tcp/127.0.0.1:7447 --run demo --robot $i & done\n"
+               "exit status: 0 complete, 1 incomplete (or no router to reach), 2 bad input")
     run.add_argument("--map", required=True, metavar="MAP", help="built-in name or file")
     run.add_argument("--connect", action="append", default=[], metavar="ENDPOINT",
                      help="Zenoh endpoint to connect to, e.g. tcp/127.0.0.1:7447; repeatable (default, with no "
@@ -152,9 +162,11 @@ def build_parser() -> argparse.ArgumentParser:
     # --recording-id (default: the run id); misc_mapstore.viz.options does not import rerun
     add_viewer_args(run)
     run.add_argument("--policy", choices=("rejoin", "paper"), default="rejoin",
-                     help="what a robot added or stopped does (recorded in the report)")
+                     help="rejoin (default): a robot with no planned cell at its GATE goes to the nearest remaining work; "
+                          "paper: it stops there, as in the paper (the agents' own --policy decides; recorded in "
+                          "the report)")
     run.add_argument("--linger", type=nonneg_float, default=2.0, metavar="S",
-                     help="seconds the report stays queryable after the run")
+                     help="seconds the report stays queryable after the run (default 2)")
     run.add_argument("--rejoin-grace", type=nonneg_float, default=0.0, metavar="S",
                      help="seconds a lost robot's body and slot wait for it to rejoin (default 0: lost is final)")
     run.add_argument("--connect-timeout", type=positive_float, default=20.0, metavar="S",

@@ -143,3 +143,49 @@ def test_misc_ctl_takes_its_run_and_zenoh_options_after_the_command_too():
     assert (a.connect, a.run, a.mode, a.zenoh_config) == (["tcp/127.0.0.1:7000"], "misc", None, None)
     a = p.parse_args(["watch", "--run", "r", "misc/r/progress", "--count", "1"])
     assert (a.run, a.keyexpr, a.count, a.connect) == ("r", "misc/r/progress", 1, [])
+
+
+def _options_with_a_silent_default(parser: argparse.ArgumentParser, name: str) -> list[str]:
+    out = []
+    for a in parser._actions:
+        if isinstance(a, argparse._SubParsersAction):
+            for sub, sp in a.choices.items():
+                out += _options_with_a_silent_default(sp, f"{name} {sub}")
+        elif a.option_strings and a.default not in (None, False, [], argparse.SUPPRESS) and \
+                "default" not in (a.help or ""):
+            out.append(f"{name} {a.option_strings[0]} (default {a.default!r})")
+    return out
+
+
+def test_every_option_with_a_default_says_it_and_the_help_examples_parse():
+    # before: misc-world run --policy, --linger; misc-mapstore --fsync-interval, --compact-interval said no
+    # default; misc-sim and misc-world run --help had no example
+    import shlex
+
+    from misc_agent.agent import build_parser as agent
+    from misc_mapstore.store.service import build_parser as store
+    from misc_world.launch.ctl import build_parser as ctl
+    from misc_world.launch.sim_args import build_parser as sim
+    from misc_world.node.cli import build_parser as world
+    from misc_world.ros2.node import build_parser as ros2
+
+    silent = []
+    for name, build in (("misc-sim", sim), ("misc-world", world), ("misc-agent", agent), ("misc-ctl", ctl),
+                        ("misc-mapstore", store), ("misc-ros2", ros2)):
+        silent += _options_with_a_silent_default(build(), name)
+    assert silent == []
+    parsers = {"misc-sim": sim(), "misc-ctl": ctl(), "misc-agent": agent(), "misc-mapstore": store(),
+               "misc-world": world()}
+    run = next(a for a in parsers["misc-world"]._actions if isinstance(a, argparse._SubParsersAction)).choices["run"]
+    examples = 0
+    for text in (parsers["misc-sim"].epilog, parsers["misc-ctl"].epilog, run.epilog):
+        assert text and "example" in text
+        for line in text.splitlines():
+            line = line.strip().rstrip("&")
+            if line.startswith("for i in"):
+                line = line.split("do ", 1)[1].split(" & done")[0].replace("$i", "1")
+            words = shlex.split(line.split("   ")[0]) if line.startswith("misc-") else []
+            if words:
+                parsers[words[0]].parse_args(words[1:])  # SystemExit(2) on a bad example
+                examples += 1
+    assert examples >= 11
