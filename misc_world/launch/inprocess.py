@@ -225,7 +225,8 @@ def still_working_note(report: dict) -> str:
     mk = report.get("makespan_ticks")
     if not report.get("complete") or not working or mk is None or report.get("interrupted"):
         return ""
-    return (f"robots {', '.join(working)} were still trying planned cells when the world ended the run at tick "
+    who = f"robot {working[0]} was" if len(working) == 1 else f"robots {', '.join(working)} were"
+    return (f"{who} still trying planned cells when the world ended the run at tick "
             f"{report['ticks']}, {report['ticks'] - mk} ticks after coverage completed (robots cannot know that "
             "every cell is covered)")
 

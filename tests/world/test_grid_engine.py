@@ -409,10 +409,15 @@ def test_summary_says_when_robots_were_still_working_at_the_end_of_a_complete_ru
     out = io.StringIO()
     print_summary(report, file=out)
     text = out.getvalue()
-    assert f"robots {', '.join(working)} were still trying planned cells" in text
+    who = f"robot {working[0]} was" if len(working) == 1 else f"robots {', '.join(working)} were"
+    assert f"{who} still trying planned cells" in text
     assert f"{report['ticks'] - report['makespan_ticks']} ticks after coverage completed" in text
     done = run(RunConfig(plan=load("gates"), starts=resolve_starts(load("gates"), 2, {}))).report
     assert still_working_note(done) == ""  # every robot ended on its own
+    # one robot: "robot 7 was", not "robots 7 were" (found by QA in a misc-sim summary)
+    one = {**report, "robots": {**{k: {**r, "status": "done"} for k, r in report["robots"].items()},
+                                "7": {"status": "running"}}}
+    assert still_working_note(one).startswith("robot 7 was still trying planned cells when the world ended")
 
 
 def test_an_add_past_the_end_of_the_run_is_named_in_the_report_and_the_summary():
