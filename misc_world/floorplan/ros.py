@@ -261,6 +261,8 @@ def load_ros(path: str | Path, robot_diameter: float | None = None) -> FloorPlan
     image_path = Path(str(meta["image"]))
     if not image_path.is_absolute():
         image_path = Path(path).parent / image_path
+    if image_path.is_dir():  # before: "not found", for a path that is there
+        raise MapError(source, f"image {str(image_path)!r} is a directory, not an image file")
     if not image_path.is_file():
         raise MapError(source, f"image {str(image_path)!r} not found")
     pixels, opaque = read_image(image_path, source)

@@ -145,6 +145,10 @@ def test_missing_image(tmp_path):
     path.write_text(YAML.format(image="nowhere.pgm", negate=0))
     with pytest.raises(MapError, match="not found"):
         load(str(path))
+    (tmp_path / "img").mkdir()  # before: "image '.../img' not found", a path that is there
+    path.write_text(YAML.format(image="img", negate=0))
+    with pytest.raises(MapError, match=r"image '.*img' is a directory, not an image file"):
+        load(str(path))
 
 
 def test_non_image_files(tmp_path):
