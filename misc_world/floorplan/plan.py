@@ -72,6 +72,8 @@ class FloorPlan:
     ``bump_proofs`` holds the bumps whose point of contact lies inside the body's disc at the destination
     (that cell is blocked, and the robot knows it from where its bumper was pressed).
     ``felt`` is None where every blocked move is felt (ASCII and ROS maps: the walls are cell borders).
+    ``notes`` are lines a program loading the plan shows its user (a ROS map whose whole-pixel cells make
+    the body differ from the diameter asked for).
     """
 
     name: str
@@ -84,6 +86,7 @@ class FloorPlan:
     felt: np.ndarray | None = None
     bump_travel: dict[tuple[Cell, int], float] = field(default_factory=dict)
     bump_proofs: frozenset[tuple[Cell, int]] = frozenset()
+    notes: tuple[str, ...] = ()
 
     @property
     def rows(self) -> int:

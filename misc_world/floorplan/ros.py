@@ -11,8 +11,10 @@ ignores alpha; ``mode: scale`` makes a pixel that is not opaque unknown, as Nav2
 ``mode: raw`` (pixel values are occupancy percentages, read differently by ROS 1's and Nav2's
 map_server) is refused, as is any other mode.
 
-Cells are square blocks of ``round(robot_diameter / resolution)`` pixels aligned with the image's
-top-left corner, so the cell size is that many pixels times the resolution (metres).  A cell is free
+Cells are square blocks of ``round(cell_size_for(robot_diameter) / resolution)`` pixels aligned with the
+image's top-left corner, so the cell size is that many pixels times the resolution (metres), and the
+simulated body is ``BODY_FRACTION`` of it: where that differs from the diameter asked for by more than
+``DIAMETER_TOLERANCE`` (a coarse map), the plan's ``notes`` say so.  A cell is free
 only if all its pixels are free; partial blocks at the right and bottom edges are dropped.  Row 0 is
 the top row of the image (ROS's ``origin`` is the pose of the bottom-left pixel).
 """
@@ -25,12 +27,25 @@ from pathlib import Path
 import numpy as np
 
 from misc_world.floorplan.errors import MapError, read_map_text
-from misc_world.floorplan.plan import FloorPlan, cell_size_for
+from misc_world.floorplan.plan import FloorPlan, cell_size_for, robot_diameter_for
 
 DEFAULT_ROBOT_DIAMETER = 0.18  # metres: cells of 0.2 m
 REQUIRED_KEYS = ("image", "resolution", "origin", "negate", "occupied_thresh", "free_thresh")
 OPTIONAL_KEYS = ("mode",)
 MODES = ("trinary", "scale")
+DIAMETER_TOLERANCE = 0.05  # a body this much larger or smaller than the robot asked for is worth a note
+
+
+def diameter_note(diameter: float, resolution: float, block: int) -> str | None:
+    """A line for the user when whole-pixel cells of ``block`` pixels make the simulated body differ from
+    ``diameter`` by more than ``DIAMETER_TOLERANCE`` of it, else None."""
+    body = robot_diameter_for(block * resolution)
+    if abs(body - diameter) <= DIAMETER_TOLERANCE * diameter:
+        return None
+    finer = "smaller" if body < diameter else "larger"
+    return (f"cells are whole pixels ({block} px of {resolution:g} m = {block * resolution:g} m), so the "
+            f"simulated robot is {body:g} m across, {finer} than the {diameter:g} m asked for: a map of finer "
+            f"resolution, or --robot-diameter {body:g}, makes them agree")
 
 
 def parse_yaml(text: str, source: str) -> dict[str, tuple[str, int]]:
@@ -274,4 +289,6 @@ def load_ros(path: str | Path, robot_diameter: float | None = None) -> FloorPlan
     blocked = resample(free_px, block)
     if blocked.all():
         raise MapError(source, "map has no free cell at this robot diameter")
-    return FloorPlan(name=Path(path).stem, blocked=blocked, cell_size=block * resolution, source=source)
+    note = diameter_note(diameter, resolution, block)
+    return FloorPlan(name=Path(path).stem, blocked=blocked, cell_size=block * resolution, source=source,
+                     notes=(note,) if note else ())

@@ -50,6 +50,7 @@ def show_text(spec: str, robot_diameter: float | None = None, robots: int | None
                      "the cell blocked)")
     lines.append("starts:     " + ", ".join(f"{k}={r},{c}" for k, (r, c) in starts.items())
                  + "  (row,col, 0-based)")
+    lines.extend(f"note:       {note}" for note in plan.notes)
     return "\n".join(lines)
 
 

@@ -91,6 +91,8 @@ def run_main(args: argparse.Namespace) -> int:
     except (MapError, ValueError) as e:
         print(f"misc-world: {e}", file=sys.stderr)
         return 2
+    for note in plan.notes:
+        print(f"misc-world: note: {opts.map}: {note}", file=sys.stderr)
     engine = build_engine(plan, opts.engine)
     recorder = RunRecorder(plan, map_name=str(opts.map), engine=opts.engine, clock=opts.clock, seed=opts.seed,
                            policy=opts.policy)

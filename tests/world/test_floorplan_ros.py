@@ -228,3 +228,22 @@ def test_mode_scale_makes_transparent_pixels_unknown(tmp_path):
                            ("mode: scale\n", [[False, True]]), ("mode: 'Scale'\n", [[False, True]])):
         path.write_text(YAML.format(image="a.png", negate=0) + mode)
         assert load(str(path)).blocked.tolist() == expected, mode
+
+
+def test_a_coarse_map_notes_that_the_simulated_robot_is_not_the_one_asked_for(tmp_path):
+    """Cells are whole pixels: at 0.15 m a pixel, the default 0.18 m robot gets cells of one pixel and a
+    0.135 m body.  The plan says so (misc-sim, misc-world run and show print it); at the body's own
+    diameter, or on a 0.05 m map, there is nothing to say."""
+    from misc_world.node.cli import show_text
+
+    pixels = np.full((20, 30), 254)
+    pixels[0, :] = pixels[-1, :] = pixels[:, 0] = pixels[:, -1] = 0
+    path = write_map(tmp_path, pixels, yaml_text=YAML.format(image="m.pgm", negate=0).replace("0.05", "0.15"))
+    plan = load(str(path))
+    assert plan.cell_size == pytest.approx(0.15)
+    assert len(plan.notes) == 1 and "0.135 m across, smaller than the 0.18 m asked for" in plan.notes[0]
+    assert "--robot-diameter 0.135" in plan.notes[0]
+    assert load(str(path), robot_diameter=0.135).notes == ()
+    assert load(str(path), robot_diameter=0.3).notes[0].startswith("cells are whole pixels (2 px")
+    assert load(str(MAPS / "tiny.yaml")).notes == ()  # 0.05 m pixels: 4-pixel cells, the 0.18 m body
+    assert show_text(str(path)).splitlines()[-1] == "note:       " + plan.notes[0]
