@@ -66,6 +66,16 @@ def log_level(text: str) -> str:
     return level
 
 
+def outputs_error(outputs, process: str = "world") -> str | None:
+    """The first of ``outputs`` ((option, path or None) pairs) that cannot be written, as one line
+    ``cannot write OPT PATH: why``, or None.  A ``--rrd`` path's ``{process}`` is checked as ``process``."""
+    for opt, path in outputs:
+        check = path.replace("{process}", process) if opt == "--rrd" and path else path
+        if (why := output_path_error(check)) is not None:
+            return f"cannot write {opt} {path}: {why}"
+    return None
+
+
 def output_path_error(path: str | None) -> str | None:
     """Why a file cannot be written at ``path`` (its directory is made if missing), or None."""
     if not path:

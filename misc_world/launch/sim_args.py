@@ -15,7 +15,7 @@ import re
 from misc_mapstore.cli_args import (
     OneLineParser,
     nonneg_float,
-    output_path_error,
+    outputs_error,
     positive_float,
     positive_int,
 )
@@ -146,11 +146,10 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
                 f"(the first is {first.robot}@{first.tick})")
     if args.figure and not args.figure.lower().endswith(".png"):
         p.error(f"--figure writes a PNG: give a file name ending in .png (got {args.figure})")
-    for opt, path in (("--report", args.report), ("--figure", args.figure), ("--rrd", getattr(args, "rrd", None)),
-                      ("--mcap", getattr(args, "mcap", None))):
-        why = output_path_error(path.replace("{process}", "world") if opt == "--rrd" and path else path)
-        if why is not None:  # said before the run, not in a traceback after it
-            p.error(f"cannot write {opt} {path}: {why}")
+    why = outputs_error((("--report", args.report), ("--figure", args.figure), ("--rrd", getattr(args, "rrd", None)),
+                         ("--mcap", getattr(args, "mcap", None))))
+    if why is not None:  # said before the run, not in a traceback after it
+        p.error(why)
     killed: dict[str, int] = {}
     for k in args.kill_events:
         if k.robot in killed:

@@ -10,7 +10,7 @@ import logging
 import signal
 import sys
 
-from misc_mapstore.cli_args import output_path_error
+from misc_mapstore.cli_args import outputs_error
 from misc_mapstore.lifeline import stop_on_signals
 from misc_mapstore.protocol import codec as wire
 from misc_mapstore.protocol.cells import robot_order
@@ -81,11 +81,9 @@ def run_main(args: argparse.Namespace) -> int:
         for rid, cell in opts.starts.items():
             if not plan.is_free(cell):
                 raise ValueError(f"--start {rid}={cell[0]},{cell[1]}: cell is blocked or outside the map")
-        for opt, path in (("--report", opts.report), ("--rrd", getattr(args, "rrd", None))):
-            # said now, not after the run (--rrd: a warning and no recording; --mcap: misc-world's CLI)
-            check = path.replace("{process}", "world") if opt == "--rrd" and path else path
-            if (why := output_path_error(check)) is not None:
-                raise ValueError(f"cannot write {opt} {path}: {why}")
+        # said now, not after the run (--rrd: a warning and no recording; --mcap: misc-world's CLI)
+        if (why := outputs_error((("--report", opts.report), ("--rrd", getattr(args, "rrd", None))))) is not None:
+            raise ValueError(why)
         keys = Keys(opts.run)
         conf = config_from_args(args, default_mode=opts.mode)
     except (MapError, ValueError) as e:
