@@ -400,7 +400,9 @@ def grid_shape(args: argparse.Namespace, map_shape: MapShape | None) -> GridShap
             raise SystemExit("misc-mapstore: give both --rows and --cols, positive")
         if (err := wire.grid_size_error(args.rows, args.cols)) is not None:
             raise SystemExit(f"misc-mapstore: {err}")
-        return GridShape(args.rows, args.cols)
+        return GridShape(args.rows, args.cols, args.cell_size if args.cell_size is not None else 1.0)
+    if args.cell_size is not None:
+        raise SystemExit("misc-mapstore: --cell-size goes with --rows and --cols (--map gives its own)")
     if args.map:
         d = args.robot_diameter
         if d is not None and not (d > 0 and d != float("inf")):  # nan fails both
@@ -426,7 +428,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--run", default="misc", help="run id: keys live under misc/RUN/ (default misc)")
     p.add_argument("--rows", type=int, help="grid rows")
     p.add_argument("--cols", type=int, help="grid columns")
-    p.add_argument("--map", help="take the grid size from this map (built-in name or file)")
+    p.add_argument("--cell-size", type=positive_float, default=None, metavar="S",
+                   help="with --rows/--cols: the cell's side in world units, for the viewer (default 1)")
+    p.add_argument("--map", help="take the grid size (and cell size) from this map (built-in name or file)")
     p.add_argument("--robot-diameter", type=float, default=None, help="cell size for --map")
     p.add_argument("--data-dir", help="persist the map here (delta log + snapshots); replayed on restart")
     p.add_argument(

@@ -248,9 +248,11 @@ def run_distributed(args, spec: RunSpec) -> int:
         def viewer_opts(process: str) -> list[str]:
             return _child_viewer_opts(args, process, viewer_url, run)
 
-        store_cmd = ["--listen", endpoint, "--run", run, "--map", args.map, *viewer_opts("store")]
-        if args.robot_diameter is not None:
-            store_cmd += ["--robot-diameter", args.robot_diameter]
+        # the grid as this process loaded it: the store need not compute the plan's ground truth again
+        # before it is ready (a second or so of a geometric plan's start-up)
+        plan = spec.plan
+        store_cmd = ["--listen", endpoint, "--run", run, "--rows", plan.rows, "--cols", plan.cols,
+                     "--cell-size", repr(float(plan.cell_size)), *viewer_opts("store")]
         # the store always persists (without --data-dir, to a fresh directory beside the logs): a store
         # that dies during the run is started again on the same endpoint and gets every delta back
         store_cmd += ["--data-dir", args.data_dir or tempfile.mkdtemp(prefix="store-data-", dir=log_dir)]

@@ -128,3 +128,19 @@ def test_a_figure_is_a_png_file(capsys, tmp_path):
         err = _error(capsys, "--figure", str(tmp_path / name))
         assert "--figure writes a PNG" in err and ".png" in err and name in err
     assert parse_args(["--map", "open", "--figure", str(tmp_path / "Run.PNG")]).figure.endswith("Run.PNG")
+
+
+def test_the_store_takes_its_grid_and_cell_size_from_rows_cols_and_cell_size():
+    """misc-sim hands its store the grid it loaded (--rows, --cols, --cell-size) rather than --map, so the
+    store does not compute a geometric plan's ground truth again before it is ready."""
+    from misc_mapstore.store.service import GridShape, build_parser, grid_shape
+
+    def shape(*argv):
+        return grid_shape(build_parser().parse_args(list(argv)), None)
+
+    assert shape("--rows", "35", "--cols", "45", "--cell-size", "20") == GridShape(35, 45, 20.0)
+    assert shape("--rows", "3", "--cols", "4") == GridShape(3, 4, 1.0)
+    with pytest.raises(SystemExit, match="--cell-size goes with --rows and --cols"):
+        shape("--map", "paper", "--cell-size", "20")
+    with pytest.raises(SystemExit):
+        build_parser().parse_args(["--rows", "3", "--cols", "4", "--cell-size", "nan"])
