@@ -139,16 +139,39 @@ def _primitives(geometry: Geometry, rows: int, cols: int, s: float) -> np.ndarra
     return np.array(rows_, dtype=np.float64).reshape(-1, 5)
 
 
-def _segment_clearance(prims: np.ndarray, p0x, p0y, p1x, p1y, chunk: int = 2048) -> np.ndarray:
-    """Distance from segments ``p0``-``p1`` to the fixed geometry (0 where a segment crosses it; the
-    segments' first points are never inside a polygon, so crossing into one crosses an edge)."""
-    out = np.empty(np.shape(p0x))
-    ax, ay, bx, by, rad = (prims[:, i][None, :] for i in range(5))
-    for i in range(0, out.size, chunk):
-        j = slice(i, i + chunk)
-        d = segment_segment_distance(p0x[j, None], p0y[j, None], p1x[j, None], p1y[j, None], ax, ay, bx, by)
-        out[j] = (d - rad).min(axis=1)
-    return out
+class _Near:
+    """For segments starting at ``(ox, oy)`` and at most ``length`` long, the primitives that may come
+    within ``within`` of them: the others are farther than ``within`` from every such segment (their
+    distance to the start, less ``length``, is), so a test ``clearance <= within`` never needs them.
+    ``clearance`` then gives, per segment, the distance to the geometry (0 where the segment crosses it;
+    a segment's first point is never inside a polygon, so crossing into one crosses an edge) where it is
+    at most ``within``, and a number above ``within`` elsewhere: from the few primitives near each
+    segment rather than all of them (a plan's ground truth is computed several times faster)."""
+
+    def __init__(self, prims: np.ndarray, ox: np.ndarray, oy: np.ndarray, length: float, within: float,
+                 chunk: int = 4096) -> None:
+        ax, ay, bx, by, rad = (prims[:, i][None, :] for i in range(5))
+        slack = 1e-6 * max(length, within, 1.0)  # rounding: one primitive too many changes no minimum
+        seg, prim = [], []
+        for i in range(0, ox.size, chunk):
+            j = slice(i, i + chunk)
+            d0 = point_segment_distance(ox[j, None], oy[j, None], ax, ay, bx, by) - rad
+            s_, p_ = np.nonzero(d0 - length <= within + slack)
+            seg.append(s_ + i)
+            prim.append(p_)
+        self.n = ox.size
+        self.seg = np.concatenate(seg) if seg else np.zeros(0, dtype=np.intp)  # sorted by segment
+        self.prim = np.concatenate(prim) if prim else np.zeros(0, dtype=np.intp)
+        self.within = within
+        self.pr = prims[self.prim]
+
+    def clearance(self, p0x, p0y, p1x, p1y) -> np.ndarray:
+        out = np.full(self.n, self.within + 1.0)
+        if self.seg.size:
+            k, pr = self.seg, self.pr
+            d = segment_segment_distance(p0x[k], p0y[k], p1x[k], p1y[k], pr[:, 0], pr[:, 1], pr[:, 2], pr[:, 3])
+            np.minimum.at(out, k, d - pr[:, 4])
+        return out
 
 
 def robot_truth(geometry: Geometry, cell_size: float, body_fraction: float = BODY_FRACTION):
@@ -187,7 +210,7 @@ def robot_truth(geometry: Geometry, cell_size: float, body_fraction: float = BOD
         if rr.size == 0:
             continue
         ax, ay = (cc + 0.5) * s, (rr + 0.5) * s
-        hit = _segment_clearance(prims, ax, ay, ax + dc * s, ay + dr * s) <= reach
+        hit = _Near(prims, ax, ay, s, reach).clearance(ax, ay, ax + dc * s, ay + dr * s) <= reach
         for r, c in zip(rr[hit].tolist(), cc[hit].tolist(), strict=True):
             pairs.append(((r, c), (r + dr, c + dc)))
     edges = frozenset(pairs)
@@ -212,9 +235,10 @@ def robot_truth(geometry: Geometry, cell_size: float, body_fraction: float = BOD
         uy = np.array([-1.0, 0.0, 1.0, 0.0])[md]
         ox, oy = (mc + 0.5) * s, (mr + 0.5) * s
         lo, hi = np.zeros(mr.shape), np.full(mr.shape, s)
+        near = _Near(prims, ox, oy, s, reach)  # the few primitives each move may touch
         for _ in range(24):  # to 6e-8 of a cell
             mid = (lo + hi) / 2
-            touch = _segment_clearance(prims, ox, oy, ox + ux * mid, oy + uy * mid) <= reach
+            touch = near.clearance(ox, oy, ox + ux * mid, oy + uy * mid) <= reach
             hi = np.where(touch, mid, hi)
             lo = np.where(touch, lo, mid)
         bump = BUMPER_TRAVEL * s

@@ -134,3 +134,24 @@ def test_json_with_a_byte_order_mark(tmp_path):
     plain = load(str(MAPS / "thin_wall.json"))
     plan = load(str(tmp_path / "m.json"))
     assert plan.blocked.tolist() == plain.blocked.tolist() and plan.edge_blocked == plain.edge_blocked
+
+
+def test_the_near_primitives_give_the_clearance_of_all_of_them_where_it_counts():
+    """robot_truth tests swept segments against the few primitives near each (``_Near``): wherever the
+    clearance over every primitive is at most ``within`` it is the same number, elsewhere above it."""
+    from misc_world.floorplan.geometric import _Near
+
+    rng = np.random.default_rng(7)
+    m, n, length, within = 60, 3000, 20.0, 9.2
+    prims = np.column_stack([rng.uniform(0, 400, (m, 4)), rng.choice([0.0, 0.0, 2.5, 7.0], m)])
+    ox, oy = rng.uniform(0, 400, n), rng.uniform(0, 400, n)
+    ang, t = rng.uniform(0, 2 * np.pi, n), rng.uniform(0, length, n)
+    p1x, p1y = ox + t * np.cos(ang), oy + t * np.sin(ang)
+    every = (segment_segment_distance(ox[:, None], oy[:, None], p1x[:, None], p1y[:, None], *prims[:, :4].T)
+             - prims[:, 4]).min(axis=1)
+    near = _Near(prims, ox, oy, length, within).clearance(ox, oy, p1x, p1y)
+    close = every <= within
+    assert 100 < close.sum() < n  # both kinds occur
+    assert np.array_equal(near[close], every[close])
+    assert (near[~close] > within).all()
+    assert _Near(prims, ox[:0], oy[:0], length, within).clearance(ox[:0], oy[:0], p1x[:0], p1y[:0]).size == 0
