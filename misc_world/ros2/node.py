@@ -159,6 +159,7 @@ class Ros2Node:
 
     def drain(self) -> None:
         from misc_mapstore.protocol import codec as wire
+        from misc_mapstore.protocol import jsonview
         from misc_mapstore.protocol.messages import Observation, Progress
 
         while True:
@@ -174,7 +175,7 @@ class Ros2Node:
                         raise wire.WireError("robot id does not match the key")
                     self.view.observe(o.robot, o.tick, o.cell, o.heading)
                 elif kind == "progress":
-                    p = wire.decode(data, Progress)
+                    p = jsonview.decode_payload(data, Progress, str(s.encoding))  # JSON on the wire
                     self.view.progress(p.tick, p.covered, p.coverable, p.total_moves)
                     self.finished_seen |= p.finished
                 elif kind == "report":

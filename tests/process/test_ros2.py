@@ -454,3 +454,34 @@ def test_sim_ros2_and_mcap(procs, tmp_path):
         assert p.returncode == 0, (argv, p.stdout[-2000:], p.stderr[-2000:])
     printed = subprocess.run([rerun, "rrd", "print", str(rrd)], capture_output=True, text=True, timeout=120)
     assert printed.returncode == 0 and "cov/map" in printed.stdout + printed.stderr
+
+
+def test_view_takes_the_worlds_progress_as_the_world_puts_it():
+    """The world puts misc-progress/1 as JSON (docs/protocol.md); misc-ros2 must read it so that
+    /misc/coverage follows the run, not only the final report (it was decoded as msgpack and every
+    progress counted rejected: no coverage until the end).  Real session, the world's own encoder."""
+    from misc_mapstore.protocol import jsonview
+    from misc_mapstore.protocol.messages import Progress
+    from misc_world.node.node import ENC_JSON
+    from misc_world.ros2.node import Ros2Node, geometry_of
+
+    plan = load("tee1")
+    session = zenoh.open(session_config("peer"))  # no endpoints: this session's own subscribers only
+    node = Ros2Node(session, "viewprog", plan, ros=Ros("jazzy"), geo=geometry_of(plan, None),
+                    topics=Topics("/misc"), publish=False, mcap=None, rate=10.0, map_rate=2.0, domain=0)
+    try:
+        msg = Progress(7, 3.5, 10, 40, ("1",), (), 9, False)
+        session.put(Keys("viewprog").progress, jsonview.encode_json(msg), encoding=ENC_JSON)
+
+        def taken():
+            node.drain()
+            return node.view.coverage is not None or node.rejected
+
+        wait_until(taken, 10, what="the progress sample")
+        assert node.rejected == 0
+        assert node.view.coverage == pytest.approx((0.25, 0.0))
+        outs = node.view.frame(0.0)
+        assert [o.topic for o in outs if o.topic == "/misc/coverage"] == ["/misc/coverage"]
+    finally:
+        node.close()
+        session.close()
