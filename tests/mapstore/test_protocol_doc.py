@@ -108,3 +108,89 @@ def test_the_paper_run_examples_have_the_paper_plans_figures():
             assert d["coverage"] == round(d["covered"] / n, 6), d
     sample = re.findall(r"covered=(\d+)/(\d+)", (ROOT / "deploy" / "README.md").read_text())
     assert sample and all(int(a) == int(b) == n for a, b in sample), sample
+
+
+def _example(schema: str) -> dict:
+    """The example of ``schema``: in a section on a request and its reply, the n-th block is the n-th
+    schema's of the heading."""
+    names, blocks = next((names, b) for names, b in sections() if schema in names)
+    return json.loads(blocks[names.index(schema)])
+
+
+def test_the_paper_run_examples_are_that_runs_messages():
+    """The examples of robot 1 on the paper plan (spawn reply, obs, tick, action, delta, gates,
+    progress and status at tick 120, report) are what the lockstep paper run with 3 robots says
+    (runs are reproducible bit for bit; the in-process grid run takes the same decisions): before,
+    they put robot 1 on wall cells ([34, 0], [33, 0]) and at a start the report contradicted, and the
+    progress had more moves at tick 120 than three robots can make."""
+    from misc_mapstore.protocol.messages import SpawnReply, Tick
+    from misc_world.floorplan import load
+    from misc_world.floorplan.starts import resolve_starts
+    from misc_world.launch.inprocess import RunConfig, run
+
+    plan = load("paper")
+    seen: dict = {}
+
+    def on_tick(tick, core, grid, planners):
+        if tick == 12:
+            seen["tick"] = wire.encode(core.tick_message())
+            seen["obs"] = wire.encode(core.observation("1"))
+        if tick == 120:
+            rec = core.recorder
+            seen["progress"] = (rec.covered_count, rec.coverable_count, rec.total_moves)
+
+    result = run(RunConfig(plan=plan, starts=resolve_starts(plan, 3), map_name="paper"), on_tick=on_tick)
+    report = result.report
+    rows, cols = plan.rows, plan.cols
+
+    def free(cell):
+        assert plan.is_free(tuple(cell)), cell
+
+    spawn = _example("misc-spawn-reply/1")
+    wire.decode(msgpack.packb({**spawn, "schema": "misc-spawn-reply", "v": 1}), SpawnReply)
+    assert spawn["cell"] == report["robots"]["1"]["start"]
+    assert (spawn["rows"], spawn["cols"], spawn["cell_size"]) == (rows, cols, plan.cell_size)
+    obs = _example("misc-obs/1")
+    assert obs == jsonview.describe(seen["obs"])["fields"]  # as misc-ctl watch prints it
+    assert spawn["heading"] == _example("misc-tick/1")["robots"]["1"]["announce"]["heading"]
+    tick = wire.decode(seen["tick"], Tick)
+    doc_tick = _example("misc-tick/1")
+    assert (doc_tick["tick"], doc_tick["sim_time"], doc_tick["done"]) == (tick.tick, tick.sim_time, tick.done)
+    assert doc_tick["live"] == list(tick.live) and doc_tick["failed"] == list(tick.failed)
+    assert set(doc_tick["robots"]) == set(tick.robots)
+    for rid in tick.robots:
+        assert doc_tick["robots"][rid]["announce"] == jsonview.describe(seen["tick"])["fields"]["robots"][rid]["announce"]
+        for _seq, cells in doc_tick["robots"][rid]["deltas"]:
+            for r, c, state in cells:
+                assert plan.is_free((r, c)) == (state != 2), (rid, r, c, state)
+    action = _example("misc-action/1")
+    assert action["announce"]["cell"] == obs["cell"] and action["announce"]["start"] == spawn["cell"]
+    for r, c, state in action["cells"] + _example("misc-delta/1")["cells"]:
+        assert plan.is_free((r, c)) == (state != 2), (r, c, state)
+    for cell in _example("misc-gates/1")["cells"]:
+        free(cell)
+    covered, coverable, moves = seen["progress"]
+    progress = _example("misc-progress/1")
+    assert (progress["tick"], progress["covered"], progress["coverable"], progress["total_moves"]) == \
+        (120, covered, coverable, moves)
+    status = _example("misc-control/1")  # the control request; the status answer is the next block
+    assert status["command"] in wire.CONTROL_COMMANDS
+    answer = next(json.loads(b) for _, blocks in sections() for b in blocks if '"rejected_why"' in b)
+    assert (answer["tick"], answer["covered"], answer["total_moves"]) == (120, covered, moves)
+    doc_report = _example("misc-report/1")
+    for k in ("coverable_cells", "covered_cells", "total_moves", "repeated_moves", "repetition_rate",
+              "paper_repetition_rate", "makespan_ticks", "complete", "walled_off_cells", "uncovered"):
+        assert doc_report[k] == report[k], k
+    r1 = report["robots"]["1"]
+    assert (doc_report["robots"]["1"]["moves"], doc_report["robots"]["1"]["status"]) == (r1["moves"], r1["status"])
+
+
+def test_the_delta_bytes_example_is_the_codecs_encoding():
+    text = DOC.read_text()
+    m = re.search(r"\(`(85 [^`]+)`\s+in\s+bytes", text)
+    assert m, "the bytes example of misc-delta/1"
+    raw = b"".join(bytes.fromhex(t) if re.fullmatch(r"[0-9a-f]{2}", t) else t.encode() for t in m.group(1).split())
+    example = json.loads(re.search(r'```\n(\{"schema": "misc-delta".*?)\n```', text, re.S).group(1))
+    assert raw == msgpack.packb(example, use_bin_type=True) or msgpack.unpackb(raw) == example
+    body = {k: v for k, v in example.items() if k not in ("schema", "v")}
+    assert raw == wire.encode(wire.Delta(body["writer"], body["seq"], tuple(map(tuple, body["cells"]))))
