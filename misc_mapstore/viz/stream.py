@@ -333,6 +333,7 @@ class Viz:
         self._extent: tuple[float, float] | None = None
         self._map_scale: dict[str, float] = {}  # map entity -> the cell size its transform scales by
         self._trajectories: dict[str, list[tuple[float, float]]] = {}
+        self._styled: set[str] = set()  # moves series given their robot's colour
 
     # ---- construction
 
@@ -591,10 +592,24 @@ class Viz:
             rec.log("metrics/coverage", rr.Scalars(float(coverage)))
         if repetition is not None:
             rec.log("metrics/repetition", rr.Scalars(float(repetition)))
+        self.style_moves(moves or ())
         for robot, n in sorted((moves or {}).items()):
             rec.log(f"metrics/moves/{_part(robot)}", rr.Scalars(float(n)))
         for name, value in sorted(extra.items()):
             rec.log(f"metrics/{_part(name)}", rr.Scalars(float(value)))
+
+    @_safe
+    def style_moves(self, robots: Iterable[str]) -> None:
+        """Draw ``metrics/moves/<id>`` in the robot's own colour (its disc's, its path's), named
+        ``robot <id>`` in the legend; once per robot (static).  Without it Rerun picks the series'
+        colours itself, unrelated to the robots'."""
+        for robot in robots:
+            rid = str(robot)
+            if rid in self._styled:
+                continue
+            self._styled.add(rid)
+            self._rec.log(f"metrics/moves/{_part(rid)}",
+                          rr.SeriesLines(colors=[robot_colour(rid)], names=[f"robot {rid}"]), static=True)
 
     @_safe
     def send_blueprint(self, width: float | None = None, height: float | None = None) -> None:
@@ -856,6 +871,13 @@ def last_component(rows: list[RrdRow], name: str) -> Any:
 
 def last_scalar(contents: dict[str, list[RrdRow]], entity: str) -> float:
     return float(last_component(contents[entity], "Scalars:scalars")[0])
+
+
+def series_style(contents: dict[str, list[RrdRow]], entity: str) -> tuple[tuple[int, int, int], str]:
+    """The (RGB colour, legend name) a time series at ``entity`` is drawn with (its SeriesLines)."""
+    (packed,) = last_component(contents[entity], "SeriesLines:colors")
+    (name,) = last_component(contents[entity], "SeriesLines:names")
+    return ((packed >> 24) & 255, (packed >> 16) & 255, (packed >> 8) & 255), name
 
 
 def last_map(contents: dict[str, list[RrdRow]], entity: str = "world/map") -> np.ndarray:

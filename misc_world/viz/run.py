@@ -273,6 +273,7 @@ class RunLogger:
         for i, rid in enumerate(list(self._robot_ids)):
             have = [r for r in rows if len(r[3]) > i]  # a robot added mid-run has no earlier rows
             if have:
+                self.viz.style_moves([rid])
                 series.append((f"metrics/moves/{rr.escape_entity_path_part(rid)}",
                                ticks if len(have) == n else np.asarray([r[0] for r in have], dtype=np.int64),
                                np.asarray([r[3][i] for r in have], dtype=np.float64)))

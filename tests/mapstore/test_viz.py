@@ -16,7 +16,7 @@ import pytest
 
 from misc_mapstore.protocol.lattice import COVERED, OBSTACLE, PLANNED, Grid
 from misc_mapstore.viz.options import Throttle, add_viewer_args, rrd_path, viewer_argv
-from misc_mapstore.viz.palette import blocked_outline_segments
+from misc_mapstore.viz.palette import blocked_outline_segments, robot_colour
 from misc_mapstore.viz.stream import (
     Viz,
     last_component,
@@ -24,6 +24,7 @@ from misc_mapstore.viz.stream import (
     last_scalar,
     merge_rrd,
     read_rrd,
+    series_style,
 )
 from misc_world.floorplan.plan import FloorPlan, Geometry, Wall
 
@@ -84,6 +85,9 @@ def test_small_run_reads_back(tmp_path):
         for part in ROBOT_PARTS:
             assert f"world/robots/{robot}/{part}" in contents, (robot, part)
         assert last_scalar(contents, f"metrics/moves/{robot}") == 5.0
+        # the series is drawn in the robot's colour, named after it (Rerun's own pick is a shade of
+        # blue for every robot: the legend said nothing of which robot was which)
+        assert series_style(contents, f"metrics/moves/{robot}") == (robot_colour(robot), f"robot {robot}")
     for entity in ("world/plan", "world/map", "world/gates/1", "events", "metrics/coverage",
                    "metrics/repetition", "world/plan/starts"):
         assert entity in contents, entity

@@ -12,13 +12,14 @@ from PIL import Image
 
 from misc_mapstore.protocol.lattice import COVERED
 from misc_mapstore.viz.options import Throttle
-from misc_mapstore.viz.palette import STATE_COLOURS
+from misc_mapstore.viz.palette import STATE_COLOURS, robot_colour
 from misc_mapstore.viz.stream import (
     Viz,
     last_component,
     last_map,
     last_scalar,
     read_rrd,
+    series_style,
 )
 from misc_world.core.spec import Add, Kill
 from misc_world.floorplan import load
@@ -110,6 +111,8 @@ def test_misc_sim_grid_rrd_and_figure(tmp_path):
     assert (rec.application_id, rec.recording_id) == ("misc", default_recording_id("gates")) == ("misc", "misc-grid-gates")
     contents = read_rrd(path)
     check_recording(contents, report, grid, load("gates", None))
+    for rid in report["robots"]:  # moves per robot: each series in its robot's colour
+        assert series_style(contents, f"metrics/moves/{rid}") == (robot_colour(rid), f"robot {rid}")
     lines = texts(contents)
     kinds = [t.split(" ", 1)[0] for _, t in lines]
     assert kinds.count("join") == 3 and kinds[-1] == "end:", kinds
@@ -165,7 +168,7 @@ def test_logger_kill_add_frames(tmp_path):
     lines = [t for _, t in texts(contents)]
     assert "kill robot 2" in lines and any(t.startswith("add robot 4") for t in lines)
     assert sum(t.startswith("join") for t in lines) == 3  # the added robot does not "join" at tick 0
-    moves4 = [r.tick for r in contents["metrics/moves/4"]]
+    moves4 = [r.tick for r in contents["metrics/moves/4"] if r.tick is not None]  # after its static style
     assert moves4[0] == 41 and moves4[-1] == report["ticks"]
 
 
