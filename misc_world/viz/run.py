@@ -304,7 +304,12 @@ class RunLogger:
             x, y = (pose(rid)[:2] if pose is not None else plan.centre(body.cell))
             planner = self._planners.get(rid)
             running = slot.status == Status.RUNNING.value
-            phase = planner.phase if running and planner is not None else slot.status
+            phase = slot.status
+            if running:  # the planner's phase in process; in the world process, the robot's announced one
+                if planner is not None:
+                    phase = planner.phase
+                elif slot.announce is not None:
+                    phase = slot.announce.phase
             target = None
             if running:
                 if planner is not None and planner.route and planner.route_goal is not None:

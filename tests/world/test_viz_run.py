@@ -172,6 +172,24 @@ def test_logger_kill_add_frames(tmp_path):
     assert moves4[0] == 41 and moves4[-1] == report["ticks"]
 
 
+def test_phase_label_is_the_robots_announced_phase_without_planners(tmp_path):
+    """The world process has no planners (they live in the agents): the label above each robot is the
+    phase its last action announced, as README says the world shows, not the slot's status (every
+    robot of a misc-sim run read "1: running" from start to end in the web viewer)."""
+    cfg = config("tee1", 2, max_ticks=3000)
+    path = tmp_path / "w.rrd"
+    viz = Viz.to_file(path, recording_id="phases", process="world")
+    with RunLogger(viz, cfg.plan, throttle=Throttle(min_interval_s=None, every_ticks=5)) as logger:
+        res = run(cfg, on_tick=lambda tick, core, grid, planners: logger(tick, core, grid, {}))
+        logger.finish(res)
+    contents = read_rrd(path)
+    for rid, info in res.report["robots"].items():
+        labels = {r.components["Points2D:labels"][0] for r in contents[f"world/robots/{rid}/phase"]
+                  if "Points2D:labels" in r.components}
+        assert f"{rid}: boundary" in labels and f"{rid}: running" not in labels, (rid, sorted(labels))
+        assert f"{rid}: {info['status']}" in labels or info["status"] == "running", (rid, sorted(labels))
+
+
 def test_no_viewer_option_no_logger(tmp_path):
     argv = ["--engine", "grid", "--map", "tests/maps/rooms.txt", "--robots", "2", "--quiet", "--max-ticks", "3000"]
     assert not has_viewer_options(parse_args(argv))
