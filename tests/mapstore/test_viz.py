@@ -286,3 +286,17 @@ def test_serve_viewer_binds_loopback_only():
     assert {"127.0.0.1:19090", "127.0.0.1:19091"} <= set(listeners), out
     assert all(a.startswith("127.0.0.1:") for a in listeners), listeners
     assert "Rerun web viewer: http://127.0.0.1:19090/" in err
+
+
+def test_readme_gives_the_web_viewers_url_that_misc_sim_prints():
+    """The bare http://127.0.0.1:9090 is Rerun's welcome page, with no data (seen in headless Chromium):
+    README must give the URL with the run's gRPC stream, the one ViewerServer.web_url prints."""
+    from conftest import ROOT
+
+    from misc_mapstore.viz.stream import ViewerServer
+
+    readme = (ROOT / "README.md").read_text()
+    line = next(x for x in readme.splitlines() if "--serve-viewer 9090" in x)
+    nxt = readme.splitlines()[readme.splitlines().index(line) + 1]
+    url = ViewerServer(None, "127.0.0.1", 9090, 9091).web_url
+    assert url in line + nxt, (line, nxt, url)
