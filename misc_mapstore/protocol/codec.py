@@ -792,6 +792,9 @@ def _unpack(data: Any, max_bytes: int) -> dict:
     try:
         d = msgpack.unpackb(buf, raw=False, use_list=True, strict_map_key=True)
     except Exception as e:  # noqa: BLE001 - any failure of the unpacker is a bad message
+        if buf[:1] in (b"{", b"["):  # the JSON form of a message, sent where msgpack is expected
+            raise WireError("not msgpack: a JSON payload? this key takes the msgpack form of the message "
+                            "(JSON is taken by the ctl queryable only; docs/protocol.md)") from None
         raise WireError(f"not msgpack: {type(e).__name__}: {e}") from None
     if type(d) is not dict:
         raise WireError(f"expected a msgpack map, got {type(d).__name__}")

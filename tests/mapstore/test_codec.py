@@ -431,3 +431,17 @@ def test_a_bad_id_is_never_taken_for_a_known_one():
         with pytest.raises(WireError):
             wire._id(bad, "robot")
         assert bad not in wire._VALID_IDS
+
+
+def test_a_json_payload_where_msgpack_is_expected_says_so():
+    """docs/protocol.md shows every message in its JSON form; an outsider who sends that form to the
+    sync queryable (z_get.py -s misc/R/map/sync -p '{"versions": {}, ...}') was told
+    "not msgpack: ExtraData: unpack(b) received extra data."."""
+    from misc_mapstore.protocol.messages import SyncRequest
+
+    for payload in (b'{"versions": {}, "want_snapshot": true}', b"[1, 2]"):
+        with pytest.raises(WireError, match="a JSON payload") as e:
+            decode(payload, SyncRequest)
+        assert "ctl" in e.value.reason
+    with pytest.raises(WireError, match="not msgpack: ExtraData"):
+        decode(b"\x01\x02", SyncRequest)  # other garbage: the unpacker's own words
