@@ -87,6 +87,10 @@ def test_world_recording_has_every_robot_and_the_reports_coverage(distributed_ru
             assert w.get(f"world/robots/{rid}/{part}"), (rid, part)
         assert w.get(f"metrics/moves/{rid}"), rid
         assert last_scalar(w, f"metrics/moves/{rid}") == rep["robots"][rid]["moves"]
+        # the label above the robot: the phase its actions announced (the world has no planner)
+        labels = {r.components["Points2D:labels"][0] for r in w[f"world/robots/{rid}/phase"]
+                  if "Points2D:labels" in r.components}
+        assert f"{rid}: running" not in labels and f"{rid}: boundary" in labels, (rid, sorted(labels))
         # the final trajectory runs through the robot's whole path (cell centres, as corners)
         s = rep["grid"]["cell_size"]
         pts = np.asarray(last_component(w[f"world/robots/{rid}/trajectory"], "LineStrips2D:strips")[0])
