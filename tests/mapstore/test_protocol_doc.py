@@ -194,3 +194,16 @@ def test_the_delta_bytes_example_is_the_codecs_encoding():
     assert raw == msgpack.packb(example, use_bin_type=True) or msgpack.unpackb(raw) == example
     body = {k: v for k, v in example.items() if k not in ("schema", "v")}
     assert raw == wire.encode(wire.Delta(body["writer"], body["seq"], tuple(map(tuple, body["cells"]))))
+
+
+def test_the_progress_on_the_wire_is_the_encoders_bytes():
+    """The line 'On the wire, as compact JSON: `{...}`' is how the world's encoder writes the example
+    (it said spaced JSON, which the world never sends)."""
+    from misc_mapstore.protocol.messages import Progress
+
+    text = DOC.read_text()
+    m = re.search(r"On the wire, as compact JSON[^`]*`(\{[^`]*),\.\.\.\}`", text)
+    assert m, "the progress's wire form"
+    d = _example("misc-progress/1")
+    wire_bytes = jsonview.encode_json(Progress(**{**d, "live": tuple(d["live"]), "failed": tuple(d["failed"])}))
+    assert wire_bytes.decode().startswith(m.group(1) + ","), (m.group(1), wire_bytes)
