@@ -273,6 +273,7 @@ class RunLogger:
         for i, rid in enumerate(list(self._robot_ids)):
             have = [r for r in rows if len(r[3]) > i]  # a robot added mid-run has no earlier rows
             if have:
+                self.viz.style_moves([rid])
                 series.append((f"metrics/moves/{rr.escape_entity_path_part(rid)}",
                                ticks if len(have) == n else np.asarray([r[0] for r in have], dtype=np.int64),
                                np.asarray([r[3][i] for r in have], dtype=np.float64)))
@@ -303,7 +304,12 @@ class RunLogger:
             x, y = (pose(rid)[:2] if pose is not None else plan.centre(body.cell))
             planner = self._planners.get(rid)
             running = slot.status == Status.RUNNING.value
-            phase = planner.phase if running and planner is not None else slot.status
+            phase = slot.status
+            if running:  # the planner's phase in process; in the world process, the robot's announced one
+                if planner is not None:
+                    phase = planner.phase
+                elif slot.announce is not None:
+                    phase = slot.announce.phase
             target = None
             if running:
                 if planner is not None and planner.route and planner.route_goal is not None:

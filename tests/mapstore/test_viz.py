@@ -16,7 +16,7 @@ import pytest
 
 from misc_mapstore.protocol.lattice import COVERED, OBSTACLE, PLANNED, Grid
 from misc_mapstore.viz.options import Throttle, add_viewer_args, rrd_path, viewer_argv
-from misc_mapstore.viz.palette import blocked_outline_segments
+from misc_mapstore.viz.palette import blocked_outline_segments, robot_colour
 from misc_mapstore.viz.stream import (
     Viz,
     last_component,
@@ -24,6 +24,7 @@ from misc_mapstore.viz.stream import (
     last_scalar,
     merge_rrd,
     read_rrd,
+    series_style,
 )
 from misc_world.floorplan.plan import FloorPlan, Geometry, Wall
 
@@ -84,6 +85,9 @@ def test_small_run_reads_back(tmp_path):
         for part in ROBOT_PARTS:
             assert f"world/robots/{robot}/{part}" in contents, (robot, part)
         assert last_scalar(contents, f"metrics/moves/{robot}") == 5.0
+        # the series is drawn in the robot's colour, named after it (Rerun's own pick is a shade of
+        # blue for every robot: the legend said nothing of which robot was which)
+        assert series_style(contents, f"metrics/moves/{robot}") == (robot_colour(robot), f"robot {robot}")
     for entity in ("world/plan", "world/map", "world/gates/1", "events", "metrics/coverage",
                    "metrics/repetition", "world/plan/starts"):
         assert entity in contents, entity
@@ -282,3 +286,17 @@ def test_serve_viewer_binds_loopback_only():
     assert {"127.0.0.1:19090", "127.0.0.1:19091"} <= set(listeners), out
     assert all(a.startswith("127.0.0.1:") for a in listeners), listeners
     assert "Rerun web viewer: http://127.0.0.1:19090/" in err
+
+
+def test_readme_gives_the_web_viewers_url_that_misc_sim_prints():
+    """The bare http://127.0.0.1:9090 is Rerun's welcome page, with no data (seen in headless Chromium):
+    README must give the URL with the run's gRPC stream, the one ViewerServer.web_url prints."""
+    from conftest import ROOT
+
+    from misc_mapstore.viz.stream import ViewerServer
+
+    readme = (ROOT / "README.md").read_text()
+    line = next(x for x in readme.splitlines() if "--serve-viewer 9090" in x)
+    nxt = readme.splitlines()[readme.splitlines().index(line) + 1]
+    url = ViewerServer(None, "127.0.0.1", 9090, 9091).web_url
+    assert url in line + nxt, (line, nxt, url)

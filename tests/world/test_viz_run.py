@@ -12,13 +12,14 @@ from PIL import Image
 
 from misc_mapstore.protocol.lattice import COVERED
 from misc_mapstore.viz.options import Throttle
-from misc_mapstore.viz.palette import STATE_COLOURS
+from misc_mapstore.viz.palette import STATE_COLOURS, robot_colour
 from misc_mapstore.viz.stream import (
     Viz,
     last_component,
     last_map,
     last_scalar,
     read_rrd,
+    series_style,
 )
 from misc_world.core.spec import Add, Kill
 from misc_world.floorplan import load
@@ -110,6 +111,8 @@ def test_misc_sim_grid_rrd_and_figure(tmp_path):
     assert (rec.application_id, rec.recording_id) == ("misc", default_recording_id("gates")) == ("misc", "misc-grid-gates")
     contents = read_rrd(path)
     check_recording(contents, report, grid, load("gates", None))
+    for rid in report["robots"]:  # moves per robot: each series in its robot's colour
+        assert series_style(contents, f"metrics/moves/{rid}") == (robot_colour(rid), f"robot {rid}")
     lines = texts(contents)
     kinds = [t.split(" ", 1)[0] for _, t in lines]
     assert kinds.count("join") == 3 and kinds[-1] == "end:", kinds
@@ -165,8 +168,26 @@ def test_logger_kill_add_frames(tmp_path):
     lines = [t for _, t in texts(contents)]
     assert "kill robot 2" in lines and any(t.startswith("add robot 4") for t in lines)
     assert sum(t.startswith("join") for t in lines) == 3  # the added robot does not "join" at tick 0
-    moves4 = [r.tick for r in contents["metrics/moves/4"]]
+    moves4 = [r.tick for r in contents["metrics/moves/4"] if r.tick is not None]  # after its static style
     assert moves4[0] == 41 and moves4[-1] == report["ticks"]
+
+
+def test_phase_label_is_the_robots_announced_phase_without_planners(tmp_path):
+    """The world process has no planners (they live in the agents): the label above each robot is the
+    phase its last action announced, as README says the world shows, not the slot's status (every
+    robot of a misc-sim run read "1: running" from start to end in the web viewer)."""
+    cfg = config("tee1", 2, max_ticks=3000)
+    path = tmp_path / "w.rrd"
+    viz = Viz.to_file(path, recording_id="phases", process="world")
+    with RunLogger(viz, cfg.plan, throttle=Throttle(min_interval_s=None, every_ticks=5)) as logger:
+        res = run(cfg, on_tick=lambda tick, core, grid, planners: logger(tick, core, grid, {}))
+        logger.finish(res)
+    contents = read_rrd(path)
+    for rid, info in res.report["robots"].items():
+        labels = {r.components["Points2D:labels"][0] for r in contents[f"world/robots/{rid}/phase"]
+                  if "Points2D:labels" in r.components}
+        assert f"{rid}: boundary" in labels and f"{rid}: running" not in labels, (rid, sorted(labels))
+        assert f"{rid}: {info['status']}" in labels or info["status"] == "running", (rid, sorted(labels))
 
 
 def test_no_viewer_option_no_logger(tmp_path):
