@@ -72,6 +72,7 @@ from misc_mapstore.zenoh_cfg import (
     default_connect,
     open_retry,
     put_declared,
+    token_runs,
     waiting_for_router,
 )
 
@@ -604,13 +605,11 @@ def no_world_hint(session, keys: Keys, timeout: float = 1.0) -> str:
     """Why no world answered: none holds the run's world token (a --run typo: the runs whose world is on
     this router are named), or one does (the run may be over); '' when the router cannot be asked."""
     try:
-        if any(r.ok is not None for r in session.liveliness().get(keys.world_token, timeout=timeout)):
-            return f"; the world of run {keys.run} is up (its run may be over)"
-        runs = sorted({str(r.ok.key_expr).split("/")[1]
-                       for r in session.liveliness().get(keys.world_token.replace(f"/{keys.run}/", "/*/"),
-                                                         timeout=timeout) if r.ok is not None})
+        up, runs = token_runs(session, keys.world_token, keys.run, timeout)
     except Exception:  # noqa: BLE001 - the router is gone: nothing more to say
         return ""
+    if up:
+        return f"; the world of run {keys.run} is up (its run may be over)"
     if runs:
         return f"; no world on run {keys.run}, but this router has the world of run {', '.join(runs)}: check --run"
     return f"; no world on run {keys.run} (start misc-world run --run {keys.run})"

@@ -251,3 +251,13 @@ def drop_query(query: zenoh.Query) -> None:
     """Finish a query (its final reply goes out), whatever state it is in."""
     with contextlib.suppress(Exception):
         query.drop()
+
+
+def token_runs(session: zenoh.Session, token: str, run: str, timeout: float = 1.0) -> tuple[bool, list[str]]:
+    """Whether liveliness ``token`` (a key of run ``run``: ``misc/RUN/...``) is held, and the runs whose
+    same token is held on this router (a --run typo names the ones there are).  Raises when the router
+    cannot be asked."""
+    if any(r.ok is not None for r in session.liveliness().get(token, timeout=timeout)):
+        return True, [run]
+    others = session.liveliness().get(token.replace(f"/{run}/", "/*/", 1), timeout=timeout)
+    return False, sorted({str(r.ok.key_expr).split("/")[1] for r in others if r.ok is not None})

@@ -21,6 +21,7 @@ from misc_mapstore.zenoh_cfg import (
     config_from_args,
     default_connect,
     open_retry,
+    token_runs,
     waiting_for_router,
 )
 from misc_world.core.metrics import RunRecorder
@@ -72,12 +73,10 @@ def store_missing(session, keys: Keys, timeout: float = 1.0) -> str | None:
     then share the map with no store, nothing persists it and no viewer of the store shows it), naming
     the runs whose stores are on this router; None when the run's store is up (or cannot be asked)."""
     try:
-        if any(r.ok is not None for r in session.liveliness().get(keys.store_token, timeout=timeout)):
-            return None
-        runs = sorted({str(r.ok.key_expr).split("/")[1]
-                       for r in session.liveliness().get(keys.store_token.replace(f"/{keys.run}/", "/*/"),
-                                                         timeout=timeout) if r.ok is not None})
+        up, runs = token_runs(session, keys.store_token, keys.run, timeout)
     except Exception:  # noqa: BLE001 - no answer: nothing to say
+        return None
+    if up:
         return None
     seen = (f"; this router has the store of run {', '.join(runs)}: check --run" if runs
             else "; start misc-mapstore --run " + keys.run + " on this router")
