@@ -362,15 +362,35 @@ class Planner:
         # the local rule: keep what is done on the right, walk the edge of what is not
         first = None
         intent, self.intent = self.intent, None
-        if intent is not None and abs(intent[0] - cell[0]) + abs(intent[1] - cell[1]) == 1 and (
+        r0, c0 = cell
+        rows, cols = self.rows, self.cols
+        data, pending, walls, permanent = ctx.data, ctx.pending, ctx.walls, ctx.permanent
+        if intent is not None and abs(intent[0] - r0) + abs(intent[1] - c0) == 1 and (
             ctx.is_open(intent)
         ):
             # finish the move a turn began (never spin in place where nothing is done yet)
             first = intent
         else:
-            r0, c0 = cell
-            opens = ctx.open_cells([(r0 + dr, c0 + dc) for dr, dc in _ORDER_STEPS[h]])
-            reopened = self._reopened(ctx)
+            # one pass over the neighbours in candidate order: the open ones (``ctx.open_cells``) and
+            # the first reopened one (``_reopened``), each cell's state read once
+            opens = []
+            reopened = None
+            for dr, dc in _ORDER_STEPS[h]:
+                r, c = r0 + dr, c0 + dc
+                if not (0 <= r < rows and 0 <= c < cols):
+                    continue
+                j = r * cols + c
+                v = data[j]
+                if pending:
+                    pv = pending.get(j)
+                    if pv is not None and pv > v:
+                        v = pv
+                if v <= PLANNED:
+                    n = (r, c)
+                    if not ((walls and n in walls) or (permanent and n in permanent)):
+                        opens.append(n)
+                elif v == OBSTACLE and reopened is None:
+                    reopened = self._reopened_at(ctx, (r, c), j)
             if reopened is not None:
                 # a cell someone marked OBSTACLE from another side, free from here: cover it now (no
                 # one else would come for it)
@@ -388,11 +408,10 @@ class Planner:
                     # a one-cell pocket beside the robot (open, with no other way in) would be left
                     # for a trip later: take it now, one step in and one back
                     for n in opens[1:]:
-                        if not ctx.held(n) and not ctx.any_open_but(
-                                [(n[0] + dr, n[1] + dc) for dr, dc in STEPS], cell):
+                        if not _open_beside(ctx, n, cell) and not ctx.held(n):
                             first = n
                             break
-        if first is not None and ctx.held(first):
+        if first is not None and ctx.may_hold(first) and ctx.held(first):
             res = self._contend(ctx, first)
             if res is not None:
                 return res
@@ -405,15 +424,24 @@ class Planner:
                     break
         if first is not None:
             self.waited = 0
+            fr, fc = first
             if self.phase != _BOUNDARY:
-                self.phase = _DETOUR if ctx.val(first) == UNKNOWN else _ONLINE
-            if self._is_gate(ctx, first) and first not in self.gate_stack:
-                self.gate_stack.append(first)
-                events.append(f"gate-set {first[0]},{first[1]}")
-            action = self._go(first)
-            if action != Action.FORWARD:
-                self.intent = first
-            return action, first, False
+                j = fr * cols + fc
+                v = data[j]
+                if pending:
+                    pv = pending.get(j)
+                    if pv is not None and pv > v:
+                        v = pv
+                self.phase = _DETOUR if v == UNKNOWN else _ONLINE
+                if self._is_gate(ctx, first) and first not in self.gate_stack:
+                    self.gate_stack.append(first)
+                    events.append(f"gate-set {fr},{fc}")
+            # self._go(first), inline
+            d = _DIRS[(fr - r0, fc - c0)]
+            if d == h:
+                return _FORWARD, first, False
+            self.intent = first
+            return (_LEFT if d == (h + 3) % 4 else _RIGHT), first, False
         # dead end: GATEs first (reverse order), then the nearest work
         return self._dead_end(ctx, events)
 
@@ -421,9 +449,8 @@ class Planner:
         """A neighbour the shared map says is OBSTACLE although this robot feels no wall towards it
         and never bumped into it from here: the mark came from another side (a thin wall on that
         border, or a robot taken for a wall).  Never a cell this robot's bumper proved blocked."""
-        cell, cols, rows = self.cell, self.cols, self.rows
-        i = cell[0] * cols + cell[1]
-        r0, c0 = cell
+        cols, rows = self.cols, self.rows
+        r0, c0 = self.cell
         data, pending = ctx.data, ctx.pending
         for dr, dc in _ORDER_STEPS[self.heading]:
             r, c = r0 + dr, c0 + dc
@@ -439,11 +466,18 @@ class Planner:
                     v = pv
             if v != OBSTACLE:
                 continue
-            n = (r, c)
-            if (n not in ctx.walls and n not in ctx.permanent and j not in self.proven
-                    and not ctx.is_robot(n) and not ctx.is_maybe(n)
-                    and (i, j) not in self.blocked_edges):
+            n = self._reopened_at(ctx, (r, c), j)
+            if n is not None:
                 return n
+        return None
+
+    def _reopened_at(self, ctx: _Ctx, n: Cell, j: int) -> Cell | None:
+        """``n`` (flat index ``j``), a neighbour OBSTACLE in this tick's view: ``n`` if it is one
+        ``_reopened`` takes back, else None."""
+        if (n not in ctx.walls and n not in ctx.permanent and j not in self.proven
+                and not ctx.is_robot(n) and not ctx.is_maybe(n)
+                and (self.cell[0] * self.cols + self.cell[1], j) not in self.blocked_edges):
+            return n
         return None
 
     def _contend(self, ctx: _Ctx, n: Cell) -> tuple[Action, Cell | None, bool] | None:
@@ -1306,6 +1340,11 @@ class _Ctx:
         """Is any cell of ``cells`` other than ``but`` ``is_open``?"""
         return any(n != but for n in self.open_cells(cells))
 
+    def may_hold(self, n: Cell) -> bool:
+        """False when ``held(n)`` is surely False: no robot, body or claim is indexed at ``n`` (a quick
+        test before the full one; ``robot_cells`` only ever holds cells of ``_ix.occ`` and ``_xrobot``)."""
+        return n in self._ix.occ or n in self._ix.claims or n in self._xrobot
+
     def held(self, n: Cell) -> bool:
         """Another robot is (or is about to be) in ``n``, or claims it with priority over us."""
         if self.is_robot(n):
@@ -1901,6 +1940,30 @@ class _Ctx:
 
 # known free states (COVERED, PLANNED) -> 1, the others -> 0 (bytes.translate)
 _FREE = bytes(1 if v in (COVERED, PLANNED) else 0 for v in range(256))
+
+
+def _open_beside(ctx: _Ctx, n: Cell, but: Cell) -> bool:
+    """Is a neighbour of ``n`` other than ``but`` ``ctx.is_open``?  (``ctx.any_open_but`` over the four
+    neighbours, stopping at the first open one.)"""
+    rows, cols, data = ctx.rows, ctx.cols, ctx.data
+    walls, permanent, pending = ctx.walls, ctx.permanent, ctx.pending
+    r0, c0 = n
+    for dr, dc in STEPS:
+        r, c = r0 + dr, c0 + dc
+        if not (0 <= r < rows and 0 <= c < cols):
+            continue
+        m = (r, c)
+        if m == but or (walls and m in walls) or (permanent and m in permanent):
+            continue
+        i = r * cols + c
+        if data[i] > PLANNED:
+            continue
+        if pending:
+            pv = pending.get(i)
+            if pv is not None and pv > PLANNED:
+                continue
+        return True
+    return False
 
 
 def _someone_nearer(cell: Cell, here: Cell, rivals: list[tuple[str, Cell]], me: str, slack: float = 1.0) -> bool:

@@ -28,6 +28,7 @@ from misc_world.floorplan.plan import FloorPlan
 
 REPORT_SCHEMA = "misc-report/1"
 MIN_MAX_TICKS = 20_000
+_FORWARD, _LEFT, _RIGHT, _WAIT = Action.FORWARD, Action.LEFT, Action.RIGHT, Action.WAIT
 
 
 def default_max_ticks(coverable: int, robots: int, rows: int, cols: int) -> int:
@@ -90,8 +91,13 @@ class RunRecorder:
         self.seed = seed
         self.policy = policy
         self.robots: dict[str, RobotRecord] = {}
-        self.covered = np.zeros((plan.rows, plan.cols), dtype=bool)
-        self._coverable = np.zeros((plan.rows, plan.cols), dtype=bool)
+        # ``covered`` and ``_coverable`` are numpy views of flat bytearrays (0/1) that ``record`` reads and
+        # writes by flat index: the same memory, without numpy's per-element cost on the hot path
+        self._cols = plan.cols
+        self._covered_flat = bytearray(plan.rows * plan.cols)
+        self._coverable_flat = bytearray(plan.rows * plan.cols)
+        self.covered = np.frombuffer(self._covered_flat, dtype=bool).reshape(plan.rows, plan.cols)
+        self._coverable = np.frombuffer(self._coverable_flat, dtype=bool).reshape(plan.rows, plan.cols)
         self.coverable_count = 0
         self.covered_count = 0  # covered cells that are coverable
         self.events: list[dict] = []
@@ -164,25 +170,26 @@ class RunRecorder:
                fallback: bool = False) -> None:
         """What one robot did this tick; ``cell`` is where it is after the tick."""
         rec = self.robots[robot]
-        if action == Action.FORWARD:
+        if action == _FORWARD:
             if moved:
                 rec.moves += 1
                 rec.path.append(cell)
                 if fallback:
                     rec.fallback_moves += 1
-                covered = self.covered
-                if covered[cell]:
+                i = cell[0] * self._cols + cell[1]
+                covered = self._covered_flat
+                if covered[i]:
                     self.repeated_moves += 1
                 else:  # self._cover(robot, cell, count_new=True), inline
-                    covered[cell] = True
-                    if self._coverable[cell]:
+                    covered[i] = 1
+                    if self._coverable_flat[i]:
                         self.covered_count += 1
                     rec.new_cells += 1
             if bumped:
                 rec.bumps += 1
-        elif action in (Action.LEFT, Action.RIGHT):
+        elif action == _LEFT or action == _RIGHT:
             rec.turns += 1
-        elif action == Action.WAIT:
+        elif action == _WAIT:
             rec.waits += 1
 
     def end_tick(self, tick: int) -> None:
@@ -191,9 +198,10 @@ class RunRecorder:
             self.makespan = tick
 
     def _cover(self, robot: str, cell: Cell, *, count_new: bool) -> None:
-        if not self.covered[cell]:
-            self.covered[cell] = True
-            if self._coverable[cell]:
+        i = cell[0] * self._cols + cell[1]
+        if not self._covered_flat[i]:
+            self._covered_flat[i] = 1
+            if self._coverable_flat[i]:
                 self.covered_count += 1
             if count_new:
                 self.robots[robot].new_cells += 1
