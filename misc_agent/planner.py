@@ -103,7 +103,8 @@ _TO_GATE = Phase.TO_GATE.value
 _TO_PLANNED = Phase.TO_PLANNED.value
 _WAITING = Phase.WAITING.value
 _IDLE_PHASES = frozenset((_WAITING, _DONE, _STOPPED))
-_FORWARD, _LEFT, _RIGHT = Action.FORWARD, Action.LEFT, Action.RIGHT
+# (the members as module constants: an enum class attribute is a slow lookup on the hot path)
+_FORWARD, _LEFT, _RIGHT, _STOP = Action.FORWARD, Action.LEFT, Action.RIGHT, Action.STOP
 _DIRS = {d: h for h, d in enumerate(STEPS)}  # a unit step -> its heading
 _SIDE_OFFSET = {"front": 0, "right": 1, "back": 2, "left": 3}
 # candidate order for the right-hand rule, as heading offsets: right, front, left, back
@@ -228,7 +229,7 @@ class Planner:
     def announce(self, decision: Decision) -> Announce:
         goal = self.route_goal if self.route else None
         return Announce(self.robot, self.start, self.cell, decision.target, self.heading, decision.phase,
-                        decision.action == Action.FORWARD, goal)
+                        decision.action == _FORWARD, goal)
 
     def step(
         self,
@@ -313,7 +314,7 @@ class Planner:
                 events.append("hand-over")
 
         action, target, fallback = self._decide(ctx, events)
-        if action == Action.STOP:
+        if action == _STOP:
             self.ended = True
         return Decision(action, tuple(ctx.writes), target, self.phase, fallback, tuple(events))
 
@@ -365,6 +366,7 @@ class Planner:
         r0, c0 = cell
         rows, cols = self.rows, self.cols
         data, pending, walls, permanent = ctx.data, ctx.pending, ctx.walls, ctx.permanent
+        ix = ctx._ix  # (``ctx.held`` is surely False where no robot, body or claim is indexed: see ``may_hold``)
         if intent is not None and abs(intent[0] - r0) + abs(intent[1] - c0) == 1 and (
             ctx.is_open(intent)
         ):
@@ -411,7 +413,7 @@ class Planner:
                         if not _open_beside(ctx, n, cell) and not ctx.held(n):
                             first = n
                             break
-        if first is not None and ctx.may_hold(first) and ctx.held(first):
+        if first is not None and (first in ix.occ or first in ix.claims or first in ctx._xrobot) and ctx.held(first):
             res = self._contend(ctx, first)
             if res is not None:
                 return res
@@ -843,17 +845,18 @@ class Planner:
         rows, cols = ctx.rows, ctx.cols
         data, pending, walls = ctx.data, ctx.pending, ctx.walls
         if 0 < r0 < rows - 1 and 0 < c0 < cols - 1:
-            # inside the border: the ring's eight states in one go (rows above and below, then
-            # the sides), then this tick's raises, the walls felt and the robot's own cell
+            # inside the border: the ring's eight states (bit k: ``_RING[k]`` uncovered), then this
+            # tick's raises, the walls felt and the robot's own cell
             b = r0 * cols + c0
-            mask = _PINCH_KEY[int.from_bytes(
-                (data[b - cols - 1:b - cols + 2] + data[b - 1:b + 2:2] + data[b + cols - 1:b + cols + 2])
-                .translate(_UNCOVERED), "little")]
-            for i, v in pending.items():
-                if v > PLANNED:
-                    k = _RING_BIT.get((i // cols - r0, i % cols - c0))
-                    if k is not None:
-                        mask &= ~k
+            t, s = b - cols, b + cols
+            mask = (_U0[data[t - 1]] | _U1[data[t]] | _U2[data[t + 1]] | _U3[data[b + 1]]
+                    | _U4[data[s + 1]] | _U5[data[s]] | _U6[data[s - 1]] | _U7[data[b - 1]])
+            if ctx.raised:  # (a raise of the robot's own cell alone needs no look: its bit is cleared below)
+                for i, v in pending.items():
+                    if v > PLANNED:
+                        k = _RING_BIT.get((i // cols - r0, i % cols - c0))
+                        if k is not None:
+                            mask &= ~k
             for r, c in walls:
                 k = _RING_BIT.get((r - r0, c - c0))
                 if k is not None:
@@ -904,12 +907,8 @@ _PINCH = tuple(_edge_runs(tuple(bool(m >> k & 1) for k in range(8))) >= 2 for m 
 # the ring bit of each offset; the bytes NW N NE W E SW S SE (0/1: uncovered) read little-endian as
 # an int -> the ring mask
 _RING_BIT = {d: 1 << k for k, d in enumerate(_RING)}
-_UNCOVERED = bytes(1 if v <= PLANNED else 0 for v in range(256))
-_PINCH_KEY = {
-    sum(((m >> _RING.index(d)) & 1) << (8 * pos) for pos, d in enumerate(
-        ((-1, -1), (-1, 0), (-1, 1), (0, -1), (0, 1), (1, -1), (1, 0), (1, 1)))): m
-    for m in range(256)
-}
+# by a cell's state, ring bit k if that state is uncovered (``_U0[v] | ... | _U7[v']``: a ring's mask)
+_U0, _U1, _U2, _U3, _U4, _U5, _U6, _U7 = (tuple((1 << k) if v <= PLANNED else 0 for v in range(256)) for k in range(8))
 # per heading, the steps to the neighbours in candidate order, and to the ones sensing plans
 _ORDER_STEPS = tuple(tuple(STEPS[(h + off) % 4] for off in _ORDER) for h in range(4))
 _PLAN_STEPS = tuple(tuple(STEPS[(h + off) % 4] for off in (3, 1, 0)) for h in range(4))
@@ -1017,7 +1016,7 @@ class _Ctx:
     __slots__ = ("p", "grid", "data", "cols", "rows", "pending", "writes", "walls", "fixed_walls", "_xrobot", "_xmaybe",
                  "permanent", "others", "unsure", "_work", "_ix", "_me", "_heading", "_rc", "_mc", "_claims",
                  "_active", "_goals", "_starts", "_goal_of", "_merged", "_owner", "_owner_dist", "_bound",
-                 "_bfs_depth")
+                 "_bfs_depth", "raised")
 
     def __init__(self, p: Planner, grid: Grid, others: Mapping[str, Announce], failed) -> None:
         self.p = p
@@ -1026,6 +1025,7 @@ class _Ctx:
         self.cols = grid.cols
         self.rows = grid.rows
         self.pending: dict[int, int] = {}
+        self.raised = False  # a pending write above PLANNED (but the robot's own cell COVERED) was made
         self.writes: list[CellWrite] = []
         self.walls: set[Cell] = set()
         # of ``walls``, the ones felt or bumped into as fixed geometry: the move there is blocked
@@ -1035,12 +1035,12 @@ class _Ctx:
         self._xrobot: set[Cell] = set()  # failed robots' bodies (and cells they may be in), robots felt
         self._xmaybe: set[Cell] = set()
         self.permanent: set[Cell] = set()  # failed or ended robots' bodies
-        view = Others.of(others, failed)
+        view = others if type(others) is Others and others.failed is failed else Others.of(others, failed)
         self.others = view
         self.unsure: dict[Cell, str] = {}  # cells a failed robot may be in (not yet known which)
         self._work: bool | None = None
         self._merged: bytes | bytearray | None = None
-        ix = self._ix = view.index()
+        ix = self._ix = view._index or view.index()
         me = self._me = p.robot
         self._heading = p.heading
         self._rc = self._mc = self._claims = self._active = self._goals = self._starts = self._goal_of = None
@@ -1297,6 +1297,8 @@ class _Ctx:
             self.pending[i] = state
             self.writes.append((r, c, state))
             self._merged = None
+            if state > PLANNED:
+                self.raised = True
 
     def is_open(self, n: Cell) -> bool:
         """Uncovered, not known blocked, not a failed body."""

@@ -187,7 +187,7 @@ class RunRecorder:
                     rec.new_cells += 1
             if bumped:
                 rec.bumps += 1
-        elif action == _LEFT or action == _RIGHT:
+        elif action in (_LEFT, _RIGHT):
             rec.turns += 1
         elif action == _WAIT:
             rec.waits += 1

@@ -108,12 +108,14 @@ def run(cfg: RunConfig, *, engine: Engine | None = None,
         live_set = set(live)
         failed = frozenset(r for r in core.slots if r not in live_set)
         view = Others(announces, failed)  # indexed once for every planner of this tick
-        decisions = {r: planners[r].step(core.observation(r), grid, view, failed) for r in live}
+        observation = core.observation
+        decisions = [(planners[r], r, planners[r].step(observation(r), grid, view, failed)) for r in live]
         actions = {}
-        for robot, d in decisions.items():
+        apply = grid.apply
+        for p, robot, d in decisions:
             if d.writes:
-                grid.apply(d.writes)
-            a = planners[robot].announce(d)
+                apply(d.writes)
+            a = p.announce(d)
             announces[robot] = a
             actions[robot] = RobotAction(d.action, a, 0, d.fallback, d.events)
         return actions
