@@ -364,8 +364,8 @@ class Planner:
         first = None
         intent, self.intent = self.intent, None
         r0, c0 = cell
-        rows, cols = self.rows, self.cols
-        data, pending, walls, permanent = ctx.data, ctx.pending, ctx.walls, ctx.permanent
+        cols = self.cols
+        data, pending = ctx.data, ctx.pending
         ix = ctx._ix  # (``ctx.held`` is surely False where no robot, body or claim is indexed: see ``may_hold``)
         if intent is not None and abs(intent[0] - r0) + abs(intent[1] - c0) == 1 and (
             ctx.is_open(intent)
@@ -373,26 +373,7 @@ class Planner:
             # finish the move a turn began (never spin in place where nothing is done yet)
             first = intent
         else:
-            # one pass over the neighbours in candidate order: the open ones (``ctx.open_cells``) and
-            # the first reopened one (``_reopened``), each cell's state read once
-            opens = []
-            reopened = None
-            for dr, dc in _ORDER_STEPS[h]:
-                r, c = r0 + dr, c0 + dc
-                if not (0 <= r < rows and 0 <= c < cols):
-                    continue
-                j = r * cols + c
-                v = data[j]
-                if pending:
-                    pv = pending.get(j)
-                    if pv is not None and pv > v:
-                        v = pv
-                if v <= PLANNED:
-                    n = (r, c)
-                    if not ((walls and n in walls) or (permanent and n in permanent)):
-                        opens.append(n)
-                elif v == OBSTACLE and reopened is None:
-                    reopened = self._reopened_at(ctx, (r, c), j)
+            opens, reopened = self._around(ctx)
             if reopened is not None:
                 # a cell someone marked OBSTACLE from another side, free from here: cover it now (no
                 # one else would come for it)
@@ -446,6 +427,32 @@ class Planner:
             return (_LEFT if d == (h + 3) % 4 else _RIGHT), first, False
         # dead end: GATEs first (reverse order), then the nearest work
         return self._dead_end(ctx, events)
+
+    def _around(self, ctx: _Ctx) -> tuple[list[Cell], Cell | None]:
+        """The neighbours in candidate order that are open (``ctx.open_cells``), and the first one
+        ``_reopened`` takes back (or None): one pass, each cell's state read once."""
+        r0, c0 = self.cell
+        rows, cols = self.rows, self.cols
+        data, pending, walls, permanent = ctx.data, ctx.pending, ctx.walls, ctx.permanent
+        opens = []
+        reopened = None
+        for dr, dc in _ORDER_STEPS[self.heading]:
+            r, c = r0 + dr, c0 + dc
+            if not (0 <= r < rows and 0 <= c < cols):
+                continue
+            j = r * cols + c
+            v = data[j]
+            if pending:
+                pv = pending.get(j)
+                if pv is not None and pv > v:
+                    v = pv
+            if v <= PLANNED:
+                n = (r, c)
+                if not ((walls and n in walls) or (permanent and n in permanent)):
+                    opens.append(n)
+            elif v == OBSTACLE and reopened is None:
+                reopened = self._reopened_at(ctx, (r, c), j)
+        return opens, reopened
 
     def _reopened(self, ctx: _Ctx) -> Cell | None:
         """A neighbour the shared map says is OBSTACLE although this robot feels no wall towards it
