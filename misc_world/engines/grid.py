@@ -117,8 +117,14 @@ class GridWorld:
         cells = self._cell
         heads = self._heading
         # moves blocked by geometry bump (felt at rest or found on the way: the robot is back either way)
-        can_move = self._can_move
-        cand = {r: t for r, t in movers.items() if can_move(cells[r], t)}
+        rows, cols, free, edges = self._rows, self._cols, self._free, self._edges
+        cand = {}
+        for r, t in movers.items():  # self._can_move(cells[r], t), inline
+            a = cells[r]
+            if 0 <= a[0] < rows and 0 <= a[1] < cols and 0 <= t[0] < rows and 0 <= t[1] < cols \
+                    and free[a[0] * cols + a[1]] and free[t[0] * cols + t[1]] \
+                    and (not edges or ((a, t) if a < t else (t, a)) not in edges):
+                cand[r] = t
         started = set(cand)
         by_cell = {c: r for r, c in cells.items()}
         # at once (a few hundredths of a cell in, as the physics does it): a move into an occupied

@@ -13,7 +13,7 @@ import random
 
 import pytest
 
-from misc_agent.planner import _ORDER_STEPS, Planner, _Ctx, _edge_runs, _open_beside, _RING
+from misc_agent.planner import _ORDER_STEPS, _RING, Planner, _Ctx, _edge_runs, _open_beside
 from misc_mapstore.protocol.cells import STEPS
 from misc_mapstore.protocol.lattice import COVERED, OBSTACLE, PLANNED, Grid
 from misc_mapstore.protocol.messages import Announce, Phase
