@@ -8,6 +8,8 @@ the bodies.  Deterministic: the same inputs give the same report.
 
 from __future__ import annotations
 
+import contextlib
+import gc
 import json
 import signal
 import sys
@@ -53,11 +55,34 @@ class RunResult:
     phases: dict[str, str]
 
 
+# the cyclic garbage collector's first threshold during a run (allocations between collections of
+# the youngest generation; CPython's default is 700): a tick allocates thousands of short-lived,
+# acyclic objects (messages, decisions, cells), and with the default the collector ran over the
+# run's growing long-lived data (paths, maps) often enough to take 5-8 % of a big run
+GC_THRESHOLD = 50_000
+
+
+@contextlib.contextmanager
+def _collector_for_runs():
+    """Collect less often while a run allocates per tick; the thresholds as they were afterwards."""
+    old = gc.get_threshold()
+    gc.set_threshold(max(old[0], GC_THRESHOLD), *old[1:])
+    try:
+        yield
+    finally:
+        gc.set_threshold(*old)
+
+
 def run(cfg: RunConfig, *, engine: Engine | None = None,
         on_tick: Callable[[int, WorldCore, Grid, dict[str, Planner]], None] | None = None,
         stop: threading.Event | None = None) -> RunResult:
     """Run one whole coverage run in this process and return its report.  ``stop`` set (a signal):
     the run ends after the tick under way, its report marked ``interrupted`` (never complete)."""
+    with _collector_for_runs():
+        return _run(cfg, engine, on_tick, stop)
+
+
+def _run(cfg: RunConfig, engine: Engine | None, on_tick, stop: threading.Event | None) -> RunResult:
     from misc_world.floorplan.starts import pick_add_cell, start_heading
 
     t0 = time.perf_counter()
