@@ -136,13 +136,14 @@ class GridWorld:
                 del cand[r]
         # later (a third to a half of a cell in): two or more robots still driving into one cell
         # all bump
-        entering: dict[Cell, list[str]] = {}
-        for r, t in cand.items():
-            entering.setdefault(t, []).append(r)
-        for rs in entering.values():
-            if len(rs) > 1:
-                for r in rs:
-                    del cand[r]
+        if len(set(cand.values())) < len(cand):  # (some cell has two or more)
+            entering: dict[Cell, list[str]] = {}
+            for r, t in cand.items():
+                entering.setdefault(t, []).append(r)
+            for rs in entering.values():
+                if len(rs) > 1:
+                    for r in rs:
+                        del cand[r]
         # a robot following another into the cell it leaves bumps when that robot turns back:
         # resolve chains by fixed-point elimination
         changed = True
