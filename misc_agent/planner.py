@@ -103,7 +103,8 @@ _TO_GATE = Phase.TO_GATE.value
 _TO_PLANNED = Phase.TO_PLANNED.value
 _WAITING = Phase.WAITING.value
 _IDLE_PHASES = frozenset((_WAITING, _DONE, _STOPPED))
-_FORWARD, _LEFT, _RIGHT = Action.FORWARD, Action.LEFT, Action.RIGHT
+# (the members as module constants: an enum class attribute is a slow lookup on the hot path)
+_FORWARD, _LEFT, _RIGHT, _STOP = Action.FORWARD, Action.LEFT, Action.RIGHT, Action.STOP
 _DIRS = {d: h for h, d in enumerate(STEPS)}  # a unit step -> its heading
 _SIDE_OFFSET = {"front": 0, "right": 1, "back": 2, "left": 3}
 # candidate order for the right-hand rule, as heading offsets: right, front, left, back
@@ -228,7 +229,7 @@ class Planner:
     def announce(self, decision: Decision) -> Announce:
         goal = self.route_goal if self.route else None
         return Announce(self.robot, self.start, self.cell, decision.target, self.heading, decision.phase,
-                        decision.action == Action.FORWARD, goal)
+                        decision.action == _FORWARD, goal)
 
     def step(
         self,
@@ -313,7 +314,7 @@ class Planner:
                 events.append("hand-over")
 
         action, target, fallback = self._decide(ctx, events)
-        if action == Action.STOP:
+        if action == _STOP:
             self.ended = True
         return Decision(action, tuple(ctx.writes), target, self.phase, fallback, tuple(events))
 
@@ -362,15 +363,17 @@ class Planner:
         # the local rule: keep what is done on the right, walk the edge of what is not
         first = None
         intent, self.intent = self.intent, None
-        if intent is not None and abs(intent[0] - cell[0]) + abs(intent[1] - cell[1]) == 1 and (
+        r0, c0 = cell
+        cols = self.cols
+        data, pending = ctx.data, ctx.pending
+        ix = ctx._ix  # (``ctx.held`` is surely False where no robot, body or claim is indexed: see ``may_hold``)
+        if intent is not None and abs(intent[0] - r0) + abs(intent[1] - c0) == 1 and (
             ctx.is_open(intent)
         ):
             # finish the move a turn began (never spin in place where nothing is done yet)
             first = intent
         else:
-            r0, c0 = cell
-            opens = ctx.open_cells([(r0 + dr, c0 + dc) for dr, dc in _ORDER_STEPS[h]])
-            reopened = self._reopened(ctx)
+            opens, reopened = self._around(ctx)
             if reopened is not None:
                 # a cell someone marked OBSTACLE from another side, free from here: cover it now (no
                 # one else would come for it)
@@ -388,11 +391,10 @@ class Planner:
                     # a one-cell pocket beside the robot (open, with no other way in) would be left
                     # for a trip later: take it now, one step in and one back
                     for n in opens[1:]:
-                        if not ctx.held(n) and not ctx.any_open_but(
-                                [(n[0] + dr, n[1] + dc) for dr, dc in STEPS], cell):
+                        if not _open_beside(ctx, n, cell) and not ctx.held(n):
                             first = n
                             break
-        if first is not None and ctx.held(first):
+        if first is not None and (first in ix.occ or first in ix.claims or first in ctx._xrobot) and ctx.held(first):
             res = self._contend(ctx, first)
             if res is not None:
                 return res
@@ -405,25 +407,59 @@ class Planner:
                     break
         if first is not None:
             self.waited = 0
+            fr, fc = first
             if self.phase != _BOUNDARY:
-                self.phase = _DETOUR if ctx.val(first) == UNKNOWN else _ONLINE
-            if self._is_gate(ctx, first) and first not in self.gate_stack:
-                self.gate_stack.append(first)
-                events.append(f"gate-set {first[0]},{first[1]}")
-            action = self._go(first)
-            if action != Action.FORWARD:
-                self.intent = first
-            return action, first, False
+                j = fr * cols + fc
+                v = data[j]
+                if pending:
+                    pv = pending.get(j)
+                    if pv is not None and pv > v:
+                        v = pv
+                self.phase = _DETOUR if v == UNKNOWN else _ONLINE
+                if self._is_gate(ctx, first) and first not in self.gate_stack:
+                    self.gate_stack.append(first)
+                    events.append(f"gate-set {fr},{fc}")
+            # self._go(first), inline
+            d = _DIRS[(fr - r0, fc - c0)]
+            if d == h:
+                return _FORWARD, first, False
+            self.intent = first
+            return (_LEFT if d == (h + 3) % 4 else _RIGHT), first, False
         # dead end: GATEs first (reverse order), then the nearest work
         return self._dead_end(ctx, events)
+
+    def _around(self, ctx: _Ctx) -> tuple[list[Cell], Cell | None]:
+        """The neighbours in candidate order that are open (``ctx.open_cells``), and the first one
+        ``_reopened`` takes back (or None): one pass, each cell's state read once."""
+        r0, c0 = self.cell
+        rows, cols = self.rows, self.cols
+        data, pending, walls, permanent = ctx.data, ctx.pending, ctx.walls, ctx.permanent
+        opens = []
+        reopened = None
+        for dr, dc in _ORDER_STEPS[self.heading]:
+            r, c = r0 + dr, c0 + dc
+            if not (0 <= r < rows and 0 <= c < cols):
+                continue
+            j = r * cols + c
+            v = data[j]
+            if pending:
+                pv = pending.get(j)
+                if pv is not None and pv > v:
+                    v = pv
+            if v <= PLANNED:
+                n = (r, c)
+                if not ((walls and n in walls) or (permanent and n in permanent)):
+                    opens.append(n)
+            elif v == OBSTACLE and reopened is None:
+                reopened = self._reopened_at(ctx, (r, c), j)
+        return opens, reopened
 
     def _reopened(self, ctx: _Ctx) -> Cell | None:
         """A neighbour the shared map says is OBSTACLE although this robot feels no wall towards it
         and never bumped into it from here: the mark came from another side (a thin wall on that
         border, or a robot taken for a wall).  Never a cell this robot's bumper proved blocked."""
-        cell, cols, rows = self.cell, self.cols, self.rows
-        i = cell[0] * cols + cell[1]
-        r0, c0 = cell
+        cols, rows = self.cols, self.rows
+        r0, c0 = self.cell
         data, pending = ctx.data, ctx.pending
         for dr, dc in _ORDER_STEPS[self.heading]:
             r, c = r0 + dr, c0 + dc
@@ -439,11 +475,18 @@ class Planner:
                     v = pv
             if v != OBSTACLE:
                 continue
-            n = (r, c)
-            if (n not in ctx.walls and n not in ctx.permanent and j not in self.proven
-                    and not ctx.is_robot(n) and not ctx.is_maybe(n)
-                    and (i, j) not in self.blocked_edges):
+            n = self._reopened_at(ctx, (r, c), j)
+            if n is not None:
                 return n
+        return None
+
+    def _reopened_at(self, ctx: _Ctx, n: Cell, j: int) -> Cell | None:
+        """``n`` (flat index ``j``), a neighbour OBSTACLE in this tick's view: ``n`` if it is one
+        ``_reopened`` takes back, else None."""
+        if (n not in ctx.walls and n not in ctx.permanent and j not in self.proven
+                and not ctx.is_robot(n) and not ctx.is_maybe(n)
+                and (self.cell[0] * self.cols + self.cell[1], j) not in self.blocked_edges):
+            return n
         return None
 
     def _contend(self, ctx: _Ctx, n: Cell) -> tuple[Action, Cell | None, bool] | None:
@@ -809,17 +852,18 @@ class Planner:
         rows, cols = ctx.rows, ctx.cols
         data, pending, walls = ctx.data, ctx.pending, ctx.walls
         if 0 < r0 < rows - 1 and 0 < c0 < cols - 1:
-            # inside the border: the ring's eight states in one go (rows above and below, then
-            # the sides), then this tick's raises, the walls felt and the robot's own cell
+            # inside the border: the ring's eight states (bit k: ``_RING[k]`` uncovered), then this
+            # tick's raises, the walls felt and the robot's own cell
             b = r0 * cols + c0
-            mask = _PINCH_KEY[int.from_bytes(
-                (data[b - cols - 1:b - cols + 2] + data[b - 1:b + 2:2] + data[b + cols - 1:b + cols + 2])
-                .translate(_UNCOVERED), "little")]
-            for i, v in pending.items():
-                if v > PLANNED:
-                    k = _RING_BIT.get((i // cols - r0, i % cols - c0))
-                    if k is not None:
-                        mask &= ~k
+            t, s = b - cols, b + cols
+            mask = (_U0[data[t - 1]] | _U1[data[t]] | _U2[data[t + 1]] | _U3[data[b + 1]]
+                    | _U4[data[s + 1]] | _U5[data[s]] | _U6[data[s - 1]] | _U7[data[b - 1]])
+            if ctx.raised:  # (a raise of the robot's own cell alone needs no look: its bit is cleared below)
+                for i, v in pending.items():
+                    if v > PLANNED:
+                        k = _RING_BIT.get((i // cols - r0, i % cols - c0))
+                        if k is not None:
+                            mask &= ~k
             for r, c in walls:
                 k = _RING_BIT.get((r - r0, c - c0))
                 if k is not None:
@@ -870,12 +914,8 @@ _PINCH = tuple(_edge_runs(tuple(bool(m >> k & 1) for k in range(8))) >= 2 for m 
 # the ring bit of each offset; the bytes NW N NE W E SW S SE (0/1: uncovered) read little-endian as
 # an int -> the ring mask
 _RING_BIT = {d: 1 << k for k, d in enumerate(_RING)}
-_UNCOVERED = bytes(1 if v <= PLANNED else 0 for v in range(256))
-_PINCH_KEY = {
-    sum(((m >> _RING.index(d)) & 1) << (8 * pos) for pos, d in enumerate(
-        ((-1, -1), (-1, 0), (-1, 1), (0, -1), (0, 1), (1, -1), (1, 0), (1, 1)))): m
-    for m in range(256)
-}
+# by a cell's state, ring bit k if that state is uncovered (``_U0[v] | ... | _U7[v']``: a ring's mask)
+_U0, _U1, _U2, _U3, _U4, _U5, _U6, _U7 = (tuple((1 << k) if v <= PLANNED else 0 for v in range(256)) for k in range(8))
 # per heading, the steps to the neighbours in candidate order, and to the ones sensing plans
 _ORDER_STEPS = tuple(tuple(STEPS[(h + off) % 4] for off in _ORDER) for h in range(4))
 _PLAN_STEPS = tuple(tuple(STEPS[(h + off) % 4] for off in (3, 1, 0)) for h in range(4))
@@ -983,7 +1023,7 @@ class _Ctx:
     __slots__ = ("p", "grid", "data", "cols", "rows", "pending", "writes", "walls", "fixed_walls", "_xrobot", "_xmaybe",
                  "permanent", "others", "unsure", "_work", "_ix", "_me", "_heading", "_rc", "_mc", "_claims",
                  "_active", "_goals", "_starts", "_goal_of", "_merged", "_owner", "_owner_dist", "_bound",
-                 "_bfs_depth")
+                 "_bfs_depth", "raised")
 
     def __init__(self, p: Planner, grid: Grid, others: Mapping[str, Announce], failed) -> None:
         self.p = p
@@ -992,6 +1032,7 @@ class _Ctx:
         self.cols = grid.cols
         self.rows = grid.rows
         self.pending: dict[int, int] = {}
+        self.raised = False  # a pending write above PLANNED (but the robot's own cell COVERED) was made
         self.writes: list[CellWrite] = []
         self.walls: set[Cell] = set()
         # of ``walls``, the ones felt or bumped into as fixed geometry: the move there is blocked
@@ -1001,12 +1042,12 @@ class _Ctx:
         self._xrobot: set[Cell] = set()  # failed robots' bodies (and cells they may be in), robots felt
         self._xmaybe: set[Cell] = set()
         self.permanent: set[Cell] = set()  # failed or ended robots' bodies
-        view = Others.of(others, failed)
+        view = others if type(others) is Others and others.failed is failed else Others.of(others, failed)
         self.others = view
         self.unsure: dict[Cell, str] = {}  # cells a failed robot may be in (not yet known which)
         self._work: bool | None = None
         self._merged: bytes | bytearray | None = None
-        ix = self._ix = view.index()
+        ix = self._ix = view._index or view.index()
         me = self._me = p.robot
         self._heading = p.heading
         self._rc = self._mc = self._claims = self._active = self._goals = self._starts = self._goal_of = None
@@ -1263,6 +1304,8 @@ class _Ctx:
             self.pending[i] = state
             self.writes.append((r, c, state))
             self._merged = None
+            if state > PLANNED:
+                self.raised = True
 
     def is_open(self, n: Cell) -> bool:
         """Uncovered, not known blocked, not a failed body."""
@@ -1305,6 +1348,11 @@ class _Ctx:
     def any_open_but(self, cells: list[Cell], but: Cell) -> bool:
         """Is any cell of ``cells`` other than ``but`` ``is_open``?"""
         return any(n != but for n in self.open_cells(cells))
+
+    def may_hold(self, n: Cell) -> bool:
+        """False when ``held(n)`` is surely False: no robot, body or claim is indexed at ``n`` (a quick
+        test before the full one; ``robot_cells`` only ever holds cells of ``_ix.occ`` and ``_xrobot``)."""
+        return n in self._ix.occ or n in self._ix.claims or n in self._xrobot
 
     def held(self, n: Cell) -> bool:
         """Another robot is (or is about to be) in ``n``, or claims it with priority over us."""
@@ -1901,6 +1949,30 @@ class _Ctx:
 
 # known free states (COVERED, PLANNED) -> 1, the others -> 0 (bytes.translate)
 _FREE = bytes(1 if v in (COVERED, PLANNED) else 0 for v in range(256))
+
+
+def _open_beside(ctx: _Ctx, n: Cell, but: Cell) -> bool:
+    """Is a neighbour of ``n`` other than ``but`` ``ctx.is_open``?  (``ctx.any_open_but`` over the four
+    neighbours, stopping at the first open one.)"""
+    rows, cols, data = ctx.rows, ctx.cols, ctx.data
+    walls, permanent, pending = ctx.walls, ctx.permanent, ctx.pending
+    r0, c0 = n
+    for dr, dc in STEPS:
+        r, c = r0 + dr, c0 + dc
+        if not (0 <= r < rows and 0 <= c < cols):
+            continue
+        m = (r, c)
+        if m == but or (walls and m in walls) or (permanent and m in permanent):
+            continue
+        i = r * cols + c
+        if data[i] > PLANNED:
+            continue
+        if pending:
+            pv = pending.get(i)
+            if pv is not None and pv > PLANNED:
+                continue
+        return True
+    return False
 
 
 def _someone_nearer(cell: Cell, here: Cell, rivals: list[tuple[str, Cell]], me: str, slack: float = 1.0) -> bool:
