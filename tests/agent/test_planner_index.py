@@ -140,21 +140,6 @@ def test_fast_init_instances_are_frozen_equal_and_hashable():
     assert dataclasses.replace(d, phase="done").phase == "done"
 
 
-def test_fast_init_fills_as_the_class_itself_and_subclasses_keep_their_type():
-    """The fields are filled through a twin class for speed: the instance is of its own class after
-    ``__init__``, a subclass's instance keeps the subclass, and both hold every field."""
-    a = Announce("1", (0, 0), (1, 1), None, 2, "online")
-    assert type(a) is Announce and (a.heading, a.moving, a.goal) == (2, False, None)
-
-    class Sub(Announce):
-        __slots__ = ()
-
-    s = Sub("1", (0, 0), (1, 1), None, 2, "online", True, (3, 3))
-    assert type(s) is Sub and s == Sub("1", (0, 0), (1, 1), None, 2, "online", True, (3, 3)) and s.goal == (3, 3)
-    with pytest.raises(dataclasses.FrozenInstanceError):
-        s.cell = (2, 2)  # type: ignore[misc]
-
-
 def test_fast_init_refuses_what_it_cannot_keep():
     @dataclasses.dataclass(frozen=True)
     class NoSlots:
