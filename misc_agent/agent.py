@@ -25,9 +25,11 @@
    grid bytes and version vector) to FILE.
 
 Exit status: 0 when the planner ends (done/stopped), the run ends, or on SIGINT/SIGTERM; 3 when the
-world refuses the body or never answers, or the world went away (its token gone 10 s, or nothing from
-it for ``--idle-timeout``); 4 when the world failed this
-robot (killed, missed the deadline, not let back in); 2 on bad arguments (a --listen port in use too).
+world never answers (or had not yet seen this robot's liveliness token), or the world went away (its
+token gone 10 s, or nothing from it for ``--idle-timeout``): starting again may help; 4 when the world
+refused the body (the run is over, the id is taken, the cell is blocked or reserved) or failed this
+robot (killed, missed the deadline, not let back in): starting again does not (the systemd unit does
+not); 2 on bad arguments (a --listen port in use too).
 Every Zenoh entity and the session are closed on the way out.
 """
 
@@ -79,6 +81,7 @@ from misc_mapstore.zenoh_cfg import (
 log = logging.getLogger("misc.agent")
 
 EXIT_OK, EXIT_BAD_ARGS, EXIT_NO_WORLD, EXIT_FAILED = 0, 2, 3, 4
+_TOKEN_NOT_SEEN = "holds no liveliness token"  # the world's refusal while our token is still on its way
 WORLD_GONE_S = 10.0  # the world's liveliness token gone this long (with our link up): give up
 APPLY_GIVE_UP_S = 10.0  # ... and after this long plan anyway (logged)
 DUPLICATE_WAIT_S = 3.0  # another process holds our robot's token: wait this long for it to go (a crash)
@@ -186,7 +189,7 @@ class Agent:
                     self.rejected += 1
                     continue
                 if rep.robot == self.robot:
-                    if not rep.ok and "holds no liveliness token" in rep.reason and time.monotonic() < end:
+                    if not rep.ok and _TOKEN_NOT_SEEN in rep.reason and time.monotonic() < end:
                         break  # our token has not reached the world yet (a loaded machine): ask again
                     return rep
             self.stop_event.wait(0.3)
@@ -666,7 +669,10 @@ def main(argv: list[str] | None = None) -> int:
             return EXIT_NO_WORLD
         if not rep.ok:
             print(f"misc-agent {args.robot}: spawn refused: {rep.reason}", file=sys.stderr)
-            return EXIT_NO_WORLD
+            # the world answered no (the run is over, the id is taken, the cell is blocked or reserved):
+            # starting again does not help (systemd's RestartPreventExitStatus), unless our token had only
+            # not reached the world within --spawn-timeout
+            return EXIT_NO_WORLD if _TOKEN_NOT_SEEN in rep.reason else EXIT_FAILED
         log.info("robot %s has a body at %s heading %d (tick %d)", args.robot, list(rep.cell), rep.heading, rep.tick)
         agent.start(rep)
         if viewer is not None:

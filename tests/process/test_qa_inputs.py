@@ -86,3 +86,18 @@ def test_misc_sim_refuses_a_bad_listen_endpoint_or_a_data_dir_that_is_a_file_bef
         assert p.wait(timeout=60) == 2, procs.log(f"sim{i}")
         assert procs.log(f"sim{i}").strip().splitlines() == [line]
         assert not (tmp_path / f"logs{i}" / "mapstore.log").exists()
+
+
+def test_an_agent_whose_body_the_world_refuses_exits_4_so_systemd_does_not_start_it_again(system, procs):
+    # before: status 3 (as for "no world answered"); the unit's RestartPreventExitStatus=2 4 then started a
+    # refused agent (the run over, its id taken, its cell blocked) again every second, for ever
+    s = system(PILLARS, robots=2)
+    s.start_store()
+    s.connect()
+    s.start_world()
+    a = procs.start("agent-walled", module_cmd("misc_agent.agent", "--connect", s.ep, "--run", s.run, "--robot", "1",
+                                               "--start", "0,0", "--spawn-timeout", "20"))
+    assert a.wait(timeout=60) == 4, procs.log("agent-walled")
+    assert "spawn refused" in procs.log("agent-walled"), procs.log("agent-walled")
+    unit = (MAPS.parents[1] / "deploy" / "systemd" / "misc-agent@.service").read_text()
+    assert "RestartPreventExitStatus=2 4" in unit
