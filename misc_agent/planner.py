@@ -429,7 +429,7 @@ class Planner:
         return self._dead_end(ctx, events)
 
     def _around(self, ctx: _Ctx) -> tuple[list[Cell], Cell | None]:
-        """The neighbours in candidate order that are open (``ctx.open_cells``), and the first one
+        """The neighbours in candidate order that are open (``ctx.is_open``), and the first one
         ``_reopened`` takes back (or None): one pass, each cell's state read once."""
         r0, c0 = self.cell
         rows, cols = self.rows, self.cols
@@ -1324,31 +1324,6 @@ class _Ctx:
                 return False
         return True
 
-    def open_cells(self, cells: list[Cell]) -> list[Cell]:
-        """The cells of ``cells`` that are ``is_open``, in order (one call for a robot's neighbours)."""
-        rows, cols, data = self.rows, self.cols, self.data
-        walls, permanent, pending = self.walls, self.permanent, self.pending
-        out = []
-        for n in cells:
-            r, c = n
-            if not (0 <= r < rows and 0 <= c < cols):
-                continue
-            if (walls and n in walls) or (permanent and n in permanent):
-                continue
-            i = r * cols + c
-            if data[i] > PLANNED:
-                continue
-            if pending:
-                pv = pending.get(i)
-                if pv is not None and pv > PLANNED:
-                    continue
-            out.append(n)
-        return out
-
-    def any_open_but(self, cells: list[Cell], but: Cell) -> bool:
-        """Is any cell of ``cells`` other than ``but`` ``is_open``?"""
-        return any(n != but for n in self.open_cells(cells))
-
     def may_hold(self, n: Cell) -> bool:
         """False when ``held(n)`` is surely False: no robot, body or claim is indexed at ``n`` (a quick
         test before the full one; ``robot_cells`` only ever holds cells of ``_ix.occ`` and ``_xrobot``)."""
@@ -1952,8 +1927,8 @@ _FREE = bytes(1 if v in (COVERED, PLANNED) else 0 for v in range(256))
 
 
 def _open_beside(ctx: _Ctx, n: Cell, but: Cell) -> bool:
-    """Is a neighbour of ``n`` other than ``but`` ``ctx.is_open``?  (``ctx.any_open_but`` over the four
-    neighbours, stopping at the first open one.)"""
+    """Is a neighbour of ``n`` other than ``but`` ``ctx.is_open``?  (``ctx.is_open`` of each, written out,
+    stopping at the first open one.)"""
     rows, cols, data = ctx.rows, ctx.cols, ctx.data
     walls, permanent, pending = ctx.walls, ctx.permanent, ctx.pending
     r0, c0 = n

@@ -165,9 +165,8 @@ def test_observation_built_fast_is_the_same_value():
 
 @pytest.mark.parametrize("seed", range(20))
 def test_ctx_fast_views_equal_the_cell_by_cell_queries(seed):
-    """``merged()`` (the states with this tick's writes, for the searches), ``open_cells`` and
-    ``any_open_but`` give what ``_state``, ``val`` and ``is_open`` give cell by cell, before and after
-    more writes, with walls felt and failed bodies."""
+    """``merged()`` (the states with this tick's writes, for the searches) gives what ``_state`` and
+    ``val`` give cell by cell, before and after more writes, with walls felt and failed bodies."""
     rng = random.Random(seed)
     rows, cols = rng.choice([(4, 5), (7, 7), (9, 3)])
     grid = Grid(rows, cols)
@@ -182,10 +181,6 @@ def test_ctx_fast_views_equal_the_cell_by_cell_queries(seed):
     for _ in range(3):
         assert list(ctx.merged()) == [ctx._state(i) for i in range(rows * cols)]
         assert all(ctx.merged()[r * cols + c] == ctx.val((r, c)) for r in range(rows) for c in range(cols))
-        some = rng.sample(cells, 6)
-        assert ctx.open_cells(some) == [n for n in some if ctx.is_open(n)]
-        but = rng.choice(some)
-        assert ctx.any_open_but(some, but) == any(n != but and ctx.is_open(n) for n in some)
         for _ in range(rng.randrange(1, 6)):  # this tick's writes: merged() follows them
             ctx.write((rng.randrange(rows), rng.randrange(cols)), rng.randrange(1, 4))
 

@@ -4,7 +4,7 @@
 one-cell pocket test), ``_Ctx.may_hold`` (the quick test before ``held``) and the GATE test's ring
 mask read the tick's view (the grid, this tick's writes, the walls felt, the failed bodies, the other
 robots) in fewer steps than the plain queries; on many random states they must give the same
-answers as those queries (``ctx.open_cells``, ``ctx.any_open_but``, ``ctx.held``, ``ctx.val``).
+answers as those queries (``ctx.is_open``, ``ctx.held``, ``ctx.val``).
 """
 
 from __future__ import annotations
@@ -98,13 +98,14 @@ def test_hot_path_answers_as_the_plain_queries(seed):
     p, ctx = random_view(rng)
     r0, c0 = p.cell
     opens, reopened = p._around(ctx)
-    assert opens == ctx.open_cells([(r0 + dr, c0 + dc) for dr, dc in _ORDER_STEPS[p.heading]])
+    assert opens == [n for n in ((r0 + dr, c0 + dc) for dr, dc in _ORDER_STEPS[p.heading]) if ctx.is_open(n)]
     assert reopened == reopened_reference(p, ctx) == p._reopened(ctx)
     cells = [(r, c) for r in range(-1, p.rows + 1) for c in range(-1, p.cols + 1)]
     for n in cells:
         if not ctx.may_hold(n):
             assert not ctx.held(n)
         for but in [p.cell, *((n[0] + dr, n[1] + dc) for dr, dc in STEPS)]:
-            assert _open_beside(ctx, n, but) == ctx.any_open_but([(n[0] + dr, n[1] + dc) for dr, dc in STEPS], but)
+            assert _open_beside(ctx, n, but) == any(m != but and ctx.is_open(m)
+                                                    for m in ((n[0] + dr, n[1] + dc) for dr, dc in STEPS))
         if ctx.in_bounds(n):
             assert p._is_gate(ctx, n) == gate_reference(p, ctx, n), n
