@@ -65,7 +65,10 @@ def test_realtime_clock_faster_than_the_robots_still_handles_their_actions(procs
     report = tmp_path / "rt.json"
     p = procs.start("sim", module_cmd("misc_world.launch.sim", "--map", str(MAPS / "rooms.txt"), "--robots", "2",
                                       "--world-engine", "grid", "--clock", "realtime", "--rtf", "1e12",
-                                      "--max-ticks", "100000", "--report", str(report), "--timeout", "100"))
+                                      "--max-ticks", "100000", "--report", str(report), "--timeout", "100",
+                                      # the world's clock spins a core: agents starved past the 2 s deadline
+                                      # were failed (once in CI, at load); this is about handling, not speed
+                                      "--deadline", "30"))
     assert p.wait(timeout=120) == 0, procs.log("sim")[-2000:]
     rep = json.loads(report.read_text())
     assert rep["complete"] and all(r["moves"] > 0 for r in rep["robots"].values()), rep["robots"]
