@@ -300,8 +300,12 @@ class Deployment:
         return self.sessions(self.client_config(identity))
 
 
-def replies(session: zenoh.Session, selector: str, timeout: float = 1.0) -> list[bytes]:
-    return [r.ok.payload.to_bytes() for r in session.get(selector, timeout=timeout) if r.ok is not None]
+def replies(session: zenoh.Session, selector: str, timeout: float = 1.0, *, every: bool = False) -> list[bytes]:
+    """The answers to a get; ``every``: from every matching queryable (QueryTarget.ALL), not only the one
+    the router finds best (with two on a key, the router's own may answer alone)."""
+    target = zenoh.QueryTarget.ALL if every else zenoh.QueryTarget.BEST_MATCHING
+    return [r.ok.payload.to_bytes() for r in session.get(selector, timeout=timeout, target=target)
+            if r.ok is not None]
 
 
 @pytest.fixture(params=["mtls", "userpass"])
@@ -394,8 +398,10 @@ def test_robot_spawn_query_reaches_the_world_client(deployment: Deployment) -> N
     world.declare_queryable(f"misc/{RUN}/ctl", lambda q: q.reply(q.key_expr, b"status"))
     r1, ctl = deployment.client("robot-1"), deployment.client("ctl")
     time.sleep(SETTLE)
-    assert b"world-body" in replies(r1, k("1", "spawn"))
-    assert b"world-body" not in replies(r1, k("2", "spawn"))
+    # the router's process answers spawn too (the fixture's queryable): ask every queryable, as the
+    # best-matching one alone was sometimes the router's (once in CI: [b'body'])
+    assert b"world-body" in replies(r1, k("1", "spawn"), every=True)
+    assert b"world-body" not in replies(r1, k("2", "spawn"), every=True)
     assert replies(ctl, f"misc/{RUN}/ctl") == [b"status"]
     assert replies(r1, f"misc/{RUN}/ctl") == []
 
