@@ -400,7 +400,10 @@ def test_robot_spawn_query_reaches_the_world_client(deployment: Deployment) -> N
     time.sleep(SETTLE)
     # the router's process answers spawn too (the fixture's queryable): ask every queryable, as the
     # best-matching one alone was sometimes the router's (once in CI: [b'body'])
-    assert b"world-body" in replies(r1, k("1", "spawn"), every=True)
+    end = time.monotonic() + 10.0  # the world's queryable may take longer than SETTLE to reach the router
+    while b"world-body" not in (got := replies(r1, k("1", "spawn"), every=True)) and time.monotonic() < end:
+        time.sleep(0.2)
+    assert b"world-body" in got, got
     assert b"world-body" not in replies(r1, k("2", "spawn"), every=True)
     assert replies(ctl, f"misc/{RUN}/ctl") == [b"status"]
     assert replies(r1, f"misc/{RUN}/ctl") == []
