@@ -113,6 +113,8 @@ _ORDER = (1, 0, 3, 2)
 _RING = ((-1, -1), (-1, 0), (-1, 1), (0, 1), (1, 1), (1, 0), (1, -1), (0, -1))
 # True (tests): the searches run even where a shortcut from ``gridindex`` answered, and must agree with it
 _CHECK = False
+# False (tests): ``Planner.step`` never takes ``_fast_step``, and plans every tick in full
+_FAST = True
 
 
 @fast_init
@@ -241,6 +243,10 @@ class Planner:
         """Plan one tick: sense, write the map, choose one action."""
         if self.ended:
             return Decision(Action.STOP, (), None, self.phase)
+        if _FAST:
+            d = self._fast_step(obs, grid, others, failed)
+            if d is not None:
+                return d
         self.tick = obs.tick
         self.cell = cell = obs.cell
         self.heading = h = obs.heading
@@ -317,6 +323,128 @@ class Planner:
         if action == _STOP:
             self.ended = True
         return Decision(action, tuple(ctx.writes), target, self.phase, fallback, tuple(events))
+
+    def _fast_step(self, obs: Observation, grid: Grid, others: Mapping[str, Announce],
+                   failed: frozenset[str] | set[str]) -> Decision | None:
+        """``step`` for the common tick, with the same decision, writes and state, or None (nothing
+        changed: ``step`` plans it in full).
+
+        The common tick: no robot failed or ended (no bodies, ``_Ctx.permanent`` and the unsure
+        cells empty), no bumper pressed and no bump (``walls`` empty: nothing but the robot's own
+        cell COVERED and its neighbours PLANNED is written, so ``_Ctx.raised`` stays False), no
+        suspect and no trip (``_reopened`` and ``_follow_route`` are not reached), and the local rule
+        finds a cell that no robot holds.  Then ``step`` builds a ``_Ctx`` only to answer these
+        questions, and this answers them from the grid and the tick's ``_Index`` directly, in the
+        same order: the hand-over, a turn's intent, ``_around`` (with ``_reopened_at``), the pocket,
+        the hold, the phase and ``_is_gate``.  A one-cell pocket next to a proven wall
+        (``leftover_first``), a held cell and a dead end go back to ``step``, before anything here is
+        changed.  ``tests/agent/test_planner_fast.py`` checks both give the same over whole runs."""
+        if failed or obs.contacts or obs.bumped:
+            return None
+        view = others if type(others) is Others and others.failed is failed else Others.of(others, failed)
+        if view.failed:
+            return None
+        return self.fast_step(obs.tick, obs.cell, obs.heading, grid.data, view._index or view.index())
+
+    def fast_fields(self) -> tuple:
+        """The fields ``fast_step`` changes, with ``gate_stack``'s length (it only appends to it)."""
+        return self.tick, self.cell, self.heading, self.intent, self.waited, self.phase, len(self.gate_stack)
+
+    def set_fast_fields(self, fields: tuple) -> None:
+        """Put back what ``fast_fields`` returned (``gate_stack`` cut to its length then)."""
+        self.tick, self.cell, self.heading, self.intent, self.waited, self.phase, gates = fields
+        del self.gate_stack[gates:]
+
+    def fast_step(self, tick: int, cell: Cell, h: int, data: bytes | bytearray, ix: _Index) -> Decision | None:
+        """``step`` on a tick whose observation has no contact and no bump, where no robot failed or
+        ended (``ix``: the tick's ``Others(..., failed=frozenset()).index()``, ``data``: the grid's
+        cells), when it is the common tick (``_fast_step``); None otherwise, with nothing changed.
+        It changes only the fields of ``fast_fields``."""
+        if self.ended or self.suspects or self.route:
+            return None
+        me = self.robot
+        r0, c0 = cell
+        rows, cols = self.rows, self.cols
+        i = r0 * cols + c0
+        writes = [(r0, c0, COVERED)] if data[i] < COVERED else []
+        for dr, dc in (_PLAN_STEPS if self.plan_right else _PLAN_STEPS_LEFT)[h]:
+            r, c = r0 + dr, c0 + dc
+            if 0 <= r < rows and 0 <= c < cols and data[r * cols + c] == UNKNOWN:
+                writes.append((r, c, PLANNED))
+        phase = self.phase
+        events = ()
+        if phase == _BOUNDARY:
+            fr, fc = r0 + STEPS[h][0], c0 + STEPS[h][1]
+            if 0 <= fr < rows and 0 <= fc < cols and data[fr * cols + fc] == COVERED:
+                front = (fr, fc)
+                if front == self.start or any(c == front for rid, c in ix.starts if rid != me):
+                    phase = _ONLINE
+                    events = ("hand-over",)
+        occ, claims = ix.occ, ix.claims
+        # the local rule (``_decide``); a neighbour's state is data's, or PLANNED if planned now
+        # (``_Ctx.val``: only UNKNOWN cells are planned, the own cell COVERED is not a neighbour)
+        first = None
+        intent = self.intent
+        if intent is not None and abs(intent[0] - r0) + abs(intent[1] - c0) == 1 and (
+                0 <= intent[0] < rows and 0 <= intent[1] < cols and data[intent[0] * cols + intent[1]] <= PLANNED):
+            first = intent
+        else:
+            opens = []
+            reopened = None
+            for dr, dc in _ORDER_STEPS[h]:  # ``_around``
+                r, c = r0 + dr, c0 + dc
+                if not (0 <= r < rows and 0 <= c < cols):
+                    continue
+                j = r * cols + c
+                v = data[j]
+                if v <= PLANNED:
+                    opens.append((r, c))
+                elif v == OBSTACLE and reopened is None:
+                    n = (r, c)  # ``_reopened_at``: walls and bodies are empty here
+                    if (j not in self.proven and not _robot_at(occ, n, me, h) and not _maybe_at(ix.maybe, n, me)
+                            and (i, j) not in self.blocked_edges):
+                        reopened = n
+            if reopened is not None:
+                first = reopened
+            elif opens:
+                first = opens[0]
+                if self.leftover_first and self.proven:
+                    return None  # ``_leftover_near`` may start a trip
+                if self.pocket_first and len(opens) > 1:
+                    for n in opens[1:]:
+                        if not _open_beside_data(data, rows, cols, n, cell) and not (
+                                (n in occ or n in claims) and _held(ix, n, me, h)):
+                            first = n
+                            break
+        if first is None:
+            return None  # a dead end
+        if (first in occ or first in claims) and _held(ix, first, me, h):
+            return None  # ``_contend``
+        # commit: what ``step`` would have set
+        self.tick = tick
+        self.cell = cell
+        self.heading = h
+        self.intent = None
+        self.waited = 0
+        fr, fc = first
+        d = _DIRS[(fr - r0, fc - c0)]
+        if phase != _BOUNDARY:
+            # an UNKNOWN cell is PLANNED in this tick's view if sensing planned it (front, right, left;
+            # with ``plan_right`` off, left)
+            if data[fr * cols + fc] == UNKNOWN and (d - h) % 4 not in (_PLANNED_NOW if self.plan_right else (3,)):
+                phase = _DETOUR
+            else:
+                phase = _ONLINE
+            if _pinch_at(data, rows, cols, first, cell) and first not in self.gate_stack:
+                self.gate_stack.append(first)
+                events = (*events, f"gate-set {fr},{fc}")
+        self.phase = phase
+        if d == h:
+            action = _FORWARD
+        else:
+            self.intent = first
+            action = _LEFT if d == (h + 3) % 4 else _RIGHT
+        return Decision(action, tuple(writes), first, phase, False, events)
 
     def _wall_towards(self, ctx: _Ctx, n: Cell, bumped: bool = False, proof: bool = False) -> None:
         """A wall between this cell and ``n``, felt at rest or bumped into.  The edge is remembered
@@ -920,6 +1048,7 @@ _U0, _U1, _U2, _U3, _U4, _U5, _U6, _U7 = (tuple((1 << k) if v <= PLANNED else 0 
 _ORDER_STEPS = tuple(tuple(STEPS[(h + off) % 4] for off in _ORDER) for h in range(4))
 _PLAN_STEPS = tuple(tuple(STEPS[(h + off) % 4] for off in (3, 1, 0)) for h in range(4))
 _PLAN_STEPS_LEFT = tuple((STEPS[(h + 3) % 4],) for h in range(4))
+_PLANNED_NOW = (3, 1, 0)  # the heading offsets of ``_PLAN_STEPS``: left, right, front
 
 
 class Others(dict):
@@ -1948,6 +2077,73 @@ def _open_beside(ctx: _Ctx, n: Cell, but: Cell) -> bool:
                 continue
         return True
     return False
+
+
+def _robot_at(occ: dict, n: Cell, me: str, h: int) -> bool:
+    """``_Ctx.is_robot`` with no bodies: another robot is in ``n`` or entering it (``occ``: ``_Index.occ``;
+    a robot that leaves ``n`` in our heading ``h`` leaves it free)."""
+    lst = occ.get(n)
+    if lst is None:
+        return False
+    for rid, hh in lst:  # noqa: SIM110 - a loop: no generator on the hot path
+        if rid != me and hh != h:
+            return True
+    return False
+
+
+def _maybe_at(maybe: dict, n: Cell, me: str) -> bool:
+    """``_Ctx.is_maybe`` with no bodies."""
+    lst = maybe.get(n)
+    return lst is not None and any(rid != me for rid in lst)
+
+
+def _held(ix: _Index, n: Cell, me: str, h: int) -> bool:
+    """``_Ctx.held`` with no bodies: a robot is in or entering ``n``, or the last waiting robot other
+    than us that claims it has priority over us."""
+    if _robot_at(ix.occ, n, me, h):
+        return True
+    lst = ix.claims.get(n)
+    if lst is None:
+        return False
+    for rid in reversed(lst):
+        if rid != me:
+            return robot_order(rid) < robot_order(me)
+    return False
+
+
+def _open_beside_data(data, rows: int, cols: int, n: Cell, but: Cell) -> bool:
+    """``_open_beside`` where no wall is felt, no body is known and the tick's writes are the robot's own
+    cell COVERED (``but``) and UNKNOWN cells PLANNED: is a neighbour of ``n`` other than ``but`` uncovered?"""
+    r0, c0 = n
+    for dr, dc in STEPS:
+        r, c = r0 + dr, c0 + dc
+        if 0 <= r < rows and 0 <= c < cols and (r, c) != but and data[r * cols + c] <= PLANNED:
+            return True
+    return False
+
+
+def _pinch_at(data, rows: int, cols: int, n: Cell, me: Cell) -> bool:
+    """``Planner._is_gate(n)`` outside the boundary phase where no wall is felt and the tick's writes
+    raise nothing but the robot's own cell ``me`` (COVERED, never part of the ring's uncovered cells)."""
+    r0, c0 = n
+    mr, mc = me
+    if 0 < r0 < rows - 1 and 0 < c0 < cols - 1:
+        b = r0 * cols + c0
+        t, s = b - cols, b + cols
+        mask = (_U0[data[t - 1]] | _U1[data[t]] | _U2[data[t + 1]] | _U3[data[b + 1]]
+                | _U4[data[s + 1]] | _U5[data[s]] | _U6[data[s - 1]] | _U7[data[b - 1]])
+        k = _RING_BIT.get((mr - r0, mc - c0))
+        if k is not None:
+            mask &= ~k
+        return _PINCH[mask]
+    mask = 0
+    bit = 1
+    for dr, dc in _RING:
+        r, c = r0 + dr, c0 + dc
+        if 0 <= r < rows and 0 <= c < cols and (r != mr or c != mc) and data[r * cols + c] <= PLANNED:
+            mask |= bit
+        bit <<= 1
+    return _PINCH[mask]
 
 
 def _someone_nearer(cell: Cell, here: Cell, rivals: list[tuple[str, Cell]], me: str, slack: float = 1.0) -> bool:

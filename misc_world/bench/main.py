@@ -468,9 +468,14 @@ def _small_engine_run(map_name: str, k: int) -> dict:
     starts = resolve_starts(plan, k, {})
     mt = auto_max_ticks(int((~plan.blocked).sum()), plan.rows, plan.cols)
     robot_ticks = [0]
+    last_tick = [0]
 
     def on_tick(tick, core, grid, planners) -> None:
-        robot_ticks[0] += len(core.live())
+        # (after one tick, or after a run of ticks advanced at once: no robot joined or ended in it)
+        robot_ticks[0] += len(core.live()) * (tick - last_tick[0])
+        last_tick[0] = tick
+
+    on_tick.skips_ticks = True
 
     t0 = time.perf_counter()
     rep = run(RunConfig(plan=plan, starts=starts, map_name=map_name, max_ticks=mt), on_tick=on_tick).report
@@ -524,6 +529,10 @@ def big_run(size: int, robots: int, timeout_s: float, profile: bool = False,
             state["next_progress"] = el + 10.0
             if el > timeout_s:
                 raise _Timeout
+
+    # ``run`` may advance up to ``inprocess.FF_MAX`` ticks between two calls: 99% is seen at most that
+    # many ticks late (100% never: no run of ticks advanced at once ends coverage)
+    on_tick.skips_ticks = True
 
     prof = cProfile.Profile() if profile else None
     out: dict = {"size": size, "robots": robots, "cells": cells, "setup_s": setup, "max_ticks": max_ticks,

@@ -155,13 +155,15 @@ class WorldCore:
         robots = {r: TickRobot(s.delta_seq, s.announce, relay.get(r, ())) for r, s in self.slots.items()}
         return Tick(self.tick, self.tick * TICK_SECONDS, robots, tuple(self.live()), tuple(self.failed()), done)
 
-    def _planner_event(self, robot: str, ev: str) -> None:
-        """Record a planner event ("hand-over", "gate-set R,C", ...) in the report."""
+    def _planner_event(self, robot: str, ev: str, tick: int | None = None) -> None:
+        """Record a planner event ("hand-over", "gate-set R,C", ...) in the report (at ``tick``, by
+        default the current one)."""
         name, _, arg = ev.partition(" ")
+        t = self.tick if tick is None else tick
         try:
-            self.recorder.event(self.tick, name, robot, cell=list(parse_cell(arg)))
+            self.recorder.event(t, name, robot, cell=list(parse_cell(arg)))
         except ValueError:  # no cell, or not one
-            self.recorder.event(self.tick, name, robot)
+            self.recorder.event(t, name, robot)
 
     # -- one tick ------------------------------------------------------------------------------
 

@@ -52,6 +52,28 @@ class GridWorld:
         edges = self._edges
         return not edges or ((a, b) if a < b else (b, a)) not in edges
 
+    def alone_step(self, cell: Cell, heading: int, action: Action) -> BodyState:
+        """The body state after ``action`` from ``cell``/``heading`` for a robot that no other robot is
+        within two cells of (so none takes part in its move): what ``step`` gives it then."""
+        if action == _FORWARD:
+            dr, dc = STEPS[heading]
+            t = (cell[0] + dr, cell[1] + dc)
+            if self._can_move(cell, t):
+                return BodyState(t, heading, _FELT[self._felt[t[0]][t[1]]][heading], False, True, False)
+            return BodyState(cell, heading, _FELT[self._felt[cell[0]][cell[1]]][heading], True, False,
+                             (cell, heading) in self._proofs)
+        if action == _LEFT:
+            heading = (heading + 3) % 4
+        elif action == _RIGHT:
+            heading = (heading + 1) % 4
+        return BodyState(cell, heading, _FELT[self._felt[cell[0]][cell[1]]][heading])
+
+    def place(self, robot: str, state: BodyState) -> None:
+        """Set a live body's state (``alone_step``'s, after a run of ticks advanced at once)."""
+        self._cell[robot] = state.cell
+        self._heading[robot] = state.heading
+        self._last[robot] = state
+
     # -- membership ----------------------------------------------------------------------------
 
     def add_robot(self, robot: str, cell: Cell, heading: int) -> BodyState:

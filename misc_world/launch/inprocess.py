@@ -18,6 +18,8 @@ import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 
+import numpy as np
+
 from misc_agent.planner import Others, Planner
 from misc_mapstore.lifeline import stop_on_signals
 from misc_mapstore.protocol.cells import Cell, robot_order
@@ -45,6 +47,7 @@ class RunConfig:
     engine: str = "grid"
     planner_options: dict = field(default_factory=dict)
     grace_ticks: int | None = None  # ticks allowed after coverage completes for robots to end
+    fast_forward: bool = True  # advance runs of common ticks at once (``FastForward``: the same run)
 
 
 @dataclass
@@ -53,6 +56,7 @@ class RunResult:
     grid: Grid
     gates: dict[str, list[Cell]]
     phases: dict[str, str]
+    fast_forward_ticks: int = 0  # of the run's ticks, those ``FastForward`` advanced
 
 
 # the cyclic garbage collector's first threshold during a run (allocations between collections of
@@ -77,7 +81,13 @@ def run(cfg: RunConfig, *, engine: Engine | None = None,
         on_tick: Callable[[int, WorldCore, Grid, dict[str, Planner]], None] | None = None,
         stop: threading.Event | None = None) -> RunResult:
     """Run one whole coverage run in this process and return its report.  ``stop`` set (a signal):
-    the run ends after the tick under way, its report marked ``interrupted`` (never complete)."""
+    the run ends after the tick under way, its report marked ``interrupted`` (never complete).
+
+    ``on_tick(tick, core, grid, planners)`` is called after every tick, or, when it has an attribute
+    ``skips_ticks`` set to True, after every tick or run of ticks advanced at once (``FastForward``:
+    up to ``FF_MAX`` ticks; a hook that only reads the time or the recorder's figures needs no more).
+    The run is the same either way; without such a hook, or with ``cfg.fast_forward`` False, every
+    tick is stepped one by one."""
     with _collector_for_runs():
         return _run(cfg, engine, on_tick, stop)
 
@@ -147,7 +157,11 @@ def _run(cfg: RunConfig, engine: Engine | None, on_tick, stop: threading.Event |
 
     max_ticks = cfg.max_ticks if cfg.max_ticks is not None else rec.default_max_ticks()
     interrupted = False
-    while run_tick(core, due, decide, max_ticks=max_ticks, grace_ticks=cfg.grace_ticks):
+    ff = None
+    if cfg.fast_forward and type(engine) is GridWorld and (on_tick is None or getattr(on_tick, "skips_ticks", False)):
+        ff = FastForward(core, engine, grid, planners, announces, max_ticks,
+                         last_event=max((*kills, *adds), default=-1))
+    while (ff is not None and ff()) or run_tick(core, due, decide, max_ticks=max_ticks, grace_ticks=cfg.grace_ticks):
         if on_tick is not None:
             on_tick(core.tick, core, grid, planners)
         if stop is not None and stop.is_set():
@@ -160,8 +174,149 @@ def _run(cfg: RunConfig, engine: Engine | None, on_tick, stop: threading.Event |
     report["max_ticks"] = max_ticks
     report["stopped_at_max_ticks"] = core.tick >= max_ticks and not report["complete"]
     return RunResult(report, grid, {r: list(p.gates) for r, p in planners.items()},
-                     {r: p.phase for r, p in planners.items()})
+                     {r: p.phase for r, p in planners.items()}, ff.ticks if ff is not None else 0)
 
+
+
+FF_MAX = 32  # ticks at most that ``FastForward`` advances at once
+
+
+class FastForward:
+    """Several lockstep ticks at once, with the same outcome as stepping them one by one.
+
+    While no robot has failed or ended and nothing is scheduled (no kill or add to come), the robots
+    are far apart, and each one's next ticks are its planner's common tick (``Planner.fast_step``:
+    no contact, no bump, no trip, the local rule finds a cell no one holds), each robot in turn is
+    planned, written and moved for up to k ticks alone, and the world, the recorder and the
+    announcements are brought to where k lockstep ticks leave them.  Exact because nothing of one
+    robot reaches another in k ticks: a robot's tick reads the grid within two cells of it and the
+    announcements within one, writes within one cell and moves one cell, so robots at a Chebyshev
+    distance D >= 2k + 6 at the start never read what another wrote or announced in those ticks
+    (the writes merge with max, in any order), and the grid engine moves each as if alone
+    (``GridWorld.alone_step``).  A robot whose common tick ends early (a contact, a bump, a dead
+    end, a held cell) shortens k for all: the ticks it planned beyond are taken back (its planner's
+    ``fast_fields`` and its grid writes, none of which another robot read).
+    No tick in which coverage could complete, ``max_ticks`` falls or an event is due is advanced
+    this way; the tick-by-tick path does those.  ``tests/world/test_fast_forward.py`` checks whole
+    runs against stepping every tick."""
+
+    def __init__(self, core: WorldCore, engine: GridWorld, grid: Grid, planners: dict[str, Planner],
+                 announces: dict[str, Announce], max_ticks: int, last_event: int) -> None:
+        self.core, self.engine, self.grid = core, engine, grid
+        self.planners, self.announces = planners, announces
+        self.max_ticks = max_ticks
+        self.last_event = last_event  # the last tick a kill or add is scheduled for
+        self.retry_at = 0  # no attempt before this tick (after attempts that advanced nothing)
+        self.backoff = 1
+        self.first: str | None = None  # the robot that cut the last attempt short: planned first
+        self.ticks = 0  # ticks advanced this way (for the benchmarks)
+
+    def __call__(self) -> bool:
+        """Advance a run of ticks if the rules above allow two or more; True when it did."""
+        core = self.core
+        t = core.tick
+        if t < self.retry_at:
+            return False
+        k = self._budget(t)
+        n = self._advance(t, k) if k >= 2 else 0
+        if n == 0:
+            self.retry_at = t + self.backoff
+            self.backoff = min(2 * self.backoff, FF_MAX)
+            return False
+        self.backoff = 1
+        self.ticks += n
+        return True
+
+    def _budget(self, t: int) -> int:
+        """The most ticks the rules allow from tick ``t`` before planning (0: none)."""
+        core, rec = self.core, self.core.recorder
+        if t <= self.last_event or core.held or rec.makespan is not None:
+            return 0
+        live = core.live()
+        if len(live) != len(core.slots):
+            return 0  # a robot failed or ended: its body is in the others' view (``_Ctx``)
+        k = min(FF_MAX, self.max_ticks - t, (rec.coverable_count - rec.covered_count - 1) // max(1, len(live)))
+        if k < 2:
+            return 0
+        state = self.engine.state
+        cells = []
+        for r in live:
+            st = state(r)
+            if st.contacts or st.bumped:
+                return 0
+            p = self.planners[r]
+            if p.route or p.suspects or p.ended:
+                return 0
+            cells.append(st.cell)
+        if len(cells) > 1:
+            a = np.array(cells)
+            d = np.abs(a[:, None, :] - a[None, :, :]).max(axis=2)
+            np.fill_diagonal(d, 1 << 30)
+            k = min(k, (int(d.min()) - 6) // 2)
+        return k
+
+    def _advance(self, t: int, k: int) -> int:
+        core, engine, planners = self.core, self.engine, self.planners
+        data, cols = self.grid.data, self.grid.cols
+        live = core.live()
+        if self.first in live:
+            live.remove(self.first)
+            live.insert(0, self.first)
+        ix = Others(self.announces, frozenset()).index()
+        runs = []  # (robot, planner fields before, steps, grid undo log)
+        for r in live:
+            p = planners[r]
+            before = p.fast_fields()
+            st = engine.state(r)
+            steps = []  # per tick: (decision, body state after, planner fields after, undo length)
+            undo = []
+            fast, alone, fields = p.fast_step, engine.alone_step, p.fast_fields
+            for dt in range(k):
+                d = fast(t + dt, st.cell, st.heading, data, ix)
+                if d is None:
+                    break
+                for rr, cc, v in d.writes:
+                    j = rr * cols + cc
+                    if v > data[j]:
+                        undo.append((j, data[j]))
+                        data[j] = v
+                st = alone(st.cell, st.heading, d.action)
+                steps.append((d, st, fields(), len(undo)))
+                if st.contacts or st.bumped:
+                    break  # the next tick is not a common one
+            runs.append((r, before, steps, undo))
+            if len(steps) < k:
+                k = len(steps)
+                self.first = r
+                if k == 0:
+                    break
+        for r, before, steps, undo in runs:  # take back the ticks beyond k
+            if len(steps) > k:
+                planners[r].set_fast_fields(steps[k - 1][2] if k else before)
+                keep = steps[k - 1][3] if k else 0
+                for j, v in reversed(undo[keep:]):
+                    data[j] = v
+        if k == 0:
+            return 0
+        rec = core.recorder
+        record = rec.record
+        events = []
+        for r, _, steps, _ in runs:
+            for dt in range(k):
+                d, st = steps[dt][0], steps[dt][1]
+                record(r, d.action, st.cell, moved=st.moved, bumped=st.bumped, fallback=False)
+                for n, ev in enumerate(d.events):
+                    events.append((t + dt, robot_order(r), n, r, ev))
+            d, st = steps[k - 1][0], steps[k - 1][1]
+            engine.place(r, st)
+            a = planners[r].announce(d)
+            self.announces[r] = a
+            core.slots[r].announce = a
+        for tick, _, _, r, ev in sorted(events):
+            core._planner_event(r, ev, tick)
+        core.tick = t + k
+        rec.end_tick(core.tick)
+        return k
 
 
 # -- the summary table ------------------------------------------------------------------------------
@@ -262,6 +417,8 @@ class _ProgressLines:
     """``misc-sim --engine grid``'s progress: a line every ``every`` seconds, as the distributed run
     prints (a 1000 x 1000 map takes minutes)."""
 
+    skips_ticks = True  # it prints figures of the recorder: ``run`` may advance several ticks between calls
+
     def __init__(self, expected: int, every: float = 5.0) -> None:
         self.expected, self.every = expected, every
         self.next = time.monotonic() + every
@@ -300,6 +457,8 @@ def run_from_args(args, spec: RunSpec) -> int:
     def on_tick(tick, core, grid, planners) -> None:
         for h in hooks:
             h(tick, core, grid, planners)
+
+    on_tick.skips_ticks = all(getattr(h, "skips_ticks", False) for h in hooks)  # (the viewer logs every tick)
 
     stop = threading.Event()
     old = stop_on_signals(stop)  # Ctrl-C / SIGTERM: the run ends after this tick, with its report so far
