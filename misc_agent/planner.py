@@ -177,6 +177,7 @@ class Planner:
         self.pocket_first = pocket_first
         self.leftover_first = leftover_first
         self.yield_by = yield_by
+        self._flat = _flat_steps(cols)  # the neighbours' flat offsets, for ``fast_step``
         self.phase: str = _BOUNDARY
         self.cell: Cell = start
         self.heading = 0
@@ -359,18 +360,21 @@ class Planner:
         """``step`` on a tick whose observation has no contact and no bump, where no robot failed or
         ended (``ix``: the tick's ``Others(..., failed=frozenset()).index()``, ``data``: the grid's
         cells), when it is the common tick (``_fast_step``); None otherwise, with nothing changed.
-        It changes only the fields of ``fast_fields``."""
+        It changes only the fields of ``fast_fields``.  Cells are read by flat index; two cells or
+        more inside the border (``inner``) every cell it reads is on the grid."""
         if self.ended or self.suspects or self.route:
             return None
         me = self.robot
         r0, c0 = cell
         rows, cols = self.rows, self.cols
         i = r0 * cols + c0
+        inner = 2 <= r0 < rows - 2 and 2 <= c0 < cols - 2
+        flat = self._flat
+        order, plan = flat[0][h], flat[1 if self.plan_right else 2][h]
         writes = [(r0, c0, COVERED)] if data[i] < COVERED else []
-        for dr, dc in (_PLAN_STEPS if self.plan_right else _PLAN_STEPS_LEFT)[h]:
-            r, c = r0 + dr, c0 + dc
-            if 0 <= r < rows and 0 <= c < cols and data[r * cols + c] == UNKNOWN:
-                writes.append((r, c, PLANNED))
+        for dr, dc, dj, _ in plan:  # sensing plans the UNKNOWN ones of these neighbours
+            if (inner or (0 <= r0 + dr < rows and 0 <= c0 + dc < cols)) and data[i + dj] == UNKNOWN:
+                writes.append((r0 + dr, c0 + dc, PLANNED))
         phase = self.phase
         events = ()
         if phase == _BOUNDARY:
@@ -388,33 +392,40 @@ class Planner:
         if intent is not None and abs(intent[0] - r0) + abs(intent[1] - c0) == 1 and (
                 0 <= intent[0] < rows and 0 <= intent[1] < cols and data[intent[0] * cols + intent[1]] <= PLANNED):
             first = intent
+            fj = intent[0] * cols + intent[1]
         else:
-            opens = []
+            opens = []  # (flat index, cell)
             reopened = None
-            for dr, dc in _ORDER_STEPS[h]:  # ``_around``
-                r, c = r0 + dr, c0 + dc
-                if not (0 <= r < rows and 0 <= c < cols):
+            for dr, dc, dj, _ in order:  # ``_around``: right, front, left, back
+                if not inner and not (0 <= r0 + dr < rows and 0 <= c0 + dc < cols):
                     continue
-                j = r * cols + c
+                j = i + dj
                 v = data[j]
                 if v <= PLANNED:
-                    opens.append((r, c))
+                    opens.append((j, (r0 + dr, c0 + dc)))
                 elif v == OBSTACLE and reopened is None:
-                    n = (r, c)  # ``_reopened_at``: walls and bodies are empty here
+                    n = (r0 + dr, c0 + dc)  # ``_reopened_at``: walls and bodies are empty here
                     if (j not in self.proven and not _robot_at(occ, n, me, h) and not _maybe_at(ix.maybe, n, me)
                             and (i, j) not in self.blocked_edges):
-                        reopened = n
+                        reopened = (j, n)
             if reopened is not None:
-                first = reopened
+                fj, first = reopened
             elif opens:
-                first = opens[0]
+                fj, first = opens[0]
                 if self.leftover_first and self.proven:
                     return None  # ``_leftover_near`` may start a trip
                 if self.pocket_first and len(opens) > 1:
-                    for n in opens[1:]:
-                        if not _open_beside_data(data, rows, cols, n, cell) and not (
-                                (n in occ or n in claims) and _held(ix, n, me, h)):
-                            first = n
+                    for j, n in opens[1:]:
+                        # ``_open_beside(n, cell)``: a neighbour of ``n`` other than the robot's cell
+                        # uncovered (the tick's writes raise no neighbour of ``n`` above PLANNED)
+                        if inner:
+                            beside = ((j - cols != i and data[j - cols] <= PLANNED) or (j + 1 != i and data[j + 1] <= PLANNED)
+                                      or (j + cols != i and data[j + cols] <= PLANNED)
+                                      or (j - 1 != i and data[j - 1] <= PLANNED))
+                        else:
+                            beside = _open_beside_data(data, rows, cols, n, cell)
+                        if not beside and not ((n in occ or n in claims) and _held(ix, n, me, h)):
+                            fj, first = j, n
                             break
         if first is None:
             return None  # a dead end
@@ -431,11 +442,18 @@ class Planner:
         if phase != _BOUNDARY:
             # an UNKNOWN cell is PLANNED in this tick's view if sensing planned it (front, right, left;
             # with ``plan_right`` off, left)
-            if data[fr * cols + fc] == UNKNOWN and (d - h) % 4 not in (_PLANNED_NOW if self.plan_right else (3,)):
+            if data[fj] == UNKNOWN and (d - h) % 4 not in (_PLANNED_NOW if self.plan_right else (3,)):
                 phase = _DETOUR
             else:
                 phase = _ONLINE
-            if _pinch_at(data, rows, cols, first, cell) and first not in self.gate_stack:
+            if inner:  # ``_pinch_at`` inside the border
+                t, b = fj - cols, fj + cols
+                mask = (_U0[data[t - 1]] | _U1[data[t]] | _U2[data[t + 1]] | _U3[data[fj + 1]]
+                        | _U4[data[b + 1]] | _U5[data[b]] | _U6[data[b - 1]] | _U7[data[fj - 1]])
+                pinch = _PINCH[mask & ~_RING_BIT[(r0 - fr, c0 - fc)]]
+            else:
+                pinch = _pinch_at(data, rows, cols, first, cell)
+            if pinch and first not in self.gate_stack:
                 self.gate_stack.append(first)
                 events = (*events, f"gate-set {fr},{fc}")
         self.phase = phase
@@ -2077,6 +2095,15 @@ def _open_beside(ctx: _Ctx, n: Cell, but: Cell) -> bool:
                 continue
         return True
     return False
+
+
+def _flat_steps(cols: int) -> tuple:
+    """Per heading, the neighbours as (dr, dc, flat offset, heading offset): in candidate order
+    (``_ORDER``), the ones sensing plans (``_PLAN_STEPS``), and with ``plan_right`` off."""
+    def steps(offsets):
+        return tuple(tuple((*STEPS[(h + o) % 4], STEPS[(h + o) % 4][0] * cols + STEPS[(h + o) % 4][1], o)
+                           for o in offsets) for h in range(4))
+    return steps(_ORDER), steps(_PLANNED_NOW), steps((3,))
 
 
 def _robot_at(occ: dict, n: Cell, me: str, h: int) -> bool:

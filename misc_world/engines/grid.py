@@ -52,24 +52,32 @@ class GridWorld:
         edges = self._edges
         return not edges or ((a, b) if a < b else (b, a)) not in edges
 
-    def alone_step(self, cell: Cell, heading: int, action: Action) -> BodyState:
-        """The body state after ``action`` from ``cell``/``heading`` for a robot that no other robot is
-        within two cells of (so none takes part in its move): what ``step`` gives it then."""
+    def alone_step(self, cell: Cell, heading: int, action: Action) -> tuple[Cell, int, bool, frozenset[str]]:
+        """(cell, heading, moved, contacts) after ``action`` from ``cell``/``heading`` for a robot that
+        no other robot is within two cells of (so none takes part in its move): what ``step`` gives
+        it then (a FORWARD that does not move bumped; ``alone_state`` makes its ``BodyState``)."""
         if action == _FORWARD:
             dr, dc = STEPS[heading]
-            t = (cell[0] + dr, cell[1] + dc)
-            if self._can_move(cell, t):
-                return BodyState(t, heading, _FELT[self._felt[t[0]][t[1]]][heading], False, True, False)
-            return BodyState(cell, heading, _FELT[self._felt[cell[0]][cell[1]]][heading], True, False,
-                             (cell, heading) in self._proofs)
+            r, c = cell[0] + dr, cell[1] + dc
+            rows, cols, free = self._rows, self._cols, self._free
+            if 0 <= r < rows and 0 <= c < cols and free[r * cols + c] and free[cell[0] * cols + cell[1]] and (
+                    not self._edges or ((cell, (r, c)) if cell < (r, c) else ((r, c), cell)) not in self._edges):
+                return (r, c), heading, True, _FELT[self._felt[r][c]][heading]
+            return cell, heading, False, _FELT[self._felt[cell[0]][cell[1]]][heading]
         if action == _LEFT:
             heading = (heading + 3) % 4
         elif action == _RIGHT:
             heading = (heading + 1) % 4
-        return BodyState(cell, heading, _FELT[self._felt[cell[0]][cell[1]]][heading])
+        return cell, heading, False, _FELT[self._felt[cell[0]][cell[1]]][heading]
+
+    def alone_state(self, cell: Cell, heading: int, action: Action, moved: bool, contacts: frozenset[str]) -> BodyState:
+        """The ``BodyState`` that ``step`` leaves after ``alone_step`` gave these."""
+        if action == _FORWARD:
+            return BodyState(cell, heading, contacts, not moved, moved, not moved and (cell, heading) in self._proofs)
+        return BodyState(cell, heading, contacts)
 
     def place(self, robot: str, state: BodyState) -> None:
-        """Set a live body's state (``alone_step``'s, after a run of ticks advanced at once)."""
+        """Set a live body's state (``alone_state``'s, after a run of ticks advanced at once)."""
         self._cell[robot] = state.cell
         self._heading[robot] = state.heading
         self._last[robot] = state

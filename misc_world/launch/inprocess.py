@@ -24,7 +24,7 @@ from misc_agent.planner import Others, Planner
 from misc_mapstore.lifeline import stop_on_signals
 from misc_mapstore.protocol.cells import Cell, robot_order
 from misc_mapstore.protocol.lattice import Grid
-from misc_mapstore.protocol.messages import Announce, Progress
+from misc_mapstore.protocol.messages import Action, Announce, Progress
 from misc_mapstore.viz.options import has_viewer_options
 from misc_world.core.metrics import RunRecorder, never_reached, progress_text
 from misc_world.core.spec import Add, Kill, RunSpec
@@ -178,7 +178,8 @@ def _run(cfg: RunConfig, engine: Engine | None, on_tick, stop: threading.Event |
 
 
 
-FF_MAX = 32  # ticks at most that ``FastForward`` advances at once
+_FORWARD = Action.FORWARD
+FF_MAX = 64  # ticks at most that ``FastForward`` advances at once (each advance has a fixed cost)
 
 
 class FastForward:
@@ -194,8 +195,8 @@ class FastForward:
     distance D >= 2k + 6 at the start never read what another wrote or announced in those ticks
     (the writes merge with max, in any order), and the grid engine moves each as if alone
     (``GridWorld.alone_step``).  A robot whose common tick ends early (a contact, a bump, a dead
-    end, a held cell) shortens k for all: the ticks it planned beyond are taken back (its planner's
-    ``fast_fields`` and its grid writes, none of which another robot read).
+    end, a held cell) shortens k for all: every robot's ticks are taken back (its planner's
+    ``fast_fields`` and its grid writes, none of which another robot read) and planned again.
     No tick in which coverage could complete, ``max_ticks`` falls or an event is due is advanced
     this way; the tick-by-tick path does those.  ``tests/world/test_fast_forward.py`` checks whole
     runs against stepping every tick."""
@@ -256,59 +257,38 @@ class FastForward:
         return k
 
     def _advance(self, t: int, k: int) -> int:
+        """Plan, write and move each robot alone for up to ``k`` ticks from tick ``t``; commit the
+        ticks all of them got to (0: none, everything taken back)."""
         core, engine, planners = self.core, self.engine, self.planners
-        data, cols = self.grid.data, self.grid.cols
-        live = core.live()
-        if self.first in live:
-            live.remove(self.first)
-            live.insert(0, self.first)
+        data = self.grid.data
         ix = Others(self.announces, frozenset()).index()
-        runs = []  # (robot, planner fields before, steps, grid undo log)
-        for r in live:
-            p = planners[r]
-            before = p.fast_fields()
-            st = engine.state(r)
-            steps = []  # per tick: (decision, body state after, planner fields after, undo length)
-            undo = []
-            fast, alone, fields = p.fast_step, engine.alone_step, p.fast_fields
-            for dt in range(k):
-                d = fast(t + dt, st.cell, st.heading, data, ix)
-                if d is None:
-                    break
-                for rr, cc, v in d.writes:
-                    j = rr * cols + cc
-                    if v > data[j]:
-                        undo.append((j, data[j]))
-                        data[j] = v
-                st = alone(st.cell, st.heading, d.action)
-                steps.append((d, st, fields(), len(undo)))
-                if st.contacts or st.bumped:
-                    break  # the next tick is not a common one
-            runs.append((r, before, steps, undo))
-            if len(steps) < k:
-                k = len(steps)
-                self.first = r
-                if k == 0:
-                    break
-        for r, before, steps, undo in runs:  # take back the ticks beyond k
-            if len(steps) > k:
-                planners[r].set_fast_fields(steps[k - 1][2] if k else before)
-                keep = steps[k - 1][3] if k else 0
-                for j, v in reversed(undo[keep:]):
-                    data[j] = v
-        if k == 0:
-            return 0
+        while True:
+            runs, undo, cut = self._plan_alone(t, k, data, ix)
+            if cut is None:
+                break
+            # a robot's common ticks end before k: take back every robot's ticks (its planner's
+            # ``fast_fields``, its writes: no other robot read them) and plan k ticks again, that
+            # robot first (rare: the budget is what ends most runs of ticks)
+            for r, before, _, _ in runs:
+                planners[r].set_fast_fields(before)
+            for j, v in reversed(undo):
+                data[j] = v
+            self.first = cut
+            k = len(runs[-1][2])
+            if k == 0:
+                return 0
         rec = core.recorder
         record = rec.record
         events = []
-        for r, _, steps, _ in runs:
+        for r, _, decisions, afters in runs:
             for dt in range(k):
-                d, st = steps[dt][0], steps[dt][1]
-                record(r, d.action, st.cell, moved=st.moved, bumped=st.bumped, fallback=False)
-                for n, ev in enumerate(d.events):
-                    events.append((t + dt, robot_order(r), n, r, ev))
-            d, st = steps[k - 1][0], steps[k - 1][1]
-            engine.place(r, st)
+                d, (cell, _, moved, _) = decisions[dt], afters[dt]
+                record(r, d.action, cell, moved=moved, bumped=not moved and d.action == _FORWARD)
+                if d.events:
+                    for n, ev in enumerate(d.events):
+                        events.append((t + dt, robot_order(r), n, r, ev))
+            d, after = decisions[k - 1], afters[k - 1]
+            engine.place(r, engine.alone_state(after[0], after[1], d.action, after[2], after[3]))
             a = planners[r].announce(d)
             self.announces[r] = a
             core.slots[r].announce = a
@@ -317,6 +297,46 @@ class FastForward:
         core.tick = t + k
         rec.end_tick(core.tick)
         return k
+
+    def _plan_alone(self, t: int, k: int, data: bytearray, ix):
+        """Each live robot's next ``k`` common ticks, planned (its planner's state moves on), written
+        to ``data`` and moved alone, until one's common ticks end sooner.  Returns the runs
+        ``(robot, planner fields before, decisions, (cell, heading, moved, contacts) after each)``,
+        the grid's undo log ``(flat index, state before)``, and the robot whose run was shorter
+        than ``k`` (the last run; None: every run has ``k`` ticks)."""
+        engine, planners = self.engine, self.planners
+        cols = self.grid.cols
+        live = self.core.live()
+        if self.first in live:  # the robot that ended the last attempt's runs: likely again
+            live.remove(self.first)
+            live.insert(0, self.first)
+        alone = engine.alone_step
+        runs, undo = [], []
+        for r in live:
+            p = planners[r]
+            before = p.fast_fields()
+            st = engine.state(r)
+            cell, h = st.cell, st.heading
+            decisions, afters = [], []
+            fast = p.fast_step
+            for dt in range(k):
+                d = fast(t + dt, cell, h, data, ix)
+                if d is None:
+                    break
+                for rr, cc, v in d.writes:
+                    j = rr * cols + cc
+                    if v > data[j]:
+                        undo.append((j, data[j]))
+                        data[j] = v
+                cell, h, moved, contacts = after = alone(cell, h, d.action)
+                decisions.append(d)
+                afters.append(after)
+                if contacts or (not moved and d.action == _FORWARD):
+                    break  # a contact or a bump: the next tick is not a common one
+            runs.append((r, before, decisions, afters))
+            if len(decisions) < k:
+                return runs, undo, r
+        return runs, undo, None
 
 
 # -- the summary table ------------------------------------------------------------------------------
