@@ -393,29 +393,30 @@ class Planner:
                 0 <= intent[0] < rows and 0 <= intent[1] < cols and data[intent[0] * cols + intent[1]] <= PLANNED):
             first = intent
             fj = intent[0] * cols + intent[1]
+            fo = (_DIRS[(intent[0] - r0, intent[1] - c0)] - h) % 4
         else:
-            opens = []  # (flat index, cell)
+            opens = []  # (flat index, cell, heading offset)
             reopened = None
-            for dr, dc, dj, _ in order:  # ``_around``: right, front, left, back
+            for dr, dc, dj, o in order:  # ``_around``: right, front, left, back
                 if not inner and not (0 <= r0 + dr < rows and 0 <= c0 + dc < cols):
                     continue
                 j = i + dj
                 v = data[j]
                 if v <= PLANNED:
-                    opens.append((j, (r0 + dr, c0 + dc)))
+                    opens.append((j, (r0 + dr, c0 + dc), o))
                 elif v == OBSTACLE and reopened is None:
                     n = (r0 + dr, c0 + dc)  # ``_reopened_at``: walls and bodies are empty here
                     if (j not in self.proven and not _robot_at(occ, n, me, h) and not _maybe_at(ix.maybe, n, me)
                             and (i, j) not in self.blocked_edges):
-                        reopened = (j, n)
+                        reopened = (j, n, o)
             if reopened is not None:
-                fj, first = reopened
+                fj, first, fo = reopened
             elif opens:
-                fj, first = opens[0]
+                fj, first, fo = opens[0]
                 if self.leftover_first and self.proven:
                     return None  # ``_leftover_near`` may start a trip
                 if self.pocket_first and len(opens) > 1:
-                    for j, n in opens[1:]:
+                    for j, n, o in opens[1:]:
                         # ``_open_beside(n, cell)``: a neighbour of ``n`` other than the robot's cell
                         # uncovered (the tick's writes raise no neighbour of ``n`` above PLANNED)
                         if inner:
@@ -425,7 +426,7 @@ class Planner:
                         else:
                             beside = _open_beside_data(data, rows, cols, n, cell)
                         if not beside and not ((n in occ or n in claims) and _held(ix, n, me, h)):
-                            fj, first = j, n
+                            fj, first, fo = j, n, o
                             break
         if first is None:
             return None  # a dead end
@@ -438,11 +439,10 @@ class Planner:
         self.intent = None
         self.waited = 0
         fr, fc = first
-        d = _DIRS[(fr - r0, fc - c0)]
         if phase != _BOUNDARY:
             # an UNKNOWN cell is PLANNED in this tick's view if sensing planned it (front, right, left;
-            # with ``plan_right`` off, left)
-            if data[fj] == UNKNOWN and (d - h) % 4 not in (_PLANNED_NOW if self.plan_right else (3,)):
+            # with ``plan_right`` off, left): ``fo``, its heading offset, says which it is
+            if data[fj] == UNKNOWN and (fo == 2 or (fo != 3 and not self.plan_right)):
                 phase = _DETOUR
             else:
                 phase = _ONLINE
@@ -450,18 +450,18 @@ class Planner:
                 t, b = fj - cols, fj + cols
                 mask = (_U0[data[t - 1]] | _U1[data[t]] | _U2[data[t + 1]] | _U3[data[fj + 1]]
                         | _U4[data[b + 1]] | _U5[data[b]] | _U6[data[b - 1]] | _U7[data[fj - 1]])
-                pinch = _PINCH[mask & ~_RING_BIT[(r0 - fr, c0 - fc)]]
+                pinch = _PINCH[mask & ~_RING_BIT_BACK[(h + fo) % 4]]
             else:
                 pinch = _pinch_at(data, rows, cols, first, cell)
             if pinch and first not in self.gate_stack:
                 self.gate_stack.append(first)
                 events = (*events, f"gate-set {fr},{fc}")
         self.phase = phase
-        if d == h:
+        if fo == 0:
             action = _FORWARD
         else:
             self.intent = first
-            action = _LEFT if d == (h + 3) % 4 else _RIGHT
+            action = _LEFT if fo == 3 else _RIGHT  # (right, or the first of two turns to face backwards)
         return Decision(action, tuple(writes), first, phase, False, events)
 
     def _wall_towards(self, ctx: _Ctx, n: Cell, bumped: bool = False, proof: bool = False) -> None:
@@ -1067,6 +1067,8 @@ _ORDER_STEPS = tuple(tuple(STEPS[(h + off) % 4] for off in _ORDER) for h in rang
 _PLAN_STEPS = tuple(tuple(STEPS[(h + off) % 4] for off in (3, 1, 0)) for h in range(4))
 _PLAN_STEPS_LEFT = tuple((STEPS[(h + 3) % 4],) for h in range(4))
 _PLANNED_NOW = (3, 1, 0)  # the heading offsets of ``_PLAN_STEPS``: left, right, front
+# by the heading of a step, the ring bit of the cell it came from (``_RING_BIT`` of the step back)
+_RING_BIT_BACK = tuple(_RING_BIT[(-dr, -dc)] for dr, dc in STEPS)
 
 
 class Others(dict):

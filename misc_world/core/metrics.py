@@ -192,6 +192,33 @@ class RunRecorder:
         elif action == _WAIT:
             rec.waits += 1
 
+    def record_alone(self, robot: str, actions: list[Action], afters: list[tuple]) -> None:
+        """``record`` of each of a robot's ticks in turn, no move a fallback: ``afters[n]`` is
+        ``(cell, heading, moved, ...)`` after ``actions[n]`` (``FastForward``'s runs of ticks; a
+        FORWARD that did not move bumped)."""
+        rec = self.robots[robot]
+        cols, covered, coverable = self._cols, self._covered_flat, self._coverable_flat
+        for action, after in zip(actions, afters, strict=True):
+            if action == _FORWARD:
+                if after[2]:
+                    cell = after[0]
+                    rec.moves += 1
+                    rec.path.append(cell)
+                    i = cell[0] * cols + cell[1]
+                    if covered[i]:
+                        self.repeated_moves += 1
+                    else:
+                        covered[i] = 1
+                        if coverable[i]:
+                            self.covered_count += 1
+                        rec.new_cells += 1
+                else:
+                    rec.bumps += 1
+            elif action in (_LEFT, _RIGHT):
+                rec.turns += 1
+            elif action == _WAIT:
+                rec.waits += 1
+
     def end_tick(self, tick: int) -> None:
         self.tick = tick
         if self.makespan is None and self.coverage_complete():

@@ -278,12 +278,10 @@ class FastForward:
             if k == 0:
                 return 0
         rec = core.recorder
-        record = rec.record
         events = []
         for r, _, decisions, afters in runs:
-            for dt in range(k):
-                d, (cell, _, moved, _) = decisions[dt], afters[dt]
-                record(r, d.action, cell, moved=moved, bumped=not moved and d.action == _FORWARD)
+            rec.record_alone(r, [d.action for d in decisions], afters)
+            for dt, d in enumerate(decisions):
                 if d.events:
                     for n, ev in enumerate(d.events):
                         events.append((t + dt, robot_order(r), n, r, ev))
