@@ -345,7 +345,8 @@ class Planner:
         view = others if type(others) is Others and others.failed is failed else Others.of(others, failed)
         if view.failed:
             return None
-        return self.fast_step(obs.tick, obs.cell, obs.heading, grid.data, view._index or view.index())
+        t = self.fast_step(obs.tick, obs.cell, obs.heading, grid.data, view._index or view.index())
+        return None if t is None else Decision(t[0], t[1], t[2], t[3], False, t[4])
 
     def fast_fields(self) -> tuple:
         """The fields ``fast_step`` changes, with ``gate_stack``'s length (it only appends to it)."""
@@ -356,10 +357,12 @@ class Planner:
         self.tick, self.cell, self.heading, self.intent, self.waited, self.phase, gates = fields
         del self.gate_stack[gates:]
 
-    def fast_step(self, tick: int, cell: Cell, h: int, data: bytes | bytearray, ix: _Index) -> Decision | None:
+    def fast_step(self, tick: int, cell: Cell, h: int, data: bytes | bytearray, ix: _Index) -> tuple | None:
         """``step`` on a tick whose observation has no contact and no bump, where no robot failed or
         ended (``ix``: the tick's ``Others(..., failed=frozenset()).index()``, ``data``: the grid's
-        cells), when it is the common tick (``_fast_step``); None otherwise, with nothing changed.
+        cells), when it is the common tick (``_fast_step``): the decision's ``(action, writes, target,
+        phase, events)`` (not a fallback; a tuple: a ``Decision`` costs more to build than the rest
+        of a straight step's planning), or None, with nothing changed.
         It changes only the fields of ``fast_fields``.  Cells are read by flat index; two cells or
         more inside the border (``inner``) every cell it reads is on the grid."""
         if self.ended or self.suspects or self.route:
@@ -462,7 +465,7 @@ class Planner:
         else:
             self.intent = first
             action = _LEFT if fo == 3 else _RIGHT  # (right, or the first of two turns to face backwards)
-        return Decision(action, tuple(writes), first, phase, False, events)
+        return action, tuple(writes), first, phase, events
 
     def _wall_towards(self, ctx: _Ctx, n: Cell, bumped: bool = False, proof: bool = False) -> None:
         """A wall between this cell and ``n``, felt at rest or bumped into.  The edge is remembered

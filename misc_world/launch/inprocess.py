@@ -20,7 +20,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from misc_agent.planner import Others, Planner
+from misc_agent.planner import Decision, Others, Planner
 from misc_mapstore.lifeline import stop_on_signals
 from misc_mapstore.protocol.cells import Cell, robot_order
 from misc_mapstore.protocol.lattice import Grid
@@ -280,14 +280,14 @@ class FastForward:
         rec = core.recorder
         events = []
         for r, _, decisions, afters in runs:
-            rec.record_alone(r, [d.action for d in decisions], afters)
+            rec.record_alone(r, [d[0] for d in decisions], afters)
             for dt, d in enumerate(decisions):
-                if d.events:
-                    for n, ev in enumerate(d.events):
+                if d[4]:
+                    for n, ev in enumerate(d[4]):
                         events.append((t + dt, robot_order(r), n, r, ev))
             d, after = decisions[k - 1], afters[k - 1]
-            engine.place(r, engine.alone_state(after[0], after[1], d.action, after[2], after[3]))
-            a = planners[r].announce(d)
+            engine.place(r, engine.alone_state(after[0], after[1], d[0], after[2], after[3]))
+            a = planners[r].announce(Decision(d[0], d[1], d[2], d[3], False, d[4]))
             self.announces[r] = a
             core.slots[r].announce = a
         for tick, _, _, r, ev in sorted(events):
@@ -299,7 +299,8 @@ class FastForward:
     def _plan_alone(self, t: int, k: int, data: bytearray, ix):
         """Each live robot's next ``k`` common ticks, planned (its planner's state moves on), written
         to ``data`` and moved alone, until one's common ticks end sooner.  Returns the runs
-        ``(robot, planner fields before, decisions, (cell, heading, moved, contacts) after each)``,
+        ``(robot, planner fields before, decisions (``fast_step``'s tuples), (cell, heading, moved,
+        contacts) after each)``,
         the grid's undo log ``(flat index, state before)``, and the robot whose run was shorter
         than ``k`` (the last run; None: every run has ``k`` ticks)."""
         engine, planners = self.engine, self.planners
@@ -321,15 +322,15 @@ class FastForward:
                 d = fast(t + dt, cell, h, data, ix)
                 if d is None:
                     break
-                for rr, cc, v in d.writes:
+                for rr, cc, v in d[1]:
                     j = rr * cols + cc
                     if v > data[j]:
                         undo.append((j, data[j]))
                         data[j] = v
-                cell, h, moved, contacts = after = alone(cell, h, d.action)
+                cell, h, moved, contacts = after = alone(cell, h, d[0])
                 decisions.append(d)
                 afters.append(after)
-                if contacts or (not moved and d.action == _FORWARD):
+                if contacts or (not moved and d[0] == _FORWARD):
                     break  # a contact or a bump: the next tick is not a common one
             runs.append((r, before, decisions, afters))
             if len(decisions) < k:
