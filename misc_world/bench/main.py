@@ -491,7 +491,7 @@ def big_run(size: int, robots: int, timeout_s: float, profile: bool = False,
     default tick limit of ``metrics.default_max_ticks``) with ``robots`` robots on the in-process grid engine.
 
     Bounded by a tick limit (4 x cells / robots + 20 x size + 1000) and by ``timeout_s`` of wall
-    time (checked every tick from the engine's ``on_tick`` hook).  Records the wall time at which
+    time (checked from the engine's ``on_tick`` hook, after every tick or run of ticks advanced at once).  Records the wall time at which
     coverage reached 99% and 100%, when the last tick ended (the robots' tail after coverage
     included) and when ``run`` returned (its report built).  Returns the figures, and the profile
     when ``profile``.
