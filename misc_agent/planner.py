@@ -245,9 +245,11 @@ class Planner:
         if self.ended:
             return Decision(Action.STOP, (), None, self.phase)
         if _FAST:
-            d = self._fast_step(obs, grid, others, failed)
+            view = others if type(others) is Others and others.failed is failed else Others.of(others, failed)
+            d = self._fast_step(obs, grid, view, failed)
             if d is not None:
                 return d
+            others = view  # (indexed once: ``_Ctx`` takes the same view)
         self.tick = obs.tick
         self.cell = cell = obs.cell
         self.heading = h = obs.heading
@@ -342,7 +344,7 @@ class Planner:
         changed.  ``tests/agent/test_planner_fast.py`` checks both give the same over whole runs."""
         if failed or obs.contacts or obs.bumped:
             return None
-        view = others if type(others) is Others and others.failed is failed else Others.of(others, failed)
+        view = Others.of(others, failed)
         if view.failed:
             return None
         t = self.fast_step(obs.tick, obs.cell, obs.heading, grid.data, view._index or view.index())
