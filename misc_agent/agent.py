@@ -116,6 +116,7 @@ class Agent:
         self._token = None
         self._heard = time.monotonic()
         self._linked = True
+        self._unlinked_at: float | None = None  # our router link went down then (None: it is up)
         self._link_checked_at = -LINK_CHECK_S
         self._world_gone_at: float | None = None
         self.ended_status: str | None = None
@@ -234,7 +235,13 @@ class Agent:
                 log.error("robot %s: the world's token is gone, giving up", self.robot)
                 return EXIT_NO_WORLD
             if time.monotonic() - self._heard > self.idle_timeout:
-                log.error("robot %s: nothing from the world for %.0f s, giving up", self.robot, self.idle_timeout)
+                # the router gone (its process killed, never started again) is said as such: before, only
+                # "nothing from the world", as if the world were the one that went
+                down = self._unlinked_at
+                why = "" if down is None else (f"; no link to the router for {time.monotonic() - down:.0f} s "
+                                               "(is misc-mapstore, or the router of --connect, still running?)")
+                log.error("robot %s: nothing from the world for %.0f s (--idle-timeout)%s, giving up", self.robot,
+                          self.idle_timeout, why)
                 return EXIT_NO_WORLD
         return EXIT_OK
 
@@ -494,7 +501,12 @@ class Agent:
             linked = bool(self.session.info.routers_zid()) or bool(self.session.info.peers_zid())
         except Exception:  # noqa: BLE001
             return
+        if not linked and self._linked:
+            self._unlinked_at = now
+            log.warning("robot %s: router link down; waiting for it to come back (giving up after %.0f s with "
+                        "nothing from the world, --idle-timeout)", self.robot, self.idle_timeout)
         if linked and not self._linked:
+            self._unlinked_at = None
             log.info("robot %s: link back, re-syncing the map both ways", self.robot)
             # the world's token and its messages come back over the new link: the time the link was down
             # does not count against the world (a router restart longer than WORLD_GONE_S is no reason to
@@ -608,6 +620,8 @@ def no_world_hint(session, keys: Keys, timeout: float = 1.0) -> str:
     """Why no world answered: none holds the run's world token (a --run typo: the runs whose world is on
     this router are named), or one does (the run may be over); '' when the router cannot be asked."""
     try:
+        if not (session.info.routers_zid() or session.info.peers_zid()):  # a get would find no world either
+            return "; no link to the router (is misc-mapstore, or the router of --connect, still running?)"
         up, runs = token_runs(session, keys.world_token, keys.run, timeout)
     except Exception:  # noqa: BLE001 - the router is gone: nothing more to say
         return ""

@@ -172,6 +172,10 @@ def build_parser() -> argparse.ArgumentParser:
                      help="seconds a lost robot's body and slot wait for it to rejoin (default 0: lost is final)")
     run.add_argument("--connect-timeout", type=positive_float, default=20.0, metavar="S",
                      help="seconds to keep trying to reach the router before giving up (default 20)")
+    run.add_argument("--link-timeout", type=nonneg_float, default=120.0, metavar="S",
+                     help="seconds the router link may stay down during the run (the clock stops meanwhile) "
+                          "before the world gives up: the run ends incomplete, status 1 (default 120, the "
+                          "agents' --idle-timeout; 0: wait for ever)")
     run.add_argument("--log-level", type=log_level, default="INFO", metavar="LEVEL",
                      help="DEBUG, INFO (default), WARNING or ERROR")
     # --mcap FILE and --ros-*: a misc-ros2 recorder beside the world (misc_world.ros2.launch)

@@ -47,6 +47,8 @@ class Membership:
         self._lost: list[tuple[float, str, tuple]] = []  # (time, robot, routers at delete time)
         self._suspect: set[str] = set()  # lost while our own link was down
         self._connected_since: float | None = time.monotonic()
+        self._down_since: float | None = None  # our router link went down then (None: it is up)
+        self.link_gave_up = False  # the link stayed down past --link-timeout: the run was ended
         self.lost_at: dict[str, float] = {}  # suspended robot -> when (it may rejoin until + rejoin_grace)
         self.rejoined: dict[str, int] = {}  # robot -> tick it last rejoined (older actions are stale)
 
@@ -84,9 +86,20 @@ class Membership:
             if self._connected_since is not None:
                 log.info("router link down at tick %d; robots whose token went with it are judged when it is back",
                          self.core.tick)
+                self._down_since = now
             self._connected_since = None
+            # a router gone for good (its process killed, never started again): the clock has stopped and
+            # every agent gives up after its --idle-timeout; before, the world waited for ever
+            limit = self.opts.link_timeout
+            if self._down_since is not None and limit > 0 and now - self._down_since > limit \
+                    and not self.link_gave_up:
+                self.link_gave_up = True
+                log.error("no router link for %.0f s (--link-timeout) at tick %d: the run ends here, incomplete",
+                          limit, self.core.tick)
+                self.stop_event.set()
         elif self._connected_since is None:
             self._connected_since = now
+            self._down_since = None
             log.info("router link up again; re-sending observations")
             self.obs_sent_at = {r: 0.0 for r in self.obs_sent_at}
         if self._suspect and conn and self._connected_since is not None and \

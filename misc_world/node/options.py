@@ -31,6 +31,7 @@ class WorldOptions:
     policy: str = "rejoin"  # recorded in the report
     linger: float = 2.0  # seconds the report queryable stays up after the run
     rejoin_grace: float = 0.0  # s a lost robot's body and slot wait for it to come back (0: fail at once)
+    link_timeout: float = 120.0  # s our router link may stay down before the run is ended (0: for ever)
     mode: str = "peer"  # the Zenoh session's mode
     log_level: str = "INFO"
 
@@ -49,5 +50,5 @@ def options_from_args(args: argparse.Namespace) -> WorldOptions:
         max_ticks=args.max_ticks, robots=args.robots, robot_diameter=args.robot_diameter, report=args.report,
         starts={str(rid): (int(c[0]), int(c[1])) for rid, c in args.start}, seed=args.seed, policy=args.policy,
         linger=max(0.0, args.linger), rejoin_grace=max(0.0, args.rejoin_grace), mode=mode,
-        log_level=args.log_level,
+        log_level=args.log_level, link_timeout=args.link_timeout,
     )
