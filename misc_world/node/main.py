@@ -9,6 +9,9 @@ import json
 import logging
 import signal
 import sys
+import time
+
+import zenoh
 
 from misc_mapstore.cli_args import outputs_error
 from misc_mapstore.lifeline import stop_on_signals
@@ -68,20 +71,45 @@ def store_grid_mismatch(session, keys: Keys, plan: FloorPlan, map_name: str, tim
     return None
 
 
-def store_missing(session, keys: Keys, timeout: float = 1.0) -> str | None:
+STORE_WAIT_S = 2.0  # a store started with (or just after) the world: its router is up before its token
+
+
+def store_missing(session, keys: Keys, timeout: float = 1.0, wait: float = STORE_WAIT_S) -> str | None:
     """A warning when no store holds its liveliness token on the world's run (a --run typo: the robots
     then share the map with no store, nothing persists it and no viewer of the store shows it), naming
-    the runs whose stores are on this router; None when the run's store is up (or cannot be asked)."""
-    try:
-        up, runs = token_runs(session, keys.store_token, keys.run, timeout)
-    except Exception:  # noqa: BLE001 - no answer: nothing to say
-        return None
-    if up:
-        return None
+    the runs whose stores are on this router; None when the run's store is up (or cannot be asked).
+    The token is asked for again for up to ``wait`` seconds: a store's router listens before its token
+    is declared (it first checks that the run has no other store), and a world started with the store,
+    or just before it, that reached the router in that moment warned for nothing."""
+    end = time.monotonic() + wait
+    while True:
+        try:
+            up, runs = token_runs(session, keys.store_token, keys.run, timeout)
+        except Exception:  # noqa: BLE001 - no answer: nothing to say
+            return None
+        if up:
+            return None
+        if time.monotonic() >= end:
+            break
+        time.sleep(0.2)
     seen = (f"; this router has the store of run {', '.join(runs)}: check --run" if runs
             else "; start misc-mapstore --run " + keys.run + " on this router")
     return (f"warning: no store on run {keys.run} (liveliness token {keys.store_token}): the robots share the map "
             f"without one and nothing keeps it{seen}")
+
+
+def say_when_the_store_comes(session, keys: Keys):
+    """After the warning of :func:`store_missing`: one line when the run's store comes up after all (it was
+    started later), so the warning is not the last word; returns the liveliness subscriber."""
+    said = []
+
+    def on_token(sample) -> None:
+        if sample.kind == zenoh.SampleKind.PUT and not said:
+            said.append(True)
+            print(f"misc-world: the store of run {keys.run} is up now (liveliness token {sample.key_expr}): it "
+                  "takes the map from the robots", file=sys.stderr, flush=True)
+
+    return session.liveliness().declare_subscriber(keys.store_token, on_token, history=True)
 
 
 def run_main(args: argparse.Namespace) -> int:
@@ -134,13 +162,16 @@ def run_main(args: argparse.Namespace) -> int:
               "a second one", file=sys.stderr)
         session.close()
         return 2
+    missing = store_missing(session, keys)  # asked first: a store coming up now is then compared too
     mismatch = store_grid_mismatch(session, keys, plan, str(opts.map))
     if mismatch is not None:
         print(f"misc-world: {mismatch}", file=sys.stderr)
         session.close()
         return 2
-    if (missing := store_missing(session, keys)) is not None:  # said, and the run goes on (the store may come)
+    store_watch = None
+    if missing is not None:  # said, and the run goes on (the store may come: then that is said too)
         print(f"misc-world: {missing}", file=sys.stderr, flush=True)
+        store_watch = say_when_the_store_comes(session, keys)
     old = stop_on_signals(node.stop_event)
     try:
         node.declare()
@@ -148,6 +179,8 @@ def run_main(args: argparse.Namespace) -> int:
         if view is not None:
             view(node, force=True)
     finally:
+        if store_watch is not None:
+            store_watch.undeclare()
         node.close()
         if view is not None:
             view.close()

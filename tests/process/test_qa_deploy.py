@@ -7,7 +7,7 @@ import json
 import os
 import signal
 
-from conftest import wait_until
+from conftest import module_cmd, wait_until
 
 
 def test_a_router_gone_for_good_ends_the_world_and_the_agent_in_bounded_time_naming_the_router(system, procs):
@@ -48,3 +48,17 @@ def test_the_spawn_timeout_hint_names_a_lost_router_not_a_missing_world(system):
     wait_until(lambda: not s.session.info.routers_zid(), 30, what="the link to the killed router to go")
     hint = no_world_hint(s.session, s.keys)
     assert "no world on run" not in hint and "no link to the router" in hint, hint
+
+
+def test_a_store_started_after_the_world_is_said_to_be_up_after_the_no_store_warning(procs, port, tmp_path):
+    # README's parts started store last: the world (here the router itself, --listen) finds no store and
+    # warns "nothing keeps it"; before, that stayed its last word although the store came and kept the map
+    ep, run = f"tcp/127.0.0.1:{port}", f"late{port}"
+    world = procs.start("world", module_cmd("misc_world.node.cli", "run", "--map", "pillars", "--robots", "1",
+                                            "--listen", ep, "--run", run, "--engine", "grid"))
+    procs.wait_line(world, rf"misc-world: warning: no store on run {run} ", timeout=60)
+    store = procs.start("store", module_cmd("misc_world.launch.mapstore", "--connect", ep, "--run", run,
+                                            "--map", "pillars"))
+    procs.wait_line(store, r"misc-mapstore: ready", timeout=60)
+    m = procs.wait_line(world, rf"misc-world: the store of run {run} is up now", timeout=60)
+    assert f"misc/{run}/store" in m.string, m.string
