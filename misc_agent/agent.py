@@ -561,7 +561,18 @@ def _cell(text: str) -> Cell:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="misc-agent", description="One MISC robot: planner + map replica over Zenoh.")
+    p = argparse.ArgumentParser(
+        prog="misc-agent", description="One MISC robot: planner + map replica over Zenoh.",
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+        epilog="examples (README \"The parts, one per machine if you like\"):\n"
+               "  misc-agent --connect tcp/127.0.0.1:7447 --run demo --robot 1\n"
+               "  misc-agent --connect tcp/STORE_HOST:7447 --run demo --robot 4 --start 32,1   "
+               "added mid-run (misc-ctl add 4 --no-agent first)\n"
+               "exit status: 0 done, stopped (SIGINT/SIGTERM) or run over; 2 bad arguments, or the robot runs "
+               "already;\n"
+               "  3 no world (no router, no answer to the spawn request within --spawn-timeout, the world gone, "
+               "nothing\n"
+               "  from it within --idle-timeout); 4 failed or refused by the world (starting again does not help)")
     p.add_argument("--robot", required=True, help="robot id (letters, digits, '_', '.', '-')")
     p.add_argument("--start", type=_cell, default=None, metavar="ROW,COL", help="ask for this start cell")
     p.add_argument("--run", default="misc", help="run id (default misc)")

@@ -429,7 +429,17 @@ CLASH_WAIT_S = 12.0  # another store's token: wait this long for it to go (a kil
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="misc-mapstore", description="The shared-map store of a MISC run.")
+    p = argparse.ArgumentParser(
+        prog="misc-mapstore", description="The shared-map store of a MISC run, with its embedded Zenoh router (listening on\n"
+        "tcp/127.0.0.1:7447 unless --listen); with --connect, a peer of that router instead.",
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+        epilog="examples (README \"The parts, one per machine if you like\"):\n"
+               "  misc-mapstore --listen tcp/127.0.0.1:7447 --run demo --map paper\n"
+               "  misc-mapstore --listen tcp/0.0.0.0:7447 --run demo --map plan.json --data-dir /var/lib/misc/demo"
+               "   restarted, it replays its map\n"
+               "exit status: 0 stopped (SIGINT/SIGTERM); 1 its stop took over 8 s (the data dir is written all "
+               "the same);\n"
+               "  2 bad input, its port or data dir in use, or the run has a store already")
     p.add_argument("--run", default="misc", help="run id: keys live under misc/RUN/ (default misc)")
     p.add_argument("--rows", type=int, help="grid rows")
     p.add_argument("--cols", type=int, help="grid columns")

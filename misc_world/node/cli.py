@@ -102,7 +102,16 @@ def _cmd_run(args: argparse.Namespace) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = OneLineParser(prog="misc-world", description="MISC world: floor plans and simulation.")
+    parser = OneLineParser(
+        prog="misc-world", description="MISC world: floor plans and simulation.",
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+        epilog="examples:\n"
+               "  misc-world maps                                     the built-in scenarios\n"
+               "  misc-world show paper                               a plan's grid and cell counts\n"
+               "  misc-world show my_map.yaml --robot-diameter 0.225 --robots 4\n"
+               "  misc-world run --map paper --robots 3 --connect tcp/127.0.0.1:7447 --run demo   "
+               "(misc-world run --help)\n"
+               "exit status: 0 ok (run: complete), 1 run incomplete, 2 bad input")
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND", parser_class=OneLineParser)
 
     show = sub.add_parser("show", help="print a rasterised floor plan and its cell counts")

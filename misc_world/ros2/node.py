@@ -87,9 +87,16 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = argparse.ArgumentParser(
         prog="misc-ros2",
-        description="Publish a MISC run as ROS 2 topics on rmw_zenoh key expressions (ros2 topic echo "
-                    "/misc/map, RViz, Foxglove with RMW_IMPLEMENTATION=rmw_zenoh_cpp) and/or record them "
-                    "in an MCAP file.")
+        description="Publish a MISC run as ROS 2 topics on rmw_zenoh key expressions (ros2 topic echo\n"
+                    "/misc/map, RViz, Foxglove with RMW_IMPLEMENTATION=rmw_zenoh_cpp) and/or record them\n"
+                    "in an MCAP file.",
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+        epilog="examples (README \"ROS 2\"):\n"
+               "  misc-ros2 --connect tcp/127.0.0.1:7447 --run demo --map paper\n"
+               "  misc-ros2 --connect tcp/127.0.0.1:7447 --run demo --map paper --mcap run.mcap --no-topics\n"
+               "exit status: 0 the run's report came (and the recording is written); 1 no report (no router, "
+               "--timeout);\n"
+               "  2 bad input")
     add_zenoh_args(p, default_mode="client")
     p.add_argument("--run", default="misc", help="run id: keys live under misc/RUN/ (default misc)")
     p.add_argument("--map", required=True, help="the run's map (built-in name or file), for its grid and cell size")

@@ -175,11 +175,12 @@ def test_every_option_with_a_default_says_it_and_the_help_examples_parse():
         silent += _options_with_a_silent_default(build(), name)
     assert silent == []
     parsers = {"misc-sim": sim(), "misc-ctl": ctl(), "misc-agent": agent(), "misc-mapstore": store(),
-               "misc-world": world()}
+               "misc-world": world(), "misc-ros2": ros2()}
     run = next(a for a in parsers["misc-world"]._actions if isinstance(a, argparse._SubParsersAction)).choices["run"]
     examples = 0
-    for text in (parsers["misc-sim"].epilog, parsers["misc-ctl"].epilog, run.epilog):
-        assert text and "example" in text
+    # misc-agent, misc-mapstore, misc-ros2 and misc-world itself had neither an example nor their exit statuses
+    for text in (*(p.epilog for p in parsers.values()), run.epilog):
+        assert text and "example" in text and "exit status: 0 " in text, text
         for line in text.splitlines():
             line = line.strip().rstrip("&")
             if line.startswith("for i in"):
@@ -188,7 +189,7 @@ def test_every_option_with_a_default_says_it_and_the_help_examples_parse():
             if words:
                 parsers[words[0]].parse_args(words[1:])  # SystemExit(2) on a bad example
                 examples += 1
-    assert examples >= 11
+    assert examples >= 19
 
 
 def test_the_store_takes_its_grid_and_cell_size_from_rows_cols_and_cell_size():
