@@ -171,17 +171,34 @@ def resolve_starts(plan: FloorPlan, k: int, overrides: dict[str, Cell] | None = 
     return {rid: chosen[rid] for rid in ids}
 
 
-def pick_add_cell(plan: FloorPlan, occupied: Iterable[Cell], covered: np.ndarray | None = None) -> Cell:
-    """A free boundary cell for a robot added mid-run: on the boundary of the region the occupied
-    cells are in (the largest region if none), not occupied, preferring cells not yet covered, as
-    far (Manhattan) from the occupied cells as possible; ties go to the earliest loop cell."""
+def pick_add_cell(plan: FloorPlan, occupied: Iterable[Cell], covered: np.ndarray | None = None,
+                  live: Iterable[Cell] | None = None) -> Cell:
+    """A free boundary cell for a robot added mid-run: on the boundary of a region that holds an occupied
+    cell (the largest region if none), not occupied, preferring cells not yet covered, as far (Manhattan)
+    from the occupied cells as possible; ties go to the earliest loop cell.
+
+    Where the occupied cells lie in several regions (rooms no door joins, or a door a wall's end closes
+    for the body), the region is the one with the most work for the newcomer: its cells not yet covered
+    (all its cells without ``covered``) per robot at work there plus the newcomer, the robots at work
+    being the ``live`` cells (without ``live``, every occupied cell); ties go to the region whose first
+    cell comes first, row-major.  Before, it was the region of whichever occupied cell a set gave first,
+    so the physics world, whose robots join in any order, and the grid engine placed the same add in
+    different rooms (one of them with no robot left at work, the run incomplete)."""
     occ = [tuple(c) for c in occupied]
     labels, n = components(plan)
+    ids = sorted({int(labels[c]) for c in occ if plan.in_bounds(c) and labels[c] >= 0})  # type: ignore[index]
     region = None
-    for cell in occ:
-        if plan.in_bounds(cell) and labels[cell] >= 0:  # type: ignore[index]
-            region = labels == labels[cell]  # type: ignore[index]
-            break
+    if ids:
+        workers = [tuple(c) for c in (occ if live is None else live)]
+        todo = np.ones(plan.blocked.shape, dtype=bool) if covered is None else ~np.asarray(covered, dtype=bool)
+
+        def work(label: int) -> float:
+            mine = labels == label
+            at_work = sum(1 for c in workers if plan.in_bounds(c) and mine[c])  # type: ignore[index]
+            return float(np.count_nonzero(mine & todo)) / (1 + at_work)
+
+        best = max(ids, key=lambda label: (work(label), -label))
+        region = labels == best
     if region is None:
         region = largest_region(plan)
     loop = boundary_loop(plan, region)

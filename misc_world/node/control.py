@@ -202,7 +202,8 @@ class Control:
         from misc_world.floorplan.starts import pick_add_cell
 
         try:
-            return tuple(pick_add_cell(self.plan, self.occupied_cells(rid), self.core.recorder.covered))
+            return tuple(pick_add_cell(self.plan, self.occupied_cells(rid), self.core.recorder.covered,
+                                       self.live_cells()))
         except MapError:
             return None
 

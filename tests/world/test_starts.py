@@ -138,3 +138,20 @@ def test_parse_start(text, expected):
 def test_parse_start_rejects(text):
     with pytest.raises(argparse.ArgumentTypeError):
         parse_start(text)
+
+
+def test_pick_add_cell_in_two_rooms_takes_the_one_with_work_and_no_robot_whatever_the_order():
+    # robot 1 at work in the left room, robot 2's body (killed) in the right one, no door between: before,
+    # the room was that of whichever occupied cell came first, so the physics world (robots join in any
+    # order) put the added robot in the left room and the grid engine in the right (the run incomplete)
+    plan = parse_ascii("....#....\n....#....\n....#....")
+    covered = np.zeros((3, 9), bool)
+    covered[:, :3] = True  # robot 1 has done most of its room
+    covered[0, 8] = True
+    # without liveness or coverage: the work per body decides, ties to the first room, in either order
+    assert pick_add_cell(plan, [(0, 0), (0, 8)]) == pick_add_cell(plan, [(0, 8), (0, 0)])
+    assert pick_add_cell(plan, [(0, 0), (0, 8)])[1] < 4
+    assert pick_add_cell(plan, [(0, 0), (0, 8), (1, 8)])[1] < 4  # two bodies on the right: less work each
+    for occupied in ([(0, 0), (0, 8)], [(0, 8), (0, 0)]):
+        cell = pick_add_cell(plan, occupied, covered, live=[(0, 0)])
+        assert cell[1] > 4 and cell not in occupied and not covered[cell], (occupied, cell)
