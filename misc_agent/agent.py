@@ -48,7 +48,7 @@ import uuid
 import zenoh
 
 from misc_agent.planner import Planner
-from misc_mapstore.cli_args import log_level, positive_float
+from misc_mapstore.cli_args import OneLineParser, log_level, positive_float
 from misc_mapstore.lifeline import follow_parent, stop_on_signals
 from misc_mapstore.protocol import codec as wire
 from misc_mapstore.protocol.cells import Cell, parse_cell, robot_order
@@ -561,7 +561,7 @@ def _cell(text: str) -> Cell:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(
+    p = OneLineParser(
         prog="misc-agent", description="One MISC robot: planner + map replica over Zenoh.",
         formatter_class=argparse.RawDescriptionHelpFormatter,
         epilog="examples (README \"The parts, one per machine if you like\"):\n"

@@ -33,7 +33,7 @@ from dataclasses import asdict, dataclass, field
 
 import zenoh
 
-from misc_mapstore.cli_args import nonneg_float, positive_float
+from misc_mapstore.cli_args import OneLineParser, nonneg_float, positive_float
 from misc_mapstore.lifeline import follow_parent, parent_gone, stop_on_signals
 from misc_mapstore.protocol import codec as wire
 from misc_mapstore.protocol import jsonview
@@ -429,7 +429,7 @@ CLASH_WAIT_S = 12.0  # another store's token: wait this long for it to go (a kil
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(
+    p = OneLineParser(
         prog="misc-mapstore", description="The shared-map store of a MISC run, with its embedded Zenoh router (listening on\n"
         "tcp/127.0.0.1:7447 unless --listen); with --connect, a peer of that router instead.",
         formatter_class=argparse.RawDescriptionHelpFormatter,

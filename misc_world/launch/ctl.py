@@ -34,7 +34,7 @@ import time
 import msgpack
 import zenoh
 
-from misc_mapstore.cli_args import count, nonneg_float, positive_float
+from misc_mapstore.cli_args import OneLineParser, count, nonneg_float, positive_float
 from misc_mapstore.lifeline import stop_on_signals
 from misc_mapstore.protocol import codec as wire
 from misc_mapstore.protocol import jsonview
@@ -53,7 +53,7 @@ def _common_options(p: argparse.ArgumentParser) -> None:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(
+    p = OneLineParser(
         prog="misc-ctl", description="Control a running MISC run: status, kill, add, watch.",
         formatter_class=argparse.RawDescriptionHelpFormatter,
         epilog="examples (the endpoint and run id misc-sim prints at its start):\n"
@@ -70,7 +70,7 @@ def build_parser() -> argparse.ArgumentParser:
     _common_options(common)
     for action in common._actions:
         action.default = argparse.SUPPRESS
-    sub = p.add_subparsers(dest="command", required=True)
+    sub = p.add_subparsers(dest="command", required=True, parser_class=OneLineParser)
     sub.add_parser("status", help="tick, live/failed robots, coverage", parents=[common])
     k = sub.add_parser("kill", help="fail a robot at once", parents=[common])
     k.add_argument("robot")

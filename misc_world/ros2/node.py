@@ -28,7 +28,7 @@ import threading
 import time
 from collections.abc import Sequence
 
-from misc_mapstore.cli_args import log_level, nonneg_float, positive_float
+from misc_mapstore.cli_args import OneLineParser, log_level, nonneg_float, positive_float
 from misc_mapstore.lifeline import stop_on_signals
 
 log = logging.getLogger("misc-ros2")
@@ -85,7 +85,7 @@ def add_ros_args(p: argparse.ArgumentParser) -> None:
 def build_parser() -> argparse.ArgumentParser:
     from misc_mapstore.zenoh_cfg import add_zenoh_args
 
-    p = argparse.ArgumentParser(
+    p = OneLineParser(
         prog="misc-ros2",
         description="Publish a MISC run as ROS 2 topics on rmw_zenoh key expressions (ros2 topic echo\n"
                     "/misc/map, RViz, Foxglove with RMW_IMPLEMENTATION=rmw_zenoh_cpp) and/or record them\n"

@@ -206,3 +206,23 @@ def test_the_store_takes_its_grid_and_cell_size_from_rows_cols_and_cell_size():
         shape("--map", "paper", "--cell-size", "20")
     with pytest.raises(SystemExit):
         build_parser().parse_args(["--rows", "3", "--cols", "4", "--cell-size", "nan"])
+
+
+@pytest.mark.parametrize("cmd,argv", [
+    ("misc-ctl", []), ("misc-ctl", ["--run", "demo", "kill"]), ("misc-ctl", ["frob"]), ("misc-ctl", ["add"]),
+    ("misc-ctl", ["status", "--bogus"]), ("misc-agent", []), ("misc-agent", ["--robot", "1", "--lease-ms", "x"]),
+    ("misc-mapstore", ["--bogus"]), ("misc-ros2", ["--connect", "tcp/127.0.0.1:9"]),
+])
+def test_argument_errors_of_ctl_agent_store_and_ros2_are_one_line_status_2(cmd, argv, capsys):
+    # before: argparse's usage lines (4 to 11 of them), then the error: misc-sim and misc-world said one line
+    from misc_agent.agent import build_parser as agent
+    from misc_mapstore.store.service import build_parser as store
+    from misc_world.launch.ctl import build_parser as ctl
+    from misc_world.ros2.node import build_parser as ros2
+
+    build = {"misc-ctl": ctl, "misc-agent": agent, "misc-mapstore": store, "misc-ros2": ros2}[cmd]
+    with pytest.raises(SystemExit) as e:
+        build().parse_args(argv)
+    err = capsys.readouterr().err
+    assert e.value.code == 2 and len(err.strip().splitlines()) == 1, err
+    assert err.startswith(f"{cmd}") and ": error: " in err and err.rstrip().endswith("(see --help)"), err
