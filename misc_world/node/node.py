@@ -72,10 +72,12 @@ def known_coverage(covered: int, coverable: int) -> float | None:
     return round(covered / coverable, 6) if coverable else None
 
 
-def progress_line(started: bool, tick: int, covered: int, coverable: int, live, failed) -> str:
-    """The world's periodic log line: tick, coverage, live and failed robots."""
+def progress_line(started: bool, tick: int, covered: int, coverable: int, live, failed, expected: int = 0) -> str:
+    """The world's periodic log line: tick, coverage, live and failed robots; before the start, how many
+    of the ``expected`` robots (``--robots K``; 0: the first one starts the run) have joined."""
     if not started:
-        return f"progress: waiting for robots (live {len(live)}: {' '.join(live) or '-'})"
+        want = f"{len(live)} of {expected} in" if expected > 0 else "the first starts the run"
+        return f"progress: waiting for robots to join: {want} (live {len(live)}: {' '.join(live) or '-'})"
     cov = known_coverage(covered, coverable)
     pct = "-" if cov is None else f"{100 * cov:.1f}%"
     return (f"progress: tick {tick}, coverage {pct} ({covered}/{coverable} cells), live {len(live)}: "
@@ -300,7 +302,7 @@ class WorldNode(Membership, Control):
         if force or now - self._last_progress_log >= PROGRESS_LOG_S:
             self._last_progress_log = now
             log.info("%s", progress_line(self.started, self.core.tick, rec.covered_count, rec.coverable_count,
-                                         self.core.live(), self.core.failed()))
+                                         self.core.live(), self.core.failed(), self.opts.robots))
 
     def progress_message(self) -> Progress:
         rec = self.core.recorder

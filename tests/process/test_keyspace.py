@@ -13,7 +13,11 @@ from misc_world.node.node import PROGRESS_LOG_S, known_coverage, progress_line
 def test_known_coverage_and_progress_line():
     assert known_coverage(0, 0) is None  # nothing known before a robot joins: not 1.0
     assert known_coverage(3, 4) == 0.75
-    assert progress_line(False, 0, 0, 0, [], []) == "progress: waiting for robots (live 0: -)"
+    assert progress_line(False, 0, 0, 0, [], []) == \
+        "progress: waiting for robots to join: the first starts the run (live 0: -)"
+    # before: "waiting for robots (live 2: 1 2)", not saying that the world (--robots 3) waits for a third
+    assert progress_line(False, 0, 0, 0, ["1", "2"], [], 3) == \
+        "progress: waiting for robots to join: 2 of 3 in (live 2: 1 2)"
     line = progress_line(True, 120, 50, 200, ["1", "3"], ["2"])
     assert line == "progress: tick 120, coverage 25.0% (50/200 cells), live 2: 1 3, failed 1: 2"
 
