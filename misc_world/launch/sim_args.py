@@ -58,7 +58,7 @@ def parse_add(text: str) -> Add:
 EXAMPLES = """examples:
   misc-sim --map paper --robots 3                       store + world + 3 robot processes
   misc-sim --map maze --robots 3 --kill 1@80            SIGKILL robot 1's process at tick 80
-  misc-sim --engine grid --map gates --robots 4 --kill 2@150 --add 5@200 --report r.json
+  misc-sim --engine grid --map gates --robots 4 --kill 2@60 --add 5@120 --report r.json
   misc-sim --map paper --robots 3 --clock realtime --rtf 8 --figure run.png
   misc-sim --map my_plan.json --robot-diameter 25 --start 1=0,0
 exit status: 0 complete, 1 incomplete, 2 bad input"""

@@ -4,6 +4,8 @@ and the options of every program: each has a help text, each number is checked."
 from __future__ import annotations
 
 import argparse
+import json
+from pathlib import Path
 
 import pytest
 
@@ -226,3 +228,26 @@ def test_argument_errors_of_ctl_agent_store_and_ros2_are_one_line_status_2(cmd, 
     err = capsys.readouterr().err
     assert e.value.code == 2 and len(err.strip().splitlines()) == 1, err
     assert err.startswith(f"{cmd}") and ": error: " in err and err.rstrip().endswith("(see --help)"), err
+
+
+def test_the_readme_fault_example_kills_and_adds_as_it_says(tmp_path, capsys):
+    # README "Running and faults": its first command, with the grid engine; before, its add (5@200) came
+    # after the run's end (tick 188): "robot 5 never joined", the example's own point missed
+    import shlex
+
+    from misc_world.launch.sim import main
+
+    readme = (Path(__file__).resolve().parents[2] / "README.md").read_text()
+    line = next(x for x in readme.splitlines() if x.startswith("uv run misc-sim --engine grid --map gates"))
+    argv = shlex.split(line.split("#")[0])[3:]
+    argv[argv.index("--report") + 1] = str(tmp_path / "r.json")
+    assert main([*argv, "--quiet"]) == 0, capsys.readouterr().err
+    rep = json.loads((tmp_path / "r.json").read_text())
+    kills = [argv[i + 1].split("@")[0] for i, a in enumerate(argv) if a == "--kill"]
+    adds = [argv[i + 1].split("@")[0] for i, a in enumerate(argv) if a == "--add"]
+    assert kills and adds
+    for rid in kills:
+        assert rep["robots"][rid]["status"] == "failed", rep["robots"][rid]
+    for rid in adds:
+        assert rid in rep["robots"] and rep["robots"][rid]["moves"] > 0, rep["robots"].keys()
+    assert not [e for e in rep["events"] if e["event"] in ("add-never-joined", "add-refused")], rep["events"]
