@@ -503,8 +503,8 @@ class Agent:
             return
         if not linked and self._linked:
             self._unlinked_at = now
-            log.warning("robot %s: router link down; waiting for it to come back (giving up after %.0f s with "
-                        "nothing from the world, --idle-timeout)", self.robot, self.idle_timeout)
+            log.warning("robot %s: router link down; waiting for it to come back (at most %.0f s with nothing "
+                        "from the world, --idle-timeout)", self.robot, self.idle_timeout)
         if linked and not self._linked:
             self._unlinked_at = None
             log.info("robot %s: link back, re-syncing the map both ways", self.robot)
