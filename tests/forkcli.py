@@ -70,8 +70,9 @@ def exit_status(p, log: str, wait: float = 30.0) -> int | None:
 
 def programs() -> list[str]:
     """The modules to preload: the three programs' and what they import lazily."""
-    mods = [ep.module for name in ("misc-mapstore", "misc-world", "misc-agent")
-            for ep in entry_points(group="console_scripts", name=name)]
+    from misc_world.launch.entry import PROGRAMS  # (the entry points import their program when called)
+
+    mods = [PROGRAMS[name] for name in ("misc-mapstore", "misc-world", "misc-agent")]
     return ["zenoh", "numpy", *mods]
 
 

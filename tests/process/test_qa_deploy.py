@@ -6,8 +6,14 @@ from __future__ import annotations
 import json
 import os
 import signal
+import subprocess
+import sys
+from pathlib import Path
 
-from conftest import module_cmd, wait_until
+import pytest
+from conftest import free_port, module_cmd, wait_until
+
+BIN = Path(sys.executable).parent
 
 
 def test_a_router_gone_for_good_ends_the_world_and_the_agent_in_bounded_time_naming_the_router(system, procs):
@@ -62,3 +68,34 @@ def test_a_store_started_after_the_world_is_said_to_be_up_after_the_no_store_war
     procs.wait_line(store, r"misc-mapstore: ready", timeout=60)
     m = procs.wait_line(world, rf"misc-world: the store of run {run} is up now", timeout=60)
     assert f"misc/{run}/store" in m.string, m.string
+
+
+def _importing(p: subprocess.Popen) -> bool:
+    """The process has mapped numpy's native module: it is in the middle of its program's imports (or it
+    ended: nothing more to wait for)."""
+    if p.poll() is not None:
+        return True
+    try:
+        return "_multiarray_umath" in Path(f"/proc/{p.pid}/maps").read_text()
+    except OSError:
+        return True
+
+
+@pytest.mark.parametrize("program", ["misc-sim", "misc-agent"])
+def test_ctrl_c_while_a_command_starts_is_one_line_and_no_traceback(program):
+    # before: a Ctrl-C in the first second of a cold start (numpy, zenoh, pymunk, rerun being imported, before
+    # any of the program's handlers) raised KeyboardInterrupt out of the console script: a traceback
+    argv = {"misc-sim": ["--engine", "grid", "--map", "tee1", "--robots", "1"],
+            "misc-agent": ["--connect", f"tcp/127.0.0.1:{free_port()}", "--robot", "1", "--spawn-timeout", "1"]}
+    p = subprocess.Popen([str(BIN / program), *argv[program]], stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    try:
+        wait_until(lambda: _importing(p), 30, interval=0.002, what=f"{program} to import numpy")
+        p.send_signal(signal.SIGINT)
+        _, err = p.communicate(timeout=60)
+    finally:
+        if p.poll() is None:
+            p.kill()
+            p.wait(timeout=10)
+    text = err.decode(errors="replace")
+    assert "Traceback" not in text and "KeyboardInterrupt" not in text, text
+    assert p.returncode == 1, (p.returncode, text)
