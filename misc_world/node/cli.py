@@ -102,7 +102,16 @@ def _cmd_run(args: argparse.Namespace) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = OneLineParser(prog="misc-world", description="MISC world: floor plans and simulation.")
+    parser = OneLineParser(
+        prog="misc-world", description="MISC world: floor plans and simulation.",
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+        epilog="examples:\n"
+               "  misc-world maps                                     the built-in scenarios\n"
+               "  misc-world show paper                               a plan's grid and cell counts\n"
+               "  misc-world show my_map.yaml --robot-diameter 0.225 --robots 4\n"
+               "  misc-world run --map paper --robots 3 --connect tcp/127.0.0.1:7447 --run demo   "
+               "(misc-world run --help)\n"
+               "exit status: 0 ok (run: complete), 1 run incomplete, 2 bad input")
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND", parser_class=OneLineParser)
 
     show = sub.add_parser("show", help="print a rasterised floor plan and its cell counts")
@@ -172,6 +181,10 @@ def build_parser() -> argparse.ArgumentParser:
                      help="seconds a lost robot's body and slot wait for it to rejoin (default 0: lost is final)")
     run.add_argument("--connect-timeout", type=positive_float, default=20.0, metavar="S",
                      help="seconds to keep trying to reach the router before giving up (default 20)")
+    run.add_argument("--link-timeout", type=nonneg_float, default=120.0, metavar="S",
+                     help="seconds the router link may stay down during the run (the clock stops meanwhile) "
+                          "before the world gives up: the run ends incomplete, status 1 (default 120, the "
+                          "agents' --idle-timeout; 0: wait for ever)")
     run.add_argument("--log-level", type=log_level, default="INFO", metavar="LEVEL",
                      help="DEBUG, INFO (default), WARNING or ERROR")
     # --mcap FILE and --ros-*: a misc-ros2 recorder beside the world (misc_world.ros2.launch)
