@@ -515,8 +515,6 @@ class Planner:
         first = None
         intent, self.intent = self.intent, None
         r0, c0 = cell
-        cols = self.cols
-        data, pending = ctx.data, ctx.pending
         ix = ctx._ix  # (``ctx.held`` is surely False where no robot, body or claim is indexed: see ``may_hold``)
         if intent is not None and abs(intent[0] - r0) + abs(intent[1] - c0) == 1 and (
             ctx.is_open(intent)
@@ -560,13 +558,7 @@ class Planner:
             self.waited = 0
             fr, fc = first
             if self.phase != _BOUNDARY:
-                j = fr * cols + fc
-                v = data[j]
-                if pending:
-                    pv = pending.get(j)
-                    if pv is not None and pv > v:
-                        v = pv
-                self.phase = _DETOUR if v == UNKNOWN else _ONLINE
+                self.phase = _DETOUR if ctx.val(first) == UNKNOWN else _ONLINE
                 if self._is_gate(ctx, first) and first not in self.gate_stack:
                     self.gate_stack.append(first)
                     events.append(f"gate-set {fr},{fc}")
