@@ -150,6 +150,7 @@ class Planner:
         pocket_first: bool = True,
         leftover_first: bool = True,
         yield_by: str = "manhattan",
+        trip_eta: float = 0.0,
     ) -> None:
         if policy not in POLICIES:
             raise ValueError(f"unknown policy {policy!r} (one of {', '.join(POLICIES)})")
@@ -175,6 +176,7 @@ class Planner:
         self.pocket_first = pocket_first
         self.leftover_first = leftover_first
         self.yield_by = yield_by
+        self.trip_eta = trip_eta
         self.phase: str = _BOUNDARY
         self.cell: Cell = start
         self.heading = 0
@@ -571,6 +573,12 @@ class Planner:
                                     refused=(len(ctx.active_pos) + 1, limit) if priced else None)
             if goal is not None and priced and len(goal[0]) * (len(ctx.active_pos) + 1) > limit:
                 goal = None
+        if goal is None and priced and self.trip_eta > 0 and ctx.own_work_bound(self.yield_work) < float("inf"):
+            # priced out, but no robot at work would be there soon (it has other work ahead of it):
+            # the trip shortens the run rather than racing that robot; take it
+            found = ctx.nearest_work(self.yield_work, avoid_robots=self.waited > 0)
+            if found is not None and self.trip_eta * len(found[0]) < self._eta(ctx, found[0][-1]):
+                goal = found
         if goal is None and self.share_work and ctx.active_pos:
             goal = self._share(ctx)
         if self.suspects:
@@ -666,6 +674,21 @@ class Planner:
             if path and 2 * len(path) < share:
                 return path, "frontier" if unknown else "planned"
         return None
+
+    def _eta(self, ctx: _Ctx, target: Cell) -> float:
+        """When the first robot at work would reach ``target``: the least, over the robots at work, of
+        its Manhattan distance there plus its backlog, the work cells it owns (the split of ``_share``,
+        Manhattan) nearer to it than ``target``: it covers those first (``trip_eta``)."""
+        rivals = ctx.active_by_order()
+        split = self._share_split(ctx, rivals)
+        if split is None:
+            return float("inf")
+        _, best_d, owner, _ = split
+        best = float("inf")
+        for n, (_, (r, c)) in enumerate(rivals):
+            d = abs(r - target[0]) + abs(c - target[1])
+            best = min(best, d + int(np.count_nonzero((owner == n) & (best_d < d))))
+        return best
 
     def _work_view(self, ctx: _Ctx):
         """This robot's view of the work cells (PLANNED and frontiers), from whole-grid masks: its
