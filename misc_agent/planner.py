@@ -69,6 +69,15 @@ How it reads the paper (sections 2-4) on the shared lattice UNKNOWN < PLANNED < 
   robots still agree), at the cost of a search over the whole known map; the far-work search beyond
   ``SEARCH_LIMIT`` cells keeps Manhattan (README, "Team speed": better on most maps, worse on three
   built-ins).
+- Trips priced against the work the robots at work have ahead of them (``trip_eta``, 1.25 by default;
+  0 is the rule before it): a trip to work of its own that the price above refuses is made anyway
+  when ``trip_eta`` x its length is shorter than the time the first robot at work would need to get
+  there, its Manhattan distance plus its backlog, the work cells of its share (``_share``'s split)
+  nearer to it than that cell (``_eta``): it covers those first.  The price assumes the work in sight
+  is shared out evenly; a dead end that is nearest to an idle robot is not, and the robot at work
+  would walk there after its own work (README, "Team speed").
+  The margin keeps it from racing a robot nearly as near with little work ahead.  Not with
+  ``policy="paper"``, whose decisions stay those before it.
 - Robot contacts: a cell another robot is in, is entering, or claims (a waiting robot announces the
   cell it waits for) is held; the robot waits ``contact_patience`` ticks, then the lower-priority one
   of a head-on pair steps aside, and otherwise re-plans round the held cell for a while.  A failed
@@ -150,7 +159,7 @@ class Planner:
         pocket_first: bool = True,
         leftover_first: bool = True,
         yield_by: str = "manhattan",
-        trip_eta: float = 0.0,
+        trip_eta: float = 1.25,
     ) -> None:
         if policy not in POLICIES:
             raise ValueError(f"unknown policy {policy!r} (one of {', '.join(POLICIES)})")
@@ -573,7 +582,8 @@ class Planner:
                                     refused=(len(ctx.active_pos) + 1, limit) if priced else None)
             if goal is not None and priced and len(goal[0]) * (len(ctx.active_pos) + 1) > limit:
                 goal = None
-        if goal is None and priced and self.trip_eta > 0 and ctx.own_work_bound(self.yield_work) < float("inf"):
+        if goal is None and priced and self.trip_eta > 0 and self.policy == "rejoin" and \
+                ctx.own_work_bound(self.yield_work) < float("inf"):
             # priced out, but no robot at work would be there soon (it has other work ahead of it):
             # the trip shortens the run rather than racing that robot; take it
             found = ctx.nearest_work(self.yield_work, avoid_robots=self.waited > 0)

@@ -125,3 +125,37 @@ def test_path_owners_are_the_same_seen_from_either_robot():
 def test_bad_yield_by():
     with pytest.raises(ValueError):
         Planner("1", 5, 5, start=(0, 0), yield_by="euclid")
+
+
+def _priced_out(backlog: bool) -> tuple[Grid, dict]:
+    # 40 x 40 covered; one PLANNED cell (0, 35), 35 moves from robot 2 at (0, 0) and 39 from robot 1
+    # at work at (39, 35): robot 2's own work, but with A = 1 robot at work and L = 31 (or 1) work
+    # cells in sight the trip is priced out (35 x 2 > 2 x L).  With ``backlog``, robot 1 has the
+    # 30 cells of row 39, columns 5..34, ahead of it: it would reach (0, 35) after some 39 + 30 ticks
+    g = _grid(40, 40, range(0))
+    g.data[0 * 40 + 35] = PLANNED
+    if backlog:
+        for c in range(5, 35):
+            g.data[39 * 40 + c] = PLANNED
+    return g, {"1": Announce("1", (39, 39), (39, 35), None, 3, Phase.ONLINE.value, False, None)}
+
+
+def test_a_priced_out_trip_is_made_when_the_robot_at_work_has_work_ahead_of_it():
+    grid, others = _priced_out(backlog=True)
+    p = Planner("2", 40, 40, start=(0, 0))
+    d = p.step(_obs("2", (0, 0), heading=1), grid, others)
+    assert d.phase == Phase.TO_PLANNED.value and p.route_goal == (0, 35)
+    old = Planner("2", 40, 40, start=(0, 0), trip_eta=0)
+    d = old.step(_obs("2", (0, 0), heading=1), grid, others)
+    assert d.phase == Phase.WAITING.value and d.action == Action.WAIT
+
+
+def test_a_priced_out_trip_is_not_a_race_with_a_free_robot_nearly_as_near():
+    # no backlog: robot 1 would be there after 39 ticks, robot 2 after 35 (x trip_eta 1.25 = 43.75)
+    grid, others = _priced_out(backlog=False)
+    p = Planner("2", 40, 40, start=(0, 0))
+    d = p.step(_obs("2", (0, 0), heading=1), grid, others)
+    assert d.phase == Phase.WAITING.value
+    eager = Planner("2", 40, 40, start=(0, 0), trip_eta=1)
+    d = eager.step(_obs("2", (0, 0), heading=1), grid, others)
+    assert d.phase == Phase.TO_PLANNED.value and eager.route_goal == (0, 35)
