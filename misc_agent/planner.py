@@ -583,10 +583,11 @@ class Planner:
             if goal is not None and priced and len(goal[0]) * (len(ctx.active_pos) + 1) > limit:
                 goal = None
         if goal is None and priced and self.trip_eta > 0 and self.policy == "rejoin" and \
-                ctx.own_work_bound(self.yield_work) < float("inf"):
+                ctx.own_work_bound(self.yield_work) < float("inf") and (most := self._eta_most(ctx)) > 0:
             # priced out, but no robot at work would be there soon (it has other work ahead of it):
             # the trip shortens the run rather than racing that robot; take it
-            found = ctx.nearest_work(self.yield_work, avoid_robots=self.waited > 0)
+            found = ctx.nearest_work(self.yield_work, avoid_robots=self.waited > 0,
+                                     refused=(self.trip_eta, most) if most < float("inf") else None)
             if found is not None and self.trip_eta * len(found[0]) < self._eta(ctx, found[0][-1]):
                 goal = found
         if goal is None and self.share_work and ctx.active_pos:
@@ -699,6 +700,33 @@ class Planner:
             d = abs(r - target[0]) + abs(c - target[1])
             best = min(best, d + int(np.count_nonzero((owner == n) & (best_d < d))))
         return best
+
+    def _eta_most(self, ctx: _Ctx) -> float:
+        """The most ``_eta`` of a work cell of this robot's own in ``_share``'s split can be, where
+        ``trip_eta`` x its Manhattan distance (no way there is shorter) is below it; 0: no trip can pay
+        this tick, no search is made.  A way of n cells with ``trip_eta`` x n above it cannot pay
+        either, so the search may refuse it (on a large map with many waiting robots the searches
+        would dominate); the answer is the one a full search would give.  ``inf``: not known."""
+        if ctx.own_work_bound(self.yield_work) <= 1 or not self.yield_work or self.yield_slack != 1 or \
+                self.yield_by != "manhattan":
+            return float("inf")  # (a neighbour: cheap, and not always among the split's cells; other yield rules)
+        rivals = ctx.active_by_order()
+        split = self._share_split(ctx, rivals)
+        if split is None:
+            return float("inf")
+        idx, best_d, owner, dme = split
+        mine = owner < 0
+        if not mine.any():
+            return 0.0
+        rr, cc = np.divmod(idx[mine], self.cols)
+        need = self.trip_eta * dme[mine]
+        eta = np.full(rr.size, np.inf)
+        for n, (_, (r, c)) in enumerate(rivals):
+            d = np.abs(rr - r) + np.abs(cc - c)
+            ahead = np.sort(best_d[owner == n])
+            eta = np.minimum(eta, d + np.searchsorted(ahead, d, side="left"))
+        pays = need < eta
+        return float(eta[pays].max()) if pays.any() else 0.0
 
     def _work_view(self, ctx: _Ctx):
         """This robot's view of the work cells (PLANNED and frontiers), from whole-grid masks: its

@@ -455,3 +455,22 @@ def test_the_lower_bound_counts_added_robots_so_no_run_beats_it():
     assert rep["complete"] and set(rep["robots"]) == {"1", "2"}
     assert rep["lower_bound_moves"] == -(-(rep["coverable_cells"] - 2) // 2)
     assert rep["makespan_ticks"] >= rep["lower_bound_moves"]
+
+
+@pytest.mark.parametrize("kind", ["office", "maze"])
+def test_trip_eta_search_bound_changes_no_decision(kind, monkeypatch):
+    # ``Planner._eta_most`` skips (or bounds) the search for a priced-out trip when no work cell of the
+    # robot's own can pay by Manhattan distance; without it (inf: always a full search) every run is the same
+    from misc_agent.planner import Planner
+
+    plan = random_map(1002 if kind == "maze" else 1000, kind, 37, 37)
+    starts = resolve_starts(plan, 8, {})
+
+    def report():
+        rep = run(RunConfig(plan=plan, starts=starts, map_name=kind, max_ticks=20_000)).report
+        assert rep["complete"]
+        return strip_wall_time(rep)
+
+    bounded = report()
+    monkeypatch.setattr(Planner, "_eta_most", lambda self, ctx: float("inf"))
+    assert report() == bounded
