@@ -48,7 +48,7 @@ import uuid
 import zenoh
 
 from misc_agent.planner import Planner
-from misc_mapstore.cli_args import log_level, positive_float
+from misc_mapstore.cli_args import OneLineParser, log_level, positive_float
 from misc_mapstore.lifeline import follow_parent, stop_on_signals
 from misc_mapstore.protocol import codec as wire
 from misc_mapstore.protocol.cells import Cell, parse_cell, robot_order
@@ -116,6 +116,7 @@ class Agent:
         self._token = None
         self._heard = time.monotonic()
         self._linked = True
+        self._unlinked_at: float | None = None  # our router link went down then (None: it is up)
         self._link_checked_at = -LINK_CHECK_S
         self._world_gone_at: float | None = None
         self.ended_status: str | None = None
@@ -234,7 +235,13 @@ class Agent:
                 log.error("robot %s: the world's token is gone, giving up", self.robot)
                 return EXIT_NO_WORLD
             if time.monotonic() - self._heard > self.idle_timeout:
-                log.error("robot %s: nothing from the world for %.0f s, giving up", self.robot, self.idle_timeout)
+                # the router gone (its process killed, never started again) is said as such: before, only
+                # "nothing from the world", as if the world were the one that went
+                down = self._unlinked_at
+                why = "" if down is None else (f"; no link to the router for {time.monotonic() - down:.0f} s "
+                                               "(is misc-mapstore, or the router of --connect, still running?)")
+                log.error("robot %s: nothing from the world for %.0f s (--idle-timeout)%s, giving up", self.robot,
+                          self.idle_timeout, why)
                 return EXIT_NO_WORLD
         return EXIT_OK
 
@@ -494,7 +501,12 @@ class Agent:
             linked = bool(self.session.info.routers_zid()) or bool(self.session.info.peers_zid())
         except Exception:  # noqa: BLE001
             return
+        if not linked and self._linked:
+            self._unlinked_at = now
+            log.warning("robot %s: router link down; waiting for it to come back (at most %.0f s with nothing "
+                        "from the world, --idle-timeout)", self.robot, self.idle_timeout)
         if linked and not self._linked:
+            self._unlinked_at = None
             log.info("robot %s: link back, re-syncing the map both ways", self.robot)
             # the world's token and its messages come back over the new link: the time the link was down
             # does not count against the world (a router restart longer than WORLD_GONE_S is no reason to
@@ -549,7 +561,18 @@ def _cell(text: str) -> Cell:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="misc-agent", description="One MISC robot: planner + map replica over Zenoh.")
+    p = OneLineParser(
+        prog="misc-agent", description="One MISC robot: planner + map replica over Zenoh.",
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+        epilog="examples (README \"The parts, one per machine if you like\"):\n"
+               "  misc-agent --connect tcp/127.0.0.1:7447 --run demo --robot 1\n"
+               "  misc-agent --connect tcp/STORE_HOST:7447 --run demo --robot 4 --start 32,1   "
+               "added mid-run (misc-ctl add 4 --no-agent first)\n"
+               "exit status: 0 done, stopped (SIGINT/SIGTERM) or run over; 2 bad arguments, or the robot runs "
+               "already;\n"
+               "  3 no world (no router, no answer to the spawn request within --spawn-timeout, the world gone, "
+               "nothing\n"
+               "  from it within --idle-timeout); 4 failed or refused by the world (starting again does not help)")
     p.add_argument("--robot", required=True, help="robot id (letters, digits, '_', '.', '-')")
     p.add_argument("--start", type=_cell, default=None, metavar="ROW,COL", help="ask for this start cell")
     p.add_argument("--run", default="misc", help="run id (default misc)")
@@ -608,6 +631,8 @@ def no_world_hint(session, keys: Keys, timeout: float = 1.0) -> str:
     """Why no world answered: none holds the run's world token (a --run typo: the runs whose world is on
     this router are named), or one does (the run may be over); '' when the router cannot be asked."""
     try:
+        if not (session.info.routers_zid() or session.info.peers_zid()):  # a get would find no world either
+            return "; no link to the router (is misc-mapstore, or the router of --connect, still running?)"
         up, runs = token_runs(session, keys.world_token, keys.run, timeout)
     except Exception:  # noqa: BLE001 - the router is gone: nothing more to say
         return ""

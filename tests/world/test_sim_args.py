@@ -4,6 +4,8 @@ and the options of every program: each has a help text, each number is checked."
 from __future__ import annotations
 
 import argparse
+import json
+from pathlib import Path
 
 import pytest
 
@@ -175,11 +177,12 @@ def test_every_option_with_a_default_says_it_and_the_help_examples_parse():
         silent += _options_with_a_silent_default(build(), name)
     assert silent == []
     parsers = {"misc-sim": sim(), "misc-ctl": ctl(), "misc-agent": agent(), "misc-mapstore": store(),
-               "misc-world": world()}
+               "misc-world": world(), "misc-ros2": ros2()}
     run = next(a for a in parsers["misc-world"]._actions if isinstance(a, argparse._SubParsersAction)).choices["run"]
     examples = 0
-    for text in (parsers["misc-sim"].epilog, parsers["misc-ctl"].epilog, run.epilog):
-        assert text and "example" in text
+    # misc-agent, misc-mapstore, misc-ros2 and misc-world itself had neither an example nor their exit statuses
+    for text in (*(p.epilog for p in parsers.values()), run.epilog):
+        assert text and "example" in text and "exit status: 0 " in text, text
         for line in text.splitlines():
             line = line.strip().rstrip("&")
             if line.startswith("for i in"):
@@ -188,7 +191,7 @@ def test_every_option_with_a_default_says_it_and_the_help_examples_parse():
             if words:
                 parsers[words[0]].parse_args(words[1:])  # SystemExit(2) on a bad example
                 examples += 1
-    assert examples >= 11
+    assert examples >= 19
 
 
 def test_the_store_takes_its_grid_and_cell_size_from_rows_cols_and_cell_size():
@@ -205,3 +208,46 @@ def test_the_store_takes_its_grid_and_cell_size_from_rows_cols_and_cell_size():
         shape("--map", "paper", "--cell-size", "20")
     with pytest.raises(SystemExit):
         build_parser().parse_args(["--rows", "3", "--cols", "4", "--cell-size", "nan"])
+
+
+@pytest.mark.parametrize("cmd,argv", [
+    ("misc-ctl", []), ("misc-ctl", ["--run", "demo", "kill"]), ("misc-ctl", ["frob"]), ("misc-ctl", ["add"]),
+    ("misc-ctl", ["status", "--bogus"]), ("misc-agent", []), ("misc-agent", ["--robot", "1", "--lease-ms", "x"]),
+    ("misc-mapstore", ["--bogus"]), ("misc-ros2", ["--connect", "tcp/127.0.0.1:9"]),
+])
+def test_argument_errors_of_ctl_agent_store_and_ros2_are_one_line_status_2(cmd, argv, capsys):
+    # before: argparse's usage lines (4 to 11 of them), then the error: misc-sim and misc-world said one line
+    from misc_agent.agent import build_parser as agent
+    from misc_mapstore.store.service import build_parser as store
+    from misc_world.launch.ctl import build_parser as ctl
+    from misc_world.ros2.node import build_parser as ros2
+
+    build = {"misc-ctl": ctl, "misc-agent": agent, "misc-mapstore": store, "misc-ros2": ros2}[cmd]
+    with pytest.raises(SystemExit) as e:
+        build().parse_args(argv)
+    err = capsys.readouterr().err
+    assert e.value.code == 2 and len(err.strip().splitlines()) == 1, err
+    assert err.startswith(f"{cmd}") and ": error: " in err and err.rstrip().endswith("(see --help)"), err
+
+
+def test_the_readme_fault_example_kills_and_adds_as_it_says(tmp_path, capsys):
+    # README "Running and faults": its first command, with the grid engine; before, its add (5@200) came
+    # after the run's end (tick 188): "robot 5 never joined", the example's own point missed
+    import shlex
+
+    from misc_world.launch.sim import main
+
+    readme = (Path(__file__).resolve().parents[2] / "README.md").read_text()
+    line = next(x for x in readme.splitlines() if x.startswith("uv run misc-sim --engine grid --map gates"))
+    argv = shlex.split(line.split("#")[0])[3:]
+    argv[argv.index("--report") + 1] = str(tmp_path / "r.json")
+    assert main([*argv, "--quiet"]) == 0, capsys.readouterr().err
+    rep = json.loads((tmp_path / "r.json").read_text())
+    kills = [argv[i + 1].split("@")[0] for i, a in enumerate(argv) if a == "--kill"]
+    adds = [argv[i + 1].split("@")[0] for i, a in enumerate(argv) if a == "--add"]
+    assert kills and adds
+    for rid in kills:
+        assert rep["robots"][rid]["status"] == "failed", rep["robots"][rid]
+    for rid in adds:
+        assert rid in rep["robots"] and rep["robots"][rid]["moves"] > 0, rep["robots"].keys()
+    assert not [e for e in rep["events"] if e["event"] in ("add-never-joined", "add-refused")], rep["events"]
