@@ -69,6 +69,15 @@ How it reads the paper (sections 2-4) on the shared lattice UNKNOWN < PLANNED < 
   robots still agree), at the cost of a search over the whole known map; the far-work search beyond
   ``SEARCH_LIMIT`` cells keeps Manhattan (README, "Team speed": better on most maps, worse on three
   built-ins).
+- Trips priced against the work the robots at work have ahead of them (``trip_eta``, 1.25 by default;
+  0 is the rule before it): a trip to work of its own that the price above refuses is made anyway
+  when ``trip_eta`` x its length is shorter than the time the first robot at work would need to get
+  there, its Manhattan distance plus its backlog, the work cells of its share (``_share``'s split)
+  nearer to it than that cell (``_eta``): it covers those first.  The price assumes the work in sight
+  is shared out evenly; a dead end that is nearest to an idle robot is not, and the robot at work
+  would walk there after its own work (README, "Team speed").
+  The margin keeps it from racing a robot nearly as near with little work ahead.  Not with
+  ``policy="paper"``, whose decisions stay those before it.
 - Robot contacts: a cell another robot is in, is entering, or claims (a waiting robot announces the
   cell it waits for) is held; the robot waits ``contact_patience`` ticks, then the lower-priority one
   of a head-on pair steps aside, and otherwise re-plans round the held cell for a while.  A failed
@@ -152,6 +161,7 @@ class Planner:
         pocket_first: bool = True,
         leftover_first: bool = True,
         yield_by: str = "manhattan",
+        trip_eta: float = 1.25,
     ) -> None:
         if policy not in POLICIES:
             raise ValueError(f"unknown policy {policy!r} (one of {', '.join(POLICIES)})")
@@ -177,6 +187,7 @@ class Planner:
         self.pocket_first = pocket_first
         self.leftover_first = leftover_first
         self.yield_by = yield_by
+        self.trip_eta = trip_eta
         self._flat = _flat_steps(cols)  # the neighbours' flat offsets, for ``fast_step``
         self.phase: str = _BOUNDARY
         self.cell: Cell = start
@@ -714,6 +725,14 @@ class Planner:
                                     refused=(len(ctx.active_pos) + 1, limit) if priced else None)
             if goal is not None and priced and len(goal[0]) * (len(ctx.active_pos) + 1) > limit:
                 goal = None
+        if goal is None and priced and self.trip_eta > 0 and self.policy == "rejoin" and \
+                ctx.own_work_bound(self.yield_work) < float("inf") and (most := self._eta_most(ctx)) > 0:
+            # priced out, but no robot at work would be there soon (it has other work ahead of it):
+            # the trip shortens the run rather than racing that robot; take it
+            found = ctx.nearest_work(self.yield_work, avoid_robots=self.waited > 0,
+                                     refused=(self.trip_eta, most) if most < float("inf") else None)
+            if found is not None and self.trip_eta * len(found[0]) < self._eta(ctx, found[0][-1]):
+                goal = found
         if goal is None and self.share_work and ctx.active_pos:
             goal = self._share(ctx)
         if self.suspects:
@@ -809,6 +828,48 @@ class Planner:
             if path and 2 * len(path) < share:
                 return path, "frontier" if unknown else "planned"
         return None
+
+    def _eta(self, ctx: _Ctx, target: Cell) -> float:
+        """When the first robot at work would reach ``target``: the least, over the robots at work, of
+        its Manhattan distance there plus its backlog, the work cells it owns (the split of ``_share``,
+        Manhattan) nearer to it than ``target``: it covers those first (``trip_eta``)."""
+        rivals = ctx.active_by_order()
+        split = self._share_split(ctx, rivals)
+        if split is None:
+            return float("inf")
+        _, best_d, owner, _ = split
+        best = float("inf")
+        for n, (_, (r, c)) in enumerate(rivals):
+            d = abs(r - target[0]) + abs(c - target[1])
+            best = min(best, d + int(np.count_nonzero((owner == n) & (best_d < d))))
+        return best
+
+    def _eta_most(self, ctx: _Ctx) -> float:
+        """The most ``_eta`` of a work cell of this robot's own in ``_share``'s split can be, where
+        ``trip_eta`` x its Manhattan distance (no way there is shorter) is below it; 0: no trip can pay
+        this tick, no search is made.  A way of n cells with ``trip_eta`` x n above it cannot pay
+        either, so the search may refuse it (on a large map with many waiting robots the searches
+        would dominate); the answer is the one a full search would give.  ``inf``: not known."""
+        if ctx.own_work_bound(self.yield_work) <= 1 or not self.yield_work or self.yield_slack != 1 or \
+                self.yield_by != "manhattan":
+            return float("inf")  # (a neighbour: cheap, and not always among the split's cells; other yield rules)
+        rivals = ctx.active_by_order()
+        split = self._share_split(ctx, rivals)
+        if split is None:
+            return float("inf")
+        idx, best_d, owner, dme = split
+        mine = owner < 0
+        if not mine.any():
+            return 0.0
+        rr, cc = np.divmod(idx[mine], self.cols)
+        need = self.trip_eta * dme[mine]
+        eta = np.full(rr.size, np.inf)
+        for n, (_, (r, c)) in enumerate(rivals):
+            d = np.abs(rr - r) + np.abs(cc - c)
+            ahead = np.sort(best_d[owner == n])
+            eta = np.minimum(eta, d + np.searchsorted(ahead, d, side="left"))
+        pays = need < eta
+        return float(eta[pays].max()) if pays.any() else 0.0
 
     def _work_view(self, ctx: _Ctx):
         """This robot's view of the work cells (PLANNED and frontiers), from whole-grid masks: its
