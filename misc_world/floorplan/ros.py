@@ -272,7 +272,9 @@ def load_ros(path: str | Path, robot_diameter: float | None = None) -> FloorPlan
     resolution = float(meta["resolution"])  # type: ignore[arg-type]
     block = int(round(cell_size_for(diameter) / resolution))
     if block < 1:
-        raise MapError(source, f"robot diameter {diameter} gives cells smaller than one pixel ({resolution} m)")
+        # the smallest diameter this map takes: cells of one pixel (said, so the user need not work it out)
+        raise MapError(source, f"robot diameter {diameter} gives cells smaller than one pixel ({resolution} m): "
+                               f"use --robot-diameter {robot_diameter_for(resolution):g} or more (cells of one pixel)")
     image_path = Path(str(meta["image"]))
     if not image_path.is_absolute():
         image_path = Path(path).parent / image_path

@@ -193,8 +193,11 @@ def test_no_free_cell_and_too_small(tmp_path):
         load(str(write_map(tmp_path, np.zeros((8, 8)))))
     with pytest.raises(MapError, match="smaller than one cell"):
         load(str(write_map(tmp_path, np.full((3, 3), 254))))
-    with pytest.raises(MapError, match="smaller than one pixel"):
+    with pytest.raises(MapError, match="smaller than one pixel") as info:
         load(str(write_map(tmp_path, np.full((8, 8), 254))), robot_diameter=0.01)
+    # before: no word of a diameter that works; the one said (cells of one pixel, 0.05 m) loads
+    assert "use --robot-diameter 0.045 or more" in str(info.value), info.value
+    assert load(str(write_map(tmp_path, np.full((8, 8), 254))), robot_diameter=0.045).cell_size == pytest.approx(0.05)
 
 
 def test_colour_png_is_averaged(tmp_path):
