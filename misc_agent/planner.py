@@ -1076,21 +1076,7 @@ class Planner:
             if k is not None:
                 mask &= ~k
             return _PINCH[mask]
-        mask = 0
-        bit = 1
-        for dr, dc in _RING:
-            r, c = r0 + dr, c0 + dc
-            if 0 <= r < rows and 0 <= c < cols and (r != mr or c != mc):
-                i = r * cols + c
-                v = data[i]
-                if pending:
-                    pv = pending.get(i)
-                    if pv is not None and pv > v:
-                        v = pv
-                if v <= PLANNED and not (walls and (r, c) in walls):
-                    mask |= bit
-            bit <<= 1
-        return _PINCH[mask]
+        return _PINCH[_border_ring_mask(data, pending, walls, rows, cols, n, self.cell)]
 
 
 def _edge_runs(ring: list[bool] | tuple[bool, ...]) -> int:
@@ -2223,14 +2209,31 @@ def _pinch_at(data, rows: int, cols: int, n: Cell, me: Cell) -> bool:
         if k is not None:
             mask &= ~k
         return _PINCH[mask]
+    return _PINCH[_border_ring_mask(data, {}, (), rows, cols, n, me)]
+
+
+def _border_ring_mask(data, pending: Mapping[int, int], walls, rows: int, cols: int, n: Cell, me: Cell) -> int:
+    """The ring of ``n`` as ``_PINCH``'s mask (bit k: ``_RING[k]`` uncovered) where ``n`` is on the grid's
+    border (the cells off the grid count as done), with the tick's ``pending`` raises, the ``walls`` felt
+    and the robot's own cell ``me`` taken out: ``Planner._is_gate`` and ``_pinch_at`` (none pending, no
+    walls) both."""
+    r0, c0 = n
+    mr, mc = me
     mask = 0
     bit = 1
     for dr, dc in _RING:
         r, c = r0 + dr, c0 + dc
-        if 0 <= r < rows and 0 <= c < cols and (r != mr or c != mc) and data[r * cols + c] <= PLANNED:
-            mask |= bit
+        if 0 <= r < rows and 0 <= c < cols and (r != mr or c != mc):
+            i = r * cols + c
+            v = data[i]
+            if pending:
+                pv = pending.get(i)
+                if pv is not None and pv > v:
+                    v = pv
+            if v <= PLANNED and not (walls and (r, c) in walls):
+                mask |= bit
         bit <<= 1
-    return _PINCH[mask]
+    return mask
 
 
 def _someone_nearer(cell: Cell, here: Cell, rivals: list[tuple[str, Cell]], me: str, slack: float = 1.0) -> bool:
