@@ -140,6 +140,11 @@ class WorldCore:
                                        key=robot_order)
         return list(live)
 
+    def live_cells(self) -> list[Cell]:
+        """Cells of the robots at work (an added robot's room is chosen by the work left per robot)."""
+        at = self.engine.occupied()
+        return [at[r] for r in self.live() if r in at]
+
     def failed(self) -> list[str]:
         return sorted((r for r, s in self.slots.items() if s.status == Status.FAILED.value), key=robot_order)
 

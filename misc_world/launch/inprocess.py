@@ -129,10 +129,8 @@ def _run(cfg: RunConfig, engine: Engine | None, on_tick, stop: threading.Event |
             if a.robot in core.slots:
                 rec.event(t, "add-refused", a.robot, reason="id already in the run")
                 continue
-            at = engine.occupied()
-            occupied = set(at.values())
-            live = [at[r] for r in core.live() if r in at]
-            cell = a.cell if a.cell is not None else pick_add_cell(plan, occupied, rec.covered, live)
+            occupied = set(engine.occupied().values())
+            cell = a.cell if a.cell is not None else pick_add_cell(plan, occupied, rec.covered, core.live_cells())
             if cell in occupied or not plan.is_free(cell):
                 rec.event(t, "add-refused", a.robot, reason=f"cell {list(cell)} blocked or occupied")
                 continue

@@ -203,7 +203,7 @@ class Control:
 
         try:
             return tuple(pick_add_cell(self.plan, self.occupied_cells(rid), self.core.recorder.covered,
-                                       self.live_cells()))
+                                       self.core.live_cells()))
         except MapError:
             return None
 

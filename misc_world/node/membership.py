@@ -258,11 +258,6 @@ class Membership:
         cells |= {c for r, c in self.reserved.items() if c is not None and r != robot}
         return cells
 
-    def live_cells(self) -> list[Cell]:
-        """Cells of the robots at work (an added robot's room is chosen by the work left per robot)."""
-        at = self.core.engine.occupied()
-        return [at[r] for r in self.core.live() if r in at]
-
     def default_cell(self, rid: str) -> Cell:
         """The map's (or ``--start``) cell for this id, else a free cell (ValueError if none)."""
         from misc_world.floorplan.starts import pick_add_cell
@@ -276,7 +271,7 @@ class Membership:
         from misc_world.floorplan import MapError
 
         try:
-            cell = pick_add_cell(self.plan, self.occupied_cells(rid), self.core.recorder.covered, self.live_cells())
+            cell = pick_add_cell(self.plan, self.occupied_cells(rid), self.core.recorder.covered, self.core.live_cells())
         except MapError as e:
             raise ValueError(str(e)) from None
         return tuple(cell)
