@@ -836,60 +836,103 @@ COMMANDS = ("algorithm", "repeats", "paper-family", "team", "engine", "physics",
             "all")
 
 
-def repeat_causes(plan, k: int, max_ticks: int = 20000) -> tuple[dict[str, int], int, int]:
+def repeat_causes(plan, k: int, max_ticks: int = 20000, options: dict | None = None,
+                  trips: dict[tuple[str, bool], int] | None = None) -> tuple[dict[str, int], int, int]:
     """Where a run's repeated moves come from: every move into a cell some robot had covered already,
     counted by the phase of the planner that made it (its phase when it decided the move).  Returns
-    (counts by phase, total moves, coverable cells)."""
+    (counts by phase, total moves, coverable cells).  ``trips``, when given, also counts them by the
+    trip the robot was on (``Planner.route_kind``, "-" for none) and whether that trip's goal ended
+    OBSTACLE in the run's map (a cell planned beyond a wall that a bump found later); ``options``:
+    planner keyword options."""
+    from misc_mapstore.protocol.lattice import OBSTACLE
     from misc_world.floorplan.starts import resolve_starts
     from misc_world.launch.inprocess import RunConfig, run
 
-    cfg = RunConfig(plan=plan, starts=resolve_starts(plan, k, {}), max_ticks=max_ticks)
+    cfg = RunConfig(plan=plan, starts=resolve_starts(plan, k, {}), max_ticks=max_ticks,
+                    planner_options=dict(options or {}))
     covered = set(cfg.starts.values())
     where = dict(cfg.starts)
     phase: dict[str, str] = {}
+    trip: dict[str, tuple[str, tuple | None]] = {}
     counts: dict[str, int] = {}
+    on_trip: list[tuple[str, tuple | None]] = []
 
     def hook(tick, core, grid, planners):
         for rid, c in core.engine.occupied().items():
             if rid in where and where[rid] != c and c in covered:
                 counts[phase.get(rid, "?")] = counts.get(phase.get(rid, "?"), 0) + 1
+                on_trip.append(trip.get(rid, ("-", None)))
             covered.add(c)
             where[rid] = c
         for rid, p in planners.items():
             phase[rid] = p.phase
+            trip[rid] = (p.route_kind, p.route_goal) if p.route else ("-", None)
 
-    rep = run(cfg, on_tick=hook).report
+    res = run(cfg, on_tick=hook)
+    if trips is not None:
+        for kind, goal in on_trip:
+            key = (kind, goal is not None and int(res.grid.array[goal]) == OBSTACLE)
+            trips[key] = trips.get(key, 0) + 1
+    rep = res.report
     return counts, rep["total_moves"], rep["coverable_cells"]
 
 
 def cmd_repeats(rest: Sequence[str], console: Console) -> int:
     ap = argparse.ArgumentParser(prog="misc-bench repeats",
-                                 description="Where repeated moves come from, by planner phase "
-                                 "(the built-ins and seeded random maps).")
+                                 description="Where repeated moves come from, by planner phase and by trip "
+                                 "(the built-ins and seeded random maps, or the paper-like family).")
     ap.add_argument("--robots", type=int, default=3)
     ap.add_argument("--random", type=int, default=60, help="how many seeded random maps (default 60)")
+    ap.add_argument("--family", type=int, default=0, metavar="N",
+                    help="instead: the first N paper-like plans of misc-bench paper-family (walls found by bumping)")
+    ap.add_argument("--felt", action="store_true", help="with --family: every blocked move felt at rest")
+    ap.add_argument("--options", metavar="KEY=VALUE,...", default="",
+                    help="planner keyword options (as misc-bench team --variant)")
     args = ap.parse_args(list(rest))
+    if args.felt and not args.family:
+        raise BenchError("misc-bench repeats: --felt needs --family N")
     command = command_line("repeats", rest)
     header(console, command)
+    from misc_world.bench.team import _check_options, parse_variant
     from misc_world.floorplan import builtin_names, load
     from misc_world.floorplan.mapgen import random_map
 
-    plans = [load(n) for n in builtin_names()] + [random_map(s) for s in range(args.random)]
+    _, options = parse_variant("misc:" + args.options)
+    _check_options(options)
+    if args.family:
+        from misc_world.bench.family import felt_everywhere, variant_plans
+
+        plans = [felt_everywhere(p) if args.felt else p for p in variant_plans(args.family)]
+        what = f"{len(plans)} paper-like plans" + (", every blocked move felt" if args.felt else "")
+    else:
+        plans = [load(n) for n in builtin_names()] + [random_map(s) for s in range(args.random)]
+        what = f"{len(plans)} maps"
     total: dict[str, int] = {}
+    by_trip: dict[tuple[str, bool], int] = {}
     moves = cells = 0
     for plan in plans:
-        c, m, n = repeat_causes(plan, args.robots)
+        c, m, n = repeat_causes(plan, args.robots, options=options, trips=by_trip)
         for key, v in c.items():
             total[key] = total.get(key, 0) + v
         moves, cells = moves + m, cells + n
     rep = sum(total.values())
-    t = Table(title=f"Repeated moves by planner phase, K = {args.robots}, {len(plans)} maps")
+    summary = (f"{what}: {moves:,} moves for {cells:,} coverable cells, repetition "
+               f"{fmt_pct((moves - cells) / cells if cells else 0.0, 1)}")
+    t = Table(title=f"Repeated moves by planner phase, K = {args.robots}, {what}")
     for col in ("phase", "repeated moves", "share"):
         t.add_column(col, justify="right" if col != "phase" else "left")
     for key, v in sorted(total.items(), key=lambda kv: -kv[1]):
         t.add_row(key, f"{v:,}", fmt_pct(v / rep if rep else 0.0, 1))
-    show_table(console, t, command, f"all maps: {moves:,} moves for {cells:,} coverable cells, repetition "
-          f"{fmt_pct((moves - cells) / cells if cells else 0.0, 1)}")
+    show_table(console, t, command, summary)
+    t = Table(title=f"Repeated moves by trip, K = {args.robots}, {what}")
+    for col in ("trip (route kind)", "its goal", "repeated moves", "share"):
+        t.add_column(col, justify="right" if col == "repeated moves" or col == "share" else "left")
+    for (kind, blocked), v in sorted(by_trip.items(), key=lambda kv: -kv[1]):
+        goal = "-" if kind == "-" else ("ended OBSTACLE" if blocked else
+                                        "a suspect's covered side" if kind == "verify" else "free")
+        t.add_row(kind if kind != "-" else "none (local rule)", goal, f"{v:,}", fmt_pct(v / rep if rep else 0.0, 1))
+    show_table(console, t, command, "a goal that ended OBSTACLE: a cell planned beyond a wall that "
+               "only a bump found, reached by a trip")
     return 0
 
 

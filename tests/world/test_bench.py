@@ -152,6 +152,26 @@ def test_repeats_table(capsys):
     assert "$ misc-bench repeats --robots 2 --random 2" in out and "repeated moves" in out
 
 
+def test_repeats_by_trip_on_the_paper_family(capsys):
+    # the repeated moves by trip add up to those by phase; on the paper plan some trips end at a cell
+    # a bump found blocked (the cells planned under the triangle's base), with every move felt none do
+    from misc_world.bench.family import felt_everywhere, variant_plans
+    from misc_world.bench.main import repeat_causes
+
+    plan = variant_plans(1)[0]
+    trips: dict = {}
+    counts, moves, cells = repeat_causes(plan, 3, trips=trips)
+    assert sum(trips.values()) == sum(counts.values()) == moves - (cells - 3)
+    assert trips.get(("planned", True), 0) > 0
+    felt: dict = {}
+    repeat_causes(felt_everywhere(plan), 3, trips=felt)
+    assert not any(blocked for _, blocked in felt)
+    assert main(["repeats", "--family", "1", "--felt", "--robots", "2"]) == 0
+    out = capsys.readouterr().out
+    assert "Repeated moves by trip" in out and "every blocked move felt" in out
+    assert main(["repeats", "--felt"]) == 2  # --felt needs --family
+
+
 def test_paper_family_table(capsys, tmp_path):
     from misc_world.bench.family import felt_everywhere, variant_plans
     from misc_world.floorplan import load
