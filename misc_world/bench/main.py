@@ -6,7 +6,9 @@ Subcommands (``misc-bench SUB --help`` for the options):
   repetition, makespan, makespan / lower bound, fallback moves), the paper's plan beside the
   paper's figures, and the random-bounce baseline (``misc_world.bench.baseline``) as moves to reach 90%,
   99% and 100% coverage, with the bounce / MISC ratio from the same run;
-- ``repeats``: where repeated moves come from, counted by the planner phase that made them;
+- ``repeats``: where repeated moves come from, counted by the planner phase that made them and by the
+  trip the robot was on (whether its goal ended OBSTACLE: found by a bump); ``--family N`` on the
+  paper-like plans;
 - ``paper-family``: MISC on a seeded family of paper-like plans (the triangle moved), with the plan's
   ground truth (walls found by bumping), with every blocked move felt, and the offline baseline
   (``misc_world.bench.family``): how much of the paper run's figure is the plan, how much is bumping;
