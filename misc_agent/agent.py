@@ -53,7 +53,7 @@ from misc_mapstore.lifeline import follow_parent, stop_on_signals
 from misc_mapstore.protocol import codec as wire
 from misc_mapstore.protocol.cells import Cell, parse_cell, robot_order
 from misc_mapstore.protocol.keys import Keys, valid_run_id
-from misc_mapstore.protocol.lattice import Delta, Snapshot, valid_writer_id
+from misc_mapstore.protocol.lattice import Snapshot, valid_writer_id
 from misc_mapstore.protocol.messages import (
     Action,
     ActionMsg,
@@ -100,7 +100,9 @@ class Agent:
         self.spawn_timeout = spawn_timeout
         self.idle_timeout = idle_timeout
         self.stop_event = threading.Event()
-        self.inbox: queue.Queue = queue.Queue()
+        # what the Zenoh callbacks hand the main thread: a SimpleQueue (C, one lock) hands a message over in
+        # about half the time and CPU of a queue.Queue (Python, a condition per side), twice every tick
+        self.inbox: queue.SimpleQueue = queue.SimpleQueue()
         self.rejected = 0
         self.ticks: dict[int, Tick] = {}
         self.latest_tick = -1
@@ -124,6 +126,8 @@ class Agent:
         self.rejoined_tick = -1  # tick of the last rejoin: Ticks before it that name us failed are stale
         self.rejoins = 0
         self._failed_before: frozenset[str] = frozenset()
+        self._roster_key: tuple | None = None  # the Tick's robot ids and live list that _roster_val is for
+        self._roster_val: tuple[tuple[str, ...], frozenset[str]] = ((), frozenset())
         self.view: AgentChanges | None = None  # Rerun: the planner's changes, when a viewer option is given
 
     # -- wiring ------------------------------------------------------------------------------------
@@ -300,9 +304,9 @@ class Agent:
         if self.client is None:
             return
         me = self.robot
-        relayed = [Delta(r, seq, cells) for r, tr in tick.robots.items() if r != me for seq, cells in tr.deltas]
+        relayed = [(r, seq, cells) for r, tr in tick.robots.items() if r != me for seq, cells in tr.deltas]
         if relayed:  # the Tick was decoded against our grid: ids, cells and states are checked
-            self.client.offer_checked(relayed)
+            self.client.offer_relayed(relayed)
 
     def rejoin(self, tick: Tick) -> int | None:
         """The world failed this robot (we were out of reach): re-sync the map both ways, ask for the
@@ -350,12 +354,12 @@ class Agent:
         tick = self._tick_for(obs.tick)
         if tick is None:
             return None
-        required = {r: tr.delta_seq for r, tr in tick.robots.items() if r != self.robot}
+        robots = tick.robots
+        required = {r: tr.delta_seq for r, tr in robots.items() if r != self.robot}
         if not self._apply(required):
             return None if not self.stop_event.is_set() else EXIT_OK
-        others = {r: tick.robots[r].announce for r in sorted(tick.robots, key=robot_order)
-                  if r != self.robot and tick.robots[r].announce is not None}
-        failed = frozenset(set(tick.robots) - set(tick.live) - {self.robot})
+        order, failed = self._roster(tick)
+        others = {r: a for r in order if (a := robots[r].announce) is not None}
         p = self.planner
         for r in self._failed_before - failed:  # it came back: where its body was is no longer known
             p.bodies.pop(r, None)
@@ -390,6 +394,18 @@ class Agent:
             self._linger_after_stop()
             return EXIT_OK
         return None
+
+    def _roster(self, tick: Tick) -> tuple[tuple[str, ...], frozenset[str]]:
+        """The other robots of a Tick in robot order, and the failed ones among them: the same from one
+        tick to the next unless a robot joins, fails or comes back, so kept for the Tick's ids and live
+        list (sorting K ids by ``robot_order`` every tick was a K log K part of every agent's tick)."""
+        key = (tuple(tick.robots), tick.live)
+        if key != self._roster_key:
+            me = self.robot
+            order = tuple(r for r in sorted(tick.robots, key=robot_order) if r != me)
+            self._roster_key = key
+            self._roster_val = (order, frozenset(set(tick.robots) - set(tick.live) - {me}))
+        return self._roster_val
 
     def _apply(self, required: dict[str, int]) -> bool:
         """Bring the replica to hold every delta the Tick names, and nothing newer (bounded: the

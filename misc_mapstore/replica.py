@@ -84,7 +84,8 @@ class MapClient:
         self.store_seen = False  # the store's liveliness token is present
         self._cond = threading.Condition()
         self._sync_lock = threading.Lock()
-        self._buffer: dict[str, dict[int, Delta]] = {}  # ordered mode: received, not yet applied
+        # ordered mode: received, not yet applied (writer -> seq -> the delta's cells, checked)
+        self._buffer: dict[str, dict[int, tuple[CellWrite, ...]]] = {}
         self._own: dict[int, Delta] = {}  # own deltas the store has not acknowledged
         self._seq = 0
         self._synced_once = False
@@ -178,6 +179,30 @@ class MapClient:
         if changed and self.on_change is not None:
             self._notify(changed)
 
+    def offer_relayed(self, relayed: Iterable[tuple[str, int, tuple[CellWrite, ...]]]) -> None:
+        """:meth:`offer_checked` for deltas given as ``(writer, seq, cells)``, checked by a decoder against
+        this grid: a Tick's relayed deltas, K - 1 of them every tick, buffered (ordered mode) without a
+        ``Delta`` built for each."""
+        if not self.ordered:
+            self.offer_checked(Delta(w, q, c) for w, q, c in relayed)
+            return
+        me = self.writer
+        with self._cond:
+            has = self.replica.has
+            buffer = self._buffer
+            n = 0
+            for w, seq, cells in relayed:
+                if w == me or has(w, seq):
+                    continue
+                n += 1
+                buf = buffer.get(w)
+                if buf is None:
+                    buffer[w] = {seq: cells}
+                else:
+                    buf[seq] = cells
+            self.stats.received += n
+            self._cond.notify_all()
+
     def _receive(self, delta: Delta) -> None:
         """A valid delta of another writer, from the subscription or relayed: counted, applied or
         buffered (:meth:`_take`), waiters woken, the viewer told what changed."""
@@ -189,11 +214,12 @@ class MapClient:
             self._notify(changed)
 
     def _take(self, delta: Delta) -> list[CellWrite] | None:
-        """Apply (realtime) or buffer (ordered) one valid delta; lock held."""
+        """Apply (realtime) or buffer (ordered) one valid delta (checked against this grid: decoded with
+        its rows and cols, or ``Replica.check``); lock held."""
         if self.replica.has(delta.writer, delta.seq):
             return None
         if self.ordered:
-            self._buffer.setdefault(delta.writer, {})[delta.seq] = delta
+            self._buffer.setdefault(delta.writer, {})[delta.seq] = delta.cells
             return None
         self.stats.applied += 1
         return self.replica.apply(delta)
@@ -207,20 +233,32 @@ class MapClient:
     def _drain(self, required: dict[str, int]) -> list[CellWrite]:
         """Ordered mode: apply buffered deltas in order up to ``required``; lock held."""
         changed: list[CellWrite] = []
+        buffer = self._buffer
+        if not buffer:
+            return changed
         v = self.replica.versions
+        apply = self.replica.apply_checked  # every buffered delta was checked on its way in (_take's callers)
+        applied = 0
         for w, top in required.items():
-            buf = self._buffer.get(w)
-            if not buf:
+            buf = buffer.get(w)
+            if buf is None:
                 continue
             have = v.get(w, 0)
-            for s in [s for s in buf if s <= have]:
-                del buf[s]
-            while have < top and (have + 1) in buf:
-                have += 1
-                changed += self.replica.apply(buf.pop(have))
-                self.stats.applied += 1
+            while have < top:
+                cells = buf.pop(have + 1, None)
+                if cells is None:
+                    break
+                new = apply(w, have + 1, cells)
+                if new:
+                    changed += new
+                applied += 1
+                have = v.get(w, 0)
+            if buf:
+                for s in [s for s in buf if s <= have]:  # held already (it came another way too)
+                    del buf[s]
             if not buf:
-                del self._buffer[w]
+                del buffer[w]
+        self.stats.applied += applied
         return changed
 
     def _known(self) -> dict[str, int]:

@@ -168,8 +168,13 @@ class Replica:
     def apply(self, delta: Delta) -> list[CellWrite]:
         """Apply a delta (whole or not at all); return the cells it changed."""
         self.check(delta)
-        changed = self.grid.apply(delta.cells)
-        self._note(delta.writer, delta.seq)
+        return self.apply_checked(delta.writer, delta.seq, delta.cells)
+
+    def apply_checked(self, writer: str, seq: int, cells) -> list[CellWrite]:
+        """:meth:`apply` for delta ``seq`` of ``writer`` whose cells were already checked against this
+        grid (``check``, or a decoder given its rows and cols): not checked a second time."""
+        changed = self.grid.apply(cells)
+        self._note(writer, seq)
         return changed
 
     def _note(self, writer: str, seq: int) -> None:

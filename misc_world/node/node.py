@@ -96,7 +96,8 @@ class WorldNode(Membership, Control):
         self.core = core
         self.opts = opts
         self.keys = Keys(opts.run)
-        self.inbox: queue.Queue = queue.Queue()
+        # the Zenoh callbacks' queue (an action per robot per tick): SimpleQueue, as in the agent
+        self.inbox: queue.SimpleQueue = queue.SimpleQueue()
         self.stop_event = threading.Event()
         self.rejected = 0
         self.rejected_why: dict[str, int] = {}

@@ -323,6 +323,32 @@ def test_map_client_fetches_gaps_from_the_store(procs, start_store, sessions, cl
     assert late.apply_up_to({"a": 4}, 3.0) and late.grid.get(3, 3) == 3
 
 
+def test_map_client_relayed_deltas_twice_late_out_of_order(procs, start_store, sessions, clients):
+    """The deltas a Tick relays (``offer_relayed``: writer, seq, cells; no Delta built) are buffered in
+    ordered mode and applied only up to what a tick names: the same delta twice, out of order, one that
+    comes late (after a wait fetched it from the store) or not at all end in the same map as the
+    store's, and a delta already held is not applied again."""
+    ep = f"tcp/127.0.0.1:{free_port()}"
+    start_store("--run", RUN, "--rows", str(R), "--cols", str(C), "--listen", ep)
+    a = clients(sessions(ep), writer="a")
+    ds = [a.publish([(4, i, 1), (5, i, 3)]) for i in range(4)]
+    until(lambda: a.sync(1.0) and a.unacknowledged() == [], 5, "store has a:1..4")
+    seen: list = []
+    c = clients(sessions(ep), writer="c", ordered=True, auto_resync=False, gap_fetch_after=0.05,
+                subscribe=False, on_change=seen.extend)
+    rel = [(d.writer, d.seq, d.cells) for d in ds]
+    c.offer_relayed([rel[2], rel[0], rel[2], ("c", 1, ((0, 0, 3),))])  # out of order, twice, our own id
+    assert c.apply_up_to({"a": 1}, 2.0)  # delta 1 only: nothing beyond what the tick names
+    assert c.versions == {"a": 1} and c.grid.get(5, 0) == 3 and c.grid.get(5, 2) == 0 and c.grid.get(0, 0) == 0
+    assert c.apply_up_to({"a": 3}, 3.0)  # delta 2 never offered: fetched from the store, then 3 from the buffer
+    assert c.versions == {"a": 3} and c.stats.gap_fetches >= 1
+    assert [c.grid.get(5, i) for i in range(4)] == [3, 3, 3, 0]
+    c.offer_relayed(rel)  # all again, late: only delta 4 is new
+    assert c.apply_up_to({"a": 4}, 2.0)
+    assert c.grid.data == a.grid.data and sorted(set(seen)) == sorted({w for d in ds for w in d.cells})
+    assert c._buffer == {}  # nothing left held for a delta the replica has
+
+
 @pytest.mark.timeout(60)
 def test_map_client_resyncs_both_ways_after_store_restart(procs, start_store, sessions, clients, tmp_path):
     ep = f"tcp/127.0.0.1:{free_port()}"
