@@ -192,9 +192,11 @@ class MapClient:
             buffer = self._buffer
             n = 0
             for w, seq, cells in relayed:
-                if w == me or has(w, seq):
+                if w == me:
                     continue
-                n += 1
+                n += 1  # counted as offer_checked counts: every delta of another writer
+                if has(w, seq):
+                    continue
                 buf = buffer.get(w)
                 if buf is None:
                     buffer[w] = {seq: cells}
