@@ -788,17 +788,15 @@ class Planner:
             people = sorted([(mine, -1, self.cell)] + [(robot_order(rid), n, pos) for n, (rid, pos) in enumerate(rivals)])
             best_d = np.full(idx.size, 1 << 30)
             owner = np.full(idx.size, -1)
-            # the same split by shortest paths (ctx.path_owner), and our own way to each cell
-            own, dist = ctx.path_owner(), ctx.path_dist()
+            # the same split by shortest paths (ctx.path_split), and our own way to each cell
+            own, dist, labels = ctx.path_split()
             index = {o: n for o, n, _ in people}
-            mine_d = ctx.path_from_me()
-            far = 1 << 30
-            for k, i in enumerate(idx.tolist()):
-                o = own.get(i)
-                if o is not None:
-                    owner[k] = index.get(o, -1)
-                    best_d[k] = dist[i]
-                dme[k] = mine_d.get(i, far)
+            to_n = np.array([index.get(lab, -1) for lab in labels] + [-1], dtype=np.int64)
+            o = own[idx]
+            owner = to_n[o]  # (own -1: the last entry, -1)
+            best_d = np.where(o >= 0, dist[idx], best_d)
+            mine_d = ctx.path_from_me()[idx]
+            dme = np.where(mine_d >= 0, mine_d, 1 << 30)
         mine = robot_order(self.robot)
         counts = np.bincount(owner[owner >= 0], minlength=len(rivals))
         if counts.size == 0 or counts.max() == 0:
@@ -1215,7 +1213,7 @@ class _Ctx:
 
     __slots__ = ("p", "grid", "data", "cols", "rows", "pending", "writes", "walls", "fixed_walls", "_xrobot", "_xmaybe",
                  "permanent", "others", "unsure", "_work", "_ix", "_me", "_heading", "_rc", "_mc", "_claims",
-                 "_active", "_goals", "_starts", "_goal_of", "_merged", "_owner", "_owner_dist", "_bound",
+                 "_active", "_goals", "_starts", "_goal_of", "_merged", "_owner", "_not_mine", "_bound",
                  "_bfs_depth", "raised")
 
     def __init__(self, p: Planner, grid: Grid, others: Mapping[str, Announce], failed) -> None:
@@ -1244,7 +1242,7 @@ class _Ctx:
         me = self._me = p.robot
         self._heading = p.heading
         self._rc = self._mc = self._claims = self._active = self._goals = self._starts = self._goal_of = None
-        self._owner = self._owner_dist = None
+        self._owner = self._not_mine = None
         self._bound: tuple[bool, float] | None = None  # (yield_work, own_work_bound)
         self._bfs_depth = 0  # the depth a breadth-first search reached when its budget ran out
         for rid, a in ix.failed_items:
@@ -1425,32 +1423,57 @@ class _Ctx:
         """``yield_by="path"``: which robot is nearest to each known cell by a shortest path over the
         shared map's known free cells (this robot, the robots at work and their trip goals; ties to
         the source met first, sources in id order).  Only shared data (the grid as it stood at the
-        start of the tick and the announcements), so every robot computes the same owners."""
-        own = self._owner
-        if own is not None:
-            return own
-        cols, rows = self.cols, self.rows
-        src = sorted([(robot_order(self._me), self.p.cell)] +
-                     [(robot_order(rid), pos) for rid, pos in self.rivals()])
-        own, dist = self._walk([(o, r * cols + c) for o, (r, c) in src if 0 <= r < rows and 0 <= c < cols])
-        self._owner, self._owner_dist = own, dist
-        return own
+        start of the tick and the announcements), so every robot computes the same owners.
+        (flat index -> robot order; the searches use :meth:`path_split`'s arrays.)"""
+        own, _, labels = self.path_split()
+        idx = np.flatnonzero(own >= 0)
+        return dict(zip(idx.tolist(), [labels[k] for k in own[idx].tolist()], strict=True))
 
-    def path_dist(self) -> dict[int, int]:
-        """The distances :meth:`path_owner` found (to the nearest robot or goal)."""
-        if self._owner is None:
-            self.path_owner()
-        return self._owner_dist
+    def path_split(self) -> tuple[np.ndarray, np.ndarray, list]:
+        """:meth:`path_owner` as whole-grid arrays, memoised per tick: (source number of each cell,
+        -1 where none reaches it; distance to it; the sources' labels, robot orders)."""
+        split = self._owner
+        if split is None:
+            cols, rows = self.cols, self.rows
+            src = sorted([(robot_order(self._me), self.p.cell)] +
+                         [(robot_order(rid), pos) for rid, pos in self.rivals()])
+            split = self._owner = self._walk([(o, r * cols + c) for o, (r, c) in src
+                                              if 0 <= r < rows and 0 <= c < cols])
+        return split
 
-    def path_from_me(self) -> dict[int, int]:
-        """Shortest-path distances from this robot over the same cells as :meth:`path_owner`."""
+    def not_mine(self) -> bytes:
+        """Per flat index, 1 where :meth:`path_split` gives the cell to another robot (a cell no
+        source reaches is not another's): bytes, for the cell-by-cell search."""
+        m = self._not_mine
+        if m is None:
+            own, _, labels = self.path_split()
+            mine = robot_order(self._me)
+            other = np.array([lab != mine for lab in labels] + [False], dtype=np.uint8)
+            m = self._not_mine = other[own].tobytes()  # (own -1: the last entry, False)
+        return m
+
+    def path_from_me(self) -> np.ndarray:
+        """Shortest-path distances from this robot over the same cells as :meth:`path_owner`
+        (whole grid, -1 where it is not reached)."""
         r, c = self.p.cell
         return self._walk([(0, r * self.cols + c)])[1]
 
-    def _walk(self, sources: list[tuple[int, int]]) -> tuple[dict[int, int], dict[int, int]]:
+    def _walk(self, sources: list[tuple[int, int]]) -> tuple[np.ndarray, np.ndarray, list]:
         """Breadth-first from ``sources`` ((label, flat index), in order) over cells the shared grid
-        does not know blocked; UNKNOWN cells are reached, not walked through.  (label, distance) of
-        the first source to reach each cell."""
+        does not know blocked; UNKNOWN cells are reached, not walked through.  Whole-grid arrays:
+        the source number of the first source to reach each cell (-1: none), its distance (-1), and
+        the sources' labels.  Level by level with numpy (``_walk_levels``): the same as a first-in
+        first-out search cell by cell (``_walk_loop``, which the tests check it against)."""
+        own, dist, labels, idx = _walk_levels(self.data, self.rows, self.cols, sources)
+        n = self.rows * self.cols
+        o = np.full(n, -1, dtype=np.int64)
+        d = np.full(n, -1, dtype=np.int64)
+        o[idx] = own
+        d[idx] = dist
+        return o, d, labels
+
+    def _walk_loop(self, sources: list[tuple[int, int]]) -> tuple[dict[int, int], dict[int, int]]:
+        """``_walk`` cell by cell (the reference the tests check ``_walk_levels`` against)."""
         cols, rows = self.cols, self.rows
         data = self.data
         own: dict[int, int] = {}
@@ -1685,9 +1708,9 @@ class _Ctx:
         edges = self.p.edges_from()  # i -> the cells j with a wall felt between i and j
         occupied = {c[0] * cols + c[1] for c in self.robot_cells}
         rivals = self.rivals() if yield_work else []
-        owner = None
+        other = None
         if rivals and p.yield_by == "path":
-            owner, mine_o = self.path_owner(), robot_order(p.robot)
+            other = self.not_mine()  # 1: another robot's by path
             rivals = []
         reserve = p.reserve_radius
         slack = p.yield_slack
@@ -1721,7 +1744,7 @@ class _Ctx:
                 prev[j] = i
                 if v == PLANNED:
                     if j not in occupied and not (rivals and _someone_nearer(divmod(j, cols), start, rivals, me, slack)) \
-                            and not (owner is not None and owner.get(j, mine_o) != mine_o) \
+                            and not (other is not None and other[j]) \
                             and not (goals and _near_any(divmod(j, cols), goals, reserve)):
                         return (self._unwind(prev, j), "planned"), True
                     q.append(j)
@@ -1730,7 +1753,7 @@ class _Ctx:
                     # not nearer to another robot at work
                     if (frontier_goal is None and j not in occupied and st[i] == COVERED
                             and not (rivals and _someone_nearer(divmod(j, cols), start, rivals, me, slack))
-                            and not (owner is not None and owner.get(j, mine_o) != mine_o)):
+                            and not (other is not None and other[j])):
                         frontier_goal = j
                     elif j != frontier_goal:
                         del prev[j]  # may still be reached from a covered cell
@@ -1769,7 +1792,13 @@ class _Ctx:
                 extra.append(r * cols + c)
         er, ec = np.divmod(np.array(extra, dtype=np.int64), cols)
         out = float("inf")
+        # (``yield_by="path"``) the cells another robot is nearer to by path go, as in ``_bfs_work``
+        other = np.frombuffer(self.not_mine(), dtype=np.uint8) \
+            if yield_work and self.p.yield_by == "path" and self.rivals() else None
         for rr, cc, near in ((w.rr, w.cc, w.nearest), (er, ec, None)):
+            if other is not None and rr.size:
+                keep = other[rr * cols + cc] == 0
+                rr, cc, near = rr[keep], cc[keep], None
             if not rr.size:
                 continue
             dme = np.abs(rr - r0) + np.abs(cc - c0)
@@ -1813,7 +1842,15 @@ class _Ctx:
         rr, cc = np.concatenate((w.rr[pos], add // cols)), np.concatenate((w.cc[pos], add % cols))
         r0, c0 = self.p.cell
         dme = np.abs(rr - r0) + np.abs(cc - c0)
-        if yield_work and self.active_pos:
+        if yield_work and self.p.yield_by == "path" and self.rivals():
+            # nearer by path (``_bfs_work``): the cells another robot is nearer to go
+            keep = np.frombuffer(self.not_mine(), dtype=np.uint8)[idx] == 0
+            if self.p.reserve_radius > 0 and self.goals:
+                gr, gc = idx // cols, idx % cols
+                for r, c in self.goals:
+                    keep &= (np.abs(gr - r) + np.abs(gc - c)) > self.p.reserve_radius
+            idx, dme = idx[keep], dme[keep]
+        elif yield_work and self.active_pos:
             ar, ac = add // cols, add % cols
 
             def near(points):
@@ -2117,6 +2154,56 @@ class _Ctx:
 
 # known free states (COVERED, PLANNED) -> 1, the others -> 0 (bytes.translate)
 _FREE = bytes(1 if v in (COVERED, PLANNED) else 0 for v in range(256))
+
+
+def _walk_levels(data, rows: int, cols: int, sources):
+    """``_Ctx._walk`` level by level: a breadth-first search from ``sources`` ((label, flat index), in
+    order) over the cells ``data`` (flat states) does not know blocked, UNKNOWN cells reached but not
+    walked through.  Each level's cells are in the order a first-in first-out search meets them (the
+    previous level's cells in order, each one's neighbours north, east, south, west; the first to
+    reach a cell labels it), so labels and distances are those of the search cell by cell.
+    (source number of each cell reached, distance, labels, flat indices of the cells reached, in the
+    order reached)."""
+    pc = cols + 2  # a border of OBSTACLE round the grid: no bounds tests
+    st = np.full((rows + 2, pc), OBSTACLE, dtype=np.uint8)
+    st[1:-1, 1:-1] = np.frombuffer(data, dtype=np.uint8).reshape(rows, cols)
+    st = st.reshape(-1)
+    own = np.full(st.size, -1, dtype=np.int64)
+    seen = st == OBSTACLE  # blocked, or reached
+    labels, front = [], []
+    for o, i in sources:
+        j = (i // cols + 1) * pc + i % cols + 1
+        if own[j] < 0:
+            own[j] = len(labels)
+            labels.append(o)
+            front.append(j)
+    front = np.array(front, dtype=np.int64)
+    seen[front] = True
+    steps = np.array((-pc, 1, pc, -1), dtype=np.int64)  # north, east, south, west
+    slot = np.empty(st.size, dtype=np.int64)
+    walk = st != UNKNOWN  # a frontier: reached, not walked through
+    count = np.arange(4 * st.size, dtype=np.int64)
+    reached, sizes = [front], [front.size]
+    while True:
+        grow = front[walk[front]]
+        if not grow.size:
+            break
+        cand = (grow[:, None] + steps).ravel()  # the order the search meets them
+        keep = ~seen[cand]
+        cand = cand[keep]
+        if not cand.size:
+            break
+        pos = count[:cand.size]
+        slot[cand[::-1]] = pos[::-1]  # the first of equal indices written last: it stays
+        first = slot[cand] == pos
+        front = cand[first]
+        own[front] = own[grow].repeat(4)[keep][first]
+        seen[front] = True
+        reached.append(front)
+        sizes.append(front.size)
+    idx = np.concatenate(reached)
+    dist = np.repeat(np.arange(len(sizes), dtype=np.int64), sizes)
+    return own[idx], dist, labels, (idx // pc - 1) * cols + idx % pc - 1
 
 
 def _open_beside(ctx: _Ctx, n: Cell, but: Cell) -> bool:

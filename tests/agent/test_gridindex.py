@@ -249,6 +249,40 @@ def test_planner_shortcuts_agree_with_the_searches(monkeypatch, size, robots, se
     assert checked == plain
 
 
+@pytest.mark.parametrize(("size", "robots", "seed", "limit"), [(40, 8, 0, None), (45, 12, 3, 80)])
+def test_path_yield_shortcut_agrees_with_the_searches(monkeypatch, size, robots, seed, limit):
+    """``yield_by="path"``: ``own_work_bound`` leaves out the cells another robot is nearer to by path
+    (``_Ctx.not_mine``), as the searches do (the breadth-first one and, beyond its budget, the far
+    one): with ``_CHECK`` the searches run anyway and raise where the bound says no work and they
+    find some; the run is the same as without it."""
+    if limit is not None:
+        monkeypatch.setattr(planner_mod._Ctx, "SEARCH_LIMIT", limit)
+    from misc_world.floorplan.mapgen import office_map
+    from misc_world.floorplan.starts import resolve_starts
+    from misc_world.launch.inprocess import RunConfig, run
+
+    plan = office_map(size, size, seed, room=8)
+    cfg = RunConfig(plan=plan, starts=resolve_starts(plan, robots, {}), map_name="o", max_ticks=20000,
+                    planner_options={"yield_by": "path"})
+    plain = run(cfg).report
+    monkeypatch.setattr(planner_mod, "_CHECK", True)
+    answers = {"yielded": 0}
+    bound = planner_mod._Ctx.own_work_bound
+
+    def count_yielded(ctx, yield_work):
+        out = bound(ctx, yield_work)
+        answers["yielded"] += out == float("inf")
+        return out
+
+    monkeypatch.setattr(planner_mod._Ctx, "own_work_bound", count_yielded)
+    checked = run(cfg).report
+    assert answers["yielded"] > 0, answers
+    assert checked["complete"]
+    plain.pop("wall_time_s")
+    checked.pop("wall_time_s")
+    assert checked == plain
+
+
 def astar_reference(ctx, goal, goals, avoid_robots, unknown_goal):
     """``_Ctx._astar`` as it was before it was written out for speed (the reference)."""
     import heapq

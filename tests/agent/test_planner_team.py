@@ -9,6 +9,7 @@ from __future__ import annotations
 import pytest
 
 from misc_agent.planner import Planner
+from misc_mapstore.protocol.cells import robot_order
 from misc_mapstore.protocol.lattice import COVERED, OBSTACLE, PLANNED, Grid
 from misc_mapstore.protocol.messages import Action, Announce, Observation, Phase
 
@@ -159,3 +160,24 @@ def test_a_priced_out_trip_is_not_a_race_with_a_free_robot_nearly_as_near():
     eager = Planner("2", 40, 40, start=(0, 0), trip_eta=1)
     d = eager.step(_obs("2", (0, 0), heading=1), grid, others)
     assert d.phase == Phase.TO_PLANNED.value and eager.route_goal == (0, 35)
+
+
+def test_path_walk_level_by_level_is_the_search_cell_by_cell():
+    # ``_Ctx._walk`` (numpy, a level at a time) gives every cell the label and distance of the
+    # first-in first-out search cell by cell (``_walk_loop``): ties go to the same source
+    import random
+    from types import SimpleNamespace
+
+    from misc_agent.planner import _Ctx
+    from misc_mapstore.protocol.lattice import UNKNOWN
+
+    rng = random.Random(14)
+    states = [COVERED] * 5 + [PLANNED, OBSTACLE, OBSTACLE, UNKNOWN]
+    for _ in range(200):
+        rows, cols = rng.randint(1, 20), rng.randint(1, 20)
+        ctx = SimpleNamespace(rows=rows, cols=cols, data=bytes(rng.choice(states) for _ in range(rows * cols)))
+        sources = [(robot_order(str(rng.randint(0, 5))), rng.randrange(rows * cols)) for _ in range(rng.randint(1, 6))]
+        own, dist, labels = _Ctx._walk(ctx, sources)
+        want_own, want_dist = _Ctx._walk_loop(ctx, sources)
+        assert {i: labels[o] for i, o in enumerate(own.tolist()) if o >= 0} == want_own
+        assert {i: d for i, d in enumerate(dist.tolist()) if d >= 0} == want_dist
