@@ -65,10 +65,13 @@ How it reads the paper (sections 2-4) on the shared lattice UNKNOWN < PLANNED < 
   a robot yield only to robots that many times nearer (measured: faster at K = 8, more
   repetition).  ``yield_by="path"`` (default ``"manhattan"``) judges "nearer" in the breadth-first
   search and in ``_share`` by shortest paths over the shared map's known free cells instead
-  (``_Ctx.path_owner``: one multi-source search from every robot and goal, shared data only, so
-  robots still agree), at the cost of a search over the whole known map; the far-work search beyond
-  ``SEARCH_LIMIT`` cells keeps Manhattan (README, "Team speed": better on most maps, worse on three
-  built-ins).
+  (``_Ctx.path_split``: one multi-source search from every robot and goal, shared data only, so
+  robots still agree; run a level at a time with numpy, ``_walk_levels``), at the cost of a search
+  over the whole known map each time a robot looks for work; ``own_work_bound`` leaves out the cells
+  another robot is nearer to by path, so a robot with none of its own makes no further search, and
+  the far-work search beyond ``SEARCH_LIMIT`` cells takes its candidates, nearest by Manhattan
+  first, among the cells that are its own by path (README, "Team speed": better on most maps, worse
+  on some built-ins).
 - Trips priced against the work the robots at work have ahead of them (``trip_eta``, 1.25 by default;
   0 is the rule before it): a trip to work of its own that the price above refuses is made anyway
   when ``trip_eta`` x its length is shorter than the time the first robot at work would need to get
