@@ -7,6 +7,7 @@ from __future__ import annotations
 import argparse
 import math
 import os
+import re
 import sys
 from collections.abc import Callable
 from pathlib import Path
@@ -53,6 +54,25 @@ def positive_int(text: str) -> int:
 def count(text: str) -> int:
     """argparse type: an integer >= 0."""
     return _number(text, int, "an integer", lambda n: n >= 0, ">= 0")
+
+
+_ENDPOINT = re.compile(r"(?P<proto>[A-Za-z][A-Za-z0-9+.-]*)/(?P<addr>[^?#\s]+)(\?[^#\s]*)?(#\S*)?")
+_HOST_PORT = ("tcp", "udp", "tls", "quic", "ws")  # locators whose address is HOST:PORT
+
+
+def endpoint(text: str) -> str:
+    """argparse type: a Zenoh endpoint ``<protocol>/<address>[?<metadata>][#<config>]``, a HOST:PORT
+    address (port 0-65535) for tcp, udp, tls, quic and ws.  Before, ``--connect garbage`` was a Zenoh
+    traceback (status 1), and ``tcp/127.0.0.1:74470`` or ``:notaport`` a wait for a router that could not be."""
+    m = _ENDPOINT.fullmatch(text.strip())
+    if m is None:
+        raise argparse.ArgumentTypeError(f"bad endpoint {text!r}: expected PROTOCOL/ADDRESS, e.g. tcp/127.0.0.1:7447")
+    if m["proto"].lower() in _HOST_PORT:
+        host, sep, port = m["addr"].rpartition(":")
+        if not sep or not host or not port.isdigit() or int(port) > 65535:
+            raise argparse.ArgumentTypeError(
+                f"bad endpoint {text!r}: {m['proto']}/ needs HOST:PORT (a port 0-65535), e.g. tcp/127.0.0.1:7447")
+    return text.strip()
 
 
 LOG_LEVELS = ("DEBUG", "INFO", "WARNING", "ERROR", "CRITICAL")

@@ -21,6 +21,8 @@ from typing import Any
 
 import zenoh
 
+from misc_mapstore.cli_args import endpoint
+
 MODES = ("peer", "client", "router")
 LEASE_KEY = "transport/link/tx/lease"  # ms; the peer side expires our link after this much silence
 KEEP_ALIVE_KEY = "transport/link/tx/keep_alive"  # keep-alive messages per lease period
@@ -134,12 +136,12 @@ def add_zenoh_args(parser: argparse.ArgumentParser, *, default_mode: str | None 
     (``connects_by_default``: the program applies :func:`default_connect`, and its help says so)."""
     g = parser.add_argument_group("zenoh")
     g.add_argument(
-        "--connect", action="append", default=[], metavar="ENDPOINT",
+        "--connect", action="append", default=[], metavar="ENDPOINT", type=endpoint,
         help="zenoh endpoint to connect to, e.g. tcp/127.0.0.1:7447 (repeatable)" + (
             f"; default, with no --listen or --zenoh-config either: {DEFAULT_ROUTER}" if connects_by_default else ""),
     )
     g.add_argument(
-        "--listen", action="append", default=[], metavar="ENDPOINT",
+        "--listen", action="append", default=[], metavar="ENDPOINT", type=endpoint,
         help="zenoh endpoint to listen on, e.g. tcp/127.0.0.1:0 (repeatable)",
     )
     g.add_argument("--zenoh-config", metavar="FILE", default=None, help="json5 zenoh config loaded first")

@@ -11,7 +11,15 @@ import argparse
 import sys
 from collections.abc import Sequence
 
-from misc_mapstore.cli_args import OneLineParser, count, log_level, nonneg_float, positive_float, positive_int
+from misc_mapstore.cli_args import (
+    OneLineParser,
+    count,
+    endpoint,
+    log_level,
+    nonneg_float,
+    positive_float,
+    positive_int,
+)
 from misc_mapstore.lifeline import follow_parent
 from misc_mapstore.viz.options import add_viewer_args
 from misc_world.floorplan import MapError, builtin_description, builtin_names, load, to_ascii
@@ -139,10 +147,10 @@ def build_parser() -> argparse.ArgumentParser:
                "  for i in 1 2 3; do misc-agent --connect tcp/127.0.0.1:7447 --run demo --robot $i & done\n"
                "exit status: 0 complete, 1 incomplete (or no router to reach), 2 bad input")
     run.add_argument("--map", required=True, metavar="MAP", help="built-in name or file")
-    run.add_argument("--connect", action="append", default=[], metavar="ENDPOINT",
+    run.add_argument("--connect", action="append", default=[], metavar="ENDPOINT", type=endpoint,
                      help="Zenoh endpoint to connect to, e.g. tcp/127.0.0.1:7447; repeatable (default, with no "
                      "--listen or --zenoh-config either: tcp/127.0.0.1:7447)")
-    run.add_argument("--listen", action="append", default=[], metavar="ENDPOINT",
+    run.add_argument("--listen", action="append", default=[], metavar="ENDPOINT", type=endpoint,
                      help="Zenoh endpoint to listen on; repeatable")
     run.add_argument("--run", default="misc", metavar="RUN_ID", help="run id in the key space (default misc)")
     run.add_argument("--robots", type=count, default=0, metavar="K", help="expected robot count (default 0)")

@@ -1,0 +1,33 @@
+"""QA round 5: what a new user meets running the real processes (README and --help only), each a defect
+found by trying it, with the behaviour it has now."""
+
+from __future__ import annotations
+
+from conftest import module_cmd
+
+PROGRAMS = {  # each program's command, with what it needs besides the endpoint
+    "misc-agent": ("misc_agent.agent", ["--robot", "1", "--spawn-timeout", "1"]),
+    "misc-ctl status": ("misc_world.launch.ctl", ["status", "--timeout", "1"]),
+    "misc-world run": ("misc_world.node.cli", ["run", "--map", "pillars", "--connect-timeout", "1"]),
+    "misc-mapstore": ("misc_world.launch.mapstore", ["--map", "pillars"]),
+    "misc-ros2": ("misc_world.ros2.node", ["--map", "pillars", "--timeout", "1"]),
+}
+
+
+def test_a_malformed_zenoh_endpoint_is_one_line_and_status_2_in_every_program(procs):
+    # before: --connect garbage was a Zenoh traceback (Json5Err ... endpoint.rs:615, status 1) in misc-agent,
+    # misc-ctl, misc-world run and misc-ros2 (misc-mapstore: status 2 with Zenoh's raw Json5Err); a port that
+    # is no port (tcp/127.0.0.1:74470, :x) had the program wait its whole timeout for a router that cannot be
+    cases = [("--connect", "garbage", "expected PROTOCOL/ADDRESS, e.g. tcp/127.0.0.1:7447"),
+             ("--listen", "tcp/127.0.0.1:74470", "tcp/ needs HOST:PORT (a port 0-65535)"),
+             ("--connect", "tcp/localhost:x", "tcp/ needs HOST:PORT (a port 0-65535)")]
+    started = []
+    for prog, (module, extra) in PROGRAMS.items():
+        for i, (opt, ep, why) in enumerate(cases):
+            name = f"{prog.replace(' ', '-')}-{i}"
+            started.append((name, prog, opt, ep, why, procs.start(name, module_cmd(module, *extra, opt, ep))))
+    for name, prog, opt, ep, why, p in started:
+        assert p.wait(timeout=60) == 2, (name, procs.log(name))
+        lines = procs.log(name).strip().splitlines()
+        assert lines == [f"{prog}: error: argument {opt}: bad endpoint {ep!r}: {why}" +
+                         (", e.g. tcp/127.0.0.1:7447" if "HOST:PORT" in why else "") + " (see --help)"], lines
