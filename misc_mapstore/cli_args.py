@@ -5,11 +5,12 @@ an output file can be written (:func:`output_path_error`)."""
 from __future__ import annotations
 
 import argparse
+import contextlib
 import math
 import os
 import re
 import sys
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import TypeVar
 
@@ -112,3 +113,51 @@ def output_path_error(path: str | None) -> str | None:
     if not os.access(f.parent, os.W_OK) or (f.exists() and not os.access(f, os.W_OK)):
         return "permission denied"
     return None
+
+
+class _ReaderMayGo:
+    """A text stream whose reader may go away (``misc-sim ... | head``): a write or flush that meets the
+    closed pipe sends the stream's file descriptor to /dev/null and carries on, so the program does not
+    end in the middle of its work (before, misc-sim's run ended with a BrokenPipeError traceback, or rich's
+    silent status 1, and wrote no report)."""
+
+    def __init__(self, stream) -> None:
+        self._stream = stream
+
+    def write(self, text: str) -> int:
+        try:
+            return self._stream.write(text)
+        except BrokenPipeError:
+            self._to_devnull()
+            return len(text)
+
+    def flush(self) -> None:
+        try:
+            self._stream.flush()
+        except BrokenPipeError:
+            self._to_devnull()
+
+    def _to_devnull(self) -> None:
+        try:
+            fd = self._stream.fileno()
+        except (AttributeError, OSError, ValueError):  # not a file (a test's capture): nothing to redirect
+            return
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        try:
+            os.dup2(devnull, fd)
+        finally:
+            os.close(devnull)
+
+    def __getattr__(self, name: str):
+        return getattr(self._stream, name)
+
+
+@contextlib.contextmanager
+def readers_may_go() -> Iterator[None]:
+    """Within: stdout and stderr whose reader may go away (:class:`_ReaderMayGo`); restored after."""
+    saved = sys.stdout, sys.stderr
+    sys.stdout, sys.stderr = _ReaderMayGo(sys.stdout), _ReaderMayGo(sys.stderr)
+    try:
+        yield
+    finally:
+        sys.stdout, sys.stderr = saved

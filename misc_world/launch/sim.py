@@ -37,6 +37,7 @@ import threading
 import time
 from pathlib import Path
 
+from misc_mapstore.cli_args import readers_may_go
 from misc_mapstore.lifeline import child_env, stop_on_signals
 from misc_mapstore.protocol import codec as wire
 from misc_mapstore.protocol.keys import Keys, valid_run_id
@@ -191,6 +192,11 @@ class Processes:
 
 def main(argv: list[str] | None = None) -> int:
     args = parse_args(argv)
+    with readers_may_go():  # misc-sim ... | head: the run goes on, its report and figure are written
+        return _main(args)
+
+
+def _main(args) -> int:
     try:
         spec = run_spec(args.map, args.robots, robot_diameter=args.robot_diameter, starts=args.start,
                         kills=args.kill_events, adds=args.add_events)

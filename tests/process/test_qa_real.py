@@ -3,7 +3,14 @@ found by trying it, with the behaviour it has now."""
 
 from __future__ import annotations
 
-from conftest import module_cmd
+import contextlib
+import json
+import os
+import signal
+import subprocess
+
+import pytest
+from conftest import MAPS, ROOT, module_cmd
 
 PROGRAMS = {  # each program's command, with what it needs besides the endpoint
     "misc-agent": ("misc_agent.agent", ["--robot", "1", "--spawn-timeout", "1"]),
@@ -31,3 +38,30 @@ def test_a_malformed_zenoh_endpoint_is_one_line_and_status_2_in_every_program(pr
         lines = procs.log(name).strip().splitlines()
         assert lines == [f"{prog}: error: argument {opt}: bad endpoint {ep!r}: {why}" +
                          (", e.g. tcp/127.0.0.1:7447" if "HOST:PORT" in why else "") + " (see --help)"], lines
+
+
+@pytest.mark.parametrize("engine", ["grid", "physics"])
+def test_misc_sim_whose_reader_goes_away_still_runs_to_the_end_and_writes_its_report(engine, tmp_path):
+    # misc-sim ... | head -1.  Before: the distributed run ended at its next progress line with a
+    # BrokenPipeError traceback (every process stopped, status 1, no report); the grid engine at its summary
+    # table, in silence (rich's status 1), with no report and no figure.  Here stdout is a pipe whose reader
+    # is gone before the first line (every write meets EPIPE), stderr too
+    report, figure = tmp_path / "r.json", tmp_path / "r.png"
+    read_end, write_end = os.pipe()
+    os.close(read_end)
+    cmd = module_cmd("misc_world.launch.sim", "--map", str(MAPS / "rooms.txt"), "--robots", "2", "--engine", engine,
+                     "--report", str(report), "--figure", str(figure), "--progress-every", "0.01",
+                     "--log-dir", str(tmp_path / "logs"), "--timeout", "100")
+    p = subprocess.Popen(cmd, stdout=write_end, stderr=write_end, stdin=subprocess.DEVNULL, cwd=ROOT,
+                         start_new_session=True)
+    os.close(write_end)
+    try:
+        assert p.wait(timeout=120) == 0
+    finally:
+        if p.poll() is None:
+            with contextlib.suppress(ProcessLookupError):
+                os.kill(p.pid, signal.SIGKILL)
+            p.wait(timeout=10)
+    rep = json.loads(report.read_text())
+    assert rep["complete"] and rep["covered_cells"] == rep["coverable_cells"], rep
+    assert figure.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
