@@ -926,7 +926,13 @@ def _dispatch(sub: str, rest: Sequence[str], console: Console) -> int:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    argv = list(sys.argv[1:] if argv is None else argv)
+    from misc_mapstore.cli_args import readers_may_go
+
+    with readers_may_go():  # misc-bench ... | head: the measurement goes on, its --json is written
+        return _main(list(sys.argv[1:] if argv is None else argv))
+
+
+def _main(argv: list[str]) -> int:
     if not argv or argv[0] in ("-h", "--help"):
         print(__doc__.strip())
         return 0 if argv else 2

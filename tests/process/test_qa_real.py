@@ -40,28 +40,44 @@ def test_a_malformed_zenoh_endpoint_is_one_line_and_status_2_in_every_program(pr
                          (", e.g. tcp/127.0.0.1:7447" if "HOST:PORT" in why else "") + " (see --help)"], lines
 
 
-@pytest.mark.parametrize("engine", ["grid", "physics"])
-def test_misc_sim_whose_reader_goes_away_still_runs_to_the_end_and_writes_its_report(engine, tmp_path):
-    # misc-sim ... | head -1.  Before: the distributed run ended at its next progress line with a
-    # BrokenPipeError traceback (every process stopped, status 1, no report); the grid engine at its summary
-    # table, in silence (rich's status 1), with no report and no figure.  Here stdout is a pipe whose reader
-    # is gone before the first line (every write meets EPIPE), stderr too
-    report, figure = tmp_path / "r.json", tmp_path / "r.png"
+def run_with_its_reader_gone(cmd: list[str], timeout: float = 120) -> int:
+    """Run ``cmd`` with stdout and stderr a pipe whose reader is gone before the first line (every write
+    meets EPIPE, as under ``| head`` once head has ended); its exit status."""
     read_end, write_end = os.pipe()
     os.close(read_end)
-    cmd = module_cmd("misc_world.launch.sim", "--map", str(MAPS / "rooms.txt"), "--robots", "2", "--engine", engine,
-                     "--report", str(report), "--figure", str(figure), "--progress-every", "0.01",
-                     "--log-dir", str(tmp_path / "logs"), "--timeout", "100")
     p = subprocess.Popen(cmd, stdout=write_end, stderr=write_end, stdin=subprocess.DEVNULL, cwd=ROOT,
                          start_new_session=True)
     os.close(write_end)
     try:
-        assert p.wait(timeout=120) == 0
+        return p.wait(timeout=timeout)
     finally:
         if p.poll() is None:
             with contextlib.suppress(ProcessLookupError):
                 os.kill(p.pid, signal.SIGKILL)
             p.wait(timeout=10)
+
+
+@pytest.mark.parametrize("engine", ["grid", "physics"])
+def test_misc_sim_whose_reader_goes_away_still_runs_to_the_end_and_writes_its_report(engine, tmp_path):
+    # misc-sim ... | head -1.  Before: the distributed run ended at its next progress line with a
+    # BrokenPipeError traceback (every process stopped, status 1, no report); the grid engine at its summary
+    # table, in silence (rich's status 1), with no report and no figure
+    report, figure = tmp_path / "r.json", tmp_path / "r.png"
+    cmd = module_cmd("misc_world.launch.sim", "--map", str(MAPS / "rooms.txt"), "--robots", "2", "--engine", engine,
+                     "--report", str(report), "--figure", str(figure), "--progress-every", "0.01",
+                     "--log-dir", str(tmp_path / "logs"), "--timeout", "100")
+    assert run_with_its_reader_gone(cmd) == 0
     rep = json.loads(report.read_text())
     assert rep["complete"] and rep["covered_cells"] == rep["coverable_cells"], rep
     assert figure.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_misc_bench_whose_reader_goes_away_still_writes_its_json(tmp_path):
+    # before: misc-bench team ... | head -1 ended in silence with status 1 and no --json; misc-bench --help | head
+    # with a BrokenPipeError traceback
+    out = tmp_path / "b.json"
+    cmd = module_cmd("misc_world.bench.main", "team", "--quick", "--robots", "1", "--random", "1", "--maps", "none",
+                     "--no-offline", "--jobs", "1", "--json", str(out))
+    assert run_with_its_reader_gone(cmd) == 0
+    assert json.loads(out.read_text())
+    assert run_with_its_reader_gone(module_cmd("misc_world.bench.main", "--help")) == 0
