@@ -45,6 +45,7 @@ from misc_mapstore.viz.options import add_viewer_args, has_viewer_options
 from misc_mapstore.zenoh_cfg import add_zenoh_args, config_from_args, zenoh_reason
 
 DEFAULT_LISTEN = "tcp/127.0.0.1:7447"
+LOST_HISTORY_S = (5.0, 60.0)  # from this long after its start until that: a store says what history it lacks
 MAX_HISTORY = 500_000  # deltas kept in memory to answer "deltas since" queries
 REPLY_CELLS = 200_000  # a deltas answer larger than this becomes a snapshot answer
 MAP_PUT_HZ = 2.0  # the JSON map put on misc/<run>/map at most this often (when it changed)
@@ -96,6 +97,7 @@ class MapStore:
         self._history: dict[str, dict[int, Delta]] = {}
         self._top: dict[str, int] = {}  # highest seq held per writer
         self._floor: dict[str, int] = {}  # history at or below this seq was dropped (snapshot only)
+        self._first: dict[str, int] = {}  # the first seq this store took of each writer (replayed ones too)
         self._held = 0
         self.log: DeltaLog | None = None
         self.data_dir = data_dir
@@ -183,6 +185,7 @@ class MapStore:
         """Merge an acknowledged delta (lock held)."""
         self.replica.apply(d)
         self.stats.applied += 1
+        self._first.setdefault(d.writer, d.seq)
         h = self._history.setdefault(d.writer, {})
         old = h.get(d.seq)
         if old is None:
@@ -258,6 +261,17 @@ class MapStore:
     def snapshot(self) -> Snapshot:
         with self._lock:
             return self.replica.snapshot()
+
+    def lost_history(self) -> dict[str, tuple[int, int]]:
+        """Writers whose deltas from before the first one this store took are still missing: per writer
+        (lowest, highest) missing seq.  A gap at the bottom that stays after the writers' re-sync (they put
+        again every delta the store has not acknowledged) was acknowledged by an earlier store and is
+        lost to this one: it started on a run under way with an empty map (no ``--data-dir``, or not
+        the first store's)."""
+        with self._lock:
+            vv = self.replica.versions
+            return {w: (vv.get(w, 0) + 1, first - 1) for w, first in sorted(self._first.items())
+                    if vv.get(w, 0) < first - 1 and first - 1 > self._floor.get(w, 0)}
 
     def writers(self) -> int:
         with self._lock:
@@ -532,6 +546,42 @@ class StoreViewer:
             self.view.close()
 
 
+class LostHistoryCheck:
+    """Says once, in one warning line, when this store started on a run under way with an empty map (no
+    ``--data-dir``, or not the first store's): the robots' deltas an earlier store had acknowledged are
+    lost to it, so its map (``misc/R/map``, a late agent's replica, misc-ros2's final map) lacks the cells
+    written before, while the world's coverage and report count them.  Found by QA: a hand-started store
+    killed and started again without ``--data-dir`` served 679 covered cells of a complete run's 1119,
+    without a word.  Checked once a second between :data:`LOST_HISTORY_S` after the start (the robots'
+    re-sync puts again what no store acknowledged)."""
+
+    def __init__(self, run: str, store: MapStore, now: float | None = None) -> None:
+        self.run = run
+        self.store = store
+        t0 = time.monotonic() if now is None else now
+        self.start, self.end = t0 + LOST_HISTORY_S[0], t0 + LOST_HISTORY_S[1]
+        self.next = self.start
+        self.said: set[str] = set()
+
+    def poll(self, now: float | None = None) -> str | None:
+        now = time.monotonic() if now is None else now
+        if now < self.next or now > self.end:
+            return None
+        self.next = now + 1.0
+        lost = {w: r for w, r in self.store.lost_history().items() if w not in self.said}
+        if not lost:
+            return None
+        self.said |= set(lost)
+        which = ", ".join(f"robot {w}'s deltas {a}-{b}" if a < b else f"robot {w}'s delta {a}"
+                          for w, (a, b) in lost.items())
+        line = (f"misc-mapstore: warning: run {self.run} was under way when this store started with an empty map "
+                f"(no --data-dir, or not the first store's): {which} are lost to it, so its map lacks the cells "
+                f"written before (the world's coverage and report count them); to keep the map across a "
+                f"store's restart, start it again with the same --data-dir")
+        print(line, file=sys.stderr, flush=True)
+        return line
+
+
 def _other_store(session: zenoh.Session, keys: Keys, wait: float = CLASH_WAIT_S,
                  stop: threading.Event | None = None) -> str | None:
     """The key of another store's liveliness token on this run if one stays up ``wait`` seconds (issue 11
@@ -633,6 +683,7 @@ def main(argv: list[str] | None = None, *, map_shape: MapShape | None = None) ->
             flush=True,
         )
         next_stats = time.monotonic() + (args.stats or 0)
+        lost_check = LostHistoryCheck(args.run, store)
         threading.Thread(target=_bounded_shutdown, args=(stop, done, store, close_lock, parent),
                          name="misc-store-exit", daemon=True).start()
         while not stop.wait(0.2):
@@ -642,6 +693,7 @@ def main(argv: list[str] | None = None, *, map_shape: MapShape | None = None) ->
             if viewer is not None:
                 viewer.update()
             zs.put_map()
+            lost_check.poll()
     finally:
         if viewer is not None:
             viewer.unsubscribe()

@@ -232,3 +232,36 @@ def test_cli_errors_exit_2(tmp_path, capsys):
     assert main(["--rows", "5", "--cols", "5", "--data-dir", d]) == 2
     err = capsys.readouterr().err
     assert "--rows" in err and "bad run id" in err and "not 5 x 5" in err
+
+
+def test_lost_history_names_the_deltas_missing_below_the_first_a_store_took(tmp_path, capsys):
+    # a store started mid-run with an empty map: robot 1's deltas 1-4 went to an earlier store
+    from misc_mapstore.store.service import LOST_HISTORY_S, LostHistoryCheck
+
+    st = MapStore(R, C)
+    check = LostHistoryCheck("demo", st, now=0.0)
+    assert st.receive("1", enc(Delta("1", 5, ((0, 0, 3),)))) is not None
+    assert st.receive("1", enc(Delta("1", 6, ((0, 1, 3),)))) is not None
+    assert st.receive("2", enc(Delta("2", 1, ((1, 1, 3),)))) is not None  # robot 2 from its start: nothing lost
+    assert st.lost_history() == {"1": (1, 4)}
+    assert check.poll(now=LOST_HISTORY_S[0] - 0.1) is None  # the robots' re-sync may still bring them
+    line = check.poll(now=LOST_HISTORY_S[0])
+    assert line is not None and "robot 1's deltas 1-4 are lost to it" in line and "robot 2" not in line, line
+    assert capsys.readouterr().err == line + "\n"
+    assert check.poll(now=LOST_HISTORY_S[0] + 5) is None  # said once
+    # the missing ones arrive after all (a slow re-sync): nothing lost any more
+    for s in (1, 2, 3, 4):
+        st.receive("1", enc(Delta("1", s, ((2, s, 3),))))
+    assert st.lost_history() == {}
+    # a store replaying its data dir starts where it stopped: nothing lost
+    d = tmp_path / "data"
+    a = MapStore(R, C, str(d))
+    for s in (1, 2, 3):
+        a.receive("1", enc(Delta("1", s, ((3, s, 3),))))
+    assert a.wait_durable()
+    a.close()
+    b = MapStore(R, C, str(d))
+    assert b.receive("1", enc(Delta("1", 4, ((4, 4, 3),)))) is not None
+    assert b.wait_durable()
+    assert b.lost_history() == {}
+    b.close()

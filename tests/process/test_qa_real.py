@@ -8,9 +8,12 @@ import json
 import os
 import signal
 import subprocess
+import time
 
 import pytest
 from conftest import MAPS, ROOT, module_cmd
+
+from misc_mapstore.replica import MapClient
 
 PROGRAMS = {  # each program's command, with what it needs besides the endpoint
     "misc-agent": ("misc_agent.agent", ["--robot", "1", "--spawn-timeout", "1"]),
@@ -81,3 +84,40 @@ def test_misc_bench_whose_reader_goes_away_still_writes_its_json(tmp_path):
     assert run_with_its_reader_gone(cmd) == 0
     assert json.loads(out.read_text())
     assert run_with_its_reader_gone(module_cmd("misc_world.bench.main", "--help")) == 0
+
+
+def test_a_store_started_again_without_its_data_dir_on_a_run_under_way_says_its_map_lacks_the_earlier_cells(
+        system, procs, tmp_path):
+    # README "The parts": a store without --data-dir, SIGKILLed mid-run and started again.  Before: the new
+    # store served 679 covered cells of a complete run's 1119 (the robots had deleted the deltas the first
+    # store acknowledged; robot 1 was dead), without a word.  Now one warning line names what it lacks;
+    # with the first store's --data-dir it lacks nothing and says nothing
+    s = system("pillars", robots=1, world_args=("--clock", "realtime", "--rtf", "10"))
+    s.start_all()
+    s.wait_tick(6, timeout=60)
+    # the agent forgets its deltas once the store has acknowledged them, at its re-syncs 1 s and 3 s after it
+    # saw the store (MapClient.FOLLOW_UP_S); deltas not yet acknowledged it puts again, and nothing is lost
+    time.sleep(sum(MapClient.FOLLOW_UP_S) + 0.5)
+    assert s.tick < 200, "the run is nearly over: the test needs it going on"
+    os.kill(s.store.pid, signal.SIGKILL)
+    s.store.wait(timeout=10)
+    s.start_store()
+    line = procs.wait_line(s.store, r"misc-mapstore: warning", timeout=30).string
+    assert line.startswith(f"misc-mapstore: warning: run {s.run} was under way when this store started with an "
+                           "empty map (no --data-dir, or not the first store's): robot 1's deltas 1-"), line
+    assert line.endswith("start it again with the same --data-dir"), line
+    assert len(procs.log("store2").splitlines()) == 2, procs.log("store2")  # ready, the warning
+
+
+def test_a_store_started_again_on_its_data_dir_lacks_nothing_and_warns_of_nothing(system, procs, tmp_path):
+    s = system("pillars", robots=1, data_dir=tmp_path / "data", world_args=("--clock", "realtime", "--rtf", "10"))
+    s.start_all()
+    s.wait_tick(6, timeout=60)
+    os.kill(s.store.pid, signal.SIGKILL)
+    s.store.wait(timeout=10)
+    s.start_store()
+    from misc_mapstore.store.service import LOST_HISTORY_S
+
+    s.wait_tick(s.tick + 1, timeout=60)  # the run goes on with the new store
+    time.sleep(LOST_HISTORY_S[0] + 1.5)
+    assert "warning" not in procs.log("store2"), procs.log("store2")
