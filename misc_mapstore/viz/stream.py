@@ -201,6 +201,10 @@ def _grpc_url(host: str, port: int) -> str:
     return f"rerun+http://{host}:{port}/proxy"
 
 
+class PortTaken(RuntimeError):
+    """The gRPC proxy's port is another program's: no viewer is served there (nor in-process)."""
+
+
 @dataclass
 class ViewerServer:
     """A ``rerun --serve-web`` child: web viewer on ``web_port``, gRPC proxy on ``grpc_port``."""
@@ -234,7 +238,12 @@ def start_viewer_server(web_port: int, bind: str = DEFAULT_BIND, *, grpc_port: i
     """
     grpc_port = web_port + 1 if grpc_port is None else grpc_port
     if _port_answers(_connect_host(bind), grpc_port):
-        return ViewerServer(None, bind, web_port, grpc_port)
+        if _port_answers(_connect_host(bind), web_port):
+            return ViewerServer(None, bind, web_port, grpc_port)
+        # not a `rerun --serve-web` (it serves both ports): before, every process streamed into whatever
+        # held the port (Rust "h2 protocol error" lines at each flush, no viewer)
+        raise PortTaken(f"port {grpc_port} (--serve-viewer {web_port} + 1, the viewer's gRPC proxy) is in use by "
+                        f"another program, and no Rerun web viewer answers on {web_port}")
     cmd = [*_rerun_cli(), "--serve-web", "--bind", bind, "--port", str(grpc_port),
            "--web-viewer-port", str(web_port), "--server-memory-limit", memory_limit]
     proc = subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
@@ -381,6 +390,9 @@ class Viz:
                     connect_url = connect_url or server.grpc_url
                     print(f"misc: [{process}] Rerun web viewer: {server.web_url}  "
                           f"(other processes: --connect-viewer {server.grpc_url})", file=sys.stderr)
+                except PortTaken as exc:
+                    print(f"misc: [{process}] --serve-viewer: {exc}; continuing without the viewer (choose "
+                          f"another PORT)", file=sys.stderr)
                 except (RuntimeError, OSError) as exc:
                     # fall back to an in-process gRPC server, still bound (no web viewer page then)
                     port = int(serve) + 1

@@ -300,3 +300,37 @@ def test_readme_gives_the_web_viewers_url_that_misc_sim_prints():
     nxt = readme.splitlines()[readme.splitlines().index(line) + 1]
     url = ViewerServer(None, "127.0.0.1", 9090, 9091).web_url
     assert url in line + nxt, (line, nxt, url)
+
+
+
+def test_serve_viewer_whose_grpc_port_another_program_holds_says_so_and_streams_nowhere(tmp_path):
+    # misc-sim --serve-viewer P with P + 1 held by another program (here a bare TCP listener): before, every
+    # process streamed into that program (Rust "h2 protocol error" lines at each flush, no viewer), and where it
+    # never answers, as here, the recording's close waited for ever.  In a child process: bounded
+    import socket
+
+    from conftest import free_port
+
+    web = free_port()
+    code = textwrap.dedent(f"""
+        import argparse
+        from misc_mapstore.viz.stream import Viz
+        ns = argparse.Namespace(serve_viewer={web}, bind="127.0.0.1", rrd={str(tmp_path / "run.rrd")!r})
+        viz = Viz.from_args(ns, recording_id="r", process="sim")
+        assert viz.enabled and viz.server is None and viz.connect_url is None  # the .rrd only
+        viz.close()
+    """)
+    with socket.socket() as other:
+        other.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        other.bind(("127.0.0.1", web + 1))  # (free_port's port + 1: free a moment ago, as a rule)
+        other.listen(4)
+        try:
+            out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
+        except subprocess.TimeoutExpired:
+            pytest.fail("the recording's close hung on the other program's port")
+    assert out.returncode == 0, out.stderr
+    assert out.stderr.strip().splitlines() == [
+        f"misc: [sim] --serve-viewer: port {web + 1} (--serve-viewer {web} + 1, the viewer's gRPC proxy) is in "
+        f"use by another program, and no Rerun web viewer answers on {web}; continuing without the viewer "
+        "(choose another PORT)"], out.stderr
+    assert (tmp_path / "run.rrd").stat().st_size > 0
