@@ -42,7 +42,13 @@ from misc_mapstore.protocol.cells import parse_cell
 from misc_mapstore.protocol.keys import Keys, valid_run_id
 from misc_mapstore.protocol.lattice import valid_writer_id
 from misc_mapstore.protocol.messages import Control
-from misc_mapstore.zenoh_cfg import add_zenoh_args, config_from_args, default_connect, open_retry
+from misc_mapstore.zenoh_cfg import (
+    add_zenoh_args,
+    config_from_args,
+    default_connect,
+    open_retry,
+    zenoh_reason,
+)
 
 
 def _common_options(p: argparse.ArgumentParser) -> None:
@@ -187,7 +193,7 @@ def main(argv: list[str] | None = None) -> int:
             try:
                 zenoh.KeyExpr(args.keyexpr)
             except Exception as e:  # noqa: BLE001 - zenoh's own error type
-                p.error(f"bad key expression {args.keyexpr!r}: {e}")
+                p.error(f"bad key expression {args.keyexpr!r}: {zenoh_reason(e)}")
     cell = None
     if args.command == "add" and args.at:
         try:

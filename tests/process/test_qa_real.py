@@ -43,6 +43,15 @@ def test_a_malformed_zenoh_endpoint_is_one_line_and_status_2_in_every_program(pr
                          (", e.g. tcp/127.0.0.1:7447" if "HOST:PORT" in why else "") + " (see --help)"], lines
 
 
+
+def test_ctl_watch_of_a_bad_key_expression_says_why_without_zenoh_source_paths(procs):
+    # before: "... leading and trailing slashes at /root/.cargo/git/checkouts/zenoh-.../borrowed.rs:777."
+    p = procs.start("watch", module_cmd("misc_world.launch.ctl", "watch", "misc/demo/**/", "--seconds", "1"))
+    assert p.wait(timeout=30) == 2
+    assert procs.log("watch").strip().splitlines() == [
+        "misc-ctl: error: bad key expression 'misc/demo/**/': Invalid Key Expr `misc/demo/**/`: empty chunks are "
+        "forbidden, as well as leading and trailing slashes (see --help)"]
+
 def run_with_its_reader_gone(cmd: list[str], timeout: float = 120) -> int:
     """Run ``cmd`` with stdout and stderr a pipe whose reader is gone before the first line (every write
     meets EPIPE, as under ``| head`` once head has ended); its exit status."""
