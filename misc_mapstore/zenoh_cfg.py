@@ -56,7 +56,7 @@ def session_config(
         try:
             cfg = zenoh.Config.from_file(config_file)
         except Exception as e:  # noqa: BLE001 - zenoh raises its own error types
-            raise ValueError(f"cannot load zenoh config {config_file}: {e}") from None
+            raise ValueError(f"cannot load zenoh config {config_file}: {zenoh_reason(e)}") from None
     else:
         cfg = zenoh.Config()
     default_listen = zenoh.Config().get_json("listen/endpoints")

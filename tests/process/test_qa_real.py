@@ -52,6 +52,15 @@ def test_ctl_watch_of_a_bad_key_expression_says_why_without_zenoh_source_paths(p
         "misc-ctl: error: bad key expression 'misc/demo/**/': Invalid Key Expr `misc/demo/**/`: empty chunks are "
         "forbidden, as well as leading and trailing slashes (see --help)"]
 
+
+def test_a_zenoh_config_file_that_is_missing_is_one_line_without_zenoh_source_paths(procs, tmp_path):
+    # before: "... No such file or directory (os error 2) at /root/.cargo/git/checkouts/zenoh-.../lib.rs:1507."
+    missing = tmp_path / "none.json5"
+    p = procs.start("agent", module_cmd("misc_agent.agent", "--robot", "1", "--zenoh-config", str(missing)))
+    assert p.wait(timeout=30) == 2
+    assert procs.log("agent").strip().splitlines() == [
+        f"misc-agent: cannot load zenoh config {missing}: No such file or directory (os error 2)"]
+
 def run_with_its_reader_gone(cmd: list[str], timeout: float = 120) -> int:
     """Run ``cmd`` with stdout and stderr a pipe whose reader is gone before the first line (every write
     meets EPIPE, as under ``| head`` once head has ended); its exit status."""
