@@ -64,6 +64,23 @@ def coverable_mask(plan: FloorPlan, sources: list[Cell], blocked: set[Cell] | No
     return reachable(plan, sources, blocked or ())
 
 
+def unreachable_note(report: dict, plan: FloorPlan) -> str:
+    """One line for an incomplete run whose uncovered cells lie where no surviving robot can drive (the
+    robots of their region failed): such a run is incomplete by definition (README, "Running and faults"),
+    and the summary said only "complete: NO" and the first cells, which read as the planner's fault."""
+    uncovered = report.get("uncovered") or []
+    if report.get("complete") or not uncovered:
+        return ""
+    live = [tuple(r["path"][-1]) for r in report.get("robots", {}).values() if r.get("status") != "failed" and r.get("path")]
+    reach = coverable_mask(plan, live) if live else np.zeros((plan.rows, plan.cols), dtype=bool)
+    n = sum(1 for r, c in uncovered if not reach[r, c])
+    if n == 0:
+        return ""
+    which = f"all {n} lie" if n == len(uncovered) else (f"{n} of them lie" if n > 1 else "1 of them lies")
+    return (f"{which} where no surviving robot can drive: the robots that could reach them failed (a region is "
+            "covered only while one of its robots survives)")
+
+
 @dataclass
 class RobotRecord:
     start: Cell

@@ -26,7 +26,7 @@ from misc_mapstore.protocol.cells import Cell, robot_order
 from misc_mapstore.protocol.lattice import Grid
 from misc_mapstore.protocol.messages import Action, Announce, Progress
 from misc_mapstore.viz.options import has_viewer_options
-from misc_world.core.metrics import RunRecorder, never_reached, progress_text
+from misc_world.core.metrics import RunRecorder, never_reached, progress_text, unreachable_note
 from misc_world.core.spec import Add, Kill, RunSpec
 from misc_world.core.world import RobotAction, WorldCore, run_tick
 from misc_world.engines.engine import Engine
@@ -376,7 +376,7 @@ def _repetition(report: dict) -> str:
             + ("-, incomplete" if paper is None else f"{paper * 100:.2f}%") + ")")
 
 
-def print_summary(report: dict, file=None) -> None:
+def print_summary(report: dict, file=None, plan: FloorPlan | None = None) -> None:
     """Print the summary with rich when the output is a terminal, plain text otherwise."""
     file = file or sys.stdout
     try:
@@ -403,6 +403,8 @@ def print_summary(report: dict, file=None) -> None:
         + (f"  (makespan / lower bound {mk / lb:.2f})" if mk and lb else ""))
     if not report["complete"]:
         console.print(f"uncovered cells: {len(report['uncovered'])}, first {report['uncovered'][:8]}")
+        if plan is not None and (note := unreachable_note(report, plan)):
+            console.print(note)
     note = still_working_note(report)
     if note:
         console.print(note)
@@ -502,7 +504,7 @@ def run_from_args(args, spec: RunSpec) -> int:
 
         print(max_ticks_line("misc-sim", report, report["max_ticks"], args.max_ticks is None), file=sys.stderr)
     if not args.quiet:
-        print_summary(report)
+        print_summary(report, plan=plan)
     if args.report:
         try:
             with open(args.report, "w") as f:

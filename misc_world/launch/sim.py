@@ -464,7 +464,7 @@ def run_distributed(args, spec: RunSpec) -> int:
     if not args.quiet:
         from misc_world.launch.inprocess import print_summary
 
-        print_summary(report)
+        print_summary(report, plan=plan)
     if args.report:
         try:
             Path(args.report).parent.mkdir(parents=True, exist_ok=True)

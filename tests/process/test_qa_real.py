@@ -139,3 +139,24 @@ def test_a_store_started_again_on_its_data_dir_lacks_nothing_and_warns_of_nothin
     s.wait_tick(s.tick + 1, timeout=60)  # the run goes on with the new store
     time.sleep(LOST_HISTORY_S[0] + 1.5)
     assert "warning" not in procs.log("store2"), procs.log("store2")
+
+
+def test_an_incomplete_run_says_when_its_uncovered_cells_lie_where_no_survivor_can_drive(procs, tmp_path):
+    # two rooms no door joins, robot 1 killed in its room at tick 3.  Before: "complete: NO" and the first
+    # uncovered cells, which read as the planner's fault; the README says such a run is incomplete
+    plan = tmp_path / "two.txt"
+    plan.write_text("#########\n#1..#...#\n#...#...#\n#...#..2#\n#########\n")
+    p = procs.start("sim", module_cmd("misc_world.launch.sim", "--engine", "grid", "--map", str(plan), "--robots", "2",
+                                      "--kill", "1@3"))
+    assert p.wait(timeout=60) == 1
+    lines = procs.log("sim").splitlines()
+    i = next(i for i, line in enumerate(lines) if line.startswith("uncovered cells: "))
+    n = int(lines[i].split()[2].rstrip(","))
+    assert 0 < n < 9, lines[i]
+    assert lines[i + 1] == (f"all {n} lie where no surviving robot can drive: the robots that could reach them failed "
+                            "(a region is covered only while one of its robots survives)"), lines
+    # cut short by --max-ticks instead, with both robots alive: nothing of the kind is said
+    p = procs.start("sim2", module_cmd("misc_world.launch.sim", "--engine", "grid", "--map", str(plan), "--robots",
+                                       "2", "--max-ticks", "3"))
+    assert p.wait(timeout=60) == 1
+    assert "uncovered cells: " in procs.log("sim2") and "surviving" not in procs.log("sim2"), procs.log("sim2")
