@@ -47,6 +47,7 @@ from misc_mapstore.zenoh_cfg import (
     config_from_args,
     default_connect,
     open_retry,
+    token_runs,
     zenoh_reason,
 )
 
@@ -178,6 +179,20 @@ def start_agent(args, cell) -> subprocess.Popen:
                                 start_new_session=True)
 
 
+def _no_answer_hint(session: zenoh.Session, keys: Keys, timeout: float) -> str:
+    """Why the world did not answer, as far as the router tells: a --run typo names the runs whose world is
+    there (as misc-agent's spawn timeout does); before, only "no answer from the world of run 'typo'"."""
+    try:
+        up, runs = token_runs(session, keys.world_token, keys.run, min(timeout, 1.0))
+    except Exception:  # noqa: BLE001 - the router is gone: nothing more to say
+        return ""
+    if up:
+        return f" within {timeout:g} s (--timeout): its world is up"
+    if runs:
+        return f": no world on run {keys.run}, but this router has the world of run {', '.join(runs)}: check --run"
+    return ": no world on this router (its run is over, or not started)"
+
+
 def main(argv: list[str] | None = None) -> int:
     p = build_parser()
     args = p.parse_args(argv)
@@ -220,13 +235,16 @@ def main(argv: list[str] | None = None) -> int:
             return 2
         finally:
             session.close()
+    why = ""
     try:
         ans = ask(session, keys, Control(args.command, robot or "", cell), args.timeout,
                   hold=getattr(args, "hold", 0.0) or 0.0)
+        if ans is None:
+            why = _no_answer_hint(session, keys, args.timeout)
     finally:
         session.close()
     if ans is None:
-        print(f"misc-ctl: no answer from the world of run {args.run!r}", file=sys.stderr)
+        print(f"misc-ctl: no answer from the world of run {args.run!r}{why}", file=sys.stderr)
         return 3
     if args.command == "add" and ans.get("ok") and not args.no_agent:
         proc = start_agent(args, tuple(ans["cell"]))

@@ -160,3 +160,16 @@ def test_an_incomplete_run_says_when_its_uncovered_cells_lie_where_no_survivor_c
                                        "2", "--max-ticks", "3"))
     assert p.wait(timeout=60) == 1
     assert "uncovered cells: " in procs.log("sim2") and "surviving" not in procs.log("sim2"), procs.log("sim2")
+
+
+def test_ctl_on_a_run_with_no_world_names_the_runs_whose_world_is_there(system, procs):
+    # a --run typo.  Before: only "misc-ctl: no answer from the world of run 'typo'" (misc-agent names them)
+    s = system("pillars", robots=2)  # the world waits for its 2 robots: no agent needed
+    s.start_store()
+    s.connect()
+    s.start_world()
+    p = procs.start("ctl-typo", module_cmd("misc_world.launch.ctl", "--connect", s.ep, "--run", "typo", "status"))
+    assert p.wait(timeout=30) == 3
+    assert procs.log("ctl-typo").strip().splitlines() == [
+        f"misc-ctl: no answer from the world of run 'typo': no world on run typo, but this router has the world of "
+        f"run {s.run}: check --run"]
