@@ -263,10 +263,16 @@ def _report_of(data: bytes) -> dict | None:
     return rep if isinstance(rep, dict) and rep.get("schema") == "misc-report/1" else None
 
 
-def _open_session(args):
-    from misc_mapstore.zenoh_cfg import config_from_args, open_retry
+ROUTER_WAIT_S = 20.0  # how long misc-ros2 tries to reach the router (less with a shorter --timeout)
 
-    return open_retry(config_from_args(args, "client"), 20.0)
+
+def _open_session(args):
+    from misc_mapstore.zenoh_cfg import config_from_args, open_retry, waiting_for_router
+
+    wait = min(ROUTER_WAIT_S, args.timeout) if args.timeout > 0 else ROUTER_WAIT_S  # before: 20 s whatever --timeout
+    option = "--timeout" if 0 < args.timeout < ROUTER_WAIT_S else "a shorter --timeout shortens it"
+    return open_retry(config_from_args(args, "client"), wait,
+                      waiting=waiting_for_router("misc-ros2", list(args.connect), wait, option))
 
 
 def run(args: argparse.Namespace) -> int:
@@ -296,7 +302,7 @@ def run(args: argparse.Namespace) -> int:
     try:
         session = _open_session(args)
     except Exception as e:  # noqa: BLE001
-        print(f"misc-ros2: cannot open a zenoh session: {e}", file=sys.stderr)
+        print(f"misc-ros2: cannot reach zenoh at {', '.join(args.connect) or '(peers)'}: {e}", file=sys.stderr)
         return EXIT_NO_REPORT
     node = None
     try:

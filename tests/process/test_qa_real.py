@@ -173,3 +173,15 @@ def test_ctl_on_a_run_with_no_world_names_the_runs_whose_world_is_there(system, 
     assert procs.log("ctl-typo").strip().splitlines() == [
         f"misc-ctl: no answer from the world of run 'typo': no world on run typo, but this router has the world of "
         f"run {s.run}: check --run"]
+
+
+def test_misc_ros2_with_no_router_waits_no_longer_than_its_timeout_and_says_so_in_two_lines(procs, port):
+    # before: 20 s whatever --timeout, in silence, then "misc-ros2: cannot open a zenoh session: cannot open zenoh
+    # session: ..."
+    ep = f"tcp/127.0.0.1:{port}"
+    p = procs.start("ros2", module_cmd("misc_world.ros2.node", "--connect", ep, "--map", "pillars", "--timeout", "1"))
+    assert p.wait(timeout=60) == 1
+    lines = procs.log("ros2").strip().splitlines()
+    assert lines[0] == f"misc-ros2: no router at {ep} yet; trying for up to 1 s (--timeout)", lines
+    assert lines[1].startswith(f"misc-ros2: cannot reach zenoh at {ep}: cannot open zenoh session: "), lines
+    assert len(lines) == 2, lines
