@@ -32,6 +32,7 @@ PANEL_W = 300
 BACKGROUND = (255, 255, 255)
 GRID_LINE = (215, 215, 215)
 WALL = (25, 25, 25)
+EDGE_BLOCKED = (25, 25, 26)  # on a geometric plan: a move between two free cells the geometry closes (dashed)
 TEXT = (20, 20, 20)
 # a true obstacle no robot ever bumped (blocked in the plan, unknown in the map): darker than sensed
 UNSENSED_OBSTACLE = (150, 150, 150)
@@ -155,7 +156,13 @@ def render_figure(path: str | Path, plan: Any, final_grid: np.ndarray, report: d
     small = _font(11)
     title_font = _font(16)
     line_h = 18
-    legend_lines = 4 + 1 + 1 + 2 * len(robots) + 1 + len(summary_lines(report)) + 2
+    # on a geometric plan the walls are the true geometry, drawn black; a move it closes between two free cells
+    # (a wall's round end, a corner) is drawn on the cells' border in its own colour, with a legend line
+    # (before: black too, as a wall where there is none, e.g. across a door or through a round obstacle)
+    closed_moves = sorted(getattr(plan, "edge_blocked", ()) or ())
+    edge_colour = EDGE_BLOCKED if getattr(plan, "geometry", None) is not None else WALL
+    legend_lines = 4 + 1 + 1 + 2 * len(robots) + 1 + len(summary_lines(report)) + 2 + \
+        (1 if closed_moves and edge_colour == EDGE_BLOCKED else 0)
     map_w, map_h = cols * s, rows * s
     width = MARGIN + map_w + MARGIN + PANEL_W
     height = max(MARGIN + TITLE_H + map_h + MARGIN, MARGIN + TITLE_H + legend_lines * line_h + MARGIN)
@@ -206,14 +213,19 @@ def render_figure(path: str | Path, plan: Any, final_grid: np.ndarray, report: d
     for seg in blocked_outline_segments(blocked, s):
         draw.line([(x0 + seg[0][0], y0 + seg[0][1]), (x0 + seg[1][0], y0 + seg[1][1])], fill=out_colour,
                   width=out_w)
-    for a, b in sorted(getattr(plan, "edge_blocked", ()) or ()):
+    edge_w = wall_w if edge_colour == WALL else max(2, wall_w // 2)
+    for a, b in closed_moves:
         (r0, c0), (r1, c1) = a, b
         if r0 == r1:
             xx = x0 + max(c0, c1) * s
-            draw.line([(xx, y0 + r0 * s), (xx, y0 + (r0 + 1) * s)], fill=WALL, width=wall_w)
+            seg = [(xx, y0 + r0 * s), (xx, y0 + (r0 + 1) * s)]
         else:
             yy = y0 + max(r0, r1) * s
-            draw.line([(x0 + c0 * s, yy), (x0 + (c0 + 1) * s, yy)], fill=WALL, width=wall_w)
+            seg = [(x0 + c0 * s, yy), (x0 + (c0 + 1) * s, yy)]
+        if edge_colour == WALL:
+            draw.line(seg, fill=WALL, width=edge_w)
+        else:
+            _draw_polyline(draw, seg, edge_colour, edge_w, "dashed", max(4, s // 3))
 
     # trajectories, each robot slightly offset so overlapping paths stay visible
     lw = max(2, s // 7)
@@ -248,7 +260,12 @@ def render_figure(path: str | Path, plan: Any, final_grid: np.ndarray, report: d
     draw.rectangle([lx, ly + 1, lx + sw, ly + 1 + sw], outline=TEXT, width=2)
     draw.line([(lx + 3, ly + sw - 2), (lx + sw - 2, ly + 3)], fill=TEXT, width=1)
     draw.text((lx + sw + 8, ly), "GATE cell (robot's colour)", fill=TEXT, font=small)
-    ly += line_h + 6
+    ly += line_h
+    if closed_moves and edge_colour == EDGE_BLOCKED:
+        _draw_polyline(draw, [(lx, ly + 8), (lx + sw + 6, ly + 8)], EDGE_BLOCKED, edge_w, "dashed", 12)
+        draw.text((lx + sw + 8, ly), "move the geometry closes (not a wall)", fill=TEXT, font=small)
+        ly += line_h
+    ly += 6
     draw.text((lx, ly), "robots (o start, [] end)", fill=TEXT, font=font)
     ly += line_h
     for robot, info in robots.items():

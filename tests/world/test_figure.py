@@ -120,3 +120,34 @@ def test_figure_cli_from_report(tmp_path):
     assert g[0, 3] == OBSTACLE and g[1, 1] == COVERED and g[1, 3] == UNKNOWN
     x, y = cell_origin((1, 0), 20)
     assert img.getpixel((x + 3, y + 3)) == STATE_COLOURS[UNKNOWN]
+
+
+def test_a_move_the_geometry_closes_is_drawn_dashed_with_a_legend_line_not_as_a_wall(tmp_path):
+    # tests/maps/thin_wall.json: a wall stub at x = 40, y 33-38 closes the move between cells (1, 1) and (1, 2)
+    # (border x = 40, y 20-40).  Before: that border was drawn solid black over its whole length, a wall where
+    # there is none (across a door, through a round obstacle on other plans), and the legend did not say it
+    from conftest import MAPS
+
+    from misc_world.floorplan import load
+    from misc_world.viz.figure import EDGE_BLOCKED, WALL
+
+    plan = load(str(MAPS / "thin_wall.json"))
+    assert ((1, 1), (1, 2)) in plan.edge_blocked
+    grid = np.where(plan.blocked, OBSTACLE, COVERED).astype(np.uint8)
+    report = {"robots": {}, "map": "thin_wall"}
+    out = tmp_path / "t.png"
+    render_figure(out, plan, grid, report, scale=S)
+    img = np.asarray(Image.open(out).convert("RGB"))
+    x = MARGIN + 2 * S  # the border between columns 1 and 2
+    column = [tuple(img[MARGIN + TITLE_H + y, x]) for y in range(S + 1, 2 * S - 1)]  # row 1's side
+    dark = [c for c in column if c in (tuple(EDGE_BLOCKED), tuple(WALL))]
+    assert 0 < len(dark) < len(column) - 2, column  # dashed: on and off along the border
+    legend = img[:, MARGIN + plan.cols * S + MARGIN:]
+    assert np.all(legend == np.array(EDGE_BLOCKED, np.uint8), axis=-1).sum() > 0  # its legend sample
+    # an ASCII-like plan (no geometry): its thin walls between free cells are the walls, drawn solid
+    plan2, grid2, report2, _ = fake_run()
+    render_figure(tmp_path / "a.png", plan2, grid2, report2, scale=S)
+    img2 = np.asarray(Image.open(tmp_path / "a.png").convert("RGB"))
+    x2 = MARGIN + 3 * S
+    column2 = [tuple(img2[MARGIN + TITLE_H + y, x2]) for y in range(2, S - 2)]
+    assert all(c == tuple(WALL) for c in column2), column2
