@@ -127,6 +127,7 @@ def test_a_store_started_again_without_its_data_dir_on_a_run_under_way_says_its_
     assert len(procs.log("store2").splitlines()) == 2, procs.log("store2")  # ready, the warning
 
 
+@pytest.mark.slow  # (about 10 s: it waits out the store's check window; the unit test covers the replay)
 def test_a_store_started_again_on_its_data_dir_lacks_nothing_and_warns_of_nothing(system, procs, tmp_path):
     s = system("pillars", robots=1, data_dir=tmp_path / "data", world_args=("--clock", "realtime", "--rtf", "10"))
     s.start_all()
