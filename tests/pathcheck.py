@@ -19,7 +19,7 @@ What is checked:
   included) minus the walled-off cells (recomputed: coverable cells reachable from the surviving
   robots' final cells, but not when the failed robots' final cells are blocked, and not covered); the report's
   counts, ``complete``, ``uncovered``, ``moves``, ``total_moves``, ``new_cells``, ``repeated_moves``,
-  ``repetition_rate`` (repeated / moves), ``paper_repetition_rate`` ((moves - N) / N, complete runs only)
+  ``repetition_rate`` (repeated / moves), ``paper_repetition_rate`` ((moves - N) / N, N less the walled-off cells, complete runs only)
   and ``lower_bound_moves`` agree with that;
 - the final shared map: no coverable cell is OBSTACLE (a robot contact is never written as a wall,
   and a cell some robot stood on is COVERED), and every COVERED cell lies on some path.
@@ -260,7 +260,8 @@ def check_run(cfg: RunConfig, result: RunResult, trace: Trace, *, expect_complet
     rate = round(repeated / total, 6) if total else 0.0
     if not math.isclose(report["repetition_rate"], rate, abs_tol=1e-6) or not 0 <= report["repetition_rate"] <= 1:
         problems.append(f"repetition_rate {report['repetition_rate']} != repeated / moves = {rate}")
-    paper = round(max(0.0, (total - n) / n), 6) if n and complete else None
+    to_cover = n - int(walled.sum())  # the paper's N: the coverable cells less the walled-off ones
+    paper = round(max(0.0, (total - to_cover) / to_cover), 6) if to_cover and complete else None
     got = report["paper_repetition_rate"]
     if (got is None) != (paper is None) or (paper is not None and not math.isclose(got, paper, abs_tol=1e-6)):
         problems.append(f"paper_repetition_rate {got} != (moves - N) / N for a complete run = {paper}")

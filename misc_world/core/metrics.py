@@ -5,7 +5,7 @@ Repetition, two figures (both never below 0):
 - ``repetition_rate`` = repeated moves / moves made, where a repeated move is a cell-to-cell step into
   a cell some robot had covered already.  Meaningful at every tick and at the end of any run (0 before
   the first move); this is what the live plot shows.
-- ``paper_repetition_rate`` = (moves - N) / N with N the coverable cells, the paper's figure
+- ``paper_repetition_rate`` = (moves - N) / N with N the coverable cells less the walled-off ones, the paper's figure
   ((493 + 230 + 456 - 1117) / 1117 = 5.55%).  It only means something for a complete run, so it is
   ``None`` otherwise (a short run has fewer moves than cells: the formula would go negative); on a
   complete run it is at least -k / N (k robots start on k cells) and is reported as max(0, ...).
@@ -283,8 +283,11 @@ class RunRecorder:
         return self.repeated_moves / moves if moves else 0.0
 
     def paper_repetition_rate(self) -> float | None:
-        """The paper's (moves - N) / N, for a complete run only (None otherwise), never below 0."""
-        n = self.coverable_count
+        """The paper's (moves - N) / N, for a complete run only (None otherwise), never below 0.
+
+        N is the cells the run had to cover: the coverable ones less those walled off by failed bodies
+        (counted in N, a run that walled off more cells than it repeated moves showed 0%)."""
+        n = self.coverable_count - int(self.walled_off().sum())
         if not n or not self.coverage_complete():
             return None
         return max(0.0, (self.total_moves - n) / n)

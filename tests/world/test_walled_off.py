@@ -38,3 +38,22 @@ def test_cells_behind_a_body_in_the_door_are_walled_off_and_the_run_complete(tmp
     # robot 2 dies in the one-cell door (2,4) at once: the cells behind it are walled off
     rep = _run(tmp_path, DOOR, {"1": (1, 1), "2": (2, 4)}, [Kill("2", 0)])
     assert rep["walled_off_cells"] > 0 and rep["complete"]
+
+COMB = """\
+###############
+#.#.#.#.......#
+#1....2.......#
+#.#.#.#.......#
+###############
+"""
+
+
+def test_the_papers_repetition_counts_only_the_cells_left_to_cover(tmp_path):
+    # robot 2 dies in the door (2,6) at once: the 21 cells of the right-hand room are walled off and
+    # robot 1 covers the comb (dead-end teeth: it repeats moves).  Before: N was the 33 coverable cells,
+    # the run's 19 moves fewer than that, and the paper's figure 0% beside 9 repeated moves.
+    rep = _run(tmp_path, COMB, {"1": (2, 1), "2": (2, 6)}, [Kill("2", 0)])
+    assert rep["complete"] and rep["walled_off_cells"] == 21 and rep["repeated_moves"] > 0
+    n = rep["coverable_cells"] - rep["walled_off_cells"]
+    assert n == rep["covered_cells"]
+    assert rep["paper_repetition_rate"] == round((rep["total_moves"] - n) / n, 6) > 0
