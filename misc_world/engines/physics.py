@@ -428,8 +428,23 @@ class PhysicsWorld:
         b.velocity = (0.0, 0.0)
         b.angular_velocity = 0.0
 
-    def _abort(self, rob: _Robot) -> None:
-        """Front bump: cut the motors, head back to the centre of the cell the robot left."""
+    def _abort(self, rob: _Robot, into: dict[Cell, list[_Robot]], active: dict[str, _Robot]) -> None:
+        """Front bump: cut the motors, head back to the centre of the cell the robot left; and so does
+        every follower that already reached that cell (a robot follows another only if that robot's
+        move succeeds: in a long train the last ones arrive before the bump in front reaches them, and
+        left there two bodies ended the tick on one cell)."""
+        self._abort_one(rob)
+        back = [rob]
+        while back:
+            leader = back.pop()
+            for f in into.get(leader.origin, ()):
+                if f.moved and not f.bumped:
+                    f.moved = False
+                    self._abort_one(f)
+                    self._wake(f, active)
+                    back.append(f)
+
+    def _abort_one(self, rob: _Robot) -> None:
         rob.driving = False
         rob.bump_proof = rob.bump_at is not None and (rob.origin, rob.heading) in self.plan.bump_proofs
         rob.bump_at = None
@@ -472,6 +487,14 @@ class PhysicsWorld:
             else:
                 continue
             self._wake(rob, active)
+        # who drives into each cell a robot may leave: a follower that arrived before the robot ahead
+        # bumped goes back too (``_abort_followers``)
+        into: dict[Cell, list[_Robot]] = {}
+        leaving: dict[Cell, _Robot] = {}
+        for rob in drivers:
+            leaving[rob.origin] = rob
+            if rob.bump_at is None:
+                into.setdefault(rob.target, []).append(rob)
         steps = 0
         budget = self.max_steps
         tol = SETTLE_TOL * self.cell_size
@@ -485,18 +508,22 @@ class PhysicsWorld:
                 if rob.bump_at is not None:  # blocked by fixed geometry: drive until the body touches
                     ox, oy = self.plan.centre(rob.origin)
                     if (p.x - ox) * rob.ux + (p.y - oy) * rob.uy >= rob.bump_at - tol:
-                        self._abort(rob)
+                        self._abort(rob, into, active)
                         continue
                     sw = self._pressed(rob)
                     if sw[0] or sw[4]:
-                        self._abort(rob)
+                        self._abort(rob, into, active)
                 elif abs(rob.tx - p.x) <= tol and abs(rob.ty - p.y) <= tol:
+                    ahead = leaving.get(rob.target)
+                    if ahead is not None and ahead.bumped:  # the robot it follows goes back there
+                        self._abort(rob, into, active)
+                        continue
                     rob.driving = False
                     rob.moved = True
                 else:
                     sw = self._pressed(rob, bodies_only=True)
                     if sw[0] or sw[4]:
-                        self._abort(rob)
+                        self._abort(rob, into, active)
             for name in sorted(jostled):
                 self._wake(robots[name], active)
             jostled.clear()
@@ -513,7 +540,7 @@ class PhysicsWorld:
                     for n in stuck:  # a move that cannot finish is a bump (a jam, not a wall)
                         if active[n].driving:
                             self.stats.jams += 1
-                            self._abort(active[n])
+                            self._abort(active[n], into, active)
                     budget += self.max_steps
                     continue
                 self.stats.unsettled += 1

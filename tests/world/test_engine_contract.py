@@ -88,6 +88,21 @@ def test_forward_into_a_body_that_stays_bumps(engine):
     assert (s["2"].cell, s["2"].bumped) == ((2, 1), True)
 
 
+CORRIDOR = parse_ascii("#" * 22 + "\n#" + "." * 20 + "#\n" + "#" * 22 + "\n", name="corridor")
+
+
+@pytest.mark.parametrize("name", sorted(ENGINES))
+def test_a_long_train_behind_a_body_that_stays_bumps_all_the_way_back(name):
+    # twelve robots drive east in one file behind a thirteenth that waits: each follows a robot whose move
+    # fails, so every one bumps and stays (the rule above).  Before: in the physics the last three reached
+    # the cells they drove to before the bump in front reached them, and r00 ended on r01's cell.
+    engine = ENGINES[name](CORRIDOR)
+    names = [f"r{i:02d}" for i in range(13)]
+    s = tick(engine, {n: ((1, 1 + i), EAST) for i, n in enumerate(names)}, {n: (W if n == "r12" else F) for n in names})
+    assert [(s[n].cell, s[n].bumped, s[n].moved) for n in names[:-1]] == [((1, 1 + i), True, False) for i in range(12)]
+    assert len(set(engine.occupied().values())) == 13
+
+
 def test_a_failed_body_is_a_static_obstacle(engine):
     engine.add_robot("1", (2, 2), WEST)
     engine.fail_robot("1")
