@@ -89,18 +89,27 @@ def test_forward_into_a_body_that_stays_bumps(engine):
 
 
 CORRIDOR = parse_ascii("#" * 22 + "\n#" + "." * 20 + "#\n" + "#" * 22 + "\n", name="corridor")
+TRAIN = [f"r{i:02d}" for i in range(12)]
 
 
 @pytest.mark.parametrize("name", sorted(ENGINES))
-def test_a_long_train_behind_a_body_that_stays_bumps_all_the_way_back(name):
-    # twelve robots drive east in one file behind a thirteenth that waits: each follows a robot whose move
-    # fails, so every one bumps and stays (the rule above).  Before: in the physics the last three reached
-    # the cells they drove to before the bump in front reached them, and r00 ended on r01's cell.
+@pytest.mark.parametrize("head", ["waits", "turns", "wall", "head-on"])
+def test_a_long_train_whose_head_cannot_move_bumps_all_the_way_back(name, head):
+    # twelve robots drive east in one file behind a robot that cannot move (it waits, turns, meets one
+    # driving west, or is the train's first and faces the wall): each follows a robot whose move fails,
+    # so every one bumps and stays (the rule above).  Before: in the physics the last ones reached the
+    # cells they drove to before the bump in front reached them (r00 and r01 even ended on one cell).
     engine = ENGINES[name](CORRIDOR)
-    names = [f"r{i:02d}" for i in range(13)]
-    s = tick(engine, {n: ((1, 1 + i), EAST) for i, n in enumerate(names)}, {n: (W if n == "r12" else F) for n in names})
-    assert [(s[n].cell, s[n].bumped, s[n].moved) for n in names[:-1]] == [((1, 1 + i), True, False) for i in range(12)]
-    assert len(set(engine.occupied().values())) == 13
+    first = 9 if head == "wall" else 1  # columns 1-20 are free
+    bodies = {n: ((1, first + i), EAST) for i, n in enumerate(TRAIN)}
+    actions = {n: F for n in TRAIN}
+    if head != "wall":
+        cell, heading, action = {"waits": ((1, 13), EAST, W), "turns": ((1, 13), EAST, L),
+                                 "head-on": ((1, 14), WEST, F)}[head]
+        bodies["z"], actions["z"] = (cell, heading), action
+    s = tick(engine, bodies, actions)
+    assert [(s[n].cell, s[n].bumped, s[n].moved) for n in TRAIN] == [(bodies[n][0], True, False) for n in TRAIN]
+    assert len(set(engine.occupied().values())) == len(bodies)
 
 
 def test_a_failed_body_is_a_static_obstacle(engine):
