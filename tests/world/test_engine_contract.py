@@ -88,6 +88,30 @@ def test_forward_into_a_body_that_stays_bumps(engine):
     assert (s["2"].cell, s["2"].bumped) == ((2, 1), True)
 
 
+CORRIDOR = parse_ascii("#" * 22 + "\n#" + "." * 20 + "#\n" + "#" * 22 + "\n", name="corridor")
+TRAIN = [f"r{i:02d}" for i in range(12)]
+
+
+@pytest.mark.parametrize("name", sorted(ENGINES))
+@pytest.mark.parametrize("head", ["waits", "turns", "wall", "head-on"])
+def test_a_long_train_whose_head_cannot_move_bumps_all_the_way_back(name, head):
+    # twelve robots drive east in one file behind a robot that cannot move (it waits, turns, meets one
+    # driving west, or is the train's first and faces the wall): each follows a robot whose move fails,
+    # so every one bumps and stays (the rule above).  Before: in the physics the last ones reached the
+    # cells they drove to before the bump in front reached them (r00 and r01 even ended on one cell).
+    engine = ENGINES[name](CORRIDOR)
+    first = 9 if head == "wall" else 1  # columns 1-20 are free
+    bodies = {n: ((1, first + i), EAST) for i, n in enumerate(TRAIN)}
+    actions = {n: F for n in TRAIN}
+    if head != "wall":
+        cell, heading, action = {"waits": ((1, 13), EAST, W), "turns": ((1, 13), EAST, L),
+                                 "head-on": ((1, 14), WEST, F)}[head]
+        bodies["z"], actions["z"] = (cell, heading), action
+    s = tick(engine, bodies, actions)
+    assert [(s[n].cell, s[n].bumped, s[n].moved) for n in TRAIN] == [(bodies[n][0], True, False) for n in TRAIN]
+    assert len(set(engine.occupied().values())) == len(bodies)
+
+
 def test_a_failed_body_is_a_static_obstacle(engine):
     engine.add_robot("1", (2, 2), WEST)
     engine.fail_robot("1")
