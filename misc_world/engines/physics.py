@@ -488,7 +488,7 @@ class PhysicsWorld:
                 continue
             self._wake(rob, active)
         # who drives into each cell a robot may leave: a follower that arrived before the robot ahead
-        # bumped goes back too (``_abort_followers``)
+        # bumped goes back too (``_abort``)
         into: dict[Cell, list[_Robot]] = {}
         leaving: dict[Cell, _Robot] = {}
         for rob in drivers:
