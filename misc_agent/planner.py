@@ -480,6 +480,80 @@ class Planner:
             action = _LEFT if fo == 3 else _RIGHT  # (right, or the first of two turns to face backwards)
         return action, tuple(writes), first, phase, events
 
+    def fast_run(self, tick: int, cell: Cell, h: int, data: bytes | bytearray, ix: _Index,
+                 n: int) -> tuple | None:
+        """``fast_step`` for up to ``n`` ticks in a row from tick ``tick``, while each one is a plain
+        step straight on (``FastForward``: most ticks of an open map are), on the assumption that every
+        FORWARD moves (``GridWorld.clear_ahead``: the caller gives no more ticks than the robot can
+        move with nothing felt).  Returns ``(m, target, phase, writes)`` for the m >= 1 ticks it
+        planned (the last tick's target and phase; ``writes``: the grid writes of those m ticks merged,
+        as ``(first flat index, stride, count, state)``, the stride positive), or None (no such tick:
+        nothing changed).  The planner's fields are left where m ``fast_step`` calls leave them.
+
+        A plain step straight on, in ``fast_step``'s terms: no intent, the right neighbour COVERED, the
+        front open (so it is the first candidate: ``_around`` finds nothing to reopen when the left
+        and back are not OBSTACLE either), the left no one-cell pocket (an open neighbour beside it),
+        the back COVERED, the front no robot's cell or claim, not a GATE to set, inside the border
+        (``inner``).  Exact without a tick-by-tick view of its own writes: in such a run a tick's
+        reads see the earlier ticks' writes only as the cell behind COVERED (required) and the cells
+        on the left as PLANNED where they were UNKNOWN (both uncovered for every test made)."""
+        if (self.ended or self.suspects or self.route or self.intent is not None or not self.plan_right
+                or (self.leftover_first and self.proven)):
+            return None
+        rows, cols = self.rows, self.cols
+        dr, dc = STEPS[h]
+        lr, lc = STEPS[(h + 3) % 4]
+        df, dl = dr * cols + dc, lr * cols + lc
+        r, c = cell
+        i0 = i = r * cols + c
+        if data[i - df] != COVERED:
+            return None  # (the back's tests, open or OBSTACLE, are left to ``fast_step``)
+        held = ix.held_flat(cols)
+        pocket = self.pocket_first
+        boundary = self.phase == _BOUNDARY
+        gates = self.gate_stack
+        back = ~_RING_BIT_BACK[h]
+        m = 0
+        while m < n and 2 <= r < rows - 2 and 2 <= c < cols - 2:
+            f = i + df
+            if data[i - dl] != COVERED or data[f] > PLANNED or (held and f in held):
+                break
+            j = i + dl
+            vl = data[j]
+            if vl == OBSTACLE or (pocket and vl <= PLANNED and data[j + df] > PLANNED
+                                  and data[j - df] > PLANNED and data[j + dl] > PLANNED):
+                break  # a left to reopen, or a one-cell pocket there: ``fast_step`` decides
+            if not boundary:
+                t, b = f - cols, f + cols
+                if _PINCH[(_U0[data[t - 1]] | _U1[data[t]] | _U2[data[t + 1]] | _U3[data[f + 1]]
+                           | _U4[data[b + 1]] | _U5[data[b]] | _U6[data[b - 1]] | _U7[data[f - 1]]) & back] and (
+                        (r + dr, c + dc) not in gates):
+                    break  # a GATE to set: ``fast_step`` does it
+            m += 1
+            i = f
+            r += dr
+            c += dc
+        if m == 0:
+            return None
+        self.tick = tick + m - 1
+        self.cell = (r - dr, c - dc)
+        self.heading = h
+        self.waited = 0
+        if not boundary:
+            self.phase = _ONLINE
+        # own cells COVERED (the first one if it was not), the cells in front PLANNED (but the last
+        # one's covered the tick after), the left ones PLANNED where UNKNOWN
+        step_ = abs(df)
+        lo = min(i0, i - df) if data[i0] < COVERED else min(i0 + df, i - df)
+        count = m if data[i0] < COVERED else m - 1
+        writes = []
+        if count:
+            writes.append((lo, step_, count, COVERED))
+        writes.append((min(i0 + dl, i - df + dl), step_, m, PLANNED))
+        if data[i] == UNKNOWN:
+            writes.append((i, step_, 1, PLANNED))
+        return m, (r, c), self.phase, writes
+
     def _wall_towards(self, ctx: _Ctx, n: Cell, bumped: bool = False, proof: bool = False) -> None:
         """A wall between this cell and ``n``, felt at rest or bumped into.  The edge is remembered
         (``blocked_edges``: the searches never cross it) and the cell becomes OBSTACLE, except that a wall felt at rest
@@ -1146,7 +1220,7 @@ class _Index:
     """Where the robots that did not fail are, go and claim, by cell (insertion order = ``others`` order)."""
 
     __slots__ = ("occ", "maybe", "claims", "active", "goals", "starts", "failed_items", "_by_order",
-                 "_goals_by_order")
+                 "_goals_by_order", "_held_flat")
 
     def __init__(self, others: Others) -> None:
         failed = others.failed
@@ -1190,6 +1264,15 @@ class _Index:
         self.failed_items = failed_items
         self._by_order: list[tuple[str, Cell]] | None = None
         self._goals_by_order: list[tuple[str, Cell]] | None = None
+        self._held_flat: tuple[int, set[int]] | None = None
+
+    def held_flat(self, cols: int) -> set[int]:
+        """The cells of ``occ`` and ``claims`` as flat indices (``Planner.fast_run``: a cell that is in
+        neither is held by no one)."""
+        hf = self._held_flat
+        if hf is None or hf[0] != cols:
+            hf = self._held_flat = (cols, {r * cols + c for r, c in (*self.occ, *self.claims)})
+        return hf[1]
 
     def active_by_order(self) -> list[tuple[str, Cell]]:
         """``active`` as (robot, cell) in robot order."""

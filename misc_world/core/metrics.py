@@ -22,7 +22,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from misc_mapstore.protocol.cells import Cell, robot_order
+from misc_mapstore.protocol.cells import STEPS, Cell, robot_order
 from misc_mapstore.protocol.messages import Action, Status
 from misc_world.floorplan.plan import FloorPlan
 
@@ -218,6 +218,33 @@ class RunRecorder:
                 rec.turns += 1
             elif action == _WAIT:
                 rec.waits += 1
+
+    def record_line(self, robot: str, cell: Cell, heading: int, m: int) -> None:
+        """``record`` of ``m`` FORWARDs in a row from ``cell`` facing ``heading``, each one moved
+        (``FastForward``'s runs straight on; no move a fallback)."""
+        rec = self.robots[robot]
+        cols, covered = self._cols, self._covered_flat
+        dr, dc = STEPS[heading]
+        r, c = cell
+        rec.moves += m
+        rec.path.extend([(r + n * dr, c + n * dc) for n in range(1, m + 1)])
+        d = dr * cols + dc
+        i = r * cols + c + d
+        # the m cells entered, as a slice with a positive stride
+        sl = slice(i, i + m * d, d) if d > 0 else slice(i + (m - 1) * d, i + 1, -d)
+        before = covered[sl]
+        new = before.count(0)
+        if new:
+            self.repeated_moves += m - new
+            if self._coverable_flat[sl].count(0) == 0:
+                self.covered_count += new
+            else:
+                self.covered_count += sum(1 for a, b in zip(before, self._coverable_flat[sl], strict=True)
+                                          if not a and b)
+            covered[sl] = b"\1" * m
+            rec.new_cells += new
+        else:
+            self.repeated_moves += m
 
     def end_tick(self, tick: int) -> None:
         self.tick = tick

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 from collections.abc import Mapping
 
+import numpy as np
+
 from misc_mapstore.protocol.cells import STEPS, Cell
 from misc_mapstore.protocol.messages import Action
 from misc_world.engines.engine import BodyState, felt_bits, sides_felt
@@ -12,6 +14,32 @@ from misc_world.floorplan.plan import FloorPlan
 _FORWARD, _LEFT, _RIGHT = Action.FORWARD, Action.LEFT, Action.RIGHT
 # the sides felt, by a cell's felt bits (N, E, S, W) and the robot's heading
 _FELT = tuple(tuple(sides_felt(bits, h) for h in range(4)) for bits in range(16))
+
+
+def _clear_tables(blocked: np.ndarray, felt: np.ndarray, edges) -> tuple[bytes, ...]:
+    """Per heading, by flat cell index: the number of cells in a row ahead that are free, felt
+    nothing at (no blocked neighbour, no blocked edge) and on no blocked edge (capped at 255)."""
+    rows, cols = blocked.shape
+    ok = ~blocked & (felt == 0)
+    for a, b in edges:
+        ok[a] = ok[b] = False
+    out = []
+    for dr, dc in STEPS:
+        run = np.zeros((rows, cols), dtype=np.int16)
+        if dr:  # along the columns: row by row, from the far side
+            rng = range(rows - 1, -1, -1) if dr > 0 else range(rows)
+            for r in rng:
+                rn = r + dr
+                if 0 <= rn < rows:
+                    run[r] = np.where(ok[rn], np.minimum(run[rn] + 1, 255), 0)
+        else:
+            rng = range(cols - 1, -1, -1) if dc > 0 else range(cols)
+            for c in rng:
+                cn = c + dc
+                if 0 <= cn < cols:
+                    run[:, c] = np.where(ok[:, cn], np.minimum(run[:, cn] + 1, 255), 0)
+        out.append(run.astype(np.uint8).tobytes())
+    return tuple(out)
 
 
 class GridWorld:
@@ -29,6 +57,7 @@ class GridWorld:
         self._heading: dict[str, int] = {}
         self._failed: set[str] = set()
         self._last: dict[str, BodyState] = {}
+        self._clear: tuple[bytes, ...] | None = None  # ``clear_ahead``'s tables, built on first use
 
     # -- queries -------------------------------------------------------------------------------
 
@@ -69,6 +98,15 @@ class GridWorld:
         elif action == _RIGHT:
             heading = (heading + 1) % 4
         return cell, heading, False, _FELT[self._felt[cell[0]][cell[1]]][heading]
+
+    def clear_ahead(self, cell: Cell, heading: int) -> int:
+        """How many FORWARDs in a row from ``cell`` facing ``heading`` a robot alone makes, each one
+        moving to a cell where nothing is felt (``alone_step`` gives ``moved`` and no contacts; at most
+        255): the cells ahead free, with no blocked edge and no felt geometry.  From a table per
+        heading, built on first use."""
+        if self._clear is None:
+            self._clear = _clear_tables(self.plan.blocked, felt_bits(self.plan), self._edges)
+        return self._clear[heading][cell[0] * self._cols + cell[1]]
 
     def alone_state(self, cell: Cell, heading: int, action: Action, moved: bool, contacts: frozenset[str]) -> BodyState:
         """The ``BodyState`` that ``step`` leaves after ``alone_step`` gave these."""

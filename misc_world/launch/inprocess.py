@@ -22,7 +22,7 @@ import numpy as np
 
 from misc_agent.planner import Decision, Others, Planner
 from misc_mapstore.lifeline import stop_on_signals
-from misc_mapstore.protocol.cells import Cell, robot_order
+from misc_mapstore.protocol.cells import STEPS, Cell, robot_order
 from misc_mapstore.protocol.lattice import Grid
 from misc_mapstore.protocol.messages import Action, Announce, Progress
 from misc_mapstore.viz.options import has_viewer_options
@@ -274,20 +274,39 @@ class FastForward:
             for j, v in reversed(undo):
                 data[j] = v
             self.first = cut
-            k = len(runs[-1][2])
+            k = runs[-1][3]
             if k == 0:
                 return 0
         rec = core.recorder
         events = []
-        for r, _, decisions, afters in runs:
-            rec.record_alone(r, [d[0] for d in decisions], afters)
-            for dt, d in enumerate(decisions):
+        for r, _, log, _ in runs:
+            dt = 0
+            singles: list = []
+            for d, after in log:
+                if d is None:  # a run straight on: (cell, heading, ticks, target, phase)
+                    if singles:
+                        rec.record_alone(r, [x[0] for x in singles], [x[1] for x in singles])
+                        singles = []
+                    rec.record_line(r, after[0], after[1], after[2])
+                    dt += after[2]
+                    continue
+                singles.append((d[0], after))
                 if d[4]:
                     for n, ev in enumerate(d[4]):
                         events.append((t + dt, robot_order(r), n, r, ev))
-            d, after = decisions[k - 1], afters[k - 1]
-            engine.place(r, engine.alone_state(after[0], after[1], d[0], after[2], after[3]))
-            a = planners[r].announce(Decision(d[0], d[1], d[2], d[3], False, d[4]))
+                dt += 1
+            if singles:
+                rec.record_alone(r, [x[0] for x in singles], [x[1] for x in singles])
+            d, after = log[-1]
+            if d is None:
+                cell0, h, m, target, phase = after
+                dr, dc = STEPS[h]
+                end = (cell0[0] + m * dr, cell0[1] + m * dc)
+                engine.place(r, engine.alone_state(end, h, _FORWARD, True, engine.contacts(end, h)))
+                a = planners[r].announce(Decision(_FORWARD, (), target, phase, False, ()))
+            else:
+                engine.place(r, engine.alone_state(after[0], after[1], d[0], after[2], after[3]))
+                a = planners[r].announce(Decision(d[0], d[1], d[2], d[3], False, d[4]))
             self.announces[r] = a
             core.slots[r].announce = a
         for tick, _, _, r, ev in sorted(events):
@@ -299,10 +318,12 @@ class FastForward:
     def _plan_alone(self, t: int, k: int, data: bytearray, ix):
         """Each live robot's next ``k`` common ticks, planned (its planner's state moves on), written
         to ``data`` and moved alone, until one's common ticks end sooner.  Returns the runs
-        ``(robot, planner fields before, decisions (``fast_step``'s tuples), (cell, heading, moved,
-        contacts) after each)``,
-        the grid's undo log ``(flat index, state before)``, and the robot whose run was shorter
-        than ``k`` (the last run; None: every run has ``k`` ticks)."""
+        ``(robot, planner fields before, log, ticks)``, the log's entries ``(decision, after)`` for a
+        tick (``fast_step``'s tuple; ``(cell, heading, moved, contacts)`` after it) or ``(None, (cell,
+        heading, m, target, phase))`` for m ticks straight on from that cell (``Planner.fast_run``, as
+        far as ``GridWorld.clear_ahead`` lets it), the grid's undo log ``(flat index or slice, state
+        before)``, and the robot whose run was shorter than ``k`` (the last run; None: every run has
+        ``k`` ticks)."""
         engine, planners = self.engine, self.planners
         cols = self.grid.cols
         live = self.core.live()
@@ -310,15 +331,39 @@ class FastForward:
             live.remove(self.first)
             live.insert(0, self.first)
         alone = engine.alone_step
+        clear = engine.clear_ahead
         runs, undo = [], []
         for r in live:
             p = planners[r]
             before = p.fast_fields()
             st = engine.state(r)
             cell, h = st.cell, st.heading
-            decisions, afters = [], []
-            fast = p.fast_step
-            for dt in range(k):
+            log = []
+            fast, fast_run = p.fast_step, p.fast_run
+            dt = 0
+            straight = True  # try a run straight on first (not right after one: its end is no such tick)
+            while dt < k:
+                if straight:
+                    n = k - dt
+                    c = clear(cell, h)
+                    if c < n:
+                        n = c
+                    s = fast_run(t + dt, cell, h, data, ix, n) if n >= 2 else None
+                    if s is not None:
+                        m, target, phase, writes = s
+                        for lo, stride, count, v in writes:
+                            sl = slice(lo, lo + (count - 1) * stride + 1, stride)
+                            old = data[sl]
+                            new = old.translate(_RAISE[v])
+                            if new != old:
+                                undo.append((sl, old))
+                                data[sl] = new
+                        log.append((None, (cell, h, m, target, phase)))
+                        dr, dc = STEPS[h]
+                        cell = (cell[0] + m * dr, cell[1] + m * dc)
+                        dt += m
+                        straight = False
+                        continue
                 d = fast(t + dt, cell, h, data, ix)
                 if d is None:
                     break
@@ -328,14 +373,19 @@ class FastForward:
                         undo.append((j, data[j]))
                         data[j] = v
                 cell, h, moved, contacts = after = alone(cell, h, d[0])
-                decisions.append(d)
-                afters.append(after)
+                log.append((d, after))
+                dt += 1
                 if contacts or (not moved and d[0] == _FORWARD):
                     break  # a contact or a bump: the next tick is not a common one
-            runs.append((r, before, decisions, afters))
-            if len(decisions) < k:
+                straight = d[0] == _FORWARD
+            runs.append((r, before, log, dt))
+            if dt < k:
                 return runs, undo, r
         return runs, undo, None
+
+
+# by a state v, the bytes.translate table of max(state, v) (a run's writes merged into the grid)
+_RAISE = tuple(bytes(max(x, v) for x in range(256)) for v in range(4))
 
 
 # -- the summary table ------------------------------------------------------------------------------

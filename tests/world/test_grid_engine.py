@@ -26,6 +26,7 @@ import pytest
 from conftest import ROOT
 from pathcheck import assert_run_ok, check_run, run_traced, strip_wall_time
 
+from misc_mapstore.protocol.messages import Action
 from misc_world.core.spec import Add, Kill
 from misc_world.floorplan import builtin_names, load
 from misc_world.floorplan.groundtruth import coverable
@@ -474,3 +475,31 @@ def test_trip_eta_search_bound_changes_no_decision(kind, monkeypatch):
     bounded = report()
     monkeypatch.setattr(Planner, "_eta_most", lambda self, ctx: float("inf"))
     assert report() == bounded
+
+
+@pytest.mark.parametrize("kind", ["builtin", "random", "geometric"])
+def test_clear_ahead_counts_the_forwards_alone_step_makes_feeling_nothing(kind):
+    """``GridWorld.clear_ahead`` (``FastForward``'s runs straight on): from every free cell and heading,
+    at most the FORWARDs in a row that ``alone_step`` moves with no contact after them, and exactly
+    that many where the plan's felt bits show its blocked edges (all but geometric plans)."""
+    from misc_world.engines.grid import GridWorld
+    from misc_world.floorplan.mapgen import random_geometric
+
+    plans = {"builtin": [load("gates"), load("pillars")], "random": [random_map(3), random_map(8)],
+             "geometric": [random_geometric(1), random_geometric(4)]}[kind]
+    for plan in plans:
+        eng = GridWorld(plan)
+        exact = plan.felt is None
+        for r in range(plan.rows):
+            for c in range(plan.cols):
+                if plan.blocked[r, c]:
+                    continue
+                for h in range(4):
+                    n, cell = 0, (r, c)
+                    while n < 255:
+                        cell, _, moved, contacts = eng.alone_step(cell, h, Action.FORWARD)
+                        if not moved or contacts:
+                            break
+                        n += 1
+                    got = eng.clear_ahead((r, c), h)
+                    assert got == n if exact else got <= n, (plan.name, r, c, h, got, n)
