@@ -501,40 +501,69 @@ class Planner:
                 or (self.leftover_first and self.proven)):
             return None
         rows, cols = self.rows, self.cols
+        r, c = cell
+        if not (2 <= r < rows - 2 and 2 <= c < cols - 2):
+            return None
         dr, dc = STEPS[h]
         lr, lc = STEPS[(h + 3) % 4]
         df, dl = dr * cols + dc, lr * cols + lc
-        r, c = cell
-        i0 = i = r * cols + c
-        if data[i - df] != COVERED:
+        i0 = r * cols + c
+        if data[i0 - df] != COVERED:
             return None  # (the back's tests, open or OBSTACLE, are left to ``fast_step``)
-        held = ix.held_flat(cols)
-        pocket = self.pocket_first
+        # the ticks whose cell is inside the border (``inner``): the reads below stay on the grid
+        m = min(n, rows - 2 - r if dr > 0 else r - 1 if dr < 0 else cols - 2 - c if dc > 0 else c - 1)
+
+        def strip(o: int) -> bytes:
+            """The cells at offset ``o`` of the run's m cells, in tick order."""
+            a = i0 + o
+            z = a + m * df
+            return data[a:z if z >= 0 else None:df]
+
+        # each test's first tick that fails it ends the run there (the strips shrink with m)
+        s = strip(-dl)  # the right: COVERED
+        m = len(s) - len(s.lstrip(b"\3"))
+        k = strip(df).translate(_DONE_BYTE).find(1)  # the front: open
+        if k >= 0:
+            m = k
+        k = strip(dl).find(OBSTACLE)  # the left: nothing to reopen
+        if k >= 0:
+            m = k
+        if m and self.pocket_first:  # the left: no one-cell pocket (open, nothing open beside it)
+            x = (int.from_bytes(strip(dl).translate(_OPEN_BYTE), "big") & int.from_bytes(strip(dl + df).translate(_DONE_BYTE), "big")
+                 & int.from_bytes(strip(dl - df).translate(_DONE_BYTE), "big") & int.from_bytes(strip(2 * dl).translate(_DONE_BYTE), "big"))
+            if x:
+                m = x.to_bytes(m, "big").find(1)
+        if m:
+            # the front: no robot's cell or claim (those in the run's column or row)
+            if dr:
+                for hr in ix.held_lines()[1].get(c, ()):
+                    k = (hr - r) * dr - 1
+                    if 0 <= k < m:
+                        m = k
+            else:
+                for hc in ix.held_lines()[0].get(r, ()):
+                    k = (hc - c) * dc - 1
+                    if 0 <= k < m:
+                        m = k
         boundary = self.phase == _BOUNDARY
-        gates = self.gate_stack
-        back = ~_RING_BIT_BACK[h]
-        m = 0
-        while m < n and 2 <= r < rows - 2 and 2 <= c < cols - 2:
-            f = i + df
-            if data[i - dl] != COVERED or data[f] > PLANNED or (held and f in held):
-                break
-            j = i + dl
-            vl = data[j]
-            if vl == OBSTACLE or (pocket and vl <= PLANNED and data[j + df] > PLANNED
-                                  and data[j - df] > PLANNED and data[j + dl] > PLANNED):
-                break  # a left to reopen, or a one-cell pocket there: ``fast_step`` decides
-            if not boundary:
-                t, b = f - cols, f + cols
-                if _PINCH[(_U0[data[t - 1]] | _U1[data[t]] | _U2[data[t + 1]] | _U3[data[f + 1]]
-                           | _U4[data[b + 1]] | _U5[data[b]] | _U6[data[b - 1]] | _U7[data[f - 1]]) & back] and (
-                        (r + dr, c + dc) not in gates):
-                    break  # a GATE to set: ``fast_step`` does it
-            m += 1
-            i = f
-            r += dr
-            c += dc
+        if m and not boundary:  # the front: no GATE to set (``_pinch_at``, the cell behind it left out)
+            x = 0
+            for bit, (ar, ac) in enumerate(_RING):
+                if ar != -dr or ac != -dc:
+                    x |= int.from_bytes(strip(df + ar * cols + ac).translate(_RING_BYTES[bit]), "big")
+            if x:
+                pinch = x.to_bytes(m, "big").translate(_PINCH_BYTE)
+                k = pinch.find(1)
+                gates = self.gate_stack
+                while k >= 0:
+                    if (r + (k + 1) * dr, c + (k + 1) * dc) not in gates:
+                        m = k
+                        break
+                    k = pinch.find(1, k + 1)
         if m == 0:
             return None
+        i = i0 + m * df
+        r, c = r + m * dr, c + m * dc
         self.tick = tick + m - 1
         self.cell = (r - dr, c - dc)
         self.heading = h
@@ -1187,6 +1216,12 @@ _PLAN_STEPS_LEFT = tuple((STEPS[(h + 3) % 4],) for h in range(4))
 _PLANNED_NOW = (3, 1, 0)  # the heading offsets of ``_PLAN_STEPS``: left, right, front
 # by the heading of a step, the ring bit of the cell it came from (``_RING_BIT`` of the step back)
 _RING_BIT_BACK = tuple(_RING_BIT[(-dr, -dc)] for dr, dc in STEPS)
+# ``Planner.fast_run``'s tests on strips of cells (bytes.translate): by a state, 1 if it is done (above
+# PLANNED), 1 if it is open, ring bit k if it is uncovered; by a ring's mask, 1 if it is a pinch
+_DONE_BYTE = bytes(1 if v > PLANNED else 0 for v in range(256))
+_OPEN_BYTE = bytes(1 if v <= PLANNED else 0 for v in range(256))
+_RING_BYTES = tuple(bytes((1 << k) if v <= PLANNED else 0 for v in range(256)) for k in range(8))
+_PINCH_BYTE = bytes(1 if _PINCH[m] else 0 for m in range(256))
 
 
 class Others(dict):
@@ -1220,7 +1255,7 @@ class _Index:
     """Where the robots that did not fail are, go and claim, by cell (insertion order = ``others`` order)."""
 
     __slots__ = ("occ", "maybe", "claims", "active", "goals", "starts", "failed_items", "_by_order",
-                 "_goals_by_order", "_held_flat")
+                 "_goals_by_order", "_held_lines")
 
     def __init__(self, others: Others) -> None:
         failed = others.failed
@@ -1264,15 +1299,20 @@ class _Index:
         self.failed_items = failed_items
         self._by_order: list[tuple[str, Cell]] | None = None
         self._goals_by_order: list[tuple[str, Cell]] | None = None
-        self._held_flat: tuple[int, set[int]] | None = None
+        self._held_lines: tuple[dict, dict] | None = None
 
-    def held_flat(self, cols: int) -> set[int]:
-        """The cells of ``occ`` and ``claims`` as flat indices (``Planner.fast_run``: a cell that is in
-        neither is held by no one)."""
-        hf = self._held_flat
-        if hf is None or hf[0] != cols:
-            hf = self._held_flat = (cols, {r * cols + c for r, c in (*self.occ, *self.claims)})
-        return hf[1]
+    def held_lines(self) -> tuple[dict[int, list[int]], dict[int, list[int]]]:
+        """The cells of ``occ`` and ``claims`` by row (row -> their columns) and by column (column ->
+        their rows): ``Planner.fast_run``, a cell in neither is held by no one."""
+        hl = self._held_lines
+        if hl is None:
+            by_row: dict[int, list[int]] = {}
+            by_col: dict[int, list[int]] = {}
+            for r, c in (*self.occ, *self.claims):
+                by_row.setdefault(r, []).append(c)
+                by_col.setdefault(c, []).append(r)
+            hl = self._held_lines = (by_row, by_col)
+        return hl
 
     def active_by_order(self) -> list[tuple[str, Cell]]:
         """``active`` as (robot, cell) in robot order."""

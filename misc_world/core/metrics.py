@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from itertools import repeat
 
 import numpy as np
 
@@ -227,7 +228,9 @@ class RunRecorder:
         dr, dc = STEPS[heading]
         r, c = cell
         rec.moves += m
-        rec.path.extend([(r + n * dr, c + n * dc) for n in range(1, m + 1)])
+        # the cells entered, made in C (a zip of a range and a repeat)
+        rec.path.extend(zip(range(r + dr, r + (m + 1) * dr, dr), repeat(c, m), strict=True) if dr else
+                        zip(repeat(r, m), range(c + dc, c + (m + 1) * dc, dc), strict=True))
         d = dr * cols + dc
         i = r * cols + c + d
         # the m cells entered, as a slice with a positive stride
