@@ -344,8 +344,9 @@ class Planner:
         changed: ``step`` plans it in full).
 
         The common tick: no robot failed or ended (no bodies, ``_Ctx.permanent`` and the unsure
-        cells empty), no bumper pressed and no bump (``walls`` empty: nothing but the robot's own
-        cell COVERED and its neighbours PLANNED is written, so ``_Ctx.raised`` stays False), no
+        cells empty), no bumper pressed but towards the grid's edge (``contacts_off_grid``) and no
+        bump (``walls`` empty or off the grid: nothing but the robot's own cell COVERED and its
+        neighbours PLANNED is written, so ``_Ctx.raised`` stays False), no
         suspect and no trip (``_reopened`` and ``_follow_route`` are not reached), and the local rule
         finds a cell that no robot holds.  Then ``step`` builds a ``_Ctx`` only to answer these
         questions, and this answers them from the grid and the tick's ``_Index`` directly, in the
@@ -353,7 +354,8 @@ class Planner:
         the hold, the phase and ``_is_gate``.  A one-cell pocket next to a proven wall
         (``leftover_first``), a held cell and a dead end go back to ``step``, before anything here is
         changed.  ``tests/agent/test_planner_fast.py`` checks both give the same over whole runs."""
-        if failed or obs.contacts or obs.bumped:
+        if failed or obs.bumped or (obs.contacts and not contacts_off_grid(self.rows, self.cols, obs.cell,
+                                                                         obs.heading, obs.contacts)):
             return None
         view = Others.of(others, failed)
         if view.failed:
@@ -2273,6 +2275,23 @@ def _flat_steps(cols: int) -> tuple:
         return tuple(tuple((*STEPS[(h + o) % 4], STEPS[(h + o) % 4][0] * cols + STEPS[(h + o) % 4][1], o)
                            for o in offsets) for h in range(4))
     return steps(_ORDER), steps(_PLANNED_NOW), steps((3,))
+
+
+def contacts_off_grid(rows: int, cols: int, cell: Cell, heading: int, contacts) -> bool:
+    """Does every bumper side in ``contacts`` (felt at rest in ``cell`` facing ``heading``) face off the
+    grid?  Such a wall is the grid's edge: ``step`` writes nothing for it and none of the common tick's
+    tests looks off the grid (``_around``, ``is_open``, ``_open_beside``, ``_is_gate`` read cells on
+    the grid only), so the tick is the common one as if nothing were felt; only the searches of a dead
+    end see ``_Ctx.walls``, and ``fast_step`` leaves dead ends to ``step``."""
+    r, c = cell
+    for side in contacts:
+        off = _SIDE_OFFSET.get(side)
+        if off is None:
+            continue  # (``step`` ignores it too)
+        dr, dc = STEPS[(heading + off) % 4]
+        if 0 <= r + dr < rows and 0 <= c + dc < cols:
+            return False
+    return True
 
 
 def _robot_at(occ: dict, n: Cell, me: str, h: int) -> bool:

@@ -20,7 +20,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from misc_agent.planner import Decision, Others, Planner
+from misc_agent.planner import Decision, Others, Planner, contacts_off_grid
 from misc_mapstore.lifeline import stop_on_signals
 from misc_mapstore.protocol.cells import STEPS, Cell, robot_order
 from misc_mapstore.protocol.lattice import Grid
@@ -240,10 +240,11 @@ class FastForward:
         if k < 2:
             return 0
         state = self.engine.state
+        rows, cols = self.grid.rows, self.grid.cols
         cells = []
         for r in live:
             st = state(r)
-            if st.contacts or st.bumped:
+            if st.bumped or (st.contacts and not contacts_off_grid(rows, cols, st.cell, st.heading, st.contacts)):
                 return 0
             p = self.planners[r]
             if p.route or p.suspects or p.ended:
@@ -325,7 +326,7 @@ class FastForward:
         before)``, and the robot whose run was shorter than ``k`` (the last run; None: every run has
         ``k`` ticks)."""
         engine, planners = self.engine, self.planners
-        cols = self.grid.cols
+        rows, cols = self.grid.rows, self.grid.cols
         live = self.core.live()
         if self.first in live:  # the robot that ended the last attempt's runs: likely again
             live.remove(self.first)
@@ -375,8 +376,9 @@ class FastForward:
                 cell, h, moved, contacts = after = alone(cell, h, d[0])
                 log.append((d, after))
                 dt += 1
-                if contacts or (not moved and d[0] == _FORWARD):
-                    break  # a contact or a bump: the next tick is not a common one
+                if (contacts and not contacts_off_grid(rows, cols, cell, h, contacts)) or (
+                        not moved and d[0] == _FORWARD):
+                    break  # a contact (but with the grid's edge) or a bump: the next tick is not a common one
                 straight = d[0] == _FORWARD
             runs.append((r, before, log, dt))
             if dt < k:

@@ -116,3 +116,31 @@ def test_fast_path_is_most_ticks_on_an_open_map(monkeypatch):
     plan = open_map(30, 30)
     run(RunConfig(plan=plan, starts=resolve_starts(plan, 4, {}), map_name="o", max_ticks=_TICKS, fast_forward=False))
     assert checked.fast > 0.8 * (checked.fast + checked.full)  # (about 87%: the first ring feels the walls)
+
+
+def test_fast_path_takes_ticks_whose_walls_felt_are_the_grid_edge(monkeypatch):
+    """A robot walking along the grid's edge feels it (its first ring): ``contacts_off_grid``, the fast
+    path plans those ticks too, as the full path does (checked tick by tick), and leaves ticks with a
+    wall felt on the grid to the full path."""
+    checked = _Checked()
+    monkeypatch.setattr(Planner, "step", checked.method())
+    seen = {"edge": 0, "inner_wall": 0}
+    inner = Planner._fast_step
+
+    def fast_step(p, obs, grid, others, failed):
+        d = inner(p, obs, grid, others, failed)
+        if planner_mod._FAST and obs.contacts:
+            off = planner_mod.contacts_off_grid(p.rows, p.cols, obs.cell, obs.heading, obs.contacts)
+            if off:
+                seen["edge"] += d is not None
+            else:
+                assert d is None
+                seen["inner_wall"] += 1
+        return d
+
+    monkeypatch.setattr(Planner, "_fast_step", fast_step)
+    plan = open_map(30, 30)
+    run(RunConfig(plan=plan, starts=resolve_starts(plan, 4, {}), map_name="o", max_ticks=_TICKS, fast_forward=False))
+    plan = load("pillars")
+    run(RunConfig(plan=plan, starts=resolve_starts(plan, 3, {}), map_name="p", max_ticks=_TICKS, fast_forward=False))
+    assert seen["edge"] > 50 and seen["inner_wall"] > 50, seen
