@@ -93,11 +93,23 @@ class CoveredComponents:
 
     def set_cell(self, i: int, v: int) -> None:
         """Raise cell ``i`` to state ``v`` (above its current state), keeping the pair counts."""
-        state, count, find = self.state, self.count, self.find
+        state = self.state
         o = state[i]
         if v <= o:
             return
-        nbrs = list(self._neighbours(i))
+        count, find = self.count, self.find
+        # the neighbours in ``_neighbours``' order (N, E, S, W), written out
+        cols = self.cols
+        c = i % cols
+        nbrs = []
+        if i >= cols:
+            nbrs.append(i - cols)
+        if c != cols - 1:
+            nbrs.append(i + 1)
+        if i < len(state) - cols:
+            nbrs.append(i + cols)
+        if c != 0:
+            nbrs.append(i - 1)
         if o <= PLANNED < v:
             # ``i`` was work and is no longer: its pairs with covered neighbours go
             for j in nbrs:
@@ -107,7 +119,11 @@ class CoveredComponents:
         if v != COVERED:
             return
         # ``i`` joins the covered cells: its own pairs, then union with the covered neighbours
-        count[i] = sum(1 for j in nbrs if state[j] <= PLANNED)
+        k = 0
+        for j in nbrs:
+            if state[j] <= PLANNED:
+                k += 1
+        count[i] = k
         parent, size = self.parent, self.size
         parent[i] = i
         size[i] = 1

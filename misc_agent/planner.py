@@ -1014,11 +1014,11 @@ class Planner:
         # this robot's view of the work cells: its PLANNED writes in, its other writes, the robots,
         # bodies and walls felt out
         drop = {i for i, v in ctx.pending.items() if v != PLANNED}
-        for c in ctx.robot_cells | ctx.permanent | ctx.walls:
-            if ctx.in_bounds(c):
-                drop.add(c[0] * cols + c[1])
+        rows = self.rows
+        drop.update([r * cols + c for r, c in ctx.robot_cells | ctx.permanent | ctx.walls
+                     if 0 <= r < rows and 0 <= c < cols])
         add = np.array([i for i, v in ctx.pending.items() if v == PLANNED and i not in drop], dtype=np.int64)
-        n = self.rows * cols
+        n = rows * cols
         if add.size:
             add = add[~flat_isin(add, w.idx, n)]
         base = ~flat_isin(w.idx, np.fromiter(drop, dtype=np.int64, count=len(drop)), n) if drop else slice(None)
@@ -1257,7 +1257,7 @@ class _Index:
     """Where the robots that did not fail are, go and claim, by cell (insertion order = ``others`` order)."""
 
     __slots__ = ("occ", "maybe", "claims", "active", "goals", "starts", "failed_items", "_by_order",
-                 "_goals_by_order", "_held_lines")
+                 "_goals_by_order", "_held_lines", "_occ_sets")
 
     def __init__(self, others: Others) -> None:
         failed = others.failed
@@ -1302,6 +1302,22 @@ class _Index:
         self._by_order: list[tuple[str, Cell]] | None = None
         self._goals_by_order: list[tuple[str, Cell]] | None = None
         self._held_lines: tuple[dict, dict] | None = None
+        self._occ_sets: tuple | None = None
+
+    def occ_sets(self) -> tuple[tuple[Cell, ...], dict[str, list[Cell]], tuple[list[Cell], ...]]:
+        """``occ``'s cells, and by robot and by heading (0-3) the cells with an entry of that robot
+        or heading (``_Ctx.robot_cells``: built once a tick rather than a pass over ``occ`` a robot)."""
+        os_ = self._occ_sets
+        if os_ is None:
+            by_robot: dict[str, list[Cell]] = {}
+            by_heading: tuple[list[Cell], ...] = ([], [], [], [])
+            for n, lst in self.occ.items():
+                for rid, hh in lst:
+                    by_robot.setdefault(rid, []).append(n)
+                    if hh >= 0:
+                        by_heading[hh].append(n)
+            os_ = self._occ_sets = (tuple(self.occ), by_robot, by_heading)
+        return os_
 
     def held_lines(self) -> tuple[dict[int, list[int]], dict[int, list[int]]]:
         """The cells of ``occ`` and ``claims`` by row (row -> their columns) and by column (column ->
@@ -1439,7 +1455,17 @@ class _Ctx:
         rc = self._rc
         if rc is None:
             me, h = self._me, self._heading
-            rc = {n for n, lst in self._ix.occ.items() if any(rid != me and hh != h for rid, hh in lst)}
+            # {n for n in occ if some entry (rid, hh) has rid != me and hh != h}: every cell of occ but
+            # those whose entries are all ours or all of our heading (only cells with such an entry)
+            occ = self._ix.occ
+            cells, by_robot, by_heading = self._ix.occ_sets()
+            rc = set(cells)
+            for n in (*by_robot.get(me, ()), *by_heading[h]):
+                for rid, hh in occ[n]:
+                    if rid != me and hh != h:
+                        break
+                else:
+                    rc.discard(n)
             rc |= self._xrobot
             self._rc = rc
         return rc
