@@ -140,7 +140,7 @@ def test_fast_path_takes_ticks_whose_walls_felt_are_the_grid_edge(monkeypatch):
 
     monkeypatch.setattr(Planner, "_fast_step", fast_step)
     plan = open_map(30, 30)
-    run(RunConfig(plan=plan, starts=resolve_starts(plan, 4, {}), map_name="o", max_ticks=_TICKS, fast_forward=False))
+    run(RunConfig(plan=plan, starts=resolve_starts(plan, 4, {}), map_name="o", max_ticks=150, fast_forward=False))
     plan = load("pillars")
-    run(RunConfig(plan=plan, starts=resolve_starts(plan, 3, {}), map_name="p", max_ticks=_TICKS, fast_forward=False))
+    run(RunConfig(plan=plan, starts=resolve_starts(plan, 3, {}), map_name="p", max_ticks=150, fast_forward=False))
     assert seen["edge"] > 50 and seen["inner_wall"] > 50, seen
