@@ -347,8 +347,9 @@ class Planner:
         changed: ``step`` plans it in full).
 
         The common tick: no robot failed or ended (no bodies, ``_Ctx.permanent`` and the unsure
-        cells empty), no bumper pressed and no bump (``walls`` empty: nothing but the robot's own
-        cell COVERED and its neighbours PLANNED is written, so ``_Ctx.raised`` stays False), no
+        cells empty), no bumper pressed but towards the grid's edge (``contacts_off_grid``) and no
+        bump (``walls`` empty or off the grid: nothing but the robot's own cell COVERED and its
+        neighbours PLANNED is written, so ``_Ctx.raised`` stays False), no
         suspect and no trip (``_reopened`` and ``_follow_route`` are not reached), and the local rule
         finds a cell that no robot holds.  Then ``step`` builds a ``_Ctx`` only to answer these
         questions, and this answers them from the grid and the tick's ``_Index`` directly, in the
@@ -356,7 +357,8 @@ class Planner:
         the hold, the phase and ``_is_gate``.  A one-cell pocket next to a proven wall
         (``leftover_first``), a held cell and a dead end go back to ``step``, before anything here is
         changed.  ``tests/agent/test_planner_fast.py`` checks both give the same over whole runs."""
-        if failed or obs.contacts or obs.bumped:
+        if failed or obs.bumped or (obs.contacts and not contacts_off_grid(self.rows, self.cols, obs.cell,
+                                                                         obs.heading, obs.contacts)):
             return None
         view = Others.of(others, failed)
         if view.failed:
@@ -482,6 +484,109 @@ class Planner:
             self.intent = first
             action = _LEFT if fo == 3 else _RIGHT  # (right, or the first of two turns to face backwards)
         return action, tuple(writes), first, phase, events
+
+    def fast_run(self, tick: int, cell: Cell, h: int, data: bytes | bytearray, ix: _Index,
+                 n: int) -> tuple | None:
+        """``fast_step`` for up to ``n`` ticks in a row from tick ``tick``, while each one is a plain
+        step straight on (``FastForward``: most ticks of an open map are), on the assumption that every
+        FORWARD moves (``GridWorld.clear_ahead``: the caller gives no more ticks than the robot can
+        move with nothing felt).  Returns ``(m, target, phase, writes)`` for the m >= 1 ticks it
+        planned (the last tick's target and phase; ``writes``: the grid writes of those m ticks merged,
+        as ``(first flat index, stride, count, state)``, the stride positive), or None (no such tick:
+        nothing changed).  The planner's fields are left where m ``fast_step`` calls leave them.
+
+        A plain step straight on, in ``fast_step``'s terms: no intent, the right neighbour COVERED, the
+        front open (so it is the first candidate: ``_around`` finds nothing to reopen when the left
+        and back are not OBSTACLE either), the left no one-cell pocket (an open neighbour beside it),
+        the back COVERED, the front no robot's cell or claim, not a GATE to set, inside the border
+        (``inner``).  Exact without a tick-by-tick view of its own writes: in such a run a tick's
+        reads see the earlier ticks' writes only as the cell behind COVERED (required) and the cells
+        on the left as PLANNED where they were UNKNOWN (both uncovered for every test made)."""
+        if (self.ended or self.suspects or self.route or self.intent is not None or not self.plan_right
+                or (self.leftover_first and self.proven)):
+            return None
+        rows, cols = self.rows, self.cols
+        r, c = cell
+        if not (2 <= r < rows - 2 and 2 <= c < cols - 2):
+            return None
+        dr, dc = STEPS[h]
+        lr, lc = STEPS[(h + 3) % 4]
+        df, dl = dr * cols + dc, lr * cols + lc
+        i0 = r * cols + c
+        if data[i0 - df] != COVERED:
+            return None  # (the back's tests, open or OBSTACLE, are left to ``fast_step``)
+        # the ticks whose cell is inside the border (``inner``): the reads below stay on the grid
+        m = min(n, rows - 2 - r if dr > 0 else r - 1 if dr < 0 else cols - 2 - c if dc > 0 else c - 1)
+
+        def strip(o: int) -> bytes:
+            """The cells at offset ``o`` of the run's m cells, in tick order."""
+            a = i0 + o
+            z = a + m * df
+            return data[a:z if z >= 0 else None:df]
+
+        # each test's first tick that fails it ends the run there (the strips shrink with m)
+        s = strip(-dl)  # the right: COVERED
+        m = len(s) - len(s.lstrip(b"\3"))
+        k = strip(df).translate(_DONE_BYTE).find(1)  # the front: open
+        if k >= 0:
+            m = k
+        k = strip(dl).find(OBSTACLE)  # the left: nothing to reopen
+        if k >= 0:
+            m = k
+        if m and self.pocket_first:  # the left: no one-cell pocket (open, nothing open beside it)
+            x = (int.from_bytes(strip(dl).translate(_OPEN_BYTE), "big") & int.from_bytes(strip(dl + df).translate(_DONE_BYTE), "big")
+                 & int.from_bytes(strip(dl - df).translate(_DONE_BYTE), "big") & int.from_bytes(strip(2 * dl).translate(_DONE_BYTE), "big"))
+            if x:
+                m = x.to_bytes(m, "big").find(1)
+        if m:
+            # the front: no robot's cell or claim (those in the run's column or row)
+            if dr:
+                for hr in ix.held_lines()[1].get(c, ()):
+                    k = (hr - r) * dr - 1
+                    if 0 <= k < m:
+                        m = k
+            else:
+                for hc in ix.held_lines()[0].get(r, ()):
+                    k = (hc - c) * dc - 1
+                    if 0 <= k < m:
+                        m = k
+        boundary = self.phase == _BOUNDARY
+        if m and not boundary:  # the front: no GATE to set (``_pinch_at``, the cell behind it left out)
+            x = 0
+            for bit, (ar, ac) in enumerate(_RING):
+                if ar != -dr or ac != -dc:
+                    x |= int.from_bytes(strip(df + ar * cols + ac).translate(_RING_BYTES[bit]), "big")
+            if x:
+                pinch = x.to_bytes(m, "big").translate(_PINCH_BYTE)
+                k = pinch.find(1)
+                gates = self.gate_stack
+                while k >= 0:
+                    if (r + (k + 1) * dr, c + (k + 1) * dc) not in gates:
+                        m = k
+                        break
+                    k = pinch.find(1, k + 1)
+        if m == 0:
+            return None
+        i = i0 + m * df
+        r, c = r + m * dr, c + m * dc
+        self.tick = tick + m - 1
+        self.cell = (r - dr, c - dc)
+        self.heading = h
+        self.waited = 0
+        if not boundary:
+            self.phase = _ONLINE
+        # own cells COVERED (the first one if it was not), the cells in front PLANNED (but the last
+        # one's covered the tick after), the left ones PLANNED where UNKNOWN
+        step_ = abs(df)
+        lo = min(i0, i - df) if data[i0] < COVERED else min(i0 + df, i - df)
+        count = m if data[i0] < COVERED else m - 1
+        writes = []
+        if count:
+            writes.append((lo, step_, count, COVERED))
+        writes.append((min(i0 + dl, i - df + dl), step_, m, PLANNED))
+        if data[i] == UNKNOWN:
+            writes.append((i, step_, 1, PLANNED))
+        return m, (r, c), self.phase, writes
 
     def _wall_towards(self, ctx: _Ctx, n: Cell, bumped: bool = False, proof: bool = False) -> None:
         """A wall between this cell and ``n``, felt at rest or bumped into.  The edge is remembered
@@ -910,11 +1015,11 @@ class Planner:
         # this robot's view of the work cells: its PLANNED writes in, its other writes, the robots,
         # bodies and walls felt out
         drop = {i for i, v in ctx.pending.items() if v != PLANNED}
-        for c in ctx.robot_cells | ctx.permanent | ctx.walls:
-            if ctx.in_bounds(c):
-                drop.add(c[0] * cols + c[1])
+        rows = self.rows
+        drop.update([r * cols + c for r, c in ctx.robot_cells | ctx.permanent | ctx.walls
+                     if 0 <= r < rows and 0 <= c < cols])
         add = np.array([i for i, v in ctx.pending.items() if v == PLANNED and i not in drop], dtype=np.int64)
-        n = self.rows * cols
+        n = rows * cols
         if add.size:
             add = add[~flat_isin(add, w.idx, n)]
         base = ~flat_isin(w.idx, np.fromiter(drop, dtype=np.int64, count=len(drop)), n) if drop else slice(None)
@@ -1114,6 +1219,12 @@ _PLAN_STEPS_LEFT = tuple((STEPS[(h + 3) % 4],) for h in range(4))
 _PLANNED_NOW = (3, 1, 0)  # the heading offsets of ``_PLAN_STEPS``: left, right, front
 # by the heading of a step, the ring bit of the cell it came from (``_RING_BIT`` of the step back)
 _RING_BIT_BACK = tuple(_RING_BIT[(-dr, -dc)] for dr, dc in STEPS)
+# ``Planner.fast_run``'s tests on strips of cells (bytes.translate): by a state, 1 if it is done (above
+# PLANNED), 1 if it is open, ring bit k if it is uncovered; by a ring's mask, 1 if it is a pinch
+_DONE_BYTE = bytes(1 if v > PLANNED else 0 for v in range(256))
+_OPEN_BYTE = bytes(1 if v <= PLANNED else 0 for v in range(256))
+_RING_BYTES = tuple(bytes((1 << k) if v <= PLANNED else 0 for v in range(256)) for k in range(8))
+_PINCH_BYTE = bytes(1 if _PINCH[m] else 0 for m in range(256))
 
 
 class Others(dict):
@@ -1147,7 +1258,7 @@ class _Index:
     """Where the robots that did not fail are, go and claim, by cell (insertion order = ``others`` order)."""
 
     __slots__ = ("occ", "maybe", "claims", "active", "goals", "starts", "failed_items", "_by_order",
-                 "_goals_by_order")
+                 "_goals_by_order", "_held_lines", "_occ_sets")
 
     def __init__(self, others: Others) -> None:
         failed = others.failed
@@ -1191,6 +1302,36 @@ class _Index:
         self.failed_items = failed_items
         self._by_order: list[tuple[str, Cell]] | None = None
         self._goals_by_order: list[tuple[str, Cell]] | None = None
+        self._held_lines: tuple[dict, dict] | None = None
+        self._occ_sets: tuple | None = None
+
+    def occ_sets(self) -> tuple[tuple[Cell, ...], dict[str, list[Cell]], tuple[list[Cell], ...]]:
+        """``occ``'s cells, and by robot and by heading (0-3) the cells with an entry of that robot
+        or heading (``_Ctx.robot_cells``: built once a tick rather than a pass over ``occ`` a robot)."""
+        os_ = self._occ_sets
+        if os_ is None:
+            by_robot: dict[str, list[Cell]] = {}
+            by_heading: tuple[list[Cell], ...] = ([], [], [], [])
+            for n, lst in self.occ.items():
+                for rid, hh in lst:
+                    by_robot.setdefault(rid, []).append(n)
+                    if hh >= 0:
+                        by_heading[hh].append(n)
+            os_ = self._occ_sets = (tuple(self.occ), by_robot, by_heading)
+        return os_
+
+    def held_lines(self) -> tuple[dict[int, list[int]], dict[int, list[int]]]:
+        """The cells of ``occ`` and ``claims`` by row (row -> their columns) and by column (column ->
+        their rows): ``Planner.fast_run``, a cell in neither is held by no one."""
+        hl = self._held_lines
+        if hl is None:
+            by_row: dict[int, list[int]] = {}
+            by_col: dict[int, list[int]] = {}
+            for r, c in (*self.occ, *self.claims):
+                by_row.setdefault(r, []).append(c)
+                by_col.setdefault(c, []).append(r)
+            hl = self._held_lines = (by_row, by_col)
+        return hl
 
     def active_by_order(self) -> list[tuple[str, Cell]]:
         """``active`` as (robot, cell) in robot order."""
@@ -1315,7 +1456,17 @@ class _Ctx:
         rc = self._rc
         if rc is None:
             me, h = self._me, self._heading
-            rc = {n for n, lst in self._ix.occ.items() if any(rid != me and hh != h for rid, hh in lst)}
+            # {n for n in occ if some entry (rid, hh) has rid != me and hh != h}: every cell of occ but
+            # those whose entries are all ours or all of our heading (only cells with such an entry)
+            occ = self._ix.occ
+            cells, by_robot, by_heading = self._ix.occ_sets()
+            rc = set(cells)
+            for n in (*by_robot.get(me, ()), *by_heading[h]):
+                for rid, hh in occ[n]:
+                    if rid != me and hh != h:
+                        break
+                else:
+                    rc.discard(n)
             rc |= self._xrobot
             self._rc = rc
         return rc
@@ -2240,6 +2391,23 @@ def _flat_steps(cols: int) -> tuple:
         return tuple(tuple((*STEPS[(h + o) % 4], STEPS[(h + o) % 4][0] * cols + STEPS[(h + o) % 4][1], o)
                            for o in offsets) for h in range(4))
     return steps(_ORDER), steps(_PLANNED_NOW), steps((3,))
+
+
+def contacts_off_grid(rows: int, cols: int, cell: Cell, heading: int, contacts) -> bool:
+    """Does every bumper side in ``contacts`` (felt at rest in ``cell`` facing ``heading``) face off the
+    grid?  Such a wall is the grid's edge: ``step`` writes nothing for it and none of the common tick's
+    tests looks off the grid (``_around``, ``is_open``, ``_open_beside``, ``_is_gate`` read cells on
+    the grid only), so the tick is the common one as if nothing were felt; only the searches of a dead
+    end see ``_Ctx.walls``, and ``fast_step`` leaves dead ends to ``step``."""
+    r, c = cell
+    for side in contacts:
+        off = _SIDE_OFFSET.get(side)
+        if off is None:
+            continue  # (``step`` ignores it too)
+        dr, dc = STEPS[(heading + off) % 4]
+        if 0 <= r + dr < rows and 0 <= c + dc < cols:
+            return False
+    return True
 
 
 def _robot_at(occ: dict, n: Cell, me: str, h: int) -> bool:
