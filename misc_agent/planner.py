@@ -292,8 +292,10 @@ class Planner:
             if off is None:
                 continue
             n = step(cell, (h + off) % 4)
+            if not ctx.in_bounds(n):
+                continue  # the grid's edge: no cell there (as a flat index, (r, cols) would be (r + 1, 0))
             walls.add(n)
-            if ctx.in_bounds(n) and not ctx.is_robot(n):
+            if not ctx.is_robot(n):
                 self._wall_towards(ctx, n)
                 ctx.fixed_walls.add(n)
         if obs.bumped:

@@ -109,3 +109,31 @@ def test_hot_path_answers_as_the_plain_queries(seed):
                                                     for m in ((n[0] + dr, n[1] + dc) for dr, dc in STEPS))
         if ctx.in_bounds(n):
             assert p._is_gate(ctx, n) == gate_reference(p, ctx, n), n
+
+
+def test_the_grid_edge_felt_is_no_cell_the_searches_leave_out(monkeypatch):
+    """A robot on the grid's edge feels the edge (a contact towards a cell off the grid).  Before, that
+    off-grid cell went into the tick's walls felt, and the searches of a dead end took it for a robot
+    (``felt_robots``) and, as a flat index, blocked a real cell: (r, cols) is (r + 1, 0), (r, -1) is
+    (r - 1, cols - 1).  Whole runs on maps whose free cells reach the grid's edge: every cell the
+    searches leave out for what was felt is on the grid."""
+    from misc_world.floorplan import load
+    from misc_world.floorplan.mapgen import open_map
+    from misc_world.floorplan.starts import resolve_starts
+    from misc_world.launch.inprocess import RunConfig, run
+
+    inner = _Ctx.felt_robots
+    seen = {"calls": 0}
+
+    def felt_robots(ctx):
+        cells = inner(ctx)
+        seen["calls"] += 1
+        off = [c for c in cells if not (0 <= c[0] < ctx.rows and 0 <= c[1] < ctx.cols)]
+        assert not off, f"off-grid cells taken for robots: {off}"
+        return cells
+
+    monkeypatch.setattr(_Ctx, "felt_robots", felt_robots)
+    for plan, k in ((open_map(12, 12), 3), (load("spiral"), 3)):
+        rep = run(RunConfig(plan=plan, starts=resolve_starts(plan, k, {}), map_name="m", fast_forward=False)).report
+        assert rep["complete"]
+    assert seen["calls"] > 0
