@@ -82,6 +82,22 @@ def unreachable_note(report: dict, plan: FloorPlan) -> str:
             "covered only while one of its robots survives)")
 
 
+def physics_note(figures: dict | None) -> str:
+    """One line for a report whose physics jammed a move or left bodies unsettled (its ``physics``
+    field, :meth:`PhysicsStats.figures`): the run may then differ from ``--engine grid``'s; '' otherwise
+    (before, nothing said so)."""
+    if not figures or not (figures.get("jams") or figures.get("unsettled_ticks")):
+        return ""
+    parts = []
+    if figures.get("jams"):
+        parts.append(f"{figures['jams']} move(s) jammed (not finished within the step budget: taken as bumps)")
+    if figures.get("unsettled_ticks"):
+        who = ", ".join(figures.get("unsettled_robots") or [])
+        parts.append(f"{figures['unsettled_ticks']} tick(s) whose bodies did not settle"
+                     + (f" (robots {who}: put back on their cells)" if who else ""))
+    return "physics: " + "; ".join(parts) + ": this run may differ from --engine grid's"
+
+
 @dataclass
 class RobotRecord:
     start: Cell

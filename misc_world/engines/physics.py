@@ -46,7 +46,7 @@ import numpy as np
 import pymunk
 import pymunk.autogeometry
 
-from misc_mapstore.protocol.cells import SIDES, STEPS, Cell
+from misc_mapstore.protocol.cells import SIDES, STEPS, Cell, robot_order
 from misc_mapstore.protocol.messages import Action
 from misc_world.engines.engine import BodyState, felt_bits, sides_felt
 from misc_world.floorplan.geometric import wall_radius
@@ -147,6 +147,12 @@ class PhysicsStats:
     jams: int = 0  # forward moves aborted because they could not finish within the step budget
     unsettled: int = 0  # ticks in which some body did not settle within the step budget
     unsettled_robots: list[str] = field(default_factory=list)
+
+    def figures(self) -> dict:
+        """What the report's ``physics`` field holds: the moves that jammed and the ticks that did not
+        settle, the two things the physics did that the grid engine never does."""
+        return {"jams": self.jams, "unsettled_ticks": self.unsettled,
+                "unsettled_robots": sorted(set(self.unsettled_robots), key=robot_order)}
 
 
 class PhysicsWorld:

@@ -26,7 +26,7 @@ from misc_mapstore.protocol.cells import STEPS, Cell, robot_order
 from misc_mapstore.protocol.lattice import Grid
 from misc_mapstore.protocol.messages import Action, Announce, Progress
 from misc_mapstore.viz.options import has_viewer_options
-from misc_world.core.metrics import RunRecorder, never_reached, progress_text, unreachable_note
+from misc_world.core.metrics import RunRecorder, never_reached, physics_note, progress_text, unreachable_note
 from misc_world.core.spec import Add, Kill, RunSpec
 from misc_world.core.world import RobotAction, WorldCore, run_tick
 from misc_world.engines.engine import Engine
@@ -459,6 +459,8 @@ def print_summary(report: dict, file=None, plan: FloorPlan | None = None) -> Non
             console.print(note)
     note = still_working_note(report)
     if note:
+        console.print(note)
+    if note := physics_note(report.get("physics")):
         console.print(note)
     for line in never_joined_notes(report):
         console.print(line)

@@ -408,10 +408,18 @@ class WorldNode(Membership, Control):
         finally:
             drop_query(query)
 
-    def report_so_far(self) -> dict:
-        rep = self.core.recorder.report(time.monotonic() - self.t_start)
+    def _world_fields(self, rep: dict) -> None:
+        """The fields only the world's report has: rejected messages, the run id and, for the physics
+        world, its jams and unsettled ticks (``physics``: ``metrics.physics_note``)."""
         rep["rejected_messages"] = self.rejected
         rep["run"] = self.opts.run
+        stats = getattr(self.core.engine, "stats", None)
+        if hasattr(stats, "figures"):
+            rep["physics"] = stats.figures()
+
+    def report_so_far(self) -> dict:
+        rep = self.core.recorder.report(time.monotonic() - self.t_start)
+        self._world_fields(rep)
         rep["final"] = False
         return rep
 
@@ -455,8 +463,7 @@ class WorldNode(Membership, Control):
                                     if at > core.tick else
                                     "added by control; its agent did not ask for a body before the run ended")
         rep = core.recorder.report(time.monotonic() - self.t_start, interrupted=interrupted)
-        rep["rejected_messages"] = self.rejected
-        rep["run"] = self.opts.run
+        self._world_fields(rep)
         limit = self.max_ticks if self.max_ticks is not None else core.recorder.default_max_ticks()
         rep["max_ticks"] = limit
         rep["stopped_at_max_ticks"] = core.tick >= limit and not rep["complete"]
@@ -487,4 +494,8 @@ class WorldNode(Membership, Control):
                 self.publish_tick(done=True)
         log.info("run %s ended at tick %d: %d/%d cells, complete=%s", self.opts.run, core.tick,
                  rep["covered_cells"], rep["coverable_cells"], rep["complete"])
+        from misc_world.core.metrics import physics_note
+
+        if note := physics_note(rep.get("physics")):
+            log.warning("%s", note)
         return rep

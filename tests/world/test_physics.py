@@ -475,3 +475,26 @@ def test_non_convex_obstacle_is_decomposed_and_blocks():
         assert not plan.blocked[st.cell]
         bumped = bumped or st.bumped
     assert bumped and st.cell == cell
+
+
+def test_a_move_that_cannot_finish_is_a_jam_the_report_names() -> None:
+    """A forward move that does not finish within the step budget is taken as a bump (a jam) and a tick
+    whose bodies do not settle puts them back: both are what the grid engine never does, so the world's
+    report carries them (``physics``) and the summary says the run may differ; before, nothing did."""
+    from misc_world.core.metrics import physics_note
+
+    plan = plan_of("rooms")
+    world = PhysicsWorld(plan)
+    world.add_robot("1", (3, 1), 1)
+    assert world.stats.figures() == {"jams": 0, "unsettled_ticks": 0, "unsettled_robots": []}
+    assert physics_note(world.stats.figures()) == "" and physics_note(None) == ""
+    world.max_steps = 2  # far fewer physics steps than a move takes
+    st = world.step({"1": F})["1"]
+    assert not st.moved and st.cell == (3, 1)
+    fig = world.stats.figures()
+    assert fig["jams"] == 1, fig
+    note = physics_note(fig)
+    assert note.startswith("physics: 1 move(s) jammed") and "--engine grid" in note
+    assert "\n" not in note
+    note = physics_note({"jams": 0, "unsettled_ticks": 2, "unsettled_robots": ["1", "3"]})
+    assert "2 tick(s) whose bodies did not settle (robots 1, 3" in note
