@@ -47,6 +47,7 @@ class RunSpec:
     starts: dict[str, Cell]
     kills: tuple[Kill, ...] = ()
     adds: tuple[Add, ...] = ()
+    notes: tuple[str, ...] = ()  # one line each, said before the run (``metrics.out_of_reach_note``)
 
 
 def run_spec(map_name: str, robots: int, *, robot_diameter: float | None = None, starts: Sequence[str] = (),
@@ -70,4 +71,8 @@ def run_spec(map_name: str, robots: int, *, robot_diameter: float | None = None,
     for k in kills:
         if k.robot not in known:
             raise SpecError(f"--kill {k.robot}@{k.tick}: no robot {k.robot} in this run")
-    return RunSpec(str(map_name), plan, cells, tuple(kills), tuple(adds))
+    from misc_world.core.metrics import out_of_reach_note
+
+    sources = list(cells.values()) + [a.cell for a in adds if a.cell is not None]
+    note = out_of_reach_note(plan, sources)
+    return RunSpec(str(map_name), plan, cells, tuple(kills), tuple(adds), (note,) if note else ())

@@ -206,7 +206,7 @@ def _main(args) -> int:
     except KeyboardInterrupt:  # Ctrl-C while a large plan's ground truth is computed: one line, no traceback
         print(f"misc-sim: interrupted while loading {args.map}", file=sys.stderr)
         return 1
-    for note in spec.plan.notes:
+    for note in (*spec.plan.notes, *spec.notes):
         print(f"misc-sim: note: {args.map}: {note}", file=sys.stderr)
     if args.engine == "grid":
         from misc_world.launch.inprocess import run_from_args

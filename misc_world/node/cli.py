@@ -22,6 +22,7 @@ from misc_mapstore.cli_args import (
 )
 from misc_mapstore.lifeline import follow_parent
 from misc_mapstore.viz.options import add_viewer_args
+from misc_world.core.metrics import out_of_reach_note
 from misc_world.floorplan import MapError, builtin_description, builtin_names, load, to_ascii
 from misc_world.floorplan.groundtruth import coverable
 from misc_world.floorplan.starts import parse_start, resolve_starts
@@ -59,6 +60,8 @@ def show_text(spec: str, robot_diameter: float | None = None, robots: int | None
     lines.append("starts:     " + ", ".join(f"{k}={r},{c}" for k, (r, c) in starts.items())
                  + "  (row,col, 0-based)")
     lines.extend(f"note:       {note}" for note in plan.notes)
+    if note := out_of_reach_note(plan, list(starts.values())):
+        lines.append(f"note:       {note}")
     return "\n".join(lines)
 
 

@@ -151,3 +151,26 @@ def test_run_with_no_endpoint_is_a_client_of_the_local_router(capsys):
     with pytest.raises(SystemExit):
         main(["run", "--help"])
     assert "either: tcp/127.0.0.1:7447)" in " ".join(capsys.readouterr().out.split())
+
+
+def test_free_cells_no_robot_can_reach_are_named_before_the_run(capsys, tmp_path):
+    """A room no robot can drive into from the starts (closed, or behind a door narrower than the robot)
+    is not coverable: the run is complete without it.  Before, misc-sim and misc-world show said nothing
+    of it (only show's free > coverable); now one note line, in the run's spec and in show, and none
+    where a start or an add with a cell stands in the room."""
+    from misc_world.core.spec import Add, run_spec
+    from misc_world.launch.sim import main as sim_main
+
+    f = tmp_path / "two.txt"
+    f.write_text("#########\n#...#...#\n#...#...#\n#########\n")
+    spec = run_spec(str(f), 1)
+    assert len(spec.notes) == 1 and spec.notes[0].startswith("6 of the 12 free cells lie where no robot can drive")
+    assert run_spec(str(f), 2, starts=["2=1,5"]).notes == ()
+    assert run_spec(str(f), 1, adds=[Add("2", 5, (1, 5))]).notes == ()
+    assert run_spec("paper", 3).notes == ()
+    assert main(["show", str(f)]) == 0
+    out = capsys.readouterr().out
+    assert "note:       6 of the 12 free cells lie where no robot can drive from its start" in out
+    assert sim_main(["--engine", "grid", "--map", str(f), "--robots", "1", "--quiet"]) == 0
+    err = capsys.readouterr().err
+    assert err.count("note:") == 1 and "6 of the 12 free cells" in err and "--start ID=ROW,COL" in err
