@@ -114,21 +114,25 @@ def test_a_store_sigkilled_mid_run_is_started_again_and_no_cell_is_lost(procs, t
 
 def test_ctrl_c_on_the_grid_engine_ends_with_one_line_and_a_partial_report(procs, tmp_path):
     # before: a KeyboardInterrupt traceback, status 130 and no report; and no progress line on a run
-    # that takes minutes
-    n = 300
-    m = tmp_path / "open.txt"
-    m.write_text("\n".join(["#" * (n + 2)] + ["#" + "." * n + "#"] * n + ["#" * (n + 2)]) + "\n")
+    # that takes minutes.  An office-like map (rooms and doors: robots that feel walls and meet, several
+    # seconds of run); an open map is covered in well under a second since runs straight on are
+    # advanced at once (FastForward, Planner.fast_run), before the first progress line
+    from misc_world.floorplan import to_ascii
+    from misc_world.floorplan.mapgen import office_map
+
+    m = tmp_path / "office.txt"
+    m.write_text(to_ascii(office_map(200, 200, seed=0), {}) + "\n")
     report = tmp_path / "r.json"
     sim = procs.start("sim", [str(BIN / "misc-sim"), "--engine", "grid", "--map", str(m), "--robots", "4",
                               "--report", str(report), "--progress-every", "0.5"])
-    procs.wait_line(sim, r"misc-sim: tick \d+  covered \d+/90000", timeout=60)  # a progress line
+    procs.wait_line(sim, r"misc-sim: tick \d+  covered \d+/\d+", timeout=60)  # a progress line
     os.kill(sim.pid, signal.SIGINT)
     assert sim.wait(30) == 1
     out = procs.log("sim")
     assert "Traceback" not in out and "KeyboardInterrupt" not in out, out[-2000:]
     assert re.search(r"misc-sim: interrupted at tick \d+; partial report \(incomplete\) in ", out), out[-2000:]
     rep = json.loads(report.read_text())
-    assert rep["interrupted"] and not rep["complete"] and 0 < rep["covered_cells"] < 90000
+    assert rep["interrupted"] and not rep["complete"] and 0 < rep["covered_cells"] < rep["coverable_cells"]
 
 
 def test_a_data_dir_holding_an_earlier_runs_map_is_refused(tmp_path):
