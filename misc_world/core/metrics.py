@@ -65,16 +65,17 @@ def coverable_mask(plan: FloorPlan, sources: list[Cell], blocked: set[Cell] | No
     return reachable(plan, sources, blocked or ())
 
 
-def out_of_reach_note(plan: FloorPlan, starts: list[Cell]) -> str:
-    """One line when some free cells lie where no robot can drive from the starts: they are not coverable
-    (the run is complete without them), which before nothing said (a room behind a door narrower than
-    the robot dropped out of ``coverable`` in silence); '' when every free cell is reachable."""
-    free = int(plan.rows * plan.cols - plan.blocked.sum())
-    n = free - int(coverable_mask(plan, list(starts)).sum()) if starts else 0
+def out_of_reach_note(free: int, coverable: int) -> str:
+    """One line when some of the plan's ``free`` cells lie where no robot can drive from the starts (the
+    ``coverable`` ones are those it can): they are not coverable, the run is complete without them, which
+    before nothing said (a room behind a door narrower than the robot dropped out of ``coverable`` in
+    silence); '' when every free cell is coverable."""
+    n = free - coverable
     if n <= 0:
         return ""
     return (f"{n:,} of the {free:,} free cells lie where no robot can drive from its start, so they are not "
             "coverable (a closed room, or a door narrower than the robot; --start ID=ROW,COL puts a robot there)")
+
 
 def unreachable_note(report: dict, plan: FloorPlan) -> str:
     """One line for an incomplete run whose uncovered cells lie where no surviving robot can drive (the

@@ -72,7 +72,9 @@ def run_spec(map_name: str, robots: int, *, robot_diameter: float | None = None,
         if k.robot not in known:
             raise SpecError(f"--kill {k.robot}@{k.tick}: no robot {k.robot} in this run")
     from misc_world.core.metrics import out_of_reach_note
+    from misc_world.floorplan.groundtruth import coverable
 
     sources = list(cells.values()) + [a.cell for a in adds if a.cell is not None]
-    note = out_of_reach_note(plan, sources)
+    free = plan.rows * plan.cols - int(plan.blocked.sum())
+    note = out_of_reach_note(free, int(coverable(plan, sources).sum())) if sources else ""
     return RunSpec(str(map_name), plan, cells, tuple(kills), tuple(adds), (note,) if note else ())

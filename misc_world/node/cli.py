@@ -40,16 +40,17 @@ def show_text(spec: str, robot_diameter: float | None = None, robots: int | None
         marked = max((int(k) for k in plan.starts), default=0)
         robots = max(marked, max((int(k) for k in overrides), default=0), 1)
     starts = resolve_starts(plan, robots, overrides)
-    cover = coverable(plan, starts)
+    n_coverable = int(coverable(plan, starts).sum())
     blocked = int(plan.blocked.sum())
+    free = plan.rows * plan.cols - blocked
     lines = [to_ascii(plan, starts), ""]
     lines.append(f"map:        {plan.name} ({plan.source or spec})")
     lines.append(f"grid:       {plan.rows} rows x {plan.cols} cols")
     lines.append(f"cell size:  {plan.cell_size:g}  (robot diameter {plan.robot_diameter:g} + clearance "
                  f"{plan.cell_size - plan.robot_diameter:g})")
     lines.append(f"blocked:    {blocked}")
-    lines.append(f"free:       {plan.rows * plan.cols - blocked}")
-    lines.append(f"coverable:  {int(cover.sum())}")
+    lines.append(f"free:       {free}")
+    lines.append(f"coverable:  {n_coverable}")
     if plan.edge_blocked:
         lines.append(f"edge-blocked pairs: {len(plan.edge_blocked)}")
     if plan.felt is not None:
@@ -60,7 +61,7 @@ def show_text(spec: str, robot_diameter: float | None = None, robots: int | None
     lines.append("starts:     " + ", ".join(f"{k}={r},{c}" for k, (r, c) in starts.items())
                  + "  (row,col, 0-based)")
     lines.extend(f"note:       {note}" for note in plan.notes)
-    if note := out_of_reach_note(plan, list(starts.values())):
+    if note := out_of_reach_note(free, n_coverable):
         lines.append(f"note:       {note}")
     return "\n".join(lines)
 
