@@ -350,7 +350,7 @@ class Planner:
 
         The common tick: no robot failed or ended (no bodies, ``_Ctx.permanent`` and the unsure
         cells empty), no bumper pressed but towards the grid's edge (``contacts_off_grid``) and no
-        bump (``walls`` empty or off the grid: nothing but the robot's own cell COVERED and its
+        bump (``walls`` empty: nothing but the robot's own cell COVERED and its
         neighbours PLANNED is written, so ``_Ctx.raised`` stays False), no
         suspect and no trip (``_reopened`` and ``_follow_route`` are not reached), and the local rule
         finds a cell that no robot holds.  Then ``step`` builds a ``_Ctx`` only to answer these
@@ -2397,10 +2397,8 @@ def _flat_steps(cols: int) -> tuple:
 
 def contacts_off_grid(rows: int, cols: int, cell: Cell, heading: int, contacts) -> bool:
     """Does every bumper side in ``contacts`` (felt at rest in ``cell`` facing ``heading``) face off the
-    grid?  Such a wall is the grid's edge: ``step`` writes nothing for it and none of the common tick's
-    tests looks off the grid (``_around``, ``is_open``, ``_open_beside``, ``_is_gate`` read cells on
-    the grid only), so the tick is the common one as if nothing were felt; only the searches of a dead
-    end see ``_Ctx.walls``, and ``fast_step`` leaves dead ends to ``step``."""
+    grid?  Such a wall is the grid's edge, no cell: ``step`` ignores it (nothing written, nothing in
+    ``_Ctx.walls``), so the tick is the common one as if nothing were felt."""
     r, c = cell
     for side in contacts:
         off = _SIDE_OFFSET.get(side)
