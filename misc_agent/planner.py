@@ -1619,7 +1619,7 @@ class _Ctx:
         does not know blocked; UNKNOWN cells are reached, not walked through.  Whole-grid arrays:
         the source number of the first source to reach each cell (-1: none), its distance (-1), and
         the sources' labels.  Level by level with numpy (``_walk_levels``): the same as a first-in
-        first-out search cell by cell (``_walk_loop``, which the tests check it against)."""
+        first-out search cell by cell (``tests/agent/test_planner_team.py`` checks it against one)."""
         own, dist, labels, idx = _walk_levels(self.data, self.rows, self.cols, sources)
         n = self.rows * self.cols
         o = np.full(n, -1, dtype=np.int64)
@@ -1627,33 +1627,6 @@ class _Ctx:
         o[idx] = own
         d[idx] = dist
         return o, d, labels
-
-    def _walk_loop(self, sources: list[tuple[int, int]]) -> tuple[dict[int, int], dict[int, int]]:
-        """``_walk`` cell by cell (the reference the tests check ``_walk_levels`` against)."""
-        cols, rows = self.cols, self.rows
-        data = self.data
-        own: dict[int, int] = {}
-        dist: dict[int, int] = {}
-        q = deque()
-        for o, i in sources:
-            if i not in own:
-                own[i] = o
-                dist[i] = 0
-                q.append(i)
-        south, last = rows * cols - cols, cols - 1
-        popleft, append = q.popleft, q.append
-        while q:
-            i = popleft()
-            if data[i] == UNKNOWN:
-                continue  # a frontier: reached, not walked through
-            o, d = own[i], dist[i] + 1
-            c = i % cols
-            for j, ok in ((i - cols, i >= cols), (i + 1, c != last), (i + cols, i < south), (i - 1, c != 0)):
-                if ok and j not in own and data[j] != OBSTACLE:
-                    own[j] = o
-                    dist[j] = d
-                    append(j)
-        return own, dist
 
     def val(self, n: Cell) -> int:
         i = n[0] * self.cols + n[1]

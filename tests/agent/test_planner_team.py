@@ -162,9 +162,39 @@ def test_a_priced_out_trip_is_not_a_race_with_a_free_robot_nearly_as_near():
     assert d.phase == Phase.TO_PLANNED.value and eager.route_goal == (0, 35)
 
 
+def _walk_loop(data, rows: int, cols: int, sources: list[tuple[int, int]]) -> tuple[dict[int, int], dict[int, int]]:
+    """``_Ctx._walk`` cell by cell, first in first out (the reference ``_walk_levels`` is checked against):
+    (label, distance) of the first source to reach each cell; UNKNOWN cells reached, not walked through."""
+    from collections import deque
+
+    from misc_mapstore.protocol.lattice import UNKNOWN
+
+    own: dict[int, int] = {}
+    dist: dict[int, int] = {}
+    q = deque()
+    for o, i in sources:
+        if i not in own:
+            own[i] = o
+            dist[i] = 0
+            q.append(i)
+    south, last = rows * cols - cols, cols - 1
+    while q:
+        i = q.popleft()
+        if data[i] == UNKNOWN:
+            continue  # a frontier: reached, not walked through
+        o, d = own[i], dist[i] + 1
+        c = i % cols
+        for j, ok in ((i - cols, i >= cols), (i + 1, c != last), (i + cols, i < south), (i - 1, c != 0)):
+            if ok and j not in own and data[j] != OBSTACLE:
+                own[j] = o
+                dist[j] = d
+                q.append(j)
+    return own, dist
+
+
 def test_path_walk_level_by_level_is_the_search_cell_by_cell():
     # ``_Ctx._walk`` (numpy, a level at a time) gives every cell the label and distance of the
-    # first-in first-out search cell by cell (``_walk_loop``): ties go to the same source
+    # first-in first-out search cell by cell (``_walk_loop`` above): ties go to the same source
     import random
     from types import SimpleNamespace
 
@@ -178,6 +208,6 @@ def test_path_walk_level_by_level_is_the_search_cell_by_cell():
         ctx = SimpleNamespace(rows=rows, cols=cols, data=bytes(rng.choice(states) for _ in range(rows * cols)))
         sources = [(robot_order(str(rng.randint(0, 5))), rng.randrange(rows * cols)) for _ in range(rng.randint(1, 6))]
         own, dist, labels = _Ctx._walk(ctx, sources)
-        want_own, want_dist = _Ctx._walk_loop(ctx, sources)
+        want_own, want_dist = _walk_loop(ctx.data, rows, cols, sources)
         assert {i: labels[o] for i, o in enumerate(own.tolist()) if o >= 0} == want_own
         assert {i: d for i, d in enumerate(dist.tolist()) if d >= 0} == want_dist
