@@ -41,7 +41,9 @@ How it reads the paper (sections 2-4) on the shared lattice UNKNOWN < PLANNED < 
   blocked, not always the cell (geometry may stand in the corridor between the two cells, e.g. a wall's
   end): a cell a robot marks OBSTACLE by a bump while a COVERED neighbour never tried it (it was open
   when a robot stood there) is a suspect; the robot tries it from that side (``_reopened``) when the
-  side is nearer than its next work or before it ends, unless another robot stands there first.  Moves made to reach
+  side is nearer than its next work or before it ends, unless another robot stands there first (a suspect
+  put aside, no known way leading to its side or another robot on it, is tried again before the robot
+  ends, if still OBSTACLE: ``deferred``).  Moves made to reach
   a frontier, or to rejoin work where the paper would have stopped, are flagged ``fallback``.
 - Robots ahead: a robot never races another for the same work.  A target that a robot at work is
   nearer to (Manhattan, ties to the lower id: both judge alike, so exactly one keeps it), or that
@@ -207,6 +209,11 @@ class Planner:
         # (cell, side): a cell this robot marked OBSTACLE by a bump although a covered neighbour ``side``
         # had never tried it (it was open then): it is tried from there before this robot ends
         self.suspects: list[tuple[Cell, Cell]] = []
+        # suspects put aside: no known way led to the side when tried (``_verify_route``), or another
+        # robot stood on the side (it may have left before it saw the mark); tried again before this
+        # robot ends, if still OBSTACLE and never tried from here (dropped for good, a run ended one
+        # cell short)
+        self.deferred: list[tuple[Cell, Cell]] = []
         # cells this robot's bumper proved blocked (Observation.bump_proof), flat indices: never tried again
         self.proven: set[int] = set()
         self._failed_at: dict[str, int] = {}  # tick at which a robot was first seen failed
@@ -276,6 +283,7 @@ class Planner:
             there = {tuple(a.cell) for rid, a in others.items() if rid != self.robot and a is not None
                      and rid not in failed}
             if there:
+                self.deferred.extend(s for s in self.suspects if s[1] in there and s not in self.deferred)
                 self.suspects = [(n, m) for n, m in self.suspects if m not in there]
 
         # -- sensing: own cell, bumpers, planning the neighbours --------------------------------
@@ -606,6 +614,8 @@ class Planner:
             self.proven.add(j)
             if self.suspects:
                 self.suspects = [(a, m) for a, m in self.suspects if a != n]
+            if self.deferred:
+                self.deferred = [(a, m) for a, m in self.deferred if a != n]
         elif bumped and ctx.val(n) < OBSTACLE:
             # a bump tells that this move is blocked, not always that the cell is (geometry in the
             # corridor between the two cells, a wall's end): a covered neighbour of ``n`` that never
@@ -850,6 +860,11 @@ class Planner:
             verify = self._verify_route(ctx)
             if verify is not None and (goal is None or len(verify[0]) < len(goal[0])):
                 goal = verify
+        if goal is None and self.deferred and not ctx.any_work_left():
+            # before it ends: the suspects put aside (out of reach then, or another robot on the side)
+            self.suspects.extend(s for s in self.deferred if s not in self.suspects)
+            self.deferred = []
+            goal = self._verify_route(ctx)
         if goal is None:
             if ctx.any_work_left():
                 # work remains, but nearer to others (or behind them): wait, looking again now and
@@ -1111,6 +1126,7 @@ class Planner:
             path = ctx.path_to(sides, avoid_robots=self.waited > 0)
             if path:
                 return path, "verify"
+            self.deferred.extend(s for s in self.suspects if s[1] != self.cell and s not in self.deferred)
             self.suspects = [(n, m) for n, m in self.suspects if m == self.cell]
         return None
 

@@ -96,3 +96,56 @@ def test_a_bumped_cell_across_a_thin_wall_does_not_cut_the_map_in_two():
                     kills=[Kill("1", 31), Kill("2", 14)], max_ticks=40 * plan.rows * plan.cols)
     report = assert_same_run(cfg)
     assert report["covered_cells"] == report["coverable_cells"]
+
+
+def test_a_suspect_out_of_reach_when_found_is_tried_before_the_robot_ends():
+    # a hand-made plan (QA, session 11): a disc, a rotated box, a U-shaped obstacle and a diagonal wall
+    # whose round end stands between cell (10, 0) and its neighbours above and to the right.  Robot 1,
+    # going down the left edge, bumped into (10, 0) from (9, 0) (the wall's end: the move is blocked, not
+    # the cell) while (11, 0) below, robot 2's start, was covered and had never tried it: a suspect.  Two
+    # ticks later a bump into (9, 1) left no known way to (11, 0), the suspect was dropped as out of reach
+    # for good, and the run ended complete but for (10, 0) on both engines.
+    import json
+    import math
+
+    from misc_world.floorplan import parse_json_text
+
+    def disc(cx, cy, r, n=24):
+        return [[cx + r * math.cos(2 * math.pi * i / n), cy + r * math.sin(2 * math.pi * i / n)] for i in range(n)]
+
+    c, s = math.cos(0.6), math.sin(0.6)
+    box = [[230 + c * x - s * y, 150 + s * x + c * y] for x, y in ((-30, -12.5), (30, -12.5), (30, 12.5), (-30, 12.5))]
+    u = [[150, 190], [200, 190], [200, 240], [185, 240], [185, 205], [165, 205], [165, 240], [150, 240]]
+    text = json.dumps({"size": [330, 250], "obstacles": [disc(90, 90, 35), box, u],
+                       "walls": [{"from": [20, 200], "to": [120, 130], "thickness": 4}], "starts": {"1": [10, 10]}})
+    plan = parse_json_text(text, "round.json")
+    assert plan.is_free((10, 0)) and plan.can_move((10, 0), (11, 0)) and not plan.can_move((9, 0), (10, 0))
+    cfg = RunConfig(plan=plan, starts=resolve_starts(plan, 3, {}), map_name=plan.name, max_ticks=20000)
+    report = assert_same_run(cfg)
+    assert report["covered_cells"] == report["coverable_cells"] == 155
+
+
+def test_a_suspect_whose_side_another_robot_stood_on_is_tried_if_that_robot_left_before_seeing_it():
+    # a hand-made plan (QA, session 11, one of 3,400 random plans of walls and discs; not mapgen's):
+    # robot 2 bumped into (5, 11) from (6, 11) (the move is blocked, the cell free) while robot 3 stood on
+    # (5, 11)'s covered side (5, 12); robot 2 dropped the suspect, taking robot 3 to try it there, but
+    # robot 3 had planned its tick on the map before the mark and left: nobody tried (5, 11) again and
+    # the runs with 3 and 4 robots ended one cell short on both engines.
+    from misc_world.floorplan import parse_json_text
+
+    walls = [{"from": [319.4, 85.8], "to": [321.9, 143.4], "thickness": 4},
+             {"from": [221.1, 113.5], "to": [107.5, 126.2], "thickness": 0},
+             {"from": [28.3, 59.2], "to": [-49.7, 113.0], "thickness": 7}]
+    obstacles = [[[302.8, 117.0], [302.5, 124.2], [299.4, 130.8], [294.0, 135.6], [287.2, 138.0], [279.9, 137.7],
+                  [273.4, 134.6], [268.5, 129.2], [266.1, 122.4], [266.5, 115.1], [269.6, 108.6], [274.9, 103.7],
+                  [281.8, 101.3], [289.0, 101.7], [295.5, 104.8], [300.4, 110.2]],
+                 [[17.6, 141.3], [16.8, 104.7], [51.4, 92.7], [73.5, 121.9], [52.6, 151.9]],
+                 [[218.2, 103.8], [201.4, 102.7], [191.8, 88.8], [196.6, 72.7], [212.2, 66.4], [226.9, 74.7],
+                  [229.6, 91.3]]]
+    import json
+
+    plan = parse_json_text(json.dumps({"size": [330, 160], "walls": walls, "obstacles": obstacles}), "s730.json")
+    assert plan.is_free((5, 11)) and not plan.can_move((6, 11), (5, 11))
+    cfg = RunConfig(plan=plan, starts=resolve_starts(plan, 3, {}), map_name=plan.name, max_ticks=20000)
+    report = assert_same_run(cfg)
+    assert report["covered_cells"] == report["coverable_cells"] == 94
