@@ -69,12 +69,16 @@ def out_of_reach_note(free: int, coverable: int) -> str:
     """One line when some of the plan's ``free`` cells lie where no robot can drive from the starts (the
     ``coverable`` ones are those it can): they are not coverable, the run is complete without them, which
     before nothing said (a room behind a door narrower than the robot dropped out of ``coverable`` in
-    silence); '' when every free cell is coverable."""
+    silence); '' when every free cell is coverable.  A door wider than the robot may still pass no cell:
+    cells are a fixed grid (a ROS map's from its image's top-left pixel), so a door under two cells wide
+    passes one only where a row or column of cells lines up with it (the note says so: QA found a 0.2 m
+    door for a 0.18 m robot, 2 px off its cells, called narrower than the robot)."""
     n = free - coverable
     if n <= 0:
         return ""
     return (f"{n:,} of the {free:,} free cells lie where no robot can drive from its start, so they are not "
-            "coverable (a closed room, or a door narrower than the robot; --start ID=ROW,COL puts a robot there)")
+            "coverable (a closed room, or a door narrower than the robot, or narrower than two cells and not lined "
+            "up with them; --start ID=ROW,COL puts a robot there)")
 
 
 def unreachable_note(report: dict, plan: FloorPlan) -> str:

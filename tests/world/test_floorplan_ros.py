@@ -254,3 +254,23 @@ def test_a_coarse_map_notes_that_the_simulated_robot_is_not_the_one_asked_for(tm
     assert load(str(path), robot_diameter=0.3).notes[0].startswith("cells are whole pixels (2 px")
     assert load(str(MAPS / "tiny.yaml")).notes == ()  # 0.05 m pixels: 4-pixel cells, the 0.18 m body
     assert show_text(str(path)).splitlines()[-1] == "note:       " + plan.notes[0]
+
+
+def test_a_door_wider_than_the_robot_but_off_the_cell_grid_is_said_to_be_so(tmp_path, capsys):
+    """A hand-made two-room map (QA, session 11): the door is 4 px = 0.2 m, wider than the 0.18 m robot,
+    but starts 2 px into a 4 px cell, so no cell lies in it and the second room is not coverable.  The
+    note said 'a door narrower than the robot', which this door is not; it now names the other cause."""
+    from misc_world.node.cli import main
+
+    px = np.full((20, 36), 254, dtype=np.uint8)
+    px[:, 16:20] = 0  # the wall between the rooms: cell column 4
+    px[10:14, 16:20] = 254  # the door: pixel rows 10-13, half in cell row 2, half in row 3
+    Image.fromarray(px).save(tmp_path / "rooms.png")
+    (tmp_path / "rooms.yaml").write_text("image: rooms.png\nresolution: 0.05\norigin: [0, 0, 0]\nnegate: 0\n"
+                                         "occupied_thresh: 0.65\nfree_thresh: 0.196\n")
+    plan = load(str(tmp_path / "rooms.yaml"))
+    assert plan.blocked[:, 4].all() and plan.robot_diameter < 4 * 0.05  # the door is wider than the robot
+    assert main(["show", str(tmp_path / "rooms.yaml"), "--robots", "1"]) == 0
+    note = next(line for line in capsys.readouterr().out.splitlines() if line.startswith("note:"))
+    assert "20 of the 40 free cells lie where no robot can drive" in note
+    assert "narrower than two cells and not lined up with them" in note
