@@ -166,7 +166,16 @@ def resolve_starts(plan: FloorPlan, k: int, overrides: dict[str, Cell] | None = 
             extra = [(int(r), int(c)) for r, c in np.argwhere(region) if (int(r), int(c)) not in used]
             picks += extra[: len(missing) - len(picks)]
         if len(picks) < len(missing):
-            raise MapError(src, f"{k} robots do not fit on the map's largest free region")
+            # how many fit, said (a one-cell map under misc-sim's default of 3 robots gave only the refusal)
+            cells = int(np.count_nonzero(region))
+            elsewhere = sum(1 for c in chosen.values() if not region[c])
+            where = f"{cells} free cell{'s' if cells != 1 else ''}"
+            if elsewhere:
+                where += f", and {elsewhere} start{'s' if elsewhere != 1 else ''} given elsewhere"
+            other = int(np.count_nonzero(~plan.blocked & ~region)) - elsewhere
+            hint = f", or --start ID=ROW,COL for robots in the other regions ({other} cells left)" if other else ""
+            raise MapError(src, f"{k} robots do not fit on the map's largest free region ({where}): use --robots "
+                                f"{len(chosen) + len(picks)}{hint}")
         chosen.update(zip(missing, picks, strict=False))
     return {rid: chosen[rid] for rid in ids}
 

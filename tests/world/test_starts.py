@@ -155,3 +155,19 @@ def test_pick_add_cell_in_two_rooms_takes_the_one_with_work_and_no_robot_whateve
     for occupied in ([(0, 0), (0, 8)], [(0, 8), (0, 0)]):
         cell = pick_add_cell(plan, occupied, covered, live=[(0, 0)])
         assert cell[1] > 4 and cell not in occupied and not covered[cell], (occupied, cell)
+
+
+def test_too_many_robots_says_how_many_fit():
+    # QA, session 11: a one-cell map run with misc-sim's default of 3 robots said only that they do not
+    # fit; now it says how many do and the option that asks for them
+    with pytest.raises(MapError, match=r"3 robots do not fit on the map's largest free region \(1 free cell\): "
+                                       r"use --robots 1"):
+        resolve_starts(parse_ascii("."), 3)
+    plan = parse_ascii("..#....\n..#....")  # 8 cells in the largest region, robot 1 marked in the other
+    with pytest.raises(MapError, match=r"\(8 free cells, and 1 start given elsewhere\): use --robots 9"):
+        resolve_starts(plan, 10, {"1": (0, 0)})
+    assert len(resolve_starts(plan, 9, {"1": (0, 0)})) == 9
+    with pytest.raises(MapError, match=r"use --robots 9, or --start ID=ROW,COL for robots in the other regions \(3 cells left\)$"):
+        resolve_starts(plan, 10, {"1": (0, 0)})
+    with pytest.raises(MapError, match=r"use --robots 1$"):  # no other region: no --start hint
+        resolve_starts(parse_ascii("."), 2)
