@@ -299,8 +299,11 @@ def build_plan(geometry: Geometry, cell_size: float, starts_world: dict[str, Poi
         raise MapError(source, f"robot diameter must be positive, got {cell_size}")
     rows, cols = grid_shape(geometry, cell_size)
     if rows < 1 or cols < 1:
-        raise MapError(source, f"floor {geometry.width} x {geometry.height} is smaller than one cell of "
-                       f"{cell_size}")
+        # the diameter that fits, said (before: 'smaller than one cell of 777.7777777777777', nothing more)
+        most = robot_diameter_for(min(geometry.width, geometry.height))
+        raise MapError(source, f"floor {geometry.width:g} x {geometry.height:g} is smaller than one cell of "
+                       f"{cell_size:g} (robot diameter {robot_diameter_for(cell_size):g}): use --robot-diameter "
+                       f"{most:g} or less")
     if rows * cols > MAX_CELLS:
         raise MapError(source, f"floor {geometry.width:g} x {geometry.height:g} at cell size {cell_size:g} "
                        f"is more than {MAX_CELLS} cells; use a larger robot diameter")

@@ -105,6 +105,9 @@ def test_build_plan_starts_in_world_coordinates():
          "is on the 110 x 60 floor but past its last whole cell: the 3 x 5 grid .* covers x 0..100, y 0..60",
          "g.json:"),
         ('{"size": [10, 10]}', "smaller than one cell", "g.json:"),
+        # before: 'floor 10.0 x 30.0 is smaller than one cell of 20.0' and no way out
+        ('{"size": [10, 30]}', r"floor 10 x 30 is smaller than one cell of 20 \(robot diameter 18\): use "
+         r"--robot-diameter 9 or less$", "g.json:"),
         ('{"size": [100, 60], "obstacles": [[[0, 0], [100, 0], [100, 60], [0, 60]]]}', "no free cell", "g.json:"),
         ('{"size": [100, 60], "obstacles": [[[0, 0], [30, 0], [30, 30], [0, 30]]], "starts": {"1": [5, 5]}}',
          "where a robot of diameter 18 .cells of 20. does not fit", "g.json:"),
