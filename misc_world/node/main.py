@@ -112,6 +112,15 @@ def say_when_the_store_comes(session, keys: Keys):
     return session.liveliness().declare_subscriber(keys.store_token, on_token, history=True)
 
 
+def second_world(node, run: str) -> bool:
+    """Another world's token is up on ``run``: said in one line (the caller then exits 2)."""
+    other = node.other_world()
+    if other is not None:
+        print(f"misc-world: run {run} already has a world (liveliness token {other} is up); not starting "
+              "a second one", file=sys.stderr)
+    return other is not None
+
+
 def run_main(args: argparse.Namespace) -> int:
     """Run the world of ``misc-world run``'s parsed ``args``."""
     from misc_world.floorplan import MapError, load
@@ -156,16 +165,19 @@ def run_main(args: argparse.Namespace) -> int:
         view = WorldRerun(args, session, keys, plan, opts.run)
     node = WorldNode(session, plan, core, opts, on_tick=view)
 
-    other = node.other_world()
-    if other is not None:
-        print(f"misc-world: run {opts.run} already has a world (liveliness token {other} is up); not starting "
-              "a second one", file=sys.stderr)
+    if second_world(node, opts.run):
         session.close()
         return 2
     missing = store_missing(session, keys)  # asked first: a store coming up now is then compared too
     mismatch = store_grid_mismatch(session, keys, plan, str(opts.map))
     if mismatch is not None:
         print(f"misc-world: {mismatch}", file=sys.stderr)
+        session.close()
+        return 2
+    # asked again just before our token is declared: the store's checks above take up to STORE_WAIT_S (no
+    # store on the run), and a second world started within that time found no token either; both ran the
+    # run, each giving the robots bodies and observations (found by QA round 6)
+    if second_world(node, opts.run):
         session.close()
         return 2
     store_watch = None
