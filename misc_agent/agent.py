@@ -44,6 +44,7 @@ import sys
 import threading
 import time
 import uuid
+from collections.abc import Callable
 
 import zenoh
 
@@ -86,6 +87,7 @@ WORLD_GONE_S = 10.0  # the world's liveliness token gone this long (with our lin
 APPLY_GIVE_UP_S = 10.0  # ... and after this long plan anyway (logged)
 DUPLICATE_WAIT_S = 3.0  # another process holds our robot's token: wait this long for it to go (a crash)
 LINK_CHECK_S = 0.05  # the router link's state asked of Zenoh at most this often
+SPAWN_SILENCE_S = 2.0  # no world has answered the spawn request this long: say so once (the wait goes on)
 REJOIN_TIMEOUT_S = 10.0  # asking the world to rejoin: give up (exit 3) when it does not answer this long
 
 
@@ -174,11 +176,18 @@ class Agent:
 
     # -- spawn -------------------------------------------------------------------------------------
 
-    def spawn(self, timeout: float | None = None, *, rejoin: bool = False) -> SpawnReply | None:
+    def spawn(self, timeout: float | None = None, *, rejoin: bool = False,
+              waiting: Callable[[], None] | None = None) -> SpawnReply | None:
+        """The world's answer to our body request, asked for again until ``timeout`` (--spawn-timeout); None
+        when no world answered.  ``waiting`` is called once when none has answered for SPAWN_SILENCE_S."""
         start = None if rejoin else self.want_start  # a rejoin takes the body where it is
         req = wire.encode(SpawnRequest(self.robot, start, uuid.uuid4().hex[:16]))
-        end = time.monotonic() + (self.spawn_timeout if timeout is None else timeout)
+        t0 = time.monotonic()
+        end = t0 + (self.spawn_timeout if timeout is None else timeout)
         while not self.stop_event.is_set() and time.monotonic() < end:
+            if waiting is not None and time.monotonic() - t0 >= SPAWN_SILENCE_S:
+                waiting()
+                waiting = None
             try:
                 replies = list(self.session.get(self.keys.spawn(self.robot), payload=req, timeout=2.0,
                                                 encoding=_ENC_SPAWN))
@@ -194,6 +203,7 @@ class Agent:
                     self.rejected += 1
                     continue
                 if rep.robot == self.robot:
+                    waiting = None  # a world answers: nothing to say about its silence
                     if not rep.ok and _TOKEN_NOT_SEEN in rep.reason and time.monotonic() < end:
                         break  # our token has not reached the world yet (a loaded machine): ask again
                     return rep
@@ -701,7 +711,13 @@ def main(argv: list[str] | None = None) -> int:
                   "not starting a second one", file=sys.stderr)
             return EXIT_BAD_ARGS
         agent.declare()
-        rep = agent.spawn()
+
+        def waiting() -> None:  # before, nothing was said until --spawn-timeout (30 s: a run over, a --run typo)
+            print(f"misc-agent {args.robot}: no world has answered the spawn request yet; asking for up to "
+                  f"{args.spawn_timeout:g} s (--spawn-timeout){no_world_hint(session, Keys(args.run))}",
+                  file=sys.stderr, flush=True)
+
+        rep = agent.spawn(waiting=waiting)
         if rep is None:
             if stop.is_set():
                 return EXIT_OK

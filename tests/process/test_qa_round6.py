@@ -30,3 +30,17 @@ def test_a_second_world_started_while_the_first_looks_for_its_store_is_refused(p
     assert f"run {run} already has a world (liveliness token misc/{run}/world is up)" in procs.log("world2")
     assert w1.poll() is None, procs.log("world1")
 
+
+def test_an_agent_no_world_answers_says_so_while_it_waits_not_only_at_its_spawn_timeout(procs, port):
+    # README's parts, an agent started after the run was over (or on a --run with no world): before, it said
+    # nothing for the whole --spawn-timeout (30 s by default), then one line; a user saw a hang
+    ep, run = f"tcp/127.0.0.1:{port}", f"late{port}"
+    _store(procs, ep, run)
+    a = procs.start("agent", module_cmd("misc_agent.agent", "--connect", ep, "--run", run, "--robot", "1",
+                                        "--spawn-timeout", "4"))
+    assert a.wait(timeout=60) == 3, procs.log("agent")
+    lines = procs.log("agent").strip().splitlines()
+    assert len(lines) == 2, lines
+    assert lines[0] == (f"misc-agent 1: no world has answered the spawn request yet; asking for up to 4 s "
+                        f"(--spawn-timeout); no world on run {run} (start misc-world run --run {run})"), lines
+    assert lines[1].startswith("misc-agent 1: the world did not answer the spawn request within 4 s"), lines
