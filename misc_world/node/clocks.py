@@ -13,7 +13,8 @@
   new observation after each action applied, so agents act asynchronously.
 
 The run starts when ``--robots K`` robots have joined (K = 0: as soon as the first one joins); a robot
-scheduled to be added (``ctl add`` with ``?at=T``) is not one of the K.
+scheduled to be added (``ctl add`` with ``?at=T``) is not one of the K, nor one whose agent went before
+the start (until it asks for its body again).
 ``MISC_WORLD_TICK_TIMES=FILE`` (benchmarks): the lockstep's per-tick timings written there as JSON.
 """
 
@@ -45,7 +46,8 @@ def wait_for_start(node: WorldNode) -> None:
         # --robots K counts the robots of the start: one scheduled to be added (ctl add ?at=T, misc-sim
         # --add ID@T) that joins before the start is not one of them (it joined robot 2's place, which
         # then never came, when misc-sim started --add 3@0 at once)
-        initial = sum(1 for r in node.core.slots if r not in node.add_at)
+        # a robot lost before the start (held, Membership.fail_lost) is not one of them until it is back
+        initial = sum(1 for r in node.core.slots if r not in node.add_at and r not in node.core.held)
         if (node.opts.robots > 0 and initial >= node.opts.robots) or (node.opts.robots <= 0 and n > 0):
             node.started = True
             node.t_start = time.monotonic()

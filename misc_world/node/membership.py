@@ -11,6 +11,11 @@
 - rejoin (``--rejoin-grace S`` > 0): a lost robot is failed to the others and to the metrics at once,
   but its slot and body wait S seconds: a spawn request of that id within them revives it at its
   body's cell; after S seconds the body turns static for good.
+- a robot lost before the run starts (its agent crashed or was stopped while the world waited for the
+  others) is held so, whatever S, until the run starts: it is not one of ``--robots K``, and its token
+  back (its agent thawed, or started again) revives it at its start cell; from the start on it has
+  the S seconds of any lost robot.  Before, it was failed for good at tick 0, counted as joined, and its
+  agent started again was refused (exit 4: systemd does not start it again).
 
 State (set up by :meth:`Membership.init_membership`): ``tokens``, the lost robots waiting to be judged,
 the suspects lost with our own link, ``lost_at`` (robots that may still rejoin) and ``rejoined``.
@@ -51,6 +56,7 @@ class Membership:
         self.link_gave_up = False  # the link stayed down past --link-timeout: the run was ended
         self.lost_at: dict[str, float] = {}  # suspended robot -> when (it may rejoin until + rejoin_grace)
         self.rejoined: dict[str, int] = {}  # robot -> tick it last rejoined (older actions are stale)
+        self.left_before_start: set[str] = set()  # held robots lost before the run started
 
     # -- tokens ----------------------------------------------------------------------------------
 
@@ -62,6 +68,10 @@ class Membership:
         if sample.kind == zenoh.SampleKind.PUT:
             self.tokens.add(rid)
             self._suspect.discard(rid)
+            if rid in self.left_before_start and not self.started:
+                # its agent is back before the start (thawed, its link back, or started again): in the run
+                # again; a frozen agent asks for nothing until a tick says it failed, and no tick would come
+                self.rejoin(rid)
             return
         self.tokens.discard(rid)
         self._lost.append((time.monotonic(), rid, self._routers()))
@@ -108,6 +118,10 @@ class Membership:
                 if rid not in self.tokens:
                     self.fail_lost(rid, "lost")
             self._suspect.clear()
+        if self.started and self.left_before_start:  # their --rejoin-grace counts from the start
+            for rid in sorted(self.left_before_start):
+                self.lost_at[rid] = now
+            self.left_before_start.clear()
         for rid, t in list(self.lost_at.items()):
             if now - t > self.opts.rejoin_grace:
                 del self.lost_at[rid]
@@ -122,6 +136,13 @@ class Membership:
         msg = self.pending.get(rid)
         if msg is not None and msg.action == Action.STOP.value:
             return  # it said goodbye and left: the STOP is applied with the tick
+        if not self.started and not self.finished:
+            if self.core.suspend(rid, why):
+                self.left_before_start.add(rid)
+                self.pending.pop(rid, None)
+                log.info("robot %s lost (%s) before the run started: not one of the %d robots the run waits "
+                         "for until its agent asks for its body again", rid, why, self.opts.robots)
+            return
         if self.opts.rejoin_grace > 0:
             if self.core.suspend(rid, why):
                 self.lost_at[rid] = time.monotonic()
@@ -139,6 +160,7 @@ class Membership:
         if self.finished or not self.core.revive(rid):
             return False
         self.lost_at.pop(rid, None)
+        self.left_before_start.discard(rid)
         self._suspect.discard(rid)
         self._lost = [x for x in self._lost if x[1] != rid]
         self.pending.pop(rid, None)

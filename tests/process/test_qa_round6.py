@@ -44,3 +44,53 @@ def test_an_agent_no_world_answers_says_so_while_it_waits_not_only_at_its_spawn_
     assert lines[0] == (f"misc-agent 1: no world has answered the spawn request yet; asking for up to 4 s "
                         f"(--spawn-timeout); no world on run {run} (start misc-world run --run {run})"), lines
     assert lines[1].startswith("misc-agent 1: the world did not answer the spawn request within 4 s"), lines
+
+
+def test_an_agent_that_dies_before_the_run_starts_may_join_again_and_is_not_counted_until_then(system, procs):
+    # --robots 2, robot 1's agent SIGKILLed while the world waits for robot 2, then started again (by hand, or
+    # by systemd's Restart=on-failure): before, robot 1 was failed for good at tick 0 and still counted as
+    # joined, its new agent refused ("already joined this run (status failed) and cannot rejoin", exit 4, which
+    # systemd does not restart), and the run started without it as soon as robot 2 came
+    s = system("tee1", robots=2)
+    s.start_store()
+    s.connect()
+    s.start_world()
+    first = s.start_agent("1")
+    procs.wait_line(s.world, r"robot 1 joined at", timeout=60)
+    first.kill()
+    first.wait(timeout=10)
+    procs.wait_line(s.world, r"robot 1 (failed|lost) \(lost\)", timeout=60)
+    s.start_agent("2")
+    procs.wait_line(s.world, r"robot 2 joined at", timeout=60)
+    assert s.ctl("status")["started"] is False  # robot 1 is not in: the run waits for it
+    again = s.procs.start("agent-1b", module_cmd("misc_agent.agent", "--connect", s.ep, "--run", s.run,
+                                                 "--robot", "1"))
+    assert again.wait(timeout=120) == 0, procs.log("agent-1b")
+    assert s.world.wait(timeout=60) == 0, procs.log("world")
+    report = s.wait_report(10)
+    assert report["complete"] is True
+    assert report["robots"]["1"]["status"] == "done" and report["robots"]["1"]["moves"] > 0, report["robots"]
+
+
+def test_an_agent_frozen_before_the_run_starts_and_thawed_is_in_the_run(system, procs):
+    # the other side of the test above: robot 1's agent SIGSTOPped past its lease while the world waits for
+    # robot 2, then SIGCONT: its token comes back and it is in the run (a frozen agent asks for nothing
+    # until a tick says it failed: were it held out of the K, the run would wait for it for ever)
+    import os
+    import signal
+
+    s = system("tee1", robots=2)
+    s.start_store()
+    s.connect()
+    s.start_world()
+    first = s.start_agent("1")
+    procs.wait_line(s.world, r"robot 1 joined at", timeout=60)
+    os.kill(first.pid, signal.SIGSTOP)
+    procs.wait_line(s.world, r"robot 1 (failed|lost) \(lost\)", timeout=60)
+    os.kill(first.pid, signal.SIGCONT)
+    procs.wait_line(s.world, r"robot 1 rejoined at", timeout=60)
+    s.start_agent("2")
+    assert s.world.wait(timeout=120) == 0, procs.log("world")
+    assert first.wait(timeout=60) == 0, procs.log("agent-1")
+    report = s.wait_report(10)
+    assert report["complete"] is True and report["robots"]["1"]["status"] == "done", report["robots"]
