@@ -139,13 +139,32 @@ class Processes:
         except OSError:
             return 0
 
-    def died_at_startup(self, killed: set[str]) -> str | None:
-        """A robot process that ended with an error before it had a body, as one line; else None."""
+    def died_at_startup(self, killed: set[str], started: bool = False) -> str | None:
+        """A robot process that ended with an error before it had a body, or, while the run has not
+        ``started``, with its body before its first plan (the world holds such a robot out of --robots K
+        until its agent is back: misc-sim, which starts none again, would wait until --timeout), as one
+        line; else None."""
         for name in self.procs:
             if name.startswith("agent-") and name not in killed and self.ended_without_body(name):
                 p = self.procs[name]
                 return f"robot {name[6:]}'s misc-agent exited ({p.returncode}) at start-up: {self.last_line(name)}"
+            if not started and name.startswith("agent-") and name not in killed \
+                    and self.ended_before_first_plan(name):
+                p = self.procs[name]
+                return (f"robot {name[6:]}'s misc-agent exited ({p.returncode}) with its body, before its first "
+                        f"plan: {self.last_line(name)}")
         return None
+
+    def ended_before_first_plan(self, name: str) -> bool:
+        """Child ``name`` (an agent) ended with an error after its body, before its first observation."""
+        p = self.procs.get(name)
+        if p is None or p.poll() is None or p.returncode == 0:
+            return False
+        try:
+            text = (self.log_dir / f"{name}.log").read_text(errors="replace")
+        except OSError:
+            text = ""
+        return "has a body" in text and "first plan at tick" not in text
 
     def ended_without_body(self, name: str) -> bool:
         """Child ``name`` (an agent) ended with an error before the world gave it a body."""
@@ -378,7 +397,7 @@ def run_distributed(args, spec: RunSpec) -> int:
             # (an added robot's agent that ends without a body is "not added" above, on the next round if it
             # ended just now: never a failed child, or a refusal a moment after that check ended the run)
             dead = procs.died_at_startup(killed={f"agent-{k.robot}" for k in spec.kills if k not in kills}
-                                         | not_added | added)
+                                         | not_added | added, started=watcher.tick > 0)
             if dead is not None:
                 print(f"misc-sim: {dead}", file=sys.stderr)
                 failed_child = True

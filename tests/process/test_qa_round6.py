@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import time
 
-from conftest import module_cmd
+from conftest import module_cmd, wait_until
 
 
 def _store(procs, ep: str, run: str, map_spec: str = "tee1", name: str = "store"):
@@ -94,3 +94,38 @@ def test_an_agent_frozen_before_the_run_starts_and_thawed_is_in_the_run(system, 
     assert first.wait(timeout=60) == 0, procs.log("agent-1")
     report = s.wait_report(10)
     assert report["complete"] is True and report["robots"]["1"]["status"] == "done", report["robots"]
+
+
+def test_misc_sim_stops_when_an_agent_dies_with_its_body_before_the_run_starts(system, procs, tmp_path):
+    # the world holds a robot lost before the start out of --robots K until its agent is back (above): misc-sim,
+    # which starts no agent again, would wait for it until --timeout (600 s); it stops at once instead, as for
+    # an agent that dies before its body (misc_world.launch.sim.Processes.died_at_startup)
+    import os
+    import signal
+    import sys
+    from pathlib import Path
+
+    from misc_world.launch.sim import Processes
+
+    s = system("tee1", robots=2)
+    s.start_store()
+    s.connect()
+    s.start_world()
+    kids = Processes(tmp_path)
+    agent = kids.start("agent-1", [str(Path(sys.executable).parent / "misc-agent"), "--connect", s.ep, "--run", s.run,
+                                   "--robot", "1"])
+    try:
+        wait_until(lambda: "has a body" in (tmp_path / "agent-1.log").read_text(errors="replace"), 60,
+                   what="robot 1's body")
+        assert kids.died_at_startup(killed=set()) is None  # alive, waiting for the start
+        os.kill(agent.pid, signal.SIGKILL)
+        agent.wait(timeout=10)
+        why = kids.died_at_startup(killed=set())
+        assert why is not None and why.startswith("robot 1's misc-agent exited (-9) with its body, before its "
+                                                  "first plan: "), why
+        assert kids.died_at_startup(killed={"agent-1"}) is None  # a scheduled --kill is no death at start-up
+        assert kids.died_at_startup(killed=set(), started=True) is None  # once the run is under way: failed
+    finally:
+        if agent.poll() is None:
+            agent.kill()
+            agent.wait(timeout=10)
