@@ -478,9 +478,18 @@ def _tick_from(d: dict, ctx: _Ctx) -> Tick:
         raise WireError("tick robots: expected a map")
     if len(robots_in) > MAX_WRITERS:
         raise WireError(f"tick robots: more than {MAX_WRITERS}")
-    robots: dict[str, TickRobot] = {}
     rows = MAX_INT if ctx.rows is None else ctx.rows
     cols = MAX_INT if ctx.cols is None else ctx.cols
+    robots = _tick_robots_fast(robots_in, rows, cols, ctx.max_cells)
+    if robots is None:
+        robots = _tick_robots_checked(robots_in, ctx, rows, cols)
+    return Tick(**_clock_from(d, "tick"), robots=robots, done=_bool(d["done"], "tick done"))
+
+
+def _tick_robots_checked(robots_in: dict, ctx: _Ctx, rows: int, cols: int) -> dict[str, TickRobot]:
+    """A Tick's robot entries one by one (each through ``_tick_robot_fast`` or, when that one declines,
+    field by field): raises ``WireError`` saying what is wrong."""
+    robots: dict[str, TickRobot] = {}
     for rid, tr in robots_in.items():
         fast = _tick_robot_fast(rid, tr, ctx, rows, cols)
         if fast is not None:
@@ -495,7 +504,87 @@ def _tick_from(d: dict, ctx: _Ctx) -> Tick:
             raise WireError(f"tick robot {rid}: announce of robot {ann.robot!r}")
         robots[rid] = TickRobot(_int(tr["delta_seq"], f"tick robot {rid} delta_seq"), ann,
                                 _relayed(tr.get("deltas", []), ctx, rid))
-    return Tick(**_clock_from(d, "tick"), robots=robots, done=_bool(d["done"], "tick done"))
+    return robots
+
+
+def _tick_robots_fast(robots_in: dict, rows: int, cols: int, max_cells: int) -> dict[str, TickRobot] | None:
+    """Every robot entry of a Tick when each passes every check of the loop in ``_tick_from`` (as
+    ``_tick_robot_fast``, ``_announce_fast`` and ``_cells`` make them), else None (that loop then says
+    what is wrong): the same checks written out in one function, no call per entry, announce or cell
+    (the K entries of every Tick, decoded by every agent: K x K a tick)."""
+    out: dict[str, TickRobot] = {}
+    ids, fields, required, ann_fields = _VALID_IDS, _TICK_ROBOT_FIELDS, _TICK_ROBOT_REQUIRED, ANNOUNCE.fields
+    t_str, t_int, t_list, t_dict, t_bool = str, int, list, dict, bool
+    max_int, max_name, max_state = MAX_INT, MAX_NAME, MAX_STATE
+    mk_robot, mk_announce = TickRobot, Announce
+    for rid, tr in robots_in.items():
+        if type(rid) is not t_str or rid not in ids or type(tr) is not t_dict:
+            return None
+        n = len(tr)
+        if not (n == 3 and tr.keys() == fields or n == 2 and tr.keys() == required):
+            return None
+        seq = tr["delta_seq"]
+        if type(seq) is not t_int or not 0 <= seq <= max_int:
+            return None
+        a = tr["announce"]
+        if a is None:
+            ann = None
+        else:
+            if type(a) is not t_dict or a.keys() != ann_fields:
+                return None
+            robot, start, cell, target = a["robot"], a["start"], a["cell"], a["target"]
+            heading, phase, moving, goal = a["heading"], a["phase"], a["moving"], a["goal"]
+            # robot == rid: rid is a str known valid, so robot is that id (the announce of robot rid)
+            if not (type(robot) is t_str and robot == rid and type(heading) is t_int and 0 <= heading <= 3
+                    and type(phase) is t_str and len(phase) <= max_name and type(moving) is t_bool
+                    and type(start) is t_list and len(start) == 2 and type(cell) is t_list and len(cell) == 2):
+                return None
+            sr, sc = start
+            cr, cc = cell
+            if not (type(sr) is t_int and type(sc) is t_int and type(cr) is t_int and type(cc) is t_int
+                    and 0 <= sr < rows and 0 <= sc < cols and 0 <= cr < rows and 0 <= cc < cols):
+                return None
+            if target is not None:
+                if type(target) is not t_list or len(target) != 2:
+                    return None
+                x, y = target
+                if not (type(x) is t_int and type(y) is t_int and 0 <= x < rows and 0 <= y < cols):
+                    return None
+                target = (x, y)
+            if goal is not None:
+                if type(goal) is not t_list or len(goal) != 2:
+                    return None
+                x, y = goal
+                if not (type(x) is t_int and type(y) is t_int and 0 <= x < rows and 0 <= y < cols):
+                    return None
+                goal = (x, y)
+            ann = mk_announce(robot, (sr, sc), (cr, cc), target, heading, phase, moving, goal)
+        if n == 2:
+            out[rid] = mk_robot(seq, ann, ())
+            continue
+        deltas = tr["deltas"]
+        if type(deltas) is not t_list or len(deltas) > MAX_RELAYED:
+            return None
+        relayed = []
+        for x in deltas:
+            if type(x) is not t_list or len(x) != 2:
+                return None
+            dseq, cells = x
+            if type(dseq) is not t_int or not 1 <= dseq <= max_int or type(cells) is not t_list \
+                    or len(cells) > max_cells:
+                return None
+            writes = []
+            for w in cells:
+                if type(w) is not t_list or len(w) != 3:
+                    return None
+                r, c, st = w
+                if not (type(r) is t_int and type(c) is t_int and type(st) is t_int and 0 <= r < rows
+                        and 0 <= c < cols and 0 <= st <= max_state):
+                    return None
+                writes.append((r, c, st))
+            relayed.append((dseq, tuple(writes)))
+        out[rid] = mk_robot(seq, ann, tuple(relayed))
+    return out
 
 
 def _tick_robot_fast(rid: Any, tr: Any, ctx: _Ctx, rows: int, cols: int) -> TickRobot | None:

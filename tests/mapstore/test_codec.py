@@ -445,3 +445,73 @@ def test_a_json_payload_where_msgpack_is_expected_says_so():
         assert "ctl" in e.value.reason
     with pytest.raises(WireError, match="not msgpack: ExtraData"):
         decode(b"\x01\x02", SyncRequest)  # other garbage: the unpacker's own words
+
+
+_DELTA_CELL = st.one_of(st.lists(st.integers(0, 9), min_size=3, max_size=3), _ANY,
+                        st.lists(st.one_of(st.integers(-1, 9), st.booleans()), min_size=3, max_size=3))
+
+
+def _tick_entry():
+    ann = st.fixed_dictionaries({
+        "robot": st.one_of(st.sampled_from(["1", "r2", "bad id"]), _ANY),
+        "start": st.one_of(_GOOD_CELL, _ANY), "cell": st.one_of(_GOOD_CELL, _ANY),
+        "target": st.one_of(st.none(), _GOOD_CELL, _ANY), "heading": st.one_of(st.integers(0, 3), _ANY),
+        "phase": st.one_of(st.sampled_from(["online", "x" * 70]), _ANY), "moving": st.one_of(st.booleans(), _ANY),
+        "goal": st.one_of(st.none(), _GOOD_CELL, _ANY)})
+    delta = st.one_of(st.tuples(st.one_of(st.integers(0, 5), _ANY), st.lists(_DELTA_CELL, max_size=4)).map(list),
+                      _ANY)
+    entry = st.fixed_dictionaries({"delta_seq": st.one_of(st.integers(0, 5), _ANY),
+                                   "announce": st.one_of(st.none(), ann, _ANY)},
+                                  optional={"deltas": st.one_of(st.lists(delta, max_size=3), _ANY),
+                                            "extra": st.integers()})
+    return entry
+
+
+@settings(max_examples=300, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(entries=st.lists(st.tuples(st.one_of(st.sampled_from(["1", "r2", "bad id"]), _ANY), _tick_entry()),
+                        max_size=4),
+       bounded=st.booleans(), max_cells=st.sampled_from([2, wire.MAX_DELTA_CELLS]))
+def test_tick_robots_fast_path_decodes_as_the_entry_by_entry_path(entries, bounded, max_cells):
+    """A Tick's robot entries decoded at once (``_tick_robots_fast``, every check written out in one
+    function) are the same as entry by entry (``_tick_robots_checked``): the same value when every entry
+    is good, and None (the other path then says what is wrong) whenever that path refuses one.  Entries
+    whose announce names its robot after the entry's id are made often, so both branches are reached."""
+    robots_in = {}
+    for rid, tr in entries:
+        if type(tr.get("announce")) is dict and type(rid) is str and len(entries) % 2:
+            tr["announce"]["robot"] = rid  # a good announce of that robot, half of the time
+        try:
+            robots_in[rid] = tr
+        except TypeError:  # an unhashable id (a list): msgpack would refuse it as a map key
+            continue
+    rows, cols = (8, 9) if bounded else (wire.MAX_INT, wire.MAX_INT)
+    ctx = wire._Ctx(8 if bounded else None, 9 if bounded else None, max_cells)
+    try:
+        want = wire._tick_robots_checked(robots_in, ctx, rows, cols)
+    except (WireError, KeyError):
+        assert wire._tick_robots_fast(robots_in, rows, cols, max_cells) is None
+        return
+    got = wire._tick_robots_fast(robots_in, rows, cols, max_cells)
+    if got is not None:  # None: a valid id the fast path had not seen yet (its pattern checked once)
+        assert got == want
+
+
+def test_a_tick_of_good_entries_takes_the_fast_path_and_decodes_the_same():
+    """A 16-robot Tick as the world puts it: decoded through ``_tick_robots_fast`` (not None), to the
+    same value as entry by entry and as the Tick that was encoded."""
+    from misc_mapstore.protocol.messages import Announce, Tick, TickRobot
+
+    robots = {}
+    for i in range(1, 17):
+        r = str(i)
+        ann = Announce(r, (i, 1), (i + 10, 12), (i + 10, 13) if i % 3 else None, i % 4, "boundary", bool(i % 2),
+                       (5, 5) if i % 5 == 0 else None)
+        deltas = ((100 + i, ((i + 10, 12, 3), (i + 9, 12, 2), (i + 10, 13, 1))),) if i % 4 else ()
+        robots[r] = TickRobot(100 + i, ann if i != 7 else None, deltas)
+    tick = Tick(120, 60.0, robots, tuple(robots), ("16",), False)
+    data = wire.encode(tick)
+    assert decode(data, Tick, rows=60, cols=60) == tick
+    d = msgpack.unpackb(data, raw=False)
+    fast = wire._tick_robots_fast(d["robots"], 60, 60, wire.MAX_DELTA_CELLS)
+    assert fast is not None
+    assert fast == wire._tick_robots_checked(d["robots"], wire._Ctx(60, 60, wire.MAX_DELTA_CELLS), 60, 60) == robots
