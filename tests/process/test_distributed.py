@@ -32,6 +32,7 @@ from misc_mapstore.protocol.messages import (
     Observation,
     SpawnReply,
     SpawnRequest,
+    Tick,
 )
 from misc_world.core.spec import Add, Kill
 from misc_world.floorplan import load
@@ -667,3 +668,51 @@ def test_world_refuses_a_store_of_another_map_or_holding_an_earlier_runs(procs, 
         "misc-world: the store of run mix holds an earlier run's map (written by 7; the store kept running, or "
         "replayed it from its --data-dir): a new world needs a new run id (--run), or a new store on an empty "
         "--data-dir")
+
+
+def test_lockstep_puts_the_tick_before_the_observations(system, procs):
+    """At each lockstep tick the world puts the Tick first and the observations after it (an agent
+    decodes the Tick, its largest message, while the observations are put; docs/protocol.md "The
+    clock"): a subscriber to both sees the first Tick t before the first observation for t.  Before,
+    the observations went first."""
+    s = system(ROOMS, robots=2)
+    order: list[tuple[str, int]] = []
+    lock = threading.Lock()
+    s.start_store()
+    s.connect()
+    rows, cols = s.plan.rows, s.plan.cols
+
+    obs_key, tick_key = s.keys.obs("1"), s.keys.tick
+
+    def on_sample(smp):  # one subscriber for both keys: one callback thread, samples in arrival order
+        key = str(smp.key_expr)
+        if key not in (obs_key, tick_key):
+            return
+        data = smp.payload.to_bytes()
+        try:
+            t = (wire.decode(data, Observation, rows=rows, cols=cols) if key == obs_key
+                 else wire.decode(data, Tick, rows=rows, cols=cols)).tick
+        except wire.WireError:
+            return
+        with lock:
+            order.append(("obs" if key == obs_key else "tick", t))
+
+    subs = [s.session.declare_subscriber(f"misc/{s.run}/**", on_sample)]
+    try:
+        s.start_world()
+        s.start_agent("1")
+        s.start_agent("2")
+        rep = s.wait_report(120)
+    finally:
+        for x in subs:
+            x.undeclare()
+    assert rep["complete"]
+    with lock:
+        seen = list(order)
+    first: dict[tuple[str, int], int] = {}
+    for i, k in enumerate(seen):
+        first.setdefault(k, i)
+    ticks = sorted(t for kind, t in first if kind == "tick" and t >= 2 and ("obs", t) in first)
+    assert len(ticks) > 10, seen[:40]
+    late = [t for t in ticks if first[("obs", t)] < first[("tick", t)]]
+    assert not late, f"observations before their Tick at ticks {late[:10]} (of {len(ticks)})"
