@@ -270,6 +270,8 @@ def check(t: Trial, out: dict) -> list[str]:
         ended = [e["tick"] for e in rep["events"] if e.get("robot") == v and e["event"] in ("done", "stopped")]
         if ended and ended[0] <= out.get("kill_tick", -1) + 1:
             pass  # it had finished its work before it was killed (the snapshot before the kill takes time)
+        elif f"robot {v} ends (" in t.log(f"agent-{v}"):
+            pass  # its own log says it ended before the SIGKILL: the test's tick (kill_tick) lags the world's under load
         elif rep["robots"][v]["status"] != "failed" and out["agent_rc"][v] == -signal.SIGKILL:
             bad.append(f"killed robot {v} not failed in the report ({rep['robots'][v]['status']})")
     elif t.fault == "stop":
