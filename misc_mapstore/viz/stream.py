@@ -37,6 +37,9 @@ them (world = ``misc-world run`` or the in-process engine, agent = ``misc-agent`
 
     world/plan                        world: true floor plan: walls, polygons or blocked-cell outlines
                                       (static)
+    world/plan/starts                 world: each robot's start cell (boxes labelled "start <id>"), where
+                                      it really started (``--start``, the map's marks, free cells), an
+                                      added robot's from its add's tick
     world/map                         world: shared map (the world's replica), SegmentationImage (pixel =
                                       cell) scaled by cell size, classes 0 unknown, 1 planned, 2 obstacle,
                                       3 covered
@@ -97,6 +100,7 @@ import numpy as np
 import rerun as rr
 import rerun.blueprint as rrb
 
+from misc_mapstore.protocol.cells import robot_order
 from misc_mapstore.viz.options import (
     DEFAULT_BIND,
     AgentChanges,
@@ -468,8 +472,10 @@ class Viz:
     # ---- what the processes log
 
     @_safe
-    def log_floorplan(self, plan: Any) -> None:
-        """The true floor plan (static): walls and polygons, or the outlines of blocked cells."""
+    def log_floorplan(self, plan: Any, *, starts: bool = True) -> None:
+        """The true floor plan (static): walls and polygons, or the outlines of blocked cells; with
+        ``starts``, the plan's start marks too (static).  A run's logger passes ``starts=False`` and logs
+        where its robots really started with :meth:`log_starts` (``--start``, free cells, added robots)."""
         s = float(plan.cell_size)
         self._cell_size = s
         rows, cols = plan.blocked.shape
@@ -507,14 +513,25 @@ class Viz:
         self._extent = (width, height)
         self._rec.log("world/plan", rr.LineStrips2D(strips, radii=radii, colors=[(30, 30, 30)],
                                                     draw_order=_Z_PLAN), static=True)
-        starts = getattr(plan, "starts", {}) or {}
-        if starts:
-            ids = sorted(starts)
-            centres, half = _cell_box([starts[i] for i in ids], s)
-            self._rec.log("world/plan/starts", rr.Boxes2D(centers=centres, half_sizes=half * 0.6,
-                                                          labels=[f"start {i}" for i in ids],
-                                                          colors=[robot_colour(i) for i in ids],
-                                                          draw_order=_Z_PLAN), static=True)
+        marks = getattr(plan, "starts", {}) or {}
+        if starts and marks:
+            self._rec.log("world/plan/starts", self._starts_boxes(marks, s), static=True)
+
+    def _starts_boxes(self, starts: dict, s: float) -> rr.Boxes2D:
+        ids = sorted(starts, key=lambda i: robot_order(str(i)))
+        centres, half = _cell_box([starts[i] for i in ids], s)
+        return rr.Boxes2D(centers=centres, half_sizes=half * 0.6, labels=[f"start {i}" for i in ids],
+                          colors=[robot_colour(i) for i in ids], draw_order=_Z_PLAN)
+
+    @_safe
+    def log_starts(self, starts: dict[str, Sequence[int]], cell_size: float | None = None,
+                   tick: int | None = None, sim_time: float | None = None) -> None:
+        """Each robot's start cell so far (``{id: (row, col)}``), a box labelled ``start <id>`` at
+        ``world/plan/starts``, on the timeline: an added robot's start appears at its add's tick."""
+        if not starts:
+            return
+        self._time(tick, sim_time)
+        self._rec.log("world/plan/starts", self._starts_boxes(starts, float(cell_size or self._cell_size or 1.0)))
 
     @_safe
     def log_map(self, grid_array: Any, cell_size: float, tick: int | None = None,

@@ -5,8 +5,10 @@ A :class:`RunLogger` turns the engine's per-tick callback into :class:`misc_maps
 (entity paths and timelines as documented there):
 
 - at the start (construction): the true floor plan and the blueprint;
+- when robots join (at the start, at an add): each robot's start cell, where it really started;
 - every tick, cheaply (a few microseconds, nothing logged yet): the recorder's new events (join,
-  hand-over, gate-set / gate-closed, kill, add, done, stopped, ...), one row of scalars (coverage
+  hand-over, gate-set / gate-closed, kill, add, done, stopped, ...; a robot failed for good clears its
+  GATE cells), one row of scalars (coverage
   fraction = covered / coverable, repetition rate, moves per robot) and each robot's GATE cells when
   they changed, kept in memory;
 - at a frame, chosen by a :class:`~misc_mapstore.viz.stream.Throttle` (default: at most every 0.2 s of
@@ -49,6 +51,7 @@ log = logging.getLogger(__name__)
 DIAMETER_FRAC = 0.9  # a robot's disc in cells when the engine does not say (the physics default)
 _Z_TRAJ = 10.0  # draw order of trajectories, as misc_mapstore.viz.stream draws them
 _WARN_EVENTS = frozenset({"kill", "failure", "lost", "deadline", "silent", "add-refused", "add-never-joined"})
+_FAIL_EVENTS = frozenset({"kill", "failure", "lost", "deadline", "silent"})  # the recorder's fail_robot reasons
 
 
 def has_viewer_options(args: argparse.Namespace) -> bool:
@@ -104,8 +107,9 @@ class RunLogger:
         self._rows: list[tuple[int, int, int, list[int], int]] = []
         self._robot_ids: Any = {}
         self._e_buf: list[tuple[int, str, str]] = []  # events not sent yet: (tick, text, level)
+        self._starts: dict[str, tuple[int, int]] = {}  # each robot's start cell, as logged
         if viz.enabled:
-            viz.log_floorplan(plan)
+            viz.log_floorplan(plan, starts=False)  # the run's own starts: _starts, as robots join
             viz.send_blueprint()
             if prime:
                 self.throttle.should_log(0)  # the first frame one interval after the start
@@ -194,12 +198,33 @@ class RunLogger:
             for rid, r in rec.robots.items():
                 if rid not in added and r.joined_tick == 0:
                     buf.append((0, f"join robot {rid} cell={list(r.start)}", "INFO"))
+        if len(rec.robots) != len(self._starts):
+            self._log_starts(rec)
         events = rec.events
         if len(events) > self._events_seen:
+            held = getattr(core, "held", ())
             for e in events[self._events_seen:]:
-                level = "WARN" if e.get("event") in _WARN_EVENTS else "INFO"
-                buf.append((int(e.get("tick", core.tick)), event_text(e), level))
+                name = e.get("event")
+                level = "WARN" if name in _WARN_EVENTS else "INFO"
+                tick = int(e.get("tick", core.tick))
+                buf.append((tick, event_text(e), level))
+                rid = e.get("robot")
+                if name in _FAIL_EVENTS and rid is not None and rid not in held:
+                    # a failed robot's GATE cells died with it: clear its overlay (logged by its agent, or
+                    # by _gate_changes), else it stayed on the map to the end; a robot held for a rejoin
+                    # (--rejoin-grace) keeps it
+                    self._g_buf.setdefault(str(rid), []).append((tick, []))
             self._events_seen = len(events)
+
+    def _log_starts(self, rec: Any) -> None:
+        """Where the robots really started (``--start``, map marks, free cells; an added robot from its
+        add's tick), not the plan's marks: logged when a robot joins (a few times a run)."""
+        new = {rid: tuple(r.start) for rid, r in rec.robots.items() if rid not in self._starts}
+        if not new:
+            return
+        self._starts.update(new)
+        tick = max(int(rec.robots[rid].joined_tick) for rid in new)
+        self.viz.log_starts(self._starts, self.cell_size, tick, tick * TICK_SECONDS)
 
     def _send_events(self) -> None:
         rec, buf = self.viz.recording, self._e_buf

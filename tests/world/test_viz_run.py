@@ -172,6 +172,53 @@ def test_logger_kill_add_frames(tmp_path):
     assert moves4[0] == 41 and moves4[-1] == report["ticks"]
 
 
+def test_start_marks_are_where_the_robots_started(tmp_path):
+    """world/plan/starts marks each robot's real start: a --start away from the map's mark, a robot
+    started on a free cell, an added robot from its add's tick on.  Before, the plan's marks (static):
+    'start 1' on the map's mark while robot 1 started elsewhere, no mark for robots 4 and 5."""
+    plan = load("pillars", None)
+    assert sorted(plan.starts) == ["1", "2", "3"]  # the map marks three starts: robot 4 gets a free cell
+    moved = (3, 3)
+    assert tuple(plan.starts["1"]) != moved and not plan.blocked[moved]
+    starts = resolve_starts(plan, 4, {"1": moved})
+    cfg = RunConfig(plan=plan, starts=starts, map_name="pillars", adds=[Add("5", 30)], max_ticks=3000)
+    path = tmp_path / "s.rrd"
+    viz = Viz.to_file(path, recording_id="starts", process="grid")
+    with RunLogger(viz, cfg.plan, throttle=Throttle(min_interval_s=None, every_ticks=25)) as logger:
+        res = run(cfg, on_tick=logger)
+        logger.finish(res)
+    rows = read_rrd(path)["world/plan/starts"]
+    assert all(r.tick is not None for r in rows), "no static marks: static would hide the run's own"
+    s = plan.cell_size
+    want = {rid: (np.asarray(r["start"][::-1], dtype=np.float64) + 0.5) * s for rid, r in res.report["robots"].items()}
+    assert tuple(res.report["robots"]["1"]["start"]) == moved and set(want) == {"1", "2", "3", "4", "5"}
+    by_tick = {r.tick: r for r in rows}
+    assert sorted(by_tick) == [0, 30]
+    for tick, ids in ((0, ["1", "2", "3", "4"]), (30, ["1", "2", "3", "4", "5"])):
+        labels = by_tick[tick].components["Boxes2D:labels"]
+        assert labels == [f"start {i}" for i in ids], (tick, labels)
+        np.testing.assert_allclose(by_tick[tick].components["Boxes2D:centers"], [want[i] for i in ids])
+
+
+def test_a_killed_robots_gate_cells_are_cleared(tmp_path):
+    """A robot killed with a GATE cell open: its overlay is cleared at the kill's tick (before, its last
+    GATE box stayed on the map to the end of the run, though nothing will ever close it)."""
+    cfg = config("pillars", 3, kills=[Kill("2", 110)], max_ticks=3000)
+    path = tmp_path / "g.rrd"
+    viz = Viz.to_file(path, recording_id="gates", process="grid")
+    with RunLogger(viz, cfg.plan, throttle=Throttle(min_interval_s=None, every_ticks=25)) as logger:
+        res = run(cfg, on_tick=logger)
+        logger.finish(res)
+    events = res.report["events"]
+    assert {"tick": 104, "event": "gate-set", "robot": "2", "cell": [7, 16]} in events  # open at the kill
+    assert not any(e["event"] == "gate-closed" and e.get("robot") == "2" for e in events)
+    rows = sorted((r for r in read_rrd(path)["world/gates/2"] if r.tick is not None), key=lambda r: r.tick)
+    assert any(r.tick < 110 and len(r.components["Boxes2D:centers"]) == 1 for r in rows)
+    assert rows[-1].tick == 110 and len(rows[-1].components.get("Boxes2D:centers", [])) == 0
+    # the others' overlays are untouched: robot 1's last row is its last GATE change, not the kill
+    assert max(r.tick for r in read_rrd(path)["world/gates/1"] if r.tick is not None) != 110
+
+
 def test_phase_label_is_the_robots_announced_phase_without_planners(tmp_path):
     """The world process has no planners (they live in the agents): the label above each robot is the
     phase its last action announced, as README says the world shows, not the slot's status (every
