@@ -150,7 +150,9 @@ def render_figure(path: str | Path, plan: Any, final_grid: np.ndarray, report: d
         raise ValueError(f"grid {grid.shape} does not match the plan {blocked.shape}")
     s = int(scale) if scale else default_scale(rows, cols)
     robots: dict[str, dict] = dict(sorted((report.get("robots") or {}).items(), key=lambda kv: robot_order(str(kv[0]))))
-    gates = {str(k): list(v) for k, v in sorted((gates or {}).items(), key=lambda kv: robot_order(str(kv[0])))}
+    # a failed robot's GATE cells died with it (as the viewer clears them): not drawn
+    gates = {str(k): list(v) for k, v in sorted((gates or {}).items(), key=lambda kv: robot_order(str(kv[0])))
+             if (robots.get(str(k)) or {}).get("status") != "failed"}
 
     font = _font(13)
     small = _font(11)

@@ -80,6 +80,19 @@ def test_figure_size_cells_and_trajectories(tmp_path):
         assert np.all(margin == np.array(colour, np.uint8), axis=-1).sum() > 20
 
 
+def test_a_failed_robots_gate_cells_are_not_drawn(tmp_path):
+    """The GATE cells a failed robot had open died with it: not outlined (the in-process engine's
+    figure drew them, the distributed one, which has no planners, did not; the viewer clears them)."""
+    plan, grid, report, gates = fake_run()
+    report["robots"]["2"]["status"] = "failed"
+    out = tmp_path / "failed.png"
+    render_figure(out, plan, grid, report, gates=gates, scale=S)
+    img = Image.open(out).convert("RGB")
+    for cell in gates["2"]:
+        assert region_count(img, cell, robot_colour("2")) == 0, cell
+        assert pixel(img, cell, 4, 4) == STATE_COLOURS[COVERED]
+
+
 def test_figure_is_deterministic_and_defaults(tmp_path):
     plan, grid, report, gates = fake_run()
     a, b = tmp_path / "a.png", tmp_path / "b.png"
