@@ -9,7 +9,9 @@ inputs: the same run gives the same bytes.
 
 Layout (``scale`` pixels per cell): the map starts at ``(MARGIN, MARGIN + TITLE_H)``; cell ``(r, c)``
 covers pixels ``x in [x0 + c*scale, x0 + (c+1)*scale)``, ``y in [y0 + r*scale, y0 + (r+1)*scale)``
-(:func:`cell_origin`), which the tests use to check pixels.
+(:func:`cell_origin`), which the tests use to check pixels.  A plan whose free cells sit inside a wide
+blocked border (a ROS map: its unknown margin is blocked) is drawn cropped to them and one cell around
+(:func:`map_window`): cell ``(r, c)`` then starts at ``cell_origin((r - r0, c - c0), scale)``.
 """
 
 from __future__ import annotations
@@ -39,6 +41,19 @@ UNSENSED_OBSTACLE = (150, 150, 150)
 LINE_STYLES = ("solid", "dashed", "dotted", "dash-dot")
 
 
+def map_window(blocked: np.ndarray) -> tuple[int, int, int, int]:
+    """``(r0, r1, c0, c1)``: the rows ``r0:r1`` and columns ``c0:c1`` the figure draws, the free cells'
+    bounding box and one cell around it (the whole map when nothing is free; a geometric plan is
+    always drawn whole)."""
+    b = np.asarray(blocked, dtype=bool)
+    rows, cols = b.shape
+    free_r, free_c = np.flatnonzero(~b.all(axis=1)), np.flatnonzero(~b.all(axis=0))
+    if not len(free_r):
+        return 0, rows, 0, cols
+    return (max(0, int(free_r[0]) - 1), min(rows, int(free_r[-1]) + 2),
+            max(0, int(free_c[0]) - 1), min(cols, int(free_c[-1]) + 2))
+
+
 def default_scale(rows: int, cols: int) -> int:
     """Pixels per cell: about 900 x 700 pixels for the map, between 6 and 32 per cell."""
     return int(max(6, min(32, 900 // max(cols, 1), 700 // max(rows, 1))))
@@ -56,8 +71,8 @@ def _font(size: int) -> ImageFont.ImageFont | ImageFont.FreeTypeFont:
         return ImageFont.load_default()
 
 
-def _centre(cell: Sequence[int], scale: int, offset: float) -> tuple[float, float]:
-    x0, y0 = cell_origin((int(cell[0]), int(cell[1])), scale)
+def _centre(cell: Sequence[int], scale: int, offset: float, at: tuple[int, int] = (0, 0)) -> tuple[float, float]:
+    x0, y0 = cell_origin((int(cell[0]) - at[0], int(cell[1]) - at[1]), scale)
     return (x0 + scale / 2.0 + offset, y0 + scale / 2.0 + offset)
 
 
@@ -144,10 +159,15 @@ def render_figure(path: str | Path, plan: Any, final_grid: np.ndarray, report: d
     (misc-report/1), ``gates`` each robot's GATE cells at the end.
     """
     grid = np.asarray(getattr(final_grid, "array", final_grid), dtype=np.uint8)
-    rows, cols = grid.shape
     blocked = np.asarray(plan.blocked, dtype=bool)
     if blocked.shape != grid.shape:
         raise ValueError(f"grid {grid.shape} does not match the plan {blocked.shape}")
+    # the drawn window: a ROS map's wide blocked margin is left out (before, its free part filled a
+    # tenth of the picture, 7 pixels a cell); cell (r, c) is drawn at window cell (r - r0, c - c0)
+    rows, cols = blocked.shape  # a geometric plan's walls and frame are drawn whole: no window
+    wr0, wr1, wc0, wc1 = map_window(blocked) if getattr(plan, "geometry", None) is None else (0, rows, 0, cols)
+    at = (wr0, wc0)
+    rows, cols = wr1 - wr0, wc1 - wc0
     s = int(scale) if scale else default_scale(rows, cols)
     robots: dict[str, dict] = dict(sorted((report.get("robots") or {}).items(), key=lambda kv: robot_order(str(kv[0]))))
     # a failed robot's GATE cells died with it (as the viewer clears them): not drawn
@@ -171,6 +191,7 @@ def render_figure(path: str | Path, plan: Any, final_grid: np.ndarray, report: d
     img = Image.new("RGB", (width, height), BACKGROUND)
     draw = ImageDraw.Draw(img)
     x0, y0 = MARGIN, MARGIN + TITLE_H
+    wx0, wy0 = x0 - wc0 * s, y0 - wr0 * s  # where cell (0, 0) of the whole map would be: world drawing
 
     # title
     title = f"MISC - {report.get('map', getattr(plan, 'name', ''))}, {len(robots)} robots"
@@ -180,7 +201,8 @@ def render_figure(path: str | Path, plan: Any, final_grid: np.ndarray, report: d
     for r in range(rows):
         for c in range(cols):
             px, py = x0 + c * s, y0 + r * s
-            draw.rectangle([px, py, px + s - 1, py + s - 1], fill=_cell_fill(int(grid[r, c]), bool(blocked[r, c])))
+            draw.rectangle([px, py, px + s - 1, py + s - 1],
+                           fill=_cell_fill(int(grid[wr0 + r, wc0 + c]), bool(blocked[wr0 + r, wc0 + c])))
     if s >= 8:
         for r in range(rows + 1):
             draw.line([(x0, y0 + r * s), (x0 + map_w, y0 + r * s)], fill=GRID_LINE, width=1)
@@ -192,7 +214,9 @@ def render_figure(path: str | Path, plan: Any, final_grid: np.ndarray, report: d
     for robot, gate_cells in gates.items():
         col = robot_colour(robot)
         for cell in gate_cells:
-            px, py = cell_origin((int(cell[0]), int(cell[1])), s)
+            if not (wr0 <= int(cell[0]) < wr1 and wc0 <= int(cell[1]) < wc1):
+                continue
+            px, py = cell_origin((int(cell[0]) - wr0, int(cell[1]) - wc0), s)
             draw.rectangle([px + 1, py + 1, px + s - 2, py + s - 2], outline=col, width=gw)
             for k in range(s // 4, 2 * s, max(4, s // 3)):
                 a = (px + max(0, k - s), py + min(k, s) - 1)
@@ -205,25 +229,25 @@ def render_figure(path: str | Path, plan: Any, final_grid: np.ndarray, report: d
     k = s / float(plan.cell_size)
     if geom is not None:
         for w in geom.walls:
-            draw.line([(x0 + w.a[0] * k, y0 + w.a[1] * k), (x0 + w.b[0] * k, y0 + w.b[1] * k)], fill=WALL,
+            draw.line([(wx0 + w.a[0] * k, wy0 + w.a[1] * k), (wx0 + w.b[0] * k, wy0 + w.b[1] * k)], fill=WALL,
                       width=max(wall_w, int(round(w.thickness * k))))
         for poly in geom.polygons:
-            pts = [(x0 + px * k, y0 + py * k) for px, py in poly]
+            pts = [(wx0 + px * k, wy0 + py * k) for px, py in poly]
             draw.line([*pts, pts[0]], fill=WALL, width=wall_w)
     # with a true geometry the rasterised outline is secondary: thin and grey
     out_colour, out_w = ((80, 80, 80), 1) if geom is not None else (WALL, wall_w)
     for seg in blocked_outline_segments(blocked, s):
-        draw.line([(x0 + seg[0][0], y0 + seg[0][1]), (x0 + seg[1][0], y0 + seg[1][1])], fill=out_colour,
+        draw.line([(wx0 + seg[0][0], wy0 + seg[0][1]), (wx0 + seg[1][0], wy0 + seg[1][1])], fill=out_colour,
                   width=out_w)
     edge_w = wall_w if edge_colour == WALL else max(2, wall_w // 2)
     for a, b in closed_moves:
         (r0, c0), (r1, c1) = a, b
         if r0 == r1:
-            xx = x0 + max(c0, c1) * s
-            seg = [(xx, y0 + r0 * s), (xx, y0 + (r0 + 1) * s)]
+            xx = wx0 + max(c0, c1) * s
+            seg = [(xx, wy0 + r0 * s), (xx, wy0 + (r0 + 1) * s)]
         else:
-            yy = y0 + max(r0, r1) * s
-            seg = [(x0 + c0 * s, yy), (x0 + (c0 + 1) * s, yy)]
+            yy = wy0 + max(r0, r1) * s
+            seg = [(wx0 + c0 * s, yy), (wx0 + (c0 + 1) * s, yy)]
         if edge_colour == WALL:
             draw.line(seg, fill=WALL, width=edge_w)
         else:
@@ -239,7 +263,7 @@ def render_figure(path: str | Path, plan: Any, final_grid: np.ndarray, report: d
         styles[robot] = style
         offset = (i - (n - 1) / 2.0) * max(1.0, s * 0.1)
         cells = [tuple(p) for p in (info.get("path") or [])]
-        pts = [_centre(p, s, offset) for p in cells]
+        pts = [_centre(p, s, offset, at) for p in cells]
         _draw_polyline(draw, pts, colour, lw, style, s)
         if pts:
             rr_ = max(3.0, s * 0.22)

@@ -164,3 +164,42 @@ def test_a_move_the_geometry_closes_is_drawn_dashed_with_a_legend_line_not_as_a_
     x2 = MARGIN + 3 * S
     column2 = [tuple(img2[MARGIN + TITLE_H + y, x2]) for y in range(2, S - 2)]
     assert all(c == tuple(WALL) for c in column2), column2
+
+
+def test_a_wide_blocked_margin_is_cropped(tmp_path):
+    """A plan whose free cells sit inside a wide blocked border (a ROS map's unknown margin) is drawn
+    cropped to them and one cell around, at the scale of that window (before, the whole 96 x 96 cells of
+    turtlebot3_world at 7 pixels a cell: its free part a small patch in a grey square)."""
+    from misc_world.viz.figure import default_scale, map_window
+
+    rows, cols = 60, 80
+    blocked = np.ones((rows, cols), bool)
+    blocked[20:26, 30:40] = False  # free cells: rows 20..25, cols 30..39
+    plan = FloorPlan("margin", blocked, 20.0, starts={"1": (20, 30)})
+    assert map_window(blocked) == (19, 27, 29, 41)
+    assert map_window(np.ones((3, 4), bool)) == (0, 3, 0, 4)  # nothing free: the whole map
+    grid = np.where(blocked, OBSTACLE, COVERED).astype(np.uint8)
+    grid[22, 33] = PLANNED
+    path = [[20, c] for c in range(30, 40)] + [[r, 39] for r in range(21, 26)]
+    report = {"map": "margin", "robots": {"1": {"start": [20, 30], "moves": len(path) - 1, "status": "done",
+                                                "path": path}}}
+    out = tmp_path / "m.png"
+    w, h = render_figure(out, plan, grid, report, gates={"1": [(25, 30)]})
+    s = default_scale(8, 12)
+    assert s == 32 and w == MARGIN + 12 * s + MARGIN + PANEL_W
+    img = Image.open(out).convert("RGB")
+
+    def at(r, c):  # cell (r, c) is drawn at window cell (r - 19, c - 29)
+        x, y = cell_origin((r - 19, c - 29), s)
+        return img.getpixel((x + 4, y + 4))
+
+    assert at(22, 33) == STATE_COLOURS[PLANNED]
+    assert at(24, 35) == STATE_COLOURS[COVERED]
+    assert at(19, 29) == STATE_COLOURS[OBSTACLE]
+    x, y = cell_origin((25 - 19, 30 - 29), s)  # the GATE cell, outlined in robot 1's colour
+    arr = np.asarray(img.crop((x, y, x + s, y + s)))
+    assert np.all(arr == np.array(robot_colour("1"), np.uint8), axis=-1).sum() > s
+    # the path along row 20 runs through the window's row 1
+    x, y = cell_origin((1, 5), s)
+    arr = np.asarray(img.crop((x, y, x + s, y + s)))
+    assert np.all(arr == np.array(robot_colour("1"), np.uint8), axis=-1).sum() >= s // 2
