@@ -41,6 +41,19 @@ def robot_colour(robot: str) -> tuple[int, int, int]:
     return ROBOT_COLOURS[index % len(ROBOT_COLOURS)]
 
 
+def map_window(blocked: np.ndarray) -> tuple[int, int, int, int]:
+    """``(r0, r1, c0, c1)``: the rows ``r0:r1`` and columns ``c0:c1`` a picture of the map shows (the PNG figure; the viewer opens on it), the free cells'
+    bounding box and one cell around it (the whole map when nothing is free; a geometric plan is
+    always drawn whole)."""
+    b = np.asarray(blocked, dtype=bool)
+    rows, cols = b.shape
+    free_r, free_c = np.flatnonzero(~b.all(axis=1)), np.flatnonzero(~b.all(axis=0))
+    if not len(free_r):
+        return 0, rows, 0, cols
+    return (max(0, int(free_r[0]) - 1), min(rows, int(free_r[-1]) + 2),
+            max(0, int(free_c[0]) - 1), min(cols, int(free_c[-1]) + 2))
+
+
 def blocked_outline_segments(blocked: np.ndarray, cell_size: float) -> list[np.ndarray]:
     """Outlines of the blocked cells (outside counts as blocked) as merged straight segments.
 

@@ -112,6 +112,7 @@ from misc_mapstore.viz.palette import (
     STATE_COLOURS,
     STATE_LABELS,
     blocked_outline_segments,
+    map_window,
     robot_colour,
 )
 
@@ -344,6 +345,7 @@ class Viz:
         self._warned = False
         self._cell_size: float | None = None
         self._extent: tuple[float, float] | None = None
+        self._window: tuple[tuple[float, float], tuple[float, float]] | None = None  # log_floorplan's view
         self._map_scale: dict[str, float] = {}  # map entity -> the cell size its transform scales by
         self._trajectories: dict[str, list[tuple[float, float]]] = {}
         self._styled: set[str] = set()  # moves series given their robot's colour
@@ -511,6 +513,9 @@ class Viz:
                 strips.append(np.array([[c0 * s, y], [(c0 + 1) * s, y]]))
             radii.append(thin * 2)
         self._extent = (width, height)
+        if geom is None:  # open on the free cells and one around (a ROS map's blocked margin left out)
+            r0, r1, c0, c1 = map_window(plan.blocked)
+            self._window = ((c0 * s, c1 * s), (r0 * s, r1 * s))
         self._rec.log("world/plan", rr.LineStrips2D(strips, radii=radii, colors=[(30, 30, 30)],
                                                     draw_order=_Z_PLAN), static=True)
         marks = getattr(plan, "starts", {}) or {}
@@ -642,13 +647,18 @@ class Viz:
 
     @_safe
     def send_blueprint(self, width: float | None = None, height: float | None = None) -> None:
-        """Open on a 2D view of the whole plan, the time series and the event log (send once, from
+        """Open on a 2D view of the whole plan (of its free cells and one cell around when a wide
+        blocked margin surrounds them: a ROS map), the time series and the event log (send once, from
         the world; call after log_floorplan or log_map so the extent is known)."""
+        window = self._window if width is None or height is None else None
         if width is None or height is None:
             width, height = self._extent or (None, None)
         bounds = None
         if width is not None and height is not None:
             bounds = rrb.VisualBounds2D(x_range=[0.0, float(width)], y_range=[0.0, float(height)])
+        if window is not None:  # log_floorplan's window: the free cells and one around
+            (x0, x1), (y0, y1) = window
+            bounds = rrb.VisualBounds2D(x_range=[float(x0), float(x1)], y_range=[float(y0), float(y1)])
         blueprint = rrb.Blueprint(
             rrb.Horizontal(
                 rrb.Tabs(

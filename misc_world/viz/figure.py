@@ -26,7 +26,7 @@ from PIL import Image, ImageDraw, ImageFont
 
 from misc_mapstore.protocol.cells import Cell, robot_order
 from misc_mapstore.protocol.lattice import COVERED, OBSTACLE, PLANNED, UNKNOWN
-from misc_mapstore.viz.palette import STATE_COLOURS, blocked_outline_segments, robot_colour
+from misc_mapstore.viz.palette import STATE_COLOURS, blocked_outline_segments, map_window, robot_colour
 
 MARGIN = 16
 TITLE_H = 28
@@ -39,19 +39,6 @@ TEXT = (20, 20, 20)
 # a true obstacle no robot ever bumped (blocked in the plan, unknown in the map): darker than sensed
 UNSENSED_OBSTACLE = (150, 150, 150)
 LINE_STYLES = ("solid", "dashed", "dotted", "dash-dot")
-
-
-def map_window(blocked: np.ndarray) -> tuple[int, int, int, int]:
-    """``(r0, r1, c0, c1)``: the rows ``r0:r1`` and columns ``c0:c1`` the figure draws, the free cells'
-    bounding box and one cell around it (the whole map when nothing is free; a geometric plan is
-    always drawn whole)."""
-    b = np.asarray(blocked, dtype=bool)
-    rows, cols = b.shape
-    free_r, free_c = np.flatnonzero(~b.all(axis=1)), np.flatnonzero(~b.all(axis=0))
-    if not len(free_r):
-        return 0, rows, 0, cols
-    return (max(0, int(free_r[0]) - 1), min(rows, int(free_r[-1]) + 2),
-            max(0, int(free_c[0]) - 1), min(cols, int(free_c[-1]) + 2))
 
 
 def default_scale(rows: int, cols: int) -> int:

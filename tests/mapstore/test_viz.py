@@ -334,3 +334,33 @@ def test_serve_viewer_whose_grpc_port_another_program_holds_says_so_and_streams_
         f"use by another program, and no Rerun web viewer answers on {web}; continuing without the viewer "
         "(choose another PORT)"], out.stderr
     assert (tmp_path / "run.rrd").stat().st_size > 0
+
+
+def _view_bounds(path) -> list[dict]:
+    import rerun.chunk as rc
+
+    reader = rc.RrdReader(str(path))
+    out = []
+    for chunk in reader.store(store=reader.blueprints()[0]).stream().to_chunks():
+        if str(chunk.entity_path).endswith("VisualBounds2D"):
+            out += [row[0] for row in chunk.to_record_batch().column("VisualBounds2D:range").to_pylist()]
+    return out
+
+
+def test_the_views_open_on_the_free_cells_of_a_map_with_a_wide_blocked_margin(tmp_path):
+    """A ROS map's unknown margin is blocked: the 2D views open on its free cells and one cell around
+    (before, on the whole image: turtlebot3_world's free part was a small patch in the middle)."""
+    blocked = np.ones((40, 50), dtype=bool)
+    blocked[10:15, 20:30] = False
+    for plan, want in ((FloorPlan("margin", blocked, 10.0), ([190.0, 310.0], [90.0, 160.0])),
+                       (tiny_plan(), ([0.0, 60.0], [0.0, 40.0]))):  # no margin: the whole plan, as before
+        path = tmp_path / f"{plan.name}.rrd"
+        viz = Viz.to_file(path, recording_id="bounds", process="world")
+        viz.log_floorplan(plan)
+        viz.send_blueprint()
+        viz.close()
+        bounds = _view_bounds(path)
+        assert len(bounds) == 2, bounds  # floor plan and store map
+        for b in bounds:
+            np.testing.assert_allclose(b["x_range"], want[0])
+            np.testing.assert_allclose(b["y_range"], want[1])
