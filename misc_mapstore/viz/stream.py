@@ -484,7 +484,7 @@ class Viz:
         width, height = cols * s, rows * s
         strips: list[np.ndarray] = []
         radii: list[float] = []
-        thin = max(s * 0.04, 0.5)
+        thin = s * 0.04  # line widths in cells: a ROS map's cells are 0.2 m (an absolute floor drew 5-cell walls)
         geom = getattr(plan, "geometry", None)
         if geom is not None:
             width, height = max(width, float(geom.width)), max(height, float(geom.height))
@@ -565,7 +565,7 @@ class Viz:
             return
         centres, half = _cell_box(cells, s)
         self._rec.log(path, rr.Boxes2D(centers=centres, half_sizes=half * 0.9, colors=[robot_colour(robot)],
-                                       radii=[max(s * 0.06, 0.5)], labels=["GATE"] * len(cells),
+                                       radii=[s * 0.06], labels=["GATE"] * len(cells),
                                        show_labels=False, draw_order=_Z_GATES))
 
     @_safe
@@ -591,7 +591,7 @@ class Viz:
         if not traj or traj[-1] != (x, y):
             traj.append((x, y))
             rec.log(f"{base}/trajectory", rr.LineStrips2D([traj], colors=[robot_colour(rid)],
-                                                          radii=[max(radius * 0.08, 0.3)], draw_order=_Z_TRAJ))
+                                                          radii=[radius * 0.08], draw_order=_Z_TRAJ))
         if phase is not None:
             rec.log(f"{base}/phase", rr.Points2D([[x, y - radius * 1.4]], radii=[0.01], colors=[colour],
                                                  labels=[f"{rid}: {phase}"], show_labels=True,
@@ -600,7 +600,7 @@ class Viz:
             s = float(cell_size or self._cell_size or 2.0 * radius)
             centres, half = _cell_box([target_cell], s)
             rec.log(f"{base}/target", rr.Boxes2D(centers=centres, half_sizes=half * 0.7, colors=[colour],
-                                                 radii=[max(s * 0.04, 0.3)], draw_order=_Z_TARGET))
+                                                 radii=[s * 0.04], draw_order=_Z_TARGET))
         else:
             rec.log(f"{base}/target", rr.Clear(recursive=False))
 
@@ -795,7 +795,7 @@ class AgentView(_View):
             centres = np.stack([(cells[:, 1] + 0.5) * s, (cells[:, 0] + 0.5) * s], axis=1)
             cols = rr.Boxes2D.columns(centers=centres, half_sizes=np.full_like(centres, s * half),
                                       colors=np.tile(colour, (n, 1)),
-                                      radii=np.full(n, max(s * radius, 0.5), dtype=np.float32))
+                                      radii=np.full(n, s * radius, dtype=np.float32))
             rec.send_columns(self.paths[name], indexes=_time_columns(r),
                              columns=cols.partition([len(cs) for cs in sets]))
 

@@ -271,7 +271,7 @@ class RunLogger:
             # colour and outline per cell in the same columns: no separate style row per robot
             cols = rr.Boxes2D.columns(centers=centres, half_sizes=np.full_like(centres, s * 0.45),
                                       colors=np.tile(np.asarray(robot_colour(rid), dtype=np.uint8), (n, 1)),
-                                      radii=np.full(n, max(s * 0.06, 0.5), dtype=np.float32))
+                                      radii=np.full(n, s * 0.06, dtype=np.float32))
             rec.send_columns(f"world/gates/{rr.escape_entity_path_part(rid)}",
                              indexes=[rr.TimeColumn("tick", sequence=t),
                                       rr.TimeColumn("sim_time", duration=t * TICK_SECONDS)],
@@ -362,7 +362,7 @@ class RunLogger:
             return
         pts = trajectory_points(self._cells, rid, path, self.cell_size, here)
         rec.log(f"world/robots/{rr.escape_entity_path_part(rid)}/trajectory",
-                rr.LineStrips2D([pts], colors=[robot_colour(rid)], radii=[max(radius * 0.08, 0.3)],
+                rr.LineStrips2D([pts], colors=[robot_colour(rid)], radii=[radius * 0.08],
                                 draw_order=_Z_TRAJ))
 
 

@@ -219,6 +219,30 @@ def test_a_killed_robots_gate_cells_are_cleared(tmp_path):
     assert max(r.tick for r in read_rrd(path)["world/gates/1"] if r.tick is not None) != 110
 
 
+def test_line_widths_follow_the_cell_size_on_a_ros_map(tmp_path):
+    """A ROS map's cells are 0.2 m: the plan's outline, the trajectories, targets and GATE boxes are
+    drawn a small fraction of a cell wide (before, absolute floors of 0.3 and 0.5 world units drew
+    turtlebot3_world's walls and paths 3 to 5 cells wide: the map was buried under blobs of colour)."""
+    cfg = config("tests/maps/turtlebot3_world.yaml", 3, max_ticks=3000)
+    s = cfg.plan.cell_size
+    assert s == pytest.approx(0.2)
+    path = tmp_path / "ros.rrd"
+    viz = Viz.to_file(path, recording_id="ros", process="grid")
+    with RunLogger(viz, cfg.plan, throttle=Throttle(min_interval_s=None, every_ticks=50)) as logger:
+        res = run(cfg, on_tick=logger)
+        logger.finish(res)
+    contents = read_rrd(path)
+    radii = {"world/plan": last_component(contents["world/plan"], "LineStrips2D:radii")}
+    for rid in res.report["robots"]:
+        radii[f"traj {rid}"] = last_component(contents[f"world/robots/{rid}/trajectory"], "LineStrips2D:radii")
+        radii[f"target {rid}"] = [x for r in contents[f"world/robots/{rid}/target"]
+                                  for x in r.components.get("Boxes2D:radii") or []]
+        radii[f"gates {rid}"] = [x for r in contents.get(f"world/gates/{rid}", []) for x in r.components.get("Boxes2D:radii") or []]
+    assert radii["world/plan"] and any(radii[f"gates {rid}"] for rid in res.report["robots"])
+    for name, values in radii.items():
+        assert all(0 < v <= 0.1 * s for v in values), (name, sorted(set(values))[-3:])
+
+
 def test_phase_label_is_the_robots_announced_phase_without_planners(tmp_path):
     """The world process has no planners (they live in the agents): the label above each robot is the
     phase its last action announced, as README says the world shows, not the slot's status (every
