@@ -37,6 +37,9 @@ them (world = ``misc-world run`` or the in-process engine, agent = ``misc-agent`
 
     world/plan                        world: true floor plan: walls, polygons or blocked-cell outlines
                                       (static)
+    world/plan/starts                 world: each robot's start cell (boxes labelled "start <id>"), where
+                                      it really started (``--start``, the map's marks, free cells), an
+                                      added robot's from its add's tick
     world/map                         world: shared map (the world's replica), SegmentationImage (pixel =
                                       cell) scaled by cell size, classes 0 unknown, 1 planned, 2 obstacle,
                                       3 covered
@@ -97,6 +100,7 @@ import numpy as np
 import rerun as rr
 import rerun.blueprint as rrb
 
+from misc_mapstore.protocol.cells import robot_order
 from misc_mapstore.viz.options import (
     DEFAULT_BIND,
     AgentChanges,
@@ -108,6 +112,7 @@ from misc_mapstore.viz.palette import (
     STATE_COLOURS,
     STATE_LABELS,
     blocked_outline_segments,
+    map_window,
     robot_colour,
 )
 
@@ -340,6 +345,7 @@ class Viz:
         self._warned = False
         self._cell_size: float | None = None
         self._extent: tuple[float, float] | None = None
+        self._window: tuple[tuple[float, float], tuple[float, float]] | None = None  # log_floorplan's view
         self._map_scale: dict[str, float] = {}  # map entity -> the cell size its transform scales by
         self._trajectories: dict[str, list[tuple[float, float]]] = {}
         self._styled: set[str] = set()  # moves series given their robot's colour
@@ -468,15 +474,17 @@ class Viz:
     # ---- what the processes log
 
     @_safe
-    def log_floorplan(self, plan: Any) -> None:
-        """The true floor plan (static): walls and polygons, or the outlines of blocked cells."""
+    def log_floorplan(self, plan: Any, *, starts: bool = True) -> None:
+        """The true floor plan (static): walls and polygons, or the outlines of blocked cells; with
+        ``starts``, the plan's start marks too (static).  A run's logger passes ``starts=False`` and logs
+        where its robots really started with :meth:`log_starts` (``--start``, free cells, added robots)."""
         s = float(plan.cell_size)
         self._cell_size = s
         rows, cols = plan.blocked.shape
         width, height = cols * s, rows * s
         strips: list[np.ndarray] = []
         radii: list[float] = []
-        thin = max(s * 0.04, 0.5)
+        thin = s * 0.04  # line widths in cells: a ROS map's cells are 0.2 m (an absolute floor drew 5-cell walls)
         geom = getattr(plan, "geometry", None)
         if geom is not None:
             width, height = max(width, float(geom.width)), max(height, float(geom.height))
@@ -505,16 +513,30 @@ class Viz:
                 strips.append(np.array([[c0 * s, y], [(c0 + 1) * s, y]]))
             radii.append(thin * 2)
         self._extent = (width, height)
+        if geom is None:  # open on the free cells and one around (a ROS map's blocked margin left out)
+            r0, r1, c0, c1 = map_window(plan.blocked)
+            self._window = ((c0 * s, c1 * s), (r0 * s, r1 * s))
         self._rec.log("world/plan", rr.LineStrips2D(strips, radii=radii, colors=[(30, 30, 30)],
                                                     draw_order=_Z_PLAN), static=True)
-        starts = getattr(plan, "starts", {}) or {}
-        if starts:
-            ids = sorted(starts)
-            centres, half = _cell_box([starts[i] for i in ids], s)
-            self._rec.log("world/plan/starts", rr.Boxes2D(centers=centres, half_sizes=half * 0.6,
-                                                          labels=[f"start {i}" for i in ids],
-                                                          colors=[robot_colour(i) for i in ids],
-                                                          draw_order=_Z_PLAN), static=True)
+        marks = getattr(plan, "starts", {}) or {}
+        if starts and marks:
+            self._rec.log("world/plan/starts", self._starts_boxes(marks, s), static=True)
+
+    def _starts_boxes(self, starts: dict, s: float) -> rr.Boxes2D:
+        ids = sorted(starts, key=lambda i: robot_order(str(i)))
+        centres, half = _cell_box([starts[i] for i in ids], s)
+        return rr.Boxes2D(centers=centres, half_sizes=half * 0.6, labels=[f"start {i}" for i in ids],
+                          colors=[robot_colour(i) for i in ids], draw_order=_Z_PLAN)
+
+    @_safe
+    def log_starts(self, starts: dict[str, Sequence[int]], cell_size: float | None = None,
+                   tick: int | None = None, sim_time: float | None = None) -> None:
+        """Each robot's start cell so far (``{id: (row, col)}``), a box labelled ``start <id>`` at
+        ``world/plan/starts``, on the timeline: an added robot's start appears at its add's tick."""
+        if not starts:
+            return
+        self._time(tick, sim_time)
+        self._rec.log("world/plan/starts", self._starts_boxes(starts, float(cell_size or self._cell_size or 1.0)))
 
     @_safe
     def log_map(self, grid_array: Any, cell_size: float, tick: int | None = None,
@@ -543,7 +565,7 @@ class Viz:
             return
         centres, half = _cell_box(cells, s)
         self._rec.log(path, rr.Boxes2D(centers=centres, half_sizes=half * 0.9, colors=[robot_colour(robot)],
-                                       radii=[max(s * 0.06, 0.5)], labels=["GATE"] * len(cells),
+                                       radii=[s * 0.06], labels=["GATE"] * len(cells),
                                        show_labels=False, draw_order=_Z_GATES))
 
     @_safe
@@ -569,7 +591,7 @@ class Viz:
         if not traj or traj[-1] != (x, y):
             traj.append((x, y))
             rec.log(f"{base}/trajectory", rr.LineStrips2D([traj], colors=[robot_colour(rid)],
-                                                          radii=[max(radius * 0.08, 0.3)], draw_order=_Z_TRAJ))
+                                                          radii=[radius * 0.08], draw_order=_Z_TRAJ))
         if phase is not None:
             rec.log(f"{base}/phase", rr.Points2D([[x, y - radius * 1.4]], radii=[0.01], colors=[colour],
                                                  labels=[f"{rid}: {phase}"], show_labels=True,
@@ -578,7 +600,7 @@ class Viz:
             s = float(cell_size or self._cell_size or 2.0 * radius)
             centres, half = _cell_box([target_cell], s)
             rec.log(f"{base}/target", rr.Boxes2D(centers=centres, half_sizes=half * 0.7, colors=[colour],
-                                                 radii=[max(s * 0.04, 0.3)], draw_order=_Z_TARGET))
+                                                 radii=[s * 0.04], draw_order=_Z_TARGET))
         else:
             rec.log(f"{base}/target", rr.Clear(recursive=False))
 
@@ -625,13 +647,18 @@ class Viz:
 
     @_safe
     def send_blueprint(self, width: float | None = None, height: float | None = None) -> None:
-        """Open on a 2D view of the whole plan, the time series and the event log (send once, from
+        """Open on a 2D view of the whole plan (of its free cells and one cell around when a wide
+        blocked margin surrounds them: a ROS map), the time series and the event log (send once, from
         the world; call after log_floorplan or log_map so the extent is known)."""
+        window = self._window if width is None or height is None else None
         if width is None or height is None:
             width, height = self._extent or (None, None)
         bounds = None
         if width is not None and height is not None:
             bounds = rrb.VisualBounds2D(x_range=[0.0, float(width)], y_range=[0.0, float(height)])
+        if window is not None:  # log_floorplan's window: the free cells and one around
+            (x0, x1), (y0, y1) = window
+            bounds = rrb.VisualBounds2D(x_range=[float(x0), float(x1)], y_range=[float(y0), float(y1)])
         blueprint = rrb.Blueprint(
             rrb.Horizontal(
                 rrb.Tabs(
@@ -768,7 +795,7 @@ class AgentView(_View):
             centres = np.stack([(cells[:, 1] + 0.5) * s, (cells[:, 0] + 0.5) * s], axis=1)
             cols = rr.Boxes2D.columns(centers=centres, half_sizes=np.full_like(centres, s * half),
                                       colors=np.tile(colour, (n, 1)),
-                                      radii=np.full(n, max(s * radius, 0.5), dtype=np.float32))
+                                      radii=np.full(n, s * radius, dtype=np.float32))
             rec.send_columns(self.paths[name], indexes=_time_columns(r),
                              columns=cols.partition([len(cs) for cs in sets]))
 
