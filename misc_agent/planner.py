@@ -127,6 +127,8 @@ _RING = ((-1, -1), (-1, 0), (-1, 1), (0, 1), (1, 1), (1, 0), (1, -1), (0, -1))
 _CHECK = False
 # False (tests): ``Planner.step`` never takes ``_fast_step``, and plans every tick in full
 _FAST = True
+# ``free_work``: the most cells its searches (the nearest work cell, a cell's unexplored pocket) look at
+FREE_SEARCH_LIMIT = 4000
 
 
 @fast_init
@@ -165,6 +167,7 @@ class Planner:
         leftover_first: bool = True,
         yield_by: str = "manhattan",
         trip_eta: float = 1.25,
+        free_work: bool = False,
     ) -> None:
         if policy not in POLICIES:
             raise ValueError(f"unknown policy {policy!r} (one of {', '.join(POLICIES)})")
@@ -191,6 +194,7 @@ class Planner:
         self.leftover_first = leftover_first
         self.yield_by = yield_by
         self.trip_eta = trip_eta
+        self.free_work = free_work
         self._flat = _flat_steps(cols)  # the neighbours' flat offsets, for ``fast_step``
         self.phase: str = _BOUNDARY
         self.cell: Cell = start
@@ -845,6 +849,8 @@ class Planner:
                 goal = found
         if goal is None and self.share_work and ctx.active_pos:
             goal = self._share(ctx)
+        if goal is None and self.free_work and self.policy == "rejoin" and ctx.active_pos:
+            goal = self._free_work(ctx)
         if self.suspects:
             # a suspect nearer than the work (or no work of its own): try it on the way
             verify = self._verify_route(ctx)
@@ -936,6 +942,85 @@ class Planner:
             if path and 2 * len(path) < share:
                 return path, "frontier" if unknown else "planned"
         return None
+
+    def _free_work(self, ctx: _Ctx) -> tuple[list[Cell], str] | None:
+        """No work of its own, no share: take the work cell nearest to this robot by path when the
+        way there is shorter than the way to that cell from anything else that could cover it
+        (``free_work``).  The cell's piece (the work cells joined to it through UNKNOWN and PLANNED
+        cells: the pocket it opens) is left out; the shortest path over known free cells from the
+        cell to another work cell, a robot at work, a goal another robot is travelling to or another
+        waiting robot (announced WAITING) is its gap.  The team walks at least the gap to cover that
+        piece some other way; this robot walks less.  By paths, not Manhattan distance: in a maze
+        the two are far apart.  From the grid, the announcements and the walls this robot felt."""
+        rivals = ctx.active_by_order()
+        split = self._share_split(ctx, rivals)
+        if split is None:
+            return None
+        work = set(split[0].tolist())
+        cols, rows = self.cols, self.rows
+        south, last = rows * cols - cols, cols - 1
+        st = ctx.merged()
+        edges = self.edges_from()
+        # the nearest work cell by path (breadth-first, bounded)
+        block = ctx._blocked(self.waited > 0)
+        s = self.cell[0] * cols + self.cell[1]
+        prev = {s: -1}
+        q = deque([s])
+        target = -1
+        while q and target < 0 and len(prev) < FREE_SEARCH_LIMIT:
+            i = q.popleft()
+            c = i % cols
+            ei = edges.get(i) if edges else None
+            for j, ok in ((i - cols, i >= cols), (i + 1, c != last), (i + cols, i < south), (i - 1, c != 0)):
+                if not ok or j in prev or j in block or (ei is not None and j in ei) or st[j] == OBSTACLE:
+                    continue
+                prev[j] = i
+                if j in work:
+                    target = j
+                    break
+                if st[j] != UNKNOWN:
+                    q.append(j)
+        if target < 0:
+            return None
+        path = ctx._unwind(prev, target)
+        d = len(path)
+        # the target's piece: the work cells joined to it by a 4-connected run of UNKNOWN and PLANNED
+        # cells (a pocket not yet explored, with every way into it), bounded
+        seen = {target}
+        todo = [target]
+        while todo and len(seen) < FREE_SEARCH_LIMIT:
+            i = todo.pop()
+            c = i % cols
+            for j, ok in ((i - cols, i >= cols), (i + 1, c != last), (i + cols, i < south), (i - 1, c != 0)):
+                if ok and j not in seen and (st[j] <= PLANNED or j in work):
+                    seen.add(j)
+                    todo.append(j)
+        sources = work - seen
+        points = [pos for _, pos in rivals] + list(ctx.goals) + [
+            a.cell for rid, a in ctx.others.items()
+            if rid != self.robot and a is not None and a.phase == _WAITING and rid not in self._failed_at]
+        sources.update(r * cols + c for r, c in points if 0 <= r < rows and 0 <= c < cols)
+        # the gap: breadth-first from the target to the nearest source, given up past d (it is longer)
+        dist = {target: 0}
+        q = deque([target])
+        while q:
+            i = q.popleft()
+            g = dist[i] + 1
+            if g > d:
+                break
+            c = i % cols
+            ei = edges.get(i) if edges else None
+            for j, ok in ((i - cols, i >= cols), (i + 1, c != last), (i + cols, i < south), (i - 1, c != 0)):
+                if not ok or j in dist or (ei is not None and j in ei):
+                    continue
+                if j in sources:
+                    return None  # another way there is no longer than this robot's
+                v = st[j]
+                if v in (OBSTACLE, UNKNOWN):
+                    continue
+                dist[j] = g
+                q.append(j)
+        return path, "frontier" if st[target] == UNKNOWN else "planned"
 
     def _eta(self, ctx: _Ctx, target: Cell) -> float:
         """When the first robot at work would reach ``target``: the least, over the robots at work, of
