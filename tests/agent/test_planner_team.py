@@ -211,3 +211,48 @@ def test_path_walk_level_by_level_is_the_search_cell_by_cell():
         want_own, want_dist = _walk_loop(ctx.data, rows, cols, sources)
         assert {i: labels[o] for i, o in enumerate(own.tolist()) if o >= 0} == want_own
         assert {i: d for i, d in enumerate(dist.tolist()) if d >= 0} == want_dist
+
+
+def _free_cell(wall: bool) -> Grid:
+    """12 x 12, covered; one PLANNED cell at (0, 4); with ``wall``, a wall down column 5 from the top
+    to row 10 (open on the last row): a robot at (0, 6) is 2 cells from it as the crow flies, 24 by path."""
+    g = Grid(12, 12)
+    for r in range(12):
+        for c in range(12):
+            g.data[r * 12 + c] = OBSTACLE if wall and c == 5 and r <= 10 else COVERED
+    g.data[0 * 12 + 4] = PLANNED
+    return g
+
+
+def _at_work(cell=(0, 6)) -> Announce:
+    return Announce("1", (11, 11), cell, None, 1, Phase.ONLINE.value, False, None)
+
+
+def test_free_work_a_waiting_robot_takes_a_cell_it_is_nearer_to_by_path():
+    # robot 1 (at work) is nearer to the cell by Manhattan distance (2 against 9), so it is robot 1's and
+    # a share of one cell: robot 2 waits; with free_work it goes, its way (9) shorter than robot 1's (24)
+    grid, others = _free_cell(wall=True), {"1": _at_work()}
+    p = Planner("2", 12, 12, start=(8, 3))
+    assert p.step(_obs("2", (8, 3), heading=0), grid, others).phase == Phase.WAITING.value
+    p = Planner("2", 12, 12, start=(8, 3), free_work=True)
+    d = p.step(_obs("2", (8, 3), heading=0), grid, others)
+    assert d.phase == Phase.TO_PLANNED.value and d.action == Action.FORWARD and p.route_goal == (0, 4)
+
+
+def test_free_work_leaves_a_cell_to_a_robot_at_work_whose_way_is_shorter():
+    # no wall: robot 1's way there (2) is shorter than robot 2's (9)
+    p = Planner("2", 12, 12, start=(8, 3), free_work=True)
+    d = p.step(_obs("2", (8, 3), heading=0), _free_cell(wall=False), {"1": _at_work()})
+    assert d.phase == Phase.WAITING.value
+
+
+def test_free_work_leaves_a_cell_to_a_nearer_waiting_robot():
+    # robot 3, waiting at (4, 3), is nearer to the cell than robot 2: robot 2 waits (robot 3 takes it)
+    waiting = Announce("3", (11, 0), (4, 3), None, 0, Phase.WAITING.value, False, None)
+    grid, others = _free_cell(wall=True), {"1": _at_work(), "3": waiting}
+    p = Planner("2", 12, 12, start=(8, 3), free_work=True)
+    assert p.step(_obs("2", (8, 3), heading=0), grid, others).phase == Phase.WAITING.value
+    p3 = Planner("3", 12, 12, start=(4, 3), free_work=True)
+    others3 = {"1": _at_work(), "2": Announce("2", (8, 3), (8, 3), None, 0, Phase.WAITING.value, False, None)}
+    d = p3.step(_obs("3", (4, 3), heading=0), grid, others3)
+    assert d.phase == Phase.TO_PLANNED.value and p3.route_goal == (0, 4)
