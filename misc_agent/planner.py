@@ -81,6 +81,12 @@ How it reads the paper (sections 2-4) on the shared lattice UNKNOWN < PLANNED < 
   would walk there after its own work (README, "Team speed").
   The margin keeps it from racing a robot nearly as near with little work ahead.  Not with
   ``policy="paper"``, whose decisions stay those before it.
+- Work cheaper for a waiting robot (``free_work``, off by default): with no work of its own and no
+  share, a robot takes the work cell nearest to it by path when its way there is shorter than the
+  cell's gap, the shortest path from the cell to anything else that could cover it (another work
+  cell outside the pocket of UNKNOWN and PLANNED cells the cell opens, a robot at work, a trip's
+  goal, another waiting robot): the team would walk at least that far to cover it otherwise
+  (``_free_work``; README, "Team speed").  Not with ``policy="paper"``.
 - Robot contacts: a cell another robot is in, is entering, or claims (a waiting robot announces the
   cell it waits for) is held; the robot waits ``contact_patience`` ticks, then the lower-priority one
   of a head-on pair steps aside, and otherwise re-plans round the held cell for a while.  A failed
@@ -129,6 +135,9 @@ _CHECK = False
 _FAST = True
 # ``free_work``: the most cells its searches (the nearest work cell, a cell's unexplored pocket) look at
 FREE_SEARCH_LIMIT = 4000
+# ``free_work``: a cell is taken when the way from a robot at work, a goal or other work is longer than this
+# times the robot's own (from another waiting robot: longer at all), as ``trip_eta`` does not race one nearly as near
+FREE_MARGIN = 1.25
 
 
 @fast_init
@@ -995,28 +1004,37 @@ class Planner:
                 if ok and j not in seen and (st[j] <= PLANNED or j in work):
                     seen.add(j)
                     todo.append(j)
+        # a robot at work beside the pocket, or a trip into it, covers its way there: left to it
+        for r, c in [pos for _, pos in rivals]:
+            i = r * cols + c
+            if i in seen or any(j in seen for j in (i - cols, i + 1, i + cols, i - 1)):
+                return None
+        if any(r * cols + c in seen for r, c in ctx.goals):
+            return None
         sources = work - seen
-        points = [pos for _, pos in rivals] + list(ctx.goals) + [
-            a.cell for rid, a in ctx.others.items()
-            if rid != self.robot and a is not None and a.phase == _WAITING and rid not in self._failed_at]
+        points = [pos for _, pos in rivals] + list(ctx.goals)
         sources.update(r * cols + c for r, c in points if 0 <= r < rows and 0 <= c < cols)
-        # the gap: breadth-first from the target to the nearest source, given up past d (it is longer)
+        waiting = {a.cell[0] * cols + a.cell[1] for rid, a in ctx.others.items()
+                   if rid != self.robot and a is not None and a.phase == _WAITING and rid not in self._failed_at}
+        waiting -= sources
+        reach = int(FREE_MARGIN * d)  # (a robot at work or a trip nearly as near: not raced)
+        # the gap: breadth-first from the target over COVERED cells (the walks that repeat) to the nearest
+        # source, given up past d (it is longer)
         dist = {target: 0}
         q = deque([target])
         while q:
             i = q.popleft()
             g = dist[i] + 1
-            if g > d:
+            if g > reach:
                 break
             c = i % cols
             ei = edges.get(i) if edges else None
             for j, ok in ((i - cols, i >= cols), (i + 1, c != last), (i + cols, i < south), (i - 1, c != 0)):
                 if not ok or j in dist or (ei is not None and j in ei):
                     continue
-                if j in sources:
-                    return None  # another way there is no longer than this robot's
-                v = st[j]
-                if v in (OBSTACLE, UNKNOWN):
+                if j in sources or (g <= d and j in waiting):
+                    return None  # another way there is no longer than this robot's (or not much longer)
+                if st[j] != COVERED:
                     continue
                 dist[j] = g
                 q.append(j)
