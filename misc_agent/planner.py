@@ -81,7 +81,8 @@ How it reads the paper (sections 2-4) on the shared lattice UNKNOWN < PLANNED < 
   would walk there after its own work (README, "Team speed").
   The margin keeps it from racing a robot nearly as near with little work ahead.  Not with
   ``policy="paper"``, whose decisions stay those before it.
-- Work cheaper for a waiting robot (``free_work``, off by default): with no work of its own and no
+- Work cheaper for a waiting robot (``free_work``, the default since session 11; False: the rule
+  before it): with no work of its own and no
   share, a robot takes the work cell nearest to it by path when its way there is shorter than the
   cell's gap, the shortest path from the cell to anything else that could cover it (another work
   cell outside the pocket of UNKNOWN and PLANNED cells the cell opens, a robot at work, a trip's
@@ -176,7 +177,7 @@ class Planner:
         leftover_first: bool = True,
         yield_by: str = "manhattan",
         trip_eta: float = 1.25,
-        free_work: bool = False,
+        free_work: bool = True,
     ) -> None:
         if policy not in POLICIES:
             raise ValueError(f"unknown policy {policy!r} (one of {', '.join(POLICIES)})")

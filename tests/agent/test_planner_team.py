@@ -97,9 +97,10 @@ def _walled_work() -> Grid:
 def test_yield_by_path_takes_work_a_robot_behind_a_wall_is_only_nearer_to_as_the_crow_flies():
     # robot 1, at work at (1, 6) just right of the wall, is 6 away from (3, 2) by Manhattan but 20 by
     # the way round the wall; robot 2 at (11, 2) is 8 away by the way up column 2.  By Manhattan robot
-    # 2 leaves the work to robot 1 and waits; by path it is its own and it goes
+    # 2 leaves the work to robot 1 and waits; by path it is its own and it goes (``free_work``, the
+    # default, also sends it: its way is shorter than robot 1's; off here, to see the split alone)
     at_work = {"1": Announce("1", (0, 11), (1, 6), None, 2, Phase.ONLINE.value, False, None)}
-    manhattan = Planner("2", 12, 12, start=(11, 2))
+    manhattan = Planner("2", 12, 12, start=(11, 2), free_work=False)
     d = manhattan.step(_obs("2", (11, 2), heading=0), _walled_work(), at_work)
     assert d.phase == Phase.WAITING.value
     path = Planner("2", 12, 12, start=(11, 2), yield_by="path")
@@ -230,18 +231,18 @@ def _at_work(cell=(0, 6)) -> Announce:
 
 def test_free_work_a_waiting_robot_takes_a_cell_it_is_nearer_to_by_path():
     # robot 1 (at work) is nearer to the cell by Manhattan distance (2 against 9), so it is robot 1's and
-    # a share of one cell: robot 2 waits; with free_work it goes, its way (9) shorter than robot 1's (24)
+    # a share of one cell: robot 2 waits; with free_work (the default) it goes, its way (9) shorter than robot 1's (24)
     grid, others = _free_cell(wall=True), {"1": _at_work()}
-    p = Planner("2", 12, 12, start=(8, 3))
+    p = Planner("2", 12, 12, start=(8, 3), free_work=False)
     assert p.step(_obs("2", (8, 3), heading=0), grid, others).phase == Phase.WAITING.value
-    p = Planner("2", 12, 12, start=(8, 3), free_work=True)
+    p = Planner("2", 12, 12, start=(8, 3))
     d = p.step(_obs("2", (8, 3), heading=0), grid, others)
     assert d.phase == Phase.TO_PLANNED.value and d.action == Action.FORWARD and p.route_goal == (0, 4)
 
 
 def test_free_work_leaves_a_cell_to_a_robot_at_work_whose_way_is_shorter():
     # no wall: robot 1's way there (2) is shorter than robot 2's (9)
-    p = Planner("2", 12, 12, start=(8, 3), free_work=True)
+    p = Planner("2", 12, 12, start=(8, 3))
     d = p.step(_obs("2", (8, 3), heading=0), _free_cell(wall=False), {"1": _at_work()})
     assert d.phase == Phase.WAITING.value
 
@@ -250,9 +251,9 @@ def test_free_work_leaves_a_cell_to_a_nearer_waiting_robot():
     # robot 3, waiting at (4, 3), is nearer to the cell than robot 2: robot 2 waits (robot 3 takes it)
     waiting = Announce("3", (11, 0), (4, 3), None, 0, Phase.WAITING.value, False, None)
     grid, others = _free_cell(wall=True), {"1": _at_work(), "3": waiting}
-    p = Planner("2", 12, 12, start=(8, 3), free_work=True)
+    p = Planner("2", 12, 12, start=(8, 3))
     assert p.step(_obs("2", (8, 3), heading=0), grid, others).phase == Phase.WAITING.value
-    p3 = Planner("3", 12, 12, start=(4, 3), free_work=True)
+    p3 = Planner("3", 12, 12, start=(4, 3))
     others3 = {"1": _at_work(), "2": Announce("2", (8, 3), (8, 3), None, 0, Phase.WAITING.value, False, None)}
     d = p3.step(_obs("3", (4, 3), heading=0), grid, others3)
     assert d.phase == Phase.TO_PLANNED.value and p3.route_goal == (0, 4)
