@@ -84,9 +84,10 @@ How it reads the paper (sections 2-4) on the shared lattice UNKNOWN < PLANNED < 
 - Work cheaper for a waiting robot (``free_work``, the default since session 11; False: the rule
   before it): with no work of its own and no
   share, a robot takes the work cell nearest to it by path when its way there is shorter than the
-  cell's gap, the shortest path from the cell to anything else that could cover it (another work
-  cell outside the pocket of UNKNOWN and PLANNED cells the cell opens, a robot at work, a trip's
-  goal, another waiting robot): the team would walk at least that far to cover it otherwise
+  cell's gap, the shortest way over COVERED cells from the cell to anything else that could cover it
+  (another work cell outside the pocket of UNKNOWN and PLANNED cells the cell opens, a robot at work
+  or a trip's goal, with a margin of 1.25, another waiting robot); a pocket beside a robot at work
+  or a trip's goal stays theirs.  The team would walk at least the gap to cover it otherwise
   (``_free_work``; README, "Team speed").  Not with ``policy="paper"``.
 - Robot contacts: a cell another robot is in, is entering, or claims (a waiting robot announces the
   cell it waits for) is held; the robot waits ``contact_patience`` ticks, then the lower-priority one
@@ -957,11 +958,14 @@ class Planner:
         """No work of its own, no share: take the work cell nearest to this robot by path when the
         way there is shorter than the way to that cell from anything else that could cover it
         (``free_work``).  The cell's piece (the work cells joined to it through UNKNOWN and PLANNED
-        cells: the pocket it opens) is left out; the shortest path over known free cells from the
-        cell to another work cell, a robot at work, a goal another robot is travelling to or another
-        waiting robot (announced WAITING) is its gap.  The team walks at least the gap to cover that
-        piece some other way; this robot walks less.  By paths, not Manhattan distance: in a maze
-        the two are far apart.  From the grid, the announcements and the walls this robot felt."""
+        cells: the pocket it opens) is left out, and left to a robot at work beside that pocket or
+        a trip into it (it covers its way there).  The gap is the shortest way over COVERED cells
+        (the walks that repeat) from the cell to another work cell, a robot at work or a goal another
+        robot is travelling to (taken when longer than ``FREE_MARGIN`` x this robot's way: one
+        nearly as near is not raced), or to another waiting robot (announced WAITING; taken when
+        longer at all).  The team walks at least the gap to cover that piece some other way; this
+        robot walks less.  By paths, not Manhattan distance: in a maze the two are far apart.  From
+        the grid, the announcements and the walls this robot felt."""
         rivals = ctx.active_by_order()
         split = self._share_split(ctx, rivals)
         if split is None:
@@ -1020,7 +1024,7 @@ class Planner:
         waiting -= sources
         reach = int(FREE_MARGIN * d)  # (a robot at work or a trip nearly as near: not raced)
         # the gap: breadth-first from the target over COVERED cells (the walks that repeat) to the nearest
-        # source, given up past d (it is longer)
+        # source, given up past FREE_MARGIN x d (it is longer)
         dist = {target: 0}
         q = deque([target])
         while q:
