@@ -5,7 +5,7 @@ of raises its components and work-pair counts must equal a flood fill of the gri
 ``nearest`` and ``WorkCells`` must equal the direct definitions; ``_share_split`` the loop over the
 robots it replaces.  And the planner's shortcuts that
 use them (``_work_reached``, ``own_work_bound``) must agree with the searches they skip: with
-``planner._CHECK`` the searches run anyway and raise on any disagreement.
+``switches.CHECK`` the searches run anyway and raise on any disagreement.
 """
 
 from __future__ import annotations
@@ -17,6 +17,7 @@ import numpy as np
 import pytest
 
 import misc_agent.planner as planner_mod
+import misc_agent.planner.switches as switches
 from misc_agent.gridindex import (
     CoveredComponents,
     WorkCells,
@@ -25,6 +26,7 @@ from misc_agent.gridindex import (
     nearest,
     work_cells,
 )
+from misc_agent.planner.context import _Ctx
 from misc_mapstore.protocol.cells import robot_order
 from misc_mapstore.protocol.lattice import COVERED, PLANNED, UNKNOWN, Grid
 
@@ -202,11 +204,11 @@ def as_table(split):
                           (80, 24, 2, 200, 15)])
 def test_planner_shortcuts_agree_with_the_searches(monkeypatch, size, robots, seed, limit, room):
     """Office-like maps, many robots (robots wait for work, the shortcuts answer often): with
-    ``_CHECK`` every shortcut's answer is checked against the search it skips (an AssertionError
+    ``switches.CHECK`` every shortcut's answer is checked against the search it skips (an AssertionError
     otherwise), and the run is the same as without it.  A small breadth-first budget (``limit``)
     brings the far search in on these small maps (and A* giving up on trips the price refuses)."""
     if limit is not None:
-        monkeypatch.setattr(planner_mod._Ctx, "SEARCH_LIMIT", limit)
+        monkeypatch.setattr(_Ctx, "SEARCH_LIMIT", limit)
     from misc_world.floorplan.mapgen import office_map
     from misc_world.floorplan.starts import resolve_starts
     from misc_world.launch.inprocess import RunConfig, run
@@ -214,9 +216,9 @@ def test_planner_shortcuts_agree_with_the_searches(monkeypatch, size, robots, se
     plan = office_map(size, size, seed, room=room)
     cfg = RunConfig(plan=plan, starts=resolve_starts(plan, robots, {}), map_name="o", max_ticks=20000)
     plain = run(cfg).report
-    monkeypatch.setattr(planner_mod, "_CHECK", True)
+    monkeypatch.setattr(switches, "CHECK", True)
     answers = {"yielded": 0, "reached": 0}
-    bound, reached = planner_mod._Ctx.own_work_bound, planner_mod._Ctx._work_reached
+    bound, reached = _Ctx.own_work_bound, _Ctx._work_reached
 
     def count_yielded(ctx, yield_work):
         out = bound(ctx, yield_work)
@@ -238,8 +240,8 @@ def test_planner_shortcuts_agree_with_the_searches(monkeypatch, size, robots, se
         return out
 
     monkeypatch.setattr(planner_mod.Planner, "_share_split", checked_split)
-    monkeypatch.setattr(planner_mod._Ctx, "own_work_bound", count_yielded)
-    monkeypatch.setattr(planner_mod._Ctx, "_work_reached", count_reached)
+    monkeypatch.setattr(_Ctx, "own_work_bound", count_yielded)
+    monkeypatch.setattr(_Ctx, "_work_reached", count_reached)
     checked = run(cfg).report
     assert answers["yielded"] > 0 and answers["reached"] > 0 and answers.get("split", 0) > 0, answers
     assert checked["complete"]
@@ -253,10 +255,10 @@ def test_planner_shortcuts_agree_with_the_searches(monkeypatch, size, robots, se
 def test_path_yield_shortcut_agrees_with_the_searches(monkeypatch, size, robots, seed, limit):
     """``yield_by="path"``: ``own_work_bound`` leaves out the cells another robot is nearer to by path
     (``_Ctx.not_mine``), as the searches do (the breadth-first one and, beyond its budget, the far
-    one): with ``_CHECK`` the searches run anyway and raise where the bound says no work and they
+    one): with ``switches.CHECK`` the searches run anyway and raise where the bound says no work and they
     find some; the run is the same as without it."""
     if limit is not None:
-        monkeypatch.setattr(planner_mod._Ctx, "SEARCH_LIMIT", limit)
+        monkeypatch.setattr(_Ctx, "SEARCH_LIMIT", limit)
     from misc_world.floorplan.mapgen import office_map
     from misc_world.floorplan.starts import resolve_starts
     from misc_world.launch.inprocess import RunConfig, run
@@ -265,16 +267,16 @@ def test_path_yield_shortcut_agrees_with_the_searches(monkeypatch, size, robots,
     cfg = RunConfig(plan=plan, starts=resolve_starts(plan, robots, {}), map_name="o", max_ticks=20000,
                     planner_options={"yield_by": "path"})
     plain = run(cfg).report
-    monkeypatch.setattr(planner_mod, "_CHECK", True)
+    monkeypatch.setattr(switches, "CHECK", True)
     answers = {"yielded": 0}
-    bound = planner_mod._Ctx.own_work_bound
+    bound = _Ctx.own_work_bound
 
     def count_yielded(ctx, yield_work):
         out = bound(ctx, yield_work)
         answers["yielded"] += out == float("inf")
         return out
 
-    monkeypatch.setattr(planner_mod._Ctx, "own_work_bound", count_yielded)
+    monkeypatch.setattr(_Ctx, "own_work_bound", count_yielded)
     checked = run(cfg).report
     assert answers["yielded"] > 0, answers
     assert checked["complete"]
@@ -325,7 +327,8 @@ def astar_reference(ctx, goal, goals, avoid_robots, unknown_goal):
 def test_astar_finds_the_path_it_found_before(seed):
     """The written-out A* returns the very path of the loop it replaced (random grids, walls felt
     between cells, bodies, this tick's writes, unknown goals)."""
-    from misc_agent.planner import Planner, _Ctx
+    from misc_agent.planner import Planner
+    from misc_agent.planner.context import _Ctx
 
     rng = random.Random(seed)
     rows, cols = rng.randint(2, 40), rng.randint(2, 40)
@@ -357,7 +360,8 @@ def test_astar_finds_the_path_it_found_before(seed):
 def random_view(rng, rows, cols, robots, weights=None):
     """A random grid, a planner at a random cell and the others' announcements (some at work, some
     on trips, some waiting), with some of this tick's writes."""
-    from misc_agent.planner import Others, Planner, _Ctx
+    from misc_agent.planner import Others, Planner
+    from misc_agent.planner.context import _Ctx
     from misc_mapstore.protocol.messages import Announce
 
     weights = weights or rng.choice(((5, 2, 2, 8), (1, 3, 1, 6), (8, 1, 1, 2)))
@@ -398,7 +402,7 @@ def test_work_cells_by_nearest_rival_equal_the_pass_per_rival(seed):
 
 @pytest.mark.parametrize("seed", range(60))
 def test_own_work_bound_is_below_any_way_the_searches_find(seed, monkeypatch):
-    monkeypatch.setattr(planner_mod, "_CHECK", True)  # nearest_work searches anyway, raises if it finds work
+    monkeypatch.setattr(switches, "CHECK", True)  # nearest_work searches anyway, raises if it finds work
     rng = random.Random(1000 + seed)
     rows, cols = rng.randint(2, 30), rng.randint(2, 30)
     weights = (0.1, 0.1, 1, 10) if seed % 2 else None  # little work left: often all of it yielded

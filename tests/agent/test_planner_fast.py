@@ -3,7 +3,7 @@
 Every tick of whole in-process runs (built-in and random maps, kills, adds, a failed robot's body,
 the paper's policy, the planner options that change the local rule; their first ``_TICKS`` ticks), each
 robot's planner is copied
-before it steps: the copy plans the tick in full (``planner._FAST`` off), the planner itself with the
+before it steps: the copy plans the tick in full (``switches.FAST`` off), the planner itself with the
 fast path on; the decisions and every field of the two planners must be equal.  The runs step tick by
 tick (``fast_forward=False``), so the fast path is reached through ``step`` as in an agent process.
 """
@@ -16,6 +16,7 @@ import numpy as np
 import pytest
 
 import misc_agent.planner as planner_mod
+import misc_agent.planner.switches as switches
 from misc_agent.planner import Planner
 from misc_world.floorplan import load
 from misc_world.floorplan.mapgen import open_map, random_map
@@ -48,7 +49,7 @@ class _Checked:
     def counting(self):
         def fast_step(p: Planner, *args):
             d = self.fast_step(p, *args)
-            if planner_mod._FAST:  # (not the copy's full tick)
+            if switches.FAST:  # (not the copy's full tick)
                 if d is None:
                     self.full += 1
                 else:
@@ -63,11 +64,11 @@ class _Checked:
 
     def __call__(self, p: Planner, obs, grid, others, failed=frozenset()):
         twin = copy.deepcopy(p)
-        planner_mod._FAST = False
+        switches.FAST = False
         try:
             want = self.inner(twin, obs, grid, others, failed)
         finally:
-            planner_mod._FAST = True
+            switches.FAST = True
         got = self.inner(p, obs, grid, others, failed)
         assert got == want, (p.robot, obs.tick)
         assert _fields(p) == _fields(twin), (p.robot, obs.tick)
@@ -129,7 +130,7 @@ def test_fast_path_takes_ticks_whose_walls_felt_are_the_grid_edge(monkeypatch):
 
     def fast_step(p, obs, grid, others, failed):
         d = inner(p, obs, grid, others, failed)
-        if planner_mod._FAST and obs.contacts:
+        if switches.FAST and obs.contacts:
             off = planner_mod.contacts_off_grid(p.rows, p.cols, obs.cell, obs.heading, obs.contacts)
             if off:
                 seen["edge"] += d is not None

@@ -13,7 +13,9 @@ import random
 
 import pytest
 
-from misc_agent.planner import _IDLE_PHASES, Decision, Others, Planner, _Ctx
+from misc_agent.planner import Decision, Others, Planner
+from misc_agent.planner.context import _Ctx
+from misc_agent.planner.neighbourhood import _IDLE_PHASES
 from misc_mapstore.protocol.frozen import fast_init
 from misc_mapstore.protocol.lattice import Grid
 from misc_mapstore.protocol.messages import Action, ActionMsg, Announce, Observation, Phase, Tick, TickRobot

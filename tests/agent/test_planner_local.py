@@ -13,7 +13,9 @@ import random
 
 import pytest
 
-from misc_agent.planner import _ORDER_STEPS, _RING, Planner, _Ctx, _edge_runs, _open_beside
+from misc_agent.planner import Planner
+from misc_agent.planner.context import _Ctx, _open_beside
+from misc_agent.planner.neighbourhood import _ORDER_STEPS, _RING, _edge_runs
 from misc_mapstore.protocol.cells import STEPS
 from misc_mapstore.protocol.lattice import COVERED, OBSTACLE, PLANNED, Grid
 from misc_mapstore.protocol.messages import Announce, Phase

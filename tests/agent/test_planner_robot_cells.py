@@ -5,7 +5,8 @@ from __future__ import annotations
 
 import random
 
-from misc_agent.planner import Others, Planner, _Ctx
+from misc_agent.planner import Others, Planner
+from misc_agent.planner.context import _Ctx
 from misc_mapstore.protocol.lattice import Grid
 from misc_mapstore.protocol.messages import Announce
 

@@ -111,7 +111,7 @@ def test_yield_by_path_takes_work_a_robot_behind_a_wall_is_only_nearer_to_as_the
 def test_path_owners_are_the_same_seen_from_either_robot():
     # the owners come from shared data only (the grid and the announcements): both robots agree on
     # every cell, so exactly one of them keeps it
-    from misc_agent.planner import _Ctx
+    from misc_agent.planner.context import _Ctx
 
     grid = _walled_work()
     a1 = Announce("1", (0, 11), (1, 6), None, 2, Phase.ONLINE.value, False, None)
@@ -199,7 +199,7 @@ def test_path_walk_level_by_level_is_the_search_cell_by_cell():
     import random
     from types import SimpleNamespace
 
-    from misc_agent.planner import _Ctx
+    from misc_agent.planner.context import _Ctx
     from misc_mapstore.protocol.lattice import UNKNOWN
 
     rng = random.Random(14)

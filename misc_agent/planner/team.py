@@ -1,0 +1,399 @@
+"""Dead ends and the team rules (``Planner``'s ``TeamRules`` part): with no candidate round it, where a
+robot goes next, the trip priced against the work in sight (``trip_factor``) and against the work
+ahead of the robots at work (``trip_eta``), and the share of work an idle robot takes (``share_work``)."""
+
+from __future__ import annotations
+
+from collections import deque
+
+import numpy as np
+
+import misc_agent.planner.switches as switches
+from misc_agent.gridindex import flat_isin, nearest, work_cells
+from misc_agent.planner.context import _Ctx
+from misc_agent.planner.neighbourhood import _DONE, _FALLBACK, _STOPPED, _TO_GATE, _TO_PLANNED, _WAITING
+from misc_mapstore.protocol.cells import Cell, robot_order
+from misc_mapstore.protocol.lattice import COVERED, OBSTACLE, PLANNED, UNKNOWN
+from misc_mapstore.protocol.messages import Action
+
+# ``free_work``: the most cells its searches (the nearest work cell, a cell's unexplored pocket) look at
+FREE_SEARCH_LIMIT = 4000
+# ``free_work``: a cell is taken when the way from a robot at work, a goal or other work is longer than this
+# times the robot's own (from another waiting robot: longer at all), as ``trip_eta`` does not race one nearly as near
+FREE_MARGIN = 1.25
+
+
+class TeamRules:
+    """Dead ends and the team rules of ``Planner`` (its state is ``Planner``'s)."""
+
+    def _dead_end(self, ctx: _Ctx, events: list[str]) -> tuple[Action, Cell | None, bool]:
+        if self.phase == _WAITING and self.tick < self._idle_until:
+            return Action.WAIT, None, False
+        rejoin = False
+        nearest = None
+        while self.gate_stack:
+            gate = self.gate_stack[-1]
+            goals = set(ctx.open_neighbours(gate))
+            if ctx.is_open(gate):
+                goals.add(gate)
+            if goals:
+                path = ctx.path_to(goals, avoid_robots=self.waited > 0)
+                if path and self.policy == "rejoin" and self.gate_shortcut:
+                    # other work much nearer than the GATE: do it first, the GATE stays on the stack
+                    if nearest is None:
+                        nearest = ctx.nearest_work(self.yield_work, avoid_robots=self.waited > 0) or ((), "")
+                    if nearest[0] and len(nearest[0]) < len(path):
+                        break
+                self.gate_stack.pop()
+                events.append(f"gate-closed {gate[0]},{gate[1]}")
+                if path:
+                    self._start_route(path, "gate")
+                    self.phase = _TO_GATE
+                    res = self._follow_route(ctx, events)
+                    if res is not None:
+                        return res
+                continue
+            self.gate_stack.pop()
+            events.append(f"gate-closed {gate[0]},{gate[1]}")
+            if ctx.active_pos:
+                if self.policy == "paper":
+                    # the paper: no planned cell at the GATE, another robot took that side: stop
+                    # (only while another robot is at work: "at least one robot goes on")
+                    self.phase = _STOPPED
+                    return Action.STOP, None, False
+                rejoin = True  # where the paper would stop; counted as fallback moves
+        priced = self.trip_factor > 0 and ctx.active_pos
+        if priced:
+            # a trip that is long against the work left (planned and unknown cells, shared with the
+            # robots at work) costs more moves than it saves time: leave that work to the robots
+            # at work, and take it if they stop or fail
+            left = ctx.work_left() if self.trip_price == "sight" else ctx.data.count(PLANNED) + ctx.data.count(UNKNOWN)
+            limit = self.trip_factor * left
+        if priced and ctx.own_work_bound(self.yield_work) * (len(ctx.active_pos) + 1) > limit:
+            goal = None  # any way to work of its own is that long: no search (the same answer)
+            if switches.CHECK:
+                found = ctx.nearest_work(self.yield_work, avoid_robots=self.waited > 0)
+                if found is not None and not len(found[0]) * (len(ctx.active_pos) + 1) > limit:
+                    raise AssertionError(f"own_work_bound too high: a trip of {len(found[0])} was found")
+        else:
+            goal = ctx.nearest_work(self.yield_work, avoid_robots=self.waited > 0,
+                                    refused=(len(ctx.active_pos) + 1, limit) if priced else None)
+            if goal is not None and priced and len(goal[0]) * (len(ctx.active_pos) + 1) > limit:
+                goal = None
+        if goal is None and priced and self.trip_eta > 0 and self.policy == "rejoin" and \
+                ctx.own_work_bound(self.yield_work) < float("inf") and (most := self._eta_most(ctx)) > 0:
+            # priced out, but no robot at work would be there soon (it has other work ahead of it):
+            # the trip shortens the run rather than racing that robot; take it
+            found = ctx.nearest_work(self.yield_work, avoid_robots=self.waited > 0,
+                                     refused=(self.trip_eta, most) if most < float("inf") else None)
+            if found is not None and self.trip_eta * len(found[0]) < self._eta(ctx, found[0][-1]):
+                goal = found
+        if goal is None and self.share_work and ctx.active_pos:
+            goal = self._share(ctx)
+        if goal is None and self.free_work and self.policy == "rejoin" and ctx.active_pos:
+            goal = self._free_work(ctx)
+        if self.suspects:
+            # a suspect nearer than the work (or no work of its own): try it on the way
+            verify = self._verify_route(ctx)
+            if verify is not None and (goal is None or len(verify[0]) < len(goal[0])):
+                goal = verify
+        if goal is None and self.deferred and not ctx.any_work_left():
+            # before it ends: the suspects put aside (out of reach then, or another robot on the side)
+            self.suspects.extend(s for s in self.deferred if s not in self.suspects)
+            self.deferred = []
+            goal = self._verify_route(ctx)
+        if goal is None:
+            if ctx.any_work_left():
+                # work remains, but nearer to others (or behind them): wait, looking again now and
+                # then (less often the longer it waits), and take it if it falls to this robot
+                if self.phase != _WAITING:
+                    self._idle_backoff = 1
+                self.phase = _WAITING
+                self._idle_until = self.tick + self._idle_backoff
+                self._idle_backoff = min(8, self._idle_backoff * 2)
+                return Action.WAIT, None, False
+            self.phase = _DONE
+            return Action.STOP, None, False
+        path, kind = goal
+        if not path:
+            return Action.WAIT, None, False
+        self._start_route(path, "rejoin" if rejoin and kind == "planned" else kind)
+        self.phase = _FALLBACK if kind in ("frontier", "verify") else _TO_PLANNED
+        res = self._follow_route(ctx, events)
+        return res or (Action.WAIT, None, False)
+
+    def _share(self, ctx: _Ctx) -> tuple[list[Cell], str] | None:
+        """No work of its own: take the far end of the largest share of work another robot has.
+
+        The work cells (PLANNED, and frontiers) are split among the robots at work and this one by
+        Manhattan distance (ties to the lower id); the robot at work with the most cells keeps the
+        near part and this robot takes the cell of that share where it is least far behind, when
+        its trip there is shorter than half the share (the two then finish that share sooner than
+        one alone) and no other waiting robot is nearer to that cell.  Pure and deterministic:
+        the same map and announcements give the same choice."""
+        if self.yield_by == "manhattan":
+            rivals = ctx.active_by_order()
+            split = self._share_split(ctx, rivals)
+            if split is None:
+                return None
+            idx, best_d, owner, dme = split
+        else:
+            view = self._work_view(ctx)
+            if view is None:
+                return None
+            idx, rr, cc = view
+            r0, c0 = self.cell
+            dme = np.abs(rr - r0) + np.abs(cc - c0)
+            rivals = sorted(ctx.active_pos.items(), key=lambda kv: robot_order(kv[0]))
+            mine = robot_order(self.robot)
+            # (yield_by "path") the nearest robot owns a cell, ties to the lower id: participants in id order
+            people = sorted([(mine, -1, self.cell)] + [(robot_order(rid), n, pos) for n, (rid, pos) in enumerate(rivals)])
+            best_d = np.full(idx.size, 1 << 30)
+            owner = np.full(idx.size, -1)
+            # the same split by shortest paths (ctx.path_split), and our own way to each cell
+            own, dist, labels = ctx.path_split()
+            index = {o: n for o, n, _ in people}
+            to_n = np.array([index.get(lab, -1) for lab in labels] + [-1], dtype=np.int64)
+            o = own[idx]
+            owner = to_n[o]  # (own -1: the last entry, -1)
+            best_d = np.where(o >= 0, dist[idx], best_d)
+            mine_d = ctx.path_from_me()[idx]
+            dme = np.where(mine_d >= 0, mine_d, 1 << 30)
+        mine = robot_order(self.robot)
+        counts = np.bincount(owner[owner >= 0], minlength=len(rivals))
+        if counts.size == 0 or counts.max() == 0:
+            return None
+        big = int(np.argmax(counts))  # the lowest index (id) among equals
+        share = int(counts[big])
+        sel = owner == big
+        cand, dr, dm = idx[sel], best_d[sel], dme[sel]
+        # least far behind the robot at work, then nearest to us, then the lowest index
+        order = np.lexsort((cand, dm, dm - dr))
+        waiting = [a.cell for rid, a in ctx.others.items()
+                   if rid != self.robot and a is not None and a.phase == _WAITING and rid not in ctx.p._failed_at]
+        waiting_ids = [rid for rid, a in ctx.others.items()
+                       if rid != self.robot and a is not None and a.phase == _WAITING and rid not in ctx.p._failed_at]
+        for o in order[:3]:
+            target = int(cand[o])
+            d = int(dm[o])
+            if 2 * d >= share:
+                return None
+            t = divmod(target, self.cols)
+            if any(abs(w[0] - t[0]) + abs(w[1] - t[1]) < d or
+                   (abs(w[0] - t[0]) + abs(w[1] - t[1]) == d and robot_order(wid) < mine)
+                   for w, wid in zip(waiting, waiting_ids, strict=True)):
+                continue
+            unknown = ctx._state(target) == UNKNOWN
+            path = ctx._astar(target, {target}, self.waited > 0, unknown)
+            if path and 2 * len(path) < share:
+                return path, "frontier" if unknown else "planned"
+        return None
+
+    def _free_work(self, ctx: _Ctx) -> tuple[list[Cell], str] | None:
+        """No work of its own, no share: take the work cell nearest to this robot by path when the
+        way there is shorter than the way to that cell from anything else that could cover it
+        (``free_work``).  The cell's piece (the work cells joined to it through UNKNOWN and PLANNED
+        cells: the pocket it opens) is left out, and left to a robot at work beside that pocket or
+        a trip into it (it covers its way there).  The gap is the shortest way over COVERED cells
+        (the walks that repeat) from the cell to another work cell, a robot at work or a goal another
+        robot is travelling to (taken when longer than ``FREE_MARGIN`` x this robot's way: one
+        nearly as near is not raced), or to another waiting robot (announced WAITING; taken when
+        longer at all).  The team walks at least the gap to cover that piece some other way; this
+        robot walks less.  By paths, not Manhattan distance: in a maze the two are far apart.  From
+        the grid, the announcements and the walls this robot felt."""
+        rivals = ctx.active_by_order()
+        split = self._share_split(ctx, rivals)
+        if split is None:
+            return None
+        work = set(split[0].tolist())
+        cols, rows = self.cols, self.rows
+        south, last = rows * cols - cols, cols - 1
+        st = ctx.merged()
+        edges = self.edges_from()
+        # the nearest work cell by path (breadth-first, bounded)
+        block = ctx._blocked(self.waited > 0)
+        s = self.cell[0] * cols + self.cell[1]
+        prev = {s: -1}
+        q = deque([s])
+        target = -1
+        while q and target < 0 and len(prev) < FREE_SEARCH_LIMIT:
+            i = q.popleft()
+            c = i % cols
+            ei = edges.get(i) if edges else None
+            for j, ok in ((i - cols, i >= cols), (i + 1, c != last), (i + cols, i < south), (i - 1, c != 0)):
+                if not ok or j in prev or j in block or (ei is not None and j in ei) or st[j] == OBSTACLE:
+                    continue
+                prev[j] = i
+                if j in work:
+                    target = j
+                    break
+                if st[j] != UNKNOWN:
+                    q.append(j)
+        if target < 0:
+            return None
+        path = ctx._unwind(prev, target)
+        d = len(path)
+        # the target's piece: the work cells joined to it by a 4-connected run of UNKNOWN and PLANNED
+        # cells (a pocket not yet explored, with every way into it), bounded
+        seen = {target}
+        todo = [target]
+        while todo and len(seen) < FREE_SEARCH_LIMIT:
+            i = todo.pop()
+            c = i % cols
+            for j, ok in ((i - cols, i >= cols), (i + 1, c != last), (i + cols, i < south), (i - 1, c != 0)):
+                if ok and j not in seen and (st[j] <= PLANNED or j in work):
+                    seen.add(j)
+                    todo.append(j)
+        # a robot at work beside the pocket, or a trip into it, covers its way there: left to it
+        for r, c in [pos for _, pos in rivals]:
+            i = r * cols + c
+            if i in seen or any(j in seen for j in (i - cols, i + 1, i + cols, i - 1)):
+                return None
+        if any(r * cols + c in seen for r, c in ctx.goals):
+            return None
+        sources = work - seen
+        points = [pos for _, pos in rivals] + list(ctx.goals)
+        sources.update(r * cols + c for r, c in points if 0 <= r < rows and 0 <= c < cols)
+        waiting = {a.cell[0] * cols + a.cell[1] for rid, a in ctx.others.items()
+                   if rid != self.robot and a is not None and a.phase == _WAITING and rid not in self._failed_at}
+        waiting -= sources
+        reach = int(FREE_MARGIN * d)  # (a robot at work or a trip nearly as near: not raced)
+        # the gap: breadth-first from the target over COVERED cells (the walks that repeat) to the nearest
+        # source, given up past FREE_MARGIN x d (it is longer)
+        dist = {target: 0}
+        q = deque([target])
+        while q:
+            i = q.popleft()
+            g = dist[i] + 1
+            if g > reach:
+                break
+            c = i % cols
+            ei = edges.get(i) if edges else None
+            for j, ok in ((i - cols, i >= cols), (i + 1, c != last), (i + cols, i < south), (i - 1, c != 0)):
+                if not ok or j in dist or (ei is not None and j in ei):
+                    continue
+                if j in sources or (g <= d and j in waiting):
+                    return None  # another way there is no longer than this robot's (or not much longer)
+                if st[j] != COVERED:
+                    continue
+                dist[j] = g
+                q.append(j)
+        return path, "frontier" if st[target] == UNKNOWN else "planned"
+
+    def _eta(self, ctx: _Ctx, target: Cell) -> float:
+        """When the first robot at work would reach ``target``: the least, over the robots at work, of
+        its Manhattan distance there plus its backlog, the work cells it owns (the split of ``_share``,
+        Manhattan) nearer to it than ``target``: it covers those first (``trip_eta``)."""
+        rivals = ctx.active_by_order()
+        split = self._share_split(ctx, rivals)
+        if split is None:
+            return float("inf")
+        _, best_d, owner, _ = split
+        best = float("inf")
+        for n, (_, (r, c)) in enumerate(rivals):
+            d = abs(r - target[0]) + abs(c - target[1])
+            best = min(best, d + int(np.count_nonzero((owner == n) & (best_d < d))))
+        return best
+
+    def _eta_most(self, ctx: _Ctx) -> float:
+        """The most ``_eta`` of a work cell of this robot's own in ``_share``'s split can be, where
+        ``trip_eta`` x its Manhattan distance (no way there is shorter) is below it; 0: no trip can pay
+        this tick, no search is made.  A way of n cells with ``trip_eta`` x n above it cannot pay
+        either, so the search may refuse it (on a large map with many waiting robots the searches
+        would dominate); the answer is the one a full search would give.  ``inf``: not known."""
+        if ctx.own_work_bound(self.yield_work) <= 1 or not self.yield_work or self.yield_slack != 1 or \
+                self.yield_by != "manhattan":
+            return float("inf")  # (a neighbour: cheap, and not always among the split's cells; other yield rules)
+        rivals = ctx.active_by_order()
+        split = self._share_split(ctx, rivals)
+        if split is None:
+            return float("inf")
+        idx, best_d, owner, dme = split
+        mine = owner < 0
+        if not mine.any():
+            return 0.0
+        rr, cc = np.divmod(idx[mine], self.cols)
+        need = self.trip_eta * dme[mine]
+        eta = np.full(rr.size, np.inf)
+        for n, (_, (r, c)) in enumerate(rivals):
+            d = np.abs(rr - r) + np.abs(cc - c)
+            ahead = np.sort(best_d[owner == n])
+            eta = np.minimum(eta, d + np.searchsorted(ahead, d, side="left"))
+        pays = need < eta
+        return float(eta[pays].max()) if pays.any() else 0.0
+
+    def _work_view(self, ctx: _Ctx):
+        """This robot's view of the work cells (PLANNED and frontiers), from whole-grid masks: its
+        PLANNED writes in, its other writes, the robots, bodies and walls felt out, and the cells within
+        ``reserve_radius`` of another robot's goal out; (flat indices, rows, cols), or None when none is
+        left.  ``_share`` with ``yield_by="path"`` splits these; ``_share_split`` gets the same cells
+        from ``gridindex`` (and the tests check it against this)."""
+        work = (ctx.grid.array == PLANNED) | ctx._frontier_mask()
+        flat = work.reshape(-1)
+        for i, v in ctx.pending.items():
+            flat[i] = v == PLANNED
+        for c in ctx.robot_cells | ctx.permanent | ctx.walls:
+            if ctx.in_bounds(c):
+                work[c] = False
+        idx = np.flatnonzero(flat)
+        if idx.size == 0:
+            return None
+        rr, cc = np.divmod(idx, self.cols)
+        if self.reserve_radius > 0 and ctx.goals:
+            keep = np.ones(idx.size, dtype=bool)
+            for gr, gc in ctx.goals:  # work another robot is travelling to
+                keep &= (np.abs(rr - gr) + np.abs(cc - gc)) > self.reserve_radius
+            idx, rr, cc = idx[keep], rr[keep], cc[keep]
+            if idx.size == 0:
+                return None
+        return idx, rr, cc
+
+    def _share_split(self, ctx: _Ctx, rivals: list[tuple[str, Cell]]):
+        """``_share``'s split of the work cells by Manhattan distance, from the shared work cells and
+        nearest robots of ``gridindex`` (the same cells and owners as the loop over the robots):
+        (work cells, distance to the owner, owner (-1: this robot, else the index in ``rivals``),
+        distance to this robot), or None when no work is left to share."""
+        if not rivals:
+            return None  # no share of another robot's
+        cols = self.cols
+        w = work_cells(ctx.grid)
+        # this robot's view of the work cells: its PLANNED writes in, its other writes, the robots,
+        # bodies and walls felt out
+        drop = {i for i, v in ctx.pending.items() if v != PLANNED}
+        rows = self.rows
+        drop.update([r * cols + c for r, c in ctx.robot_cells | ctx.permanent | ctx.walls
+                     if 0 <= r < rows and 0 <= c < cols])
+        add = np.array([i for i, v in ctx.pending.items() if v == PLANNED and i not in drop], dtype=np.int64)
+        n = rows * cols
+        if add.size:
+            add = add[~flat_isin(add, w.idx, n)]
+        base = ~flat_isin(w.idx, np.fromiter(drop, dtype=np.int64, count=len(drop)), n) if drop else slice(None)
+        act = tuple(pos for _, pos in rivals)
+        rr, cc = w.rr[base], w.cc[base]
+        dist, who = (a[base] for a in w.nearest(act))
+        gd = None
+        if self.reserve_radius > 0 and ctx.goals:
+            goals = tuple(pos for _, pos in ctx.goals_by_order())
+            gd = w.nearest(goals)[0][base]
+        idx = w.idx[base]
+        if add.size:
+            ar, ac = np.divmod(add, cols)
+            ad, aw = nearest(ar, ac, act)
+            idx, rr, cc = np.concatenate((idx, add)), np.concatenate((rr, ar)), np.concatenate((cc, ac))
+            dist, who = np.concatenate((dist, ad)), np.concatenate((who, aw))
+            if gd is not None:
+                gd = np.concatenate((gd, nearest(ar, ac, goals)[0]))
+        if idx.size == 0:
+            return None
+        if gd is not None:  # work another robot is travelling to
+            keep = gd > self.reserve_radius
+            idx, rr, cc, dist, who = idx[keep], rr[keep], cc[keep], dist[keep], who[keep]
+            if idx.size == 0:
+                return None
+        r0, c0 = self.cell
+        dme = np.abs(rr - r0) + np.abs(cc - c0)
+        mine = robot_order(self.robot)
+        rank = sum(1 for rid, _ in rivals if robot_order(rid) < mine)  # robots before this one in order
+        # the nearest robot owns a cell, ties to the lower id (this robot wins a tie with those after it)
+        me_first = (dme < dist) | ((dme == dist) & (who >= rank))
+        return idx, np.minimum(dme, dist), np.where(me_first, -1, who), dme
