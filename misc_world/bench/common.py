@@ -60,7 +60,10 @@ def provenance() -> dict:
     try:
         import misc_agent.planner as planner_mod
 
-        info["planner_sha1"] = hashlib.sha1(Path(planner_mod.__file__).read_bytes()).hexdigest()[:10]
+        digest = hashlib.sha1()
+        for part in sorted(Path(planner_mod.__file__).parent.glob("*.py")):  # the planner package
+            digest.update(part.name.encode() + b"\0" + part.read_bytes())
+        info["planner_sha1"] = digest.hexdigest()[:10]
     except Exception:  # noqa: BLE001 - the hash is informative only
         pass
     try:

@@ -713,7 +713,7 @@ def zenoh_pingpong(request_bytes: int, reply_bytes: int, n: int = 1000, *, warmu
 CATEGORIES: tuple[tuple[str, tuple[tuple[str, str], ...]], ...] = (
     ("waiting (queue / condition / sleep)", (("queue.py", "get"), ("threading.py", "wait"),
                                              ("~", "<built-in method time.sleep>"))),
-    ("planner (Planner.step)", (("misc_agent/planner.py", "step"),)),
+    ("planner (Planner.step)", (("misc_agent/planner/planner.py", "step"),)),
     ("map replica (apply_up_to, publish)", (("misc_mapstore/replica.py", "apply_up_to"),
                                             ("misc_mapstore/replica.py", "publish"))),
     ("message encode / decode (wire, msgpack)", (("misc_mapstore/protocol/codec.py", "encode"),
