@@ -155,27 +155,25 @@ class Processes:
                         f"plan: {self.last_line(name)}")
         return None
 
-    def ended_before_first_plan(self, name: str) -> bool:
-        """Child ``name`` (an agent) ended with an error after its body, before its first observation."""
+    def _failed_log(self, name: str) -> str | None:
+        """The log of child ``name`` if it ended with an error ("" when unreadable), else None."""
         p = self.procs.get(name)
         if p is None or p.poll() is None or p.returncode == 0:
-            return False
+            return None
         try:
-            text = (self.log_dir / f"{name}.log").read_text(errors="replace")
+            return (self.log_dir / f"{name}.log").read_text(errors="replace")
         except OSError:
-            text = ""
-        return "has a body" in text and "first plan at tick" not in text
+            return ""
+
+    def ended_before_first_plan(self, name: str) -> bool:
+        """Child ``name`` (an agent) ended with an error after its body, before its first observation."""
+        text = self._failed_log(name)
+        return text is not None and "has a body" in text and "first plan at tick" not in text
 
     def ended_without_body(self, name: str) -> bool:
         """Child ``name`` (an agent) ended with an error before the world gave it a body."""
-        p = self.procs.get(name)
-        if p is None or p.poll() is None or p.returncode == 0:
-            return False
-        try:
-            text = (self.log_dir / f"{name}.log").read_text(errors="replace")
-        except OSError:
-            text = ""
-        return "has a body" not in text
+        text = self._failed_log(name)
+        return text is not None and "has a body" not in text
 
     def kill(self, name: str, sig: int = signal.SIGKILL) -> bool:
         p = self.procs.get(name)
