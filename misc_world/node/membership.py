@@ -141,17 +141,17 @@ class Membership:
                 self.left_before_start.add(rid)
                 self.pending.pop(rid, None)
                 log.info("robot %s lost (%s) before the run started: not one of the %d robots the run waits "
-                         "for until its agent asks for its body again", rid, why, self.opts.robots)
+                         "for until its agent asks for its body again", rid, _why(why), self.opts.robots)
             return
         if self.opts.rejoin_grace > 0:
             if self.core.suspend(rid, why):
                 self.lost_at[rid] = time.monotonic()
                 self.pending.pop(rid, None)
                 log.info("robot %s lost (%s) at tick %d; its body and slot wait %.0f s for it to rejoin", rid,
-                         why, self.core.tick, self.opts.rejoin_grace)
+                         _why(why), self.core.tick, self.opts.rejoin_grace)
             return
         if self.core.fail(rid, why):
-            log.info("robot %s failed (%s) at tick %d", rid, why, self.core.tick)
+            log.info("robot %s failed (%s) at tick %d", rid, _why(why), self.core.tick)
             self.pending.pop(rid, None)
 
     def rejoin(self, rid: str) -> bool:
@@ -315,3 +315,8 @@ class Membership:
         if cell is None or tuple(cell) in set(self.core.engine.occupied().values()):
             return None
         return tuple(cell)
+
+
+def _why(why: str) -> str:
+    """A failure's reason as the world's log says it ("lost" read "robot 2 lost (lost)")."""
+    return {"lost": "its liveliness token went away", "deadline": "it missed its deadline"}.get(why, why)

@@ -208,6 +208,8 @@ def test_sigkill_agent_noticed_by_liveliness(system, procs):
     rep = s.wait_report(120)
     assert rep["complete"] and rep["robots"]["2"]["status"] == "failed"
     assert any(e["event"] == "lost" and e["robot"] == "2" for e in rep["events"])  # by its token, not a deadline
+    # the world's log says why in words (it said "robot 2 failed (lost)")
+    assert "robot 2 failed (its liveliness token went away) at tick" in procs.log("world"), procs.log("world")[-1500:]
     print(f"killed robot noticed after {noticed:.2f}s")  # about the 1 s lease; bounded above by the wait
 
 
