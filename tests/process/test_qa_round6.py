@@ -59,7 +59,7 @@ def test_an_agent_that_dies_before_the_run_starts_may_join_again_and_is_not_coun
     procs.wait_line(s.world, r"robot 1 joined at", timeout=60)
     first.kill()
     first.wait(timeout=10)
-    procs.wait_line(s.world, r"robot 1 (failed|lost) \(lost\)", timeout=60)
+    procs.wait_line(s.world, r"robot 1 (failed|lost) \(its liveliness token went away\)", timeout=60)
     s.start_agent("2")
     procs.wait_line(s.world, r"robot 2 joined at", timeout=60)
     assert s.ctl("status")["started"] is False  # robot 1 is not in: the run waits for it
@@ -86,7 +86,7 @@ def test_an_agent_frozen_before_the_run_starts_and_thawed_is_in_the_run(system, 
     first = s.start_agent("1")
     procs.wait_line(s.world, r"robot 1 joined at", timeout=60)
     os.kill(first.pid, signal.SIGSTOP)
-    procs.wait_line(s.world, r"robot 1 (failed|lost) \(lost\)", timeout=60)
+    procs.wait_line(s.world, r"robot 1 (failed|lost) \(its liveliness token went away\)", timeout=60)
     os.kill(first.pid, signal.SIGCONT)
     procs.wait_line(s.world, r"robot 1 rejoined at", timeout=60)
     s.start_agent("2")
