@@ -487,14 +487,10 @@ def _tick_from(d: dict, ctx: _Ctx) -> Tick:
 
 
 def _tick_robots_checked(robots_in: dict, ctx: _Ctx, rows: int, cols: int) -> dict[str, TickRobot]:
-    """A Tick's robot entries one by one (each through ``_tick_robot_fast`` or, when that one declines,
-    field by field): raises ``WireError`` saying what is wrong."""
+    """A Tick's robot entries one by one, field by field (where ``_tick_robots_fast`` declined): raises
+    ``WireError`` saying what is wrong."""
     robots: dict[str, TickRobot] = {}
     for rid, tr in robots_in.items():
-        fast = _tick_robot_fast(rid, tr, ctx, rows, cols)
-        if fast is not None:
-            robots[rid] = fast
-            continue
         _id(rid, "tick robot id")
         if type(tr) is not dict or not _TICK_ROBOT_REQUIRED <= tr.keys() <= _TICK_ROBOT_FIELDS:
             _fields(tr, _TICK_ROBOT_FIELDS, f"tick robot {rid}")
@@ -508,9 +504,9 @@ def _tick_robots_checked(robots_in: dict, ctx: _Ctx, rows: int, cols: int) -> di
 
 
 def _tick_robots_fast(robots_in: dict, rows: int, cols: int, max_cells: int) -> dict[str, TickRobot] | None:
-    """Every robot entry of a Tick when each passes every check of the loop in ``_tick_from`` (as
-    ``_tick_robot_fast``, ``_announce_fast`` and ``_cells`` make them), else None (that loop then says
-    what is wrong): the same checks written out in one function, no call per entry, announce or cell
+    """Every robot entry of a Tick when each passes every check of ``_tick_robots_checked`` (as
+    ``_announce_fast`` and ``_cells`` make them), else None (that one then says what is wrong): the
+    same checks written out in one function, no call per entry, announce or cell
     (the K entries of every Tick, decoded by every agent: K x K a tick)."""
     out: dict[str, TickRobot] = {}
     ids, fields, required, ann_fields = _VALID_IDS, _TICK_ROBOT_FIELDS, _TICK_ROBOT_REQUIRED, ANNOUNCE.fields
@@ -585,42 +581,6 @@ def _tick_robots_fast(robots_in: dict, rows: int, cols: int, max_cells: int) -> 
             relayed.append((dseq, tuple(writes)))
         out[rid] = mk_robot(seq, ann, tuple(relayed))
     return out
-
-
-def _tick_robot_fast(rid: Any, tr: Any, ctx: _Ctx, rows: int, cols: int) -> TickRobot | None:
-    """A Tick's robot entry when every check of the loop in ``_tick_from`` passes, else None (that
-    loop then says what is wrong): the same checks, with fewer calls for the entry of every tick."""
-    if not (type(rid) is str and rid in _VALID_IDS and type(tr) is dict):
-        return None
-    n = len(tr)
-    if not (n == 3 and tr.keys() == _TICK_ROBOT_FIELDS or n == 2 and tr.keys() == _TICK_ROBOT_REQUIRED):
-        return None
-    seq = tr["delta_seq"]
-    if type(seq) is not int or not 0 <= seq <= MAX_INT:
-        return None
-    a = tr["announce"]
-    if a is None:
-        ann = None
-    else:
-        if type(a) is not dict or a.keys() != ANNOUNCE.fields:
-            return None
-        ann = _announce_fast(a, rows, cols)
-        if ann is None or ann.robot != rid:
-            return None
-    if n == 2:
-        return TickRobot(seq, ann, ())
-    deltas = tr["deltas"]
-    if type(deltas) is not list or len(deltas) > MAX_RELAYED:
-        return None
-    out = []
-    for x in deltas:
-        if type(x) is not list or len(x) != 2:
-            return None
-        dseq, cells = x
-        if type(dseq) is not int or not 1 <= dseq <= MAX_INT:
-            return None
-        out.append((dseq, _cells(cells, ctx, f"tick robot {rid} delta cells")))
-    return TickRobot(seq, ann, tuple(out))
 
 
 def _clock_from(d: dict, what: str) -> dict:
