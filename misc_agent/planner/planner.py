@@ -95,7 +95,8 @@ How it reads the paper (sections 2-4) on the shared lattice UNKNOWN < PLANNED < 
   cell it waits for) is held; the robot waits ``contact_patience`` ticks, then the lower-priority one
   of a head-on pair steps aside, and otherwise re-plans round the held cell for a while.  A failed
   robot's body is where it said it was, or where it was driving to: the planner learns which by
-  bumping into it or passing the other cell.
+  bumping into it or passing the other cell.  A body's cell, once known, is written COVERED (its
+  centre reached it, even when the robot failed before it could say so).
 """
 
 from __future__ import annotations
@@ -282,6 +283,11 @@ class Planner(FastPath, TeamRules):
         for rid in failed:
             self._failed_at.setdefault(rid, obs.tick)
         ctx = _Ctx(self, grid, others, failed)
+        for body in ctx.permanent:
+            # a failed or ended robot's body, where it is known to stand: its centre reached that cell,
+            # so the cell is covered, even when the robot failed before it could say so (killed on
+            # arriving, its cell would stay PLANNED on the shared map for good)
+            ctx.write(body, COVERED)
         events: list[str] = []
         if self.suspects:
             # another robot standing on a suspect's side tries it there (``_reopened``)

@@ -57,3 +57,21 @@ def test_the_papers_repetition_counts_only_the_cells_left_to_cover(tmp_path):
     n = rep["coverable_cells"] - rep["walled_off_cells"]
     assert n == rep["covered_cells"]
     assert rep["paper_repetition_rate"] == round((rep["total_moves"] - n) / n, 6) > 0
+
+
+def test_a_robot_killed_as_it_arrives_leaves_its_cell_covered_on_the_map():
+    # killed in the tick it reached a cell, the robot never wrote it COVERED: before, the cell stayed
+    # PLANNED on the shared map for good (an amber cell in the figure of a run that says complete).
+    # A survivor that learns where the body stands writes it covered: the body's centre reached it.
+    import numpy as np
+
+    from misc_mapstore.protocol.lattice import PLANNED
+    from misc_world.core.spec import run_spec
+
+    s = run_spec("tees", 3)
+    for t in range(3, 60, 8):
+        res = run(RunConfig(plan=s.plan, starts=s.starts, map_name="tees", kills=(Kill("2", t),),
+                            max_ticks=None))
+        assert res.report["complete"], t
+        left = [tuple(map(int, rc)) for rc in np.argwhere(res.grid.array == PLANNED)]
+        assert left == [], (t, left, res.report["robots"]["2"]["path"][-2:])
