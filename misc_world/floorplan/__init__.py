@@ -21,7 +21,7 @@ from misc_world.floorplan.ros import load_ros
 
 __all__ = [
     "MapError", "load", "builtin_names", "builtin_description", "parse_ascii", "parse_json_text",
-    "build_plan", "to_ascii", "load_ascii", "load_ros", "load_geometric",
+    "build_plan", "to_ascii", "load_ascii", "load_ros", "load_geometric", "grid_shape_of",
 ]
 
 LOADERS = {".txt": load_ascii, ".yaml": load_ros, ".yml": load_ros, ".json": load_geometric}
@@ -50,3 +50,31 @@ def load(spec: str, robot_diameter: float | None = None) -> FloorPlan:
         raise
     except (OSError, ValueError, MemoryError) as exc:  # defensive: never let a raw exception escape
         raise MapError(spec, f"cannot load map: {exc.__class__.__name__}: {exc}") from None
+
+
+def grid_shape_of(spec: str, robot_diameter: float | None = None) -> tuple[int, int] | None:
+    """The rows and columns of a geometric plan (the built-in ``paper`` or a ``.json`` file) for a robot of
+    ``robot_diameter``, known before ``load`` computes its ground truth (seconds a million cells), so a
+    program can refuse a grid too large for it at once.  None for the other maps (their cells are their
+    file's characters or pixels) and for input ``load`` refuses: it says why."""
+    from misc_world.floorplan.builtin import paper_geometry
+    from misc_world.floorplan.errors import read_map_text
+    from misc_world.floorplan.geometric import DEFAULT_CELL_SIZE, grid_shape, parse_geometry
+    from misc_world.floorplan.plan import cell_size_for
+
+    spec = str(spec)
+    if robot_diameter is not None and not robot_diameter > 0:
+        return None
+    size = DEFAULT_CELL_SIZE if robot_diameter is None else cell_size_for(robot_diameter)
+    try:
+        if spec == "paper":
+            geometry = paper_geometry()[0]
+        elif spec not in builtin_names() and Path(spec).suffix.lower() == ".json" and Path(spec).is_file():
+            import json
+
+            geometry = parse_geometry(json.loads(read_map_text(spec, "JSON")), spec)[0]
+        else:
+            return None
+    except (MapError, OSError, ValueError):
+        return None
+    return grid_shape(geometry, size)

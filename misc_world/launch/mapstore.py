@@ -15,9 +15,17 @@ from misc_mapstore.store.service import main as store_main
 
 
 def map_shape(name: str, robot_diameter: float | None) -> GridShape:
-    """The grid of map ``name``; MapError (one line) for a bad map."""
-    from misc_world.floorplan import load
+    """The grid of map ``name``; MapError (one line) for a bad map.  A geometric plan too large for a run
+    gets its shape at once (the service refuses it), not after its ground truth is computed."""
+    from misc_mapstore.protocol import codec as wire
+    from misc_world.floorplan import grid_shape_of, load
+    from misc_world.floorplan.geometric import DEFAULT_CELL_SIZE
+    from misc_world.floorplan.plan import cell_size_for
 
+    shape = grid_shape_of(name, robot_diameter)
+    if shape is not None and wire.grid_size_error(*shape) is not None:
+        size = DEFAULT_CELL_SIZE if robot_diameter is None else cell_size_for(robot_diameter)
+        return GridShape(shape[0], shape[1], float(size))
     plan = load(name, robot_diameter)
     return GridShape(plan.rows, plan.cols, float(plan.cell_size))
 

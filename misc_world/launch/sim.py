@@ -214,6 +214,9 @@ def main(argv: list[str] | None = None) -> int:
 
 
 def _main(args) -> int:
+    if args.engine != "grid" and (err := _too_large(args.map, args.robot_diameter)) is not None:
+        print(f"misc-sim: {err}", file=sys.stderr)  # at once, not after computing the plan's ground truth
+        return 2
     try:
         spec = run_spec(args.map, args.robots, robot_diameter=args.robot_diameter, starts=args.start,
                         kills=args.kill_events, adds=args.add_events)
@@ -233,6 +236,14 @@ def _main(args) -> int:
             return 2
         return run_from_args(args, spec)
     return run_distributed(args, spec)
+
+
+def _too_large(map_name: str, robot_diameter: float | None) -> str | None:
+    """Why the distributed run refuses this geometric plan's grid, known before it is built."""
+    from misc_world.floorplan import grid_shape_of
+
+    shape = grid_shape_of(map_name, robot_diameter)
+    return None if shape is None else wire.grid_size_error(*shape)
 
 
 def run_distributed(args, spec: RunSpec) -> int:

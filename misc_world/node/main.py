@@ -123,12 +123,15 @@ def second_world(node, run: str) -> bool:
 
 def run_main(args: argparse.Namespace) -> int:
     """Run the world of ``misc-world run``'s parsed ``args``."""
-    from misc_world.floorplan import MapError, load
+    from misc_world.floorplan import MapError, grid_shape_of, load
 
     default_connect(args)  # none given: the store's router on this machine, tcp/127.0.0.1:7447
     opts = options_from_args(args)
     logging.basicConfig(level=opts.log_level, format="%(asctime)s world %(levelname)s %(message)s")
     try:
+        shape = grid_shape_of(opts.map, opts.robot_diameter)  # a geometric plan's: refused before it is built
+        if shape is not None and (err := wire.grid_size_error(*shape)) is not None:
+            raise ValueError(err)
         plan = load(opts.map, opts.robot_diameter)
         if (err := wire.grid_size_error(plan.rows, plan.cols)) is not None:
             raise ValueError(err)

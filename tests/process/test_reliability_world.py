@@ -155,6 +155,15 @@ def test_huge_map_refused_at_once_and_a_run_whose_robots_all_failed_ends(tmp_pat
         assert r.returncode == 2, (cmd, r.stdout, r.stderr)
         lines = r.stderr.strip().splitlines()
         assert len(lines) == 1 and "1001 x 1000" in lines[0] and "limit is 1,000,000 cells" in lines[0], r.stderr
+    # a geometric plan whose cells are too small: refused before its ground truth is computed (before,
+    # after 30-60 s of it: the paper plan at --robot-diameter 0.5 is 1260 x 1620 cells)
+    for cmd in ([BIN / "misc-sim", "--map", "paper", "--robots", "3"],
+                [BIN / "misc-world", "run", "--map", "paper", "--connect", "tcp/127.0.0.1:9"],
+                [BIN / "misc-mapstore", "--map", "paper", "--listen", "tcp/127.0.0.1:9"]):
+        r = run([*cmd, "--robot-diameter", "0.5"], timeout=15)
+        assert r.returncode == 2, (cmd, r.stdout, r.stderr)
+        lines = r.stderr.strip().splitlines()
+        assert len(lines) == 1 and "1260 x 1620" in lines[0] and "limit is 1,000,000 cells" in lines[0], r.stderr
     rep = tmp_path / "r.json"
     r = run([BIN / "misc-sim", "--map", "gates", "--robots", "2", "--kill", "1@3", "--kill", "2@3", "--report", rep,
              "--quiet"], timeout=150)

@@ -203,3 +203,22 @@ def test_the_near_primitives_give_the_clearance_of_all_of_them_where_it_counts()
     assert np.array_equal(near[close], every[close])
     assert (near[~close] > within).all()
     assert _Near(prims, ox[:0], oy[:0], length, within).clearance(ox[:0], oy[:0], p1x[:0], p1y[:0]).size == 0
+
+
+def test_grid_shape_of_a_geometric_plan_is_the_loaded_plans_and_known_before_it_is_built(tmp_path):
+    # misc-sim, misc-world run and misc-mapstore refuse a grid too large for a run from this shape,
+    # before computing the ground truth (seconds a million cells)
+    import json
+
+    from misc_world.floorplan import grid_shape_of, load
+
+    f = tmp_path / "p.json"
+    f.write_text(json.dumps({"size": [333, 121], "walls": [], "obstacles": []}))
+    for spec in ("paper", str(f)):
+        for d in (None, 7.3, 18, 25, 61.0):
+            plan = load(spec, d)
+            assert grid_shape_of(spec, d) == (plan.rows, plan.cols), (spec, d)
+    assert grid_shape_of("paper", 0.5) == (1260, 1620)
+    bad = tmp_path / "bad.json"
+    bad.write_text("{")
+    assert [grid_shape_of(s) for s in ("tees", str(bad), str(tmp_path / "none.json"), "m.txt")] == [None] * 4
