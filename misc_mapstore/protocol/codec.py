@@ -480,10 +480,53 @@ def _tick_from(d: dict, ctx: _Ctx) -> Tick:
         raise WireError(f"tick robots: more than {MAX_WRITERS}")
     rows = MAX_INT if ctx.rows is None else ctx.rows
     cols = MAX_INT if ctx.cols is None else ctx.cols
-    robots = _tick_robots_fast(robots_in, rows, cols, ctx.max_cells)
-    if robots is None:
-        robots = _tick_robots_checked(robots_in, ctx, rows, cols)
+    robots = _tick_robots_checked(robots_in, ctx, rows, cols)
     return Tick(**_clock_from(d, "tick"), robots=robots, done=_bool(d["done"], "tick done"))
+
+
+_TICK_HEADER = frozenset(("tick", "sim_time", "robots", "live", "failed", "done", "schema", "v"))
+
+
+def _tick_fast(data: Any, max_bytes: int, rows: int | None, cols: int | None, max_cells: int) -> Tick | None:
+    """``decode(data, Tick)`` when every check passes, else None (``decode`` then takes the checked path,
+    which says what is wrong): the bytes unpacked with msgpack arrays as tuples, so that the cells,
+    writes and deltas of the message are the decoded value's own tuples, checked, not built again (a
+    Tick carries every robot's announce and deltas, decoded by every agent: K x K a tick)."""
+    buf = _as_bytes(data)
+    if len(buf) > max_bytes:
+        return None
+    try:
+        d = msgpack.unpackb(buf, raw=False, use_list=False, strict_map_key=True)
+    except Exception:  # noqa: BLE001 - the checked path says what is wrong
+        return None
+    if type(d) is not dict or d.keys() != _TICK_HEADER or d["schema"] != "misc-tick":
+        return None
+    v, tick, sim_time, robots_in = d["v"], d["tick"], d["sim_time"], d["robots"]
+    live, failed, done = d["live"], d["failed"], d["done"]
+    if not (type(v) is int and v == VERSION and type(tick) is int and 0 <= tick <= MAX_INT and type(done) is bool
+            and (type(sim_time) is float or type(sim_time) is int) and type(robots_in) is dict
+            and len(robots_in) <= MAX_WRITERS and type(live) is tuple and len(live) <= MAX_WRITERS
+            and type(failed) is tuple and len(failed) <= MAX_WRITERS):
+        return None
+    sim_time = float(sim_time)
+    if not (math.isfinite(sim_time) and sim_time >= 0.0):
+        return None
+    try:  # ids seen before (checked against their pattern then), all distinct
+        if not (_VALID_IDS.issuperset(live) and _VALID_IDS.issuperset(failed)):
+            return None
+    except TypeError:  # an unhashable entry
+        return None
+    for ids in (live, failed):
+        for x in ids:
+            if type(x) is not str:
+                return None
+        if len(set(ids)) != len(ids):
+            return None
+    robots = _tick_robots_fast(robots_in, MAX_INT if rows is None else rows, MAX_INT if cols is None else cols,
+                               max_cells)
+    if robots is None:
+        return None
+    return Tick(tick, sim_time, robots, live, failed, done)
 
 
 def _tick_robots_checked(robots_in: dict, ctx: _Ctx, rows: int, cols: int) -> dict[str, TickRobot]:
@@ -504,13 +547,13 @@ def _tick_robots_checked(robots_in: dict, ctx: _Ctx, rows: int, cols: int) -> di
 
 
 def _tick_robots_fast(robots_in: dict, rows: int, cols: int, max_cells: int) -> dict[str, TickRobot] | None:
-    """Every robot entry of a Tick when each passes every check of ``_tick_robots_checked`` (as
-    ``_announce_fast`` and ``_cells`` make them), else None (that one then says what is wrong): the
-    same checks written out in one function, no call per entry, announce or cell
-    (the K entries of every Tick, decoded by every agent: K x K a tick)."""
+    """Every robot entry of a Tick unpacked with arrays as tuples (``_tick_fast``) when each passes every
+    check of ``_tick_robots_checked`` (which takes arrays as lists), else None (that one then says what
+    is wrong): the same checks written out in one function, no call per entry, announce or cell, and
+    the message's own tuples kept (a cell, a write, a delta's cells, the deltas), none built again."""
     out: dict[str, TickRobot] = {}
     ids, fields, required, ann_fields = _VALID_IDS, _TICK_ROBOT_FIELDS, _TICK_ROBOT_REQUIRED, ANNOUNCE.fields
-    t_str, t_int, t_list, t_dict, t_bool = str, int, list, dict, bool
+    t_str, t_int, t_tuple, t_dict, t_bool = str, int, tuple, dict, bool
     max_int, max_name, max_state = MAX_INT, MAX_NAME, MAX_STATE
     mk_robot, mk_announce = TickRobot, Announce
     for rid, tr in robots_in.items():
@@ -533,7 +576,7 @@ def _tick_robots_fast(robots_in: dict, rows: int, cols: int, max_cells: int) -> 
             # robot == rid: rid is a str known valid, so robot is that id (the announce of robot rid)
             if not (type(robot) is t_str and robot == rid and type(heading) is t_int and 0 <= heading <= 3
                     and type(phase) is t_str and len(phase) <= max_name and type(moving) is t_bool
-                    and type(start) is t_list and len(start) == 2 and type(cell) is t_list and len(cell) == 2):
+                    and type(start) is t_tuple and len(start) == 2 and type(cell) is t_tuple and len(cell) == 2):
                 return None
             sr, sc = start
             cr, cc = cell
@@ -541,45 +584,39 @@ def _tick_robots_fast(robots_in: dict, rows: int, cols: int, max_cells: int) -> 
                     and 0 <= sr < rows and 0 <= sc < cols and 0 <= cr < rows and 0 <= cc < cols):
                 return None
             if target is not None:
-                if type(target) is not t_list or len(target) != 2:
+                if type(target) is not t_tuple or len(target) != 2:
                     return None
                 x, y = target
                 if not (type(x) is t_int and type(y) is t_int and 0 <= x < rows and 0 <= y < cols):
                     return None
-                target = (x, y)
             if goal is not None:
-                if type(goal) is not t_list or len(goal) != 2:
+                if type(goal) is not t_tuple or len(goal) != 2:
                     return None
                 x, y = goal
                 if not (type(x) is t_int and type(y) is t_int and 0 <= x < rows and 0 <= y < cols):
                     return None
-                goal = (x, y)
-            ann = mk_announce(robot, (sr, sc), (cr, cc), target, heading, phase, moving, goal)
+            ann = mk_announce(robot, start, cell, target, heading, phase, moving, goal)
         if n == 2:
             out[rid] = mk_robot(seq, ann, ())
             continue
         deltas = tr["deltas"]
-        if type(deltas) is not t_list or len(deltas) > MAX_RELAYED:
+        if type(deltas) is not t_tuple or len(deltas) > MAX_RELAYED:
             return None
-        relayed = []
         for x in deltas:
-            if type(x) is not t_list or len(x) != 2:
+            if type(x) is not t_tuple or len(x) != 2:
                 return None
             dseq, cells = x
-            if type(dseq) is not t_int or not 1 <= dseq <= max_int or type(cells) is not t_list \
+            if type(dseq) is not t_int or not 1 <= dseq <= max_int or type(cells) is not t_tuple \
                     or len(cells) > max_cells:
                 return None
-            writes = []
             for w in cells:
-                if type(w) is not t_list or len(w) != 3:
+                if type(w) is not t_tuple or len(w) != 3:
                     return None
                 r, c, st = w
                 if not (type(r) is t_int and type(c) is t_int and type(st) is t_int and 0 <= r < rows
                         and 0 <= c < cols and 0 <= st <= max_state):
                     return None
-                writes.append((r, c, st))
-            relayed.append((dseq, tuple(writes)))
-        out[rid] = mk_robot(seq, ann, tuple(relayed))
+        out[rid] = mk_robot(seq, ann, deltas)
     return out
 
 
@@ -882,6 +919,10 @@ def decode(
     ``rows``/``cols`` bound every cell (cells are always non-negative); ``max_cells`` bounds the cells
     of a delta (and of a gates message).  ``data`` may also be a ``zenoh.ZBytes``.
     """
+    if expected is Tick:  # every agent's message of every tick: the tuple-form fast path first
+        tick = _tick_fast(data, max_bytes, rows, cols, max_cells)
+        if tick is not None:
+            return tick
     codec = _BY_TYPE.get(expected)
     if codec is None:
         raise WireError(f"no wire format for {getattr(expected, '__name__', expected)!r}")

@@ -467,15 +467,25 @@ def _tick_entry():
     return entry
 
 
+def _tuples(v):
+    """``v`` as msgpack unpacks it with ``use_list=False`` (``codec._tick_fast``): every list a tuple."""
+    if type(v) is list:
+        return tuple(_tuples(x) for x in v)
+    if type(v) is dict:
+        return {k: _tuples(x) for k, x in v.items()}
+    return v
+
+
 @settings(max_examples=300, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(entries=st.lists(st.tuples(st.one_of(st.sampled_from(["1", "r2", "bad id"]), _ANY), _tick_entry()),
                         max_size=4),
        bounded=st.booleans(), max_cells=st.sampled_from([2, wire.MAX_DELTA_CELLS]))
 def test_tick_robots_fast_path_decodes_as_the_entry_by_entry_path(entries, bounded, max_cells):
     """A Tick's robot entries decoded at once (``_tick_robots_fast``, every check written out in one
-    function) are the same as entry by entry (``_tick_robots_checked``): the same value when every entry
-    is good, and None (the other path then says what is wrong) whenever that path refuses one.  Entries
-    whose announce names its robot after the entry's id are made often, so both branches are reached."""
+    function, on the entries unpacked with arrays as tuples) are the same as entry by entry
+    (``_tick_robots_checked``, arrays as lists): the same value when every entry is good, and None
+    (the other path then says what is wrong) whenever that path refuses one.  Entries whose announce
+    names its robot after the entry's id are made often, so both branches are reached."""
     robots_in = {}
     for rid, tr in entries:
         if type(tr.get("announce")) is dict and type(rid) is str and len(entries) % 2:
@@ -486,19 +496,54 @@ def test_tick_robots_fast_path_decodes_as_the_entry_by_entry_path(entries, bound
             continue
     rows, cols = (8, 9) if bounded else (wire.MAX_INT, wire.MAX_INT)
     ctx = wire._Ctx(8 if bounded else None, 9 if bounded else None, max_cells)
+    as_tuples = _tuples(robots_in)
     try:
         want = wire._tick_robots_checked(robots_in, ctx, rows, cols)
     except (WireError, KeyError):
-        assert wire._tick_robots_fast(robots_in, rows, cols, max_cells) is None
+        assert wire._tick_robots_fast(as_tuples, rows, cols, max_cells) is None
         return
-    got = wire._tick_robots_fast(robots_in, rows, cols, max_cells)
+    got = wire._tick_robots_fast(as_tuples, rows, cols, max_cells)
     if got is not None:  # None: a valid id the fast path had not seen yet (its pattern checked once)
         assert got == want
 
 
+_TICK_FIELD = st.sampled_from(["tick", "sim_time", "robots", "live", "failed", "done", "schema", "v", "extra"])
+
+
+@settings(max_examples=300, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(tick=ticks, field=_TICK_FIELD, value=st.one_of(_ANY, st.lists(st.sampled_from(["1", "r2", "bad id"]),
+                                                                         max_size=3)),
+       drop=st.booleans(), bounded=st.booleans())
+def test_tick_fast_path_decodes_as_the_checked_path(tick, field, value, drop, bounded):
+    """``decode(data, Tick)`` takes ``_tick_fast`` (arrays unpacked as tuples, the checks written out)
+    before the field-by-field path: for a good Tick and for one with a field dropped or replaced by
+    anything, the fast path gives the checked path's value or None (then the checked one decides),
+    never a value that path refuses."""
+    d = msgpack.unpackb(encode(tick), raw=False)
+    if drop:
+        d.pop(field, None)
+    else:
+        d[field] = value
+    data = msgpack.packb(d, use_bin_type=True)
+    rows, cols = (ROWS, COLS) if bounded else (None, None)
+    for rid in (*tick.robots, "1", "r2"):
+        wire._id(rid, "test")  # ids seen before: the fast path's set
+    try:
+        want = wire._body(wire._unpack(data, wire.MAX_BYTES), wire._BY_TYPE[Tick],
+                          wire._Ctx(rows, cols, wire.MAX_DELTA_CELLS))
+    except WireError:
+        assert wire._tick_fast(data, wire.MAX_BYTES, rows, cols, wire.MAX_DELTA_CELLS) is None
+        with pytest.raises(WireError):
+            decode(data, Tick, rows=rows, cols=cols)
+        return
+    got = wire._tick_fast(data, wire.MAX_BYTES, rows, cols, wire.MAX_DELTA_CELLS)
+    assert got is None or got == want
+    assert decode(data, Tick, rows=rows, cols=cols) == want
+
+
 def test_a_tick_of_good_entries_takes_the_fast_path_and_decodes_the_same():
-    """A 16-robot Tick as the world puts it: decoded through ``_tick_robots_fast`` (not None), to the
-    same value as entry by entry and as the Tick that was encoded."""
+    """A 16-robot Tick as the world puts it: decoded through ``_tick_fast`` (not None), to the same
+    value as entry by entry and as the Tick that was encoded."""
     from misc_mapstore.protocol.messages import Announce, Tick, TickRobot
 
     robots = {}
@@ -511,7 +556,8 @@ def test_a_tick_of_good_entries_takes_the_fast_path_and_decodes_the_same():
     tick = Tick(120, 60.0, robots, tuple(robots), ("16",), False)
     data = wire.encode(tick)
     assert decode(data, Tick, rows=60, cols=60) == tick
+    fast = wire._tick_fast(data, wire.MAX_BYTES, 60, 60, wire.MAX_DELTA_CELLS)
+    assert fast is not None and fast == tick
     d = msgpack.unpackb(data, raw=False)
-    fast = wire._tick_robots_fast(d["robots"], 60, 60, wire.MAX_DELTA_CELLS)
-    assert fast is not None
-    assert fast == wire._tick_robots_checked(d["robots"], wire._Ctx(60, 60, wire.MAX_DELTA_CELLS), 60, 60) == robots
+    assert wire._tick_robots_checked(d["robots"], wire._Ctx(60, 60, wire.MAX_DELTA_CELLS), 60, 60) == robots
+    assert wire._tick_robots_fast(_tuples(d["robots"]), 60, 60, wire.MAX_DELTA_CELLS) == robots
