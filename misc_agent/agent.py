@@ -44,6 +44,7 @@ import sys
 import threading
 import time
 import uuid
+from collections import deque
 from collections.abc import Callable
 
 import zenoh
@@ -105,6 +106,11 @@ class Agent:
         # what the Zenoh callbacks hand the main thread: a SimpleQueue (C, one lock) hands a message over in
         # about half the time and CPU of a queue.Queue (Python, a condition per side), twice every tick
         self.inbox: queue.SimpleQueue = queue.SimpleQueue()
+        # observations as the callback took them (``_on_obs``): held without waking the main thread
+        # while it waits for a Tick (``_obs_wake`` false), which then wakes it once for both; queued as
+        # a wake-up too when it waits for an observation (a Tick not acted on yet)
+        self._obs_held: deque[bytes] = deque()
+        self._obs_wake = True
         self.rejected = 0
         self.ticks: dict[int, Tick] = {}
         self.latest_tick = -1
@@ -152,11 +158,27 @@ class Agent:
 
     def declare(self) -> None:
         k, s, me, put = self.keys, self.session, self.robot, self.inbox.put
-        self._entities.append(s.declare_subscriber(k.obs(me), lambda smp: put(("obs", smp.payload.to_bytes()))))
+        self._entities.append(s.declare_subscriber(k.obs(me), self._on_obs))
         self._entities.append(s.declare_subscriber(k.tick, lambda smp: put(("tick", smp.payload.to_bytes()))))
         self._entities.append(s.liveliness().declare_subscriber(
             k.world_token, lambda smp: put(("world", smp.kind == zenoh.SampleKind.PUT)), history=True))
         self._token = s.liveliness().declare_token(k.robot_token(me))
+
+    def _on_obs(self, smp: zenoh.Sample) -> None:
+        """An observation: held for the main thread, woken only when it waits for one (``_obs_wake``,
+        read after the append: the main thread sets it before it looks at what is held, then waits)."""
+        self._obs_held.append(smp.payload.to_bytes())
+        if self._obs_wake:
+            self.inbox.put(("obs", None))
+
+    def _held_obs(self) -> int | None:
+        """Take in every observation the callback held (``receive``), oldest first."""
+        held = self._obs_held
+        while held:
+            rc = self.receive("obs", held.popleft())
+            if rc is not None:
+                return rc
+        return None
 
     def close(self) -> None:
         if self.client is not None:
@@ -224,10 +246,17 @@ class Agent:
 
     def run(self) -> int:
         while not self.stop_event.is_set():
-            try:
-                kind, data = self.inbox.get(timeout=0.2)
-            except queue.Empty:
-                kind = None
+            # a Tick not acted on yet: an observation would let us act, so it wakes us; else (we acted on
+            # the newest Tick) it is held until the next Tick wakes us: one wake-up a tick for both, as
+            # the lockstep world puts the observations before the Tick (each clock puts a Tick after them)
+            self._obs_wake = self.latest_tick > self.last_acted
+            if self._obs_held:
+                kind = None  # take them at once, without waiting
+            else:
+                try:
+                    kind, data = self.inbox.get(timeout=0.2)
+                except queue.Empty:
+                    kind = None
             if kind is not None:
                 rc = self.receive(kind, data)
                 if rc is not None:
@@ -240,6 +269,9 @@ class Agent:
                     rc = self.receive(kind, data)
                     if rc is not None:
                         return rc
+            rc = self._held_obs()
+            if rc is not None:
+                return rc
             self._check_link()
             rc = self.maybe_act()
             if rc is not None:
@@ -264,6 +296,8 @@ class Agent:
             self._world_gone_at = None if data else time.monotonic()
             return None
         if kind == "obs":
+            if data is None:  # a wake-up: the observation is held (``_held_obs``)
+                return None
             try:
                 obs = wire.decode(data, Observation, rows=self.rows, cols=self.cols)
             except wire.WireError:
@@ -435,19 +469,20 @@ class Agent:
     def _linger_after_stop(self) -> None:
         """After STOP, stay (token up) until the world applied it, so it is not taken for a crash."""
         end = time.monotonic() + 3.0
+        self._obs_wake = True  # each observation wakes us: the world may ask for our STOP again
+        held = self._obs_held
         while time.monotonic() < end and not self.stop_event.is_set():
             try:
                 kind, data = self.inbox.get(timeout=0.1)
             except queue.Empty:
-                continue
-            if kind == "obs" and self.last_action is not None:
+                kind = None
+            while held:
                 try:
-                    obs = wire.decode(data, Observation, rows=self.rows, cols=self.cols)
+                    obs = wire.decode(held.popleft(), Observation, rows=self.rows, cols=self.cols)
                 except wire.WireError:
                     continue
-                if obs.tick == self.last_acted:
+                if obs.tick == self.last_acted and self.last_action is not None:
                     self._put(self.keys.action(self.robot), self.last_action)
-                continue
             if kind == "tick" and self.receive(kind, data) is not None:
                 return
 
@@ -457,7 +492,9 @@ class Agent:
         """After our STOP, stay (the replica keeps taking deltas in) until the world says the run is
         over, the world's token goes, or ``timeout`` s."""
         end = time.monotonic() + timeout
+        self._obs_wake = True
         while not self.run_over and not self.stop_event.is_set() and time.monotonic() < end:
+            self._obs_held.clear()  # no more actions: observations are of no use
             try:
                 kind, data = self.inbox.get(timeout=0.2)
             except queue.Empty:

@@ -1,9 +1,9 @@
 """The world's clocks: when a tick runs.  Both run each tick through
 :func:`misc_world.core.world.run_tick` (the in-process engine's function too).
 
-- lockstep (default): each tick publishes the ``Tick`` on ``misc/R/tick`` and then every live robot's
-  ``Observation`` on ``misc/R/robot/<id>/obs`` (the agents decode the Tick while the observations are
-  put), gathers one ``ActionMsg`` per robot
+- lockstep (default): each tick publishes every live robot's ``Observation`` on
+  ``misc/R/robot/<id>/obs`` and then the ``Tick`` on ``misc/R/tick`` (an agent holds its observation
+  and wakes once, for the Tick), gathers one ``ActionMsg`` per robot
   (matched by tick number), re-sends the observation to a robot that is late (every ``RESEND_S``,
   lost-message safety) and fails a robot still silent after ``--deadline`` seconds (its first tick gets
   ``FIRST_TICK_GRACE_S`` more: its replica syncs first).  While the world's own router link is down the
@@ -86,11 +86,11 @@ def run_lockstep(node: WorldNode) -> None:
         barrier = set(core.live())
         node.pending = {}
         tick["robots"], tick["pub"] = len(barrier), time.perf_counter()
-        # the Tick first: every agent decodes it (K robots' announcements and deltas, the largest part
-        # of an agent's tick) while the observations are still being put, instead of after them
-        node.publish_tick()
+        # the observations first, then the Tick: an agent holds its observation without waking and
+        # wakes once, for the Tick, to take both in and act (the Tick first woke every agent twice)
         for rid in barrier:
             node.publish_obs(rid)
+        node.publish_tick()
         t0 = time.monotonic()
         paused = 0.0
         last = t0

@@ -672,11 +672,11 @@ def test_world_refuses_a_store_of_another_map_or_holding_an_earlier_runs(procs, 
         "--data-dir")
 
 
-def test_lockstep_puts_the_tick_before_the_observations(system, procs):
-    """At each lockstep tick the world puts the Tick first and the observations after it (an agent
-    decodes the Tick, its largest message, while the observations are put; docs/protocol.md "The
-    clock"): a subscriber to both sees the first Tick t before the first observation for t.  Before,
-    the observations went first."""
+def test_lockstep_puts_the_observations_before_the_tick(system, procs):
+    """At each lockstep tick the world puts the observations first and the Tick after them (an agent
+    holds its observation without waking and wakes once, for the Tick; docs/protocol.md "The clock"):
+    a subscriber to both sees the first observation for t before the first Tick t.  Before, the Tick
+    went first (session 11), and each agent woke twice a tick."""
     s = system(ROOMS, robots=2)
     order: list[tuple[str, int]] = []
     lock = threading.Lock()
@@ -716,5 +716,42 @@ def test_lockstep_puts_the_tick_before_the_observations(system, procs):
         first.setdefault(k, i)
     ticks = sorted(t for kind, t in first if kind == "tick" and t >= 2 and ("obs", t) in first)
     assert len(ticks) > 10, seen[:40]
-    late = [t for t in ticks if first[("obs", t)] < first[("tick", t)]]
-    assert not late, f"observations before their Tick at ticks {late[:10]} (of {len(ticks)})"
+    late = [t for t in ticks if first[("tick", t)] < first[("obs", t)]]
+    assert not late, f"a Tick before its observations at ticks {late[:10]} (of {len(ticks)})"
+
+
+def test_agent_holds_an_observation_until_the_tick_unless_it_waits_for_one(system, procs):
+    """An agent's observation callback (``Agent._on_obs``, a real Zenoh subscription of the agent's
+    session) holds the observation without waking the main thread while that thread waits for a Tick
+    (``_obs_wake`` false: the lockstep world puts the Tick after the observations, which wakes it once
+    for both), and queues a wake-up too while it waits for an observation.  Before, every observation
+    was queued, one wake-up of its own."""
+    from misc_agent.agent import Agent
+    from misc_mapstore.zenoh_cfg import session_config
+
+    s = system(ROOMS, robots=1)
+    s.start_store()
+    s.connect()
+    agent_session = zenoh.open(session_config("client", connect=[s.ep]))
+    agent = Agent(agent_session, s.keys, "1", start=None, policy="rejoin")
+    agent.rows, agent.cols = s.plan.rows, s.plan.cols  # as its spawn reply sets them
+    try:
+        agent.declare()
+        pub = s.session.declare_publisher(s.keys.obs("1"))
+        obs = wire.encode(Observation("1", 5, (1, 1), 1, frozenset(), False, False))
+        agent._obs_wake = False
+        wait_until(lambda: (pub.put(obs), agent._obs_held)[1], 10, interval=0.2, what="the held observation")
+        time.sleep(0.3)  # a wake-up, were one put, would be queued by now
+        assert agent.inbox.empty(), "an observation woke the main thread while it waited for a Tick"
+        agent._obs_held.clear()
+        agent._obs_wake = True
+        pub.put(obs)
+        kind, data = agent.inbox.get(timeout=10)
+        assert (kind, data) == ("obs", None)
+        assert list(agent._obs_held) == [obs]
+        assert agent._held_obs() is None and not agent._obs_held  # taken in: decoded, kept for its Tick
+        assert list(agent.obs_by_tick) == [5]
+        pub.undeclare()
+    finally:
+        agent.close()
+        agent_session.close()
