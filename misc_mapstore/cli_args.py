@@ -57,6 +57,13 @@ def count(text: str) -> int:
     return _number(text, int, "an integer", lambda n: n >= 0, ">= 0")
 
 
+def viewer_port(text: str) -> int:
+    """argparse type of ``--serve-viewer PORT``: the web viewer's port, with its gRPC proxy on PORT + 1, so
+    1..65534 (before, 70000 or 65535 was taken and the run went on without the viewer, saying
+    'Rerun logging disabled: OverflowError')."""
+    return _number(text, int, "a port number", lambda n: 1 <= n <= 65534, "a port 1-65534 (the gRPC proxy takes PORT + 1)")
+
+
 _ENDPOINT = re.compile(r"(?P<proto>[A-Za-z][A-Za-z0-9+.-]*)/(?P<addr>[^?#\s]+)(\?[^#\s]*)?(#\S*)?")
 _HOST_PORT = ("tcp", "udp", "tls", "quic", "ws")  # locators whose address is HOST:PORT
 

@@ -17,6 +17,8 @@ from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
+from misc_mapstore.cli_args import viewer_port
+
 DEFAULT_BIND = "127.0.0.1"
 PLAIN_RRD_PROCESS = "world"  # the one child that writes --rrd FILE when FILE has no {process}
 
@@ -34,7 +36,7 @@ def add_viewer_args(parser: argparse.ArgumentParser, *, rrd_help: str = RRD_HELP
     g.add_argument("--viewer", action="store_true", help="spawn the native Rerun viewer")
     g.add_argument("--connect-viewer", metavar="URL", default=None,
                    help="stream to a running viewer, e.g. rerun+http://127.0.0.1:9876/proxy")
-    g.add_argument("--serve-viewer", metavar="PORT", type=int, default=None,
+    g.add_argument("--serve-viewer", metavar="PORT", type=viewer_port, default=None,
                    help="serve the web viewer on PORT and its gRPC proxy on PORT+1 (bound to --bind)")
     g.add_argument("--bind", metavar="ADDR", default=DEFAULT_BIND,
                    help="address --serve-viewer binds (default 127.0.0.1)")

@@ -357,7 +357,9 @@ MAX_COORD = 1e12  # |coordinate|, size and thickness: beyond it the geometry's s
 
 
 def _is_num(x: object) -> bool:
-    return isinstance(x, int | float) and not isinstance(x, bool) and math.isfinite(x) and abs(x) <= MAX_COORD
+    # abs(x) <= MAX_COORD first: it is False for NaN and infinities, and compares an integer of any size
+    # exactly (before: math.isfinite of a 400-digit integer raised OverflowError, a traceback)
+    return isinstance(x, int | float) and not isinstance(x, bool) and abs(x) <= MAX_COORD and math.isfinite(x)
 
 
 def _point(source: str, what: str, value: object) -> Point:
@@ -452,7 +454,8 @@ def parse_geometry(doc: object, source: str) -> tuple[Geometry, dict[str, Point]
         raise MapError(source, "starts must be an object mapping robot ids to points [x, y]")
     starts: dict[str, Point] = {}
     for rid, p in raw_starts.items():
-        if not (rid.isdigit() and int(rid) >= 1 and str(int(rid)) == rid):
+        # ASCII digits: str.isdigit() takes '²', which int() refuses (a traceback before)
+        if not (rid.isascii() and rid.isdigit() and int(rid) >= 1 and str(int(rid)) == rid):
             raise MapError(source, f"start id {rid!r} must be a positive integer like \"1\"")
         starts[rid] = _point(source, f"starts[{rid!r}]", p)
     name = doc.get("name")
@@ -511,6 +514,9 @@ def parse_json_text(text: str, source: str = "<json>", cell_size: float = DEFAUL
         doc = json.loads(text, object_pairs_hook=_unique_keys)
     except json.JSONDecodeError as exc:
         raise MapError(source, f"bad JSON: {exc.msg}", row=exc.lineno, col=exc.colno) from None
+    except RecursionError:  # before: a traceback for arrays or objects nested some thousands deep
+        raise MapError(source, "bad JSON: nested too deep (a plan is a few levels: points in lists in "
+                       "an object)") from None
     except _DuplicateKey as dup:
         # before: the last one won without a word ("starts" twice: the first robots' starts dropped)
         pos = _duplicate_key_position(text)
@@ -520,6 +526,9 @@ def parse_json_text(text: str, source: str = "<json>", cell_size: float = DEFAUL
             col = pos - text.rfind("\n", 0, pos)
         raise MapError(source, f"duplicate key {dup.key!r} in one object (a key may appear once: JSON readers "
                        "differ on which one counts)", row=row, col=col) from None
+    except ValueError:  # Python's limit on an integer's digits (4300); before: a traceback
+        raise MapError(source, "bad JSON: a number of thousands of digits (every number of a plan is at "
+                       f"most {MAX_COORD:g} in size)") from None
     geometry, starts, doc_name = parse_geometry(doc, source)
     return build_plan(geometry, cell_size, starts, name=name or doc_name or Path(source).stem, source=source)
 

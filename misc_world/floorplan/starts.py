@@ -35,6 +35,23 @@ def parse_start(text: str) -> tuple[str, Cell]:
     return m.group(1), (row, col)
 
 
+def repeated_start(starts) -> str | None:
+    """Why ``--start`` options (``ID=ROW,COL`` texts or parsed ``(id, cell)`` pairs) name one robot twice,
+    as one line, or None (before, the last one won without a word)."""
+    seen: dict[str, Cell] = {}
+    for s in starts:
+        try:
+            rid, cell = parse_start(s) if isinstance(s, str) else s
+        except argparse.ArgumentTypeError:
+            continue  # said where the starts are read
+        if rid in seen:
+            first = seen[rid]
+            return (f"robot {rid} is given two starts (--start {rid}={first[0]},{first[1]} and --start "
+                    f"{rid}={cell[0]},{cell[1]}): give one --start per robot id")
+        seen[rid] = cell
+    return None
+
+
 def _blocked_towards(plan: FloorPlan, cell: Cell, heading: int) -> bool:
     dr, dc = STEPS[heading]
     return not plan.can_move(cell, (cell[0] + dr, cell[1] + dc))
@@ -134,11 +151,14 @@ def resolve_starts(plan: FloorPlan, k: int, overrides: dict[str, Cell] | None = 
     src = plan.source or plan.name
     if k < 0:
         raise MapError(src, f"robot count must be >= 0, got {k}")
-    ids = [str(i) for i in range(1, k + 1)]
+    # more robots than free cells never fit: the ids stop at one more than that, which is refused below
+    # with k's figures (before, all k ids were made first: a plan's start id of 40 digits, the robot count
+    # misc-world show takes from the marks, hung it)
+    ids = [str(i) for i in range(1, min(k, int(np.count_nonzero(~plan.blocked)) + 1) + 1)]
     chosen: dict[str, Cell] = {}
     for rid, cell in sorted((overrides or {}).items(), key=lambda kv: int(kv[0])):
         cell = (int(cell[0]), int(cell[1]))
-        if rid not in ids:
+        if not 1 <= int(rid) <= k:
             raise MapError(src, f"start {rid} given but there are only {k} robots")
         if not plan.in_bounds(cell):
             raise MapError(src, f"start {rid} at row {cell[0]}, col {cell[1]} (0-based) is outside the "

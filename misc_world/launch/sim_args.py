@@ -161,6 +161,10 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
                          ("--mcap", getattr(args, "mcap", None))))
     if why is not None:  # said before the run, not in a traceback after it
         p.error(why)
+    from misc_world.floorplan.starts import repeated_start
+
+    if (why := repeated_start(args.start)) is not None:
+        p.error(why)
     killed: dict[str, int] = {}
     for k in args.kill_events:
         if k.robot in killed:

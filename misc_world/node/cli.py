@@ -25,7 +25,7 @@ from misc_mapstore.viz.options import add_viewer_args
 from misc_world.core.metrics import out_of_reach_note
 from misc_world.floorplan import MapError, builtin_description, builtin_names, load, to_ascii
 from misc_world.floorplan.groundtruth import coverable
-from misc_world.floorplan.starts import parse_start, resolve_starts
+from misc_world.floorplan.starts import parse_start, repeated_start, resolve_starts
 from misc_world.node.options import CLOCK_HELP, SEED_HELP
 
 EXIT_BAD_INPUT = 2
@@ -211,6 +211,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     follow_parent()  # started by misc-sim: end with it
     parser = build_parser()
     args = parser.parse_args(argv)
+    if (why := repeated_start(getattr(args, "start", None) or [])) is not None:
+        parser.error(why)
     try:
         return args.handler(args)
     except MapError as exc:

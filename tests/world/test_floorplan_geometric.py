@@ -140,6 +140,15 @@ def test_build_plan_starts_in_world_coordinates():
         ('{"size": [100, 60], "walls": [{"from": [0, 0], "to": [9, 9], "thickness": 1e200}]}',
          "walls.0..thickness must be a number >= 0 .at most 1e.12.", "g.json:"),
         ('{"size": [1e300, 1e300]}', "size must be .width, height. of two positive numbers .at most 1e.12.", "g.json:"),
+        # QA round 7, before: tracebacks (OverflowError of math.isfinite, RecursionError, ValueError of int())
+        ('{"size": [' + "9" * 400 + ', 60]}', "size must be .width, height. of two positive numbers", "g.json:"),
+        ('{"size": [100, 60], "starts": {"1": [-' + "9" * 400 + ', 1]}}', "starts.'1'. must be a point", "g.json:"),
+        ('{"size": [100, 60], "walls": [{"from": [0, 0], "to": [9, 9], "thickness": ' + "9" * 400 + '}]}',
+         "walls.0..thickness must be a number", "g.json:"),
+        ('{"size": [' + "9" * 5000 + ', 60]}', "bad JSON: a number of thousands of digits", "g.json:"),
+        ('{"size": [100, 60], "x": ' + "[" * 100000 + "]" * 100000 + '}', "bad JSON: nested too deep", "g.json:"),
+        ('{"size": [100, 60], "starts": {"\u00b2": [5, 5]}}', "start id '\u00b2' must be a positive integer",
+         "g.json:"),
     ],
 )
 def test_bad_geometric_plans(text, words, prefix):

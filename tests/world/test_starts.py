@@ -171,3 +171,20 @@ def test_too_many_robots_says_how_many_fit():
         resolve_starts(plan, 10, {"1": (0, 0)})
     with pytest.raises(MapError, match=r"use --robots 1$"):  # no other region: no --start hint
         resolve_starts(parse_ascii("."), 2)
+
+
+def test_more_robots_than_free_cells_are_refused_before_their_ids_are_made():
+    # QA round 7: a geometric plan's start id of 40 digits is the robot count misc-world show takes from
+    # the marks; resolve_starts made that many ids first and hung (and grew without bound)
+    plan = parse_ascii("..#....\n..#....")
+    k = 10 ** 40
+    with pytest.raises(MapError, match=rf"{k} robots do not fit on the map's largest free region \(8 free cells\): "
+                                       r"use --robots 8"):
+        resolve_starts(plan, k)
+    with pytest.raises(MapError, match=r"\(8 free cells, and 1 start given elsewhere\): use --robots 9"):
+        resolve_starts(plan, k, {"1": (0, 0)})
+    # a start for a robot beyond the free cells but within k is no "only k robots" error
+    with pytest.raises(MapError, match="do not fit"):
+        resolve_starts(plan, k, {str(k): (0, 0)})
+    with pytest.raises(MapError, match="only 3 robots"):
+        resolve_starts(plan, 3, {"4": (0, 0)})
