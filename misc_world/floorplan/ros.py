@@ -284,8 +284,11 @@ def load_ros(path: str | Path, robot_diameter: float | None = None) -> FloorPlan
         raise MapError(source, f"image {str(image_path)!r} not found")
     pixels, opaque = read_image(image_path, source)
     if pixels.shape[0] < block or pixels.shape[1] < block:
-        raise MapError(str(image_path), f"image {pixels.shape[1]} x {pixels.shape[0]} px is smaller than "
-                       f"one cell of {block} x {block} px")
+        # the largest diameter that fits, said (before: only the block, of 2e299 digits at a resolution of 1e-300)
+        fits = robot_diameter_for(min(pixels.shape[:2]) * resolution)
+        raise MapError(str(image_path), f"image {pixels.shape[1]} x {pixels.shape[0]} px is smaller than one cell "
+                       f"of {float(block):g} x {float(block):g} px ({block * resolution:g} m at {resolution:g} m a "
+                       f"pixel): use --robot-diameter {fits:g} or less")
     free_px = occupancy_free(pixels, bool(meta["negate"]), float(meta["occupied_thresh"]),  # type: ignore[arg-type]
                              float(meta["free_thresh"]))  # type: ignore[arg-type]
     if meta["mode"] == "scale" and opaque is not None:

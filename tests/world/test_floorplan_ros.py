@@ -191,8 +191,18 @@ def test_unreadable_image_is_a_directory(tmp_path):
 def test_no_free_cell_and_too_small(tmp_path):
     with pytest.raises(MapError, match="no free cell"):
         load(str(write_map(tmp_path, np.zeros((8, 8)))))
-    with pytest.raises(MapError, match="smaller than one cell"):
+    with pytest.raises(MapError, match="smaller than one cell") as info:
         load(str(write_map(tmp_path, np.full((3, 3), 254))))
+    # QA round 7, before: 'smaller than one cell of 4 x 4 px' and no diameter that fits; at a resolution of
+    # 1e-300 the block was written out in 300 digits
+    assert str(info.value).endswith("image 3 x 3 px is smaller than one cell of 4 x 4 px (0.2 m at 0.05 m a pixel): "
+                                    "use --robot-diameter 0.135 or less"), info.value
+    assert load(str(write_map(tmp_path, np.full((3, 3), 254))), robot_diameter=0.135).rows == 1
+    tiny = write_map(tmp_path, np.full((3, 3), 254))
+    tiny.write_text(tiny.read_text().replace("resolution: 0.05", "resolution: 1e-300"))
+    with pytest.raises(MapError, match=r"one cell of 2e\+299 x 2e\+299 px \(0.2 m at 1e-300 m a pixel\): use "
+                                       r"--robot-diameter 2.7e-300 or less$"):
+        load(str(tiny))
     with pytest.raises(MapError, match="smaller than one pixel") as info:
         load(str(write_map(tmp_path, np.full((8, 8), 254))), robot_diameter=0.01)
     # before: no word of a diameter that works; the one said (cells of one pixel, 0.05 m) loads
