@@ -475,7 +475,8 @@ def build_parser() -> argparse.ArgumentParser:
                         "killed a moment ago keeps it until its lease ends) before exiting with status 2 "
                         f"(default {CLASH_WAIT_S:g})")
     p.add_argument(
-        "--stats", nargs="?", type=float, const=5.0, default=None, metavar="SECONDS",
+        # a finite number > 0: before, --stats -1 printed a line every 0.2 s and --stats nan none at all
+        "--stats", nargs="?", type=positive_float, const=5.0, default=None, metavar="SECONDS",
         help="print a stats line every SECONDS (default 5); one is always printed at exit",
     )
     p.add_argument("--verbose", action="store_true", help="log every rejected message")

@@ -80,3 +80,13 @@ def test_serve_viewer_takes_only_a_port_whose_next_one_is_a_port(procs, tmp_path
     p = procs.start("agent", module_cmd("misc_agent.agent", "--robot", "1", "--serve-viewer", "65535"))
     assert "must be a port 1-65534" in _one_line(procs, "agent", p)
     assert not (tmp_path / "logs" / "mapstore.log").exists()
+
+
+def test_store_stats_interval_must_be_a_positive_number(procs):
+    # before: --stats -1 was taken and printed a stats line every 0.2 s (the store's loop), --stats nan none
+    for i, every in enumerate(("-1", "nan", "0")):
+        p = procs.start(f"store{i}", module_cmd(STORE, "--rows", "3", "--cols", "3", "--listen", "tcp/127.0.0.1:0",
+                                                "--run", f"qa7s{i}", "--stats", every))
+        line = _one_line(procs, f"store{i}", p)
+        assert line == (f"misc-mapstore: error: argument --stats: must be a finite number > 0, got '{every}' "
+                        "(see --help)"), line
