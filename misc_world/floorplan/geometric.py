@@ -150,16 +150,29 @@ class _Near:
     segment rather than all of them (a plan's ground truth is computed several times faster)."""
 
     def __init__(self, prims: np.ndarray, ox: np.ndarray, oy: np.ndarray, length: float, within: float,
-                 chunk: int = 4096) -> None:
-        ax, ay, bx, by, rad = (prims[:, i][None, :] for i in range(5))
+                 chunk: int = 256) -> None:
         slack = 1e-6 * max(length, within, 1.0)  # rounding: one primitive too many changes no minimum
+        # each primitive's box, widened by how near a segment's start must come to it: a chunk of starts
+        # (a few rows of cells: the starts come row by row) needs only the primitives whose box meets the
+        # chunk's, the same ones in the same order as testing them all (before, every start against every
+        # primitive: 14 s and 850 MB for one 5,000-point polygon on a 100 x 100 grid)
+        reach = prims[:, 4] + length + within + 2.0 * slack
+        lo_x = np.minimum(prims[:, 0], prims[:, 2]) - reach
+        hi_x = np.maximum(prims[:, 0], prims[:, 2]) + reach
+        lo_y = np.minimum(prims[:, 1], prims[:, 3]) - reach
+        hi_y = np.maximum(prims[:, 1], prims[:, 3]) + reach
         seg, prim = [], []
         for i in range(0, ox.size, chunk):
             j = slice(i, i + chunk)
-            d0 = point_segment_distance(ox[j, None], oy[j, None], ax, ay, bx, by) - rad
+            cx, cy = ox[j], oy[j]
+            sel = np.flatnonzero((lo_x <= cx.max()) & (hi_x >= cx.min()) & (lo_y <= cy.max()) & (hi_y >= cy.min()))
+            if sel.size == 0:
+                continue
+            ax, ay, bx, by, rad = (prims[sel, k][None, :] for k in range(5))
+            d0 = point_segment_distance(cx[:, None], cy[:, None], ax, ay, bx, by) - rad
             s_, p_ = np.nonzero(d0 - length <= within + slack)
             seg.append(s_ + i)
-            prim.append(p_)
+            prim.append(sel[p_])
         self.n = ox.size
         self.seg = np.concatenate(seg) if seg else np.zeros(0, dtype=np.intp)  # sorted by segment
         self.prim = np.concatenate(prim) if prim else np.zeros(0, dtype=np.intp)
@@ -199,7 +212,17 @@ def robot_truth(geometry: Geometry, cell_size: float, body_fraction: float = BOD
     cy = (cy + 0.5) * s
     blocked = np.zeros((rows, cols), dtype=bool)
     for ax, ay, bx, by, rad in prims.tolist():
-        blocked |= point_segment_distance(cx, cy, ax, ay, bx, by) - rad <= reach
+        # only the cells whose centres lie in the primitive's box widened by its reach, and one cell more
+        # (the others are farther: before, every primitive was measured against the whole grid)
+        r = rad + reach
+        c0 = max(0, int(np.floor(min(ax, bx) - r) // s) - 1)
+        c1 = min(cols, int(np.floor(max(ax, bx) + r) // s) + 2)
+        r0 = max(0, int(np.floor(min(ay, by) - r) // s) - 1)
+        r1 = min(rows, int(np.floor(max(ay, by) + r) // s) + 2)
+        if c0 >= c1 or r0 >= r1:
+            continue
+        win = (slice(r0, r1), slice(c0, c1))
+        blocked[win] |= point_segment_distance(cx[win], cy[win], ax, ay, bx, by) - rad <= reach
     for poly in geometry.polygons:
         blocked |= point_in_polygon(cx, cy, poly)
 
@@ -382,8 +405,13 @@ def polygon_self_contact(polygon: tuple[Point, ...]) -> tuple[int, int] | None:
     a = np.array([polygon[i] for i in idx], dtype=np.float64)
     b = np.roll(a, -1, axis=0)
     scale = float(np.abs(a).max()) or 1.0
+    # edges whose boxes (widened by twice the tolerance) do not meet are farther apart than it: only the
+    # others are measured (before, every pair: 5 s for a 5,000-point polygon)
+    tol = 2e-9 * scale
+    lo, hi = np.minimum(a, b) - tol, np.maximum(a, b) + tol
     for k in range(n - 2):
         js = np.arange(k + 2, n if k > 0 else n - 1)  # not itself, not its neighbours (n - 1 is 0's)
+        js = js[(lo[js, 0] <= hi[k, 0]) & (hi[js, 0] >= lo[k, 0]) & (lo[js, 1] <= hi[k, 1]) & (hi[js, 1] >= lo[k, 1])]
         if js.size == 0:
             continue
         d = segment_segment_distance(a[k, 0], a[k, 1], b[k, 0], b[k, 1], a[js, 0], a[js, 1], b[js, 0], b[js, 1])

@@ -103,3 +103,70 @@ def test_1000_by_1000_open_map():
     cover = coverable(plan, [(0, 0)])
     walled = reachable(plan, [(0, 0)], extra_blocked={(5, 5)})
     assert cover.sum() == 1_000_000 and walled.sum() == 999_999
+
+
+# ---- QA round 7: the geometric ground truth measures only the primitives near each cell -----------------
+
+def _circle_plan(points: int) -> str:
+    import json
+    import math
+
+    ring = [[1000 + 600 * math.cos(2 * math.pi * i / points), 1000 + 600 * math.sin(2 * math.pi * i / points)]
+            for i in range(points)]
+    return json.dumps({"size": [2000, 2000], "obstacles": [ring]})
+
+
+def test_a_many_point_polygon_is_measured_near_its_cells_only(monkeypatch):
+    # before: every primitive against every cell and every move's start, and every pair of the polygon's
+    # edges: 2,000 points on a 100 x 100 grid measured 57.7 million point-segment distances, now 3.6
+    # million (a 5,000-point circle took 20 s and 850 MB in misc-world show, in every process that loads
+    # the plan; now 1.7 s and 162 MB)
+    from misc_world.floorplan import geometric
+
+    measured = [0]
+    real = geometric.point_segment_distance
+
+    def counting(px, py, ax, ay, bx, by):
+        measured[0] += np.broadcast(px, py, ax, ay, bx, by).size
+        return real(px, py, ax, ay, bx, by)
+
+    monkeypatch.setattr(geometric, "point_segment_distance", counting)
+    plan = geometric.parse_json_text(_circle_plan(2000), "c.json", 20.0)
+    assert plan.blocked.sum() > 0 and not plan.blocked.all()
+    assert measured[0] < 10_000_000, measured[0]
+
+
+def test_the_near_primitives_and_the_self_contact_test_equal_the_measure_of_all_of_them():
+    # the prefilters (boxes) leave out only what the full measure leaves out, in the same order
+    from misc_world.floorplan import geometric
+    from misc_world.floorplan.mapgen import random_geometric
+
+    for seed in range(6):
+        plan = random_geometric(seed)
+        g = plan.geometry
+        s = plan.cell_size
+        prims = geometric._primitives(g, plan.rows, plan.cols, s)
+        rr, cc = np.mgrid[0:plan.rows, 0:plan.cols]
+        ox, oy = ((cc.ravel() + 0.5) * s), ((rr.ravel() + 0.5) * s)
+        within = 0.45 * s
+        near = geometric._Near(prims, ox, oy, s, within)
+        ax, ay, bx, by, rad = (prims[:, i][None, :] for i in range(5))
+        d0 = geometric.point_segment_distance(ox[:, None], oy[:, None], ax, ay, bx, by) - rad
+        seg, prim = np.nonzero(d0 - s <= within + 1e-6 * max(s, within, 1.0))
+        assert near.seg.tolist() == seg.tolist() and near.prim.tolist() == prim.tolist(), seed
+    rng = np.random.default_rng(7)
+    for _ in range(40):
+        pts = tuple(map(tuple, rng.uniform(0, 100, size=(int(rng.integers(4, 12)), 2)).tolist()))
+        idx = list(range(len(pts)))
+        a = np.array(pts)
+        b = np.roll(a, -1, axis=0)
+        want = None
+        for k in range(len(pts) - 2):
+            for j in range(k + 2, len(pts) if k > 0 else len(pts) - 1):
+                d = geometric.segment_segment_distance(*a[k], *b[k], *a[j], *b[j])
+                if d <= 1e-9 * float(np.abs(a).max()):
+                    want = (idx[k], idx[j])
+                    break
+            if want:
+                break
+        assert geometric.polygon_self_contact(pts) == want, pts
