@@ -216,6 +216,10 @@ class Agent:
         from misc_mapstore.replica import MapClient
 
         self.rows, self.cols = rep.rows, rep.cols
+        # Ticks up to the body's tick that name this robot failed are from before it had the body (a restarted
+        # agent taking back a lost robot's body: the clock ran on without it); before, the first of them, in
+        # flight when the body came, read as a new failure: a false warning and a second body request
+        self.rejoined_tick = rep.tick
         # no subscription to every robot's deltas: the Tick relays them (``_take_relayed``)
         self.client = MapClient(self.session, self.keys, rep.rows, rep.cols, writer=self.robot, ordered=True,
                                 subscribe=False)

@@ -1,0 +1,39 @@
+"""QA round 7 of the real, distributed mode: the parts started by hand in separate shells as a user deploying
+on several machines would (here all on 127.0.0.1), with the faults and odd orders earlier rounds did not try.
+Real processes over real Zenoh; every process is stopped by its pid (``procs``)."""
+
+from __future__ import annotations
+
+import os
+import signal
+import time
+
+from conftest import module_cmd, wait_until
+
+
+def test_an_agent_restarted_within_the_grace_takes_its_body_back_without_a_false_failure(system, procs, tmp_path):
+    # a crashed agent started again by hand (or by systemd's Restart=on-failure) while the world keeps its
+    # body (--rejoin-grace): the new process subscribes to the clock before it asks for the body, so the Ticks
+    # published while its robot was lost (naming it failed) reach it just after its body: before, it took the
+    # first for a new failure, logged "the world failed this robot at tick N; re-syncing and asking to rejoin"
+    # and asked for the body a second time, a false warning at every such restart
+    # lockstep: the clock runs on without the lost robot, many Ticks a second (realtime: one per 50 ms at
+    # --rtf 10, seldom one between the new agent's subscription and its body)
+    hall = tmp_path / "hall.txt"
+    hall.write_text("\n".join(["#" * 62] + ["#" + "." * 60 + "#"] * 40 + ["#" * 62]) + "\n")
+    s = system(str(hall), robots=3, world_args=("--rejoin-grace", "30"))
+    s.start_all()
+    s.wait_tick(20)
+    os.kill(s.agents["2"].pid, signal.SIGKILL)
+    s.agents["2"].wait(timeout=10)
+    wait_until(lambda: s.last_tick is not None and "2" in s.last_tick.failed, 10, interval=0.01,
+               what="the world to take the killed robot for lost")
+    again = procs.start("agent-2b", module_cmd("misc_agent.agent", "--connect", s.ep, "--run", s.run,
+                                               "--robot", "2"))
+    procs.wait_line(again, r"robot 2 has a body at", timeout=60)
+    wait_until(lambda: s.last_tick is not None and "2" in s.last_tick.live, 20, interval=0.02,
+               what="the restarted robot 2 to be live")
+    time.sleep(1.0)  # the Ticks in flight when it got its body have arrived
+    log = procs.log("agent-2b")
+    assert "failed this robot" not in log and "rejoined at" not in log, log
+    assert again.poll() is None, log
