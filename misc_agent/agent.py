@@ -123,6 +123,7 @@ class Agent:
         self._unlinked_at: float | None = None  # our router link went down then (None: it is up)
         self._link_checked_at = -LINK_CHECK_S
         self._world_gone_at: float | None = None
+        self._world_up = False  # the world's liveliness token is up
         self.ended_status: str | None = None
         self.run_over = False  # the world said the run is over (Tick done)
         self.rejoined_tick = -1  # tick of the last rejoin: Ticks before it that name us failed are stale
@@ -252,7 +253,12 @@ class Agent:
             if gone is not None and self._linked and time.monotonic() - gone > WORLD_GONE_S:
                 log.error("robot %s: the world's token is gone, giving up", self.robot)
                 return EXIT_NO_WORLD
-            if time.monotonic() - self._heard > self.idle_timeout:
+            if self.latest_tick < 0 and self._world_up and self._linked:
+                # the run has not started: the world, its token up, sends nothing while it waits for the
+                # other robots (--robots K), however long they take to come; before, the agent gave up
+                # after --idle-timeout ("nothing from the world") and the run then waited for it too
+                self._heard = time.monotonic()
+            elif time.monotonic() - self._heard > self.idle_timeout:
                 # the router gone (its process killed, never started again) is said as such: before, only
                 # "nothing from the world", as if the world were the one that went
                 down = self._unlinked_at
@@ -265,6 +271,7 @@ class Agent:
 
     def receive(self, kind: str, data) -> int | None:
         if kind == "world":
+            self._world_up = bool(data)
             self._world_gone_at = None if data else time.monotonic()
             return None
         if kind == "obs":
@@ -613,7 +620,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--spawn-timeout", type=positive_float, default=30.0, metavar="S",
                    help="seconds to keep trying to reach the router and get a body (default 30)")
     p.add_argument("--idle-timeout", type=positive_float, default=120.0, metavar="S",
-                   help="give up when the world is silent this many seconds (default 120)")
+                   help="give up when the world is silent this many seconds (default 120); before the run starts, "
+                        "a world whose token is up is waiting for the other robots and the agent waits with it")
     p.add_argument("--dump-map", default=None, metavar="FILE",
                    help="on exit, write the replica (synced with the store) here as a misc-snapshot message")
     p.add_argument("--log-level", type=log_level, default="INFO", metavar="LEVEL",

@@ -37,3 +37,23 @@ def test_an_agent_restarted_within_the_grace_takes_its_body_back_without_a_false
     log = procs.log("agent-2b")
     assert "failed this robot" not in log and "rejoined at" not in log, log
     assert again.poll() is None, log
+
+
+def test_an_agent_waits_with_a_world_that_waits_for_the_other_robots(system, procs):
+    # README's parts by hand: the world (--robots 2) and robot 1 are up, robot 2's machine takes longer than
+    # --idle-timeout (120 s by default) to come: before the run starts the world sends nothing, and robot 1
+    # gave up ("nothing from the world for 120 s (--idle-timeout), giving up", exit 3) while the world, its
+    # token up, was waiting for robot 2 (and then for robot 1 again: the run never started unless its agent
+    # was started again)
+    s = system("tee1", robots=2)
+    s.start_store()
+    s.connect()
+    s.start_world()
+    first = s.start_agent("1", "--idle-timeout", "2")
+    procs.wait_line(s.world, r"robot 1 joined at", timeout=60)
+    time.sleep(5.0)  # more than its --idle-timeout with nothing from the world: the run has not started
+    assert first.poll() is None, procs.log("agent-1")
+    s.start_agent("2")
+    assert s.world.wait(timeout=60) == 0, procs.log("world")
+    assert first.wait(timeout=30) == 0, procs.log("agent-1")
+    assert s.wait_report(10)["robots"]["1"]["status"] == "done"
