@@ -225,7 +225,10 @@ def main(argv: list[str] | None = None) -> int:
     try:
         session = open_retry(conf, args.timeout)
     except RuntimeError as e:
-        print(f"misc-ctl: cannot reach zenoh at {', '.join(args.connect)}: {e}", file=sys.stderr)
+        # with only --listen (or --zenoh-config) there is no --connect to name: it read "cannot reach zenoh at : ..."
+        where = (", ".join(args.connect) or ", ".join(f"--listen {x}" for x in args.listen or ())
+                 or f"--zenoh-config {args.zenoh_config}")
+        print(f"misc-ctl: cannot reach zenoh at {where}: {e}", file=sys.stderr)
         return 3
     if args.command == "watch":
         try:

@@ -57,3 +57,19 @@ def test_an_agent_waits_with_a_world_that_waits_for_the_other_robots(system, pro
     assert s.world.wait(timeout=60) == 0, procs.log("world")
     assert first.wait(timeout=30) == 0, procs.log("agent-1")
     assert s.wait_report(10)["robots"]["1"]["status"] == "done"
+
+
+def test_misc_ctl_that_cannot_listen_names_the_endpoint(procs, port):
+    # misc-ctl --listen on a port another program holds: before, "misc-ctl: cannot reach zenoh at : cannot
+    # open zenoh session: ... Address already in use" (the empty --connect list named)
+    import socket
+
+    with socket.socket() as held:
+        held.bind(("127.0.0.1", port))
+        held.listen()
+        ctl = procs.start("ctl", module_cmd("misc_world.launch.ctl", "--listen", f"tcp/127.0.0.1:{port}",
+                                            "--timeout", "2", "status"))
+        assert ctl.wait(timeout=30) == 3, procs.log("ctl")
+    lines = procs.log("ctl").strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith(f"misc-ctl: cannot reach zenoh at --listen tcp/127.0.0.1:{port}: "), \
+        lines
