@@ -181,17 +181,10 @@ def run_realtime(node: WorldNode) -> None:
         """The tick's time comes (unless the run is over already), then what is scheduled for it.  While
         our router is gone the clock stops, as the lockstep one does: no robot could act, and the run
         would tick on to --max-ticks with nobody able to cover a cell."""
-        held = False
         while not node.stop_event.is_set() and not core.over(node.max_ticks or 0):
-            if not node.connected():
-                if not held:
-                    log.warning("router link down at tick %d: the clock stops until it is back", core.tick)
-                    held = True
+            if not node.connected():  # the membership says so, in one line (and when it is back)
                 node.pump(0.05)
                 continue
-            if held:
-                log.info("router link back: the clock goes on at tick %d", core.tick)
-                held = False
             now = time.monotonic()
             if now >= next_t:
                 # what came meanwhile is handled at every tick, however short its period: at --rtf 1e12

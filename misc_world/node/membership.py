@@ -94,8 +94,10 @@ class Membership:
         conn = self.connected()
         if not conn:
             if self._connected_since is not None:
-                log.info("router link down at tick %d; robots whose token went with it are judged when it is back",
-                         self.core.tick)
+                # one line for either clock (the realtime clock said it again in its own words: two lines for
+                # the one event, and two more at link back)
+                log.warning("router link down at tick %d: the clock stops until it is back (robots whose token "
+                            "went with it are judged then)", self.core.tick)
                 self._down_since = now
             self._connected_since = None
             # a router gone for good (its process killed, never started again): the clock has stopped and
@@ -110,7 +112,7 @@ class Membership:
         elif self._connected_since is None:
             self._connected_since = now
             self._down_since = None
-            log.info("router link up again; re-sending observations")
+            log.info("router link back: the clock goes on at tick %d; re-sending observations", self.core.tick)
             self.obs_sent_at = {r: 0.0 for r in self.obs_sent_at}
         if self._suspect and conn and self._connected_since is not None and \
                 now - self._connected_since > LINK_BACK_GRACE_S:

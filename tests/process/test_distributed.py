@@ -360,6 +360,9 @@ def test_realtime_clock_stops_while_the_store_router_is_down(system, procs, tmp_
     back = wait_until(lambda: re.search(r"router link back: the clock goes on at tick (\d+)", procs.log("world")),
                       30, what="the world to see its router back")
     assert back.group(1) == down.group(1), procs.log("world")[-2000:]  # not one tick while it was down
+    # one line each (the realtime clock said both again in its own words: QA round 7)
+    world_log = procs.log("world")
+    assert world_log.count("router link down") == 1 and world_log.count("router link back") == 1, world_log[-2000:]
     rep = s.wait_report(120)
     assert rep["complete"], rep["uncovered"]
     assert all(r["status"] != "failed" for r in rep["robots"].values()), rep["events"]
