@@ -273,6 +273,29 @@ class MapStore:
             return {w: (vv.get(w, 0) + 1, first - 1) for w, first in sorted(self._first.items())
                     if vv.get(w, 0) < first - 1 and first - 1 > self._floor.get(w, 0)}
 
+    def fill_lost(self, lost: dict[str, tuple[int, int]]) -> int:
+        """Take the deltas of ``lost`` (per writer, the lowest and highest missing seq: :meth:`lost_history`)
+        as empty ones, logged as any other: the writers' version vector is contiguous again, so their later
+        deltas are acknowledged and a replica that joins later (an added robot's) holds what a Tick names.
+        Before, the store never acknowledged a delta of those writers again: every re-sync put all of them
+        again (118,327 duplicates in a 70 s run), ``--dump-map`` never converged, and a robot added after
+        the restart waited 10 s for deltas nobody had, missed its deadline and was failed.  Their cells
+        stay lost to this store (said in the warning line); one that comes after all is still merged."""
+        n = 0
+        for w, (a, b) in lost.items():
+            for seq in range(a, b + 1):
+                d = Delta(w, seq, ())
+                with self._lock:
+                    if self.replica.has(w, seq):
+                        continue
+                    if self.log is None:
+                        self._commit_one(d)
+                        n += 1
+                        continue
+                self.log.submit(d, wire.encode(d))
+                n += 1
+        return n
+
     def writers(self) -> int:
         with self._lock:
             return len(self.replica.versions)
@@ -576,9 +599,11 @@ class LostHistoryCheck:
                           for w, (a, b) in lost.items())
         line = (f"misc-mapstore: warning: run {self.run} was under way when this store started with an empty map "
                 f"(no --data-dir, or not the first store's): {which} are lost to it, so its map lacks the cells "
-                f"written before (the world's coverage and report count them); to keep the map across a "
-                f"store's restart, start it again with the same --data-dir")
+                f"written before (the world's coverage and report count them; it takes them as empty, so that "
+                f"it acknowledges what those robots write next and a robot added later can join); to keep the "
+                f"map across a store's restart, start it again with the same --data-dir")
         print(line, file=sys.stderr, flush=True)
+        self.store.fill_lost(lost)
         return line
 
 

@@ -10,6 +10,9 @@ import time
 
 from conftest import module_cmd, wait_until
 
+from misc_mapstore.protocol import codec as wire
+from misc_mapstore.protocol.messages import SyncReply, SyncRequest
+
 
 def test_an_agent_restarted_within_the_grace_takes_its_body_back_without_a_false_failure(system, procs, tmp_path):
     # a crashed agent started again by hand (or by systemd's Restart=on-failure) while the world keeps its
@@ -73,3 +76,32 @@ def test_misc_ctl_that_cannot_listen_names_the_endpoint(procs, port):
     lines = procs.log("ctl").strip().splitlines()
     assert len(lines) == 1 and lines[0].startswith(f"misc-ctl: cannot reach zenoh at --listen tcp/127.0.0.1:{port}: "), \
         lines
+
+
+def test_a_robot_added_after_the_store_restarted_without_its_data_dir_joins_and_works(system, procs):
+    # README's parts by hand: the store (no --data-dir, as in the README's first command) SIGKILLed mid-run and
+    # started again with the same command: the deltas the first one had acknowledged are lost to it (said in one
+    # warning line).  Before, it never acknowledged those robots' deltas again (its version vector stuck below
+    # the gap): every re-sync put them all again, and a robot added afterwards waited 10 s for deltas nobody
+    # had ("planning without deltas"), missed its deadline and was failed (exit 4)
+    s = system("paper", robots=2, world_args=("--clock", "realtime", "--rtf", "10"))
+    s.start_all()
+    # past the agents' last re-sync with the first store (1 s and 3 s after it appeared): it has acknowledged
+    # deltas they no longer hold (before it, they would put every delta again and nothing would be lost)
+    s.wait_tick(100)
+    os.kill(s.store.pid, signal.SIGKILL)
+    s.store.wait(timeout=10)
+    time.sleep(1.0)
+    store = s.start_store()
+    procs.wait_line(store, r"are lost to it", timeout=30)
+    third = s.start_agent("3")
+    procs.wait_line(third, r"robot 3: first plan at tick", timeout=60)
+    time.sleep(4.0)  # past its first deadline (--deadline 2 s, 5 s more before its first action)
+    log = procs.log("agent-3")
+    assert third.poll() is None and "planning without deltas" not in log and "failed" not in log, log
+    assert "3" in s.last_tick.live, (s.last_tick.live, s.last_tick.failed)
+    # the store acknowledges robot 1's deltas again: its version vector has reached the seq the Tick names
+    req = wire.encode(SyncRequest(versions={}, want_snapshot=True))
+    replies = [r for r in s.session.get(s.keys.sync, payload=req, timeout=3.0) if r.ok is not None]
+    versions = wire.decode(replies[0].ok.payload.to_bytes(), SyncReply, rows=s.plan.rows, cols=s.plan.cols).versions
+    assert versions.get("1", 0) >= s.last_tick.robots["1"].delta_seq - 50, (versions, s.last_tick.robots["1"])
