@@ -133,7 +133,10 @@ class Membership:
 
     def fail_lost(self, rid: str, why: str) -> None:
         slot = self.core.slots.get(rid)
-        if slot is None:
+        if slot is None or self.finished:
+            # the run is over (its last Tick said so): an agent that leaves then is no failure; before, a run
+            # stopped at --max-ticks logged "robot 1 failed (its liveliness token went away)" for each robot
+            # as its agent left, while the report said it was running
             return
         msg = self.pending.get(rid)
         if msg is not None and msg.action == Action.STOP.value:

@@ -105,3 +105,19 @@ def test_a_robot_added_after_the_store_restarted_without_its_data_dir_joins_and_
     replies = [r for r in s.session.get(s.keys.sync, payload=req, timeout=3.0) if r.ok is not None]
     versions = wire.decode(replies[0].ok.payload.to_bytes(), SyncReply, rows=s.plan.rows, cols=s.plan.cols).versions
     assert versions.get("1", 0) >= s.last_tick.robots["1"].delta_seq - 50, (versions, s.last_tick.robots["1"])
+
+
+def test_agents_leaving_a_run_stopped_at_max_ticks_are_not_said_to_have_failed(system, procs):
+    # a run stopped at --max-ticks: every agent leaves at the Tick that says the run is over; before, the
+    # world, lingering with its report, logged "robot N failed (its liveliness token went away) at tick 30"
+    # for each of them (the report said "running", as they were)
+    s = system("gates", robots=2, world_args=("--max-ticks", "30"))
+    s.start_all()
+    assert s.world.wait(timeout=60) == 1, procs.log("world")
+    world_log = procs.log("world")
+    assert "the run stopped at the tick limit 30" in world_log, world_log
+    assert " failed (" not in world_log and " lost (" not in world_log, world_log
+    rep = s.wait_report(10)
+    assert {r["status"] for r in rep["robots"].values()} == {"running"}, rep["robots"]
+    for rid, p in s.agents.items():
+        assert p.wait(timeout=30) == 0, procs.log(f"agent-{rid}")
