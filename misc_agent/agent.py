@@ -129,6 +129,7 @@ class Agent:
         self._unlinked_at: float | None = None  # our router link went down then (None: it is up)
         self._link_checked_at = -LINK_CHECK_S
         self._world_gone_at: float | None = None
+        self._world_up = False  # the world's liveliness token is up
         self.ended_status: str | None = None
         self.run_over = False  # the world said the run is over (Tick done)
         self.rejoined_tick = -1  # tick of the last rejoin: Ticks before it that name us failed are stale
@@ -238,6 +239,10 @@ class Agent:
         from misc_mapstore.replica import MapClient
 
         self.rows, self.cols = rep.rows, rep.cols
+        # Ticks up to the body's tick that name this robot failed are from before it had the body (a restarted
+        # agent taking back a lost robot's body: the clock ran on without it); before, the first of them, in
+        # flight when the body came, read as a new failure: a false warning and a second body request
+        self.rejoined_tick = rep.tick
         # no subscription to every robot's deltas: the Tick relays them (``_take_relayed``)
         self.client = MapClient(self.session, self.keys, rep.rows, rep.cols, writer=self.robot, ordered=True,
                                 subscribe=False)
@@ -280,7 +285,12 @@ class Agent:
             if gone is not None and self._linked and time.monotonic() - gone > WORLD_GONE_S:
                 log.error("robot %s: the world's token is gone, giving up", self.robot)
                 return EXIT_NO_WORLD
-            if time.monotonic() - self._heard > self.idle_timeout:
+            if self.latest_tick < 0 and self._world_up and self._linked:
+                # the run has not started: the world, its token up, sends nothing while it waits for the
+                # other robots (--robots K), however long they take to come; before, the agent gave up
+                # after --idle-timeout ("nothing from the world") and the run then waited for it too
+                self._heard = time.monotonic()
+            elif time.monotonic() - self._heard > self.idle_timeout:
                 # the router gone (its process killed, never started again) is said as such: before, only
                 # "nothing from the world", as if the world were the one that went
                 down = self._unlinked_at
@@ -293,6 +303,7 @@ class Agent:
 
     def receive(self, kind: str, data) -> int | None:
         if kind == "world":
+            self._world_up = bool(data)
             self._world_gone_at = None if data else time.monotonic()
             return None
         if kind == "obs":
@@ -646,7 +657,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--spawn-timeout", type=positive_float, default=30.0, metavar="S",
                    help="seconds to keep trying to reach the router and get a body (default 30)")
     p.add_argument("--idle-timeout", type=positive_float, default=120.0, metavar="S",
-                   help="give up when the world is silent this many seconds (default 120)")
+                   help="give up when the world is silent this many seconds (default 120); before the run starts, "
+                        "a world whose token is up is waiting for the other robots and the agent waits with it")
     p.add_argument("--dump-map", default=None, metavar="FILE",
                    help="on exit, write the replica (synced with the store) here as a misc-snapshot message")
     p.add_argument("--log-level", type=log_level, default="INFO", metavar="LEVEL",
