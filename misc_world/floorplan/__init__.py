@@ -75,6 +75,9 @@ def grid_shape_of(spec: str, robot_diameter: float | None = None) -> tuple[int, 
             geometry = parse_geometry(json.loads(read_map_text(spec, "JSON")), spec)[0]
         else:
             return None
-    except (MapError, OSError, ValueError):
+    except Exception:  # noqa: BLE001 - any input load refuses (deep nesting, huge numbers...): load says why
         return None
-    return grid_shape(geometry, size)
+    try:
+        return grid_shape(geometry, size)
+    except (OverflowError, ValueError):  # a size of 1e12 over a tiny cell: load says why
+        return None
