@@ -229,6 +229,7 @@ class Planner(FastPath, TeamRules):
         self.tick = 0
         self._idle_until = 0
         self._idle_backoff = 1
+        self._free_memo = None  # ``free_work``'s last search for the nearest work cell (``team._FreeMemo``)
 
     # -- public ----------------------------------------------------------------------------------
 

@@ -5,3 +5,5 @@ comment says what it does); the product leaves them as they are."""
 CHECK = False
 # False (tests): ``Planner.step`` never takes ``_fast_step``, and plans every tick in full
 FAST = True
+# False (tests): searches memoised across ticks (``team._FreeMemo``) are made again every time
+MEMO = True

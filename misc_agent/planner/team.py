@@ -23,6 +23,76 @@ FREE_SEARCH_LIMIT = 4000
 FREE_MARGIN = 1.25
 
 
+def _nearest_work_cell(st, s: int, block: set[int], edges: dict[int, set[int]], is_work: bytearray,
+                       rows: int, cols: int, limit: int) -> tuple[int, dict[int, int], list[int]]:
+    """``_free_work``'s search for the nearest work cell: breadth-first from flat index ``s`` over the
+    cells ``st`` (flat states) does not know blocked, not into ``block`` nor across a wall of
+    ``edges``; UNKNOWN cells are reached, not walked through; it stops at the first cell with
+    ``is_work`` reached, or once ``limit`` cells are reached.  (that cell, -1: none; the search's
+    ``prev`` links; the cells it took from its queue, in order: every cell it read is one of them or
+    a neighbour of one, ``_FreeMemo``)."""
+    south, last = rows * cols - cols, cols - 1
+    prev = {s: -1}
+    q = [s]  # (a list read from ``head``: the cells taken are ``q[:head]``)
+    head = 0
+    target = -1
+    while head < len(q) and target < 0 and len(prev) < limit:
+        i = q[head]
+        head += 1
+        c = i % cols
+        ei = edges.get(i) if edges else None
+        for j, ok in ((i - cols, i >= cols), (i + 1, c != last), (i + cols, i < south), (i - 1, c != 0)):
+            if not ok or j in prev or j in block or (ei is not None and j in ei) or st[j] == OBSTACLE:
+                continue
+            prev[j] = i
+            if is_work[j]:
+                target = j
+                break
+            if st[j] != UNKNOWN:
+                q.append(j)
+    return target, prev, q[:head]
+
+
+class _FreeMemo:
+    """The last ``_nearest_work_cell`` search of a robot, and what it read: a waiting robot looks again
+    every few ticks from the same cell, mostly over the same covered cells.  ``_nearest_work_cell``
+    reads only, for the cells it took from its queue and their neighbours (``cells``), their states,
+    whether they are work and whether they are blocked, and the walls felt from them (``key``: the
+    start and ``blocked_edges``, which only ever grows); where those are all as they were, the search
+    gives the same answer, so it is not made again."""
+
+    __slots__ = ("key", "cells", "states", "work", "blocked", "target", "path")
+
+    def __init__(self, key, popped: list[int], rows: int, cols: int, st, is_work: bytearray,
+                 block: set[int], target: int, path: list[Cell] | None) -> None:
+        n = rows * cols
+        p = np.array(popped, dtype=np.int64)
+        near = np.concatenate((p, p - cols, p + 1, p + cols, p - 1))  # (a cell too many is only stricter)
+        cells = np.unique(near[(near >= 0) & (near < n)])
+        self.key = key
+        self.cells = cells
+        self.states = np.frombuffer(st, dtype=np.uint8)[cells]
+        self.work = np.frombuffer(is_work, dtype=np.uint8)[cells]
+        self.blocked = self._blocked_here(block)
+        self.target = target
+        self.path = tuple(path) if path is not None else None
+
+    def _blocked_here(self, block: set[int]) -> list[int]:
+        if not block:
+            return []
+        b = np.array(sorted(block), dtype=np.int64)
+        cells = self.cells
+        pos = np.minimum(np.searchsorted(cells, b), cells.size - 1)
+        return b[cells[pos] == b].tolist()
+
+    def holds(self, st, is_work: bytearray, block: set[int]) -> bool:
+        """Does the search read the same now (its ``key`` already compared)?"""
+        cells = self.cells
+        return (np.array_equal(np.frombuffer(st, dtype=np.uint8)[cells], self.states)
+                and np.array_equal(np.frombuffer(is_work, dtype=np.uint8)[cells], self.work)
+                and self._blocked_here(block) == self.blocked)
+
+
 class TeamRules:
     """Dead ends and the team rules of ``Planner`` (its state is ``Planner``'s)."""
 
@@ -205,33 +275,29 @@ class TeamRules:
         split = self._share_split(ctx, rivals)
         if split is None:
             return None
-        work = set(split[0].tolist())
         cols, rows = self.cols, self.rows
         south, last = rows * cols - cols, cols - 1
         st = ctx.merged()
         edges = self.edges_from()
-        # the nearest work cell by path (breadth-first, bounded)
+        # the nearest work cell by path (breadth-first, bounded; the same search as the last one when
+        # nothing it looked at changed, ``_FreeMemo``)
         block = ctx._blocked(self.waited > 0)
         s = self.cell[0] * cols + self.cell[1]
-        prev = {s: -1}
-        q = deque([s])
-        target = -1
-        while q and target < 0 and len(prev) < FREE_SEARCH_LIMIT:
-            i = q.popleft()
-            c = i % cols
-            ei = edges.get(i) if edges else None
-            for j, ok in ((i - cols, i >= cols), (i + 1, c != last), (i + cols, i < south), (i - 1, c != 0)):
-                if not ok or j in prev or j in block or (ei is not None and j in ei) or st[j] == OBSTACLE:
-                    continue
-                prev[j] = i
-                if j in work:
-                    target = j
-                    break
-                if st[j] != UNKNOWN:
-                    q.append(j)
+        is_work = bytearray(rows * cols)  # 1: a work cell of this robot's view
+        np.frombuffer(is_work, dtype=np.uint8)[split[0]] = 1
+        memo = self._free_memo
+        key = (s, id(self.blocked_edges), len(self.blocked_edges), FREE_SEARCH_LIMIT)
+        if switches.MEMO and memo is not None and memo.key == key and memo.holds(st, is_work, block):
+            target, path = memo.target, memo.path
+        else:
+            target, prev, popped = _nearest_work_cell(st, s, block, edges, is_work, rows, cols,
+                                                      FREE_SEARCH_LIMIT)
+            path = ctx._unwind(prev, target) if target >= 0 else None
+            self._free_memo = _FreeMemo(key, popped, rows, cols, st, is_work, block, target, path)
         if target < 0:
             return None
-        path = ctx._unwind(prev, target)
+        path = list(path)
+        work = set(split[0].tolist())
         d = len(path)
         # the target's piece: the work cells joined to it by a 4-connected run of UNKNOWN and PLANNED
         # cells (a pocket not yet explored, with every way into it), bounded

@@ -1,0 +1,140 @@
+"""Searches kept across ticks (``switches.MEMO``): ``free_work``'s search for the nearest work cell
+(``team._nearest_work_cell``) against the search cell by cell it replaced, its memo (``team._FreeMemo``)
+against a fresh search after random changes, and whole runs with the memo against runs without it."""
+
+from __future__ import annotations
+
+import random
+from collections import deque
+
+import numpy as np
+
+import misc_agent.planner.switches as switches
+import misc_agent.planner.team as team
+from misc_agent.planner.team import _FreeMemo, _nearest_work_cell
+from misc_mapstore.protocol.lattice import COVERED, OBSTACLE, PLANNED, UNKNOWN
+
+STATES = [COVERED] * 6 + [PLANNED, OBSTACLE, OBSTACLE, UNKNOWN]
+
+
+def _search_loop(st, s, block, edges, work: set[int], rows, cols, limit):
+    """The search as ``_free_work`` made it before (a deque and a set of work cells): (target, prev)."""
+    south, last = rows * cols - cols, cols - 1
+    prev = {s: -1}
+    q = deque([s])
+    target = -1
+    while q and target < 0 and len(prev) < limit:
+        i = q.popleft()
+        c = i % cols
+        ei = edges.get(i) if edges else None
+        for j, ok in ((i - cols, i >= cols), (i + 1, c != last), (i + cols, i < south), (i - 1, c != 0)):
+            if not ok or j in prev or j in block or (ei is not None and j in ei) or st[j] == OBSTACLE:
+                continue
+            prev[j] = i
+            if j in work:
+                target = j
+                break
+            if st[j] != UNKNOWN:
+                q.append(j)
+    return target, prev
+
+
+def _case(rng: random.Random):
+    rows, cols = rng.randint(1, 24), rng.randint(1, 24)
+    n = rows * cols
+    st = bytearray(rng.choice(STATES) for _ in range(n))
+    work = {i for i in range(n) if rng.random() < rng.choice((0.0, 0.01, 0.05, 0.2))}
+    block = {rng.randrange(-3, n + 3) for _ in range(rng.randint(0, 4))}
+    edges: dict[int, set[int]] = {}
+    for _ in range(rng.randint(0, 6)):
+        i = rng.randrange(n)
+        edges.setdefault(i, set()).add(rng.choice((i - cols, i + 1, i + cols, i - 1)))
+    s = rng.randrange(n)
+    limit = rng.choice((2, 10, 50, 4000))
+    return rows, cols, st, work, block, edges, s, limit
+
+
+def _flags(work: set[int], n: int) -> bytearray:
+    out = bytearray(n)
+    for i in work:
+        out[i] = 1
+    return out
+
+
+def test_nearest_work_cell_is_the_search_cell_by_cell():
+    rng = random.Random(15)
+    for _ in range(500):
+        rows, cols, st, work, block, edges, s, limit = _case(rng)
+        target, prev, popped = _nearest_work_cell(st, s, block, edges, _flags(work, rows * cols), rows, cols, limit)
+        assert (target, prev) == _search_loop(st, s, block, edges, work, rows, cols, limit)
+        assert popped[0] == s and len(set(popped)) == len(popped) and set(popped) <= set(prev)
+
+
+def test_free_memo_holds_only_where_the_search_gives_the_same_answer():
+    # after random changes (most of them outside what the search read), the memo says it holds only
+    # where a fresh search gives the same answer, and it does hold for changes it never read
+    rng = random.Random(16)
+    held = changed = 0
+    for _ in range(400):
+        rows, cols, st, work, block, edges, s, limit = _case(rng)
+        n = rows * cols
+        target, prev, popped = _nearest_work_cell(st, s, block, edges, _flags(work, n), rows, cols, limit)
+        memo = _FreeMemo(None, popped, rows, cols, bytes(st), _flags(work, n), block, target, None)
+        for _ in range(5):
+            st2, work2, block2 = bytearray(st), set(work), set(block)
+            for _ in range(rng.randint(0, 3)):
+                i = rng.randrange(n)
+                what = rng.randrange(3)
+                if what == 0:
+                    st2[i] = rng.choice(STATES)
+                elif what == 1:
+                    work2 ^= {i}
+                else:
+                    block2 ^= {i}
+            fresh = _nearest_work_cell(st2, s, block2, edges, _flags(work2, n), rows, cols, limit)
+            if memo.holds(bytes(st2), _flags(work2, n), block2):
+                held += 1
+                assert fresh[:2] == (target, prev)
+            if fresh[:2] != (target, prev):
+                changed += 1
+    assert held > 500 and changed > 100  # both cases were tried
+
+
+def _office_report(memo: bool) -> tuple[dict, int]:
+    from misc_world.floorplan.mapgen import office_map
+    from misc_world.floorplan.starts import resolve_starts
+    from misc_world.launch.inprocess import RunConfig, run
+
+    calls = []
+    search = team._nearest_work_cell
+
+    def counted(*a):
+        calls.append(1)
+        return search(*a)
+
+    plan = office_map(60, 60, 3)
+    switches.MEMO = memo
+    team._nearest_work_cell = counted
+    try:
+        rep = run(RunConfig(plan=plan, starts=resolve_starts(plan, 12, {}), map_name=plan.name)).report
+    finally:
+        switches.MEMO = True
+        team._nearest_work_cell = search
+    return {k: v for k, v in rep.items() if "time" not in k and "second" not in k}, len(calls)
+
+
+def test_a_run_with_the_memo_is_the_run_without_it():
+    with_memo, searches = _office_report(True)
+    without, fresh = _office_report(False)
+    assert with_memo == without
+    assert with_memo["complete"]
+    assert searches < fresh  # the memo answered some of them
+
+
+def test_free_memo_reads_its_cells_from_the_flat_states():
+    # the cells a search read: those it took and their neighbours inside the grid
+    st = bytes([COVERED] * 12)
+    memo = _FreeMemo(None, [0, 5], 3, 4, st, bytearray(12), {5, 99}, -1, None)
+    assert memo.cells.tolist() == [0, 1, 4, 5, 6, 9]
+    assert memo.blocked == [5]
+    assert np.array_equal(memo.states, np.full(6, COVERED, dtype=np.uint8))
