@@ -27,6 +27,9 @@ from misc_mapstore.protocol.lattice import COVERED, PLANNED, UNKNOWN, Grid
 REBUILD_SHARE = 1 / 30
 REBUILD_MIN = 1000
 
+# known free states (COVERED, PLANNED) -> 1, the others -> 0 (``bytes.translate``)
+KNOWN_FREE = bytes(1 if v in (COVERED, PLANNED) else 0 for v in range(256))
+
 
 def frontier_mask(a: np.ndarray) -> np.ndarray:
     """UNKNOWN cells 4-adjacent to a COVERED one, over the whole grid ``a`` (a new array)."""
@@ -259,7 +262,7 @@ class WorkCells:
     one), flat indices in order with their rows and columns; and, per tuple of cells (the robots at
     work, their goals), the nearest of them to each work cell (``nearest``)."""
 
-    __slots__ = ("rows", "cols", "state", "idx", "rr", "cc", "planned", "_near", "_in_sight")
+    __slots__ = ("rows", "cols", "state", "idx", "rr", "cc", "planned", "_near", "_in_sight", "_free")
 
     def __init__(self, grid: Grid) -> None:
         self.rows, self.cols = grid.rows, grid.cols
@@ -270,6 +273,14 @@ class WorkCells:
         self.planned = a.reshape(-1)[self.idx] == PLANNED  # the others are frontiers
         self._near: dict[tuple, tuple[np.ndarray, np.ndarray]] = {}
         self._in_sight: float | None = None
+        self._free: bytes | None = None
+
+    def free(self) -> bytes:
+        """Per flat index, 1 where the grid's cell is known free (COVERED or PLANNED): ``KNOWN_FREE``
+        of its states, memoised (every robot of a tick with no writes of its own shares it)."""
+        if self._free is None:
+            self._free = self.state.translate(KNOWN_FREE)
+        return self._free
 
     def in_sight(self) -> float:
         """PLANNED cells plus UNKNOWN cells next to a known free (COVERED or PLANNED) one."""

@@ -5,12 +5,13 @@ who owns which work by path (``yield_by="path"``: a multi-source search, a level
 from __future__ import annotations
 
 import heapq
+import threading
 from collections import deque
 
 import numpy as np
 
 import misc_agent.planner.switches as switches
-from misc_agent.gridindex import covered_components, flat_isin, frontier_mask, nearest, work_cells
+from misc_agent.gridindex import KNOWN_FREE, covered_components, flat_isin, frontier_mask, nearest, work_cells
 from misc_agent.planner.neighbourhood import _near_any, _someone_nearer
 from misc_mapstore.protocol.cells import STEPS, Cell, robot_order
 from misc_mapstore.protocol.lattice import COVERED, OBSTACLE, PLANNED, UNKNOWN
@@ -371,6 +372,10 @@ class WorkSearch:
                     path = self._astar(int(cand[attempt]), goals, avoid_robots, kind == "frontier")
                 if path:
                     return (path, kind), True
+                if path is None:
+                    # it walked every cell it can reach and met none of ``goals``: the next attempts
+                    # (the same cells and goals, another cell to aim at) meet none either
+                    break
             return None, False
         return None, True
 
@@ -422,14 +427,15 @@ class WorkSearch:
         string (known free, or an UNKNOWN goal; not blocked) and g is a list."""
         cols, rows = self.cols, self.rows
         s = self.p.cell[0] * cols + self.p.cell[1]
-        gr, gc = divmod(goal, cols)
         block = self._blocked(avoid_robots)
         edges = self.p.edges_from()  # i -> the cells j with a wall felt between i and j
         st = self.merged()
         n = rows * cols
-        free = st.translate(_FREE)  # 1: COVERED or PLANNED
-        if block or unknown_goal:
+        free = work_cells(self.grid).free()  # 1: COVERED or PLANNED (shared by the robots of a tick)
+        if block or unknown_goal or self.pending:
             free = bytearray(free)
+            for j in self.pending:  # this tick's writes (``merged``)
+                free[j] = KNOWN_FREE[st[j]]
             if unknown_goal:
                 for j in goals:
                     if st[j] == UNKNOWN:
@@ -437,13 +443,24 @@ class WorkSearch:
             for j in block:
                 if 0 <= j < n:
                     free[j] = 0
+        prev = {s: -1}
+        g = _costs(n)  # (every cell it sets is a key of ``prev``: put back on the way out)
+        g[s] = 0
+        try:
+            return self._astar_loop(s, goal, goals, free, edges, prev, g, refused)
+        finally:
+            for j in prev:
+                g[j] = _FAR
+
+    def _astar_loop(self, s, goal, goals, free, edges, prev, g, refused):
+        """``_astar``'s search proper, from ``s`` with ``prev`` and the costs ``g`` set for it."""
+        cols, rows = self.cols, self.rows
+        n = rows * cols
+        gr, gc = divmod(goal, cols)
         south, last = n - cols, cols - 1  # i < south: not on the last row
         # a heap entry (f, g, i) as one int ((f * B + g) * B + i): the same order, cheaper to compare
         bits = n.bit_length() + 1
         mask = (1 << bits) - 1
-        prev = {s: -1}
-        g = [1 << 60] * n
-        g[s] = 0
         sr, sc = divmod(s, cols)
         heap = [(abs(sr - gr) + abs(sc - gc)) << (2 * bits) | s]
         pop, push = heapq.heappop, heapq.heappush
@@ -608,8 +625,18 @@ class WorkSearch:
         return frontier_mask(self.grid.array)
 
 
-# known free states (COVERED, PLANNED) -> 1, the others -> 0 (bytes.translate)
-_FREE = bytes(1 if v in (COVERED, PLANNED) else 0 for v in range(256))
+_FAR = 1 << 60  # A*'s cost of a cell not reached yet
+_COSTS = threading.local()
+
+
+def _costs(n: int) -> list[int]:
+    """A*'s list of costs for a grid of ``n`` cells, every one ``_FAR``, kept between searches (one
+    per thread): ``[_FAR] * n`` took longer than most searches on a 1000 x 1000 grid.  The search puts
+    back every cost it set."""
+    g = getattr(_COSTS, "g", None)
+    if g is None or len(g) != n:
+        g = _COSTS.g = [_FAR] * n
+    return g
 
 
 def _walk_levels(data, rows: int, cols: int, sources):

@@ -138,3 +138,89 @@ def test_free_memo_reads_its_cells_from_the_flat_states():
     assert memo.cells.tolist() == [0, 1, 4, 5, 6, 9]
     assert memo.blocked == [5]
     assert np.array_equal(memo.states, np.full(6, COVERED, dtype=np.uint8))
+
+
+def _random_ctx(rng: random.Random):
+    """A robot's tick view on a random grid, with some writes of its own this tick and cells it avoids."""
+    from misc_agent.planner import Planner
+    from misc_agent.planner.context import _Ctx
+    from misc_mapstore.protocol.lattice import Grid
+
+    rows, cols = rng.randint(2, 20), rng.randint(2, 20)
+    g = Grid(rows, cols)
+    for i in range(rows * cols):
+        g.data[i] = rng.choice(STATES)
+    start = (rng.randrange(rows), rng.randrange(cols))
+    p = Planner("1", rows, cols, start=start)
+    p.cell = start
+    for _ in range(rng.randint(0, 3)):
+        i = rng.randrange(rows * cols)
+        p.blocked_edges.add((i, rng.choice((i - cols, i + 1, i + cols, i - 1))))
+    for _ in range(rng.randint(0, 2)):
+        p.avoid[(rng.randrange(rows), rng.randrange(cols))] = p.tick + 5
+    ctx = _Ctx(p, g, {}, frozenset())
+    for _ in range(rng.randint(0, 4)):
+        ctx.write((rng.randrange(rows), rng.randrange(cols)), rng.choice((PLANNED, OBSTACLE, COVERED)))
+    return ctx
+
+
+def test_astar_with_its_kept_costs_is_astar_with_fresh_ones(monkeypatch):
+    # A* keeps one list of costs between searches (``search._costs``) and puts back what it set: the
+    # same answers as a new list each time, and the list is all ``_FAR`` after every search; its known
+    # free cells (the tick's shared bytes, this robot's writes, blocks and UNKNOWN goals patched in)
+    # are those of a translate of the merged states
+    import misc_agent.planner.search as search
+    from misc_agent.gridindex import KNOWN_FREE
+
+    rng = random.Random(17)
+    seen = []
+    loop = search.WorkSearch._astar_loop
+
+    def spy(self, s, goal, goals, free, *rest):
+        seen.append(bytes(free))
+        return loop(self, s, goal, goals, free, *rest)
+
+    monkeypatch.setattr(search.WorkSearch, "_astar_loop", spy)
+    found = 0
+    for _ in range(300):
+        ctx = _random_ctx(rng)
+        n = ctx.rows * ctx.cols
+        goals = {rng.randrange(n) for _ in range(rng.randint(1, 5))}
+        aim = min(goals)
+        unknown = rng.random() < 0.3
+        avoid = rng.random() < 0.5
+        refused = (rng.randint(1, 3), rng.choice((4.0, 20.0, float("inf")))) if rng.random() < 0.4 else None
+        kept = ctx._astar(aim, goals, avoid, unknown, refused)
+        assert search._costs(n) == [search._FAR] * n
+        want_free = bytearray(bytes(ctx.merged()).translate(KNOWN_FREE))
+        if unknown:
+            for j in goals:
+                if ctx.merged()[j] == UNKNOWN:
+                    want_free[j] = 1
+        for j in ctx._blocked(avoid):
+            if 0 <= j < n:
+                want_free[j] = 0
+        assert seen[-1] == bytes(want_free)
+        with monkeypatch.context() as m:
+            m.setattr(search, "_costs", lambda n: [search._FAR] * n)
+            fresh = ctx._astar(aim, goals, avoid, unknown, refused)
+        assert kept == fresh
+        found += bool(kept)
+    assert found > 30
+
+
+def test_astar_that_meets_no_goal_meets_none_aimed_elsewhere():
+    # ``_far_work`` stops after an A* that returns None (no goal reached): aimed at another goal, over
+    # the same cells, A* meets none either
+    rng = random.Random(18)
+    tried = 0
+    for _ in range(400):
+        ctx = _random_ctx(rng)
+        n = ctx.rows * ctx.cols
+        goals = sorted({rng.randrange(n) for _ in range(rng.randint(2, 5))})
+        unknown = rng.random() < 0.3
+        if ctx._astar(goals[0], set(goals), False, unknown) is None:
+            tried += 1
+            for aim in goals[1:]:
+                assert ctx._astar(aim, set(goals), False, unknown) is None
+    assert tried > 50
