@@ -297,7 +297,6 @@ class TeamRules:
         if target < 0:
             return None
         path = list(path)
-        work = set(split[0].tolist())
         d = len(path)
         # the target's piece: the work cells joined to it by a 4-connected run of UNKNOWN and PLANNED
         # cells (a pocket not yet explored, with every way into it), bounded
@@ -307,7 +306,7 @@ class TeamRules:
             i = todo.pop()
             c = i % cols
             for j, ok in ((i - cols, i >= cols), (i + 1, c != last), (i + cols, i < south), (i - 1, c != 0)):
-                if ok and j not in seen and (st[j] <= PLANNED or j in work):
+                if ok and j not in seen and (st[j] <= PLANNED or is_work[j]):
                     seen.add(j)
                     todo.append(j)
         # a robot at work beside the pocket, or a trip into it, covers its way there: left to it
@@ -317,12 +316,17 @@ class TeamRules:
                 return None
         if any(r * cols + c in seen for r, c in ctx.goals):
             return None
-        sources = work - seen
+        # the sources: the work cells outside the piece, the robots at work and the goals
         points = [pos for _, pos in rivals] + list(ctx.goals)
-        sources.update(r * cols + c for r, c in points if 0 <= r < rows and 0 <= c < cols)
+        at = {r * cols + c for r, c in points if 0 <= r < rows and 0 <= c < cols}
+        n = rows * cols
+
+        def source(j: int) -> bool:
+            return (0 <= j < n and is_work[j] and j not in seen) or j in at
+
         waiting = {a.cell[0] * cols + a.cell[1] for rid, a in ctx.others.items()
                    if rid != self.robot and a is not None and a.phase == _WAITING and rid not in self._failed_at}
-        waiting -= sources
+        waiting = {w for w in waiting if not source(w)}
         reach = int(FREE_MARGIN * d)  # (a robot at work or a trip nearly as near: not raced)
         # the gap: breadth-first from the target over COVERED cells (the walks that repeat) to the nearest
         # source, given up past FREE_MARGIN x d (it is longer)
@@ -338,7 +342,7 @@ class TeamRules:
             for j, ok in ((i - cols, i >= cols), (i + 1, c != last), (i + cols, i < south), (i - 1, c != 0)):
                 if not ok or j in dist or (ei is not None and j in ei):
                     continue
-                if j in sources or (g <= d and j in waiting):
+                if source(j) or (g <= d and j in waiting):
                     return None  # another way there is no longer than this robot's (or not much longer)
                 if st[j] != COVERED:
                     continue
