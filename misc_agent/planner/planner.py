@@ -230,6 +230,7 @@ class Planner(FastPath, TeamRules):
         self._idle_until = 0
         self._idle_backoff = 1
         self._free_memo = None  # ``free_work``'s last search for the nearest work cell (``team._FreeMemo``)
+        self._bfs_memo: dict = {}  # the last bounded ``_bfs_work`` search by arguments (``search._BfsMemo``)
 
     # -- public ----------------------------------------------------------------------------------
 

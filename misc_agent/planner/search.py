@@ -12,6 +12,7 @@ import numpy as np
 
 import misc_agent.planner.switches as switches
 from misc_agent.gridindex import KNOWN_FREE, covered_components, flat_isin, frontier_mask, nearest, work_cells
+from misc_agent.planner.memo import Reads, read_cells
 from misc_agent.planner.neighbourhood import _near_any, _someone_nearer
 from misc_mapstore.protocol.cells import STEPS, Cell, robot_order
 from misc_mapstore.protocol.lattice import COVERED, OBSTACLE, PLANNED, UNKNOWN
@@ -174,22 +175,56 @@ class WorkSearch:
         goals = self.goals if (yield_work and reserve > 0) else []
         me = p.robot
         st = self.merged()
+        # the same search as the last one with these arguments where nothing it read changed (``_BfsMemo``)
+        key = (s, limit, yield_work, avoid_robots, id(p.blocked_edges), len(p.blocked_edges))
+        memo = p._bfs_memo.get(key[1:4]) if limit is not None and switches.MEMO else None
+        if memo is not None and memo.key == key and memo.holds(st, block, occupied, start, rivals, me, slack,
+                                                               other, goals, reserve, cols):
+            if not memo.exhausted:
+                self._bfs_depth = memo.depth
+            found = memo.found
+            return (None if found is None else (list(found[0]), found[1])), memo.exhausted
+        asked: list[int] = []  # the cells ``own`` was asked about, in order
+        answers: list[bool] = []
+        planned: list[bool] = []
+
+        def own(j: int, is_planned: bool) -> bool:
+            """May work at ``j`` be this robot's (no rival nearer, not another's by path, not at a goal)?"""
+            cell = divmod(j, cols)
+            out = not (rivals and _someone_nearer(cell, start, rivals, me, slack)) \
+                and not (other is not None and other[j]) \
+                and not (is_planned and goals and _near_any(cell, goals, reserve))
+            asked.append(j)
+            answers.append(out)
+            planned.append(is_planned)
+            return out
+
+        found, exhausted, popped = self._bfs_loop(s, block, edges, occupied, st, limit, own)
+        if limit is not None:
+            p._bfs_memo[key[1:4]] = _BfsMemo(key, read_cells(popped, rows, cols), st, block, occupied,
+                                             asked, answers, planned, found, exhausted, self._bfs_depth)
+        return found, exhausted
+
+    def _bfs_loop(self, s, block, edges, occupied, st, limit, own):
+        """``_bfs_work``'s search proper: (found, exhausted, the cells taken from its queue)."""
+        cols, rows = self.cols, self.rows
         south, last = rows * cols - cols, cols - 1  # i < south: not on the last row
         prev = {s: -1}
-        q = deque([s])
-        popleft = q.popleft
+        q = [s]  # (a list read from ``head``: the cells taken are ``q[:head]``)
+        head = 0
         frontier_goal = None
         budget = limit if limit is not None else -1
         i = s
-        while q:
+        while head < len(q):
             if budget == 0:
                 if frontier_goal is not None:
                     break
                 # every cell nearer than the last one taken was taken: all work of its own is farther
                 self._bfs_depth = len(self._unwind(prev, i))
-                return None, False
+                return None, False, q[:head]
             budget -= 1
-            i = popleft()
+            i = q[head]
+            head += 1
             c = i % cols
             ei = edges.get(i) if edges else None
             for j, ok in ((i - cols, i >= cols), (i + 1, c != last), (i + cols, i < south), (i - 1, c != 0)):
@@ -200,25 +235,21 @@ class WorkSearch:
                     continue
                 prev[j] = i
                 if v == PLANNED:
-                    if j not in occupied and not (rivals and _someone_nearer(divmod(j, cols), start, rivals, me, slack)) \
-                            and not (other is not None and other[j]) \
-                            and not (goals and _near_any(divmod(j, cols), goals, reserve)):
-                        return (self._unwind(prev, j), "planned"), True
+                    if j not in occupied and own(j, True):
+                        return (self._unwind(prev, j), "planned"), True, q[:head]
                     q.append(j)
                 elif v == UNKNOWN:
                     # a frontier: unknown next to a covered cell (not next to someone's plan), and
                     # not nearer to another robot at work
-                    if (frontier_goal is None and j not in occupied and st[i] == COVERED
-                            and not (rivals and _someone_nearer(divmod(j, cols), start, rivals, me, slack))
-                            and not (other is not None and other[j])):
+                    if frontier_goal is None and j not in occupied and st[i] == COVERED and own(j, False):
                         frontier_goal = j
                     elif j != frontier_goal:
                         del prev[j]  # may still be reached from a covered cell
                 else:
                     q.append(j)
         if frontier_goal is not None:
-            return (self._unwind(prev, frontier_goal), "frontier"), True
-        return None, True
+            return (self._unwind(prev, frontier_goal), "frontier"), True, q[:head]
+        return None, True, q[:head]
 
     def own_work_bound(self, yield_work: bool) -> float:
         """A lower bound on the length of any way ``nearest_work(yield_work)`` can return this tick:
@@ -623,6 +654,60 @@ class WorkSearch:
     def _frontier_mask(self) -> np.ndarray:
         """UNKNOWN cells 4-adjacent to a COVERED one, over the whole grid (a new array)."""
         return frontier_mask(self.grid.array)
+
+
+class _BfsMemo:
+    """The last bounded ``_bfs_work`` search of a robot with some arguments, and what it read: the
+    states of the cells it took and their neighbours, which of those were blocked or robots
+    (``memo.Reads``), the walls felt (``key``, with the start: ``blocked_edges`` only ever grows), and
+    the answers of ``own`` (rivals, goals, owners by path) at the cells it asked about.  Where all of
+    those are the same, the search gives the same answer: a robot waiting in a covered area looks again
+    every few ticks while the robots at work move about far away."""
+
+    __slots__ = ("key", "reads", "asked", "answers", "planned", "found", "exhausted", "depth")
+
+    def __init__(self, key, cells, st, block, occupied, asked, answers, planned, found, exhausted, depth):
+        self.key = key
+        self.reads = Reads(cells, (st,), (block, occupied))
+        self.asked = np.array(asked, dtype=np.int64)
+        self.answers = np.array(answers, dtype=bool)
+        self.planned = np.array(planned, dtype=bool)
+        self.found = None if found is None else (tuple(found[0]), found[1])
+        self.exhausted = exhausted
+        self.depth = depth
+
+    def holds(self, st, block, occupied, start, rivals, me, slack, other, goals, reserve, cols) -> bool:
+        """Does the search read the same now (its ``key`` already compared)?"""
+        if not self.reads.holds((st,), (block, occupied)):
+            return False
+        if not self.asked.size:
+            return True
+        return bool(np.array_equal(_own_cells(self.asked, self.planned, start, rivals, me, slack, other, goals,
+                                              reserve, cols), self.answers))
+
+
+def _own_cells(cells: np.ndarray, planned: np.ndarray, start: Cell, rivals, me: str, slack: float, other,
+               goals, reserve: int, cols: int) -> np.ndarray:
+    """``_bfs_work``'s ``own`` at many cells (flat indices; ``planned``: each one asked as a PLANNED cell)
+    at once: no rival nearer (``_someone_nearer``: Manhattan distance times ``slack``, ties to the lower
+    id), not another's by path (``other``), a PLANNED cell not within ``reserve`` of a goal."""
+    rr, cc = np.divmod(cells, cols)
+    ok = np.ones(cells.size, dtype=bool)
+    if rivals:
+        pr = np.array([pos[0] for _, pos in rivals], dtype=np.int64)
+        pc = np.array([pos[1] for _, pos in rivals], dtype=np.int64)
+        lower = np.array([robot_order(rid) < robot_order(me) for rid, _ in rivals], dtype=bool)
+        mine = (np.abs(start[0] - rr) + np.abs(start[1] - cc))[:, None]
+        dm = (np.abs(pr - rr[:, None]) + np.abs(pc - cc[:, None])) * slack
+        ok &= ~((dm < mine) | ((dm == mine) & lower)).any(axis=1)
+    if other is not None:
+        ok &= np.frombuffer(other, dtype=np.uint8)[cells] == 0
+    if goals:
+        gr = np.array([g[0] for g in goals], dtype=np.int64)
+        gc = np.array([g[1] for g in goals], dtype=np.int64)
+        near = ((np.abs(gr - rr[:, None]) + np.abs(gc - cc[:, None])) <= reserve).any(axis=1)
+        ok &= ~(planned & near)
+    return ok
 
 
 _FAR = 1 << 60  # A*'s cost of a cell not reached yet

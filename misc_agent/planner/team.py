@@ -11,6 +11,7 @@ import numpy as np
 import misc_agent.planner.switches as switches
 from misc_agent.gridindex import flat_isin, nearest, work_cells
 from misc_agent.planner.context import _Ctx
+from misc_agent.planner.memo import Reads, read_cells
 from misc_agent.planner.neighbourhood import _DONE, _FALLBACK, _STOPPED, _TO_GATE, _TO_PLANNED, _WAITING
 from misc_mapstore.protocol.cells import Cell, robot_order
 from misc_mapstore.protocol.lattice import COVERED, OBSTACLE, PLANNED, UNKNOWN
@@ -54,43 +55,25 @@ def _nearest_work_cell(st, s: int, block: set[int], edges: dict[int, set[int]], 
 
 
 class _FreeMemo:
-    """The last ``_nearest_work_cell`` search of a robot, and what it read: a waiting robot looks again
-    every few ticks from the same cell, mostly over the same covered cells.  ``_nearest_work_cell``
-    reads only, for the cells it took from its queue and their neighbours (``cells``), their states,
-    whether they are work and whether they are blocked, and the walls felt from them (``key``: the
-    start and ``blocked_edges``, which only ever grows); where those are all as they were, the search
-    gives the same answer, so it is not made again."""
+    """The last ``_nearest_work_cell`` search of a robot and what it read (``memo.Reads``): a waiting
+    robot looks again every few ticks from the same cell, mostly over the same covered cells.  The
+    search reads, for the cells it took from its queue and their neighbours, their states, whether
+    they are work and whether they are blocked, and the walls felt from them (``key``: the start and
+    ``blocked_edges``, which only ever grows); where those are all as they were, it gives the same
+    answer."""
 
-    __slots__ = ("key", "cells", "states", "work", "blocked", "target", "path")
+    __slots__ = ("key", "reads", "target", "path")
 
     def __init__(self, key, popped: list[int], rows: int, cols: int, st, is_work: bytearray,
                  block: set[int], target: int, path: list[Cell] | None) -> None:
-        n = rows * cols
-        p = np.array(popped, dtype=np.int64)
-        near = np.concatenate((p, p - cols, p + 1, p + cols, p - 1))  # (a cell too many is only stricter)
-        cells = np.unique(near[(near >= 0) & (near < n)])
         self.key = key
-        self.cells = cells
-        self.states = np.frombuffer(st, dtype=np.uint8)[cells]
-        self.work = np.frombuffer(is_work, dtype=np.uint8)[cells]
-        self.blocked = self._blocked_here(block)
+        self.reads = Reads(read_cells(popped, rows, cols), (st, is_work), (block,))
         self.target = target
         self.path = tuple(path) if path is not None else None
 
-    def _blocked_here(self, block: set[int]) -> list[int]:
-        if not block:
-            return []
-        b = np.array(sorted(block), dtype=np.int64)
-        cells = self.cells
-        pos = np.minimum(np.searchsorted(cells, b), cells.size - 1)
-        return b[cells[pos] == b].tolist()
-
     def holds(self, st, is_work: bytearray, block: set[int]) -> bool:
         """Does the search read the same now (its ``key`` already compared)?"""
-        cells = self.cells
-        return (np.array_equal(np.frombuffer(st, dtype=np.uint8)[cells], self.states)
-                and np.array_equal(np.frombuffer(is_work, dtype=np.uint8)[cells], self.work)
-                and self._blocked_here(block) == self.blocked)
+        return self.reads.holds((st, is_work), (block,))
 
 
 class TeamRules:

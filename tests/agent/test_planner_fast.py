@@ -24,8 +24,8 @@ from misc_world.floorplan.starts import resolve_starts
 from misc_world.launch.inprocess import Add, Kill, RunConfig, run
 
 _TICKS = 300  # (each tick deep-copies every planner: the runs are cut short)
-# caches that a full tick may build and the fast path never needs (of ``blocked_edges``; ``free_work``'s memo)
-_CACHES = {"_edges_from", "_edges_n", "_edge_arrays", "_free_memo"}
+# caches that a full tick may build and the fast path never needs (of ``blocked_edges``; the searches' memos)
+_CACHES = {"_edges_from", "_edges_n", "_edge_arrays", "_free_memo", "_bfs_memo"}
 
 
 def _fields(p: Planner) -> dict:

@@ -135,9 +135,9 @@ def test_free_memo_reads_its_cells_from_the_flat_states():
     # the cells a search read: those it took and their neighbours inside the grid
     st = bytes([COVERED] * 12)
     memo = _FreeMemo(None, [0, 5], 3, 4, st, bytearray(12), {5, 99}, -1, None)
-    assert memo.cells.tolist() == [0, 1, 4, 5, 6, 9]
-    assert memo.blocked == [5]
-    assert np.array_equal(memo.states, np.full(6, COVERED, dtype=np.uint8))
+    assert memo.reads.cells.tolist() == [0, 1, 4, 5, 6, 9]
+    assert memo.reads.marked == [[5]]
+    assert np.array_equal(memo.reads.values[0], np.full(6, COVERED, dtype=np.uint8))
 
 
 def _random_ctx(rng: random.Random):
@@ -224,3 +224,86 @@ def test_astar_that_meets_no_goal_meets_none_aimed_elsewhere():
             for aim in goals[1:]:
                 assert ctx._astar(aim, set(goals), False, unknown) is None
     assert tried > 50
+
+
+def test_own_cells_is_someone_nearer_and_near_any_cell_by_cell():
+    # the memo of ``_bfs_work`` asks ``own`` again at many cells at once: the same answers as the
+    # search's own test, cell by cell (``_someone_nearer``, ``_near_any``, the owners by path)
+    from misc_agent.planner.neighbourhood import _near_any, _someone_nearer
+    from misc_agent.planner.search import _own_cells
+
+    rng = random.Random(19)
+    for _ in range(300):
+        rows, cols = rng.randint(1, 30), rng.randint(1, 30)
+        cells = np.array([rng.randrange(rows * cols) for _ in range(rng.randint(1, 20))], dtype=np.int64)
+        planned = np.array([rng.random() < 0.5 for _ in cells], dtype=bool)
+        start = (rng.randrange(rows), rng.randrange(cols))
+        rivals = [(str(rng.randint(0, 12)), (rng.randrange(rows), rng.randrange(cols)))
+                  for _ in range(rng.choice((0, 1, 3, 8)))]
+        me = str(rng.randint(0, 12))
+        slack = rng.choice((1.0, 1, 1.5, 0.5))
+        other = bytes(rng.random() < 0.2 for _ in range(rows * cols)) if rng.random() < 0.3 else None
+        goals = [(rng.randrange(rows), rng.randrange(cols)) for _ in range(rng.choice((0, 1, 4)))]
+        reserve = rng.choice((0, 1, 2, 4))
+        want = [not (rivals and _someone_nearer(divmod(j, cols), start, rivals, me, slack))
+                and not (other is not None and other[j])
+                and not (bool(pl) and goals and _near_any(divmod(j, cols), goals, reserve))
+                for j, pl in zip(cells.tolist(), planned.tolist(), strict=True)]
+        got = _own_cells(cells, planned, start, rivals, me, slack, other, goals, reserve, cols)
+        assert got.tolist() == want
+
+
+def test_nearest_work_with_its_memo_is_nearest_work_without(monkeypatch):
+    # a robot's tick views on random grids, looked at again after random changes (cells, rivals, goals,
+    # robots, blocks): ``_bfs_work`` with its memo gives what a fresh search gives
+    import misc_agent.planner.search as search
+    from misc_agent.planner.context import _Ctx
+    from misc_mapstore.protocol.messages import Announce
+
+    rng = random.Random(20)
+    hits = 0
+    loop = search.WorkSearch._bfs_loop
+
+    def counted(self, *a):
+        counted.n += 1
+        return loop(self, *a)
+
+    counted.n = 0
+    monkeypatch.setattr(search.WorkSearch, "_bfs_loop", counted)
+    for _ in range(150):
+        ctx = _random_ctx(rng)
+        p, g = ctx.p, ctx.grid
+        rows, cols = ctx.rows, ctx.cols
+        others = {}
+        for _ in range(rng.randint(0, 3)):
+            rid = str(rng.randint(2, 9))
+            cell = (rng.randrange(rows), rng.randrange(cols))
+            goal = (rng.randrange(rows), rng.randrange(cols)) if rng.random() < 0.3 else None
+            others[rid] = Announce(rid, cell, cell, None, 0, rng.choice(("online", "waiting")), False, goal)
+        limit = rng.choice((1, 3, 10, 40))
+        for _ in range(4):
+            yield_work, avoid = rng.random() < 0.7, rng.random() < 0.3
+            ctx = _Ctx(p, g, others, frozenset())
+            before = counted.n
+            got = ctx._bfs_work(yield_work, avoid, limit)
+            got_depth = ctx._bfs_depth
+            if counted.n == before:
+                hits += 1
+            switches.MEMO = False
+            try:
+                fresh = _Ctx(p, g, others, frozenset())
+                want = fresh._bfs_work(yield_work, avoid, limit)
+            finally:
+                switches.MEMO = True
+            assert got == want
+            if not got[1]:
+                assert got_depth == fresh._bfs_depth
+            # something changes, or not
+            what = rng.randrange(4)
+            if what == 0:
+                g.data[rng.randrange(rows * cols)] = rng.choice(STATES)
+            elif what == 1 and others:
+                rid = rng.choice(sorted(others))
+                cell = (rng.randrange(rows), rng.randrange(cols))
+                others[rid] = Announce(rid, cell, cell, None, 0, others[rid].phase, False, others[rid].goal)
+    assert hits > 50
