@@ -5,12 +5,14 @@ who owns which work by path (``yield_by="path"``: a multi-source search, a level
 from __future__ import annotations
 
 import heapq
+import threading
 from collections import deque
 
 import numpy as np
 
 import misc_agent.planner.switches as switches
-from misc_agent.gridindex import covered_components, flat_isin, frontier_mask, nearest, work_cells
+from misc_agent.gridindex import KNOWN_FREE, covered_components, flat_isin, frontier_mask, nearest, work_cells
+from misc_agent.planner.memo import Reads, read_cells
 from misc_agent.planner.neighbourhood import _near_any, _someone_nearer
 from misc_mapstore.protocol.cells import STEPS, Cell, robot_order
 from misc_mapstore.protocol.lattice import COVERED, OBSTACLE, PLANNED, UNKNOWN
@@ -173,22 +175,56 @@ class WorkSearch:
         goals = self.goals if (yield_work and reserve > 0) else []
         me = p.robot
         st = self.merged()
+        # the same search as the last one with these arguments where nothing it read changed (``_BfsMemo``)
+        key = (s, limit, yield_work, avoid_robots, id(p.blocked_edges), len(p.blocked_edges))
+        memo = p._bfs_memo.get(key[1:4]) if limit is not None and switches.MEMO else None
+        if memo is not None and memo.key == key and memo.holds(st, block, occupied, start, rivals, me, slack,
+                                                               other, goals, reserve, cols):
+            if not memo.exhausted:
+                self._bfs_depth = memo.depth
+            found = memo.found
+            return (None if found is None else (list(found[0]), found[1])), memo.exhausted
+        asked: list[int] = []  # the cells ``own`` was asked about, in order
+        answers: list[bool] = []
+        planned: list[bool] = []
+
+        def own(j: int, is_planned: bool) -> bool:
+            """May work at ``j`` be this robot's (no rival nearer, not another's by path, not at a goal)?"""
+            cell = divmod(j, cols)
+            out = not (rivals and _someone_nearer(cell, start, rivals, me, slack)) \
+                and not (other is not None and other[j]) \
+                and not (is_planned and goals and _near_any(cell, goals, reserve))
+            asked.append(j)
+            answers.append(out)
+            planned.append(is_planned)
+            return out
+
+        found, exhausted, popped = self._bfs_loop(s, block, edges, occupied, st, limit, own)
+        if limit is not None:
+            p._bfs_memo[key[1:4]] = _BfsMemo(key, read_cells(popped, rows, cols), st, block, occupied,
+                                             asked, answers, planned, found, exhausted, self._bfs_depth)
+        return found, exhausted
+
+    def _bfs_loop(self, s, block, edges, occupied, st, limit, own):
+        """``_bfs_work``'s search proper: (found, exhausted, the cells taken from its queue)."""
+        cols, rows = self.cols, self.rows
         south, last = rows * cols - cols, cols - 1  # i < south: not on the last row
         prev = {s: -1}
-        q = deque([s])
-        popleft = q.popleft
+        q = [s]  # (a list read from ``head``: the cells taken are ``q[:head]``)
+        head = 0
         frontier_goal = None
         budget = limit if limit is not None else -1
         i = s
-        while q:
+        while head < len(q):
             if budget == 0:
                 if frontier_goal is not None:
                     break
                 # every cell nearer than the last one taken was taken: all work of its own is farther
                 self._bfs_depth = len(self._unwind(prev, i))
-                return None, False
+                return None, False, q[:head]
             budget -= 1
-            i = popleft()
+            i = q[head]
+            head += 1
             c = i % cols
             ei = edges.get(i) if edges else None
             for j, ok in ((i - cols, i >= cols), (i + 1, c != last), (i + cols, i < south), (i - 1, c != 0)):
@@ -199,25 +235,21 @@ class WorkSearch:
                     continue
                 prev[j] = i
                 if v == PLANNED:
-                    if j not in occupied and not (rivals and _someone_nearer(divmod(j, cols), start, rivals, me, slack)) \
-                            and not (other is not None and other[j]) \
-                            and not (goals and _near_any(divmod(j, cols), goals, reserve)):
-                        return (self._unwind(prev, j), "planned"), True
+                    if j not in occupied and own(j, True):
+                        return (self._unwind(prev, j), "planned"), True, q[:head]
                     q.append(j)
                 elif v == UNKNOWN:
                     # a frontier: unknown next to a covered cell (not next to someone's plan), and
                     # not nearer to another robot at work
-                    if (frontier_goal is None and j not in occupied and st[i] == COVERED
-                            and not (rivals and _someone_nearer(divmod(j, cols), start, rivals, me, slack))
-                            and not (other is not None and other[j])):
+                    if frontier_goal is None and j not in occupied and st[i] == COVERED and own(j, False):
                         frontier_goal = j
                     elif j != frontier_goal:
                         del prev[j]  # may still be reached from a covered cell
                 else:
                     q.append(j)
         if frontier_goal is not None:
-            return (self._unwind(prev, frontier_goal), "frontier"), True
-        return None, True
+            return (self._unwind(prev, frontier_goal), "frontier"), True, q[:head]
+        return None, True, q[:head]
 
     def own_work_bound(self, yield_work: bool) -> float:
         """A lower bound on the length of any way ``nearest_work(yield_work)`` can return this tick:
@@ -371,6 +403,10 @@ class WorkSearch:
                     path = self._astar(int(cand[attempt]), goals, avoid_robots, kind == "frontier")
                 if path:
                     return (path, kind), True
+                if path is None:
+                    # it walked every cell it can reach and met none of ``goals``: the next attempts
+                    # (the same cells and goals, another cell to aim at) meet none either
+                    break
             return None, False
         return None, True
 
@@ -422,14 +458,15 @@ class WorkSearch:
         string (known free, or an UNKNOWN goal; not blocked) and g is a list."""
         cols, rows = self.cols, self.rows
         s = self.p.cell[0] * cols + self.p.cell[1]
-        gr, gc = divmod(goal, cols)
         block = self._blocked(avoid_robots)
         edges = self.p.edges_from()  # i -> the cells j with a wall felt between i and j
         st = self.merged()
         n = rows * cols
-        free = st.translate(_FREE)  # 1: COVERED or PLANNED
-        if block or unknown_goal:
+        free = work_cells(self.grid).free()  # 1: COVERED or PLANNED (shared by the robots of a tick)
+        if block or unknown_goal or self.pending:
             free = bytearray(free)
+            for j in self.pending:  # this tick's writes (``merged``)
+                free[j] = KNOWN_FREE[st[j]]
             if unknown_goal:
                 for j in goals:
                     if st[j] == UNKNOWN:
@@ -437,13 +474,24 @@ class WorkSearch:
             for j in block:
                 if 0 <= j < n:
                     free[j] = 0
+        prev = {s: -1}
+        g = _costs(n)  # (every cell it sets is a key of ``prev``: put back on the way out)
+        g[s] = 0
+        try:
+            return self._astar_loop(s, goal, goals, free, edges, prev, g, refused)
+        finally:
+            for j in prev:
+                g[j] = _FAR
+
+    def _astar_loop(self, s, goal, goals, free, edges, prev, g, refused):
+        """``_astar``'s search proper, from ``s`` with ``prev`` and the costs ``g`` set for it."""
+        cols, rows = self.cols, self.rows
+        n = rows * cols
+        gr, gc = divmod(goal, cols)
         south, last = n - cols, cols - 1  # i < south: not on the last row
         # a heap entry (f, g, i) as one int ((f * B + g) * B + i): the same order, cheaper to compare
         bits = n.bit_length() + 1
         mask = (1 << bits) - 1
-        prev = {s: -1}
-        g = [1 << 60] * n
-        g[s] = 0
         sr, sc = divmod(s, cols)
         heap = [(abs(sr - gr) + abs(sc - gc)) << (2 * bits) | s]
         pop, push = heapq.heappop, heapq.heappush
@@ -608,8 +656,72 @@ class WorkSearch:
         return frontier_mask(self.grid.array)
 
 
-# known free states (COVERED, PLANNED) -> 1, the others -> 0 (bytes.translate)
-_FREE = bytes(1 if v in (COVERED, PLANNED) else 0 for v in range(256))
+class _BfsMemo:
+    """The last bounded ``_bfs_work`` search of a robot with some arguments, and what it read: the
+    states of the cells it took and their neighbours, which of those were blocked or robots
+    (``memo.Reads``), the walls felt (``key``, with the start: ``blocked_edges`` only ever grows), and
+    the answers of ``own`` (rivals, goals, owners by path) at the cells it asked about.  Where all of
+    those are the same, the search gives the same answer: a robot waiting in a covered area looks again
+    every few ticks while the robots at work move about far away."""
+
+    __slots__ = ("key", "reads", "asked", "answers", "planned", "found", "exhausted", "depth")
+
+    def __init__(self, key, cells, st, block, occupied, asked, answers, planned, found, exhausted, depth):
+        self.key = key
+        self.reads = Reads(cells, (st,), (block, occupied))
+        self.asked = np.array(asked, dtype=np.int64)
+        self.answers = np.array(answers, dtype=bool)
+        self.planned = np.array(planned, dtype=bool)
+        self.found = None if found is None else (tuple(found[0]), found[1])
+        self.exhausted = exhausted
+        self.depth = depth
+
+    def holds(self, st, block, occupied, start, rivals, me, slack, other, goals, reserve, cols) -> bool:
+        """Does the search read the same now (its ``key`` already compared)?"""
+        if not self.reads.holds((st,), (block, occupied)):
+            return False
+        if not self.asked.size:
+            return True
+        return bool(np.array_equal(_own_cells(self.asked, self.planned, start, rivals, me, slack, other, goals,
+                                              reserve, cols), self.answers))
+
+
+def _own_cells(cells: np.ndarray, planned: np.ndarray, start: Cell, rivals, me: str, slack: float, other,
+               goals, reserve: int, cols: int) -> np.ndarray:
+    """``_bfs_work``'s ``own`` at many cells (flat indices; ``planned``: each one asked as a PLANNED cell)
+    at once: no rival nearer (``_someone_nearer``: Manhattan distance times ``slack``, ties to the lower
+    id), not another's by path (``other``), a PLANNED cell not within ``reserve`` of a goal."""
+    rr, cc = np.divmod(cells, cols)
+    ok = np.ones(cells.size, dtype=bool)
+    if rivals:
+        pr = np.array([pos[0] for _, pos in rivals], dtype=np.int64)
+        pc = np.array([pos[1] for _, pos in rivals], dtype=np.int64)
+        lower = np.array([robot_order(rid) < robot_order(me) for rid, _ in rivals], dtype=bool)
+        mine = (np.abs(start[0] - rr) + np.abs(start[1] - cc))[:, None]
+        dm = (np.abs(pr - rr[:, None]) + np.abs(pc - cc[:, None])) * slack
+        ok &= ~((dm < mine) | ((dm == mine) & lower)).any(axis=1)
+    if other is not None:
+        ok &= np.frombuffer(other, dtype=np.uint8)[cells] == 0
+    if goals:
+        gr = np.array([g[0] for g in goals], dtype=np.int64)
+        gc = np.array([g[1] for g in goals], dtype=np.int64)
+        near = ((np.abs(gr - rr[:, None]) + np.abs(gc - cc[:, None])) <= reserve).any(axis=1)
+        ok &= ~(planned & near)
+    return ok
+
+
+_FAR = 1 << 60  # A*'s cost of a cell not reached yet
+_COSTS = threading.local()
+
+
+def _costs(n: int) -> list[int]:
+    """A*'s list of costs for a grid of ``n`` cells, every one ``_FAR``, kept between searches (one
+    per thread): ``[_FAR] * n`` took longer than most searches on a 1000 x 1000 grid.  The search puts
+    back every cost it set."""
+    g = getattr(_COSTS, "g", None)
+    if g is None or len(g) != n:
+        g = _COSTS.g = [_FAR] * n
+    return g
 
 
 def _walk_levels(data, rows: int, cols: int, sources):

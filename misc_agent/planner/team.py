@@ -11,6 +11,7 @@ import numpy as np
 import misc_agent.planner.switches as switches
 from misc_agent.gridindex import flat_isin, nearest, work_cells
 from misc_agent.planner.context import _Ctx
+from misc_agent.planner.memo import Reads, read_cells
 from misc_agent.planner.neighbourhood import _DONE, _FALLBACK, _STOPPED, _TO_GATE, _TO_PLANNED, _WAITING
 from misc_mapstore.protocol.cells import Cell, robot_order
 from misc_mapstore.protocol.lattice import COVERED, OBSTACLE, PLANNED, UNKNOWN
@@ -21,6 +22,58 @@ FREE_SEARCH_LIMIT = 4000
 # ``free_work``: a cell is taken when the way from a robot at work, a goal or other work is longer than this
 # times the robot's own (from another waiting robot: longer at all), as ``trip_eta`` does not race one nearly as near
 FREE_MARGIN = 1.25
+
+
+def _nearest_work_cell(st, s: int, block: set[int], edges: dict[int, set[int]], is_work: bytearray,
+                       rows: int, cols: int, limit: int) -> tuple[int, dict[int, int], list[int]]:
+    """``_free_work``'s search for the nearest work cell: breadth-first from flat index ``s`` over the
+    cells ``st`` (flat states) does not know blocked, not into ``block`` nor across a wall of
+    ``edges``; UNKNOWN cells are reached, not walked through; it stops at the first cell with
+    ``is_work`` reached, or once ``limit`` cells are reached.  (that cell, -1: none; the search's
+    ``prev`` links; the cells it took from its queue, in order: every cell it read is one of them or
+    a neighbour of one, ``_FreeMemo``)."""
+    south, last = rows * cols - cols, cols - 1
+    prev = {s: -1}
+    q = [s]  # (a list read from ``head``: the cells taken are ``q[:head]``)
+    head = 0
+    target = -1
+    while head < len(q) and target < 0 and len(prev) < limit:
+        i = q[head]
+        head += 1
+        c = i % cols
+        ei = edges.get(i) if edges else None
+        for j, ok in ((i - cols, i >= cols), (i + 1, c != last), (i + cols, i < south), (i - 1, c != 0)):
+            if not ok or j in prev or j in block or (ei is not None and j in ei) or st[j] == OBSTACLE:
+                continue
+            prev[j] = i
+            if is_work[j]:
+                target = j
+                break
+            if st[j] != UNKNOWN:
+                q.append(j)
+    return target, prev, q[:head]
+
+
+class _FreeMemo:
+    """The last ``_nearest_work_cell`` search of a robot and what it read (``memo.Reads``): a waiting
+    robot looks again every few ticks from the same cell, mostly over the same covered cells.  The
+    search reads, for the cells it took from its queue and their neighbours, their states, whether
+    they are work and whether they are blocked, and the walls felt from them (``key``: the start and
+    ``blocked_edges``, which only ever grows); where those are all as they were, it gives the same
+    answer."""
+
+    __slots__ = ("key", "reads", "target", "path")
+
+    def __init__(self, key, popped: list[int], rows: int, cols: int, st, is_work: bytearray,
+                 block: set[int], target: int, path: list[Cell] | None) -> None:
+        self.key = key
+        self.reads = Reads(read_cells(popped, rows, cols), (st, is_work), (block,))
+        self.target = target
+        self.path = tuple(path) if path is not None else None
+
+    def holds(self, st, is_work: bytearray, block: set[int]) -> bool:
+        """Does the search read the same now (its ``key`` already compared)?"""
+        return self.reads.holds((st, is_work), (block,))
 
 
 class TeamRules:
@@ -205,33 +258,28 @@ class TeamRules:
         split = self._share_split(ctx, rivals)
         if split is None:
             return None
-        work = set(split[0].tolist())
         cols, rows = self.cols, self.rows
         south, last = rows * cols - cols, cols - 1
         st = ctx.merged()
         edges = self.edges_from()
-        # the nearest work cell by path (breadth-first, bounded)
+        # the nearest work cell by path (breadth-first, bounded; the same search as the last one when
+        # nothing it looked at changed, ``_FreeMemo``)
         block = ctx._blocked(self.waited > 0)
         s = self.cell[0] * cols + self.cell[1]
-        prev = {s: -1}
-        q = deque([s])
-        target = -1
-        while q and target < 0 and len(prev) < FREE_SEARCH_LIMIT:
-            i = q.popleft()
-            c = i % cols
-            ei = edges.get(i) if edges else None
-            for j, ok in ((i - cols, i >= cols), (i + 1, c != last), (i + cols, i < south), (i - 1, c != 0)):
-                if not ok or j in prev or j in block or (ei is not None and j in ei) or st[j] == OBSTACLE:
-                    continue
-                prev[j] = i
-                if j in work:
-                    target = j
-                    break
-                if st[j] != UNKNOWN:
-                    q.append(j)
+        is_work = bytearray(rows * cols)  # 1: a work cell of this robot's view
+        np.frombuffer(is_work, dtype=np.uint8)[split[0]] = 1
+        memo = self._free_memo
+        key = (s, id(self.blocked_edges), len(self.blocked_edges), FREE_SEARCH_LIMIT)
+        if switches.MEMO and memo is not None and memo.key == key and memo.holds(st, is_work, block):
+            target, path = memo.target, memo.path
+        else:
+            target, prev, popped = _nearest_work_cell(st, s, block, edges, is_work, rows, cols,
+                                                      FREE_SEARCH_LIMIT)
+            path = ctx._unwind(prev, target) if target >= 0 else None
+            self._free_memo = _FreeMemo(key, popped, rows, cols, st, is_work, block, target, path)
         if target < 0:
             return None
-        path = ctx._unwind(prev, target)
+        path = list(path)
         d = len(path)
         # the target's piece: the work cells joined to it by a 4-connected run of UNKNOWN and PLANNED
         # cells (a pocket not yet explored, with every way into it), bounded
@@ -241,7 +289,7 @@ class TeamRules:
             i = todo.pop()
             c = i % cols
             for j, ok in ((i - cols, i >= cols), (i + 1, c != last), (i + cols, i < south), (i - 1, c != 0)):
-                if ok and j not in seen and (st[j] <= PLANNED or j in work):
+                if ok and j not in seen and (st[j] <= PLANNED or is_work[j]):
                     seen.add(j)
                     todo.append(j)
         # a robot at work beside the pocket, or a trip into it, covers its way there: left to it
@@ -251,12 +299,17 @@ class TeamRules:
                 return None
         if any(r * cols + c in seen for r, c in ctx.goals):
             return None
-        sources = work - seen
+        # the sources: the work cells outside the piece, the robots at work and the goals
         points = [pos for _, pos in rivals] + list(ctx.goals)
-        sources.update(r * cols + c for r, c in points if 0 <= r < rows and 0 <= c < cols)
+        at = {r * cols + c for r, c in points if 0 <= r < rows and 0 <= c < cols}
+        n = rows * cols
+
+        def source(j: int) -> bool:
+            return (0 <= j < n and is_work[j] and j not in seen) or j in at
+
         waiting = {a.cell[0] * cols + a.cell[1] for rid, a in ctx.others.items()
                    if rid != self.robot and a is not None and a.phase == _WAITING and rid not in self._failed_at}
-        waiting -= sources
+        waiting = {w for w in waiting if not source(w)}
         reach = int(FREE_MARGIN * d)  # (a robot at work or a trip nearly as near: not raced)
         # the gap: breadth-first from the target over COVERED cells (the walks that repeat) to the nearest
         # source, given up past FREE_MARGIN x d (it is longer)
@@ -272,7 +325,7 @@ class TeamRules:
             for j, ok in ((i - cols, i >= cols), (i + 1, c != last), (i + cols, i < south), (i - 1, c != 0)):
                 if not ok or j in dist or (ei is not None and j in ei):
                     continue
-                if j in sources or (g <= d and j in waiting):
+                if source(j) or (g <= d and j in waiting):
                     return None  # another way there is no longer than this robot's (or not much longer)
                 if st[j] != COVERED:
                     continue
