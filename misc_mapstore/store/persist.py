@@ -5,6 +5,7 @@ Layout of a data directory::
     lock           an OS lock (fcntl.flock) held while a store runs on the directory; holds its pid
     snapshot.bin   the wire-encoded Snapshot (grid + version vector), replaced atomically
     deltas.log     records appended since that snapshot: wire-encoded Deltas
+    run            the run id whose map this is (one line; a store on another run refuses the directory)
 
 Format 2 (written since the log got per-record resynchronisation): both files start with an 8-byte
 header, ``b"MISClog"`` or ``b"MISCsnp"`` followed by the format version byte (2).  A record is
@@ -41,6 +42,7 @@ from misc_mapstore.protocol.lattice import Delta, Snapshot
 LOG_NAME = "deltas.log"
 SNAPSHOT_NAME = "snapshot.bin"
 LOCK_NAME = "lock"
+RUN_NAME = "run"
 FORMAT = 2
 LOG_HEADER = b"MISClog" + bytes([FORMAT])
 SNAP_HEADER = b"MISCsnp" + bytes([FORMAT])
@@ -472,3 +474,34 @@ class DeltaLog:
                 self._file.close()  # flushes what a full disk left in its buffer
             except OSError as e:  # an OSError traceback out of misc-mapstore's exit before
                 self._write_failed(e, " at close")
+
+
+class OtherRun(PersistError):
+    """The data directory holds another run's map."""
+
+
+def check_run(data_dir: str, run: str) -> None:
+    """Raise ``OtherRun`` when ``data_dir`` holds the map of a run other than ``run`` (its ``run`` file,
+    written by ``claim_run``); a directory without one (new, or of an older store) is anyone's."""
+    try:
+        with open(os.path.join(data_dir, RUN_NAME), encoding="utf-8", errors="replace") as f:
+            held = f.read(200).strip()
+    except (FileNotFoundError, NotADirectoryError):
+        return
+    if held and held != run:
+        # before: loaded without a word; the world then refused the store's map, suggesting a new run id
+        raise OtherRun(f"data dir {data_dir} holds the map of run {held!r}, not of run {run!r}: give --run {held} "
+                       "to go on with that run, or an empty directory for a new one")
+
+
+def claim_run(data_dir: str, run: str) -> None:
+    """Record ``run`` as the run whose map ``data_dir`` holds (atomically, once)."""
+    path = os.path.join(data_dir, RUN_NAME)
+    if os.path.exists(path):
+        return
+    tmp = path + ".tmp"
+    with open(tmp, "w", encoding="utf-8") as f:
+        f.write(run + "\n")
+        f.flush()
+        os.fsync(f.fileno())
+    os.replace(tmp, path)

@@ -40,7 +40,7 @@ from misc_mapstore.protocol import jsonview
 from misc_mapstore.protocol.keys import Keys, valid_run_id
 from misc_mapstore.protocol.lattice import Delta, Replica, Snapshot
 from misc_mapstore.protocol.messages import ActionMsg, SyncReply, SyncRequest
-from misc_mapstore.store.persist import DeltaLog, DirLock, PersistError, recover
+from misc_mapstore.store.persist import DeltaLog, DirLock, PersistError, check_run, claim_run, recover
 from misc_mapstore.viz.options import add_viewer_args, has_viewer_options
 from misc_mapstore.zenoh_cfg import add_zenoh_args, config_from_args, zenoh_reason
 
@@ -656,10 +656,14 @@ def main(argv: list[str] | None = None, *, map_shape: MapShape | None = None) ->
         print(f"misc-mapstore: --data-dir {args.data_dir} is a file, not a directory", file=sys.stderr)
         return 2
     try:
+        if args.data_dir:
+            check_run(args.data_dir, args.run)
         store = MapStore(
             shape.rows, shape.cols, args.data_dir, fsync_interval=args.fsync_interval,
             compact_interval=args.compact_interval, salvage=args.salvage,
         )
+        if args.data_dir:
+            claim_run(args.data_dir, args.run)
     except PersistError as e:
         print(f"misc-mapstore: {e}", file=sys.stderr)
         return 2

@@ -249,3 +249,24 @@ def test_second_store_on_a_run_refuses_naming_the_first(procs, tmp_path):
                                   "--connect", ep, "--listen", f"tcp/127.0.0.1:{free_port()}"])
     ready(procs, "other")
     assert procs.stop(other) == 0
+
+
+def test_a_data_dir_of_another_run_is_refused_naming_its_run(procs, tmp_path):
+    # before: a store on run 'other' loaded run RUN's map without a word (the world then refused it,
+    # its line suggesting a new run id, the one the user had just given)
+    data = tmp_path / "data"
+    ep = f"tcp/127.0.0.1:{free_port()}"
+    first = procs.start("first", store_cmd(ep, data))
+    ready(procs, "first")
+    assert procs.stop(first) == 0
+    before = {n: (data / n).read_bytes() for n in os.listdir(data) if n != "lock"}
+    cmd = store_cmd(ep, data)
+    cmd[cmd.index("--run") + 1] = "other"
+    r = subprocess.run(cmd, capture_output=True, text=True, timeout=60)
+    assert r.returncode == 2, r.stdout + r.stderr
+    err = r.stderr.strip().splitlines()
+    assert len(err) == 1 and f"holds the map of run '{RUN}', not of run 'other'" in err[0], err
+    assert {n: (data / n).read_bytes() for n in os.listdir(data) if n != "lock"} == before
+    again = procs.start("again", store_cmd(ep, data))  # its own run: goes on
+    ready(procs, "again")
+    assert procs.stop(again) == 0
