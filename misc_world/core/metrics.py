@@ -50,10 +50,11 @@ def progress_text(pr, expected: int) -> str:
     return f"tick {pr.tick}  covered {pr.covered}/{pr.coverable}  live {live}"
 
 
-def max_ticks_line(prog: str, report: dict, limit: int, derived: bool) -> str:
-    """One line saying a run stopped on its tick limit before coverage was complete."""
+def max_ticks_line(prog: str | None, report: dict, limit: int, derived: bool) -> str:
+    """One line saying a run stopped on its tick limit before coverage was complete (``prog``: its
+    program's prefix; None in a log line, which names its process already)."""
     how = "the default for this map and robots" if derived else "--max-ticks"
-    return (f"{prog}: the run stopped at the tick limit {limit:,} ({how}) with {report['covered_cells']:,} of "
+    return (f"{prog + ': ' if prog else ''}the run stopped at the tick limit {limit:,} ({how}) with {report['covered_cells']:,} of "
             f"{report['coverable_cells']:,} cells covered; give a larger --max-ticks to let it go on")
 
 

@@ -470,7 +470,7 @@ class WorldNode(Membership, Control):
         if rep["stopped_at_max_ticks"]:
             from misc_world.core.metrics import max_ticks_line
 
-            log.warning("%s", max_ticks_line("misc-world", rep, limit, self.opts.max_ticks is None))
+            log.warning("%s", max_ticks_line(None, rep, limit, self.opts.max_ticks is None))
         rep["final"] = True
         self.report = rep
         if self.opts.report:

@@ -116,6 +116,7 @@ def test_agents_leaving_a_run_stopped_at_max_ticks_are_not_said_to_have_failed(s
     assert s.world.wait(timeout=60) == 1, procs.log("world")
     world_log = procs.log("world")
     assert "the run stopped at the tick limit 30" in world_log, world_log
+    assert "misc-world: the run stopped" not in world_log, world_log  # the log line names its process once
     assert " failed (" not in world_log and " lost (" not in world_log, world_log
     rep = s.wait_report(10)
     assert {r["status"] for r in rep["robots"].values()} == {"running"}, rep["robots"]
