@@ -158,8 +158,10 @@ def _cpu_seconds(pid: int) -> float:
 
 def test_ctrl_c_while_a_large_plan_loads_is_one_line(procs, tmp_path):
     # before: a KeyboardInterrupt traceback out of the ground truth's numpy code, status 130
-    # (the paper plan with robots of 1: 630 x 810 cells, tens of seconds of ground truth before any run)
-    sim = procs.start("sim", [str(BIN / "misc-sim"), "--engine", "grid", "--map", "paper", "--robot-diameter", "1",
+    # (the paper plan with robots of 0.2: 3150 x 4050 cells, about 7 s of CPU of ground truth before any run;
+    # robots of 1, 630 x 810 cells, took tens of seconds before the ground truth measured each wall only
+    # near it, and now under 3 s, so the Ctrl-C came after the run had started)
+    sim = procs.start("sim", [str(BIN / "misc-sim"), "--engine", "grid", "--map", "paper", "--robot-diameter", "0.2",
                               "--robots", "2"])
     wait_until(lambda: _cpu_seconds(sim.pid) > 3.0, 60, interval=0.1, what="misc-sim to be loading the plan")
     os.kill(sim.pid, signal.SIGINT)
