@@ -50,10 +50,10 @@ from collections.abc import Callable
 import zenoh
 
 from misc_agent.planner import Planner
-from misc_mapstore.cli_args import OneLineParser, log_level, positive_float
+from misc_mapstore.cli_args import OneLineParser, cell, log_level, positive_float
 from misc_mapstore.lifeline import follow_parent, stop_on_signals
 from misc_mapstore.protocol import codec as wire
-from misc_mapstore.protocol.cells import Cell, parse_cell, robot_order
+from misc_mapstore.protocol.cells import Cell, robot_order
 from misc_mapstore.protocol.keys import Keys, valid_run_id
 from misc_mapstore.protocol.lattice import Snapshot, valid_writer_id
 from misc_mapstore.protocol.messages import (
@@ -627,13 +627,6 @@ def finish_dump(agent: Agent, path: str, wait: float) -> None:
              "converged" if ok else "NOT converged", agent.client.versions)
 
 
-def _cell(text: str) -> Cell:
-    try:
-        return parse_cell(text)
-    except ValueError as e:
-        raise argparse.ArgumentTypeError(str(e)) from None
-
-
 def build_parser() -> argparse.ArgumentParser:
     p = OneLineParser(
         prog="misc-agent", description="One MISC robot: planner + map replica over Zenoh.",
@@ -648,7 +641,8 @@ def build_parser() -> argparse.ArgumentParser:
                "nothing\n"
                "  from it within --idle-timeout); 4 failed or refused by the world (starting again does not help)")
     p.add_argument("--robot", required=True, help="robot id (letters, digits, '_', '.', '-')")
-    p.add_argument("--start", type=_cell, default=None, metavar="ROW,COL", help="ask for this start cell")
+    p.add_argument("--start", type=cell, default=None, metavar="ROW,COL",
+                   help="ask for this start cell (0-based row and column)")
     p.add_argument("--run", default="misc", help="run id (default misc)")
     p.add_argument("--policy", choices=("rejoin", "paper"), default="rejoin",
                    help="rejoin (default): with no planned cell at its GATE the robot goes to the nearest remaining "

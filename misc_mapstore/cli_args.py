@@ -18,7 +18,16 @@ N = TypeVar("N", int, float)
 
 
 class OneLineParser(argparse.ArgumentParser):
-    """An ArgumentParser whose errors are one line on stderr (``prog: error: message``), status 2."""
+    """An ArgumentParser whose errors are one line on stderr (``prog: error: message``), status 2.
+
+    A value that starts like a negative number followed by a comma (``--start -1,2``, ``--at -1,1``) is
+    the option's value, as ``-1`` alone is: argparse took it for an unknown option and said only
+    "expected one argument"; now the option's type refuses it with its reason."""
+
+    def __init__(self, *args, **kwargs) -> None:
+        super().__init__(*args, **kwargs)
+        # argparse's own pattern (a negative number is a value, not an option) and a negative ROW,COL
+        self._negative_number_matcher = re.compile(r"^-\d+$|^-\d*\.\d+$|^-\d+\s*,")
 
     def error(self, message: str):  # type: ignore[override]
         sys.stderr.write(f"{self.prog}: error: {message} (see --help)\n")
@@ -35,6 +44,16 @@ def _number(text: str, convert: Callable[[str], N], kind: str, ok: Callable[[N],
     if not ok(x):
         raise argparse.ArgumentTypeError(f"must be {bound}, got {text!r}")
     return x
+
+
+def cell(text: str) -> tuple[int, int]:
+    """argparse type: a cell ``ROW,COL``, two non-negative integers (0-based row and column)."""
+    from misc_mapstore.protocol.cells import parse_cell
+
+    try:
+        return parse_cell(text)
+    except ValueError as e:
+        raise argparse.ArgumentTypeError(str(e)) from None
 
 
 def positive_float(text: str) -> float:

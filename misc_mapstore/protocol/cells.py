@@ -45,5 +45,5 @@ def parse_cell(text: str) -> Cell:
     """``"ROW,COL"`` (0-based, spaces allowed) -> ``(row, col)``; ValueError with the reason otherwise."""
     m = _CELL_RE.match(text or "")
     if m is None:
-        raise ValueError(f"bad cell {text!r}: expected ROW,COL")
+        raise ValueError(f"bad cell {text!r}: expected ROW,COL, two non-negative integers (0-based row and column)")
     return (int(m.group(1)), int(m.group(2)))

@@ -34,11 +34,10 @@ import time
 import msgpack
 import zenoh
 
-from misc_mapstore.cli_args import OneLineParser, count, nonneg_float, positive_float
+from misc_mapstore.cli_args import OneLineParser, cell, count, nonneg_float, positive_float
 from misc_mapstore.lifeline import stop_on_signals
 from misc_mapstore.protocol import codec as wire
 from misc_mapstore.protocol import jsonview
-from misc_mapstore.protocol.cells import parse_cell
 from misc_mapstore.protocol.keys import Keys, valid_run_id
 from misc_mapstore.protocol.lattice import valid_writer_id
 from misc_mapstore.protocol.messages import Control
@@ -83,7 +82,7 @@ def build_parser() -> argparse.ArgumentParser:
     k.add_argument("robot")
     a = sub.add_parser("add", help="add a robot: reserve its cell, start a local misc-agent", parents=[common])
     a.add_argument("robot")
-    a.add_argument("--at", default=None, metavar="ROW,COL", help="start cell (default: the world picks)")
+    a.add_argument("--at", type=cell, default=None, metavar="ROW,COL", help="start cell (default: the world picks)")
     a.add_argument("--policy", choices=("rejoin", "paper"), default="rejoin",
                    help="the started misc-agent's --policy (default rejoin)")
     a.add_argument("--agent-log", default=None, metavar="FILE", help="the agent's output (default misc-agent-ID.log)")
@@ -209,12 +208,7 @@ def main(argv: list[str] | None = None) -> int:
                 zenoh.KeyExpr(args.keyexpr)
             except Exception as e:  # noqa: BLE001 - zenoh's own error type
                 p.error(f"bad key expression {args.keyexpr!r}: {zenoh_reason(e)}")
-    cell = None
-    if args.command == "add" and args.at:
-        try:
-            cell = parse_cell(args.at)
-        except ValueError as e:
-            p.error(str(e))
+    at = getattr(args, "at", None)  # add --at ROW,COL: parsed (and refused, naming --at) by argparse
     default_connect(args)
     mode = args.mode or "client"
     try:
@@ -240,7 +234,7 @@ def main(argv: list[str] | None = None) -> int:
             session.close()
     why = ""
     try:
-        ans = ask(session, keys, Control(args.command, robot or "", cell), args.timeout,
+        ans = ask(session, keys, Control(args.command, robot or "", at), args.timeout,
                   hold=getattr(args, "hold", 0.0) or 0.0)
         if ans is None:
             why = _no_answer_hint(session, keys, args.timeout)

@@ -140,7 +140,7 @@ def test_misc_ctl_takes_its_run_and_zenoh_options_after_the_command_too():
     a = p.parse_args(["status", "--connect", "tcp/127.0.0.1:7000", "--run", "demo", "--timeout", "2"])
     assert (a.command, a.connect, a.run, a.timeout) == ("status", ["tcp/127.0.0.1:7000"], "demo", 2.0)
     a = p.parse_args(["--run", "demo", "add", "4", "--at", "3,1", "--connect", "tcp/127.0.0.1:7000"])
-    assert (a.run, a.robot, a.at, a.connect, a.timeout) == ("demo", "4", "3,1", ["tcp/127.0.0.1:7000"], 5.0)
+    assert (a.run, a.robot, a.at, a.connect, a.timeout) == ("demo", "4", (3, 1), ["tcp/127.0.0.1:7000"], 5.0)
     a = p.parse_args(["--connect", "tcp/127.0.0.1:7000", "kill", "2"])  # before the command: as it was
     assert (a.connect, a.run, a.mode, a.zenoh_config) == (["tcp/127.0.0.1:7000"], "misc", None, None)
     a = p.parse_args(["watch", "--run", "r", "misc/r/progress", "--count", "1"])

@@ -1,0 +1,32 @@
+"""QA polish (session 12): small user-facing defects, against the real programs (processes on 127.0.0.1)."""
+
+from __future__ import annotations
+
+from conftest import module_cmd
+
+AGENT = "misc_agent.agent"
+CTL = "misc_world.launch.ctl"
+SIM = "misc_world.launch.sim"
+WORLD = "misc_world.node.cli"
+STORE = "misc_world.launch.mapstore"
+BENCH = "misc_world.bench.main"
+
+
+def _one_line(procs, name: str, p, status: int = 2) -> str:
+    assert p.wait(timeout=60) == status, procs.log(name)[-3000:]
+    lines = procs.log(name).strip().splitlines()
+    assert len(lines) == 1, lines[:5]
+    return lines[0]
+
+
+def test_a_negative_cell_is_refused_naming_the_option_not_taken_for_an_option(procs):
+    # before: "argument --start: expected one argument" (argparse took -1,2 for an unknown option)
+    why = "expected ROW,COL, two non-negative integers (0-based row and column) (see --help)"
+    runs = {"agent": (AGENT, "--robot", "1", "--start", "-1,2"),
+            "agent-eq": (AGENT, "--robot", "1", "--start=-1,2"),
+            "ctl": (CTL, "add", "3", "--at", "-1,1"),
+            "ctl-col": (CTL, "add", "3", "--at", "1,-1")}
+    for tag, (module, *argv) in runs.items():
+        line = _one_line(procs, tag, procs.start(tag, module_cmd(module, *argv)))
+        opt, value = (argv[-1].split("=", 1) if "=" in argv[-1] else argv[-2:])
+        assert f"error: argument {opt}: bad cell {value!r}: {why}" in line, (tag, line)
