@@ -437,11 +437,11 @@ def grid_shape(args: argparse.Namespace, map_shape: MapShape | None) -> GridShap
             raise SystemExit("misc-mapstore: give both --rows and --cols, positive")
         if (err := wire.grid_size_error(args.rows, args.cols)) is not None:
             raise SystemExit(f"misc-mapstore: {err}")
-        if not args.map:
+        if args.map is None:
             return GridShape(args.rows, args.cols, args.cell_size if args.cell_size is not None else 1.0)
     elif args.cell_size is not None:
         raise SystemExit("misc-mapstore: --cell-size goes with --rows and --cols (--map gives its own)")
-    if args.map:
+    if args.map is not None:  # --map '': the loader says the name is empty
         d = args.robot_diameter
         if d is not None and not (d > 0 and d != float("inf")):  # nan fails both
             raise SystemExit(f"misc-mapstore: --robot-diameter must be a finite number > 0, got {d}")

@@ -34,6 +34,9 @@ def load(spec: str, robot_diameter: float | None = None) -> FloorPlan:
         raise MapError(spec, f"robot diameter must be positive, got {robot_diameter}")
     if spec in builtin_names():
         return load_builtin(spec, robot_diameter)
+    if not spec:  # Path('') is '.': it read ': is a directory, not a map file'
+        raise MapError("", f"the map name is empty: give a built-in map ({', '.join(builtin_names())}) "
+                       "or a map file (.txt, .yaml, .json)")
     path = Path(spec)
     loader = LOADERS.get(path.suffix.lower())
     if not path.exists():

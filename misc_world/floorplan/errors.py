@@ -22,7 +22,8 @@ class MapError(Exception):
             where += f":{row}"
             if col is not None:
                 where += f":{col}"
-        super().__init__(f"{where}: {' '.join(str(reason).split())}")
+        reason = " ".join(str(reason).split())
+        super().__init__(f"{where}: {reason}" if where else reason)  # no file to name (an empty map name)
 
 
 def read_map_text(path: str | Path, kind: str) -> str:

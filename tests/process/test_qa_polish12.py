@@ -30,3 +30,20 @@ def test_a_negative_cell_is_refused_naming_the_option_not_taken_for_an_option(pr
         line = _one_line(procs, tag, procs.start(tag, module_cmd(module, *argv)))
         opt, value = (argv[-1].split("=", 1) if "=" in argv[-1] else argv[-2:])
         assert f"error: argument {opt}: bad cell {value!r}: {why}" in line, (tag, line)
+
+
+def test_an_empty_map_name_is_said_so_with_the_built_ins(procs, tmp_path):
+    # before: ": is a directory, not a map file" (Path('') is the working directory)
+    from misc_world.floorplan import builtin_names
+
+    why = (f"the map name is empty: give a built-in map ({', '.join(builtin_names())}) "
+           "or a map file (.txt, .yaml, .json)")
+    runs = {"sim": (SIM, "--map", "", "--log-dir", str(tmp_path / "logs")),
+            "grid": (SIM, "--engine", "grid", "--map", ""),
+            "show": (WORLD, "show", ""),
+            "run": (WORLD, "run", "--map", "", "--connect", "tcp/127.0.0.1:9"),
+            "store": (STORE, "--listen", "tcp/127.0.0.1:0", "--run", "p12", "--map", "")}
+    for tag, (module, *argv) in runs.items():
+        line = _one_line(procs, tag, procs.start(tag, module_cmd(module, *argv)))
+        assert line.endswith(why) and "directory" not in line, (tag, line)
+    assert not (tmp_path / "logs" / "mapstore.log").exists()  # said before anything started
