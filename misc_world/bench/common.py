@@ -160,6 +160,13 @@ def policy_list(text: str) -> list[str]:
     return out
 
 
+def error_line(sub: str, e: Exception) -> str:
+    """The one stderr line of a bad-input error of ``misc-bench SUB``: named by the program and subcommand
+    (BenchError and MapError messages that name neither get ``misc-bench SUB: `` first)."""
+    message = str(e)
+    return message if message.startswith("misc-bench") else f"misc-bench {sub}: {message}"
+
+
 class Parser(argparse.ArgumentParser):
     def error(self, message: str):  # raise instead of exiting, so main() returns the status
         raise BenchError(f"{self.prog}: {message}")

@@ -50,6 +50,7 @@ from misc_world.bench.common import (
     BenchError,
     Parser,
     command_line,
+    error_line,
     header,
     int_list,
     make_console,
@@ -1201,6 +1202,8 @@ def cmd_viewer(rest: Sequence[str]) -> int:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """``main(["distributed", *options])`` or ``main(["viewer", *options])``."""
+    from misc_world.floorplan.errors import MapError
+
     argv = list(sys.argv[1:] if argv is None else argv)
     if not argv or argv[0] not in ("distributed", "viewer"):
         print("usage: misc-bench distributed|viewer [options]", file=sys.stderr)
@@ -1209,8 +1212,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         if argv[0] == "viewer":
             return cmd_viewer(argv[1:])
         return cmd_distributed(argv[1:])
-    except BenchError as e:
-        print(str(e), file=sys.stderr)
+    except (BenchError, MapError) as e:
+        print(error_line(argv[0], e), file=sys.stderr)
         return 2
     except SystemExit as e:  # --help
         return int(e.code or 0) if isinstance(e.code, int) else 0

@@ -57,6 +57,7 @@ from misc_world.bench.common import (
     Parser,
     auto_max_ticks,
     command_line,
+    error_line,
     fmt_num,
     fmt_pct,
     header,
@@ -981,11 +982,13 @@ def _main(argv: list[str]) -> int:
     if not argv or argv[0] in ("-h", "--help"):
         print(__doc__.strip())
         return 0 if argv else 2
+    from misc_world.floorplan.errors import MapError
+
     console = make_console()
     try:
         return _dispatch(argv[0], argv[1:], console)
-    except BenchError as e:
-        print(str(e), file=sys.stderr)
+    except (BenchError, MapError) as e:  # one line, naming the program and its subcommand (some said neither)
+        print(error_line(argv[0], e), file=sys.stderr)
         return 2
     except SystemExit as e:  # --help of a subcommand
         return int(e.code or 0) if isinstance(e.code, int) else 0

@@ -21,7 +21,6 @@ target is a ratio of the run time of at most 1.10.
 
 from __future__ import annotations
 
-import argparse
 import json
 import re
 import resource
@@ -69,10 +68,14 @@ def one_run(base: list[str], extra: list[str], tmp: Path, tag: str) -> tuple[flo
 
 
 def main(argv: list[str] | None = None, prog: str = "misc-bench ros2") -> int:
-    ap = argparse.ArgumentParser(prog=prog, description="What the ROS 2 view costs a distributed misc-sim run.")
+    from misc_mapstore.cli_args import positive_int
+    from misc_world.bench.common import Parser  # its errors: one line, status 2 (misc-bench's main)
+    from misc_world.floorplan import load
+
+    ap = Parser(prog=prog, description="What the ROS 2 view costs a distributed misc-sim run.")
     ap.add_argument("--map", default="paper")
-    ap.add_argument("--robots", type=int, default=3)
-    ap.add_argument("--repeat", type=int, default=3)
+    ap.add_argument("--robots", type=positive_int, default=3)
+    ap.add_argument("--repeat", type=positive_int, default=3)
     ap.add_argument("--modes", default=",".join(MODES), help=f"comma-separated, of {', '.join(MODES)}")
     ap.add_argument("--sim-args", default="", help="more misc-sim options, e.g. '--world-engine grid'")
     ap.add_argument("--json", action="store_true", help="print the figures as JSON")
@@ -81,6 +84,7 @@ def main(argv: list[str] | None = None, prog: str = "misc-bench ros2") -> int:
     bad = [m for m in modes if m not in MODES]
     if bad or "off" not in modes or args.repeat < 1:
         ap.error(f"--modes must include off and be among {', '.join(MODES)}; --repeat >= 1")
+    load(args.map)  # a bad map: its one line now (MapError), not misc-sim's stderr in a traceback
     base = ["--map", args.map, "--robots", str(args.robots), *shlex.split(args.sim_args)]
     times: dict[str, list[tuple]] = {m: [] for m in modes}
     with tempfile.TemporaryDirectory(prefix="misc-ros2-bench-") as d:

@@ -19,7 +19,6 @@ changes), so the ratio is highest on short runs: about 1.4 on the paper map (a 5
 
 from __future__ import annotations
 
-import argparse
 import gc
 import json
 import statistics
@@ -203,17 +202,23 @@ def main(argv: Sequence[str] | None = None) -> int:
     distributed = bool(argv) and argv[0] == "distributed"
     if distributed:
         argv = argv[1:]
-    ap = argparse.ArgumentParser(prog="misc-bench viewer", description="Rerun logging overhead of the in-process "
-                                 "run, or with 'distributed' first of the distributed run (every process logging)")
+    from misc_mapstore.cli_args import positive_int
+    from misc_world.bench.common import Parser  # its errors: one line, status 2 (misc-bench's main)
+
+    ap = Parser(prog="misc-bench viewer", description="Rerun logging overhead of the in-process "
+                "run, or with 'distributed' first of the distributed run (every process logging)")
     ap.add_argument("--map", default="paper")
-    ap.add_argument("--robots", type=int, default=3)
-    ap.add_argument("--repeat", type=int, default=3)
+    ap.add_argument("--robots", type=positive_int, default=3)
+    ap.add_argument("--repeat", type=positive_int, default=3)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--world-engine", choices=("grid", "physics"), default="physics",
                     help="distributed: the world's engine (default physics, misc-sim's)")
     ap.add_argument("--json", action="store_true", help="print the result as JSON")
     args = ap.parse_args(argv)
     if distributed:
+        from misc_world.floorplan import load
+
+        load(args.map)  # a bad map: its one line (MapError) now, not a failed run of misc-sim
         r = distributed_overhead(args.map, args.robots, repeat=args.repeat, world_engine=args.world_engine)
         print(json.dumps(r, indent=1) if args.json else format_distributed(r))
         return 0 if r["ok"] else 1

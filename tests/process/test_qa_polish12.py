@@ -47,3 +47,25 @@ def test_an_empty_map_name_is_said_so_with_the_built_ins(procs, tmp_path):
         line = _one_line(procs, tag, procs.start(tag, module_cmd(module, *argv)))
         assert line.endswith(why) and "directory" not in line, (tag, line)
     assert not (tmp_path / "logs" / "mapstore.log").exists()  # said before anything started
+
+
+def test_every_bad_input_line_of_misc_bench_names_the_program_and_subcommand(procs):
+    # before: "--robots: expected positive integers, got '0'" (team; algorithm, physics, micro, distributed
+    # alike); viewer --robots 0 measured 0 robots and said TOO SLOW (status 1); viewer/ros2 --map nosuch a
+    # traceback; ros2 printed argparse's usage over two lines
+    cases = {"team": (["team", "--robots", "0"], "--robots: expected positive integers, got '0'"),
+             "team-maps": (["team", "--maps", "nosuch"], "--maps: unknown built-in map(s) nosuch"),
+             "algorithm": (["algorithm", "--jobs", "0"], "--jobs and --repeat must be at least 1"),
+             "physics": (["physics", "--ticks", "0"], "--ticks must be at least 1"),
+             "micro": (["micro", "--only", "x"], "--only: unknown part 'x'"),
+             "distributed": (["distributed", "--robots", "0"], "--robots and --repeat must be at least 1"),
+             "viewer": (["viewer", "--robots", "0"], "argument --robots: must be >= 1, got '0'"),
+             "viewer-map": (["viewer", "--map", "nosuch"], "nosuch: no such map file or built-in map"),
+             "viewer-dist": (["viewer", "distributed", "--map", "nosuch"], "nosuch: no such map file"),
+             "ros2": (["ros2", "--bogus"], "unrecognized arguments: --bogus"),
+             "ros2-map": (["ros2", "--map", "nosuch"], "nosuch: no such map file or built-in map")}
+    for tag, (argv, words) in cases.items():
+        p = procs.start(tag, module_cmd(BENCH, *argv))
+        assert p.wait(timeout=60) == 2, procs.log(tag)[-3000:]
+        err = [x for x in procs.log(tag).strip().splitlines() if not x.startswith(("$ ", "  git "))]
+        assert len(err) == 1 and err[0].startswith(f"misc-bench {argv[0]}: {words}"), (tag, err[:5])
