@@ -50,7 +50,7 @@ from collections.abc import Callable
 import zenoh
 
 from misc_agent.planner import Planner
-from misc_mapstore.cli_args import OneLineParser, cell, log_level, positive_float
+from misc_mapstore.cli_args import OneLineParser, cell, log_level, outputs_error, positive_float
 from misc_mapstore.lifeline import follow_parent, stop_on_signals
 from misc_mapstore.protocol import codec as wire
 from misc_mapstore.protocol.cells import Cell, robot_order
@@ -654,7 +654,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="give up when the world is silent this many seconds (default 120); before the run starts, "
                         "a world whose token is up is waiting for the other robots and the agent waits with it")
     p.add_argument("--dump-map", default=None, metavar="FILE",
-                   help="on exit, write the replica (synced with the store) here as a misc-snapshot message")
+                   help="on exit, write the replica (synced with the store) here as a misc-snapshot message (a path that "
+                        "cannot be written is refused at the start, status 2)")
     p.add_argument("--log-level", type=log_level, default="INFO", metavar="LEVEL",
                    help="DEBUG, INFO (default), WARNING or ERROR")
     add_zenoh_args(p, connects_by_default=True)
@@ -722,6 +723,9 @@ def main(argv: list[str] | None = None) -> int:
         return EXIT_BAD_ARGS
     if not valid_run_id(args.run):
         print(f"misc-agent: bad run id {args.run!r}", file=sys.stderr)
+        return EXIT_BAD_ARGS
+    if (err := outputs_error([("--dump-map", args.dump_map)])) is not None:  # said now, not at the run's end
+        print(f"misc-agent: {err}", file=sys.stderr)
         return EXIT_BAD_ARGS
     default_connect(args)  # none given: the store's router on this machine, tcp/127.0.0.1:7447
     mode = args.mode or ("client" if args.connect else "peer")

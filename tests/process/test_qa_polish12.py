@@ -69,3 +69,14 @@ def test_every_bad_input_line_of_misc_bench_names_the_program_and_subcommand(pro
         assert p.wait(timeout=60) == 2, procs.log(tag)[-3000:]
         err = [x for x in procs.log(tag).strip().splitlines() if not x.startswith(("$ ", "  git "))]
         assert len(err) == 1 and err[0].startswith(f"misc-bench {argv[0]}: {words}"), (tag, err[:5])
+
+
+def test_agent_dump_map_that_cannot_be_written_is_refused_before_it_joins(procs, tmp_path):
+    # before: the agent joined, ran its robot, and only at exit logged "cannot write the replica to DIR"
+    (tmp_path / "file").write_text("x")
+    cases = {"dir": (str(tmp_path), "it is a directory"),
+             "parent-file": (str(tmp_path / "file" / "map.msgpack"), f"{tmp_path / 'file'} is not a directory")}
+    for tag, (path, why) in cases.items():
+        p = procs.start(tag, module_cmd(AGENT, "--robot", "1", "--run", "p12", "--connect", "tcp/127.0.0.1:9",
+                                        "--spawn-timeout", "1", "--dump-map", path))
+        assert _one_line(procs, tag, p) == f"misc-agent: cannot write --dump-map {path}: {why}", tag
