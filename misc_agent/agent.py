@@ -121,6 +121,7 @@ class Agent:
         self.rows = self.cols = 0
         self.client = None
         self.planner: Planner | None = None
+        self.body: tuple[Cell, int] = ((0, 0), 0)
         self._entities: list = []
         self._pubs: dict[str, zenoh.Publisher] = {}  # action and gates keys: a publisher declared once each
         self._token = None
@@ -248,6 +249,7 @@ class Agent:
                                 subscribe=False)
         self.client.sync()
         self.planner = Planner(self.robot, rep.rows, rep.cols, start=tuple(rep.cell), policy=self.policy)
+        self.body = (tuple(rep.cell), rep.heading)  # where the body is: the newest observation's (stopped_line)
 
     def run(self) -> int:
         while not self.stop_event.is_set():
@@ -300,6 +302,17 @@ class Agent:
                           self.idle_timeout, why)
                 return EXIT_NO_WORLD
         return EXIT_OK
+
+    def stopped_line(self) -> str:
+        """The line an agent stopped by a signal (Ctrl-C, SIGTERM) ends with: the signal and its robot's state."""
+        how = getattr(self.stop_event, "signal_name", "SIGINT/SIGTERM")
+        p = self.planner
+        if p is None:
+            return f"robot {self.robot}: stopped ({how}) before the world gave it a body"
+        when = f"at tick {self.latest_tick}" if self.latest_tick >= 0 else "before the run started"
+        cell, heading = self.body
+        return (f"robot {self.robot}: stopped ({how}) {when}: at {list(cell)} heading {heading}, "
+                f"phase {self.ended_status or p.phase}")
 
     def receive(self, kind: str, data) -> int | None:
         if kind == "world":
@@ -384,6 +397,7 @@ class Agent:
             return EXIT_FAILED
         self.rejoined_tick = rep.tick
         self.rejoins += 1
+        self.body = (tuple(rep.cell), rep.heading)
         self.obs_by_tick = {t: o for t, o in self.obs_by_tick.items() if t >= rep.tick}
         self.ticks = {t: x for t, x in self.ticks.items() if t >= rep.tick}
         log.info("robot %s rejoined at %s heading %d (tick %d); planning goes on", self.robot, list(rep.cell),
@@ -422,6 +436,7 @@ class Agent:
         if self.last_acted < 0:
             log.info("robot %s: first plan at tick %d, known cells %d", self.robot, obs.tick,
                      int((self.client.grid.array > 0).sum()))
+        self.body = (obs.cell, obs.heading)
         dec = p.step(obs, self.client.grid, others, failed)
         seq = self.client.seq
         if dec.writes:  # numbered and kept, not put: the action carries the cells to the store and the world
@@ -767,6 +782,7 @@ def main(argv: list[str] | None = None) -> int:
         rep = agent.spawn(waiting=waiting)
         if rep is None:
             if stop.is_set():
+                log.info("%s", agent.stopped_line())
                 return EXIT_OK
             print(f"misc-agent {args.robot}: the world did not answer the spawn request within {args.spawn_timeout:g} s "
                   f"(--spawn-timeout){no_world_hint(session, Keys(args.run))}", file=sys.stderr)
@@ -783,6 +799,8 @@ def main(argv: list[str] | None = None) -> int:
             viewer.changes.cell_size = float(rep.cell_size or 1.0)
             agent.view = viewer.changes
         rc = agent.run()
+        if stop.is_set() and not agent.run_over:  # Ctrl-C, SIGTERM: said, with where the robot was
+            log.info("%s", agent.stopped_line())
         if args.dump_map:
             finish_dump(agent, args.dump_map, args.idle_timeout)
         return rc

@@ -74,6 +74,7 @@ def parent_gone(parent: int) -> bool:
 
 def stop_on_signals(stop: threading.Event, signals: tuple[int, ...] = (signal.SIGINT, signal.SIGTERM)) -> dict:
     """Set ``stop`` on these signals; returns the handlers replaced (to put back with ``signal.signal``).
+    The first signal's name is left in ``stop.signal_name`` ("SIGINT").
 
     A Python signal handler runs in the main thread between any two bytecodes, also while that thread
     holds ``stop``'s own lock (inside ``stop.wait`` or ``stop.set``, or a first handler's ``stop.set``
@@ -83,6 +84,7 @@ def stop_on_signals(stop: threading.Event, signals: tuple[int, ...] = (signal.SI
 
     def handler(signum, frame) -> None:  # noqa: ARG001
         if not stop.is_set():  # reads a flag, takes no lock
+            stop.signal_name = signal.Signals(signum).name  # the first signal, for a program's last line
             threading.Thread(target=stop.set, name="misc-signal", daemon=True).start()
 
     return {s: signal.signal(s, handler) for s in signals}

@@ -80,3 +80,28 @@ def test_agent_dump_map_that_cannot_be_written_is_refused_before_it_joins(procs,
         p = procs.start(tag, module_cmd(AGENT, "--robot", "1", "--run", "p12", "--connect", "tcp/127.0.0.1:9",
                                         "--spawn-timeout", "1", "--dump-map", path))
         assert _one_line(procs, tag, p) == f"misc-agent: cannot write --dump-map {path}: {why}", tag
+
+
+def test_an_agent_stopped_by_ctrl_c_says_so_with_its_robots_state(system, procs):
+    # before: status 0 and nothing after "has a body at ..." (the world, the store, misc-sim say they stopped)
+    import signal
+
+    s = system("pillars", robots=2)  # the world waits for robot 2: robot 1 has a body, the run not started
+    s.start_store()
+    s.connect()
+    s.start_world()
+    a = s.start_agent("1")
+    m = procs.wait_line(a, r"robot 1 has a body at \[(\d+), (\d+)\] heading (\d)", timeout=30)
+    a.send_signal(signal.SIGINT)
+    assert a.wait(timeout=30) == 0, procs.log("agent-1")[-3000:]
+    last = procs.log("agent-1").strip().splitlines()[-1]
+    assert last.endswith(f"INFO robot 1: stopped (SIGINT) before the run started: at [{m[1]}, {m[2]}] heading "
+                         f"{m[3]}, phase boundary"), last
+    # in the run: the tick it was stopped at
+    b = s.start_agent("2")
+    c = s.start_agent("1")  # back after its lease: the run starts
+    procs.wait_line(c, r"robot 1: first plan at tick", timeout=60)
+    b.send_signal(signal.SIGTERM)
+    assert b.wait(timeout=30) == 0, procs.log("agent-2")[-3000:]
+    last = procs.log("agent-2").strip().splitlines()[-1]
+    assert " INFO robot 2: stopped (SIGTERM) at tick " in last and "heading" in last and ", phase " in last, last
