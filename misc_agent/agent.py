@@ -57,6 +57,7 @@ from misc_mapstore.protocol.cells import Cell, robot_order
 from misc_mapstore.protocol.keys import Keys, valid_run_id
 from misc_mapstore.protocol.lattice import Snapshot, valid_writer_id
 from misc_mapstore.protocol.messages import (
+    KILLED_BY_OPERATOR,
     Action,
     ActionMsg,
     Gates,
@@ -379,22 +380,36 @@ class Agent:
     def rejoin(self, tick: Tick) -> int | None:
         """The world failed this robot (we were out of reach): re-sync the map both ways, ask for the
         body again; None when the world let us back in (planning goes on from the planner's state)."""
-        log.warning("robot %s: the world failed this robot at tick %d; re-syncing and asking to rejoin",
-                    self.robot, tick.tick)
+        # said once the world answers (one line: a robot the operator killed is refused, and the refusal
+        # says so), or when it has not answered for SPAWN_SILENCE_S
+        failed = f"robot {self.robot}: the world failed this robot at tick {tick.tick}; re-syncing and asking to rejoin"
+        said = []
+
+        def waiting() -> None:
+            log.warning("%s", failed)
+            said.append(True)
+
         if self.client is not None:
             try:
                 self.client.sync()
             except Exception as e:  # noqa: BLE001
+                waiting()
                 log.warning("robot %s: re-sync failed: %s", self.robot, e)
-        rep = self.spawn(timeout=REJOIN_TIMEOUT_S, rejoin=True)
+        rep = self.spawn(timeout=REJOIN_TIMEOUT_S, rejoin=True, waiting=None if said else waiting)
         if rep is None:
             if self.stop_event.is_set():
                 return EXIT_OK
             log.error("robot %s: the world did not answer the rejoin request", self.robot)
             return EXIT_NO_WORLD
         if not rep.ok:
-            log.warning("robot %s: the world failed this robot: %s", self.robot, rep.reason)
+            if rep.reason.startswith(KILLED_BY_OPERATOR):
+                log.warning("robot %s: %s; ending", self.robot, rep.reason)
+            else:
+                log.warning("robot %s: the world failed this robot at tick %d and refused it a body: %s",
+                            self.robot, tick.tick, rep.reason)
             return EXIT_FAILED
+        if not said:
+            log.warning("%s", failed)
         self.rejoined_tick = rep.tick
         self.rejoins += 1
         self.body = (tuple(rep.cell), rep.heading)

@@ -131,6 +131,11 @@ class SpawnRequest:
     nonce: str = ""
 
 
+KILLED_BY_OPERATOR = "killed by the operator"
+"""How a ``SpawnReply`` refusal's ``reason`` starts for a robot the operator killed (``misc-ctl kill``): the
+agent of a killed robot, listed ``failed`` in a Tick, asks to rejoin and learns why from it."""
+
+
 @dataclass(frozen=True, slots=True)
 class SpawnReply:
     robot: str

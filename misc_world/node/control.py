@@ -47,6 +47,7 @@ class Control:
         self.reserved: dict[str, Cell | None] = {}  # ctl add: id -> cell
         self.holds: dict[str, float] = {}  # ctl add with ?hold=S: the clock waits for that robot until then
         self.kill_at: dict[int, list[str]] = {}  # ctl kill with ?at=T
+        self.killed: dict[str, int] = {}  # robots the operator killed -> the tick (a rejoin's refusal says so)
         # ctl add with ?at=T: robot -> (T, hold seconds, cell or None), in the order they were scheduled
         self.add_at: dict[str, tuple[int, float, Cell | None]] = {}
         self.scheduled_adds: set[str] = set()  # every robot scheduled with ?at=T that has not joined
@@ -91,12 +92,14 @@ class Control:
                 return {"ok": False, "reason": f"robot {rid} is not in this run"}
             if core.expire(rid):  # lost and waiting to rejoin: failed for good now
                 self.lost_at.pop(rid, None)
+                self.killed[rid] = core.tick
                 log.info("robot %s (lost) killed by control at tick %d", rid, core.tick)
                 return {"ok": True, "robot": rid, "tick": core.tick, "cell": list(core.engine.state(rid).cell)}
             if slot.status != Status.RUNNING.value:
                 return {"ok": False, "reason": f"robot {rid} is not running (status {slot.status})"}
             self.pending.pop(rid, None)
             core.fail(rid, "kill")
+            self.killed[rid] = core.tick
             log.info("robot %s killed by control at tick %d", rid, core.tick)
             return {"ok": True, "robot": rid, "tick": core.tick, "cell": list(core.engine.state(rid).cell)}
         if ctl.command == "add":
@@ -171,6 +174,7 @@ class Control:
                 self.pending.pop(rid, None)
                 self.lost_at.pop(rid, None)
                 if self.core.fail(rid, "kill") or self.core.expire(rid):
+                    self.killed[rid] = t
                     log.info("robot %s killed at tick %d (scheduled for %d)", rid, t, at)
         for rid, (at, hold, cell) in list(self.add_at.items()):
             if at <= t:

@@ -32,7 +32,7 @@ import zenoh
 from misc_mapstore.protocol import codec as wire
 from misc_mapstore.protocol.cells import Cell
 from misc_mapstore.protocol.lattice import valid_writer_id
-from misc_mapstore.protocol.messages import Action, SpawnReply, SpawnRequest, Status
+from misc_mapstore.protocol.messages import KILLED_BY_OPERATOR, Action, SpawnReply, SpawnRequest, Status
 from misc_mapstore.zenoh_cfg import drop_query
 
 ENC_SPAWN_REPLY = zenoh.Encoding(f"application/msgpack;{wire.schema_of(SpawnReply)}/{wire.VERSION}")
@@ -238,6 +238,9 @@ class Membership:
                 st = core.engine.state(rid)  # a retry of a spawn already granted
                 if start is None or tuple(start) == slot.start or tuple(start) == st.cell:
                     return SpawnReply(rid, True, st.cell, st.heading, tick=core.tick, **base)
+            if rid in self.killed:  # the agent says so in one line (was "already joined this run (status failed)")
+                return SpawnReply(rid, False, None, 0, reason=f"{KILLED_BY_OPERATOR} at tick {self.killed[rid]} "
+                                  "(misc-ctl kill): a killed robot cannot rejoin", tick=core.tick, **base)
             why = " and cannot rejoin" if slot.status == Status.FAILED.value else ""
             return SpawnReply(rid, False, None, 0, reason=f"robot {rid} already joined this run "
                               f"(status {slot.status}){why}", tick=core.tick, **base)

@@ -105,3 +105,17 @@ def test_an_agent_stopped_by_ctrl_c_says_so_with_its_robots_state(system, procs)
     assert b.wait(timeout=30) == 0, procs.log("agent-2")[-3000:]
     last = procs.log("agent-2").strip().splitlines()[-1]
     assert " INFO robot 2: stopped (SIGTERM) at tick " in last and "heading" in last and ", phase " in last, last
+
+
+def test_an_agent_whose_robot_the_operator_killed_says_so_in_one_line(system, procs):
+    # before: two warnings, "the world failed this robot at tick N; re-syncing and asking to rejoin" and
+    # "the world failed this robot: robot 2 already joined this run (status failed) and cannot rejoin"
+    s = system("pillars", robots=2)
+    s.start_all()
+    procs.wait_line(s.agents["2"], r"robot 2: first plan at tick", timeout=60)
+    ans = s.ctl("kill", "2")
+    assert ans["ok"], ans
+    assert s.agents["2"].wait(timeout=30) == 4, procs.log("agent-2")[-3000:]
+    warned = [x.split(" WARNING ", 1)[1] for x in procs.log("agent-2").splitlines() if " WARNING " in x]
+    assert warned == [f"robot 2: killed by the operator at tick {ans['tick']} (misc-ctl kill): a killed robot "
+                      "cannot rejoin; ending"], warned
