@@ -50,13 +50,14 @@ from collections.abc import Callable
 import zenoh
 
 from misc_agent.planner import Planner
-from misc_mapstore.cli_args import OneLineParser, log_level, positive_float
+from misc_mapstore.cli_args import OneLineParser, cell, log_level, outputs_error, positive_float
 from misc_mapstore.lifeline import follow_parent, stop_on_signals
 from misc_mapstore.protocol import codec as wire
-from misc_mapstore.protocol.cells import Cell, parse_cell, robot_order
+from misc_mapstore.protocol.cells import Cell, robot_order
 from misc_mapstore.protocol.keys import Keys, valid_run_id
 from misc_mapstore.protocol.lattice import Snapshot, valid_writer_id
 from misc_mapstore.protocol.messages import (
+    KILLED_BY_OPERATOR,
     Action,
     ActionMsg,
     Gates,
@@ -121,6 +122,7 @@ class Agent:
         self.rows = self.cols = 0
         self.client = None
         self.planner: Planner | None = None
+        self.body: tuple[Cell, int] = ((0, 0), 0)
         self._entities: list = []
         self._pubs: dict[str, zenoh.Publisher] = {}  # action and gates keys: a publisher declared once each
         self._token = None
@@ -248,6 +250,7 @@ class Agent:
                                 subscribe=False)
         self.client.sync()
         self.planner = Planner(self.robot, rep.rows, rep.cols, start=tuple(rep.cell), policy=self.policy)
+        self.body = (tuple(rep.cell), rep.heading)  # where the body is: the newest observation's (stopped_line)
 
     def run(self) -> int:
         while not self.stop_event.is_set():
@@ -300,6 +303,17 @@ class Agent:
                           self.idle_timeout, why)
                 return EXIT_NO_WORLD
         return EXIT_OK
+
+    def stopped_line(self) -> str:
+        """The line an agent stopped by a signal (Ctrl-C, SIGTERM) ends with: the signal and its robot's state."""
+        how = getattr(self.stop_event, "signal_name", "SIGINT/SIGTERM")
+        p = self.planner
+        if p is None:
+            return f"robot {self.robot}: stopped ({how}) before the world gave it a body"
+        when = f"at tick {self.latest_tick}" if self.latest_tick >= 0 else "before the run started"
+        cell, heading = self.body
+        return (f"robot {self.robot}: stopped ({how}) {when}: at {list(cell)} heading {heading}, "
+                f"phase {self.ended_status or p.phase}")
 
     def receive(self, kind: str, data) -> int | None:
         if kind == "world":
@@ -366,24 +380,39 @@ class Agent:
     def rejoin(self, tick: Tick) -> int | None:
         """The world failed this robot (we were out of reach): re-sync the map both ways, ask for the
         body again; None when the world let us back in (planning goes on from the planner's state)."""
-        log.warning("robot %s: the world failed this robot at tick %d; re-syncing and asking to rejoin",
-                    self.robot, tick.tick)
+        # said once the world answers (one line: a robot the operator killed is refused, and the refusal
+        # says so), or when it has not answered for SPAWN_SILENCE_S
+        failed = f"robot {self.robot}: the world failed this robot at tick {tick.tick}; re-syncing and asking to rejoin"
+        said = []
+
+        def waiting() -> None:
+            log.warning("%s", failed)
+            said.append(True)
+
         if self.client is not None:
             try:
                 self.client.sync()
             except Exception as e:  # noqa: BLE001
+                waiting()
                 log.warning("robot %s: re-sync failed: %s", self.robot, e)
-        rep = self.spawn(timeout=REJOIN_TIMEOUT_S, rejoin=True)
+        rep = self.spawn(timeout=REJOIN_TIMEOUT_S, rejoin=True, waiting=None if said else waiting)
         if rep is None:
             if self.stop_event.is_set():
                 return EXIT_OK
             log.error("robot %s: the world did not answer the rejoin request", self.robot)
             return EXIT_NO_WORLD
         if not rep.ok:
-            log.warning("robot %s: the world failed this robot: %s", self.robot, rep.reason)
+            if rep.reason.startswith(KILLED_BY_OPERATOR):
+                log.warning("robot %s: %s; ending", self.robot, rep.reason)
+            else:
+                log.warning("robot %s: the world failed this robot at tick %d and refused it a body: %s",
+                            self.robot, tick.tick, rep.reason)
             return EXIT_FAILED
+        if not said:
+            log.warning("%s", failed)
         self.rejoined_tick = rep.tick
         self.rejoins += 1
+        self.body = (tuple(rep.cell), rep.heading)
         self.obs_by_tick = {t: o for t, o in self.obs_by_tick.items() if t >= rep.tick}
         self.ticks = {t: x for t, x in self.ticks.items() if t >= rep.tick}
         log.info("robot %s rejoined at %s heading %d (tick %d); planning goes on", self.robot, list(rep.cell),
@@ -422,6 +451,7 @@ class Agent:
         if self.last_acted < 0:
             log.info("robot %s: first plan at tick %d, known cells %d", self.robot, obs.tick,
                      int((self.client.grid.array > 0).sum()))
+        self.body = (obs.cell, obs.heading)
         dec = p.step(obs, self.client.grid, others, failed)
         seq = self.client.seq
         if dec.writes:  # numbered and kept, not put: the action carries the cells to the store and the world
@@ -627,13 +657,6 @@ def finish_dump(agent: Agent, path: str, wait: float) -> None:
              "converged" if ok else "NOT converged", agent.client.versions)
 
 
-def _cell(text: str) -> Cell:
-    try:
-        return parse_cell(text)
-    except ValueError as e:
-        raise argparse.ArgumentTypeError(str(e)) from None
-
-
 def build_parser() -> argparse.ArgumentParser:
     p = OneLineParser(
         prog="misc-agent", description="One MISC robot: planner + map replica over Zenoh.",
@@ -648,7 +671,8 @@ def build_parser() -> argparse.ArgumentParser:
                "nothing\n"
                "  from it within --idle-timeout); 4 failed or refused by the world (starting again does not help)")
     p.add_argument("--robot", required=True, help="robot id (letters, digits, '_', '.', '-')")
-    p.add_argument("--start", type=_cell, default=None, metavar="ROW,COL", help="ask for this start cell")
+    p.add_argument("--start", type=cell, default=None, metavar="ROW,COL",
+                   help="ask for this start cell (0-based row and column)")
     p.add_argument("--run", default="misc", help="run id (default misc)")
     p.add_argument("--policy", choices=("rejoin", "paper"), default="rejoin",
                    help="rejoin (default): with no planned cell at its GATE the robot goes to the nearest remaining "
@@ -660,7 +684,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="give up when the world is silent this many seconds (default 120); before the run starts, "
                         "a world whose token is up is waiting for the other robots and the agent waits with it")
     p.add_argument("--dump-map", default=None, metavar="FILE",
-                   help="on exit, write the replica (synced with the store) here as a misc-snapshot message")
+                   help="on exit, write the replica (synced with the store) here as a misc-snapshot message (a path that "
+                        "cannot be written is refused at the start, status 2)")
     p.add_argument("--log-level", type=log_level, default="INFO", metavar="LEVEL",
                    help="DEBUG, INFO (default), WARNING or ERROR")
     add_zenoh_args(p, connects_by_default=True)
@@ -729,6 +754,9 @@ def main(argv: list[str] | None = None) -> int:
     if not valid_run_id(args.run):
         print(f"misc-agent: bad run id {args.run!r}", file=sys.stderr)
         return EXIT_BAD_ARGS
+    if (err := outputs_error([("--dump-map", args.dump_map)])) is not None:  # said now, not at the run's end
+        print(f"misc-agent: {err}", file=sys.stderr)
+        return EXIT_BAD_ARGS
     default_connect(args)  # none given: the store's router on this machine, tcp/127.0.0.1:7447
     mode = args.mode or ("client" if args.connect else "peer")
     try:
@@ -769,6 +797,7 @@ def main(argv: list[str] | None = None) -> int:
         rep = agent.spawn(waiting=waiting)
         if rep is None:
             if stop.is_set():
+                log.info("%s", agent.stopped_line())
                 return EXIT_OK
             print(f"misc-agent {args.robot}: the world did not answer the spawn request within {args.spawn_timeout:g} s "
                   f"(--spawn-timeout){no_world_hint(session, Keys(args.run))}", file=sys.stderr)
@@ -785,6 +814,8 @@ def main(argv: list[str] | None = None) -> int:
             viewer.changes.cell_size = float(rep.cell_size or 1.0)
             agent.view = viewer.changes
         rc = agent.run()
+        if stop.is_set() and not agent.run_over:  # Ctrl-C, SIGTERM: said, with where the robot was
+            log.info("%s", agent.stopped_line())
         if args.dump_map:
             finish_dump(agent, args.dump_map, args.idle_timeout)
         return rc
