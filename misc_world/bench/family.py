@@ -35,7 +35,7 @@ def variant_plans(n: int, seed: int = 7):
     """The family: ``n`` paper-like FloorPlans (the first is the built-in plan)."""
     import misc_world.floorplan.builtin as builtin
     from misc_world.floorplan.geometric import build_plan
-    from misc_world.floorplan.plan import Geometry
+    from misc_world.floorplan.plan import DEFAULT_CELL_SIZE, Geometry
 
     rng = random.Random(seed)
     geometry, starts = builtin.paper_geometry()
@@ -50,7 +50,7 @@ def variant_plans(n: int, seed: int = 7):
         polys = list(geometry.polygons)
         polys[TRIANGLE] = tuple(tri)
         g = Geometry(geometry.width, geometry.height, geometry.walls, tuple(polys))
-        out.append(build_plan(g, builtin.DEFAULT_CELL_SIZE, starts, name=f"paper-{i}", source=f"paper-family:{i}"))
+        out.append(build_plan(g, DEFAULT_CELL_SIZE, starts, name=f"paper-{i}", source=f"paper-family:{i}"))
     return out
 
 

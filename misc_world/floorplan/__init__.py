@@ -60,19 +60,21 @@ def grid_shape_of(spec: str, robot_diameter: float | None = None) -> tuple[int, 
     ``robot_diameter``, known before ``load`` computes its ground truth (seconds a million cells), so a
     program can refuse a grid too large for it at once.  None for the other maps (their cells are their
     file's characters or pixels) and for input ``load`` refuses: it says why."""
-    from misc_world.floorplan.builtin import paper_geometry
+    from misc_world.floorplan.builtin import builtin_geometry
     from misc_world.floorplan.errors import read_map_text
-    from misc_world.floorplan.geometric import DEFAULT_CELL_SIZE, grid_shape, parse_geometry
-    from misc_world.floorplan.plan import cell_size_for
+    from misc_world.floorplan.geometric import grid_shape, parse_geometry
+    from misc_world.floorplan.plan import cell_size_of
 
     spec = str(spec)
     if robot_diameter is not None and not robot_diameter > 0:
         return None
-    size = DEFAULT_CELL_SIZE if robot_diameter is None else cell_size_for(robot_diameter)
+    size = cell_size_of(robot_diameter)
     try:
-        if spec == "paper":
-            geometry = paper_geometry()[0]
-        elif spec not in builtin_names() and Path(spec).suffix.lower() == ".json" and Path(spec).is_file():
+        if spec in builtin_names():
+            geometry = builtin_geometry(spec)
+            if geometry is None:
+                return None
+        elif Path(spec).suffix.lower() == ".json" and Path(spec).is_file():
             import json
 
             geometry = parse_geometry(json.loads(read_map_text(spec, "JSON")), spec)[0]

@@ -13,9 +13,7 @@ import numpy as np
 
 from misc_mapstore.protocol.cells import Cell
 from misc_world.floorplan.errors import MapError
-from misc_world.floorplan.plan import FloorPlan, cell_size_for
-
-DEFAULT_CELL_SIZE = 20.0
+from misc_world.floorplan.plan import DEFAULT_CELL_SIZE, FloorPlan, cell_size_of
 
 
 def parse_ascii(text: str, source: str = "<text>", cell_size: float = DEFAULT_CELL_SIZE,
@@ -71,7 +69,7 @@ def load_ascii(path: str | Path, robot_diameter: float | None = None) -> FloorPl
         text = raw.decode("utf-8")
     except UnicodeDecodeError as exc:
         raise MapError(source, f"not a text file (invalid UTF-8 at byte {exc.start})") from None
-    size = DEFAULT_CELL_SIZE if robot_diameter is None else cell_size_for(robot_diameter)
+    size = cell_size_of(robot_diameter)
     return parse_ascii(text, source=source, cell_size=size)
 
 

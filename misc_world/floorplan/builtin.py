@@ -20,10 +20,10 @@ from __future__ import annotations
 
 from collections.abc import Callable
 
-from misc_world.floorplan.ascii import DEFAULT_CELL_SIZE, parse_ascii
+from misc_world.floorplan.ascii import parse_ascii
 from misc_world.floorplan.errors import MapError
 from misc_world.floorplan.geometric import build_plan
-from misc_world.floorplan.plan import FloorPlan, Geometry, Point, cell_size_for
+from misc_world.floorplan.plan import FloorPlan, Geometry, Point, cell_size_of
 
 GATES = """\
 ###############################
@@ -255,13 +255,13 @@ def paper_geometry() -> tuple[Geometry, dict[str, Point]]:
 
 def _paper(robot_diameter: float | None) -> FloorPlan:
     geometry, starts = paper_geometry()
-    size = DEFAULT_CELL_SIZE if robot_diameter is None else cell_size_for(robot_diameter)
+    size = cell_size_of(robot_diameter)
     return build_plan(geometry, size, starts, name="paper", source="builtin:paper", snap_starts=True)
 
 
 def _ascii(name: str, text: str) -> Callable[[float | None], FloorPlan]:
     def make(robot_diameter: float | None) -> FloorPlan:
-        size = DEFAULT_CELL_SIZE if robot_diameter is None else cell_size_for(robot_diameter)
+        size = cell_size_of(robot_diameter)
         return parse_ascii(text, source=f"builtin:{name}", cell_size=size, name=name)
 
     return make
@@ -280,6 +280,12 @@ _BUILTINS: dict[str, tuple[str, Callable[[float | None], FloorPlan]]] = {
     "spiral": ("a one-cell spiral corridor", _ascii("spiral", SPIRAL)),
     "open": ("an open 12 x 20 room", _ascii("open", OPEN)),
 }
+
+
+def builtin_geometry(name: str) -> Geometry | None:
+    """The geometry of a geometric built-in (``paper``), before its ground truth is computed; None for
+    the others (ASCII: their cells are their characters)."""
+    return paper_geometry()[0] if name == "paper" else None
 
 
 def builtin_names() -> list[str]:

@@ -43,17 +43,17 @@ from misc_world.floorplan.errors import MapError, read_map_text
 from misc_world.floorplan.plan import (
     BODY_FRACTION,
     BUMPER_TRAVEL,
+    DEFAULT_CELL_SIZE,
     TOUCH_EPS,
     FloorPlan,
     Geometry,
     Point,
     Wall,
-    cell_size_for,
+    cell_size_of,
     robot_diameter_for,
 )
 
 DEFAULT_ROBOT_DIAMETER = 18.0
-DEFAULT_CELL_SIZE = 20.0  # cell_size_for(DEFAULT_ROBOT_DIAMETER)
 KNOWN_KEYS = {"size", "walls", "obstacles", "starts", "name", "description"}
 MAX_CELLS = 16_000_000  # 4000 x 4000: beyond that the rasteriser's arrays get too large
 
@@ -565,5 +565,5 @@ def load_geometric(path: str | Path, robot_diameter: float | None = None) -> Flo
     """Load a geometric JSON plan for a robot of ``robot_diameter`` (default 18: cells of 20)."""
     source = str(path)
     text = read_map_text(path, "JSON")
-    size = DEFAULT_CELL_SIZE if robot_diameter is None else cell_size_for(robot_diameter)
+    size = cell_size_of(robot_diameter)
     return parse_json_text(text, source, size)

@@ -29,6 +29,14 @@ def cell_size_for(robot_diameter: float) -> float:
     return float(robot_diameter) / BODY_FRACTION
 
 
+DEFAULT_CELL_SIZE = 20.0  # the cells of the default robot, of diameter 18
+
+
+def cell_size_of(robot_diameter: float | None) -> float:
+    """The cell size for ``--robot-diameter`` (None, not given: the default robot's cells)."""
+    return DEFAULT_CELL_SIZE if robot_diameter is None else cell_size_for(robot_diameter)
+
+
 def robot_diameter_for(cell_size: float) -> float:
     return float(cell_size) * BODY_FRACTION
 

@@ -19,13 +19,11 @@ def map_shape(name: str, robot_diameter: float | None) -> GridShape:
     gets its shape at once (the service refuses it), not after its ground truth is computed."""
     from misc_mapstore.protocol import codec as wire
     from misc_world.floorplan import grid_shape_of, load
-    from misc_world.floorplan.geometric import DEFAULT_CELL_SIZE
-    from misc_world.floorplan.plan import cell_size_for
+    from misc_world.floorplan.plan import cell_size_of
 
     shape = grid_shape_of(name, robot_diameter)
     if shape is not None and wire.grid_size_error(*shape) is not None:
-        size = DEFAULT_CELL_SIZE if robot_diameter is None else cell_size_for(robot_diameter)
-        return GridShape(shape[0], shape[1], float(size))
+        return GridShape(shape[0], shape[1], cell_size_of(robot_diameter))
     plan = load(name, robot_diameter)
     return GridShape(plan.rows, plan.cols, float(plan.cell_size))
 
