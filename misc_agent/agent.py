@@ -10,8 +10,9 @@
 4. per observation of tick ``t``: waits for the Tick ``t``, applies the map deltas up to the Tick's
    per-robot ``delta_seq`` (so it plans on exactly the map every other robot plans on: reproducible
    bit for bit), calls ``Planner.step``, numbers its writes as the next delta (if any) and puts the
-   ``ActionMsg``, which carries the delta's cells (the store takes the delta from it, the world relays
-   it: one message a tick; the delta key only for deltas the store lacks, at a re-sync), and its GATE
+   ``ActionMsg``, which carries the delta's cells (the world relays the delta in its next Tick, where
+   the store takes it: one message a tick; the delta key only for deltas the store lacks, at a
+   re-sync), and its GATE
    cells when they change;
 5. after a lost router link it re-syncs both ways (``MapClient.sync``: pulls the deltas it missed,
    pushes its own the store lacks);

@@ -312,8 +312,8 @@ class MapClient:
 
     def publish(self, writes: Iterable[tuple[int, int, int]], *, put: bool = True) -> Delta:
         """Number the writes as the next own delta, apply them locally and put them on the delta key.
-        ``put=False``: not put; the caller sends the cells another way (an agent, in its action, which
-        the store and the viewers take the delta from); kept until the store has it, as any own delta
+        ``put=False``: not put; the caller sends the cells another way (an agent, in its action: viewers
+        take the delta from it, the store from the Tick that relays it); kept until the store has it, as any own delta
         (:meth:`sync` puts it on the delta key when the store lacks it)."""
         if self.writer is None or self._pub is None:
             raise RuntimeError("this MapClient has no writer id: it cannot publish")

@@ -1,8 +1,8 @@
 """misc-mapstore: the shared map's store service.
 
 It opens Zenoh (router mode by default, so nothing else is needed on one machine), subscribes to every
-robot's deltas (``misc/<run>/robot/*/delta``, and the ones its actions carry on
-``misc/<run>/robot/*/action``: an agent puts one message a tick), merges them with the lattice, answers sync queries on
+robot's deltas (``misc/<run>/robot/*/delta``, and the ones the world relays in its Tick on
+``misc/<run>/tick``: the deltas of every robot's actions, one message a tick), merges them with the lattice, answers sync queries on
 ``misc/<run>/map/sync`` (a ``misc-sync-request/1`` payload: a snapshot with its version vector, or the
 deltas above a given vector, msgpack), and declares the liveliness token ``misc/<run>/store``.
 For people and generic Zenoh tools: a get with no payload on ``misc/<run>/map`` or ``map/sync`` is
@@ -39,7 +39,7 @@ from misc_mapstore.protocol import codec as wire
 from misc_mapstore.protocol import jsonview
 from misc_mapstore.protocol.keys import Keys, valid_run_id
 from misc_mapstore.protocol.lattice import Delta, Replica, Snapshot
-from misc_mapstore.protocol.messages import ActionMsg, SyncReply, SyncRequest
+from misc_mapstore.protocol.messages import SyncReply, SyncRequest, Tick
 from misc_mapstore.store.persist import DeltaLog, DirLock, PersistError, check_run, claim_run, recover
 from misc_mapstore.viz.options import add_viewer_args, has_viewer_options
 from misc_mapstore.zenoh_cfg import add_zenoh_args, config_from_args, zenoh_reason
@@ -137,13 +137,23 @@ class MapStore:
         raw = payload if isinstance(payload, bytes) else None
         return self._accept(self._robot_delta(Delta, key_robot, payload), raw)
 
-    def receive_action(self, key_robot: str | None, payload) -> Delta | None:
-        """Take the delta an action message carries (``misc-action/1`` from robot ``key_robot``'s
-        action key: its ``cells`` are the writes of delta ``delta_seq`` of that robot), as
-        :meth:`receive` takes one from the delta key: an agent then puts one message per tick.  An
-        action without cells carries no delta: None.  A bad message raises ``wire.WireError`` (counted)."""
-        delta = self._robot_delta(ActionMsg, key_robot, payload)
-        return None if delta is None else self._accept(delta, None)
+    def receive_tick(self, payload) -> list[Delta]:
+        """Take the deltas a ``misc-tick/1`` relays (every robot's deltas that came with its actions since
+        the previous Tick), as :meth:`receive` takes one from a delta key: one message a tick instead of
+        one action per robot.  Returns the deltas accepted (duplicates left out); a bad Tick raises
+        ``wire.WireError`` (counted, nothing taken)."""
+        try:
+            tick = wire.decode(payload, Tick, rows=self.rows, cols=self.cols, max_bytes=self.max_bytes)
+        except wire.WireError as e:
+            self._count_rejected(e)
+            raise
+        out = []
+        for rid, tr in tick.robots.items():
+            for seq, cells in tr.deltas:
+                d = self._accept(Delta(rid, seq, cells), None)
+                if d is not None:
+                    out.append(d)
+        return out
 
     def _robot_delta(self, kind, key_robot: str | None, payload) -> Delta | None:
         try:
@@ -326,8 +336,9 @@ class ZenohStore:
         self.store = store
         self.verbose = verbose
         self._sub = session.declare_subscriber(keys.all_robots("delta"), self._on_delta)
-        # an agent's delta comes in its action (one message a tick); the delta key is for re-sends
-        self._action_sub = session.declare_subscriber(keys.all_robots("action"), self._on_action)
+        # an agent's delta comes in its action, and the world relays it in the next Tick: the store takes
+        # it from there (one message a tick, not one action per robot); the delta key is for re-sends
+        self._tick_sub = session.declare_subscriber(keys.tick, self._on_tick)
         self._queryable = session.declare_queryable(keys.sync, self._on_query)
         self._map_queryable = session.declare_queryable(keys.map, self._on_map_query)
         self._token = session.liveliness().declare_token(keys.store_token)
@@ -345,15 +356,14 @@ class ZenohStore:
         except Exception as e:  # noqa: BLE001 - never let a callback die on one message
             print(f"misc-mapstore: error on {key}: {type(e).__name__}: {e}", file=sys.stderr, flush=True)
 
-    def _on_action(self, sample: zenoh.Sample) -> None:
-        key = str(sample.key_expr)
+    def _on_tick(self, sample: zenoh.Sample) -> None:
         try:
-            self.store.receive_action(self.keys.robot_of(key), sample.payload.to_bytes())
+            self.store.receive_tick(sample.payload.to_bytes())
         except wire.WireError as e:
             if self.verbose:
-                print(f"misc-mapstore: rejected an action on {key}: {e.reason}", file=sys.stderr, flush=True)
+                print(f"misc-mapstore: rejected a tick: {e.reason}", file=sys.stderr, flush=True)
         except Exception as e:  # noqa: BLE001 - never let a callback die on one message
-            print(f"misc-mapstore: error on {key}: {type(e).__name__}: {e}", file=sys.stderr, flush=True)
+            print(f"misc-mapstore: error on the tick: {type(e).__name__}: {e}", file=sys.stderr, flush=True)
 
     def map_json(self) -> bytes:
         return json.dumps(jsonview.map_json(self.store.snapshot()), separators=(",", ":")).encode()
@@ -400,7 +410,7 @@ class ZenohStore:
         return True
 
     def close(self) -> None:
-        for obj in (self._token, self._queryable, self._map_queryable, self._sub, self._action_sub):
+        for obj in (self._token, self._queryable, self._map_queryable, self._sub, self._tick_sub):
             with contextlib.suppress(Exception):  # closing anyway
                 obj.undeclare()
 

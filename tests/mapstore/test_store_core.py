@@ -9,7 +9,7 @@ import pytest
 
 from misc_mapstore.protocol import codec as wire
 from misc_mapstore.protocol.lattice import Delta, Replica
-from misc_mapstore.protocol.messages import ActionMsg, Announce, SyncRequest
+from misc_mapstore.protocol.messages import Announce, SyncRequest, Tick, TickRobot
 from misc_mapstore.store.persist import (
     FILE_HEADER_SIZE,
     LOG_NAME,
@@ -66,39 +66,43 @@ def test_receive_validates_and_answers():
     assert st.stats.bad_queries == 1
 
 
-def action(robot: str, seq: int, cells: tuple, tick: int = 5) -> bytes:
-    ann = Announce(robot, (0, 0), (0, 1), None, 1, "boundary", False, None)
-    return wire.encode(ActionMsg(robot, tick, "wait", seq, ann, cells=cells))
+def tick(t: int, relayed: dict[str, tuple], *, announce: bool = True) -> bytes:
+    """A ``misc-tick/1`` relaying ``relayed`` (robot -> ((seq, cells), ...)): its ``delta_seq`` the last one."""
+    robots = {}
+    for rid, deltas in relayed.items():
+        ann = Announce(rid, (0, 0), (0, 1), None, 1, "boundary", False, None) if announce else None
+        robots[rid] = TickRobot(max((q for q, _ in deltas), default=0), ann, deltas)
+    return wire.encode(Tick(t, t * 0.5, robots, tuple(robots), (), False))
 
 
-def test_receive_action_takes_the_delta_it_carries(tmp_path):
-    """An agent puts one message a tick: the store takes delta ``delta_seq`` from the action's cells,
-    as one from the delta key: in any order, twice, beside the same delta's own put, and durably."""
+def test_receive_tick_takes_the_deltas_it_relays(tmp_path):
+    """The world relays every robot's deltas in its Tick: the store takes them from there (one message a
+    tick instead of one action per robot), as one from the delta key: in any order, twice (a Tick sent
+    again for a late robot), beside the same delta's own put, and durably; a bad Tick is taken in no part."""
     st = MapStore(R, C)
-    assert st.receive_action("1", action("1", 2, ((0, 1, 3),))) is not None  # ahead of a gap
-    assert st.receive_action("1", action("1", 1, ((0, 0, 3), (1, 0, 1)))) is not None
-    assert st.receive_action("1", action("1", 1, ((0, 0, 3), (1, 0, 1)), tick=6)) is None  # sent again
-    assert st.receive_action("1", action("1", 2, ())) is None  # no cells: no delta
+    assert [(d.writer, d.seq) for d in st.receive_tick(tick(5, {"1": ((2, ((0, 1, 3),)),)}))] == [("1", 2)]  # a gap
+    assert st.answer(SyncRequest()).versions == {}
+    both = tick(6, {"1": ((1, ((0, 0, 3), (1, 0, 1))),), "3": ()}, announce=False)
+    assert [(d.writer, d.seq) for d in st.receive_tick(both)] == [("1", 1)]
+    assert st.receive_tick(both) == []  # sent again
     assert st.receive("2", enc(Delta("2", 1, ((2, 2, 2),)))) is not None
-    assert st.receive_action("2", action("2", 1, ((2, 2, 2),))) is None  # the same delta, from the action
+    assert st.receive_tick(tick(7, {"2": ((1, ((2, 2, 2),)),)})) == []  # the same delta, relayed
     bad = [
-        ("1", action("2", 3, ((0, 0, 1),))),  # another robot's action on 1's key
-        (None, action("1", 3, ((0, 0, 1),))),
-        ("1", action("1", 3, ((R, 0, 1),))),  # outside the grid
-        ("1", action("1", 0, ((0, 0, 1),))),  # cells with delta_seq 0
-        ("1", enc(Delta("1", 3, ((0, 0, 1),)))),  # not an action
+        tick(8, {"1": ((3, ((R, 0, 1),)),)}),  # outside the grid
+        tick(8, {"1": ((3, ((0, 0, 1),)),), "2": ((2, ((0, 0, 9),)),)}),  # one good entry, one bad state
+        enc(Delta("1", 3, ((0, 0, 1),))),  # not a Tick
     ]
-    for robot, blob in bad:
+    for blob in bad:
         with pytest.raises(wire.WireError):
-            st.receive_action(robot, blob)
+            st.receive_tick(blob)
     assert st.stats.rejected == len(bad) and st.stats.duplicates == 2 and st.stats.applied == 3
     full = st.answer(SyncRequest())
-    assert full.versions == {"1": 2, "2": 1}
+    assert full.versions == {"1": 2, "2": 1}  # nothing of the bad Ticks
     a = full.snapshot.array()
     assert (a[0, 0], a[0, 1], a[1, 0], a[2, 2]) == (3, 3, 1, 2)
     logged = MapStore(R, C, str(tmp_path))  # with a data directory: logged, and a restart replays it
     try:
-        assert logged.receive_action("1", action("1", 1, ((4, 4, 3),))) is not None
+        assert logged.receive_tick(tick(5, {"1": ((1, ((4, 4, 3),)),)})) != []
         assert logged.wait_durable(5.0)
     finally:
         logged.close()

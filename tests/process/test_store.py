@@ -379,32 +379,42 @@ def test_map_client_resyncs_both_ways_after_store_restart(procs, start_store, se
     assert a.stats.pushed >= 2 and b.stats.pushed >= 1
 
 
-def test_store_and_viewers_take_the_deltas_actions_carry(procs, start_store, sessions, clients):
-    """An agent puts only its action (its ``cells`` are its delta): the store process and a viewer's
-    MapClient (subscribing, realtime) take the delta from it; a bad action is rejected and counted."""
-    from misc_mapstore.protocol.messages import ActionMsg, Announce
+def test_store_takes_the_deltas_ticks_relay_and_viewers_the_ones_actions_carry(procs, start_store, sessions,
+                                                                               clients):
+    """An agent puts only its action (its ``cells`` are its delta) and the world relays the delta in its
+    next Tick: the store process takes it from the Tick (one message a tick, not one action per robot),
+    a viewer's MapClient (subscribing, realtime) from the action; a bad Tick is rejected and counted.
+    Before, the store took every robot's action: K messages a tick, each decoded."""
+    from misc_mapstore.protocol.messages import ActionMsg, Announce, Tick, TickRobot
 
     ep = f"tcp/127.0.0.1:{free_port()}"
     store = start_store("--run", RUN, "--rows", str(R), "--cols", str(C), "--listen", ep)
-    agent, q = sessions(ep), sessions(ep)
+    agent, world, q = sessions(ep), sessions(ep), sessions(ep)
     viewer = clients(sessions(ep), writer=None)
     ann = Announce("7", (0, 0), (0, 0), None, 1, "boundary", False, None)
     acts = [wire.encode(ActionMsg("7", t, "forward", t, ann, cells=((t, 2, 3), (t, 3, 1)))) for t in (1, 2, 3)]
     acts.append(wire.encode(ActionMsg("7", 4, "wait", 3, ann)))  # no writes this tick
-
-    def heard() -> bool:
-        r = sync(q, timeout=1.0)
-        return r is not None and r.versions == {"7": 3} and viewer.versions == {"7": 3}
-
-    publish_until_heard(agent, KEYS.action("7"), acts, heard)
+    publish_until_heard(agent, KEYS.action("7"), acts, lambda: viewer.versions == {"7": 3})
+    time.sleep(0.3)  # the store had the same time to take them, had it listened to the actions
+    assert sync(q).versions == {}
+    ticks = [wire.encode(Tick(t + 1, (t + 1) * 0.5, {"7": TickRobot(t, ann, ((t, ((t, 2, 3), (t, 3, 1))),))},
+                              ("7",), (), False)) for t in (3, 1, 2)]  # out of order
+    publish_until_heard(world, KEYS.tick, ticks, lambda: (r := sync(q, timeout=1.0)) is not None
+                        and r.versions == {"7": 3})
     full = sync(q)
     assert full.snapshot is not None and full.versions == {"7": 3}
     assert full.snapshot.array()[1:4, 2].tolist() == [3, 3, 3] and full.snapshot.array()[1:4, 3].tolist() == [1, 1, 1]
     assert viewer.grid.array.tobytes() == full.snapshot.cells
+    bad = wire.encode(Tick(5, 2.5, {"7": TickRobot(4, ann, ((4, ((R, 0, 3),)),))}, ("7",), (), False))
+    world.put(KEYS.tick, bad)  # a cell outside the grid: the whole Tick is dropped
+    good = wire.encode(Tick(5, 2.5, {"7": TickRobot(4, ann, ((4, ((4, 2, 3),)),))}, ("7",), (), False))
+    publish_until_heard(world, KEYS.tick, [good], lambda: (r := sync(q, timeout=1.0)) is not None
+                        and r.versions == {"7": 4})
+    assert sync(q).snapshot.array()[:, 0].tolist() == [0] * R  # nothing of the bad one
     forged = wire.encode(ActionMsg("8", 5, "wait", 9, Announce("8", (0, 0), (0, 0), None, 1, "boundary", False, None),
                                    cells=((9, 9, 3),)))
     agent.put(KEYS.action("7"), forged)  # robot 8's action on robot 7's key
     until(lambda: viewer.stats.rejected >= 1, 5, "the viewer to reject the forged action")
     assert procs.stop(store, grace=10.0) == 0
     s = stats_of(procs, store)
-    assert s["applied"] == 3  # (its rejections: tests/mapstore/test_store_core.py)
+    assert s["applied"] == 4 and s["rejected"] == 1  # (its rejections: tests/mapstore/test_store_core.py)
