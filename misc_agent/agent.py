@@ -688,7 +688,8 @@ def build_parser() -> argparse.ArgumentParser:
                         "cannot be written is refused at the start, status 2)")
     p.add_argument("--log-level", type=log_level, default="INFO", metavar="LEVEL",
                    help="DEBUG, INFO (default), WARNING or ERROR")
-    add_zenoh_args(p, connects_by_default=True)
+    add_zenoh_args(p, connects_by_default=True,
+                   mode_default_help="client, or peer when --listen or --zenoh-config comes without --connect")
     # Rerun (misc_mapstore.viz.stream): agents/<id>/phase and /log, world/gates/<id>, world/robots/<id>/goal;
     # process name agent-<id>, recording id default: the run id
     add_viewer_args(p)

@@ -131,9 +131,11 @@ DEFAULT_ROUTER = "tcp/127.0.0.1:7447"  # the README's store endpoint: where a cl
 
 
 def add_zenoh_args(parser: argparse.ArgumentParser, *, default_mode: str | None = None,
-                   connects_by_default: bool = False) -> None:
+                   connects_by_default: bool = False, mode_default_help: str | None = None) -> None:
     """Add ``--connect``, ``--listen`` (both repeatable), ``--zenoh-config FILE`` and ``--mode``
-    (``connects_by_default``: the program applies :func:`default_connect`, and its help says so)."""
+    (``connects_by_default``: the program applies :func:`default_connect`, and its help says so;
+    ``mode_default_help``: what the program takes when ``--mode`` is not given, where it chooses the mode
+    itself rather than by ``default_mode``)."""
     g = parser.add_argument_group("zenoh")
     g.add_argument(
         "--connect", action="append", default=[], metavar="ENDPOINT", type=endpoint,
@@ -147,7 +149,8 @@ def add_zenoh_args(parser: argparse.ArgumentParser, *, default_mode: str | None 
     g.add_argument("--zenoh-config", metavar="FILE", default=None, help="json5 zenoh config loaded first")
     g.add_argument(
         "--mode", choices=MODES, default=default_mode,
-        help="zenoh session mode" + (f" (default {default_mode})" if default_mode else ""),
+        help="zenoh session mode" + (f" (default {default_mode})" if default_mode else
+                                     f" (default: {mode_default_help})" if mode_default_help else ""),
     )
 
 

@@ -478,12 +478,14 @@ def build_parser() -> argparse.ArgumentParser:
                "the same);\n"
                "  2 bad input, its port or data dir in use, or the run has a store already")
     p.add_argument("--run", default="misc", help="run id: keys live under misc/RUN/ (default misc)")
-    p.add_argument("--rows", type=int, help="grid rows")
-    p.add_argument("--cols", type=int, help="grid columns")
+    p.add_argument("--rows", type=int, help="grid rows (with --cols, instead of --map)")
+    p.add_argument("--cols", type=int, help="grid columns (with --rows, instead of --map)")
     p.add_argument("--cell-size", type=positive_float, default=None, metavar="S",
                    help="with --rows/--cols: the cell's side in world units, for the viewer (default 1)")
     p.add_argument("--map", help="take the grid size (and cell size) from this map (built-in name or file)")
-    p.add_argument("--robot-diameter", type=float, default=None, help="cell size for --map")
+    p.add_argument("--robot-diameter", type=float, default=None, metavar="D",
+                   help="with --map: the robot body's diameter, the world's; cells are D / 0.9 (default 18: cells "
+                        "of 20; 0.18 m for ROS maps)")
     p.add_argument("--data-dir", help="persist the map here (delta log + snapshots); replayed on restart")
     p.add_argument(
         "--salvage", action="store_true",
@@ -503,7 +505,7 @@ def build_parser() -> argparse.ArgumentParser:
         help="print a stats line every SECONDS (default 5); one is always printed at exit",
     )
     p.add_argument("--verbose", action="store_true", help="log every rejected message")
-    add_zenoh_args(p)
+    add_zenoh_args(p, mode_default_help="router; peer with --connect")
     # Rerun (misc_mapstore.viz.stream): store/map about once a second and store/stats/*; process name "store"
     add_viewer_args(p)
     return p

@@ -802,7 +802,7 @@ def _parser() -> argparse.ArgumentParser:
     ap.add_argument("--timeout", type=float, default=300.0, help="limit of one misc-sim run, s (default 300)")
     ap.add_argument("--profile", action="store_true", help="also profile a distributed run (cProfile in "
                     "every process)")
-    ap.add_argument("--profile-top", type=int, default=12, help="functions listed per process kind")
+    ap.add_argument("--profile-top", type=int, default=12, help="functions listed per process kind (default 12)")
     ap.add_argument("--quick", action="store_true", help="small and fast: grid engine only, K = 1,2 on a 20 x 20 "
                     "map, 300 pings")
     ap.add_argument("--code", metavar="DIR", type=Path, default=None, help="run the distributed system from the "
@@ -1192,9 +1192,12 @@ def cmd_viewer(rest: Sequence[str]) -> int:
     from misc_world.bench import viewer
 
     console = make_console()
-    header(console, command_line("viewer", rest))
-    sys.stdout.flush()
-    return int(viewer.main(["viewer", *rest]) or 0)
+
+    def announce() -> None:  # once the options are good: --help and a bad option are their own lines alone
+        header(console, command_line("viewer", rest))
+        sys.stdout.flush()
+
+    return int(viewer.main(["viewer", *rest], announce=announce) or 0)
 
 
 # -- main ------------------------------------------------------------------------------------------

@@ -226,8 +226,8 @@ def _algorithm_parser() -> argparse.ArgumentParser:
     ap.add_argument("--policies", default=DEFAULT_POLICIES, help=f"policies (default {DEFAULT_POLICIES})")
     ap.add_argument("--jobs", type=int, default=1, help="worker processes (default 1; the machine is shared)")
     ap.add_argument("--repeat", type=int, default=1, help="repeat each run (bounce: seeds seed..seed+N-1); "
-                    "medians are printed")
-    ap.add_argument("--seed", type=int, default=0, help="first seed of the random-bounce robots")
+                    "medians are printed (default 1)")
+    ap.add_argument("--seed", type=int, default=0, help="first seed of the random-bounce robots (default 0)")
     ap.add_argument("--max-ticks", type=int, default=None, help="tick bound of a MISC run "
                     "(default 10 x cells + 4 x (rows + cols) + 500)")
     ap.add_argument("--bounce-cap", type=float, default=200.0, help="random-bounce move cap, x the cells "
@@ -442,7 +442,7 @@ def _engine_parser() -> argparse.ArgumentParser:
                  "engine, and the wall time to cover a big open map.")
     ap.add_argument("--maps", default=ENGINE_MAPS, help=f"maps for the moves/s table (default {ENGINE_MAPS})")
     ap.add_argument("--robots", default="3", help="robot counts for the moves/s table (default 3)")
-    ap.add_argument("--repeat", type=int, default=1, help="repeat each small run; medians are printed")
+    ap.add_argument("--repeat", type=int, default=1, help="repeat each small run; medians are printed (default 1)")
     ap.add_argument("--big-size", type=int, default=1000, help="side of the big open map (0: skip; default 1000)")
     ap.add_argument("--big-robots", type=int, default=16, help="robots on the big map (default 16)")
     ap.add_argument("--big-timeout", type=float, default=900.0, help="give up the big run after this many "
@@ -719,7 +719,8 @@ def _physics_parser() -> argparse.ArgumentParser:
                  "the share of a tick spent in the physics world.")
     ap.add_argument("--robots", default="3,16,64", help="robot counts (default 3,16,64)")
     ap.add_argument("--ticks", type=int, default=200, help="ticks per measurement (default 200)")
-    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--seed", type=int, default=0, help="seed of the random-bounce robots and their "
+                    "starts (default 0)")
     ap.add_argument("--json", metavar="FILE", help="also write every figure as JSON")
     return ap
 
@@ -805,11 +806,12 @@ def cmd_delegated(sub: str, rest: Sequence[str], console: Console) -> int:
 
 def _all_parser() -> argparse.ArgumentParser:
     ap = Parser(prog="misc-bench all", description="Every benchmark, quick.")
-    ap.add_argument("--jobs", type=int, default=1, help="worker processes for the algorithm table")
+    ap.add_argument("--jobs", type=int, default=1, help="worker processes for the algorithm table (default 1)")
     ap.add_argument("--big-size", type=int, default=QUICK_BIG_SIZE,
                     help=f"side of the big open map (default {QUICK_BIG_SIZE}; 1000 for the real figure)")
-    ap.add_argument("--big-robots", type=int, default=16)
-    ap.add_argument("--physics-ticks", type=int, default=100)
+    ap.add_argument("--big-robots", type=int, default=16, help="robots on the big open map (default 16)")
+    ap.add_argument("--physics-ticks", type=int, default=100,
+                    help="ticks per measurement of misc-bench physics (default 100)")
     return ap
 
 
@@ -881,12 +883,17 @@ def repeat_causes(plan, k: int, max_ticks: int = 20000, options: dict | None = N
 
 
 def cmd_repeats(rest: Sequence[str], console: Console) -> int:
-    ap = argparse.ArgumentParser(prog="misc-bench repeats",
-                                 description="Where repeated moves come from, by planner phase and by trip "
-                                 "(the built-ins and seeded random maps, or the paper-like family).")
-    ap.add_argument("--robots", type=int, default=3)
-    ap.add_argument("--random", type=int, default=60, help="how many seeded random maps (default 60)")
-    ap.add_argument("--family", type=int, default=0, metavar="N",
+    from misc_mapstore.cli_args import count, positive_int
+
+    # Parser: a bad option is one line, status 2 (before: argparse's usage and error, and --robots 0 measured
+    # no robot at all, status 0)
+    ap = Parser(prog="misc-bench repeats",
+                description="Where repeated moves come from, by planner phase and by trip "
+                "(the built-ins and seeded random maps, or the paper-like family).")
+    ap.add_argument("--robots", type=positive_int, default=3, metavar="K", help="robots of every run (default 3)")
+    ap.add_argument("--random", type=count, default=60, metavar="N",
+                    help="how many seeded random maps beside the built-ins (default 60)")
+    ap.add_argument("--family", type=count, default=0, metavar="N",
                     help="instead: the first N paper-like plans of misc-bench paper-family (walls found by bumping)")
     ap.add_argument("--felt", action="store_true", help="with --family: every blocked move felt at rest")
     ap.add_argument("--options", metavar="KEY=VALUE,...", default="",

@@ -73,10 +73,13 @@ def main(argv: list[str] | None = None, prog: str = "misc-bench ros2") -> int:
     from misc_world.floorplan import load
 
     ap = Parser(prog=prog, description="What the ROS 2 view costs a distributed misc-sim run.")
-    ap.add_argument("--map", default="paper")
-    ap.add_argument("--robots", type=positive_int, default=3)
-    ap.add_argument("--repeat", type=positive_int, default=3)
-    ap.add_argument("--modes", default=",".join(MODES), help=f"comma-separated, of {', '.join(MODES)}")
+    ap.add_argument("--map", default="paper", help="map of the runs (default paper)")
+    ap.add_argument("--robots", type=positive_int, default=3, metavar="K", help="robots of each run (default 3)")
+    ap.add_argument("--repeat", type=positive_int, default=3, metavar="N",
+                    help="rounds, each running every mode once in a rotated order, after a warm-up round that "
+                    "is not counted; medians are printed (default 3)")
+    ap.add_argument("--modes", default=",".join(MODES),
+                    help=f"comma-separated, of {', '.join(MODES)}; off among them (default {','.join(MODES)})")
     ap.add_argument("--sim-args", default="", help="more misc-sim options, e.g. '--world-engine grid'")
     ap.add_argument("--json", action="store_true", help="print the figures as JSON")
     args = ap.parse_args(argv)

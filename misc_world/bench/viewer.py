@@ -25,7 +25,7 @@ import statistics
 import sys
 import tempfile
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 
 MAX_RATIO = 1.5
@@ -192,10 +192,12 @@ def format_distributed(r: dict) -> str:
             f"(limit {r['max_ratio']}: {'ok' if r['ok'] else 'TOO SLOW' if r['complete'] else 'RUN INCOMPLETE'})")
 
 
-def main(argv: Sequence[str] | None = None) -> int:
+def main(argv: Sequence[str] | None = None, announce: Callable[[], None] | None = None) -> int:
     """``misc-bench viewer [distributed] [--map M] [--robots K] [--repeat N] [--world-engine E] [--json]``;
     argv[0] may be "viewer".  Without ``distributed``: the in-process run; with it: the distributed run,
-    every process logging (:func:`distributed_overhead`).  Exit status 1 when a ratio exceeds 1.5."""
+    every process logging (:func:`distributed_overhead`).  Exit status 1 when a ratio exceeds 1.5.
+    ``announce()`` is called once the options and the map are good, before the measurement (misc-bench's
+    header: never before --help or a bad option's one line)."""
     argv = list(sys.argv[1:] if argv is None else argv)
     if argv and argv[0] == "viewer":
         argv = argv[1:]
@@ -205,20 +207,26 @@ def main(argv: Sequence[str] | None = None) -> int:
     from misc_mapstore.cli_args import positive_int
     from misc_world.bench.common import Parser  # its errors: one line, status 2 (misc-bench's main)
 
-    ap = Parser(prog="misc-bench viewer", description="Rerun logging overhead of the in-process "
-                "run, or with 'distributed' first of the distributed run (every process logging)")
-    ap.add_argument("--map", default="paper")
-    ap.add_argument("--robots", type=positive_int, default=3)
-    ap.add_argument("--repeat", type=positive_int, default=3)
-    ap.add_argument("--seed", type=int, default=0)
+    ap = Parser(prog="misc-bench viewer", usage="misc-bench viewer [distributed] [-h] [--map MAP] [--robots K] "
+                "[--repeat N]\n                         [--seed N] [--world-engine {grid,physics}] [--json]",
+                description="Rerun logging overhead of the in-process run, or with 'distributed' first of the "
+                "distributed run (every process logging); exit status 1 when a ratio exceeds 1.5.")
+    ap.add_argument("--map", default="paper", help="map of the runs (default paper)")
+    ap.add_argument("--robots", type=positive_int, default=3, metavar="K", help="robots of each run (default 3)")
+    ap.add_argument("--repeat", type=positive_int, default=3, metavar="N",
+                    help="runs with and without logging; medians are printed (default 3)")
+    ap.add_argument("--seed", type=int, default=0, metavar="N",
+                    help="in-process: recorded in the runs (default 0; nothing in a run draws random numbers)")
     ap.add_argument("--world-engine", choices=("grid", "physics"), default="physics",
                     help="distributed: the world's engine (default physics, misc-sim's)")
     ap.add_argument("--json", action="store_true", help="print the result as JSON")
     args = ap.parse_args(argv)
-    if distributed:
-        from misc_world.floorplan import load
+    from misc_world.floorplan import load
 
-        load(args.map)  # a bad map: its one line (MapError) now, not a failed run of misc-sim
+    load(args.map)  # a bad map: its one line (MapError) now, not a traceback or a failed run of misc-sim
+    if announce is not None:
+        announce()
+    if distributed:
         r = distributed_overhead(args.map, args.robots, repeat=args.repeat, world_engine=args.world_engine)
         print(json.dumps(r, indent=1) if args.json else format_distributed(r))
         return 0 if r["ok"] else 1

@@ -55,7 +55,7 @@ def _common_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--run", default="misc", help="run id (default misc)")
     p.add_argument("--timeout", type=positive_float, default=5.0,
                    help="seconds to wait for the router and the world's answer (default 5)")
-    add_zenoh_args(p, connects_by_default=True)
+    add_zenoh_args(p, connects_by_default=True, mode_default_help="client")
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -73,11 +73,11 @@ def build_parser() -> argparse.ArgumentParser:
         epilog=EXAMPLES,
     )
     p.add_argument("--map", required=True, help="map: a built-in name (paper, gates, ...; misc-world maps lists them), an ASCII .txt, a ROS .yaml or a geometric .json (README \"Maps\")")
-    p.add_argument("--robots", type=int, default=3, help="number of robots at the start (default 3; 0: none, the run starts with an --add ID@0)")
-    p.add_argument("--seed", type=int, default=0, help=SEED_HELP)
+    p.add_argument("--robots", type=int, default=3, metavar="K", help="number of robots at the start (default 3; 0: none, the run starts with an --add ID@0)")
+    p.add_argument("--seed", type=int, default=0, metavar="N", help=SEED_HELP)
     p.add_argument("--start", action="append", default=[], metavar="ID=ROW,COL",
                    help="start cell of a robot (repeatable); otherwise the map's marks, then free cells")
-    p.add_argument("--robot-diameter", type=positive_float, default=None, help="the robot body's diameter in map units; cells are D / 0.9 (default 18: cells of 20; 0.18 m for ROS maps)")
+    p.add_argument("--robot-diameter", type=positive_float, default=None, metavar="D", help="the robot body's diameter in map units; cells are D / 0.9 (default 18: cells of 20; 0.18 m for ROS maps)")
     p.add_argument("--kill", action="append", default=[], metavar="ID@TICK",
                    help="SIGKILL robot ID's process when the run reaches TICK (repeatable; an added robot after its add's tick)")
     p.add_argument("--add", action="append", default=[], metavar="ID@TICK[=ROW,COL]",
@@ -100,9 +100,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="engine inside the world process (default: physics); --world-engine grid runs the "
                    "distributed system over the exact grid engine")
     p.add_argument("--clock", choices=("lockstep", "realtime"), default="lockstep", help=CLOCK_HELP)
-    p.add_argument("--rtf", type=positive_float, default=1.0,
+    p.add_argument("--rtf", type=positive_float, default=1.0, metavar="X",
                    help="real-time factor of the realtime clock (default 1: a tick every 0.5 s)")
-    p.add_argument("--deadline", type=positive_float, default=2.0, help="seconds a robot has to act (a lockstep tick; under the realtime clock, since its last "
+    p.add_argument("--deadline", type=positive_float, default=2.0, metavar="S", help="seconds a robot has to act (a lockstep tick; under the realtime clock, since its last "
                    "action) before it is failed (default 2)")
     p.add_argument("--rejoin-grace", type=nonneg_float, default=0.0, metavar="S",
                    help="seconds a lost robot (token gone, deadline missed) may come back to its body "
@@ -110,12 +110,14 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--listen", default=None, metavar="ENDPOINT",
                    help="endpoint of the store's router (default tcp/127.0.0.1:<free port>)")
     p.add_argument("--run", default=None, help="run id (default: sim-<pid>)")
-    p.add_argument("--data-dir", default=None,
+    p.add_argument("--data-dir", default=None, metavar="DIR",
                    help="the store's persistence directory, empty or new (default: a fresh one beside the "
                         "logs); a store that dies during the run is started again from it, at most 3 times")
-    p.add_argument("--timeout", type=positive_float, default=600.0, help="wall-clock limit of the whole run, seconds (default 600; then every process is stopped and the "
+    p.add_argument("--timeout", type=positive_float, default=600.0, metavar="S", help="wall-clock limit of the whole run, seconds (default 600; then every process is stopped and the "
                    "world's report so far written, marked interrupted and incomplete)")
-    p.add_argument("--log-dir", default=None, help="write each process's output to a file here")
+    p.add_argument("--log-dir", default=None, metavar="DIR",
+                   help="write each process's output to a file here (default: a new misc-sim-* directory in "
+                        "the temporary directory, removed after a complete run, named at the start)")
     p.add_argument("--quiet", action="store_true", help="no summary table, no progress lines")
     p.add_argument("--progress-every", type=nonneg_float, default=5.0, metavar="S",
                    help="a progress line (tick, covered cells, live robots) every S seconds of wall time "

@@ -1,0 +1,85 @@
+"""QA of the tools as an outsider uses them (session 13): --help texts, misc-bench's bad input, misc-ros2
+joining a run under way, misc-ctl watch; real programs, processes over Zenoh on 127.0.0.1."""
+
+from __future__ import annotations
+
+import re
+
+from conftest import module_cmd
+
+AGENT = "misc_agent.agent"
+CTL = "misc_world.launch.ctl"
+SIM = "misc_world.launch.sim"
+STORE = "misc_world.launch.mapstore"
+ROS2 = "misc_world.ros2.node"
+BENCH = "misc_world.bench.main"
+
+
+def _help(procs, tag: str, module: str, *argv: str) -> str:
+    p = procs.start(tag, module_cmd(module, *argv, "--help"))
+    assert p.wait(timeout=60) == 0, procs.log(tag)[-2000:]
+    return procs.log(tag)
+
+
+def _options(text: str) -> dict[str, str]:
+    """Each long option of an argparse --help and its help text (joined over its lines; '' when it has none)."""
+    out: dict[str, str] = {}
+    cur = None
+    for line in text.splitlines():
+        if re.match(r"^  -", line):
+            head, _, words = line.strip().partition("  ")
+            names = re.findall(r"--[\w-]+", head)
+            cur = names[-1] if names else None
+            if cur is not None:
+                out[cur] = words.strip()
+        elif cur is not None and line.startswith(" " * 8) and line.strip():
+            out[cur] = (out[cur] + " " + line.strip()).strip()
+        else:
+            cur = None
+    return out
+
+
+def test_every_zenoh_mode_option_says_its_default(procs):
+    # before: "--mode {peer,client,router}  zenoh session mode" in misc-agent, misc-ctl and misc-mapstore,
+    # whose defaults differ (client / peer, client, router / peer), and misc-mapstore's --robot-diameter
+    # said "cell size for --map", misc-ros2's "as the run's", without the default
+    expect = {"agent": (AGENT, "client, or peer when --listen or --zenoh-config comes without --connect"),
+              "ctl": (CTL, "(default: client)"),
+              "store": (STORE, "router; peer with --connect"),
+              "ros2": (ROS2, "(default client)")}
+    for tag, (module, words) in expect.items():
+        opts = _options(_help(procs, tag, module))
+        assert words in opts["--mode"], (tag, opts["--mode"])
+    for tag, module in {"store-d": STORE, "ros2-d": ROS2}.items():
+        opts = _options(_help(procs, tag, module))
+        assert "default 18" in opts["--robot-diameter"], (tag, opts["--robot-diameter"])
+
+
+def test_every_misc_bench_option_is_explained(procs):
+    # before: repeats --robots, physics --seed, viewer --map/--robots/--repeat/--seed, ros2 --map/--robots/
+    # --repeat, all --big-robots/--physics-ticks had no help at all; viewer's usage did not show 'distributed'
+    subs = ["algorithm", "repeats", "paper-family", "team", "engine", "physics", "distributed", "viewer",
+            "ros2", "micro", "all"]
+    bare = {}
+    for sub in subs:
+        text = _help(procs, f"help-{sub}", BENCH, sub)
+        assert text.lstrip().startswith(f"usage: misc-bench {sub}"), (sub, text[:300])  # no header before it
+        bare[sub] = [opt for opt, words in _options(text).items() if not words]
+    assert not any(bare.values()), bare
+    assert "usage: misc-bench viewer [distributed]" in procs.log("help-viewer")
+
+
+def test_misc_bench_repeats_and_viewer_refuse_bad_options_in_one_line(procs):
+    # before: repeats printed argparse's usage and error (3 lines), --robots 0 measured no robot (status 0)
+    # and --random -1 ran as 0; viewer printed its measurement header before a bad option's line
+    cases = {"rep-x": (["repeats", "--robots", "x"], "argument --robots: not an integer: 'x'"),
+             "rep-0": (["repeats", "--robots", "0"], "argument --robots: must be >= 1, got '0'"),
+             "rep-neg": (["repeats", "--random", "-1"], "argument --random: must be >= 0, got '-1'"),
+             "fam-neg": (["repeats", "--family", "-2"], "argument --family: must be >= 0, got '-2'"),
+             "viewer": (["viewer", "--robots", "0"], "argument --robots: must be >= 1, got '0'"),
+             "viewer-map": (["viewer", "distributed", "--map", "nosuch"], "nosuch: no such map file")}
+    for tag, (argv, words) in cases.items():
+        p = procs.start(tag, module_cmd(BENCH, *argv))
+        assert p.wait(timeout=60) == 2, procs.log(tag)[-2000:]
+        lines = procs.log(tag).strip().splitlines()
+        assert len(lines) == 1 and lines[0].startswith(f"misc-bench {argv[0]}: {words}"), (tag, lines[:5])
