@@ -100,7 +100,7 @@ def build_parser() -> argparse.ArgumentParser:
     add_zenoh_args(p, default_mode="client")
     p.add_argument("--run", default="misc", help="run id: keys live under misc/RUN/ (default misc)")
     p.add_argument("--map", required=True, help="the run's map (built-in name or file), for its grid and cell size")
-    p.add_argument("--robot-diameter", type=positive_float, default=None, metavar="D", help="the robot's diameter, as the run's")
+    p.add_argument("--robot-diameter", type=positive_float, default=None, metavar="D", help="the robot body's diameter, as the run's (default 18: cells of 20; 0.18 m for ROS maps)")
     add_ros_args(p)
     p.add_argument("--mcap", metavar="FILE", default=None, help="record the topics in this MCAP file")
     p.add_argument("--no-topics", action="store_true", help="record only (--mcap): publish nothing on Zenoh")
@@ -152,7 +152,24 @@ class Ros2Node:
             session.liveliness().declare_subscriber(self.keys.world_token, self._on_world, history=True),
         ]
         self.rejected = 0
+        self.catch_up()
         self._ready = session.liveliness().declare_token(ready_key(run))
+
+    def catch_up(self, timeout: float = 1.0) -> None:
+        """The run's tick so far, from the world's progress queryable, before the first frame: a view that
+        joins a run under way stamps its first map (the store's, synced at once) with that tick (before, it
+        was stamped tick 0, the run's start, in the recording and on the topic).  No world yet (the view
+        starts before the run): nothing to learn, the run's clock starts at 0."""
+        from misc_mapstore.protocol import codec as wire
+        from misc_mapstore.protocol import jsonview
+        from misc_mapstore.protocol.messages import Progress
+
+        with contextlib.suppress(Exception):  # an answer that is not a progress is the subscriber's to count
+            for r in self.session.get(self.keys.progress, timeout=timeout):
+                if r.ok is not None:
+                    with contextlib.suppress(wire.WireError):
+                        p = jsonview.decode_payload(r.ok.payload.to_bytes(), Progress, str(r.ok.encoding))
+                        self.view.progress(p.tick, p.covered, p.coverable, p.total_moves)
 
     def _on_world(self, sample) -> None:
         import zenoh

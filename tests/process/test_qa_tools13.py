@@ -83,3 +83,26 @@ def test_misc_bench_repeats_and_viewer_refuse_bad_options_in_one_line(procs):
         assert p.wait(timeout=60) == 2, procs.log(tag)[-2000:]
         lines = procs.log(tag).strip().splitlines()
         assert len(lines) == 1 and lines[0].startswith(f"misc-bench {argv[0]}: {words}"), (tag, lines[:5])
+
+
+def test_misc_ros2_joining_a_run_under_way_stamps_its_first_map_with_the_runs_tick(system, procs, tmp_path):
+    # before: the first /misc/map of a view started at tick ~20 (the store's map of that tick, synced at
+    # once) was stamped 0, the run's start, in the recording: a bag showed tick-20 coverage at time 0
+    from rosbags.rosbag2 import Reader
+
+    from misc_world.ros2.msgs import Ros
+
+    s = system("paper", robots=2, world_args=("--clock", "realtime", "--rtf", "4"))
+    s.start_all()
+    s.wait_tick(20, timeout=60)
+    joined = s.tick
+    mcap = tmp_path / "late.mcap"
+    p = procs.start("ros2", module_cmd(ROS2, "--connect", s.ep, "--run", s.run, "--map", "paper", "--mcap",
+                                       str(mcap), "--no-topics", "--linger", "0", "--timeout", "2"))
+    assert p.wait(timeout=30) == 1, procs.log("ros2")[-2000:]  # --timeout before the report: status 1, recorded
+    ros = Ros("jazzy")
+    with Reader(mcap) as r:
+        first = next(ros.deserialize(d, c.msgtype) for c, _, d in r.messages() if c.topic == "/misc/map")
+    stamp = first.header.stamp.sec + first.header.stamp.nanosec * 1e-9
+    assert stamp >= joined * 0.5, (stamp, joined)
+    assert (first.data == 0).sum() > 0  # COVERED cells: it is the map of the run under way
