@@ -23,6 +23,7 @@ Exit status: 0 ok, 1 refused, 3 no answer from the world, 2 bad arguments.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import os
 import queue
@@ -129,10 +130,19 @@ def answer_of(data: bytes) -> dict | None:
     return ans if isinstance(ans, dict) else None
 
 
-def watch_line(key: str, payload: bytes, encoding: str | None) -> str:
-    """One output line of ``misc-ctl watch``."""
-    return json.dumps({"key": key, "encoding": encoding, **jsonview.describe(payload, encoding)},
-                      separators=(",", ":"))
+def watch_line(key: str, payload: bytes, encoding: str | None, kind: str = "put") -> str:
+    """One output line of ``misc-ctl watch``.  A delete (``z_delete``, ``session.delete``) says so, with
+    ``"kind": "delete"``, rather than being shown as an empty message that fails to decode; a payload that
+    is no message but is text (``z_put -p 'hello'``) shows its ``text`` beside the error."""
+    if kind == "delete":
+        return json.dumps({"key": key, "kind": "delete"}, separators=(",", ":"))
+    line = {"key": key, "encoding": encoding, **jsonview.describe(payload, encoding)}
+    if "error" in line and payload:
+        with contextlib.suppress(UnicodeDecodeError):
+            text = payload.decode("utf-8")
+            if text.isprintable():
+                line["text"] = text[:200]
+    return json.dumps(line, separators=(",", ":"))
 
 
 def watch(session: zenoh.Session, keyexpr: str, count: int, seconds: float) -> int:
@@ -140,7 +150,8 @@ def watch(session: zenoh.Session, keyexpr: str, count: int, seconds: float) -> i
     stop = threading.Event()
     stop_on_signals(stop)
     sub = session.declare_subscriber(
-        keyexpr, lambda s: inbox.put((str(s.key_expr), s.payload.to_bytes(), str(s.encoding))))
+        keyexpr, lambda s: inbox.put((str(s.key_expr), s.payload.to_bytes(), str(s.encoding),
+                                      "delete" if s.kind == zenoh.SampleKind.DELETE else "put")))
     print(f"misc-ctl: watching {keyexpr}", file=sys.stderr, flush=True)
     end = time.monotonic() + seconds if seconds > 0 else None
     n = 0
@@ -149,10 +160,10 @@ def watch(session: zenoh.Session, keyexpr: str, count: int, seconds: float) -> i
             if end is not None and time.monotonic() >= end:
                 break
             try:
-                key, payload, enc = inbox.get(timeout=0.1)
+                key, payload, enc, kind = inbox.get(timeout=0.1)
             except queue.Empty:
                 continue
-            if not emit(watch_line(key, payload, enc)):
+            if not emit(watch_line(key, payload, enc, kind)):
                 break
             n += 1
     finally:

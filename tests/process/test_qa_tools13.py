@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import re
 
-from conftest import module_cmd
+from conftest import module_cmd, wait_until
 
 AGENT = "misc_agent.agent"
 CTL = "misc_world.launch.ctl"
@@ -106,3 +106,28 @@ def test_misc_ros2_joining_a_run_under_way_stamps_its_first_map_with_the_runs_ti
     stamp = first.header.stamp.sec + first.header.stamp.nanosec * 1e-9
     assert stamp >= joined * 0.5, (stamp, joined)
     assert (first.data == 0).sum() > 0  # COVERED cells: it is the map of the run under way
+
+
+def test_ctl_watch_says_a_delete_is_one_and_shows_a_text_payload(system, procs):
+    # before: a z_delete on a watched key printed {"schema":null,"error":"not msgpack: ValueError: Unpack failed:
+    # incomplete input","bytes":0}, as if someone had put a broken empty message; a z_put of text only its error
+    import json
+    import signal
+
+    import zenoh
+
+    from misc_mapstore.zenoh_cfg import session_config
+
+    s = system("tee1", robots=1)
+    s.start_store()
+    w = procs.start("watch", module_cmd(CTL, "--connect", s.ep, "--run", s.run, "watch", f"misc/{s.run}/robot/9/**"))
+    wait_until(lambda: "misc-ctl: watching misc/" in procs.log("watch"), 30, what="watch to subscribe")
+    with zenoh.open(session_config("client", connect=[s.ep])) as z:
+        z.put(f"misc/{s.run}/robot/9/delta", "Put from Python!")
+        z.delete(f"misc/{s.run}/robot/9/delta")
+        wait_until(lambda: procs.log("watch").count("\n{") >= 2, 10, what="two lines from watch")
+    w.send_signal(signal.SIGINT)
+    assert w.wait(timeout=20) == 0
+    lines = [json.loads(ln) for ln in procs.log("watch").splitlines() if ln.startswith("{")]
+    assert lines[0]["schema"] is None and lines[0]["text"] == "Put from Python!" and "error" in lines[0], lines
+    assert lines[1] == {"key": f"misc/{s.run}/robot/9/delta", "kind": "delete"}, lines
