@@ -78,18 +78,27 @@ def build_parser() -> argparse.ArgumentParser:
     for action in common._actions:
         action.default = argparse.SUPPRESS
     sub = p.add_subparsers(dest="command", required=True, parser_class=OneLineParser)
-    sub.add_parser("status", help="tick, live/failed robots, coverage", parents=[common])
-    k = sub.add_parser("kill", help="fail a robot at once", parents=[common])
-    k.add_argument("robot")
-    a = sub.add_parser("add", help="add a robot: reserve its cell, start a local misc-agent", parents=[common])
-    a.add_argument("robot")
+    sub.add_parser("status", help="tick, live/failed robots, coverage", parents=[common],
+                   description="The world's status of the run, as JSON: tick, live, failed and lost robots, each "
+                               "robot's state, coverage, moves and rejected messages.")
+    k = sub.add_parser("kill", help="fail a robot at once", parents=[common],
+                       description="Fail a robot at once, as a crash would: its body stays where it stands and "
+                                   "its agent ends; a killed robot cannot rejoin.")
+    k.add_argument("robot", help="robot id")
+    a = sub.add_parser("add", help="add a robot: reserve its cell, start a local misc-agent", parents=[common],
+                       description="Add a robot: the world reserves its cell, then this command starts a "
+                                   "misc-agent for it on this machine (--no-agent: start it yourself, with "
+                                   "misc-agent --start ROW,COL).")
+    a.add_argument("robot", help="robot id of the new robot (letters, digits, '_', '.', '-'; not one that "
+                                 "joined the run already)")
     a.add_argument("--at", type=cell, default=None, metavar="ROW,COL", help="start cell (default: the world picks)")
     a.add_argument("--policy", choices=("rejoin", "paper"), default="rejoin",
                    help="the started misc-agent's --policy (default rejoin)")
     a.add_argument("--agent-log", default=None, metavar="FILE", help="the agent's output (default misc-agent-ID.log)")
     a.add_argument("--no-agent", action="store_true", help="only reserve; start the agent yourself")
     a.add_argument("--hold", type=nonneg_float, default=0.0, metavar="S",
-                   help="lockstep: the world's clock waits up to S seconds for the new robot to join")
+                   help="lockstep: the world's clock waits up to S seconds for the new robot to join "
+                        "(default 0: the clock goes on)")
     w = sub.add_parser("watch", help="print every message on KEYEXPR decoded, one JSON line each", parents=[common],
                        description="Subscribe to KEYEXPR (default misc/R/**) and print every message decoded, "
                                    "one JSON line each: key, encoding, schema, fields.")

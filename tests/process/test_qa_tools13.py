@@ -55,6 +55,17 @@ def test_every_zenoh_mode_option_says_its_default(procs):
         assert "default 18" in opts["--robot-diameter"], (tag, opts["--robot-diameter"])
 
 
+def test_misc_ctl_subcommands_explain_their_robot_argument_and_defaults(procs):
+    # before: 'positional arguments:\n  robot' with no word, no description of kill / add / status, --hold's
+    # default unsaid
+    for sub in ("kill", "add"):
+        text = _help(procs, f"ctl-{sub}", CTL, sub)
+        assert re.search(r"^  robot\s+robot id", text, re.M), text
+        assert text.split("\n\n")[1].strip()[0].isupper(), text  # a description under the usage
+    assert "(default 0" in _options(procs.log("ctl-add"))["--hold"]
+    assert "JSON" in _help(procs, "ctl-status", CTL, "status")
+
+
 def test_every_misc_bench_option_is_explained(procs):
     # before: repeats --robots, physics --seed, viewer --map/--robots/--repeat/--seed, ros2 --map/--robots/
     # --repeat, all --big-robots/--physics-ticks had no help at all; viewer's usage did not show 'distributed'
