@@ -328,6 +328,7 @@ def run_distributed(args, spec: RunSpec) -> int:
         watcher = Watcher(session, Keys(run), plan.rows, plan.cols,
                           follow_clock=bool(spec.kills or spec.adds))
         world_report = log_dir / "world-report.json"  # read back when the run is interrupted
+        world_report.unlink(missing_ok=True)  # a --log-dir used before: never an earlier run's report
         world_cmd = ["run", "--map", args.map, "--connect", endpoint, "--run", run, "--robots", args.robots,
                      "--clock", args.clock, "--rtf", args.rtf, "--deadline", args.deadline,
                      "--rejoin-grace", args.rejoin_grace,
@@ -381,7 +382,7 @@ def run_distributed(args, spec: RunSpec) -> int:
         added: set[str] = set()  # agents of --add started, not yet known to have a body or to be refused
         not_added: set[str] = set()
         while not stop.is_set():
-            report = watcher.report
+            report = watcher.confirmed_report(world_report)
             if report is not None:
                 break
             now = time.monotonic()
@@ -639,6 +640,8 @@ class Watcher:
         self.clock = -1  # the last Tick's number: the clock itself (progress says tick 0 before the start)
         self.progress = None
         self.report: dict | None = None
+        self.report_seen: dict | None = None  # a final report put on misc/R/report, not yet confirmed
+        self.ignored_reports = 0
         self.changed = threading.Event()
 
         def on_tick(s):
@@ -660,7 +663,7 @@ class Watcher:
         def on_report(s):
             rep = _report_of(s.payload.to_bytes())
             if rep is not None:
-                self.report = rep
+                self.report_seen = rep  # the world's, or anyone's put: confirmed_report() tells
                 self.changed.set()
 
         # the clock itself only when processes must be killed or started at a tick (decoding every
@@ -691,6 +694,36 @@ class Watcher:
                 pass
             time.sleep(0.1)
         return False
+
+    def confirmed_report(self, world_report: Path, timeout: float = 2.0) -> dict | None:
+        """The run's report once one was put on ``misc/R/report`` and it is the world's: the world writes
+        its ``--report`` file (``world_report``) before it puts it, and answers it, final, on its
+        queryable.  A report put by anyone else while the world runs (``z_put -k misc/R/report -p
+        '{"schema": "misc-report/1"}'``) is ignored (before, it ended the run: every process stopped,
+        then a KeyError traceback in the summary)."""
+        seen, self.report_seen = self.report_seen, None
+        if seen is None or self.report is not None:
+            return self.report
+        try:
+            rep = _report_of(world_report.read_bytes())
+        except OSError:
+            rep = None
+        if rep is None:
+            answers = []
+            with contextlib.suppress(Exception):
+                for r in self.session.get(self.keys.report, timeout=timeout):
+                    if r.ok is not None:
+                        answers.append(r.ok.payload.to_bytes())
+            finals = [x for x in map(_report_of, answers) if x is not None]
+            # the world's final report, or, with no answer at all (the world gone), the one put
+            rep = finals[0] if finals else (seen if not answers else None)
+        if rep is None:
+            self.ignored_reports += 1
+            if self.ignored_reports == 1:
+                print(f"misc-sim: ignored a report put on {self.keys.report} while the world runs (not the "
+                      "world's)", file=sys.stderr, flush=True)
+        self.report = rep
+        return rep
 
     def fetch_report(self, timeout: float) -> dict | None:
         if self.report is not None:

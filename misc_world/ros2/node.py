@@ -139,6 +139,7 @@ class Ros2Node:
         self.view = RunView(ros, geo, topics, rate=rate, map_rate=map_rate, every_tick=mcap is not None)
         self.inbox: queue.SimpleQueue = queue.SimpleQueue()
         self.report: dict | None = None
+        self.report_seen: dict | None = None  # a report put on misc/R/report, not yet confirmed
         self.finished_seen = False
         self.world_seen = False
         self.world_gone = False
@@ -206,9 +207,31 @@ class Ros2Node:
                     rep = _report_of(data)
                     if rep is None:
                         raise wire.WireError("not a misc-report/1")
-                    self.report = rep
+                    self.report_seen = rep  # the world's, or anyone's put: confirm_report() tells
             except wire.WireError:
                 self.rejected += 1
+
+    def confirm_report(self, timeout: float = 1.0) -> dict | None:
+        """The run's report once one was put on ``misc/R/report`` and the world's queryable answers it as
+        final (or does not answer: the world is gone).  A report put by anyone else while the world runs
+        (``z_put -k misc/R/report -p '{"schema": "misc-report/1"}'``) is dropped and counted rejected:
+        before, it ended the view, its recording cut short, while the run went on."""
+        seen, self.report_seen = self.report_seen, None
+        if seen is None or self.report is not None:
+            return self.report
+        answers = []
+        with contextlib.suppress(Exception):
+            for r in self.session.get(self.keys.report, timeout=timeout):
+                if r.ok is not None and (rep := _report_of(r.ok.payload.to_bytes())) is not None:
+                    answers.append(rep)
+        finals = [rep for rep in answers if rep.get("final") is True]
+        if finals:
+            self.report = finals[0]
+        elif not answers:
+            self.report = seen
+        else:
+            self.rejected += 1
+        return self.report
 
     def fetch_report(self, timeout: float) -> dict | None:
         if self.report is None:
@@ -339,7 +362,7 @@ def run(args: argparse.Namespace) -> int:
         while not stop.is_set():
             now = time.monotonic()
             node.step(now)
-            if node.report is not None:
+            if node.confirm_report() is not None:
                 break
             if node.finished_seen and finished_at is None:
                 finished_at = now

@@ -142,3 +142,43 @@ def test_ctl_watch_says_a_delete_is_one_and_shows_a_text_payload(system, procs):
     lines = [json.loads(ln) for ln in procs.log("watch").splitlines() if ln.startswith("{")]
     assert lines[0]["schema"] is None and lines[0]["text"] == "Put from Python!" and "error" in lines[0], lines
     assert lines[1] == {"key": f"misc/{s.run}/robot/9/delta", "kind": "delete"}, lines
+
+
+def test_a_report_put_by_an_outsider_ends_neither_misc_sim_nor_its_ros2_view(procs, tmp_path, port):
+    # before: z_put -k misc/R/report -p '{"schema":"misc-report/1"}' during a run made misc-sim stop every
+    # process and die in its summary (KeyError: 'map', status 1, no report); its misc-ros2 ended at once,
+    # its recording cut short at the put
+    import json
+
+    import numpy as np
+    import zenoh
+    from rosbags.rosbag2 import Reader
+
+    from misc_mapstore.protocol.keys import Keys
+    from misc_mapstore.zenoh_cfg import session_config
+    from misc_world.ros2.msgs import Ros
+
+    ep, run = f"tcp/127.0.0.1:{port}", f"fk{port}"
+    report, mcap = tmp_path / "r.json", tmp_path / "run.mcap"
+    sim = procs.start("sim", module_cmd(SIM, "--map", "tee1", "--robots", "2", "--world-engine", "grid", "--clock",
+                                        "realtime", "--rtf", "8", "--listen", ep, "--run", run, "--report",
+                                        str(report), "--mcap", str(mcap), "--log-dir", str(tmp_path / "simlogs")))
+    keys = Keys(run)
+    wait_until(lambda: "misc-sim: run " in procs.log("sim") or sim.poll() is not None, 30, what="misc-sim's start")
+    with zenoh.open(session_config("client", connect=[ep])) as z:
+        def ticking():
+            for r in z.get(keys.progress, timeout=1.0):
+                if r.ok is not None and json.loads(r.ok.payload.to_bytes())["tick"] >= 5:
+                    return True
+            return sim.poll() is not None
+        wait_until(ticking, 60, what="the run's tick 5")
+        z.put(keys.report, '{"schema":"misc-report/1"}')
+        assert sim.wait(timeout=120) == 0, procs.log("sim")[-3000:]
+    log = procs.log("sim")
+    assert log.count("misc-sim: ignored a report put on") == 1, log[-3000:]
+    rep = json.loads(report.read_text())
+    assert rep["complete"] and rep["map"] == "tee1" and rep["ticks"] > 5
+    ros = Ros("jazzy")
+    with Reader(mcap) as r:
+        cov = [ros.deserialize(d, c.msgtype) for c, _, d in r.messages() if c.topic == "/misc/coverage"]
+    assert np.asarray(cov[-1].data)[0] == 1.0, cov[-1].data  # the view stayed to the end of the run
