@@ -132,11 +132,16 @@ def check_with_zenoh(text: str) -> None:
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("template")
-    ap.add_argument("assignments", nargs="*", metavar="VAR=VALUE")
-    ap.add_argument("-o", "--output", type=Path)
-    ap.add_argument("--credentials", type=Path, help="user:password file; sets PASSWORD for USER")
-    ap.add_argument("--keep-comments", action="store_true")
+    ap.add_argument("template", help="a template name of deploy/zenoh/ (router, robot-mtls, ...) or a .json5 path")
+    ap.add_argument("assignments", nargs="*", metavar="VAR=VALUE",
+                    help="a placeholder's value (over the environment's)")
+    ap.add_argument("-o", "--output", type=Path, metavar="FILE",
+                    help="write the config here, its directory made if need be (default: print it)")
+    ap.add_argument("--credentials", type=Path, metavar="FILE",
+                    help="user:password file (make-credentials.sh); sets PASSWORD to the password of USER_NAME "
+                         "(default robot-ROBOT)")
+    ap.add_argument("--keep-comments", action="store_true",
+                    help="keep the template's comment lines (default: left out)")
     args = ap.parse_args(argv)
     values: dict[str, str] = {k: v for k, v in os.environ.items() if re.fullmatch(r"[A-Z_][A-Z0-9_]*", k)}
     for a in args.assignments:
@@ -149,6 +154,9 @@ def main(argv: list[str] | None = None) -> int:
             user = substitute("${USER_NAME:-robot-${ROBOT}}", values)
             values["PASSWORD"] = password_of(args.credentials, user)
         path = template_path(args.template)
+        if not path.is_file() and path.parent == TEMPLATE_DIR:  # before: "[Errno 2] No such file ... nosuch.json5"
+            names = ", ".join(sorted(t.stem for t in TEMPLATE_DIR.glob("*.json5")))
+            raise RenderError(f"no template {args.template!r}: give one of {names}, or a .json5 path")
         text = render(path.read_text(), values)
         if not args.keep_comments:
             text = strip_comment_lines(text)

@@ -182,3 +182,21 @@ def test_a_report_put_by_an_outsider_ends_neither_misc_sim_nor_its_ros2_view(pro
     with Reader(mcap) as r:
         cov = [ros.deserialize(d, c.msgtype) for c, _, d in r.messages() if c.topic == "/misc/coverage"]
     assert np.asarray(cov[-1].data)[0] == 1.0, cov[-1].data  # the view stayed to the end of the run
+
+
+def test_render_config_names_its_templates_and_explains_its_options(tmp_path):
+    # before: "render-config: [Errno 2] No such file or directory: '.../deploy/zenoh/nosuch.json5'", and -o,
+    # --keep-comments and the template argument had no help (--credentials named USER, the login's name)
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    script = Path(__file__).resolve().parents[2] / "deploy" / "render-config.py"
+    p = subprocess.run([sys.executable, str(script), "nosuch"], capture_output=True, text=True, timeout=60)
+    assert p.returncode == 2 and p.stderr.strip().splitlines() == [
+        "render-config: no template 'nosuch': give one of robot, robot-mtls, robot-tls, robot-userpass, router, "
+        "router-mtls-acl, router-tls, router-userpass-acl, or a .json5 path"], p.stderr
+    h = subprocess.run([sys.executable, str(script), "--help"], capture_output=True, text=True, timeout=60)
+    opts = _options(h.stdout)
+    assert all(opts[o] for o in ("--output", "--credentials", "--keep-comments")), opts
+    assert "USER_NAME" in opts["--credentials"]
