@@ -35,7 +35,7 @@ import time
 import msgpack
 import zenoh
 
-from misc_mapstore.cli_args import OneLineParser, cell, count, nonneg_float, positive_float
+from misc_mapstore.cli_args import OneLineParser, cell, count, nonneg_float, outputs_error, positive_float
 from misc_mapstore.lifeline import stop_on_signals
 from misc_mapstore.protocol import codec as wire
 from misc_mapstore.protocol import jsonview
@@ -220,6 +220,12 @@ def main(argv: list[str] | None = None) -> int:
     robot = getattr(args, "robot", "")
     if args.command in ("kill", "add") and not valid_writer_id(robot):
         p.error(f"bad robot id {robot!r}")
+    if args.command == "add" and not args.no_agent:
+        # said before the world reserves the robot's cell (before: a NotADirectoryError traceback after it,
+        # no agent started and the reservation left to end as add-never-joined)
+        log_path = args.agent_log or f"misc-agent-{robot}.log"
+        if (err := outputs_error([("--agent-log", log_path)])) is not None:
+            p.error(err)
     if args.command == "watch":
         if args.count < 0 or args.seconds < 0:
             p.error("--count and --seconds must not be negative")

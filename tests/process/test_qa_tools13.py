@@ -200,3 +200,20 @@ def test_render_config_names_its_templates_and_explains_its_options(tmp_path):
     opts = _options(h.stdout)
     assert all(opts[o] for o in ("--output", "--credentials", "--keep-comments")), opts
     assert "USER_NAME" in opts["--credentials"]
+
+
+def test_ctl_add_with_an_agent_log_it_cannot_write_is_refused_before_the_world_reserves(system, procs, tmp_path):
+    # before: the world reserved robot 3's cell, then misc-ctl died with a NotADirectoryError traceback
+    # (status 1) and started no agent: the reservation ended as add-never-joined
+    (tmp_path / "file").write_text("x")
+    s = system("tee1", robots=1)
+    s.start_store()
+    s.connect()
+    s.start_world()
+    p = procs.start("add", module_cmd(CTL, "--connect", s.ep, "--run", s.run, "add", "3", "--agent-log",
+                                      str(tmp_path / "file" / "agent.log")))
+    assert p.wait(timeout=30) == 2, procs.log("add")[-2000:]
+    lines = procs.log("add").strip().splitlines()
+    assert lines == [f"misc-ctl: error: cannot write --agent-log {tmp_path / 'file' / 'agent.log'}: "
+                     f"{tmp_path / 'file'} is not a directory (see --help)"], lines
+    assert "3" not in s.ctl("status")["robots"]
