@@ -50,9 +50,8 @@ def test_every_zenoh_mode_option_says_its_default(procs):
     for tag, (module, words) in expect.items():
         opts = _options(_help(procs, tag, module))
         assert words in opts["--mode"], (tag, opts["--mode"])
-    for tag, module in {"store-d": STORE, "ros2-d": ROS2}.items():
-        opts = _options(_help(procs, tag, module))
-        assert "default 18" in opts["--robot-diameter"], (tag, opts["--robot-diameter"])
+        if tag in ("store", "ros2"):
+            assert "default 18" in opts["--robot-diameter"], (tag, opts["--robot-diameter"])
 
 
 def test_misc_ctl_subcommands_explain_their_robot_argument_and_defaults(procs):
