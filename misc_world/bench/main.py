@@ -19,8 +19,11 @@ Subcommands (``misc-bench SUB --help`` for the options):
   a big open map (1000 x 1000, 16 robots by default; ``--profile`` prints the top functions);
 - ``physics``: pymunk ticks per second for 3, 16, 64 robots and the share of a tick spent in the
   physics world versus the rest;
-- ``distributed``, ``viewer``: delegated to ``misc_world.bench.distributed.main(argv)`` (argv is
-  ``[SUB, *options]``);
+- ``distributed``: the distributed system (store, world, agent processes over Zenoh) against the
+  in-process engine: wall-time ratio, lockstep tick latency against a raw Zenoh ping-pong, 1 to 16 agent
+  processes on an open map and 64 on a bigger one (``misc_world.bench.distributed``);
+- ``viewer [distributed]``: what logging to Rerun costs the in-process run, or with ``distributed`` the
+  distributed run with every process logging (``misc_world.bench.viewer``);
 - ``ros2``: what the ROS 2 view (misc-sim ``--ros2`` / ``--mcap``) costs a distributed run
   (``misc_world.bench.ros2``);
 - ``micro``: the small timed figures tests used to assert (random maps, the ground truth of a
@@ -986,9 +989,15 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 
 def _main(argv: list[str]) -> int:
-    if not argv or argv[0] in ("-h", "--help"):
-        print(__doc__.strip())
-        return 0 if argv else 2
+    if argv and argv[0] in ("-h", "--help"):
+        # for a terminal: a usage line first, the docstring's ``literal`` marks left out
+        print(f"usage: misc-bench SUBCOMMAND [options]   ({', '.join(COMMANDS)})\n")
+        print(__doc__.strip().replace("``", ""))
+        return 0
+    if not argv:  # before: the whole help, status 2
+        print(f"misc-bench: give a subcommand: {', '.join(COMMANDS)} (misc-bench --help says what each "
+              "measures)", file=sys.stderr)
+        return 2
     from misc_world.floorplan.errors import MapError
 
     console = make_console()

@@ -216,3 +216,18 @@ def test_ctl_add_with_an_agent_log_it_cannot_write_is_refused_before_the_world_r
     assert lines == [f"misc-ctl: error: cannot write --agent-log {tmp_path / 'file' / 'agent.log'}: "
                      f"{tmp_path / 'file'} is not a directory (see --help)"], lines
     assert "3" not in s.ctl("status")["robots"]
+
+
+def test_misc_bench_help_says_what_every_subcommand_measures_and_no_subcommand_is_one_line(procs):
+    # before: --help printed the module docstring (``literal`` marks, 'distributed, viewer: delegated to
+    # misc_world.bench.distributed.main(argv)'), and no subcommand printed it all with status 2
+    from misc_world.bench.main import COMMANDS
+
+    text = _help(procs, "bench-help", BENCH)
+    assert text.startswith("usage: misc-bench SUBCOMMAND") and "``" not in text and "delegated" not in text, text
+    for sub in COMMANDS:
+        assert re.search(rf"^- {sub}\b", text, re.M), sub
+    p = procs.start("bench-none", module_cmd(BENCH))
+    assert p.wait(timeout=30) == 2
+    lines = procs.log("bench-none").strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("misc-bench: give a subcommand: algorithm, "), lines[:3]
