@@ -641,6 +641,7 @@ class Watcher:
         self.progress = None
         self.report: dict | None = None
         self.report_seen: dict | None = None  # a final report put on misc/R/report, not yet confirmed
+        self.last_seen: dict | None = None  # one the world did not answer about: used once the world is gone
         self.ignored_reports = 0
         self.changed = threading.Event()
 
@@ -715,8 +716,12 @@ class Watcher:
                     if r.ok is not None:
                         answers.append(r.ok.payload.to_bytes())
             finals = [x for x in map(_report_of, answers) if x is not None]
-            # the world's final report, or, with no answer at all (the world gone), the one put
-            rep = finals[0] if finals else (seen if not answers else None)
+            # the world's final report; no answer (a loaded world, or one gone): not taken on silence,
+            # the world's exit is followed by fetch_report, which falls back to the last one put
+            rep = finals[0] if finals else None
+            if not answers:
+                self.last_seen = seen
+                return None
         if rep is None:
             self.ignored_reports += 1
             if self.ignored_reports == 1:
@@ -736,7 +741,9 @@ class Watcher:
                         self.report = rep
                         return rep
         except Exception:  # noqa: BLE001
-            return None
+            pass
+        if self.report is None and self.last_seen is not None:  # the world is gone: the last report it put
+            self.report = self.last_seen
         return self.report
 
     def close(self) -> None:

@@ -213,7 +213,7 @@ class Ros2Node:
 
     def confirm_report(self, timeout: float = 1.0) -> dict | None:
         """The run's report once one was put on ``misc/R/report`` and the world's queryable answers it as
-        final (or does not answer: the world is gone).  A report put by anyone else while the world runs
+        final (or, its liveliness token gone, cannot answer).  A report put by anyone else while the world runs
         (``z_put -k misc/R/report -p '{"schema": "misc-report/1"}'``) is dropped and counted rejected:
         before, it ended the view, its recording cut short, while the run went on."""
         seen, self.report_seen = self.report_seen, None
@@ -227,10 +227,12 @@ class Ros2Node:
         finals = [rep for rep in answers if rep.get("final") is True]
         if finals:
             self.report = finals[0]
-        elif not answers:
-            self.report = seen
-        else:
+        elif answers:
             self.rejected += 1
+        elif self.world_gone:
+            self.report = seen
+        else:  # no answer from a world still up (loaded): asked again at the next step
+            self.report_seen = seen
         return self.report
 
     def fetch_report(self, timeout: float) -> dict | None:

@@ -160,7 +160,7 @@ def test_a_report_put_by_an_outsider_ends_neither_misc_sim_nor_its_ros2_view(pro
     ep, run = f"tcp/127.0.0.1:{port}", f"fk{port}"
     report, mcap = tmp_path / "r.json", tmp_path / "run.mcap"
     sim = procs.start("sim", module_cmd(SIM, "--map", "tee1", "--robots", "2", "--world-engine", "grid", "--clock",
-                                        "realtime", "--rtf", "8", "--listen", ep, "--run", run, "--report",
+                                        "realtime", "--rtf", "16", "--listen", ep, "--run", run, "--report",
                                         str(report), "--mcap", str(mcap), "--log-dir", str(tmp_path / "simlogs")))
     keys = Keys(run)
     wait_until(lambda: "misc-sim: run " in procs.log("sim") or sim.poll() is not None, 30, what="misc-sim's start")
