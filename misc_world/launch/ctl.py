@@ -23,6 +23,7 @@ Exit status: 0 ok, 1 refused, 3 no answer from the world, 2 bad arguments.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import os
 import queue
@@ -34,7 +35,7 @@ import time
 import msgpack
 import zenoh
 
-from misc_mapstore.cli_args import OneLineParser, cell, count, nonneg_float, positive_float
+from misc_mapstore.cli_args import OneLineParser, cell, count, nonneg_float, outputs_error, positive_float
 from misc_mapstore.lifeline import stop_on_signals
 from misc_mapstore.protocol import codec as wire
 from misc_mapstore.protocol import jsonview
@@ -55,7 +56,7 @@ def _common_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--run", default="misc", help="run id (default misc)")
     p.add_argument("--timeout", type=positive_float, default=5.0,
                    help="seconds to wait for the router and the world's answer (default 5)")
-    add_zenoh_args(p, connects_by_default=True)
+    add_zenoh_args(p, connects_by_default=True, mode_default_help="client")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -77,18 +78,27 @@ def build_parser() -> argparse.ArgumentParser:
     for action in common._actions:
         action.default = argparse.SUPPRESS
     sub = p.add_subparsers(dest="command", required=True, parser_class=OneLineParser)
-    sub.add_parser("status", help="tick, live/failed robots, coverage", parents=[common])
-    k = sub.add_parser("kill", help="fail a robot at once", parents=[common])
-    k.add_argument("robot")
-    a = sub.add_parser("add", help="add a robot: reserve its cell, start a local misc-agent", parents=[common])
-    a.add_argument("robot")
+    sub.add_parser("status", help="tick, live/failed robots, coverage", parents=[common],
+                   description="The world's status of the run, as JSON: tick, live, failed and lost robots, each "
+                               "robot's state, coverage, moves and rejected messages.")
+    k = sub.add_parser("kill", help="fail a robot at once", parents=[common],
+                       description="Fail a robot at once, as a crash would: its body stays where it stands and "
+                                   "its agent ends; a killed robot cannot rejoin.")
+    k.add_argument("robot", help="robot id")
+    a = sub.add_parser("add", help="add a robot: reserve its cell, start a local misc-agent", parents=[common],
+                       description="Add a robot: the world reserves its cell, then this command starts a "
+                                   "misc-agent for it on this machine (--no-agent: start it yourself, with "
+                                   "misc-agent --start ROW,COL).")
+    a.add_argument("robot", help="robot id of the new robot (letters, digits, '_', '.', '-'; not one that "
+                                 "joined the run already)")
     a.add_argument("--at", type=cell, default=None, metavar="ROW,COL", help="start cell (default: the world picks)")
     a.add_argument("--policy", choices=("rejoin", "paper"), default="rejoin",
                    help="the started misc-agent's --policy (default rejoin)")
     a.add_argument("--agent-log", default=None, metavar="FILE", help="the agent's output (default misc-agent-ID.log)")
     a.add_argument("--no-agent", action="store_true", help="only reserve; start the agent yourself")
     a.add_argument("--hold", type=nonneg_float, default=0.0, metavar="S",
-                   help="lockstep: the world's clock waits up to S seconds for the new robot to join")
+                   help="lockstep: the world's clock waits up to S seconds for the new robot to join "
+                        "(default 0: the clock goes on)")
     w = sub.add_parser("watch", help="print every message on KEYEXPR decoded, one JSON line each", parents=[common],
                        description="Subscribe to KEYEXPR (default misc/R/**) and print every message decoded, "
                                    "one JSON line each: key, encoding, schema, fields.")
@@ -129,10 +139,19 @@ def answer_of(data: bytes) -> dict | None:
     return ans if isinstance(ans, dict) else None
 
 
-def watch_line(key: str, payload: bytes, encoding: str | None) -> str:
-    """One output line of ``misc-ctl watch``."""
-    return json.dumps({"key": key, "encoding": encoding, **jsonview.describe(payload, encoding)},
-                      separators=(",", ":"))
+def watch_line(key: str, payload: bytes, encoding: str | None, kind: str = "put") -> str:
+    """One output line of ``misc-ctl watch``.  A delete (``z_delete``, ``session.delete``) says so, with
+    ``"kind": "delete"``, rather than being shown as an empty message that fails to decode; a payload that
+    is no message but is text (``z_put -p 'hello'``) shows its ``text`` beside the error."""
+    if kind == "delete":
+        return json.dumps({"key": key, "kind": "delete"}, separators=(",", ":"))
+    line = {"key": key, "encoding": encoding, **jsonview.describe(payload, encoding)}
+    if "error" in line and payload:
+        with contextlib.suppress(UnicodeDecodeError):
+            text = payload.decode("utf-8")
+            if text.isprintable():
+                line["text"] = text[:200]
+    return json.dumps(line, separators=(",", ":"))
 
 
 def watch(session: zenoh.Session, keyexpr: str, count: int, seconds: float) -> int:
@@ -140,7 +159,8 @@ def watch(session: zenoh.Session, keyexpr: str, count: int, seconds: float) -> i
     stop = threading.Event()
     stop_on_signals(stop)
     sub = session.declare_subscriber(
-        keyexpr, lambda s: inbox.put((str(s.key_expr), s.payload.to_bytes(), str(s.encoding))))
+        keyexpr, lambda s: inbox.put((str(s.key_expr), s.payload.to_bytes(), str(s.encoding),
+                                      "delete" if s.kind == zenoh.SampleKind.DELETE else "put")))
     print(f"misc-ctl: watching {keyexpr}", file=sys.stderr, flush=True)
     end = time.monotonic() + seconds if seconds > 0 else None
     n = 0
@@ -149,10 +169,10 @@ def watch(session: zenoh.Session, keyexpr: str, count: int, seconds: float) -> i
             if end is not None and time.monotonic() >= end:
                 break
             try:
-                key, payload, enc = inbox.get(timeout=0.1)
+                key, payload, enc, kind = inbox.get(timeout=0.1)
             except queue.Empty:
                 continue
-            if not emit(watch_line(key, payload, enc)):
+            if not emit(watch_line(key, payload, enc, kind)):
                 break
             n += 1
     finally:
@@ -200,6 +220,12 @@ def main(argv: list[str] | None = None) -> int:
     robot = getattr(args, "robot", "")
     if args.command in ("kill", "add") and not valid_writer_id(robot):
         p.error(f"bad robot id {robot!r}")
+    if args.command == "add" and not args.no_agent:
+        # said before the world reserves the robot's cell (before: a NotADirectoryError traceback after it,
+        # no agent started and the reservation left to end as add-never-joined)
+        log_path = args.agent_log or f"misc-agent-{robot}.log"
+        if (err := outputs_error([("--agent-log", log_path)])) is not None:
+            p.error(err)
     if args.command == "watch":
         if args.count < 0 or args.seconds < 0:
             p.error("--count and --seconds must not be negative")

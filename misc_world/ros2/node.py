@@ -100,7 +100,7 @@ def build_parser() -> argparse.ArgumentParser:
     add_zenoh_args(p, default_mode="client")
     p.add_argument("--run", default="misc", help="run id: keys live under misc/RUN/ (default misc)")
     p.add_argument("--map", required=True, help="the run's map (built-in name or file), for its grid and cell size")
-    p.add_argument("--robot-diameter", type=positive_float, default=None, metavar="D", help="the robot's diameter, as the run's")
+    p.add_argument("--robot-diameter", type=positive_float, default=None, metavar="D", help="the robot body's diameter, as the run's (default 18: cells of 20; 0.18 m for ROS maps)")
     add_ros_args(p)
     p.add_argument("--mcap", metavar="FILE", default=None, help="record the topics in this MCAP file")
     p.add_argument("--no-topics", action="store_true", help="record only (--mcap): publish nothing on Zenoh")
@@ -139,6 +139,7 @@ class Ros2Node:
         self.view = RunView(ros, geo, topics, rate=rate, map_rate=map_rate, every_tick=mcap is not None)
         self.inbox: queue.SimpleQueue = queue.SimpleQueue()
         self.report: dict | None = None
+        self.report_seen: dict | None = None  # a report put on misc/R/report, not yet confirmed
         self.finished_seen = False
         self.world_seen = False
         self.world_gone = False
@@ -152,7 +153,24 @@ class Ros2Node:
             session.liveliness().declare_subscriber(self.keys.world_token, self._on_world, history=True),
         ]
         self.rejected = 0
+        self.catch_up()
         self._ready = session.liveliness().declare_token(ready_key(run))
+
+    def catch_up(self, timeout: float = 1.0) -> None:
+        """The run's tick so far, from the world's progress queryable, before the first frame: a view that
+        joins a run under way stamps its first map (the store's, synced at once) with that tick (before, it
+        was stamped tick 0, the run's start, in the recording and on the topic).  No world yet (the view
+        starts before the run): nothing to learn, the run's clock starts at 0."""
+        from misc_mapstore.protocol import codec as wire
+        from misc_mapstore.protocol import jsonview
+        from misc_mapstore.protocol.messages import Progress
+
+        with contextlib.suppress(Exception):  # an answer that is not a progress is the subscriber's to count
+            for r in self.session.get(self.keys.progress, timeout=timeout):
+                if r.ok is not None:
+                    with contextlib.suppress(wire.WireError):
+                        p = jsonview.decode_payload(r.ok.payload.to_bytes(), Progress, str(r.ok.encoding))
+                        self.view.progress(p.tick, p.covered, p.coverable, p.total_moves)
 
     def _on_world(self, sample) -> None:
         import zenoh
@@ -189,9 +207,33 @@ class Ros2Node:
                     rep = _report_of(data)
                     if rep is None:
                         raise wire.WireError("not a misc-report/1")
-                    self.report = rep
+                    self.report_seen = rep  # the world's, or anyone's put: confirm_report() tells
             except wire.WireError:
                 self.rejected += 1
+
+    def confirm_report(self, timeout: float = 1.0) -> dict | None:
+        """The run's report once one was put on ``misc/R/report`` and the world's queryable answers it as
+        final (or, its liveliness token gone, cannot answer).  A report put by anyone else while the world runs
+        (``z_put -k misc/R/report -p '{"schema": "misc-report/1"}'``) is dropped and counted rejected:
+        before, it ended the view, its recording cut short, while the run went on."""
+        seen, self.report_seen = self.report_seen, None
+        if seen is None or self.report is not None:
+            return self.report
+        answers = []
+        with contextlib.suppress(Exception):
+            for r in self.session.get(self.keys.report, timeout=timeout):
+                if r.ok is not None and (rep := _report_of(r.ok.payload.to_bytes())) is not None:
+                    answers.append(rep)
+        finals = [rep for rep in answers if rep.get("final") is True]
+        if finals:
+            self.report = finals[0]
+        elif answers:
+            self.rejected += 1
+        elif self.world_gone:
+            self.report = seen
+        else:  # no answer from a world still up (loaded): asked again at the next step
+            self.report_seen = seen
+        return self.report
 
     def fetch_report(self, timeout: float) -> dict | None:
         if self.report is None:
@@ -322,7 +364,7 @@ def run(args: argparse.Namespace) -> int:
         while not stop.is_set():
             now = time.monotonic()
             node.step(now)
-            if node.report is not None:
+            if node.confirm_report() is not None:
                 break
             if node.finished_seen and finished_at is None:
                 finished_at = now
