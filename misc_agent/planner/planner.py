@@ -172,6 +172,9 @@ class Planner(FastPath, TeamRules):
         yield_by: str = "manhattan",
         trip_eta: float = 1.25,
         free_work: bool = True,
+        trip_eta_by: str = "manhattan",
+        far_share: float = 0.0,
+        gate_before_wait: bool = False,
     ) -> None:
         if policy not in POLICIES:
             raise ValueError(f"unknown policy {policy!r} (one of {', '.join(POLICIES)})")
@@ -179,6 +182,8 @@ class Planner(FastPath, TeamRules):
             raise ValueError(f"unknown trip_price {trip_price!r} (sight or count)")
         if yield_by not in ("manhattan", "path"):
             raise ValueError(f"unknown yield_by {yield_by!r} (manhattan or path)")
+        if trip_eta_by not in ("manhattan", "path"):
+            raise ValueError(f"unknown trip_eta_by {trip_eta_by!r} (manhattan or path)")
         self.robot = robot
         self.rows = rows
         self.cols = cols
@@ -199,6 +204,9 @@ class Planner(FastPath, TeamRules):
         self.yield_by = yield_by
         self.trip_eta = trip_eta
         self.free_work = free_work
+        self.trip_eta_by = trip_eta_by
+        self.far_share = far_share
+        self.gate_before_wait = gate_before_wait
         self._flat = _flat_steps(cols)  # the neighbours' flat offsets, for ``fast_step``
         self.phase: str = _BOUNDARY
         self.cell: Cell = start
