@@ -257,3 +257,25 @@ def test_free_work_leaves_a_cell_to_a_nearer_waiting_robot():
     others3 = {"1": _at_work(), "2": Announce("2", (8, 3), (8, 3), None, 0, Phase.WAITING.value, False, None)}
     d = p3.step(_obs("3", (4, 3), heading=0), grid, others3)
     assert d.phase == Phase.TO_PLANNED.value and p3.route_goal == (0, 4)
+
+
+def test_gate_before_wait_a_robot_goes_back_to_its_gate_rather_than_wait():
+    # robot 2 at (0, 15) with a GATE at (15, 15) on its stack (its side: the planned cell (16, 15)); a planned
+    # cell of its own at (0, 25) is nearer (10 moves against 16), so the GATE is put off for it, but that trip
+    # is priced out (two work cells in sight) and robot 1 at work, 11 from it, is there nearly as soon
+    # (``trip_eta``): before, robot 2 waited with its GATE's side left undone (office-1000 of misc-bench team,
+    # K = 8: 87 ticks, then it walked to the GATE anyway and covered the last cells)
+    rows, cols = 30, 40
+    grid = _grid(rows, cols, range(0))
+    for cell in ((0, 25), (16, 15)):
+        grid.data[cell[0] * cols + cell[1]] = PLANNED
+    others = {"1": Announce("1", (29, 39), (0, 36), None, 1, Phase.ONLINE.value, False, None)}
+    old = Planner("2", rows, cols, start=(0, 15), gate_before_wait=False)
+    old.gate_stack = [(15, 15)]
+    d = old.step(_obs("2", (0, 15), heading=2), grid, others)
+    assert d.phase == Phase.WAITING.value and old.gate_stack == [(15, 15)]
+    p = Planner("2", rows, cols, start=(0, 15), gate_before_wait=True)
+    p.gate_stack = [(15, 15)]
+    d = p.step(_obs("2", (0, 15), heading=2), grid, others)
+    assert d.phase == Phase.TO_GATE.value and d.action == Action.FORWARD
+    assert p.route_goal == (16, 15) and p.gate_stack == []
