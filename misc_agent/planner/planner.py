@@ -182,8 +182,8 @@ class Planner(FastPath, TeamRules):
             raise ValueError(f"unknown trip_price {trip_price!r} (sight or count)")
         if yield_by not in ("manhattan", "path"):
             raise ValueError(f"unknown yield_by {yield_by!r} (manhattan or path)")
-        if trip_eta_by not in ("manhattan", "path"):
-            raise ValueError(f"unknown trip_eta_by {trip_eta_by!r} (manhattan or path)")
+        if trip_eta_by not in ("manhattan", "path", "pathmax"):
+            raise ValueError(f"unknown trip_eta_by {trip_eta_by!r} (manhattan, path or pathmax)")
         self.robot = robot
         self.rows = rows
         self.cols = cols

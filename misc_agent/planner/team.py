@@ -137,17 +137,17 @@ class TeamRules:
                 goal = None
         if goal is None and priced and self.trip_eta > 0 and self.policy == "rejoin" and \
                 ctx.own_work_bound(self.yield_work) < float("inf") and \
-                ((most := self._eta_most(ctx)) > 0 or self.trip_eta_by == "path"):
+                ((most := self._eta_most(ctx)) > 0 or self.trip_eta_by != "manhattan"):
             # priced out, but no robot at work would be there soon (it has other work ahead of it):
             # the trip shortens the run rather than racing that robot; take it
-            if self.trip_eta_by == "path":
+            if self.trip_eta_by != "manhattan":
                 most = float("inf")  # (``_eta_most`` bounds by Manhattan distance; the way round known walls is longer)
             found = ctx.nearest_work(self.yield_work, avoid_robots=self.waited > 0,
                                      refused=(self.trip_eta, most) if most < float("inf") else None)
             if found is not None:
                 need = self.trip_eta * len(found[0])
                 eta = self._eta(ctx, found[0][-1])
-                if need >= eta and self.trip_eta_by == "path":
+                if need >= eta and self.trip_eta_by != "manhattan":
                     eta = self._eta_path(ctx, found[0][-1], need)
                 if need < eta:
                     goal = found
@@ -488,7 +488,12 @@ class TeamRules:
             if d >= best or d > need:
                 break  # (every eta beyond is at least its distance)
             for n in where.get(i, ()):
-                best = min(best, d + int(np.count_nonzero((owner == n) & (best_d < d))))
+                if self.trip_eta_by == "path":
+                    best = min(best, d + int(np.count_nonzero((owner == n) & (best_d < d))))
+                else:  # "pathmax": its way there, or its Manhattan distance and backlog, whichever is longer
+                    r, c = rivals[n][1]
+                    m = abs(r - target[0]) + abs(c - target[1])
+                    best = min(best, max(d, m + int(np.count_nonzero((owner == n) & (best_d < m)))))
             c = i % cols
             ei = edges.get(i) if edges else None
             for j, ok in ((i - cols, i >= cols), (i + 1, c != last), (i + cols, i < south), (i - 1, c != 0)):
