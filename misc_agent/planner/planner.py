@@ -82,7 +82,11 @@ How it reads the paper (sections 2-4) on the shared lattice UNKNOWN < PLANNED < 
   is shared out evenly; a dead end that is nearest to an idle robot is not, and the robot at work
   would walk there after its own work (README, "Team speed").
   The margin keeps it from racing a robot nearly as near with little work ahead.  Not with
-  ``policy="paper"``, whose decisions stay those before it.
+  ``policy="paper"``, whose decisions stay those before it.  ``trip_eta_by="path"`` (the default since
+  session 13; ``"manhattan"`` is the rule before it): when that estimate says no, a robot at work's
+  arrival is the longer of its Manhattan distance plus its backlog and its shortest way there round
+  the walls known (over every cell not known blocked, UNKNOWN ones too: never longer than its real
+  way), ``_eta_path``; behind walls and in mazes the way is far longer than the Manhattan distance.
 - Work cheaper for a waiting robot (``free_work``, the default since session 11; False: the rule
   before it): with no work of its own and no
   share, a robot takes the work cell nearest to it by path when its way there is shorter than the
@@ -172,9 +176,7 @@ class Planner(FastPath, TeamRules):
         yield_by: str = "manhattan",
         trip_eta: float = 1.25,
         free_work: bool = True,
-        trip_eta_by: str = "manhattan",
-        far_share: float = 0.0,
-        gate_before_wait: bool = False,
+        trip_eta_by: str = "path",
     ) -> None:
         if policy not in POLICIES:
             raise ValueError(f"unknown policy {policy!r} (one of {', '.join(POLICIES)})")
@@ -182,8 +184,8 @@ class Planner(FastPath, TeamRules):
             raise ValueError(f"unknown trip_price {trip_price!r} (sight or count)")
         if yield_by not in ("manhattan", "path"):
             raise ValueError(f"unknown yield_by {yield_by!r} (manhattan or path)")
-        if trip_eta_by not in ("manhattan", "path", "pathmax"):
-            raise ValueError(f"unknown trip_eta_by {trip_eta_by!r} (manhattan, path or pathmax)")
+        if trip_eta_by not in ("manhattan", "path"):
+            raise ValueError(f"unknown trip_eta_by {trip_eta_by!r} (manhattan or path)")
         self.robot = robot
         self.rows = rows
         self.cols = cols
@@ -205,8 +207,6 @@ class Planner(FastPath, TeamRules):
         self.trip_eta = trip_eta
         self.free_work = free_work
         self.trip_eta_by = trip_eta_by
-        self.far_share = far_share
-        self.gate_before_wait = gate_before_wait
         self._flat = _flat_steps(cols)  # the neighbours' flat offsets, for ``fast_step``
         self.phase: str = _BOUNDARY
         self.cell: Cell = start

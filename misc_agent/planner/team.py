@@ -84,7 +84,6 @@ class TeamRules:
             return Action.WAIT, None, False
         rejoin = False
         nearest = None
-        gate_way = None  # (the top GATE, the way there) put off for nearer work (``gate_before_wait``)
         while self.gate_stack:
             gate = self.gate_stack[-1]
             goals = set(ctx.open_neighbours(gate))
@@ -97,7 +96,6 @@ class TeamRules:
                     if nearest is None:
                         nearest = ctx.nearest_work(self.yield_work, avoid_robots=self.waited > 0) or ((), "")
                     if nearest[0] and len(nearest[0]) < len(path):
-                        gate_way = (gate, path)
                         break
                 self.gate_stack.pop()
                 events.append(f"gate-closed {gate[0]},{gate[1]}")
@@ -137,17 +135,17 @@ class TeamRules:
                 goal = None
         if goal is None and priced and self.trip_eta > 0 and self.policy == "rejoin" and \
                 ctx.own_work_bound(self.yield_work) < float("inf") and \
-                ((most := self._eta_most(ctx)) > 0 or self.trip_eta_by != "manhattan"):
+                ((most := self._eta_most(ctx)) > 0 or self.trip_eta_by == "path"):
             # priced out, but no robot at work would be there soon (it has other work ahead of it):
             # the trip shortens the run rather than racing that robot; take it
-            if self.trip_eta_by != "manhattan":
-                most = float("inf")  # (``_eta_most`` bounds by Manhattan distance; the way round known walls is longer)
+            if self.trip_eta_by == "path":
+                most = float("inf")  # (``_eta_most`` bounds by Manhattan distance; a way round walls is longer)
             found = ctx.nearest_work(self.yield_work, avoid_robots=self.waited > 0,
                                      refused=(self.trip_eta, most) if most < float("inf") else None)
             if found is not None:
                 need = self.trip_eta * len(found[0])
                 eta = self._eta(ctx, found[0][-1])
-                if need >= eta and self.trip_eta_by != "manhattan":
+                if need >= eta and self.trip_eta_by == "path":
                     eta = self._eta_path(ctx, found[0][-1], need)
                 if need < eta:
                     goal = found
@@ -155,8 +153,6 @@ class TeamRules:
             goal = self._share(ctx)
         if goal is None and self.free_work and self.policy == "rejoin" and ctx.active_pos:
             goal = self._free_work(ctx)
-        if goal is None and self.far_share > 0 and self.trip_eta > 0 and self.policy == "rejoin" and ctx.active_pos:
-            goal = self._far_share(ctx)
         if self.suspects:
             # a suspect nearer than the work (or no work of its own): try it on the way
             verify = self._verify_route(ctx)
@@ -167,16 +163,6 @@ class TeamRules:
             self.suspects.extend(s for s in self.deferred if s not in self.suspects)
             self.deferred = []
             goal = self._verify_route(ctx)
-        if goal is None and gate_way is not None and self.gate_before_wait:
-            # the nearer work was priced out or left to others: rather than wait, go back to the GATE
-            gate, path = gate_way
-            self.gate_stack.pop()
-            events.append(f"gate-closed {gate[0]},{gate[1]}")
-            self._start_route(path, "gate")
-            self.phase = _TO_GATE
-            res = self._follow_route(ctx, events)
-            if res is not None:
-                return res
         if goal is None:
             if ctx.any_work_left():
                 # work remains, but nearer to others (or behind them): wait, looking again now and
@@ -370,102 +356,14 @@ class TeamRules:
             best = min(best, d + int(np.count_nonzero((owner == n) & (best_d < d))))
         return best
 
-    def _pockets(self, ctx: _Ctx, rivals: list[tuple[str, Cell]]) -> list[tuple[frozenset, int] | None]:
-        """For each robot at work, the pocket it is in: the UNKNOWN and PLANNED cells joined by a
-        4-connected run to its neighbours (the room it is spiralling, closed by the walls found round
-        it), and how many robots at work border it; None when the fill passes ``FREE_SEARCH_LIMIT``
-        cells (not closed as far as is known).  Shared data only (the merged grid)."""
-        cols, rows = self.cols, self.rows
-        south, last = rows * cols - cols, cols - 1
-        st = ctx.merged()
-        out: list = []
-        found: list[frozenset | None] = []
-        for _, (r, c) in rivals:
-            i0 = r * cols + c
-            near = [j for j, ok in ((i0 - cols, i0 >= cols), (i0 + 1, c != last), (i0 + cols, i0 < south),
-                                    (i0 - 1, c != 0)) if ok and st[j] <= PLANNED]
-            pocket = next((p for p in found if p is not None and any(j in p for j in near)), None)
-            if pocket is None and near:
-                seen = set(near)
-                todo = list(near)
-                while todo and len(seen) <= FREE_SEARCH_LIMIT:
-                    i = todo.pop()
-                    ci = i % cols
-                    for j, ok in ((i - cols, i >= cols), (i + 1, ci != last), (i + cols, i < south), (i - 1, ci != 0)):
-                        if ok and j not in seen and st[j] <= PLANNED:
-                            seen.add(j)
-                            todo.append(j)
-                pocket = frozenset(seen) if len(seen) <= FREE_SEARCH_LIMIT else None
-                if pocket is not None:
-                    found.append(pocket)
-            out.append(pocket)
-        return [None if p is None else (p, sum(1 for q in out if q is p)) for p in out]
-
-    def _far_share(self, ctx: _Ctx) -> tuple[list[Cell], str] | None:
-        """No work of its own, no share, no free work: take the work cell of another robot's share,
-        outside the pocket that robot is in, where this robot would arrive well before any robot at
-        work (``far_share``).  A robot at work covers its pocket (the room it is spiralling) before it
-        leaves, so its arrival at a cell outside it is its Manhattan distance plus its backlog
-        (``_eta``'s) plus the pocket's cells (shared out among the robots at work in that pocket);
-        the cell is taken when ``trip_eta`` x this robot's way there is shorter than that for every
-        robot at work, and no other waiting robot is nearer to it (Manhattan, ties to the lower id)."""
-        rivals = ctx.active_by_order()
-        split = self._share_split(ctx, rivals)
-        if split is None:
-            return None
-        idx, best_d, owner, dme = split
-        sel = owner >= 0
-        if not sel.any():
-            return None
-        idx, dme = idx[sel], dme[sel]
-        rr, cc = np.divmod(idx, self.cols)
-        pockets = self._pockets(ctx, rivals)
-        eta = np.full(idx.size, np.inf)
-        cap = np.zeros(idx.size)  # the longest way worth making into a pocket shared out among its robots
-        for n, (_, (r, c)) in enumerate(rivals):
-            d = np.abs(rr - r) + np.abs(cc - c)
-            ahead = np.sort(best_d[owner == n])
-            e = d + np.searchsorted(ahead, d, side="left")
-            pk = pockets[n]
-            if pk is not None:
-                cells, sharers = pk
-                inside = np.fromiter((int(i) in cells for i in idx), dtype=bool, count=idx.size)
-                e = e + np.where(inside, 0, len(cells) // sharers)
-                cap = np.maximum(cap, np.where(inside, len(cells) / ((sharers + 1) * self.far_share), 0))
-            eta = np.minimum(eta, e)
-        bound = np.maximum(eta / self.trip_eta, cap)
-        ok = dme < bound
-        if not ok.any():
-            return None
-        cand, dm, et = idx[ok], dme[ok], bound[ok]
-        order = np.lexsort((cand, dm))
-        mine = robot_order(self.robot)
-        waiting = [(a.cell, rid) for rid, a in ctx.others.items()
-                   if rid != self.robot and a is not None and a.phase == _WAITING and rid not in self._failed_at]
-        tries = 0
-        for o in order:
-            target = int(cand[o])
-            d = int(dm[o])
-            t = divmod(target, self.cols)
-            if any(abs(w[0] - t[0]) + abs(w[1] - t[1]) < d or
-                   (abs(w[0] - t[0]) + abs(w[1] - t[1]) == d and robot_order(wid) < mine) for w, wid in waiting):
-                continue
-            unknown = ctx._state(target) == UNKNOWN
-            path = ctx._astar(target, {target}, self.waited > 0, unknown)
-            if path and len(path) < et[o]:
-                return path, "frontier" if unknown else "planned"
-            tries += 1
-            if tries >= 3:
-                return None
-        return None
-
     def _eta_path(self, ctx: _Ctx, target: Cell, need: float) -> float:
-        """``_eta`` with each robot at work's way to ``target`` round the walls known (``trip_eta_by="path"``):
-        the shortest way over every cell not known blocked (UNKNOWN ones too: a robot at work may go
-        through what nobody has seen yet, so it is never longer than the robot's real way, and never
-        shorter than Manhattan's), plus the backlog of ``_eta`` at that distance.  Searched from
-        ``target`` up to ``need``; ``inf`` when no robot at work is within ``need`` of it (its eta is
-        above ``need`` then)."""
+        """``_eta`` with the robots at work's ways round the walls known (``trip_eta_by="path"``): for each,
+        the longer of its shortest way to ``target`` over every cell not known blocked (OBSTACLE or a
+        wall this robot felt; UNKNOWN cells pass, so the way is never longer than its real one, and
+        never shorter than its Manhattan distance) and ``_eta``'s Manhattan distance plus backlog (the
+        backlog's cells may lie on that way: not added twice); the least over them.  Searched
+        breadth-first from ``target`` up to ``need``: a robot further away is later than ``need``
+        (``inf`` when none is nearer)."""
         rivals = ctx.active_by_order()
         split = self._share_split(ctx, rivals)
         if split is None:
@@ -486,14 +384,11 @@ class TeamRules:
             i = q.popleft()
             d = dist[i]
             if d >= best or d > need:
-                break  # (every eta beyond is at least its distance)
+                break  # (every robot not reached yet is at least this far)
             for n in where.get(i, ()):
-                if self.trip_eta_by == "path":
-                    best = min(best, d + int(np.count_nonzero((owner == n) & (best_d < d))))
-                else:  # "pathmax": its way there, or its Manhattan distance and backlog, whichever is longer
-                    r, c = rivals[n][1]
-                    m = abs(r - target[0]) + abs(c - target[1])
-                    best = min(best, max(d, m + int(np.count_nonzero((owner == n) & (best_d < m)))))
+                r, c = rivals[n][1]
+                m = abs(r - target[0]) + abs(c - target[1])
+                best = min(best, max(d, m + int(np.count_nonzero((owner == n) & (best_d < m)))))
             c = i % cols
             ei = edges.get(i) if edges else None
             for j, ok in ((i - cols, i >= cols), (i + 1, c != last), (i + cols, i < south), (i - 1, c != 0)):

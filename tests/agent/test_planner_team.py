@@ -259,23 +259,35 @@ def test_free_work_leaves_a_cell_to_a_nearer_waiting_robot():
     assert d.phase == Phase.TO_PLANNED.value and p3.route_goal == (0, 4)
 
 
-def test_gate_before_wait_a_robot_goes_back_to_its_gate_rather_than_wait():
-    # robot 2 at (0, 15) with a GATE at (15, 15) on its stack (its side: the planned cell (16, 15)); a planned
-    # cell of its own at (0, 25) is nearer (10 moves against 16), so the GATE is put off for it, but that trip
-    # is priced out (two work cells in sight) and robot 1 at work, 11 from it, is there nearly as soon
-    # (``trip_eta``): before, robot 2 waited with its GATE's side left undone (office-1000 of misc-bench team,
-    # K = 8: 87 ticks, then it walked to the GATE anyway and covered the last cells)
-    rows, cols = 30, 40
-    grid = _grid(rows, cols, range(0))
-    for cell in ((0, 25), (16, 15)):
-        grid.data[cell[0] * cols + cell[1]] = PLANNED
-    others = {"1": Announce("1", (29, 39), (0, 36), None, 1, Phase.ONLINE.value, False, None)}
-    old = Planner("2", rows, cols, start=(0, 15), gate_before_wait=False)
-    old.gate_stack = [(15, 15)]
-    d = old.step(_obs("2", (0, 15), heading=2), grid, others)
-    assert d.phase == Phase.WAITING.value and old.gate_stack == [(15, 15)]
-    p = Planner("2", rows, cols, start=(0, 15), gate_before_wait=True)
-    p.gate_stack = [(15, 15)]
-    d = p.step(_obs("2", (0, 15), heading=2), grid, others)
-    assert d.phase == Phase.TO_GATE.value and d.action == Action.FORWARD
-    assert p.route_goal == (16, 15) and p.gate_stack == []
+def _behind_wall() -> Grid:
+    # 20 x 20 covered, a known wall down column 10 from row 0 to row 18 (the way round is by row 19),
+    # one planned cell at (0, 11) just right of it
+    rows = cols = 20
+    g = _grid(rows, cols, range(0))
+    for r in range(19):
+        g.data[r * cols + 10] = OBSTACLE
+    g.data[0 * cols + 11] = PLANNED
+    return g
+
+
+def test_trip_eta_by_path_a_robot_at_work_behind_a_wall_is_far():
+    # robot 2 at (8, 13) is 10 from the planned cell (its own: robot 1, at work at (0, 0) left of the wall,
+    # is 11 away by Manhattan); the trip is priced out (one cell in sight) and by Manhattan robot 1 would be
+    # there in 11 ticks, under 1.25 x 10: robot 2 waits.  Round the wall robot 1 needs 49: robot 2 goes
+    # (``trip_eta_by="path"``, the default).  free_work off: it would take this cell by its own rule.
+    grid = _behind_wall()
+    others = {"1": Announce("1", (19, 0), (0, 0), None, 1, Phase.ONLINE.value, False, None)}
+    old = Planner("2", 20, 20, start=(8, 13), free_work=False, trip_eta_by="manhattan")
+    assert old.step(_obs("2", (8, 13), heading=0), grid, others).phase == Phase.WAITING.value
+    p = Planner("2", 20, 20, start=(8, 13), free_work=False)
+    d = p.step(_obs("2", (8, 13), heading=0), grid, others)
+    assert d.phase == Phase.TO_PLANNED.value and d.action == Action.FORWARD and p.route_goal == (0, 11)
+
+
+def test_trip_eta_by_path_leaves_the_cell_to_a_robot_at_work_whose_way_is_short():
+    # the same with a gap in the wall at row 0: robot 1's way is 11, under 1.25 x 10: robot 2 waits
+    grid = _behind_wall()
+    grid.data[0 * 20 + 10] = COVERED
+    others = {"1": Announce("1", (19, 0), (0, 0), None, 1, Phase.ONLINE.value, False, None)}
+    p = Planner("2", 20, 20, start=(8, 13), free_work=False)
+    assert p.step(_obs("2", (8, 13), heading=0), grid, others).phase == Phase.WAITING.value
