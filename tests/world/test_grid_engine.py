@@ -402,10 +402,11 @@ def test_summary_says_when_robots_were_still_working_at_the_end_of_a_complete_ru
     from misc_world.launch.inprocess import print_summary, still_working_note
 
     # it has become rare: of seeds 0-299 with 2, 3 and 4 robots, only seed 126 with 4 robots did it, and
-    # with ``free_work`` (the default since session 11) none does: the rule before it gives the case
+    # with ``free_work`` (the default since session 11) none does: the rules before it give the case (and
+    # ``trip_eta_by="manhattan"``, the rule before session 13's, with which that run was found)
     plan = random_geometric(126)
     report = run(RunConfig(plan=plan, starts=resolve_starts(plan, 4, {}), max_ticks=None,
-                           planner_options={"free_work": False})).report
+                           planner_options={"free_work": False, "trip_eta_by": "manhattan"})).report
     assert report["complete"]
     working = [rid for rid, r in report["robots"].items() if r["status"] == "running"]
     assert working
