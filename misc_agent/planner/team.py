@@ -134,13 +134,21 @@ class TeamRules:
             if goal is not None and priced and len(goal[0]) * (len(ctx.active_pos) + 1) > limit:
                 goal = None
         if goal is None and priced and self.trip_eta > 0 and self.policy == "rejoin" and \
-                ctx.own_work_bound(self.yield_work) < float("inf") and (most := self._eta_most(ctx)) > 0:
+                ctx.own_work_bound(self.yield_work) < float("inf") and \
+                ((most := self._eta_most(ctx)) > 0 or self.trip_eta_by == "path"):
             # priced out, but no robot at work would be there soon (it has other work ahead of it):
             # the trip shortens the run rather than racing that robot; take it
+            if self.trip_eta_by == "path":
+                most = float("inf")  # (``_eta_most`` bounds by Manhattan distance; a way round walls is longer)
             found = ctx.nearest_work(self.yield_work, avoid_robots=self.waited > 0,
                                      refused=(self.trip_eta, most) if most < float("inf") else None)
-            if found is not None and self.trip_eta * len(found[0]) < self._eta(ctx, found[0][-1]):
-                goal = found
+            if found is not None:
+                need = self.trip_eta * len(found[0])
+                eta = self._eta(ctx, found[0][-1])
+                if need >= eta and self.trip_eta_by == "path":
+                    eta = self._eta_path(ctx, found[0][-1], need)
+                if need < eta:
+                    goal = found
         if goal is None and self.share_work and ctx.active_pos:
             goal = self._share(ctx)
         if goal is None and self.free_work and self.policy == "rejoin" and ctx.active_pos:
@@ -346,6 +354,48 @@ class TeamRules:
         for n, (_, (r, c)) in enumerate(rivals):
             d = abs(r - target[0]) + abs(c - target[1])
             best = min(best, d + int(np.count_nonzero((owner == n) & (best_d < d))))
+        return best
+
+    def _eta_path(self, ctx: _Ctx, target: Cell, need: float) -> float:
+        """``_eta`` with the robots at work's ways round the walls known (``trip_eta_by="path"``): for each,
+        the longer of its shortest way to ``target`` over every cell not known blocked (OBSTACLE or a
+        wall this robot felt; UNKNOWN cells pass, so the way is never longer than its real one, and
+        never shorter than its Manhattan distance) and ``_eta``'s Manhattan distance plus backlog (the
+        backlog's cells may lie on that way: not added twice); the least over them.  Searched
+        breadth-first from ``target`` up to ``need``: a robot further away is later than ``need``
+        (``inf`` when none is nearer)."""
+        rivals = ctx.active_by_order()
+        split = self._share_split(ctx, rivals)
+        if split is None:
+            return float("inf")
+        _, best_d, owner, _ = split
+        cols, rows = self.cols, self.rows
+        south, last = rows * cols - cols, cols - 1
+        where: dict[int, list[int]] = {}
+        for n, (_, (r, c)) in enumerate(rivals):
+            where.setdefault(r * cols + c, []).append(n)
+        st = ctx.merged()
+        edges = self.edges_from()
+        t = target[0] * cols + target[1]
+        dist = {t: 0}
+        q = deque([t])
+        best = float("inf")
+        while q:
+            i = q.popleft()
+            d = dist[i]
+            if d >= best or d > need:
+                break  # (every robot not reached yet is at least this far)
+            for n in where.get(i, ()):
+                r, c = rivals[n][1]
+                m = abs(r - target[0]) + abs(c - target[1])
+                best = min(best, max(d, m + int(np.count_nonzero((owner == n) & (best_d < m)))))
+            c = i % cols
+            ei = edges.get(i) if edges else None
+            for j, ok in ((i - cols, i >= cols), (i + 1, c != last), (i + cols, i < south), (i - 1, c != 0)):
+                if not ok or j in dist or (ei is not None and j in ei) or st[j] == OBSTACLE:
+                    continue
+                dist[j] = d + 1
+                q.append(j)
         return best
 
     def _eta_most(self, ctx: _Ctx) -> float:

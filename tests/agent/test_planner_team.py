@@ -257,3 +257,37 @@ def test_free_work_leaves_a_cell_to_a_nearer_waiting_robot():
     others3 = {"1": _at_work(), "2": Announce("2", (8, 3), (8, 3), None, 0, Phase.WAITING.value, False, None)}
     d = p3.step(_obs("3", (4, 3), heading=0), grid, others3)
     assert d.phase == Phase.TO_PLANNED.value and p3.route_goal == (0, 4)
+
+
+def _behind_wall() -> Grid:
+    # 20 x 20 covered, a known wall down column 10 from row 0 to row 18 (the way round is by row 19),
+    # one planned cell at (0, 11) just right of it
+    rows = cols = 20
+    g = _grid(rows, cols, range(0))
+    for r in range(19):
+        g.data[r * cols + 10] = OBSTACLE
+    g.data[0 * cols + 11] = PLANNED
+    return g
+
+
+def test_trip_eta_by_path_a_robot_at_work_behind_a_wall_is_far():
+    # robot 2 at (8, 13) is 10 from the planned cell (its own: robot 1, at work at (0, 0) left of the wall,
+    # is 11 away by Manhattan); the trip is priced out (one cell in sight) and by Manhattan robot 1 would be
+    # there in 11 ticks, under 1.25 x 10: robot 2 waits.  Round the wall robot 1 needs 49: robot 2 goes
+    # (``trip_eta_by="path"``, the default).  free_work off: it would take this cell by its own rule.
+    grid = _behind_wall()
+    others = {"1": Announce("1", (19, 0), (0, 0), None, 1, Phase.ONLINE.value, False, None)}
+    old = Planner("2", 20, 20, start=(8, 13), free_work=False, trip_eta_by="manhattan")
+    assert old.step(_obs("2", (8, 13), heading=0), grid, others).phase == Phase.WAITING.value
+    p = Planner("2", 20, 20, start=(8, 13), free_work=False)
+    d = p.step(_obs("2", (8, 13), heading=0), grid, others)
+    assert d.phase == Phase.TO_PLANNED.value and d.action == Action.FORWARD and p.route_goal == (0, 11)
+
+
+def test_trip_eta_by_path_leaves_the_cell_to_a_robot_at_work_whose_way_is_short():
+    # the same with a gap in the wall at row 0: robot 1's way is 11, under 1.25 x 10: robot 2 waits
+    grid = _behind_wall()
+    grid.data[0 * 20 + 10] = COVERED
+    others = {"1": Announce("1", (19, 0), (0, 0), None, 1, Phase.ONLINE.value, False, None)}
+    p = Planner("2", 20, 20, start=(8, 13), free_work=False)
+    assert p.step(_obs("2", (8, 13), heading=0), grid, others).phase == Phase.WAITING.value
