@@ -127,10 +127,12 @@ class FastPath:
                 v = data[j]
                 if v <= PLANNED:
                     opens.append((j, (r0 + dr, c0 + dc), o))
-                elif v == OBSTACLE and reopened is None:
+                elif v == OBSTACLE:
                     n = (r0 + dr, c0 + dc)  # ``_reopened_at``: walls and bodies are empty here
                     if (j not in self.proven and not _robot_at(occ, n, me, h) and not _maybe_at(ix.maybe, n, me)
                             and (i, j) not in self.blocked_edges):
+                        if reopened is not None:
+                            return None  # a second one to take back: ``_around`` makes it a suspect
                         reopened = (j, n, o)
             if reopened is not None:
                 fj, first, fo = reopened

@@ -470,7 +470,9 @@ class Planner(FastPath, TeamRules):
 
     def _around(self, ctx: _Ctx) -> tuple[list[Cell], Cell | None]:
         """The neighbours in candidate order that are open (``ctx.is_open``), and the first one
-        ``_reopened`` takes back (or None): one pass, each cell's state read once."""
+        ``_reopened`` takes back (or None): one pass, each cell's state read once.  Any further one it
+        would take back becomes a suspect with this cell as its side (tried from here before the robot
+        ends): the robot enters one cell a tick, and before, the others were forgotten."""
         r0, c0 = self.cell
         rows, cols = self.rows, self.cols
         data, pending, walls, permanent = ctx.data, ctx.pending, ctx.walls, ctx.permanent
@@ -490,8 +492,17 @@ class Planner(FastPath, TeamRules):
                 n = (r, c)
                 if not ((walls and n in walls) or (permanent and n in permanent)):
                     opens.append(n)
-            elif v == OBSTACLE and reopened is None:
-                reopened = self._reopened_at(ctx, (r, c), j)
+            elif v == OBSTACLE:
+                n = self._reopened_at(ctx, (r, c), j)
+                if n is None:
+                    continue
+                if reopened is None:
+                    reopened = n
+                elif (n, self.cell) not in self.suspects:
+                    # a second neighbour to take back: this tick enters the first, and nobody else
+                    # would come for this one (QA: a plan where a robot took one of two and the other
+                    # stayed OBSTACLE, the run one cell short): a suspect, tried from here before it ends
+                    self.suspects.append((n, self.cell))
         return opens, reopened
 
     def _reopened(self, ctx: _Ctx) -> Cell | None:
