@@ -492,8 +492,19 @@ class WorldNode(Membership, Control):
             if time.monotonic() - last_done >= RESEND_S:  # for a robot whose link comes back just now
                 last_done = time.monotonic()
                 self.publish_tick(done=True)
-        log.info("run %s ended at tick %d: %d/%d cells, complete=%s", self.opts.run, core.tick,
-                 rep["covered_cells"], rep["coverable_cells"], rep["complete"])
+        if interrupted:
+            # said as such (before: 'run R ended at tick 17: 35/1119 cells, complete=False', as if the run
+            # had come to an end of its own; only the report said 'interrupted')
+            why = getattr(self.stop_event, "signal_name", None) or "a signal"
+            if self.started:
+                log.warning("run %s stopped (%s) at tick %d, before it was over: %d/%d cells covered, incomplete",
+                            self.opts.run, why, core.tick, rep["covered_cells"], rep["coverable_cells"])
+            else:
+                log.warning("run %s stopped (%s) before it started (%d of %d robots had joined)", self.opts.run,
+                            why, len(core.slots), self.opts.robots)
+        else:
+            log.info("run %s ended at tick %d: %d/%d cells, complete=%s", self.opts.run, core.tick,
+                     rep["covered_cells"], rep["coverable_cells"], rep["complete"])
         from misc_world.core.metrics import physics_note
 
         if note := physics_note(rep.get("physics")):

@@ -4,6 +4,9 @@
 from __future__ import annotations
 
 import json
+import os
+import re
+import signal
 
 from conftest import MAPS, module_cmd
 
@@ -20,3 +23,28 @@ def test_misc_sim_covers_a_plan_where_a_robot_has_two_cells_to_take_back(procs, 
     assert p.wait(timeout=120) == 0, procs.log("sim")[-3000:]
     rep = json.loads(report.read_text())
     assert rep["complete"] and rep["covered_cells"] == rep["coverable_cells"] == 70, rep["uncovered"]
+
+
+def test_a_world_stopped_by_a_signal_says_so_in_its_last_line(system, procs):
+    # README's parts by hand, the world stopped with Ctrl-C (SIGINT) mid-run, then one waiting for its robots
+    # stopped with SIGTERM.  Before, its last line was 'run R ended at tick 17: 35/1119 cells, complete=False',
+    # as if the run had come to an end of its own (only the report said "interrupted")
+    s = system("paper", robots=2, world_args=("--clock", "realtime", "--rtf", "4"))
+    s.start_all()
+    s.wait_tick(5)
+    os.kill(s.world.pid, signal.SIGINT)
+    assert s.world.wait(timeout=30) == 1, procs.log("world")[-3000:]
+    log = procs.log("world")
+    assert f"run {s.run} ended at tick" not in log, log[-2000:]
+    assert re.search(rf"world WARNING run {s.run} stopped \(SIGINT\) at tick \d+, before it was over: \d+/1119 cells "
+                     r"covered, incomplete", log), log[-2000:]
+    assert json.loads(s.report_path.read_text())["interrupted"] is True
+    for p in s.agents.values():
+        p.wait(timeout=30)
+    w = procs.start("world2", module_cmd("misc_world.node.cli", "run", "--map", "paper", "--connect", s.ep,
+                                         "--run", "other", "--robots", "3"))
+    procs.wait_line(w, r"waiting for robots to join", timeout=30)
+    os.kill(w.pid, signal.SIGTERM)
+    assert w.wait(timeout=30) == 1, procs.log("world2")[-3000:]
+    assert "world WARNING run other stopped (SIGTERM) before it started (0 of 3 robots had joined)" in \
+        procs.log("world2"), procs.log("world2")[-2000:]
