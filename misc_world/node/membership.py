@@ -203,6 +203,13 @@ class Membership:
             try:
                 req = wire.decode(payload, SpawnRequest, rows=self.plan.rows, cols=self.plan.cols)
             except wire.WireError as e:
+                off = self._off_grid_start(payload, rid)
+                if off is not None:
+                    # a well-formed request for a cell off this map (misc-agent --start 500,500): the user's
+                    # cell, said as misc-ctl says it (was 'malformed spawn request: spawn start: cell (500,
+                    # 500) outside the grid', as if the agent were broken); not counted as rejected
+                    self._reply(rid, query, SpawnReply(rid, False, None, 0, reason=off))
+                    return
                 self.reject("spawn: malformed")
                 self._reply(rid, query, SpawnReply(rid, False, None, 0, reason=f"malformed spawn request: {e}"))
                 return
@@ -213,6 +220,17 @@ class Membership:
             self._reply(rid, query, self.spawn(rid, req.start))
         finally:
             drop_query(query)
+
+    def _off_grid_start(self, payload: bytes, rid: str) -> str | None:
+        """Why a spawn request that decodes but for its start cell cannot start there (off the map:
+        ``Control.cell_refusal``'s words), or None."""
+        try:
+            req = wire.decode(payload, SpawnRequest)
+        except wire.WireError:
+            return None
+        if req.robot != rid or req.start is None or self.plan.in_bounds(tuple(req.start)):
+            return None
+        return self.cell_refusal(tuple(req.start))  # type: ignore[attr-defined]
 
     def _reply(self, rid: str, query, msg: SpawnReply) -> None:
         query.reply(self.keys.spawn(rid), wire.encode(msg), encoding=ENC_SPAWN_REPLY)

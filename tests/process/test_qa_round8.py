@@ -48,3 +48,17 @@ def test_a_world_stopped_by_a_signal_says_so_in_its_last_line(system, procs):
     assert w.wait(timeout=30) == 1, procs.log("world2")[-3000:]
     assert "world WARNING run other stopped (SIGTERM) before it started (0 of 3 robots had joined)" in \
         procs.log("world2"), procs.log("world2")[-2000:]
+
+
+def test_an_agent_asking_for_a_start_off_the_map_is_told_so_in_the_words_of_misc_ctl(system, procs):
+    # misc-agent --start 500,500 on the paper plan (35 x 45): before, 'spawn refused: malformed spawn request:
+    # spawn start: cell (500, 500) outside the grid', as if the agent were broken, and counted as rejected
+    s = system("paper", robots=1)
+    s.start_store()
+    s.connect()
+    s.start_world()
+    p = s.start_agent("1", "--start", "500,500")
+    assert p.wait(timeout=60) == 4, procs.log("agent-1")
+    assert procs.log("agent-1").strip().splitlines() == [
+        "misc-agent 1: spawn refused: cell [500, 500] is outside the map (35 rows x 45 cols: ROW 0-34, COL 0-44)"]
+    assert s.ctl("status")["rejected"] == 0
