@@ -317,8 +317,11 @@ class Agent:
 
     def receive(self, kind: str, data) -> int | None:
         if kind == "world":
+            back = bool(data) and self._world_gone_at is not None
             self._world_up = bool(data)
             self._world_gone_at = None if data else time.monotonic()
+            if back and self.latest_tick < 0 and self.planner is not None:
+                return self.respawn()
             return None
         if kind == "obs":
             if data is None:  # a wake-up: the observation is held (``_held_obs``)
@@ -376,6 +379,35 @@ class Agent:
         relayed = [(r, seq, cells) for r, tr in tick.robots.items() if r != me for seq, cells in tr.deltas]
         if relayed:  # the Tick was decoded against our grid: ids, cells and states are checked
             self.client.offer_relayed(relayed)
+
+    def respawn(self) -> int | None:
+        """A world's token came up after the one that gave us our body went, before the run started: ask it
+        for a body (a new world knows nothing of the old one's; the same world, back after a router restart,
+        answers a retry with the body it gave).  Found by QA: a world SIGKILLed while it waited for its robots
+        and started again left the agents that had a body waiting for ever, and the new world waiting for
+        them ('1 of 3 in').  None when it gave us one."""
+        log.warning("robot %s: the world that gave it a body went before the run started and a world is up "
+                    "again: asking it for a body", self.robot)
+        rep = self.spawn(timeout=REJOIN_TIMEOUT_S)
+        if rep is None:
+            if self.stop_event.is_set():
+                return EXIT_OK
+            log.error("robot %s: no world answered its body request", self.robot)
+            return EXIT_NO_WORLD
+        if not rep.ok:
+            log.error("robot %s: the world refused it a body: %s", self.robot, rep.reason)
+            return EXIT_FAILED
+        if (rep.rows, rep.cols) != (self.rows, self.cols):
+            log.error("robot %s: the world there now has a %d x %d grid, not the %d x %d of the one that gave it "
+                      "its body", self.robot, rep.rows, rep.cols, self.rows, self.cols)
+            return EXIT_FAILED
+        if self.body != (tuple(rep.cell), rep.heading):
+            log.info("robot %s has a body at %s heading %d (tick %d), from the world there now", self.robot,
+                     list(rep.cell), rep.heading, rep.tick)
+            self.planner = Planner(self.robot, rep.rows, rep.cols, start=tuple(rep.cell), policy=self.policy)
+            self.body = (tuple(rep.cell), rep.heading)
+        self.rejoined_tick = rep.tick
+        return None
 
     def rejoin(self, tick: Tick) -> int | None:
         """The world failed this robot (we were out of reach): re-sync the map both ways, ask for the

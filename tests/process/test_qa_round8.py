@@ -62,3 +62,29 @@ def test_an_agent_asking_for_a_start_off_the_map_is_told_so_in_the_words_of_misc
     assert procs.log("agent-1").strip().splitlines() == [
         "misc-agent 1: spawn refused: cell [500, 500] is outside the map (35 rows x 45 cols: ROW 0-34, COL 0-44)"]
     assert s.ctl("status")["rejected"] == 0
+
+
+def test_agents_with_a_body_ask_a_world_started_again_before_the_run_began(system, procs):
+    # README's parts by hand: the world (waiting for --robots 3) SIGKILLed after robots 1 and 2 had their bodies,
+    # and started again with the same command; then robot 3's agent.  Before, agents 1 and 2 waited for ever
+    # for a run of the dead world (the new world's token read as the old one back), and the new world waited
+    # for them ('waiting for robots to join: 1 of 3 in'): nothing ended
+    s = system("gates", robots=3)
+    s.start_store()
+    s.connect()
+    s.start_world()
+    for rid in ("1", "2"):
+        procs.wait_line(s.start_agent(rid), rf"robot {rid} has a body at", timeout=60)
+    os.kill(s.world.pid, signal.SIGKILL)
+    s.world.wait(timeout=10)
+    first_log = procs.log("world")
+    s.start_world()
+    for rid in ("1", "2"):
+        procs.wait_line(s.agents[rid], rf"robot {rid}: the world that gave it a body went before the run started "
+                        "and a world is up again: asking it for a body", timeout=30)
+    s.start_agent("3")
+    assert s.world.wait(timeout=90) == 0, procs.log("world")[len(first_log):][-3000:]
+    rep = json.loads(s.report_path.read_text())
+    assert rep["complete"] and sorted(rep["robots"]) == ["1", "2", "3"], rep["robots"].keys()
+    for rid, p in s.agents.items():
+        assert p.wait(timeout=30) == 0, procs.log(f"agent-{rid}")[-2000:]
