@@ -386,8 +386,8 @@ class Agent:
         answers a retry with the body it gave).  Found by QA: a world SIGKILLed while it waited for its robots
         and started again left the agents that had a body waiting for ever, and the new world waiting for
         them ('1 of 3 in').  None when it gave us one."""
-        log.warning("robot %s: the world that gave it a body went before the run started and a world is up "
-                    "again: asking it for a body", self.robot)
+        log.warning("robot %s: the world's token went before the run started and is up again (a world started "
+                    "again, or a router restart): asking it for a body", self.robot)
         rep = self.spawn(timeout=REJOIN_TIMEOUT_S)
         if rep is None:
             if self.stop_event.is_set():

@@ -80,8 +80,8 @@ def test_agents_with_a_body_ask_a_world_started_again_before_the_run_began(syste
     first_log = procs.log("world")
     s.start_world()
     for rid in ("1", "2"):
-        procs.wait_line(s.agents[rid], rf"robot {rid}: the world that gave it a body went before the run started "
-                        "and a world is up again: asking it for a body", timeout=30)
+        procs.wait_line(s.agents[rid], rf"robot {rid}: the world's token went before the run started and is up again "
+                        r"\(a world started again, or a router restart\): asking it for a body", timeout=30)
     s.start_agent("3")
     assert s.world.wait(timeout=90) == 0, procs.log("world")[len(first_log):][-3000:]
     rep = json.loads(s.report_path.read_text())
