@@ -54,8 +54,8 @@ from misc_mapstore.cli_args import OneLineParser, cell, log_level, outputs_error
 from misc_mapstore.lifeline import follow_parent, stop_on_signals
 from misc_mapstore.protocol import codec as wire
 from misc_mapstore.protocol.cells import Cell, robot_order
-from misc_mapstore.protocol.keys import Keys, valid_run_id
-from misc_mapstore.protocol.lattice import Snapshot, valid_writer_id
+from misc_mapstore.protocol.keys import RUN_ID_RULE, Keys, valid_run_id
+from misc_mapstore.protocol.lattice import WRITER_ID_RULE, Snapshot, valid_writer_id
 from misc_mapstore.protocol.messages import (
     KILLED_BY_OPERATOR,
     Action,
@@ -781,10 +781,10 @@ def main(argv: list[str] | None = None) -> int:
     args = p.parse_args(argv)
     logging.basicConfig(level=args.log_level.upper(), format=f"%(asctime)s agent {args.robot} %(levelname)s %(message)s")
     if not valid_writer_id(args.robot):
-        print(f"misc-agent: bad robot id {args.robot!r}", file=sys.stderr)
+        print(f"misc-agent: bad robot id {args.robot!r}: {WRITER_ID_RULE}", file=sys.stderr)
         return EXIT_BAD_ARGS
     if not valid_run_id(args.run):
-        print(f"misc-agent: bad run id {args.run!r}", file=sys.stderr)
+        print(f"misc-agent: bad run id {args.run!r}: {RUN_ID_RULE}", file=sys.stderr)
         return EXIT_BAD_ARGS
     if (err := outputs_error([("--dump-map", args.dump_map)])) is not None:  # said now, not at the run's end
         print(f"misc-agent: {err}", file=sys.stderr)

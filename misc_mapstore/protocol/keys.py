@@ -23,6 +23,7 @@ from __future__ import annotations
 import re
 
 RUN_ID_RE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,63}$")
+RUN_ID_RULE = "letters, digits, '_', '.', '-' (at most 64)"  # RUN_ID_RE, said to the user
 
 
 def valid_run_id(run: str) -> bool:
@@ -34,7 +35,7 @@ class Keys:
 
     def __init__(self, run: str) -> None:
         if not valid_run_id(run):
-            raise ValueError(f"bad run id {run!r}: letters, digits, '_', '.', '-' (at most 64)")
+            raise ValueError(f"bad run id {run!r}: {RUN_ID_RULE}")
         self.run = run
         self.root = f"misc/{run}"
 

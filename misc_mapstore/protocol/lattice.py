@@ -22,6 +22,7 @@ import numpy as np
 CellWrite = tuple[int, int, int]  # (row, col, state)
 
 WRITER_ID_RE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,31}$")
+WRITER_ID_RULE = "letters, digits, '_', '.', '-', starting with a letter or digit (at most 32)"  # said to the user
 
 
 class CellState(IntEnum):

@@ -37,7 +37,7 @@ from misc_mapstore.cli_args import OneLineParser, nonneg_float, positive_float
 from misc_mapstore.lifeline import follow_parent, parent_gone, stop_on_signals
 from misc_mapstore.protocol import codec as wire
 from misc_mapstore.protocol import jsonview
-from misc_mapstore.protocol.keys import Keys, valid_run_id
+from misc_mapstore.protocol.keys import RUN_ID_RULE, Keys, valid_run_id
 from misc_mapstore.protocol.lattice import Delta, Replica, Snapshot
 from misc_mapstore.protocol.messages import ActionMsg, SyncReply, SyncRequest
 from misc_mapstore.store.persist import DeltaLog, DirLock, PersistError, check_run, claim_run, recover
@@ -636,7 +636,7 @@ def main(argv: list[str] | None = None, *, map_shape: MapShape | None = None) ->
     parent = follow_parent()  # started by misc-sim: end with it
     args = build_parser().parse_args(argv)
     if not valid_run_id(args.run):
-        print(f"misc-mapstore: bad run id {args.run!r}", file=sys.stderr)
+        print(f"misc-mapstore: bad run id {args.run!r}: {RUN_ID_RULE}", file=sys.stderr)
         return 2
     try:
         shape = grid_shape(args, map_shape)

@@ -38,8 +38,8 @@ from misc_mapstore.cli_args import OneLineParser, cell, count, nonneg_float, pos
 from misc_mapstore.lifeline import stop_on_signals
 from misc_mapstore.protocol import codec as wire
 from misc_mapstore.protocol import jsonview
-from misc_mapstore.protocol.keys import Keys, valid_run_id
-from misc_mapstore.protocol.lattice import valid_writer_id
+from misc_mapstore.protocol.keys import RUN_ID_RULE, Keys, valid_run_id
+from misc_mapstore.protocol.lattice import WRITER_ID_RULE, valid_writer_id
 from misc_mapstore.protocol.messages import Control
 from misc_mapstore.zenoh_cfg import (
     add_zenoh_args,
@@ -196,10 +196,10 @@ def main(argv: list[str] | None = None) -> int:
     p = build_parser()
     args = p.parse_args(argv)
     if not valid_run_id(args.run):
-        p.error(f"bad run id {args.run!r}")
+        p.error(f"bad run id {args.run!r}: {RUN_ID_RULE}")
     robot = getattr(args, "robot", "")
     if args.command in ("kill", "add") and not valid_writer_id(robot):
-        p.error(f"bad robot id {robot!r}")
+        p.error(f"bad robot id {robot!r}: {WRITER_ID_RULE}")
     if args.command == "watch":
         if args.count < 0 or args.seconds < 0:
             p.error("--count and --seconds must not be negative")

@@ -276,7 +276,7 @@ def _open_session(args):
 
 
 def run(args: argparse.Namespace) -> int:
-    from misc_mapstore.protocol.keys import valid_run_id
+    from misc_mapstore.protocol.keys import RUN_ID_RULE, valid_run_id
     from misc_world.floorplan import MapError, load
     from misc_world.ros2.msgs import Ros
     from misc_world.ros2.view import Topics
@@ -288,7 +288,7 @@ def run(args: argparse.Namespace) -> int:
         print("misc-ros2: give the run's router with --connect ENDPOINT", file=sys.stderr)
         return EXIT_BAD_INPUT
     if not valid_run_id(args.run):
-        print(f"misc-ros2: bad run id {args.run!r}", file=sys.stderr)
+        print(f"misc-ros2: bad run id {args.run!r}: {RUN_ID_RULE}", file=sys.stderr)
         return EXIT_BAD_INPUT
     try:
         plan = load(args.map, args.robot_diameter)

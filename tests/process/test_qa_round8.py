@@ -88,3 +88,28 @@ def test_agents_with_a_body_ask_a_world_started_again_before_the_run_began(syste
     assert rep["complete"] and sorted(rep["robots"]) == ["1", "2", "3"], rep["robots"].keys()
     for rid, p in s.agents.items():
         assert p.wait(timeout=30) == 0, procs.log(f"agent-{rid}")[-2000:]
+
+
+def test_a_bad_run_or_robot_id_is_refused_with_the_rule_it_breaks(procs):
+    # before: misc-agent, misc-mapstore and misc-ctl said only "bad run id 'my run'" (misc-world said the rule)
+    rule = "letters, digits, '_', '.', '-' (at most 64)"
+    robot_rule = "letters, digits, '_', '.', '-', starting with a letter or digit (at most 32)"
+    ep = "tcp/127.0.0.1:9"
+    cases = {
+        "agent": (module_cmd("misc_agent.agent", "--connect", ep, "--run", "my run", "--robot", "1"),
+                  f"misc-agent: bad run id 'my run': {rule}"),
+        "agent-robot": (module_cmd("misc_agent.agent", "--connect", ep, "--robot", "a/b"),
+                        f"misc-agent: bad robot id 'a/b': {robot_rule}"),
+        "store": (module_cmd("misc_world.launch.mapstore", "--listen", "tcp/127.0.0.1:0", "--run", "my run",
+                             "--map", "paper"), f"misc-mapstore: bad run id 'my run': {rule}"),
+        "world": (module_cmd("misc_world.node.cli", "run", "--map", "paper", "--connect", ep, "--run", "my run"),
+                  f"misc-world: bad run id 'my run': {rule}"),
+        "ctl": (module_cmd("misc_world.launch.ctl", "--connect", ep, "--run", "my run", "status"),
+                f"misc-ctl: error: bad run id 'my run': {rule} (see --help)"),
+        "ctl-robot": (module_cmd("misc_world.launch.ctl", "--connect", ep, "kill", "a/b"),
+                      f"misc-ctl: error: bad robot id 'a/b': {robot_rule} (see --help)"),
+    }
+    for name, (cmd, want) in cases.items():
+        p = procs.start(name, cmd)
+        assert p.wait(timeout=60) == 2, procs.log(name)
+        assert procs.log(name).strip().splitlines() == [want], (name, procs.log(name))
