@@ -259,7 +259,13 @@ class Membership:
             if rid in self.killed:  # the agent says so in one line (was "already joined this run (status failed)")
                 return SpawnReply(rid, False, None, 0, reason=f"{KILLED_BY_OPERATOR} at tick {self.killed[rid]} "
                                   "(misc-ctl kill): a killed robot cannot rejoin", tick=core.tick, **base)
-            why = " and cannot rejoin" if slot.status == Status.FAILED.value else ""
+            why = ""
+            if slot.status == Status.FAILED.value:
+                # how to let it come back, said (before: only 'and cannot rejoin')
+                grace = self.opts.rejoin_grace
+                why = (" and cannot rejoin (the world's --rejoin-grace is 0: a lost robot is failed for good; give "
+                       "misc-world run / misc-sim --rejoin-grace S to let it come back within S seconds)" if grace <= 0
+                       else f" and cannot rejoin (it was not back within the world's --rejoin-grace of {grace:g} s)")
             return SpawnReply(rid, False, None, 0, reason=f"robot {rid} already joined this run "
                               f"(status {slot.status}){why}", tick=core.tick, **base)
         if self.finished:

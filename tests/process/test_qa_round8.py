@@ -8,7 +8,7 @@ import os
 import re
 import signal
 
-from conftest import MAPS, module_cmd
+from conftest import MAPS, module_cmd, wait_until
 
 SIM = "misc_world.launch.sim"
 
@@ -113,3 +113,21 @@ def test_a_bad_run_or_robot_id_is_refused_with_the_rule_it_breaks(procs):
         p = procs.start(name, cmd)
         assert p.wait(timeout=60) == 2, procs.log(name)
         assert procs.log(name).strip().splitlines() == [want], (name, procs.log(name))
+
+
+def test_an_agent_refused_its_failed_robot_is_told_how_to_let_it_come_back(system, procs):
+    # an agent SIGKILLed mid-run and started again with the same id (README's parts by hand, the world's
+    # default --rejoin-grace 0): before, 'spawn refused: robot 2 already joined this run (status failed) and
+    # cannot rejoin', without a word of --rejoin-grace
+    s = system("paper", robots=2, world_args=("--clock", "realtime", "--rtf", "4"))
+    s.start_all()
+    s.wait_tick(3)
+    os.kill(s.agents["2"].pid, signal.SIGKILL)
+    s.agents["2"].wait(timeout=10)
+    wait_until(lambda: "2" in (s.last_tick.failed if s.last_tick else ()), 30, what="robot 2 failed")
+    again = procs.start("again", module_cmd("misc_agent.agent", "--connect", s.ep, "--run", s.run, "--robot", "2"))
+    assert again.wait(timeout=60) == 4, procs.log("again")
+    assert procs.log("again").strip().splitlines() == [
+        "misc-agent 2: spawn refused: robot 2 already joined this run (status failed) and cannot rejoin (the "
+        "world's --rejoin-grace is 0: a lost robot is failed for good; give misc-world run / misc-sim "
+        "--rejoin-grace S to let it come back within S seconds)"], procs.log("again")
