@@ -598,8 +598,9 @@ class LostHistoryCheck:
         self.said |= set(lost)
         which = ", ".join(f"robot {w}'s deltas {a}-{b}" if a < b else f"robot {w}'s delta {a}"
                           for w, (a, b) in lost.items())
+        verb = "is" if len(lost) == 1 and next(iter(lost.values()))[0] == next(iter(lost.values()))[1] else "are"
         line = (f"misc-mapstore: warning: run {self.run} was under way when this store started with an empty map "
-                f"(no --data-dir, or not the first store's): {which} are lost to it, so its map lacks the cells "
+                f"(no --data-dir, or not the first store's): {which} {verb} lost to it, so its map lacks the cells "
                 f"written before (the world's coverage and report count them; it takes them as empty, so that "
                 f"it acknowledges what those robots write next and a robot added later can join); to keep the "
                 f"map across a store's restart, start it again with the same --data-dir")

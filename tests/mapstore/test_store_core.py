@@ -265,3 +265,14 @@ def test_lost_history_names_the_deltas_missing_below_the_first_a_store_took(tmp_
     assert b.wait_durable()
     assert b.lost_history() == {}
     b.close()
+
+
+def test_lost_history_of_one_delta_is_said_in_the_singular(capsys):
+    # QA round 8: a store restarted without --data-dir said "robot 1's delta 1 are lost to it"
+    from misc_mapstore.store.service import LOST_HISTORY_S, LostHistoryCheck
+
+    st = MapStore(R, C)
+    check = LostHistoryCheck("demo", st, now=0.0)
+    assert st.receive("1", enc(Delta("1", 2, ((0, 0, 3),)))) is not None
+    line = check.poll(now=LOST_HISTORY_S[0])
+    assert line is not None and "robot 1's delta 1 is lost to it" in line, line

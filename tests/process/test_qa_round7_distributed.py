@@ -93,7 +93,7 @@ def test_a_robot_added_after_the_store_restarted_without_its_data_dir_joins_and_
     s.store.wait(timeout=10)
     time.sleep(1.0)
     store = s.start_store()
-    procs.wait_line(store, r"are lost to it", timeout=30)
+    procs.wait_line(store, r"(is|are) lost to it", timeout=30)
     third = s.start_agent("3")
     procs.wait_line(third, r"robot 3: first plan at tick", timeout=60)
     time.sleep(4.0)  # past its first deadline (--deadline 2 s, 5 s more before its first action)
