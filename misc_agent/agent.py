@@ -55,8 +55,8 @@ from misc_mapstore.cli_args import OneLineParser, cell, log_level, outputs_error
 from misc_mapstore.lifeline import follow_parent, stop_on_signals
 from misc_mapstore.protocol import codec as wire
 from misc_mapstore.protocol.cells import Cell, robot_order
-from misc_mapstore.protocol.keys import Keys, valid_run_id
-from misc_mapstore.protocol.lattice import Snapshot, valid_writer_id
+from misc_mapstore.protocol.keys import RUN_ID_RULE, Keys, valid_run_id
+from misc_mapstore.protocol.lattice import WRITER_ID_RULE, Snapshot, valid_writer_id
 from misc_mapstore.protocol.messages import (
     KILLED_BY_OPERATOR,
     Action,
@@ -318,8 +318,11 @@ class Agent:
 
     def receive(self, kind: str, data) -> int | None:
         if kind == "world":
+            back = bool(data) and self._world_gone_at is not None
             self._world_up = bool(data)
             self._world_gone_at = None if data else time.monotonic()
+            if back and self.latest_tick < 0 and self.planner is not None:
+                return self.respawn()
             return None
         if kind == "obs":
             if data is None:  # a wake-up: the observation is held (``_held_obs``)
@@ -377,6 +380,35 @@ class Agent:
         relayed = [(r, seq, cells) for r, tr in tick.robots.items() if r != me for seq, cells in tr.deltas]
         if relayed:  # the Tick was decoded against our grid: ids, cells and states are checked
             self.client.offer_relayed(relayed)
+
+    def respawn(self) -> int | None:
+        """A world's token came up after the one that gave us our body went, before the run started: ask it
+        for a body (a new world knows nothing of the old one's; the same world, back after a router restart,
+        answers a retry with the body it gave).  Found by QA: a world SIGKILLed while it waited for its robots
+        and started again left the agents that had a body waiting for ever, and the new world waiting for
+        them ('1 of 3 in').  None when it gave us one."""
+        log.warning("robot %s: the world's token went before the run started and is up again (a world started "
+                    "again, or a router restart): asking it for a body", self.robot)
+        rep = self.spawn(timeout=REJOIN_TIMEOUT_S)
+        if rep is None:
+            if self.stop_event.is_set():
+                return EXIT_OK
+            log.error("robot %s: no world answered its body request", self.robot)
+            return EXIT_NO_WORLD
+        if not rep.ok:
+            log.error("robot %s: the world refused it a body: %s", self.robot, rep.reason)
+            return EXIT_FAILED
+        if (rep.rows, rep.cols) != (self.rows, self.cols):
+            log.error("robot %s: the world there now has a %d x %d grid, not the %d x %d of the one that gave it "
+                      "its body", self.robot, rep.rows, rep.cols, self.rows, self.cols)
+            return EXIT_FAILED
+        if self.body != (tuple(rep.cell), rep.heading):
+            log.info("robot %s has a body at %s heading %d (tick %d), from the world there now", self.robot,
+                     list(rep.cell), rep.heading, rep.tick)
+            self.planner = Planner(self.robot, rep.rows, rep.cols, start=tuple(rep.cell), policy=self.policy)
+            self.body = (tuple(rep.cell), rep.heading)
+        self.rejoined_tick = rep.tick
+        return None
 
     def rejoin(self, tick: Tick) -> int | None:
         """The world failed this robot (we were out of reach): re-sync the map both ways, ask for the
@@ -751,10 +783,10 @@ def main(argv: list[str] | None = None) -> int:
     args = p.parse_args(argv)
     logging.basicConfig(level=args.log_level.upper(), format=f"%(asctime)s agent {args.robot} %(levelname)s %(message)s")
     if not valid_writer_id(args.robot):
-        print(f"misc-agent: bad robot id {args.robot!r}", file=sys.stderr)
+        print(f"misc-agent: bad robot id {args.robot!r}: {WRITER_ID_RULE}", file=sys.stderr)
         return EXIT_BAD_ARGS
     if not valid_run_id(args.run):
-        print(f"misc-agent: bad run id {args.run!r}", file=sys.stderr)
+        print(f"misc-agent: bad run id {args.run!r}: {RUN_ID_RULE}", file=sys.stderr)
         return EXIT_BAD_ARGS
     if (err := outputs_error([("--dump-map", args.dump_map)])) is not None:  # said now, not at the run's end
         print(f"misc-agent: {err}", file=sys.stderr)

@@ -37,7 +37,7 @@ from misc_mapstore.cli_args import OneLineParser, nonneg_float, positive_float
 from misc_mapstore.lifeline import follow_parent, parent_gone, stop_on_signals
 from misc_mapstore.protocol import codec as wire
 from misc_mapstore.protocol import jsonview
-from misc_mapstore.protocol.keys import Keys, valid_run_id
+from misc_mapstore.protocol.keys import RUN_ID_RULE, Keys, valid_run_id
 from misc_mapstore.protocol.lattice import Delta, Replica, Snapshot
 from misc_mapstore.protocol.messages import SyncReply, SyncRequest, Tick
 from misc_mapstore.store.persist import DeltaLog, DirLock, PersistError, check_run, claim_run, recover
@@ -610,8 +610,9 @@ class LostHistoryCheck:
         self.said |= set(lost)
         which = ", ".join(f"robot {w}'s deltas {a}-{b}" if a < b else f"robot {w}'s delta {a}"
                           for w, (a, b) in lost.items())
+        verb = "is" if len(lost) == 1 and next(iter(lost.values()))[0] == next(iter(lost.values()))[1] else "are"
         line = (f"misc-mapstore: warning: run {self.run} was under way when this store started with an empty map "
-                f"(no --data-dir, or not the first store's): {which} are lost to it, so its map lacks the cells "
+                f"(no --data-dir, or not the first store's): {which} {verb} lost to it, so its map lacks the cells "
                 f"written before (the world's coverage and report count them; it takes them as empty, so that "
                 f"it acknowledges what those robots write next and a robot added later can join); to keep the "
                 f"map across a store's restart, start it again with the same --data-dir")
@@ -648,7 +649,7 @@ def main(argv: list[str] | None = None, *, map_shape: MapShape | None = None) ->
     parent = follow_parent()  # started by misc-sim: end with it
     args = build_parser().parse_args(argv)
     if not valid_run_id(args.run):
-        print(f"misc-mapstore: bad run id {args.run!r}", file=sys.stderr)
+        print(f"misc-mapstore: bad run id {args.run!r}: {RUN_ID_RULE}", file=sys.stderr)
         return 2
     try:
         shape = grid_shape(args, map_shape)

@@ -39,8 +39,8 @@ from misc_mapstore.cli_args import OneLineParser, cell, count, nonneg_float, out
 from misc_mapstore.lifeline import stop_on_signals
 from misc_mapstore.protocol import codec as wire
 from misc_mapstore.protocol import jsonview
-from misc_mapstore.protocol.keys import Keys, valid_run_id
-from misc_mapstore.protocol.lattice import valid_writer_id
+from misc_mapstore.protocol.keys import RUN_ID_RULE, Keys, valid_run_id
+from misc_mapstore.protocol.lattice import WRITER_ID_RULE, valid_writer_id
 from misc_mapstore.protocol.messages import Control
 from misc_mapstore.zenoh_cfg import (
     add_zenoh_args,
@@ -216,10 +216,10 @@ def main(argv: list[str] | None = None) -> int:
     p = build_parser()
     args = p.parse_args(argv)
     if not valid_run_id(args.run):
-        p.error(f"bad run id {args.run!r}")
+        p.error(f"bad run id {args.run!r}: {RUN_ID_RULE}")
     robot = getattr(args, "robot", "")
     if args.command in ("kill", "add") and not valid_writer_id(robot):
-        p.error(f"bad robot id {robot!r}")
+        p.error(f"bad robot id {robot!r}: {WRITER_ID_RULE}")
     if args.command == "add" and not args.no_agent:
         # said before the world reserves the robot's cell (before: a NotADirectoryError traceback after it,
         # no agent started and the reservation left to end as add-never-joined)
