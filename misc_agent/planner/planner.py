@@ -144,7 +144,7 @@ from misc_agent.planner.others import Others
 from misc_agent.planner.team import TeamRules
 from misc_mapstore.protocol.cells import STEPS, Cell, robot_order, step
 from misc_mapstore.protocol.lattice import COVERED, OBSTACLE, PLANNED, UNKNOWN, Grid
-from misc_mapstore.protocol.messages import Action, Announce, Observation
+from misc_mapstore.protocol.messages import MAX_SUSPECTS, Action, Announce, Observation
 
 POLICIES = ("rejoin", "paper")
 
@@ -231,6 +231,7 @@ class Planner(FastPath, TeamRules):
         # cells this robot's bumper proved blocked (Observation.bump_proof), flat indices: never tried again
         self.proven: set[int] = set()
         self._failed_at: dict[str, int] = {}  # tick at which a robot was first seen failed
+        self._adopted: set[str] = set()  # failed robots whose announced suspects were taken over
         self.avoid: dict[Cell, int] = {}  # cells a robot held too long -> tick until which to avoid
         self.intent: Cell | None = None  # the cell a turn was for
         self.waited = 0  # consecutive ticks the wanted cell was held by another robot
@@ -268,8 +269,28 @@ class Planner(FastPath, TeamRules):
 
     def announce(self, decision: Decision) -> Announce:
         goal = self.route_goal if self.route else None
+        if self.suspects or self.deferred:
+            # said so that a survivor tries them should this robot fail first (``_adopt_suspects``)
+            sus = tuple(dict.fromkeys(self.suspects + self.deferred))[:MAX_SUSPECTS]
+            return Announce(self.robot, self.start, self.cell, decision.target, self.heading, decision.phase,
+                            decision.action == _FORWARD, goal, sus)
         return Announce(self.robot, self.start, self.cell, decision.target, self.heading, decision.phase,
                         decision.action == _FORWARD, goal)
+
+    def _adopt_suspects(self, others: Mapping[str, Announce], failed) -> None:
+        """The suspects a failed robot announced last become this robot's, put aside (``deferred``: tried
+        before it ends, unless the cell is settled by then): only that robot knew them, and a cell it
+        marked OBSTACLE by a bump that proved only the move blocked may be free (before, a robot killed
+        with such a cell untried left it uncovered, the run one cell short)."""
+        for rid in failed:
+            if rid in self._adopted:
+                continue
+            self._adopted.add(rid)
+            a = others.get(rid)
+            if a is not None and a.suspects:
+                for s in a.suspects:
+                    if s not in self.deferred and s not in self.suspects:
+                        self.deferred.append(s)
 
     def step(
         self,
@@ -281,6 +302,8 @@ class Planner(FastPath, TeamRules):
         """Plan one tick: sense, write the map, choose one action."""
         if self.ended:
             return Decision(Action.STOP, (), None, self.phase)
+        if failed and not self._adopted.issuperset(failed):
+            self._adopt_suspects(others, failed)
         if switches.FAST:
             view = others if type(others) is Others and others.failed is failed else Others.of(others, failed)
             d = self._fast_step(obs, grid, view, failed)

@@ -26,6 +26,7 @@ from misc_mapstore.protocol.cells import SIDES, Cell
 from misc_mapstore.protocol.keys import valid_run_id
 from misc_mapstore.protocol.lattice import MAX_STATE, CellWrite, Delta, Snapshot, valid_writer_id
 from misc_mapstore.protocol.messages import (
+    MAX_SUSPECTS,
     Action,
     ActionMsg,
     Announce,
@@ -301,6 +302,19 @@ def _announce_fast(d: dict, rows: int, cols: int) -> Announce | None:
         goal = _fast_cell(goal, rows, cols)
         if goal is None:
             return None
+    sus = d["suspects"]
+    if type(sus) is not list or len(sus) > MAX_SUSPECTS:
+        return None
+    if sus:
+        pairs = []
+        for x in sus:
+            if type(x) is not list or len(x) != 2:
+                return None
+            n, m = _fast_cell(x[0], rows, cols), _fast_cell(x[1], rows, cols)
+            if n is None or m is None:
+                return None
+            pairs.append((n, m))
+        return Announce(robot, start, cell, target, heading, phase, moving, goal, tuple(pairs))
     return Announce(robot, start, cell, target, heading, phase, moving, goal)
 
 
@@ -314,7 +328,19 @@ def _announce_checked(d: dict, ctx: _Ctx) -> Announce:
         phase=_str(d["phase"], "announce phase", MAX_NAME),
         moving=_bool(d["moving"], "announce moving"),
         goal=_opt_cell(d["goal"], ctx, "announce goal"),
+        suspects=_suspects(d["suspects"], ctx),
     )
+
+
+def _suspects(v: Any, ctx: _Ctx) -> tuple[tuple[Cell, Cell], ...]:
+    if type(v) is not list or len(v) > MAX_SUSPECTS:
+        raise WireError(f"announce suspects: expected a list of at most {MAX_SUSPECTS} [cell, side] pairs")
+    out = []
+    for x in v:
+        if type(x) is not list or len(x) != 2:
+            raise WireError("announce suspects: expected [cell, side] pairs")
+        out.append((_cell(x[0], ctx, "announce suspect cell"), _cell(x[1], ctx, "announce suspect side")))
+    return tuple(out)
 
 
 def _announce_to(x: Announce) -> dict:
@@ -327,6 +353,7 @@ def _announce_to(x: Announce) -> dict:
         "phase": str(x.phase),
         "moving": bool(x.moving),
         "goal": None if x.goal is None else list(x.goal),
+        "suspects": [[list(n), list(m)] for n, m in x.suspects],
     }
 
 
@@ -595,7 +622,19 @@ def _tick_robots_fast(robots_in: dict, rows: int, cols: int, max_cells: int) -> 
                 x, y = goal
                 if not (type(x) is t_int and type(y) is t_int and 0 <= x < rows and 0 <= y < cols):
                     return None
-            ann = mk_announce(robot, start, cell, target, heading, phase, moving, goal)
+            sus = a["suspects"]
+            if type(sus) is not t_tuple or len(sus) > MAX_SUSPECTS:
+                return None
+            for pair in sus:  # ((row, col), (row, col)) pairs, kept as they are
+                if type(pair) is not t_tuple or len(pair) != 2:
+                    return None
+                for x in pair:
+                    if type(x) is not t_tuple or len(x) != 2:
+                        return None
+                    r, c = x
+                    if not (type(r) is t_int and type(c) is t_int and 0 <= r < rows and 0 <= c < cols):
+                        return None
+            ann = mk_announce(robot, start, cell, target, heading, phase, moving, goal, sus)
         if n == 2:
             out[rid] = mk_robot(seq, ann, ())
             continue
@@ -784,7 +823,8 @@ class _Codec:
 DELTA = _Codec(Delta, "misc-delta", ("writer", "seq", "cells"), _delta_to, _delta_from)
 SNAPSHOT = _Codec(Snapshot, "misc-snapshot", ("rows", "cols", "cells", "versions"), _snapshot_to, _snapshot_from)
 ANNOUNCE = _Codec(
-    Announce, "misc-announce", ("robot", "start", "cell", "target", "heading", "phase", "moving", "goal"),
+    Announce, "misc-announce", ("robot", "start", "cell", "target", "heading", "phase", "moving", "goal",
+                                "suspects"),
     _announce_to, _announce_from
 )
 _CODECS: tuple[_Codec, ...] = (

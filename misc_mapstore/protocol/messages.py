@@ -43,6 +43,9 @@ class Status(StrEnum):
     RUNNING = "running"
 
 
+MAX_SUSPECTS = 64  # (cell, side) pairs an announce carries at most
+
+
 @fast_init
 @dataclass(frozen=True, slots=True)
 class Announce:
@@ -56,6 +59,10 @@ class Announce:
     phase: str
     moving: bool = False  # True when this tick's action drives into ``target``
     goal: Cell | None = None  # where a trip in progress ends (the work it goes to)
+    # cells it marked OBSTACLE by a bump that proved the move blocked, not the cell, each with the
+    # covered side it will try it from before it ends: (cell, side) pairs.  Said so that a survivor
+    # tries them if this robot fails first (nobody else knows them); () for nearly every robot
+    suspects: tuple[tuple[Cell, Cell], ...] = ()
 
 
 @fast_init

@@ -62,6 +62,7 @@ def announce_of(robot: str):
         target=opt_cells,
         heading=st.integers(0, 3),
         phase=st.sampled_from(["boundary", "online", "to-gate", ""]),
+        suspects=st.lists(st.tuples(cells, cells), max_size=3).map(tuple),
     )
 
 
@@ -406,13 +407,16 @@ _GOOD_CELL = st.lists(st.integers(0, 9), min_size=2, max_size=2)
        start=st.one_of(_GOOD_CELL, _ANY), cell=st.one_of(_GOOD_CELL, _ANY),
        target=st.one_of(st.none(), _GOOD_CELL, _ANY), heading=st.one_of(st.integers(0, 3), _ANY),
        phase=st.one_of(st.sampled_from(["online", "x" * 70]), _ANY), moving=st.one_of(st.booleans(), _ANY),
-       goal=st.one_of(st.none(), _GOOD_CELL, _ANY), bounded=st.booleans())
+       goal=st.one_of(st.none(), _GOOD_CELL, _ANY),
+       suspects=st.one_of(st.lists(st.lists(st.one_of(_GOOD_CELL, _ANY), min_size=2, max_size=2), max_size=3),
+                          st.lists(_ANY, max_size=2), _ANY),
+       bounded=st.booleans())
 def test_announce_fast_path_decodes_as_the_checked_path(robot, start, cell, target, heading, phase, moving, goal,
-                                                        bounded):
+                                                        suspects, bounded):
     """The announce decoder's fast path (every check at once) accepts exactly what the field-by-field
     checks accept, builds the same value, and leaves the reason of a bad one to those checks."""
     d = {"robot": robot, "start": start, "cell": cell, "target": target, "heading": heading, "phase": phase,
-         "moving": moving, "goal": goal}
+         "moving": moving, "goal": goal, "suspects": suspects}
     ctx = wire._Ctx(8, 9, wire.MAX_DELTA_CELLS) if bounded else wire._Ctx(None, None, wire.MAX_DELTA_CELLS)
     try:
         want = wire._announce_checked(d, ctx)
@@ -550,7 +554,7 @@ def test_a_tick_of_good_entries_takes_the_fast_path_and_decodes_the_same():
     for i in range(1, 17):
         r = str(i)
         ann = Announce(r, (i, 1), (i + 10, 12), (i + 10, 13) if i % 3 else None, i % 4, "boundary", bool(i % 2),
-                       (5, 5) if i % 5 == 0 else None)
+                       (5, 5) if i % 5 == 0 else None, (((i, 2), (i, 3)), ((9, 9), (9, 8))) if i % 6 == 0 else ())
         deltas = ((100 + i, ((i + 10, 12, 3), (i + 9, 12, 2), (i + 10, 13, 1))),) if i % 4 else ()
         robots[r] = TickRobot(100 + i, ann if i != 7 else None, deltas)
     tick = Tick(120, 60.0, robots, tuple(robots), ("16",), False)

@@ -131,3 +131,17 @@ def test_an_agent_refused_its_failed_robot_is_told_how_to_let_it_come_back(syste
         "misc-agent 2: spawn refused: robot 2 already joined this run (status failed) and cannot rejoin (the "
         "world's --rejoin-grace is 0: a lost robot is failed for good; give misc-world run / misc-sim "
         "--rejoin-grace S to let it come back within S seconds)"], procs.log("again")
+
+
+def test_misc_sim_completes_when_a_robot_is_killed_with_a_suspect_untried(procs, tmp_path):
+    # the physics world and three agent processes on tests/maps/killed_suspect.json, robot 1 SIGKILLed at tick
+    # 23 with a cell it marked OBSTACLE by a bump still to try (only it knew): before, 'coverage incomplete',
+    # uncovered [4, 0] (status 1).  The survivors learn it from its last announce, relayed in the Tick
+    report = tmp_path / "r.json"
+    p = procs.start("sim", module_cmd(SIM, "--map", str(MAPS / "killed_suspect.json"), "--robots", "3",
+                                      "--kill", "1@23", "--report", str(report), "--log-dir", str(tmp_path / "logs")))
+    assert p.wait(timeout=120) == 0, procs.log("sim")[-3000:]
+    assert "tick 23: SIGKILL robot 1" in procs.log("sim")
+    rep = json.loads(report.read_text())
+    assert rep["complete"] and rep["covered_cells"] == rep["coverable_cells"] == 29, rep["uncovered"]
+    assert rep["robots"]["1"]["status"] == "failed"

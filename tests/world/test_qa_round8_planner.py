@@ -23,3 +23,21 @@ def test_a_robot_beside_two_cells_to_take_back_takes_both():
     for rep in (grid, phys):
         assert rep["complete"] and rep["covered_cells"] == rep["coverable_cells"] == 70, rep["uncovered"]
     assert [r["path"] for r in phys["robots"].values()] == [r["path"] for r in grid["robots"].values()]
+
+
+def test_a_robot_killed_with_a_suspect_untried_leaves_it_to_the_survivors():
+    # robots of 18, three robots, robot 1 killed at tick 23 (tests/maps/killed_suspect.json, a plan of thin walls
+    # off the cell grid): robot 1 had marked [4, 0] OBSTACLE by a bump that proved only the move blocked, and was
+    # to try it from its covered side before it ended.  Nobody else knew it: before, the run ended one cell
+    # short (both engines).  Its announce now carries its suspects, and the survivors take them over
+    from misc_world.core.spec import Kill
+
+    plan = load(str(MAPS / "killed_suspect.json"), robot_diameter=18)
+    starts = resolve_starts(plan, 3, {})
+    cfg = dict(plan=plan, starts=starts, map_name=plan.name, max_ticks=5000, kills=(Kill("1", 23),))
+    grid = run(RunConfig(**cfg)).report
+    phys = run(RunConfig(**cfg, engine="physics"), engine=PhysicsWorld(plan)).report
+    for rep in (grid, phys):
+        assert rep["complete"] and rep["covered_cells"] == rep["coverable_cells"] == 29, rep["uncovered"]
+        assert rep["robots"]["1"]["status"] == "failed"
+    assert [r["path"] for r in phys["robots"].values()] == [r["path"] for r in grid["robots"].values()]
