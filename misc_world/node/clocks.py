@@ -191,6 +191,11 @@ def run_realtime(node: WorldNode) -> None:
                 # the clock never waited, so no action, spawn or ctl query was ever handled (20,000 ticks,
                 # no move, misc-ctl status unanswered)
                 node.pump(0.0)
+                if not node.connected():
+                    # the link went down while that was handled (the membership has just said so): no tick
+                    # now; before, one was stepped with the router gone (the line 'down at tick 20', then
+                    # 'back at tick 21': test_realtime_clock_stops_while_the_store_router_is_down, under load)
+                    continue
                 break
             node.pump(next_t - now)
         node.run_schedule()
