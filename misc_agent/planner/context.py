@@ -24,7 +24,7 @@ class _Ctx(WorkSearch):
     __slots__ = ("p", "grid", "data", "cols", "rows", "pending", "writes", "walls", "fixed_walls", "_xrobot", "_xmaybe",
                  "permanent", "others", "unsure", "_work", "_ix", "_me", "_heading", "_rc", "_mc", "_claims",
                  "_active", "_goals", "_starts", "_goal_of", "_merged", "_owner", "_not_mine", "_bound",
-                 "_bfs_depth", "raised")
+                 "_bfs_depth", "raised", "_split")
 
     def __init__(self, p, grid: Grid, others: Mapping[str, Announce], failed) -> None:
         self.p = p
@@ -54,6 +54,7 @@ class _Ctx(WorkSearch):
         self._rc = self._mc = self._claims = self._active = self._goals = self._starts = self._goal_of = None
         self._owner = self._not_mine = None
         self._bound: tuple[bool, float] | None = None  # (yield_work, own_work_bound)
+        self._split = None  # (what it read, ``TeamRules._share_split``'s answer): the last split of this tick
         self._bfs_depth = 0  # the depth a breadth-first search reached when its budget ran out
         for rid, a in ix.failed_items:
             if rid == me:

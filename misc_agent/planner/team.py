@@ -31,27 +31,98 @@ def _nearest_work_cell(st, s: int, block: set[int], edges: dict[int, set[int]], 
     ``edges``; UNKNOWN cells are reached, not walked through; it stops at the first cell with
     ``is_work`` reached, or once ``limit`` cells are reached.  (that cell, -1: none; the search's
     ``prev`` links; the cells it took from its queue, in order: every cell it read is one of them or
-    a neighbour of one, ``_FreeMemo``)."""
+    a neighbour of one, ``_FreeMemo``).  The four neighbours (north, east, south, west) written out."""
     south, last = rows * cols - cols, cols - 1
     prev = {s: -1}
     q = [s]  # (a list read from ``head``: the cells taken are ``q[:head]``)
+    push = q.append
     head = 0
-    target = -1
-    while head < len(q) and target < 0 and len(prev) < limit:
+    while head < len(q) and len(prev) < limit:
         i = q[head]
         head += 1
         c = i % cols
         ei = edges.get(i) if edges else None
-        for j, ok in ((i - cols, i >= cols), (i + 1, c != last), (i + cols, i < south), (i - 1, c != 0)):
-            if not ok or j in prev or j in block or (ei is not None and j in ei) or st[j] == OBSTACLE:
-                continue
-            prev[j] = i
-            if is_work[j]:
-                target = j
-                break
-            if st[j] != UNKNOWN:
-                q.append(j)
-    return target, prev, q[:head]
+        if i >= cols:
+            j = i - cols
+            if j not in prev and j not in block and (ei is None or j not in ei) and st[j] != OBSTACLE:
+                prev[j] = i
+                if is_work[j]:
+                    return j, prev, q[:head]
+                if st[j] != UNKNOWN:
+                    push(j)
+        if c != last:
+            j = i + 1
+            if j not in prev and j not in block and (ei is None or j not in ei) and st[j] != OBSTACLE:
+                prev[j] = i
+                if is_work[j]:
+                    return j, prev, q[:head]
+                if st[j] != UNKNOWN:
+                    push(j)
+        if i < south:
+            j = i + cols
+            if j not in prev and j not in block and (ei is None or j not in ei) and st[j] != OBSTACLE:
+                prev[j] = i
+                if is_work[j]:
+                    return j, prev, q[:head]
+                if st[j] != UNKNOWN:
+                    push(j)
+        if c:
+            j = i - 1
+            if j not in prev and j not in block and (ei is None or j not in ei) and st[j] != OBSTACLE:
+                prev[j] = i
+                if is_work[j]:
+                    return j, prev, q[:head]
+                if st[j] != UNKNOWN:
+                    push(j)
+    return -1, prev, q[:head]
+
+
+def _piece(st, is_work: bytearray, target: int, rows: int, cols: int, limit: int,
+           stop: set[int]) -> set[int] | None:
+    """``_free_work``'s piece of ``target``: the cells joined to it by a 4-connected run of UNKNOWN and
+    PLANNED cells (``st``, flat states) or work cells (``is_work``), depth-first (a stack; neighbours
+    north, east, south, west), given up once ``limit`` cells are in it.  None as soon as a cell of
+    ``stop`` is in it: the piece, whatever more it would take, then has that cell (``_free_work``
+    leaves a piece with a robot at work beside it or a goal in it; the same answer, from fewer cells)."""
+    if target in stop:
+        return None
+    south, last = rows * cols - cols, cols - 1
+    seen = {target}
+    add = seen.add
+    todo = [target]
+    pop, push = todo.pop, todo.append
+    while todo and len(seen) < limit:
+        i = pop()
+        c = i % cols
+        if i >= cols:
+            j = i - cols
+            if j not in seen and (st[j] <= PLANNED or is_work[j]):
+                if j in stop:
+                    return None
+                add(j)
+                push(j)
+        if c != last:
+            j = i + 1
+            if j not in seen and (st[j] <= PLANNED or is_work[j]):
+                if j in stop:
+                    return None
+                add(j)
+                push(j)
+        if i < south:
+            j = i + cols
+            if j not in seen and (st[j] <= PLANNED or is_work[j]):
+                if j in stop:
+                    return None
+                add(j)
+                push(j)
+        if c:
+            j = i - 1
+            if j not in seen and (st[j] <= PLANNED or is_work[j]):
+                if j in stop:
+                    return None
+                add(j)
+                push(j)
+    return seen
 
 
 class _FreeMemo:
@@ -282,22 +353,15 @@ class TeamRules:
         path = list(path)
         d = len(path)
         # the target's piece: the work cells joined to it by a 4-connected run of UNKNOWN and PLANNED
-        # cells (a pocket not yet explored, with every way into it), bounded
-        seen = {target}
-        todo = [target]
-        while todo and len(seen) < FREE_SEARCH_LIMIT:
-            i = todo.pop()
-            c = i % cols
-            for j, ok in ((i - cols, i >= cols), (i + 1, c != last), (i + cols, i < south), (i - 1, c != 0)):
-                if ok and j not in seen and (st[j] <= PLANNED or is_work[j]):
-                    seen.add(j)
-                    todo.append(j)
-        # a robot at work beside the pocket, or a trip into it, covers its way there: left to it
+        # cells (a pocket not yet explored, with every way into it), bounded.  A robot at work beside the
+        # pocket, or a trip into it, covers its way there: left to it (the piece search stops at the
+        # first such cell)
+        stop = {r * cols + c for r, c in ctx.goals}
         for r, c in [pos for _, pos in rivals]:
             i = r * cols + c
-            if i in seen or any(j in seen for j in (i - cols, i + 1, i + cols, i - 1)):
-                return None
-        if any(r * cols + c in seen for r, c in ctx.goals):
+            stop.update((i, i - cols, i + 1, i + cols, i - 1))
+        seen = _piece(st, is_work, target, rows, cols, FREE_SEARCH_LIMIT, stop)
+        if seen is None:
             return None
         # the sources: the work cells outside the piece, the robots at work and the goals
         points = [pos for _, pos in rivals] + list(ctx.goals)
@@ -408,8 +472,21 @@ class TeamRules:
         distance to this robot), or None when no work is left to share."""
         if not rivals:
             return None  # no share of another robot's
-        cols = self.cols
         w = work_cells(ctx.grid)
+        # ``_share`` and ``_free_work`` (and ``_eta``) ask for it in one tick: made once while nothing it
+        # reads changed (the grid's work cells, the rivals, the cell, this tick's writes, the robots,
+        # bodies and walls felt (sets that only grow), the goals)
+        key = (w, tuple(rivals), self.cell, tuple(ctx.pending.items()), len(ctx.robot_cells), len(ctx.permanent),
+               len(ctx.walls), tuple(ctx.goals_by_order()) if self.reserve_radius > 0 else ())
+        memo = ctx._split
+        if memo is not None and memo[0] == key:
+            return memo[1]
+        got = ctx._split = (key, self._share_split_of(ctx, rivals, w))
+        return got[1]
+
+    def _share_split_of(self, ctx: _Ctx, rivals: list[tuple[str, Cell]], w):
+        """``_share_split`` made afresh (``w``: the grid's ``gridindex.WorkCells``)."""
+        cols = self.cols
         # this robot's view of the work cells: its PLANNED writes in, its other writes, the robots,
         # bodies and walls felt out
         drop = {i for i, v in ctx.pending.items() if v != PLANNED}

@@ -11,7 +11,7 @@ import numpy as np
 
 import misc_agent.planner.switches as switches
 import misc_agent.planner.team as team
-from misc_agent.planner.team import _FreeMemo, _nearest_work_cell
+from misc_agent.planner.team import _FreeMemo, _nearest_work_cell, _piece
 from misc_mapstore.protocol.lattice import COVERED, OBSTACLE, PLANNED, UNKNOWN
 
 STATES = [COVERED] * 6 + [PLANNED, OBSTACLE, OBSTACLE, UNKNOWN]
@@ -68,6 +68,44 @@ def test_nearest_work_cell_is_the_search_cell_by_cell():
         target, prev, popped = _nearest_work_cell(st, s, block, edges, _flags(work, rows * cols), rows, cols, limit)
         assert (target, prev) == _search_loop(st, s, block, edges, work, rows, cols, limit)
         assert popped[0] == s and len(set(popped)) == len(popped) and set(popped) <= set(prev)
+
+
+def _piece_loop(st, is_work, target, rows, cols, limit):
+    """The piece as ``_free_work`` made it before (the whole bounded piece, then the tests on it)."""
+    south, last = rows * cols - cols, cols - 1
+    seen = {target}
+    todo = [target]
+    while todo and len(seen) < limit:
+        i = todo.pop()
+        c = i % cols
+        for j, ok in ((i - cols, i >= cols), (i + 1, c != last), (i + cols, i < south), (i - 1, c != 0)):
+            if ok and j not in seen and (st[j] <= PLANNED or is_work[j]):
+                seen.add(j)
+                todo.append(j)
+    return seen
+
+
+def test_piece_is_the_bounded_piece_or_none_where_it_meets_a_stop_cell():
+    # ``_piece`` gives the piece the whole bounded search gave, or None exactly where that piece has a
+    # cell of ``stop`` (a robot at work beside it, a goal in it: ``_free_work`` then returns None)
+    rng = random.Random(21)
+    stopped = whole = 0
+    for _ in range(600):
+        rows, cols, st, work, _, _, s, limit = _case(rng)
+        n = rows * cols
+        is_work = _flags(work, n)
+        want = _piece_loop(st, is_work, s, rows, cols, limit)
+        stop = {rng.randrange(-cols - 2, n + cols + 2) for _ in range(rng.choice((0, 1, 3, 10)))}
+        if rng.random() < 0.2:
+            stop.add(rng.choice(sorted(want)))  # (a cell of the piece, wherever the search meets it)
+        got = _piece(st, is_work, s, rows, cols, limit, stop)
+        if want & stop:
+            assert got is None
+            stopped += 1
+        else:
+            assert got == want
+            whole += 1
+    assert stopped > 80 and whole > 200
 
 
 def test_free_memo_holds_only_where_the_search_gives_the_same_answer():
