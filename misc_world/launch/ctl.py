@@ -209,7 +209,10 @@ def _no_answer_hint(session: zenoh.Session, keys: Keys, timeout: float) -> str:
         return f" within {timeout:g} s (--timeout): its world is up"
     if runs:
         return f": no world on run {keys.run}, but this router has the world of run {', '.join(runs)}: check --run"
-    return ": no world on this router (its run is over, or not started)"
+    # a world whose router was just started again takes a few seconds to connect again (Zenoh's reconnect
+    # backoff): said, so that a user who restarted the store tries again rather than thinks the run gone
+    return (": no world on this router (its run is over, or not started, or it is still connecting again after "
+            "a router restart: try again in a few seconds)")
 
 
 def main(argv: list[str] | None = None) -> int:

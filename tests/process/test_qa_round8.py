@@ -145,3 +145,16 @@ def test_misc_sim_completes_when_a_robot_is_killed_with_a_suspect_untried(procs,
     rep = json.loads(report.read_text())
     assert rep["complete"] and rep["covered_cells"] == rep["coverable_cells"] == 29, rep["uncovered"]
     assert rep["robots"]["1"]["status"] == "failed"
+
+
+def test_misc_ctl_with_no_world_on_the_router_says_it_may_still_be_connecting_again(system, procs):
+    # after the store (which holds the router) is started again, the world takes a few seconds to connect again;
+    # a misc-ctl add in that window said only 'no world on this router (its run is over, or not started)', as if
+    # the run were gone (QA round 8)
+    s = system("pillars", robots=1)
+    s.start_store()
+    p = procs.start("ctl", module_cmd("misc_world.launch.ctl", "--connect", s.ep, "--run", s.run, "--timeout", "1",
+                                      "status"))
+    assert p.wait(timeout=60) != 0, procs.log("ctl")
+    assert "still connecting again after a router restart: try again in a few seconds" in procs.log("ctl"), \
+        procs.log("ctl")
