@@ -79,7 +79,9 @@ def run_lockstep(node: WorldNode) -> None:
 
     def due() -> None:
         node.run_schedule()
+        t = time.monotonic()
         wait_holds(node)
+        tick["hold"] = time.monotonic() - t
 
     def gather() -> dict[str, RobotAction] | None:
         """Every live robot's action for this tick (the barrier), or None when the world stops."""
@@ -92,6 +94,11 @@ def run_lockstep(node: WorldNode) -> None:
             node.publish_obs(rid)
         node.publish_tick()
         t0 = time.monotonic()
+        # held up since the last tick's actions came in (frozen while it stepped or sent this tick's messages):
+        # said as when frozen while it waits for actions; before, such a freeze went unsaid
+        gap = t0 - tick.get("done", t0) - tick.get("hold", 0.0)
+        if gap > node.opts.deadline:
+            node.own_stall(gap)
         paused = 0.0
         last = t0
         while not node.stop_event.is_set():
@@ -132,6 +139,7 @@ def run_lockstep(node: WorldNode) -> None:
         if node.stop_event.is_set():
             return None
         tick["in"] = time.perf_counter()
+        tick["done"] = time.monotonic()
         return node.take_actions()
 
     while not node.stop_event.is_set() and run_tick(core, due, gather, max_ticks=node.max_ticks or 0):

@@ -569,8 +569,10 @@ def test_a_frozen_store_or_world_blames_no_robot(system, procs):
     """The store (the run's router), then the world, frozen for four deadlines each, then thawed: every
     robot's action was held up in it, so nobody is failed, and the run completes.  Before: the world's
     link stayed up (the router's lease is 10 s) and the deadline failed every robot; a thawed world read
-    its own freeze as the robots' silence and failed them all: the run ended incomplete."""
-    s = system(ROOMS, robots=2, world_args=("--deadline", "1"))
+    its own freeze as the robots' silence and failed them all: the run ended incomplete.  On a map of some
+    hundred ticks: on the 29 cells of ROOMS the run could end (tick 35) between the store's thaw and the
+    world's freeze, and the world, frozen after its run, had nothing to say (a flaky line check)."""
+    s = system(PILLARS, robots=2, world_args=("--deadline", "1"))
     s.start_all()
     s.wait_tick(10)
     for p in (s.store, s.world):
@@ -584,7 +586,8 @@ def test_a_frozen_store_or_world_blames_no_robot(system, procs):
     rep = s.wait_report(120)
     assert rep["complete"], rep["events"]
     assert all(r["status"] != "failed" for r in rep["robots"].values()), rep["events"]
-    assert "the router does not answer" in procs.log("world") and "the world was held up" in procs.log("world")
+    assert "the router does not answer" in procs.log("world"), procs.log("world")[-3000:]
+    assert "the world was held up" in procs.log("world"), procs.log("world")[-3000:]
 
 
 def test_distributed_run_writes_the_figure_from_the_store_grid(procs, tmp_path):
