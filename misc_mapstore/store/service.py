@@ -135,18 +135,14 @@ class MapStore:
         duplicate; raises ``wire.WireError`` (and counts it) when rejected.
         """
         raw = payload if isinstance(payload, bytes) else None
-        return self._accept(self._robot_delta(Delta, key_robot, payload), raw)
+        return self._accept(self._counted(wire.robot_delta, payload, Delta, key_robot), raw)
 
     def receive_tick(self, payload) -> list[Delta]:
         """Take the deltas a ``misc-tick/1`` relays (every robot's deltas that came with its actions since
         the previous Tick), as :meth:`receive` takes one from a delta key: one message a tick instead of
         one action per robot.  Returns the deltas accepted (duplicates left out); a bad Tick raises
         ``wire.WireError`` (counted, nothing taken)."""
-        try:
-            tick = wire.decode(payload, Tick, rows=self.rows, cols=self.cols, max_bytes=self.max_bytes)
-        except wire.WireError as e:
-            self._count_rejected(e)
-            raise
+        tick = self._counted(wire.decode, payload, Tick)
         out = []
         for rid, tr in tick.robots.items():
             for seq, cells in tr.deltas:
@@ -155,10 +151,11 @@ class MapStore:
                     out.append(d)
         return out
 
-    def _robot_delta(self, kind, key_robot: str | None, payload) -> Delta | None:
+    def _counted(self, decode, payload, *args):
+        """``decode(payload, *args)`` against this store's grid and size limit; a bad message is counted
+        rejected and its ``wire.WireError`` raised."""
         try:
-            return wire.robot_delta(payload, kind, key_robot, rows=self.rows, cols=self.cols,
-                                    max_bytes=self.max_bytes)
+            return decode(payload, *args, rows=self.rows, cols=self.cols, max_bytes=self.max_bytes)
         except wire.WireError as e:
             self._count_rejected(e)
             raise
@@ -610,7 +607,7 @@ class LostHistoryCheck:
         self.said |= set(lost)
         which = ", ".join(f"robot {w}'s deltas {a}-{b}" if a < b else f"robot {w}'s delta {a}"
                           for w, (a, b) in lost.items())
-        verb = "is" if len(lost) == 1 and next(iter(lost.values()))[0] == next(iter(lost.values()))[1] else "are"
+        verb = "are" if len(lost) > 1 or any(a < b for a, b in lost.values()) else "is"
         line = (f"misc-mapstore: warning: run {self.run} was under way when this store started with an empty map "
                 f"(no --data-dir, or not the first store's): {which} {verb} lost to it, so its map lacks the cells "
                 f"written before (the world's coverage and report count them; it takes them as empty, so that "
