@@ -17,6 +17,7 @@ cells and the report.  It never sees the shared map.
 
 from __future__ import annotations
 
+import json
 import math
 from dataclasses import dataclass, field
 from itertools import repeat
@@ -30,6 +31,24 @@ from misc_world.floorplan.plan import FloorPlan
 REPORT_SCHEMA = "misc-report/1"
 MIN_MAX_TICKS = 20_000
 _FORWARD, _LEFT, _RIGHT, _WAIT = Action.FORWARD, Action.LEFT, Action.RIGHT, Action.WAIT
+
+
+def report_of(data: bytes, *, final_only: bool = False) -> dict | None:
+    """The ``misc-report/1`` dict in a payload (a file's bytes, a put or an answer on ``misc/R/report``),
+    or None: not JSON, not a dict, another schema.  ``final_only``: only the run's result (``final``
+    true or absent); a report "so far", answered by the world during the run, is None then."""
+    try:
+        rep = json.loads(data)
+    except (ValueError, UnicodeDecodeError):
+        return None
+    if not isinstance(rep, dict) or rep.get("schema") != REPORT_SCHEMA:
+        return None
+    return rep if not final_only or is_final(rep) else None
+
+
+def is_final(report: dict) -> bool:
+    """The run's result, not a report so far (``final`` false: the world's answer to a get during the run)."""
+    return report.get("final", True) is True
 
 
 def default_max_ticks(coverable: int, robots: int, rows: int, cols: int) -> int:

@@ -52,6 +52,21 @@ from misc_mapstore.zenoh_cfg import (
 )
 
 
+def ask_reports(session, keys: Keys, timeout: float, *, final_only: bool = False) -> list[dict]:
+    """The ``misc-report/1`` answers to a get on ``misc/R/report``: the world's (final once the run is
+    over, the report so far before: ``final`` false), or ``[]`` (no world answered in ``timeout``);
+    ``final_only``: the final ones only.
+    misc-sim and misc-ros2 ask it whether a report put on the key is the world's."""
+    from misc_world.core.metrics import report_of
+
+    out = []
+    with contextlib.suppress(Exception):
+        for r in session.get(keys.report, timeout=timeout):
+            if r.ok is not None and (rep := report_of(r.ok.payload.to_bytes(), final_only=final_only)) is not None:
+                out.append(rep)
+    return out
+
+
 def _common_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--run", default="misc", help="run id (default misc)")
     p.add_argument("--timeout", type=positive_float, default=5.0,

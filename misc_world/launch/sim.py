@@ -41,7 +41,7 @@ from misc_mapstore.cli_args import readers_may_go
 from misc_mapstore.lifeline import child_env, stop_on_signals
 from misc_mapstore.protocol import codec as wire
 from misc_mapstore.protocol.keys import Keys, valid_run_id
-from misc_world.core.metrics import progress_text
+from misc_world.core.metrics import is_final, progress_text, report_of
 from misc_world.core.spec import RunSpec, SpecError, run_spec
 from misc_world.launch.sim_args import parse_args
 from misc_world.ros2 import launch as ros2_launch
@@ -662,7 +662,7 @@ class Watcher:
             self.tick = max(self.tick, self.progress.tick)
 
         def on_report(s):
-            rep = _report_of(s.payload.to_bytes())
+            rep = report_of(s.payload.to_bytes(), final_only=True)
             if rep is not None:
                 self.report_seen = rep  # the world's, or anyone's put: confirmed_report() tells
                 self.changed.set()
@@ -706,19 +706,16 @@ class Watcher:
         if seen is None or self.report is not None:
             return self.report
         try:
-            rep = _report_of(world_report.read_bytes())
+            rep = report_of(world_report.read_bytes(), final_only=True)
         except OSError:
             rep = None
         if rep is None:
-            answers = []
-            with contextlib.suppress(Exception):
-                for r in self.session.get(self.keys.report, timeout=timeout):
-                    if r.ok is not None:
-                        answers.append(r.ok.payload.to_bytes())
-            finals = [x for x in map(_report_of, answers) if x is not None]
+            from misc_world.launch.ctl import ask_reports
+
+            answers = ask_reports(self.session, self.keys, timeout)
             # the world's final report; no answer (a loaded world, or one gone): not taken on silence,
             # the world's exit is followed by fetch_report, which falls back to the last one put
-            rep = finals[0] if finals else None
+            rep = next(filter(is_final, answers), None)
             if not answers:
                 self.last_seen = seen
                 return None
@@ -733,15 +730,9 @@ class Watcher:
     def fetch_report(self, timeout: float) -> dict | None:
         if self.report is not None:
             return self.report
-        try:
-            for r in self.session.get(self.keys.report, timeout=timeout):
-                if r.ok is not None:
-                    rep = _report_of(r.ok.payload.to_bytes())
-                    if rep is not None:
-                        self.report = rep
-                        return rep
-        except Exception:  # noqa: BLE001
-            pass
+        from misc_world.launch.ctl import ask_reports
+
+        self.report = next(iter(ask_reports(self.session, self.keys, timeout, final_only=True)), None)
         if self.report is None and self.last_seen is not None:  # the world is gone: the last report it put
             self.report = self.last_seen
         return self.report
@@ -751,16 +742,6 @@ class Watcher:
             with contextlib.suppress(Exception):
                 s.undeclare()
         self._subs = []
-
-
-def _report_of(data: bytes) -> dict | None:
-    try:
-        rep = json.loads(data)
-    except (ValueError, UnicodeDecodeError):
-        return None
-    if isinstance(rep, dict) and rep.get("schema") == "misc-report/1" and rep.get("final", True) is True:
-        return rep  # a report "so far" (final false, a query during the run) is not the run's result
-    return None
 
 
 if __name__ == "__main__":

@@ -19,7 +19,6 @@ from __future__ import annotations
 
 import argparse
 import contextlib
-import json
 import logging
 import queue
 import signal
@@ -186,6 +185,7 @@ class Ros2Node:
         from misc_mapstore.protocol import codec as wire
         from misc_mapstore.protocol import jsonview
         from misc_mapstore.protocol.messages import Observation, Progress
+        from misc_world.core.metrics import report_of
 
         while True:
             try:
@@ -204,7 +204,7 @@ class Ros2Node:
                     self.view.progress(p.tick, p.covered, p.coverable, p.total_moves)
                     self.finished_seen |= p.finished
                 elif kind == "report":
-                    rep = _report_of(data)
+                    rep = report_of(data)
                     if rep is None:
                         raise wire.WireError("not a misc-report/1")
                     self.report_seen = rep  # the world's, or anyone's put: confirm_report() tells
@@ -219,12 +219,11 @@ class Ros2Node:
         seen, self.report_seen = self.report_seen, None
         if seen is None or self.report is not None:
             return self.report
-        answers = []
-        with contextlib.suppress(Exception):
-            for r in self.session.get(self.keys.report, timeout=timeout):
-                if r.ok is not None and (rep := _report_of(r.ok.payload.to_bytes())) is not None:
-                    answers.append(rep)
-        finals = [rep for rep in answers if rep.get("final") is True]
+        from misc_world.core.metrics import is_final
+        from misc_world.launch.ctl import ask_reports
+
+        answers = ask_reports(self.session, self.keys, timeout)
+        finals = list(filter(is_final, answers))
         if finals:
             self.report = finals[0]
         elif answers:
@@ -237,11 +236,9 @@ class Ros2Node:
 
     def fetch_report(self, timeout: float) -> dict | None:
         if self.report is None:
-            with contextlib.suppress(Exception):
-                for r in self.session.get(self.keys.report, timeout=timeout):
-                    if r.ok is not None and (rep := _report_of(r.ok.payload.to_bytes())) is not None:
-                        self.report = rep
-                        break
+            from misc_world.launch.ctl import ask_reports
+
+            self.report = next(iter(ask_reports(self.session, self.keys, timeout)), None)
         return self.report
 
     # -- output ---------------------------------------------------------------------------------
@@ -295,14 +292,6 @@ def _cpu() -> float:
 
     ru = resource.getrusage(resource.RUSAGE_SELF)
     return ru.ru_utime + ru.ru_stime
-
-
-def _report_of(data: bytes) -> dict | None:
-    try:
-        rep = json.loads(data)
-    except (ValueError, UnicodeDecodeError):
-        return None
-    return rep if isinstance(rep, dict) and rep.get("schema") == "misc-report/1" else None
 
 
 ROUTER_WAIT_S = 20.0  # how long misc-ros2 tries to reach the router (less with a shorter --timeout)
