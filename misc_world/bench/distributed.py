@@ -532,7 +532,8 @@ def echo_main(argv: Sequence[str] | None = None) -> int:
     rid = argv[3] if len(argv) > 3 else None
     stop = _until_term(600.0)
     pad = bytes(max(0, size - 8))
-    s = zenoh.open(session_config("client", connect=[endpoint]))
+    endpoints = endpoint.split(",")  # more than one: a peer linked to each (the router and the pinger)
+    s = zenoh.open(session_config("client" if len(endpoints) == 1 else "peer", connect=endpoints))
     inbox: queue.Queue = queue.Queue()
     raw_key, q_key = f"{prefix}/pong/raw", f"{prefix}/pong/queued"
     subs = [s.declare_subscriber(f"{prefix}/ping/raw", lambda smp: s.put(raw_key, smp.payload.to_bytes()[:8] + pad))]
@@ -633,7 +634,7 @@ def _round_trips(session, got: queue.Queue, send, replies: int, n: int, warmup: 
 
 def zenoh_pingpong(request_bytes: int, reply_bytes: int, n: int = 1000, *, warmup: int = 50,
                    work: Path | None = None, timeout: float = 60.0, fanout: Sequence[int] = (),
-                   skeleton_cpu_for: int | None = None) -> dict:
+                   skeleton_cpu_for: int | None = None, direct: Sequence[int] = ()) -> dict:
     """Round trips through a Zenoh router on 127.0.0.1 (a router process, echo processes, this one):
 
     - ``raw``: one echo answers in its Zenoh callback;
@@ -642,7 +643,11 @@ def zenoh_pingpong(request_bytes: int, reply_bytes: int, n: int = 1000, *, warmu
       processes, this side puts one ``obs`` per echo then one ``tick`` (the world's order), each echo
       answers from its main thread once it has both (one put: the action, which carries the delta),
       the router's process takes every answer too (as the map store there takes every action), and a
-      round ends with the K-th answer.
+      round ends with the K-th answer;
+    - ``direct[K]`` for each K in ``direct``: the same skeleton with direct links: this side and the K
+      echoes are Zenoh peers (gossip off), this side listening on a 127.0.0.1 port of its own, every echo
+      connected to it and to the router (whose process still takes every answer), so the observations,
+      the tick and the answers need not pass the router.
 
     This side always waits in its main thread.  Statistics in seconds (``latency_stats``)."""
     import zenoh
@@ -695,6 +700,15 @@ def zenoh_pingpong(request_bytes: int, reply_bytes: int, n: int = 1000, *, warmu
             out["fanout"][k] = latency_stats(samples)
             if cpu0 and cpu1 and k == skeleton_cpu_for:
                 out["skeleton_cpu"] = {w: 1e3 * (cpu1[w] - cpu0[w]) / rounds for w in cpu0}
+        if direct:
+            for p in procs[1:]:  # the routed echoes would answer the same keys
+                _stop_pid(p, 5.0)
+            del procs[1:]
+            out["direct"], cpu = _direct_skeleton(endpoint, prefix, sorted(set(direct)), max(10, n // 2),
+                                                  warmup // 2 or 1, request_bytes, reply_bytes, log, procs, router,
+                                                  end, skeleton_cpu_for)
+            if cpu:
+                out["direct_cpu"] = cpu
     finally:
         for x in subs:
             with contextlib.suppress(Exception):
@@ -706,6 +720,51 @@ def zenoh_pingpong(request_bytes: int, reply_bytes: int, n: int = 1000, *, warmu
         if log is not subprocess.DEVNULL:
             log.close()
     return out
+
+
+def _direct_skeleton(router_endpoint: str, prefix: str, ks: list[int], rounds: int, warmup: int,
+                     request_bytes: int, reply_bytes: int, log, procs: list[subprocess.Popen],
+                     router: subprocess.Popen, end: float, cpu_for: int | None) -> tuple[dict, dict | None]:
+    """``zenoh_pingpong``'s ``direct`` skeletons (its docstring); the echoes started are appended to
+    ``procs`` (the caller stops them).  Returns the statistics per K and the CPU per round for ``cpu_for``."""
+    import zenoh
+
+    from misc_mapstore.zenoh_cfg import session_config
+    from misc_world.launch.sim import free_port
+
+    mine = f"tcp/127.0.0.1:{free_port()}"
+    session = zenoh.open(session_config("peer", listen=[mine], connect=[router_endpoint]))
+    got: queue.Queue = queue.Queue()
+    sub = session.declare_subscriber(f"{prefix}/act/*", lambda smp: got.put(smp.payload.to_bytes()[:8]))
+    obs_pad, tick_pad = bytes(max(0, request_bytes // 3 - 8)), bytes(max(0, request_bytes - request_bytes // 3 - 8))
+    stats: dict = {}
+    cpu = None
+    started = 0
+    try:
+        for k in ks:
+            while started < k:
+                started += 1
+                procs.append(subprocess.Popen(module_cmd(__name__, "echo_main", f"{router_endpoint},{mine}", prefix,
+                                                         reply_bytes, str(started)), stdout=log,
+                                              stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL))
+
+            def send(tag: bytes, k: int = k) -> None:
+                for i in range(1, k + 1):
+                    session.put(f"{prefix}/obs/{i}", tag + obs_pad)
+                session.put(f"{prefix}/tick", tag + tick_pad)
+
+            _round_trips(session, got, send, k, 0, warmup, end + 30.0 * k, f"direct fan-out {k}")
+            cpu0 = _cpu_of(procs, router)
+            stats[k] = latency_stats(_round_trips(session, got, send, k, rounds, 0, end + 30.0 * k,
+                                                  f"direct fan-out {k}"))
+            cpu1 = _cpu_of(procs, router)
+            if cpu0 and cpu1 and k == cpu_for:
+                cpu = {w: 1e3 * (cpu1[w] - cpu0[w]) / rounds for w in cpu0}
+    finally:
+        with contextlib.suppress(Exception):
+            sub.undeclare()
+        session.close()
+    return stats, cpu
 
 
 # -- profiles --------------------------------------------------------------------------------------
@@ -926,6 +985,15 @@ def figures(payload: dict) -> dict:
         out[f"skeleton.cpu_ms_per_tick.{w}"] = v
     if pp.get("skeleton_cpu"):
         out["skeleton.cpu_ms_per_tick"] = sum(pp["skeleton_cpu"].values())
+    for k, st in sorted((pp.get("direct") or {}).items(), key=lambda kv: int(kv[0])):
+        _stat_figures(out, f"skeleton_direct.k{k}", st)
+        sk = out.get(f"skeleton.k{k}.mean_ms")
+        if sk and st.get("mean"):
+            out[f"ratio.skeleton_direct.k{k}.over_skeleton"] = 1e3 * st["mean"] / sk
+    for w, v in (pp.get("direct_cpu") or {}).items():
+        out[f"skeleton_direct.cpu_ms_per_tick.{w}"] = v
+    if pp.get("direct_cpu"):
+        out["skeleton_direct.cpu_ms_per_tick"] = sum(pp["direct_cpu"].values())
     for name in ("inprocess", "inprocess_physics"):
         ip = payload.get(name)
         if ip:
@@ -983,7 +1051,8 @@ def _ratio_and_latency(console, command: str, args, engines: list[str], scale: l
     dist = {e: sim_run(m, k, world_engine=e, work=work, tag=f"dist-{e}", timeout=args.timeout, code=args.code)
             for e in engines}
     fan = sorted({k, *scale})
-    pp = zenoh_pingpong(sizes["request"], sizes["reply"], args.pings, work=work, fanout=fan, skeleton_cpu_for=k)
+    pp = zenoh_pingpong(sizes["request"], sizes["reply"], args.pings, work=work, fanout=fan, skeleton_cpu_for=k,
+                        direct=sorted({k, max(fan)}))
     payload.update({"message_sizes": sizes, "inprocess": inproc, "inprocess_physics": inproc_phys,
                     "command_grid": cmd_grid, "distributed": dist, "pingpong": pp})
 
@@ -1034,6 +1103,8 @@ def _ratio_and_latency(console, command: str, args, engines: list[str], scale: l
     row(f"Zenoh tick skeleton: {k} echo processes (obs each, then tick; one answer each from main threads, "
         "taken by the router's process too)",
         pp["fanout"].get(k))
+    row(f"the same skeleton with direct links: {k} echoes and this process as Zenoh peers, each echo linked to "
+        "this process and to the router", (pp.get("direct") or {}).get(k))
     for e, r in dist.items():
         row(f"world tick, {e} engine: observations out -> last action in", r.get("wait"))
         row(f"world tick, {e} engine: with the step (whole tick)", r.get("tick"))
@@ -1058,6 +1129,10 @@ def _ratio_and_latency(console, command: str, args, engines: list[str], scale: l
         sc = pp["skeleton_cpu"]
         ct.add_row(f"Zenoh tick skeleton, {k} echoes", f"{sc['echo']:.3f}", f"{sc['pinger']:.3f}", f"{sc['router']:.3f}",
                    "-", f"{sum(sc.values()):.3f}", "-", _ms(skel.get("mean") if skel else None))
+    if pp.get("direct_cpu"):
+        sc, dk = pp["direct_cpu"], (pp.get("direct") or {}).get(k)
+        ct.add_row(f"the same, direct links (peers), {k} echoes", f"{sc['echo']:.3f}", f"{sc['pinger']:.3f}",
+                   f"{sc['router']:.3f}", "-", f"{sum(sc.values()):.3f}", "-", _ms(dk.get("mean") if dk else None))
     show_table(console, ct, command, f"agent: all {k} agent processes together; on this machine's {os.cpu_count()} cores, "
           "shared with whatever else runs")
     return failed
@@ -1070,7 +1145,8 @@ def _scale(console, command: str, args, scale: list[int], work: Path, payload: d
     failed = False
     t = Table(title=f"K agent processes on an open {n} x {n} map (misc-sim --world-engine grid)")
     skeleton = (payload.get("pingpong") or {}).get("fanout", {})
-    for c in ("K", "complete", "ticks", "tick mean ms", "median ms", "p95 ms", "Zenoh skeleton ms", "run s",
+    direct = (payload.get("pingpong") or {}).get("direct", {})
+    for c in ("K", "complete", "ticks", "tick mean ms", "median ms", "p95 ms", "Zenoh skeleton ms", "direct ms", "run s",
               "command s", "in-process s", "run / in-process", "robot-ticks/s", "CPU ms / tick"):
         t.add_column(c, justify="left" if c == "complete" else "right")
     for k in scale:
@@ -1085,12 +1161,13 @@ def _scale(console, command: str, args, scale: list[int], work: Path, payload: d
         status = "yes" if r.get("complete") else ("[red]TIMED OUT[/red]" if r["timed_out"] else "[red]NO[/red]")
         cpu = (r.get("cpu") or {}).get("ms_per_tick")
         t.add_row(str(k), status, f"{ticks:,}", _ms(tk.get("mean")), _ms(tk.get("median")), _ms(tk.get("p95")),
-                  _ms((skeleton.get(k) or {}).get("mean")), _s(r.get("run_s")), _s(r["wall_s"]), _s(ip["wall_s"], 3),
+                  _ms((skeleton.get(k) or {}).get("mean")), _ms((direct.get(k) or {}).get("mean")), _s(r.get("run_s")), _s(r["wall_s"]), _s(ip["wall_s"], 3),
                   _ratio(r.get("run_s"), ip["wall_s"]), f"{k * ticks / r['run_s']:,.0f}" if r.get("run_s") else "-",
                   f"{sum(cpu.values()):.2f}" if cpu else "-")
     payload["scale"] = {"size": n, "rows": rows}
     show_table(console, t, command, "tick: observations out until the step after the last action is done, measured by "
-          "the world; 'Zenoh skeleton': the same messages with K echo processes and no planner (mean); 'run s': "
+          "the world; 'Zenoh skeleton': the same messages with K echo processes and no planner (mean); 'direct': "
+          "that skeleton with the echoes and the pinger as peers linked directly (not every K); 'run s': "
           "the world's clock; 'command s': the whole misc-sim command; 'CPU ms / tick': every process of the run "
           "(all threads, /proc) in the middle of the run")
     return failed

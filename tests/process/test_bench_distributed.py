@@ -29,8 +29,8 @@ def test_open_map_file_loads(tmp_path: Path):
 
 @pytest.mark.timeout(60)
 def test_pingpong_and_fanout_through_a_router(tmp_path: Path):
-    r = zenoh_pingpong(300, 100, 30, warmup=5, work=tmp_path, fanout=(2,))
-    for st in (r["raw"], r["queued"], r["fanout"][2]):
+    r = zenoh_pingpong(300, 100, 30, warmup=5, work=tmp_path, fanout=(2,), skeleton_cpu_for=2, direct=(2,))
+    for st in (r["raw"], r["queued"], r["fanout"][2], r["direct"][2]):
         assert st["n"] >= 10 and 0 < st["median"] <= st["p95"] <= st["max"] < 2.0
     # every process it started (router, echoes: their arguments name this process's prefix) is gone
     assert not processes_with(f"misc-bench/pingpong/{os.getpid()}")  # (from /proc: no procps needed)
@@ -62,7 +62,8 @@ def test_quick_run_prints_the_ratio_and_latency_rows(tmp_path: Path, capsys):
                  "distributed.grid.tick.mean_ms", "distributed.grid.tick.median_ms", "distributed.grid.tick.p95_ms",
                  "distributed.grid.run_s", "distributed.grid.command_s", "command_grid.command_s",
                  "inprocess.run_s", "scale.k1.tick.mean_ms", "scale.k2.tick.p95_ms", "scale.k2.run_s",
-                 "scale.k2.command_s", "ratio.distributed.grid.tick_over_pingpong", "ratio.scale.k2.tick_over_skeleton"):
+                 "scale.k2.command_s", "ratio.distributed.grid.tick_over_pingpong", "ratio.scale.k2.tick_over_skeleton",
+                 "skeleton_direct.k3.mean_ms", "ratio.skeleton_direct.k3.over_skeleton"):
         assert isinstance(fig[name], (int, float)) and fig[name] > 0, name
     assert fig["distributed.grid.tick.mean_ms"] == pytest.approx(1e3 * dist["tick"]["mean"])
     assert data["big_k"]["run"]["complete"] and fig["big_k.k2.complete"] is True
@@ -86,13 +87,17 @@ def test_figures_names_every_printed_figure():
 
     payload = {"message_sizes": {"request": 300, "reply": 100}, "pingpong": {
         "raw": {**st, "mean": 0.001}, "queued": st, "fanout": {4: st, 16: {**st, "mean": 0.004}},
-        "skeleton_cpu": {"echo": 1.0, "pinger": 0.5, "router": 0.5}},
+        "skeleton_cpu": {"echo": 1.0, "pinger": 0.5, "router": 0.5}, "direct": {16: {**st, "mean": 0.003}},
+        "direct_cpu": {"echo": 1.0, "pinger": 0.5, "router": 0.25}},
         "inprocess": {"complete": True, "ticks": 100, "wall_s": 0.2, "tick_s": 0.002},
         "command_grid": run(3, 1.0), "distributed": {"grid": run(3, 2.0)},
         "scale": {"size": 60, "rows": [run(4, 3.0), run(16, 11.0)]}}
     fig = figures(payload)
     assert fig["pingpong.raw.mean_ms"] == pytest.approx(1.0) and fig["skeleton.k16.mean_ms"] == pytest.approx(4.0)
     assert fig["skeleton.cpu_ms_per_tick"] == pytest.approx(2.0) and fig["message.request_bytes"] == 300
+    assert fig["skeleton_direct.k16.mean_ms"] == pytest.approx(3.0)
+    assert fig["ratio.skeleton_direct.k16.over_skeleton"] == pytest.approx(0.75)
+    assert fig["skeleton_direct.cpu_ms_per_tick"] == pytest.approx(1.75)
     assert fig["distributed.grid.tick.median_ms"] == pytest.approx(1.5)
     assert fig["distributed.grid.tick.p95_ms"] == pytest.approx(4.0)
     assert fig["distributed.grid.cpu_ms_per_tick"] == pytest.approx(3.0)
