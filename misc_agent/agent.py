@@ -129,6 +129,7 @@ class Agent:
         self._token = None
         self._heard = time.monotonic()
         self._linked = True
+        self._saw_router = False  # _check_link: once linked to a router, the link that counts
         self._unlinked_at: float | None = None  # our router link went down then (None: it is up)
         self._link_checked_at = -LINK_CHECK_S
         self._world_gone_at: float | None = None
@@ -635,9 +636,13 @@ class Agent:
             return
         self._link_checked_at = now
         try:
-            linked = bool(self.session.info.routers_zid()) or bool(self.session.info.peers_zid())
+            routers = bool(self.session.info.routers_zid())
+            # a peer linked to the world directly and to the store's router (misc-sim) is linked while
+            # the router is: the world's link alone reaches no store
+            linked = routers or (not self._saw_router and bool(self.session.info.peers_zid()))
         except Exception:  # noqa: BLE001
             return
+        self._saw_router = self._saw_router or routers
         if not linked and self._linked:
             self._unlinked_at = now
             log.warning("robot %s: router link down; waiting for it to come back (at most %.0f s with nothing "

@@ -2,7 +2,11 @@
 
 Default (physics engine over Zenoh): picks a free port on 127.0.0.1 (or ``--listen``), starts
 ``misc-mapstore`` (its embedded Zenoh router listens there), ``misc-world run`` and one ``misc-agent``
-process per robot, all connecting to that router; waits for the report (bounded by ``--timeout``),
+process per robot, all connecting to that router (``--direct-links``, the default: the world also listens
+on a 127.0.0.1 port of its own and every agent also connects there, world and agents Zenoh peers, so a
+tick's observations, Tick and actions go world <-> agent directly while the store still takes the Tick
+and the actions from its router; ``--no-direct-links``: all clients of the router, as robots started by
+hand with only ``--connect ROUTER`` are); waits for the report (bounded by ``--timeout``),
 prints the summary, writes ``--report``, stops every process it started (by pid: SIGTERM, SIGKILL after
 a grace) and exits 0 only on complete coverage (1 incomplete or failed, 2 bad input).
 
@@ -329,7 +333,11 @@ def run_distributed(args, spec: RunSpec) -> int:
                           follow_clock=bool(spec.kills or spec.adds))
         world_report = log_dir / "world-report.json"  # read back when the run is interrupted
         world_report.unlink(missing_ok=True)  # a --log-dir used before: never an earlier run's report
-        world_cmd = ["run", "--map", args.map, "--connect", endpoint, "--run", run, "--robots", args.robots,
+        # direct links: the world a peer listening on a port of its own and linked to the router, every
+        # agent a peer linked to both (robots started by hand with only --connect ROUTER are clients)
+        world_ep = f"tcp/127.0.0.1:{free_port()}" if args.direct_links else None
+        links = ["--mode", "peer", "--listen", world_ep] if world_ep else []
+        world_cmd = ["run", "--map", args.map, *links, "--connect", endpoint, "--run", run, "--robots", args.robots,
                      "--clock", args.clock, "--rtf", args.rtf, "--deadline", args.deadline,
                      "--rejoin-grace", args.rejoin_grace,
                      "--seed", args.seed, "--engine", args.world_engine or "physics", "--report", world_report]
@@ -343,7 +351,7 @@ def run_distributed(args, spec: RunSpec) -> int:
         procs.start("world", module_cmd("misc_world.node.cli", *world_cmd))
 
         def agent_cmd(rid: str, cell=None) -> list[str]:
-            a = ["--connect", endpoint, "--run", run, "--robot", rid, "--policy", args.policy,
+            a = [*(["--mode", "peer", "--connect", world_ep] if world_ep else []), "--connect", endpoint, "--run", run, "--robot", rid, "--policy", args.policy,
                  *viewer_opts(f"agent-{rid}")]
             if cell is not None:
                 a += ["--start", f"{cell[0]},{cell[1]}"]

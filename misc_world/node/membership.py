@@ -86,7 +86,7 @@ class Membership:
                     continue
                 if rid in self.tokens:
                     continue  # came back already
-                if self.opts.client_mode and (not self.connected() or self._routers() != routers):
+                if self.watches_router() and (not self.connected() or self._routers() != routers):
                     self._suspect.add(rid)  # our own link went down with it
                     continue
                 self.fail_lost(rid, "lost")

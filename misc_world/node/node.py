@@ -122,6 +122,7 @@ class WorldNode(Membership, Control):
         self._on_tick = on_tick
         self._entities: list = []
         self._pubs: dict[str, zenoh.Publisher] = {}  # the per-tick keys' publishers, declared once each
+        self._saw_router = False  # a peer linked to a router once watches that link from then on
         self._link_up, self._link_at = False, -LINK_CHECK_S  # connected(): the last answer, and when
         self._router_stalled = False  # deadline_may_blame(): the router did not answer the last probe
         self._silent_checked: float | None = None  # realtime clock: when fail_silent last ran
@@ -191,11 +192,18 @@ class WorldNode(Membership, Control):
         self.rejected_why[why] = self.rejected_why.get(why, 0) + 1
         log.debug("rejected: %s", why)
 
+    def watches_router(self) -> bool:
+        """Whether our session reaches the store through a router whose link may go down: client mode,
+        or a peer that has been linked to a router (misc-sim's direct links: the world a peer that
+        listens for the agents and connects to the store's router).  A peer that never saw a router
+        (peers only) is always connected."""
+        return self.opts.client_mode or self._saw_router
+
     def connected(self) -> bool:
-        """Our router link is up (client mode; a peer always is).  Asked of Zenoh at most every
+        """Our router link is up (``watches_router``; otherwise always).  Asked of Zenoh at most every
         ``LINK_CHECK_S``: the lockstep loop asks several times a tick, each ask costs tens of
         microseconds, and a link that went down is noticed that much later at most."""
-        if not self.opts.client_mode:
+        if self.opts.mode == "router":
             return True
         now = time.monotonic()
         if now - self._link_at < LINK_CHECK_S:
@@ -204,6 +212,9 @@ class WorldNode(Membership, Control):
             up = bool(self.session.info.routers_zid())
         except Exception:  # noqa: BLE001
             up = False
+        self._saw_router = self._saw_router or up
+        if not up and not self.watches_router():
+            up = True  # peers only
         self._link_up, self._link_at = up, now
         return up
 
@@ -215,7 +226,7 @@ class WorldNode(Membership, Control):
         end before the timeout, tells: no answer, nobody is blamed; the first answer after that, nobody
         either, and the robots get a whole deadline from then (their observations go out again), as
         after a link cut."""
-        if not self.opts.client_mode:
+        if not self.watches_router():
             return True
         own = self.keys.world_token
         timeout = min(max(self.opts.deadline / 2, 0.5), ROUTER_PROBE_S)
