@@ -110,13 +110,15 @@ def run_lockstep(node: WorldNode) -> None:
                 last = now = time.monotonic()
             last = now
             barrier &= set(core.live())
-            missing = barrier - node.pending.keys()
-            if not missing:
-                break
-            if not node.connected():  # our router is gone: the clock stops, nobody is blamed
+            # our router is gone: the clock stops, nobody is blamed; asked before the barrier is judged
+            # complete, as the actions still come in over direct links (misc-sim) with no store to take them
+            if not node.connected():
                 paused = now - t0
                 node.pump(0.05)
                 continue
+            missing = barrier - node.pending.keys()
+            if not missing:
+                break
             late = [r for r in missing if now - node.obs_sent_at.get(r, 0.0) >= RESEND_S]
             if late:
                 for r in sorted(late):
