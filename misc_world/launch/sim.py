@@ -2,11 +2,11 @@
 
 Default (physics engine over Zenoh): picks a free port on 127.0.0.1 (or ``--listen``), starts
 ``misc-mapstore`` (its embedded Zenoh router listens there), ``misc-world run`` and one ``misc-agent``
-process per robot, all connecting to that router (``--direct-links``, the default: the world also listens
+process per robot, all connecting to that router as clients (``--direct-links``: the world also listens
 on a 127.0.0.1 port of its own and every agent also connects there, world and agents Zenoh peers, so a
 tick's observations, Tick and actions go world <-> agent directly while the store still takes the Tick
-and the actions from its router; ``--no-direct-links``: all clients of the router, as robots started by
-hand with only ``--connect ROUTER`` are); waits for the report (bounded by ``--timeout``),
+and the actions from its router; a robot started by hand with only ``--connect ROUTER`` joins either
+way); waits for the report (bounded by ``--timeout``),
 prints the summary, writes ``--report``, stops every process it started (by pid: SIGTERM, SIGKILL after
 a grace) and exits 0 only on complete coverage (1 incomplete or failed, 2 bad input).
 
@@ -333,7 +333,7 @@ def run_distributed(args, spec: RunSpec) -> int:
                           follow_clock=bool(spec.kills or spec.adds))
         world_report = log_dir / "world-report.json"  # read back when the run is interrupted
         world_report.unlink(missing_ok=True)  # a --log-dir used before: never an earlier run's report
-        # direct links: the world a peer listening on a port of its own and linked to the router, every
+        # --direct-links: the world a peer listening on a port of its own and linked to the router, every
         # agent a peer linked to both (robots started by hand with only --connect ROUTER are clients)
         world_ep = f"tcp/127.0.0.1:{free_port()}" if args.direct_links else None
         links = ["--mode", "peer", "--listen", world_ep] if world_ep else []

@@ -109,11 +109,11 @@ def build_parser() -> argparse.ArgumentParser:
                    "(default 0: lost is final; a --kill is always final)")
     p.add_argument("--listen", default=None, metavar="ENDPOINT",
                    help="endpoint of the store's router (default tcp/127.0.0.1:<free port>)")
-    p.add_argument("--direct-links", action=argparse.BooleanOptionalAction, default=True,
+    p.add_argument("--direct-links", action="store_true",
                    help="the world and the agents as Zenoh peers linked directly (the world listens on a "
                    "127.0.0.1 port of its own; each agent connects to it and to the store's router), so a "
-                   "tick's observations, Tick and actions need not pass the router (default; "
-                   "--no-direct-links: every process a client of the router, as robots started by hand are)")
+                   "tick's observations, Tick and actions need not pass the router (default: every process a "
+                   "client of the router, as robots started by hand are; README \"Benchmarks\": no faster tick)")
     p.add_argument("--run", default=None, help="run id (default: sim-<pid>)")
     p.add_argument("--data-dir", default=None, metavar="DIR",
                    help="the store's persistence directory, empty or new (default: a fresh one beside the "

@@ -1,4 +1,4 @@
-"""Direct links (misc-sim's default since session 14): the world a Zenoh peer listening on a 127.0.0.1 port of
+"""Direct links (``misc-sim --direct-links``): the world a Zenoh peer listening on a 127.0.0.1 port of
 its own and linked to the store's router, agents peers linked to both, so a tick's observations, Tick and
 actions need not pass the router; a robot started by hand with only ``--connect ROUTER`` (a client) is in
 the same run.  Real processes over real Zenoh on 127.0.0.1."""
@@ -64,9 +64,9 @@ def _cmdlines(marker: str, what: str) -> list[str]:
 
 
 @pytest.mark.timeout(120)
-def test_misc_sim_links_world_and_agents_directly_unless_told_not_to(procs, tmp_path):
+def test_misc_sim_links_world_and_agents_directly_when_told_to(procs, tmp_path):
     reports = {}
-    for flag in ("", "--no-direct-links"):
+    for flag in ("--direct-links", ""):
         run = f"direct{os.getpid()}x{free_port()}"
         report = tmp_path / f"r{flag}.json"
         sim = procs.start(f"sim{flag}", [str(BIN / "misc-sim"), "--map", "paper", "--robots", "2", "--run", run,
@@ -77,7 +77,7 @@ def test_misc_sim_links_world_and_agents_directly_unless_told_not_to(procs, tmp_
                             60, interval=0.02, what="two agent processes")
         world = wait_until(lambda run=run: _cmdlines(run, "misc_world.node.cli"), 30, interval=0.02,
                            what="the world process")
-        if flag:
+        if not flag:
             assert "--mode peer" not in world[0] and all("--mode peer" not in a for a in agents), (world, agents)
         else:
             assert "--mode peer --listen tcp/127.0.0.1:" in world[0], world
@@ -85,6 +85,6 @@ def test_misc_sim_links_world_and_agents_directly_unless_told_not_to(procs, tmp_
             assert all(f"--mode peer --connect {wep} --connect tcp/127.0.0.1:" in a for a in agents), (wep, agents)
         assert sim.wait(90) == 0, procs.log(f"sim{flag}")
         reports[flag] = json.loads(report.read_text())
-    a, b = reports[""], reports["--no-direct-links"]
+    a, b = reports["--direct-links"], reports[""]
     assert a["complete"] and b["complete"]  # and the same decisions (lockstep): the links change no path
     assert {r: v["path"] for r, v in a["robots"].items()} == {r: v["path"] for r, v in b["robots"].items()}
