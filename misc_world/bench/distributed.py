@@ -834,9 +834,12 @@ def load_profiles(directory: Path) -> dict[str, pstats.Stats]:
     return out
 
 
-def _main_total(st: pstats.Stats) -> float:
-    """The profiled main thread's time: the cumulative time of the outermost frames."""
-    return max((v[3] for k, v in st.stats.items() if not v[4]), default=st.total_tt)
+def main_total(st: pstats.Stats) -> float:
+    """The profiled main thread's time: the cumulative time of its outermost frame, or the time of every
+    function together where that is more.  A process started with ``python -c`` (the world) has no frame
+    without a caller but ``threading._shutdown``'s: its ``<module>`` is called by ``exec``, which the
+    imports call too; before, its total was that (0.00 s) and its shares 80,000%."""
+    return max(max((v[3] for v in st.stats.values() if not v[4]), default=0.0), st.total_tt)
 
 
 # -- the command -----------------------------------------------------------------------------------
@@ -1239,7 +1242,7 @@ def _profile(console, command: str, args, work: Path, payload: dict) -> bool:
     for kind in kinds:
         n = len(profiles[kind].files)  # type: ignore[attr-defined]
         t.add_column(kind + (f" (x{n})" if n > 1 else ""), justify="right")
-    totals = {kind: _main_total(profiles[kind]) for kind in kinds}
+    totals = {kind: main_total(profiles[kind]) for kind in kinds}
     splits = {kind: profile_split(profiles[kind], totals[kind]) for kind in kinds}
     for i, (label, _) in enumerate(CATEGORIES):
         t.add_row(label, *[f"{splits[k][i][1]:.2f} s  {100 * splits[k][i][2]:4.1f}%" for k in kinds])

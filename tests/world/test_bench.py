@@ -214,3 +214,23 @@ def test_micro_prints_every_figure(capsys, tmp_path):
     lease = d["lease"]
     assert lease["missed"] == 0 and len(lease["noticed_s"]) == 1 and lease["noticed_s"][0] > 0
     assert main(["micro", "--only", "mapgen,warp"]) == 2 and main(["micro", "--seeds", "0"]) == 2
+
+
+def test_the_profile_total_of_a_process_run_with_python_c_is_its_whole_time():
+    """``misc-bench distributed --profile``: the world runs with ``python -c``, so its ``<module>`` frame
+    has ``exec`` as caller, and ``exec`` is called by the imports too; no frame was left without a caller
+    but the shutdown's, and the world's "main thread total" read 0.00 s (its shares 80,000%)."""
+    import cProfile
+    import pstats
+
+    from misc_world.bench.distributed import main_total
+
+    prof = cProfile.Profile()
+    code = "import json\nfor _ in range(3):\n    sum(range(300000))\n    exec('json.dumps([1])')\n"
+    prof.enable()
+    exec(compile(code, "<string>", "exec"), {})
+    prof.disable()
+    st = pstats.Stats(prof)
+    work = max(v[3] for k, v in st.stats.items() if k[2] == "<module>")
+    assert work > 0
+    assert main_total(st) >= work
