@@ -311,7 +311,10 @@ class CpuSampler:
                 continue
             if pid == self.root or st[0] == self.root:
                 cpu[pid] = st[1]
-                if pid not in self.kinds:
+                kind = self.kinds.get(pid)
+                # a child seen between its fork and its exec has misc-sim's command line: asked again
+                # until it is something else (before: the store counted as "sim" in some runs)
+                if kind is None or (pid != self.root and kind in ("sim", "other")):
                     self.kinds[pid] = _kind_of(pid)
                 rss = _proc_rss_mb(pid)
                 if rss is not None and rss > self.rss_mb.get(pid, 0.0):

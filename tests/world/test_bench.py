@@ -234,3 +234,28 @@ def test_the_profile_total_of_a_process_run_with_python_c_is_its_whole_time():
     work = max(v[3] for k, v in st.stats.items() if k[2] == "<module>")
     assert work > 0
     assert main_total(st) >= work
+
+
+def test_the_cpu_sampler_names_a_child_by_what_it_execs_not_by_its_parent(tmp_path):
+    """A child the sampler sees between its fork and its exec still has misc-sim's command line; it was
+    counted as "sim" for the whole run (a benchmark run without a mapstore figure)."""
+    import subprocess
+    import sys
+    import time
+
+    from misc_world.bench.distributed import CpuSampler
+
+    parent = ("import os, sys, time  # misc_world.launch.sim\npid = os.fork()\nif pid == 0:\n    time.sleep(0.6)\n"
+              "    os.execv(sys.executable, [sys.executable, '-c', 'import time; time.sleep(1.0)', 'misc' + '_agent'])\n"
+              "os.waitpid(pid, 0)\n")  # the child's command line names misc_agent, the parent's does not
+    root = subprocess.Popen([sys.executable, "-c", parent])
+    try:
+        sampler = CpuSampler(root.pid, interval=0.05).start()
+        time.sleep(0.3)  # the child forked, not yet exec'd: it looks like misc-sim
+        assert "sim" in [k for p, k in sampler.kinds.items() if p != root.pid]
+        root.wait(timeout=20)
+        sampler.stop()
+    finally:
+        root.kill()
+        root.wait(timeout=5)
+    assert [k for p, k in sampler.kinds.items() if p != root.pid] == ["agent"]
