@@ -373,6 +373,13 @@ class MapClient:
             for d in reply.deltas:
                 if d.writer != self.writer:
                     changed += self._take(d) or []
+                elif not self.replica.has(d.writer, d.seq):
+                    # our writer id, a delta we never held: an earlier process of this robot wrote it (an
+                    # agent started again after a crash).  History from before this process, applied at once
+                    # in either mode (no Tick names our own deltas); before, it was skipped, and the cells
+                    # the crashed process had covered, planned or found blocked stayed unknown to us
+                    self.stats.applied += 1
+                    changed += self.replica.apply_checked(d.writer, d.seq, d.cells)
             self.stats.syncs += 1
             self._cond.notify_all()
         if changed and self.on_change is not None:

@@ -1,0 +1,72 @@
+"""QA 14d: a new user of the distributed deployment, by hand, with kills mid-run.  Real processes over real
+Zenoh on 127.0.0.1; kills are SIGKILL; every process is stopped by its pid (``procs``)."""
+
+from __future__ import annotations
+
+import os
+import re
+import signal
+
+import numpy as np
+from conftest import free_port, module_cmd, wait_until
+
+from misc_mapstore.protocol.keys import Keys
+from misc_mapstore.replica import MapClient
+from misc_mapstore.zenoh_cfg import open_session
+
+
+def test_a_map_client_started_again_for_a_writer_takes_in_what_its_predecessor_wrote(procs):
+    # an agent started again for its robot (systemd's Restart=on-failure after a crash, deploy/README) is a
+    # new MapClient of the same writer: before, its sync took in every other writer's deltas but skipped
+    # its own id's, so the cells the crashed process had written (covered, obstacles, planned) stayed
+    # UNKNOWN in the new replica, whose version vector lacked the writer for good
+    ep = f"tcp/127.0.0.1:{free_port()}"
+    store = procs.start("store", module_cmd("misc_world.launch.mapstore", "--listen", ep, "--run", "r",
+                                            "--map", "paper"))
+    procs.wait_line(store, "ready", timeout=30)
+    keys = Keys("r")
+    with open_session("client", connect=[ep]) as s:
+        old = MapClient(s, keys, 35, 45, writer="2", ordered=True, subscribe=False)
+        try:
+            assert old.sync()
+            old.publish([(5, 5, 3), (5, 6, 2)], put=True)
+            old.publish([(6, 5, 1)], put=True)
+            wait_until(lambda: old.sync() and not old.unacknowledged(), 10, what="the store to hold both deltas")
+        finally:
+            old.close()
+    with open_session("client", connect=[ep]) as s:
+        new = MapClient(s, keys, 35, 45, writer="2", ordered=True, subscribe=False)
+        try:
+            assert new.sync()
+            a = new.grid.array
+            assert (a[5, 5], a[5, 6], a[6, 5]) == (3, 2, 1), (a[5, 5], a[5, 6], a[6, 5])
+            assert new.versions.get("2") == 2 and new.seq == 2, (new.versions, new.seq)
+            new.publish([(7, 7, 3)])  # numbered after its predecessor's, and contiguous with them
+            assert new.versions.get("2") == 3 and new.grid.array[7, 7] == 3, new.versions
+        finally:
+            new.close()
+
+
+def test_an_agent_restarted_after_a_sigkill_plans_on_the_cells_its_robot_wrote_before(system, procs, tmp_path):
+    # README / deploy/README: "A robot host crashes or reboots ... the new process fetches the map from the
+    # store and takes over its body where it stopped".  It fetched the others' cells only: its robot's own
+    # (every cell it had covered, planned or found blocked) were UNKNOWN to it, so it planned to explore them
+    # again (found in a netns mTLS run: the restarted robot drove on 126 ticks after the others had finished)
+    hall = tmp_path / "hall.txt"
+    hall.write_text("\n".join(["#" * 42] + ["#" + "." * 40 + "#"] * 30 + ["#" * 42]) + "\n")
+    s = system(str(hall), robots=3, world_args=("--rejoin-grace", "30"))
+    s.start_all()
+    s.wait_tick(25)
+    os.kill(s.agents["2"].pid, signal.SIGKILL)
+    s.agents["2"].wait(timeout=10)
+    wait_until(lambda: s.last_tick is not None and "2" in s.last_tick.failed, 10, interval=0.01,
+               what="the world to take the killed robot for lost")
+    known_before = int(np.count_nonzero(s.snapshot()))  # the store only grows from here
+    again = procs.start("agent-2b", module_cmd("misc_agent.agent", "--connect", s.ep, "--run", s.run,
+                                               "--robot", "2"))
+    m = procs.wait_line(again, r"robot 2: first plan at tick \d+, known cells (\d+)", timeout=60)
+    assert int(m.group(1)) >= known_before, (m.group(0), known_before)
+    rep = s.wait_report(120)
+    assert rep["complete"], rep["uncovered"]
+    assert again.wait(timeout=30) == 0, procs.log("agent-2b")[-2000:]
+    assert re.search(r"rejoin", str(rep["events"])), rep["events"]
