@@ -8,7 +8,8 @@ or during the run.  See ``misc_world.ros2.view`` for the topics, ``...publish`` 
 ``...record`` for ``--mcap``.
 
 It ends (status 0) ``--linger`` seconds after the run's report (the last map stays answerable to
-late subscribers meanwhile), when the world's liveliness token goes without a report (status 1), on
+late subscribers meanwhile), when the world's liveliness token has gone for 10 s without a report, its
+router link up (status 1; a router restart, which takes the token with it, is waited for up to 120 s), on
 SIGINT/SIGTERM, or after ``--timeout`` seconds.  ``misc/<run>/ros2`` is its liveliness token: it is
 declared once every subscription is in place (misc-sim waits for it before it starts the robots); it
 also prints ``misc-ros2: ready`` on stdout then (misc-world --mcap waits for that line); its log goes
@@ -306,6 +307,16 @@ def _report_of(data: bytes) -> dict | None:
 
 
 ROUTER_WAIT_S = 20.0  # how long misc-ros2 tries to reach the router (less with a shorter --timeout)
+WORLD_GONE_S = 10.0  # the world's token gone this long with the router link up: the run is over (an agent's)
+ROUTER_GONE_S = 120.0  # the router link down this long, the world's token gone: ended (the world's --link-timeout)
+
+
+def _linked(session) -> bool:
+    """Our session has a router (or peer) link now."""
+    try:
+        return bool(session.info.routers_zid()) or bool(session.info.peers_zid())
+    except Exception:  # noqa: BLE001
+        return True
 
 
 def _open_session(args):
@@ -360,7 +371,7 @@ def run(args: argparse.Namespace) -> int:
         print(READY_LINE, flush=True)  # stdout: misc-world waits for this line (launch.start_beside_world)
         cpu_ready = _cpu()
         t_end = time.monotonic() + args.timeout if args.timeout else None
-        finished_at = None
+        finished_at = gone_at = unlinked_at = None
         while not stop.is_set():
             now = time.monotonic()
             node.step(now)
@@ -371,8 +382,25 @@ def run(args: argparse.Namespace) -> int:
             if finished_at is not None and now - finished_at > 1.0 and node.fetch_report(1.0) is not None:
                 break
             if node.world_seen and node.world_gone:
-                node.fetch_report(1.0)
-                break
+                # the world's token also goes with our router link (a store, the run's router, killed and
+                # started again: misc-sim does it): judged only with the link up, WORLD_GONE_S after it
+                # went, as an agent judges it; before, misc-ros2 ended there, status 1, its recording cut
+                # at the restart while the run went on
+                if not _linked(session):
+                    unlinked_at = now if unlinked_at is None else unlinked_at
+                    gone_at = now
+                    if now - unlinked_at > ROUTER_GONE_S:
+                        log.warning("the router link has been down for %.0f s: ending without the report",
+                                    ROUTER_GONE_S)
+                        break
+                else:
+                    unlinked_at = None
+                    gone_at = now if gone_at is None else gone_at
+                    if now - gone_at > WORLD_GONE_S:
+                        node.fetch_report(1.0)
+                        break
+            else:
+                gone_at = unlinked_at = None
             if t_end is not None and now > t_end:
                 break
             time.sleep(POLL_S)

@@ -70,3 +70,37 @@ def test_an_agent_restarted_after_a_sigkill_plans_on_the_cells_its_robot_wrote_b
     assert rep["complete"], rep["uncovered"]
     assert again.wait(timeout=30) == 0, procs.log("agent-2b")[-2000:]
     assert re.search(r"rejoin", str(rep["events"])), rep["events"]
+
+
+def test_misc_ros2_records_on_through_a_store_restart_and_ends_with_the_report(system, procs, tmp_path):
+    # a ROS user recording a run (misc-ros2 --mcap, or misc-sim --mcap) whose store, the run's router, is
+    # SIGKILLed and started again on its data directory (misc-sim does it by itself): the router's restart
+    # takes the world's liveliness token with it; misc-ros2 took that for the end of the run and ended
+    # (status 1, "run over" at the restart), its recording cut there while the run went on to complete
+    from rosbags.rosbag2 import Reader
+
+    hall = tmp_path / "hall.txt"
+    hall.write_text("\n".join(["#" * 42] + ["#" + "." * 40 + "#"] * 30 + ["#" * 42]) + "\n")
+    s = system(str(hall), robots=2, data_dir=tmp_path / "data")
+    s.start_store()
+    s.connect()
+    mcap = tmp_path / "run.mcap"
+    ros2 = procs.start("ros2", module_cmd("misc_world.ros2.node", "--connect", s.ep, "--run", s.run, "--map",
+                                          str(hall), "--mcap", str(mcap), "--no-topics", "--linger", "0.5",
+                                          "--timeout", "150"))
+    wait_until(lambda: s.alive(f"misc/{s.run}/ros2"), 30, what="misc-ros2's ready token")
+    s.start_world()
+    for rid in ("1", "2"):
+        s.start_agent(rid)
+    s.wait_tick(30)
+    os.kill(s.store.pid, signal.SIGKILL)
+    s.store.wait(timeout=10)
+    s.start_store()
+    rep = s.wait_report(120)
+    assert rep["complete"], rep["uncovered"]
+    assert ros2.wait(timeout=60) == 0, procs.log("ros2")[-2000:]
+    with Reader(mcap) as r:
+        maps = [c for c in r.connections if c.topic == "/misc/map"]
+        assert maps and maps[0].msgcount > 0
+        poses = sum(c.msgcount for c in r.connections if c.topic.endswith("/pose"))
+    assert poses >= rep["total_moves"], (poses, rep["total_moves"])  # every move, after the restart too
