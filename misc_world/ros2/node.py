@@ -397,7 +397,9 @@ def run(args: argparse.Namespace) -> int:
                     unlinked_at = None
                     gone_at = now if gone_at is None else gone_at
                     if now - gone_at > WORLD_GONE_S:
-                        node.fetch_report(1.0)
+                        if node.fetch_report(1.0) is None:
+                            log.warning("the world's liveliness token has been gone for %.0f s and no report "
+                                        "came: ending without it (status 1; the world killed?)", WORLD_GONE_S)
                         break
             else:
                 gone_at = unlinked_at = None

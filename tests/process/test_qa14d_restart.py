@@ -104,3 +104,24 @@ def test_misc_ros2_records_on_through_a_store_restart_and_ends_with_the_report(s
         assert maps and maps[0].msgcount > 0
         poses = sum(c.msgcount for c in r.connections if c.topic.endswith("/pose"))
     assert poses >= rep["total_moves"], (poses, rep["total_moves"])  # every move, after the restart too
+
+
+def test_misc_ros2_whose_world_is_killed_says_it_ends_without_the_report(system, procs, tmp_path):
+    # the world SIGKILLed mid-run: misc-ros2 ended with status 1 saying only "recorded N messages" and "run
+    # over: ...", as after a complete run; now one line says that no report came and why it ends
+    hall = tmp_path / "hall.txt"
+    hall.write_text("\n".join(["#" * 42] + ["#" + "." * 40 + "#"] * 30 + ["#" * 42]) + "\n")
+    s = system(str(hall), robots=2, world_args=("--clock", "realtime", "--rtf", "20"))
+    s.start_store()
+    s.connect()
+    ros2 = procs.start("ros2", module_cmd("misc_world.ros2.node", "--connect", s.ep, "--run", s.run, "--map",
+                                          str(hall), "--mcap", str(tmp_path / "run.mcap"), "--no-topics",
+                                          "--linger", "0.5", "--timeout", "100"))
+    wait_until(lambda: s.alive(f"misc/{s.run}/ros2"), 30, what="misc-ros2's ready token")
+    s.start_world()
+    for rid in ("1", "2"):
+        s.start_agent(rid)
+    s.wait_tick(20)
+    os.kill(s.world.pid, signal.SIGKILL)
+    assert ros2.wait(timeout=60) == 1, procs.log("ros2")[-2000:]
+    assert "the world's liveliness token has been gone for 10 s and no report came" in procs.log("ros2")
