@@ -180,6 +180,24 @@ def watch(session: zenoh.Session, keyexpr: str, count: int, seconds: float) -> i
     return 0
 
 
+def config_identity(path: str | None) -> str | None:
+    """Whom a zenoh config file authenticates as (its TLS client certificate or its user name), None when
+    it names nobody or cannot be read (the session then says why)."""
+    if not path:
+        return None
+    try:
+        cfg = zenoh.Config.from_file(path)
+        cert = json.loads(cfg.get_json("transport/link/tls/connect_certificate"))
+        user = json.loads(cfg.get_json("transport/auth/usrpwd/user"))
+    except Exception:  # noqa: BLE001 - zenoh's own error type, or not JSON
+        return None
+    if cert:
+        return f"the certificate {cert}"
+    if user:
+        return f"the user {user!r}"
+    return None
+
+
 def start_agent(args, cell) -> subprocess.Popen:
     code = "import sys; from misc_agent.agent import main as _m; sys.exit(_m())"
     cmd = [sys.executable, "-c", code, "--run", args.run, "--robot", args.robot, "--policy", args.policy,
@@ -229,6 +247,13 @@ def main(argv: list[str] | None = None) -> int:
         log_path = args.agent_log or f"misc-agent-{robot}.log"
         if (err := outputs_error([("--agent-log", log_path)])) is not None:
             p.error(err)
+        if (who := config_identity(args.zenoh_config)) is not None:
+            # the local agent gets misc-ctl's --zenoh-config: with the ctl identity of deploy/README, whom the
+            # access control lets write nothing, its token and body request were dropped and it gave up after
+            # --spawn-timeout (status 3), the reservation ending as add-never-joined
+            p.error(f"add {robot}: the local misc-agent would connect as {who} of --zenoh-config "
+                    f"{args.zenoh_config}, not as robot {robot}: give --no-agent and start misc-agent --robot "
+                    f"{robot} with robot {robot}'s own config (deploy/README.md)")
     if args.command == "watch":
         if args.count < 0 or args.seconds < 0:
             p.error("--count and --seconds must not be negative")

@@ -6,6 +6,7 @@ from __future__ import annotations
 import os
 import re
 import signal
+import sys
 
 import numpy as np
 from conftest import free_port, module_cmd, wait_until
@@ -125,3 +126,35 @@ def test_misc_ros2_whose_world_is_killed_says_it_ends_without_the_report(system,
     os.kill(s.world.pid, signal.SIGKILL)
     assert ros2.wait(timeout=60) == 1, procs.log("ros2")[-2000:]
     assert "the world's liveliness token has been gone for 10 s and no report came" in procs.log("ros2")
+
+
+def test_misc_ctl_add_with_an_identity_config_and_no_no_agent_is_refused_before_anything(procs, tmp_path):
+    # deploy/README: misc-ctl runs with the ctl identity (--zenoh-config ctl.json5); 'add 4' without --no-agent
+    # started a local misc-agent with that same config, so as 'ctl', whom the access control lets write
+    # nothing: its token and body request were dropped, it gave up after --spawn-timeout (status 3) and the
+    # reservation ended as add-never-joined.  Now refused at once (status 2), naming the identity
+    import subprocess
+
+    root = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+    certs = tmp_path / "certs"
+    subprocess.run(["bash", f"{root}/deploy/make-certs.sh", "-o", str(certs), "1"], check=True,
+                   capture_output=True, timeout=60)
+    render = [sys.executable, f"{root}/deploy/render-config.py"]
+    port = free_port()
+    ep = f"tcp/127.0.0.1:{port}"
+    configs = {"mtls": ["robot-mtls", f"ROUTER=tls/127.0.0.1:{port}", "IDENTITY=ctl", f"CERT_DIR={certs}"],
+               "userpass": ["robot-userpass", f"ROUTER={ep}", "USER_NAME=ctl", "PASSWORD=x"],
+               "plain": ["robot", f"ROUTER={ep}", "ROBOT=1", "CONNECT_TIMEOUT_MS=500"]}
+    for name, args in configs.items():
+        subprocess.run([*render, *args, "-o", str(tmp_path / f"{name}.json5")], check=True, capture_output=True,
+                       timeout=60)
+    for name in ("mtls", "userpass"):
+        ctl = procs.start(f"ctl-{name}", module_cmd("misc_world.launch.ctl", "--zenoh-config",
+                                                    str(tmp_path / f"{name}.json5"), "--timeout", "1", "add", "4"))
+        assert ctl.wait(timeout=30) == 2, procs.log(f"ctl-{name}")
+        out = procs.log(f"ctl-{name}")
+        assert "give --no-agent" in out and ("ctl.pem" in out or "'ctl'" in out), out
+    # a config that names nobody (plain TCP) is not refused: misc-ctl goes on (no router here: status 3)
+    ctl = procs.start("ctl-plain", module_cmd("misc_world.launch.ctl", "--zenoh-config", str(tmp_path / "plain.json5"),
+                                              "--timeout", "1", "add", "4", "--agent-log", str(tmp_path / "a4.log")))
+    assert ctl.wait(timeout=30) == 3, procs.log("ctl-plain")
