@@ -113,8 +113,9 @@ class Control:
                 held = self.reserved[rid]
                 start = f" --start {held[0]},{held[1]}" if held is not None else ""
                 return {"ok": False, "reason": f"robot {rid} is already added (cell {list(held) if held else None}) "
-                        f"and its agent has not asked for its body yet; start it with misc-agent --robot {rid}"
-                        f"{start}, or add another id"}
+                        f"and its agent has not asked for its body yet: the agent the first misc-ctl add started "
+                        f"may still be starting (its --agent-log says); after add --no-agent, start it with "
+                        f"misc-agent --robot {rid}{start}; or add another id"}
             if ctl.cell is not None:
                 cell = tuple(ctl.cell)
                 why = self.cell_refusal(cell)

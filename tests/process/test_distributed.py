@@ -299,6 +299,8 @@ def test_ctl_status_kill_add(system, procs, tmp_path):
         # added again before its agent asked: was ok (misc-ctl then started a second agent, which exited 2)
         again = s.ctl("add", "6")
         assert again["ok"] is False and "already added" in again["reason"], again
+        # before, it said only "start it with misc-agent", though the first add had started one
+        assert "the first misc-ctl add started" in again["reason"], again
         rep = s.wait_report(120)
         assert rep["complete"]
         assert rep["robots"]["2"]["status"] == "failed" and rep["robots"]["5"]["moves"] > 0
