@@ -174,6 +174,13 @@ class RunRecorder:
         if not initial:
             self.event(tick, "add", robot, cell=list(start))
         self._update_walled()
+        if self.makespan is not None and not self.coverage_complete():
+            self.makespan = None  # the robot brought cells nobody could reach before: the run is not done
+
+    def brings_work(self, cell: Cell) -> bool:
+        """A robot added on ``cell`` would bring cells to cover: a free cell no robot of the run so far
+        can drive to (a room no door joins to theirs)."""
+        return self.plan.in_bounds(cell) and self.plan.is_free(cell) and not self._coverable[cell]
 
     def fail_robot(self, robot: str, tick: int, cell: Cell, why: str = "kill") -> None:
         rec = self.robots[robot]

@@ -64,6 +64,9 @@ class WorldCore:
         # the tick of the next scheduled add still to come (set by the engine's schedule): while there
         # is one, a run whose robots all failed goes on to it (the added robot may finish the work)
         self.next_add: int | None = None
+        # the cells of the adds still to come that name one: an add into a room no robot of the run can
+        # reach brings work, so the run waits for it (before, it ended 'complete' without that room)
+        self.add_cells: tuple[Cell, ...] = ()
 
     # -- membership ----------------------------------------------------------------------------
 
@@ -124,9 +127,12 @@ class WorldCore:
 
     def over(self, max_ticks: int, grace_ticks: int | None = None) -> bool:
         """The run is over: ``max_ticks`` reached, no robot live (but for an add scheduled for a later
-        tick while coverage is incomplete), or coverage complete for ``grace_ticks`` ticks (default :func:`end_grace_ticks`)."""
+        tick while coverage is incomplete), or coverage complete for ``grace_ticks`` ticks (default :func:`end_grace_ticks`);
+        never before an add to come whose cell lies where no robot of the run can drive (``add_cells``)."""
         if self.tick >= max_ticks:
             return True
+        if self.add_cells and any(self.recorder.brings_work(c) for c in self.add_cells):
+            return False  # an add to come brings a room nobody else can reach: it is work still to do
         if not self.live():  # unless coverage is still incomplete and an add is to come
             return self.recorder.makespan is not None or self.next_add is None or self.next_add <= self.tick
         done_at = self.recorder.makespan

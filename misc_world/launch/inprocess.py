@@ -136,6 +136,8 @@ def _run(cfg: RunConfig, engine: Engine | None, on_tick, stop: threading.Event |
                 continue
             join(a.robot, cell, False)
         core.next_add = min((at for at in adds if at > t), default=None)
+        core.add_cells = tuple(a.cell for at, due_then in adds.items() if at > t for a in due_then
+                               if a.cell is not None and a.robot not in core.slots)
 
     def decide() -> dict[str, RobotAction]:
         """Every live robot plans on the map as it stood at the start of the tick; then the writes merge."""

@@ -52,6 +52,9 @@ class Control:
         self.add_at: dict[str, tuple[int, float, Cell | None]] = {}
         self.scheduled_adds: set[str] = set()  # every robot scheduled with ?at=T that has not joined
         self.refused_adds: dict[str, str] = {}  # scheduled adds refused at their tick: robot -> why
+        # scheduled adds due, with a cell, whose agent has not asked yet: robot -> until when (its hold) such
+        # an add into a room nobody else reaches keeps the run going, under either clock (``core.add_cells``)
+        self.add_until: dict[str, float] = {}
 
     def on_ctl(self, query) -> None:
         try:
@@ -197,9 +200,14 @@ class Control:
                     continue
                 if cell is not None:
                     self.reserved[rid] = cell
+                    self.add_until[rid] = time.monotonic() + hold
                 if self.opts.clock == "lockstep":
                     self.holds[rid] = time.monotonic() + hold
         self.core.next_add = min((a[0] for a in self.add_at.values()), default=None)
+        slots, now = self.core.slots, time.monotonic()
+        self.core.add_cells = tuple(a[2] for rid, a in self.add_at.items() if a[2] is not None and rid not in slots) + \
+            tuple(c for rid, c in self.reserved.items() if c is not None and rid not in slots
+                  and self.add_until.get(rid, 0.0) > now)
 
     def _pick_add_cell(self, rid: str) -> Cell | None:
         from misc_world.floorplan import MapError
