@@ -153,6 +153,12 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         if a.robot in seen:
             p.error(f"robot {a.robot} is added twice (--add {a.robot}@...): one --add per robot id")
         seen.add(a.robot)
+    for a in args.add_events:  # before the kill checks: '--kill 1@5 --add 1@6' said robot 1 joins at tick 6
+        if a.robot.isdigit() and str(int(a.robot)) == a.robot and 1 <= int(a.robot) <= args.robots:
+            new_id = next(str(i) for i in range(args.robots + 1, args.robots + len(seen) + 2) if str(i) not in seen)
+            span = "robot 1" if args.robots == 1 else f"robots 1-{args.robots}"
+            p.error(f"--add {a.robot}@{a.tick}: robot {a.robot} is already in the run (--robots {args.robots} "
+                    f"starts {span}); an id is used once, a killed robot's too: add it as {new_id}")
     if args.robots == 0 and min(a.tick for a in args.add_events) > 0:
         first = min(args.add_events, key=lambda a: a.tick)
         p.error(f"--robots 0: the run starts with its first robot, so one --add must be at tick 0 "
