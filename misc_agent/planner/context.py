@@ -324,12 +324,14 @@ class _Ctx(WorkSearch):
         beyond a thin wall stays reachable from its other sides."""
         return self.walls - self.fixed_walls if self.fixed_walls else self.walls
 
-    def _blocked(self, avoid_robots: bool) -> set[int]:
+    def _blocked(self, avoid_robots: bool, avoided: bool = True) -> set[int]:
+        """Flat cells the searches leave out: failed bodies, robots felt this tick, with ``avoid_robots``
+        every robot's cell, and with ``avoided`` the cells this robot avoids for a while (``p.avoid``)."""
         cols = self.cols
         cells = self.permanent | self.felt_robots()
         if avoid_robots:
             cells = cells | self.robot_cells
-        if self.p.avoid:
+        if avoided and self.p.avoid:
             t = self.p.tick
             for n, until in list(self.p.avoid.items()):
                 if until < t:

@@ -549,7 +549,10 @@ class WorkSearch:
         p = self.p
         cols, rows = self.cols, self.rows
         s = p.cell[0] * cols + p.cell[1]
-        block = self._blocked(False)
+        # not the cells it avoids for a while (a robot waiting in its way): work behind one is work left,
+        # the robot waits rather than ends (before, it ended 'done', and the work was lost if the robots
+        # beyond failed later)
+        block = self._blocked(False, avoided=False)
         quick = self._work_reached(s, block)
         if quick is not None and not switches.CHECK:
             return quick
