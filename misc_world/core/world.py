@@ -67,6 +67,9 @@ class WorldCore:
         # the cells of the adds still to come that name one: an add into a room no robot of the run can
         # reach brings work, so the run waits for it (before, it ended 'complete' without that room)
         self.add_cells: tuple[Cell, ...] = ()
+        # adds whose tick came and whose robot has not joined yet, waited for (the world process: an agent
+        # that starts at that tick, within its hold): to a run whose robots all failed, adds still to come
+        self.adds_awaited = False
 
     # -- membership ----------------------------------------------------------------------------
 
@@ -134,7 +137,9 @@ class WorldCore:
         if self.add_cells and any(self.recorder.brings_work(c) for c in self.add_cells):
             return False  # an add to come brings a room nobody else can reach: it is work still to do
         if not self.live():  # unless coverage is still incomplete and an add is to come
-            return self.recorder.makespan is not None or self.next_add is None or self.next_add <= self.tick
+            if self.recorder.makespan is not None:
+                return True
+            return not self.adds_awaited and (self.next_add is None or self.next_add <= self.tick)
         done_at = self.recorder.makespan
         grace = end_grace_ticks(self.plan) if grace_ticks is None else grace_ticks
         return done_at is not None and self.tick - done_at >= grace

@@ -200,14 +200,19 @@ class Control:
                     continue
                 if cell is not None:
                     self.reserved[rid] = cell
-                    self.add_until[rid] = time.monotonic() + hold
+                self.add_until[rid] = time.monotonic() + hold
                 if self.opts.clock == "lockstep":
                     self.holds[rid] = time.monotonic() + hold
         self.core.next_add = min((a[0] for a in self.add_at.values()), default=None)
         slots, now = self.core.slots, time.monotonic()
+        awaited = [rid for rid, until in self.add_until.items() if until > now and rid in self.scheduled_adds
+                   and rid not in slots and rid not in self.add_at]
+        # an add due whose agent has not asked for its body yet (it starts when misc-sim sees the tick):
+        # while within its hold, a run whose robots all failed waits for it under the realtime clock too
+        # (the lockstep clock holds for it; before, a realtime run ended at that tick, the add never joined)
+        self.core.adds_awaited = bool(awaited)
         self.core.add_cells = tuple(a[2] for rid, a in self.add_at.items() if a[2] is not None and rid not in slots) + \
-            tuple(c for rid, c in self.reserved.items() if c is not None and rid not in slots
-                  and self.add_until.get(rid, 0.0) > now)
+            tuple(c for rid in awaited if (c := self.reserved.get(rid)) is not None)
 
     def _pick_add_cell(self, rid: str) -> Cell | None:
         from misc_world.floorplan import MapError

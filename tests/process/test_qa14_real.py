@@ -37,3 +37,17 @@ def test_re_adding_a_killed_starting_robot_is_refused_as_already_in_the_run(proc
     assert len(lines) == 1 and lines[0].startswith("misc-sim: error: --add 1@6: robot 1 is already in the run "
                                                    "(--robots 2 starts robots 1-2)"), lines
     assert "add it as 3" in lines[0]
+
+
+def test_a_realtime_run_whose_robots_all_failed_waits_for_the_add_due_then(procs, tmp_path):
+    # the README: a run whose robots have all failed goes on to a scheduled --add while coverage is
+    # incomplete.  Under the realtime clock, before: the add's tick came, its agent (started by misc-sim when
+    # it sees that tick) had not asked for its body yet, and the run ended at once, 'robot 2 never joined'
+    report = tmp_path / "r.json"
+    p = procs.start("sim", module_cmd(SIM, "--map", ISLANDS, "--robots", "1", "--kill", "1@1", "--add", "2@3",
+                                      "--clock", "realtime", "--rtf", "8", "--report", str(report),
+                                      "--log-dir", str(tmp_path / "logs")))
+    assert p.wait(timeout=120) == 0, procs.log("sim")[-3000:]
+    rep = json.loads(report.read_text())
+    assert (rep["coverable_cells"], rep["covered_cells"], rep["complete"]) == (4, 4, True)
+    assert rep["robots"]["2"]["status"] == "done"
