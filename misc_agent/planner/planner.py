@@ -43,7 +43,9 @@ How it reads the paper (sections 2-4) on the shared lattice UNKNOWN < PLANNED < 
   when a robot stood there) is a suspect; the robot tries it from that side (``_reopened``) when the
   side is nearer than its next work or before it ends, unless another robot stands there first (a suspect
   put aside, no known way leading to its side or another robot on it, is tried again before the robot
-  ends, if still OBSTACLE: ``deferred``).  Moves made to reach
+  ends, if still OBSTACLE: ``deferred``; so is an OBSTACLE neighbour not taken back because another
+  robot is in it or driving into it, which may bump).  A robot's searches for work left ignore the cells
+  it avoids for a while (a robot waiting in its way): it waits rather than ends.  Moves made to reach
   a frontier, or to rejoin work where the paper would have stopped, are flagged ``fallback``.
 - Robots ahead: a robot never races another for the same work.  A target that a robot at work is
   nearer to (Manhattan, ties to the lower id: both judge alike, so exactly one keeps it), or that
@@ -566,9 +568,15 @@ class Planner(FastPath, TeamRules):
         """``n`` (flat index ``j``), a neighbour OBSTACLE in this tick's view: ``n`` if it is one
         ``_reopened`` takes back, else None."""
         if (n not in ctx.walls and n not in ctx.permanent and j not in self.proven
-                and not ctx.is_robot(n) and not ctx.is_maybe(n)
                 and (self.cell[0] * self.cols + self.cell[1], j) not in self.blocked_edges):
-            return n
+            if not ctx.is_robot(n) and not ctx.is_maybe(n):
+                return n
+            # another robot is in it or driving into it: should that one bump, the mark stays and nobody
+            # comes back to this side (QA: a cell entered from one side only, the run one cell short), so
+            # it is tried from here before this robot ends, if still OBSTACLE then (``deferred``)
+            s = (n, self.cell)
+            if s not in self.deferred and s not in self.suspects:
+                self.deferred.append(s)
         return None
 
     def _contend(self, ctx: _Ctx, n: Cell) -> tuple[Action, Cell | None, bool] | None:

@@ -1,5 +1,7 @@
-"""QA session 14: work behind a robot the planner avoids for a while is work left (the robot waits, it
-does not end); in-process grid engine on a geometric plan with a one-cell corridor."""
+"""QA session 14, two planner defects found on random geometric plans (in-process grid engine): work
+behind a robot the planner avoids for a while is work left (the robot waits, it does not end), and an
+OBSTACLE mark a robot does not take back because another robot is driving into that cell is tried again
+before it ends."""
 
 from __future__ import annotations
 
@@ -34,3 +36,17 @@ def test_without_the_kills_nobody_ends_before_the_corridor_room_is_done():
     assert rep["complete"]
     ends = {e["robot"]: e["tick"] for e in rep["events"] if e["event"] == "done"}
     assert min(ends.values()) >= rep["makespan_ticks"] - 1, (ends, rep["makespan_ticks"])
+
+
+def test_a_bump_into_a_cell_marked_obstacle_already_makes_its_other_covered_sides_suspects():
+    # cell [7, 6] is entered only from [6, 6] (thin walls and a wall's end close it from below and from the
+    # left).  Robot 2 bumped into it from below (no proof: OBSTACLE, no covered side yet); robot 3 bumped from
+    # the left, put that side as a suspect, tried it (bumped again) and dropped it; robot 1 covered [6, 6]
+    # meanwhile without taking the cell back (robot 3 was driving into it).  A bump into a cell marked
+    # OBSTACLE already made no suspect of its covered sides: the run ended one cell short, nobody killed
+    # after tick 26
+    plan = load(str(MAPS / "qa14_bumped_twice.json"), robot_diameter=18)
+    rep = run(RunConfig(plan=plan, starts=resolve_starts(plan, 4, {}), map_name="qa14_bumped_twice",
+                        kills=[Kill("2", 26)])).report
+    assert rep["complete"], rep["uncovered"]
+    assert rep["covered_cells"] == rep["coverable_cells"] == 58
