@@ -109,7 +109,7 @@ class Control:
             if self.finished:
                 return {"ok": False, "reason": "the run is over"}
             if rid in core.slots:
-                return {"ok": False, "reason": f"robot {rid} already joined this run"}
+                return {"ok": False, "reason": self._joined_already(rid)}
             if rid in self.add_at:
                 return {"ok": False, "reason": f"robot {rid} is already scheduled to be added at tick {self.add_at[rid][0]}"}
             if rid in self.reserved:  # a second misc-ctl add started a second agent, which exited 2
@@ -135,6 +135,13 @@ class Control:
                     "note": "reserved; the robot joins when its agent asks to spawn"}
         return {"ok": False, "reason": f"unknown command {ctl.command!r}"}
 
+    def _joined_already(self, rid: str) -> str:
+        """Why ``add`` of a robot that had a body in this run is refused: an id is used once (before, 'robot 1
+        already joined this run' alone, for a robot killed a moment ago too)."""
+        status = self.core.slots[rid].status
+        return (f"robot {rid} already joined this run (status {status}): an id is used once, a failed robot's "
+                "too; add another id")
+
     def cell_refusal(self, cell: Cell) -> str | None:
         """Why an added robot cannot start at ``cell`` (off the map, or blocked), or None."""
         if not self.plan.in_bounds(cell):
@@ -157,7 +164,7 @@ class Control:
             self.kill_at.setdefault(at, []).append(rid)
             return {"ok": True, "robot": rid, "scheduled": at}
         if rid in self.core.slots:
-            return {"ok": False, "reason": f"robot {rid} already joined this run"}
+            return {"ok": False, "reason": self._joined_already(rid)}
         cell = None
         if ctl.cell is not None:
             cell = tuple(ctl.cell)

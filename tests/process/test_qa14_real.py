@@ -51,3 +51,14 @@ def test_a_realtime_run_whose_robots_all_failed_waits_for_the_add_due_then(procs
     rep = json.loads(report.read_text())
     assert (rep["coverable_cells"], rep["covered_cells"], rep["complete"]) == (4, 4, True)
     assert rep["robots"]["2"]["status"] == "done"
+
+
+def test_misc_ctl_add_of_a_killed_robots_id_says_ids_are_used_once(system):
+    # before: '"reason": "robot 1 already joined this run"', for a robot killed a moment before
+    s = system(str(MAPS / "rooms.txt"), robots=2, world_args=("--clock", "realtime", "--rtf", "2"))
+    s.start_all()
+    s.wait_tick(3)
+    assert s.ctl("kill", "1")["ok"]
+    ans = s.ctl("add", "1")
+    assert not ans["ok"] and ans["reason"] == ("robot 1 already joined this run (status failed): an id is used "
+                                               "once, a failed robot's too; add another id"), ans
