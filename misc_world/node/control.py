@@ -52,6 +52,9 @@ class Control:
         self.add_at: dict[str, tuple[int, float, Cell | None]] = {}
         self.scheduled_adds: set[str] = set()  # every robot scheduled with ?at=T that has not joined
         self.refused_adds: dict[str, str] = {}  # scheduled adds refused at their tick: robot -> why
+        # scheduled adds due, with a cell, whose agent has not asked yet: robot -> until when (its hold) such
+        # an add into a room nobody else reaches keeps the run going, under either clock (``core.add_cells``)
+        self.add_until: dict[str, float] = {}
 
     def on_ctl(self, query) -> None:
         try:
@@ -106,7 +109,7 @@ class Control:
             if self.finished:
                 return {"ok": False, "reason": "the run is over"}
             if rid in core.slots:
-                return {"ok": False, "reason": f"robot {rid} already joined this run"}
+                return {"ok": False, "reason": self._joined_already(rid)}
             if rid in self.add_at:
                 return {"ok": False, "reason": f"robot {rid} is already scheduled to be added at tick {self.add_at[rid][0]}"}
             if rid in self.reserved:  # a second misc-ctl add started a second agent, which exited 2
@@ -133,6 +136,13 @@ class Control:
                     "note": "reserved; the robot joins when its agent asks to spawn"}
         return {"ok": False, "reason": f"unknown command {ctl.command!r}"}
 
+    def _joined_already(self, rid: str) -> str:
+        """Why ``add`` of a robot that had a body in this run is refused: an id is used once (before, 'robot 1
+        already joined this run' alone, for a robot killed a moment ago too)."""
+        status = self.core.slots[rid].status
+        return (f"robot {rid} already joined this run (status {status}): an id is used once, a failed robot's "
+                "too; add another id")
+
     def cell_refusal(self, cell: Cell) -> str | None:
         """Why an added robot cannot start at ``cell`` (off the map, or blocked), or None."""
         if not self.plan.in_bounds(cell):
@@ -155,7 +165,7 @@ class Control:
             self.kill_at.setdefault(at, []).append(rid)
             return {"ok": True, "robot": rid, "scheduled": at}
         if rid in self.core.slots:
-            return {"ok": False, "reason": f"robot {rid} already joined this run"}
+            return {"ok": False, "reason": self._joined_already(rid)}
         cell = None
         if ctl.cell is not None:
             cell = tuple(ctl.cell)
@@ -198,9 +208,19 @@ class Control:
                     continue
                 if cell is not None:
                     self.reserved[rid] = cell
+                self.add_until[rid] = time.monotonic() + hold
                 if self.opts.clock == "lockstep":
                     self.holds[rid] = time.monotonic() + hold
         self.core.next_add = min((a[0] for a in self.add_at.values()), default=None)
+        slots, now = self.core.slots, time.monotonic()
+        awaited = [rid for rid, until in self.add_until.items() if until > now and rid in self.scheduled_adds
+                   and rid not in slots and rid not in self.add_at]
+        # an add due whose agent has not asked for its body yet (it starts when misc-sim sees the tick):
+        # while within its hold, a run whose robots all failed waits for it under the realtime clock too
+        # (the lockstep clock holds for it; before, a realtime run ended at that tick, the add never joined)
+        self.core.adds_awaited = bool(awaited)
+        self.core.add_cells = tuple(a[2] for rid, a in self.add_at.items() if a[2] is not None and rid not in slots) + \
+            tuple(c for rid in awaited if (c := self.reserved.get(rid)) is not None)
 
     def _pick_add_cell(self, rid: str) -> Cell | None:
         from misc_world.floorplan import MapError
