@@ -200,8 +200,14 @@ class Processes:
                     os.kill(p.pid, signal.SIGKILL)
                 p.wait(timeout=5)
 
-    def stop_all(self) -> None:
+    def stop_all(self, world_first: bool = False) -> None:
+        """Stop every child: the agents, then the world, then the rest (the store last).  ``world_first``
+        (a run stopped before it was over): the world before the agents, so that its report keeps the robots
+        as they were; the agents stopped first, the world saw every token go and failed every robot at
+        the last tick (QA session 14)."""
         agents = [n for n in self.procs if n.startswith("agent-")]
+        if world_first:
+            self.stop(["world"])
         self.stop(agents)
         self.stop(["world"])
         self.stop([n for n in self.procs if n not in agents and n != "world"])
@@ -457,7 +463,7 @@ def run_distributed(args, spec: RunSpec) -> int:
                 final_grid = _store_grid(session, Keys(run), plan.rows, plan.cols)
             watcher.close()
             session.close()
-        procs.stop_all()
+        procs.stop_all(world_first=report is None)
         for s, h in old.items():
             signal.signal(s, h)
         if viz is not None:
@@ -479,9 +485,15 @@ def run_distributed(args, spec: RunSpec) -> int:
                 Path(args.report).write_text(json.dumps(report, indent=1) + "\n")
             if getattr(args, "figure", None):  # from the partial report's paths, as the grid engine draws it
                 _write_figure(args.figure, plan, None, report)
-        print(("misc-sim: stopped on --timeout" if timed_out else "misc-sim: interrupted") + "; every process stopped" +
+        when = f" at tick {report.get('ticks')}" if report is not None and report.get("ticks") is not None else ""
+        print(("misc-sim: stopped on --timeout" if timed_out else "misc-sim: interrupted") + when +
+              "; every process stopped" +
               (f", partial report (incomplete) in {args.report}" if report is not None and args.report else ""),
-              file=sys.stderr)
+              file=sys.stderr, flush=True)
+        if report is not None and not args.quiet:  # what was done, as the in-process engine prints it
+            from misc_world.launch.inprocess import print_summary
+
+            print_summary(report, plan=plan)
         return 1
     if report is None:
         return 1

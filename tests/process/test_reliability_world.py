@@ -15,6 +15,7 @@
 from __future__ import annotations
 
 import json
+import re
 import signal
 import socket
 import subprocess
@@ -120,8 +121,9 @@ def test_misc_sim_timeout_writes_a_partial_report_marked_incomplete(procs, tmp_p
     assert "starts with 2 robots" in (logs / "world.log").read_text(), "the run did not start within --timeout"
     report = json.loads(rep.read_text())
     assert report["interrupted"] is True and report["complete"] is False and set(report["robots"]) == {"1", "2"}
-    assert f"misc-sim: stopped on --timeout; every process stopped, partial report (incomplete) in {rep}" in \
-        procs.log("sim")
+    # (the tick it was stopped at since QA session 14, as after Ctrl-C)
+    assert re.search(rf"misc-sim: stopped on --timeout at tick {report['ticks']}; every process stopped, "
+                     rf"partial report \(incomplete\) in {re.escape(str(rep))}", procs.log("sim")), procs.log("sim")
 
 
 @pytest.mark.timeout(200)

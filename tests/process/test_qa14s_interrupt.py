@@ -1,0 +1,49 @@
+"""QA session 14 (qa14s), the distributed misc-sim stopped by Ctrl-C: real misc-sim runs (store, world,
+agents as processes over real Zenoh on 127.0.0.1)."""
+
+from __future__ import annotations
+
+import json
+import re
+import signal
+import sys
+from pathlib import Path
+
+import pytest
+from conftest import wait_until
+
+BIN = Path(sys.executable).parent
+
+
+@pytest.mark.timeout(200)
+def test_ctrl_c_reports_the_robots_as_they_were_with_the_tick_and_the_summary(procs, tmp_path):
+    # before: misc-sim stopped the agents first, so the world, still running, saw every robot's token
+    # go and failed them all at the last tick ('lost' events, status 'failed' in the report, the table
+    # and the figure), as if the robots had broken; and it printed neither the tick nor the table
+    # (the in-process engine prints both: 'interrupted at tick T', robots 'running')
+    from misc_world.floorplan import to_ascii
+    from misc_world.floorplan.mapgen import office_map
+
+    m = tmp_path / "office.txt"  # 2,300 cells: more than a thousand lockstep ticks for 3 robots
+    m.write_text(to_ascii(office_map(60, 60, seed=0), {}) + "\n")
+    rep, logs = tmp_path / "r.json", tmp_path / "logs"
+    sim = procs.start("sim", [str(BIN / "misc-sim"), "--map", str(m), "--robots", "3", "--report", str(rep),
+                              "--world-engine", "grid", "--log-dir", str(logs), "--progress-every", "0"])
+    wait_until(lambda: (logs / "world.log").exists() and "starts with 3 robots" in (logs / "world.log").read_text(),
+               90, interval=0.1, what="the run to start")
+    wait_until(lambda: all((logs / f"agent-{i}.log").exists() and "first plan at tick" in
+                           (logs / f"agent-{i}.log").read_text() for i in "123"), 30, interval=0.1,
+               what="every robot's first plan")
+    sim.send_signal(signal.SIGINT)
+    assert sim.wait(60) == 1, procs.log("sim")
+    out = procs.log("sim")
+    report = json.loads(rep.read_text())
+    assert report["interrupted"] is True and report["complete"] is False
+    assert {r: v["status"] for r, v in report["robots"].items()} == {"1": "running", "2": "running", "3": "running"}, \
+        report["robots"]
+    assert not [e for e in report["events"] if e["event"] in ("lost", "failed", "deadline")], report["events"][-5:]
+    m = re.search(r"misc-sim: interrupted at tick (\d+); every process stopped, partial report \(incomplete\) in ",
+                  out)
+    assert m and int(m.group(1)) == report["ticks"], out[-2000:]
+    # the summary of what was done, as the in-process engine prints it
+    assert re.search(r"│\s+1 │.*│ running\s+│", out) and "complete: NO" in out, out[-3000:]
