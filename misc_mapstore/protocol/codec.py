@@ -439,7 +439,11 @@ def _action_from(d: dict, ctx: _Ctx) -> ActionMsg:
     )
 
 
-MAX_EVENTS = 16
+# planner events in one action: a robot at a dead end closes every GATE of its stack whose sides are done
+# in one tick, one event each (17 on a 9,080-cell plan of rooms with 8 robots; the limit was 16, and
+# such an action was refused as malformed: the robot missed its deadline and was failed, QA session 14);
+# as many as the cells of a delta (16384 events of at most MAX_NAME characters stay well below MAX_BYTES)
+MAX_EVENTS = MAX_DELTA_CELLS
 
 
 def _action_fast(d: dict, ctx: _Ctx) -> ActionMsg | None:
