@@ -101,6 +101,7 @@ class WorldNode(Membership, Control):
         self.stop_event = threading.Event()
         self.rejected = 0
         self.rejected_why: dict[str, int] = {}
+        self._refused_said: set[str] = set()  # robots whose refused action was logged (once each)
         self.started = False
         self.finished = False
         self.report: dict | None = None
@@ -367,8 +368,15 @@ class WorldNode(Membership, Control):
             return
         try:
             msg = wire.decode(payload, ActionMsg, rows=self.plan.rows, cols=self.plan.cols)
-        except wire.WireError:
+        except wire.WireError as e:
             self.reject("action: malformed")
+            slot = self.core.slots.get(key_robot) if key_robot is not None else None
+            if slot is not None and key_robot not in self._refused_said:
+                # said once per robot: an agent whose actions this world cannot read (another version, a
+                # limit it goes over) otherwise only missed its deadline, with no word of why (QA session 14)
+                self._refused_said.add(key_robot)
+                log.warning("robot %s: an action on its key was refused (%s); the world waits for one it can "
+                            "read until the robot's deadline", key_robot, str(e)[:200])
             return
         if msg.robot != key_robot or msg.announce.robot != msg.robot:
             self.reject("action: robot id does not match key")

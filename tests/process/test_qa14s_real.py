@@ -1,4 +1,4 @@
-"""QA session 14 (qa14s), the distributed misc-sim stopped by Ctrl-C: real misc-sim runs (store, world,
+"""QA session 14 (qa14s), the real mode at scale: real misc-sim runs and parts (store, world,
 agents as processes over real Zenoh on 127.0.0.1)."""
 
 from __future__ import annotations
@@ -47,3 +47,24 @@ def test_ctrl_c_reports_the_robots_as_they_were_with_the_tick_and_the_summary(pr
     assert m and int(m.group(1)) == report["ticks"], out[-2000:]
     # the summary of what was done, as the in-process engine prints it
     assert re.search(r"│\s+1 │.*│ running\s+│", out) and "complete: NO" in out, out[-3000:]
+
+
+@pytest.mark.timeout(120)
+def test_the_world_says_once_why_it_refused_a_robots_action(system):
+    # before: an action the world could not decode (17 planner events, over the codec's limit of 16 then)
+    # was only counted; the robot then missed its deadline and the log said no more than that
+    import time
+
+    s = system("gates", robots=1, world_args=("--clock", "realtime", "--rtf", "2"))
+    s.start_all()
+    s.wait_tick(2)
+    for _ in range(3):
+        s.session.put(s.keys.action("1"), b"\x93\x01\x02")  # a msgpack list where a map belongs
+    log = s.procs.log("world")
+    end = time.monotonic() + 10
+    while "refused" not in log and time.monotonic() < end:
+        time.sleep(0.05)
+        log = s.procs.log("world")
+    lines = [ln for ln in log.splitlines() if "refused" in ln]
+    assert len(lines) == 1 and "robot 1: an action on its key was refused (" in lines[0], log[-2000:]
+    assert "robot 1 failed" not in log
