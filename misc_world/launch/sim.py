@@ -393,8 +393,11 @@ def run_distributed(args, spec: RunSpec) -> int:
                 break
             now = time.monotonic()
             if now > t_end:
-                print(f"misc-sim: no report within --timeout {args.timeout:.0f}s (logs in {log_dir})",
-                      file=sys.stderr)
+                # the run still going is said as such: 'no report within' read as if the world had failed
+                # to make one (a realtime run at --rtf 1 takes 0.5 s a tick: minutes on a large plan)
+                going = f" at tick {watcher.tick}" if watcher.tick > 0 else ""
+                print(f"misc-sim: the run was not over{going} after --timeout {args.timeout:.0f}s (a longer run "
+                      f"needs a larger --timeout; logs in {log_dir})", file=sys.stderr)
                 timed_out = True
                 break
             if procs.procs["world"].poll() is not None:

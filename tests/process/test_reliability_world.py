@@ -121,7 +121,10 @@ def test_misc_sim_timeout_writes_a_partial_report_marked_incomplete(procs, tmp_p
     assert "starts with 2 robots" in (logs / "world.log").read_text(), "the run did not start within --timeout"
     report = json.loads(rep.read_text())
     assert report["interrupted"] is True and report["complete"] is False and set(report["robots"]) == {"1", "2"}
-    # (the tick it was stopped at since QA session 14, as after Ctrl-C)
+    # the run still going is said as such (QA session 14; before: 'no report within --timeout 5s', as if
+    # the world had failed to make one), and the tick it was stopped at, as after Ctrl-C
+    assert re.search(r"misc-sim: the run was not over at tick \d+ after --timeout 5s \(a longer run needs a larger "
+                     r"--timeout; logs in ", procs.log("sim")), procs.log("sim")
     assert re.search(rf"misc-sim: stopped on --timeout at tick {report['ticks']}; every process stopped, "
                      rf"partial report \(incomplete\) in {re.escape(str(rep))}", procs.log("sim")), procs.log("sim")
 
