@@ -383,6 +383,7 @@ def run_distributed(args, spec: RunSpec) -> int:
         adds = sorted(spec.adds, key=lambda a: a.tick)
         t_end = time.monotonic() + args.timeout
         last_line = 0.0
+        said_tick = 0  # the tick of the last kill or add line printed
         store_restarts = 0
         started, asked_started = False, 0.0  # whether the world's run has started (asked for --add ID@0)
         added: set[str] = set()  # agents of --add started, not yet known to have a body or to be refused
@@ -436,6 +437,7 @@ def run_distributed(args, spec: RunSpec) -> int:
                 ok = procs.kill(f"agent-{k.robot}")
                 print(f"misc-sim: tick {k.tick}: SIGKILL robot {k.robot}" + ("" if ok else " (not running)"),
                       flush=True)
+                said_tick = max(said_tick, k.tick)
             while adds and tick >= adds[0].tick:
                 if adds[0].tick == 0 and not started and spec.starts:
                     # progress says tick 0 while the world waits for the robots to join: a robot added
@@ -451,9 +453,12 @@ def run_distributed(args, spec: RunSpec) -> int:
                 procs.start(f"agent-{a.robot}", agent_cmd(a.robot, a.cell))
                 added.add(f"agent-{a.robot}")
                 print(f"misc-sim: tick {tick}: started robot {a.robot}", flush=True)
+                said_tick = max(said_tick, tick)
+            # the progress is the world's, put every 0.5 s: one from before a kill or add line just printed
+            # would show the run going back, the killed robot live (QA session 14); the next one is newer
             if not args.quiet and args.progress_every > 0 and now - last_line > args.progress_every and \
                     watcher.progress is not None and \
-                    watcher.progress.coverable:
+                    watcher.progress.coverable and watcher.progress.tick >= said_tick:
                 last_line = now
                 print(f"misc-sim: {progress_text(watcher.progress, len(spec.starts))}", flush=True)
             watcher.changed.wait(0.05)

@@ -68,3 +68,27 @@ def test_the_world_says_once_why_it_refused_a_robots_action(system):
     lines = [ln for ln in log.splitlines() if "refused" in ln]
     assert len(lines) == 1 and "robot 1: an action on its key was refused (" in lines[0], log[-2000:]
     assert "robot 1 failed" not in log
+
+
+@pytest.mark.timeout(120)
+def test_no_progress_line_older_than_a_kill_line_it_follows(procs, tmp_path):
+    # before: the progress line is the world's (put every 0.5 s), so one printed just after 'tick 900: SIGKILL
+    # robot 7' could say 'tick 870 ... live 1,3,4,6,7,...': the run seemed to go back, the dead robot live
+    from misc_world.floorplan import to_ascii
+    from misc_world.floorplan.mapgen import office_map
+
+    m = tmp_path / "office.txt"
+    m.write_text(to_ascii(office_map(40, 40, seed=0), {}) + "\n")
+    sim = procs.start("sim", [str(BIN / "misc-sim"), "--map", str(m), "--robots", "3", "--world-engine", "grid",
+                              "--kill", "1@150", "--kill", "2@300", "--progress-every", "0.02",
+                              "--log-dir", str(tmp_path / "logs")])
+    assert sim.wait(100) == 0, procs.log("sim")
+    out = procs.log("sim").splitlines()
+    said = 0
+    stale = []
+    for ln in out:
+        if (k := re.match(r"misc-sim: tick (\d+): SIGKILL robot (\d+)", ln)):
+            said = int(k.group(1))
+        elif (p := re.match(r"misc-sim: tick (\d+)  covered", ln)) and int(p.group(1)) < said:
+            stale.append(ln)
+    assert said == 300 and not stale, stale[:5]
