@@ -204,8 +204,14 @@ class Processes:
                     os.kill(p.pid, signal.SIGKILL)
                 p.wait(timeout=5)
 
-    def stop_all(self) -> None:
+    def stop_all(self, world_first: bool = False) -> None:
+        """Stop every child: the agents, then the world, then the rest (the store last).  ``world_first``
+        (a run stopped before it was over): the world before the agents, so that its report keeps the robots
+        as they were; the agents stopped first, the world saw every token go and failed every robot at
+        the last tick (QA session 14)."""
         agents = [n for n in self.procs if n.startswith("agent-")]
+        if world_first:
+            self.stop(["world"])
         self.stop(agents)
         self.stop(["world"])
         self.stop([n for n in self.procs if n not in agents and n != "world"])
@@ -385,6 +391,7 @@ def run_distributed(args, spec: RunSpec) -> int:
         adds = sorted(spec.adds, key=lambda a: a.tick)
         t_end = time.monotonic() + args.timeout
         last_line = 0.0
+        said_tick = 0  # the tick of the last kill or add line printed
         store_restarts = 0
         started, asked_started = False, 0.0  # whether the world's run has started (asked for --add ID@0)
         added: set[str] = set()  # agents of --add started, not yet known to have a body or to be refused
@@ -395,8 +402,11 @@ def run_distributed(args, spec: RunSpec) -> int:
                 break
             now = time.monotonic()
             if now > t_end:
-                print(f"misc-sim: no report within --timeout {args.timeout:.0f}s (logs in {log_dir})",
-                      file=sys.stderr)
+                # the run still going is said as such: 'no report within' read as if the world had failed
+                # to make one (a realtime run at --rtf 1 takes 0.5 s a tick: minutes on a large plan)
+                going = f" at tick {watcher.tick}" if watcher.tick > 0 else ""
+                print(f"misc-sim: the run was not over{going} after --timeout {args.timeout:.0f}s (a longer run "
+                      f"needs a larger --timeout; logs in {log_dir})", file=sys.stderr)
                 timed_out = True
                 break
             if procs.procs["world"].poll() is not None:
@@ -435,6 +445,7 @@ def run_distributed(args, spec: RunSpec) -> int:
                 ok = procs.kill(f"agent-{k.robot}")
                 print(f"misc-sim: tick {k.tick}: SIGKILL robot {k.robot}" + ("" if ok else " (not running)"),
                       flush=True)
+                said_tick = max(said_tick, k.tick)
             while adds and tick >= adds[0].tick:
                 if adds[0].tick == 0 and not started and spec.starts:
                     # progress says tick 0 while the world waits for the robots to join: a robot added
@@ -450,9 +461,12 @@ def run_distributed(args, spec: RunSpec) -> int:
                 procs.start(f"agent-{a.robot}", agent_cmd(a.robot, a.cell))
                 added.add(f"agent-{a.robot}")
                 print(f"misc-sim: tick {tick}: started robot {a.robot}", flush=True)
+                said_tick = max(said_tick, tick)
+            # the progress is the world's, put every 0.5 s: one from before a kill or add line just printed
+            # would show the run going back, the killed robot live (QA session 14); the next one is newer
             if not args.quiet and args.progress_every > 0 and now - last_line > args.progress_every and \
                     watcher.progress is not None and \
-                    watcher.progress.coverable:
+                    watcher.progress.coverable and watcher.progress.tick >= said_tick:
                 last_line = now
                 print(f"misc-sim: {progress_text(watcher.progress, len(spec.starts))}", flush=True)
             watcher.changed.wait(0.05)
@@ -465,7 +479,7 @@ def run_distributed(args, spec: RunSpec) -> int:
                 final_grid = _store_grid(session, Keys(run), plan.rows, plan.cols)
             watcher.close()
             session.close()
-        procs.stop_all()
+        procs.stop_all(world_first=report is None)
         for s, h in old.items():
             signal.signal(s, h)
         if viz is not None:
@@ -487,9 +501,15 @@ def run_distributed(args, spec: RunSpec) -> int:
                 Path(args.report).write_text(json.dumps(report, indent=1) + "\n")
             if getattr(args, "figure", None):  # from the partial report's paths, as the grid engine draws it
                 _write_figure(args.figure, plan, None, report)
-        print(("misc-sim: stopped on --timeout" if timed_out else "misc-sim: interrupted") + "; every process stopped" +
+        when = f" at tick {report.get('ticks')}" if report is not None and report.get("ticks") is not None else ""
+        print(("misc-sim: stopped on --timeout" if timed_out else "misc-sim: interrupted") + when +
+              "; every process stopped" +
               (f", partial report (incomplete) in {args.report}" if report is not None and args.report else ""),
-              file=sys.stderr)
+              file=sys.stderr, flush=True)
+        if report is not None and not args.quiet:  # what was done, as the in-process engine prints it
+            from misc_world.launch.inprocess import print_summary
+
+            print_summary(report, plan=plan)
         return 1
     if report is None:
         return 1
