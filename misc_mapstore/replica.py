@@ -188,14 +188,14 @@ class MapClient:
             return
         me = self.writer
         with self._cond:
-            has = self.replica.has
+            versions, ahead = self.replica.versions, self.replica._ahead
             buffer = self._buffer
             n = 0
             for w, seq, cells in relayed:
                 if w == me:
                     continue
                 n += 1  # counted as offer_checked counts: every delta of another writer
-                if has(w, seq):
+                if seq <= versions.get(w, 0) or (ahead and seq in ahead.get(w, ())):  # Replica.has
                     continue
                 buf = buffer.get(w)
                 if buf is None:
@@ -239,23 +239,16 @@ class MapClient:
         if not buffer:
             return changed
         v = self.replica.versions
-        apply = self.replica.apply_checked  # every buffered delta was checked on its way in (_take's callers)
+        take = self.replica.apply_pending  # every buffered delta was checked on its way in (_take's callers)
         applied = 0
+        get = buffer.get
         for w, top in required.items():
-            buf = buffer.get(w)
+            buf = get(w)
             if buf is None:
                 continue
-            have = v.get(w, 0)
-            while have < top:
-                cells = buf.pop(have + 1, None)
-                if cells is None:
-                    break
-                new = apply(w, have + 1, cells)
-                if new:
-                    changed += new
-                applied += 1
-                have = v.get(w, 0)
+            applied += take(w, top, buf, changed)
             if buf:
+                have = v.get(w, 0)
                 for s in [s for s in buf if s <= have]:  # held already (it came another way too)
                     del buf[s]
             if not buf:

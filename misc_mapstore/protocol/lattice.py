@@ -178,6 +178,43 @@ class Replica:
         self._note(writer, seq)
         return changed
 
+    def apply_pending(self, writer: str, top: int, pending: dict[int, tuple[CellWrite, ...]],
+                      changed: list[CellWrite]) -> int:
+        """Apply ``writer``'s deltas held in ``pending`` (sequence -> cells already checked against this
+        grid) in order from the one after the contiguous prefix up to ``top``, stopping at a gap: each
+        popped from ``pending``, the writes that changed a cell appended to ``changed`` (in the order
+        :meth:`apply_checked` gives them, delta by delta); returns how many were applied.  The same as
+        :meth:`apply_checked` for each in turn, in one loop (an agent applies K - 1 relayed deltas a tick)."""
+        v = self.versions
+        have = v.get(writer, 0)
+        n = 0
+        if writer in self._ahead:  # deltas held ahead of a gap: the prefix may jump, one by one
+            while have < top:
+                cells = pending.pop(have + 1, None)
+                if cells is None:
+                    break
+                changed += self.apply_checked(writer, have + 1, cells)
+                n += 1
+                have = v.get(writer, 0)
+            return n
+        data = self.grid.data
+        cols = self.grid.cols
+        append = changed.append
+        while have < top:
+            cells = pending.pop(have + 1, None)
+            if cells is None:
+                break
+            for r, c, s in cells:
+                i = r * cols + c
+                if s > data[i]:
+                    data[i] = s
+                    append((r, c, s))
+            have += 1
+            n += 1
+        if n:
+            v[writer] = have
+        return n
+
     def _note(self, writer: str, seq: int) -> None:
         have = self.versions.get(writer, 0)
         if seq <= have:
