@@ -69,6 +69,24 @@ def progress_text(pr, expected: int) -> str:
     return f"tick {pr.tick}  covered {pr.covered}/{pr.coverable}  live {live}"
 
 
+PACE_WINDOW_S = 10.0  # a realtime run's pace is judged over at least this much wall time
+PACE_SHORT = 0.8  # slower than this share of the asked tick rate: said once
+
+
+def pace_line(prog: str, ticks: int, seconds: float, rtf: float, tick_seconds: float) -> str | None:
+    """One line when a realtime clock runs slower than asked (``ticks`` in ``seconds`` of wall time
+    against ``rtf / tick_seconds`` a second), None while it keeps up to ``PACE_SHORT`` of that or there is
+    too little to judge: the clock steps as fast as it can and says nothing, so a user who asked for more
+    saw only a slower run."""
+    if seconds < PACE_WINDOW_S or ticks <= 0 or rtf <= 0:
+        return None
+    asked, got = rtf / tick_seconds, ticks / seconds
+    if got >= PACE_SHORT * asked:
+        return None
+    return (f"{prog}: the realtime clock runs at {got:,.0f} ticks/s, below the {asked:,.0f} asked (--rtf {rtf:g}): "
+            "this machine cannot keep up (or the run paused); the run goes on at that pace")
+
+
 def max_ticks_line(prog: str | None, report: dict, limit: int, derived: bool) -> str:
     """One line saying a run stopped on its tick limit before coverage was complete (``prog``: its
     program's prefix; None in a log line, which names its process already)."""

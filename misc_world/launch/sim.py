@@ -45,8 +45,9 @@ from misc_mapstore.cli_args import readers_may_go
 from misc_mapstore.lifeline import child_env, stop_on_signals
 from misc_mapstore.protocol import codec as wire
 from misc_mapstore.protocol.keys import Keys, valid_run_id
-from misc_world.core.metrics import is_final, progress_text, report_of
+from misc_world.core.metrics import is_final, pace_line, progress_text, report_of
 from misc_world.core.spec import RunSpec, SpecError, run_spec
+from misc_world.core.world import TICK_SECONDS
 from misc_world.launch.sim_args import parse_args
 from misc_world.ros2 import launch as ros2_launch
 
@@ -392,6 +393,8 @@ def run_distributed(args, spec: RunSpec) -> int:
         t_end = time.monotonic() + args.timeout
         last_line = 0.0
         said_tick = 0  # the tick of the last kill or add line printed
+        pace_from: tuple[float, int] | None = None  # realtime: (when, tick) of the first progress after the start
+        pace_said = args.clock != "realtime"
         store_restarts = 0
         started, asked_started = False, 0.0  # whether the world's run has started (asked for --add ID@0)
         added: set[str] = set()  # agents of --add started, not yet known to have a body or to be refused
@@ -469,6 +472,13 @@ def run_distributed(args, spec: RunSpec) -> int:
                     watcher.progress.coverable and watcher.progress.tick >= said_tick:
                 last_line = now
                 print(f"misc-sim: {progress_text(watcher.progress, len(spec.starts))}", flush=True)
+            if not pace_said and watcher.progress is not None and watcher.progress.tick > 0:
+                if pace_from is None:
+                    pace_from = (now, watcher.progress.tick)
+                elif (line := pace_line("misc-sim", watcher.progress.tick - pace_from[1], now - pace_from[0],
+                                        args.rtf, TICK_SECONDS)) is not None:
+                    pace_said = True
+                    print(line, file=sys.stderr, flush=True)
             watcher.changed.wait(0.05)
             watcher.changed.clear()
     finally:

@@ -23,3 +23,17 @@ def test_a_child_killed_by_a_signal_is_named_so():
     # before: "the world exited (-9) without a report: <its last log line, unrelated>"
     assert _ended_without_report("world", -9, 7) == "the world was killed by SIGKILL at tick 7, without a report"
     assert _ended_without_report("world", 1, -1) == "the world exited (1), without a report"
+
+
+def test_a_realtime_run_slower_than_asked_is_said_once_it_can_be_judged():
+    """misc-sim --clock realtime --rtf 200 asks 400 ticks/s; a machine that steps 285 a second said nothing
+    (QA session 14): the user saw only a slower run."""
+    from misc_world.core.metrics import PACE_WINDOW_S, pace_line
+
+    assert pace_line("misc-sim", 2850, PACE_WINDOW_S, 200, 0.5) == (
+        "misc-sim: the realtime clock runs at 285 ticks/s, below the 400 asked (--rtf 200): this machine cannot "
+        "keep up (or the run paused); the run goes on at that pace")
+    assert pace_line("misc-sim", 3300, PACE_WINDOW_S, 200, 0.5) is None  # 330 of 400: keeping up, near enough
+    assert pace_line("misc-sim", 100, PACE_WINDOW_S / 2, 200, 0.5) is None  # too soon to judge
+    assert pace_line("misc-sim", 0, 60.0, 200, 0.5) is None  # not started (a pause says nothing yet)
+    assert pace_line("misc-sim", 20, PACE_WINDOW_S, 1, 0.5) is None  # --rtf 1: two a second, kept
