@@ -136,6 +136,31 @@ def unreachable_note(report: dict, plan: FloorPlan) -> str:
             "covered only while one of its robots survives)")
 
 
+def ended_short_note(report: dict, plan: FloorPlan) -> str:
+    """One line for an incomplete run whose uncovered cells a robot that ended (done, or stopped at its
+    GATE) can drive to, while no robot is still at work and the run was not stopped early: the planner
+    ended short of complete coverage, which the algorithm promises while one robot survives.  Before,
+    such a run said only "complete: NO" and the first cells (QA session 14 found two such defects)."""
+    uncovered = report.get("uncovered") or []
+    robots = report.get("robots", {})
+    if report.get("complete") or not uncovered or report.get("interrupted"):
+        return ""
+    if any(r.get("status") == Status.RUNNING.value for r in robots.values()):
+        return ""  # stopped at the tick limit or a timeout while robots worked: said by its own line
+    ended = {rid: r for rid, r in robots.items()
+             if r.get("status") in (Status.DONE.value, Status.STOPPED.value) and r.get("path")}
+    if not ended:
+        return ""
+    reach = coverable_mask(plan, [tuple(r["path"][-1]) for r in ended.values()])
+    n = sum(1 for r, c in uncovered if reach[r, c])
+    if n == 0:
+        return ""
+    who = ", ".join(f"{rid} ({r['status']})" for rid, r in ended.items())
+    cells = f"{n} uncovered cell{'s' if n > 1 else ''}"
+    return (f"{cells} can be reached by robots that ended ({who}): they ended short of complete coverage, "
+            "a planner defect: please report it with the map and the command")
+
+
 def physics_note(figures: dict | None) -> str:
     """One line for a report whose physics jammed a move or left bodies unsettled (its ``physics``
     field, :meth:`PhysicsStats.figures`): the run may then differ from ``--engine grid``'s; '' otherwise

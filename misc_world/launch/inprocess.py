@@ -26,7 +26,14 @@ from misc_mapstore.protocol.cells import STEPS, Cell, robot_order
 from misc_mapstore.protocol.lattice import Grid
 from misc_mapstore.protocol.messages import Action, Announce, Progress
 from misc_mapstore.viz.options import has_viewer_options
-from misc_world.core.metrics import RunRecorder, never_reached, physics_note, progress_text, unreachable_note
+from misc_world.core.metrics import (
+    RunRecorder,
+    ended_short_note,
+    never_reached,
+    physics_note,
+    progress_text,
+    unreachable_note,
+)
 from misc_world.core.spec import Add, Kill, RunSpec
 from misc_world.core.world import RobotAction, WorldCore, run_tick
 from misc_world.engines.engine import Engine
@@ -458,6 +465,8 @@ def print_summary(report: dict, file=None, plan: FloorPlan | None = None) -> Non
     if not report["complete"]:
         console.print(f"uncovered cells: {len(report['uncovered'])}, first {report['uncovered'][:8]}")
         if plan is not None and (note := unreachable_note(report, plan)):
+            console.print(note)
+        if plan is not None and (note := ended_short_note(report, plan)):
             console.print(note)
     note = still_working_note(report)
     if note:
