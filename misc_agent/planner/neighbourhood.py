@@ -4,6 +4,7 @@ tables (the pinch test that finds GATE cells), the grid edge felt, the ring mask
 
 from __future__ import annotations
 
+from bisect import bisect_right
 from collections.abc import Mapping
 
 from misc_mapstore.protocol.cells import STEPS, Cell, robot_order
@@ -160,6 +161,51 @@ def _someone_nearer(cell: Cell, here: Cell, rivals: list[tuple[str, Cell]], me: 
         if dm < mine or (dm == mine and robot_order(rid) < robot_order(me)):
             return True
     return False
+
+
+class RivalIndex:
+    """``_someone_nearer(cell, here, rivals, me, slack)`` for one robot at ``here`` and its ``rivals``,
+    asked at many cells: the rivals sorted by their distance to ``here``.  A rival nearer to ``cell``
+    than we are (d(rival, cell) * slack <= mine, mine = d(here, cell)) is within mine + mine / slack of
+    ``here`` (triangle inequality), so a question reads only the rivals that near (plus one of margin)
+    and makes the same test on each (ties to the lower id): the same answer as the loop over all of
+    them.  The rival that was nearer at the last cell asked is tried first (the next cell a search asks
+    about is often beside it): an answer of True is found sooner, never another answer.  A ``slack``
+    under ``1e-6`` (or not finite) asks the loop."""
+
+    __slots__ = ("rivals", "me", "slack", "here", "dist", "entries", "loop", "last")
+
+    def __init__(self, rivals: list[tuple[str, Cell]], me: str, here: Cell, slack: float = 1.0) -> None:
+        self.rivals, self.me, self.here, self.slack = rivals, me, here, slack
+        self.loop = not (1e-6 <= slack < float("inf"))
+        mine = robot_order(me)
+        hr, hc = here
+        es = sorted((abs(r - hr) + abs(c - hc), r, c, robot_order(rid) < mine) for rid, (r, c) in rivals) \
+            if not self.loop else []
+        self.dist = [e[0] for e in es]
+        self.entries = [e[1:] for e in es]  # (row, column, lower id), nearest to ``here`` first
+        self.last = 0  # the entry that was nearer at the last cell asked (0 at first)
+
+    def nearer(self, cell: Cell) -> bool:
+        """``_someone_nearer(cell, here, rivals, me, slack)``."""
+        if self.loop:
+            return _someone_nearer(cell, self.here, self.rivals, self.me, self.slack)
+        r0, c0 = cell
+        mine = abs(self.here[0] - r0) + abs(self.here[1] - c0)
+        slack = self.slack
+        entries = self.entries
+        if entries:
+            r, c, lower = entries[self.last]
+            dm = (abs(r - r0) + abs(c - c0)) * slack
+            if dm < mine or (dm == mine and lower):
+                return True
+        for k in range(bisect_right(self.dist, mine + mine / slack + 1)):
+            r, c, lower = entries[k]
+            dm = (abs(r - r0) + abs(c - c0)) * slack
+            if dm < mine or (dm == mine and lower):
+                self.last = k
+                return True
+        return False
 
 
 def _near_any(cell: Cell, goals: list[Cell], radius: int) -> bool:

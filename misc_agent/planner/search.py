@@ -7,13 +7,14 @@ from __future__ import annotations
 import heapq
 import threading
 from collections import deque
+from collections.abc import Callable
 
 import numpy as np
 
 import misc_agent.planner.switches as switches
 from misc_agent.gridindex import KNOWN_FREE, covered_components, flat_isin, frontier_mask, nearest, work_cells
 from misc_agent.planner.memo import Reads, read_cells
-from misc_agent.planner.neighbourhood import _near_any, _someone_nearer
+from misc_agent.planner.neighbourhood import RivalIndex, _near_any
 from misc_mapstore.protocol.cells import STEPS, Cell, robot_order
 from misc_mapstore.protocol.lattice import COVERED, OBSTACLE, PLANNED, UNKNOWN
 
@@ -184,6 +185,7 @@ class WorkSearch:
                 self._bfs_depth = memo.depth
             found = memo.found
             return (None if found is None else (list(found[0]), found[1])), memo.exhausted
+        nearer = RivalIndex(rivals, me, start, slack).nearer if rivals else None  # ``_someone_nearer``
         asked: list[int] = []  # the cells ``own`` was asked about, in order
         answers: list[bool] = []
         planned: list[bool] = []
@@ -191,7 +193,7 @@ class WorkSearch:
         def own(j: int, is_planned: bool) -> bool:
             """May work at ``j`` be this robot's (no rival nearer, not another's by path, not at a goal)?"""
             cell = divmod(j, cols)
-            out = not (rivals and _someone_nearer(cell, start, rivals, me, slack)) \
+            out = not (nearer is not None and nearer(cell)) \
                 and not (other is not None and other[j]) \
                 and not (is_planned and goals and _near_any(cell, goals, reserve))
             asked.append(j)
@@ -395,12 +397,13 @@ class WorkSearch:
                 continue
             goals = {int(i) for i in cand[:64]}
             for attempt in range(min(3, cand.size)):
+                # (given up with a goal not known to be reachable: the search goes on without the cap,
+                # the same search as one made again without it, from where it stood)
                 path = self._astar(int(cand[attempt]), goals, avoid_robots, kind == "frontier",
-                                   refused if attempt == 0 and kind == "planned" else None)
+                                   refused if attempt == 0 and kind == "planned" else None,
+                                   lambda goals=goals: self._reachable(goals, avoid_robots))
                 if path is False:
-                    if self._reachable(goals, avoid_robots):
-                        return None, True
-                    path = self._astar(int(cand[attempt]), goals, avoid_robots, kind == "frontier")
+                    return None, True
                 if path:
                     return (path, kind), True
                 if path is None:
@@ -447,11 +450,14 @@ class WorkSearch:
         return False
 
     def _astar(self, goal: int, goals: set[int], avoid_robots: bool, unknown_goal: bool,
-               refused: tuple[int, float] | None = None) -> list[Cell] | None | bool:
+               refused: tuple[int, float] | None = None,
+               give_up: Callable[[], bool] | None = None) -> list[Cell] | None | bool:
         """A* over known free cells from the robot to ``goal`` (stopping early at any of ``goals``).
         ``refused=(k, limit)``: False (given up) once every way to a goal still to be found has n
         cells with n * k > limit (A* pops f = g + h in order, h consistent: a goal x not popped yet
-        has g(x) >= f - h(x), h(x) its Manhattan distance to ``goal``).
+        has g(x) >= f - h(x), h(x) its Manhattan distance to ``goal``).  With ``give_up``, False only
+        where ``give_up()`` says so at that point; else the search goes on without the cap (and
+        returns what the same search without ``refused`` returns: the pops before are the same).
 
         Entries (f, g, cell) are unique, so the heap pops them in one order whatever the order of
         the pushes: the four neighbours are written out, the cells that may be entered are one byte
@@ -478,12 +484,12 @@ class WorkSearch:
         g = _costs(n)  # (every cell it sets is a key of ``prev``: put back on the way out)
         g[s] = 0
         try:
-            return self._astar_loop(s, goal, goals, free, edges, prev, g, refused)
+            return self._astar_loop(s, goal, goals, free, edges, prev, g, refused, give_up)
         finally:
             for j in prev:
                 g[j] = _FAR
 
-    def _astar_loop(self, s, goal, goals, free, edges, prev, g, refused):
+    def _astar_loop(self, s, goal, goals, free, edges, prev, g, refused, give_up=None):
         """``_astar``'s search proper, from ``s`` with ``prev`` and the costs ``g`` set for it."""
         cols, rows = self.cols, self.rows
         n = rows * cols
@@ -509,7 +515,9 @@ class WorkSearch:
             if i in goals and i != s:
                 return self._unwind(prev, i)
             if (e >> sh) > f_cap and ((e >> sh) - hmax) * k > limit:
-                return False
+                if give_up is None or give_up():
+                    return False
+                f_cap = float("inf")  # (and ``e`` is taken as the search without the cap takes it)
             if gi > g[i]:
                 continue
             nj = gi + 1
