@@ -1,6 +1,7 @@
 """What the rules read around one cell, as constants and small pure tests: the phases as plain
 strings, headings and the right-hand rule's candidate order, the 8-neighbourhood ring and its byte
-tables (the pinch test that finds GATE cells), the grid edge felt, the ring mask of a border cell."""
+tables (the pinch test that finds GATE cells), the grid edge felt, the ring mask of a border cell,
+and the yield test (``_someone_nearer``; ``RivalIndex`` asks it at many cells for one robot)."""
 
 from __future__ import annotations
 
