@@ -869,7 +869,7 @@ def _parser() -> argparse.ArgumentParser:
                     "every process)")
     ap.add_argument("--profile-top", type=int, default=12, help="functions listed per process kind (default 12)")
     ap.add_argument("--quick", action="store_true", help="small and fast: grid engine only, K = 1,2 on a 20 x 20 "
-                    "map, 300 pings")
+                    "map, 300 pings, no direct-link skeleton")
     ap.add_argument("--code", metavar="DIR", type=Path, default=None, help="run the distributed system from the "
                     "misc_* packages in DIR (a copy of another version: before/after comparisons; in-process figures "
                     "stay this checkout's)")
@@ -1057,8 +1057,9 @@ def _ratio_and_latency(console, command: str, args, engines: list[str], scale: l
     dist = {e: sim_run(m, k, world_engine=e, work=work, tag=f"dist-{e}", timeout=args.timeout, code=args.code)
             for e in engines}
     fan = sorted({k, *scale})
+    # the direct-link skeleton (misc-sim --direct-links) not with --quick: it doubled the quick run's time
     pp = zenoh_pingpong(sizes["request"], sizes["reply"], args.pings, work=work, fanout=fan, skeleton_cpu_for=k,
-                        direct=sorted({k, max(fan)}))
+                        direct=() if args.quick else sorted({k, max(fan)}))
     payload.update({"message_sizes": sizes, "inprocess": inproc, "inprocess_physics": inproc_phys,
                     "command_grid": cmd_grid, "distributed": dist, "pingpong": pp})
 

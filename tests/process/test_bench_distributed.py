@@ -62,8 +62,7 @@ def test_quick_run_prints_the_ratio_and_latency_rows(tmp_path: Path, capsys):
                  "distributed.grid.tick.mean_ms", "distributed.grid.tick.median_ms", "distributed.grid.tick.p95_ms",
                  "distributed.grid.run_s", "distributed.grid.command_s", "command_grid.command_s",
                  "inprocess.run_s", "scale.k1.tick.mean_ms", "scale.k2.tick.p95_ms", "scale.k2.run_s",
-                 "scale.k2.command_s", "ratio.distributed.grid.tick_over_pingpong", "ratio.scale.k2.tick_over_skeleton",
-                 "skeleton_direct.k3.mean_ms", "ratio.skeleton_direct.k3.over_skeleton"):
+                 "scale.k2.command_s", "ratio.distributed.grid.tick_over_pingpong", "ratio.scale.k2.tick_over_skeleton"):
         assert isinstance(fig[name], (int, float)) and fig[name] > 0, name
     assert fig["distributed.grid.tick.mean_ms"] == pytest.approx(1e3 * dist["tick"]["mean"])
     assert data["big_k"]["run"]["complete"] and fig["big_k.k2.complete"] is True
