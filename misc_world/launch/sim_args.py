@@ -189,5 +189,10 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         if k.robot in added and k.tick <= added[k.robot]:
             p.error(f"--kill {k.robot}@{k.tick}: robot {k.robot} joins at tick {added[k.robot]} (--add); "
                     "kill it at a later tick")
+    if args.max_ticks is not None:  # before: such an add ran the clock to the limit, then 'never joined'
+        for opt, ev in [*(("--add", a) for a in args.add_events), *(("--kill", k) for k in args.kill_events)]:
+            if ev.tick >= args.max_ticks:
+                p.error(f"{opt} {ev.robot}@{ev.tick}: the run stops at tick {args.max_ticks} at the latest "
+                        "(--max-ticks): give an earlier tick or a larger --max-ticks")
     return args
 

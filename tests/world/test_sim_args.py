@@ -40,6 +40,18 @@ def test_a_kill_of_an_added_robot_comes_after_its_add(capsys):
     assert [(k.robot, k.tick) for k in args.kill_events] == [("2", 4)]
 
 
+def test_an_add_or_kill_the_run_cannot_reach_before_its_max_ticks_is_refused(capsys):
+    # before: --add 2@40 --max-ticks 30 ran the clock to tick 30 (an add into a room nobody reaches: every
+    # tick to the limit), then said 'robot 2 never joined' (QA session 14)
+    err = _error(capsys, "--robots", "1", "--add", "2@40", "--max-ticks", "30")
+    assert err.endswith("--add 2@40: the run stops at tick 30 at the latest (--max-ticks): give an earlier tick "
+                        "or a larger --max-ticks (see --help)"), err
+    err = _error(capsys, "--robots", "2", "--kill", "2@30", "--max-ticks", "30")
+    assert "--kill 2@30: the run stops at tick 30" in err
+    args = parse_args(["--map", "open", "--robots", "1", "--add", "2@29", "--kill", "1@29", "--max-ticks", "30"])
+    assert args.add_events[0].tick == 29 and args.kill_events[0].tick == 29
+
+
 def test_a_robot_killed_twice_or_added_twice_is_refused(capsys):
     # before: --kill 2@10 --kill 2@20 was taken and the second kill ignored without a word
     err = _error(capsys, "--robots", "2", "--kill", "2@10", "--kill", "2@20")
