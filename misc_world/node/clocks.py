@@ -11,7 +11,8 @@
   still up: ``deadline_may_blame``).  An ``add`` with ``?hold=S`` stops the clock until that robot joins.
 - realtime (``--clock realtime --rtf X``): a tick every ``TICK_SECONDS / X`` seconds applies every
   robot's latest action for its latest observation (a robot that sent nothing waits); a robot gets a
-  new observation after each action applied, so agents act asynchronously.
+  new observation after each action applied, so agents act asynchronously; a robot that has not acted
+  on its observation gets it again every ``min(RESEND_S, --deadline / 4)`` (lost-message safety).
 
 The run starts when ``--robots K`` robots have joined (K = 0: as soon as the first one joins); a robot
 scheduled to be added (``ctl add`` with ``?at=T``) is not one of the K, nor one whose agent went before
@@ -182,6 +183,12 @@ def fail_silent(node: WorldNode, now: float) -> None:
 def run_realtime(node: WorldNode) -> None:
     core = node.core
     period = TICK_SECONDS / node.opts.rtf
+    # a silent robot's observation is sent again this often, well within its --deadline: an observation
+    # lost (sent while the agent's link to a restarted store was not back yet) is then re-sent in time.
+    # Before: after 4 x RESEND_S = 2 s, the default deadline itself, so the robot was failed in the very
+    # tick of the re-send (tests/process/test_qa14r_realtime.py).  An agent that has acted on it already
+    # answers a duplicate with its action again; the world ignores that one.
+    resend_s = min(RESEND_S, node.opts.deadline / 4)
     for rid in core.live():
         node.publish_obs(rid)
     node.publish_tick()
@@ -228,7 +235,7 @@ def run_realtime(node: WorldNode) -> None:
         for rid in sorted(live):
             if rid in acted or rid not in node.expect:
                 node.publish_obs(rid)
-            elif now - node.obs_sent_at.get(rid, 0.0) > 4 * RESEND_S:
+            elif now - node.obs_sent_at.get(rid, 0.0) >= resend_s:
                 node.resend_obs(rid)  # lost-message safety: same observation again
         node.publish_tick()
         node.progress()
