@@ -102,8 +102,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--clock", choices=("lockstep", "realtime"), default="lockstep", help=CLOCK_HELP)
     p.add_argument("--rtf", type=positive_float, default=1.0, metavar="X",
                    help="real-time factor of the realtime clock (default 1: a tick every 0.5 s)")
-    p.add_argument("--deadline", type=positive_float, default=2.0, metavar="S", help="seconds a robot has to act (a lockstep tick; under the realtime clock, since its last "
-                   "action) before it is failed (default 2)")
+    p.add_argument("--deadline", type=positive_float, default=2.0, metavar="S", help="seconds a robot has to act (a lockstep tick; under the realtime clock, since its newest "
+                   "observation, and its last action) before it is failed (default 2)")
     p.add_argument("--rejoin-grace", type=nonneg_float, default=0.0, metavar="S",
                    help="seconds a lost robot (token gone, deadline missed) may come back to its body "
                    "(default 0: lost is final; a --kill is always final)")

@@ -164,8 +164,8 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--rtf", type=positive_float, default=1.0, metavar="X",
                      help="real-time factor of the realtime clock (default 1: a tick every 0.5 s)")
     run.add_argument("--deadline", type=positive_float, default=2.0, metavar="S",
-                     help="seconds a robot has to act (a lockstep tick; under the realtime clock, since its last "
-                          "action) before it is failed (default 2)")
+                     help="seconds a robot has to act (a lockstep tick; under the realtime clock, since its newest "
+                          "observation, and its last action) before it is failed (default 2)")
     run.add_argument("--max-ticks", type=positive_int, default=None, metavar="N",
                      help="stop the run after N ticks (N >= 1; default: 10 x the lower bound + 4 x (rows + cols) "
                      "of the robots that start, at least 20000)")

@@ -153,8 +153,8 @@ def run_lockstep(node: WorldNode) -> None:
 
 
 def fail_silent(node: WorldNode, now: float) -> None:
-    """Realtime clock: a live robot that has not acted for ``--deadline`` seconds (its first action:
-    ``FIRST_TICK_GRACE_S`` more) is lost, as a lockstep one that misses its tick (issue 11 item 6: a body
+    """Realtime clock: a live robot that has not acted for ``--deadline`` seconds, since its last action
+    and since its newest observation was sent (its first action: ``FIRST_TICK_GRACE_S`` more) is lost, as a lockstep one that misses its tick (issue 11 item 6: a body
     nobody drives never holds the run; a link cut longer than the deadline always counts)."""
     last, node._silent_checked = node._silent_checked, now
     if last is not None and now - last > node.opts.deadline + TICK_SECONDS / node.opts.rtf:
@@ -171,6 +171,11 @@ def fail_silent(node: WorldNode, now: float) -> None:
         if rid not in node.acted or since is None:
             since = max(node.joined_at.get(rid, now), node.t_start)
             limit += FIRST_TICK_GRACE_S
+        else:
+            # counted from its newest observation too: it cannot act before that came.  Before, the wait for
+            # the next tick counted against it, and --deadline under the tick's period (--rtf 1 --deadline 0.3)
+            # failed every robot at tick 1 ("silent for 0.5s"; tests/process/test_qa14r_realtime.py)
+            since = max(since, node.obs_new_at.get(rid, since))
         if now - since > limit:
             silent.append((rid, now - since, limit))
     if silent and not node.deadline_may_blame():  # a frozen router, not frozen robots

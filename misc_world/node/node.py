@@ -109,6 +109,7 @@ class WorldNode(Membership, Control):
         self.max_ticks: int | None = opts.max_ticks  # the derived default once the run starts, if none given
         self.expect: dict[str, int] = {}  # robot -> tick of the last observation sent to it
         self.obs_sent_at: dict[str, float] = {}
+        self.obs_new_at: dict[str, float] = {}  # when each robot's latest observation was first sent (not re-sent)
         self.last_obs: dict[str, bytes] = {}
         self.acted: set[str] = set()  # robots that sent at least one action
         self.acted_at: dict[str, float] = {}  # when each robot's last action arrived (monotonic)
@@ -290,6 +291,7 @@ class WorldNode(Membership, Control):
         self.expect[robot] = obs.tick
         self.last_obs[robot] = wire.encode(obs)
         self.resend_obs(robot)
+        self.obs_new_at[robot] = self.obs_sent_at[robot]
 
     def resend_obs(self, robot: str) -> None:
         self.obs_sent_at[robot] = time.monotonic()

@@ -36,3 +36,19 @@ def test_realtime_resends_a_lost_observation_before_the_deadline(system, tmp_pat
     assert " silent for " not in world, world[-3000:]
     assert {r: v["status"] for r, v in rep["robots"].items()} == {"1": "done", "2": "done"}, world[-3000:]
     assert rep["complete"] is True, rep
+
+
+@pytest.mark.timeout(120)
+def test_realtime_deadline_under_the_tick_period_counts_from_the_observation(system, tmp_path):
+    # --rtf 1 (a tick every 0.5 s) with --deadline 0.4: a robot acts within milliseconds of each
+    # observation, but the next one comes only with the next tick.  Before, its silence was counted from
+    # its last action, so the wait for that tick counted against it: every robot was failed at tick 1
+    # ("silent for 0.5s (deadline 0.4s)") and the run ended with nothing covered.
+    room = tmp_path / "room.txt"
+    room.write_text("1....\n.....\n")
+    s = system(str(room), robots=1, world_args=("--clock", "realtime", "--rtf", "1", "--deadline", "0.4"))
+    s.start_all()
+    rep = s.wait_report(60)
+    world = s.procs.log("world")
+    assert " silent for " not in world, world[-3000:]
+    assert rep["robots"]["1"]["status"] == "done" and rep["complete"] is True, world[-3000:]
