@@ -178,7 +178,20 @@ def fail_silent(node: WorldNode, now: float) -> None:
             since = max(since, node.obs_new_at.get(rid, since))
         if now - since > limit:
             silent.append((rid, now - since, limit))
-    if silent and not node.deadline_may_blame():  # a frozen router, not frozen robots
+    if not silent:
+        node._blame_ok_since = None
+        return
+    if not node.deadline_may_blame():  # a frozen router, not frozen robots
+        node._blame_ok_since = None
+        return
+    # the router answers: blamed only once it has answered for two re-sends' time, so that what it held up
+    # comes first (their observations, then the actions).  Before, a router thawed just then (the store
+    # frozen 2.6 s under --deadline 2) answered the probe at once, and every robot was failed though its
+    # actions had only been held up in it (tests/process/test_qa14r_realtime.py)
+    t = time.monotonic()
+    if node._blame_ok_since is None:
+        node._blame_ok_since = t
+    if t - node._blame_ok_since < min(2 * RESEND_S, node.opts.deadline / 2):
         return
     for rid, quiet, limit in silent:
         log.info("robot %s silent for %.1fs (deadline %.1fs) at tick %d", rid, quiet, limit, node.core.tick)

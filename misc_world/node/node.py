@@ -128,6 +128,7 @@ class WorldNode(Membership, Control):
         self._link_up, self._link_at = False, -LINK_CHECK_S  # connected(): the last answer, and when
         self._router_stalled = False  # deadline_may_blame(): the router did not answer the last probe
         self._silent_checked: float | None = None  # realtime clock: when fail_silent last ran
+        self._blame_ok_since: float | None = None  # realtime clock: the router answers since (robots silent)
         self._token = None
         self.init_membership()
         self.init_control()

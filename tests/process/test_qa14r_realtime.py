@@ -52,3 +52,27 @@ def test_realtime_deadline_under_the_tick_period_counts_from_the_observation(sys
     world = s.procs.log("world")
     assert " silent for " not in world, world[-3000:]
     assert rep["robots"]["1"]["status"] == "done" and rep["complete"] is True, world[-3000:]
+
+
+@pytest.mark.timeout(120)
+def test_realtime_store_frozen_a_little_past_the_deadline_blames_no_robot(system, tmp_path):
+    # The store (the run's router) frozen 2.6 s, between the 2 s --deadline and the deadline plus the
+    # world's probe of its router (1 s): the robots fall silent as the store freezes; at the deadline
+    # the world asks whether the router answers, and it does, but only once thawed, late in the probe.
+    # Before, that late answer counted as "the router answers", and every robot was failed ("silent
+    # for 2.2s") though their actions had only been held up in the frozen router: nothing covered after.
+    room = tmp_path / "room.txt"  # 60 cells: the run is over in seconds
+    room.write_text("\n".join(["1........."] + ["." * 10] * 4 + [".........2"]) + "\n")
+    s = system(str(room), robots=2, world_args=("--clock", "realtime", "--rtf", "2", "--deadline", "2"))
+    s.start_all()
+    s.wait_tick(6)
+    s.store.send_signal(signal.SIGSTOP)
+    try:
+        time.sleep(2.6)
+    finally:
+        s.store.send_signal(signal.SIGCONT)
+    rep = s.wait_report(120)
+    world = s.procs.log("world")
+    assert " silent for " not in world, world[-3000:]
+    assert {r: v["status"] for r, v in rep["robots"].items()} == {"1": "done", "2": "done"}, world[-3000:]
+    assert rep["complete"] is True, rep
