@@ -11,7 +11,8 @@
   still up: ``deadline_may_blame``).  An ``add`` with ``?hold=S`` stops the clock until that robot joins.
 - realtime (``--clock realtime --rtf X``): a tick every ``TICK_SECONDS / X`` seconds applies every
   robot's latest action for its latest observation (a robot that sent nothing waits); a robot gets a
-  new observation after each action applied, so agents act asynchronously.
+  new observation after each action applied, so agents act asynchronously; a robot that has not acted
+  on its observation gets it again every ``min(RESEND_S, --deadline / 4)`` (lost-message safety).
 
 The run starts when ``--robots K`` robots have joined (K = 0: as soon as the first one joins); a robot
 scheduled to be added (``ctl add`` with ``?at=T``) is not one of the K, nor one whose agent went before
@@ -152,8 +153,8 @@ def run_lockstep(node: WorldNode) -> None:
 
 
 def fail_silent(node: WorldNode, now: float) -> None:
-    """Realtime clock: a live robot that has not acted for ``--deadline`` seconds (its first action:
-    ``FIRST_TICK_GRACE_S`` more) is lost, as a lockstep one that misses its tick (issue 11 item 6: a body
+    """Realtime clock: a live robot that has not acted for ``--deadline`` seconds, since its last action
+    and since its newest observation was sent (its first action: ``FIRST_TICK_GRACE_S`` more) is lost, as a lockstep one that misses its tick (issue 11 item 6: a body
     nobody drives never holds the run; a link cut longer than the deadline always counts)."""
     last, node._silent_checked = node._silent_checked, now
     if last is not None and now - last > node.opts.deadline + TICK_SECONDS / node.opts.rtf:
@@ -170,9 +171,27 @@ def fail_silent(node: WorldNode, now: float) -> None:
         if rid not in node.acted or since is None:
             since = max(node.joined_at.get(rid, now), node.t_start)
             limit += FIRST_TICK_GRACE_S
+        else:
+            # counted from its newest observation too: it cannot act before that came.  Before, the wait for
+            # the next tick counted against it, and --deadline under the tick's period (--rtf 1 --deadline 0.3)
+            # failed every robot at tick 1 ("silent for 0.5s"; tests/process/test_qa14r_realtime.py)
+            since = max(since, node.obs_new_at.get(rid, since))
         if now - since > limit:
             silent.append((rid, now - since, limit))
-    if silent and not node.deadline_may_blame():  # a frozen router, not frozen robots
+    if not silent:
+        node._blame_ok_since = None
+        return
+    if not node.deadline_may_blame():  # a frozen router, not frozen robots
+        node._blame_ok_since = None
+        return
+    # the router answers: blamed only once it has answered for two re-sends' time, so that what it held up
+    # comes first (their observations, then the actions).  Before, a router thawed just then (the store
+    # frozen 2.6 s under --deadline 2) answered the probe at once, and every robot was failed though its
+    # actions had only been held up in it (tests/process/test_qa14r_realtime.py)
+    t = time.monotonic()
+    if node._blame_ok_since is None:
+        node._blame_ok_since = t
+    if t - node._blame_ok_since < min(2 * RESEND_S, node.opts.deadline / 2):
         return
     for rid, quiet, limit in silent:
         log.info("robot %s silent for %.1fs (deadline %.1fs) at tick %d", rid, quiet, limit, node.core.tick)
@@ -182,6 +201,12 @@ def fail_silent(node: WorldNode, now: float) -> None:
 def run_realtime(node: WorldNode) -> None:
     core = node.core
     period = TICK_SECONDS / node.opts.rtf
+    # a silent robot's observation is sent again this often, well within its --deadline: an observation
+    # lost (sent while the agent's link to a restarted store was not back yet) is then re-sent in time.
+    # Before: after 4 x RESEND_S = 2 s, the default deadline itself, so the robot was failed in the very
+    # tick of the re-send (tests/process/test_qa14r_realtime.py).  An agent that has acted on it already
+    # answers a duplicate with its action again; the world ignores that one.
+    resend_s = min(RESEND_S, node.opts.deadline / 4)
     for rid in core.live():
         node.publish_obs(rid)
     node.publish_tick()
@@ -228,7 +253,7 @@ def run_realtime(node: WorldNode) -> None:
         for rid in sorted(live):
             if rid in acted or rid not in node.expect:
                 node.publish_obs(rid)
-            elif now - node.obs_sent_at.get(rid, 0.0) > 4 * RESEND_S:
+            elif now - node.obs_sent_at.get(rid, 0.0) >= resend_s:
                 node.resend_obs(rid)  # lost-message safety: same observation again
         node.publish_tick()
         node.progress()
