@@ -204,13 +204,13 @@ class TeamRules:
                                     refused=(len(ctx.active_pos) + 1, limit) if priced else None)
             if goal is not None and priced and len(goal[0]) * (len(ctx.active_pos) + 1) > limit:
                 goal = None
+        # (``_eta_most`` bounds by Manhattan distance, and a way round walls is longer: with
+        # ``trip_eta_by="path"`` no bound, and it is not computed)
         if goal is None and priced and self.trip_eta > 0 and self.policy == "rejoin" and \
                 ctx.own_work_bound(self.yield_work) < float("inf") and \
-                ((most := self._eta_most(ctx)) > 0 or self.trip_eta_by == "path"):
+                (most := float("inf") if self.trip_eta_by == "path" else self._eta_most(ctx)) > 0:
             # priced out, but no robot at work would be there soon (it has other work ahead of it):
             # the trip shortens the run rather than racing that robot; take it
-            if self.trip_eta_by == "path":
-                most = float("inf")  # (``_eta_most`` bounds by Manhattan distance; a way round walls is longer)
             found = ctx.nearest_work(self.yield_work, avoid_robots=self.waited > 0,
                                      refused=(self.trip_eta, most) if most < float("inf") else None)
             if found is not None:
