@@ -289,10 +289,14 @@ class Planner(FastPath, TeamRules):
                 continue
             self._adopted.add(rid)
             a = others.get(rid)
-            if a is not None and a.suspects:
+            if a is not None:
                 for s in a.suspects:
-                    if s not in self.deferred and s not in self.suspects:
-                        self.deferred.append(s)
+                    self._defer(s)
+
+    def _defer(self, s: tuple[Cell, Cell]) -> None:
+        """Put suspect ``s`` (cell, side) aside, once: tried before this robot ends, if still OBSTACLE then."""
+        if s not in self.deferred and s not in self.suspects:
+            self.deferred.append(s)
 
     def step(
         self,
@@ -574,9 +578,7 @@ class Planner(FastPath, TeamRules):
             # another robot is in it or driving into it: should that one bump, the mark stays and nobody
             # comes back to this side (QA: a cell entered from one side only, the run one cell short), so
             # it is tried from here before this robot ends, if still OBSTACLE then (``deferred``)
-            s = (n, self.cell)
-            if s not in self.deferred and s not in self.suspects:
-                self.deferred.append(s)
+            self._defer((n, self.cell))
         return None
 
     def _contend(self, ctx: _Ctx, n: Cell) -> tuple[Action, Cell | None, bool] | None:
