@@ -188,14 +188,14 @@ class MapClient:
             return
         me = self.writer
         with self._cond:
-            versions, ahead = self.replica.versions, self.replica._ahead
+            has = self.replica.has
             buffer = self._buffer
             n = 0
             for w, seq, cells in relayed:
                 if w == me:
                     continue
                 n += 1  # counted as offer_checked counts: every delta of another writer
-                if seq <= versions.get(w, 0) or (ahead and seq in ahead.get(w, ())):  # Replica.has
+                if has(w, seq):
                     continue
                 buf = buffer.get(w)
                 if buf is None:
