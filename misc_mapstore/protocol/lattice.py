@@ -107,16 +107,19 @@ class Grid:
             return True
         return False
 
-    def apply(self, writes) -> list[CellWrite]:
-        """Merge writes ``(row, col, state)``; return the writes that changed a cell (new states)."""
+    def apply(self, writes, changed: list[CellWrite] | None = None) -> list[CellWrite]:
+        """Merge writes ``(row, col, state)``; return the writes that changed a cell (new states), appended
+        to ``changed`` when given (``Replica.apply_pending``: one list for many deltas)."""
         data = self.data
         cols = self.cols
-        changed: list[CellWrite] = []
+        if changed is None:
+            changed = []
+        append = changed.append
         for r, c, s in writes:
             i = r * cols + c
             if s > data[i]:
                 data[i] = s
-                changed.append((r, c, s))
+                append((r, c, s))
         return changed
 
     def merge_array(self, other: np.ndarray) -> int:
@@ -197,18 +200,12 @@ class Replica:
                 n += 1
                 have = v.get(writer, 0)
             return n
-        data = self.grid.data
-        cols = self.grid.cols
-        append = changed.append
+        merge = self.grid.apply
         while have < top:
             cells = pending.pop(have + 1, None)
             if cells is None:
                 break
-            for r, c, s in cells:
-                i = r * cols + c
-                if s > data[i]:
-                    data[i] = s
-                    append((r, c, s))
+            merge(cells, changed)
             have += 1
             n += 1
         if n:
