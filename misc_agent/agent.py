@@ -76,6 +76,7 @@ from misc_mapstore.zenoh_cfg import (
     add_zenoh_args,
     config_from_args,
     default_connect,
+    linked,
     open_retry,
     put_declared,
     token_runs,
@@ -770,7 +771,7 @@ def no_world_hint(session, keys: Keys, timeout: float = 1.0) -> str:
     """Why no world answered: none holds the run's world token (a --run typo: the runs whose world is on
     this router are named), or one does (the run may be over); '' when the router cannot be asked."""
     try:
-        if not (session.info.routers_zid() or session.info.peers_zid()):  # a get would find no world either
+        if not linked(session):  # a get would find no world either
             return "; no link to the router (is misc-mapstore, or the router of --connect, still running?)"
         up, runs = token_runs(session, keys.world_token, keys.run, timeout)
     except Exception:  # noqa: BLE001 - the router is gone: nothing more to say

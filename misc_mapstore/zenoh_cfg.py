@@ -245,6 +245,11 @@ def put_declared(session: zenoh.Session, pubs: dict, key: str, payload: bytes, *
     pub.put(payload)
 
 
+def linked(session: zenoh.Session) -> bool:
+    """Our session has a link now: to a router, or to a peer (raises as Zenoh does, a closed session)."""
+    return bool(session.info.routers_zid()) or bool(session.info.peers_zid())
+
+
 def zenoh_reason(e: BaseException) -> str:
     """Zenoh's error text without the Rust source location it ends with ('... at /root/.cargo/...rs:447.')."""
     text = str(e).strip()

@@ -301,9 +301,11 @@ ROUTER_GONE_S = 120.0  # the router link down this long, the world's token gone:
 
 
 def _linked(session) -> bool:
-    """Our session has a router (or peer) link now."""
+    """Our session has a router (or peer) link now (``zenoh_cfg.linked``); True when Zenoh cannot say."""
+    from misc_mapstore.zenoh_cfg import linked
+
     try:
-        return bool(session.info.routers_zid()) or bool(session.info.peers_zid())
+        return linked(session)
     except Exception:  # noqa: BLE001
         return True
 
