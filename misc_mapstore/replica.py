@@ -433,12 +433,17 @@ class MapClient:
                 self.sync()
 
     def close(self) -> None:
-        """Undeclare the subscribers and the publisher (the caller closes the session)."""
+        """Undeclare the subscribers and the publisher (the caller closes the session).  The publisher goes
+        after the re-sync thread has ended: a sync it was in puts what it pushes on it (before, the thread
+        died with 'Undeclared publisher' when the store's answer came after close had begun)."""
         self._closed = True
         self._resync.set()
-        for obj in (self._live, self._sub, self._action_sub, self._pub):
+        for obj in (self._live, self._sub, self._action_sub):
             if obj is not None:
                 with contextlib.suppress(Exception):
                     obj.undeclare()
         if self._worker is not None and self._worker is not threading.current_thread():
             self._worker.join(5)
+        if self._pub is not None:
+            with contextlib.suppress(Exception):
+                self._pub.undeclare()

@@ -418,3 +418,29 @@ def test_store_takes_the_deltas_ticks_relay_and_viewers_the_ones_actions_carry(p
     assert procs.stop(store, grace=10.0) == 0
     s = stats_of(procs, store)
     assert s["applied"] == 4 and s["rejected"] == 1  # (its rejections: tests/mapstore/test_store_core.py)
+
+
+def test_a_map_client_closed_while_its_resync_pushes_lets_that_push_finish(procs, start_store, sessions, clients,
+                                                                            monkeypatch):
+    """close() undeclared the publisher while the re-sync thread was still in a sync: its answer came, the
+    push put on the undeclared publisher, and the thread died with 'zenoh.ZError: Undeclared publisher'
+    (seen once in a CI run).  Now close() lets that sync end before it undeclares the publisher."""
+    died: list = []
+    monkeypatch.setattr(threading, "excepthook", lambda a: died.append(a.exc_value))
+    ep = f"tcp/127.0.0.1:{free_port()}"
+    store = start_store("--run", RUN, "--rows", str(R), "--cols", str(C), "--listen", ep)
+    a = clients(sessions(ep), writer="a")
+    assert a.sync(2.0)
+    a.publish([(1, 1, 3)], put=False)  # kept, not put: the next sync pushes it
+    os.kill(store.pid, signal.SIGSTOP)
+    try:
+        a._resync.set()  # as the store's token coming back does: the thread syncs, its query waits
+        time.sleep(0.4)
+        closer = threading.Thread(target=a.close)
+        closer.start()
+        time.sleep(0.4)
+    finally:
+        os.kill(store.pid, signal.SIGCONT)  # the query is answered: the thread pushes the delta
+    closer.join(10)
+    assert not closer.is_alive()
+    assert died == [], died
